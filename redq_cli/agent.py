@@ -1,0 +1,174 @@
+"""The REDQ update (Algorithm 1, lines 6-12), which with N=M=2, G=1 is SAC.
+
+One environment step triggers `update(batches)`:
+
+    for each of the G minibatches:                         # line 5-6
+        M = random subset of M distinct critic indices     # line 7
+        y = r + gamma (1 - terminated) (min_{i in M} Q_targ_i(s', a~') - alpha log pi(a~'|s'))   # line 8
+        critic step on sum_i MSE(Q_i(s, a), y)             # lines 9-10
+        polyak all target critics                          # line 11
+    policy step on mean_i Q_i(s, a~) - alpha log pi(a~|s)  # line 12
+    alpha step (if learned)
+
+All randomness (subset draws, action noise, dropout) comes from torch's global
+generator, whose state the checkpoint store saves.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+from dataclasses import dataclass
+
+import torch
+
+from .config import RunConfig
+from .nets import CriticEnsemble, TanhGaussianPolicy
+
+
+@dataclass
+class Batch:
+    """A minibatch of transitions; every tensor has leading shape [B]."""
+
+    obs: torch.Tensor
+    act: torch.Tensor
+    rew: torch.Tensor
+    next_obs: torch.Tensor
+    terminated: torch.Tensor  # 1.0 where the episode ended in a terminal state (not a time limit)
+
+
+class Agent:
+    """Policy, critic ensemble, target critics, temperature and their optimizers."""
+
+    def __init__(self, cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device) -> None:
+        self.cfg = cfg
+        self.device = device
+        self.policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.hidden).to(device)
+        self.critic_ensemble = CriticEnsemble(cfg.n_critics, obs_dim, act_dim, cfg.hidden,
+                                              dropout=cfg.dropout, layer_norm=cfg.layer_norm).to(device)
+        self.target_ensemble = copy.deepcopy(self.critic_ensemble)  # phi_targ_i <- phi_i (line 1)
+        self.target_ensemble.requires_grad_(False)
+        self.log_alpha = torch.zeros((), device=device, requires_grad=cfg.alpha_auto)
+        self.target_entropy = -float(act_dim)
+        adam = dict(lr=cfg.lr, foreach=True)
+        self.policy_optimizer = torch.optim.Adam(self.policy.parameters(), **adam)
+        self.critic_optimizer = torch.optim.Adam(self.critic_ensemble.parameters(), **adam)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], **adam) if cfg.alpha_auto else None
+        self._online_params = list(self.critic_ensemble.parameters())
+        self._target_params = list(self.target_ensemble.parameters())
+        if cfg.alpha is not None:
+            with torch.no_grad():
+                self.log_alpha.fill_(float(torch.log(torch.tensor(cfg.alpha))))
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.detach().exp()
+
+    def autocast(self):
+        """bf16 autocast for the matrix products when asked for; fp32 master weights and losses."""
+        if self.cfg.precision == "bf16":
+            return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    @torch.no_grad()
+    def act(self, obs, deterministic: bool = False):
+        """One action in [-1, 1] for a single observation (numpy in, numpy out)."""
+        obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+        action = self.policy.deterministic(obs_t) if deterministic else self.policy.sample(obs_t)[0]
+        return action.squeeze(0).cpu().numpy()
+
+    # ------------------------------------------------------------------ Algorithm 1
+    def sample_target_subset(self) -> torch.Tensor:
+        """M distinct indices drawn uniformly from {0..N-1} (line 7)."""
+        return torch.randperm(self.cfg.n_critics, device=self.device)[: self.cfg.m_subset]
+
+    @torch.no_grad()
+    def compute_target(self, batch: Batch, members: torch.Tensor) -> torch.Tensor:
+        """y = r + gamma (1 - terminated) (min over the M target critics - alpha log pi) (line 8)."""
+        with self.autocast():
+            next_action, next_log_prob = self.policy.sample(batch.next_obs)
+            next_q = self.target_ensemble(batch.next_obs, next_action, members=members)
+        target_min_over_subset = next_q.float().min(dim=0).values
+        soft_value = target_min_over_subset - self.alpha * next_log_prob.float()
+        return batch.rew + self.cfg.gamma * (1.0 - batch.terminated) * soft_value
+
+    def critic_loss(self, batch: Batch, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sum over the N critics of each critic's MSE to the shared target (line 10)."""
+        with self.autocast():
+            q = self.critic_ensemble(batch.obs, batch.act)  # [N, B]
+        q = q.float()
+        loss = ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum()
+        return loss, q.detach().mean()
+
+    def update_critics(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        members = self.sample_target_subset()
+        target = self.compute_target(batch, members)
+        loss, mean_q = self.critic_loss(batch, target)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.critic_optimizer.step()
+        self.polyak_update()
+        return loss.detach(), mean_q
+
+    @torch.no_grad()
+    def polyak_update(self) -> None:
+        """phi_targ <- rho phi_targ + (1 - rho) phi, all critics in one fused op (line 11)."""
+        torch._foreach_lerp_(self._target_params, self._online_params, self.cfg.tau)
+
+    def policy_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """-(mean over all N critics of Q(s, a~) - alpha log pi(a~|s)) (line 12)."""
+        with self.autocast():
+            action, log_prob = self.policy.sample(obs)
+            q_mean = self.critic_ensemble(obs, action).float().mean(dim=0)
+        log_prob = log_prob.float()
+        return (self.alpha * log_prob - q_mean).mean(), log_prob.detach()
+
+    def update_policy_and_alpha(self, obs: torch.Tensor) -> torch.Tensor:
+        # The critics receive no gradient from the policy objective.
+        self.critic_ensemble.requires_grad_(False)
+        try:
+            loss, log_prob = self.policy_loss(obs)
+            self.policy_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.policy_optimizer.step()
+        finally:
+            self.critic_ensemble.requires_grad_(True)
+        if self.alpha_optimizer is not None:
+            alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean()
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_optimizer.step()
+        return loss.detach()
+
+    def update(self, batches: list[Batch]) -> dict[str, torch.Tensor]:
+        """G critic steps, then one policy (and alpha) step on the last minibatch."""
+        for batch in batches:
+            critic_loss, mean_q = self.update_critics(batch)
+        policy_loss = self.update_policy_and_alpha(batches[-1].obs)
+        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": policy_loss}
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        state = {
+            "policy": self.policy.state_dict(),
+            "critic_ensemble": self.critic_ensemble.state_dict(),
+            "target_ensemble": self.target_ensemble.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+            "policy_optimizer": self.policy_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+        }
+        if self.alpha_optimizer is not None:
+            state["alpha_optimizer"] = self.alpha_optimizer.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.critic_ensemble.load_state_dict(state["critic_ensemble"])
+        self.target_ensemble.load_state_dict(state["target_ensemble"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.policy_optimizer.load_state_dict(state["policy_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        if self.alpha_optimizer is not None:
+            self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])

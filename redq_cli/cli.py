@@ -1,0 +1,159 @@
+"""The `redq` command line: parse, validate, call one function per command. No maths here.
+
+Exit codes: 0 done; 2 bad usage or input (one line, no traceback); 1 failure at
+run time (readable message, traceback with --debug); 130 interrupted after
+saving a checkpoint.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+try:  # typer >= 0.20 vendors click
+    from typer._click import exceptions as click_exceptions
+except ImportError:  # older typer depends on click
+    from click import exceptions as click_exceptions
+
+from .config import ConfigError, parse_alpha, parse_env_kwargs, resolve_config
+from .store import RunError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
+                  pretty_exceptions_enable=False,
+                  help="Train, resume, evaluate and render REDQ / SAC / DroQ agents on Gymnasium Box2D tasks.")
+
+EXIT_USAGE, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 1, 130
+STATE = {"debug": False}
+
+
+@app.callback()
+def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for run-time failures. [default: off]")):
+    STATE["debug"] = debug
+
+
+def _hidden(text: Optional[str]) -> Optional[tuple[int, ...]]:
+    if text is None:
+        return None
+    try:
+        return tuple(int(x) for x in text.replace("x", ",").split(",") if x.strip())
+    except ValueError:
+        raise ConfigError(f"--hidden expects comma-separated widths like 256,256, got {text!r}") from None
+
+
+@app.command()
+def train(
+    env: str = typer.Argument("lunar", help="Env alias (lunar, bipedal, walker) or a Gymnasium id with Box actions. [default: lunar]"),
+    algo: str = typer.Option("redq", "--algo", help="Preset: sac (N=M=2,G=1), redq (N=10,M=2,G=20), droq (N=M=2,G=20, dropout+LayerNorm). [default: redq]"),
+    n_critics: Optional[int] = typer.Option(None, "-N", "--n-critics", help="Number of critics N. [default: from --algo]"),
+    m_subset: Optional[int] = typer.Option(None, "-M", "--m-subset", help="Target-subset size M (M <= N). [default: from --algo]"),
+    utd: Optional[int] = typer.Option(None, "-G", "--utd", help="Critic updates per env step G. [default: from --algo]"),
+    alpha: str = typer.Option("auto", "--alpha", help="Entropy temperature: a positive number (fixed, as in the report) or 'auto' (learned, target entropy -|A|). [default: auto]"),
+    steps: Optional[int] = typer.Option(None, "--steps", help="Total environment steps. [default: 200000 lunar, 500000 bipedal, 100000 other]"),
+    seed: int = typer.Option(0, "--seed", help="Seeds torch, numpy, env resets and random actions. [default: 0]"),
+    start_steps: int = typer.Option(5000, "--start-steps", help="Uniform random actions before the first update. [default: 5000]"),
+    batch_size: int = typer.Option(256, "--batch-size", help="Minibatch size. [default: 256]"),
+    hidden: str = typer.Option("256,256", "--hidden", help="Hidden layer widths of policy and critics. [default: 256,256]"),
+    lr: float = typer.Option(3e-4, "--lr", help="Adam learning rate for policy, critics and alpha. [default: 3e-4]"),
+    gamma: float = typer.Option(0.99, "--gamma", help="Discount factor. [default: 0.99]"),
+    tau: float = typer.Option(0.005, "--tau", help="Polyak rate: target <- (1-tau) target + tau online (rho = 1 - tau). [default: 0.005]"),
+    buffer_size: int = typer.Option(1_000_000, "--buffer-size", help="Replay buffer capacity (transitions). [default: 1000000]"),
+    eval_every: int = typer.Option(5000, "--eval-every", help="Deterministic evaluation every K steps (0: never). [default: 5000]"),
+    eval_episodes: int = typer.Option(5, "--eval-episodes", help="Episodes per evaluation. [default: 5]"),
+    save_every: int = typer.Option(10_000, "--save-every", help="Checkpoint every K steps (0: only at the end). [default: 10000]"),
+    keep: int = typer.Option(3, "--keep", help="Checkpoints kept (latest and best are never removed). [default: 3]"),
+    video_every: int = typer.Option(0, "--video-every", help="Record an evaluation episode mp4 every K steps (0: never). [default: 0]"),
+    env_kwarg: List[str] = typer.Option([], "--env-kwarg", help="Extra env constructor argument key=value (repeatable). [default: none]"),
+    name: Optional[str] = typer.Option(None, "--name", help="Run folder name. [default: <expid>-<Env>-s<seed>]"),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where run folders go. [default: runs]"),
+    device: str = typer.Option("auto", "--device", help="auto (CUDA if present), cpu or cuda. [default: auto]"),
+    threads: int = typer.Option(0, "--threads", help="torch CPU threads (0: torch's default). [default: 0]"),
+    precision: str = typer.Option("fp32", "--precision", help="fp32 or bf16 (autocast matmuls, fp32 weights and losses). [default: fp32]"),
+    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the update. [default: off]"),
+    quiet: bool = typer.Option(False, "--quiet", help="Print only the run folder and a final summary. [default: off]"),
+):
+    """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
+    from .envs import resolve_env
+    from .session import start_run
+
+    def build():
+        spec = resolve_env(env, parse_env_kwargs(env_kwarg))
+        cfg = resolve_config(
+            algo, env=env, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=n_critics, m_subset=m_subset,
+            utd=utd, alpha=parse_alpha(alpha), steps=steps if steps is not None else spec.default_steps,
+            seed=seed, start_steps=start_steps, batch_size=batch_size, hidden=_hidden(hidden), lr=lr, gamma=gamma,
+            tau=tau, buffer_size=buffer_size, eval_every=eval_every, eval_episodes=eval_episodes,
+            save_every=save_every, keep=keep, video_every=video_every, device=device, threads=threads,
+            precision=precision, compile=compile)
+        from .envs import make_env
+
+        make_env(cfg.env_id, cfg.env_kwargs).close()  # bad env kwargs / action space fail before any folder exists
+        return cfg
+
+    cfg = _guard(build)
+    result = _guard(lambda: start_run(cfg, runs_dir, name, quiet=quiet))
+    raise typer.Exit(EXIT_INTERRUPTED if result.interrupted else 0)
+
+
+@app.command()
+def resume(
+    run: Path = typer.Argument(..., help="Run folder to continue in place."),
+    steps: Optional[int] = typer.Option(None, "--steps", help="New total steps (extends a finished run). [default: as saved]"),
+    device: Optional[str] = typer.Option(None, "--device", help="auto, cpu or cuda. [default: as saved]"),
+    threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads. [default: as saved]"),
+    eval_every: Optional[int] = typer.Option(None, "--eval-every", help="Evaluation cadence. [default: as saved]"),
+    save_every: Optional[int] = typer.Option(None, "--save-every", help="Checkpoint cadence. [default: as saved]"),
+    keep: Optional[int] = typer.Option(None, "--keep", help="Checkpoints kept. [default: as saved]"),
+    video_every: Optional[int] = typer.Option(None, "--video-every", help="Video cadence. [default: as saved]"),
+    quiet: bool = typer.Option(False, "--quiet", help="Print only the run folder and a final summary. [default: off]"),
+):
+    """Continue a run exactly where its latest checkpoint left it, in the same folder."""
+    from .session import resume_run
+
+    overrides = dict(steps=steps, device=device, threads=threads, eval_every=eval_every,
+                     save_every=save_every, keep=keep, video_every=video_every)
+    result = _guard(lambda: resume_run(run, overrides, quiet=quiet))
+    raise typer.Exit(EXIT_INTERRUPTED if result.interrupted else 0)
+
+
+# ---------------------------------------------------------------------------- error handling
+
+def _guard(fn):
+    """Run fn; bad input -> one line + exit 2; run-time failure -> message + exit 1."""
+    try:
+        return fn()
+    except (ConfigError, RunError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(EXIT_USAGE)
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        raise typer.Exit(EXIT_INTERRUPTED)
+    except typer.Exit:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
+        if STATE["debug"]:
+            raise
+        typer.echo(f"error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)", err=True)
+        raise typer.Exit(EXIT_FAILURE)
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    """Console-script entry point: click usage errors become one line and exit code 2."""
+    try:
+        rv = app(args=argv, standalone_mode=False, prog_name="redq")
+        return rv if isinstance(rv, int) else 0
+    except click_exceptions.UsageError as exc:
+        hint = f" (see `{exc.ctx.command_path} --help`)" if exc.ctx is not None else ""
+        typer.echo(f"error: {exc.format_message()}{hint}", err=True)
+        return EXIT_USAGE
+    except click_exceptions.Exit as exc:
+        return exc.exit_code
+    except click_exceptions.Abort:
+        typer.echo("interrupted", err=True)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

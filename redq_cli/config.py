@@ -1,0 +1,225 @@
+"""The resolved run configuration, algorithm presets and experiment ids.
+
+Everything a run needs to be reproduced lives in one `RunConfig`, written to
+`config.json`. `resolve_config` turns user flags (possibly partial) into a
+validated config; every rule it enforces raises `ConfigError` with one line a
+user can act on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+
+class ConfigError(ValueError):
+    """Bad user input: the CLI prints the message on one line and exits with 2."""
+
+
+@dataclass(frozen=True)
+class Preset:
+    """Ensemble shape and critic architecture of a named algorithm."""
+
+    n_critics: int  # N: size of the critic ensemble
+    m_subset: int  # M: critics minimised over in the target
+    utd: int  # G: critic updates per environment step (update-to-data ratio)
+    dropout: float = 0.0  # DroQ: dropout rate in each critic hidden layer
+    layer_norm: bool = False  # DroQ: LayerNorm after each critic hidden layer
+
+
+PRESETS: dict[str, Preset] = {
+    # Soft Actor-Critic with clipped double Q (Haarnoja et al. 2018).
+    "sac": Preset(n_critics=2, m_subset=2, utd=1),
+    # REDQ paper defaults (Chen et al. 2021).
+    "redq": Preset(n_critics=10, m_subset=2, utd=20),
+    # Dropout Q-functions (Hiraoka et al. 2022).
+    "droq": Preset(n_critics=2, m_subset=2, utd=20, dropout=0.01, layer_norm=True),
+}
+
+
+@dataclass
+class RunConfig:
+    """Every hyperparameter of a run. Defaults follow the official REDQ code."""
+
+    # --- environment ---
+    env: str = "lunar"  # what the user typed (alias or Gymnasium id)
+    env_id: str = "LunarLander-v3"
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    # --- algorithm ---
+    algo: str = "redq"
+    n_critics: int = 10
+    m_subset: int = 2
+    utd: int = 20
+    alpha: Optional[float] = None  # None: learned (auto) towards target entropy -|A|
+    dropout: float = 0.0
+    layer_norm: bool = False
+    hidden: tuple[int, ...] = (256, 256)
+    lr: float = 3e-4
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    gamma: float = 0.99
+    tau: float = 0.005  # polyak: target <- (1 - tau) * target + tau * online (rho = 0.995)
+    start_steps: int = 5000  # uniform random actions before the first update
+    # --- schedule ---
+    steps: int = 200_000
+    seed: int = 0
+    eval_every: int = 5000
+    eval_episodes: int = 5
+    save_every: int = 10_000
+    keep: int = 3
+    video_every: int = 0
+    log_every: int = 1000  # env steps between scalar read-outs (host syncs)
+    # --- execution ---
+    device: str = "auto"
+    threads: int = 0  # 0: leave torch's default
+    precision: str = "fp32"
+    compile: bool = False
+
+    @property
+    def alpha_auto(self) -> bool:
+        return self.alpha is None
+
+    @property
+    def experiment_id(self) -> str:
+        return experiment_id(self)
+
+    def to_json(self) -> dict[str, Any]:
+        data = dataclasses.asdict(self)
+        data["hidden"] = list(self.hidden)
+        data["experiment_id"] = self.experiment_id
+        return data
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> "RunConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        kwargs = {k: v for k, v in data.items() if k in names}
+        if "hidden" in kwargs:
+            kwargs["hidden"] = tuple(int(h) for h in kwargs["hidden"])
+        return cls(**kwargs)
+
+
+# Fields that change what is learned; `resume` refuses to change them.
+ALGORITHM_FIELDS = (
+    "env_id", "env_kwargs", "algo", "n_critics", "m_subset", "utd", "alpha", "dropout",
+    "layer_norm", "hidden", "lr", "batch_size", "buffer_size", "gamma", "tau",
+    "start_steps", "seed", "eval_episodes", "precision",
+)
+# Fields `resume` may change; they do not alter the learning trajectory.
+RESUME_SAFE_FIELDS = ("steps", "device", "threads", "eval_every", "save_every", "keep",
+                      "video_every", "log_every", "compile")
+
+
+def format_alpha(alpha: Optional[float]) -> str:
+    return "auto" if alpha is None else f"{alpha:g}"
+
+
+def experiment_id(cfg: RunConfig) -> str:
+    """Table 1 naming: SAC_alpha0.05, REDQ_alpha0.05_N5_G5_M2, DROQ_alphaauto.
+
+    A preset run with its own N, G, M keeps the short name; any override adds
+    the _N_G_M suffix so two different configurations never share an id.
+    REDQ always carries the suffix, as in the report.
+    """
+    name = f"{cfg.algo.upper()}_alpha{format_alpha(cfg.alpha)}"
+    preset = PRESETS[cfg.algo]
+    shape_changed = (cfg.n_critics, cfg.utd, cfg.m_subset) != (preset.n_critics, preset.utd, preset.m_subset)
+    if cfg.algo == "redq" or shape_changed:
+        name += f"_N{cfg.n_critics}_G{cfg.utd}_M{cfg.m_subset}"
+    return name
+
+
+def parse_alpha(text: str | float | None) -> Optional[float]:
+    """'auto' -> None (learned); a number -> that fixed temperature (> 0)."""
+    if text is None:
+        return None
+    if isinstance(text, str) and text.strip().lower() == "auto":
+        return None
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise ConfigError(f"--alpha must be a positive number or 'auto', got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise ConfigError(f"--alpha must be a positive number or 'auto', got {text!r}")
+    return value
+
+
+def parse_env_kwargs(pairs: list[str]) -> dict[str, Any]:
+    """`key=value` strings to a dict; values parsed as JSON scalars when possible."""
+    import json
+
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--env-kwarg expects key=value, got {pair!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        out[key.strip()] = value
+    return out
+
+
+def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:
+    """Apply the preset of `algo`, then the user's overrides, then validate.
+
+    Overrides whose value is None are treated as "not given" (except `alpha`,
+    which must be passed already parsed; pass alpha=None for auto).
+    """
+    algo = algo.lower()
+    if algo not in PRESETS:
+        raise ConfigError(f"unknown --algo {algo!r}; choose one of: {', '.join(PRESETS)}")
+    preset = PRESETS[algo]
+    base = dict(algo=algo, n_critics=preset.n_critics, m_subset=preset.m_subset, utd=preset.utd,
+                dropout=preset.dropout, layer_norm=preset.layer_norm)
+    alpha_given = "alpha" in overrides
+    alpha = overrides.pop("alpha", None)
+    given = {k: v for k, v in overrides.items() if v is not None}
+    unknown = set(given) - {f.name for f in dataclasses.fields(RunConfig)}
+    if unknown:
+        raise ConfigError(f"unknown setting(s): {', '.join(sorted(unknown))}")
+    cfg = RunConfig(**{**base, **given})
+    if alpha_given:
+        cfg.alpha = alpha
+    if "hidden" in given:
+        cfg.hidden = tuple(int(h) for h in cfg.hidden)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: RunConfig) -> None:
+    def need(cond: bool, message: str) -> None:
+        if not cond:
+            raise ConfigError(message)
+
+    need(cfg.n_critics >= 1, f"-N (number of critics) must be at least 1, got {cfg.n_critics}")
+    need(cfg.m_subset >= 1, f"-M (target subset size) must be at least 1, got {cfg.m_subset}")
+    need(cfg.m_subset <= cfg.n_critics,
+         f"-M ({cfg.m_subset}) cannot exceed -N ({cfg.n_critics}): the target takes M distinct critics out of N")
+    need(cfg.utd >= 1, f"-G (updates per step) must be at least 1, got {cfg.utd}")
+    need(cfg.steps > 0, f"--steps must be positive, got {cfg.steps}")
+    need(cfg.alpha is None or cfg.alpha > 0, f"--alpha must be positive or 'auto', got {cfg.alpha}")
+    need(cfg.batch_size >= 1, f"--batch-size must be at least 1, got {cfg.batch_size}")
+    need(cfg.start_steps >= cfg.batch_size,
+         f"--batch-size ({cfg.batch_size}) cannot exceed --start-steps ({cfg.start_steps}): "
+         "the first update needs a full batch in the buffer")
+    need(cfg.buffer_size >= cfg.start_steps,
+         f"--buffer-size ({cfg.buffer_size}) must hold at least --start-steps ({cfg.start_steps}) transitions")
+    need(0.0 < cfg.gamma <= 1.0, f"--gamma must be in (0, 1], got {cfg.gamma}")
+    need(0.0 < cfg.tau <= 1.0, f"--tau must be in (0, 1], got {cfg.tau}")
+    need(cfg.lr > 0, f"--lr must be positive, got {cfg.lr}")
+    need(len(cfg.hidden) >= 1 and all(h >= 1 for h in cfg.hidden),
+         f"--hidden must list positive layer widths, got {cfg.hidden}")
+    need(0.0 <= cfg.dropout < 1.0, f"dropout must be in [0, 1), got {cfg.dropout}")
+    need(cfg.eval_every >= 0, f"--eval-every must be >= 0 (0 disables), got {cfg.eval_every}")
+    need(cfg.eval_episodes >= 1, f"--eval-episodes must be at least 1, got {cfg.eval_episodes}")
+    need(cfg.save_every >= 0, f"--save-every must be >= 0 (0: only the final checkpoint), got {cfg.save_every}")
+    need(cfg.keep >= 1, f"--keep must be at least 1, got {cfg.keep}")
+    need(cfg.video_every >= 0, f"--video-every must be >= 0 (0 disables), got {cfg.video_every}")
+    need(cfg.log_every >= 1, f"log interval must be at least 1, got {cfg.log_every}")
+    need(cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
+         f"--device must be auto, cpu or cuda, got {cfg.device!r}")
+    need(cfg.threads >= 0, f"--threads must be >= 0, got {cfg.threads}")
+    need(cfg.precision in ("fp32", "bf16"), f"--precision must be fp32 or bf16, got {cfg.precision!r}")

@@ -1,0 +1,67 @@
+"""The trainer's reporting interface: it knows nothing of rich or Typer.
+
+`progress.py` renders these events for people; tests record them; a
+TensorBoard writer can listen too. Every method is optional (no-op default).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+
+class TrainEvents:
+    def run_started(self, run_dir: Path, cfg, start_step: int) -> None: ...
+
+    def progress(self, step: int) -> None: ...
+
+    def episode_finished(self, row: dict[str, Any]) -> None: ...
+
+    def evaluated(self, row: dict[str, Any]) -> None: ...
+
+    def scalars(self, step: int, values: dict[str, float]) -> None: ...
+
+    def checkpoint_saved(self, step: int, path: Path) -> None: ...
+
+    def message(self, text: str) -> None: ...
+
+    def run_finished(self, summary: dict[str, Any]) -> None: ...
+
+
+class MultiEvents(TrainEvents):
+    """Fan one stream of events out to several listeners."""
+
+    def __init__(self, *listeners: TrainEvents) -> None:
+        self.listeners = [listener for listener in listeners if listener is not None]
+
+    def __getattribute__(self, name: str):
+        if name.startswith("_") or name == "listeners":
+            return object.__getattribute__(self, name)
+        listeners = object.__getattribute__(self, "listeners")
+
+        def fan_out(*args, **kwargs):
+            for listener in listeners:
+                getattr(listener, name)(*args, **kwargs)
+
+        return fan_out
+
+
+class RecordingEvents(TrainEvents):
+    """Keeps every event in memory (tests, sweeps)."""
+
+    def __init__(self) -> None:
+        self.log: list[tuple[str, Any]] = []
+
+    def __getattribute__(self, name: str):
+        if name in ("log", "of") or name.startswith("_"):
+            return object.__getattribute__(self, name)
+        log = object.__getattribute__(self, "log")
+
+        def record(*args, **kwargs):
+            if name != "progress":
+                log.append((name, args))
+
+        return record
+
+    def of(self, kind: str) -> list[Any]:
+        return [args for name, args in self.log if name == kind]

@@ -1,0 +1,121 @@
+"""The batched critic ensemble and the tanh-Gaussian policy.
+
+`CriticEnsemble` stores the N critics' weights stacked as [N, in, out] tensors,
+so one `baddbmm` per layer evaluates every critic at once. Each critic is still
+an independent MLP: its slice is initialised like `nn.Linear` on its own, and no
+parameter is shared. `forward(..., members=idx)` evaluates only the critics in
+`idx` (REDQ's target needs M of N).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+
+class CriticEnsemble(nn.Module):
+    """N independent Q(s, a) MLPs evaluated with batched matrix products."""
+
+    def __init__(self, n_critics: int, obs_dim: int, act_dim: int, hidden: Sequence[int],
+                 dropout: float = 0.0, layer_norm: bool = False) -> None:
+        super().__init__()
+        self.n_critics = n_critics
+        self.dropout = dropout
+        sizes = [obs_dim + act_dim, *hidden, 1]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+            # nn.Linear's default init (kaiming_uniform with a=sqrt(5) == U(-1/sqrt(fan_in), 1/sqrt(fan_in)))
+            bound = 1.0 / math.sqrt(fan_in)
+            self.weights.append(nn.Parameter(torch.empty(n_critics, fan_in, fan_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(torch.empty(n_critics, 1, fan_out).uniform_(-bound, bound)))
+        # DroQ's LayerNorm: one affine pair per critic and hidden layer.
+        self.norm_weights = nn.ParameterList()
+        self.norm_biases = nn.ParameterList()
+        if layer_norm:
+            for width in hidden:
+                self.norm_weights.append(nn.Parameter(torch.ones(n_critics, 1, width)))
+                self.norm_biases.append(nn.Parameter(torch.zeros(n_critics, 1, width)))
+
+    @property
+    def layer_norm(self) -> bool:
+        return len(self.norm_weights) > 0
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor,
+                members: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Q values, shape [K, B] with K = N (all critics) or len(members).
+
+        obs/act are [B, dim] (the same batch for every critic) or [K, B, dim].
+        """
+        x = torch.cat([obs, act], dim=-1)
+        k = self.n_critics if members is None else members.shape[0]
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(k, *x.shape)
+        n_layers = len(self.weights)
+        for layer in range(n_layers):
+            w, b = self.weights[layer], self.biases[layer]
+            if members is not None:
+                w, b = w[members], b[members]
+            x = torch.baddbmm(b, x, w)
+            if layer < n_layers - 1:
+                if self.dropout > 0:
+                    x = F.dropout(x, p=self.dropout, training=self.training)
+                if self.layer_norm:
+                    g, beta = self.norm_weights[layer], self.norm_biases[layer]
+                    if members is not None:
+                        g, beta = g[members], beta[members]
+                    x = F.layer_norm(x, x.shape[-1:]) * g + beta
+                x = F.relu(x)
+        return x.squeeze(-1)
+
+
+def mlp(sizes: Sequence[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(fan_in, fan_out))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def squashed_gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, pre_tanh: torch.Tensor) -> torch.Tensor:
+    """log pi(tanh(u)) for u ~ N(mean, std), summed over action dims.
+
+    The change of variables subtracts log(1 - tanh(u)^2), written in the
+    numerically stable form 2 (log 2 - u - softplus(-2u)).
+    """
+    gaussian = (-0.5 * ((pre_tanh - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+    log_det = (2.0 * (math.log(2.0) - pre_tanh - F.softplus(-2.0 * pre_tanh))).sum(-1)
+    return gaussian - log_det
+
+
+class TanhGaussianPolicy(nn.Module):
+    """pi(a|s): a = tanh(u), u ~ N(mu(s), sigma(s)), actions in [-1, 1]."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int]) -> None:
+        super().__init__()
+        self.trunk = mlp([obs_dim, *hidden])
+        self.trunk.append(nn.ReLU())
+        self.mean = nn.Linear(hidden[-1], act_dim)
+        self.log_std = nn.Linear(hidden[-1], act_dim)
+
+    def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.trunk(obs)
+        log_std = self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return self.mean(h), log_std
+
+    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised action and its log-probability."""
+        mean, log_std = self.distribution(obs)
+        pre_tanh = mean + log_std.exp() * torch.randn_like(mean)
+        return torch.tanh(pre_tanh), squashed_gaussian_log_prob(mean, log_std, pre_tanh)
+
+    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        mean, _ = self.distribution(obs)
+        return torch.tanh(mean)

@@ -1,0 +1,264 @@
+"""The training loop: act, store, update G times, log, evaluate, checkpoint.
+
+`Trainer.run` is Algorithm 1 of the report read top to bottom; everything else
+in this module is bookkeeping around it (episodes, evaluations, checkpoints,
+exact resume).
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import torch
+
+from .agent import Agent
+from .buffer import ReplayBuffer
+from .config import RunConfig
+from .envs import ActionScaler, make_env
+from .events import TrainEvents
+from .rollout import evaluate, evaluation_seeds
+from .store import CheckpointStore, CsvLog, LoadedCheckpoint, write_json_atomic
+
+EPISODE_COLUMNS = ("step", "episode", "return", "length", "time_s")
+EVAL_COLUMNS = ("step", "mean_return", "std_return", "episodes", "time_s")
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise RuntimeError("--device cuda was asked for but no CUDA device is available")
+    return torch.device(name)
+
+
+class StopFlag:
+    """Set by a signal handler; the loop finishes the current step, saves and returns."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.reason = ""
+
+    def request(self, reason: str = "interrupted") -> None:
+        self.requested, self.reason = True, reason
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    step: int
+    episodes: int
+    interrupted: bool
+    last100: Optional[float]
+    best_eval: Optional[float]
+    train_time_s: float
+
+
+class Trainer:
+    def __init__(self, cfg: RunConfig, run_dir: Path, events: Optional[TrainEvents] = None,
+                 stop: Optional[StopFlag] = None) -> None:
+        self.cfg, self.run_dir = cfg, Path(run_dir)
+        self.events = events or TrainEvents()
+        self.stop = stop or StopFlag()
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        self.device = pick_device(cfg.device)
+        self.env = make_env(cfg.env_id, cfg.env_kwargs)
+        self.eval_env = make_env(cfg.env_id, cfg.env_kwargs)  # separate: never disturbs training episodes
+        self.scaler = ActionScaler(self.env.action_space)
+        obs_dim = self.env.observation_space.shape[0]
+        act_dim = self.env.action_space.shape[0]
+        # Seed before building networks so initial weights depend on --seed only.
+        random.seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)  # random actions, minibatches, episode seeds
+        self.agent = Agent(cfg, obs_dim, act_dim, self.device)
+        self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
+        self.store = CheckpointStore(self.run_dir, keep=cfg.keep)
+        self.episodes_csv = CsvLog(self.run_dir / "episodes.csv", EPISODE_COLUMNS)
+        self.evals_csv = CsvLog(self.run_dir / "evals.csv", EVAL_COLUMNS)
+        # counters and statistics (all saved in checkpoints)
+        self.step = 0
+        self.episode = 0
+        self.updates = 0
+        self.recent_returns: deque[float] = deque(maxlen=100)
+        self.best_eval: Optional[float] = None
+        self.train_time_before = 0.0  # training seconds of earlier sessions
+        self.session_start = time.monotonic()
+        self.latest_scalars: dict[str, float] = {}
+        self._pending: dict[str, torch.Tensor] = {}  # last update's scalars, still on the device
+        self._first_step = 0  # step this session started at (for steps/s)
+        self.obs: Optional[np.ndarray] = None  # None until the first episode begins
+        self.episode_actions: list[np.ndarray] = []
+
+    # ------------------------------------------------------------------ the loop (Algorithm 1)
+    def run(self) -> TrainResult:
+        cfg, agent, buffer = self.cfg, self.agent, self.buffer
+        if self.obs is None:
+            self.begin_episode()
+        self.events.run_started(self.run_dir, cfg, self.step)
+        self.session_start = time.monotonic()
+        while self.step < cfg.steps:
+            # Take one action a_t ~ pi(.|s_t) (uniformly random during the warm-up); observe r_t, s_{t+1}.
+            if self.step < cfg.start_steps:
+                action = self.rng.uniform(-1.0, 1.0, size=self.scaler.low.shape).astype(np.float32)
+            else:
+                action = agent.act(self.obs)
+            env_action = self.scaler.to_env(action)
+            next_obs, reward, terminated, truncated, _ = self.env.step(env_action)
+            # Add (s_t, a_t, r_t, s_{t+1}) to the buffer; bootstrapping is masked by `terminated` only.
+            buffer.add(self.obs, action, reward, next_obs, terminated)
+            self.episode_actions.append(env_action)
+            self.episode_return += float(reward)
+            self.obs = next_obs
+            self.step += 1
+            # G critic updates, each on a fresh minibatch, then one policy (and alpha) update.
+            if self.step >= cfg.start_steps:
+                minibatches = buffer.sample(self.rng, cfg.utd, cfg.batch_size, self.device)
+                self._pending = agent.update(minibatches)
+                self.updates += cfg.utd
+            if terminated or truncated:
+                self.end_episode()
+            self.after_step()
+            if self.stop.requested:
+                self.save_checkpoint()
+                return self.result(interrupted=True)
+        self.save_checkpoint()
+        return self.result(interrupted=False)
+
+    # ------------------------------------------------------------------ episodes
+    def begin_episode(self) -> None:
+        self.episode_seed = int(self.rng.integers(0, 2**31 - 1))
+        self.obs, _ = self.env.reset(seed=self.episode_seed)
+        self.episode_actions = []
+        self.episode_return = 0.0
+
+    def end_episode(self) -> None:
+        self.episode += 1
+        self.recent_returns.append(self.episode_return)
+        row = {"step": self.step, "episode": self.episode, "return": self.episode_return,
+               "length": len(self.episode_actions), "time_s": round(self.train_time(), 3)}
+        self.episodes_csv.append(row)
+        self.events.episode_finished(row)
+        self.begin_episode()
+
+    # ------------------------------------------------------------------ periodic work
+    def after_step(self) -> None:
+        cfg = self.cfg
+        self.events.progress(self.step)
+        if self._pending and self.step % cfg.log_every == 0:
+            self.read_scalars()
+        is_best = False
+        if cfg.eval_every and self.step % cfg.eval_every == 0:
+            is_best = self.evaluate()
+        if is_best or (cfg.save_every and self.step % cfg.save_every == 0 and self.step < cfg.steps):
+            self.save_checkpoint(is_best=is_best)
+
+    def read_scalars(self) -> None:
+        """One host sync every `log_every` steps, not one per update."""
+        values = {k: float(v) for k, v in self._pending.items()}
+        values["alpha"] = float(self.agent.alpha)
+        elapsed = max(time.monotonic() - self.session_start, 1e-9)
+        values["steps_per_s"] = (self.step - self._first_step) / elapsed
+        self.latest_scalars = values
+        self.events.scalars(self.step, values)
+
+    def evaluate(self) -> bool:
+        """Deterministic episodes on the separate eval env; True if this is the best mean so far."""
+        episodes = evaluate(self.eval_env, self.agent.policy, evaluation_seeds(self.cfg.seed, self.cfg.eval_episodes),
+                            self.device)
+        returns = np.array([e.ret for e in episodes])
+        row = {"step": self.step, "mean_return": float(returns.mean()), "std_return": float(returns.std()),
+               "episodes": len(returns), "time_s": round(self.train_time(), 3)}
+        self.evals_csv.append(row)
+        self.events.evaluated(row)
+        improved = self.best_eval is None or row["mean_return"] > self.best_eval
+        if improved:
+            self.best_eval = row["mean_return"]
+        return improved
+
+    def train_time(self) -> float:
+        return self.train_time_before + (time.monotonic() - self.session_start)
+
+    def result(self, interrupted: bool) -> TrainResult:
+        summary = TrainResult(self.run_dir, self.step, self.episode, interrupted, self.last100(),
+                              self.best_eval, self.train_time())
+        self.events.run_finished(summary.__dict__)
+        return summary
+
+    def last100(self) -> Optional[float]:
+        return float(np.mean(self.recent_returns)) if self.recent_returns else None
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self, is_best: bool = False) -> Path:
+        meta = {
+            "config": self.cfg.to_json(),
+            "episode": self.episode, "updates": self.updates,
+            "train_time_s": self.train_time(), "best_eval": self.best_eval,
+            "recent_returns": list(self.recent_returns),
+            "numpy_rng": self.rng.bit_generator.state,
+            "python_rng": _python_rng_to_json(random.getstate()),
+            "partial_episode": {"seed": self.episode_seed, "return": self.episode_return},
+            "latest_scalars": self.latest_scalars,
+        }
+        tensors = {"agent": self.agent.state_dict(), "torch_rng": torch.get_rng_state()}
+        if torch.cuda.is_available():
+            tensors["cuda_rng"] = torch.cuda.get_rng_state_all()
+        actions = np.array(self.episode_actions, dtype=np.float32).reshape(-1, self.scaler.low.shape[0])
+        episode = {"actions": actions, "obs": np.asarray(self.obs, dtype=np.float32)}
+        path = self.store.save(self.step, meta, tensors, episode, self.buffer, is_best=is_best)
+        self.events.checkpoint_saved(self.step, path)
+        return path
+
+    def restore(self, loaded: LoadedCheckpoint) -> None:
+        """Continue exactly where `loaded` was taken: weights, optimizers, RNGs, buffer, env state."""
+        meta = loaded.meta
+        self.agent.load_state_dict(loaded.tensors["agent"])
+        torch.set_rng_state(loaded.tensors["torch_rng"].cpu())
+        if "cuda_rng" in loaded.tensors and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all([s.cpu() for s in loaded.tensors["cuda_rng"]])
+        self.rng.bit_generator.state = meta["numpy_rng"]
+        random.setstate(_python_rng_from_json(meta["python_rng"]))
+        self.store.restore_buffer(loaded, self.buffer)
+        self.step, self.episode, self.updates = meta["step"], meta["episode"], meta["updates"]
+        self.recent_returns = deque(meta["recent_returns"], maxlen=100)
+        self.best_eval = meta["best_eval"]
+        self.train_time_before = meta["train_time_s"]
+        self.latest_scalars = meta.get("latest_scalars", {})
+        self._first_step = self.step
+        self.episodes_csv.truncate_after(self.step)
+        self.evals_csv.truncate_after(self.step)
+        self.replay_partial_episode(meta["partial_episode"], loaded.episode)
+
+    def replay_partial_episode(self, partial: dict[str, Any], saved: dict[str, np.ndarray]) -> None:
+        """Box2D cannot be pickled: reset with the episode's seed and replay its actions."""
+        self.episode_seed = int(partial["seed"])
+        self.obs, _ = self.env.reset(seed=self.episode_seed)
+        self.episode_actions = []
+        for action in saved["actions"]:
+            self.obs, _, _, _, _ = self.env.step(action)
+            self.episode_actions.append(action)
+        self.episode_return = float(partial["return"])
+        if not np.array_equal(np.asarray(self.obs, dtype=np.float32), saved["obs"]):
+            self.events.message("warning: replaying the interrupted episode did not reproduce its state; "
+                                "starting a fresh episode (the run is no longer bit-exact)")
+            self.begin_episode()
+
+
+def _python_rng_to_json(state: tuple) -> list:
+    version, internal, gauss = state
+    return [version, list(internal), gauss]
+
+
+def _python_rng_from_json(state: list) -> tuple:
+    version, internal, gauss = state
+    return (version, tuple(internal), gauss)
+
+
+def write_config(run_dir: Path, cfg: RunConfig, extra: dict[str, Any]) -> None:
+    write_json_atomic(Path(run_dir) / "config.json", {**cfg.to_json(), **extra})
