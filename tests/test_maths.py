@@ -1,0 +1,279 @@
+"""The REDQ maths against independent computations."""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from redq_cli.agent import Agent, Batch
+from redq_cli.config import resolve_config
+from redq_cli.nets import CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
+
+OBS, ACT, B = 5, 2, 16
+
+
+def make_agent(algo="redq", **kw) -> Agent:
+    torch.manual_seed(0)
+    cfg = resolve_config(algo, hidden=(16, 16), start_steps=256, **kw)
+    return Agent(cfg, OBS, ACT, torch.device("cpu"))
+
+
+def make_batch(seed=1, terminated=None) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    term = torch.zeros(B) if terminated is None else terminated
+    return Batch(obs=torch.randn(B, OBS, generator=g), act=torch.rand(B, ACT, generator=g) * 2 - 1,
+                 rew=torch.randn(B, generator=g), next_obs=torch.randn(B, OBS, generator=g), terminated=term)
+
+
+def separate_critics(ensemble: CriticEnsemble) -> list[nn.Sequential]:
+    """N plain nn.Sequential MLPs carrying the ensemble's weights (the independent reference)."""
+    critics = []
+    for i in range(ensemble.n_critics):
+        layers = []
+        for layer, (w, b) in enumerate(zip(ensemble.weights, ensemble.biases)):
+            linear = nn.Linear(w.shape[1], w.shape[2])
+            with torch.no_grad():
+                linear.weight.copy_(w[i].T)
+                linear.bias.copy_(b[i, 0])
+            layers.append(linear)
+            if layer < len(ensemble.weights) - 1:
+                if ensemble.layer_norm:
+                    norm = nn.LayerNorm(w.shape[2])
+                    with torch.no_grad():
+                        norm.weight.copy_(ensemble.norm_weights[layer][i, 0])
+                        norm.bias.copy_(ensemble.norm_biases[layer][i, 0])
+                    layers.append(norm)
+                layers.append(nn.ReLU())
+        critics.append(nn.Sequential(*layers))
+    return critics
+
+
+def set_constant_outputs(ensemble: CriticEnsemble, values) -> None:
+    """Make critic i output values[i] for every input (zero last layer weights)."""
+    with torch.no_grad():
+        ensemble.weights[-1].zero_()
+        ensemble.biases[-1].copy_(torch.tensor(values, dtype=torch.float32).view(-1, 1, 1))
+
+
+# ---------------------------------------------------------------------------- ensemble
+
+@pytest.mark.parametrize("layer_norm", [False, True])
+def test_batched_ensemble_equals_separate_mlps_forward_and_gradients(layer_norm):
+    torch.manual_seed(0)
+    ens = CriticEnsemble(4, OBS, ACT, (16, 8), layer_norm=layer_norm)
+    with torch.no_grad():  # non-trivial LayerNorm affine so its gradient path is exercised
+        for p in [*ens.norm_weights, *ens.norm_biases]:
+            p.add_(torch.randn_like(p) * 0.1)
+    refs = separate_critics(ens)
+    batch = make_batch()
+    q = ens(batch.obs, batch.act)
+    x = torch.cat([batch.obs, batch.act], -1)
+    q_ref = torch.stack([r(x).squeeze(-1) for r in refs])
+    torch.testing.assert_close(q, q_ref, rtol=1e-5, atol=1e-6)
+
+    target = torch.randn(B)
+    ((q - target) ** 2).mean(1).sum().backward()
+    for r in refs:
+        ((r(x).squeeze(-1) - target) ** 2).mean().backward()
+    for layer, w in enumerate(ens.weights):
+        lin_index = [i for i, m in enumerate(refs[0]) if isinstance(m, nn.Linear)][layer]
+        for i, r in enumerate(refs):
+            torch.testing.assert_close(w.grad[i], r[lin_index].weight.grad.T, rtol=1e-4, atol=1e-6)
+            torch.testing.assert_close(ens.biases[layer].grad[i, 0], r[lin_index].bias.grad, rtol=1e-4, atol=1e-6)
+
+
+def test_members_evaluates_only_the_chosen_critics():
+    torch.manual_seed(0)
+    ens = CriticEnsemble(5, OBS, ACT, (8,))
+    batch = make_batch()
+    members = torch.tensor([3, 1])
+    sub = ens(batch.obs, batch.act, members=members)
+    full = ens(batch.obs, batch.act)
+    assert sub.shape == (2, B)
+    torch.testing.assert_close(sub, full[members])
+
+
+def test_critics_are_initialised_independently():
+    ens = CriticEnsemble(3, OBS, ACT, (8,))
+    w = ens.weights[0]
+    assert not torch.equal(w[0], w[1]) and not torch.equal(w[1], w[2])
+    bound = 1 / math.sqrt(OBS + ACT)
+    assert w.abs().max() <= bound  # nn.Linear's default range
+
+
+# ---------------------------------------------------------------------------- target
+
+def test_target_subset_has_m_distinct_indices_and_covers_all_pairs():
+    agent = make_agent(n_critics=5, m_subset=2, utd=1)
+    seen = set()
+    for _ in range(400):
+        idx = agent.sample_target_subset().tolist()
+        assert len(idx) == 2 and len(set(idx)) == 2 and all(0 <= i < 5 for i in idx)
+        seen.add(frozenset(idx))
+    assert seen == {frozenset(p) for p in itertools.combinations(range(5), 2)}
+
+
+def test_target_is_min_over_the_drawn_subset_minus_entropy():
+    agent = make_agent(n_critics=5, m_subset=3, utd=1, alpha=0.3)
+    values = [4.0, -1.0, 2.5, 0.5, 7.0]
+    set_constant_outputs(agent.target_ensemble, values)
+    term = torch.zeros(B)
+    term[:4] = 1.0
+    batch = make_batch(terminated=term)
+    members = torch.tensor([0, 2, 4])
+    torch.manual_seed(7)
+    y = agent.compute_target(batch, members)
+    torch.manual_seed(7)
+    _, log_prob = agent.policy.sample(batch.next_obs)
+    expected = batch.rew + 0.99 * (1 - term) * (min(values[i] for i in (0, 2, 4)) - 0.3 * log_prob)
+    torch.testing.assert_close(y, expected)
+    torch.testing.assert_close(y[:4], batch.rew[:4])  # terminal transitions do not bootstrap
+
+
+def test_target_evaluates_only_m_target_critics(monkeypatch):
+    agent = make_agent(n_critics=6, m_subset=2, utd=1)
+    shapes = []
+    original = agent.target_ensemble.forward
+
+    def spy(*args, **kwargs):
+        out = original(*args, **kwargs)
+        shapes.append(tuple(out.shape))
+        return out
+
+    monkeypatch.setattr(agent.target_ensemble, "forward", spy)
+    agent.update_critics(make_batch())
+    assert shapes == [(2, B)]
+
+
+def test_n2_m2_target_equals_sac_clipped_double_q():
+    agent = make_agent("sac", alpha=0.2)
+    q1, q2 = separate_critics(agent.target_ensemble)
+    batch = make_batch()
+    torch.manual_seed(3)
+    y = agent.compute_target(batch, agent.sample_target_subset())
+    torch.manual_seed(3)
+    torch.randperm(2)  # the subset draw consumes the generator first
+    a, logp = agent.policy.sample(batch.next_obs)
+    x = torch.cat([batch.next_obs, a], -1)
+    with torch.no_grad():
+        sac = batch.rew + 0.99 * (torch.min(q1(x), q2(x)).squeeze(-1) - 0.2 * logp)
+    torch.testing.assert_close(y, sac, rtol=1e-5, atol=1e-5)
+
+
+def test_critic_loss_is_sum_of_per_critic_mse():
+    agent = make_agent(n_critics=3, m_subset=2, utd=1)
+    batch = make_batch()
+    y = torch.randn(B)
+    loss, _ = agent.critic_loss(batch, y)
+    x = torch.cat([batch.obs, batch.act], -1)
+    ref = sum(nn.functional.mse_loss(c(x).squeeze(-1), y) for c in separate_critics(agent.critic_ensemble))
+    torch.testing.assert_close(loss, ref, rtol=1e-5, atol=1e-6)
+
+
+# ---------------------------------------------------------------------------- policy
+
+def test_squashed_gaussian_log_prob_matches_change_of_variables():
+    torch.manual_seed(0)
+    mean = torch.randn(64, 3, dtype=torch.float64)
+    log_std = torch.randn(64, 3, dtype=torch.float64) * 0.5
+    u = mean + log_std.exp() * torch.randn(64, 3, dtype=torch.float64)
+    ours = squashed_gaussian_log_prob(mean, log_std, u)
+    # independent reference: Normal density minus log|d tanh(u)/du| = log(1 - tanh(u)^2), computed directly
+    normal = torch.distributions.Normal(mean, log_std.exp()).log_prob(u)
+    reference = (normal - torch.log1p(-torch.tanh(u) ** 2)).sum(-1)
+    torch.testing.assert_close(ours, reference, rtol=1e-9, atol=1e-9)
+    # and numerically: integrate the density of a = tanh(u) over a fine 1-D grid -> 1
+    m, s = torch.tensor([[0.3]], dtype=torch.float64), torch.tensor([[-0.4]], dtype=torch.float64)
+    a = torch.linspace(-0.999999, 0.999999, 200001, dtype=torch.float64).view(-1, 1)
+    density = squashed_gaussian_log_prob(m.expand_as(a), s.expand_as(a), torch.atanh(a)).exp()
+    assert abs(torch.trapezoid(density, a.squeeze(-1)).item() - 1.0) < 1e-3
+
+
+def test_policy_actions_are_bounded_and_log_std_clamped():
+    torch.manual_seed(0)
+    pi = TanhGaussianPolicy(OBS, ACT, (16,))
+    with torch.no_grad():
+        pi.log_std.bias.fill_(50.0)
+    obs = torch.randn(100, OBS) * 10
+    a, _ = pi.sample(obs)
+    assert a.abs().max() <= 1.0
+    _, log_std = pi.distribution(obs)
+    assert log_std.max() <= 2.0
+
+
+# ---------------------------------------------------------------------------- update steps
+
+def params(module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def unchanged(before, module) -> bool:
+    return all(torch.equal(a, b) for a, b in zip(before, module.parameters()))
+
+
+def test_policy_step_leaves_critics_unchanged_and_critic_step_leaves_policy_unchanged():
+    agent = make_agent(n_critics=3, m_subset=2, utd=1)
+    batch = make_batch()
+    critics, policy = params(agent.critic_ensemble), params(agent.policy)
+    agent.update_policy_and_alpha(batch.obs)
+    assert unchanged(critics, agent.critic_ensemble)
+    assert not unchanged(policy, agent.policy)
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in agent.critic_ensemble.parameters())
+
+    critics, policy, targets = params(agent.critic_ensemble), params(agent.policy), params(agent.target_ensemble)
+    agent.update_critics(batch)
+    assert unchanged(policy, agent.policy)
+    assert not unchanged(critics, agent.critic_ensemble)
+    assert not unchanged(targets, agent.target_ensemble)
+
+
+def test_polyak_moves_targets_by_tau():
+    agent = make_agent(n_critics=3, m_subset=2, utd=1, tau=0.1)
+    with torch.no_grad():
+        for p in agent.critic_ensemble.parameters():
+            p.add_(1.0)
+    before_t, online = params(agent.target_ensemble), params(agent.critic_ensemble)
+    agent.polyak_update()
+    for t0, o, t1 in zip(before_t, online, agent.target_ensemble.parameters()):
+        torch.testing.assert_close(t1, 0.9 * t0 + 0.1 * o)
+
+
+def test_alpha_auto_moves_towards_target_entropy():
+    agent = make_agent(n_critics=2, m_subset=2, utd=1)
+    assert agent.cfg.alpha_auto and agent.alpha.item() == pytest.approx(1.0)
+    batch = make_batch()
+    _, log_prob = agent.policy.sample(batch.obs)
+    entropy_above_target = (-log_prob.mean()).item() > agent.target_entropy
+    agent.update_policy_and_alpha(batch.obs)
+    # entropy above the target -> alpha shrinks; below -> it grows
+    assert (agent.alpha.item() < 1.0) == entropy_above_target
+
+
+def test_fixed_alpha_never_changes():
+    agent = make_agent(alpha=0.05, n_critics=2, m_subset=2, utd=1)
+    for _ in range(3):
+        agent.update_policy_and_alpha(make_batch().obs)
+    assert agent.alpha.item() == pytest.approx(0.05)
+    assert agent.alpha_optimizer is None
+
+
+def test_update_runs_g_critic_steps_then_one_policy_step(monkeypatch):
+    agent = make_agent(n_critics=3, m_subset=2, utd=4)
+    calls = []
+    monkeypatch.setattr(agent, "update_critics", lambda b: calls.append("critic") or (torch.tensor(0.), torch.tensor(0.)))
+    monkeypatch.setattr(agent, "update_policy_and_alpha", lambda obs: calls.append("policy") or torch.tensor(0.))
+    agent.update([make_batch(s) for s in range(4)])
+    assert calls == ["critic"] * 4 + ["policy"]
+
+
+def test_droq_preset_has_dropout_and_layer_norm():
+    agent = make_agent("droq")
+    assert agent.critic_ensemble.dropout == 0.01 and agent.critic_ensemble.layer_norm
+    assert agent.target_ensemble.training  # dropout active in the target too (Hiraoka et al.)
+    assert (agent.cfg.n_critics, agent.cfg.m_subset, agent.cfg.utd) == (2, 2, 20)
