@@ -45,6 +45,10 @@ class CheckpointCorrupt(RunError):
     """A checkpoint file is missing, truncated or does not match its checksum."""
 
 
+class CheckpointWriteError(RuntimeError):
+    """Saving failed (disk full, permission denied, ...); the previous checkpoint is untouched."""
+
+
 # ---------------------------------------------------------------------------- small file helpers
 
 def fsync_dir(path: Path) -> None:
@@ -251,6 +255,15 @@ class CheckpointStore:
     # -------------------------------------------------------------- saving
     def save(self, step: int, meta: dict[str, Any], tensors: dict[str, Any],
              episode: dict[str, np.ndarray], buffer, is_best: bool = False) -> Path:
+        """Write one complete checkpoint; on any failure the previous one stays intact."""
+        try:
+            return self._save(step, meta, tensors, episode, buffer, is_best)
+        except OSError as exc:
+            raise CheckpointWriteError(
+                f"could not write the checkpoint for step {step} in {self.root}: {exc.strerror or exc}; "
+                "the previous checkpoint is intact") from exc
+
+    def _save(self, step, meta, tensors, episode, buffer, is_best) -> Path:
         self.root.mkdir(parents=True, exist_ok=True)
         self.buffer_dir.mkdir(exist_ok=True)
         segments = self._save_buffer_segment(buffer)
@@ -267,15 +280,19 @@ class CheckpointStore:
             write_bytes_durable(tmp / "episode.npz", episode_bytes)
             write_bytes_durable(tmp / "meta.json", json.dumps(meta, indent=1).encode())
             fsync_dir(tmp)
-            if final.exists():  # the same step saved again (e.g. final == periodic)
-                shutil.rmtree(final)
-            os.rename(tmp, final)
+            if final.exists():  # the same step saved again: swap, never leave the step missing
+                old = self.root / f".tmp-old-{final.name}-{secrets.token_hex(4)}"
+                os.rename(final, old)
+                os.rename(tmp, final)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.rename(tmp, final)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         fsync_dir(self.root)
         write_atomic(self.root / "latest", final.name.encode())
-        if is_best or self.pointer("best") is None:
+        if is_best:
             write_atomic(self.root / "best", final.name.encode())
         self.rotate()
         return final
@@ -370,9 +387,13 @@ class CheckpointStore:
             try:
                 return self.load(path, device=device)
             except CheckpointCorrupt as exc:
-                warn(f"warning: {exc}; falling back to the previous checkpoint")
+                problem = str(exc)
             except (RuntimeError, EOFError, ValueError, OSError) as exc:
-                warn(f"warning: {path} could not be read ({exc}); falling back to the previous checkpoint")
+                problem = f"{path} could not be read ({exc})"
+            # Set the broken checkpoint aside (never delete what a user has) so it is not picked again.
+            aside = self.root / f"corrupt-{path.name}-{secrets.token_hex(2)}"
+            os.rename(path, aside)
+            warn(f"warning: {problem}; moved it to {aside.name} and fell back to the previous checkpoint")
         raise RunError(f"no readable checkpoint in {self.root}")
 
 

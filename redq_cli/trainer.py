@@ -93,6 +93,7 @@ class Trainer:
         self.latest_scalars: dict[str, float] = {}
         self._pending: dict[str, torch.Tensor] = {}  # last update's scalars, still on the device
         self._first_step = 0  # step this session started at (for steps/s)
+        self._saved_step: Optional[int] = None  # step of the newest checkpoint on disk
         self.obs: Optional[np.ndarray] = None  # None until the first episode begins
         self.episode_actions: list[np.ndarray] = []
 
@@ -126,9 +127,11 @@ class Trainer:
                 self.end_episode()
             self.after_step()
             if self.stop.requested:
-                self.save_checkpoint()
+                if self._saved_step != self.step:
+                    self.save_checkpoint()
                 return self.result(interrupted=True)
-        self.save_checkpoint()
+        if self._saved_step != self.step:
+            self.save_checkpoint()
         return self.result(interrupted=False)
 
     # ------------------------------------------------------------------ episodes
@@ -158,6 +161,10 @@ class Trainer:
             is_best = self.evaluate()
         if is_best or (cfg.save_every and self.step % cfg.save_every == 0 and self.step < cfg.steps):
             self.save_checkpoint(is_best=is_best)
+        if cfg.video_every and self.step % cfg.video_every == 0:  # own env and seed: no training RNG is touched
+            from .video import record_training_video
+
+            record_training_video(self.run_dir, cfg, self.agent.policy, self.step, self.device, self.events.message)
 
     def read_scalars(self) -> None:
         """One host sync every `log_every` steps, not one per update."""
@@ -212,6 +219,7 @@ class Trainer:
         actions = np.array(self.episode_actions, dtype=np.float32).reshape(-1, self.scaler.low.shape[0])
         episode = {"actions": actions, "obs": np.asarray(self.obs, dtype=np.float32)}
         path = self.store.save(self.step, meta, tensors, episode, self.buffer, is_best=is_best)
+        self._saved_step = self.step
         self.events.checkpoint_saved(self.step, path)
         return path
 
@@ -230,7 +238,7 @@ class Trainer:
         self.best_eval = meta["best_eval"]
         self.train_time_before = meta["train_time_s"]
         self.latest_scalars = meta.get("latest_scalars", {})
-        self._first_step = self.step
+        self._first_step = self._saved_step = self.step
         self.episodes_csv.truncate_after(self.step)
         self.evals_csv.truncate_after(self.step)
         self.replay_partial_episode(meta["partial_episode"], loaded.episode)
