@@ -118,6 +118,50 @@ def resume(
     raise typer.Exit(EXIT_INTERRUPTED if result.interrupted else 0)
 
 
+@app.command("eval")
+def eval_command(
+    run: Optional[Path] = typer.Argument(None, help="Run folder. [default: the most recently updated run under --runs-dir]"),
+    checkpoint: str = typer.Option("latest", "--checkpoint", help="latest, best or a step number. [default: latest]"),
+    episodes: int = typer.Option(20, "--episodes", help="Evaluation episodes. [default: 20]"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Episode i resets with seed 10000000 + 1000*SEED + i (as training evaluations do). [default: the run's seed]"),
+    stochastic: bool = typer.Option(False, "--stochastic", help="Sample actions from the policy instead of tanh(mean). [default: off]"),
+    bias: bool = typer.Option(False, "--bias", help="Also report the critics' normalised Q bias against soft Monte Carlo returns (see docs). [default: off]"),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Cut episodes after this many steps. [default: the env's time limit]"),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where to look for the latest run when RUN is omitted. [default: runs]"),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON document (per-episode returns, lengths, summary) on stdout. [default: off]"),
+):
+    """Score a run's saved policy; results are also appended to RUN/eval_results.jsonl."""
+    from .evaluation import evaluate_command
+
+    _guard(lambda: evaluate_command(run, runs_dir, checkpoint, episodes, seed, stochastic, bias, max_steps, json_out))
+
+
+@app.command()
+def render(
+    run: Optional[Path] = typer.Argument(None, help="Run folder. [default: the most recently updated run under --runs-dir]"),
+    frames: bool = typer.Option(False, "--frames", help="Write a captioned PNG frame strip (to RUN/frames/) instead of the mp4. [default: off]"),
+    video: Optional[bool] = typer.Option(None, "--video/--no-video", help="Write the mp4 (to RUN/videos/). [default: on, off with --frames]"),
+    strip_frames: int = typer.Option(8, "--strip-frames", help="Frames in a strip, evenly spaced over the episode. [default: 8]"),
+    strip_cols: int = typer.Option(0, "--strip-cols", help="Strip columns (frames wrap into rows); 0 puts all in one row. [default: 0]"),
+    frame_scale: float = typer.Option(0.5, "--frame-scale", help="Scale of each frame in the strip. [default: 0.5]"),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder, or one .mp4/.png file for a single output. [default: RUN/videos, RUN/frames]"),
+    episodes: int = typer.Option(1, "--episodes", help="Episodes to render (ep0, ep1, ...). [default: 1]"),
+    checkpoint: str = typer.Option("latest", "--checkpoint", help="latest, best or a step number. [default: latest]"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Episode seeds as in eval. [default: the run's seed]"),
+    stochastic: bool = typer.Option(False, "--stochastic", help="Sample actions instead of tanh(mean). [default: off]"),
+    fps: Optional[float] = typer.Option(None, "--fps", help="Video frame rate. [default: the env's, 50 for Box2D]"),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Cut episodes after this many steps. [default: the env's time limit]"),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where to look for the latest run when RUN is omitted. [default: runs]"),
+):
+    """Render episodes off-screen to an H.264 mp4 and/or a captioned PNG frame strip."""
+    from .render import RenderOptions, render_command
+
+    opts = RenderOptions(checkpoint=checkpoint, episodes=episodes, seed=seed, stochastic=stochastic, fps=fps,
+                         video=(not frames) if video is None else video, strip=frames, strip_frames=strip_frames,
+                         strip_cols=strip_cols, frame_scale=frame_scale, out=out, max_steps=max_steps)
+    _guard(lambda: render_command(run, runs_dir, opts))
+
+
 # ---------------------------------------------------------------------------- error handling
 
 def _guard(fn):
