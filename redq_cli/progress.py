@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any, Optional
 
@@ -52,6 +53,7 @@ class PlainProgress(TrainEvents):
         self._last_print = 0.0
         self._start_step = 0
         self._start_time = time.monotonic()
+        self._samples: deque[tuple[float, int]] = deque()
 
     def _print(self, text: str) -> None:
         print(text, file=self.stream, flush=True)
@@ -64,7 +66,15 @@ class PlainProgress(TrainEvents):
                         f"from step {start_step} to {cfg.steps}")
 
     def _rate(self, step: int) -> float:
-        return (step - self._start_step) / max(time.monotonic() - self._start_time, 1e-9)
+        """Steps/s over the last ~30 s, so the warm-up's fast random steps do not distort the ETA."""
+        now = time.monotonic()
+        self._samples.append((now, step))
+        while len(self._samples) > 2 and now - self._samples[0][0] > 30.0:
+            self._samples.popleft()
+        t0, s0 = self._samples[0]
+        if now - t0 < 1e-3:
+            t0, s0 = self._start_time, self._start_step
+        return (step - s0) / max(now - t0, 1e-9)
 
     def progress(self, step: int) -> None:
         now = time.monotonic()
@@ -93,29 +103,32 @@ class PlainProgress(TrainEvents):
 
 
 class RichProgress(PlainProgress):
-    """A rich bar: steps done/total, steps/s, elapsed, ETA and the status numbers."""
+    """A rich bar (steps done/total, steps/s, elapsed, ETA) with the status numbers on the line below."""
 
     def __init__(self, total: int, console=None) -> None:
-        from rich.console import Console
+        from rich.console import Console, Group
+        from rich.live import Live
         from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
                                    TimeRemainingColumn)
+        from rich.text import Text
 
         super().__init__(total)
         self.console = console or Console()
         self.bar = Progress(
             TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
             TextColumn("{task.fields[rate]} steps/s"), TimeElapsedColumn(), TextColumn("eta"),
-            TimeRemainingColumn(), TextColumn("\n  {task.fields[status]}"),
-            console=self.console, refresh_per_second=4)
-        self.task = self.bar.add_task("train", total=total, rate="-", status="")
+            TimeRemainingColumn(), console=self.console)
+        self.task = self.bar.add_task("train", total=total, rate="-")
+        self.status_text = Text("")
+        self.live = Live(Group(self.bar, self.status_text), console=self.console, refresh_per_second=4)
         self._last_update = 0.0
 
     def __enter__(self) -> "RichProgress":
-        self.bar.start()
+        self.live.start()
         return self
 
     def __exit__(self, *exc) -> None:
-        self.bar.stop()
+        self.live.stop()
 
     def _print(self, text: str) -> None:
         self.console.print(text, markup=False, highlight=False)
@@ -124,19 +137,23 @@ class RichProgress(PlainProgress):
         super().run_started(run_dir, cfg, start_step)
         self.bar.update(self.task, completed=start_step, description=cfg.experiment_id)
 
+    def _refresh(self, step: int) -> None:
+        self.bar.update(self.task, completed=step, rate=f"{self._rate(step):.1f}")
+        self.status_text.plain = "  " + self.status.text()
+
     def progress(self, step: int) -> None:
         now = time.monotonic()
-        if now - self._last_update < 0.2:  # the bar redraws 4x/s; updating more often only costs time
+        if now - self._last_update < 0.2:  # the display redraws 4x/s; updating more often only costs time
             return
         self._last_update = now
-        self.bar.update(self.task, completed=step, rate=f"{self._rate(step):.1f}", status=self.status.text())
+        self._refresh(step)
 
     def evaluated(self, row: dict[str, Any]) -> None:
         self.status.last_eval = float(row["mean_return"])
         self._print(f"eval at step {row['step']}: {row['mean_return']:.1f} ± {row['std_return']:.1f}")
 
     def run_finished(self, summary: dict[str, Any]) -> None:
-        self.bar.update(self.task, completed=summary["step"], status=self.status.text())
+        self._refresh(summary["step"])
 
 
 def _duration(seconds: float) -> str:
