@@ -121,13 +121,13 @@ def _stopped_seconds(sessions: list[dict[str, Any]]) -> float:
 
 @contextmanager
 def stop_on_signals(stop: StopFlag):
-    """Ctrl-C / SIGTERM ask the loop to stop after the current step (and save)."""
+    """Ctrl-C, SIGTERM and SIGHUP (terminal closed) ask the loop to stop after the current step and save."""
     def handler(signum, _frame):
         if stop.requested:  # second Ctrl-C: give up immediately
             raise KeyboardInterrupt
         stop.request(signal.Signals(signum).name)
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         yield
     finally:
