@@ -73,6 +73,7 @@ def train(
     precision: str = typer.Option("fp32", "--precision", help="fp32 or bf16 (autocast matmuls, fp32 weights and losses). [default: fp32]"),
     compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the update. [default: off]"),
     quiet: bool = typer.Option(False, "--quiet", help="Print only the run folder and a final summary. [default: off]"),
+    tensorboard: bool = typer.Option(False, "--tensorboard", help="Also write TensorBoard scalars to <run>/tensorboard/ (needs the [tensorboard] extra). [default: off]"),
 ):
     """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
     from .envs import resolve_env
@@ -93,7 +94,8 @@ def train(
         return cfg
 
     cfg = _guard(build)
-    result = _guard(lambda: start_run(cfg, runs_dir, name, quiet=quiet))
+    listener = _guard(_tensorboard_listener) if tensorboard else None
+    result = _guard(lambda: start_run(cfg, runs_dir, name, quiet=quiet, extra_events=listener))
     raise typer.Exit(EXIT_INTERRUPTED if result.interrupted else 0)
 
 
@@ -160,6 +162,80 @@ def render(
                          video=(not frames) if video is None else video, strip=frames, strip_frames=strip_frames,
                          strip_cols=strip_cols, frame_scale=frame_scale, out=out, max_steps=max_steps)
     _guard(lambda: render_command(run, runs_dir, opts))
+
+
+def _tensorboard_listener():
+    from .tracking import TensorBoardEvents, require_tensorboard
+
+    require_tensorboard()
+    return TensorBoardEvents()
+
+
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+def sweep(
+    ctx: typer.Context,
+    preset: Optional[str] = typer.Argument(None, help="'table1': the report's Table 1 (5 configurations, 13 runs per env). Omit to sweep the grid of the options below. [default: none]"),
+    env: Optional[str] = typer.Option(None, "--env", help="Comma list of envs, e.g. lunar,bipedal. [default: lunar]"),
+    algo: Optional[str] = typer.Option(None, "--algo", help="Comma list of presets (sac, redq, droq). [default: redq]"),
+    n_critics: Optional[str] = typer.Option(None, "-N", "--n-critics", help="Comma list of N. [default: from --algo]"),
+    m_subset: Optional[str] = typer.Option(None, "-M", "--m-subset", help="Comma list of M (a point with M > N refuses the sweep). [default: from --algo]"),
+    utd: Optional[str] = typer.Option(None, "-G", "--utd", help="Comma list of G. [default: from --algo]"),
+    alpha: Optional[str] = typer.Option(None, "--alpha", help="Comma list of alphas, numbers or auto. [default: auto]"),
+    seeds: Optional[str] = typer.Option(None, "--seeds", help="Seeds: a range 0-3, a list 0,5,9 or both 0-2,7. [default: 0]"),
+    steps: Optional[int] = typer.Option(None, "--steps", help="Total steps of every run (a larger value extends a finished sweep). [default: 200000 lunar, 500000 bipedal]"),
+    name: Optional[str] = typer.Option(None, "--name", help="Sweep folder name under --runs-dir. [default: table1-<envs> or sweep-<algos>-<envs>-<hash of the grid>]"),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where the sweep folder goes (with Ray: a path every node can reach). [default: runs]"),
+    backend: str = typer.Option("local", "--backend", help="local (process pool on this machine) or ray (tasks on a Ray cluster). [default: local]"),
+    workers: int = typer.Option(0, "--workers", help="Local backend: runs at once (0: one per core, at most the number of runs). [default: 0]"),
+    threads: int = typer.Option(0, "--threads", help="torch threads per run (0: cores // workers locally, cpus-per-run with Ray). [default: 0]"),
+    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address host:port or auto. [default: Ray's lookup: RAY_ADDRESS, a local cluster, else a new local instance]"),
+    cpus_per_run: float = typer.Option(1.0, "--cpus-per-run", help="Ray: CPUs reserved per run (fractions allowed). [default: 1]"),
+    gpus_per_run: float = typer.Option(0.0, "--gpus-per-run", help="Ray: GPUs reserved per run (fractions allowed, e.g. 0.25). [default: 0]"),
+    tensorboard: bool = typer.Option(False, "--tensorboard", help="Each run also writes TensorBoard scalars. [default: off]"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs it would start, resume or skip, and stop. [default: off]"),
+):
+    """Run a grid of configurations x seeds (or Table 1) into runs/<sweep>/, skipping finished runs and
+    resuming unfinished ones. Any other `redq train` option (e.g. --start-steps, --hidden, --eval-every)
+    passes through to every run."""
+    from .sweep import SweepRequest, parse_passthrough, sweep_command
+
+    train_command = ctx.parent.command.get_command(ctx.parent, "train")
+    preset, overrides = _guard(lambda: parse_passthrough(train_command, preset, ctx.args))
+    req = SweepRequest(preset=preset, env=env, algo=algo, n_critics=n_critics, m_subset=m_subset, utd=utd,
+                       alpha=alpha, seeds=seeds, steps=steps, name=name, runs_dir=runs_dir, backend=backend,
+                       workers=workers, threads=threads, address=address, cpus_per_run=cpus_per_run,
+                       gpus_per_run=gpus_per_run, tensorboard=tensorboard, dry_run=dry_run, overrides=overrides)
+    raise typer.Exit(_guard(lambda: sweep_command(req)))
+
+
+@app.command()
+def plot(
+    runs: List[Path] = typer.Argument(..., help="Run folders and/or sweep folders (searched recursively)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Learning-curve figure (.png, .svg or .pdf); the training-time figure goes beside it as <name>-time<ext>. [default: <first folder>/curves.png]"),
+    metric: str = typer.Option("train", "--metric", help="train (episodes.csv, smoothed) or eval (evals.csv). [default: train]"),
+    x: str = typer.Option("steps", "--x", help="steps (environment steps) or time (training hours). [default: steps]"),
+    band: str = typer.Option("ci", "--band", help="ci (95% bootstrap CI of the mean over seeds) or std (±1 std). [default: ci]"),
+    smooth: Optional[int] = typer.Option(None, "--smooth", help="Episodes in the trailing mean. [default: 100 for train, 1 for eval]"),
+    env: Optional[str] = typer.Option(None, "--env", help="Only runs of this env (alias or id). [default: all, one panel per env]"),
+    points: int = typer.Option(200, "--points", help="Points of the common step grid. [default: 200]"),
+    markdown: bool = typer.Option(False, "--markdown", help="Print the summary table as Markdown. [default: rich table]"),
+):
+    """Figure 3 (learning curves, band across seeds), Figure 4 (training hours, ratio to SAC) and a summary table."""
+    from .plots import plot_command
+
+    raise typer.Exit(_guard(lambda: plot_command(runs, out, metric=metric, x_axis=x, band=band, smooth=smooth,
+                                                 markdown=markdown, env=env, points=points)))
+
+
+@app.command("ls")
+def ls_command(
+    runs_dir: Path = typer.Argument(Path("runs"), help="Folder of runs (sweeps included) or one run folder. [default: runs]"),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON list of runs on stdout. [default: off]"),
+):
+    """List runs: env, experiment id, seed, steps, last-100 return, best eval, status, wall time."""
+    from .runs_table import ls_command as list_runs
+
+    raise typer.Exit(_guard(lambda: list_runs(runs_dir, json_out)))
 
 
 # ---------------------------------------------------------------------------- error handling

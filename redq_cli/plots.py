@@ -1,0 +1,454 @@
+"""Figure 3 (learning curves with a band across seeds), Figure 4 (training hours) and a summary table.
+
+The maths lives in small pure functions at the top (smoothing, the common
+grid, the band); the figures only draw what they return.
+
+Aggregation rule for runs of unequal length: each run is sampled on a common
+grid (from the earliest first point to the latest last point of the
+configuration's runs) by holding its most recent value (the smoothed return as
+known after the latest finished episode). A run contributes to a grid point
+only between its own first and last point, so the mean and band at a point
+use exactly the seeds that have data there; the legend gives the seed count
+and the line turns dotted where only some of the seeds still have data.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from .config import ConfigError
+from .runs_table import RunRecord, Warn, load_runs, warn_stderr
+from .store import RunError
+
+BOOTSTRAP_SAMPLES = 2000
+BOOTSTRAP_SEED = 0  # fixed: the same runs always give the same band
+SOLVE_THRESHOLDS = {"LunarLander-v3": 200.0, "BipedalWalker-v3": 300.0}
+
+
+# ---------------------------------------------------------------------------- pure maths
+
+def trailing_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """out[i] = mean(values[max(0, i-window+1) : i+1]): the mean of the last `window` episodes so far."""
+    values = np.asarray(values, dtype=np.float64)
+    if window < 1:
+        raise ConfigError(f"--smooth must be at least 1, got {window}")
+    csum = np.concatenate([[0.0], np.cumsum(values)])
+    idx = np.arange(1, len(values) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (csum[idx] - csum[lo]) / (idx - lo)
+
+
+def common_grid(xs: list[np.ndarray], points: int) -> np.ndarray:
+    """`points` evenly spaced positions from the earliest first x to the latest last x."""
+    xs = [np.asarray(x) for x in xs if len(x)]
+    if not xs:
+        return np.zeros(0)
+    lo, hi = min(float(x[0]) for x in xs), max(float(x[-1]) for x in xs)
+    return np.array([lo]) if hi <= lo else np.linspace(lo, hi, points)
+
+
+def hold_on_grid(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """The last y at or before each grid point; NaN before the first and after the last x."""
+    x, y, grid = np.asarray(x, float), np.asarray(y, float), np.asarray(grid, float)
+    out = np.full(grid.shape, np.nan)
+    if len(x) == 0:
+        return out
+    idx = np.searchsorted(x, grid, side="right") - 1
+    inside = (idx >= 0) & (grid <= x[-1])
+    out[inside] = y[idx[inside]]
+    return out
+
+
+def bootstrap_mean_ci(samples: np.ndarray, level: float = 0.95, n_boot: int = BOOTSTRAP_SAMPLES,
+                      seed: int = BOOTSTRAP_SEED) -> tuple[np.ndarray, np.ndarray]:
+    """Percentile bootstrap interval of the mean over rows, per column, ignoring NaNs.
+
+    samples: [runs, points]. For each column the k valid values are resampled
+    with replacement n_boot times; the band is the (1-level)/2 and (1+level)/2
+    quantiles of the resampled means. One valid value gives a zero-width band.
+    """
+    samples = np.atleast_2d(np.asarray(samples, dtype=np.float64))
+    rng = np.random.default_rng(seed)
+    lo = np.full(samples.shape[1], np.nan)
+    hi = np.full(samples.shape[1], np.nan)
+    q = [100 * (1 - level) / 2, 100 * (1 + level) / 2]
+    for j in range(samples.shape[1]):
+        values = samples[:, j][~np.isnan(samples[:, j])]
+        if len(values) == 0:
+            continue
+        if len(values) == 1:
+            lo[j] = hi[j] = values[0]
+            continue
+        means = values[rng.integers(0, len(values), size=(n_boot, len(values)))].mean(axis=1)
+        lo[j], hi[j] = np.percentile(means, q)
+    return lo, hi
+
+
+def std_band(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """mean ± the sample standard deviation across rows (ddof=1; zero width for one run)."""
+    samples = np.atleast_2d(np.asarray(samples, dtype=np.float64))
+    count = np.sum(~np.isnan(samples), axis=0)
+    mean = _nanmean(samples)
+    sq = np.nansum((samples - mean) ** 2, axis=0)
+    std = np.where(count > 1, np.sqrt(sq / np.maximum(count - 1, 1)), 0.0)
+    std = np.where(count > 0, std, np.nan)
+    return mean - std, mean + std
+
+
+def _nanmean(samples: np.ndarray) -> np.ndarray:
+    count = np.sum(~np.isnan(samples), axis=0)
+    total = np.nansum(samples, axis=0)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+@dataclass
+class Curve:
+    grid: np.ndarray
+    mean: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    count: np.ndarray  # runs with data at each grid point
+
+
+def aggregate(series: list[tuple[np.ndarray, np.ndarray]], points: int = 200, band: str = "ci",
+              grid: Optional[np.ndarray] = None) -> Curve:
+    """Mean over runs of (x, y) series on a common grid, with a bootstrap-CI or ±std band."""
+    if grid is None:
+        grid = common_grid([x for x, _ in series], points)
+    matrix = np.vstack([hold_on_grid(x, y, grid) for x, y in series]) if series else np.zeros((0, len(grid)))
+    lo, hi = band_of(matrix, band)
+    return Curve(grid, _nanmean(matrix), lo, hi, np.sum(~np.isnan(matrix), axis=0))
+
+
+def band_of(matrix: np.ndarray, band: str) -> tuple[np.ndarray, np.ndarray]:
+    if band == "ci":
+        return bootstrap_mean_ci(matrix)
+    if band == "std":
+        return std_band(matrix)
+    raise ConfigError(f"--band must be ci or std, got {band!r}")
+
+
+def first_crossing(x: np.ndarray, y: np.ndarray, threshold: float) -> Optional[float]:
+    """The first x where y reaches the threshold (None if never)."""
+    hits = np.nonzero(np.asarray(y) >= threshold)[0]
+    return None if len(hits) == 0 else float(np.asarray(x)[hits[0]])
+
+
+# ---------------------------------------------------------------------------- runs -> series
+
+def run_series(run: RunRecord, metric: str, x_axis: str, smooth: int) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) of one run: smoothed training return (or eval mean) against steps or training hours."""
+    table = run.episodes if metric == "train" else run.evals
+    column = "return" if metric == "train" else "mean_return"
+    if not len(table.get("step", ())):
+        return np.zeros(0), np.zeros(0)
+    y = trailing_mean(table[column], smooth)
+    x = table["step"] if x_axis == "steps" else table["time_s"] / 3600.0
+    return x, y
+
+
+def solve_threshold_for(env_id: str) -> Optional[float]:
+    if env_id in SOLVE_THRESHOLDS:
+        return SOLVE_THRESHOLDS[env_id]
+    try:
+        import gymnasium as gym
+
+        return gym.spec(env_id).reward_threshold
+    except Exception:  # noqa: BLE001 - an unregistered id simply has no threshold
+        return None
+
+
+def group_runs(runs: list[RunRecord]) -> dict[str, dict[str, list[RunRecord]]]:
+    """env id -> experiment id -> runs (envs are never mixed in one panel)."""
+    groups: dict[str, dict[str, list[RunRecord]]] = {}
+    for run in runs:
+        groups.setdefault(run.env_id, {}).setdefault(run.experiment_id, []).append(run)
+    return {env: dict(sorted(cfgs.items(), key=_config_order)) for env, cfgs in sorted(groups.items())}
+
+
+def _config_order(item: tuple[str, list[RunRecord]]):
+    """Table 1 order: SAC before REDQ before DroQ, then alpha, N, G, M."""
+    exp_id, runs = item
+    c = runs[0].config
+    alpha = c.get("alpha")
+    return ({"sac": 0, "redq": 1, "droq": 2}.get(c.get("algo"), 3), float("inf") if alpha is None else alpha,
+            c.get("n_critics") or 0, c.get("utd") or 0, c.get("m_subset") or 0, exp_id)
+
+
+def sac_reference(configs: dict[str, list[RunRecord]], runs: list[RunRecord]) -> Optional[float]:
+    """Hours of the SAC configuration a config is compared with: same alpha if present, else all SAC runs."""
+    sac = [r for rs in configs.values() for r in rs if r.algo == "sac" and r.train_hours is not None]
+    same_alpha = [r for r in sac if r.alpha == runs[0].alpha]
+    chosen = same_alpha or sac
+    return float(np.mean([r.train_hours for r in chosen])) if chosen else None
+
+
+# ---------------------------------------------------------------------------- summary table
+
+@dataclass
+class SummaryRow:
+    env_id: str
+    experiment_id: str
+    runs: int
+    final_mean: Optional[float]
+    final_lo: Optional[float]
+    final_hi: Optional[float]
+    threshold: Optional[float]
+    solve_steps: Optional[float]  # mean over the runs that reached it
+    solved_runs: int
+    hours_mean: Optional[float]
+    hours_std: Optional[float]
+
+
+def summarize(groups, metric: str, smooth: int, band: str) -> list[SummaryRow]:
+    rows = []
+    for env_id, configs in groups.items():
+        threshold = solve_threshold_for(env_id)
+        for exp_id, runs in configs.items():
+            finals, crossings = [], []
+            for run in runs:
+                x, y = run_series(run, metric, "steps", smooth)
+                if len(y):
+                    finals.append(y[-1])
+                    if threshold is not None:
+                        crossings.append(first_crossing(x, y, threshold))
+            lo = hi = mean = None
+            if finals:
+                mean = float(np.mean(finals))
+                blo, bhi = band_of(np.array(finals)[:, None], band)
+                lo, hi = float(blo[0]), float(bhi[0])
+            reached = [c for c in crossings if c is not None]
+            hours = [r.train_hours for r in runs if r.train_hours is not None]
+            rows.append(SummaryRow(
+                env_id, exp_id, len(runs), mean, lo, hi, threshold,
+                float(np.mean(reached)) if reached else None, len(reached),
+                float(np.mean(hours)) if hours else None,
+                float(np.std(hours, ddof=1)) if len(hours) > 1 else (0.0 if hours else None)))
+    return rows
+
+
+def _num(v: Optional[float], digits: int = 1) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def summary_cells(row: SummaryRow, band: str) -> list[str]:
+    if row.final_mean is None:
+        final = "-"
+    elif band == "std":
+        final = f"{row.final_mean:.1f} ± {(row.final_hi - row.final_mean):.1f}"
+    else:
+        final = f"{row.final_mean:.1f} [{row.final_lo:.1f}, {row.final_hi:.1f}]"
+    if row.threshold is None:
+        solve = "no threshold"
+    elif row.solve_steps is None:
+        solve = f"not reached (0/{row.runs})"
+    else:
+        solve = f"{row.solve_steps:,.0f} ({row.solved_runs}/{row.runs})"
+    hours = "-" if row.hours_mean is None else f"{row.hours_mean:.2f} ± {row.hours_std:.2f}"
+    return [row.env_id, row.experiment_id, str(row.runs), final,
+            solve if row.threshold is None else f"{solve} @ {row.threshold:g}", hours]
+
+
+def summary_headers(metric: str, band: str, smooth: int) -> list[str]:
+    what = f"final last-{smooth} return" if metric == "train" else "final eval return"
+    interval = "mean ± std" if band == "std" else "mean [95% CI]"
+    return ["env", "configuration", "runs", f"{what}, {interval}", "steps to solve (runs)", "train hours"]
+
+
+def render_markdown(rows: list[SummaryRow], headers: list[str], band: str) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join(" --- " for _ in headers) + "|"]
+    lines += ["| " + " | ".join(summary_cells(r, band)) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def render_rich(rows: list[SummaryRow], headers: list[str], band: str, console) -> None:
+    from rich.table import Table
+
+    table = Table(header_style="bold", show_edge=False)
+    for i, h in enumerate(headers):
+        table.add_column(h, justify="right" if i >= 2 else "left")
+    for r in rows:
+        table.add_row(*summary_cells(r, band))
+    console.print(table)
+
+
+# ---------------------------------------------------------------------------- figures
+
+FORMATS = {".png": "png", ".svg": "svg", ".pdf": "pdf"}
+
+
+def _save(fig, path: Path) -> None:
+    fmt = FORMATS.get(path.suffix.lower())
+    if fmt is None:
+        raise ConfigError(f"--out must end in .png, .svg or .pdf, got {path.name!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{secrets.token_hex(4)}")
+    try:
+        fig.savefig(tmp, format=fmt, dpi=130, bbox_inches="tight")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _colors(groups) -> dict[str, tuple]:
+    from matplotlib import colormaps
+
+    ids = sorted({exp for configs in groups.values() for exp in configs})
+    cmap = colormaps["tab10" if len(ids) <= 10 else "tab20"]
+    return {exp: cmap(i % cmap.N) for i, exp in enumerate(ids)}
+
+
+def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band: str, points: int) -> dict:
+    """Figure 3: one panel per env, one line per configuration, band across seeds. Returns the curves."""
+    from matplotlib.figure import Figure  # no pyplot: no GUI backend, no global state
+
+    colors = _colors(groups)
+    fig = Figure(figsize=(6.4 * len(groups), 4.6), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(groups), squeeze=False)[0])
+    curves: dict[str, dict[str, Curve]] = {}
+    for ax, (env_id, configs) in zip(axes, groups.items()):
+        for exp_id, runs in configs.items():
+            series = [s for s in (run_series(r, metric, x_axis, smooth) for r in runs) if len(s[0])]
+            if not series:
+                continue
+            curve = aggregate(series, points=points, band=band)
+            curves.setdefault(env_id, {})[exp_id] = curve
+            full = curve.count == len(series)
+            partial = ~full & (curve.count > 0)
+            joined = partial | np.r_[partial[1:], False] | np.r_[False, partial[:-1]]  # no gap at the seam
+            ax.plot(curve.grid, np.where(full, curve.mean, np.nan), color=colors[exp_id], lw=1.6,
+                    label=f"{exp_id} (n={len(series)})")
+            if partial.any():
+                ax.plot(curve.grid, np.where(joined, curve.mean, np.nan), color=colors[exp_id], lw=1.2, ls=":")
+            ax.fill_between(curve.grid, curve.lo, curve.hi, color=colors[exp_id], alpha=0.2, lw=0)
+        threshold = solve_threshold_for(env_id)
+        if threshold is not None:
+            ax.axhline(threshold, color="0.4", ls="--", lw=0.9, label=f"solved ({threshold:g})")
+        ax.set_title(env_id)
+        ax.set_xlabel("environment steps" if x_axis == "steps" else "training time (hours)")
+        ax.set_ylabel("training episode return" if metric == "train" else "evaluation return (deterministic)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small", loc="best")
+    what = (f"training return smoothed over the last {smooth} episodes" if metric == "train"
+            else "mean evaluation return" + (f", smoothed over {smooth} evaluations" if smooth > 1 else ""))
+    shade = "95% bootstrap CI of the mean" if band == "ci" else "±1 std"
+    fig.suptitle(f"{what[0].upper()}{what[1:]}; mean over seeds, shaded: {shade} across seeds")
+    _save(fig, path)
+    return curves
+
+
+def plot_hours(groups, path: Path, band: str) -> dict[str, dict[str, tuple[float, Optional[float]]]]:
+    """Figure 4: training hours per configuration (mean over seeds, error bars), ratio to SAC on each bar."""
+    from matplotlib.figure import Figure
+
+    colors = _colors(groups)
+    widest = max(len(c) for c in groups.values())
+    fig = Figure(figsize=(max(5.0, 1.3 * widest) * len(groups), 4.8), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(groups), squeeze=False)[0])
+    bars: dict[str, dict[str, tuple[float, Optional[float]]]] = {}
+    for ax, (env_id, configs) in zip(axes, groups.items()):
+        names, means, errs, ratios = [], [], [], []
+        for exp_id, runs in configs.items():
+            hours = np.array([r.train_hours for r in runs if r.train_hours is not None])
+            if not len(hours):
+                continue
+            mean = float(hours.mean())
+            lo, hi = band_of(hours[:, None], band)
+            ref = sac_reference(configs, runs)
+            ratio = mean / ref if ref else None
+            names.append(exp_id)
+            means.append(mean)
+            errs.append([mean - lo[0], hi[0] - mean])
+            ratios.append(ratio)
+            bars.setdefault(env_id, {})[exp_id] = (mean, ratio)
+        pos = np.arange(len(names))
+        ax.bar(pos, means, yerr=np.array(errs).T if errs else None, capsize=4,
+               color=[colors[n] for n in names])
+        for p, m, e, ratio in zip(pos, means, errs, ratios):
+            label = f"{m:.2f} h" + (f"\n{ratio:.1f}× SAC" if ratio is not None else "")
+            ax.text(p, m + e[1], label, ha="center", va="bottom", fontsize="small")
+        ax.set_xticks(pos, names, rotation=25, ha="right", fontsize="small")
+        ax.set_ylabel("training time (hours)")
+        ax.set_title(env_id)
+        ax.margins(y=0.2)
+        ax.grid(axis="y", alpha=0.3)
+    shade = "95% bootstrap CI" if band == "ci" else "±1 std"
+    fig.suptitle(f"Training time per configuration: mean over seeds, error bars {shade}, "
+                 "ratio to SAC with the same alpha")
+    _save(fig, path)
+    return bars
+
+
+# ---------------------------------------------------------------------------- the command
+
+def default_outputs(paths: list[Path], out: Optional[Path]) -> tuple[Path, Path]:
+    if out is None:
+        first = Path(paths[0])
+        base = first if first.is_dir() else Path(".")
+        out = base / "curves.png"
+    out = Path(out)
+    return out, out.with_name(f"{out.stem}-time{out.suffix}")
+
+
+def select_runs(runs: list[RunRecord], env: Optional[str], metric: str, warn: Warn) -> list[RunRecord]:
+    if env:
+        from .envs import resolve_env
+
+        env_id = resolve_env(env).env_id
+        found = sorted({r.env_id for r in runs})
+        runs = [r for r in runs if r.env_id == env_id]
+        if not runs:
+            raise ConfigError(f"no runs of {env_id} (found: {', '.join(found)})")
+    kept = []
+    for run in runs:
+        table = run.episodes if metric == "train" else run.evals
+        if not len(table.get("step", ())):
+            file = "episodes.csv" if metric == "train" else "evals.csv"
+            warn(f"warning: skipping {run.path}: no rows in {file} yet")
+            continue
+        kept.append(run)
+    if not kept:
+        raise RunError("nothing to plot: no run has " +
+                       ("finished episodes" if metric == "train" else "evaluations (train with --eval-every > 0)"))
+    return kept
+
+
+def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", x_axis: str = "steps",
+                 band: str = "ci", smooth: Optional[int] = None, markdown: bool = False,
+                 env: Optional[str] = None, points: int = 200, warn: Warn = warn_stderr) -> int:
+    if metric not in ("train", "eval"):
+        raise ConfigError(f"--metric must be train or eval, got {metric!r}")
+    if x_axis not in ("steps", "time"):
+        raise ConfigError(f"--x must be steps or time, got {x_axis!r}")
+    band_of(np.zeros((1, 1)), band)  # validates --band before any work
+    if points < 2:
+        raise ConfigError(f"--points must be at least 2, got {points}")
+    smooth = smooth if smooth is not None else (100 if metric == "train" else 1)
+    curves_path, hours_path = default_outputs(paths, out)
+    if curves_path.suffix.lower() not in FORMATS:
+        raise ConfigError(f"--out must end in .png, .svg or .pdf, got {curves_path.name!r}")
+    runs = load_runs(paths, warn)
+    if not runs:
+        raise RunError(f"no run folders under {', '.join(map(str, paths))}")
+    groups = group_runs(select_runs(runs, env, metric, warn))
+    plot_curves(groups, curves_path, metric, x_axis, smooth, band, points)
+    warn(f"wrote {curves_path}")
+    plot_hours(group_runs(runs if not env else [r for r in runs if r.env_id in groups]), hours_path, band)
+    warn(f"wrote {hours_path}")
+    rows = summarize(groups, metric, smooth, band)
+    headers = summary_headers(metric, band, smooth)
+    if markdown:
+        print(render_markdown(rows, headers, band))
+    else:
+        import sys
+
+        from rich.console import Console
+
+        render_rich(rows, headers, band, Console() if sys.stdout.isatty() else Console(width=200))
+    return 0

@@ -1,0 +1,437 @@
+"""Sweeps: grids of configurations x seeds (or the report's Table 1), run on a local process pool or Ray.
+
+A sweep folder `runs/<sweep>/` holds `manifest.json` (the grid, every run
+and its status), the run folders (named like `redq train` names them, so
+they are stable across invocations) and `logs/<run>.log` (each worker's
+output). Running the same sweep again skips finished runs, resumes
+unfinished ones from their latest checkpoint and starts the missing ones.
+
+Each run executes in its own process (a local worker or a Ray task) through
+`session.start_run` / `session.resume_run`; a crash is recorded as `failed`
+with its error and the other runs go on. Ray is imported only for
+`--backend ray`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+from .config import ALGORITHM_FIELDS, ConfigError, RunConfig, format_alpha, parse_alpha, parse_env_kwargs, \
+    resolve_config
+from .envs import resolve_env, short_name
+from .store import CheckpointStore, RunError, read_json, write_json_atomic
+
+# Table 1 of the report: (algo, alpha, N, G, M, number of seeds).
+TABLE1 = (
+    ("sac", 0.05, None, None, None, 4),
+    ("sac", 0.2, None, None, None, 4),
+    ("redq", 0.05, 5, 5, 2, 2),
+    ("redq", 0.2, 5, 5, 2, 2),
+    ("redq", 0.05, 10, 20, 2, 1),
+)
+PRESETS = ("table1",)
+# `redq train` options a sweep passes through to every run (grid axes and sweep options are not among them).
+PASSTHROUGH = ("start_steps", "batch_size", "hidden", "lr", "gamma", "tau", "buffer_size", "eval_every",
+               "eval_episodes", "save_every", "keep", "video_every", "env_kwarg", "device", "precision", "compile")
+
+
+# ---------------------------------------------------------------------------- parsing the grid
+
+def parse_seeds(text: Optional[str]) -> list[int]:
+    """'0-3' -> [0, 1, 2, 3]; '0,5,9' -> [0, 5, 9]; ranges and lists mix ('0-2,7')."""
+    if text is None or not text.strip():
+        return [0]
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        try:
+            if "-" in part:
+                a, b = (int(v) for v in part.split("-", 1))
+                if b < a:
+                    raise ValueError
+                seeds.extend(range(a, b + 1))
+            else:
+                seeds.append(int(part))
+        except ValueError:
+            raise ConfigError(f"--seeds expects ranges or lists like 0-3 or 0,5,9, got {text!r}") from None
+    if any(s < 0 for s in seeds):
+        raise ConfigError(f"--seeds must be non-negative, got {text!r}")
+    return list(dict.fromkeys(seeds))
+
+
+def parse_list(text: Optional[str], flag: str, kind=int) -> list:
+    """A comma list for one grid axis; None means "the preset's value"."""
+    if text is None or not str(text).strip():
+        return [None]
+    out = []
+    for part in str(text).split(","):
+        try:
+            out.append(kind(part.strip()))
+        except (ValueError, ConfigError) as exc:
+            raise ConfigError(f"{flag} expects a comma list, got {text!r} ({exc})") from None
+    return out
+
+
+def parse_passthrough(train_command, preset: Optional[str], args: list[str]) -> tuple[Optional[str], dict]:
+    """Split the sweep's extra arguments into the preset and `redq train` options for every run.
+
+    Unknown options reach the sweep as plain tokens (the first one may even
+    land in the preset argument), so all of them are parsed with train's own
+    parser; the one positional it finds (train's ENV slot) is the preset.
+    """
+    tokens = list(args)
+    if preset is not None and preset.startswith("-"):
+        tokens, preset = [preset, *tokens], None
+    if not tokens:
+        return preset, {}
+    try:
+        ctx = train_command.make_context("train", tokens, resilient_parsing=False)
+    except Exception as exc:  # click usage errors: unknown option, bad value
+        message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+        raise ConfigError(f"sweep: {message}") from None
+    given = {name: value for name, value in ctx.params.items()
+             if (src := ctx.get_parameter_source(name)) is not None and src.name == "COMMANDLINE"}
+    positional = given.pop("env", None)
+    if positional is not None:
+        if preset is not None:
+            raise ConfigError(f"sweep takes one preset, got {preset!r} and {positional!r} (envs go in --env)")
+        preset = positional
+    refused = sorted(set(given) - set(PASSTHROUGH))
+    if refused:
+        hints = {"seed": "--seeds", "env": "--env"}
+        flags = ", ".join("--" + name.replace("_", "-") + (f" (use {hints[name]})" if name in hints else "")
+                          for name in refused)
+        raise ConfigError(f"sweep: {flags} cannot pass through to the runs; see `redq sweep --help`")
+    return preset, to_config_overrides(given)
+
+
+def to_config_overrides(given: dict[str, Any]) -> dict[str, Any]:
+    out = dict(given)
+    if "hidden" in out:
+        try:
+            out["hidden"] = tuple(int(x) for x in str(out["hidden"]).replace("x", ",").split(",") if x.strip())
+        except ValueError:
+            raise ConfigError(f"--hidden expects comma-separated widths like 256,256, got {given['hidden']!r}") \
+                from None
+    if "env_kwarg" in out:
+        out["env_kwargs"] = parse_env_kwargs(list(out.pop("env_kwarg")))
+    return out
+
+
+@dataclass
+class GridSpec:
+    """The axes of a general sweep; None on an axis means the preset's own value."""
+
+    algos: list[str] = field(default_factory=lambda: ["redq"])
+    n_critics: list[Optional[int]] = field(default_factory=lambda: [None])
+    m_subsets: list[Optional[int]] = field(default_factory=lambda: [None])
+    utds: list[Optional[int]] = field(default_factory=lambda: [None])
+    alphas: list[Optional[float]] = field(default_factory=lambda: [None])
+    envs: list[str] = field(default_factory=lambda: ["lunar"])
+    seeds: list[int] = field(default_factory=lambda: [0])
+
+    def to_json(self) -> dict[str, Any]:
+        data = dataclasses.asdict(self)
+        data["alphas"] = [format_alpha(a) for a in self.alphas]
+        return data
+
+
+def build_grid(algo=None, n=None, m=None, g=None, alpha=None, env=None, seeds=None) -> GridSpec:
+    return GridSpec(
+        algos=[a.lower() for a in parse_list(algo or "redq", "--algo", str)],
+        n_critics=parse_list(n, "-N"), m_subsets=parse_list(m, "-M"), utds=parse_list(g, "-G"),
+        alphas=parse_list(alpha, "--alpha", parse_alpha) if alpha else [None],
+        envs=parse_list(env or "lunar", "--env", str), seeds=parse_seeds(seeds))
+
+
+def _config(algo, n, m, g, alpha, env_name, seed, steps, overrides) -> RunConfig:
+    spec = resolve_env(env_name, overrides.get("env_kwargs"))
+    given = {k: v for k, v in overrides.items() if k != "env_kwargs"}
+    try:
+        return resolve_config(algo, env=env_name, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=n,
+                              m_subset=m, utd=g, alpha=alpha, seed=seed,
+                              steps=steps if steps is not None else spec.default_steps, **given)
+    except ConfigError as exc:
+        point = f"algo={algo} N={n or '-'} M={m or '-'} G={g or '-'} alpha={format_alpha(alpha)} env={env_name}"
+        raise ConfigError(f"the grid point {point} is invalid, nothing was started: {exc}") from None
+
+
+def grid_configs(grid: GridSpec, steps: Optional[int], overrides: dict[str, Any]) -> list[RunConfig]:
+    """Every combination, validated up front (an M > N point refuses the whole sweep)."""
+    configs = [_config(a, n, m, g, al, e, s, steps, overrides) for a, n, m, g, al, e, s in itertools.product(
+        grid.algos, grid.n_critics, grid.m_subsets, grid.utds, grid.alphas, grid.envs, grid.seeds)]
+    return _unique(configs)
+
+
+def table1_configs(envs: list[str], steps: Optional[int], overrides: dict[str, Any]) -> list[RunConfig]:
+    configs = [_config(algo, n, m, g, alpha, env, seed, steps, overrides)
+               for env in envs for algo, alpha, n, g, m, count in TABLE1 for seed in range(count)]
+    return _unique(configs)
+
+
+def _unique(configs: list[RunConfig]) -> list[RunConfig]:
+    from .session import default_run_name
+
+    seen: dict[str, RunConfig] = {}
+    for cfg in configs:
+        seen.setdefault(default_run_name(cfg), cfg)  # e.g. `--algo sac -N 2` names the preset twice
+    return list(seen.values())
+
+
+def default_sweep_name(kind: str, configs: list[RunConfig]) -> str:
+    """Stable for the same grid: Table 1 by its envs; a grid by algos, envs and a hash of its runs.
+
+    The hash leaves out the step count so `--steps` can extend an existing sweep.
+    """
+    envs = "+".join(dict.fromkeys(short_name(c.env_id) for c in configs))
+    if kind == "table1":
+        return f"table1-{envs}"
+    algos = "+".join(dict.fromkeys(c.algo for c in configs))
+    digest = hashlib.sha1(json.dumps([{k: c.to_json()[k] for k in ALGORITHM_FIELDS} for c in configs],
+                                     sort_keys=True, default=str).encode()).hexdigest()[:6]
+    return f"sweep-{algos}-{envs}-{digest}"
+
+
+# ---------------------------------------------------------------------------- the plan
+
+@dataclass
+class PlannedRun:
+    name: str
+    config: RunConfig
+    action: str  # start | resume | skip | restart (a folder without any checkpoint is set aside)
+    done_step: int = 0
+
+
+def plan_sweep(sweep_dir: Path, configs: list[RunConfig]) -> list[PlannedRun]:
+    """Decide per run: skip (finished), resume (checkpoint), start (no folder) or restart (no checkpoint)."""
+    from .session import default_run_name
+
+    plan = []
+    for cfg in configs:
+        name = default_run_name(cfg)
+        run_dir = sweep_dir / name
+        if not run_dir.exists():
+            plan.append(PlannedRun(name, cfg, "start"))
+            continue
+        if not (run_dir / "config.json").exists():
+            raise RunError(f"{run_dir} exists but is not a run folder; move it away or pick another --name")
+        saved = read_json(run_dir / "config.json")
+        diffs = [k for k in ALGORITHM_FIELDS if k in saved and _norm(saved[k]) != _norm(cfg.to_json()[k])]
+        if diffs:
+            raise RunError(f"{run_dir} was trained with different {', '.join(diffs)} than this sweep asks for; "
+                           "use another --name for a different grid")
+        status = read_json(run_dir / "status.json") if (run_dir / "status.json").exists() else {}
+        step = int(status.get("step") or 0)
+        if status.get("state") == "finished" and step >= cfg.steps:
+            plan.append(PlannedRun(name, cfg, "skip", step))
+        elif CheckpointStore(run_dir).checkpoints():
+            plan.append(PlannedRun(name, cfg, "resume", step))
+        else:
+            plan.append(PlannedRun(name, cfg, "restart"))
+    return plan
+
+
+def _norm(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+def set_aside(run_dir: Path) -> Path:
+    """Move a run folder that has no checkpoint (nothing to resume) to .discarded/, never deleting it."""
+    target_root = run_dir.parent / ".discarded"
+    target_root.mkdir(exist_ok=True)
+    target = target_root / f"{run_dir.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    k = 0
+    while target.exists():
+        k += 1
+        target = target_root / f"{run_dir.name}-{time.strftime('%Y%m%d-%H%M%S')}-{k}"
+    shutil.move(str(run_dir), str(target))
+    return target
+
+
+# ---------------------------------------------------------------------------- the manifest
+
+def write_manifest(sweep_dir: Path, header: dict[str, Any], rows: dict[str, dict[str, Any]]) -> None:
+    write_json_atomic(sweep_dir / "manifest.json", {**header, "updated_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                                   "runs": list(rows.values())})
+
+
+def manifest_rows(plan: list[PlannedRun], previous: Optional[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    rows: dict[str, dict[str, Any]] = {}
+    for p in plan:
+        c = p.config
+        rows[p.name] = {"name": p.name, "experiment_id": c.experiment_id, "env_id": c.env_id, "seed": c.seed,
+                        "steps": c.steps, "action": p.action,
+                        "status": "finished" if p.action == "skip" else "pending", "step": p.done_step,
+                        "last100": None, "error": None}
+    for old in (previous or {}).get("runs", []):  # runs of an earlier, different grid under the same name
+        rows.setdefault(old["name"], {**old, "action": "not in this grid"})
+    return rows
+
+
+# ---------------------------------------------------------------------------- the command
+
+@dataclass
+class SweepRequest:
+    preset: Optional[str] = None
+    env: Optional[str] = None
+    algo: Optional[str] = None
+    n_critics: Optional[str] = None
+    m_subset: Optional[str] = None
+    utd: Optional[str] = None
+    alpha: Optional[str] = None
+    seeds: Optional[str] = None
+    steps: Optional[int] = None
+    name: Optional[str] = None
+    runs_dir: Path = Path("runs")
+    backend: str = "local"
+    workers: int = 0
+    threads: int = 0
+    address: Optional[str] = None
+    cpus_per_run: float = 1.0
+    gpus_per_run: float = 0.0
+    tensorboard: bool = False
+    dry_run: bool = False
+    overrides: dict[str, Any] = field(default_factory=dict)  # train options passed through
+
+
+def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunConfig]]:
+    """(kind, grid description, configs), every config validated before anything starts."""
+    if req.steps is not None and req.steps <= 0:
+        raise ConfigError(f"--steps must be positive, got {req.steps}")
+    if req.preset is None:
+        grid = build_grid(req.algo, req.n_critics, req.m_subset, req.utd, req.alpha, req.env, req.seeds)
+        return "grid", grid.to_json(), grid_configs(grid, req.steps, req.overrides)
+    if req.preset.lower() not in PRESETS:
+        raise ConfigError(f"unknown sweep preset {req.preset!r} (available: {', '.join(PRESETS)}); "
+                          "omit it to sweep a grid given by --algo/-N/-M/-G/--alpha/--env/--seeds")
+    fixed = [flag for flag, value in (("--algo", req.algo), ("-N", req.n_critics), ("-M", req.m_subset),
+                                      ("-G", req.utd), ("--alpha", req.alpha), ("--seeds", req.seeds))
+             if value is not None]
+    if fixed:
+        raise ConfigError(f"table1 fixes the configurations and seeds of the report; drop {', '.join(fixed)} "
+                          "(or sweep a grid without the preset)")
+    envs = parse_list(req.env or "lunar", "--env", str)
+    table = [{"algo": a, "alpha": al, "N": n, "G": g, "M": m, "runs": k} for a, al, n, g, m, k in TABLE1]
+    return "table1", {"preset": "table1", "envs": envs, "table": table}, table1_configs(envs, req.steps,
+                                                                                          req.overrides)
+
+
+def check_backend(req: SweepRequest) -> None:
+    if req.backend not in ("local", "ray"):
+        raise ConfigError(f"--backend must be local or ray, got {req.backend!r}")
+    if req.backend == "local" and req.address:
+        raise ConfigError("--address is for --backend ray")
+    if req.cpus_per_run <= 0 or req.gpus_per_run < 0:
+        raise ConfigError("--cpus-per-run must be > 0 and --gpus-per-run >= 0 (fractions allowed)")
+    if req.backend == "ray":
+        from .sweep_backends import ray_module
+
+        ray_module()  # missing extra: refuse before any folder exists
+    if req.tensorboard:
+        from .tracking import require_tensorboard
+
+        require_tensorboard()
+
+
+def print_plan(sweep_dir: Path, plan: list[PlannedRun]) -> None:
+    counts: dict[str, int] = {}
+    for p in plan:
+        counts[p.action] = counts.get(p.action, 0) + 1
+    print(f"sweep {sweep_dir}: {len(plan)} runs ({', '.join(f'{n} {a}' for a, n in counts.items())})")
+    for p in plan:
+        c = p.config
+        print(f"  {p.action:<8} {p.name}  ({c.env_id}, {c.steps} steps"
+              + (f", from step {p.done_step}" if p.action == "resume" else "") + ")")
+
+
+def sweep_command(req: SweepRequest) -> int:
+    """Plan, then run what is not finished; exit code 0 all finished, 1 some failed, 130 interrupted."""
+    from .runs_table import OverviewRow, SweepOverview, warn_stderr
+    from .sweep_backends import available_cores, run_local, run_ray, split_cores
+
+    kind, grid, configs = resolve_request(req)
+    check_backend(req)
+    name = req.name or default_sweep_name(kind, configs)
+    if not name or "/" in name or name.startswith("."):
+        raise ConfigError(f"--name must be a plain folder name, got {name!r}")
+    # Absolute: Ray workers on other nodes must find the same (shared) storage path.
+    sweep_dir = (Path(req.runs_dir) / name).absolute()
+    plan = plan_sweep(sweep_dir, configs)
+    if req.dry_run:
+        print_plan(sweep_dir, plan)
+        return 0
+
+    cores = available_cores()
+    if req.backend == "local":
+        workers, threads = split_cores(req.workers, req.threads, sum(p.action != "skip" for p in plan), cores,
+                                       warn_stderr)
+    else:
+        workers, threads = 0, req.threads or max(1, int(req.cpus_per_run))
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    previous = read_json(sweep_dir / "manifest.json") if (sweep_dir / "manifest.json").exists() else None
+    header = {"format": 1, "name": name, "kind": kind, "grid": grid,
+              "overrides": json.loads(json.dumps(req.overrides, default=list)),
+              "backend": {"kind": req.backend, "workers": workers, "threads_per_run": threads,
+                          "address": req.address, "cpus_per_run": req.cpus_per_run,
+                          "gpus_per_run": req.gpus_per_run},
+              "created_at": (previous or {}).get("created_at") or time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    rows = manifest_rows(plan, previous)
+    for p in plan:
+        if p.action == "restart":
+            moved = set_aside(sweep_dir / p.name)
+            warn_stderr(f"{p.name} had no checkpoint to resume; moved it to {moved} and starting it again")
+    write_manifest(sweep_dir, header, rows)
+
+    jobs = [{"name": p.name, "sweep_dir": str(sweep_dir), "config": p.config.to_json(),
+             "action": "resume" if p.action == "resume" else "start", "threads": threads,
+             "tensorboard": req.tensorboard} for p in plan if p.action != "skip"]
+    overview = SweepOverview(f"sweep {name}", [
+        OverviewRow(p.name, p.config.steps, status="skipped" if p.action == "skip" else "pending",
+                    step=p.done_step) for p in plan])
+
+    def handle(kind: str, run: str, *args) -> None:
+        overview.event(kind, run, *args)
+        row = rows[run]
+        if kind == "started":
+            row.update(status="running", started_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        elif kind == "done":
+            result = args[0]
+            row.update(status=result["status"], error=result.get("error"),
+                       step=result.get("step", row["step"]), last100=result.get("last100"),
+                       ended_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        else:
+            return
+        write_manifest(sweep_dir, header, rows)
+
+    interrupted = False
+    with overview:
+        try:
+            if not jobs:
+                pass  # everything finished already: no workers, no cluster connection
+            elif req.backend == "local":
+                run_local(jobs, workers, handle)
+            else:
+                run_ray(jobs, req.address, req.cpus_per_run, req.gpus_per_run, handle)
+        except KeyboardInterrupt:
+            interrupted = True
+    for row in rows.values():
+        if row["status"] in ("pending", "running") and row["action"] != "not in this grid":
+            row["status"] = "interrupted" if row["status"] == "running" else "pending"
+    write_manifest(sweep_dir, header, rows)
+    current = [rows[p.name] for p in plan]
+    failed = [r for r in current if r["status"] == "failed"]
+    print(f"sweep {sweep_dir}: {overview.summary()}; manifest {sweep_dir / 'manifest.json'}")
+    for r in failed:
+        print(f"  failed: {r['name']}: {r['error']} (log: {sweep_dir / 'logs' / (r['name'] + '.log')})")
+    if interrupted or any(r["status"] in ("interrupted", "pending") for r in current):
+        print("interrupted; run the same command again to resume")
+        return 130
+    return 1 if failed else 0

@@ -1,0 +1,178 @@
+"""`redq plot`: the maths against hand computations, and the figures on synthetic run folders."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import run_redq
+from redq_cli import plots
+from redq_cli.runs_table import load_runs
+
+
+def make_run(root: Path, name: str, returns, *, env_id="LunarLander-v3", algo="sac", alpha=0.05,
+             exp_id=None, seed=0, ep_len=100, hours=1.0, evals=None, status=True) -> Path:
+    """A run folder with known curves: episode i (1-based) ends at step i*ep_len with returns[i-1]."""
+    run = root / name
+    run.mkdir(parents=True)
+    n = len(returns)
+    exp_id = exp_id or f"{algo.upper()}_alpha{alpha:g}"
+    (run / "config.json").write_text(json.dumps({"env_id": env_id, "experiment_id": exp_id, "algo": algo,
+                                                 "alpha": alpha, "seed": seed, "steps": n * ep_len}))
+    with open(run / "episodes.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["step", "episode", "return", "length", "time_s"])
+        for i, r in enumerate(returns, 1):
+            w.writerow([i * ep_len, i, r, ep_len, hours * 3600 * i / n])
+    with open(run / "evals.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["step", "mean_return", "std_return", "episodes", "time_s"])
+        for step, mean in evals or []:
+            w.writerow([step, mean, 0.0, 5, hours * 3600 * step / (n * ep_len)])
+    if status:
+        (run / "status.json").write_text(json.dumps({"state": "finished", "step": n * ep_len,
+                                                     "steps": n * ep_len, "train_time_s": hours * 3600}))
+    return run
+
+
+# ---------------------------------------------------------------------------- pure maths
+
+def test_trailing_mean_matches_hand_computation():
+    assert np.allclose(plots.trailing_mean([1, 2, 3, 4, 5], 2), [1, 1.5, 2.5, 3.5, 4.5])
+    assert np.allclose(plots.trailing_mean([1, 2, 3, 4, 5], 100), [1, 1.5, 2, 2.5, 3])  # fewer than 100 so far
+    assert np.allclose(plots.trailing_mean([4, 0, 8], 1), [4, 0, 8])
+
+
+def test_hold_on_grid_is_nan_outside_the_run():
+    out = plots.hold_on_grid([10, 20, 30], [1, 2, 3], [0, 10, 15, 20, 30, 35])
+    assert np.isnan(out[0]) and np.isnan(out[-1])
+    assert out[1:5].tolist() == [1, 1, 2, 3]
+
+
+def test_common_grid_spans_all_runs():
+    grid = plots.common_grid([np.array([10, 20, 30]), np.array([20, 50])], 5)
+    assert grid.tolist() == [10, 20, 30, 40, 50]
+
+
+def test_unequal_runs_average_only_where_they_have_data():
+    a = (np.array([100, 200, 300, 400]), np.array([0.0, 10, 20, 30]))
+    b = (np.array([100, 200]), np.array([10.0, 30]))
+    curve = plots.aggregate([a, b], grid=np.array([100, 200, 300, 400]), band="std")
+    assert curve.mean.tolist() == [5, 20, 20, 30]
+    assert curve.count.tolist() == [2, 2, 1, 1]
+    # std band of two runs: ddof=1 -> |a-b|/sqrt(2); one run: zero width
+    assert np.allclose(curve.hi - curve.mean, [10 / np.sqrt(2), 20 / np.sqrt(2), 0, 0])
+
+
+def test_bootstrap_band_of_two_values_is_their_range_and_reproducible():
+    samples = np.array([[1.0, 5.0, 7.0], [3.0, 5.0, np.nan]])
+    lo, hi = plots.bootstrap_mean_ci(samples)
+    # Resampled means of {1, 3} are 1, 2 or 3; with 2000 draws both extremes occur beyond the 2.5% tails.
+    assert (lo[0], hi[0]) == (1.0, 3.0)
+    assert (lo[1], hi[1]) == (5.0, 5.0)  # identical seeds: no width
+    assert (lo[2], hi[2]) == (7.0, 7.0)  # a single seed: its value
+    lo2, hi2 = plots.bootstrap_mean_ci(samples)
+    assert np.array_equal(lo, lo2) and np.array_equal(hi, hi2)
+
+
+def test_bootstrap_ci_agrees_with_the_normal_approximation_for_many_seeds():
+    values = np.random.default_rng(1).normal(10.0, 2.0, size=400)
+    lo, hi = plots.bootstrap_mean_ci(values[:, None])
+    half = 1.96 * values.std(ddof=1) / np.sqrt(len(values))
+    assert lo[0] < values.mean() < hi[0]
+    assert abs((hi[0] - lo[0]) / 2 - half) / half < 0.1
+
+
+def test_first_crossing():
+    assert plots.first_crossing([100, 200, 300], [150, 200, 250], 200) == 200
+    assert plots.first_crossing([100, 200], [1, 2], 200) is None
+
+
+# ---------------------------------------------------------------------------- synthetic run folders
+
+def test_plotted_mean_equals_hand_computation(tmp_path):
+    i = np.arange(1, 11)
+    make_run(tmp_path, "s0", i * 1.0, seed=0)
+    make_run(tmp_path, "s1", i * 3.0, seed=1)
+    groups = plots.group_runs(load_runs([tmp_path]))
+    curves = plots.plot_curves(groups, tmp_path / "c.png", "train", "steps", smooth=2, band="ci", points=10)
+    curve = curves["LunarLander-v3"]["SAC_alpha0.05"]
+    # window 2: run0 -> 1, 1.5, 2.5, ...; run1 -> 3, 4.5, 7.5, ...; grid = the episode ends 100..1000
+    smoothed0 = np.r_[1.0, (i[1:] + i[:-1]) / 2]
+    expected = (smoothed0 + 3 * smoothed0) / 2
+    assert np.allclose(curve.grid, i * 100)
+    assert np.allclose(curve.mean, expected)
+    assert np.allclose(curve.lo, smoothed0) and np.allclose(curve.hi, 3 * smoothed0)  # two seeds: their range
+    assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_eval_metric_and_time_axis(tmp_path):
+    make_run(tmp_path, "s0", [0.0] * 4, seed=0, hours=2.0, evals=[(200, 10.0), (400, 30.0)])
+    make_run(tmp_path, "s1", [0.0] * 4, seed=1, hours=2.0, evals=[(200, 20.0), (400, 50.0)])
+    groups = plots.group_runs(load_runs([tmp_path]))
+    curve = plots.plot_curves(groups, tmp_path / "e.svg", "eval", "time", smooth=1, band="std",
+                              points=2)["LunarLander-v3"]["SAC_alpha0.05"]
+    assert np.allclose(curve.grid, [1.0, 2.0])  # hours: step 200 of 400 after 2 h of training is 1 h
+    assert np.allclose(curve.mean, [15.0, 40.0])
+    assert "<svg" in (tmp_path / "e.svg").read_text()[:2000]
+
+
+def test_training_time_bars_and_ratio_to_sac_with_the_same_alpha(tmp_path):
+    make_run(tmp_path, "a", [0.0], algo="sac", alpha=0.05, hours=1.0)
+    make_run(tmp_path, "b", [0.0], algo="sac", alpha=0.2, hours=2.0, seed=0)
+    make_run(tmp_path, "c", [0.0], algo="sac", alpha=0.2, hours=4.0, seed=1)
+    make_run(tmp_path, "d", [0.0], algo="redq", alpha=0.2, exp_id="REDQ_alpha0.2_N5_G5_M2", hours=9.0)
+    make_run(tmp_path, "e", [0.0], algo="redq", alpha=0.5, exp_id="REDQ_alpha0.5_N5_G5_M2", hours=7.0)
+    groups = plots.group_runs(load_runs([tmp_path]))
+    bars = plots.plot_hours(groups, tmp_path / "t.pdf", band="std")["LunarLander-v3"]
+    assert bars["SAC_alpha0.2"] == (3.0, 1.0)
+    assert bars["REDQ_alpha0.2_N5_G5_M2"] == (9.0, 3.0)  # 9 h / the 3 h of SAC alpha=0.2
+    mean_sac = (1.0 + 2.0 + 4.0) / 3  # no SAC with alpha 0.5: compared with all SAC runs
+    assert bars["REDQ_alpha0.5_N5_G5_M2"][1] == pytest.approx(7.0 / mean_sac)
+    assert list(bars)[:2] == ["SAC_alpha0.05", "SAC_alpha0.2"]  # Table 1 order
+    assert (tmp_path / "t.pdf").read_bytes()[:4] == b"%PDF"
+
+
+def test_plot_cli_summary_table_and_cut_off_line(tmp_path):
+    sweep = tmp_path / "sweep"
+    i = np.arange(1, 11)
+    make_run(sweep, "s0", 30.0 * i, seed=0, hours=1.0)
+    make_run(sweep, "s1", 40.0 * i, seed=1, hours=3.0)
+    make_run(sweep, "b0", -10.0 * i, env_id="BipedalWalker-v3", seed=0)
+    with open(sweep / "s1" / "episodes.csv", "a") as fh:
+        fh.write("1100,11,99")  # a run killed mid-write
+    out = tmp_path / "figs" / "fig.png"
+    proc = run_redq("plot", sweep, "--out", out, "--smooth", "1", "--markdown", check=True)
+    assert out.exists() and (tmp_path / "figs" / "fig-time.png").exists()
+    assert "skipped 1 incomplete row" in proc.stderr and "s1/episodes.csv" in proc.stderr
+    lines = [line for line in proc.stdout.splitlines() if "LunarLander-v3" in line]
+    assert len(lines) == 1, proc.stdout
+    cells = [c.strip() for c in lines[0].strip("|").split("|")]
+    # final return: mean(300, 400); 95% bootstrap CI of two seeds = their range; solved (>= 200) at step
+    # 700 (seed 0: 210) and 500 (seed 1: 200) -> 600 on average; hours mean 2 ± std sqrt(2)
+    assert cells[1:] == ["SAC_alpha0.05", "2", "350.0 [300.0, 400.0]", "600 (2/2) @ 200", "2.00 ± 1.41"]
+    assert "BipedalWalker-v3" in proc.stdout and "not reached (0/1) @ 300" in proc.stdout
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["{missing}"], "does not exist"),
+    (["{empty}"], "no run folders"),
+    (["{run}", "--out", "{tmp}/x.gif"], "must end in .png, .svg or .pdf"),
+    (["{run}", "--metric", "eval"], "no run has evaluations"),
+    (["{run}", "--band", "iqr"], "--band must be ci or std"),
+    (["{run}", "--env", "bipedal"], "no runs of BipedalWalker-v3"),
+])
+def test_plot_bad_input_is_one_line_exit_2(tmp_path, capsys, args, fragment):
+    from redq_cli.cli import main
+
+    (tmp_path / "empty").mkdir()
+    run = make_run(tmp_path, "r", [1.0, 2.0])
+    fill = {"missing": tmp_path / "nope", "empty": tmp_path / "empty", "run": run, "tmp": tmp_path}
+    code = main(["plot", *[a.format(**fill) for a in args]])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert fragment in err and "Traceback" not in err

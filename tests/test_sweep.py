@@ -1,0 +1,210 @@
+"""`redq sweep`: grids, Table 1, skip/resume/fail on the local backend, and the Ray backend."""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import run_redq
+from redq_cli.config import ConfigError, resolve_config
+from redq_cli.session import default_run_name, start_run
+from redq_cli.sweep import default_sweep_name, parse_seeds, table1_configs
+from redq_cli.sweep_backends import split_cores
+
+# Two configurations x two seeds of Pendulum-v1, a few hundred steps each.
+FAST = ["--env", "Pendulum-v1", "--steps", "300", "--start-steps", "256", "--batch-size", "64",
+        "--eval-every", "0", "--hidden", "32,32"]
+GRID = ["--algo", "sac", "--alpha", "0.05,0.2", "--seeds", "0-1", *FAST]
+NAMES = ["SAC_alpha0.05-Pendulum-s0", "SAC_alpha0.05-Pendulum-s1", "SAC_alpha0.2-Pendulum-s0",
+         "SAC_alpha0.2-Pendulum-s1"]
+
+
+def manifest(sweep: Path) -> dict:
+    return json.loads((sweep / "manifest.json").read_text())
+
+
+def sessions(run: Path) -> list[dict]:
+    return json.loads((run / "status.json").read_text())["sessions"]
+
+
+# ---------------------------------------------------------------------------- grid parsing
+
+def test_seed_lists_and_ranges():
+    assert parse_seeds("0-3") == [0, 1, 2, 3]
+    assert parse_seeds("0,5,9") == [0, 5, 9]
+    assert parse_seeds("0-2,7,1") == [0, 1, 2, 7]
+    for bad in ("3-1", "a", "-1"):
+        with pytest.raises(ConfigError):
+            parse_seeds(bad)
+
+
+def test_table1_has_the_reports_configurations_and_run_counts():
+    configs = table1_configs(["lunar", "bipedal"], None, {})
+    assert len(configs) == 26
+    lunar = [c for c in configs if c.env_id == "LunarLander-v3"]
+    counts: dict[str, int] = {}
+    for c in lunar:
+        counts[c.experiment_id] = counts.get(c.experiment_id, 0) + 1
+    assert counts == {"SAC_alpha0.05": 4, "SAC_alpha0.2": 4, "REDQ_alpha0.05_N5_G5_M2": 2,
+                      "REDQ_alpha0.2_N5_G5_M2": 2, "REDQ_alpha0.05_N10_G20_M2": 1}
+    assert {c.steps for c in lunar} == {200_000}
+    assert {c.steps for c in configs if c.env_id == "BipedalWalker-v3"} == {500_000}
+    assert default_sweep_name("table1", configs) == "table1-LunarLander+BipedalWalker"
+    assert len({default_run_name(c) for c in configs}) == 26
+
+
+def test_workers_times_threads_fit_the_cores():
+    warnings = []
+    assert split_cores(0, 0, runs=26, cores=16, warn=warnings.append) == (16, 1)
+    assert split_cores(4, 0, runs=26, cores=16, warn=warnings.append) == (4, 4)
+    assert split_cores(0, 0, runs=3, cores=16, warn=warnings.append) == (3, 5)
+    assert not warnings
+    split_cores(4, 8, runs=26, cores=16, warn=warnings.append)
+    assert warnings and "exceeds" in warnings[0]
+
+
+def redq_inprocess(capsys, *args) -> tuple[int, str, str]:
+    """`redq ARGS` through the real entry point, in this process (no torch import per call)."""
+    from redq_cli.cli import main
+
+    code = main([str(a) for a in args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_dry_run_lists_runs_and_creates_nothing(tmp_path, capsys):
+    code, out, err = redq_inprocess(capsys, "sweep", *GRID, "--runs-dir", tmp_path, "--dry-run")
+    assert code == 0, err
+    assert all(f"start    {n}" in out for n in NAMES)
+    assert not any(tmp_path.iterdir())
+    code, out, err = redq_inprocess(capsys, "sweep", "table1", "--env", "lunar,bipedal", "--runs-dir", tmp_path,
+                                    "--dry-run")
+    assert code == 0 and "26 runs (26 start)" in out and "REDQ_alpha0.05_N10_G20_M2-BipedalWalker-s0" in out
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--algo", "redq", "-N", "2,5", "-M", "3", *FAST], "cannot exceed -N"),
+    (["--seed", "3", *FAST], "--seed (use --seeds) cannot pass through"),
+    (["--no-such-flag", *FAST], "No such option"),
+    (["table1", "--algo", "sac"], "table1 fixes"),
+    (["table9"], "unknown sweep preset"),
+    (["--backend", "slurm", *FAST], "--backend must be local or ray"),
+])
+def test_invalid_sweeps_are_refused_before_anything_starts(tmp_path, capsys, args, fragment):
+    code, _, err = redq_inprocess(capsys, "sweep", *args, "--runs-dir", tmp_path)
+    assert code == 2, err
+    assert fragment in err and "Traceback" not in err
+    assert not any(tmp_path.iterdir())
+
+
+# ---------------------------------------------------------------------------- local backend
+
+def test_local_sweep_resumes_unfinished_skips_finished_and_survives_a_crash(tmp_path):
+    sweep = tmp_path / "tiny"
+    # An unfinished run of the grid from before: 200 of its 300 steps, with a checkpoint.
+    cfg = resolve_config("sac", env="Pendulum-v1", env_id="Pendulum-v1", alpha=0.05, seed=0, steps=200,
+                         start_steps=256, batch_size=64, eval_every=0, hidden=(32, 32), threads=1)
+    start_run(cfg, sweep, NAMES[0], quiet=True, out=lambda *_: None)
+
+    first = run_redq("sweep", *GRID, "--workers", "2", "--name", "tiny", "--runs-dir", tmp_path, check=True)
+    assert "4 finished" in first.stdout
+    runs = manifest(sweep)["runs"]
+    assert [r["name"] for r in runs] == NAMES
+    assert [r["action"] for r in runs] == ["resume", "start", "start", "start"]
+    assert all(r["status"] == "finished" and r["step"] == 300 for r in runs)
+    resumed = sessions(sweep / NAMES[0])
+    assert [(s["start_step"], s["end_step"]) for s in resumed] == [(0, 200), (200, 300)]
+    for name in NAMES:
+        assert json.loads((sweep / name / "status.json").read_text())["state"] == "finished"
+        assert (sweep / "logs" / f"{name}.log").exists()
+        assert json.loads((sweep / name / "config.json").read_text())["threads"] == 1  # 2 workers x 1 thread
+
+    # A run left unfinished with a broken checkpoint: resuming it fails, the rest are skipped.
+    broken = sweep / NAMES[3]
+    status = json.loads((broken / "status.json").read_text())
+    (broken / "status.json").write_text(json.dumps({**status, "state": "interrupted"}))
+    latest = broken / "checkpoints" / (broken / "checkpoints" / "latest").read_text().strip() / "state.pt"
+    latest.write_bytes(latest.read_bytes()[:100])
+    before = {n: (sweep / n / "status.json").read_text() for n in NAMES[:3]}
+
+    second = run_redq("sweep", *GRID, "--workers", "2", "--name", "tiny", "--runs-dir", tmp_path)
+    assert second.returncode == 1, second.stdout + second.stderr
+    runs = {r["name"]: r for r in manifest(sweep)["runs"]}
+    assert [runs[n]["action"] for n in NAMES] == ["skip", "skip", "skip", "resume"]
+    assert runs[NAMES[3]]["status"] == "failed" and "checkpoint" in runs[NAMES[3]]["error"].lower()
+    assert f"failed: {NAMES[3]}" in second.stdout
+    assert all(runs[n]["status"] == "finished" for n in NAMES[:3])
+    assert {n: (sweep / n / "status.json").read_text() for n in NAMES[:3]} == before  # untouched
+
+
+# ---------------------------------------------------------------------------- Ray backend
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def ray_cluster(tmp_path):
+    """A real single-node Ray cluster on this machine, started with `ray start --block`, stopped after.
+
+    Ray swaps a loopback --node-ip-address for the host's own address, so the
+    cluster listens there; every port is picked free so parallel test runs
+    never meet. Ray 2.5x enables token authentication: the test makes a token.
+    """
+    pytest.importorskip("ray", reason="Ray is an optional extra (pip install -e '.[ray]')")
+    port = _free_port()
+    env = {**os.environ, "RAY_AUTH_TOKEN": secrets.token_hex(32), "RAY_USAGE_STATS_ENABLED": "0"}
+    temp_dir = Path(f"/tmp/redq-ray-{os.getpid()}-{secrets.token_hex(2)}")  # short: Ray's socket paths
+    ray_cli = Path(sys.executable).with_name("ray")
+    cmd = [str(ray_cli), "start", "--head", "--block", f"--port={port}", "--node-ip-address=127.0.0.1",
+           "--num-cpus=2", "--num-gpus=0", "--include-dashboard=false", "--disable-usage-stats",
+           f"--temp-dir={temp_dir}", f"--dashboard-agent-listen-port={_free_port()}",
+           f"--dashboard-agent-grpc-port={_free_port()}", f"--runtime-env-agent-port={_free_port()}",
+           f"--metrics-export-port={_free_port()}", f"--ray-client-server-port={_free_port()}"]
+    log = open(tmp_path / "ray-start.log", "w")
+    head = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 90
+        while "Ray runtime started" not in (tmp_path / "ray-start.log").read_text():
+            assert head.poll() is None and time.monotonic() < deadline, (tmp_path / "ray-start.log").read_text()
+            time.sleep(0.5)
+        yield f"127.0.0.1:{port}", env
+    finally:
+        head.send_signal(signal.SIGTERM)  # --block: stops every process this head started
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)  # its own session: only the processes this test started
+            head.wait()
+        log.close()
+        shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_ray_backend_runs_a_sweep_on_a_local_cluster(tmp_path, ray_cluster):
+    address, env = ray_cluster
+    args = ["sweep", "--algo", "sac", "--seeds", "0,1", *FAST, "--backend", "ray", "--address", address,
+            "--cpus-per-run", "1", "--name", "rayt", "--runs-dir", tmp_path]
+    proc = run_redq(*args, env=env, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    sweep = tmp_path / "rayt"
+    runs = manifest(sweep)["runs"]
+    assert [r["status"] for r in runs] == ["finished", "finished"]
+    assert manifest(sweep)["backend"]["kind"] == "ray"
+    for r in runs:
+        status = json.loads((sweep / r["name"] / "status.json").read_text())
+        assert status["state"] == "finished" and status["step"] == 300
+    again = run_redq(*args, env=env, timeout=240)
+    assert again.returncode == 0 and "2 skipped" in again.stdout
