@@ -12,6 +12,12 @@ One environment step triggers `update(batches)`:
 
 All randomness (subset draws, action noise, dropout) comes from torch's global
 generator, whose state the checkpoint store saves.
+
+Speed without changing the algorithm (see speed.py): the N critics are one
+batched ensemble with one fused Adam over its stacked tensors, polyak is one
+foreach lerp, nothing here reads a value back to the host (the trainer reads
+the returned scalars every log_every steps), and with --compile the two
+differentiable objectives (lines 8-10 and line 12) run through torch.compile.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import torch
 
 from .config import RunConfig
 from .nets import CriticEnsemble, TanhGaussianPolicy
+from .speed import adam_options, maybe_compile, step_begin
 
 
 @dataclass
@@ -50,7 +57,7 @@ class Agent:
         self.target_ensemble.requires_grad_(False)
         self.log_alpha = torch.zeros((), device=device, requires_grad=cfg.alpha_auto)
         self.target_entropy = -float(act_dim)
-        adam = dict(lr=cfg.lr, foreach=True)
+        adam = dict(lr=cfg.lr, **adam_options(device))
         self.policy_optimizer = torch.optim.Adam(self.policy.parameters(), **adam)
         self.critic_optimizer = torch.optim.Adam(self.critic_ensemble.parameters(), **adam)
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], **adam) if cfg.alpha_auto else None
@@ -59,6 +66,9 @@ class Agent:
         if cfg.alpha is not None:
             with torch.no_grad():
                 self.log_alpha.fill_(float(torch.log(torch.tensor(cfg.alpha))))
+        # Eager or compiled versions of the two differentiable objectives.
+        self._critic_objective = maybe_compile(self.critic_objective, device, cfg.compile)
+        self._policy_loss = maybe_compile(self.policy_loss, device, cfg.compile)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -101,10 +111,15 @@ class Agent:
         loss = ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum()
         return loss, q.detach().mean()
 
-    def update_critics(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        members = self.sample_target_subset()
+    def critic_objective(self, batch: Batch, members: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Lines 8-10 as one differentiable function (the unit torch.compile captures)."""
         target = self.compute_target(batch, members)
-        loss, mean_q = self.critic_loss(batch, target)
+        return self.critic_loss(batch, target)
+
+    def update_critics(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        step_begin(self.device)
+        members = self.sample_target_subset()
+        loss, mean_q = self._critic_objective(batch, members)
         self.critic_optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_optimizer.step()
@@ -120,20 +135,17 @@ class Agent:
         """-(mean over all N critics of Q(s, a~) - alpha log pi(a~|s)) (line 12)."""
         with self.autocast():
             action, log_prob = self.policy.sample(obs)
-            q_mean = self.critic_ensemble(obs, action).float().mean(dim=0)
+            # The critics receive no gradient from the policy objective.
+            q_mean = self.critic_ensemble(obs, action, detach_params=True).float().mean(dim=0)
         log_prob = log_prob.float()
         return (self.alpha * log_prob - q_mean).mean(), log_prob.detach()
 
     def update_policy_and_alpha(self, obs: torch.Tensor) -> torch.Tensor:
-        # The critics receive no gradient from the policy objective.
-        self.critic_ensemble.requires_grad_(False)
-        try:
-            loss, log_prob = self.policy_loss(obs)
-            self.policy_optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.policy_optimizer.step()
-        finally:
-            self.critic_ensemble.requires_grad_(True)
+        step_begin(self.device)
+        loss, log_prob = self._policy_loss(obs)
+        self.policy_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.policy_optimizer.step()
         if self.alpha_optimizer is not None:
             alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean()
             self.alpha_optimizer.zero_grad(set_to_none=True)
@@ -146,7 +158,8 @@ class Agent:
         for batch in batches:
             critic_loss, mean_q = self.update_critics(batch)
         policy_loss = self.update_policy_and_alpha(batches[-1].obs)
-        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": policy_loss}
+        # Clones: under CUDA graphs a later replay would overwrite the graph's own outputs.
+        return {"critic_loss": critic_loss.clone(), "mean_q": mean_q.clone(), "policy_loss": policy_loss.clone()}
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:

@@ -238,6 +238,36 @@ def ls_command(
     raise typer.Exit(_guard(lambda: list_runs(runs_dir, json_out)))
 
 
+@app.command()
+def bench(
+    env: str = typer.Argument("bipedal", help="Env alias or Gymnasium id (only its dimensions and steps matter). [default: bipedal]"),
+    algo: str = typer.Option("redq", "--algo", help="Preset: sac, redq or droq. [default: redq]"),
+    n_critics: Optional[int] = typer.Option(None, "-N", "--n-critics", help="Number of critics N. [default: from --algo]"),
+    m_subset: Optional[int] = typer.Option(None, "-M", "--m-subset", help="Target-subset size M. [default: from --algo]"),
+    utd: Optional[int] = typer.Option(None, "-G", "--utd", help="Critic updates per env step G. [default: from --algo]"),
+    steps: int = typer.Option(20, "--steps", help="Timed environment steps (each does G critic updates). [default: 20]"),
+    warmup: int = typer.Option(3, "--warmup", help="Untimed steps first (torch.compile happens here). [default: 3]"),
+    precision: str = typer.Option("fp32", "--precision", help="fp32 or bf16 (autocast matmuls, fp32 weights and losses). [default: fp32]"),
+    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the update. [default: off]"),
+    device: str = typer.Option("cpu", "--device", help="cpu, cuda or auto. [default: cpu]"),
+    threads: int = typer.Option(0, "--threads", help="torch CPU threads (0: torch's default). [default: 0]"),
+    batch_size: int = typer.Option(256, "--batch-size", help="Minibatch size. [default: 256]"),
+    hidden: str = typer.Option("256,256", "--hidden", help="Hidden layer widths. [default: 256,256]"),
+    rss_1m: bool = typer.Option(True, "--rss-1m/--no-rss-1m", help="Also report the peak RSS of a 1M-transition buffer (child process, a few seconds). [default: on]"),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout. [default: off]"),
+):
+    """Time the training phase (act, env step, G critic updates, policy update) on a pre-filled buffer."""
+    from .bench import BenchOptions, bench_command
+
+    def build():
+        return BenchOptions(env=env, algo=algo.lower(), n_critics=n_critics, m_subset=m_subset, utd=utd, steps=steps,
+                            warmup=warmup, precision=precision, compile=compile, device=device, threads=threads,
+                            batch_size=batch_size, hidden=_hidden(hidden), rss_1m=rss_1m)
+
+    opts = _guard(build)
+    raise typer.Exit(_guard(lambda: bench_command(opts, json_out)))
+
+
 # ---------------------------------------------------------------------------- error handling
 
 def _guard(fn):

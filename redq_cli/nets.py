@@ -5,6 +5,12 @@ so one `baddbmm` per layer evaluates every critic at once. Each critic is still
 an independent MLP: its slice is initialised like `nn.Linear` on its own, and no
 parameter is shared. `forward(..., members=idx)` evaluates only the critics in
 `idx` (REDQ's target needs M of N).
+
+Under bf16 autocast (`--precision bf16`) the wide hidden matrix products run
+in bf16, but the layers whose outputs are read as numbers stay in fp32: the
+critics' 256 -> 1 output layer (a Q value of 200 in bf16 would be off by up to
+0.5) and the policy's mean / log-std heads (the log-probabilities). They are a
+tiny share of the work. Weights are always fp32 (autocast casts copies).
 """
 
 from __future__ import annotations
@@ -48,31 +54,45 @@ class CriticEnsemble(nn.Module):
         return len(self.norm_weights) > 0
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor,
-                members: Optional[torch.Tensor] = None) -> torch.Tensor:
+                members: Optional[torch.Tensor] = None, detach_params: bool = False) -> torch.Tensor:
         """Q values, shape [K, B] with K = N (all critics) or len(members).
 
         obs/act are [B, dim] (the same batch for every critic) or [K, B, dim].
+        `detach_params=True` lets gradients reach the inputs only (the policy
+        objective) without toggling requires_grad on the parameters, which
+        would also make torch.compile recompile.
         """
         x = torch.cat([obs, act], dim=-1)
         k = self.n_critics if members is None else members.shape[0]
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(k, *x.shape)
-        n_layers = len(self.weights)
-        for layer in range(n_layers):
-            w, b = self.weights[layer], self.biases[layer]
-            if members is not None:
-                w, b = w[members], b[members]
+        *hidden_layers, output_layer = range(len(self.weights))
+        for layer in hidden_layers:
+            w, b = self._pick(self.weights[layer], self.biases[layer], members, detach_params)
             x = torch.baddbmm(b, x, w)
-            if layer < n_layers - 1:
-                if self.dropout > 0:
-                    x = F.dropout(x, p=self.dropout, training=self.training)
-                if self.layer_norm:
-                    g, beta = self.norm_weights[layer], self.norm_biases[layer]
-                    if members is not None:
-                        g, beta = g[members], beta[members]
-                    x = F.layer_norm(x, x.shape[-1:]) * g + beta
-                x = F.relu(x)
-        return x.squeeze(-1)
+            if self.dropout > 0:
+                x = F.dropout(x, p=self.dropout, training=self.training)
+            if self.layer_norm:
+                g, beta = self._pick(self.norm_weights[layer], self.norm_biases[layer], members, detach_params)
+                x = F.layer_norm(x, x.shape[-1:]) * g + beta
+            x = F.relu(x)
+        w, b = self._pick(self.weights[output_layer], self.biases[output_layer], members, detach_params)
+        with full_precision(x):
+            q = torch.baddbmm(b, x.float(), w)
+        return q.squeeze(-1)
+
+    @staticmethod
+    def _pick(first: torch.Tensor, second: torch.Tensor, members: Optional[torch.Tensor], detach: bool):
+        if members is not None:
+            first, second = first[members], second[members]
+        if detach:
+            first, second = first.detach(), second.detach()
+        return first, second
+
+
+def full_precision(x: torch.Tensor):
+    """Leave autocast for a cheap, precision-critical layer (a no-op without autocast)."""
+    return torch.autocast(device_type=x.device.type, enabled=False)
 
 
 def mlp(sizes: Sequence[int]) -> nn.Sequential:
@@ -107,8 +127,10 @@ class TanhGaussianPolicy(nn.Module):
 
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.trunk(obs)
-        log_std = self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
-        return self.mean(h), log_std
+        with full_precision(h):
+            h = h.float()
+            log_std = self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
+            return self.mean(h), log_std
 
     def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised action and its log-probability."""

@@ -1,0 +1,124 @@
+"""Ours vs the plain reference, side by side in one process, printing speed ratios.
+
+    python bench/compare.py                                # REDQ N=10 M=2 G=20 on BipedalWalker
+    python bench/compare.py --algo sac                     # SAC (N=M=2, G=1)
+    python bench/compare.py --variants fp32,bf16,bf16+compile --rounds 7 --json
+
+Every learner (the reference and each variant of ours) runs the same training
+step through `redq_cli.bench.BenchLoop` (act, env step, store, sample G
+minibatches, update). After an untimed warm-up (compile happens there), the
+learners take turns in rounds, in a rotating order, each timing `--steps`
+training steps. Because the development machine is shared, a disturbance hits
+whole rounds; the ratio reported is the median over rounds of
+(reference time / our time) within the same round, and the per-learner
+numbers are medians too (best round in brackets).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from redq_cli.agent import Agent  # noqa: E402
+from redq_cli.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps  # noqa: E402
+from reference_redq import ReferenceREDQ  # noqa: E402
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", default="bipedal")
+    p.add_argument("--algo", default="redq", choices=["redq", "sac"])
+    p.add_argument("-N", type=int, default=None)
+    p.add_argument("-M", type=int, default=None)
+    p.add_argument("-G", type=int, default=None)
+    p.add_argument("--steps", type=int, default=None, help="timed env steps per learner per round (default: ~200 updates)")
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--variants", default="fp32,bf16,fp32+compile,bf16+compile",
+                   help="comma list of ours: fp32, bf16, each optionally +compile")
+    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--json", action="store_true")
+    return p.parse_args(argv)
+
+
+def build_learners(args, base, loop, device):
+    learners = {}
+    torch.manual_seed(0)
+    learners["reference"] = ReferenceREDQ(loop.obs_dim, loop.act_dim, base.n_critics, base.m_subset, base.hidden,
+                                          base.lr, base.gamma, base.tau, base.alpha, device=str(device))
+    for name in args.variants.split(","):
+        precision, _, extra = name.strip().partition("+")
+        if precision not in ("fp32", "bf16") or extra not in ("", "compile"):
+            raise SystemExit(f"unknown variant {name!r}: use fp32, bf16, fp32+compile or bf16+compile")
+        cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M,
+                                        utd=args.G, precision=precision, compile=extra == "compile",
+                                        device=args.device, threads=args.threads, rss_1m=False))
+        torch.manual_seed(0)
+        learners[name.strip()] = Agent(cfg, loop.obs_dim, loop.act_dim, device)
+    return learners
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = pick_device(args.device)
+    base = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
+                                     device=args.device, threads=args.threads, rss_1m=False))
+    steps = args.steps or max(2, 200 // base.utd)
+    base.buffer_size = base.start_steps + 10_000  # a ring: the size stays fixed once full
+    loop = BenchLoop(base, device)
+    learners = build_learners(args, base, loop, device)
+    log = (lambda text: print(text, file=sys.stderr, flush=True))
+    warmup_s = {}
+    for name, learner in learners.items():
+        log(f"warm-up {name}")
+        warmup_s[name] = time_steps(learner, loop, args.warmup)
+    times = {name: [] for name in learners}
+    names = list(learners)
+    for r in range(args.rounds):
+        order = names[r % len(names):] + names[: r % len(names)]
+        for name in order:
+            times[name].append(time_steps(learners[name], loop, steps))
+        log(f"round {r + 1}/{args.rounds}: " + ", ".join(
+            f"{n} {1000 * times[n][-1] / (steps * base.utd):.2f} ms/update" for n in names))
+    flops = flops_per_update(base, loop.obs_dim, loop.act_dim)
+    updates = steps * base.utd
+    rows = []
+    for name in names:
+        med, best = statistics.median(times[name]), min(times[name])
+        ratios = [ref / ours for ref, ours in zip(times["reference"], times[name])]
+        rows.append({
+            "learner": name, "ms_per_update": 1000 * med / updates, "best_ms_per_update": 1000 * best / updates,
+            "env_steps_per_s": steps / med, "gflops_per_s": flops * updates / med / 1e9,
+            "speedup_vs_reference": statistics.median(ratios), "warmup_s": warmup_s[name],
+        })
+    settings = {"env_id": base.env_id, "algo": args.algo, "N": base.n_critics, "M": base.m_subset, "G": base.utd,
+                "batch_size": base.batch_size, "hidden": list(base.hidden), "steps_per_round": steps,
+                "rounds": args.rounds, "threads": torch.get_num_threads(), "device": str(device),
+                "torch": torch.__version__, "gflop_per_update": flops / 1e9}
+    if args.json:
+        print(json.dumps({"settings": settings, "results": rows}, indent=2))
+        return 0
+    print(f"{args.algo} N={base.n_critics} M={base.m_subset} G={base.utd} on {base.env_id}, "
+          f"{settings['threads']} threads, {args.rounds} rounds x {steps} env steps, "
+          f"{flops / 1e9:.2f} GFLOP/update")
+    print(f"{'learner':<14}{'ms/update':>10}{'(best)':>8}{'env steps/s':>13}{'GFLOP/s':>9}{'speedup':>9}{'warm-up s':>11}")
+    for row in rows:
+        print(f"{row['learner']:<14}{row['ms_per_update']:>10.2f}{row['best_ms_per_update']:>8.2f}"
+              f"{row['env_steps_per_s']:>13.2f}{row['gflops_per_s']:>9.1f}{row['speedup_vs_reference']:>8.2f}x"
+              f"{row['warmup_s']:>11.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

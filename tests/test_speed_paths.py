@@ -1,0 +1,263 @@
+"""Every speed path of the update against the plain computation.
+
+Tolerances (all on CPU):
+- fp32 batched ensemble + fused Adam + foreach polyak vs the plain per-critic
+  reference (bench/reference_redq.py), whole updates: 1e-5 absolute on weights
+  (the two Adams order their float operations differently);
+- torch.compile vs eager, whole updates: 1e-5 absolute on weights;
+- bf16 autocast vs fp32 forward: 3e-2 of the output scale (bf16 keeps 8 bits
+  of mantissa); gradients: cosine similarity above 0.99;
+- repeats: bit-identical (fp32 and bf16).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from conftest import ROOT, run_redq
+from redq_cli.agent import Agent, Batch
+from redq_cli.bench import flops_per_update
+from redq_cli.buffer import ReplayBuffer
+from redq_cli.config import resolve_config
+from redq_cli.nets import CriticEnsemble, TanhGaussianPolicy
+from redq_cli.speed import compiler_missing_reason
+
+sys.path.insert(0, str(ROOT / "bench"))
+from reference_redq import ReferenceREDQ  # noqa: E402
+
+OBS, ACT = 6, 2
+
+
+def small_cfg(**kw):
+    base = dict(n_critics=3, m_subset=2, utd=2, hidden=(32, 32), batch_size=64, start_steps=64)
+    return resolve_config("redq", **{**base, **kw})
+
+
+def filled_buffer(seed=0, n=300) -> ReplayBuffer:
+    rng = np.random.default_rng(seed)
+    buf = ReplayBuffer(n, OBS, ACT)
+    for _ in range(n):
+        buf.add(rng.standard_normal(OBS), rng.uniform(-1, 1, ACT), rng.standard_normal(),
+                rng.standard_normal(OBS), rng.random() < 0.05)
+    return buf
+
+
+def trained_agent(cfg, updates=2, seed=0) -> tuple[Agent, dict]:
+    torch.manual_seed(seed)
+    agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
+    buf, rng = filled_buffer(), np.random.default_rng(seed)
+    out = {}
+    for _ in range(updates):
+        out = agent.update(buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu")))
+    return agent, out
+
+
+def all_params(agent: Agent) -> list[torch.Tensor]:
+    return [*agent.policy.parameters(), *agent.critic_ensemble.parameters(),
+            *agent.target_ensemble.parameters(), agent.log_alpha]
+
+
+def max_diff(a: list[torch.Tensor], b: list[torch.Tensor]) -> float:
+    return max(float((x.detach() - y.detach()).abs().max()) for x, y in zip(a, b))
+
+
+# ---------------------------------------------------------------------------- fp32: ours vs the plain reference
+
+def copy_into_reference(agent: Agent, ref: ReferenceREDQ) -> None:
+    with torch.no_grad():
+        ref.policy.load_state_dict({
+            "trunk.0.weight": agent.policy.trunk[0].weight, "trunk.0.bias": agent.policy.trunk[0].bias,
+            "trunk.2.weight": agent.policy.trunk[2].weight, "trunk.2.bias": agent.policy.trunk[2].bias,
+            "mean_head.weight": agent.policy.mean.weight, "mean_head.bias": agent.policy.mean.bias,
+            "log_std_head.weight": agent.policy.log_std.weight, "log_std_head.bias": agent.policy.log_std.bias})
+        for ens, plain in ((agent.critic_ensemble, ref.critics), (agent.target_ensemble, ref.targets)):
+            for i, critic in enumerate(plain):
+                linears = [m for m in critic if isinstance(m, torch.nn.Linear)]
+                for layer, lin in enumerate(linears):
+                    lin.weight.copy_(ens.weights[layer][i].T)
+                    lin.bias.copy_(ens.biases[layer][i, 0])
+
+
+def test_fp32_update_matches_the_plain_per_critic_reference():
+    """Batched ensemble, one fused Adam, foreach polyak, detached critics in the policy step == the plain code."""
+    cfg = small_cfg(m_subset=3)  # M = N: the target subset is all critics, so both draw no subset randomness
+    torch.manual_seed(0)
+    agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
+    ref = ReferenceREDQ(OBS, ACT, cfg.n_critics, cfg.m_subset, cfg.hidden, cfg.lr, cfg.gamma, cfg.tau, None)
+    copy_into_reference(agent, ref)
+    agent.sample_target_subset = lambda: torch.arange(cfg.n_critics)  # consume no RNG, like the reference
+    buf, rng = filled_buffer(), np.random.default_rng(1)
+    for _ in range(3):
+        batches = buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu"))
+        torch.manual_seed(7)
+        agent.update(batches)
+        torch.manual_seed(7)
+        ref.update(batches)
+    for ens, plain in ((agent.critic_ensemble, ref.critics), (agent.target_ensemble, ref.targets)):
+        for i, critic in enumerate(plain):
+            linears = [m for m in critic if isinstance(m, torch.nn.Linear)]
+            for layer, lin in enumerate(linears):
+                assert max_diff([ens.weights[layer][i].T, ens.biases[layer][i, 0]], [lin.weight, lin.bias]) < 1e-5
+    assert max_diff(list(agent.policy.parameters()),
+                    [p for name, p in ref.policy.named_parameters()]) < 1e-5
+    assert abs(float(agent.alpha) - ref.alpha) < 1e-6
+    assert float(agent.alpha) != 1.0  # alpha really was updated (3 steps)
+
+
+def test_policy_step_gives_the_critics_no_gradient_and_toggles_nothing():
+    cfg = small_cfg()
+    agent, _ = trained_agent(cfg, updates=1)
+    before = [p.grad.clone() for p in agent.critic_ensemble.parameters()]
+    agent.update_policy_and_alpha(torch.randn(cfg.batch_size, OBS))
+    after = [p.grad for p in agent.critic_ensemble.parameters()]
+    assert all(torch.equal(b, a) for b, a in zip(before, after))
+    assert all(p.requires_grad for p in agent.critic_ensemble.parameters())
+
+
+def test_detached_parameters_keep_values_and_input_gradients():
+    torch.manual_seed(0)
+    ens = CriticEnsemble(3, OBS, ACT, (16, 16), dropout=0.0, layer_norm=True)
+    obs = torch.randn(8, OBS)
+    act = torch.randn(8, ACT, requires_grad=True)
+    q1 = ens(obs, act)
+    (g1,) = torch.autograd.grad(q1.sum(), act)
+    q2 = ens(obs, act, detach_params=True)
+    (g2,) = torch.autograd.grad(q2.sum(), act, retain_graph=True)
+    assert torch.equal(q1, q2) and torch.equal(g1, g2)
+    q2.sum().backward()
+    assert all(p.grad is None for p in ens.parameters())
+
+
+def test_polyak_as_one_lerp_equals_the_per_parameter_loop():
+    cfg = small_cfg()
+    agent, _ = trained_agent(cfg, updates=0)
+    with torch.no_grad():
+        for p in agent.critic_ensemble.parameters():
+            p.add_(torch.randn_like(p))
+    expected = [(1 - cfg.tau) * t + cfg.tau * p
+                for t, p in zip(agent.target_ensemble.parameters(), agent.critic_ensemble.parameters())]
+    agent.polyak_update()
+    assert max_diff(list(agent.target_ensemble.parameters()), expected) < 1e-6
+
+
+# ---------------------------------------------------------------------------- repeat and resume
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_same_results_on_repeat(precision):
+    cfg = small_cfg(precision=precision)
+    a, out_a = trained_agent(cfg)
+    b, out_b = trained_agent(cfg)
+    assert all(torch.equal(x, y) for x, y in zip(all_params(a), all_params(b)))
+    assert all(torch.equal(out_a[k], out_b[k]) for k in out_a)
+
+
+def test_state_dict_round_trip_continues_bit_identically():
+    cfg = small_cfg()
+    agent, _ = trained_agent(cfg, updates=1)
+    twin = Agent(cfg, OBS, ACT, torch.device("cpu"))
+    saved = io.BytesIO()
+    torch.save(agent.state_dict(), saved)  # as a checkpoint would (state_dict() holds live optimizer tensors)
+    saved.seek(0)
+    twin.load_state_dict(torch.load(saved, weights_only=True))
+    batches = filled_buffer(seed=3).sample(np.random.default_rng(3), cfg.utd, cfg.batch_size, torch.device("cpu"))
+    state = torch.get_rng_state()
+    agent.update(batches)
+    torch.set_rng_state(state)
+    twin.update(batches)
+    assert all(torch.equal(x, y) for x, y in zip(all_params(agent), all_params(twin)))
+
+
+# ---------------------------------------------------------------------------- bf16
+
+def cosine(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float(F.cosine_similarity(a.flatten(), b.flatten(), dim=0))
+
+
+def test_bf16_forward_and_gradients_close_to_fp32():
+    torch.manual_seed(0)
+    ens = CriticEnsemble(4, OBS, ACT, (64, 64))
+    policy = TanhGaussianPolicy(OBS, ACT, (64, 64))
+    obs, act = torch.randn(128, OBS), torch.rand(128, ACT) * 2 - 1
+    q32 = ens(obs, act)
+    grads32 = torch.autograd.grad(q32.pow(2).mean(), list(ens.parameters()))
+    mean32, log_std32 = policy.distribution(obs)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        q16 = ens(obs, act)
+        grads16 = torch.autograd.grad(q16.pow(2).mean(), list(ens.parameters()))
+        mean16, log_std16 = policy.distribution(obs)
+    # Q values and the policy heads stay fp32 numbers; only hidden products ran in bf16.
+    assert q16.dtype == mean16.dtype == log_std16.dtype == torch.float32
+    q16, q32, mean16, mean32 = (t.detach() for t in (q16, q32, mean16, mean32))
+    assert float((q16 - q32).abs().max()) < 3e-2 * float(q32.abs().max())
+    assert float((mean16 - mean32).abs().max()) < 3e-2 * float(mean32.abs().max())
+    # fp32 master weights receive fp32 gradients pointing the same way.
+    assert all(g.dtype == torch.float32 for g in grads16)
+    assert min(cosine(a, b) for a, b in zip(grads16, grads32)) > 0.99
+
+
+def test_bf16_update_keeps_fp32_weights_optimizer_state_and_losses():
+    cfg = small_cfg(precision="bf16")
+    agent, out = trained_agent(cfg)
+    fp32_agent, out32 = trained_agent(small_cfg())
+    assert all(p.dtype == torch.float32 for p in all_params(agent))
+    for opt in (agent.critic_optimizer, agent.policy_optimizer):
+        assert all(v.dtype == torch.float32 for s in opt.state.values() for v in s.values() if v.dim() > 0)
+    assert all(v.dtype == torch.float32 for v in out.values())
+    # same random stream as fp32, so after two updates the losses are close, not just finite
+    assert abs(float(out["critic_loss"]) - float(out32["critic_loss"])) < 0.05 * abs(float(out32["critic_loss"])) + 1e-3
+
+
+# ---------------------------------------------------------------------------- torch.compile
+
+def test_compiled_update_matches_eager():
+    reason = compiler_missing_reason(torch.device("cpu"))
+    if reason:
+        pytest.skip(reason)
+    cfg = small_cfg()
+    eager, out_e = trained_agent(cfg)
+    compiled, out_c = trained_agent(small_cfg(compile=True))
+    assert compiled._critic_objective is not compiled.critic_objective  # really the compiled path
+    assert max_diff(all_params(eager), all_params(compiled)) < 1e-5
+    assert all(abs(float(out_e[k]) - float(out_c[k])) < 1e-4 for k in out_e)
+
+
+# ---------------------------------------------------------------------------- bench
+
+def test_flops_estimate_matches_the_issue_figure():
+    cfg = resolve_config("redq")  # N=10, M=2, G=20, hidden 256x256, batch 256
+    per_update = flops_per_update(cfg, 24, 4)  # BipedalWalker
+    assert 1.1e9 < per_update < 1.35e9
+    tiny = resolve_config("sac", hidden=(2,), batch_size=1, start_steps=1)
+    # obs 1, act 1: critic 2*(2*2+2*1)=12, policy 2*(1*2+2*2)=12; critic step 12+2*12+6*12, policy 36+4*12
+    assert flops_per_update(tiny, 1, 1) == 12 + 2 * 12 + 6 * 12 + 36 + 4 * 12
+
+
+def test_bench_json_end_to_end():
+    proc = run_redq("bench", "Pendulum-v1", "--algo", "sac", "--steps", "3", "--warmup", "1", "--hidden", "16,16",
+                    "--batch-size", "32", "--threads", "1", "--json", timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)  # stdout is exactly one JSON document
+    for key in ("env_steps_per_s", "updates_per_s", "ms_per_update", "gflops_per_s", "peak_rss_mb"):
+        assert result[key] > 0, key
+    assert result["updates_per_s"] == pytest.approx(result["env_steps_per_s"])  # G = 1
+    assert result["ms_per_update"] == pytest.approx(1000 / result["updates_per_s"])
+    s = result["settings"]
+    assert (s["algo"], s["n_critics"], s["m_subset"], s["utd"], s["precision"], s["threads"]) == \
+        ("sac", 2, 2, 1, "fp32", 1)
+    # a 1M Pendulum buffer is (3+1+1+3+1) float32 x 1M = 36 MB; its process holds at least that
+    assert result["buffer_1m_mb"] == pytest.approx(9 * 4 * 1e6 / 2**20)
+    assert result["peak_rss_1m_buffer_mb"] > result["buffer_1m_mb"]
+
+
+def test_bench_bad_precision_is_one_line_exit_2():
+    proc = run_redq("bench", "Pendulum-v1", "--precision", "fp16", "--no-rss-1m", "--json")
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    assert proc.stderr.strip().count("\n") == 0 and "fp16" in proc.stderr
