@@ -182,8 +182,24 @@ def _unique(configs: list[RunConfig]) -> list[RunConfig]:
 
     seen: dict[str, RunConfig] = {}
     for cfg in configs:
-        seen.setdefault(default_run_name(cfg), cfg)  # e.g. `--algo sac -N 2` names the preset twice
+        name = default_run_name(cfg)
+        if name in seen and seen[name].to_json() != cfg.to_json():
+            raise ConfigError(f"two different grid points would share the run folder {name} "
+                              f"(e.g. the same env id with different env kwargs); split the sweep")
+        seen.setdefault(name, cfg)  # e.g. `--algo sac -N 2` names the preset twice
     return list(seen.values())
+
+
+def check_envs(configs: list[RunConfig]) -> None:
+    """Build each env once, as `redq train` does, so a discrete-action env fails before any run starts."""
+    from .envs import make_env
+
+    done = set()
+    for cfg in configs:
+        key = (cfg.env_id, json.dumps(cfg.env_kwargs, sort_keys=True, default=str))
+        if key not in done:
+            done.add(key)
+            make_env(cfg.env_id, cfg.env_kwargs).close()
 
 
 def default_sweep_name(kind: str, configs: list[RunConfig]) -> str:
@@ -354,10 +370,12 @@ def print_plan(sweep_dir: Path, plan: list[PlannedRun]) -> None:
 
 def sweep_command(req: SweepRequest) -> int:
     """Plan, then run what is not finished; exit code 0 all finished, 1 some failed, 130 interrupted."""
-    from .runs_table import OverviewRow, SweepOverview, warn_stderr
+    from .runs_table import warn_stderr
+    from .sweep_view import OverviewRow, SweepOverview
     from .sweep_backends import available_cores, run_local, run_ray, split_cores
 
     kind, grid, configs = resolve_request(req)
+    check_envs(configs)
     check_backend(req)
     name = req.name or default_sweep_name(kind, configs)
     if not name or "/" in name or name.startswith("."):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import secrets
@@ -99,6 +100,7 @@ def test_dry_run_lists_runs_and_creates_nothing(tmp_path, capsys):
     (["table1", "--algo", "sac"], "table1 fixes"),
     (["table9"], "unknown sweep preset"),
     (["--backend", "slurm", *FAST], "--backend must be local or ray"),
+    (["--algo", "sac", "--env", "LunarLander-v3"], "Discrete action space"),
 ])
 def test_invalid_sweeps_are_refused_before_anything_starts(tmp_path, capsys, args, fragment):
     code, _, err = redq_inprocess(capsys, "sweep", *args, "--runs-dir", tmp_path)
@@ -208,3 +210,30 @@ def test_ray_backend_runs_a_sweep_on_a_local_cluster(tmp_path, ray_cluster):
         assert status["state"] == "finished" and status["step"] == 300
     again = run_redq(*args, env=env, timeout=240)
     assert again.returncode == 0 and "2 skipped" in again.stdout
+
+
+def test_overview_table_stays_readable_with_26_runs():
+    from rich.console import Console
+
+    from redq_cli.sweep_view import OverviewRow, SweepOverview
+
+    configs = table1_configs(["lunar", "bipedal"], None, {})
+    overview = SweepOverview("sweep table1", [OverviewRow(default_run_name(c), c.steps) for c in configs])
+    first, second = default_run_name(configs[0]), default_run_name(configs[1])
+    overview.event("started", first, 0, 1000.0)
+    overview.event("progress", first, 6000, -120.0, 1060.0)
+    overview.event("done", second, {"status": "failed", "error": "RuntimeError: boom"})
+    row = overview.rows[first]
+    assert row.rate == 100.0 and row.eta_s == (200_000 - 6000) / 100.0
+
+    def render(height: int) -> list[str]:
+        overview.console = Console(width=100, height=height, record=True, file=io.StringIO())
+        overview.console.print(overview.table())
+        return overview.console.export_text().splitlines()
+
+    tall = render(40)  # every run on its own unwrapped line, plus title, header and the failure
+    assert len(tall) <= 40 and all(any(line.startswith(default_run_name(c)) for line in tall) for c in configs)
+    assert any("RuntimeError: boom" in line for line in tall)
+    short = render(15)  # finished and pending runs fold into one line; running and failed stay
+    assert len(short) <= 15 and any(line.startswith(first) for line in short)
+    assert any("24 finished or pending runs not shown" in line for line in short)
