@@ -289,10 +289,25 @@ def _guard(fn):
         raise typer.Exit(EXIT_FAILURE)
 
 
+def _build_command():
+    """The click command tree, with typer's own default display turned off where the help already says it."""
+    command = typer.main.get_command(app)
+
+    def walk(cmd):
+        for param in getattr(cmd, "params", []):
+            if "[default:" in (getattr(param, "help", None) or ""):
+                param.show_default = False
+        for sub in getattr(cmd, "commands", {}).values():
+            walk(sub)
+
+    walk(command)
+    return command
+
+
 def main(argv: Optional[list[str]] = None) -> int:
     """Console-script entry point: click usage errors become one line and exit code 2."""
     try:
-        rv = app(args=argv, standalone_mode=False, prog_name="redq")
+        rv = _build_command()(args=argv, standalone_mode=False, prog_name="redq")
         return rv if isinstance(rv, int) else 0
     except click_exceptions.UsageError as exc:
         hint = f" (see `{exc.ctx.command_path} --help`)" if exc.ctx is not None else ""
