@@ -30,7 +30,7 @@ import torch
 
 from .config import RunConfig
 from .nets import CriticEnsemble, TanhGaussianPolicy
-from .speed import adam_options, maybe_compile, step_begin
+from .speed import adam_options, keep_freed_memory, maybe_compile, step_begin
 
 
 @dataclass
@@ -50,6 +50,7 @@ class Agent:
     def __init__(self, cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device) -> None:
         self.cfg = cfg
         self.device = device
+        keep_freed_memory()
         self.policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.hidden).to(device)
         self.critic_ensemble = CriticEnsemble(cfg.n_critics, obs_dim, act_dim, cfg.hidden,
                                               dropout=cfg.dropout, layer_norm=cfg.layer_norm).to(device)

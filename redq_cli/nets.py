@@ -75,7 +75,7 @@ class CriticEnsemble(nn.Module):
             if self.layer_norm:
                 g, beta = self._pick(self.norm_weights[layer], self.norm_biases[layer], members, detach_params)
                 x = F.layer_norm(x, x.shape[-1:]) * g + beta
-            x = F.relu(x)
+            x = torch.relu_(x)  # in place: x is a fresh intermediate; saves one [K, B, width] buffer
         w, b = self._pick(self.weights[output_layer], self.biases[output_layer], members, detach_params)
         with full_precision(x):
             q = torch.baddbmm(b, x.float(), w)

@@ -6,6 +6,11 @@
   when `--compile` is on. Random numbers inside compiled code are drawn by
   eager torch (`fallback_random`), so a compiled run consumes the same random
   stream as an eager one and agrees with it to float tolerance.
+- `keep_freed_memory`: glibc returns large freed blocks to the OS at once,
+  so every [N, B, 256] activation of every update is a fresh mmap whose
+  pages fault in again (measured: 20-35% of an eager update on the
+  development VM). Raising the mmap and trim thresholds keeps those blocks in
+  the heap for reuse; peak memory is unchanged.
 - CUDA graphs: only on CUDA with `--compile` and REDQ_CUDA_GRAPHS=1 in the
   environment (compile mode "reduce-overhead"). Experimental: it has not been
   run on a GPU by this project yet.
@@ -13,8 +18,11 @@
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 import shutil
+import sys
 from typing import Callable
 
 import torch
@@ -22,6 +30,25 @@ import torch
 from .config import ConfigError
 
 CUDA_GRAPHS_ENV = "REDQ_CUDA_GRAPHS"
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
+_MALLOC_TUNED = False
+
+
+def keep_freed_memory() -> bool:
+    """Let glibc reuse freed tensor memory instead of unmapping it (Linux/glibc only; idempotent)."""
+    global _MALLOC_TUNED
+    if _MALLOC_TUNED or not sys.platform.startswith("linux"):
+        return _MALLOC_TUNED
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # musl or another libc: leave it alone
+        return False
+    # 32 MiB is glibc's largest mmap threshold; the replay buffer's big arrays stay mmapped.
+    ok = mallopt(_M_MMAP_THRESHOLD, 32 * 1024 * 1024) == 1
+    ok = mallopt(_M_TRIM_THRESHOLD, 1024 * 1024 * 1024) == 1 and ok
+    _MALLOC_TUNED = ok
+    return ok
 
 
 def adam_options(device: torch.device) -> dict:

@@ -149,9 +149,9 @@ def test_polyak_as_one_lerp_equals_the_per_parameter_loop():
 
 # ---------------------------------------------------------------------------- repeat and resume
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
-def test_same_results_on_repeat(precision):
-    cfg = small_cfg(precision=precision)
+@pytest.mark.parametrize("precision,algo", [("fp32", "redq"), ("bf16", "redq"), ("bf16", "droq")])
+def test_same_results_on_repeat(precision, algo):
+    cfg = resolve_config(algo, utd=2, hidden=(32, 32), batch_size=64, start_steps=64, precision=precision)
     a, out_a = trained_agent(cfg)
     b, out_b = trained_agent(cfg)
     assert all(torch.equal(x, y) for x, y in zip(all_params(a), all_params(b)))

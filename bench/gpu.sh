@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Prepared CUDA benchmark of the REDQ update: `redq bench` on one GPU, then ours vs the plain
+# reference side by side. Designed to finish in under 5 minutes (each step has its own
+# timeout and the script skips what no longer fits in its 270 s budget).
+#
+#   bash bench/gpu.sh [OUT_DIR]          # OUT_DIR default: $OUT or ./bench-gpu-out
+#   PYTHON=/path/to/python bash bench/gpu.sh
+#
+# Needs a Python with a CUDA build of torch plus gymnasium[box2d], typer and rich; it runs the
+# working tree in place (PYTHONPATH), no install and no network. Prints one line per setting
+# and writes every JSON result under OUT_DIR. Not yet run by this project (no GPU was lent).
+set -u
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+PY="${PYTHON:-python}"
+OUT_DIR="${1:-${OUT:-$ROOT/bench-gpu-out}}"
+mkdir -p "$OUT_DIR"
+export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
+export PYTHONUNBUFFERED=1
+START=$(date +%s)
+BUDGET="${GPU_SH_BUDGET:-270}"
+DEVICE="${GPU_SH_DEVICE:-cuda}"  # GPU_SH_DEVICE=cpu dry-runs the script's logic on a CPU machine
+
+if [[ "$DEVICE" == cuda* ]] && ! "$PY" -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)"; then
+  echo "gpu.sh: no CUDA device visible to $PY (torch $("$PY" -c 'import torch; print(torch.__version__)' 2>/dev/null))" >&2
+  exit 3
+fi
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null | tee "$OUT_DIR/gpu.txt"
+"$PY" -c "import torch; print('torch', torch.__version__, 'cuda', torch.version.cuda)" | tee -a "$OUT_DIR/gpu.txt"
+
+# one_bench NAME TIMEOUT_S [bench options...]
+one_bench() {
+  local name="$1" limit="$2"; shift 2
+  local left=$(( BUDGET - ($(date +%s) - START) ))
+  if (( left < 20 )); then echo "$name: skipped (time budget spent)"; return; fi
+  (( limit > left )) && limit=$left
+  if timeout "$limit" "$PY" -m redq_cli bench "$@" --device "$DEVICE" --no-rss-1m --json \
+       > "$OUT_DIR/$name.json" 2> "$OUT_DIR/$name.err"; then
+    "$PY" - "$OUT_DIR/$name.json" "$name" <<'EOF'
+import json, sys
+r = json.load(open(sys.argv[1]))
+print(f"{sys.argv[2]:<28} {r['env_steps_per_s']:9.1f} env steps/s {r['ms_per_update']:8.3f} ms/update "
+      f"{r['gflops_per_s']:8.0f} GFLOP/s  warm-up {r['warmup_s']:.0f} s")
+EOF
+  else
+    echo "$name: failed or timed out (see $OUT_DIR/$name.err)"; tail -n 3 "$OUT_DIR/$name.err"
+  fi
+}
+
+echo "setting                      result"
+one_bench redq-fp32            40 bipedal --algo redq --steps 20
+one_bench redq-bf16            40 bipedal --algo redq --steps 20 --precision bf16
+one_bench sac-fp32             40 bipedal --algo sac --steps 300
+one_bench redq-bf16-compile    90 bipedal --algo redq --steps 20 --precision bf16 --compile
+REDQ_CUDA_GRAPHS=1 one_bench redq-bf16-compile-graphs 90 bipedal --algo redq --steps 20 --precision bf16 --compile
+REDQ_CUDA_GRAPHS=1 one_bench sac-fp32-compile-graphs  90 bipedal --algo sac --steps 300 --compile
+
+left=$(( BUDGET - ($(date +%s) - START) ))
+if (( left > 30 )); then
+  echo "ours vs reference (same process, $DEVICE):"
+  timeout "$left" "$PY" "$ROOT/bench/compare.py" --device "$DEVICE" --variants fp32,bf16 --steps 5 --rounds 3 \
+    2> "$OUT_DIR/compare.err" | tee "$OUT_DIR/compare.txt"
+else
+  echo "compare: skipped (time budget spent)"
+fi
+echo "total $(( $(date +%s) - START )) s; results in $OUT_DIR"
