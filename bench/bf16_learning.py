@@ -16,7 +16,7 @@ Each (precision, seed) run is an ordinary run folder under --out (named
 and re-run. The verdict follows the issue: bf16 and fp32 "match" when each
 one's mean final return (mean of the last --last training episodes, per seed,
 then over seeds) lies within the other's seed range (min..max over seeds).
-It prints a table, writes summary.json and, if `redq plot` works, curves.png.
+It prints a table and writes summary.json and curves.png (fp32 and bf16 curves).
 """
 
 from __future__ import annotations
@@ -126,11 +126,43 @@ def main(argv=None) -> int:
         print(f"bf16 mean within fp32 seed range: {summary['bf16_mean_within_fp32_range']}; "
               f"fp32 mean within bf16 seed range: {summary['fp32_mean_within_bf16_range']}; "
               f"match: {summary['match']}")
-    plot = subprocess.run([sys.executable, "-m", "redq_cli", "plot", str(args.out), "--out",
-                           str(args.out / "curves.png")], cwd=ROOT, capture_output=True, text=True)
-    if plot.returncode == 0:
-        print(f"curves: {args.out / 'curves.png'}")
+    print(f"curves: {plot_curves(args, precisions, seeds)}")
     return 0
+
+
+def plot_curves(args, precisions, seeds) -> Path:
+    """Trailing mean (--last episodes) of training returns per precision: mean over seeds, band min..max."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    first_episode = min(read_episodes(run_folder(args, p, s))[0][0] for p in precisions for s in seeds)
+    grid = np.linspace(first_episode, args.steps, 200)  # every seed has a value from its first episode on
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for precision in precisions:
+        curves = []
+        for seed in seeds:
+            rows = read_episodes(run_folder(args, precision, seed))
+            steps = np.array([s for s, _ in rows], dtype=float)
+            returns = np.array([r for _, r in rows])
+            smooth = np.array([returns[max(0, i + 1 - args.last): i + 1].mean() for i in range(len(returns))])
+            curves.append(np.interp(grid, steps, smooth))
+        curves = np.array(curves)
+        line, = ax.plot(grid, curves.mean(axis=0), label=f"{precision} ({len(seeds)} seeds)")
+        ax.fill_between(grid, curves.min(axis=0), curves.max(axis=0), alpha=0.2,
+                        color=line.get_color())
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel(f"training return, trailing mean of {args.last} episodes")
+    ax.set_title(f"{args.algo.upper()} N={args.N} M={args.M} G={args.G} on {args.env}: band = min..max over seeds")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    path = args.out / "curves.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 if __name__ == "__main__":

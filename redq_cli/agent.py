@@ -16,8 +16,9 @@ generator, whose state the checkpoint store saves.
 Speed without changing the algorithm (see speed.py): the N critics are one
 batched ensemble with one fused Adam over its stacked tensors, polyak is one
 foreach lerp, nothing here reads a value back to the host (the trainer reads
-the returned scalars every log_every steps), and with --compile the two
-differentiable objectives (lines 8-10 and line 12) run through torch.compile.
+the returned scalars every log_every steps), freed tensor memory stays in the
+heap for reuse (keep_freed_memory), and with --compile the two differentiable
+objectives (lines 8-10 and line 12) run through torch.compile.
 """
 
 from __future__ import annotations
@@ -158,9 +159,10 @@ class Agent:
         """G critic steps, then one policy (and alpha) step on the last minibatch."""
         for batch in batches:
             critic_loss, mean_q = self.update_critics(batch)
-        policy_loss = self.update_policy_and_alpha(batches[-1].obs)
-        # Clones: under CUDA graphs a later replay would overwrite the graph's own outputs.
-        return {"critic_loss": critic_loss.clone(), "mean_q": mean_q.clone(), "policy_loss": policy_loss.clone()}
+        # Clones: under CUDA graphs the next replay would overwrite a graph's own outputs.
+        critic_loss, mean_q = critic_loss.clone(), mean_q.clone()
+        policy_loss = self.update_policy_and_alpha(batches[-1].obs).clone()
+        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": policy_loss}
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:

@@ -27,7 +27,7 @@ from redq_cli.bench import flops_per_update
 from redq_cli.buffer import ReplayBuffer
 from redq_cli.config import resolve_config
 from redq_cli.nets import CriticEnsemble, TanhGaussianPolicy
-from redq_cli.speed import compiler_missing_reason
+from redq_cli.speed import compiler_missing_reason, keep_freed_memory
 
 sys.path.insert(0, str(ROOT / "bench"))
 from reference_redq import ReferenceREDQ  # noqa: E402
@@ -109,6 +109,17 @@ def test_fp32_update_matches_the_plain_per_critic_reference():
                     [p for name, p in ref.policy.named_parameters()]) < 1e-5
     assert abs(float(agent.alpha) - ref.alpha) < 1e-6
     assert float(agent.alpha) != 1.0  # alpha really was updated (3 steps)
+
+
+def test_speed_levers_are_active():
+    cfg = small_cfg()
+    agent, _ = trained_agent(cfg, updates=0)
+    major, minor = (int(x) for x in torch.__version__.split(".")[:2])
+    if (major, minor) >= (2, 4):  # fused Adam on CPU
+        assert all(opt.param_groups[0]["fused"] for opt in (agent.critic_optimizer, agent.policy_optimizer))
+    assert len(agent.critic_optimizer.param_groups[0]["params"]) == 6  # stacked: 3 weights + 3 biases for all N
+    if sys.platform.startswith("linux"):
+        assert keep_freed_memory() is True
 
 
 def test_policy_step_gives_the_critics_no_gradient_and_toggles_nothing():
