@@ -338,7 +338,9 @@ def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band:
     what = (f"training return smoothed over the last {smooth} episodes" if metric == "train"
             else "mean evaluation return" + (f", smoothed over {smooth} evaluations" if smooth > 1 else ""))
     shade = "95% bootstrap CI of the mean" if band == "ci" else "±1 std"
-    fig.suptitle(f"{what[0].upper()}{what[1:]}; mean over seeds, shaded: {shade} across seeds")
+    # Two short lines: one long line is clipped by a single-panel figure.
+    fig.suptitle(f"{what[0].upper()}{what[1:]}\nmean over seeds; shaded: {shade} across seeds",
+                 fontsize="medium")
     _save(fig, path)
     return curves
 
@@ -371,7 +373,7 @@ def plot_hours(groups, path: Path, band: str) -> dict[str, dict[str, tuple[float
         ax.bar(pos, means, yerr=np.array(errs).T if errs else None, capsize=4,
                color=[colors[n] for n in names])
         for p, m, e, ratio in zip(pos, means, errs, ratios):
-            label = f"{m:.2f} h" + (f"\n{ratio:.1f}× SAC" if ratio is not None else "")
+            label = _hours_label(m) + (f"\n{ratio:.1f}× SAC" if ratio is not None else "")
             ax.text(p, m + e[1], label, ha="center", va="bottom", fontsize="small")
         ax.set_xticks(pos, names, rotation=25, ha="right", fontsize="small")
         ax.set_ylabel("training time (hours)")
@@ -379,10 +381,15 @@ def plot_hours(groups, path: Path, band: str) -> dict[str, dict[str, tuple[float
         ax.margins(y=0.2)
         ax.grid(axis="y", alpha=0.3)
     shade = "95% bootstrap CI" if band == "ci" else "±1 std"
-    fig.suptitle(f"Training time per configuration: mean over seeds, error bars {shade}, "
-                 "ratio to SAC with the same alpha")
+    fig.suptitle(f"Training time per configuration (mean over seeds)\nerror bars: {shade}; "
+                 "ratio to SAC with the same alpha", fontsize="medium")
     _save(fig, path)
     return bars
+
+
+def _hours_label(hours: float) -> str:
+    """'3.42 h' for real runs, '4.5 min' for short ones (which would all read '0.00 h')."""
+    return f"{hours:.2f} h" if hours >= 0.1 else f"{hours * 60:.1f} min"
 
 
 # ---------------------------------------------------------------------------- the command
