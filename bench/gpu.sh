@@ -3,7 +3,7 @@
 # reference side by side. Designed to finish in under 5 minutes (each step has its own
 # timeout and the script skips what no longer fits in its 270 s budget).
 #
-#   bash bench/gpu.sh [OUT_DIR]          # OUT_DIR default: $OUT or ./bench-gpu-out
+#   bash bench/gpu.sh [OUT_DIR]          # OUT_DIR default: $OUT or runs/bench-gpu
 #   PYTHON=/path/to/python bash bench/gpu.sh
 #
 # Needs a Python with a CUDA build of torch plus gymnasium[box2d], typer and rich; it runs the
@@ -12,7 +12,7 @@
 set -u
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PY="${PYTHON:-python}"
-OUT_DIR="${1:-${OUT:-$ROOT/bench-gpu-out}}"
+OUT_DIR="${1:-${OUT:-$ROOT/runs/bench-gpu}}"  # runs/ is git-ignored
 mkdir -p "$OUT_DIR"
 export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
 export PYTHONUNBUFFERED=1

@@ -8,7 +8,7 @@
   stream as an eager one and agrees with it to float tolerance.
 - `keep_freed_memory`: glibc returns large freed blocks to the OS at once,
   so every [N, B, 256] activation of every update is a fresh mmap whose
-  pages fault in again (measured: 20-35% of an eager update on the
+  pages fault in again (measured: 15-25% of an eager update on the
   development VM). Raising the mmap and trim thresholds keeps those blocks in
   the heap for reuse; peak memory is unchanged.
 - CUDA graphs: only on CUDA with `--compile` and REDQ_CUDA_GRAPHS=1 in the
