@@ -37,6 +37,7 @@ from .agent import Agent
 from .buffer import ReplayBuffer
 from .config import ConfigError, RunConfig, resolve_config
 from .envs import ActionScaler, make_env, resolve_env
+from .trainer import pick_device
 
 
 class Learner(Protocol):
@@ -77,14 +78,6 @@ def bench_config(opts: BenchOptions) -> RunConfig:
         device=opts.device, threads=opts.threads, batch_size=opts.batch_size, hidden=tuple(opts.hidden),
         start_steps=prefill, buffer_size=prefill + opts.warmup + opts.steps + 1, seed=opts.seed,
         steps=prefill + opts.warmup + opts.steps)
-
-
-def pick_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError("--device cuda was asked for but no CUDA device is available")
-    return torch.device(name)
 
 
 class BenchLoop:

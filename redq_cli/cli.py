@@ -90,7 +90,11 @@ def train(
             precision=precision, compile=compile)
         from .envs import make_env
 
-        make_env(cfg.env_id, cfg.env_kwargs).close()  # bad env kwargs / action space fail before any folder exists
+        from .trainer import pick_device
+
+        # Bad env kwargs, action spaces and devices fail before any folder exists.
+        make_env(cfg.env_id, cfg.env_kwargs).close()
+        pick_device(cfg.device)
         return cfg
 
     cfg = _guard(build)

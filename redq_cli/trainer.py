@@ -19,7 +19,7 @@ import torch
 
 from .agent import Agent
 from .buffer import ReplayBuffer
-from .config import RunConfig
+from .config import ConfigError, RunConfig
 from .envs import ActionScaler, make_env
 from .events import TrainEvents
 from .rollout import evaluate, evaluation_seeds
@@ -30,10 +30,11 @@ EVAL_COLUMNS = ("step", "mean_return", "std_return", "episodes", "time_s")
 
 
 def pick_device(name: str) -> torch.device:
+    """'auto' -> CUDA when present, else CPU; asking for CUDA without one is a usage error (exit 2)."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():
-        raise RuntimeError("--device cuda was asked for but no CUDA device is available")
+        raise ConfigError("--device cuda was asked for but no CUDA device is available")
     return torch.device(name)
 
 

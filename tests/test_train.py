@@ -67,6 +67,8 @@ def test_same_seed_gives_identical_runs(tmp_path):
     (["train", "lunar", "--batch-size", "9000"], "--batch-size"),
     (["train", "lunar", "--no-such-flag"], "No such option"),
     (["train", "lunar", "--env-kwarg", "nonsense=1"], "cannot create"),
+    pytest.param(["train", "lunar", "--device", "cuda"], "no CUDA device",
+                 marks=pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="a GPU is present")),
 ])
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, fragment):
     proc = run_redq(*args, "--runs-dir", tmp_path / "runs")
