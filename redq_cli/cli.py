@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import Annotated, List, Optional
 
 import typer
 
@@ -43,13 +43,20 @@ def _hidden(text: Optional[str]) -> Optional[tuple[int, ...]]:
         raise ConfigError(f"--hidden expects comma-separated widths like 256,256, got {text!r}") from None
 
 
+# The ensemble-shape options `train` and `bench` share.
+AlgoOption = Annotated[str, typer.Option("--algo", help="Preset: sac (N=M=2,G=1), redq (N=10,M=2,G=20), droq (N=M=2,G=20, dropout+LayerNorm). [default: redq]")]
+NCriticsOption = Annotated[Optional[int], typer.Option("-N", "--n-critics", help="Number of critics N. [default: from --algo]")]
+MSubsetOption = Annotated[Optional[int], typer.Option("-M", "--m-subset", help="Target-subset size M (M <= N). [default: from --algo]")]
+UtdOption = Annotated[Optional[int], typer.Option("-G", "--utd", help="Critic updates per env step G. [default: from --algo]")]
+
+
 @app.command()
 def train(
     env: str = typer.Argument("lunar", help="Env alias (lunar, bipedal, walker) or a Gymnasium id with Box actions. [default: lunar]"),
-    algo: str = typer.Option("redq", "--algo", help="Preset: sac (N=M=2,G=1), redq (N=10,M=2,G=20), droq (N=M=2,G=20, dropout+LayerNorm). [default: redq]"),
-    n_critics: Optional[int] = typer.Option(None, "-N", "--n-critics", help="Number of critics N. [default: from --algo]"),
-    m_subset: Optional[int] = typer.Option(None, "-M", "--m-subset", help="Target-subset size M (M <= N). [default: from --algo]"),
-    utd: Optional[int] = typer.Option(None, "-G", "--utd", help="Critic updates per env step G. [default: from --algo]"),
+    algo: AlgoOption = "redq",
+    n_critics: NCriticsOption = None,
+    m_subset: MSubsetOption = None,
+    utd: UtdOption = None,
     alpha: str = typer.Option("auto", "--alpha", help="Entropy temperature: a positive number (fixed, as in the report) or 'auto' (learned, target entropy -|A|). [default: auto]"),
     steps: Optional[int] = typer.Option(None, "--steps", help="Total environment steps. [default: 200000 lunar, 500000 bipedal, 100000 other]"),
     seed: int = typer.Option(0, "--seed", help="Seeds torch, numpy, env resets and random actions. [default: 0]"),
@@ -245,10 +252,10 @@ def ls_command(
 @app.command()
 def bench(
     env: str = typer.Argument("bipedal", help="Env alias or Gymnasium id (only its dimensions and steps matter). [default: bipedal]"),
-    algo: str = typer.Option("redq", "--algo", help="Preset: sac, redq or droq. [default: redq]"),
-    n_critics: Optional[int] = typer.Option(None, "-N", "--n-critics", help="Number of critics N. [default: from --algo]"),
-    m_subset: Optional[int] = typer.Option(None, "-M", "--m-subset", help="Target-subset size M. [default: from --algo]"),
-    utd: Optional[int] = typer.Option(None, "-G", "--utd", help="Critic updates per env step G. [default: from --algo]"),
+    algo: AlgoOption = "redq",
+    n_critics: NCriticsOption = None,
+    m_subset: MSubsetOption = None,
+    utd: UtdOption = None,
     steps: int = typer.Option(20, "--steps", help="Timed environment steps (each does G critic updates). [default: 20]"),
     warmup: int = typer.Option(3, "--warmup", help="Untimed steps first (torch.compile happens here). [default: 3]"),
     precision: str = typer.Option("fp32", "--precision", help="fp32 or bf16 (autocast matmuls, fp32 weights and losses). [default: fp32]"),
