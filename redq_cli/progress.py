@@ -16,7 +16,8 @@ from typing import Any, Optional
 from .events import TrainEvents
 
 
-def _fmt(value: Optional[float], digits: int = 1) -> str:
+def format_optional(value: Optional[float], digits: int = 1) -> str:
+    """A number to `digits` decimals, or '-' when there is none yet."""
     return "-" if value is None else f"{value:.{digits}f}"
 
 
@@ -39,9 +40,9 @@ class StatusLine:
 
     def text(self) -> str:
         s = self.scalars
-        return (f"ret {_fmt(self.last_return)} | last100 {_fmt(self.mean100)} | eval {_fmt(self.last_eval)} | "
-                f"alpha {_fmt(s.get('alpha'), 3)} | q_loss {_fmt(s.get('critic_loss'), 2)} | "
-                f"Q {_fmt(s.get('mean_q'), 1)}")
+        f = format_optional
+        return (f"ret {f(self.last_return)} | last100 {f(self.mean100)} | eval {f(self.last_eval)} | "
+                f"alpha {f(s.get('alpha'), 3)} | q_loss {f(s.get('critic_loss'), 2)} | Q {f(s.get('mean_q'), 1)}")
 
 
 class PlainProgress(TrainEvents):

@@ -20,7 +20,7 @@ from typing import Any, Optional
 from .config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig
 from .envs import short_name
 from .events import MultiEvents, TrainEvents
-from .progress import make_progress
+from .progress import format_optional, make_progress
 from .store import CheckpointStore, RunError, read_json, require_run_dir, unique_run_dir, write_json_atomic
 from .trainer import StopFlag, Trainer, TrainResult, write_config
 
@@ -232,12 +232,9 @@ def _check_compatible(cfg: RunConfig, saved: dict[str, Any], path: Path) -> None
 
 
 def _print_summary(result: TrainResult, cfg: RunConfig, out) -> None:
-    def fmt(v):
-        return "-" if v is None else f"{v:.1f}"
-
     verb = "stopped" if result.interrupted else "finished"
     out(f"{verb} at step {result.step}/{cfg.steps}: {result.episodes} episodes, last-100 return "
-        f"{fmt(result.last100)}, best eval {fmt(result.best_eval)}, "
+        f"{format_optional(result.last100)}, best eval {format_optional(result.best_eval)}, "
         f"{result.train_time_s / 3600:.2f} h training")
     out(f"run folder: {result.run_dir}")
     if result.interrupted:

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import copy
 import itertools
 import math
 
-import numpy as np
 import pytest
 import torch
 from torch import nn

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, only_run, read_rows, run_redq
+from conftest import ROOT, TINY, read_rows, run_redq
 from redq_cli.buffer import ReplayBuffer
 from redq_cli.store import CheckpointStore, CheckpointWriteError
 

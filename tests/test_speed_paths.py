@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from conftest import ROOT, run_redq
-from redq_cli.agent import Agent, Batch
+from redq_cli.agent import Agent
 from redq_cli.bench import flops_per_update
 from redq_cli.buffer import ReplayBuffer
 from redq_cli.config import resolve_config
