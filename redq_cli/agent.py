@@ -2,6 +2,7 @@
 
 One environment step triggers `update(batches)`:
 
+    a~' ~ pi(.|s') for the s' of all G minibatches         # (line 8's sample; pi is fixed during lines 5-11)
     for each of the G minibatches:                         # line 5-6
         M = random subset of M distinct critic indices     # line 7
         y = r + gamma (1 - terminated) (min_{i in M} Q_targ_i(s', a~') - alpha log pi(a~'|s'))   # line 8
@@ -43,6 +44,14 @@ class Batch:
     rew: torch.Tensor
     next_obs: torch.Tensor
     terminated: torch.Tensor  # 1.0 where the episode ended in a terminal state (not a time limit)
+
+
+@dataclass
+class NextActions:
+    """a~' ~ pi(.|s') for one minibatch's next observations, and log pi(a~'|s') (fp32)."""
+
+    action: torch.Tensor
+    log_prob: torch.Tensor
 
 
 class Agent:
@@ -96,13 +105,27 @@ class Agent:
         return torch.randperm(self.cfg.n_critics, device=self.device)[: self.cfg.m_subset]
 
     @torch.no_grad()
-    def compute_target(self, batch: Batch, members: torch.Tensor) -> torch.Tensor:
+    def sample_next_actions(self, batches: list[Batch]) -> list[NextActions]:
+        """a~' ~ pi(.|s') and log pi(a~'|s') for every minibatch, in one policy pass.
+
+        The policy (and alpha) change only after the G critic steps, so sampling
+        all G minibatches' next actions up front draws from the same
+        distribution as sampling each inside its critic step, in one large
+        matrix product instead of G small ones.
+        """
+        next_obs = torch.cat([batch.next_obs for batch in batches])
+        with self.autocast():
+            action, log_prob = self.policy.sample(next_obs)
+        chunks = zip(action.chunk(len(batches)), log_prob.float().chunk(len(batches)))
+        return [NextActions(a, lp) for a, lp in chunks]
+
+    @torch.no_grad()
+    def compute_target(self, batch: Batch, members: torch.Tensor, next_actions: NextActions) -> torch.Tensor:
         """y = r + gamma (1 - terminated) (min over the M target critics - alpha log pi) (line 8)."""
         with self.autocast():
-            next_action, next_log_prob = self.policy.sample(batch.next_obs)
-            next_q = self.target_ensemble(batch.next_obs, next_action, members=members)
+            next_q = self.target_ensemble(batch.next_obs, next_actions.action, members=members)
         target_min_over_subset = next_q.float().min(dim=0).values
-        soft_value = target_min_over_subset - self.alpha * next_log_prob.float()
+        soft_value = target_min_over_subset - self.alpha * next_actions.log_prob
         return batch.rew + self.cfg.gamma * (1.0 - batch.terminated) * soft_value
 
     def critic_loss(self, batch: Batch, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -113,15 +136,16 @@ class Agent:
         loss = ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum()
         return loss, q.detach().mean()
 
-    def critic_objective(self, batch: Batch, members: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def critic_objective(self, batch: Batch, members: torch.Tensor,
+                         next_actions: NextActions) -> tuple[torch.Tensor, torch.Tensor]:
         """Lines 8-10 as one differentiable function (the unit torch.compile captures)."""
-        target = self.compute_target(batch, members)
+        target = self.compute_target(batch, members, next_actions)
         return self.critic_loss(batch, target)
 
-    def update_critics(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+    def update_critics(self, batch: Batch, next_actions: NextActions) -> tuple[torch.Tensor, torch.Tensor]:
         step_begin(self.device)
         members = self.sample_target_subset()
-        loss, mean_q = self._critic_objective(batch, members)
+        loss, mean_q = self._critic_objective(batch, members, next_actions)
         self.critic_optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_optimizer.step()
@@ -157,8 +181,8 @@ class Agent:
 
     def update(self, batches: list[Batch]) -> dict[str, torch.Tensor]:
         """G critic steps, then one policy (and alpha) step on the last minibatch."""
-        for batch in batches:
-            critic_loss, mean_q = self.update_critics(batch)
+        for batch, next_actions in zip(batches, self.sample_next_actions(batches)):
+            critic_loss, mean_q = self.update_critics(batch, next_actions)
         # Clones: under CUDA graphs the next replay would overwrite a graph's own outputs.
         critic_loss, mean_q = critic_loss.clone(), mean_q.clone()
         policy_loss = self.update_policy_and_alpha(batches[-1].obs).clone()

@@ -125,13 +125,29 @@ def test_target_is_min_over_the_drawn_subset_minus_entropy():
     term[:4] = 1.0
     batch = make_batch(terminated=term)
     members = torch.tensor([0, 2, 4])
-    torch.manual_seed(7)
-    y = agent.compute_target(batch, members)
-    torch.manual_seed(7)
-    _, log_prob = agent.policy.sample(batch.next_obs)
+    (next_actions,) = agent.sample_next_actions([batch])
+    y = agent.compute_target(batch, members, next_actions)
+    log_prob = next_actions.log_prob
     expected = batch.rew + 0.99 * (1 - term) * (min(values[i] for i in (0, 2, 4)) - 0.3 * log_prob)
     torch.testing.assert_close(y, expected)
     torch.testing.assert_close(y[:4], batch.rew[:4])  # terminal transitions do not bootstrap
+
+
+def test_next_actions_of_all_minibatches_are_drawn_from_the_policy_at_their_next_obs():
+    """One batched policy pass for G minibatches == G separate draws from pi(.|s'_g)."""
+    agent = make_agent(n_critics=3, m_subset=2, utd=3)
+    batches = [make_batch(s) for s in range(3)]
+    drawn = agent.sample_next_actions(batches)
+    assert len(drawn) == 3
+    for batch, next_actions in zip(batches, drawn):
+        assert next_actions.action.shape == batch.act.shape
+        with torch.no_grad():
+            mean, log_std = agent.policy.distribution(batch.next_obs)
+        pre_tanh = torch.atanh(next_actions.action.double().clamp(-1 + 1e-12, 1 - 1e-12))
+        gaussian = torch.distributions.Normal(mean.double(), log_std.double().exp()).log_prob(pre_tanh).sum(-1)
+        independent = gaussian - torch.log1p(-next_actions.action.double() ** 2).sum(-1)
+        torch.testing.assert_close(next_actions.log_prob.double(), independent, rtol=1e-3, atol=1e-3)
+    assert not torch.equal(drawn[0].action, drawn[1].action)  # fresh noise for every minibatch
 
 
 def test_target_evaluates_only_m_target_critics(monkeypatch):
@@ -145,7 +161,8 @@ def test_target_evaluates_only_m_target_critics(monkeypatch):
         return out
 
     monkeypatch.setattr(agent.target_ensemble, "forward", spy)
-    agent.update_critics(make_batch())
+    batch = make_batch()
+    agent.update_critics(batch, agent.sample_next_actions([batch])[0])
     assert shapes == [(2, B)]
 
 
@@ -153,11 +170,9 @@ def test_n2_m2_target_equals_sac_clipped_double_q():
     agent = make_agent("sac", alpha=0.2)
     q1, q2 = separate_critics(agent.target_ensemble)
     batch = make_batch()
-    torch.manual_seed(3)
-    y = agent.compute_target(batch, agent.sample_target_subset())
-    torch.manual_seed(3)
-    torch.randperm(2)  # the subset draw consumes the generator first
-    a, logp = agent.policy.sample(batch.next_obs)
+    (next_actions,) = agent.sample_next_actions([batch])
+    y = agent.compute_target(batch, agent.sample_target_subset(), next_actions)
+    a, logp = next_actions.action, next_actions.log_prob
     x = torch.cat([batch.next_obs, a], -1)
     with torch.no_grad():
         sac = batch.rew + 0.99 * (torch.min(q1(x), q2(x)).squeeze(-1) - 0.2 * logp)
@@ -225,7 +240,7 @@ def test_policy_step_leaves_critics_unchanged_and_critic_step_leaves_policy_unch
     assert all(p.grad is None or p.grad.abs().sum() == 0 for p in agent.critic_ensemble.parameters())
 
     critics, policy, targets = params(agent.critic_ensemble), params(agent.policy), params(agent.target_ensemble)
-    agent.update_critics(batch)
+    agent.update_critics(batch, agent.sample_next_actions([batch])[0])
     assert unchanged(policy, agent.policy)
     assert not unchanged(critics, agent.critic_ensemble)
     assert not unchanged(targets, agent.target_ensemble)
@@ -264,7 +279,7 @@ def test_fixed_alpha_never_changes():
 def test_update_runs_g_critic_steps_then_one_policy_step(monkeypatch):
     agent = make_agent(n_critics=3, m_subset=2, utd=4)
     calls = []
-    monkeypatch.setattr(agent, "update_critics", lambda b: calls.append("critic") or (torch.tensor(0.), torch.tensor(0.)))
+    monkeypatch.setattr(agent, "update_critics", lambda b, a: calls.append("critic") or (torch.tensor(0.), torch.tensor(0.)))
     monkeypatch.setattr(agent, "update_policy_and_alpha", lambda obs: calls.append("policy") or torch.tensor(0.))
     agent.update([make_batch(s) for s in range(4)])
     assert calls == ["critic"] * 4 + ["policy"]

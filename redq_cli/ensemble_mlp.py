@@ -1,0 +1,108 @@
+"""The critic ensemble's ReLU MLP with a hand-written backward (the fast path of `nets.CriticEnsemble`).
+
+For a plain ReLU MLP the backward is three lines per layer, so writing it out
+lets each step be one pass over memory, with no autocast casts in between:
+
+    forward   h_l = relu(h_{l-1} @ W_l + b_l)                    (compute dtype)
+              q   = h_L @ W_out + b_out                           (always fp32)
+    backward  dW_l = h_{l-1}^T @ d_l,  db_l = sum over rows of d_l
+              d_{l-1} = (d_l @ W_l^T) * [h_{l-1} > 0]
+
+The compute dtype is fp32, or bf16 under `--precision bf16`: then the hidden
+matrix products, the saved activations and the d_l are bf16 (oneDNN
+accumulates them in fp32), while the master weights, their gradients and the
+256 -> 1 output layer stay fp32 (a Q value of 200 in bf16 would be off by up to
+0.5). Gradients are computed only for the inputs that need them
+(`ctx.needs_input_grad`): the policy objective asks for the action's gradient
+and none of the weights'.
+
+ReLU and its mask run on the activations' bits viewed as signed integers: a
+float is negative exactly when its sign bit is set, so clamping the integer view
+at 0 is ReLU (it also maps -0.0 and negative NaNs to +0.0). On this project's
+development CPU, bf16 `relu_` costs about 12x an int16 `clamp_min_` of the
+same tensor; the result is bit-identical to `torch.relu` on all finite inputs.
+
+Dropout and LayerNorm (DroQ) take the autograd path in nets.py instead.
+"""
+
+from __future__ import annotations
+
+import torch
+
+_SIGNED_VIEW = {torch.float32: torch.int32, torch.bfloat16: torch.int16}
+
+
+def relu_by_sign_bit_(h: torch.Tensor) -> torch.Tensor:
+    """In-place ReLU: clear every value whose sign bit is set."""
+    h.view(_SIGNED_VIEW[h.dtype]).clamp_min_(0)
+    return h
+
+
+def relu_mask_backward(grad: torch.Tensor, relu_out: torch.Tensor) -> torch.Tensor:
+    """grad where the ReLU's output is > 0, else 0 (one fused pass on the integer views)."""
+    ints = _SIGNED_VIEW[grad.dtype]
+    return torch.ops.aten.threshold_backward(grad.view(ints), relu_out.view(ints), 0).view(grad.dtype)
+
+
+def _no_autocast(x: torch.Tensor):
+    return torch.autocast(device_type=x.device.type, enabled=False)
+
+
+def _hidden_forward(x: torch.Tensor, hidden_params: list[torch.Tensor]) -> list[torch.Tensor]:
+    """[input, h_1, ..., h_L]: the input of every linear layer, in the params' dtype."""
+    activations = [x]
+    for w, b in zip(hidden_params[0::2], hidden_params[1::2]):
+        activations.append(relu_by_sign_bit_(torch.baddbmm(b, activations[-1], w)))
+    return activations
+
+
+class EnsembleReluMLP(torch.autograd.Function):
+    """q[K, B, 1] = MLP_k(x[K, B, in]) for each of the K stacked critics, with a fused backward."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, dtype: torch.dtype, *params: torch.Tensor) -> torch.Tensor:
+        with _no_autocast(x):
+            hidden_params = [p.to(dtype) for p in params[:-2]]  # one cast per update, reused by backward
+            activations = _hidden_forward(x.to(dtype), hidden_params)
+            last = activations[-1].float()
+            q = torch.baddbmm(params[-1], last, params[-2])
+        ctx.dtype, ctx.n_activations = dtype, len(activations)
+        ctx.save_for_backward(*activations, last, *hidden_params[0::2], params[-2])
+        return q
+
+    @staticmethod
+    def backward(ctx, grad_q: torch.Tensor):
+        with _no_autocast(grad_q):
+            return EnsembleReluMLP._backward(ctx, grad_q.contiguous())
+
+    @staticmethod
+    def _backward(ctx, grad_q: torch.Tensor):
+        n, saved = ctx.n_activations, ctx.saved_tensors
+        activations, last, hidden_weights, w_out = saved[:n], saved[n], saved[n + 1:-1], saved[-1]
+        needs_x, needs_params = ctx.needs_input_grad[0], any(ctx.needs_input_grad[2:])
+        grads: list = [None] * (2 * n)
+        if needs_params:
+            grads[-2] = torch.bmm(last.transpose(1, 2), grad_q)
+            grads[-1] = grad_q.sum(dim=1, keepdim=True)
+        delta = torch.bmm(grad_q.to(ctx.dtype), w_out.to(ctx.dtype).transpose(1, 2))
+        delta = relu_mask_backward(delta, activations[-1])
+        grad_x = None
+        for layer in range(n - 2, -1, -1):  # the hidden layers, top down
+            h_in, w = activations[layer], hidden_weights[layer]
+            if needs_params:
+                grads[2 * layer] = torch.bmm(h_in.transpose(1, 2), delta).float()
+                grads[2 * layer + 1] = delta.sum(dim=1, keepdim=True).float()
+            if layer > 0:
+                delta = relu_mask_backward(torch.bmm(delta, w.transpose(1, 2)), h_in)
+            elif needs_x:
+                grad_x = torch.bmm(delta, w.transpose(1, 2)).float()
+        return (grad_x, None, *grads)
+
+
+def ensemble_relu_mlp(x: torch.Tensor, params: list[torch.Tensor], dtype: torch.dtype) -> torch.Tensor:
+    """q[K, B] for x[K, B, in]; params = [W_1, b_1, ..., W_out, b_out] as [K, in, out] / [K, 1, out]."""
+    if torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in params)):
+        return EnsembleReluMLP.apply(x, dtype, *params).squeeze(-1)
+    with _no_autocast(x):
+        hidden = _hidden_forward(x.to(dtype), [p.to(dtype) for p in params[:-2]])
+        return torch.baddbmm(params[-1], hidden[-1].float(), params[-2]).squeeze(-1)
