@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .ensemble_mlp import ensemble_relu_mlp
+from .ensemble_mlp import ensemble_relu_mlp, relu_by_sign_bit_
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
@@ -141,11 +141,30 @@ class TanhGaussianPolicy(nn.Module):
         self.log_std = nn.Linear(hidden[-1], act_dim)
 
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self.trunk(obs)
+        h = self.trunk(obs) if torch.is_grad_enabled() else self._trunk_without_autograd(obs)
         with full_precision(h):
-            h = h.float()
-            log_std = self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
-            return self.mean(h), log_std
+            # Both heads as one [2A, hidden] product: one pass over h instead of two.
+            weight = torch.cat([self.mean.weight, self.log_std.weight])
+            bias = torch.cat([self.mean.bias, self.log_std.bias])
+            mean, log_std = F.linear(h.float(), weight, bias).chunk(2, dim=-1)
+            return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def _trunk_without_autograd(self, obs: torch.Tensor) -> torch.Tensor:
+        """The trunk for acting and for the targets' next actions: explicit casts, sign-bit ReLU.
+
+        Same numbers as `self.trunk(obs)` (under autocast when bf16), at about a
+        fifth of the cost in bf16 on the development CPU, where autocast's
+        per-layer casts and bf16 `relu` dominate a policy pass.
+        """
+        dtype = compute_dtype(obs)
+        with full_precision(obs):
+            h = obs.to(dtype)
+            for layer in self.trunk:
+                if isinstance(layer, nn.Linear):
+                    h = torch.addmm(layer.bias.to(dtype), h, layer.weight.t().to(dtype))
+                else:
+                    h = relu_by_sign_bit_(h)
+        return h
 
     def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised action and its log-probability."""
