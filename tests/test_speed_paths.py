@@ -12,6 +12,7 @@ Tolerances (all on CPU):
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import sys
@@ -26,6 +27,7 @@ from redq_cli.agent import Agent
 from redq_cli.bench import flops_per_update
 from redq_cli.buffer import ReplayBuffer
 from redq_cli.config import resolve_config
+from redq_cli.ensemble_mlp import relu_by_sign_bit_, relu_mask_backward
 from redq_cli.nets import CriticEnsemble, TanhGaussianPolicy
 from redq_cli.speed import compiler_missing_reason, keep_freed_memory
 
@@ -144,6 +146,56 @@ def test_detached_parameters_keep_values_and_input_gradients():
     assert torch.equal(q1, q2) and torch.equal(g1, g2)
     q2.sum().backward()
     assert all(p.grad is None for p in ens.parameters())
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_sign_bit_relu_and_mask_equal_torch_relu_and_its_backward(dtype):
+    x = torch.randn(3, 64, 50).to(dtype)
+    x[0, 0, :6] = torch.tensor([0.0, -0.0, float("inf"), float("-inf"), 1e-40, -1e-40]).to(dtype)
+    expected = torch.relu(x)
+    out = relu_by_sign_bit_(x.clone())
+    assert torch.equal(out, expected) and not torch.signbit(out).any()  # -0.0 becomes +0.0
+    grad = torch.randn(3, 64, 50).to(dtype)
+    masked = relu_mask_backward(grad, out)
+    assert torch.equal(masked, torch.where(expected > 0, grad, torch.zeros_like(grad)))
+
+
+def test_fused_ensemble_input_gradients_match_separate_mlps():
+    """The policy objective's path: gradients reach the action through the hand-written backward only."""
+    torch.manual_seed(0)
+    ens = CriticEnsemble(3, OBS, ACT, (16, 16))
+    obs = torch.randn(8, OBS)
+    act = torch.randn(8, ACT, requires_grad=True)
+    q = ens(obs, act, detach_params=True)
+    (grad_fused,) = torch.autograd.grad(q.mean(0).sum(), act)
+    act_ref = act.detach().clone().requires_grad_(True)
+    x = torch.cat([obs, act_ref], -1)
+    q_ref = []
+    for k in range(3):  # the k-th critic written out with plain autograd ops
+        h = x
+        for layer in range(len(ens.weights)):
+            h = h @ ens.weights[layer][k].detach() + ens.biases[layer][k, 0].detach()
+            h = torch.relu(h) if layer < len(ens.weights) - 1 else h
+        q_ref.append(h.squeeze(-1))
+    (grad_ref,) = torch.autograd.grad(torch.stack(q_ref).mean(0).sum(), act_ref)
+    torch.testing.assert_close(q.detach(), torch.stack(q_ref).detach(), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(grad_fused, grad_ref, rtol=1e-5, atol=1e-6)
+    assert all(p.grad is None for p in ens.parameters())
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_policy_trunk_without_autograd_equals_the_module_path(precision):
+    torch.manual_seed(0)
+    policy = TanhGaussianPolicy(OBS, ACT, (64, 64))
+    obs = torch.randn(32, OBS)
+    ctx = torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else contextlib.nullcontext()
+    with ctx:
+        with torch.no_grad():
+            fast = policy.distribution(obs)
+        module = policy.distribution(obs)  # grad enabled: nn.Linear/nn.ReLU under autocast
+    for a, b in zip(fast, module):
+        tol = 1e-6 if precision == "fp32" else 2e-2
+        torch.testing.assert_close(a, b.detach(), rtol=tol, atol=tol)
 
 
 def test_polyak_as_one_lerp_equals_the_per_parameter_loop():
