@@ -20,7 +20,8 @@ ReLU and its mask run on the activations' bits viewed as signed integers: a
 float is negative exactly when its sign bit is set, so clamping the integer view
 at 0 is ReLU (it also maps -0.0 and negative NaNs to +0.0). On this project's
 development CPU, bf16 `relu_` costs about 12x an int16 `clamp_min_` of the
-same tensor; the result is bit-identical to `torch.relu` on all finite inputs.
+same tensor; the result is bit-identical to `torch.relu` on all non-NaN inputs.
+GPUs run the native ops, which are fast there.
 
 Dropout and LayerNorm (DroQ) take the autograd path in nets.py instead.
 """
@@ -33,13 +34,17 @@ _SIGNED_VIEW = {torch.float32: torch.int32, torch.bfloat16: torch.int16}
 
 
 def relu_by_sign_bit_(h: torch.Tensor) -> torch.Tensor:
-    """In-place ReLU: clear every value whose sign bit is set."""
+    """In-place ReLU: clear every value whose sign bit is set (CPU; elsewhere the native relu_)."""
+    if h.device.type != "cpu":
+        return h.relu_()
     h.view(_SIGNED_VIEW[h.dtype]).clamp_min_(0)
     return h
 
 
 def relu_mask_backward(grad: torch.Tensor, relu_out: torch.Tensor) -> torch.Tensor:
-    """grad where the ReLU's output is > 0, else 0 (one fused pass on the integer views)."""
+    """grad where the ReLU's output is > 0, else 0 (one fused pass; on CPU over the integer views)."""
+    if grad.device.type != "cpu":
+        return torch.ops.aten.threshold_backward(grad, relu_out, 0)
     ints = _SIGNED_VIEW[grad.dtype]
     return torch.ops.aten.threshold_backward(grad.view(ints), relu_out.view(ints), 0).view(grad.dtype)
 

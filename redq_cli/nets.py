@@ -11,6 +11,12 @@ in bf16, but the layers whose outputs are read as numbers stay in fp32: the
 critics' 256 -> 1 output layer (a Q value of 200 in bf16 would be off by up to
 0.5) and the policy's mean / log-std heads (the log-probabilities). They are a
 tiny share of the work. Weights are always fp32 (autocast casts copies).
+
+In eager mode a plain ReLU ensemble (no dropout, no LayerNorm) runs through
+`ensemble_mlp.EnsembleReluMLP`, whose hand-written backward does one pass per
+step; DroQ's critics and everything under torch.compile use the autograd ops
+here. Acting and the targets' next actions (no autograd) run the policy trunk
+with explicit casts too (`_trunk_without_autograd`).
 """
 
 from __future__ import annotations
@@ -68,7 +74,8 @@ class CriticEnsemble(nn.Module):
         k = self.n_critics if members is None else members.shape[0]
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(k, *x.shape)
-        if self.dropout == 0 and not self.layer_norm:
+        if self.dropout == 0 and not self.layer_norm and not torch.compiler.is_compiling():
+            # Eager: the hand-written backward. Under torch.compile, inductor fuses the plain ops below itself.
             params = []
             for w, b in zip(self.weights, self.biases):
                 params.extend(self._pick(w, b, members, detach_params))
@@ -141,7 +148,8 @@ class TanhGaussianPolicy(nn.Module):
         self.log_std = nn.Linear(hidden[-1], act_dim)
 
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self.trunk(obs) if torch.is_grad_enabled() else self._trunk_without_autograd(obs)
+        use_modules = torch.is_grad_enabled() or torch.compiler.is_compiling()
+        h = self.trunk(obs) if use_modules else self._trunk_without_autograd(obs)
         with full_precision(h):
             # Both heads as one [2A, hidden] product: one pass over h instead of two.
             weight = torch.cat([self.mean.weight, self.log_std.weight])
