@@ -14,12 +14,14 @@ One environment step triggers `update(batches)`:
 All randomness (subset draws, action noise, dropout) comes from torch's global
 generator, whose state the checkpoint store saves.
 
-Speed without changing the algorithm (see speed.py): the N critics are one
-batched ensemble with one fused Adam over its stacked tensors, polyak is one
-foreach lerp, nothing here reads a value back to the host (the trainer reads
-the returned scalars every log_every steps), freed tensor memory stays in the
-heap for reuse (keep_freed_memory), and with --compile the two differentiable
-objectives (lines 8-10 and line 12) run through torch.compile.
+Speed without changing the algorithm (see speed.py and ensemble_mlp.py): the
+N critics are one batched ensemble with a hand-written backward and one fused
+Adam over its stacked tensors, polyak is one foreach lerp, the G minibatches'
+next actions come from one policy pass, nothing here reads a value back to
+the host (the trainer reads the returned scalars every log_every steps), freed
+tensor memory stays in the heap for reuse (keep_freed_memory), and with
+--compile the two differentiable objectives (lines 8-10 and line 12) run
+through torch.compile.
 """
 
 from __future__ import annotations

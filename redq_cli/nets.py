@@ -74,7 +74,8 @@ class CriticEnsemble(nn.Module):
         k = self.n_critics if members is None else members.shape[0]
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(k, *x.shape)
-        if self.dropout == 0 and not self.layer_norm and not torch.compiler.is_compiling():
+        plain_relu_mlp = self.dropout == 0 and not self.layer_norm and len(self.weights) >= 2
+        if plain_relu_mlp and not torch.compiler.is_compiling():
             # Eager: the hand-written backward. Under torch.compile, inductor fuses the plain ops below itself.
             params = []
             for w, b in zip(self.weights, self.biases):
