@@ -33,6 +33,7 @@ from redq_cli.speed import compiler_missing_reason, keep_freed_memory
 
 sys.path.insert(0, str(ROOT / "bench"))
 from reference_redq import ReferenceREDQ  # noqa: E402
+from phases import PhaseClock, timed_update  # noqa: E402
 
 OBS, ACT = 6, 2
 
@@ -196,6 +197,25 @@ def test_policy_trunk_without_autograd_equals_the_module_path(precision):
     for a, b in zip(fast, module):
         tol = 1e-6 if precision == "fp32" else 2e-2
         torch.testing.assert_close(a, b.detach(), rtol=tol, atol=tol)
+
+
+def test_phase_timer_runs_exactly_the_update():
+    """bench/phases.py times the update phase by phase; it must change the agent exactly as update() does."""
+    cfg = small_cfg(utd=3)
+    buf = filled_buffer()
+    agents = []
+    for timed in (False, True):
+        torch.manual_seed(0)
+        agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
+        rng = np.random.default_rng(0)
+        clock = PhaseClock()
+        for _ in range(2):
+            batches = buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu"))
+            timed_update(agent, batches, clock) if timed else agent.update(batches)
+        agents.append(agent)
+    assert max_diff(all_params(agents[0]), all_params(agents[1])) == 0.0
+    assert set(clock.seconds) == {"next actions", "target", "critic forward", "critic backward", "adam",
+                                  "polyak", "policy + alpha"}
 
 
 def test_polyak_as_one_lerp_equals_the_per_parameter_loop():

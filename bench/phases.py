@@ -1,0 +1,124 @@
+"""Where an update's time goes: the training step cut into its phases, each timed with a wall clock.
+
+    python bench/phases.py                                  # REDQ N=10 M=2 G=20, BipedalWalker, fp32
+    python bench/phases.py --precision bf16
+    python bench/phases.py --algo sac --steps 200
+
+`timed_training_step` runs the same calls in the same order as the trainer's
+step (act, env step, sample, `Agent.update`'s body), with a clock read between
+phases; on CPU every op finishes before the next starts, so the split is
+exact there (on CUDA each phase would need a synchronize, which this script
+does not add). A test checks that it changes the agent exactly as
+`Agent.update` does. Prints ms per critic update for each phase (the policy
+step is shared out over its G critic updates, as in `redq bench`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from redq_cli.agent import Agent  # noqa: E402
+from redq_cli.bench import BenchLoop, BenchOptions, bench_config  # noqa: E402
+
+PHASES = ("act", "env step", "sample", "next actions", "target", "critic forward", "critic backward",
+          "adam", "polyak", "policy + alpha")
+
+
+class PhaseClock:
+    """Adds the wall time since the previous `lap` to the named phase."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+        self.last = time.perf_counter()
+
+    def start(self) -> None:
+        self.last = time.perf_counter()
+
+    def lap(self, phase: str) -> None:
+        now = time.perf_counter()
+        self.seconds[phase] += now - self.last
+        self.last = now
+
+
+def timed_update(agent: Agent, batches, clock: PhaseClock) -> None:
+    """The body of `Agent.update`, phase by phase."""
+    all_next_actions = agent.sample_next_actions(batches)
+    clock.lap("next actions")
+    for batch, next_actions in zip(batches, all_next_actions):
+        members = agent.sample_target_subset()
+        target = agent.compute_target(batch, members, next_actions)
+        clock.lap("target")
+        loss, _ = agent.critic_loss(batch, target)
+        clock.lap("critic forward")
+        agent.critic_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        clock.lap("critic backward")
+        agent.critic_optimizer.step()
+        clock.lap("adam")
+        agent.polyak_update()
+        clock.lap("polyak")
+    agent.update_policy_and_alpha(batches[-1].obs)
+    clock.lap("policy + alpha")
+
+
+def timed_training_step(agent: Agent, loop: BenchLoop, clock: PhaseClock) -> None:
+    clock.start()
+    action = agent.act(loop.obs)
+    clock.lap("act")
+    loop.env_step(action)
+    clock.lap("env step")
+    batches = loop.buffer.sample(loop.rng, loop.cfg.utd, loop.cfg.batch_size, loop.device)
+    clock.lap("sample")
+    timed_update(agent, batches, clock)
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", default="bipedal")
+    p.add_argument("--algo", default="redq", choices=["redq", "sac"])
+    p.add_argument("-N", type=int, default=None)
+    p.add_argument("-G", type=int, default=None)
+    p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
+    p.add_argument("--steps", type=int, default=None, help="timed env steps (default: ~200 critic updates)")
+    p.add_argument("--threads", type=int, default=0)
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, utd=args.G,
+                                    precision=args.precision, threads=args.threads, rss_1m=False))
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    steps = args.steps or max(2, 200 // cfg.utd)
+    cfg.buffer_size = cfg.start_steps + 10_000
+    device = torch.device("cpu")
+    loop = BenchLoop(cfg, device)
+    agent = Agent(cfg, loop.obs_dim, loop.act_dim, device)
+    warmup = PhaseClock()
+    for _ in range(3):
+        timed_training_step(agent, loop, warmup)
+    clock = PhaseClock()
+    start = time.perf_counter()
+    for _ in range(steps):
+        timed_training_step(agent, loop, clock)
+    total = time.perf_counter() - start
+    updates = steps * cfg.utd
+    print(f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {cfg.precision} on {cfg.env_id}, "
+          f"{torch.get_num_threads()} threads: {1000 * total / updates:.2f} ms per critic update")
+    for phase in PHASES:
+        ms = 1000 * clock.seconds[phase] / updates
+        print(f"  {phase:<16}{ms:8.3f} ms  {100 * clock.seconds[phase] / total:5.1f}%")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
