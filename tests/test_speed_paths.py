@@ -7,7 +7,13 @@ Tolerances (all on CPU):
 - torch.compile vs eager, whole updates: 1e-5 absolute on weights;
 - bf16 autocast vs fp32 forward: 3e-2 of the output scale (bf16 keeps 8 bits
   of mantissa); gradients: cosine similarity above 0.99;
-- repeats: bit-identical (fp32 and bf16).
+- repeats: bit-identical (fp32 and bf16);
+- the hand-written ensemble backward (ensemble_mlp.py) vs plain autograd ops:
+  Q values 1e-5 relative / 1e-6 absolute, input gradients the same (weight
+  gradients are covered by test_maths' ensemble-vs-separate-MLPs test);
+- sign-bit ReLU and its mask vs torch.relu / torch.where: bit-identical;
+- the autograd-free policy trunk vs the nn.Module path: 1e-6 in fp32, 2e-2
+  in bf16.
 """
 
 from __future__ import annotations
