@@ -53,12 +53,15 @@ def _no_autocast(x: torch.Tensor):
     return torch.autocast(device_type=x.device.type, enabled=False)
 
 
-def _hidden_forward(x: torch.Tensor, hidden_params: list[torch.Tensor]) -> list[torch.Tensor]:
-    """[input, h_1, ..., h_L]: the input of every linear layer, in the params' dtype."""
-    activations = [x]
+def _forward(x: torch.Tensor, params: tuple[torch.Tensor, ...], dtype: torch.dtype):
+    """q and what backward needs: the hidden weights cast once, the input of every layer, h_L in fp32."""
+    hidden_params = [p.to(dtype) for p in params[:-2]]  # one cast per update, reused by backward
+    activations = [x.to(dtype)]  # [input, h_1, ..., h_L]
     for w, b in zip(hidden_params[0::2], hidden_params[1::2]):
         activations.append(relu_by_sign_bit_(torch.baddbmm(b, activations[-1], w)))
-    return activations
+    last = activations[-1].float()
+    q = torch.baddbmm(params[-1], last, params[-2])
+    return q, hidden_params, activations, last
 
 
 class EnsembleReluMLP(torch.autograd.Function):
@@ -67,10 +70,7 @@ class EnsembleReluMLP(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: torch.Tensor, dtype: torch.dtype, *params: torch.Tensor) -> torch.Tensor:
         with _no_autocast(x):
-            hidden_params = [p.to(dtype) for p in params[:-2]]  # one cast per update, reused by backward
-            activations = _hidden_forward(x.to(dtype), hidden_params)
-            last = activations[-1].float()
-            q = torch.baddbmm(params[-1], last, params[-2])
+            q, hidden_params, activations, last = _forward(x, params, dtype)
         ctx.dtype, ctx.n_activations = dtype, len(activations)
         ctx.save_for_backward(*activations, last, *hidden_params[0::2], params[-2])
         return q
@@ -110,5 +110,4 @@ def ensemble_relu_mlp(x: torch.Tensor, params: list[torch.Tensor], dtype: torch.
     if torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in params)):
         return EnsembleReluMLP.apply(x, dtype, *params).squeeze(-1)
     with _no_autocast(x):
-        hidden = _hidden_forward(x.to(dtype), [p.to(dtype) for p in params[:-2]])
-        return torch.baddbmm(params[-1], hidden[-1].float(), params[-2]).squeeze(-1)
+        return _forward(x, tuple(params), dtype)[0].squeeze(-1)
