@@ -43,11 +43,15 @@ def _hidden(text: Optional[str]) -> Optional[tuple[int, ...]]:
         raise ConfigError(f"--hidden expects comma-separated widths like 256,256, got {text!r}") from None
 
 
-# The ensemble-shape options `train` and `bench` share.
+# The ensemble-shape options `train` and `bench` share ...
 AlgoOption = Annotated[str, typer.Option("--algo", help="Preset: sac (N=M=2,G=1), redq (N=10,M=2,G=20), droq (N=M=2,G=20, dropout+LayerNorm). [default: redq]")]
 NCriticsOption = Annotated[Optional[int], typer.Option("-N", "--n-critics", help="Number of critics N. [default: from --algo]")]
 MSubsetOption = Annotated[Optional[int], typer.Option("-M", "--m-subset", help="Target-subset size M (M <= N). [default: from --algo]")]
 UtdOption = Annotated[Optional[int], typer.Option("-G", "--utd", help="Critic updates per env step G. [default: from --algo]")]
+# ... and the compute options they share.
+PrecisionOption = Annotated[str, typer.Option("--precision", help="fp32 or bf16 (hidden-layer matmuls in bf16; fp32 weights, output layers, targets and losses). [default: fp32]")]
+CompileOption = Annotated[bool, typer.Option("--compile/--no-compile", help="torch.compile the update. [default: off]")]
+ThreadsOption = Annotated[int, typer.Option("--threads", help="torch CPU threads (0: torch's default). [default: 0]")]
 
 
 @app.command()
@@ -76,9 +80,9 @@ def train(
     name: Optional[str] = typer.Option(None, "--name", help="Run folder name. [default: <expid>-<Env>-s<seed>]"),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where run folders go. [default: runs]"),
     device: str = typer.Option("auto", "--device", help="auto (CUDA if present), cpu or cuda. [default: auto]"),
-    threads: int = typer.Option(0, "--threads", help="torch CPU threads (0: torch's default). [default: 0]"),
-    precision: str = typer.Option("fp32", "--precision", help="fp32 or bf16 (hidden-layer matmuls in bf16; fp32 weights, output layers, targets and losses). [default: fp32]"),
-    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the update. [default: off]"),
+    threads: ThreadsOption = 0,
+    precision: PrecisionOption = "fp32",
+    compile: CompileOption = False,
     quiet: bool = typer.Option(False, "--quiet", help="Print only the run folder and a final summary. [default: off]"),
     tensorboard: bool = typer.Option(False, "--tensorboard", help="Also write TensorBoard scalars to <run>/tensorboard/ (needs the [tensorboard] extra). [default: off]"),
 ):
@@ -258,10 +262,10 @@ def bench(
     utd: UtdOption = None,
     steps: int = typer.Option(20, "--steps", help="Timed environment steps (each does G critic updates). [default: 20]"),
     warmup: int = typer.Option(3, "--warmup", help="Untimed steps first (torch.compile happens here). [default: 3]"),
-    precision: str = typer.Option("fp32", "--precision", help="fp32 or bf16 (hidden-layer matmuls in bf16; fp32 weights, output layers, targets and losses). [default: fp32]"),
-    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the update. [default: off]"),
+    precision: PrecisionOption = "fp32",
+    compile: CompileOption = False,
     device: str = typer.Option("cpu", "--device", help="cpu, cuda or auto. [default: cpu]"),
-    threads: int = typer.Option(0, "--threads", help="torch CPU threads (0: torch's default). [default: 0]"),
+    threads: ThreadsOption = 0,
     batch_size: int = typer.Option(256, "--batch-size", help="Minibatch size. [default: 256]"),
     hidden: str = typer.Option("256,256", "--hidden", help="Hidden layer widths. [default: 256,256]"),
     rss_1m: bool = typer.Option(True, "--rss-1m/--no-rss-1m", help="Also report the peak RSS of a 1M-transition buffer (child process, a few seconds). [default: on]"),
