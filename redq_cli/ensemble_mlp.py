@@ -19,8 +19,10 @@ and none of the weights'.
 ReLU and its mask run on the activations' bits viewed as signed integers: a
 float is negative exactly when its sign bit is set, so clamping the integer view
 at 0 is ReLU (it also maps -0.0 and negative NaNs to +0.0). On this project's
-development CPU, bf16 `relu_` costs about 12x an int16 `clamp_min_` of the
-same tensor; the result is bit-identical to `torch.relu` on all non-NaN inputs.
+development CPU, bf16 `relu_` costs 4-12x an int16 `clamp_min_` of the same
+tensor and the bf16 mask about twice the int16 one (`python bench/ops.py`;
+fp32 gains nothing either way); the result is bit-identical to `torch.relu`
+on all non-NaN inputs, except that -0.0 becomes +0.0.
 GPUs run the native ops, which are fast there.
 
 Dropout and LayerNorm (DroQ) take the autograd path in nets.py instead.
