@@ -3,6 +3,11 @@
     python bench/compare.py                                # REDQ N=10 M=2 G=20 on BipedalWalker
     python bench/compare.py --algo sac                     # SAC (N=M=2, G=1)
     python bench/compare.py --variants fp32,bf16,bf16+compile --rounds 7 --json
+    git worktree add /tmp/redq-old <rev> && python bench/compare.py --algo sac --baseline-src /tmp/redq-old
+
+`--baseline-src` adds, for every variant, the Agent of another checkout of
+this project (learner "<variant>@base"), so a change is measured against the
+code before it in the same rounds.
 
 Every learner (the reference and each variant of ours) runs the same training
 step through `redq_cli.bench.BenchLoop` (act, env step, store, sample G
@@ -17,6 +22,8 @@ numbers are medians too (best round in brackets).
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import json
 import statistics
 import sys
@@ -47,10 +54,13 @@ def parse_args(argv=None):
     p.add_argument("--threads", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--baseline-src", type=Path, default=None,
+                   help="another checkout of this project whose Agent also runs, as <variant>@base")
     return p.parse_args(argv)
 
 
 def build_learners(args, base, loop, device):
+    baseline_agent = load_baseline_agent(args.baseline_src) if args.baseline_src else None
     learners = {}
     torch.manual_seed(0)
     learners["reference"] = ReferenceREDQ(loop.obs_dim, loop.act_dim, base.n_critics, base.m_subset, base.hidden,
@@ -64,7 +74,23 @@ def build_learners(args, base, loop, device):
                                         device=args.device, threads=args.threads, rss_1m=False))
         torch.manual_seed(0)
         learners[name.strip()] = Agent(cfg, loop.obs_dim, loop.act_dim, device)
+        if baseline_agent is not None:
+            torch.manual_seed(0)
+            learners[f"{name.strip()}@base"] = baseline_agent(cfg, loop.obs_dim, loop.act_dim, device)
     return learners
+
+
+def load_baseline_agent(src: Path):
+    """The Agent class of another checkout, imported under its own package name (redq_cli_base)."""
+    package = src / "redq_cli"
+    if not (package / "agent.py").is_file():
+        raise SystemExit(f"--baseline-src {src}: no redq_cli/agent.py there")
+    spec = importlib.util.spec_from_file_location("redq_cli_base", package / "__init__.py",
+                                                  submodule_search_locations=[str(package)])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["redq_cli_base"] = module
+    spec.loader.exec_module(module)
+    return importlib.import_module("redq_cli_base.agent").Agent
 
 
 def main(argv=None) -> int:
@@ -106,6 +132,11 @@ def main(argv=None) -> int:
                 "batch_size": base.batch_size, "hidden": list(base.hidden), "steps_per_round": steps,
                 "rounds": args.rounds, "threads": torch.get_num_threads(), "device": str(device),
                 "torch": torch.__version__, "gflop_per_update": flops / 1e9}
+    for row in rows:
+        base_name = f"{row['learner']}@base"
+        if base_name in times:
+            row["speedup_vs_base"] = statistics.median(
+                base / ours for base, ours in zip(times[base_name], times[row["learner"]]))
     if args.json:
         print(json.dumps({"settings": settings, "results": rows}, indent=2))
         return 0
@@ -117,6 +148,9 @@ def main(argv=None) -> int:
         print(f"{row['learner']:<14}{row['ms_per_update']:>10.2f}{row['best_ms_per_update']:>8.2f}"
               f"{row['env_steps_per_s']:>13.2f}{row['gflops_per_s']:>9.1f}{row['speedup_vs_reference']:>8.2f}x"
               f"{row['warmup_s']:>11.1f}")
+    for row in rows:
+        if "speedup_vs_base" in row:
+            print(f"{row['learner']} vs {row['learner']}@base (same rounds): {row['speedup_vs_base']:.3f}x")
     return 0
 
 

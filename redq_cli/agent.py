@@ -124,8 +124,10 @@ class Agent:
     @torch.no_grad()
     def compute_target(self, batch: Batch, members: torch.Tensor, next_actions: NextActions) -> torch.Tensor:
         """y = r + gamma (1 - terminated) (min over the M target critics - alpha log pi) (line 8)."""
+        # With M = N the subset is every critic and the min ignores their order: skip picking their weights.
+        subset = None if members.shape[0] == self.cfg.n_critics else members
         with self.autocast():
-            next_q = self.target_ensemble(batch.next_obs, next_actions.action, members=members)
+            next_q = self.target_ensemble(batch.next_obs, next_actions.action, members=subset)
         target_min_over_subset = next_q.float().min(dim=0).values
         soft_value = target_min_over_subset - self.alpha * next_actions.log_prob
         return batch.rew + self.cfg.gamma * (1.0 - batch.terminated) * soft_value
@@ -171,13 +173,17 @@ class Agent:
     def update_policy_and_alpha(self, obs: torch.Tensor) -> torch.Tensor:
         step_begin(self.device)
         loss, log_prob = self._policy_loss(obs)
-        self.policy_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.policy_optimizer.step()
+        objective = loss
         if self.alpha_optimizer is not None:
             alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean()
+            # One backward pass for both: the policy loss sees alpha detached and the alpha loss
+            # log pi detached, so each parameter gets exactly the gradient of its own loss.
+            objective = loss + alpha_loss
             self.alpha_optimizer.zero_grad(set_to_none=True)
-            alpha_loss.backward()
+        self.policy_optimizer.zero_grad(set_to_none=True)
+        objective.backward()
+        self.policy_optimizer.step()
+        if self.alpha_optimizer is not None:
             self.alpha_optimizer.step()
         return loss.detach()
 

@@ -133,6 +133,20 @@ def test_target_is_min_over_the_drawn_subset_minus_entropy():
     torch.testing.assert_close(y[:4], batch.rew[:4])  # terminal transitions do not bootstrap
 
 
+def test_target_with_m_equal_n_is_the_min_over_every_critic_in_any_order():
+    """SAC's case: the subset is a permutation of all critics; the target is their plain min."""
+    agent = make_agent(n_critics=3, m_subset=3, utd=1, alpha=0.2)
+    batch = make_batch()
+    (next_actions,) = agent.sample_next_actions([batch])
+    with torch.no_grad():
+        each = torch.stack([c(torch.cat([batch.next_obs, next_actions.action], -1)).squeeze(-1)
+                            for c in separate_critics(agent.target_ensemble)])
+    expected = batch.rew + 0.99 * (each.min(dim=0).values - 0.2 * next_actions.log_prob)
+    for members in ([2, 0, 1], [0, 1, 2], [1, 2, 0]):
+        y = agent.compute_target(batch, torch.tensor(members), next_actions)
+        torch.testing.assert_close(y, expected)
+
+
 def test_next_actions_of_all_minibatches_are_drawn_from_the_policy_at_their_next_obs():
     """One batched policy pass for G minibatches == G separate draws from pi(.|s'_g)."""
     agent = make_agent(n_critics=3, m_subset=2, utd=3)
@@ -266,6 +280,32 @@ def test_alpha_auto_moves_towards_target_entropy():
     agent.update_policy_and_alpha(batch.obs)
     # entropy above the target -> alpha shrinks; below -> it grows
     assert (agent.alpha.item() < 1.0) == entropy_above_target
+
+
+def test_joint_policy_and_alpha_backward_equals_two_separate_steps():
+    """update_policy_and_alpha runs one backward for both losses; check it against two separate ones."""
+    agent, reference = make_agent(n_critics=3, m_subset=2, utd=1), make_agent(n_critics=3, m_subset=2, utd=1)
+    obs = make_batch().obs
+    torch.manual_seed(5)
+    agent.update_policy_and_alpha(obs)
+
+    torch.manual_seed(5)
+    action, log_prob = reference.policy.sample(obs)
+    q_mean = reference.critic_ensemble(obs, action, detach_params=True).mean(dim=0)
+    policy_loss = (reference.log_alpha.detach().exp() * log_prob - q_mean).mean()
+    reference.policy_optimizer.zero_grad()
+    policy_loss.backward()
+    reference.policy_optimizer.step()
+    alpha_loss = -(reference.log_alpha * (log_prob.detach() + reference.target_entropy)).mean()
+    reference.alpha_optimizer.zero_grad()
+    alpha_loss.backward()
+    reference.alpha_optimizer.step()
+
+    assert reference.log_alpha.item() != 0.0  # alpha moved
+    torch.testing.assert_close(agent.log_alpha, reference.log_alpha, rtol=0, atol=1e-7)
+    for p, q in zip(agent.policy.parameters(), reference.policy.parameters()):
+        torch.testing.assert_close(p, q, rtol=0, atol=1e-7)
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in agent.critic_ensemble.parameters())
 
 
 def test_fixed_alpha_never_changes():
