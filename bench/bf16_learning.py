@@ -12,8 +12,9 @@ reported in .notes/README-speed.md):
         --start-steps 1000 --last 10 --workers 6 --out runs/bf16-check-pendulum
 
 Each (precision, seed) run is an ordinary run folder under --out (named
-<precision>-s<seed>); finished runs are reused, so the script can be stopped
-and re-run. The verdict follows the issue: bf16 and fp32 "match" when each
+<precision>-s<seed>) that checkpoints every --save-every steps; finished runs
+are reused and interrupted ones resumed (`redq resume`) from their last
+checkpoint, so the script can be stopped and re-run with the same command. The verdict follows the issue: bf16 and fp32 "match" when each
 one's mean final return (mean of the last --last training episodes, per seed,
 then over seeds) lies within the other's seed range (min..max over seeds).
 It prints a table and writes summary.json and curves.png (fp32 and bf16 curves).
@@ -48,6 +49,8 @@ def parse_args(argv=None):
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "bf16-check")
     p.add_argument("--precisions", default="fp32,bf16")
+    p.add_argument("--save-every", type=int, default=5000,
+                   help="checkpoint cadence of each run, so that an interrupted check loses at most this many steps")
     p.add_argument("--extra", default="", help="more `redq train` options, one string")
     return p.parse_args(argv)
 
@@ -79,7 +82,7 @@ def train(args, precision: str, seed: int) -> tuple[str, int, int]:
         cmd = [sys.executable, "-m", "redq_cli", "train", args.env, "--algo", args.algo, "-N", str(args.N),
                "-M", str(args.M), "-G", str(args.G), "--steps", str(args.steps), "--seed", str(seed),
                "--start-steps", str(args.start_steps), "--precision", precision, "--threads", str(args.threads),
-               "--eval-every", "0", "--save-every", "0", "--name", folder.name, "--runs-dir", str(args.out),
+               "--eval-every", "0", "--save-every", str(args.save_every), "--name", folder.name, "--runs-dir", str(args.out),
                "--quiet", *args.extra.split()]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     if proc.returncode != 0:
