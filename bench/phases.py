@@ -3,6 +3,7 @@
     python bench/phases.py                                  # REDQ N=10 M=2 G=20, BipedalWalker, fp32
     python bench/phases.py --precision bf16
     python bench/phases.py --algo sac --steps 200
+    python bench/phases.py --algo sac --count-ops            # aten operations per phase instead of times
 
 `timed_training_step` runs the same calls in the same order as the trainer's
 step (act, env step, sample, `Agent.update`'s body), with a clock read between
@@ -22,6 +23,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -46,6 +48,40 @@ class PhaseClock:
         now = time.perf_counter()
         self.seconds[phase] += now - self.last
         self.last = now
+
+
+class OpCounter(TorchDispatchMode):
+    """Counts the aten operations dispatched (views included), per phase, while active."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.total = 0
+        self.by_phase: dict[str, int] = defaultdict(int)
+        self._at_last_lap = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.total += 1
+        return func(*args, **(kwargs or {}))
+
+    def lap(self, phase: str) -> None:
+        self.by_phase[phase] += self.total - self._at_last_lap
+        self._at_last_lap = self.total
+
+
+class CountingClock(PhaseClock):
+    """A PhaseClock that also books the operations counted since the previous lap."""
+
+    def __init__(self, counter: OpCounter) -> None:
+        super().__init__()
+        self.counter = counter
+
+    def start(self) -> None:
+        super().start()
+        self.counter.lap("(outside)")
+
+    def lap(self, phase: str) -> None:
+        super().lap(phase)
+        self.counter.lap(phase)
 
 
 def timed_update(agent: Agent, batches, clock: PhaseClock) -> None:
@@ -89,7 +125,16 @@ def parse_args(argv=None):
     p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
     p.add_argument("--steps", type=int, default=None, help="timed env steps (default: ~200 critic updates)")
     p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--count-ops", action="store_true",
+                   help="instead of timing, count the aten operations of one training step, per phase")
     return p.parse_args(argv)
+
+
+def count_ops(agent: Agent, loop: BenchLoop) -> OpCounter:
+    counter = OpCounter()
+    with counter:
+        timed_training_step(agent, loop, CountingClock(counter))
+    return counter
 
 
 def main(argv=None) -> int:
@@ -106,6 +151,13 @@ def main(argv=None) -> int:
     warmup = PhaseClock()
     for _ in range(3):
         timed_training_step(agent, loop, warmup)
+    if args.count_ops:
+        counter = count_ops(agent, loop)
+        print(f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {cfg.precision} on {cfg.env_id}: "
+              f"{counter.total} aten operations per environment step (views included)")
+        for phase in PHASES:
+            print(f"  {phase:<16}{counter.by_phase[phase]:8d}")
+        return 0
     clock = PhaseClock()
     start = time.perf_counter()
     for _ in range(steps):

@@ -39,7 +39,7 @@ from redq_cli.speed import compiler_missing_reason, keep_freed_memory
 
 sys.path.insert(0, str(ROOT / "bench"))
 from reference_redq import ReferenceREDQ  # noqa: E402
-from phases import PhaseClock, timed_update  # noqa: E402
+from phases import CountingClock, OpCounter, PhaseClock, timed_update  # noqa: E402
 
 OBS, ACT = 6, 2
 
@@ -222,6 +222,21 @@ def test_phase_timer_runs_exactly_the_update():
     assert max_diff(all_params(agents[0]), all_params(agents[1])) == 0.0
     assert set(clock.seconds) == {"next actions", "target", "critic forward", "critic backward", "adam",
                                   "polyak", "policy + alpha"}
+
+
+def test_op_counter_books_each_operation_to_the_phase_it_ran_in():
+    counter = OpCounter()
+    clock = CountingClock(counter)
+    x = torch.ones(3)
+    with counter:
+        clock.start()
+        y = x + 1
+        clock.lap("add")
+        z = (y * 2).sum()
+        w = z.view(1)
+        clock.lap("mul, sum, view")
+    assert dict(counter.by_phase) == {"(outside)": 0, "add": 1, "mul, sum, view": 3}
+    assert counter.total == 4 and w.item() == 12.0
 
 
 def test_polyak_as_one_lerp_equals_the_per_parameter_loop():
