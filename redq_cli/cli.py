@@ -212,7 +212,8 @@ def sweep(
     """Run a grid of configurations x seeds (or Table 1) into runs/<sweep>/, skipping finished runs and
     resuming unfinished ones. Any other `redq train` option (e.g. --start-steps, --hidden, --eval-every)
     passes through to every run."""
-    from .sweep import SweepRequest, parse_passthrough, sweep_command
+    from .sweep import SweepRequest, sweep_command
+    from .sweep_args import parse_passthrough
 
     train_command = ctx.parent.command.get_command(ctx.parent, "train")
     preset, overrides = _guard(lambda: parse_passthrough(train_command, preset, ctx.args))

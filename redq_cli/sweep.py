@@ -24,10 +24,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from .config import ALGORITHM_FIELDS, ConfigError, RunConfig, format_alpha, parse_alpha, parse_env_kwargs, \
-    resolve_config
+from .config import ALGORITHM_FIELDS, ConfigError, RunConfig, format_alpha, parse_alpha, resolve_config
 from .envs import resolve_env, short_name
 from .store import CheckpointStore, RunError, read_json, write_json_atomic
+from .sweep_args import parse_list, parse_seeds
 
 # Table 1 of the report: (algo, alpha, N, G, M, number of seeds).
 TABLE1 = (
@@ -38,92 +38,6 @@ TABLE1 = (
     ("redq", 0.05, 10, 20, 2, 1),
 )
 PRESETS = ("table1",)
-# `redq train` options a sweep passes through to every run (grid axes and sweep options are not among them).
-PASSTHROUGH = ("start_steps", "batch_size", "hidden", "lr", "gamma", "tau", "buffer_size", "eval_every",
-               "eval_episodes", "save_every", "keep", "video_every", "env_kwarg", "device", "precision", "compile")
-
-
-# ---------------------------------------------------------------------------- parsing the grid
-
-def parse_seeds(text: Optional[str]) -> list[int]:
-    """'0-3' -> [0, 1, 2, 3]; '0,5,9' -> [0, 5, 9]; ranges and lists mix ('0-2,7')."""
-    if text is None or not text.strip():
-        return [0]
-    seeds: list[int] = []
-    for part in text.split(","):
-        part = part.strip()
-        try:
-            if "-" in part:
-                a, b = (int(v) for v in part.split("-", 1))
-                if b < a:
-                    raise ValueError
-                seeds.extend(range(a, b + 1))
-            else:
-                seeds.append(int(part))
-        except ValueError:
-            raise ConfigError(f"--seeds expects ranges or lists like 0-3 or 0,5,9, got {text!r}") from None
-    if any(s < 0 for s in seeds):
-        raise ConfigError(f"--seeds must be non-negative, got {text!r}")
-    return list(dict.fromkeys(seeds))
-
-
-def parse_list(text: Optional[str], flag: str, kind=int) -> list:
-    """A comma list for one grid axis; None means "the preset's value"."""
-    if text is None or not str(text).strip():
-        return [None]
-    out = []
-    for part in str(text).split(","):
-        try:
-            out.append(kind(part.strip()))
-        except (ValueError, ConfigError) as exc:
-            raise ConfigError(f"{flag} expects a comma list, got {text!r} ({exc})") from None
-    return out
-
-
-def parse_passthrough(train_command, preset: Optional[str], args: list[str]) -> tuple[Optional[str], dict]:
-    """Split the sweep's extra arguments into the preset and `redq train` options for every run.
-
-    Unknown options reach the sweep as plain tokens (the first one may even
-    land in the preset argument), so all of them are parsed with train's own
-    parser; the one positional it finds (train's ENV slot) is the preset.
-    """
-    tokens = list(args)
-    if preset is not None and preset.startswith("-"):
-        tokens, preset = [preset, *tokens], None
-    if not tokens:
-        return preset, {}
-    try:
-        ctx = train_command.make_context("train", tokens, resilient_parsing=False)
-    except Exception as exc:  # click usage errors: unknown option, bad value
-        message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
-        raise ConfigError(f"sweep: {message}") from None
-    given = {name: value for name, value in ctx.params.items()
-             if (src := ctx.get_parameter_source(name)) is not None and src.name == "COMMANDLINE"}
-    positional = given.pop("env", None)
-    if positional is not None:
-        if preset is not None:
-            raise ConfigError(f"sweep takes one preset, got {preset!r} and {positional!r} (envs go in --env)")
-        preset = positional
-    refused = sorted(set(given) - set(PASSTHROUGH))
-    if refused:
-        hints = {"seed": "--seeds", "env": "--env"}
-        flags = ", ".join("--" + name.replace("_", "-") + (f" (use {hints[name]})" if name in hints else "")
-                          for name in refused)
-        raise ConfigError(f"sweep: {flags} cannot pass through to the runs; see `redq sweep --help`")
-    return preset, to_config_overrides(given)
-
-
-def to_config_overrides(given: dict[str, Any]) -> dict[str, Any]:
-    out = dict(given)
-    if "hidden" in out:
-        try:
-            out["hidden"] = tuple(int(x) for x in str(out["hidden"]).replace("x", ",").split(",") if x.strip())
-        except ValueError:
-            raise ConfigError(f"--hidden expects comma-separated widths like 256,256, got {given['hidden']!r}") \
-                from None
-    if "env_kwarg" in out:
-        out["env_kwargs"] = parse_env_kwargs(list(out.pop("env_kwarg")))
-    return out
 
 
 @dataclass

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import run_redq
-from redq_cli import plots
+from redq_cli import curves, plots
 from redq_cli.runs_table import load_runs
 
 
@@ -42,26 +42,26 @@ def make_run(root: Path, name: str, returns, *, env_id="LunarLander-v3", algo="s
 # ---------------------------------------------------------------------------- pure maths
 
 def test_trailing_mean_matches_hand_computation():
-    assert np.allclose(plots.trailing_mean([1, 2, 3, 4, 5], 2), [1, 1.5, 2.5, 3.5, 4.5])
-    assert np.allclose(plots.trailing_mean([1, 2, 3, 4, 5], 100), [1, 1.5, 2, 2.5, 3])  # fewer than 100 so far
-    assert np.allclose(plots.trailing_mean([4, 0, 8], 1), [4, 0, 8])
+    assert np.allclose(curves.trailing_mean([1, 2, 3, 4, 5], 2), [1, 1.5, 2.5, 3.5, 4.5])
+    assert np.allclose(curves.trailing_mean([1, 2, 3, 4, 5], 100), [1, 1.5, 2, 2.5, 3])  # fewer than 100 so far
+    assert np.allclose(curves.trailing_mean([4, 0, 8], 1), [4, 0, 8])
 
 
 def test_hold_on_grid_is_nan_outside_the_run():
-    out = plots.hold_on_grid([10, 20, 30], [1, 2, 3], [0, 10, 15, 20, 30, 35])
+    out = curves.hold_on_grid([10, 20, 30], [1, 2, 3], [0, 10, 15, 20, 30, 35])
     assert np.isnan(out[0]) and np.isnan(out[-1])
     assert out[1:5].tolist() == [1, 1, 2, 3]
 
 
 def test_common_grid_spans_all_runs():
-    grid = plots.common_grid([np.array([10, 20, 30]), np.array([20, 50])], 5)
+    grid = curves.common_grid([np.array([10, 20, 30]), np.array([20, 50])], 5)
     assert grid.tolist() == [10, 20, 30, 40, 50]
 
 
 def test_unequal_runs_average_only_where_they_have_data():
     a = (np.array([100, 200, 300, 400]), np.array([0.0, 10, 20, 30]))
     b = (np.array([100, 200]), np.array([10.0, 30]))
-    curve = plots.aggregate([a, b], grid=np.array([100, 200, 300, 400]), band="std")
+    curve = curves.aggregate([a, b], grid=np.array([100, 200, 300, 400]), band="std")
     assert curve.mean.tolist() == [5, 20, 20, 30]
     assert curve.count.tolist() == [2, 2, 1, 1]
     # std band of two runs: ddof=1 -> |a-b|/sqrt(2); one run: zero width
@@ -70,26 +70,26 @@ def test_unequal_runs_average_only_where_they_have_data():
 
 def test_bootstrap_band_of_two_values_is_their_range_and_reproducible():
     samples = np.array([[1.0, 5.0, 7.0], [3.0, 5.0, np.nan]])
-    lo, hi = plots.bootstrap_mean_ci(samples)
+    lo, hi = curves.bootstrap_mean_ci(samples)
     # Resampled means of {1, 3} are 1, 2 or 3; with 2000 draws both extremes occur beyond the 2.5% tails.
     assert (lo[0], hi[0]) == (1.0, 3.0)
     assert (lo[1], hi[1]) == (5.0, 5.0)  # identical seeds: no width
     assert (lo[2], hi[2]) == (7.0, 7.0)  # a single seed: its value
-    lo2, hi2 = plots.bootstrap_mean_ci(samples)
+    lo2, hi2 = curves.bootstrap_mean_ci(samples)
     assert np.array_equal(lo, lo2) and np.array_equal(hi, hi2)
 
 
 def test_bootstrap_ci_agrees_with_the_normal_approximation_for_many_seeds():
     values = np.random.default_rng(1).normal(10.0, 2.0, size=400)
-    lo, hi = plots.bootstrap_mean_ci(values[:, None])
+    lo, hi = curves.bootstrap_mean_ci(values[:, None])
     half = 1.96 * values.std(ddof=1) / np.sqrt(len(values))
     assert lo[0] < values.mean() < hi[0]
     assert abs((hi[0] - lo[0]) / 2 - half) / half < 0.1
 
 
 def test_first_crossing():
-    assert plots.first_crossing([100, 200, 300], [150, 200, 250], 200) == 200
-    assert plots.first_crossing([100, 200], [1, 2], 200) is None
+    assert curves.first_crossing([100, 200, 300], [150, 200, 250], 200) == 200
+    assert curves.first_crossing([100, 200], [1, 2], 200) is None
 
 
 # ---------------------------------------------------------------------------- synthetic run folders

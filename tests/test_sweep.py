@@ -19,7 +19,8 @@ import pytest
 from conftest import run_redq
 from redq_cli.config import ConfigError, resolve_config
 from redq_cli.session import default_run_name, start_run
-from redq_cli.sweep import default_sweep_name, parse_seeds, table1_configs
+from redq_cli.sweep import default_sweep_name, table1_configs
+from redq_cli.sweep_args import parse_seeds
 from redq_cli.sweep_backends import split_cores
 
 # Two configurations x two seeds of Pendulum-v1, a few hundred steps each.
