@@ -14,8 +14,9 @@ reported in .notes/README-speed.md):
 Each (precision, seed) run is an ordinary run folder under --out (named
 <precision>-s<seed>) that checkpoints every --save-every steps; finished runs
 are reused and interrupted ones resumed (`redq resume`) from their last
-checkpoint, so the script can be stopped and re-run with the same command. The verdict follows the issue: bf16 and fp32 "match" when each
-one's mean final return (mean of the last --last training episodes, per seed,
+checkpoint, so the script can be stopped and re-run with the same command.
+The verdict follows the issue: bf16 and fp32 "match" when each one's mean
+final return (mean of the last --last training episodes, per seed,
 then over seeds) lies within the other's seed range (min..max over seeds).
 It prints a table and writes summary.json and curves.png (fp32 and bf16 curves).
 """
@@ -82,8 +83,8 @@ def train(args, precision: str, seed: int) -> tuple[str, int, int]:
         cmd = [sys.executable, "-m", "redq_cli", "train", args.env, "--algo", args.algo, "-N", str(args.N),
                "-M", str(args.M), "-G", str(args.G), "--steps", str(args.steps), "--seed", str(seed),
                "--start-steps", str(args.start_steps), "--precision", precision, "--threads", str(args.threads),
-               "--eval-every", "0", "--save-every", str(args.save_every), "--name", folder.name, "--runs-dir", str(args.out),
-               "--quiet", *args.extra.split()]
+               "--eval-every", "0", "--save-every", str(args.save_every), "--name", folder.name,
+               "--runs-dir", str(args.out), "--quiet", *args.extra.split()]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     if proc.returncode != 0:
         print(f"{precision} seed {seed} failed ({proc.returncode}): {proc.stderr.strip()[-400:]}", file=sys.stderr)

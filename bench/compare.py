@@ -65,18 +65,18 @@ def build_learners(args, base, loop, device):
     torch.manual_seed(0)
     learners["reference"] = ReferenceREDQ(loop.obs_dim, loop.act_dim, base.n_critics, base.m_subset, base.hidden,
                                           base.lr, base.gamma, base.tau, base.alpha, device=str(device))
-    for name in args.variants.split(","):
-        precision, _, extra = name.strip().partition("+")
+    for name in (part.strip() for part in args.variants.split(",")):
+        precision, _, extra = name.partition("+")
         if precision not in ("fp32", "bf16") or extra not in ("", "compile"):
             raise SystemExit(f"unknown variant {name!r}: use fp32, bf16, fp32+compile or bf16+compile")
         cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M,
                                         utd=args.G, precision=precision, compile=extra == "compile",
                                         device=args.device, threads=args.threads, rss_1m=False))
         torch.manual_seed(0)
-        learners[name.strip()] = Agent(cfg, loop.obs_dim, loop.act_dim, device)
+        learners[name] = Agent(cfg, loop.obs_dim, loop.act_dim, device)
         if baseline_agent is not None:
             torch.manual_seed(0)
-            learners[f"{name.strip()}@base"] = baseline_agent(cfg, loop.obs_dim, loop.act_dim, device)
+            learners[f"{name}@base"] = baseline_agent(cfg, loop.obs_dim, loop.act_dim, device)
     return learners
 
 
@@ -91,6 +91,11 @@ def load_baseline_agent(src: Path):
     sys.modules["redq_cli_base"] = module
     spec.loader.exec_module(module)
     return importlib.import_module("redq_cli_base.agent").Agent
+
+
+def same_round_speedup(baseline_times: list[float], our_times: list[float]) -> float:
+    """Median over rounds of (baseline time / our time), each ratio taken within one round."""
+    return statistics.median(theirs / ours for theirs, ours in zip(baseline_times, our_times))
 
 
 def main(argv=None) -> int:
@@ -122,21 +127,18 @@ def main(argv=None) -> int:
     rows = []
     for name in names:
         med, best = statistics.median(times[name]), min(times[name])
-        ratios = [ref / ours for ref, ours in zip(times["reference"], times[name])]
-        rows.append({
+        row = {
             "learner": name, "ms_per_update": 1000 * med / updates, "best_ms_per_update": 1000 * best / updates,
             "env_steps_per_s": steps / med, "gflops_per_s": flops * updates / med / 1e9,
-            "speedup_vs_reference": statistics.median(ratios), "warmup_s": warmup_s[name],
-        })
+            "speedup_vs_reference": same_round_speedup(times["reference"], times[name]), "warmup_s": warmup_s[name],
+        }
+        if f"{name}@base" in times:
+            row["speedup_vs_base"] = same_round_speedup(times[f"{name}@base"], times[name])
+        rows.append(row)
     settings = {"env_id": base.env_id, "algo": args.algo, "N": base.n_critics, "M": base.m_subset, "G": base.utd,
                 "batch_size": base.batch_size, "hidden": list(base.hidden), "steps_per_round": steps,
                 "rounds": args.rounds, "threads": torch.get_num_threads(), "device": str(device),
                 "torch": torch.__version__, "gflop_per_update": flops / 1e9}
-    for row in rows:
-        base_name = f"{row['learner']}@base"
-        if base_name in times:
-            row["speedup_vs_base"] = statistics.median(
-                base / ours for base, ours in zip(times[base_name], times[row["learner"]]))
     if args.json:
         print(json.dumps({"settings": settings, "results": rows}, indent=2))
         return 0

@@ -1,15 +1,10 @@
 """Figure 3 (learning curves with a band across seeds), Figure 4 (training hours) and a summary table.
 
 The maths lives in small pure functions in curves.py (smoothing, the common
-grid, the band); the figures only draw what they return.
-
-Aggregation rule for runs of unequal length: each run is sampled on a common
-grid (from the earliest first point to the latest last point of the
-configuration's runs) by holding its most recent value (the smoothed return as
-known after the latest finished episode). A run contributes to a grid point
-only between its own first and last point, so the mean and band at a point
-use exactly the seeds that have data there; the legend gives the seed count
-and the line turns dotted where only some of the seeds still have data.
+grid, the band, and the rule for averaging runs of unequal length); the
+figures only draw what they return. The legend gives each configuration's
+seed count, and a line turns dotted where only some of its seeds still have
+data.
 """
 
 from __future__ import annotations
