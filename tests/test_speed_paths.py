@@ -415,3 +415,34 @@ def test_bf16_check_runs_checkpoint_so_an_interrupted_check_resumes(tmp_path, mo
     bf16_learning.run_folder(args, "bf16", 0).mkdir(parents=True)  # an interrupted earlier attempt
     bf16_learning.train(args, "bf16", 0)
     assert calls[-1][2:4] == ["redq_cli", "resume"] and str(bf16_learning.run_folder(args, "bf16", 0)) in calls[-1]
+
+
+def test_product_recorder_notes_every_matrix_product_and_replay_repeats_them_exactly():
+    """bench/floor.py: the products of a forward+backward are recorded with their layouts and FLOPs,
+    and the replay dispatches the same products on operands of the same shapes, strides and dtypes."""
+    from floor import ProductRecorder, record_products, replayer
+
+    batch, width = 32, 16
+    ensemble = CriticEnsemble(3, OBS, ACT, (width,))  # its input is broadcast to the 3 critics (stride 0)
+    obs, act = torch.randn(batch, OBS), torch.randn(batch, ACT)
+
+    def forward_backward():
+        ensemble(obs, act).sum().backward()
+
+    products = record_products(forward_backward)
+    names = sorted(str(p.func) for p in products)
+    # forward: two baddbmm; backward: dW_out, delta (outer product), dW_1; no input gradient was asked for
+    assert names == ["aten.baddbmm.default"] * 2 + ["aten.bmm.default"] * 3
+    x_layout = next(p.args[1] for p in products if p.args[1].shape == (3, batch, OBS + ACT))
+    assert x_layout.stride[0] == 0
+    inp = OBS + ACT
+    expected = 2 * 3 * batch * (inp * width + width * 1)  # forward
+    expected += 2 * 3 * (width * batch * 1 + batch * 1 * width + inp * batch * width)  # dW_out, delta, dW_1
+    assert sum(p.flops for p in products) == expected
+
+    replay = replayer(products, torch.device("cpu"))
+    recorder = ProductRecorder()
+    with recorder:
+        replay()
+    assert recorder.products == products
+    assert len(recorder.seconds) == len(products) and all(seconds > 0 for seconds in recorder.seconds)

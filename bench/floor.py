@@ -1,0 +1,286 @@
+"""How fast a training step could get: its matrix products alone, against the whole step, ours and the reference.
+
+    python bench/floor.py                          # REDQ N=10 M=2 G=20 on BipedalWalker, fp32
+    python bench/floor.py --algo sac
+    python bench/floor.py --precision bf16 --json
+
+For each learner (the plain reference of bench/reference_redq.py and our
+Agent), one training step runs under `ProductRecorder`, which notes every
+matrix product it dispatches (mm, bmm, addmm, baddbmm: shapes, strides,
+dtypes, so transposed and broadcast operands stay as they were). The script
+then times, in the same rounds (rotating order, as in compare.py), the whole
+training step and `replay` of those products alone, back to back on random
+tensors of the same layouts (one tensor per distinct layout, shared by all
+products of that layout).
+
+The replay is a floor for that implementation: every product in it is
+needed by the step, and replayed alone, on a few operands that stay in
+cache, it runs faster than it can inside the step. So
+
+    ceiling = reference step time / our products-alone time
+
+bounds the speedup over the reference that our update could reach if all its
+other work (elementwise ops, Adam, polyak, sampling, Python) cost nothing.
+A target above the ceiling cannot be met by removing overhead; it needs fewer
+or faster products (lower precision, other hardware).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from redq_cli.agent import Agent  # noqa: E402
+from redq_cli.bench import BenchLoop, BenchOptions, bench_config, time_steps  # noqa: E402
+from reference_redq import ReferenceREDQ  # noqa: E402
+
+aten = torch.ops.aten
+# product -> index of its first matrix operand (addmm/baddbmm take the added term first)
+PRODUCTS = {aten.mm.default: 0, aten.bmm.default: 0, aten.addmm.default: 1, aten.baddbmm.default: 1}
+
+
+@dataclass(frozen=True)
+class TensorLayout:
+    shape: tuple[int, ...]
+    stride: tuple[int, ...]
+    dtype: torch.dtype
+
+    @classmethod
+    def of(cls, t: torch.Tensor) -> "TensorLayout":
+        return cls(tuple(t.shape), tuple(t.stride()), t.dtype)
+
+    def fresh(self, device: torch.device) -> torch.Tensor:
+        """A random tensor with exactly this layout (stride-0, i.e. broadcast, dimensions included)."""
+        extent = 1 + sum((size - 1) * step for size, step in zip(self.shape, self.stride) if size > 0)
+        storage = torch.randn(extent, device=device).to(self.dtype)
+        return storage.as_strided(self.shape, self.stride)
+
+
+@dataclass(frozen=True)
+class Product:
+    func: object
+    args: tuple  # TensorLayout for tensor arguments, the value itself otherwise
+    kwargs: tuple  # sorted (name, value) pairs (addmm's and baddbmm's beta / alpha)
+
+    @property
+    def flops(self) -> float:
+        """2 * (batch) * m * k * n for the matrix operands."""
+        a, b = self.args[PRODUCTS[self.func]], self.args[PRODUCTS[self.func] + 1]
+        batch = a.shape[0] if len(a.shape) == 3 else 1
+        return 2.0 * batch * a.shape[-2] * a.shape[-1] * b.shape[-1]
+
+
+class ProductRecorder(TorchDispatchMode):
+    """Notes every matrix product dispatched while active, and its wall time (the ops run as usual)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.products: list[Product] = []
+        self.seconds: list[float] = []  # of each product, as it ran (CPU ops finish before returning)
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        if func not in PRODUCTS:
+            return func(*args, **kwargs)
+        layouts = tuple(TensorLayout.of(a) if isinstance(a, torch.Tensor) else a for a in args)
+        self.products.append(Product(func, layouts, tuple(sorted(kwargs.items()))))
+        start = time.perf_counter()
+        out = func(*args, **kwargs)
+        self.seconds.append(time.perf_counter() - start)
+        return out
+
+
+def record_products(fn) -> list[Product]:
+    recorder = ProductRecorder()
+    with recorder:
+        fn()
+    return recorder.products
+
+
+def replayer(products: list[Product], device: torch.device):
+    """A function that runs the recorded products, in order, on fresh tensors of the recorded layouts."""
+    operands: dict[TensorLayout, torch.Tensor] = {}  # one tensor per layout: few, small, so they stay in cache
+
+    def operand(layout: TensorLayout) -> torch.Tensor:
+        if layout not in operands:
+            operands[layout] = layout.fresh(device)
+        return operands[layout]
+
+    calls = []
+    for p in products:
+        args = tuple(operand(a) if isinstance(a, TensorLayout) else a for a in p.args)
+        calls.append((p.func, args, dict(p.kwargs)))
+
+    def replay() -> None:
+        for func, args, kwargs in calls:
+            func(*args, **kwargs)
+
+    return replay
+
+
+def time_calls(fn, repeats: int) -> float:
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return time.perf_counter() - start
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", default="bipedal")
+    p.add_argument("--algo", default="redq", choices=["redq", "sac"])
+    p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
+    p.add_argument("--steps", type=int, default=None, help="timed env steps per learner per round (default: ~200 updates)")
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--by-product", action="store_true",
+                   help="instead: each of our products' time inside the step against alone")
+    p.add_argument("--json", action="store_true")
+    return p.parse_args(argv)
+
+
+def rounds_of(jobs: dict, rounds: int) -> dict[str, list[float]]:
+    """Each job's result per round; the order rotates so that a disturbance hits every job alike."""
+    results = {name: [] for name in jobs}
+    names = list(jobs)
+    for r in range(rounds):
+        for name in names[r % len(names):] + names[: r % len(names)]:
+            results[name].append(jobs[name]())
+        print(f"round {r + 1}/{rounds}", file=sys.stderr, flush=True)
+    return results
+
+
+def ceiling_report(args, cfg, loop, learners, steps) -> dict:
+    jobs, flops, counts = {}, {}, {}
+    for name, learner in learners.items():
+        products = record_products(lambda: loop.training_step(learner))
+        flops[name], counts[name] = sum(p.flops for p in products) / cfg.utd, len(products)
+        replay = replayer(products, loop.device)
+        replay()
+        jobs[f"{name}: step"] = lambda learner=learner: time_steps(learner, loop, steps)
+        jobs[f"{name}: products"] = lambda replay=replay: time_calls(replay, steps)
+    times = rounds_of(jobs, args.rounds)
+    rows = []
+    for name in learners:
+        step_ms, products_ms = (1000 * statistics.median(times[f"{name}: {what}"]) / (steps * cfg.utd)
+                                for what in ("step", "products"))
+        rows.append({"learner": name, "step_ms_per_update": step_ms, "products_ms_per_update": products_ms,
+                     "products_share": products_ms / step_ms, "products_per_env_step": counts[name],
+                     "gflop_per_update": flops[name] / 1e9, "products_gflops_per_s": flops[name] / products_ms / 1e6})
+    ours = rows[1]["learner"]
+    reference_steps = times["reference: step"]
+    return {"results": rows,
+            "speedup_vs_reference": statistics.median(
+                ref / own for ref, own in zip(reference_steps, times[f"{ours}: step"])),
+            "ceiling_vs_reference": statistics.median(
+                ref / floor for ref, floor in zip(reference_steps, times[f"{ours}: products"]))}
+
+
+def print_ceiling(report: dict) -> None:
+    print(f"{'learner':<12}{'step':>8}{'products alone':>16}{'share':>7}{'products':>10}{'GFLOP':>7}{'GFLOP/s':>9}")
+    for row in report["results"]:
+        print(f"{row['learner']:<12}{row['step_ms_per_update']:>8.2f}{row['products_ms_per_update']:>16.2f}"
+              f"{100 * row['products_share']:>6.0f}%{row['products_per_env_step']:>10d}"
+              f"{row['gflop_per_update']:>7.2f}{row['products_gflops_per_s']:>9.0f}")
+    print(f"ours vs reference: {report['speedup_vs_reference']:.2f}x now; ceiling "
+          f"{report['ceiling_vs_reference']:.2f}x (reference step / our products alone, same rounds)")
+
+
+def by_product_report(args, cfg, loop, agent, steps) -> dict:
+    """Per distinct product of our step: its mean time inside the step (timed as it ran) and alone."""
+    inside: dict[Product, list[float]] = {}
+    alone: dict[Product, list[float]] = {}
+
+    def one_round() -> None:
+        recorder = ProductRecorder()
+        with recorder:
+            time_steps(agent, loop, steps)
+        by_kind: dict[Product, list[float]] = {}
+        for product, seconds in zip(recorder.products, recorder.seconds):
+            by_kind.setdefault(product, []).append(seconds)
+        for product, runs in by_kind.items():
+            replay = replayer([product], loop.device)
+            replay()
+            inside.setdefault(product, []).append(statistics.fmean(runs))
+            alone.setdefault(product, []).append(time_calls(replay, len(runs)) / len(runs))
+        one_round.calls = {product: len(runs) for product, runs in by_kind.items()}
+
+    rounds_of({"ours": one_round}, args.rounds)
+    updates = steps * cfg.utd
+    rows = []
+    for product, n in one_round.calls.items():
+        per_update = n / updates
+        in_us, alone_us = (1e6 * per_update * statistics.median(x[product]) for x in (inside, alone))
+        rows.append({"product": describe(product), "per_update": per_update, "inside_us_per_update": in_us,
+                     "alone_us_per_update": alone_us})
+    rows.sort(key=lambda row: -row["inside_us_per_update"])
+    return {"results": rows, "inside_ms_per_update": sum(r["inside_us_per_update"] for r in rows) / 1e3,
+            "alone_ms_per_update": sum(r["alone_us_per_update"] for r in rows) / 1e3}
+
+
+def describe(product: Product) -> str:
+    """e.g. 'bmm [10,256,256]^T @ [10,256,256]' (^T: the operand is a transposed view)."""
+    def operand(layout: TensorLayout) -> str:
+        transposed = len(layout.stride) >= 2 and layout.stride[-1] != 1
+        return "[" + ",".join(map(str, layout.shape)) + "]" + ("^T" if transposed else "")
+    first = PRODUCTS[product.func]
+    name = str(product.func).split(".")[1]
+    return f"{name} {operand(product.args[first])} @ {operand(product.args[first + 1])}"
+
+
+def print_by_product(report: dict) -> None:
+    print(f"{'product':<44}{'per update':>11}{'inside us':>11}{'alone us':>10}{'ratio':>7}")
+    for row in report["results"]:
+        print(f"{row['product']:<44}{row['per_update']:>11.2f}{row['inside_us_per_update']:>11.0f}"
+              f"{row['alone_us_per_update']:>10.0f}{row['inside_us_per_update'] / row['alone_us_per_update']:>6.2f}x")
+    print(f"all products: {report['inside_ms_per_update']:.2f} ms per update inside the step, "
+          f"{report['alone_ms_per_update']:.2f} ms alone")
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = torch.device("cpu")
+    cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, precision=args.precision,
+                                    threads=args.threads, rss_1m=False))
+    cfg.buffer_size = cfg.start_steps + 10_000
+    steps = args.steps or max(2, 200 // cfg.utd)
+    loop = BenchLoop(cfg, device)
+    torch.manual_seed(0)
+    learners = {
+        "reference": ReferenceREDQ(loop.obs_dim, loop.act_dim, cfg.n_critics, cfg.m_subset, cfg.hidden, cfg.lr,
+                                   cfg.gamma, cfg.tau, cfg.alpha, device=str(device)),
+        f"ours {args.precision}": Agent(cfg, loop.obs_dim, loop.act_dim, device),
+    }
+    for learner in learners.values():
+        time_steps(learner, loop, 2)  # warm-up
+    if args.by_product:
+        report = by_product_report(args, cfg, loop, learners[f"ours {args.precision}"], steps)
+    else:
+        report = ceiling_report(args, cfg, loop, learners, steps)
+    settings = {"env_id": cfg.env_id, "algo": args.algo, "N": cfg.n_critics, "M": cfg.m_subset, "G": cfg.utd,
+                "precision": args.precision, "threads": torch.get_num_threads(), "rounds": args.rounds,
+                "steps_per_round": steps, "torch": torch.__version__}
+    if args.json:
+        print(json.dumps({"settings": settings, **report}, indent=2))
+        return 0
+    print(f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {args.precision} on {cfg.env_id}, "
+          f"{settings['threads']} threads, {args.rounds} rounds x {steps} env steps (times per critic update)")
+    (print_by_product if args.by_product else print_ceiling)(report)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
