@@ -34,6 +34,7 @@ import torch
 
 from .config import RunConfig
 from .nets import CriticEnsemble, TanhGaussianPolicy
+from .policy_gradient import policy_loss_with_gradient
 from .speed import adam_options, keep_freed_memory, maybe_compile, step_begin
 
 
@@ -82,6 +83,9 @@ class Agent:
         # Eager or compiled versions of the two differentiable objectives.
         self._critic_objective = maybe_compile(self.critic_objective, device, cfg.compile)
         self._policy_loss = maybe_compile(self.policy_loss, device, cfg.compile)
+        # policy_loss's gradient written out (policy_gradient.py) where it applies: eager fp32, plain ReLU critics.
+        self.policy_gradient_by_hand = (cfg.precision == "fp32" and not cfg.compile
+                                        and self.critic_ensemble.is_plain_relu_mlp)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -172,16 +176,20 @@ class Agent:
 
     def update_policy_and_alpha(self, obs: torch.Tensor) -> torch.Tensor:
         step_begin(self.device)
-        loss, log_prob = self._policy_loss(obs)
-        objective = loss
+        self.policy_optimizer.zero_grad(set_to_none=True)
+        if self.policy_gradient_by_hand:  # the same gradient, filled into the policy's .grad directly
+            loss, log_prob = policy_loss_with_gradient(self.policy, self.critic_ensemble, obs, self.alpha)
+            losses_to_backpropagate = []
+        else:
+            loss, log_prob = self._policy_loss(obs)
+            losses_to_backpropagate = [loss]
         if self.alpha_optimizer is not None:
-            alpha_loss = -(self.log_alpha * (log_prob + self.target_entropy)).mean()
             # One backward pass for both: the policy loss sees alpha detached and the alpha loss
             # log pi detached, so each parameter gets exactly the gradient of its own loss.
-            objective = loss + alpha_loss
             self.alpha_optimizer.zero_grad(set_to_none=True)
-        self.policy_optimizer.zero_grad(set_to_none=True)
-        objective.backward()
+            losses_to_backpropagate.append(-(self.log_alpha * (log_prob + self.target_entropy)).mean())
+        if losses_to_backpropagate:
+            sum(losses_to_backpropagate).backward()
         self.policy_optimizer.step()
         if self.alpha_optimizer is not None:
             self.alpha_optimizer.step()

@@ -79,32 +79,45 @@ class EnsembleReluMLP(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad_q: torch.Tensor):
-        with _no_autocast(grad_q):
-            return EnsembleReluMLP._backward(ctx, grad_q.contiguous())
-
-    @staticmethod
-    def _backward(ctx, grad_q: torch.Tensor):
         n, saved = ctx.n_activations, ctx.saved_tensors
         activations, last, hidden_weights, w_out = saved[:n], saved[n], saved[n + 1:-1], saved[-1]
-        needs_x, needs_params = ctx.needs_input_grad[0], any(ctx.needs_input_grad[2:])
-        grads: list = [None] * (2 * n)
-        if needs_params:
-            # (grad_q^T @ last)^T, not last^T @ grad_q: the same numbers, but a row-major pass over `last` (6x faster)
-            grads[-2] = torch.bmm(grad_q.transpose(1, 2), last).transpose(1, 2)
-            grads[-1] = grad_q.sum(dim=1, keepdim=True)
-        delta = torch.bmm(grad_q.to(ctx.dtype), w_out.to(ctx.dtype).transpose(1, 2))
-        delta = relu_mask_backward(delta, activations[-1])
-        grad_x = None
-        for layer in range(n - 2, -1, -1):  # the hidden layers, top down
-            h_in, w = activations[layer], hidden_weights[layer]
-            if needs_params:
-                grads[2 * layer] = torch.bmm(h_in.transpose(1, 2), delta).float()
-                grads[2 * layer + 1] = delta.sum(dim=1, keepdim=True).float()
-            if layer > 0:
-                delta = relu_mask_backward(torch.bmm(delta, w.transpose(1, 2)), h_in)
-            elif needs_x:
-                grad_x = torch.bmm(delta, w.transpose(1, 2)).float()
+        with _no_autocast(grad_q):
+            grad_x, grads = _backward(grad_q.contiguous(), activations, last, hidden_weights, w_out, ctx.dtype,
+                                      needs_x=ctx.needs_input_grad[0], needs_params=any(ctx.needs_input_grad[2:]))
         return (grad_x, None, *grads)
+
+
+def _backward(grad_q, activations, last, hidden_weights, w_out, dtype, needs_x: bool, needs_params: bool):
+    """The gradients of x and of [W_1, b_1, ..., W_out, b_out] (None where not needed) from dL/dq."""
+    n = len(activations)
+    grads: list = [None] * (2 * n)
+    if needs_params:
+        # (grad_q^T @ last)^T, not last^T @ grad_q: the same numbers, but a row-major pass over `last` (6x faster)
+        grads[-2] = torch.bmm(grad_q.transpose(1, 2), last).transpose(1, 2)
+        grads[-1] = grad_q.sum(dim=1, keepdim=True)
+    delta = torch.bmm(grad_q.to(dtype), w_out.to(dtype).transpose(1, 2))
+    delta = relu_mask_backward(delta, activations[-1])
+    grad_x = None
+    for layer in range(n - 2, -1, -1):  # the hidden layers, top down
+        h_in, w = activations[layer], hidden_weights[layer]
+        if needs_params:
+            grads[2 * layer] = torch.bmm(h_in.transpose(1, 2), delta).float()
+            grads[2 * layer + 1] = delta.sum(dim=1, keepdim=True).float()
+        if layer > 0:
+            delta = relu_mask_backward(torch.bmm(delta, w.transpose(1, 2)), h_in)
+        elif needs_x:
+            grad_x = torch.bmm(delta, w.transpose(1, 2)).float()
+    return grad_x, grads
+
+
+def q_and_input_gradient(x: torch.Tensor, params: list[torch.Tensor], dtype: torch.dtype,
+                         grad_q: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """q[K, B] and d(sum(grad_q * q))/dx[K, B, in] for a constant grad_q, without autograd (no weight gradients)."""
+    with _no_autocast(x):
+        q, hidden_params, activations, last = _forward(x, tuple(params), dtype)
+        grad_x, _ = _backward(torch.full_like(q, grad_q), activations, last, hidden_params[0::2], params[-2], dtype,
+                              needs_x=True, needs_params=False)
+    return q.squeeze(-1), grad_x
 
 
 def ensemble_relu_mlp(x: torch.Tensor, params: list[torch.Tensor], dtype: torch.dtype) -> torch.Tensor:

@@ -74,13 +74,9 @@ class CriticEnsemble(nn.Module):
         k = self.n_critics if members is None else members.shape[0]
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(k, *x.shape)
-        plain_relu_mlp = self.dropout == 0 and not self.layer_norm and len(self.weights) >= 2
-        if plain_relu_mlp and not torch.compiler.is_compiling():
+        if self.is_plain_relu_mlp and not torch.compiler.is_compiling():
             # Eager: the hand-written backward. Under torch.compile, inductor fuses the plain ops below itself.
-            params = []
-            for w, b in zip(self.weights, self.biases):
-                params.extend(self._pick(w, b, members, detach_params))
-            return ensemble_relu_mlp(x, params, compute_dtype(x))
+            return ensemble_relu_mlp(x, self.stacked_params(members, detach_params), compute_dtype(x))
         *hidden_layers, output_layer = range(len(self.weights))
         for layer in hidden_layers:
             w, b = self._pick(self.weights[layer], self.biases[layer], members, detach_params)
@@ -95,6 +91,18 @@ class CriticEnsemble(nn.Module):
         with full_precision(x):
             q = torch.baddbmm(b, x.float(), w)
         return q.squeeze(-1)
+
+    @property
+    def is_plain_relu_mlp(self) -> bool:
+        """No dropout, no LayerNorm: the hand-written forward/backward of ensemble_mlp.py applies."""
+        return self.dropout == 0 and not self.layer_norm and len(self.weights) >= 2
+
+    def stacked_params(self, members: Optional[torch.Tensor] = None, detach: bool = False) -> list[torch.Tensor]:
+        """[W_1, b_1, ..., W_out, b_out] of the critics in `members` (all when None), as ensemble_mlp takes them."""
+        params = []
+        for w, b in zip(self.weights, self.biases):
+            params.extend(self._pick(w, b, members, detach))
+        return params
 
     @staticmethod
     def _pick(first: torch.Tensor, second: torch.Tensor, members: Optional[torch.Tensor], detach: bool):
@@ -152,11 +160,12 @@ class TanhGaussianPolicy(nn.Module):
         use_modules = torch.is_grad_enabled() or torch.compiler.is_compiling()
         h = self.trunk(obs) if use_modules else self._trunk_without_autograd(obs)
         with full_precision(h):
-            # Both heads as one [2A, hidden] product: one pass over h instead of two.
-            weight = torch.cat([self.mean.weight, self.log_std.weight])
-            bias = torch.cat([self.mean.bias, self.log_std.bias])
-            mean, log_std = F.linear(h.float(), weight, bias).chunk(2, dim=-1)
+            mean, log_std = F.linear(h.float(), *self.joint_heads()).chunk(2, dim=-1)
             return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def joint_heads(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both heads as one [2A, hidden] layer (weight, bias): one pass over h instead of two."""
+        return (torch.cat([self.mean.weight, self.log_std.weight]), torch.cat([self.mean.bias, self.log_std.bias]))
 
     def _trunk_without_autograd(self, obs: torch.Tensor) -> torch.Tensor:
         """The trunk for acting and for the targets' next actions: explicit casts, sign-bit ReLU.

@@ -13,12 +13,16 @@ Tolerances (all on CPU):
   gradients are covered by test_maths' ensemble-vs-separate-MLPs test);
 - sign-bit ReLU and its mask vs torch.relu / torch.where: bit-identical;
 - the autograd-free policy trunk vs the nn.Module path: 1e-6 in fp32, 2e-2
-  in bf16.
+  in bf16;
+- the policy objective's gradient written out (policy_gradient.py) vs
+  autograd of Agent.policy_loss: 1e-6 (loss, log pi, every gradient), and
+  whole updates on either path: 1e-6 on weights.
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
 import json
 import sys
@@ -34,12 +38,14 @@ from redq_cli.bench import flops_per_update
 from redq_cli.buffer import ReplayBuffer
 from redq_cli.config import resolve_config
 from redq_cli.ensemble_mlp import relu_by_sign_bit_, relu_mask_backward
-from redq_cli.nets import CriticEnsemble, TanhGaussianPolicy
+from redq_cli.nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
+from redq_cli.policy_gradient import policy_loss_with_gradient
 from redq_cli.speed import compiler_missing_reason, keep_freed_memory
 
 sys.path.insert(0, str(ROOT / "bench"))
 from reference_redq import ReferenceREDQ  # noqa: E402
 from phases import CountingClock, OpCounter, PhaseClock, timed_update  # noqa: E402
+from test_maths import separate_critics  # noqa: E402
 
 OBS, ACT = 6, 2
 
@@ -139,6 +145,78 @@ def test_policy_step_gives_the_critics_no_gradient_and_toggles_nothing():
     after = [p.grad for p in agent.critic_ensemble.parameters()]
     assert all(torch.equal(b, a) for b, a in zip(before, after))
     assert all(p.requires_grad for p in agent.critic_ensemble.parameters())
+
+
+def policy_loss_in_float64(policy, critic_ensemble, obs, alpha, noise):
+    """The policy objective built from plain modules in float64, differentiated by autograd: (loss, grads)."""
+    policy = copy.deepcopy(policy).double()
+    critics = [critic.double() for critic in separate_critics(critic_ensemble)]
+    obs = obs.double()
+    h = policy.trunk(obs)
+    mean, log_std = policy.mean(h), policy.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
+    pre_tanh = mean + log_std.exp() * noise.double()
+    action = torch.tanh(pre_tanh)
+    log_prob = squashed_gaussian_log_prob(mean, log_std, pre_tanh)
+    q_mean = torch.stack([critic(torch.cat([obs, action], dim=-1)).squeeze(-1) for critic in critics]).mean(dim=0)
+    loss = (float(alpha) * log_prob - q_mean).mean()
+    loss.backward()
+    return loss.detach(), [p.grad for p in policy.parameters()]
+
+
+@pytest.mark.parametrize("alpha", [None, 0.2])  # learned (starts at 1.0) and fixed
+@pytest.mark.parametrize("clamped", [False, True])
+def test_policy_gradient_by_hand_equals_the_float64_gradient(alpha, clamped):
+    cfg = small_cfg(alpha=alpha)
+    agent, _ = trained_agent(cfg, updates=1)
+    obs = torch.randn(cfg.batch_size, OBS)
+    if clamped:  # push one log-std above its clamp for some states and the other below it for all
+        with torch.no_grad():
+            agent.policy.log_std.weight[0].mul_(400.0)
+            agent.policy.log_std.bias[1].fill_(-25.0)
+        raw_log_std = agent.policy.log_std(agent.policy.trunk(obs))
+        assert (raw_log_std[:, 0] > LOG_STD_MAX).any() and (raw_log_std[:, 0] < LOG_STD_MAX).any()
+        assert (raw_log_std[:, 1] < LOG_STD_MIN).all()
+    torch.manual_seed(7)
+    noise = torch.randn(cfg.batch_size, ACT)  # what the hand-written path draws after the same seed
+    expected_loss, expected_grads = policy_loss_in_float64(
+        agent.policy, agent.critic_ensemble, obs, agent.alpha, noise)
+
+    torch.manual_seed(7)
+    autograd_loss, autograd_log_prob = agent.policy_loss(obs)  # the same float32 formulas, for the values
+    critic_grads = [p.grad.clone() for p in agent.critic_ensemble.parameters()]
+    torch.manual_seed(7)
+    loss, log_prob = policy_loss_with_gradient(agent.policy, agent.critic_ensemble, obs, agent.alpha)
+
+    torch.testing.assert_close(loss, autograd_loss.detach(), rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(log_prob, autograd_log_prob, rtol=1e-6, atol=1e-6)
+    if not clamped:  # (at log std -20, float32 log pi itself loses digits: u - mu is below mu's resolution)
+        torch.testing.assert_close(loss.double(), expected_loss, rtol=1e-5, atol=1e-5)
+    for (name, p), grad in zip(agent.policy.named_parameters(), expected_grads):
+        assert grad.abs().max() > 0 or (clamped and name == "log_std.bias"), name
+        torch.testing.assert_close(p.grad.double(), grad, rtol=1e-4, atol=1e-6, msg=name)
+    if clamped:
+        assert agent.policy.log_std.bias.grad[1] == 0.0  # below the clamp for every state: no gradient
+    assert all(torch.equal(p.grad, g) for p, g in zip(agent.critic_ensemble.parameters(), critic_grads))
+
+
+def test_policy_gradient_by_hand_is_used_where_it_applies_and_updates_like_autograd():
+    assert Agent(small_cfg(), OBS, ACT, torch.device("cpu")).policy_gradient_by_hand
+    assert not Agent(small_cfg(precision="bf16"), OBS, ACT, torch.device("cpu")).policy_gradient_by_hand
+    assert not Agent(resolve_config("droq", hidden=(32, 32)), OBS, ACT, torch.device("cpu")).policy_gradient_by_hand
+    cfg = resolve_config("sac", hidden=(32, 32), batch_size=64, start_steps=64)
+    buf = filled_buffer()
+    agents = []
+    for by_hand in (True, False):
+        torch.manual_seed(0)
+        agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
+        agent.policy_gradient_by_hand = by_hand
+        rng = np.random.default_rng(0)
+        for _ in range(4):
+            agent.update(buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu")))
+        agents.append(agent)
+    assert max_diff(all_params(agents[0]), all_params(agents[1])) < 1e-6
+    assert abs(float(agents[0].log_alpha) - float(agents[1].log_alpha)) < 1e-6
+    assert float(agents[0].log_alpha) != 0.0
 
 
 def test_detached_parameters_keep_values_and_input_gradients():
