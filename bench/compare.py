@@ -28,6 +28,7 @@ import json
 import statistics
 import sys
 from pathlib import Path
+from typing import Callable
 
 import torch
 
@@ -93,6 +94,18 @@ def load_baseline_agent(src: Path):
     return importlib.import_module("redq_cli_base.agent").Agent
 
 
+def in_rotating_rounds(jobs: dict[str, Callable[[], float]], rounds: int,
+                       after_round: Callable[[int, dict[str, list[float]]], None]) -> dict[str, list[float]]:
+    """Each job's result per round; the order rotates so that a disturbance of the machine hits every job alike."""
+    results: dict[str, list[float]] = {name: [] for name in jobs}
+    names = list(jobs)
+    for r in range(rounds):
+        for name in names[r % len(names):] + names[: r % len(names)]:
+            results[name].append(jobs[name]())
+        after_round(r, results)
+    return results
+
+
 def same_round_speedup(baseline_times: list[float], our_times: list[float]) -> float:
     """Median over rounds of (baseline time / our time), each ratio taken within one round."""
     return statistics.median(theirs / ours for theirs, ours in zip(baseline_times, our_times))
@@ -114,14 +127,11 @@ def main(argv=None) -> int:
     for name, learner in learners.items():
         log(f"warm-up {name}")
         warmup_s[name] = time_steps(learner, loop, args.warmup)
-    times = {name: [] for name in learners}
     names = list(learners)
-    for r in range(args.rounds):
-        order = names[r % len(names):] + names[: r % len(names)]
-        for name in order:
-            times[name].append(time_steps(learners[name], loop, steps))
-        log(f"round {r + 1}/{args.rounds}: " + ", ".join(
-            f"{n} {1000 * times[n][-1] / (steps * base.utd):.2f} ms/update" for n in names))
+    jobs = {name: (lambda learner=learner: time_steps(learner, loop, steps)) for name, learner in learners.items()}
+    times = in_rotating_rounds(jobs, args.rounds, after_round=lambda r, times: log(
+        f"round {r + 1}/{args.rounds}: " + ", ".join(
+            f"{n} {1000 * times[n][-1] / (steps * base.utd):.2f} ms/update" for n in names)))
     flops = flops_per_update(base, loop.obs_dim, loop.act_dim)
     updates = steps * base.utd
     rows = []

@@ -43,6 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from redq_cli.agent import Agent  # noqa: E402
 from redq_cli.bench import BenchLoop, BenchOptions, bench_config, time_steps  # noqa: E402
+from compare import in_rotating_rounds, same_round_speedup  # noqa: E402
 from reference_redq import ReferenceREDQ  # noqa: E402
 
 aten = torch.ops.aten
@@ -150,15 +151,8 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def rounds_of(jobs: dict, rounds: int) -> dict[str, list[float]]:
-    """Each job's result per round; the order rotates so that a disturbance hits every job alike."""
-    results = {name: [] for name in jobs}
-    names = list(jobs)
-    for r in range(rounds):
-        for name in names[r % len(names):] + names[: r % len(names)]:
-            results[name].append(jobs[name]())
-        print(f"round {r + 1}/{rounds}", file=sys.stderr, flush=True)
-    return results
+def say_round(r: int, rounds: int) -> None:
+    print(f"round {r + 1}/{rounds}", file=sys.stderr, flush=True)
 
 
 def ceiling_report(args, cfg, loop, learners, steps) -> dict:
@@ -170,7 +164,7 @@ def ceiling_report(args, cfg, loop, learners, steps) -> dict:
         replay()
         jobs[f"{name}: step"] = lambda learner=learner: time_steps(learner, loop, steps)
         jobs[f"{name}: products"] = lambda replay=replay: time_calls(replay, steps)
-    times = rounds_of(jobs, args.rounds)
+    times = in_rotating_rounds(jobs, args.rounds, after_round=lambda r, _: say_round(r, args.rounds))
     rows = []
     for name in learners:
         step_ms, products_ms = (1000 * statistics.median(times[f"{name}: {what}"]) / (steps * cfg.utd)
@@ -181,10 +175,8 @@ def ceiling_report(args, cfg, loop, learners, steps) -> dict:
     ours = rows[1]["learner"]
     reference_steps = times["reference: step"]
     return {"results": rows,
-            "speedup_vs_reference": statistics.median(
-                ref / own for ref, own in zip(reference_steps, times[f"{ours}: step"])),
-            "ceiling_vs_reference": statistics.median(
-                ref / floor for ref, floor in zip(reference_steps, times[f"{ours}: products"]))}
+            "speedup_vs_reference": same_round_speedup(reference_steps, times[f"{ours}: step"]),
+            "ceiling_vs_reference": same_round_speedup(reference_steps, times[f"{ours}: products"])}
 
 
 def print_ceiling(report: dict) -> None:
@@ -201,6 +193,7 @@ def by_product_report(args, cfg, loop, agent, steps) -> dict:
     """Per distinct product of our step: its mean time inside the step (timed as it ran) and alone."""
     inside: dict[Product, list[float]] = {}
     alone: dict[Product, list[float]] = {}
+    calls_per_round: dict[Product, int] = {}  # the same in every round: the step's products do not change
 
     def one_round() -> None:
         recorder = ProductRecorder()
@@ -214,12 +207,14 @@ def by_product_report(args, cfg, loop, agent, steps) -> dict:
             replay()
             inside.setdefault(product, []).append(statistics.fmean(runs))
             alone.setdefault(product, []).append(time_calls(replay, len(runs)) / len(runs))
-        one_round.calls = {product: len(runs) for product, runs in by_kind.items()}
+            calls_per_round[product] = len(runs)
 
-    rounds_of({"ours": one_round}, args.rounds)
+    for r in range(args.rounds):
+        one_round()
+        say_round(r, args.rounds)
     updates = steps * cfg.utd
     rows = []
-    for product, n in one_round.calls.items():
+    for product, n in calls_per_round.items():
         per_update = n / updates
         in_us, alone_us = (1e6 * per_update * statistics.median(x[product]) for x in (inside, alone))
         rows.append({"product": describe(product), "per_update": per_update, "inside_us_per_update": in_us,

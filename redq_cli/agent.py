@@ -18,11 +18,12 @@ Speed without changing the algorithm (see speed.py, ensemble_mlp.py and
 policy_gradient.py): the N critics are one batched ensemble with a
 hand-written backward and one fused Adam over its stacked tensors, the
 policy step's gradient is written out too (eager fp32), polyak is one
-foreach lerp, the G minibatches' next actions come from one policy pass, nothing here reads a value back to
-the host (the trainer reads the returned scalars every log_every steps), freed
-tensor memory stays in the heap for reuse (keep_freed_memory), and with
---compile the two differentiable objectives (lines 8-10 and line 12) run
-through torch.compile.
+foreach lerp, the G minibatches' next actions come from one policy pass,
+nothing here reads a value back to the host (the trainer reads the
+returned scalars every log_every steps), freed tensor memory stays in the
+heap for reuse (keep_freed_memory), and with --compile the two
+differentiable objectives (lines 8-10 and line 12) run through
+torch.compile.
 """
 
 from __future__ import annotations

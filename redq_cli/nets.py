@@ -168,13 +168,19 @@ class TanhGaussianPolicy(nn.Module):
         return (torch.cat([self.mean.weight, self.log_std.weight]), torch.cat([self.mean.bias, self.log_std.bias]))
 
     def _trunk_without_autograd(self, obs: torch.Tensor) -> torch.Tensor:
-        """The trunk for acting and for the targets' next actions: explicit casts, sign-bit ReLU.
+        """The trunk for acting and for the targets' next actions: its last layer's output."""
+        return self.trunk_outputs_without_autograd(obs)[-1]
+
+    def trunk_outputs_without_autograd(self, obs: torch.Tensor) -> list[torch.Tensor]:
+        """Every trunk layer's output (after its ReLU), first to last: explicit casts, sign-bit ReLU.
 
         Same numbers as `self.trunk(obs)` (under autocast when bf16), at about a
         fifth of the cost in bf16 on the development CPU, where autocast's
-        per-layer casts and bf16 `relu` dominate a policy pass.
+        per-layer casts and bf16 `relu` dominate a policy pass. policy_gradient.py
+        keeps the earlier outputs for its backward pass.
         """
         dtype = compute_dtype(obs)
+        outputs = []
         with full_precision(obs):
             h = obs.to(dtype)
             for layer in self.trunk:
@@ -182,7 +188,8 @@ class TanhGaussianPolicy(nn.Module):
                     h = torch.addmm(layer.bias.to(dtype), h, layer.weight.t().to(dtype))
                 else:
                     h = relu_by_sign_bit_(h)
-        return h
+                    outputs.append(h)
+        return outputs
 
     def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised action and its log-probability."""

@@ -29,7 +29,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .ensemble_mlp import q_and_input_gradient, relu_by_sign_bit_, relu_mask_backward
+from .ensemble_mlp import q_and_input_gradient, relu_mask_backward
 from .nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
 
 
@@ -42,10 +42,8 @@ def policy_loss_with_gradient(policy: TanhGaussianPolicy, critic_ensemble: Criti
     autograd path. The critics get no gradient.
     """
     layers = [module for module in policy.trunk if isinstance(module, nn.Linear)]  # each followed by a ReLU
-    layer_inputs = [obs]
-    for layer in layers:
-        layer_inputs.append(relu_by_sign_bit_(torch.addmm(layer.bias, layer_inputs[-1], layer.weight.t())))
-    h = layer_inputs.pop()
+    outputs = policy.trunk_outputs_without_autograd(obs)
+    h, layer_inputs = outputs[-1], [obs, *outputs[:-1]]
     head_weight, head_bias = policy.joint_heads()
     mean, raw_log_std = torch.addmm(head_bias, h, head_weight.t()).chunk(2, dim=-1)
     log_std = raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
