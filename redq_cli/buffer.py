@@ -7,16 +7,31 @@ previous checkpoint (`rows(start, stop)`), never the whole buffer again.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import torch
 
 from .agent import Batch
+from .config import ConfigError
+
+
+def physical_memory_bytes() -> int:
+    """This machine's memory (0 where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 0
 
 FIELDS = ("obs", "act", "rew", "next_obs", "terminated")
 
 
 class ReplayBuffer:
     def __init__(self, capacity: int, obs_dim: int, act_dim: int) -> None:
+        need, have = self.nbytes(capacity, obs_dim, act_dim), physical_memory_bytes()
+        if have and need > have:  # np.zeros would succeed lazily and the run die hours later
+            raise ConfigError(f"--buffer-size {capacity} needs {need / 2**30:.1f} GiB for the replay buffer, "
+                              f"more than this machine's {have / 2**30:.1f} GiB of memory")
         self.capacity = int(capacity)
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.data = {
@@ -27,6 +42,11 @@ class ReplayBuffer:
             "terminated": np.zeros((capacity,), dtype=np.float32),
         }
         self.added = 0
+
+    @staticmethod
+    def nbytes(capacity: int, obs_dim: int, act_dim: int) -> int:
+        """Memory of the preallocated arrays (float32: obs, act, rew, next_obs, terminated)."""
+        return 4 * int(capacity) * (2 * obs_dim + act_dim + 2)
 
     @property
     def size(self) -> int:

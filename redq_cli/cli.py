@@ -19,7 +19,7 @@ except ImportError:  # older typer depends on click
     from click import exceptions as click_exceptions
 
 from .config import ConfigError, parse_alpha, parse_env_kwargs, resolve_config
-from .store import RunError
+from .errors import RunError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   pretty_exceptions_enable=False,
@@ -87,10 +87,16 @@ def train(
     tensorboard: bool = typer.Option(False, "--tensorboard", help="Also write TensorBoard scalars to <run>/tensorboard/ (needs the [tensorboard] extra). [default: off]"),
 ):
     """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
-    from .envs import resolve_env
+    from .envs import check_env_runs, resolve_env
+    from .run_files import check_folder_name, runs_dir_problem
     from .session import start_run
 
     def build():
+        if name is not None:
+            check_folder_name(name)
+        problem = runs_dir_problem(runs_dir)
+        if problem:
+            raise ConfigError(problem)
         spec = resolve_env(env, parse_env_kwargs(env_kwarg))
         cfg = resolve_config(
             algo, env=env, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=n_critics, m_subset=m_subset,
@@ -99,13 +105,9 @@ def train(
             tau=tau, buffer_size=buffer_size, eval_every=eval_every, eval_episodes=eval_episodes,
             save_every=save_every, keep=keep, video_every=video_every, device=device, threads=threads,
             precision=precision, compile=compile)
-        from .envs import make_env
-
-        from .trainer import pick_device
-
-        # Bad env kwargs, action spaces and devices fail before any folder exists.
-        make_env(cfg.env_id, cfg.env_kwargs).close()
-        pick_device(cfg.device)
+        # Bad env kwargs and action spaces fail before anything is built; the device, networks and
+        # buffer are built by start_run before it creates the run folder.
+        check_env_runs(cfg.env_id, cfg.env_kwargs)
         return cfg
 
     cfg = _guard(build)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
@@ -92,12 +93,68 @@ class RunConfig:
         return data
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> "RunConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        kwargs = {k: v for k, v in data.items() if k in names}
-        if "hidden" in kwargs:
-            kwargs["hidden"] = tuple(int(h) for h in kwargs["hidden"])
-        return cls(**kwargs)
+    def from_json(cls, data: Any, source: str = "config.json") -> "RunConfig":
+        """Parse a config record: known keys only, each of its field's type, then `validate`.
+
+        Keys missing from an older config.json take today's defaults (every
+        field added since has a default that reproduces the old behaviour).
+        Any problem raises ConfigError naming `source` and the reason.
+        """
+        try:
+            return cls._from_json(data)
+        except ConfigError as exc:
+            raise ConfigError(f"{source} is damaged: {exc}") from None
+
+    @classmethod
+    def _from_json(cls, data: Any) -> "RunConfig":
+        if not isinstance(data, dict):
+            raise ConfigError(f"expected a JSON object, got {type(data).__name__}")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = set(data) - set(fields) - RECORD_KEYS
+        if unknown:
+            raise ConfigError(f"unknown key(s) {', '.join(sorted(unknown))}")
+        hints = typing.get_type_hints(cls)
+        kwargs = {name: _typed(name, data[name], hints[name]) for name in fields if name in data}
+        cfg = cls(**kwargs)
+        if cfg.algo not in PRESETS:
+            raise ConfigError(f"unknown algo {cfg.algo!r}")
+        validate(cfg)
+        return cfg
+
+
+# Keys config.json holds beside the fields: derived or provenance, never read back into a RunConfig.
+RECORD_KEYS = {"experiment_id", "command", "versions", "created_at", "resume_overrides"}
+
+
+def _typed(name: str, value: Any, hint: Any) -> Any:
+    """`value` as field `name` of type `hint` holds it, or ConfigError (bool is not an int here)."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is typing.Union and type(None) in args:  # Optional[X]
+        return None if value is None else _typed(name, value, next(a for a in args if a is not type(None)))
+    if hint is bool:
+        ok = isinstance(value, bool)
+    elif hint is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif hint is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif hint is str:
+        ok = isinstance(value, str)
+    elif origin is tuple:  # tuple[int, ...], stored as a JSON list
+        ok = isinstance(value, (list, tuple)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+        value = tuple(value) if ok else value
+    elif origin is dict:
+        ok = isinstance(value, dict)
+    else:
+        raise TypeError(f"RunConfig.{name}: no parser for {hint}")
+    if not ok:
+        raise ConfigError(f"{name} must be {_type_name(hint)}, got {value!r}")
+    return value
+
+
+def _type_name(hint: Any) -> str:
+    return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(
+        hint, "a list of integers" if typing.get_origin(hint) is tuple else "an object")
 
 
 # Fields that change what is learned; `resume` refuses to change them.
@@ -194,6 +251,10 @@ def validate(cfg: RunConfig) -> None:
         if not cond:
             raise ConfigError(message)
 
+    for flag, value in (("--lr", cfg.lr), ("--gamma", cfg.gamma), ("--tau", cfg.tau), ("dropout", cfg.dropout),
+                        ("--alpha", cfg.alpha if cfg.alpha is not None else 1.0)):
+        need(math.isfinite(value), f"{flag} must be a finite number, got {value}")
+    need(0 <= cfg.seed < 2**31, f"--seed must be in 0..{2**31 - 1}, got {cfg.seed}")
     need(cfg.n_critics >= 1, f"-N (number of critics) must be at least 1, got {cfg.n_critics}")
     need(cfg.m_subset >= 1, f"-M (target subset size) must be at least 1, got {cfg.m_subset}")
     need(cfg.m_subset <= cfg.n_critics,

@@ -77,6 +77,19 @@ def make_env(env_id: str, kwargs: Optional[dict[str, Any]] = None, render_mode: 
     return env
 
 
+def check_env_runs(env_id: str, kwargs: Optional[dict[str, Any]] = None) -> None:
+    """Build the env, reset it and take one step: some bad kwargs only fail there (Pendulum's g=\"x\")."""
+    env = make_env(env_id, kwargs)
+    try:
+        env.reset(seed=0)
+        env.step(((env.action_space.low + env.action_space.high) / 2).astype(env.action_space.dtype))
+    except Exception as exc:  # noqa: BLE001 - any failure here is the user's env settings
+        raise ConfigError(f"{env_id} with {kwargs or {}} fails on its first step: {type(exc).__name__}: "
+                          f"{str(exc).splitlines()[0][:160] if str(exc) else ''}") from None
+    finally:
+        env.close()
+
+
 def solve_threshold(env) -> Optional[float]:
     spec = getattr(env, "spec", None)
     return None if spec is None else spec.reward_threshold

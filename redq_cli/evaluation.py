@@ -58,10 +58,12 @@ from .config import ConfigError, RunConfig
 from .envs import make_env, solve_threshold
 from .nets import CriticEnsemble, TanhGaussianPolicy
 from .rollout import Episode, evaluation_seeds, run_episode
-from .store import (CheckpointCorrupt, CheckpointStore, RunError, find_latest_run, require_run_dir,
-                    write_atomic)
+from .errors import CheckpointCorrupt, RunError
+from .records import CheckpointMeta
+from .run_files import find_latest_run, require_run_dir, warn_stderr, write_atomic
+from .run_paths import RunPaths
+from .store import CheckpointStore
 
-RESULTS_FILE = "eval_results.jsonl"
 BIAS_TAIL = 0.01  # a truncated episode's step t is used when gamma^(T - t) <= BIAS_TAIL
 
 
@@ -72,7 +74,7 @@ class LoadedAgent:
     run_dir: Path
     cfg: RunConfig
     checkpoint: Path
-    meta: dict[str, Any]
+    meta: CheckpointMeta
     policy: TanhGaussianPolicy
     critics: CriticEnsemble
     alpha: float
@@ -80,12 +82,12 @@ class LoadedAgent:
 
     @property
     def step(self) -> int:
-        return int(self.meta["step"])
+        return self.meta.step
 
     @property
     def episode(self) -> int:
         """Training episodes finished when the checkpoint was taken."""
-        return int(self.meta.get("episode", 0))
+        return self.meta.episode
 
 
 def choose_run(run: Optional[Path], runs_dir: Path = Path("runs"), note: Callable[[str], None] = print) -> Path:
@@ -97,35 +99,43 @@ def choose_run(run: Optional[Path], runs_dir: Path = Path("runs"), note: Callabl
     return chosen
 
 
-def load_agent(run_dir: Path, which: str = "latest", device: str = "cpu") -> LoadedAgent:
+def load_agent(run_dir: Path, which: str = "latest", device: str = "cpu",
+               warn: Callable[[str], None] = warn_stderr) -> LoadedAgent:
+    """The policy and critics of a run's checkpoint ('latest', 'best' or a step), read-only.
+
+    Another process may be training the run, so nothing is changed: a damaged
+    checkpoint is skipped with a warning for the previous complete one (a step
+    number asked for explicitly has no fallback).
+    """
     from .session import load_run_config
 
     run_dir = require_run_dir(run_dir)
-    try:
-        cfg = load_run_config(run_dir)
-    except TypeError as exc:
-        raise RunError(f"{run_dir / 'config.json'} is not a redq-cli config ({exc})") from None
+    cfg = load_run_config(run_dir)
     env = make_env(cfg.env_id, cfg.env_kwargs)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     env.close()
     store = CheckpointStore(run_dir)
-    path = store.resolve(which)
-    loaded = store.load(path, device=device, with_buffer=False)
     policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.hidden)
     critics = CriticEnsemble(cfg.n_critics, obs_dim, act_dim, cfg.hidden, dropout=cfg.dropout,
                              layer_norm=cfg.layer_norm)
-    try:
-        state = loaded.tensors["agent"]
-        policy.load_state_dict(state["policy"])
-        critics.load_state_dict(state["critic_ensemble"])
-        alpha = float(torch.as_tensor(state["log_alpha"]).exp())
-    except (KeyError, TypeError) as exc:
-        raise CheckpointCorrupt(f"{path} lacks agent weights ({exc})") from None
-    except RuntimeError as exc:  # shape mismatch: config.json and checkpoint disagree
-        raise RunError(f"{path} does not match {run_dir / 'config.json'}: {str(exc).splitlines()[0]}") from None
+    found: dict[str, Any] = {}
+
+    def take_weights(loaded) -> None:
+        found["meta"] = loaded.record()
+        try:
+            state = loaded.tensors["agent"]
+            policy.load_state_dict(state["policy"])
+            critics.load_state_dict(state["critic_ensemble"])
+            found["alpha"] = float(torch.as_tensor(state["log_alpha"]).exp())
+        except (KeyError, TypeError, RuntimeError, ValueError) as exc:  # RuntimeError: shapes disagree
+            raise CheckpointCorrupt(f"{loaded.path} does not hold weights of the network config.json describes "
+                                    f"({str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__})") from None
+
+    loaded = store.load_first(store.candidates(which, warn), device=device, with_buffer=False, warn=warn,
+                              apply=take_weights)
     policy.to(device).eval()
     critics.to(device).eval()
-    return LoadedAgent(run_dir, cfg, path, loaded.meta, policy, critics, alpha, torch.device(device))
+    return LoadedAgent(run_dir, cfg, loaded.path, found["meta"], policy, critics, found["alpha"], torch.device(device))
 
 
 def episode_seeds(agent: LoadedAgent, seed: Optional[int], episodes: int) -> list[int]:
@@ -287,7 +297,7 @@ def evaluate_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 20, 
 
 def append_result(run_dir: Path, record: dict[str, Any]) -> Path:
     """Add one line to runs/x/eval_results.jsonl (rewritten whole via a temporary file: never half a line)."""
-    path = Path(run_dir) / RESULTS_FILE
+    path = RunPaths(run_dir).eval_results
     old = path.read_bytes() if path.exists() else b""
     if old and not old.endswith(b"\n"):
         old += b"\n"

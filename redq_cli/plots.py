@@ -20,7 +20,7 @@ import numpy as np
 from .config import ConfigError
 from .curves import Curve, aggregate, band_of, first_crossing, trailing_mean
 from .runs_table import RunRecord, Warn, load_runs, warn_stderr
-from .store import RunError
+from .errors import RunError
 
 SOLVE_THRESHOLDS = {"LunarLander-v3": 200.0, "BipedalWalker-v3": 300.0}
 

@@ -22,7 +22,9 @@ import numpy as np
 
 from .config import ConfigError
 from .evaluation import LoadedAgent, check_counts, choose_run, episode_seeds, load_agent, play
-from .store import RunError, require_run_dir
+from .errors import RunError
+from .run_files import require_run_dir
+from .run_paths import RunPaths
 from .video import (Mp4Writer, env_fps, frame_strip, make_render_env, output_name, strip_caption, strip_indices,
                     write_png)
 
@@ -103,14 +105,14 @@ def output_path(agent: LoadedAgent, opts: RenderOptions, index: int, kind: str) 
     suffix, default_dir = ("mp4", "videos") if kind == "video" else ("png", "frames")
     if opts.out is not None and opts.out.suffix.lower() in FILE_SUFFIXES:
         return opts.out
-    folder = opts.out if opts.out is not None else agent.run_dir / default_dir
+    folder = opts.out if opts.out is not None else RunPaths(agent.run_dir).file(default_dir)
     return free_path(folder, output_name(agent.cfg.experiment_id, agent.cfg.env_id, agent.step, index, suffix))
 
 
 def output_folders(agent: LoadedAgent, opts: RenderOptions) -> set[Path]:
     if opts.out is not None:
         return {opts.out.parent if opts.out.suffix.lower() in FILE_SUFFIXES else opts.out}
-    return {agent.run_dir / sub for sub, on in (("videos", opts.video), ("frames", opts.strip)) if on}
+    return {RunPaths(agent.run_dir).file(sub) for sub, on in (("videos", opts.video), ("frames", opts.strip)) if on}
 
 
 def render_run(run_dir: Path, opts: RenderOptions, note: Callable[[str], None] = print) -> list[RenderedEpisode]:

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import datetime as dt
 import json
-import os
-import socket
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,13 +16,13 @@ from typing import Any, Callable, Iterable, Optional
 
 import numpy as np
 
-from .store import RunError, is_run_dir, read_csv_rows
+from .config import ConfigError, RunConfig
+from .errors import RunError
+from .records import RunStatus
+from .run_files import is_run_dir, lock_holder, read_csv_rows, read_json, warn_stderr
+from .run_paths import RunPaths
 
 Warn = Callable[[str], None]
-
-
-def warn_stderr(text: str) -> None:
-    print(text, file=sys.stderr, flush=True)
 
 
 # ---------------------------------------------------------------------------- finding run folders
@@ -61,6 +59,7 @@ class RunRecord:
     status: dict[str, Any]
     episodes: dict[str, np.ndarray] = field(default_factory=dict)  # step, return, time_s
     evals: dict[str, np.ndarray] = field(default_factory=dict)  # step, mean_return, time_s
+    damage: Optional[str] = None  # why the run's records cannot be trusted (listed by `redq ls`, skipped elsewhere)
 
     @property
     def env_id(self) -> str:
@@ -120,10 +119,12 @@ class RunRecord:
 
     @property
     def state(self) -> str:
+        if self.damage:
+            return "damaged"
         state = self.status.get("state")
         if state is None:
             return "interrupted" if self.step_done else "new"
-        if state == "running" and not _lock_is_live(self.path):
+        if state == "running" and not lock_holder(self.path) is not None:
             return "interrupted"  # the training process died without recording its end (kill -9, power cut)
         return str(state)
 
@@ -139,29 +140,12 @@ class RunRecord:
             except (KeyError, TypeError, ValueError):
                 continue
             total += max((end - start).total_seconds(), 0.0)
-        if self.status.get("state") == "running" and self.status.get("updated_at") and _lock_is_live(self.path):
+        if self.status.get("state") == "running" and self.status.get("updated_at") and lock_holder(self.path) is not None:
             try:
                 total += max((now - dt.datetime.fromisoformat(self.status["updated_at"])).total_seconds(), 0.0)
             except ValueError:
                 pass
         return total / 3600.0 if sessions or total else None
-
-
-def _lock_is_live(run_dir: Path) -> bool:
-    lock = Path(run_dir) / ".lock"
-    try:
-        host, _, pid = lock.read_text().strip().partition(" ")
-    except OSError:
-        return False
-    if host != socket.gethostname() or not pid.isdigit():
-        return True  # held on another machine: trust it
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _read_table(path: Path, columns: tuple[str, ...], warn: Warn) -> dict[str, np.ndarray]:
@@ -188,29 +172,36 @@ def _read_table(path: Path, columns: tuple[str, ...], warn: Warn) -> dict[str, n
 
 
 def load_run(path: Path, root: Optional[Path] = None, warn: Warn = warn_stderr) -> RunRecord:
+    """One run folder as a record; a damaged config.json gives a record with `damage` set, not an error."""
     path = Path(path)
+    name = str(path.relative_to(root)) if root is not None and path != Path(root) else path.name
+    paths = RunPaths(path)
     try:
-        config = json.loads((path / "config.json").read_text())
-    except (OSError, ValueError) as exc:
-        raise RunError(f"{path / 'config.json'} is unreadable ({exc})") from None
+        config = read_json(paths.config)
+        RunConfig.from_json(config, source=str(paths.config))
+    except (RunError, ConfigError) as exc:
+        return RunRecord(path=path, name=name, config={}, status={}, damage=str(exc))
     status: dict[str, Any] = {}
-    if (path / "status.json").exists():
-        try:
-            status = json.loads((path / "status.json").read_text())
-        except (OSError, ValueError):
-            warn(f"warning: {path / 'status.json'} is unreadable; ignoring it")
-    if root is not None and path != Path(root):
-        name = str(path.relative_to(root))
-    else:
-        name = path.name
-    return RunRecord(
-        path=path, name=name, config=config, status=status,
-        episodes=_read_table(path / "episodes.csv", ("step", "return", "time_s"), warn),
-        evals=_read_table(path / "evals.csv", ("step", "mean_return", "time_s"), warn))
+    try:
+        if paths.status.exists():
+            status = RunStatus.parse(read_json(paths.status), paths.status).data
+    except RunError as exc:
+        warn(f"warning: {exc}; ignoring it")
+    try:
+        episodes = _read_table(paths.episodes_csv, ("step", "return", "time_s"), warn)
+        evals = _read_table(paths.evals_csv, ("step", "mean_return", "time_s"), warn)
+    except (RunError, OSError, UnicodeDecodeError) as exc:
+        return RunRecord(path=path, name=name, config=config, status=status,
+                         damage=f"{path}: a training log cannot be read ({exc})")
+    return RunRecord(path=path, name=name, config=config, status=status, episodes=episodes, evals=evals)
 
 
-def load_runs(paths: Iterable[Path], warn: Warn = warn_stderr) -> list[RunRecord]:
-    """Every run under each path, each folder once, in a stable order."""
+def load_runs(paths: Iterable[Path], warn: Warn = warn_stderr, keep_damaged: bool = False) -> list[RunRecord]:
+    """Every run under each path, each folder once, in a stable order.
+
+    A damaged run is named in a warning with the reason and left out, or kept
+    (with `damage` set) for `redq ls` to list; it never stops the others.
+    """
     seen: set[Path] = set()
     records = []
     for root in paths:
@@ -221,7 +212,11 @@ def load_runs(paths: Iterable[Path], warn: Warn = warn_stderr) -> list[RunRecord
                 continue
             seen.add(key)
             base = root if root != run_dir else None
-            records.append(load_run(run_dir, base, warn))
+            record = load_run(run_dir, base, warn)
+            if record.damage and not keep_damaged:
+                warn(f"warning: skipping damaged run {run_dir}: {record.damage}")
+                continue
+            records.append(record)
     return records
 
 
@@ -239,7 +234,7 @@ def ls_rows(records: list[RunRecord]) -> list[dict[str, Any]]:
         "experiment_id": r.experiment_id, "seed": r.seed, "step": r.step_done, "steps": r.steps_total,
         "last100": _round(r.last100), "best_eval": _round(r.best_eval), "status": r.state,
         "wall_hours": _round(r.wall_hours, 4), "train_hours": _round(r.train_hours, 4),
-        "error": r.status.get("error"),
+        "error": r.damage or r.status.get("error"),
     } for r in records]
 
 
@@ -255,7 +250,7 @@ def _fmt(value: Any, digits: int = 1) -> str:
     return str(value)
 
 
-STATUS_STYLE = {"finished": "green", "running": "cyan", "interrupted": "yellow", "failed": "red"}
+STATUS_STYLE = {"finished": "green", "running": "cyan", "interrupted": "yellow", "failed": "red", "damaged": "red"}
 
 
 def render_ls(rows: list[dict[str, Any]], console) -> None:
@@ -278,7 +273,7 @@ def render_ls(rows: list[dict[str, Any]], console) -> None:
 
 
 def ls_command(runs_dir: Path, as_json: bool) -> int:
-    records = load_runs([runs_dir])
+    records = load_runs([runs_dir], keep_damaged=True)
     rows = ls_rows(records)
     if as_json:
         print(json.dumps(rows, indent=2))

@@ -7,9 +7,11 @@ Both end in `run_session`, which owns everything a process needs around
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import os
 import platform
+import secrets
 import signal
 import socket
 import sys
@@ -17,11 +19,15 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Optional
 
-from .config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig
+from .config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, validate
 from .envs import short_name
 from .events import MultiEvents, TrainEvents
 from .progress import format_optional, make_progress
-from .store import CheckpointStore, RunError, read_json, require_run_dir, unique_run_dir, write_json_atomic
+from .errors import RunError
+from .records import RunStatus
+from .run_files import (check_folder_name, lock_holder, read_json, require_run_dir, runs_dir_problem,
+                        unique_run_dir, write_json_atomic)
+from .run_paths import RunPaths
 from .trainer import StopFlag, Trainer, TrainResult, write_config
 
 
@@ -50,20 +56,21 @@ def package_versions() -> dict[str, str]:
 @contextmanager
 def run_lock(run_dir: Path, warn=print):
     """One training process per run folder; a lock left by a dead process is taken over."""
-    lock = Path(run_dir) / ".lock"
+    lock = RunPaths(run_dir).lock
     me = f"{socket.gethostname()} {os.getpid()}"
     for _ in range(2):
         try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY | os.O_NOFOLLOW)
             with os.fdopen(fd, "w") as fh:
                 fh.write(me)
             break
         except FileExistsError:
-            host, _, pid = lock.read_text().strip().partition(" ")
-            if host == socket.gethostname() and pid.isdigit() and not _alive(int(pid)):
-                warn(f"warning: taking over the stale lock of dead process {pid} on {run_dir}")
+            holder = lock_holder(run_dir)
+            if holder is None:
+                warn(f"warning: taking over the stale lock {lock} (its process is gone)")
                 lock.unlink(missing_ok=True)
                 continue
+            host, pid = holder
             raise RunError(f"{run_dir} is being trained by process {pid} on {host} (lock {lock})")
     else:
         raise RunError(f"could not lock {run_dir}")
@@ -73,30 +80,32 @@ def run_lock(run_dir: Path, warn=print):
         lock.unlink(missing_ok=True)
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 # ---------------------------------------------------------------------------- status.json
 
+def read_status(run_dir: Path, warn=print) -> dict[str, Any]:
+    """status.json as a dict; a damaged one (only the lock holder calls this) is set aside with a warning."""
+    path = RunPaths(run_dir).status
+    if not path.exists():
+        return {"sessions": []}
+    try:
+        return RunStatus.parse(read_json(path), path).data
+    except RunError as exc:
+        aside = path.with_name(f"status.json.damaged-{secrets.token_hex(2)}")
+        os.replace(path, aside)
+        warn(f"warning: {exc}; moved it to {aside.name} and started a new one")
+        return {"sessions": []}
+
+
 def update_status(run_dir: Path, **fields: Any) -> dict[str, Any]:
-    path = Path(run_dir) / "status.json"
-    status = read_json(path) if path.exists() else {"sessions": []}
+    status = read_status(run_dir)
     status.update(fields)
-    write_json_atomic(path, status)
+    write_json_atomic(RunPaths(run_dir).status, status)
     return status
 
 
 def _record_session(run_dir: Path, session: dict[str, Any], outcome: str, result: Optional[TrainResult],
                     error: str = "") -> None:
-    path = Path(run_dir) / "status.json"
-    status = read_json(path) if path.exists() else {"sessions": []}
+    status = read_status(run_dir)
     session = dict(session, ended_at=now_iso(), outcome=outcome)
     if result is not None:
         session["end_step"] = result.step
@@ -105,14 +114,17 @@ def _record_session(run_dir: Path, session: dict[str, Any], outcome: str, result
     status["sessions"] = [*status.get("sessions", []), session]
     status["stopped_time_s"] = round(_stopped_seconds(status["sessions"]), 3)
     status.update(state=outcome, error=error or None, updated_at=now_iso())
-    write_json_atomic(path, status)
+    write_json_atomic(RunPaths(run_dir).status, status)
 
 
 def _stopped_seconds(sessions: list[dict[str, Any]]) -> float:
     """Wall-clock time between one session's end and the next one's start."""
     total = 0.0
     for before, after in zip(sessions, sessions[1:]):
-        gap = dt.datetime.fromisoformat(after["started_at"]) - dt.datetime.fromisoformat(before["ended_at"])
+        try:
+            gap = dt.datetime.fromisoformat(after["started_at"]) - dt.datetime.fromisoformat(before["ended_at"])
+        except (KeyError, TypeError, ValueError):
+            continue
         total += max(gap.total_seconds(), 0.0)
     return total
 
@@ -139,17 +151,29 @@ def stop_on_signals(stop: StopFlag):
 
 def start_run(cfg: RunConfig, runs_dir: Path, name: Optional[str], quiet: bool = False,
               extra_events: Optional[TrainEvents] = None, out=print) -> TrainResult:
-    run_dir = unique_run_dir(runs_dir, name or default_run_name(cfg))
+    """Build everything that can fail (name, --runs-dir, env, agent, buffer), then create the folder and train."""
+    name = check_folder_name(name) if name is not None else default_run_name(cfg)
+    problem = runs_dir_problem(runs_dir)
+    if problem:
+        raise RunError(problem)
+    trainer = Trainer(cfg)
+    run_dir = unique_run_dir(runs_dir, name)
     write_config(run_dir, cfg, {"command": sys.argv, "versions": package_versions(), "created_at": now_iso()})
     for sub in ("checkpoints", "videos", "frames"):
         (run_dir / sub).mkdir(exist_ok=True)
     out(f"run folder: {run_dir}")
-    return run_session(cfg, run_dir, quiet=quiet, extra_events=extra_events, out=out)
+    with run_lock(run_dir, warn=out):
+        trainer.attach(run_dir)
+        return run_session(cfg, trainer, quiet=quiet, extra_events=extra_events, out=out)
 
 
 def load_run_config(run_dir: Path) -> RunConfig:
-    data = read_json(Path(run_dir) / "config.json")
-    return RunConfig.from_json(data)
+    """A run's config.json as a validated RunConfig; a damaged one is a one-line RunError (exit 2)."""
+    path = RunPaths(run_dir).config
+    try:
+        return RunConfig.from_json(read_json(path), source=str(path))
+    except ConfigError as exc:
+        raise RunError(str(exc)) from None
 
 
 def resume_config(saved: RunConfig, overrides: dict[str, Any]) -> RunConfig:
@@ -158,58 +182,59 @@ def resume_config(saved: RunConfig, overrides: dict[str, Any]) -> RunConfig:
     if refused:
         raise ConfigError(f"resume cannot change {', '.join(refused)}: it would change the algorithm "
                           f"(allowed: {', '.join(RESUME_SAFE_FIELDS)})")
-    data = saved.to_json()
-    data.update({k: v for k, v in overrides.items() if v is not None})
-    cfg = RunConfig.from_json(data)
-    from .config import validate
-
+    cfg = dataclasses.replace(saved, **{k: v for k, v in overrides.items() if v is not None})
     validate(cfg)
     return cfg
 
 
 def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
                extra_events: Optional[TrainEvents] = None, out=print) -> TrainResult:
+    """Continue a run in place: validate, take the lock, and only then write anything."""
     run_dir = require_run_dir(run_dir)
     saved = load_run_config(run_dir)
     cfg = resume_config(saved, overrides)
     changed = {k: getattr(cfg, k) for k in RESUME_SAFE_FIELDS if getattr(cfg, k) != getattr(saved, k)}
-    if changed:
-        config = read_json(run_dir / "config.json")
-        history = config.setdefault("resume_overrides", [])
-        history.append({"at": now_iso(), "changed": changed})
-        config.update(cfg.to_json())
-        write_json_atomic(run_dir / "config.json", config)
-    out(f"run folder: {run_dir}")
-    return run_session(cfg, run_dir, quiet=quiet, extra_events=extra_events, resume=True, out=out)
-
-
-def run_session(cfg: RunConfig, run_dir: Path, quiet: bool, extra_events: Optional[TrainEvents] = None,
-                resume: bool = False, out=print) -> TrainResult:
-    stop = StopFlag()
-    progress = make_progress(cfg.steps, quiet=quiet)
-    events = MultiEvents(progress, extra_events)
     with run_lock(run_dir, warn=out):
-        trainer = Trainer(cfg, run_dir, events=events, stop=stop)
-        start_step = 0
-        if resume:
-            loaded = CheckpointStore(run_dir, keep=cfg.keep).load_with_fallback(device=trainer.device, warn=out)
-            _check_compatible(cfg, loaded.meta["config"], loaded.path)
+        paths = RunPaths(run_dir)
+        paths.buffer  # refuse a linked checkpoints/ or buffer folder before anything is written
+        if changed:
+            config = read_json(paths.config)
+            history = config.setdefault("resume_overrides", [])
+            history.append({"at": now_iso(), "changed": changed})
+            config.update(cfg.to_json())
+            write_json_atomic(paths.config, config)
+        out(f"run folder: {run_dir}")
+        trainer = Trainer(cfg, run_dir)
+
+        def restore(loaded) -> None:
+            _check_compatible(cfg, loaded.record().config, loaded.path)
             trainer.restore(loaded)
-            start_step = trainer.step
-            if trainer.step >= cfg.steps:
-                out(f"{run_dir} already has {trainer.step} steps (>= --steps {cfg.steps}); "
-                    "pass a larger --steps to extend it")
-        session = {"started_at": now_iso(), "start_step": start_step, "pid": os.getpid()}
-        update_status(run_dir, state="running", steps=cfg.steps, updated_at=now_iso())
-        result: Optional[TrainResult] = None
-        try:
-            with stop_on_signals(stop), _live(progress):
-                result = trainer.run()
-        except BaseException as exc:
-            _record_session(run_dir, session, "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
-                            None, error=f"{type(exc).__name__}: {exc}")
-            raise
-        _record_session(run_dir, session, "interrupted" if result.interrupted else "finished", result)
+
+        trainer.store.load_with_fallback(device=trainer.device, warn=out, apply=restore)
+        if trainer.step >= cfg.steps:
+            out(f"{run_dir} already has {trainer.step} steps (>= --steps {cfg.steps}); "
+                "pass a larger --steps to extend it")
+        return run_session(cfg, trainer, quiet=quiet, extra_events=extra_events, out=out)
+
+
+def run_session(cfg: RunConfig, trainer: Trainer, quiet: bool, extra_events: Optional[TrainEvents] = None,
+                out=print) -> TrainResult:
+    """Train `trainer` (attached to its run folder, whose lock the caller holds) and record the session."""
+    run_dir = trainer.run_dir
+    progress = make_progress(cfg.steps, quiet=quiet)
+    trainer.events = MultiEvents(progress, extra_events)
+    trainer.stop = StopFlag()
+    session = {"started_at": now_iso(), "start_step": trainer.step, "pid": os.getpid()}
+    update_status(run_dir, state="running", steps=cfg.steps, updated_at=now_iso())
+    result: Optional[TrainResult] = None
+    try:
+        with stop_on_signals(trainer.stop), _live(progress):
+            result = trainer.run()
+    except BaseException as exc:
+        _record_session(run_dir, session, "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
+                        None, error=f"{type(exc).__name__}: {exc}")
+        raise
+    _record_session(run_dir, session, "interrupted" if result.interrupted else "finished", result)
     _print_summary(result, cfg, out)
     return result
 

@@ -1,10 +1,8 @@
-"""Run folders and the checkpoint store.
-
-Run folder contract (see DESIGN.md): config.json, episodes.csv, evals.csv,
-checkpoints/, videos/, frames/.
+"""The checkpoint store: checkpoints/ of one run folder.
 
 A checkpoint is a directory `checkpoints/step-<step>/` holding
   meta.json    counters, RNG states of python/numpy, progress statistics, sha256 of the other files
+               (a `CheckpointMeta` record, records.py)
   state.pt     tensors only (weights, optimizer states, torch RNG), loaded with weights_only=True
   episode.npz  the partial episode (reset seed, actions so far, current observation)
 The replay buffer lives beside them in `checkpoints/buffer/` as append-only
@@ -15,11 +13,17 @@ allow_pickle=False and torch.load(weights_only=True) only.
 Each checkpoint is written under a temporary name, fsynced, renamed into place,
 and only then do the `latest` / `best` pointers move, so a crash at any moment
 leaves the previous complete checkpoint loadable.
+
+Every path comes from run_paths.RunPaths: names read from the run's own files
+(pointers, segment lists) are checked against the store's patterns and kept
+inside the run, links are never followed, and rotation deletes only names the
+store itself writes. Any failure to read a checkpoint, whatever the library
+underneath raises, makes it *damaged*: `resume` sets it aside and falls back,
+`eval` and `render` skip it and change nothing.
 """
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import io
 import json
@@ -28,229 +32,111 @@ import secrets
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 import torch
 
-FORMAT_VERSION = 1
-CHECKPOINT_PREFIX = "step-"
+from .errors import CheckpointCorrupt, CheckpointWriteError, RunError, UnsafePath
+from .records import CHECKPOINT_FORMAT, CheckpointMeta, parse_store_meta
+from .run_files import (CsvLog, find_latest_run, fsync_dir, is_run_dir, read_csv_rows, read_json,  # noqa: F401
+                        require_run_dir, unique_run_dir, write_atomic, write_bytes_durable, write_json_atomic)
+from .run_paths import (RunPaths, checkpoint_name, checkpoint_step, is_checkpoint_name, is_segment_name,
+                        is_temporary_name, segment_range)
 
-
-class RunError(Exception):
-    """A problem with a run folder or checkpoint the user can act on (exit code 2)."""
-
-
-class CheckpointCorrupt(RunError):
-    """A checkpoint file is missing, truncated or does not match its checksum."""
-
-
-class CheckpointWriteError(RuntimeError):
-    """Saving failed (disk full, permission denied, ...); the previous checkpoint is untouched."""
-
-
-# ---------------------------------------------------------------------------- small file helpers
-
-def fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def write_bytes_durable(path: Path, data: bytes) -> None:
-    with open(path, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write to a temporary sibling, fsync, rename over `path`."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{secrets.token_hex(4)}")
-    try:
-        write_bytes_durable(tmp, data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_dir(path.parent)
-
-
-def write_json_atomic(path: Path, obj: Any) -> None:
-    write_atomic(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
-
-
-def read_json(path: Path) -> Any:
-    try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise RunError(f"{path} does not exist") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CheckpointCorrupt(f"{path} is not valid JSON ({exc})") from None
+FORMAT_VERSION = CHECKPOINT_FORMAT
+Warn = Callable[[str], None]
 
 
 def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-# ---------------------------------------------------------------------------- run folders
-
-def unique_run_dir(runs_dir: Path, name: str) -> Path:
-    """Create and return runs_dir/name, or name-1, name-2, ... : never an existing folder."""
-    runs_dir = Path(runs_dir)
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    candidate, k = runs_dir / name, 0
-    while True:
-        try:
-            candidate.mkdir()
-            return candidate
-        except FileExistsError:
-            k += 1
-            candidate = runs_dir / f"{name}-{k}"
-
-
-def is_run_dir(path: Path) -> bool:
-    return (Path(path) / "config.json").is_file()
-
-
-def require_run_dir(path: Path) -> Path:
-    path = Path(path)
-    if not path.exists():
-        raise RunError(f"{path} does not exist")
-    if not is_run_dir(path):
-        raise RunError(f"{path} is not a run folder (no config.json)")
-    return path
-
-
-def find_latest_run(runs_dir: Path) -> Path:
-    """The run folder under runs_dir (searched recursively, e.g. inside sweeps) updated last."""
-    runs_dir = Path(runs_dir)
-    runs = [p.parent for p in runs_dir.glob("**/config.json")] if runs_dir.is_dir() else []
-    if not runs:
-        raise RunError(f"no runs found under {runs_dir}/ (train one with `redq train lunar`)")
-
-    def updated(run: Path) -> float:
-        files = [run / "episodes.csv", run / "evals.csv", run / "config.json", run / "checkpoints" / "latest"]
-        return max(f.stat().st_mtime for f in files if f.exists())
-
-    return max(runs, key=updated)
-
-
-class CsvLog:
-    """Append-only CSV with a fixed header, flushed per row so a kill loses at most one row."""
-
-    def __init__(self, path: Path, columns: Iterable[str]) -> None:
-        self.path = Path(path)
-        self.columns = list(columns)
-        if not self.path.exists() or self.path.stat().st_size == 0:
-            with open(self.path, "w", newline="") as fh:
-                csv.writer(fh).writerow(self.columns)
-
-    def append(self, row: dict[str, Any]) -> None:
-        with open(self.path, "a", newline="") as fh:
-            csv.writer(fh).writerow([_fmt(row[c]) for c in self.columns])
-
-    def truncate_after(self, step: int) -> None:
-        """Drop rows with step > `step` (and a cut-off last line) so a resume re-creates them once."""
-        rows = read_csv_rows(self.path)
-        kept = [r for r in rows if float(r["step"]) <= step]
-        buf = io.StringIO()
-        writer = csv.writer(buf, lineterminator="\n")
-        writer.writerow(self.columns)
-        for r in kept:
-            writer.writerow([r[c] for c in self.columns])
-        write_atomic(self.path, buf.getvalue().encode())
-
-
-def _fmt(value: Any) -> Any:
-    if isinstance(value, float):
-        return repr(value) if value == value else "nan"
-    return value
-
-
-def read_csv_rows(path: Path) -> list[dict[str, str]]:
-    """Rows of a run CSV; a cut-off or malformed line (a run killed mid-write) is skipped."""
-    path = Path(path)
-    if not path.exists():
-        return []
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        columns = reader.fieldnames or []
-        rows = []
-        for row in reader:
-            if None in row or any(row.get(c) in (None, "") for c in columns):
-                continue
-            try:
-                float(row["step"])
-            except (KeyError, ValueError):
-                continue
-            rows.append(row)
-    return rows
-
-
-# ---------------------------------------------------------------------------- checkpoints
-
 @dataclass
 class LoadedCheckpoint:
     path: Path
-    meta: dict[str, Any]
+    meta: dict[str, Any]  # the store's keys checked; `record()` checks the trainer's
     tensors: dict[str, Any]
     episode: dict[str, np.ndarray]
+
+    def record(self) -> CheckpointMeta:
+        """The whole meta.json as a typed record (RecordDamaged when any key is wrong)."""
+        return CheckpointMeta.parse(self.meta, self.path / "meta.json", checkpoint_dir=self.path)
 
 
 class CheckpointStore:
     """checkpoints/ of one run: save, rotate, point, load, fall back."""
 
     def __init__(self, run_dir: Path, keep: int = 3) -> None:
+        self.paths = RunPaths(run_dir)
         self.root = Path(run_dir) / "checkpoints"
-        self.buffer_dir = self.root / "buffer"
         self.keep = keep
         self.saved_buffer_upto: Optional[int] = None  # transitions already in segments
         self._segments: list[str] = []  # segments the next checkpoint will reference
 
+    @property
+    def buffer_dir(self) -> Path:
+        return self.paths.buffer
+
     # -------------------------------------------------------------- listing
     def checkpoints(self) -> list[Path]:
-        """Complete checkpoint directories, oldest first."""
-        if not self.root.is_dir():
-            return []
-        found = [p for p in self.root.iterdir()
-                 if p.is_dir() and p.name.startswith(CHECKPOINT_PREFIX) and (p / "meta.json").exists()]
-        return sorted(found, key=lambda p: int(p.name[len(CHECKPOINT_PREFIX):]))
+        """Complete checkpoint directories (real folders of the store's naming with a meta.json), oldest first."""
+        found = [p for p in self.paths.entries(self.paths.checkpoints)
+                 if is_checkpoint_name(p.name) and not p.is_symlink() and p.is_dir()
+                 and (p / "meta.json").is_file() and not (p / "meta.json").is_symlink()]
+        return sorted(found, key=lambda p: checkpoint_step(p.name))
 
     def pointer(self, name: str) -> Optional[Path]:
-        file = self.root / name
+        """The checkpoint a pointer names; None when absent; UnsafePath when its content is not a checkpoint name."""
+        file = self.paths.pointer(name)
         if not file.exists():
             return None
-        target = self.root / file.read_text().strip()
-        return target if target.is_dir() else None
+        try:
+            target = file.read_text(errors="replace").strip()
+        except OSError as exc:
+            raise UnsafePath(f"{file} cannot be read ({exc.strerror or exc})") from None
+        path = self.paths.checkpoint(target)  # refuses anything but step-<digits>, links included
+        return path if path.is_dir() else None
 
-    def resolve(self, which: str | int = "latest") -> Path:
-        """'latest', 'best' or a step number -> checkpoint directory."""
+    def _pointer_or_warn(self, name: str, warn: Warn) -> Optional[Path]:
+        try:
+            return self.pointer(name)
+        except UnsafePath as exc:
+            warn(f"warning: ignoring the `{name}` pointer: {exc}")
+            return None
+
+    def candidates(self, which: str | int = "latest", warn: Warn = print) -> list[Path]:
+        """Checkpoints to try for 'latest', 'best' or a step, best first; older ones follow as fallbacks.
+
+        A step number names exactly one checkpoint (no fallback: the user asked for it).
+        'best' falls back to the latest chain when its checkpoint is damaged or gone.
+        """
         if isinstance(which, int) or str(which).isdigit():
-            path = self.root / f"{CHECKPOINT_PREFIX}{int(which):010d}"
-            if not path.is_dir():
-                steps = ", ".join(str(int(p.name[len(CHECKPOINT_PREFIX):])) for p in self.checkpoints()) or "none"
+            step = int(which)
+            path = self.paths.checkpoint(checkpoint_name(step)) if step < 10**10 else None
+            if path is None or path not in self.checkpoints():
+                steps = ", ".join(str(checkpoint_step(p.name)) for p in self.checkpoints()) or "none"
                 raise RunError(f"no checkpoint at step {which} in {self.root} (available: {steps})")
-            return path
+            return [path]
         if which not in ("latest", "best"):
             raise RunError(f"--checkpoint must be latest, best or a step number, got {which!r}")
-        path = self.pointer(which)
-        if path is None and which == "best":
-            path = self.pointer("latest")
-        if path is None:
-            complete = self.checkpoints()
-            if not complete:
-                raise RunError(f"{self.root.parent} has no checkpoint yet")
-            path = complete[-1]
-        return path
+        complete = self.checkpoints()
+        latest = self._pointer_or_warn("latest", warn)
+        if latest in complete:  # newer dirs than `latest` can exist only if the pointer write died
+            complete = complete[: complete.index(latest) + 1]
+        chain = list(reversed(complete))
+        if which == "best":
+            best = self._pointer_or_warn("best", warn)
+            if best in chain:
+                chain.remove(best)
+                chain.insert(0, best)
+        if not chain:
+            raise RunError(f"{self.root.parent} has no checkpoint yet")
+        return chain
+
+    def resolve(self, which: str | int = "latest") -> Path:
+        """'latest', 'best' or a step number -> checkpoint directory (the first candidate)."""
+        return self.candidates(which)[0]
 
     # -------------------------------------------------------------- saving
     def save(self, step: int, meta: dict[str, Any], tensors: dict[str, Any],
@@ -264,15 +150,15 @@ class CheckpointStore:
                 "the previous checkpoint is intact") from exc
 
     def _save(self, step, meta, tensors, episode, buffer, is_best) -> Path:
-        self.root.mkdir(parents=True, exist_ok=True)
-        self.buffer_dir.mkdir(exist_ok=True)
+        self.paths.checkpoints.mkdir(parents=True, exist_ok=True)
+        self.paths.buffer.mkdir(exist_ok=True)
         segments = self._save_buffer_segment(buffer)
         state_bytes = _torch_bytes(tensors)
         episode_bytes = _npz_bytes(episode)
         meta = dict(meta, format_version=FORMAT_VERSION, step=step, buffer_added=buffer.added,
                     buffer_segments=segments,
                     sha256={"state.pt": sha256(state_bytes), "episode.npz": sha256(episode_bytes)})
-        final = self.root / f"{CHECKPOINT_PREFIX}{step:010d}"
+        final = self.paths.checkpoint(checkpoint_name(step))
         tmp = self.root / f".tmp-{final.name}-{secrets.token_hex(4)}"
         tmp.mkdir()
         try:
@@ -291,9 +177,9 @@ class CheckpointStore:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         fsync_dir(self.root)
-        write_atomic(self.root / "latest", final.name.encode())
+        write_atomic(self.paths.pointer("latest"), final.name.encode())
         if is_best:
-            write_atomic(self.root / "best", final.name.encode())
+            write_atomic(self.paths.pointer("best"), final.name.encode())
         self.rotate()
         return final
 
@@ -303,7 +189,7 @@ class CheckpointStore:
         start = max(self.saved_buffer_upto or 0, first_resident)
         if buffer.added > start:
             name = f"seg-{start:012d}-{buffer.added:012d}-{secrets.token_hex(3)}.npz"
-            write_atomic(self.buffer_dir / name, _npz_bytes(buffer.rows(start, buffer.added)))
+            write_atomic(self.paths.segment(name), _npz_bytes(buffer.rows(start, buffer.added)))
             self._segments = [*self._live_segments(first_resident), name]
         else:
             self._segments = self._live_segments(first_resident)
@@ -311,62 +197,80 @@ class CheckpointStore:
         return list(self._segments)
 
     def _live_segments(self, first_resident: int) -> list[str]:
-        return [s for s in self._segments if _segment_range(s)[1] > first_resident]
+        return [s for s in self._segments if segment_range(s)[1] > first_resident]
 
     def rotate(self) -> None:
-        """Keep the newest `keep` checkpoints plus latest and best; drop unreferenced buffer segments."""
+        """Keep the newest `keep` checkpoints plus latest and best; drop unreferenced buffer segments.
+
+        Only names of the store's own patterns are ever deleted, and never through a link.
+        """
         complete = self.checkpoints()
-        protected = {self.pointer("latest"), self.pointer("best")}
+        protected = {self._pointer_or_warn("latest", lambda _: None), self._pointer_or_warn("best", lambda _: None)}
         for old in complete[:-self.keep]:
             if old not in protected:
                 shutil.rmtree(old, ignore_errors=True)
-        for stale in self.root.glob(".tmp-*"):
-            shutil.rmtree(stale, ignore_errors=True)
+        for stale in self.paths.entries(self.paths.checkpoints):
+            if is_temporary_name(stale.name) and not stale.is_symlink():
+                shutil.rmtree(stale, ignore_errors=True)
         needed: set[str] = set(self._segments)
         for ckpt in self.checkpoints():
             try:
-                needed.update(read_json(ckpt / "meta.json").get("buffer_segments", []))
+                needed.update(self._read_meta(ckpt)["buffer_segments"])
             except RunError:
                 continue
-        if self.buffer_dir.is_dir():
-            for seg in self.buffer_dir.glob("seg-*.npz"):
-                if seg.name not in needed:
-                    seg.unlink(missing_ok=True)
+        for seg in self.paths.entries(self.paths.buffer):
+            if is_segment_name(seg.name) and seg.name not in needed and not seg.is_symlink():
+                seg.unlink(missing_ok=True)
 
     # -------------------------------------------------------------- loading
+    def _read_meta(self, path: Path) -> dict[str, Any]:
+        meta_file = self.paths.checkpoint_file(path, "meta.json")
+        return parse_store_meta(read_json(meta_file), meta_file, checkpoint_dir=path)
+
     def load(self, path: Path, device: str | torch.device = "cpu", with_buffer: bool = True) -> LoadedCheckpoint:
-        path = Path(path)
-        meta = read_json(path / "meta.json")
-        if meta.get("format_version") != FORMAT_VERSION:
-            raise RunError(f"{path} has checkpoint format {meta.get('format_version')}, "
-                           f"this redq-cli reads format {FORMAT_VERSION}")
+        """Read and verify one checkpoint; any problem raises CheckpointCorrupt (the checkpoint is damaged)."""
+        try:
+            return self._load(Path(path), device, with_buffer)
+        except CheckpointCorrupt:
+            raise
+        except Exception as exc:  # noqa: BLE001 - torch/numpy raise many types for a bad file; all mean damaged
+            raise CheckpointCorrupt(f"{path} could not be read ({type(exc).__name__}: "
+                                    f"{str(exc).splitlines()[0][:200] if str(exc) else ''})") from None
+
+    def _load(self, path: Path, device, with_buffer: bool) -> LoadedCheckpoint:
+        self.paths.checkpoint(path.name)
+        meta = self._read_meta(path)
         blobs = {}
         for name in ("state.pt", "episode.npz"):
+            file = self.paths.checkpoint_file(path, name)
             try:
-                blobs[name] = (path / name).read_bytes()
+                blobs[name] = file.read_bytes()
             except FileNotFoundError:
-                raise CheckpointCorrupt(f"{path / name} is missing") from None
-            if sha256(blobs[name]) != meta.get("sha256", {}).get(name):
-                raise CheckpointCorrupt(f"{path / name} is truncated or garbled (checksum mismatch)")
+                raise CheckpointCorrupt(f"{file} is missing") from None
+            if sha256(blobs[name]) != meta["sha256"][name]:
+                raise CheckpointCorrupt(f"{file} is truncated or garbled (checksum mismatch)")
         tensors = torch.load(io.BytesIO(blobs["state.pt"]), map_location=device, weights_only=True)
+        if not isinstance(tensors, dict):
+            raise CheckpointCorrupt(f"{path / 'state.pt'} does not hold a dict of tensors")
         with np.load(io.BytesIO(blobs["episode.npz"]), allow_pickle=False) as npz:
             episode = {k: npz[k] for k in npz.files}
         if with_buffer:
             for seg in meta["buffer_segments"]:
-                if not (self.buffer_dir / seg).exists():
-                    raise CheckpointCorrupt(f"{self.buffer_dir / seg} (replay buffer segment) is missing")
+                if not self.paths.segment(seg).is_file():
+                    raise CheckpointCorrupt(f"{self.paths.segment(seg)} (replay buffer segment) is missing")
         return LoadedCheckpoint(path, meta, tensors, episode)
 
     def restore_buffer(self, loaded: LoadedCheckpoint, buffer) -> None:
         added = loaded.meta["buffer_added"]
         first_resident = max(0, added - buffer.capacity)
         for seg in loaded.meta["buffer_segments"]:
-            start, stop = _segment_range(seg)
+            start, stop = segment_range(seg)
+            file = self.paths.segment(seg)
             try:
-                with np.load(self.buffer_dir / seg, allow_pickle=False) as npz:
+                with np.load(file, allow_pickle=False) as npz:
                     rows = {k: npz[k] for k in npz.files}
             except (OSError, ValueError) as exc:
-                raise CheckpointCorrupt(f"{self.buffer_dir / seg} is unreadable ({exc})") from None
+                raise CheckpointCorrupt(f"{file} is unreadable ({exc})") from None
             stop = min(stop, added)
             lo = max(start, first_resident)
             if lo < stop:
@@ -375,31 +279,43 @@ class CheckpointStore:
         self._segments = list(loaded.meta["buffer_segments"])
         self.saved_buffer_upto = added
 
-    def load_with_fallback(self, device: str | torch.device = "cpu", warn=print) -> LoadedCheckpoint:
-        """The latest complete checkpoint; a corrupt one is reported and the previous one tried."""
-        candidates = self.checkpoints()
-        latest = self.pointer("latest")
-        if latest in candidates:  # newer dirs than `latest` can exist only if the pointer write died
-            candidates = candidates[: candidates.index(latest) + 1]
-        if not candidates:
-            raise RunError(f"{self.root.parent} has no checkpoint to resume from")
-        for path in reversed(candidates):
+    def load_first(self, candidates: list[Path], device: str | torch.device = "cpu", with_buffer: bool = True,
+                   warn: Warn = print, apply: Optional[Callable[[LoadedCheckpoint], Any]] = None,
+                   set_aside: bool = False) -> LoadedCheckpoint:
+        """The first candidate that loads (and that `apply` accepts); each damaged one is reported.
+
+        With `set_aside` (resume, which holds the run's lock) a damaged checkpoint
+        is moved to `corrupt-<name>-<hex>` so it is never picked again; without it
+        (eval, render: another process may be training) nothing is changed.
+        """
+        for i, path in enumerate(candidates):
             try:
-                return self.load(path, device=device)
-            except CheckpointCorrupt as exc:
+                loaded = self.load(path, device=device, with_buffer=with_buffer)
+                if apply is not None:
+                    apply(loaded)
+                return loaded
+            except RunError as exc:
+                if not isinstance(exc, CheckpointCorrupt):
+                    raise  # a refusal about the run (e.g. another configuration), not damage to this checkpoint
                 problem = str(exc)
-            except (RuntimeError, EOFError, ValueError, OSError) as exc:
-                problem = f"{path} could not be read ({exc})"
-            # Set the broken checkpoint aside (never delete what a user has) so it is not picked again.
-            aside = self.root / f"corrupt-{path.name}-{secrets.token_hex(2)}"
-            os.rename(path, aside)
-            warn(f"warning: {problem}; moved it to {aside.name} and fell back to the previous checkpoint")
+            except Exception as exc:  # noqa: BLE001 - every failure to load or restore means damaged
+                problem = f"{path} could not be restored ({type(exc).__name__}: {str(exc)[:200]})"
+            then = "fell back to the previous checkpoint" if i + 1 < len(candidates) else "no older checkpoint is left"
+            if set_aside and not path.is_symlink():
+                aside = self.root / f"corrupt-{path.name}-{secrets.token_hex(2)}"
+                os.rename(path, aside)
+                warn(f"warning: {problem}; moved it to {aside.name} and {then}")
+            else:
+                warn(f"warning: {problem}; skipped it and {then}")
         raise RunError(f"no readable checkpoint in {self.root}")
 
-
-def _segment_range(name: str) -> tuple[int, int]:
-    parts = name.split("-")
-    return int(parts[1]), int(parts[2])
+    def load_with_fallback(self, device: str | torch.device = "cpu", warn: Warn = print,
+                           apply: Optional[Callable[[LoadedCheckpoint], Any]] = None) -> LoadedCheckpoint:
+        """For resume: the latest complete checkpoint that loads; damaged ones are set aside."""
+        if not self.checkpoints():
+            raise RunError(f"{self.root.parent} has no checkpoint to resume from")
+        return self.load_first(self.candidates("latest", warn), device=device, warn=warn, apply=apply,
+                               set_aside=True)
 
 
 def _torch_bytes(obj: Any) -> bytes:

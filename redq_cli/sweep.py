@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import itertools
+import math
 import json
 import shutil
 import time
@@ -26,8 +27,12 @@ from typing import Any, Optional
 
 from .config import ALGORITHM_FIELDS, ConfigError, RunConfig, format_alpha, parse_alpha, resolve_config
 from .envs import resolve_env, short_name
-from .store import CheckpointStore, RunError, read_json, write_json_atomic
-from .sweep_args import parse_list, parse_seeds
+from .errors import RunError
+from .records import RunStatus
+from .run_files import check_folder_name, read_json, write_json_atomic
+from .run_paths import RunPaths
+from .store import CheckpointStore
+from .sweep_args import parse_list, parse_seeds, refuse_too_many
 
 # Table 1 of the report: (algo, alpha, N, G, M, number of seeds).
 TABLE1 = (
@@ -80,6 +85,8 @@ def _config(algo, n, m, g, alpha, env_name, seed, steps, overrides) -> RunConfig
 
 def grid_configs(grid: GridSpec, steps: Optional[int], overrides: dict[str, Any]) -> list[RunConfig]:
     """Every combination, validated up front (an M > N point refuses the whole sweep)."""
+    axes = (grid.algos, grid.n_critics, grid.m_subsets, grid.utds, grid.alphas, grid.envs, grid.seeds)
+    refuse_too_many(math.prod(len(axis) for axis in axes), "this grid")
     configs = [_config(a, n, m, g, al, e, s, steps, overrides) for a, n, m, g, al, e, s in itertools.product(
         grid.algos, grid.n_critics, grid.m_subsets, grid.utds, grid.alphas, grid.envs, grid.seeds)]
     return _unique(configs)
@@ -105,15 +112,15 @@ def _unique(configs: list[RunConfig]) -> list[RunConfig]:
 
 
 def check_envs(configs: list[RunConfig]) -> None:
-    """Build each env once, as `redq train` does, so a discrete-action env fails before any run starts."""
-    from .envs import make_env
+    """Build and step each env once, as `redq train` does, so bad env settings fail before any run starts."""
+    from .envs import check_env_runs
 
     done = set()
     for cfg in configs:
         key = (cfg.env_id, json.dumps(cfg.env_kwargs, sort_keys=True, default=str))
         if key not in done:
             done.add(key)
-            make_env(cfg.env_id, cfg.env_kwargs).close()
+            check_env_runs(cfg.env_id, cfg.env_kwargs)
 
 
 def default_sweep_name(kind: str, configs: list[RunConfig]) -> str:
@@ -140,8 +147,12 @@ class PlannedRun:
     done_step: int = 0
 
 
-def plan_sweep(sweep_dir: Path, configs: list[RunConfig]) -> list[PlannedRun]:
-    """Decide per run: skip (finished), resume (checkpoint), start (no folder) or restart (no checkpoint)."""
+def plan_sweep(sweep_dir: Path, configs: list[RunConfig], warn=print) -> list[PlannedRun]:
+    """Decide per run: skip (finished), resume (checkpoint), start (no folder) or restart (no checkpoint).
+
+    A run folder whose records are damaged is planned as "damaged": named with
+    the reason, left untouched, and the other runs go ahead.
+    """
     from .session import default_run_name
 
     plan = []
@@ -153,20 +164,37 @@ def plan_sweep(sweep_dir: Path, configs: list[RunConfig]) -> list[PlannedRun]:
             continue
         if not (run_dir / "config.json").exists():
             raise RunError(f"{run_dir} exists but is not a run folder; move it away or pick another --name")
-        saved = read_json(run_dir / "config.json")
-        diffs = [k for k in ALGORITHM_FIELDS if k in saved and _norm(saved[k]) != _norm(cfg.to_json()[k])]
-        if diffs:
-            raise RunError(f"{run_dir} was trained with different {', '.join(diffs)} than this sweep asks for; "
-                           "use another --name for a different grid")
-        status = read_json(run_dir / "status.json") if (run_dir / "status.json").exists() else {}
-        step = int(status.get("step") or 0)
-        if status.get("state") == "finished" and step >= cfg.steps:
-            plan.append(PlannedRun(name, cfg, "skip", step))
-        elif CheckpointStore(run_dir).checkpoints():
-            plan.append(PlannedRun(name, cfg, "resume", step))
-        else:
-            plan.append(PlannedRun(name, cfg, "restart"))
+        try:
+            plan.append(_plan_existing(run_dir, name, cfg, warn))
+        except (RunError, ConfigError) as exc:
+            warn(f"warning: leaving damaged run {run_dir} alone: {exc}")
+            plan.append(PlannedRun(name, cfg, "damaged"))
     return plan
+
+
+def _plan_existing(run_dir: Path, name: str, cfg: RunConfig, warn) -> PlannedRun:
+    paths = RunPaths(run_dir)
+    saved = RunConfig.from_json(read_json(paths.config), source=str(paths.config)).to_json()
+    diffs = [k for k in ALGORITHM_FIELDS if _norm(saved[k]) != _norm(cfg.to_json()[k])]
+    if diffs:
+        raise RunError(f"{run_dir} was trained with different {', '.join(diffs)} than this sweep asks for; "
+                       "use another --name for a different grid")
+    status: dict[str, Any] = {}
+    try:
+        if paths.status.exists():
+            status = RunStatus.parse(read_json(paths.status), paths.status).data
+    except RunError as exc:
+        warn(f"warning: {exc}; deciding from the checkpoints alone")
+    step = int(status.get("step") or 0)
+    if status.get("state") == "finished" and step >= cfg.steps:
+        return PlannedRun(name, cfg, "skip", step)
+    if CheckpointStore(run_dir).checkpoints():
+        return PlannedRun(name, cfg, "resume", step)
+    return PlannedRun(name, cfg, "restart")
+
+
+RUNNABLE = ("start", "resume", "restart")  # plan actions that start a job
+PLANNED_STATUS = {"skip": "skipped", "damaged": "damaged"}  # status of the rest before the sweep runs
 
 
 def _norm(value: Any) -> Any:
@@ -199,7 +227,8 @@ def manifest_rows(plan: list[PlannedRun], previous: Optional[dict[str, Any]]) ->
         c = p.config
         rows[p.name] = {"name": p.name, "experiment_id": c.experiment_id, "env_id": c.env_id, "seed": c.seed,
                         "steps": c.steps, "action": p.action,
-                        "status": "finished" if p.action == "skip" else "pending", "step": p.done_step,
+                        "status": {"skip": "finished", "damaged": "damaged"}.get(p.action, "pending"),
+                        "step": p.done_step,
                         "last100": None, "error": None}
     for old in (previous or {}).get("runs", []):  # runs of an earlier, different grid under the same name
         rows.setdefault(old["name"], {**old, "action": "not in this grid"})
@@ -291,22 +320,19 @@ def sweep_command(req: SweepRequest) -> int:
     kind, grid, configs = resolve_request(req)
     check_envs(configs)
     check_backend(req)
-    name = req.name or default_sweep_name(kind, configs)
-    if not name or "/" in name or name.startswith("."):
-        raise ConfigError(f"--name must be a plain folder name, got {name!r}")
+    name = check_folder_name(req.name or default_sweep_name(kind, configs))
     # Absolute: Ray workers on other nodes must find the same (shared) storage path.
     sweep_dir = (Path(req.runs_dir) / name).absolute()
-    plan = plan_sweep(sweep_dir, configs)
-    if req.dry_run:
-        print_plan(sweep_dir, plan)
-        return 0
-
+    plan = plan_sweep(sweep_dir, configs, warn_stderr)
     cores = available_cores()
-    if req.backend == "local":
-        workers, threads = split_cores(req.workers, req.threads, sum(p.action != "skip" for p in plan), cores,
+    if req.backend == "local":  # checked before --dry-run returns: a dry run validates what the real one does
+        workers, threads = split_cores(req.workers, req.threads, sum(p.action in RUNNABLE for p in plan), cores,
                                        warn_stderr)
     else:
         workers, threads = 0, req.threads or max(1, int(req.cpus_per_run))
+    if req.dry_run:
+        print_plan(sweep_dir, plan)
+        return 0
     sweep_dir.mkdir(parents=True, exist_ok=True)
     previous = read_json(sweep_dir / "manifest.json") if (sweep_dir / "manifest.json").exists() else None
     header = {"format": 1, "name": name, "kind": kind, "grid": grid,
@@ -324,9 +350,9 @@ def sweep_command(req: SweepRequest) -> int:
 
     jobs = [{"name": p.name, "sweep_dir": str(sweep_dir), "config": p.config.to_json(),
              "action": "resume" if p.action == "resume" else "start", "threads": threads,
-             "tensorboard": req.tensorboard} for p in plan if p.action != "skip"]
+             "tensorboard": req.tensorboard} for p in plan if p.action in RUNNABLE]
     overview = SweepOverview(f"sweep {name}", [
-        OverviewRow(p.name, p.config.steps, status="skipped" if p.action == "skip" else "pending",
+        OverviewRow(p.name, p.config.steps, status=PLANNED_STATUS.get(p.action, "pending"),
                     step=p.done_step) for p in plan])
 
     def handle(kind: str, run: str, *args) -> None:
@@ -359,10 +385,13 @@ def sweep_command(req: SweepRequest) -> int:
             row["status"] = "interrupted" if row["status"] == "running" else "pending"
     write_manifest(sweep_dir, header, rows)
     current = [rows[p.name] for p in plan]
-    failed = [r for r in current if r["status"] == "failed"]
+    failed = [r for r in current if r["status"] in ("failed", "damaged")]
     print(f"sweep {sweep_dir}: {overview.summary()}; manifest {sweep_dir / 'manifest.json'}")
     for r in failed:
-        print(f"  failed: {r['name']}: {r['error']} (log: {sweep_dir / 'logs' / (r['name'] + '.log')})")
+        if r["status"] == "damaged":
+            print(f"  damaged, left alone: {r['name']} (see the warning above; `redq ls {sweep_dir}` names the reason)")
+        else:
+            print(f"  failed: {r['name']}: {r['error']} (log: {sweep_dir / 'logs' / (r['name'] + '.log')})")
     if interrupted or any(r["status"] in ("interrupted", "pending") for r in current):
         print("interrupted; run the same command again to resume")
         return 130

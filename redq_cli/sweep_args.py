@@ -11,6 +11,14 @@ PASSTHROUGH = ("start_steps", "batch_size", "hidden", "lr", "gamma", "tau", "buf
                "eval_episodes", "save_every", "keep", "video_every", "env_kwarg", "device", "precision", "compile")
 
 
+MAX_RUNS = 10_000  # a sweep plans at most this many runs: more is a typo, and planning it would hang
+
+
+def refuse_too_many(count: int, what: str) -> None:
+    if count > MAX_RUNS:
+        raise ConfigError(f"{what} gives {count} runs; a sweep plans at most {MAX_RUNS} (split it into several)")
+
+
 def parse_seeds(text: Optional[str]) -> list[int]:
     """'0-3' -> [0, 1, 2, 3]; '0,5,9' -> [0, 5, 9]; ranges and lists mix ('0-2,7')."""
     if text is None or not text.strip():
@@ -23,6 +31,7 @@ def parse_seeds(text: Optional[str]) -> list[int]:
                 a, b = (int(v) for v in part.split("-", 1))
                 if b < a:
                     raise ValueError
+                refuse_too_many(len(seeds) + b - a + 1, f"--seeds {text}")  # counted before expanding
                 seeds.extend(range(a, b + 1))
             else:
                 seeds.append(int(part))

@@ -18,7 +18,7 @@ from typing import Any, Optional
 
 from .config import ConfigError, RunConfig
 from .events import TrainEvents
-from .store import RunError
+from .errors import RunError
 
 
 # ---------------------------------------------------------------------------- one run, in a worker

@@ -110,7 +110,7 @@ class SweepOverview:
 
     @property
     def finished_count(self) -> int:
-        return sum(r.status in ("finished", "skipped", "failed", "interrupted") for r in self.rows.values())
+        return sum(r.status in ("finished", "skipped", "failed", "interrupted", "damaged") for r in self.rows.values())
 
     def refresh(self) -> None:
         if self.live is not None:

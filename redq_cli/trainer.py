@@ -20,10 +20,13 @@ import torch
 from .agent import Agent
 from .buffer import ReplayBuffer
 from .config import ConfigError, RunConfig
+from .errors import CheckpointCorrupt
 from .envs import ActionScaler, make_env
 from .events import TrainEvents
 from .rollout import evaluate, evaluation_seeds
-from .store import CheckpointStore, CsvLog, LoadedCheckpoint, write_json_atomic
+from .run_files import CsvLog, write_json_atomic
+from .run_paths import RunPaths
+from .store import CheckpointStore, LoadedCheckpoint
 
 EPISODE_COLUMNS = ("step", "episode", "return", "length", "time_s")
 EVAL_COLUMNS = ("step", "mean_return", "std_return", "episodes", "time_s")
@@ -61,9 +64,10 @@ class TrainResult:
 
 
 class Trainer:
-    def __init__(self, cfg: RunConfig, run_dir: Path, events: Optional[TrainEvents] = None,
+    def __init__(self, cfg: RunConfig, run_dir: Optional[Path] = None, events: Optional[TrainEvents] = None,
                  stop: Optional[StopFlag] = None) -> None:
-        self.cfg, self.run_dir = cfg, Path(run_dir)
+        """Build env, agent and buffer; with `run_dir`, also attach the run folder (see `attach`)."""
+        self.cfg = cfg
         self.events = events or TrainEvents()
         self.stop = stop or StopFlag()
         if cfg.threads:
@@ -78,11 +82,14 @@ class Trainer:
         random.seed(cfg.seed)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)  # random actions, minibatches, episode seeds
-        self.agent = Agent(cfg, obs_dim, act_dim, self.device)
+        try:
+            self.agent = Agent(cfg, obs_dim, act_dim, self.device)
+        except (MemoryError, RuntimeError) as exc:
+            if not isinstance(exc, MemoryError) and "alloc" not in str(exc).lower():
+                raise
+            raise ConfigError(f"the networks do not fit in memory (--hidden {','.join(map(str, cfg.hidden))}, "
+                              f"-N {cfg.n_critics}): {str(exc).splitlines()[0][:120]}") from None
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
-        self.store = CheckpointStore(self.run_dir, keep=cfg.keep)
-        self.episodes_csv = CsvLog(self.run_dir / "episodes.csv", EPISODE_COLUMNS)
-        self.evals_csv = CsvLog(self.run_dir / "evals.csv", EVAL_COLUMNS)
         # counters and statistics (all saved in checkpoints)
         self.step = 0
         self.episode = 0
@@ -97,6 +104,20 @@ class Trainer:
         self._saved_step: Optional[int] = None  # step of the newest checkpoint on disk
         self.obs: Optional[np.ndarray] = None  # None until the first episode begins
         self.episode_actions: list[np.ndarray] = []
+        if run_dir is not None:
+            self.attach(run_dir)
+
+    def attach(self, run_dir: Path) -> None:
+        """Write into `run_dir` from now on: the checkpoint store and the CSV logs (creates the CSVs).
+
+        Separate from building so that `redq train` builds everything that can
+        fail before it creates the run folder.
+        """
+        self.run_dir = Path(run_dir)
+        paths = RunPaths(self.run_dir)
+        self.store = CheckpointStore(self.run_dir, keep=self.cfg.keep)
+        self.episodes_csv = CsvLog(paths.episodes_csv, EPISODE_COLUMNS)
+        self.evals_csv = CsvLog(paths.evals_csv, EVAL_COLUMNS)
 
     # ------------------------------------------------------------------ the loop (Algorithm 1)
     def run(self) -> TrainResult:
@@ -226,23 +247,28 @@ class Trainer:
 
     def restore(self, loaded: LoadedCheckpoint) -> None:
         """Continue exactly where `loaded` was taken: weights, optimizers, RNGs, buffer, env state."""
-        meta = loaded.meta
+        meta = loaded.record()
+        for key, kind in (("agent", dict), ("torch_rng", torch.Tensor)):
+            if not isinstance(loaded.tensors.get(key), kind):
+                raise CheckpointCorrupt(f"{loaded.path / 'state.pt'} has no {key}")
+        if set(loaded.episode) != {"actions", "obs"}:
+            raise CheckpointCorrupt(f"{loaded.path / 'episode.npz'} does not hold the partial episode")
         self.agent.load_state_dict(loaded.tensors["agent"])
         torch.set_rng_state(loaded.tensors["torch_rng"].cpu())
         if "cuda_rng" in loaded.tensors and torch.cuda.is_available():
             torch.cuda.set_rng_state_all([s.cpu() for s in loaded.tensors["cuda_rng"]])
-        self.rng.bit_generator.state = meta["numpy_rng"]
-        random.setstate(_python_rng_from_json(meta["python_rng"]))
+        self.rng.bit_generator.state = meta.numpy_rng
+        random.setstate(_python_rng_from_json(meta.python_rng))
         self.store.restore_buffer(loaded, self.buffer)
-        self.step, self.episode, self.updates = meta["step"], meta["episode"], meta["updates"]
-        self.recent_returns = deque(meta["recent_returns"], maxlen=100)
-        self.best_eval = meta["best_eval"]
-        self.train_time_before = meta["train_time_s"]
-        self.latest_scalars = meta.get("latest_scalars", {})
+        self.step, self.episode, self.updates = meta.step, meta.episode, meta.updates
+        self.recent_returns = deque(meta.recent_returns, maxlen=100)
+        self.best_eval = meta.best_eval
+        self.train_time_before = meta.train_time_s
+        self.latest_scalars = dict(meta.latest_scalars)
         self._first_step = self._saved_step = self.step
         self.episodes_csv.truncate_after(self.step)
         self.evals_csv.truncate_after(self.step)
-        self.replay_partial_episode(meta["partial_episode"], loaded.episode)
+        self.replay_partial_episode(meta.partial_episode, loaded.episode)
 
     def replay_partial_episode(self, partial: dict[str, Any], saved: dict[str, np.ndarray]) -> None:
         """Box2D cannot be pickled: reset with the episode's seed and replay its actions."""
@@ -270,4 +296,4 @@ def _python_rng_from_json(state: list) -> tuple:
 
 
 def write_config(run_dir: Path, cfg: RunConfig, extra: dict[str, Any]) -> None:
-    write_json_atomic(Path(run_dir) / "config.json", {**cfg.to_json(), **extra})
+    write_json_atomic(RunPaths(run_dir).config, {**cfg.to_json(), **extra})

@@ -24,7 +24,8 @@ import numpy as np
 
 from .config import ConfigError, RunConfig
 from .envs import make_env, short_name
-from .store import RunError, write_atomic
+from .errors import RunError
+from .run_files import write_atomic
 
 DEFAULT_FPS = 30  # for envs whose metadata names no render_fps
 STRIP_PAD = 4  # pixels between and around the frames of a strip

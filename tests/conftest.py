@@ -46,3 +46,11 @@ def _one_thread(monkeypatch):
     import torch
 
     torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session")
+def small_run(tmp_path_factory):
+    """One small real run shared by the hardening tests, which damage copies of it (tests/hostile.py)."""
+    from hostile import make_small_run
+
+    return make_small_run(tmp_path_factory.mktemp("small_run"))

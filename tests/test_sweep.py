@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import run_redq
+from conftest import ROOT, run_redq
 from redq_cli.config import ConfigError, resolve_config
 from redq_cli.session import default_run_name, start_run
 from redq_cli.sweep import default_sweep_name, table1_configs
@@ -159,21 +159,41 @@ def _free_port() -> int:
 
 
 @pytest.fixture
-def ray_cluster(tmp_path):
-    """A real single-node Ray cluster on this machine, started with `ray start --block`, stopped after.
+def loopback_namespace():
+    """A network namespace of its own with only `lo` up: nothing started in it can listen elsewhere.
 
-    Ray swaps a loopback --node-ip-address for the host's own address, so the
-    cluster listens there; every port is picked free so parallel test runs
-    never meet. Ray 2.5x enables token authentication: the test makes a token.
+    Ray swaps a loopback --node-ip-address for the host's own address and
+    listens there; inside this namespace the host has no other address. Needs
+    root (or CAP_SYS_ADMIN) and iproute2; skipped with the reason otherwise.
+    """
+    name = f"redq-test-{os.getpid()}-{secrets.token_hex(2)}"
+    made = subprocess.run(["ip", "netns", "add", name], capture_output=True, text=True) \
+        if shutil.which("ip") else None
+    if made is None or made.returncode != 0:
+        pytest.skip("cannot make a network namespace here (needs root and iproute2's `ip netns`): "
+                    + (made.stderr.strip() if made is not None else "no `ip` command"))
+    try:
+        subprocess.run(["ip", "-n", name, "link", "set", "lo", "up"], check=True)
+        yield ["ip", "netns", "exec", name]
+    finally:
+        subprocess.run(["ip", "netns", "delete", name], capture_output=True)
+
+
+@pytest.fixture
+def ray_cluster(tmp_path, loopback_namespace):
+    """A real single-node Ray cluster inside the loopback-only namespace, started with `ray start --block`.
+
+    Every port is picked free so parallel test runs never meet. Ray 2.5x
+    enables token authentication: the test makes a token.
     """
     pytest.importorskip("ray", reason="Ray is an optional extra (pip install -e '.[ray]')")
     port = _free_port()
     env = {**os.environ, "RAY_AUTH_TOKEN": secrets.token_hex(32), "RAY_USAGE_STATS_ENABLED": "0"}
     temp_dir = Path(f"/tmp/redq-ray-{os.getpid()}-{secrets.token_hex(2)}")  # short: Ray's socket paths
     ray_cli = Path(sys.executable).with_name("ray")
-    cmd = [str(ray_cli), "start", "--head", "--block", f"--port={port}", "--node-ip-address=127.0.0.1",
-           "--num-cpus=2", "--num-gpus=0", "--include-dashboard=false", "--disable-usage-stats",
-           f"--temp-dir={temp_dir}", f"--dashboard-agent-listen-port={_free_port()}",
+    cmd = [*loopback_namespace, str(ray_cli), "start", "--head", "--block", f"--port={port}",
+           "--node-ip-address=127.0.0.1", "--num-cpus=2", "--num-gpus=0", "--include-dashboard=false",
+           "--disable-usage-stats", f"--temp-dir={temp_dir}", f"--dashboard-agent-listen-port={_free_port()}",
            f"--dashboard-agent-grpc-port={_free_port()}", f"--runtime-env-agent-port={_free_port()}",
            f"--metrics-export-port={_free_port()}", f"--ray-client-server-port={_free_port()}"]
     log = open(tmp_path / "ray-start.log", "w")
@@ -183,7 +203,7 @@ def ray_cluster(tmp_path):
         while "Ray runtime started" not in (tmp_path / "ray-start.log").read_text():
             assert head.poll() is None and time.monotonic() < deadline, (tmp_path / "ray-start.log").read_text()
             time.sleep(0.5)
-        yield f"127.0.0.1:{port}", env
+        yield f"127.0.0.1:{port}", env, loopback_namespace
     finally:
         head.send_signal(signal.SIGTERM)  # --block: stops every process this head started
         try:
@@ -195,12 +215,29 @@ def ray_cluster(tmp_path):
         shutil.rmtree(temp_dir, ignore_errors=True)
 
 
+def _in_namespace(prefix: list[str], args: list, env: dict) -> subprocess.CompletedProcess:
+    return subprocess.run([*prefix, sys.executable, "-m", "redq_cli", *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=240, env={**env, "PYTHONUNBUFFERED": "1"})
+
+
+CLUSTER_ADDRESSES = """
+import ipaddress, json, sys
+import ray
+ray.init(address=sys.argv[1], logging_level="ERROR")
+nodes = ray.nodes()
+addresses = [n["NodeManagerAddress"] for n in nodes] + [ray.get_runtime_context().gcs_address.rsplit(":", 1)[0]]
+print(json.dumps({"addresses": addresses, "nodes": len(nodes)}))
+"""
+
+
 @pytest.mark.slow
 def test_ray_backend_runs_a_sweep_on_a_local_cluster(tmp_path, ray_cluster):
-    address, env = ray_cluster
+    import ipaddress
+
+    address, env, namespace = ray_cluster
     args = ["sweep", "--algo", "sac", "--seeds", "0,1", *FAST, "--backend", "ray", "--address", address,
             "--cpus-per-run", "1", "--name", "rayt", "--runs-dir", tmp_path]
-    proc = run_redq(*args, env=env, timeout=240)
+    proc = _in_namespace(namespace, args, env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     sweep = tmp_path / "rayt"
     runs = manifest(sweep)["runs"]
@@ -209,8 +246,15 @@ def test_ray_backend_runs_a_sweep_on_a_local_cluster(tmp_path, ray_cluster):
     for r in runs:
         status = json.loads((sweep / r["name"] / "status.json").read_text())
         assert status["state"] == "finished" and status["step"] == 300
-    again = run_redq(*args, env=env, timeout=240)
+    again = _in_namespace(namespace, args, env)
     assert again.returncode == 0 and "2 skipped" in again.stdout
+    # Every address the cluster reports is a loopback one: no traffic can leave this machine.
+    probe = subprocess.run([*namespace, sys.executable, "-c", CLUSTER_ADDRESSES, address], capture_output=True,
+                           text=True, timeout=120, env=env)
+    assert probe.returncode == 0, probe.stderr
+    reported = json.loads(probe.stdout.strip().splitlines()[-1])
+    assert reported["nodes"] >= 1
+    assert all(ipaddress.ip_address(a).is_loopback for a in reported["addresses"]), reported
 
 
 def test_overview_table_stays_readable_with_26_runs():

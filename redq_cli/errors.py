@@ -1,0 +1,23 @@
+"""The errors the command line turns into exit codes, in a module that imports nothing heavy.
+
+`redq --help` and every error in the options themselves must not import torch,
+so the CLI catches these classes from here, not from the modules that do the work.
+"""
+
+from __future__ import annotations
+
+
+class RunError(Exception):
+    """A problem with a run folder or checkpoint the user can act on (exit code 2)."""
+
+
+class CheckpointCorrupt(RunError):
+    """A checkpoint is damaged: a file missing, truncated, not matching its checksum, or not a valid record."""
+
+
+class UnsafePath(CheckpointCorrupt):
+    """A name read from a run folder's own files would lead outside the folder, or through a symlink."""
+
+
+class CheckpointWriteError(RuntimeError):
+    """Saving failed (disk full, permission denied, ...); the previous checkpoint is untouched."""

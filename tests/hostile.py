@@ -1,0 +1,74 @@
+"""Helpers for the hardening tests: a small real run to damage, a sibling folder to watch, the CLI in-process."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import os
+import shutil
+from pathlib import Path
+
+from conftest import TINY, run_redq
+
+# A 300-step SAC run on Pendulum: checkpoints at 100, 200 and 300 (updates start at 256).
+RUN_ARGS = ["train", "Pendulum-v1", "--algo", "sac", "--steps", "300", "--save-every", "100", "--keep", "5",
+            "--eval-every", "150", "--eval-episodes", "1", "--seed", "3", "--name", "run", *TINY]
+
+
+def make_small_run(base: Path) -> Path:
+    run_redq(*RUN_ARGS, "--runs-dir", base, check=True)
+    return base / "run"
+
+
+def lab(template: Path, where: Path) -> tuple[Path, Path]:
+    """A fresh copy of the template run and, beside it, an `outside/` folder an attack would aim at."""
+    where.mkdir(parents=True, exist_ok=True)
+    run = where / "runs" / "run"
+    shutil.copytree(template, run, symlinks=True)
+    outside = where / "outside"
+    (outside / "ckpt" / "step-0000000100").mkdir(parents=True)
+    latest = template / "checkpoints" / "step-0000000300"
+    for name in ("meta.json", "state.pt", "episode.npz"):  # a complete foreign checkpoint
+        shutil.copy(latest / name, outside / "ckpt" / "step-0000000100" / name)
+    segment = sorted((template / "checkpoints" / "buffer").iterdir())[0]
+    shutil.copy(segment, outside / segment.name)  # a foreign replay-buffer segment with a valid name
+    (outside / "notes.txt").write_text("a file of the user's that must stay as it is\n")
+    return run, outside
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    """Every entry below `folder` (links not followed) with its content hash: equal snapshots = untouched."""
+    out = {}
+    for dirpath, dirnames, filenames in os.walk(folder):
+        for name in dirnames + filenames:
+            path = Path(dirpath) / name
+            rel = str(path.relative_to(folder))
+            if path.is_symlink():
+                out[rel] = "link:" + os.readlink(path)
+            elif path.is_file():
+                out[rel] = hashlib.sha256(path.read_bytes()).hexdigest()
+            else:
+                out[rel] = "dir"
+    return out
+
+
+def redq(*args) -> tuple[int, str, str]:
+    """`redq ARGS` in this process through the CLI's real entry point: (exit code, stdout, stderr)."""
+    from redq_cli.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main([str(a) for a in args])
+    return code, out.getvalue(), err.getvalue()
+
+
+def edit_json(path: Path, **changes) -> None:
+    data = json.loads(path.read_text())
+    data.update(changes)
+    path.write_text(json.dumps(data))
+
+
+def latest_checkpoint(run: Path) -> Path:
+    return run / "checkpoints" / (run / "checkpoints" / "latest").read_text().strip()

@@ -1,0 +1,186 @@
+"""Property-based attacks on a run folder and on command lines (hypothesis).
+
+Each example damages a fresh copy of one small real run (its config.json,
+the newest checkpoint's meta.json, the pointers, the segment list, the CSV
+logs) or builds a `redq train` command line from generated values, runs a
+command through the CLI's real entry point and asserts what docs/reliability.md
+promises: exit 0 (possibly with the documented fallback warning) or exit 2
+with one line, never a traceback, and an `outside/` folder beside the run
+byte-identical before and after: nothing read from it into the run, nothing
+written or deleted there.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import pytest
+
+hypothesis = pytest.importorskip("hypothesis", reason="hypothesis is in the [test] extra")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from hostile import lab, latest_checkpoint, redq, snapshot  # noqa: E402
+
+FAST = settings(deadline=None, derandomize=True, database=None,
+                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+
+SCALARS = (st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True)
+           | st.text(max_size=12))
+JSON = st.recursive(SCALARS, lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner,
+                                                                                         max_size=3), max_leaves=5)
+PATHS = st.sampled_from([
+    "../../outside/ckpt/step-0000000100", "../outside", "/", "/etc/passwd", "step-0000000100", "step-0000000200",
+    "step-0000000300/../../../outside/notes.txt", "step-0000000200\n", "step-9999999999", "step-1", ".",
+    "OUTSIDE", "",
+]) | st.text(max_size=24)
+SEGMENT_NAMES = st.sampled_from([
+    "../../../outside/SEGMENT", "/tmp/SEGMENT", "SEGMENT", "seg-000000000000-000000000300-abcdef.npz",
+    "seg-000000000000-000000000300-abcdef.npz/../../x", "buffer/../SEGMENT",
+]) | st.text(max_size=40)
+
+
+def _set(path: Path, key: str, value) -> None:
+    try:
+        data = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError):
+        data = {}
+    if not isinstance(data, dict):
+        data = {}
+    if value is _DELETE:
+        data.pop(key, None)
+    else:
+        data[key] = value
+    path.write_text(json.dumps(data, allow_nan=True))
+
+
+_DELETE = object()
+CONFIG_KEYS = st.sampled_from(["env_id", "env_kwargs", "algo", "n_critics", "m_subset", "utd", "alpha", "hidden",
+                               "lr", "batch_size", "buffer_size", "steps", "seed", "start_steps", "keep", "device",
+                               "threads", "precision", "compile", "experiment_id"]) | st.text(max_size=8)
+META_KEYS = st.sampled_from(["format_version", "step", "episode", "updates", "train_time_s", "best_eval",
+                             "recent_returns", "numpy_rng", "python_rng", "partial_episode", "config",
+                             "buffer_added", "buffer_segments", "sha256", "latest_scalars"]) | st.text(max_size=8)
+
+
+@st.composite
+def damage(draw):
+    """One mutation of a run folder, as (description, function(run, outside))."""
+    kind = draw(st.sampled_from(["config key", "config file", "meta key", "meta file", "pointer", "pointer link",
+                                 "segments", "csv", "status"]))
+    value = draw(JSON | st.just(_DELETE))
+    if kind == "config key":
+        key = draw(CONFIG_KEYS)
+        return f"config.json[{key!r}] = {value!r}", lambda run, out: _set(run / "config.json", key, value)
+    if kind == "config file":
+        raw = draw(st.binary(max_size=40) | JSON.map(lambda v: json.dumps(v).encode()))
+        return f"config.json = {raw!r}", lambda run, out: (run / "config.json").write_bytes(raw)
+    if kind == "meta key":
+        key = draw(META_KEYS)
+        return f"meta.json[{key!r}] = {value!r}", lambda run, out: _set(latest_checkpoint(run) / "meta.json", key,
+                                                                           value)
+    if kind == "meta file":
+        raw = draw(st.binary(max_size=40) | JSON.map(lambda v: json.dumps(v).encode()))
+        return f"meta.json = {raw!r}", lambda run, out: (latest_checkpoint(run) / "meta.json").write_bytes(raw)
+    if kind in ("pointer", "pointer link"):
+        which, target = draw(st.sampled_from(["latest", "best"])), draw(PATHS)
+
+        def point(run, out):
+            file = run / "checkpoints" / which
+            resolved = target.replace("OUTSIDE", str(out))
+            if kind == "pointer":
+                file.write_text(resolved)
+            else:
+                file.unlink(missing_ok=True)
+                file.symlink_to(resolved or ".")
+        return f"{kind} {which} -> {target!r}", point
+    if kind == "segments":
+        names = draw(st.lists(SEGMENT_NAMES, max_size=3))
+
+        def segments(run, out):
+            foreign = next(p.name for p in out.iterdir() if p.suffix == ".npz")
+            _set(latest_checkpoint(run) / "meta.json", "buffer_segments",
+                 [n.replace("SEGMENT", foreign) for n in names])
+        return f"buffer_segments = {names!r}", segments
+    if kind == "status":
+        return f"status.json[state] = {value!r}", lambda run, out: _set(run / "status.json", "state", value)
+    raw = draw(st.binary(max_size=60))
+    return f"episodes.csv += {raw!r}", lambda run, out: open(run / "episodes.csv", "ab").write(raw)
+
+
+COMMANDS = {
+    "eval": lambda run: ["eval", run, "--episodes", "1", "--max-steps", "3", "--json"],
+    "eval best": lambda run: ["eval", run, "--checkpoint", "best", "--episodes", "1", "--max-steps", "3"],
+    "ls": lambda run: ["ls", run.parent, "--json"],
+    "render": lambda run: ["render", run, "--frames", "--strip-frames", "2", "--max-steps", "3"],
+}
+
+
+def attack(template: Path, mutation, command) -> None:
+    description, apply = mutation
+    with tempfile.TemporaryDirectory() as tmp:
+        run, outside = lab(template, Path(tmp))
+        before = snapshot(outside)
+        apply(run, outside)
+        code, out, err = redq(*command(run))
+        context = f"{description} then {' '.join(map(str, command(run)))}: exit {code}\n{out}\n{err}"
+        assert code in (0, 2), context
+        assert "Traceback" not in out + err, context
+        if code == 2:
+            errors = [line for line in err.splitlines() if line.startswith("error:")]
+            assert len(errors) == 1, context
+        assert snapshot(outside) == before, context
+
+
+@FAST
+@settings(max_examples=160)
+@given(mutation=damage(), command=st.sampled_from(sorted(COMMANDS)))
+def test_reading_a_damaged_run_exits_0_or_2_and_never_touches_outside(small_run, mutation, command):
+    attack(small_run, mutation, COMMANDS[command])
+
+
+@FAST
+@settings(max_examples=25)
+@given(mutation=damage())
+def test_resuming_a_damaged_run_exits_0_or_2_and_never_touches_outside(small_run, mutation):
+    attack(small_run, mutation, lambda run: ["resume", run, "--quiet"])
+
+
+FLAG_VALUES = {
+    "--seed": st.integers(-5, 2**40).map(str) | st.text(max_size=4),
+    "--lr": st.sampled_from(["inf", "-inf", "nan", "0", "-1", "1e-3", "1e308", "x"]),
+    "--gamma": st.sampled_from(["0", "1", "1.5", "nan", "0.9"]),
+    "--steps": st.integers(-3, 40).map(str),
+    "--batch-size": st.integers(-1, 40).map(str),
+    "--start-steps": st.integers(-1, 40).map(str),
+    "--buffer-size": st.sampled_from(["0", "10", "100", str(10**13), "-4"]),
+    "--hidden": st.sampled_from(["8", "8,8", "0", "-1,3", "a", "8x8", ""]),
+    "--name": PATHS,
+    "--env-kwarg": st.sampled_from(["g=bogus", "g=5", "nope=1", "=", "g"]),
+    "--keep": st.integers(-1, 3).map(str),
+    "--threads": st.integers(-1, 2).map(str),
+}
+
+
+@FAST
+@settings(max_examples=50)
+@given(flags=st.dictionaries(st.sampled_from(sorted(FLAG_VALUES)), st.none(), min_size=1, max_size=4)
+       .flatmap(lambda keys: st.fixed_dictionaries({k: FLAG_VALUES[k] for k in keys})))
+def test_generated_train_command_lines_exit_0_or_2_and_stay_in_runs_dir(flags):
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        (tmp / "outside").mkdir()
+        (tmp / "outside" / "notes.txt").write_text("mine")
+        args = ["train", "Pendulum-v1", "--hidden", "8", "--batch-size", "8", "--start-steps", "20", "--steps", "30",
+                "--eval-every", "0", "--quiet", "--runs-dir", tmp / "runs"]
+        for flag, value in flags.items():
+            args += [flag, value.replace("OUTSIDE", str(tmp / "outside"))]
+        code, out, err = redq(*args)
+        context = f"{args}: exit {code}\n{out}\n{err}"
+        assert code in (0, 2) and "Traceback" not in out + err, context
+        assert snapshot(tmp / "outside") == {"notes.txt": snapshot(tmp / "outside")["notes.txt"]}, context
+        assert sorted(p.name for p in tmp.iterdir()) in (["outside"], ["outside", "runs"]), context
+        if code == 2:
+            assert not (tmp / "runs").exists() or not any((tmp / "runs").iterdir()), context
