@@ -142,32 +142,32 @@ class RunPaths:
 
     @property
     def buffer(self) -> Path:
-        return self.not_a_link(self.inside(self.checkpoints / "buffer"))
+        return self.inside(self.not_a_link(self.checkpoints / "buffer"))
 
     def checkpoint(self, name: str) -> Path:
         """checkpoints/<name> for a name of the store's pattern (it may come from a pointer file)."""
         if not is_checkpoint_name(name):
             raise UnsafePath(f"{name!r} is not a checkpoint name (step-<10 digits>)")
-        return self.not_a_link(self.inside(self.checkpoints / name))
+        return self.inside(self.not_a_link(self.checkpoints / name))
 
     def checkpoint_file(self, checkpoint_dir: Path, name: str) -> Path:
         """A file of one checkpoint (meta.json, state.pt, episode.npz): never through a link."""
         self.not_a_link(checkpoint_dir)
-        return self.not_a_link(self.inside(checkpoint_dir / name))
+        return self.inside(self.not_a_link(checkpoint_dir / name))
 
     def pointer(self, which: str) -> Path:
         if which not in POINTERS:
             raise UnsafePath(f"{which!r} is not a checkpoint pointer")
-        return self.not_a_link(self.inside(self.checkpoints / which))
+        return self.inside(self.not_a_link(self.checkpoints / which))
 
     def segment(self, name: str) -> Path:
         """checkpoints/buffer/<name> for a name of the store's segment pattern (names come from meta.json)."""
         segment_range(name)
-        return self.not_a_link(self.inside(self.buffer / name))
+        return self.inside(self.not_a_link(self.buffer / name))
 
     def entries(self, folder: Path) -> list[Path]:
         """Entries of a folder inside the run, links included but never followed (for rotation)."""
-        folder = self.not_a_link(self.inside(folder))
+        folder = self.inside(self.not_a_link(folder))
         if not folder.is_dir():
             return []
         return sorted(folder.iterdir())

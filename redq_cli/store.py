@@ -234,8 +234,7 @@ class CheckpointStore:
         except CheckpointCorrupt:
             raise
         except Exception as exc:  # noqa: BLE001 - torch/numpy raise many types for a bad file; all mean damaged
-            raise CheckpointCorrupt(f"{path} could not be read ({type(exc).__name__}: "
-                                    f"{str(exc).splitlines()[0][:200] if str(exc) else ''})") from None
+            raise CheckpointCorrupt(f"{path} could not be read ({_first_line(exc)})") from None
 
     def _load(self, path: Path, device, with_buffer: bool) -> LoadedCheckpoint:
         self.paths.checkpoint(path.name)
@@ -249,11 +248,17 @@ class CheckpointStore:
                 raise CheckpointCorrupt(f"{file} is missing") from None
             if sha256(blobs[name]) != meta["sha256"][name]:
                 raise CheckpointCorrupt(f"{file} is truncated or garbled (checksum mismatch)")
-        tensors = torch.load(io.BytesIO(blobs["state.pt"]), map_location=device, weights_only=True)
+        try:
+            tensors = torch.load(io.BytesIO(blobs["state.pt"]), map_location=device, weights_only=True)
+        except Exception as exc:  # noqa: BLE001 - UnpicklingError, RuntimeError, ...: all mean damaged
+            raise CheckpointCorrupt(f"{path / 'state.pt'} is not a tensors-only file ({_first_line(exc)})") from None
         if not isinstance(tensors, dict):
             raise CheckpointCorrupt(f"{path / 'state.pt'} does not hold a dict of tensors")
-        with np.load(io.BytesIO(blobs["episode.npz"]), allow_pickle=False) as npz:
-            episode = {k: npz[k] for k in npz.files}
+        try:
+            with np.load(io.BytesIO(blobs["episode.npz"]), allow_pickle=False) as npz:
+                episode = {k: npz[k] for k in npz.files}
+        except Exception as exc:  # noqa: BLE001
+            raise CheckpointCorrupt(f"{path / 'episode.npz'} is not a plain npz ({_first_line(exc)})") from None
         if with_buffer:
             for seg in meta["buffer_segments"]:
                 if not self.paths.segment(seg).is_file():
@@ -299,7 +304,7 @@ class CheckpointStore:
                     raise  # a refusal about the run (e.g. another configuration), not damage to this checkpoint
                 problem = str(exc)
             except Exception as exc:  # noqa: BLE001 - every failure to load or restore means damaged
-                problem = f"{path} could not be restored ({type(exc).__name__}: {str(exc)[:200]})"
+                problem = f"{path} could not be restored ({_first_line(exc)})"
             then = "fell back to the previous checkpoint" if i + 1 < len(candidates) else "no older checkpoint is left"
             if set_aside and not path.is_symlink():
                 aside = self.root / f"corrupt-{path.name}-{secrets.token_hex(2)}"
@@ -316,6 +321,12 @@ class CheckpointStore:
             raise RunError(f"{self.root.parent} has no checkpoint to resume from")
         return self.load_first(self.candidates("latest", warn), device=device, warn=warn, apply=apply,
                                set_aside=True)
+
+
+def _first_line(exc: BaseException) -> str:
+    """`Type: first line of the message`, short enough for a one-line warning."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0][:160]}" if text else type(exc).__name__
 
 
 def _torch_bytes(obj: Any) -> bytes:

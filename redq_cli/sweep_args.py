@@ -27,16 +27,13 @@ def parse_seeds(text: Optional[str]) -> list[int]:
     for part in text.split(","):
         part = part.strip()
         try:
-            if "-" in part:
-                a, b = (int(v) for v in part.split("-", 1))
-                if b < a:
-                    raise ValueError
-                refuse_too_many(len(seeds) + b - a + 1, f"--seeds {text}")  # counted before expanding
-                seeds.extend(range(a, b + 1))
-            else:
-                seeds.append(int(part))
+            a, b = (int(v) for v in part.split("-", 1)) if "-" in part else (int(part), int(part))
         except ValueError:
             raise ConfigError(f"--seeds expects ranges or lists like 0-3 or 0,5,9, got {text!r}") from None
+        if b < a:
+            raise ConfigError(f"--seeds range {part} ends before it starts")
+        refuse_too_many(len(seeds) + b - a + 1, f"--seeds {text}")  # counted before expanding
+        seeds.extend(range(a, b + 1))
     if any(s < 0 for s in seeds):
         raise ConfigError(f"--seeds must be non-negative, got {text!r}")
     return list(dict.fromkeys(seeds))
