@@ -8,6 +8,7 @@ import io
 import json
 import os
 import shutil
+import sys
 from pathlib import Path
 
 from conftest import TINY, run_redq
@@ -52,6 +53,40 @@ def snapshot(folder: Path) -> dict[str, str]:
             else:
                 out[rel] = "dir"
     return out
+
+
+_WATCHED: list[tuple[str, list[str]]] = []  # (folder, touches) while a `watching` block is open
+_PATH_EVENTS = {"open", "os.listdir", "os.scandir", "os.remove", "os.rename", "os.rmdir", "os.mkdir",
+                "os.symlink", "os.link", "shutil.rmtree", "shutil.copyfile", "os.chmod", "os.truncate"}
+
+
+def _audit(event: str, args: tuple) -> None:
+    if not _WATCHED or event not in _PATH_EVENTS or not args:
+        return
+    for arg in args[:2]:
+        if isinstance(arg, (str, bytes, os.PathLike)):
+            try:
+                path = os.path.realpath(os.fsdecode(arg))
+            except (TypeError, ValueError):
+                continue
+            for folder, touches in _WATCHED:
+                if path == folder or path.startswith(folder + os.sep):
+                    touches.append(f"{event} {path}")
+
+
+sys.addaudithook(_audit)  # audit hooks cannot be removed; this one is idle outside `watching`
+
+
+@contextlib.contextmanager
+def watching(folder: Path):
+    """Record every open, listing, rename or delete this process makes inside `folder` (Python audit events)."""
+    touches: list[str] = []
+    entry = (os.path.realpath(folder), touches)
+    _WATCHED.append(entry)
+    try:
+        yield touches
+    finally:
+        _WATCHED.remove(entry)
 
 
 def redq(*args) -> tuple[int, str, str]:

@@ -41,7 +41,7 @@ def one_line_error(code: int, err: str) -> None:
 
 # ---------------------------------------------------------------------------- pointers and segment names
 
-@pytest.mark.parametrize("target", ["../../outside/ckpt/step-0000000100", "ABSOLUTE", "step-0000000100/../../.."])
+@pytest.mark.parametrize("target", ["../../../outside/ckpt/step-0000000100", "ABSOLUTE", "step-0000000100/../../.."])
 def test_a_pointer_that_leaves_the_run_is_not_followed(room, target):
     run, outside, before = room
     if target == "ABSOLUTE":
@@ -71,7 +71,7 @@ def test_segment_names_from_meta_cannot_leave_the_run(room, template):
     meta_file = latest_checkpoint(run) / "meta.json"
     meta = json.loads(meta_file.read_text())
     foreign = next(p.name for p in outside.iterdir() if p.suffix == ".npz")
-    meta["buffer_segments"] = [f"../../../outside/{foreign}"]
+    meta["buffer_segments"] = [f"../../../../outside/{foreign}"]
     meta_file.write_text(json.dumps(meta))
     code, out, err = redq("resume", run, "--quiet")
     assert code == 0, err

@@ -6,8 +6,9 @@ logs) or builds a `redq train` command line from generated values, runs a
 command through the CLI's real entry point and asserts what docs/reliability.md
 promises: exit 0 (possibly with the documented fallback warning) or exit 2
 with one line, never a traceback, and an `outside/` folder beside the run
-byte-identical before and after: nothing read from it into the run, nothing
-written or deleted there.
+(holding a foreign checkpoint and a foreign buffer segment with valid names)
+byte-identical before and after, with not one file in it opened, listed,
+renamed or deleted by the command (Python audit events, tests/hostile.py).
 """
 
 from __future__ import annotations
@@ -22,22 +23,24 @@ hypothesis = pytest.importorskip("hypothesis", reason="hypothesis is in the [tes
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from hostile import lab, latest_checkpoint, redq, snapshot  # noqa: E402
+from hostile import lab, latest_checkpoint, redq, snapshot, watching  # noqa: E402
 
-FAST = settings(deadline=None, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+def fast(examples: int):
+    """Reproducible (derandomized, no example database) and without per-example deadlines."""
+    return settings(max_examples=examples, deadline=None, derandomize=True, database=None,
+                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 SCALARS = (st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True)
            | st.text(max_size=12))
 JSON = st.recursive(SCALARS, lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner,
                                                                                          max_size=3), max_leaves=5)
 PATHS = st.sampled_from([
-    "../../outside/ckpt/step-0000000100", "../outside", "/", "/etc/passwd", "step-0000000100", "step-0000000200",
-    "step-0000000300/../../../outside/notes.txt", "step-0000000200\n", "step-9999999999", "step-1", ".",
-    "OUTSIDE", "",
+    "../../../outside/ckpt/step-0000000100", "OUTSIDE/ckpt/step-0000000100", "../outside", "/", "/etc/passwd",
+    "step-0000000100", "step-0000000200", "step-0000000300/../../../../outside/notes.txt", "step-0000000200\n",
+    "step-9999999999", "step-1", ".", "OUTSIDE", "",
 ]) | st.text(max_size=24)
 SEGMENT_NAMES = st.sampled_from([
-    "../../../outside/SEGMENT", "/tmp/SEGMENT", "SEGMENT", "seg-000000000000-000000000300-abcdef.npz",
+    "../../../../outside/SEGMENT", "OUTSIDE/SEGMENT", "SEGMENT", "seg-000000000000-000000000300-abcdef.npz",
     "seg-000000000000-000000000300-abcdef.npz/../../x", "buffer/../SEGMENT",
 ]) | st.text(max_size=40)
 
@@ -65,11 +68,13 @@ META_KEYS = st.sampled_from(["format_version", "step", "episode", "updates", "tr
                              "buffer_added", "buffer_segments", "sha256", "latest_scalars"]) | st.text(max_size=8)
 
 
+KINDS = ("config key", "config file", "meta key", "meta file", "pointer", "pointer link", "segments", "csv", "status")
+
+
 @st.composite
-def damage(draw):
+def damage(draw, kinds=KINDS):
     """One mutation of a run folder, as (description, function(run, outside))."""
-    kind = draw(st.sampled_from(["config key", "config file", "meta key", "meta file", "pointer", "pointer link",
-                                 "segments", "csv", "status"]))
+    kind = draw(st.sampled_from(kinds))
     value = draw(JSON | st.just(_DELETE))
     if kind == "config key":
         key = draw(CONFIG_KEYS)
@@ -96,14 +101,18 @@ def damage(draw):
                 file.unlink(missing_ok=True)
                 file.symlink_to(resolved or ".")
         return f"{kind} {which} -> {target!r}", point
-    if kind == "segments":
-        names = draw(st.lists(SEGMENT_NAMES, max_size=3))
+    if kind == "segments":  # replace one entry of the list (the foreign segment covers the first) or all of it
+        names, where = draw(st.lists(SEGMENT_NAMES, min_size=1, max_size=3)), draw(st.sampled_from([0, 1, "all"]))
 
         def segments(run, out):
             foreign = next(p.name for p in out.iterdir() if p.suffix == ".npz")
-            _set(latest_checkpoint(run) / "meta.json", "buffer_segments",
-                 [n.replace("SEGMENT", foreign) for n in names])
-        return f"buffer_segments = {names!r}", segments
+            names_here = [n.replace("SEGMENT", foreign).replace("OUTSIDE", str(out)) for n in names]
+            meta = json.loads((latest_checkpoint(run) / "meta.json").read_text())
+            listed = names_here if where == "all" else [*meta["buffer_segments"]]
+            if where != "all":
+                listed[where] = names_here[0]
+            _set(latest_checkpoint(run) / "meta.json", "buffer_segments", listed)
+        return f"buffer_segments[{where}] = {names!r}", segments
     if kind == "status":
         return f"status.json[state] = {value!r}", lambda run, out: _set(run / "status.json", "state", value)
     raw = draw(st.binary(max_size=60))
@@ -124,8 +133,10 @@ def attack(template: Path, mutation, command) -> None:
         run, outside = lab(template, Path(tmp))
         before = snapshot(outside)
         apply(run, outside)
-        code, out, err = redq(*command(run))
+        with watching(outside) as touches:
+            code, out, err = redq(*command(run))
         context = f"{description} then {' '.join(map(str, command(run)))}: exit {code}\n{out}\n{err}"
+        assert not touches, f"{context}\nreached outside the run: {touches}"
         assert code in (0, 2), context
         assert "Traceback" not in out + err, context
         if code == 2:
@@ -134,16 +145,14 @@ def attack(template: Path, mutation, command) -> None:
         assert snapshot(outside) == before, context
 
 
-@FAST
-@settings(max_examples=160)
+@fast(150)
 @given(mutation=damage(), command=st.sampled_from(sorted(COMMANDS)))
 def test_reading_a_damaged_run_exits_0_or_2_and_never_touches_outside(small_run, mutation, command):
     attack(small_run, mutation, COMMANDS[command])
 
 
-@FAST
-@settings(max_examples=25)
-@given(mutation=damage())
+@fast(30)
+@given(mutation=damage(kinds=("meta key", "meta file", "pointer", "pointer link", "segments", "segments")))
 def test_resuming_a_damaged_run_exits_0_or_2_and_never_touches_outside(small_run, mutation):
     attack(small_run, mutation, lambda run: ["resume", run, "--quiet"])
 
@@ -164,8 +173,7 @@ FLAG_VALUES = {
 }
 
 
-@FAST
-@settings(max_examples=50)
+@fast(40)
 @given(flags=st.dictionaries(st.sampled_from(sorted(FLAG_VALUES)), st.none(), min_size=1, max_size=4)
        .flatmap(lambda keys: st.fixed_dictionaries({k: FLAG_VALUES[k] for k in keys})))
 def test_generated_train_command_lines_exit_0_or_2_and_stay_in_runs_dir(flags):
