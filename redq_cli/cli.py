@@ -75,6 +75,7 @@ def train(
     eval_episodes: int = typer.Option(5, "--eval-episodes", help="Episodes per evaluation. [default: 5]"),
     save_every: int = typer.Option(10_000, "--save-every", help="Checkpoint every K steps (0: only at the end). [default: 10000]"),
     keep: int = typer.Option(3, "--keep", help="Checkpoints kept (latest and best are never removed). [default: 3]"),
+    milestone_every: int = typer.Option(0, "--milestone-every", help="Also checkpoint at every multiple of K steps and keep those for good, beyond --keep (for `render --checkpoints`; 0: none). [default: 0]"),
     video_every: int = typer.Option(0, "--video-every", help="Record an evaluation episode mp4 every K steps (0: never). [default: 0]"),
     env_kwarg: List[str] = typer.Option([], "--env-kwarg", help="Extra env constructor argument key=value (repeatable). [default: none]"),
     name: Optional[str] = typer.Option(None, "--name", help="Run folder name. [default: <expid>-<Env>-s<seed>]"),
@@ -98,7 +99,7 @@ def train(
             seed=seed, start_steps=start_steps, batch_size=batch_size, hidden=_hidden(hidden), lr=lr, gamma=gamma,
             tau=tau, buffer_size=buffer_size, eval_every=eval_every, eval_episodes=eval_episodes,
             save_every=save_every, keep=keep, video_every=video_every, device=device, threads=threads,
-            precision=precision, compile=compile)
+            precision=precision, compile=compile, milestone_every=milestone_every)
         from .envs import make_env
 
         from .trainer import pick_device
@@ -123,6 +124,7 @@ def resume(
     eval_every: Optional[int] = typer.Option(None, "--eval-every", help="Evaluation cadence. [default: as saved]"),
     save_every: Optional[int] = typer.Option(None, "--save-every", help="Checkpoint cadence. [default: as saved]"),
     keep: Optional[int] = typer.Option(None, "--keep", help="Checkpoints kept. [default: as saved]"),
+    milestone_every: Optional[int] = typer.Option(None, "--milestone-every", help="Milestone checkpoint cadence (kept beyond --keep; 0: none). [default: as saved]"),
     video_every: Optional[int] = typer.Option(None, "--video-every", help="Video cadence. [default: as saved]"),
     quiet: bool = typer.Option(False, "--quiet", help="Print only the run folder and a final summary. [default: off]"),
 ):
@@ -130,7 +132,7 @@ def resume(
     from .session import resume_run
 
     overrides = dict(steps=steps, device=device, threads=threads, eval_every=eval_every,
-                     save_every=save_every, keep=keep, video_every=video_every)
+                     save_every=save_every, keep=keep, video_every=video_every, milestone_every=milestone_every)
     result = _guard(lambda: resume_run(run, overrides, quiet=quiet))
     raise typer.Exit(EXIT_INTERRUPTED if result.interrupted else 0)
 
@@ -155,12 +157,14 @@ def eval_command(
 
 @app.command()
 def render(
-    run: Optional[Path] = typer.Argument(None, help="Run folder. [default: the most recently updated run under --runs-dir]"),
+    runs: Optional[List[Path]] = typer.Argument(None, help="Run folder (several with --grid). [default: the most recently updated run under --runs-dir]"),
+    grid: bool = typer.Option(False, "--grid", help="One mp4 of the RUNs side by side (to the first RUN's videos/), every tile captioned with experiment id, step and return so far, all reset with the same episode seed; a tile whose episode has ended holds its last frame. [default: off]"),
+    checkpoints: Optional[str] = typer.Option(None, "--checkpoints", help="Learning-progress reel of one RUN: comma list of checkpoint steps, best, latest (e.g. 20000,60000,best), one episode each with the same seed, played in that order. [default: none]"),
     frames: bool = typer.Option(False, "--frames", help="Write a captioned PNG frame strip (to RUN/frames/) instead of the mp4. [default: off]"),
     video: Optional[bool] = typer.Option(None, "--video/--no-video", help="Write the mp4 (to RUN/videos/). [default: on, off with --frames]"),
     strip_frames: int = typer.Option(8, "--strip-frames", help="Frames in a strip, evenly spaced over the episode. [default: 8]"),
     strip_cols: int = typer.Option(0, "--strip-cols", help="Strip columns (frames wrap into rows); 0 puts all in one row. [default: 0]"),
-    frame_scale: float = typer.Option(0.5, "--frame-scale", help="Scale of each frame in the strip. [default: 0.5]"),
+    frame_scale: Optional[float] = typer.Option(None, "--frame-scale", help="Scale of each frame in the strip, or of each tile with --grid/--checkpoints. [default: 0.5 in strips, 1 in tiles]"),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder, or one .mp4/.png file for a single output. [default: RUN/videos, RUN/frames]"),
     episodes: int = typer.Option(1, "--episodes", help="Episodes to render (ep0, ep1, ...). [default: 1]"),
     checkpoint: str = typer.Option("latest", "--checkpoint", help="latest, best or a step number. [default: latest]"),
@@ -170,13 +174,21 @@ def render(
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Cut episodes after this many steps. [default: the env's time limit]"),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where to look for the latest run when RUN is omitted. [default: runs]"),
 ):
-    """Render episodes off-screen to an H.264 mp4 and/or a captioned PNG frame strip."""
+    """Render episodes off-screen to an H.264 mp4 and/or a captioned PNG frame strip; --grid compares runs,
+    --checkpoints shows one run's progress."""
     from .render import RenderOptions, render_command
 
     opts = RenderOptions(checkpoint=checkpoint, episodes=episodes, seed=seed, stochastic=stochastic, fps=fps,
                          video=(not frames) if video is None else video, strip=frames, strip_frames=strip_frames,
-                         strip_cols=strip_cols, frame_scale=frame_scale, out=out, max_steps=max_steps)
-    _guard(lambda: render_command(run, runs_dir, opts))
+                         strip_cols=strip_cols, frame_scale=0.5 if frame_scale is None else frame_scale,
+                         tile_scale=1.0 if frame_scale is None else frame_scale, out=out, max_steps=max_steps)
+    runs = runs or []
+    if grid or checkpoints is not None or len(runs) > 1:
+        from .montage import render_montage_command
+
+        _guard(lambda: render_montage_command(runs, runs_dir, grid, checkpoints, opts))
+        return
+    _guard(lambda: render_command(runs[0] if runs else None, runs_dir, opts))
 
 
 def _tensorboard_listener():

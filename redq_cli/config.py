@@ -69,6 +69,7 @@ class RunConfig:
     eval_episodes: int = 5
     save_every: int = 10_000
     keep: int = 3
+    milestone_every: int = 0  # checkpoints at multiples of this are never rotated away (0: none)
     video_every: int = 0
     log_every: int = 1000  # env steps between scalar read-outs (host syncs)
     # --- execution ---
@@ -108,7 +109,7 @@ ALGORITHM_FIELDS = (
 )
 # Fields `resume` may change; they do not alter the learning trajectory.
 RESUME_SAFE_FIELDS = ("steps", "device", "threads", "eval_every", "save_every", "keep",
-                      "video_every", "log_every", "compile")
+                      "video_every", "log_every", "compile", "milestone_every")
 
 
 def format_alpha(alpha: Optional[float]) -> str:
@@ -217,6 +218,7 @@ def validate(cfg: RunConfig) -> None:
     need(cfg.eval_episodes >= 1, f"--eval-episodes must be at least 1, got {cfg.eval_episodes}")
     need(cfg.save_every >= 0, f"--save-every must be >= 0 (0: only the final checkpoint), got {cfg.save_every}")
     need(cfg.keep >= 1, f"--keep must be at least 1, got {cfg.keep}")
+    need(cfg.milestone_every >= 0, f"--milestone-every must be >= 0 (0: none), got {cfg.milestone_every}")
     need(cfg.video_every >= 0, f"--video-every must be >= 0 (0 disables), got {cfg.video_every}")
     need(cfg.log_every >= 1, f"log interval must be at least 1, got {cfg.log_every}")
     need(cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),

@@ -49,7 +49,7 @@ import math
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Iterator, Optional
 
 import numpy as np
 import torch
@@ -57,7 +57,7 @@ import torch
 from .config import ConfigError, RunConfig
 from .envs import make_env, solve_threshold
 from .nets import CriticEnsemble, TanhGaussianPolicy
-from .rollout import Episode, evaluation_seeds, run_episode
+from .rollout import Episode, evaluation_seeds, iter_episode, run_episode
 from .store import (CheckpointCorrupt, CheckpointStore, RunError, find_latest_run, require_run_dir,
                     write_atomic)
 
@@ -135,9 +135,19 @@ def episode_seeds(agent: LoadedAgent, seed: Optional[int], episodes: int) -> lis
 def play(env, agent: LoadedAgent, seed: int, stochastic: bool, record: bool = False, render: bool = False,
          on_frame=None) -> Episode:
     """One episode; a stochastic one draws from a generator seeded with the episode seed only."""
-    generator = torch.Generator().manual_seed(seed) if stochastic else None
-    return run_episode(env, agent.policy, seed, agent.device, deterministic=not stochastic, generator=generator,
-                       record=record, render=render, on_frame=on_frame)
+    return run_episode(env, agent.policy, seed, agent.device, deterministic=not stochastic,
+                       generator=_episode_generator(seed, stochastic), record=record, render=render,
+                       on_frame=on_frame)
+
+
+def play_steps(env, agent: LoadedAgent, seed: int, stochastic: bool) -> Iterator[Episode]:
+    """The episode `play` plays, yielded after the reset and after each step (rollout.iter_episode)."""
+    return iter_episode(env, agent.policy, seed, agent.device, deterministic=not stochastic,
+                        generator=_episode_generator(seed, stochastic))
+
+
+def _episode_generator(seed: int, stochastic: bool) -> Optional[torch.Generator]:
+    return torch.Generator().manual_seed(seed) if stochastic else None
 
 
 def check_counts(episodes: int, max_steps: Optional[int]) -> None:

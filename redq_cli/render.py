@@ -41,6 +41,7 @@ class RenderOptions:
     strip_frames: int = 8
     strip_cols: int = 0  # 0: one row
     frame_scale: float = 0.5
+    tile_scale: float = 1.0  # each tile of a --grid / --checkpoints video
     out: Optional[Path] = None  # a folder, or one .mp4/.png file
     max_steps: Optional[int] = None
 

@@ -8,7 +8,7 @@ from a private torch.Generator.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import Callable, Iterator, Optional
 
 import numpy as np
 import torch
@@ -49,11 +49,22 @@ def run_episode(env, policy, seed: int, device: torch.device, deterministic: boo
                 generator: Optional[torch.Generator] = None, record: bool = False,
                 render: bool = False, on_frame: Optional[Callable[[np.ndarray], None]] = None) -> Episode:
     """Play one episode from env.reset(seed=seed) until termination or truncation."""
+    for episode in iter_episode(env, policy, seed, device, deterministic, generator, record):
+        if render:
+            _keep_frame(env, episode, on_frame)
+    return episode
+
+
+def iter_episode(env, policy, seed: int, device: torch.device, deterministic: bool = True,
+                 generator: Optional[torch.Generator] = None, record: bool = False) -> Iterator[Episode]:
+    """The episode so far, yielded after the reset and after every step (the env then shows that state).
+
+    Pull-style, so a caller can step several episodes side by side (`redq render --grid`).
+    """
     scaler = ActionScaler(env.action_space)
     episode = Episode(seed=seed)
     obs, _ = env.reset(seed=seed)
-    if render:
-        _keep_frame(env, episode, on_frame)
+    yield episode
     while True:
         action, log_prob = policy_action(policy, obs, device, deterministic, generator)
         next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
@@ -64,12 +75,11 @@ def run_episode(env, policy, seed: int, device: torch.device, deterministic: boo
             episode.actions.append(action.astype(np.float32))
             episode.rewards.append(float(reward))
             episode.log_probs.append(log_prob)
-        if render:
-            _keep_frame(env, episode, on_frame)
         obs = next_obs
+        episode.terminated = bool(terminated)
+        yield episode
         if terminated or truncated:
-            episode.terminated = bool(terminated)
-            return episode
+            return
 
 
 def _keep_frame(env, episode: Episode, on_frame) -> None:

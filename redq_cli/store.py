@@ -209,10 +209,11 @@ class LoadedCheckpoint:
 class CheckpointStore:
     """checkpoints/ of one run: save, rotate, point, load, fall back."""
 
-    def __init__(self, run_dir: Path, keep: int = 3) -> None:
+    def __init__(self, run_dir: Path, keep: int = 3, milestone_every: int = 0) -> None:
         self.root = Path(run_dir) / "checkpoints"
         self.buffer_dir = self.root / "buffer"
         self.keep = keep
+        self.milestone_every = milestone_every  # steps at its multiples are kept for good (0: none)
         self.saved_buffer_upto: Optional[int] = None  # transitions already in segments
         self._segments: list[str] = []  # segments the next checkpoint will reference
 
@@ -251,6 +252,9 @@ class CheckpointStore:
                 raise RunError(f"{self.root.parent} has no checkpoint yet")
             path = complete[-1]
         return path
+
+    def is_milestone(self, path: Path) -> bool:
+        return self.milestone_every > 0 and int(path.name[len(CHECKPOINT_PREFIX):]) % self.milestone_every == 0
 
     # -------------------------------------------------------------- saving
     def save(self, step: int, meta: dict[str, Any], tensors: dict[str, Any],
@@ -314,11 +318,11 @@ class CheckpointStore:
         return [s for s in self._segments if _segment_range(s)[1] > first_resident]
 
     def rotate(self) -> None:
-        """Keep the newest `keep` checkpoints plus latest and best; drop unreferenced buffer segments."""
+        """Keep the newest `keep` checkpoints plus latest, best and milestones; drop unreferenced buffer segments."""
         complete = self.checkpoints()
         protected = {self.pointer("latest"), self.pointer("best")}
         for old in complete[:-self.keep]:
-            if old not in protected:
+            if old not in protected and not self.is_milestone(old):
                 shutil.rmtree(old, ignore_errors=True)
         for stale in self.root.glob(".tmp-*"):
             shutil.rmtree(stale, ignore_errors=True)

@@ -80,7 +80,7 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)  # random actions, minibatches, episode seeds
         self.agent = Agent(cfg, obs_dim, act_dim, self.device)
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
-        self.store = CheckpointStore(self.run_dir, keep=cfg.keep)
+        self.store = CheckpointStore(self.run_dir, keep=cfg.keep, milestone_every=cfg.milestone_every)
         self.episodes_csv = CsvLog(self.run_dir / "episodes.csv", EPISODE_COLUMNS)
         self.evals_csv = CsvLog(self.run_dir / "evals.csv", EVAL_COLUMNS)
         # counters and statistics (all saved in checkpoints)
@@ -160,7 +160,8 @@ class Trainer:
         is_best = False
         if cfg.eval_every and self.step % cfg.eval_every == 0:
             is_best = self.evaluate()
-        if is_best or (cfg.save_every and self.step % cfg.save_every == 0 and self.step < cfg.steps):
+        milestone = cfg.milestone_every and self.step % cfg.milestone_every == 0
+        if is_best or milestone or (cfg.save_every and self.step % cfg.save_every == 0 and self.step < cfg.steps):
             self.save_checkpoint(is_best=is_best)
         if cfg.video_every and self.step % cfg.video_every == 0:  # own env and seed: no training RNG is touched
             from .video import record_training_video

@@ -154,17 +154,43 @@ def strip_indices(n_frames: int, k: int) -> list[int]:
     return sorted({int(i) for i in np.linspace(0, n_frames - 1, num=min(k, n_frames)).round()})
 
 
-def caption_height(thumb_height: int) -> int:
-    return max(20, int(round(thumb_height * 0.14)))
+# Caption text scales with the width it spans (a full-width strip of 8 frames gets large type), capped at
+# a fifth of the frame height so the band never dwarfs the pictures, and never below a legible minimum.
+CAPTION_WIDTH_PER_POINT = 35  # pixels of caption width per point of font size
+CAPTION_MAX_SHARE = 0.2  # font size at most this share of the frame height
+CAPTION_MIN_FONT = 12
+
+
+def caption_font_size(width: int, frame_height: int) -> int:
+    cap = max(CAPTION_MIN_FONT, int(frame_height * CAPTION_MAX_SHARE))
+    return int(min(max(CAPTION_MIN_FONT, round(width / CAPTION_WIDTH_PER_POINT)), cap))
+
+
+def caption_height(width: int, frame_height: int) -> int:
+    """Height of the caption band over `width` pixels of frames `frame_height` tall: 1.5x the font, even."""
+    return 2 * -(-3 * caption_font_size(width, frame_height) // 4)
+
+
+def draw_caption(image, text: str, band: int, font_size: int) -> None:
+    """Dark `text` left-aligned in the top `band` rows of a PIL image, shrunk if needed to fit its width."""
+    from PIL import ImageDraw, ImageFont
+
+    room = image.width - 2 * (STRIP_PAD + 2)
+    font = ImageFont.load_default(size=font_size)
+    while font_size > 6 and font.getlength(text) > room:
+        font_size -= 1
+        font = ImageFont.load_default(size=font_size)
+    ImageDraw.Draw(image).text((STRIP_PAD + 2, band // 2 + STRIP_PAD // 2), text, fill=CAPTION_COLOUR, font=font,
+                               anchor="lm")
 
 
 def frame_strip(frames: Sequence[np.ndarray], caption: str, cols: int = 0, scale: float = 0.5):
     """A PIL image: a caption band on top, then the frames (scaled) in a grid of `cols` columns (0: one row).
 
-    Size: width = cols * w + (cols + 1) * STRIP_PAD and height = caption_height(h) + rows * h + (rows + 1) * STRIP_PAD,
-    where w, h are the scaled frame width and height.
+    Size: width W = cols * w + (cols + 1) * STRIP_PAD and height = caption_height(W, h) + rows * h + (rows + 1) *
+    STRIP_PAD, where w, h are the scaled frame width and height.
     """
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image
 
     if not frames:
         raise RunError("no frames for the strip")
@@ -172,17 +198,15 @@ def frame_strip(frames: Sequence[np.ndarray], caption: str, cols: int = 0, scale
     rows = -(-len(frames) // cols)
     first = np.asarray(frames[0])
     w, h = max(1, int(round(first.shape[1] * scale))), max(1, int(round(first.shape[0] * scale)))
-    band = caption_height(h)
-    image = Image.new("RGB", (cols * w + (cols + 1) * STRIP_PAD, band + rows * h + (rows + 1) * STRIP_PAD),
-                      STRIP_BACKGROUND)
+    width = cols * w + (cols + 1) * STRIP_PAD
+    band = caption_height(width, h)
+    image = Image.new("RGB", (width, band + rows * h + (rows + 1) * STRIP_PAD), STRIP_BACKGROUND)
     for i, frame in enumerate(frames):
         thumb = Image.fromarray(np.asarray(frame, dtype=np.uint8)).resize((w, h), Image.Resampling.LANCZOS)
         r, c = divmod(i, cols)
         image.paste(thumb, (STRIP_PAD + c * (w + STRIP_PAD), band + STRIP_PAD + r * (h + STRIP_PAD)))
     if caption:
-        font = ImageFont.load_default(size=max(10, int(band * 0.7)))
-        draw = ImageDraw.Draw(image)
-        draw.text((STRIP_PAD + 2, band // 2 + STRIP_PAD // 2), caption, fill=CAPTION_COLOUR, font=font, anchor="lm")
+        draw_caption(image, caption, band, caption_font_size(width, h))
     return image
 
 

@@ -191,8 +191,9 @@ def test_render_strip_has_the_expected_size_and_a_caption(pendulum_run, tmp_path
 
     image = np.asarray(Image.open(out_png).convert("RGB"))
     w = h = 250  # 500 x 500 at --frame-scale 0.5
-    assert image.shape == (caption_height(h) + h + 2 * STRIP_PAD, 4 * w + 5 * STRIP_PAD, 3)
-    band = image[:caption_height(h)]
+    width = 4 * w + 5 * STRIP_PAD
+    assert image.shape == (caption_height(width, h) + h + 2 * STRIP_PAD, width, 3)
+    band = image[:caption_height(width, h)]
     assert (band.sum(axis=2) < 200).sum() > 50  # dark caption text on the light band
     assert not (pendulum_run / "frames").exists() or not list((pendulum_run / "frames").iterdir())
 
@@ -202,7 +203,7 @@ def test_strip_caption_pixels_and_layout():
     frames = [rng.integers(0, 255, (40, 60, 3), dtype=np.uint8) for _ in range(5)]
     with_caption = np.asarray(frame_strip(frames, "LunarLander-v3 EP880 X (0:00:03)", cols=3, scale=1.0))
     without = np.asarray(frame_strip(frames, "", cols=3, scale=1.0))
-    band = caption_height(40)
+    band = caption_height(3 * 60 + 4 * STRIP_PAD, 40)
     assert with_caption.shape == (band + 2 * 40 + 3 * STRIP_PAD, 3 * 60 + 4 * STRIP_PAD, 3)
     differs = np.any(with_caption != without, axis=2)
     assert differs[:band].any() and not differs[band:].any()  # the caption, and only the caption, differs
@@ -225,7 +226,7 @@ def test_lunar_lander_renders_600x400_without_a_display(tmp_path):
     from PIL import Image
 
     strip = Image.open(runs / "lunar" / "frames" / f"{EXPID}-LunarLander-step300-ep0.png")
-    assert strip.size == (3 * 300 + 4 * STRIP_PAD, caption_height(200) + 200 + 2 * STRIP_PAD)
+    assert strip.size == (3 * 300 + 4 * STRIP_PAD, caption_height(3 * 300 + 4 * STRIP_PAD, 200) + 200 + 2 * STRIP_PAD)
 
 
 # ---------------------------------------------------------------------------- bad input: exit 2, no partial file
