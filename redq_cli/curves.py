@@ -11,7 +11,7 @@ use exactly the seeds that have data there.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -126,3 +126,37 @@ def first_crossing(x: np.ndarray, y: np.ndarray, threshold: float) -> Optional[f
     """The first x where y reaches the threshold (None if never)."""
     hits = np.nonzero(np.asarray(y) >= threshold)[0]
     return None if len(hits) == 0 else float(np.asarray(x)[hits[0]])
+
+
+def extend_to_end(x: np.ndarray, y: np.ndarray, end: Optional[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Hold the last value from the last point out to `end` (the step, or hour, the run reached).
+
+    A run's CSV ends at its last finished episode (or evaluation), but training went on to the step its
+    status or last checkpoint records; without this its curve would stop short of where the run got and,
+    on the common grid, drop out of the mean early. The held value is the one the grid holds between
+    points anyway: the latest known.
+    """
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if end is None or not len(x) or end <= x[-1]:
+        return x, y
+    return np.append(x, float(end)), np.append(y, y[-1])
+
+
+BAND_WORDS = {("ci", "shaded"): "95% bootstrap CI of the mean", ("std", "shaded"): "±1 std",
+              ("ci", "error bars"): "95% bootstrap CI", ("std", "error bars"): "±1 std"}
+
+
+def band_caption(band: str, seed_counts: Sequence[int], kind: str = "shaded") -> str:
+    """The subtitle line for the band actually drawn: one is drawn only for configurations with >= 2 seeds.
+
+    seed_counts: the number of runs of each configuration in the figure; kind: "shaded" or "error bars".
+    """
+    counts = [int(n) for n in seed_counts if n > 0]
+    banded = sorted(n for n in counts if n >= 2)
+    if not counts:
+        return ""
+    if not banded:
+        return "one run per configuration, no band" if len(counts) > 1 else "one run, no band"
+    seeds = f"{banded[0]} seeds" if banded[0] == banded[-1] else f"{banded[0]}-{banded[-1]} seeds"
+    line = f"mean over seeds; {kind}: {BAND_WORDS[band, kind]} over {seeds}"
+    return line + ("; none for one-seed configurations" if len(banded) < len(counts) else "")

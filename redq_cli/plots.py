@@ -18,7 +18,7 @@ from typing import Optional
 import numpy as np
 
 from .config import ConfigError
-from .curves import Curve, aggregate, band_of, first_crossing, trailing_mean
+from .curves import Curve, aggregate, band_caption, band_of, extend_to_end, first_crossing, trailing_mean
 from .runs_table import RunRecord, Warn, load_runs, warn_stderr
 from .store import RunError
 
@@ -35,7 +35,15 @@ def run_series(run: RunRecord, metric: str, x_axis: str, smooth: int) -> tuple[n
         return np.zeros(0), np.zeros(0)
     y = trailing_mean(table[column], smooth)
     x = table["step"] if x_axis == "steps" else table["time_s"] / 3600.0
-    return x, y
+    return extend_to_end(x, y, run_end(run, x_axis))
+
+
+def run_end(run: RunRecord, x_axis: str) -> Optional[float]:
+    """How far the run got: its last step (status, CSVs), or its training hours (status) on the time axis."""
+    if x_axis == "steps":
+        return float(run.step_done)
+    seconds = run.status.get("train_time_s")
+    return None if seconds is None else float(seconds) / 3600.0
 
 
 def solve_threshold_for(env_id: str) -> Optional[float]:
@@ -197,6 +205,7 @@ def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band:
     fig = Figure(figsize=(6.4 * len(groups), 4.6), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, len(groups), squeeze=False)[0])
     curves: dict[str, dict[str, Curve]] = {}
+    seed_counts = []
     for ax, (env_id, configs) in zip(axes, groups.items()):
         for exp_id, runs in configs.items():
             series = [s for s in (run_series(r, metric, x_axis, smooth) for r in runs) if len(s[0])]
@@ -211,7 +220,9 @@ def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band:
                     label=f"{exp_id} (n={len(series)})")
             if partial.any():
                 ax.plot(curve.grid, np.where(joined, curve.mean, np.nan), color=colors[exp_id], lw=1.2, ls=":")
-            ax.fill_between(curve.grid, curve.lo, curve.hi, color=colors[exp_id], alpha=0.2, lw=0)
+            seed_counts.append(len(series))
+            if len(series) >= 2:  # one seed has no spread: draw nothing rather than a zero-width band
+                ax.fill_between(curve.grid, curve.lo, curve.hi, color=colors[exp_id], alpha=0.2, lw=0)
         threshold = solve_threshold_for(env_id)
         if threshold is not None:
             ax.axhline(threshold, color="0.4", ls="--", lw=0.9, label=f"solved ({threshold:g})")
@@ -222,10 +233,8 @@ def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band:
         ax.legend(fontsize="small", loc="best")
     what = (f"training return smoothed over the last {smooth} episodes" if metric == "train"
             else "mean evaluation return" + (f", smoothed over {smooth} evaluations" if smooth > 1 else ""))
-    shade = "95% bootstrap CI of the mean" if band == "ci" else "±1 std"
     # Two short lines: one long line is clipped by a single-panel figure.
-    fig.suptitle(f"{what[0].upper()}{what[1:]}\nmean over seeds; shaded: {shade} across seeds",
-                 fontsize="medium")
+    fig.suptitle(f"{what[0].upper()}{what[1:]}\n{band_caption(band, seed_counts)}", fontsize="medium")
     _save(fig, path)
     return curves
 
@@ -239,6 +248,7 @@ def plot_hours(groups, path: Path, band: str) -> dict[str, dict[str, tuple[float
     fig = Figure(figsize=(max(5.0, 1.3 * widest) * len(groups), 4.8), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, len(groups), squeeze=False)[0])
     bars: dict[str, dict[str, tuple[float, Optional[float]]]] = {}
+    seed_counts = []
     for ax, (env_id, configs) in zip(axes, groups.items()):
         names, means, errs, ratios = [], [], [], []
         for exp_id, runs in configs.items():
@@ -251,22 +261,23 @@ def plot_hours(groups, path: Path, band: str) -> dict[str, dict[str, tuple[float
             ratio = mean / ref if ref else None
             names.append(exp_id)
             means.append(mean)
-            errs.append([mean - lo[0], hi[0] - mean])
+            # One seed has no spread: no error bar (NaN draws none) rather than a cap at the mean.
+            errs.append([mean - lo[0], hi[0] - mean] if len(hours) >= 2 else [np.nan, np.nan])
             ratios.append(ratio)
+            seed_counts.append(len(hours))
             bars.setdefault(env_id, {})[exp_id] = (mean, ratio)
         pos = np.arange(len(names))
         ax.bar(pos, means, yerr=np.array(errs).T if errs else None, capsize=4,
                color=[colors[n] for n in names])
         for p, m, e, ratio in zip(pos, means, errs, ratios):
             label = _hours_label(m) + (f"\n{ratio:.1f}× SAC" if ratio is not None else "")
-            ax.text(p, m + e[1], label, ha="center", va="bottom", fontsize="small")
+            ax.text(p, m + np.nan_to_num(e[1]), label, ha="center", va="bottom", fontsize="small")
         ax.set_xticks(pos, names, rotation=25, ha="right", fontsize="small")
         ax.set_ylabel("training time (hours)")
         ax.set_title(env_id)
         ax.margins(y=0.2)
         ax.grid(axis="y", alpha=0.3)
-    shade = "95% bootstrap CI" if band == "ci" else "±1 std"
-    fig.suptitle(f"Training time per configuration (mean over seeds)\nerror bars: {shade}; "
+    fig.suptitle(f"Training time per configuration\n{band_caption(band, seed_counts, 'error bars')}; "
                  "ratio to SAC with the same alpha", fontsize="medium")
     _save(fig, path)
     return bars

@@ -213,6 +213,23 @@ def test_strip_caption_pixels_and_layout():
     assert strip_indices(3, 8) == [0, 1, 2]
 
 
+
+def test_strip_caption_grows_with_the_strip_width():
+    """A full-width strip gets larger type than a narrow one, up to a fifth of the frame height."""
+    frame = np.full((200, 300, 3), 255, dtype=np.uint8)
+    caption = "LunarLander-v3 EP880 REDQ_alpha0.05_N5_G5_M2 (0:00:03)"
+
+    def text_rows(n_frames: int) -> tuple[int, int]:
+        image = np.asarray(frame_strip([frame] * n_frames, caption, scale=1.0))
+        band = image.shape[0] - 200 - 2 * STRIP_PAD
+        dark = (image[:band].sum(axis=2) < 300).any(axis=1)
+        return band, int(dark.sum())
+
+    (band1, rows1), (band3, rows3), (band8, rows8) = text_rows(1), text_rows(3), text_rows(8)
+    assert band1 < band3 < band8 and rows1 < rows3 < rows8  # band and glyphs both grow
+    assert caption_height(100_000, 200) == caption_height(50_000, 200)  # capped by the frame height
+    assert caption_height(100, 200) >= 2 * 12 * 3 // 4  # never below the minimum font
+
 def test_lunar_lander_renders_600x400_without_a_display(tmp_path):
     runs = tmp_path / "runs"
     run_redq("train", "lunar", "--algo", "sac", "--steps", "300", "--start-steps", "256", "--batch-size", "64",

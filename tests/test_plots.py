@@ -176,3 +176,56 @@ def test_plot_bad_input_is_one_line_exit_2(tmp_path, capsys, args, fragment):
     err = capsys.readouterr().err
     assert code == 2, err
     assert fragment in err and "Traceback" not in err
+
+
+# ---------------------------------------------------------------------------- the band drawn, the curve's end
+
+def test_band_caption_describes_only_the_band_drawn():
+    assert curves.band_caption("ci", [1]) == "one run, no band"
+    assert curves.band_caption("ci", [1, 1]) == "one run per configuration, no band"
+    assert curves.band_caption("ci", [3, 3]) == "mean over seeds; shaded: 95% bootstrap CI of the mean over 3 seeds"
+    assert curves.band_caption("std", [2, 5, 1]) == \
+        "mean over seeds; shaded: ±1 std over 2-5 seeds; none for one-seed configurations"
+    assert curves.band_caption("ci", [2], "error bars") == "mean over seeds; error bars: 95% bootstrap CI over 2 seeds"
+
+
+def _figures(monkeypatch) -> list:
+    saved = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: saved.append(fig))
+    return saved
+
+
+def test_one_run_draws_no_band_and_its_subtitle_says_so(tmp_path, monkeypatch):
+    saved = _figures(monkeypatch)
+    make_run(tmp_path / "one", "s0", np.arange(1.0, 11.0), seed=0)
+    groups = plots.group_runs(load_runs([tmp_path / "one"]))
+    plots.plot_curves(groups, tmp_path / "c.png", "train", "steps", smooth=2, band="ci", points=10)
+    plots.plot_hours(groups, tmp_path / "t.png", band="ci")
+    curve_fig, hours_fig = saved
+    assert not curve_fig.axes[0].collections  # no fill_between
+    assert "one run, no band" in curve_fig._suptitle.get_text() and "shaded" not in curve_fig._suptitle.get_text()
+    assert "one run, no band" in hours_fig._suptitle.get_text()
+    make_run(tmp_path / "two", "s0", np.arange(1.0, 11.0), seed=0)
+    make_run(tmp_path / "two", "s1", np.arange(2.0, 12.0), seed=1)
+    plots.plot_curves(plots.group_runs(load_runs([tmp_path / "two"])), tmp_path / "c.png", "train", "steps",
+                      smooth=2, band="ci", points=10)
+    assert len(saved[-1].axes[0].collections) == 1
+    assert "shaded: 95% bootstrap CI of the mean over 2 seeds" in saved[-1]._suptitle.get_text()
+
+
+def test_curves_reach_the_step_the_run_got_to(tmp_path):
+    short = make_run(tmp_path, "s0", [1.0, 2.0, 3.0, 4.0, 5.0], seed=0, hours=1.0)  # last episode ends at step 500
+    (short / "status.json").write_text(json.dumps({"state": "interrupted", "step": 730, "steps": 1000,
+                                                   "train_time_s": 5400}))
+    make_run(tmp_path, "s1", [2.0] * 10, seed=1)  # episodes to step 1000
+    runs = {r.name: r for r in load_runs([tmp_path])}
+    x, y = plots.run_series(runs["s0"], "train", "steps", 1)
+    assert x[-2:].tolist() == [500, 730] and y[-2:].tolist() == [5.0, 5.0]  # held from the last episode on
+    x, y = plots.run_series(runs["s0"], "train", "time", 1)
+    assert x[-1] == pytest.approx(1.5) and y[-1] == 5.0  # 5400 s of training
+    assert curves.extend_to_end(np.array([1.0, 2.0]), np.array([3.0, 4.0]), 2.0)[0].tolist() == [1.0, 2.0]
+    curve = plots.plot_curves(plots.group_runs(list(runs.values())), tmp_path / "c.png", "train", "steps", smooth=1,
+                              band="std", points=10)["LunarLander-v3"]["SAC_alpha0.05"]
+    at_700 = np.searchsorted(curve.grid, 700)  # grid 100, 200, ..., 1000
+    assert curve.count[at_700] == 2 and curve.mean[at_700] == pytest.approx((5.0 + 2.0) / 2)
+    assert curve.count[-1] == 1  # past step 730 only the longer run has data
