@@ -8,7 +8,8 @@ from .config import ConfigError, parse_env_kwargs
 
 # `redq train` options a sweep passes through to every run (grid axes and sweep options are not among them).
 PASSTHROUGH = ("start_steps", "batch_size", "hidden", "lr", "gamma", "tau", "buffer_size", "eval_every",
-               "eval_episodes", "save_every", "keep", "video_every", "env_kwarg", "device", "precision", "compile")
+               "eval_episodes", "save_every", "keep", "video_every", "env_kwarg", "device", "precision", "compile",
+               "milestone_every")
 
 
 def parse_seeds(text: Optional[str]) -> list[int]:

@@ -13,6 +13,7 @@ random number from any stream the training run uses.
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import io
 import os
 import secrets
@@ -173,15 +174,23 @@ def caption_height(width: int, frame_height: int) -> int:
 
 def draw_caption(image, text: str, band: int, font_size: int) -> None:
     """Dark `text` left-aligned in the top `band` rows of a PIL image, shrunk if needed to fit its width."""
-    from PIL import ImageDraw, ImageFont
+    from PIL import ImageDraw
 
     room = image.width - 2 * (STRIP_PAD + 2)
-    font = ImageFont.load_default(size=font_size)
+    font = _caption_font(font_size)
     while font_size > 6 and font.getlength(text) > room:
         font_size -= 1
-        font = ImageFont.load_default(size=font_size)
+        font = _caption_font(font_size)
     ImageDraw.Draw(image).text((STRIP_PAD + 2, band // 2 + STRIP_PAD // 2), text, fill=CAPTION_COLOUR, font=font,
                                anchor="lm")
+
+
+@functools.lru_cache(maxsize=32)
+def _caption_font(size: int):
+    """Pillow's built-in font at `size` points, loaded once (video tiles caption every frame)."""
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=size)
 
 
 def frame_strip(frames: Sequence[np.ndarray], caption: str, cols: int = 0, scale: float = 0.5):
