@@ -157,7 +157,7 @@ def eval_command(
 
 @app.command()
 def render(
-    runs: Optional[List[Path]] = typer.Argument(None, help="Run folder (several with --grid). [default: the most recently updated run under --runs-dir]"),
+    runs: Optional[List[Path]] = typer.Argument(None, metavar="RUN", help="Run folder (several with --grid). [default: the most recently updated run under --runs-dir]"),
     grid: bool = typer.Option(False, "--grid", help="One mp4 of the RUNs side by side (to the first RUN's videos/), every tile captioned with experiment id, step and return so far, all reset with the same episode seed; a tile whose episode has ended holds its last frame. [default: off]"),
     checkpoints: Optional[str] = typer.Option(None, "--checkpoints", help="Learning-progress reel of one RUN: comma list of checkpoint steps, best, latest (e.g. 20000,60000,best), one episode each with the same seed, played in that order. [default: none]"),
     frames: bool = typer.Option(False, "--frames", help="Write a captioned PNG frame strip (to RUN/frames/) instead of the mp4. [default: off]"),
@@ -168,7 +168,7 @@ def render(
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder, or one .mp4/.png file for a single output. [default: RUN/videos, RUN/frames]"),
     episodes: int = typer.Option(1, "--episodes", help="Episodes to render (ep0, ep1, ...). [default: 1]"),
     checkpoint: str = typer.Option("latest", "--checkpoint", help="latest, best or a step number. [default: latest]"),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Episode seeds as in eval. [default: the run's seed]"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Episode seeds as in eval. [default: the run's seed; with --grid the first RUN's]"),
     stochastic: bool = typer.Option(False, "--stochastic", help="Sample actions instead of tanh(mean). [default: off]"),
     fps: Optional[float] = typer.Option(None, "--fps", help="Video frame rate. [default: the env's, 50 for Box2D]"),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Cut episodes after this many steps. [default: the env's time limit]"),

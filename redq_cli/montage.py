@@ -79,9 +79,9 @@ class EpisodeTile:
         probe = play(env, agent, seed, stochastic)  # no frames: only the length and the final return
         self.length, self.ret = probe.length, probe.ret
         self.label = f"{agent.cfg.experiment_id} s{agent.cfg.seed} | step {agent.step}"
-        self._steps = None
+        self._steps = None  # the episode's step iterator; _episode is where it stands, _index its frame number
+        self._episode = None
         self._index = -1
-        self._frame: Optional[np.ndarray] = None
         raw = self._raw_frame(0)
         self.frame_size = (even(raw.shape[1] * scale), even(raw.shape[0] * scale))
         self.band = caption_height(*self.frame_size)
