@@ -37,7 +37,6 @@ from .envs import short_name
 from .evaluation import LoadedAgent, choose_run, episode_seeds, load_agent, play, play_steps
 from .render import RenderOptions, check_options, free_path, writable_dir
 from .rollout import evaluation_seeds
-from .store import RunError
 from .video import (STRIP_BACKGROUND, Mp4Writer, caption_font_size, caption_height, draw_caption, env_fps,
                     make_render_env)
 
