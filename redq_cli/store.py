@@ -67,10 +67,11 @@ class LoadedCheckpoint:
 class CheckpointStore:
     """checkpoints/ of one run: save, rotate, point, load, fall back."""
 
-    def __init__(self, run_dir: Path, keep: int = 3) -> None:
+    def __init__(self, run_dir: Path, keep: int = 3, milestone_every: int = 0) -> None:
         self.paths = RunPaths(run_dir)
         self.root = Path(run_dir) / "checkpoints"
         self.keep = keep
+        self.milestone_every = milestone_every  # steps at its multiples are kept for good (0: none)
         self.saved_buffer_upto: Optional[int] = None  # transitions already in segments
         self._segments: list[str] = []  # segments the next checkpoint will reference
 
@@ -138,6 +139,10 @@ class CheckpointStore:
         """'latest', 'best' or a step number -> checkpoint directory (the first candidate)."""
         return self.candidates(which)[0]
 
+    def is_milestone(self, path: Path) -> bool:
+        """A checkpoint at a multiple of --milestone-every: kept beyond --keep's rotation."""
+        return self.milestone_every > 0 and checkpoint_step(path.name) % self.milestone_every == 0
+
     # -------------------------------------------------------------- saving
     def save(self, step: int, meta: dict[str, Any], tensors: dict[str, Any],
              episode: dict[str, np.ndarray], buffer, is_best: bool = False) -> Path:
@@ -200,14 +205,14 @@ class CheckpointStore:
         return [s for s in self._segments if segment_range(s)[1] > first_resident]
 
     def rotate(self) -> None:
-        """Keep the newest `keep` checkpoints plus latest and best; drop unreferenced buffer segments.
+        """Keep the newest `keep` checkpoints plus latest, best and milestones; drop unreferenced buffer segments.
 
         Only names of the store's own patterns are ever deleted, and never through a link.
         """
         complete = self.checkpoints()
         protected = {self._pointer_or_warn("latest", lambda _: None), self._pointer_or_warn("best", lambda _: None)}
         for old in complete[:-self.keep]:
-            if old not in protected:
+            if old not in protected and not self.is_milestone(old):
                 shutil.rmtree(old, ignore_errors=True)
         for stale in self.paths.entries(self.paths.checkpoints):
             if is_temporary_name(stale.name) and not stale.is_symlink():

@@ -115,7 +115,7 @@ class Trainer:
         """
         self.run_dir = Path(run_dir)
         paths = RunPaths(self.run_dir)
-        self.store = CheckpointStore(self.run_dir, keep=self.cfg.keep)
+        self.store = CheckpointStore(self.run_dir, keep=self.cfg.keep, milestone_every=self.cfg.milestone_every)
         self.episodes_csv = CsvLog(paths.episodes_csv, EPISODE_COLUMNS)
         self.evals_csv = CsvLog(paths.evals_csv, EVAL_COLUMNS)
 
@@ -181,7 +181,8 @@ class Trainer:
         is_best = False
         if cfg.eval_every and self.step % cfg.eval_every == 0:
             is_best = self.evaluate()
-        if is_best or (cfg.save_every and self.step % cfg.save_every == 0 and self.step < cfg.steps):
+        milestone = cfg.milestone_every and self.step % cfg.milestone_every == 0
+        if is_best or milestone or (cfg.save_every and self.step % cfg.save_every == 0 and self.step < cfg.steps):
             self.save_checkpoint(is_best=is_best)
         if cfg.video_every and self.step % cfg.video_every == 0:  # own env and seed: no training RNG is touched
             from .video import record_training_video
