@@ -90,7 +90,6 @@ def train(
     """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
     from .envs import check_env_runs, resolve_env
     from .run_files import check_folder_name, runs_dir_problem
-    from .session import start_run
 
     def build():
         if name is not None:
@@ -112,6 +111,7 @@ def train(
         return cfg
 
     cfg = _guard(build)
+    from .session import start_run  # torch: only once the options are known to be good
     listener = _guard(_tensorboard_listener) if tensorboard else None
     result = _guard(lambda: start_run(cfg, runs_dir, name, quiet=quiet, extra_events=listener))
     raise typer.Exit(EXIT_INTERRUPTED if result.interrupted else 0)

@@ -165,6 +165,13 @@ class RunPaths:
         segment_range(name)
         return self.inside(self.not_a_link(self.buffer / name))
 
+    def complete_checkpoints(self) -> list[Path]:
+        """Complete checkpoints (real folders of the store's naming with a plain meta.json), oldest first."""
+        found = [p for p in self.entries(self.checkpoints)
+                 if is_checkpoint_name(p.name) and not p.is_symlink() and p.is_dir()
+                 and (p / "meta.json").is_file() and not (p / "meta.json").is_symlink()]
+        return sorted(found, key=lambda p: checkpoint_step(p.name))
+
     def entries(self, folder: Path) -> list[Path]:
         """Entries of a folder inside the run, links included but never followed (for rotation)."""
         folder = self.inside(self.not_a_link(folder))

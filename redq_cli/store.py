@@ -41,7 +41,7 @@ from .errors import CheckpointCorrupt, CheckpointWriteError, RunError, UnsafePat
 from .records import CHECKPOINT_FORMAT, CheckpointMeta, parse_store_meta
 from .run_files import (CsvLog, find_latest_run, fsync_dir, is_run_dir, read_csv_rows, read_json,  # noqa: F401
                         require_run_dir, unique_run_dir, write_atomic, write_bytes_durable, write_json_atomic)
-from .run_paths import (RunPaths, checkpoint_name, checkpoint_step, is_checkpoint_name, is_segment_name,
+from .run_paths import (RunPaths, checkpoint_name, checkpoint_step, is_segment_name,
                         is_temporary_name, segment_range)
 
 FORMAT_VERSION = CHECKPOINT_FORMAT
@@ -81,11 +81,8 @@ class CheckpointStore:
 
     # -------------------------------------------------------------- listing
     def checkpoints(self) -> list[Path]:
-        """Complete checkpoint directories (real folders of the store's naming with a meta.json), oldest first."""
-        found = [p for p in self.paths.entries(self.paths.checkpoints)
-                 if is_checkpoint_name(p.name) and not p.is_symlink() and p.is_dir()
-                 and (p / "meta.json").is_file() and not (p / "meta.json").is_symlink()]
-        return sorted(found, key=lambda p: checkpoint_step(p.name))
+        """Complete checkpoint directories, oldest first."""
+        return self.paths.complete_checkpoints()
 
     def pointer(self, name: str) -> Optional[Path]:
         """The checkpoint a pointer names; None when absent; UnsafePath when its content is not a checkpoint name."""

@@ -31,7 +31,6 @@ from .errors import RunError
 from .records import RunStatus
 from .run_files import check_folder_name, read_json, write_json_atomic
 from .run_paths import RunPaths
-from .store import CheckpointStore
 from .sweep_args import parse_list, parse_seeds, refuse_too_many
 
 # Table 1 of the report: (algo, alpha, N, G, M, number of seeds).
@@ -188,7 +187,7 @@ def _plan_existing(run_dir: Path, name: str, cfg: RunConfig, warn) -> PlannedRun
     step = int(status.get("step") or 0)
     if status.get("state") == "finished" and step >= cfg.steps:
         return PlannedRun(name, cfg, "skip", step)
-    if CheckpointStore(run_dir).checkpoints():
+    if paths.complete_checkpoints():
         return PlannedRun(name, cfg, "resume", step)
     return PlannedRun(name, cfg, "restart")
 

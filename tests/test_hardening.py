@@ -273,3 +273,30 @@ def test_dry_run_validates_workers_like_the_real_run(tmp_path):
     code, _, err = redq("sweep", "--algo", "sac", "--workers", "-1", "--dry-run", "--runs-dir", tmp_path)
     one_line_error(code, err)
     assert "--workers and --threads must be >= 0" in err
+
+
+# ---------------------------------------------------------------------------- option errors stay torch-free
+
+TORCH_FREE = """
+import contextlib, io, json, sys
+from redq_cli.cli import main
+with contextlib.redirect_stderr(io.StringIO()) as err, contextlib.redirect_stdout(io.StringIO()):
+    code = main(sys.argv[1:])
+print(json.dumps({"code": code, "torch": "torch" in sys.modules, "err": err.getvalue()}))
+"""
+
+
+@pytest.mark.parametrize("args", [
+    ["train", "Pendulum-v1", "--seed", "-1"], ["train", "lunar", "--lr", "inf"], ["train", "lunar", "--name", "../x"],
+    ["train", "lunar", "-M", "5", "-N", "2"], ["sweep", "--seeds", "0-99999999", "--dry-run"], ["--help"],
+])
+def test_errors_in_the_options_import_no_torch(args):
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    proc = subprocess.run([sys.executable, "-c", TORCH_FREE, *args], capture_output=True, text=True, cwd=ROOT,
+                          timeout=60)
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["code"] == (0 if args == ["--help"] else 2) and not result["torch"], result
