@@ -256,6 +256,8 @@ def validate(cfg: RunConfig) -> None:
                         ("--alpha", cfg.alpha if cfg.alpha is not None else 1.0)):
         need(math.isfinite(value), f"{flag} must be a finite number, got {value}")
     need(0 <= cfg.seed < 2**31, f"--seed must be in 0..{2**31 - 1}, got {cfg.seed}")
+    # gymnasium imports the module named before a ':' in an id; a config.json from elsewhere must not pick one.
+    need(":" not in cfg.env_id, f"env id {cfg.env_id!r} names a module to import; use a registered Gymnasium id")
     need(cfg.n_critics >= 1, f"-N (number of critics) must be at least 1, got {cfg.n_critics}")
     need(cfg.m_subset >= 1, f"-M (target subset size) must be at least 1, got {cfg.m_subset}")
     need(cfg.m_subset <= cfg.n_critics,

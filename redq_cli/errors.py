@@ -6,6 +6,8 @@ so the CLI catches these classes from here, not from the modules that do the wor
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 
 class RunError(Exception):
     """A problem with a run folder or checkpoint the user can act on (exit code 2)."""
@@ -21,3 +23,15 @@ class UnsafePath(CheckpointCorrupt):
 
 class CheckpointWriteError(RuntimeError):
     """Saving failed (disk full, permission denied, ...); the previous checkpoint is untouched."""
+
+
+@contextmanager
+def refuse_if_out_of_memory(what: str):
+    """Turn a failed allocation (torch raises RuntimeError, numpy MemoryError) into a one-line RunError."""
+    try:
+        yield
+    except (MemoryError, RuntimeError) as exc:
+        if not isinstance(exc, MemoryError) and "alloc" not in str(exc).lower():
+            raise
+        first = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else type(exc).__name__
+        raise RunError(f"{what} do not fit in memory ({first})") from None

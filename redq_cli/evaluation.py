@@ -58,7 +58,7 @@ from .config import ConfigError, RunConfig
 from .envs import make_env, solve_threshold
 from .nets import CriticEnsemble, TanhGaussianPolicy
 from .rollout import Episode, evaluation_seeds, iter_episode, run_episode
-from .errors import CheckpointCorrupt, RunError
+from .errors import CheckpointCorrupt, RunError, refuse_if_out_of_memory
 from .records import CheckpointMeta
 from .run_files import find_latest_run, require_run_dir, warn_stderr, write_atomic
 from .run_paths import RunPaths
@@ -115,9 +115,10 @@ def load_agent(run_dir: Path, which: str = "latest", device: str = "cpu",
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     env.close()
     store = CheckpointStore(run_dir)
-    policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.hidden)
-    critics = CriticEnsemble(cfg.n_critics, obs_dim, act_dim, cfg.hidden, dropout=cfg.dropout,
-                             layer_norm=cfg.layer_norm)
+    with refuse_if_out_of_memory(f"the networks {RunPaths(run_dir).config} describes"):
+        policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.hidden)
+        critics = CriticEnsemble(cfg.n_critics, obs_dim, act_dim, cfg.hidden, dropout=cfg.dropout,
+                                 layer_norm=cfg.layer_norm)
     found: dict[str, Any] = {}
 
     def take_weights(loaded) -> None:

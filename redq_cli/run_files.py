@@ -13,6 +13,7 @@ import json
 import os
 import secrets
 import socket
+import stat
 import sys
 from pathlib import Path
 from typing import Any, Iterable, Optional
@@ -65,10 +66,29 @@ def write_json_atomic(path: Path, obj: Any) -> None:
     write_atomic(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
 
 
+MAX_RECORD_BYTES = 16 * 2**20  # config/meta/status records are kilobytes; a bigger one is damage, not data
+
+
+def regular_file(path: Path, limit: Optional[int] = None) -> Path:
+    """`path` if it is absent or a regular file (of at most `limit` bytes); a FIFO or device would block a read."""
+    path = Path(path)
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        return path
+    except OSError as exc:
+        raise RunError(f"{path} cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise CheckpointCorrupt(f"{path} is not a regular file")
+    if limit is not None and info.st_size > limit:
+        raise CheckpointCorrupt(f"{path} is {info.st_size} bytes, more than a record of a run can be ({limit})")
+    return path
+
+
 def read_json(path: Path) -> Any:
     """A JSON file; missing or unreadable -> RunError, not JSON -> CheckpointCorrupt (damaged)."""
     try:
-        return json.loads(Path(path).read_bytes())
+        return json.loads(regular_file(path, MAX_RECORD_BYTES).read_bytes())
     except FileNotFoundError:
         raise RunError(f"{path} does not exist") from None
     except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
@@ -150,8 +170,8 @@ def find_latest_run(runs_dir: Path) -> Path:
 def lock_holder(run_dir: Path) -> Optional[tuple[str, str]]:
     """(host, pid) of the live process that holds the run's lock, else None (no lock, or a dead process's)."""
     try:
-        host, _, pid = RunPaths(run_dir).lock.read_text().strip().partition(" ")
-    except (OSError, UnicodeDecodeError):
+        host, _, pid = regular_file(RunPaths(run_dir).lock, limit=4096).read_text().strip().partition(" ")
+    except (OSError, UnicodeDecodeError, RunError):
         return None
     if host != socket.gethostname() or not pid.isdigit():
         return host, pid  # held on another machine: trust it
@@ -172,7 +192,7 @@ class CsvLog:
     """Append-only CSV with a fixed header, flushed per row so a kill loses at most one row."""
 
     def __init__(self, path: Path, columns: Iterable[str]) -> None:
-        self.path = Path(path)
+        self.path = regular_file(path)
         self.columns = list(columns)
         if not self.path.exists() or self.path.stat().st_size == 0:
             with open(self.path, "w", newline="") as fh:
@@ -202,7 +222,7 @@ def _fmt(value: Any) -> Any:
 
 def read_csv_rows(path: Path) -> list[dict[str, str]]:
     """Rows of a run CSV; a cut-off or malformed line (a run killed mid-write) is skipped."""
-    path = Path(path)
+    path = regular_file(path)
     if not path.exists():
         return []
     with open(path, newline="") as fh:

@@ -40,7 +40,8 @@ import torch
 from .errors import CheckpointCorrupt, CheckpointWriteError, RunError, UnsafePath
 from .records import CHECKPOINT_FORMAT, CheckpointMeta, parse_store_meta
 from .run_files import (CsvLog, find_latest_run, fsync_dir, is_run_dir, read_csv_rows, read_json,  # noqa: F401
-                        require_run_dir, unique_run_dir, write_atomic, write_bytes_durable, write_json_atomic)
+                        regular_file, require_run_dir, unique_run_dir, write_atomic, write_bytes_durable,
+                        write_json_atomic)
 from .run_paths import (RunPaths, checkpoint_name, checkpoint_step, is_segment_name,
                         is_temporary_name, segment_range)
 
@@ -90,7 +91,7 @@ class CheckpointStore:
         if not file.exists():
             return None
         try:
-            target = file.read_text(errors="replace").strip()
+            target = regular_file(file, limit=64).read_text(errors="replace").strip()
         except OSError as exc:
             raise UnsafePath(f"{file} cannot be read ({exc.strerror or exc})") from None
         path = self.paths.checkpoint(target)  # refuses anything but step-<digits>, links included
@@ -99,7 +100,7 @@ class CheckpointStore:
     def _pointer_or_warn(self, name: str, warn: Warn) -> Optional[Path]:
         try:
             return self.pointer(name)
-        except UnsafePath as exc:
+        except CheckpointCorrupt as exc:  # UnsafePath, or not a regular file
             warn(f"warning: ignoring the `{name}` pointer: {exc}")
             return None
 
@@ -243,7 +244,7 @@ class CheckpointStore:
         meta = self._read_meta(path)
         blobs = {}
         for name in ("state.pt", "episode.npz"):
-            file = self.paths.checkpoint_file(path, name)
+            file = regular_file(self.paths.checkpoint_file(path, name))
             try:
                 blobs[name] = file.read_bytes()
             except FileNotFoundError:
@@ -272,7 +273,7 @@ class CheckpointStore:
         first_resident = max(0, added - buffer.capacity)
         for seg in loaded.meta["buffer_segments"]:
             start, stop = segment_range(seg)
-            file = self.paths.segment(seg)
+            file = regular_file(self.paths.segment(seg))
             try:
                 with np.load(file, allow_pickle=False) as npz:
                     rows = {k: npz[k] for k in npz.files}

@@ -20,7 +20,7 @@ import torch
 from .agent import Agent
 from .buffer import ReplayBuffer
 from .config import ConfigError, RunConfig
-from .errors import CheckpointCorrupt
+from .errors import CheckpointCorrupt, refuse_if_out_of_memory
 from .envs import ActionScaler, make_env
 from .events import TrainEvents
 from .rollout import evaluate, evaluation_seeds
@@ -82,13 +82,8 @@ class Trainer:
         random.seed(cfg.seed)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)  # random actions, minibatches, episode seeds
-        try:
+        with refuse_if_out_of_memory(f"the networks of --hidden {','.join(map(str, cfg.hidden))} -N {cfg.n_critics}"):
             self.agent = Agent(cfg, obs_dim, act_dim, self.device)
-        except (MemoryError, RuntimeError) as exc:
-            if not isinstance(exc, MemoryError) and "alloc" not in str(exc).lower():
-                raise
-            raise ConfigError(f"the networks do not fit in memory (--hidden {','.join(map(str, cfg.hidden))}, "
-                              f"-N {cfg.n_critics}): {str(exc).splitlines()[0][:120]}") from None
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
         # counters and statistics (all saved in checkpoints)
         self.step = 0
