@@ -19,7 +19,6 @@ except ImportError:  # older typer depends on click
     from click import exceptions as click_exceptions
 
 from .config import ConfigError, parse_alpha, parse_env_kwargs, resolve_config
-from .store import RunError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   pretty_exceptions_enable=False,
@@ -29,8 +28,24 @@ EXIT_USAGE, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 1, 130
 STATE = {"debug": False}
 
 
+def _print_version(value: bool) -> None:
+    """--version: the installed package's version, read from its metadata (no torch import)."""
+    if value:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            typer.echo(f"redq-cli {version('redq-cli')}")
+        except PackageNotFoundError:
+            from . import __version__
+
+            typer.echo(f"redq-cli {__version__} (not installed)")
+        raise typer.Exit(0)
+
+
 @app.callback()
-def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for run-time failures. [default: off]")):
+def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for run-time failures. [default: off]"),
+          version: bool = typer.Option(False, "--version", is_eager=True, callback=_print_version,
+                                       help="Print the package version and exit. [default: off]")):
     STATE["debug"] = debug
 
 
@@ -288,6 +303,8 @@ def bench(
 
 def _guard(fn):
     """Run fn; bad input -> one line + exit 2; run-time failure -> message + exit 1."""
+    from .store import RunError  # here, not at the top: store imports torch, and `redq --version` must not
+
     try:
         return fn()
     except (ConfigError, RunError) as exc:

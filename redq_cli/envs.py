@@ -6,8 +6,10 @@ box affinely onto the environment's own bounds.
 
 from __future__ import annotations
 
+import difflib
+import sys
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -21,6 +23,18 @@ ENV_ALIASES: dict[str, tuple[str, dict[str, Any], int]] = {
 }
 DEFAULT_STEPS = 100_000  # any other Gymnasium id
 SHORT_NAMES = {"LunarLander-v3": "LunarLander", "BipedalWalker-v3": "BipedalWalker"}
+# Ids of our envs that older gym/Gymnasium releases registered (the report says "LunarLander-v2"; the
+# continuous lander was a separate id then) -> the name to use now. Registered ids are never rewritten.
+RETIRED_IDS: dict[str, str] = {
+    "lunarlander-v2": "lunar",
+    "lunarlandercontinuous-v2": "lunar",
+    "bipedalwalker-v2": "bipedal",
+    "bipedalwalkerhardcore-v2": "BipedalWalkerHardcore-v3",
+}
+
+
+def _note_to_stderr(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
 
 
 @dataclass(frozen=True)
@@ -30,22 +44,37 @@ class EnvSpec:
     default_steps: int
 
 
-def resolve_env(name: str, extra_kwargs: Optional[dict[str, Any]] = None) -> EnvSpec:
-    """Alias or Gymnasium id -> EnvSpec; unknown ids raise ConfigError listing the aliases."""
+def resolve_env(name: str, extra_kwargs: Optional[dict[str, Any]] = None,
+                note: Callable[[str], None] = _note_to_stderr) -> EnvSpec:
+    """Alias or Gymnasium id -> EnvSpec. A retired id of our envs is mapped to its current name with a
+    one-line `note`; an unknown name raises ConfigError with the nearest aliases and ids."""
     import gymnasium as gym
 
     key = name.strip()
+    if key not in gym.registry and key.lower() in RETIRED_IDS:
+        key = RETIRED_IDS[key.lower()]
+        note(f"note: {name.strip()!r} is an id of an older gym release; using {key!r} instead")
     if key.lower() in ENV_ALIASES:
         env_id, kwargs, steps = ENV_ALIASES[key.lower()]
         kwargs = dict(kwargs)
     else:
         if key not in gym.registry:
-            raise ConfigError(
-                f"unknown environment {name!r}; use an alias ({', '.join(ENV_ALIASES)}) "
-                "or a registered Gymnasium id with continuous actions, e.g. Pendulum-v1")
+            raise ConfigError(unknown_env_message(name, gym.registry))
         env_id, kwargs, steps = key, {}, DEFAULT_STEPS
     kwargs.update(extra_kwargs or {})
     return EnvSpec(env_id, kwargs, steps)
+
+
+def unknown_env_message(name: str, registered) -> str:
+    """One line: the name, then the closest aliases and registered ids (difflib), then what is accepted."""
+    candidates = {alias: alias for alias in ENV_ALIASES}
+    candidates.update({env_id.lower(): env_id for env_id in registered})
+    candidates.update({old: old for old in RETIRED_IDS})
+    nearest = difflib.get_close_matches(name.strip().lower(), list(candidates), n=3, cutoff=0.6)
+    suggestions = list(dict.fromkeys(candidates[n] if n not in RETIRED_IDS else RETIRED_IDS[n] for n in nearest))
+    hint = f"; did you mean {' or '.join(repr(s) for s in suggestions)}?" if suggestions else ""
+    return (f"unknown environment {name!r}{hint} (use an alias: {', '.join(ENV_ALIASES)}, "
+            "or a registered Gymnasium id with continuous actions, e.g. Pendulum-v1)")
 
 
 def short_name(env_id: str) -> str:
