@@ -69,8 +69,22 @@ CompileOption = Annotated[bool, typer.Option("--compile/--no-compile", help="tor
 ThreadsOption = Annotated[int, typer.Option("--threads", help="torch CPU threads (0: torch's default). [default: 0]")]
 
 
+def _load_config_file(ctx: typer.Context, param: typer.CallbackParam, value: Optional[Path]) -> Optional[Path]:
+    """--config (eager): the file's options become the command's defaults, so flags on the command line win."""
+    if value is not None:
+        from .options_file import read_options
+
+        try:
+            options = read_options(value, ctx.command)
+        except ConfigError as exc:
+            raise click_exceptions.BadParameter(str(exc), ctx=ctx, param=param) from None
+        ctx.default_map = {**(ctx.default_map or {}), **options}
+    return value
+
+
 @app.command()
 def train(
+    ctx: typer.Context,
     env: str = typer.Argument("lunar", help="Env alias (lunar, bipedal, walker) or a Gymnasium id with Box actions. [default: lunar]"),
     algo: AlgoOption = "redq",
     n_critics: NCriticsOption = None,
@@ -100,6 +114,8 @@ def train(
     compile: CompileOption = False,
     quiet: bool = typer.Option(False, "--quiet", help="Print only the run folder and a final summary. [default: off]"),
     tensorboard: bool = typer.Option(False, "--tensorboard", help="Also write TensorBoard scalars to <run>/tensorboard/ (needs the [tensorboard] extra). [default: off]"),
+    config: Optional[Path] = typer.Option(None, "--config", is_eager=True, callback=_load_config_file, help="TOML file of train options under their long flag names (n-critics = 5); flags given on the command line win. [default: none]"),
+    print_config: bool = typer.Option(False, "--print-config", help="Print the resolved options as a TOML file for --config and exit without training. [default: off]"),
 ):
     """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
     from .envs import resolve_env
@@ -124,6 +140,11 @@ def train(
         return cfg
 
     cfg = _guard(build)
+    if print_config:
+        from .options_file import dump_train_options
+
+        typer.echo(dump_train_options(cfg, env_kwarg), nl=False)
+        raise typer.Exit(0)
     listener = _guard(_tensorboard_listener) if tensorboard else None
     result = _guard(lambda: start_run(cfg, runs_dir, name, quiet=quiet, extra_events=listener))
     raise typer.Exit(EXIT_INTERRUPTED if result.interrupted else 0)
@@ -223,19 +244,24 @@ def sweep(
     gpus_per_run: float = typer.Option(0.0, "--gpus-per-run", help="Ray: GPUs reserved per run (fractions allowed, e.g. 0.25). [default: 0]"),
     tensorboard: bool = typer.Option(False, "--tensorboard", help="Each run also writes TensorBoard scalars. [default: off]"),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs it would start, resume or skip, and stop. [default: off]"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML file of `redq train` options (as for `redq train --config`) fixed for every run; options on the command line win. [default: none]"),
 ):
     """Run a grid of configurations x seeds (or Table 1) into runs/<sweep>/, skipping finished runs and
     resuming unfinished ones. Any other `redq train` option (e.g. --start-steps, --hidden, --eval-every)
     passes through to every run."""
     from .sweep import SweepRequest, sweep_command
-    from .sweep_args import parse_passthrough
+    from .sweep_args import apply_config_file, parse_passthrough
 
     train_command = ctx.parent.command.get_command(ctx.parent, "train")
-    preset, overrides = _guard(lambda: parse_passthrough(train_command, preset, ctx.args))
-    req = SweepRequest(preset=preset, env=env, algo=algo, n_critics=n_critics, m_subset=m_subset, utd=utd,
-                       alpha=alpha, seeds=seeds, steps=steps, name=name, runs_dir=runs_dir, backend=backend,
-                       workers=workers, threads=threads, address=address, cpus_per_run=cpus_per_run,
-                       gpus_per_run=gpus_per_run, tensorboard=tensorboard, dry_run=dry_run, overrides=overrides)
+    options = dict(env=env, algo=algo, n_critics=n_critics, m_subset=m_subset, utd=utd, alpha=alpha, seeds=seeds,
+                   steps=steps, threads=threads, tensorboard=tensorboard)
+    run_defaults: dict = {}
+    if config is not None:
+        options, run_defaults = _guard(lambda: apply_config_file(ctx, config, train_command, options))
+    preset, overrides = _guard(lambda: parse_passthrough(train_command, preset, ctx.args, run_defaults))
+    req = SweepRequest(preset=preset, **options, name=name, runs_dir=runs_dir, backend=backend, workers=workers,
+                       address=address, cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, dry_run=dry_run,
+                       overrides=overrides)
     raise typer.Exit(_guard(lambda: sweep_command(req)))
 
 

@@ -11,6 +11,40 @@ PASSTHROUGH = ("start_steps", "batch_size", "hidden", "lr", "gamma", "tau", "buf
                "eval_episodes", "save_every", "keep", "video_every", "env_kwarg", "device", "precision", "compile")
 
 
+# `redq train` options that a --config file gives a sweep as the sweep's own option (grid axes become a
+# one-value axis, a file's `seed` fixes --seeds); every other key passes through to each run.
+FILE_KEYS_FOR_SWEEP = {"env": "env", "algo": "algo", "n_critics": "n_critics", "m_subset": "m_subset", "utd": "utd",
+                       "alpha": "alpha", "steps": "steps", "seed": "seeds", "threads": "threads",
+                       "tensorboard": "tensorboard"}
+
+
+def apply_config_file(ctx, path, train_command, options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A --config file's train options -> (the sweep's options, pass-through defaults for every run).
+
+    `options` holds the sweep's own option values; a file value replaces one only where the command line
+    did not give it, so flags on the command line win here as they do in `redq train --config`.
+    """
+    from .options_file import read_options
+
+    sweep_params = {param.name: param for param in ctx.command.params}
+    options, run_defaults = dict(options), {}
+    for name, value in read_options(path, train_command).items():
+        if name not in FILE_KEYS_FOR_SWEEP:
+            run_defaults[name] = value
+            continue
+        target = FILE_KEYS_FOR_SWEEP[name]
+        source = ctx.get_parameter_source(target)
+        if source is not None and source.name == "COMMANDLINE":
+            continue
+        if isinstance(value, list):  # a list in the file is a grid axis: 5,10
+            value = ",".join(str(v) for v in value)
+        try:
+            options[target] = sweep_params[target].process_value(ctx, value)
+        except Exception as exc:  # click's BadParameter for a value of the wrong type
+            raise ConfigError(f"{path}: bad value {value!r} for {name.replace('_', '-')}: {exc}") from None
+    return options, run_defaults
+
+
 def parse_seeds(text: Optional[str]) -> list[int]:
     """'0-3' -> [0, 1, 2, 3]; '0,5,9' -> [0, 5, 9]; ranges and lists mix ('0-2,7')."""
     if text is None or not text.strip():
@@ -46,25 +80,27 @@ def parse_list(text: Optional[str], flag: str, kind=int) -> list:
     return out
 
 
-def parse_passthrough(train_command, preset: Optional[str], args: list[str]) -> tuple[Optional[str], dict]:
+def parse_passthrough(train_command, preset: Optional[str], args: list[str],
+                      defaults: Optional[dict[str, Any]] = None) -> tuple[Optional[str], dict]:
     """Split the sweep's extra arguments into the preset and `redq train` options for every run.
 
     Unknown options reach the sweep as plain tokens (the first one may even
     land in the preset argument), so all of them are parsed with train's own
     parser; the one positional it finds (train's ENV slot) is the preset.
+    `defaults` (from a --config file) apply where the tokens do not give the option.
     """
     tokens = list(args)
     if preset is not None and preset.startswith("-"):
         tokens, preset = [preset, *tokens], None
-    if not tokens:
+    if not tokens and not defaults:
         return preset, {}
     try:
-        ctx = train_command.make_context("train", tokens, resilient_parsing=False)
+        ctx = train_command.make_context("train", tokens, resilient_parsing=False, default_map=defaults)
     except Exception as exc:  # click usage errors: unknown option, bad value
         message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
         raise ConfigError(f"sweep: {message}") from None
     given = {name: value for name, value in ctx.params.items()
-             if (src := ctx.get_parameter_source(name)) is not None and src.name == "COMMANDLINE"}
+             if (src := ctx.get_parameter_source(name)) is not None and src.name in ("COMMANDLINE", "DEFAULT_MAP")}
     positional = given.pop("env", None)
     if positional is not None:
         if preset is not None:
