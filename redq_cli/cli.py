@@ -215,6 +215,22 @@ def render(
     _guard(lambda: render_command(run, runs_dir, opts))
 
 
+@app.command()
+def watch(
+    run: Optional[Path] = typer.Argument(None, help="Run folder. [default: the most recently updated run under --runs-dir]"),
+    checkpoint: str = typer.Option("latest", "--checkpoint", help="latest, best or a step number. [default: latest]"),
+    episodes: int = typer.Option(3, "--episodes", help="Episodes to play. [default: 3]"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Episode seeds as in eval. [default: the run's seed]"),
+    stochastic: bool = typer.Option(False, "--stochastic", help="Sample actions instead of tanh(mean). [default: off]"),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Cut episodes after this many steps. [default: the env's time limit]"),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where to look for the latest run when RUN is omitted. [default: runs]"),
+):
+    """Play a run's saved policy in a window (needs a display; without one, use `redq render`)."""
+    from .watch import watch_command
+
+    _guard(lambda: watch_command(run, runs_dir, checkpoint, episodes, seed, stochastic, max_steps))
+
+
 def _tensorboard_listener():
     from .tracking import TensorBoardEvents, require_tensorboard
 

@@ -189,7 +189,7 @@ def run_session(cfg: RunConfig, run_dir: Path, quiet: bool, extra_events: Option
     progress = make_progress(cfg.steps, quiet=quiet)
     events = MultiEvents(progress, extra_events)
     with run_lock(run_dir, warn=out):
-        trainer = Trainer(cfg, run_dir, events=events, stop=stop)
+        trainer = Trainer(cfg, run_dir, events=events, stop=stop, live_refresh_s=progress.refresh_s)
         start_step = 0
         if resume:
             loaded = CheckpointStore(run_dir, keep=cfg.keep).load_with_fallback(device=trainer.device, warn=out)

@@ -23,7 +23,7 @@ from .config import ConfigError, RunConfig
 from .envs import ActionScaler, make_env
 from .events import TrainEvents
 from .rollout import evaluate, evaluation_seeds
-from .store import CheckpointStore, CsvLog, LoadedCheckpoint, write_json_atomic
+from .store import CheckpointStore, CsvLog, LoadedCheckpoint, read_csv_rows, write_json_atomic
 
 EPISODE_COLUMNS = ("step", "episode", "return", "length", "time_s")
 EVAL_COLUMNS = ("step", "mean_return", "std_return", "episodes", "time_s")
@@ -62,8 +62,10 @@ class TrainResult:
 
 class Trainer:
     def __init__(self, cfg: RunConfig, run_dir: Path, events: Optional[TrainEvents] = None,
-                 stop: Optional[StopFlag] = None) -> None:
+                 stop: Optional[StopFlag] = None, live_refresh_s: Optional[float] = None) -> None:
+        """`live_refresh_s`: how often a live display wants fresh training scalars (None: only every log_every)."""
         self.cfg, self.run_dir = cfg, Path(run_dir)
+        self.live_refresh_s = live_refresh_s
         self.events = events or TrainEvents()
         self.stop = stop or StopFlag()
         if cfg.threads:
@@ -94,6 +96,8 @@ class Trainer:
         self.latest_scalars: dict[str, float] = {}
         self._pending: dict[str, torch.Tensor] = {}  # last update's scalars, still on the device
         self._first_step = 0  # step this session started at (for steps/s)
+        self._last_live_read = float("-inf")  # monotonic time of the last live read-out (the first is at once)
+        self.restored_state: Optional[dict[str, Any]] = None  # what resume restored, for the display
         self._saved_step: Optional[int] = None  # step of the newest checkpoint on disk
         self.obs: Optional[np.ndarray] = None  # None until the first episode begins
         self.episode_actions: list[np.ndarray] = []
@@ -104,6 +108,8 @@ class Trainer:
         if self.obs is None:
             self.begin_episode()
         self.events.run_started(self.run_dir, cfg, self.step)
+        if self.restored_state is not None:
+            self.events.restored(self.restored_state)
         self.session_start = time.monotonic()
         while self.step < cfg.steps:
             # Take one action a_t ~ pi(.|s_t) (uniformly random during the warm-up); observe r_t, s_{t+1}.
@@ -157,6 +163,11 @@ class Trainer:
         self.events.progress(self.step)
         if self._pending and self.step % cfg.log_every == 0:
             self.read_scalars()
+        elif self._pending and self.live_refresh_s is not None:
+            now = time.monotonic()
+            if now - self._last_live_read >= self.live_refresh_s:
+                self._last_live_read = now
+                self.events.live_scalars(self.step, self.collect_scalars())
         is_best = False
         if cfg.eval_every and self.step % cfg.eval_every == 0:
             is_best = self.evaluate()
@@ -168,13 +179,17 @@ class Trainer:
             record_training_video(self.run_dir, cfg, self.agent.policy, self.step, self.device, self.events.message)
 
     def read_scalars(self) -> None:
-        """One host sync every `log_every` steps, not one per update."""
+        """Logged scalars: one host sync every `log_every` steps, not one per update."""
+        self.events.scalars(self.step, self.collect_scalars())
+
+    def collect_scalars(self) -> dict[str, float]:
+        """The last update's scalars as floats (one host sync); kept as `latest_scalars` for checkpoints."""
         values = {k: float(v) for k, v in self._pending.items()}
         values["alpha"] = float(self.agent.alpha)
         elapsed = max(time.monotonic() - self.session_start, 1e-9)
         values["steps_per_s"] = (self.step - self._first_step) / elapsed
         self.latest_scalars = values
-        self.events.scalars(self.step, values)
+        return values
 
     def evaluate(self) -> bool:
         """Deterministic episodes on the separate eval env; True if this is the best mean so far."""
@@ -204,6 +219,8 @@ class Trainer:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, is_best: bool = False) -> Path:
+        if self._pending:  # the checkpoint keeps this step's scalars, so a resumed display starts from them
+            self.collect_scalars()
         meta = {
             "config": self.cfg.to_json(),
             "episode": self.episode, "updates": self.updates,
@@ -238,10 +255,15 @@ class Trainer:
         self.recent_returns = deque(meta["recent_returns"], maxlen=100)
         self.best_eval = meta["best_eval"]
         self.train_time_before = meta["train_time_s"]
-        self.latest_scalars = meta.get("latest_scalars", {})
+        self.latest_scalars = meta.get("latest_scalars", {})  # optional: older checkpoints lack it
         self._first_step = self._saved_step = self.step
         self.episodes_csv.truncate_after(self.step)
         self.evals_csv.truncate_after(self.step)
+        evals = read_csv_rows(self.evals_csv.path)
+        self.restored_state = {
+            "step": self.step, "episode": self.episode, "recent_returns": list(self.recent_returns),
+            "last_eval": float(evals[-1]["mean_return"]) if evals else None, "best_eval": self.best_eval,
+            "scalars": dict(self.latest_scalars)}
         self.replay_partial_episode(meta["partial_episode"], loaded.episode)
 
     def replay_partial_episode(self, partial: dict[str, Any], saved: dict[str, np.ndarray]) -> None:

@@ -7,7 +7,7 @@ import pytest
 
 from redq_cli.config import ConfigError
 from redq_cli.envs import resolve_env
-from tests.conftest import run_redq
+from conftest import run_redq
 
 
 @pytest.mark.parametrize("old, env_id, kwargs", [

@@ -1,0 +1,133 @@
+"""The live display: update-phase rate and ETA (fake clock), time-based scalars, numbers restored on resume."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import re
+from types import SimpleNamespace
+
+import pytest
+
+from redq_cli.config import resolve_config
+from redq_cli.events import RecordingEvents
+from redq_cli.progress import PlainProgress, RateMeter
+from redq_cli.session import resume_run, start_run
+from redq_cli.trainer import Trainer
+
+
+class FakeClock:
+    def __init__(self, t: float = 0.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+# ---------------------------------------------------------------------------- rate and ETA
+
+def test_warm_up_steps_never_enter_the_rate():
+    meter = RateMeter(start_step=1000, window_s=120, min_span_s=10)
+    for t in range(0, 11):  # warm-up: 100 steps/s, step 1000 reached at t=10
+        meter.add(float(t), 100 * t)
+        assert meter.rate() is None and meter.rate_text(100 * t) == ("warm-up" if t < 10 else "measuring")
+    for t in range(11, 20):  # updates at 2 steps/s: still measuring (span < 10 s)
+        meter.add(float(t), 1000 + 2 * (t - 10))
+        assert meter.rate() is None and meter.eta(1000, 5000) is None
+    meter.add(20.0, 1020)
+    assert meter.rate() == pytest.approx(20 / 10)  # (1020 - 1000) / (20 - 10): no warm-up step in it
+    assert meter.eta(1020, 5000) == pytest.approx((5000 - 1020) / 2.0)
+    assert meter.rate_text(1020) == "2.0 steps/s"
+
+
+def test_rate_is_over_the_last_window_and_follows_a_change_of_speed():
+    def step_at(t: int) -> int:  # 10 steps/s for 200 s, then 30 steps/s
+        return 10 * t if t <= 200 else 2000 + 30 * (t - 200)
+
+    meter = RateMeter(start_step=0, window_s=120, min_span_s=10)
+    for t in range(0, 261):
+        meter.add(float(t), step_at(t))
+    # samples every second: the oldest kept one is exactly window_s old
+    assert meter.samples[0][0] == 260 - 120
+    assert meter.rate() == pytest.approx((step_at(260) - step_at(140)) / 120)  # 60 s at 10, 60 s at 30 -> 20
+    assert meter.rate() == pytest.approx(20.0)
+    for t in range(261, 400):
+        meter.add(float(t), step_at(t))
+    assert meter.rate() == pytest.approx(30.0)
+
+
+def test_samples_closer_than_the_resolution_are_skipped():
+    meter = RateMeter(start_step=0, window_s=120, min_span_s=10, resolution_s=0.5)
+    for i in range(1000):  # called every step, 1000 steps in 10 s
+        meter.add(i * 0.01, i)
+    assert len(meter.samples) == 20 and [s for _, s in meter.samples][:3] == [0, 50, 100]
+
+
+def test_plain_line_says_warm_up_then_measuring_then_rate_and_eta():
+    clock = FakeClock()
+    out = io.StringIO()
+    display = PlainProgress(total=3000, stream=out, every_s=5.0, clock=clock)
+    cfg = SimpleNamespace(experiment_id="SAC_alpha0.2", env_id="Pendulum-v1", seed=0, steps=3000, start_steps=1000)
+    display.run_started(None, cfg, 0)
+    lines = []
+    step = 0
+    for tick in range(1, 61):  # 1 s per tick: 200 steps/s of warm-up, then 20 steps/s of updates
+        clock.t = float(tick)
+        step = min(step + 200, 1000) if step < 1000 else step + 20
+        display.progress(step)
+        lines.extend(out.getvalue().splitlines()[len(lines) + 1:])
+    assert lines[0].startswith("step 1000/3000 (33.3%) | measuring | eta - |")  # t=5: first update at t=5
+    assert lines[1].startswith("step 1100/3000 (36.7%) | measuring | eta - |")  # t=10: span 5 s < 10 s
+    # t=15: 200 steps in the 10 s since the first update -> 20.0 steps/s, (3000 - 1200) / 20 = 90 s
+    assert lines[2].startswith("step 1200/3000 (40.0%) | 20.0 steps/s | eta 0:01:30 |")
+    assert lines[-1].startswith("step 2100/3000 (70.0%) | 20.0 steps/s | eta 0:00:45 |")
+
+
+# ---------------------------------------------------------------------------- the trainer's side
+
+PENDULUM = dict(env="Pendulum-v1", env_id="Pendulum-v1", steps=600, start_steps=256, batch_size=64, hidden=(32, 32),
+                threads=1, eval_every=200, eval_episodes=1, save_every=0)
+
+
+def _trainer_events(tmp_path, name: str, live_refresh_s):
+    cfg = resolve_config("sac", alpha=None, **PENDULUM)
+    run_dir = tmp_path / name
+    (run_dir / "checkpoints").mkdir(parents=True)
+    events = RecordingEvents()
+    Trainer(cfg, run_dir, events=events, live_refresh_s=live_refresh_s).run()
+    return events
+
+
+def test_live_scalars_refresh_by_time_not_every_log_every_steps(tmp_path):
+    live = _trainer_events(tmp_path, "fast", 0.0).of("live_scalars")
+    # every update step gets fresh numbers (log_every is 1000, beyond this run's 600 steps)
+    assert [step for step, _ in live] == list(range(256, 601))
+    alphas = [values["alpha"] for _, values in live]
+    assert len(set(alphas)) == len(alphas)  # alpha is learned: every refresh shows a new value
+    # an interval that never passes: only the first read-out; no display (None): none at all
+    assert len(_trainer_events(tmp_path, "slow", 1e9).of("live_scalars")) == 1
+    assert _trainer_events(tmp_path, "none", None).of("live_scalars") == []
+
+
+def test_resumed_display_shows_the_checkpoint_numbers_at_once_and_agrees_with_the_summary(tmp_path):
+    cfg = resolve_config("sac", alpha=None, **PENDULUM)
+    first = start_run(cfg, tmp_path, "run", quiet=True, out=lambda *_: None)
+    run = first.run_dir
+    with open(run / "episodes.csv", newline="") as fh:
+        returns = [float(r["return"]) for r in csv.DictReader(fh)]
+    with open(run / "evals.csv", newline="") as fh:
+        evals = [float(r["mean_return"]) for r in csv.DictReader(fh)]
+    out = io.StringIO()
+    display = PlainProgress(total=800, stream=out, every_s=1e9)
+    result = resume_run(run, {"steps": 800}, quiet=True, extra_events=display, out=lambda *_: None)
+    resumed = [line for line in out.getvalue().splitlines() if line.startswith("resumed at step")]
+    assert len(resumed) == 1
+    line = resumed[0]
+    assert f"last100 {sum(returns[-100:]) / len(returns[-100:]):.1f}" in line
+    assert f"eval {evals[-1]:.1f} (best {max(evals):.1f})" in line
+    scalars = re.search(r"alpha (\S+) \| q_loss (\S+) \| Q (\S+)$", line).groups()
+    assert all(math.isfinite(float(v)) for v in scalars)  # numbers, not '-'
+    # after the resumed session the live numbers are the summary's
+    assert display.status.mean100 == pytest.approx(result.last100)
+    assert display.status.best_eval == pytest.approx(result.best_eval)
