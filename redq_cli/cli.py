@@ -124,7 +124,7 @@ def train(
     def build():
         spec = resolve_env(env, parse_env_kwargs(env_kwarg))
         cfg = resolve_config(
-            algo, env=env, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=n_critics, m_subset=m_subset,
+            algo, env=spec.name, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=n_critics, m_subset=m_subset,
             utd=utd, alpha=parse_alpha(alpha), steps=steps if steps is not None else spec.default_steps,
             seed=seed, start_steps=start_steps, batch_size=batch_size, hidden=_hidden(hidden), lr=lr, gamma=gamma,
             tau=tau, buffer_size=buffer_size, eval_every=eval_every, eval_episodes=eval_episodes,

@@ -42,6 +42,7 @@ class EnvSpec:
     env_id: str
     kwargs: dict[str, Any]
     default_steps: int
+    name: str = ""  # the alias or id it was resolved from (a retired id's replacement)
 
 
 def resolve_env(name: str, extra_kwargs: Optional[dict[str, Any]] = None,
@@ -55,14 +56,15 @@ def resolve_env(name: str, extra_kwargs: Optional[dict[str, Any]] = None,
         key = RETIRED_IDS[key.lower()]
         note(f"note: {name.strip()!r} is an id of an older gym release; using {key!r} instead")
     if key.lower() in ENV_ALIASES:
-        env_id, kwargs, steps = ENV_ALIASES[key.lower()]
+        key = key.lower()
+        env_id, kwargs, steps = ENV_ALIASES[key]
         kwargs = dict(kwargs)
     else:
         if key not in gym.registry:
             raise ConfigError(unknown_env_message(name, gym.registry))
         env_id, kwargs, steps = key, {}, DEFAULT_STEPS
     kwargs.update(extra_kwargs or {})
-    return EnvSpec(env_id, kwargs, steps)
+    return EnvSpec(env_id, kwargs, steps, key)
 
 
 def unknown_env_message(name: str, registered) -> str:

@@ -46,3 +46,12 @@ def _one_thread(monkeypatch):
     import torch
 
     torch.set_num_threads(1)
+
+
+def redq_in_process(capsys, *args) -> tuple[int, str, str]:
+    """`redq ARGS` through the real entry point in this process (no torch import per call): (code, out, err)."""
+    from redq_cli.cli import main
+
+    code = main([str(a) for a in args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
