@@ -67,6 +67,13 @@ UtdOption = Annotated[Optional[int], typer.Option("-G", "--utd", help="Critic up
 PrecisionOption = Annotated[str, typer.Option("--precision", help="fp32 or bf16 (hidden-layer matmuls in bf16; fp32 weights, output layers, targets and losses). [default: fp32]")]
 CompileOption = Annotated[bool, typer.Option("--compile/--no-compile", help="torch.compile the update. [default: off]")]
 ThreadsOption = Annotated[int, typer.Option("--threads", help="torch CPU threads (0: torch's default). [default: 0]")]
+# The options of commands that play a saved policy (eval, render, watch).
+RunArgument = Annotated[Optional[Path], typer.Argument(help="Run folder. [default: the most recently updated run under --runs-dir]")]
+CheckpointOption = Annotated[str, typer.Option("--checkpoint", help="latest, best or a step number. [default: latest]")]
+EpisodeSeedOption = Annotated[Optional[int], typer.Option("--seed", help="Episode seeds as in eval. [default: the run's seed]")]
+StochasticOption = Annotated[bool, typer.Option("--stochastic", help="Sample actions instead of tanh(mean). [default: off]")]
+MaxStepsOption = Annotated[Optional[int], typer.Option("--max-steps", help="Cut episodes after this many steps. [default: the env's time limit]")]
+LatestRunsDirOption = Annotated[Path, typer.Option("--runs-dir", help="Where to look for the latest run when RUN is omitted. [default: runs]")]
 
 
 def _load_config_file(ctx: typer.Context, param: typer.CallbackParam, value: Optional[Path]) -> Optional[Path]:
@@ -217,13 +224,13 @@ def render(
 
 @app.command()
 def watch(
-    run: Optional[Path] = typer.Argument(None, help="Run folder. [default: the most recently updated run under --runs-dir]"),
-    checkpoint: str = typer.Option("latest", "--checkpoint", help="latest, best or a step number. [default: latest]"),
+    run: RunArgument = None,
+    checkpoint: CheckpointOption = "latest",
     episodes: int = typer.Option(3, "--episodes", help="Episodes to play. [default: 3]"),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Episode seeds as in eval. [default: the run's seed]"),
-    stochastic: bool = typer.Option(False, "--stochastic", help="Sample actions instead of tanh(mean). [default: off]"),
-    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Cut episodes after this many steps. [default: the env's time limit]"),
-    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where to look for the latest run when RUN is omitted. [default: runs]"),
+    seed: EpisodeSeedOption = None,
+    stochastic: StochasticOption = False,
+    max_steps: MaxStepsOption = None,
+    runs_dir: LatestRunsDirOption = Path("runs"),
 ):
     """Play a run's saved policy in a window (needs a display; without one, use `redq render`)."""
     from .watch import watch_command

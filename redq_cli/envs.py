@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import difflib
 import sys
+import warnings
 from dataclasses import dataclass
 from typing import Any, Callable, Optional
 
@@ -105,6 +106,24 @@ def make_env(env_id: str, kwargs: Optional[dict[str, Any]] = None, render_mode: 
     if len(env.observation_space.shape or ()) != 1:
         env.close()
         raise ConfigError(f"{env_id} observations must be flat vectors, got shape {env.observation_space.shape}")
+    return env
+
+
+def make_env_with_render_mode(env_id: str, kwargs: Optional[dict[str, Any]], mode: str, purpose: str,
+                              max_steps: Optional[int] = None):
+    """make_env in render mode `mode` ("rgb_array", "human"); ConfigError naming `purpose` if the env lacks
+    the mode. `max_steps` cuts episodes short."""
+    with warnings.catch_warnings():  # gymnasium's own warning about the mode; the check below says it plainly
+        warnings.filterwarnings("ignore", message=".*render_mode.*")
+        env = make_env(env_id, kwargs, render_mode=mode)
+    if mode not in (env.metadata.get("render_modes") or []):
+        env.close()
+        raise ConfigError(f"{env_id} cannot {purpose} (its render modes are "
+                          f"{env.metadata.get('render_modes') or 'none'}; {mode} is needed)")
+    if max_steps is not None:
+        from gymnasium.wrappers import TimeLimit
+
+        env = TimeLimit(env, max_episode_steps=max_steps)
     return env
 
 

@@ -40,6 +40,10 @@ class QueueEvents(TrainEvents):
     def run_started(self, run_dir: Path, cfg, start_step: int) -> None:
         self._send("started", start_step, time.time())
 
+    def restored(self, state: dict[str, Any]) -> None:
+        """A resumed run: its last-100 return continues from the checkpoint's episodes."""
+        self.recent = [float(r) for r in state["recent_returns"]][-100:]
+
     def episode_finished(self, row: dict[str, Any]) -> None:
         self.recent = (self.recent + [float(row["return"])])[-100:]
 

@@ -16,14 +16,13 @@ import datetime as dt
 import io
 import os
 import secrets
-import warnings
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
 import numpy as np
 
 from .config import ConfigError, RunConfig
-from .envs import make_env, short_name
+from .envs import make_env_with_render_mode, short_name
 from .store import RunError, write_atomic
 
 DEFAULT_FPS = 30  # for envs whose metadata names no render_fps
@@ -37,18 +36,7 @@ CAPTION_COLOUR = (0, 0, 0)
 def make_render_env(env_id: str, env_kwargs: Optional[dict] = None, max_steps: Optional[int] = None):
     """An env that renders RGB arrays off-screen; ConfigError if it cannot."""
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # pygame-based renderers: no window, no display
-    with warnings.catch_warnings():  # gymnasium's own warning about the mode; the check below says it plainly
-        warnings.filterwarnings("ignore", message=".*render_mode.*")
-        env = make_env(env_id, env_kwargs, render_mode="rgb_array")
-    if "rgb_array" not in (env.metadata.get("render_modes") or []):
-        env.close()
-        raise ConfigError(f"{env_id} cannot render off-screen (its render modes are "
-                          f"{env.metadata.get('render_modes') or 'none'}; rgb_array is needed)")
-    if max_steps is not None:
-        from gymnasium.wrappers import TimeLimit
-
-        env = TimeLimit(env, max_episode_steps=max_steps)
-    return env
+    return make_env_with_render_mode(env_id, env_kwargs, "rgb_array", "render off-screen", max_steps)
 
 
 def env_fps(env) -> int:

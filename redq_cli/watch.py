@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Callable, Mapping, Optional
 
 from .config import ConfigError
-from .envs import make_env
+from .envs import make_env_with_render_mode
 from .evaluation import check_counts, choose_run, episode_seeds, load_agent, play
 
 
@@ -56,15 +56,7 @@ def watch_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 1, seed
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     import pygame
     agent = load_agent(run_dir, checkpoint)
-    env = make_env(agent.cfg.env_id, agent.cfg.env_kwargs, render_mode="human")
-    if "human" not in (env.metadata.get("render_modes") or []):
-        env.close()
-        raise ConfigError(f"{agent.cfg.env_id} cannot draw in a window (its render modes are "
-                          f"{env.metadata.get('render_modes') or 'none'}); try: redq render {run_dir}")
-    if max_steps is not None:
-        from gymnasium.wrappers import TimeLimit
-
-        env = TimeLimit(env, max_episode_steps=max_steps)
+    env = make_env_with_render_mode(agent.cfg.env_id, agent.cfg.env_kwargs, "human", "draw in a window", max_steps)
     note(f"watching {agent.cfg.experiment_id} on {agent.cfg.env_id}, checkpoint step {agent.step} "
          f"(close with Ctrl-C)")
     returns = []

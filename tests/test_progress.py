@@ -131,3 +131,16 @@ def test_resumed_display_shows_the_checkpoint_numbers_at_once_and_agrees_with_th
     # after the resumed session the live numbers are the summary's
     assert display.status.mean100 == pytest.approx(result.last100)
     assert display.status.best_eval == pytest.approx(result.best_eval)
+
+
+def test_a_resumed_sweep_run_reports_last100_over_the_checkpoints_episodes_too():
+    from redq_cli.sweep_backends import QueueEvents
+
+    sent = []
+    events = QueueEvents(SimpleNamespace(put=sent.append), "run")
+    events.restored({"step": 600, "episode": 3, "recent_returns": [-300.0, -200.0, -100.0], "last_eval": None,
+                     "best_eval": None, "scalars": {}})
+    events.episode_finished({"return": -50.0})
+    events.progress(800)
+    kind, name, step, last100, _ = sent[-1]
+    assert (kind, name, step) == ("progress", "run", 800) and last100 == pytest.approx((-300 - 200 - 100 - 50) / 4)
