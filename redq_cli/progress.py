@@ -83,7 +83,7 @@ class StatusLine:
         self.best_eval = mean_return if self.best_eval is None else max(self.best_eval, mean_return)
 
     def restore(self, state: dict[str, Any]) -> None:
-        """Numbers a resumed run had at its checkpoint (`Trainer.restored_state`)."""
+        """Numbers a resumed run had at its checkpoint (`Trainer.restored_numbers`)."""
         self.recent = [float(r) for r in state["recent_returns"]][-100:]
         self.last_return = self.recent[-1] if self.recent else None
         self.last_eval, self.best_eval = state["last_eval"], state["best_eval"]

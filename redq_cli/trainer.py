@@ -97,7 +97,7 @@ class Trainer:
         self._pending: dict[str, torch.Tensor] = {}  # last update's scalars, still on the device
         self._first_step = 0  # step this session started at (for steps/s)
         self._last_live_read = float("-inf")  # monotonic time of the last live read-out (the first is at once)
-        self.restored_state: Optional[dict[str, Any]] = None  # what resume restored, for the display
+        self._resumed = False  # restore() ran: the display is told the restored numbers
         self._saved_step: Optional[int] = None  # step of the newest checkpoint on disk
         self.obs: Optional[np.ndarray] = None  # None until the first episode begins
         self.episode_actions: list[np.ndarray] = []
@@ -108,8 +108,8 @@ class Trainer:
         if self.obs is None:
             self.begin_episode()
         self.events.run_started(self.run_dir, cfg, self.step)
-        if self.restored_state is not None:
-            self.events.restored(self.restored_state)
+        if self._resumed:
+            self.events.restored(self.restored_numbers())
         self.session_start = time.monotonic()
         while self.step < cfg.steps:
             # Take one action a_t ~ pi(.|s_t) (uniformly random during the warm-up); observe r_t, s_{t+1}.
@@ -259,12 +259,15 @@ class Trainer:
         self._first_step = self._saved_step = self.step
         self.episodes_csv.truncate_after(self.step)
         self.evals_csv.truncate_after(self.step)
-        evals = read_csv_rows(self.evals_csv.path)
-        self.restored_state = {
-            "step": self.step, "episode": self.episode, "recent_returns": list(self.recent_returns),
-            "last_eval": float(evals[-1]["mean_return"]) if evals else None, "best_eval": self.best_eval,
-            "scalars": dict(self.latest_scalars)}
         self.replay_partial_episode(meta["partial_episode"], loaded.episode)
+        self._resumed = True
+
+    def restored_numbers(self) -> dict[str, Any]:
+        """What a live display shows for a resumed run before its first new episode or evaluation."""
+        evals = read_csv_rows(self.evals_csv.path)  # already cut back to the checkpoint's step
+        return {"step": self.step, "episode": self.episode, "recent_returns": list(self.recent_returns),
+                "last_eval": float(evals[-1]["mean_return"]) if evals else None, "best_eval": self.best_eval,
+                "scalars": dict(self.latest_scalars)}
 
     def replay_partial_episode(self, partial: dict[str, Any], saved: dict[str, np.ndarray]) -> None:
         """Box2D cannot be pickled: reset with the episode's seed and replay its actions."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import re
 from types import SimpleNamespace
@@ -14,6 +15,7 @@ from redq_cli.config import resolve_config
 from redq_cli.events import RecordingEvents
 from redq_cli.progress import PlainProgress, RateMeter
 from redq_cli.session import resume_run, start_run
+from redq_cli.store import CheckpointStore
 from redq_cli.trainer import Trainer
 
 
@@ -131,6 +133,21 @@ def test_resumed_display_shows_the_checkpoint_numbers_at_once_and_agrees_with_th
     # after the resumed session the live numbers are the summary's
     assert display.status.mean100 == pytest.approx(result.last100)
     assert display.status.best_eval == pytest.approx(result.best_eval)
+
+
+def test_a_checkpoint_without_saved_scalars_still_resumes_and_shows_the_rest(tmp_path):
+    cfg = resolve_config("sac", alpha=None, **PENDULUM)
+    run = start_run(cfg, tmp_path, "run", quiet=True, out=lambda *_: None).run_dir
+    meta_path = CheckpointStore(run).resolve("latest") / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    del meta["latest_scalars"]  # as an earlier version wrote it (meta.json is not among the checksummed files)
+    meta_path.write_text(json.dumps(meta))
+    out = io.StringIO()
+    result = resume_run(run, {"steps": 700}, quiet=True, extra_events=PlainProgress(700, stream=out, every_s=1e9),
+                        out=lambda *_: None)
+    line = next(line for line in out.getvalue().splitlines() if line.startswith("resumed at step 600"))
+    assert result.step == 700 and "alpha - | q_loss - | Q -" in line
+    assert f"last100 {sum(meta['recent_returns']) / len(meta['recent_returns']):.1f}" in line
 
 
 def test_a_resumed_sweep_run_reports_last100_over_the_checkpoints_episodes_too():
