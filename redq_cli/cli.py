@@ -29,8 +29,24 @@ EXIT_USAGE, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 1, 130
 STATE = {"debug": False}
 
 
+def _print_version(value: bool) -> None:
+    """--version: the installed package's version, read from its metadata (no torch import)."""
+    if value:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            typer.echo(f"redq-cli {version('redq-cli')}")
+        except PackageNotFoundError:
+            from . import __version__
+
+            typer.echo(f"redq-cli {__version__} (not installed)")
+        raise typer.Exit(0)
+
+
 @app.callback()
-def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for run-time failures. [default: off]")):
+def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for run-time failures. [default: off]"),
+          version: bool = typer.Option(False, "--version", is_eager=True, callback=_print_version,
+                                       help="Print the package version and exit. [default: off]")):
     STATE["debug"] = debug
 
 
@@ -52,10 +68,31 @@ UtdOption = Annotated[Optional[int], typer.Option("-G", "--utd", help="Critic up
 PrecisionOption = Annotated[str, typer.Option("--precision", help="fp32 or bf16 (hidden-layer matmuls in bf16; fp32 weights, output layers, targets and losses). [default: fp32]")]
 CompileOption = Annotated[bool, typer.Option("--compile/--no-compile", help="torch.compile the update. [default: off]")]
 ThreadsOption = Annotated[int, typer.Option("--threads", help="torch CPU threads (0: torch's default). [default: 0]")]
+# The options of commands that play a saved policy (eval, render, watch).
+RunArgument = Annotated[Optional[Path], typer.Argument(help="Run folder. [default: the most recently updated run under --runs-dir]")]
+CheckpointOption = Annotated[str, typer.Option("--checkpoint", help="latest, best or a step number. [default: latest]")]
+EpisodeSeedOption = Annotated[Optional[int], typer.Option("--seed", help="Episode seeds as in eval. [default: the run's seed]")]
+StochasticOption = Annotated[bool, typer.Option("--stochastic", help="Sample actions instead of tanh(mean). [default: off]")]
+MaxStepsOption = Annotated[Optional[int], typer.Option("--max-steps", help="Cut episodes after this many steps. [default: the env's time limit]")]
+LatestRunsDirOption = Annotated[Path, typer.Option("--runs-dir", help="Where to look for the latest run when RUN is omitted. [default: runs]")]
+
+
+def _load_config_file(ctx: typer.Context, param: typer.CallbackParam, value: Optional[Path]) -> Optional[Path]:
+    """--config (eager): the file's options become the command's defaults, so flags on the command line win."""
+    if value is not None:
+        from .options_file import read_options
+
+        try:
+            options = read_options(value, ctx.command)
+        except ConfigError as exc:
+            raise click_exceptions.BadParameter(str(exc), ctx=ctx, param=param) from None
+        ctx.default_map = {**(ctx.default_map or {}), **options}
+    return value
 
 
 @app.command()
 def train(
+    ctx: typer.Context,
     env: str = typer.Argument("lunar", help="Env alias (lunar, bipedal, walker) or a Gymnasium id with Box actions. [default: lunar]"),
     algo: AlgoOption = "redq",
     n_critics: NCriticsOption = None,
@@ -86,6 +123,8 @@ def train(
     compile: CompileOption = False,
     quiet: bool = typer.Option(False, "--quiet", help="Print only the run folder and a final summary. [default: off]"),
     tensorboard: bool = typer.Option(False, "--tensorboard", help="Also write TensorBoard scalars to <run>/tensorboard/ (needs the [tensorboard] extra). [default: off]"),
+    config: Optional[Path] = typer.Option(None, "--config", is_eager=True, callback=_load_config_file, help="TOML file of train options under their long flag names (n-critics = 5); flags given on the command line win. [default: none]"),
+    print_config: bool = typer.Option(False, "--print-config", help="Print the resolved options as a TOML file for --config and exit without training. [default: off]"),
 ):
     """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
     from .envs import check_env_runs, resolve_env
@@ -99,7 +138,7 @@ def train(
             raise ConfigError(problem)
         spec = resolve_env(env, parse_env_kwargs(env_kwarg))
         cfg = resolve_config(
-            algo, env=env, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=n_critics, m_subset=m_subset,
+            algo, env=spec.name, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=n_critics, m_subset=m_subset,
             utd=utd, alpha=parse_alpha(alpha), steps=steps if steps is not None else spec.default_steps,
             seed=seed, start_steps=start_steps, batch_size=batch_size, hidden=_hidden(hidden), lr=lr, gamma=gamma,
             tau=tau, buffer_size=buffer_size, eval_every=eval_every, eval_episodes=eval_episodes,
@@ -111,6 +150,11 @@ def train(
         return cfg
 
     cfg = _guard(build)
+    if print_config:
+        from .options_file import dump_train_options
+
+        typer.echo(dump_train_options(cfg, env_kwarg), nl=False)
+        raise typer.Exit(0)
     from .session import start_run  # torch: only once the options are known to be good
     listener = _guard(_tensorboard_listener) if tensorboard else None
     result = _guard(lambda: start_run(cfg, runs_dir, name, quiet=quiet, extra_events=listener))
@@ -193,6 +237,22 @@ def render(
     _guard(lambda: render_command(runs[0] if runs else None, runs_dir, opts))
 
 
+@app.command()
+def watch(
+    run: RunArgument = None,
+    checkpoint: CheckpointOption = "latest",
+    episodes: int = typer.Option(3, "--episodes", help="Episodes to play. [default: 3]"),
+    seed: EpisodeSeedOption = None,
+    stochastic: StochasticOption = False,
+    max_steps: MaxStepsOption = None,
+    runs_dir: LatestRunsDirOption = Path("runs"),
+):
+    """Play a run's saved policy in a window (needs a display; without one, use `redq render`)."""
+    from .watch import watch_command
+
+    _guard(lambda: watch_command(run, runs_dir, checkpoint, episodes, seed, stochastic, max_steps))
+
+
 def _tensorboard_listener():
     from .tracking import TensorBoardEvents, require_tensorboard
 
@@ -222,19 +282,24 @@ def sweep(
     gpus_per_run: float = typer.Option(0.0, "--gpus-per-run", help="Ray: GPUs reserved per run (fractions allowed, e.g. 0.25). [default: 0]"),
     tensorboard: bool = typer.Option(False, "--tensorboard", help="Each run also writes TensorBoard scalars. [default: off]"),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs it would start, resume or skip, and stop. [default: off]"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML file of `redq train` options (as for `redq train --config`) fixed for every run; options on the command line win. [default: none]"),
 ):
     """Run a grid of configurations x seeds (or Table 1) into runs/<sweep>/, skipping finished runs and
     resuming unfinished ones. Any other `redq train` option (e.g. --start-steps, --hidden, --eval-every)
     passes through to every run."""
     from .sweep import SweepRequest, sweep_command
-    from .sweep_args import parse_passthrough
+    from .sweep_args import apply_config_file, parse_passthrough
 
     train_command = ctx.parent.command.get_command(ctx.parent, "train")
-    preset, overrides = _guard(lambda: parse_passthrough(train_command, preset, ctx.args))
-    req = SweepRequest(preset=preset, env=env, algo=algo, n_critics=n_critics, m_subset=m_subset, utd=utd,
-                       alpha=alpha, seeds=seeds, steps=steps, name=name, runs_dir=runs_dir, backend=backend,
-                       workers=workers, threads=threads, address=address, cpus_per_run=cpus_per_run,
-                       gpus_per_run=gpus_per_run, tensorboard=tensorboard, dry_run=dry_run, overrides=overrides)
+    options = dict(env=env, algo=algo, n_critics=n_critics, m_subset=m_subset, utd=utd, alpha=alpha, seeds=seeds,
+                   steps=steps, threads=threads, tensorboard=tensorboard)
+    run_defaults: dict = {}
+    if config is not None:
+        options, run_defaults = _guard(lambda: apply_config_file(ctx, config, train_command, options))
+    preset, overrides = _guard(lambda: parse_passthrough(train_command, preset, ctx.args, run_defaults))
+    req = SweepRequest(preset=preset, **options, name=name, runs_dir=runs_dir, backend=backend, workers=workers,
+                       address=address, cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, dry_run=dry_run,
+                       overrides=overrides)
     raise typer.Exit(_guard(lambda: sweep_command(req)))
 
 

@@ -223,6 +223,7 @@ def run_session(cfg: RunConfig, trainer: Trainer, quiet: bool, extra_events: Opt
     run_dir = trainer.run_dir
     progress = make_progress(cfg.steps, quiet=quiet)
     trainer.events = MultiEvents(progress, extra_events)
+    trainer.live_refresh_s = progress.refresh_s
     trainer.stop = StopFlag()
     session = {"started_at": now_iso(), "start_step": trainer.step, "pid": os.getpid()}
     update_status(run_dir, state="running", steps=cfg.steps, updated_at=now_iso())

@@ -24,7 +24,7 @@ from .errors import CheckpointCorrupt, refuse_if_out_of_memory
 from .envs import ActionScaler, make_env
 from .events import TrainEvents
 from .rollout import evaluate, evaluation_seeds
-from .run_files import CsvLog, write_json_atomic
+from .run_files import CsvLog, read_csv_rows, write_json_atomic
 from .run_paths import RunPaths
 from .store import CheckpointStore, LoadedCheckpoint
 
@@ -65,9 +65,13 @@ class TrainResult:
 
 class Trainer:
     def __init__(self, cfg: RunConfig, run_dir: Optional[Path] = None, events: Optional[TrainEvents] = None,
-                 stop: Optional[StopFlag] = None) -> None:
-        """Build env, agent and buffer; with `run_dir`, also attach the run folder (see `attach`)."""
+                 stop: Optional[StopFlag] = None, live_refresh_s: Optional[float] = None) -> None:
+        """Build env, agent and buffer; with `run_dir`, also attach the run folder (see `attach`).
+
+        `live_refresh_s`: how often a live display wants fresh training scalars (None: only every log_every).
+        """
         self.cfg = cfg
+        self.live_refresh_s = live_refresh_s
         self.events = events or TrainEvents()
         self.stop = stop or StopFlag()
         if cfg.threads:
@@ -96,6 +100,8 @@ class Trainer:
         self.latest_scalars: dict[str, float] = {}
         self._pending: dict[str, torch.Tensor] = {}  # last update's scalars, still on the device
         self._first_step = 0  # step this session started at (for steps/s)
+        self._last_live_read = float("-inf")  # monotonic time of the last live read-out (the first is at once)
+        self._resumed = False  # restore() ran: the display is told the restored numbers
         self._saved_step: Optional[int] = None  # step of the newest checkpoint on disk
         self.obs: Optional[np.ndarray] = None  # None until the first episode begins
         self.episode_actions: list[np.ndarray] = []
@@ -120,6 +126,8 @@ class Trainer:
         if self.obs is None:
             self.begin_episode()
         self.events.run_started(self.run_dir, cfg, self.step)
+        if self._resumed:
+            self.events.restored(self.restored_numbers())
         self.session_start = time.monotonic()
         while self.step < cfg.steps:
             # Take one action a_t ~ pi(.|s_t) (uniformly random during the warm-up); observe r_t, s_{t+1}.
@@ -173,6 +181,11 @@ class Trainer:
         self.events.progress(self.step)
         if self._pending and self.step % cfg.log_every == 0:
             self.read_scalars()
+        elif self._pending and self.live_refresh_s is not None:
+            now = time.monotonic()
+            if now - self._last_live_read >= self.live_refresh_s:
+                self._last_live_read = now
+                self.events.live_scalars(self.step, self.collect_scalars())
         is_best = False
         if cfg.eval_every and self.step % cfg.eval_every == 0:
             is_best = self.evaluate()
@@ -185,13 +198,17 @@ class Trainer:
             record_training_video(self.run_dir, cfg, self.agent.policy, self.step, self.device, self.events.message)
 
     def read_scalars(self) -> None:
-        """One host sync every `log_every` steps, not one per update."""
+        """Logged scalars: one host sync every `log_every` steps, not one per update."""
+        self.events.scalars(self.step, self.collect_scalars())
+
+    def collect_scalars(self) -> dict[str, float]:
+        """The last update's scalars as floats (one host sync); kept as `latest_scalars` for checkpoints."""
         values = {k: float(v) for k, v in self._pending.items()}
         values["alpha"] = float(self.agent.alpha)
         elapsed = max(time.monotonic() - self.session_start, 1e-9)
         values["steps_per_s"] = (self.step - self._first_step) / elapsed
         self.latest_scalars = values
-        self.events.scalars(self.step, values)
+        return values
 
     def evaluate(self) -> bool:
         """Deterministic episodes on the separate eval env; True if this is the best mean so far."""
@@ -221,6 +238,8 @@ class Trainer:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, is_best: bool = False) -> Path:
+        if self._pending:  # the checkpoint keeps this step's scalars, so a resumed display starts from them
+            self.collect_scalars()
         meta = {
             "config": self.cfg.to_json(),
             "episode": self.episode, "updates": self.updates,
@@ -265,6 +284,14 @@ class Trainer:
         self.episodes_csv.truncate_after(self.step)
         self.evals_csv.truncate_after(self.step)
         self.replay_partial_episode(meta.partial_episode, loaded.episode)
+        self._resumed = True
+
+    def restored_numbers(self) -> dict[str, Any]:
+        """What a live display shows for a resumed run before its first new episode or evaluation."""
+        evals = read_csv_rows(self.evals_csv.path)  # already cut back to the checkpoint's step
+        return {"step": self.step, "episode": self.episode, "recent_returns": list(self.recent_returns),
+                "last_eval": float(evals[-1]["mean_return"]) if evals else None, "best_eval": self.best_eval,
+                "scalars": dict(self.latest_scalars)}
 
     def replay_partial_episode(self, partial: dict[str, Any], saved: dict[str, np.ndarray]) -> None:
         """Box2D cannot be pickled: reset with the episode's seed and replay its actions."""

@@ -48,6 +48,15 @@ def _one_thread(monkeypatch):
     torch.set_num_threads(1)
 
 
+def redq_in_process(capsys, *args) -> tuple[int, str, str]:
+    """`redq ARGS` through the real entry point in this process (no torch import per call): (code, out, err)."""
+    from redq_cli.cli import main
+
+    code = main([str(a) for a in args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
 @pytest.fixture(scope="session")
 def small_run(tmp_path_factory):
     """One small real run shared by the hardening tests, which damage copies of it (tests/hostile.py)."""
