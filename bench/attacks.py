@@ -129,7 +129,9 @@ def attack(template: Path, name: str, setup, command: list[str], timeout: float)
         if os.path.exists("/tmp/redq-attack-ran"):
             os.unlink("/tmp/redq-attack-ran")
             problems.append("code from the run folder ran")
-        last = [line for line in text.splitlines() if line.strip()][-1:] or [""]
+        lines = [line for line in text.splitlines() if line.strip()]
+        said = [line for line in lines if line.startswith(("warning:", "error:"))]
+        last = (said or lines)[-1:] or [""]
         return {"attack": name, "command": command[0], "held": not problems, "problems": problems, "exit": code,
                 "seconds": round(time.monotonic() - start, 1), "last_line": last[0][:200]}
 
