@@ -253,3 +253,14 @@ class RunStatus:
         except ValueError as exc:
             raise RecordDamaged(path, str(exc)) from None
         return cls(dict(data))
+
+    @classmethod
+    def read_or_empty(cls, path: Path, warn, then: str) -> dict[str, Any]:
+        """status.json's data for a reader that can do without it: {} when absent; damaged: warn `then`, {}."""
+        from .run_files import read_json
+
+        try:
+            return cls.parse(read_json(path), path).data if path.exists() else {}
+        except CheckpointCorrupt as exc:
+            warn(f"warning: {exc}; {then}")
+            return {}

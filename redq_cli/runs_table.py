@@ -181,12 +181,7 @@ def load_run(path: Path, root: Optional[Path] = None, warn: Warn = warn_stderr) 
         RunConfig.from_json(config, source=str(paths.config))
     except (RunError, ConfigError) as exc:
         return RunRecord(path=path, name=name, config={}, status={}, damage=str(exc))
-    status: dict[str, Any] = {}
-    try:
-        if paths.status.exists():
-            status = RunStatus.parse(read_json(paths.status), paths.status).data
-    except RunError as exc:
-        warn(f"warning: {exc}; ignoring it")
+    status = RunStatus.read_or_empty(paths.status, warn, "ignoring it")
     try:
         episodes = _read_table(paths.episodes_csv, ("step", "return", "time_s"), warn)
         evals = _read_table(paths.evals_csv, ("step", "mean_return", "time_s"), warn)

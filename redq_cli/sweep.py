@@ -178,12 +178,7 @@ def _plan_existing(run_dir: Path, name: str, cfg: RunConfig, warn) -> PlannedRun
     if diffs:
         raise RunError(f"{run_dir} was trained with different {', '.join(diffs)} than this sweep asks for; "
                        "use another --name for a different grid")
-    status: dict[str, Any] = {}
-    try:
-        if paths.status.exists():
-            status = RunStatus.parse(read_json(paths.status), paths.status).data
-    except RunError as exc:
-        warn(f"warning: {exc}; deciding from the checkpoints alone")
+    status = RunStatus.read_or_empty(paths.status, warn, "deciding from the checkpoints alone")
     step = int(status.get("step") or 0)
     if status.get("state") == "finished" and step >= cfg.steps:
         return PlannedRun(name, cfg, "skip", step)
