@@ -21,6 +21,9 @@ ENV_ALIASES: dict[str, tuple[str, dict[str, Any], int]] = {
 }
 DEFAULT_STEPS = 100_000  # any other Gymnasium id
 SHORT_NAMES = {"LunarLander-v3": "LunarLander", "BipedalWalker-v3": "BipedalWalker"}
+# Mean return of a uniform random policy, the 0 of `redq plot`'s normalised scores (1 is the solve threshold).
+# Measured with `python bench/random_policy.py` (1000 episodes per env, seeds 0-999; standard errors 4.0 and 0.4).
+RANDOM_POLICY_RETURNS = {"LunarLander-v3": -209.67, "BipedalWalker-v3": -98.78}
 
 
 @dataclass(frozen=True)
@@ -75,6 +78,16 @@ def make_env(env_id: str, kwargs: Optional[dict[str, Any]] = None, render_mode: 
         env.close()
         raise ConfigError(f"{env_id} observations must be flat vectors, got shape {env.observation_space.shape}")
     return env
+
+
+def reward_threshold(env_id: str) -> Optional[float]:
+    """The registered spec's solve threshold (LunarLander 200, BipedalWalker 300); None if it has none."""
+    import gymnasium as gym
+
+    try:
+        return gym.spec(env_id).reward_threshold
+    except gym.error.Error:  # not registered (a run folder of an env this install lacks)
+        return None
 
 
 def solve_threshold(env) -> Optional[float]:

@@ -1,29 +1,26 @@
-"""Figure 3 (learning curves with a band across seeds), Figure 4 (training hours) and a summary table.
+"""Figure 3 (learning curves with a band across seeds), the same against training hours, Figure 4 (training hours).
 
 The maths lives in small pure functions in curves.py (smoothing, the common
 grid, the band, and the rule for averaging runs of unequal length); the
 figures only draw what they return. The legend gives each configuration's
 seed count, and a line turns dotted where only some of its seeds still have
-data.
+data. The summary table printed after the figures is summary.py's.
 """
 
 from __future__ import annotations
 
 import os
 import secrets
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from .config import ConfigError
-from .curves import Curve, aggregate, band_of, first_crossing, trailing_mean
+from .curves import Curve, aggregate, band_of, trailing_mean
+from .envs import reward_threshold
 from .runs_table import RunRecord, Warn, load_runs, warn_stderr
 from .store import RunError
-
-SOLVE_THRESHOLDS = {"LunarLander-v3": 200.0, "BipedalWalker-v3": 300.0}
-
 
 # ---------------------------------------------------------------------------- runs -> series
 
@@ -36,17 +33,6 @@ def run_series(run: RunRecord, metric: str, x_axis: str, smooth: int) -> tuple[n
     y = trailing_mean(table[column], smooth)
     x = table["step"] if x_axis == "steps" else table["time_s"] / 3600.0
     return x, y
-
-
-def solve_threshold_for(env_id: str) -> Optional[float]:
-    if env_id in SOLVE_THRESHOLDS:
-        return SOLVE_THRESHOLDS[env_id]
-    try:
-        import gymnasium as gym
-
-        return gym.spec(env_id).reward_threshold
-    except Exception:  # noqa: BLE001 - an unregistered id simply has no threshold
-        return None
 
 
 def group_runs(runs: list[RunRecord]) -> dict[str, dict[str, list[RunRecord]]]:
@@ -72,95 +58,6 @@ def sac_reference(configs: dict[str, list[RunRecord]], runs: list[RunRecord]) ->
     same_alpha = [r for r in sac if r.alpha == runs[0].alpha]
     chosen = same_alpha or sac
     return float(np.mean([r.train_hours for r in chosen])) if chosen else None
-
-
-# ---------------------------------------------------------------------------- summary table
-
-@dataclass
-class SummaryRow:
-    env_id: str
-    experiment_id: str
-    runs: int
-    final_mean: Optional[float]
-    final_lo: Optional[float]
-    final_hi: Optional[float]
-    threshold: Optional[float]
-    solve_steps: Optional[float]  # mean over the runs that reached it
-    solved_runs: int
-    hours_mean: Optional[float]
-    hours_std: Optional[float]
-
-
-def summarize(groups, metric: str, smooth: int, band: str) -> list[SummaryRow]:
-    rows = []
-    for env_id, configs in groups.items():
-        threshold = solve_threshold_for(env_id)
-        for exp_id, runs in configs.items():
-            finals, crossings = [], []
-            for run in runs:
-                x, y = run_series(run, metric, "steps", smooth)
-                if len(y):
-                    finals.append(y[-1])
-                    if threshold is not None:
-                        crossings.append(first_crossing(x, y, threshold))
-            lo = hi = mean = None
-            if finals:
-                mean = float(np.mean(finals))
-                blo, bhi = band_of(np.array(finals)[:, None], band)
-                lo, hi = float(blo[0]), float(bhi[0])
-            reached = [c for c in crossings if c is not None]
-            hours = [r.train_hours for r in runs if r.train_hours is not None]
-            rows.append(SummaryRow(
-                env_id, exp_id, len(runs), mean, lo, hi, threshold,
-                float(np.mean(reached)) if reached else None, len(reached),
-                float(np.mean(hours)) if hours else None,
-                float(np.std(hours, ddof=1)) if len(hours) > 1 else (0.0 if hours else None)))
-    return rows
-
-
-def _num(v: Optional[float], digits: int = 1) -> str:
-    return "-" if v is None else f"{v:.{digits}f}"
-
-
-def summary_cells(row: SummaryRow, band: str) -> list[str]:
-    if row.final_mean is None:
-        final = "-"
-    elif band == "std":
-        final = f"{row.final_mean:.1f} ± {(row.final_hi - row.final_mean):.1f}"
-    else:
-        final = f"{row.final_mean:.1f} [{row.final_lo:.1f}, {row.final_hi:.1f}]"
-    if row.threshold is None:
-        solve = "no threshold"
-    elif row.solve_steps is None:
-        solve = f"not reached (0/{row.runs})"
-    else:
-        solve = f"{row.solve_steps:,.0f} ({row.solved_runs}/{row.runs})"
-    hours = "-" if row.hours_mean is None else f"{row.hours_mean:.2f} ± {row.hours_std:.2f}"
-    return [row.env_id, row.experiment_id, str(row.runs), final,
-            solve if row.threshold is None else f"{solve} @ {row.threshold:g}", hours]
-
-
-def summary_headers(metric: str, band: str, smooth: int) -> list[str]:
-    what = f"final last-{smooth} return" if metric == "train" else "final eval return"
-    interval = "mean ± std" if band == "std" else "mean [95% CI]"
-    return ["env", "configuration", "runs", f"{what}, {interval}", "steps to solve (runs)", "train hours"]
-
-
-def render_markdown(rows: list[SummaryRow], headers: list[str], band: str) -> str:
-    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join(" --- " for _ in headers) + "|"]
-    lines += ["| " + " | ".join(summary_cells(r, band)) + " |" for r in rows]
-    return "\n".join(lines)
-
-
-def render_rich(rows: list[SummaryRow], headers: list[str], band: str, console) -> None:
-    from rich.table import Table
-
-    table = Table(header_style="bold", show_edge=False)
-    for i, h in enumerate(headers):
-        table.add_column(h, justify="right" if i >= 2 else "left")
-    for r in rows:
-        table.add_row(*summary_cells(r, band))
-    console.print(table)
 
 
 # ---------------------------------------------------------------------------- figures
@@ -212,7 +109,7 @@ def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band:
             if partial.any():
                 ax.plot(curve.grid, np.where(joined, curve.mean, np.nan), color=colors[exp_id], lw=1.2, ls=":")
             ax.fill_between(curve.grid, curve.lo, curve.hi, color=colors[exp_id], alpha=0.2, lw=0)
-        threshold = solve_threshold_for(env_id)
+        threshold = reward_threshold(env_id)
         if threshold is not None:
             ax.axhline(threshold, color="0.4", ls="--", lw=0.9, label=f"solved ({threshold:g})")
         ax.set_title(env_id)
@@ -279,13 +176,14 @@ def _hours_label(hours: float) -> str:
 
 # ---------------------------------------------------------------------------- the command
 
-def default_outputs(paths: list[Path], out: Optional[Path]) -> tuple[Path, Path]:
+def default_outputs(paths: list[Path], out: Optional[Path]) -> tuple[Path, Path, Path]:
+    """Figure 3, Figure 4 (<name>-time) and the return against training hours (<name>-hours)."""
     if out is None:
         first = Path(paths[0])
         base = first if first.is_dir() else Path(".")
         out = base / "curves.png"
     out = Path(out)
-    return out, out.with_name(f"{out.stem}-time{out.suffix}")
+    return out, out.with_name(f"{out.stem}-time{out.suffix}"), out.with_name(f"{out.stem}-hours{out.suffix}")
 
 
 def select_runs(runs: list[RunRecord], env: Optional[str], metric: str, warn: Warn) -> list[RunRecord]:
@@ -313,7 +211,11 @@ def select_runs(runs: list[RunRecord], env: Optional[str], metric: str, warn: Wa
 
 def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", x_axis: str = "steps",
                  band: str = "ci", smooth: Optional[int] = None, markdown: bool = False,
-                 env: Optional[str] = None, points: int = 200, warn: Warn = warn_stderr) -> int:
+                 env: Optional[str] = None, points: int = 200, warn: Warn = warn_stderr,
+                 baseline: Optional[str] = None, thresholds: Optional[list[float]] = None,
+                 json_out: bool = False) -> int:
+    from . import summary
+
     if metric not in ("train", "eval"):
         raise ConfigError(f"--metric must be train or eval, got {metric!r}")
     if x_axis not in ("steps", "time"):
@@ -321,26 +223,28 @@ def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", 
     band_of(np.zeros((1, 1)), band)  # validates --band before any work
     if points < 2:
         raise ConfigError(f"--points must be at least 2, got {points}")
+    if markdown and json_out:
+        raise ConfigError("--markdown and --json each print the summary; pick one")
+    summary.check_thresholds(thresholds)
     smooth = smooth if smooth is not None else (100 if metric == "train" else 1)
-    curves_path, hours_path = default_outputs(paths, out)
+    curves_path, hours_path, hours_curves_path = default_outputs(paths, out)
     if curves_path.suffix.lower() not in FORMATS:
         raise ConfigError(f"--out must end in .png, .svg or .pdf, got {curves_path.name!r}")
     runs = load_runs(paths, warn)
     if not runs:
         raise RunError(f"no run folders under {', '.join(map(str, paths))}")
     groups = group_runs(select_runs(runs, env, metric, warn))
+    baseline = summary.resolve_baseline(groups, baseline)
     plot_curves(groups, curves_path, metric, x_axis, smooth, band, points)
     warn(f"wrote {curves_path}")
+    figures = {"curves": str(curves_path)}
+    if x_axis == "steps":  # the same curves against training hours, for the steps-or-hours trade-off
+        plot_curves(groups, hours_curves_path, metric, "time", smooth, band, points)
+        warn(f"wrote {hours_curves_path}")
+        figures["curves_hours"] = str(hours_curves_path)
     plot_hours(group_runs(runs if not env else [r for r in runs if r.env_id in groups]), hours_path, band)
     warn(f"wrote {hours_path}")
-    rows = summarize(groups, metric, smooth, band)
-    headers = summary_headers(metric, band, smooth)
-    if markdown:
-        print(render_markdown(rows, headers, band))
-    else:
-        import sys
-
-        from rich.console import Console
-
-        render_rich(rows, headers, band, Console() if sys.stdout.isatty() else Console(width=200))
+    figures["train_hours"] = str(hours_path)
+    output = "json" if json_out else "markdown" if markdown else "rich"
+    summary.print_summary(groups, metric, smooth, band, baseline, thresholds, output, figures, warn)
     return 0

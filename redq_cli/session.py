@@ -20,6 +20,7 @@ from typing import Any, Optional
 from .config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig
 from .envs import short_name
 from .events import MultiEvents, TrainEvents
+from .machine import session_machine
 from .progress import format_optional, make_progress
 from .store import CheckpointStore, RunError, read_json, require_run_dir, unique_run_dir, write_json_atomic
 from .trainer import StopFlag, Trainer, TrainResult, write_config
@@ -199,7 +200,8 @@ def run_session(cfg: RunConfig, run_dir: Path, quiet: bool, extra_events: Option
             if trainer.step >= cfg.steps:
                 out(f"{run_dir} already has {trainer.step} steps (>= --steps {cfg.steps}); "
                     "pass a larger --steps to extend it")
-        session = {"started_at": now_iso(), "start_step": start_step, "pid": os.getpid()}
+        session = {"started_at": now_iso(), "start_step": start_step, "pid": os.getpid(),
+                   "machine": session_machine()}
         update_status(run_dir, state="running", steps=cfg.steps, updated_at=now_iso())
         result: Optional[TrainResult] = None
         try:

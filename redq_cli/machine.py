@@ -1,0 +1,32 @@
+"""The machine and thread count a training session ran on, recorded with each session in status.json.
+
+Training hours mean something only between runs trained alike; `redq plot`
+shows these beside its hours.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import socket
+from typing import Any
+
+
+def cpu_model() -> str:
+    """'Intel(R) Xeon(R) Platinum 8480+' from /proc/cpuinfo on Linux, else what platform knows."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def session_machine() -> dict[str, Any]:
+    """Host, CPU model, core count and torch's thread count (after the trainer has set it)."""
+    import torch
+
+    return {"host": socket.gethostname(), "cpu": cpu_model(), "cores": os.cpu_count(),
+            "threads": torch.get_num_threads()}

@@ -1,0 +1,321 @@
+"""`redq plot`'s summary table: one row per env and configuration, rich, Markdown or one JSON document.
+
+Per row: the final return of each run (its last smoothed training return,
+or its last evaluation mean with --metric eval), their mean with the
+figure's band, their interquartile mean with a bootstrap interval, the
+probability of improvement over a baseline configuration, steps and
+training hours until each threshold was first reached, the training hours,
+and the threads and machine the runs trained with (hours compare only
+between runs trained alike). With several envs, pooled rows follow: scores
+normalised between a uniform random policy (0) and the env's solve
+threshold (1), with intervals stratified over the envs. The statistics are
+in stats.py.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+
+from .config import ConfigError
+from .curves import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, band_of, first_crossing
+from .envs import RANDOM_POLICY_RETURNS, reward_threshold
+from .plots import _hours_label, run_series
+from .runs_table import RunRecord, Warn
+from .stats import LEVEL, Estimate, Reach, improvement_estimate, iqm_estimate, normalise, summarise_reach
+
+DEFAULT_BASELINE = "SAC_alpha0.2"
+POOLED_ENV = "all envs, normalised"
+
+
+@dataclass
+class ThresholdReach:
+    threshold: float
+    steps: Reach
+    hours: Reach
+    per_run: list[dict[str, Any]]  # run, step, hours (None: not reached)
+
+
+@dataclass
+class SummaryRow:
+    env_id: str  # POOLED_ENV for a pooled row
+    experiment_id: str
+    runs: list[str]
+    finals: list[float]  # per run, in the order of `runs` (normalised in a pooled row)
+    iqm: Estimate
+    improvement: Optional[Estimate]  # over the baseline; None for the baseline itself or without one
+    is_baseline: bool = False
+    final_band: Optional[tuple[float, float, float]] = None  # mean, lo, hi (not in pooled rows)
+    reaches: list[ThresholdReach] = field(default_factory=list)
+    hours: list[float] = field(default_factory=list)
+    setups: list[dict[str, Any]] = field(default_factory=list)
+    envs: list[str] = field(default_factory=list)  # pooled rows: the envs behind it
+
+
+# ---------------------------------------------------------------------------- per run
+
+def final_return(run: RunRecord, metric: str, smooth: int) -> float:
+    """The last point of the run's plotted curve (trailing-`smooth` training return, or eval mean)."""
+    _, y = run_series(run, metric, "steps", smooth)
+    return float(y[-1])
+
+
+def first_reach(run: RunRecord, metric: str, smooth: int, threshold: float) -> tuple[Optional[float],
+                                                                                     Optional[float]]:
+    """(step, training hours) where the run's curve first reaches the threshold; None, None if never."""
+    steps, y = run_series(run, metric, "steps", smooth)
+    hours, _ = run_series(run, metric, "time", smooth)
+    return first_crossing(steps, y, threshold), first_crossing(hours, y, threshold)
+
+
+def run_setups(run: RunRecord) -> list[dict[str, Any]]:
+    """Threads and machine of each training session (status.json); older runs recorded only the thread setting."""
+    found = [s["machine"] for s in run.status.get("sessions") or []
+             if isinstance(s, dict) and isinstance(s.get("machine"), dict)]
+    if found:
+        return found
+    threads = run.config.get("threads")
+    return [{"threads": threads if threads else None, "host": None, "cpu": None, "cores": None}]
+
+
+def setup_label(setup: dict[str, Any]) -> str:
+    threads = setup.get("threads")
+    return f"{threads if threads else '?'} @ {setup.get('host') or '?'}"
+
+
+# ---------------------------------------------------------------------------- the rows
+
+def resolve_baseline(groups: dict[str, dict[str, list[RunRecord]]], baseline: Optional[str]) -> Optional[str]:
+    """The given configuration (which must exist), else SAC_alpha0.2 when present, else none."""
+    known = {exp for configs in groups.values() for exp in configs}
+    if baseline is None:
+        return DEFAULT_BASELINE if DEFAULT_BASELINE in known else None
+    if baseline not in known:
+        raise ConfigError(f"--baseline {baseline!r} is not among the configurations plotted "
+                          f"({', '.join(sorted(known))})")
+    return baseline
+
+
+def check_thresholds(thresholds: Optional[list[float]]) -> None:
+    for t in thresholds or []:
+        if not math.isfinite(t):
+            raise ConfigError(f"--threshold must be a finite return, got {t}")
+
+
+def env_thresholds(env_id: str, thresholds: Optional[list[float]]) -> list[float]:
+    """The --threshold values if given, else the env's solve threshold (none for e.g. Pendulum)."""
+    if thresholds:
+        return list(thresholds)
+    solved = reward_threshold(env_id)
+    return [] if solved is None else [float(solved)]
+
+
+def summarize(groups, metric: str, smooth: int, band: str, baseline: Optional[str],
+              thresholds: Optional[list[float]]) -> list[SummaryRow]:
+    rows = []
+    for env_id, configs in groups.items():
+        finals = {exp: [final_return(r, metric, smooth) for r in runs] for exp, runs in configs.items()}
+        for exp_id, runs in configs.items():
+            values = finals[exp_id]
+            lo, hi = band_of(np.array(values)[:, None], band)
+            improvement = None
+            if baseline in finals and exp_id != baseline:
+                improvement = improvement_estimate([(values, finals[baseline])])
+            reaches = []
+            for t in env_thresholds(env_id, thresholds):
+                per_run = [dict(zip(("run", "step", "hours"), (r.name, *first_reach(r, metric, smooth, t))))
+                           for r in runs]
+                reaches.append(ThresholdReach(t, summarise_reach([p["step"] for p in per_run]),
+                                              summarise_reach([p["hours"] for p in per_run]), per_run))
+            setups = [s for r in runs for s in run_setups(r)]
+            rows.append(SummaryRow(
+                env_id, exp_id, [r.name for r in runs], values, iqm_estimate([values]), improvement,
+                is_baseline=exp_id == baseline, final_band=(float(np.mean(values)), float(lo[0]), float(hi[0])),
+                reaches=reaches, hours=[r.train_hours for r in runs if r.train_hours is not None],
+                setups=list({json.dumps(s, sort_keys=True): s for s in setups}.values())))
+    return rows
+
+
+def pooled_rows(rows: list[SummaryRow], baseline: Optional[str], warn: Warn) -> list[SummaryRow]:
+    """Per configuration run in two or more envs: normalised scores pooled, intervals stratified by env."""
+    envs = list(dict.fromkeys(r.env_id for r in rows))
+    if len(envs) < 2:
+        return []
+    usable = [e for e in envs if e in RANDOM_POLICY_RETURNS and reward_threshold(e) is not None]
+    left_out = [e for e in envs if e not in usable]
+    if left_out:
+        warn(f"note: {', '.join(left_out)} left out of the pooled rows (no random-policy return or solve "
+             "threshold recorded for it)")
+    scores: dict[str, dict[str, np.ndarray]] = {}
+    for r in rows:
+        if r.env_id in usable:
+            scores.setdefault(r.experiment_id, {})[r.env_id] = normalise(
+                r.finals, RANDOM_POLICY_RETURNS[r.env_id], float(reward_threshold(r.env_id)))
+    pooled = []
+    for exp_id, by_env in scores.items():
+        if len(by_env) < 2:
+            continue
+        base = scores.get(baseline, {}) if baseline else {}
+        shared = [(by_env[e], base[e]) for e in by_env if e in base]
+        improvement = improvement_estimate(shared) if shared and exp_id != baseline else None
+        pooled.append(SummaryRow(POOLED_ENV, exp_id, [n for r in rows if r.experiment_id == exp_id
+                                                      and r.env_id in by_env for n in r.runs],
+                                 [float(v) for e in by_env for v in by_env[e]], iqm_estimate(list(by_env.values())),
+                                 improvement, is_baseline=exp_id == baseline, envs=list(by_env)))
+    return pooled
+
+
+# ---------------------------------------------------------------------------- table cells
+
+def _estimate_cell(e: Estimate, digits: int) -> str:
+    if e.lo is None:
+        return f"{e.value:.{digits}f} (n = {e.n}, no interval)"
+    return f"{e.value:.{digits}f} [{e.lo:.{digits}f}, {e.hi:.{digits}f}] n={e.n}"
+
+
+def _steps(v: float) -> str:
+    return f"{v:,.0f}"
+
+
+def reach_cell(reach: Reach, fmt) -> str:
+    """'52,000 (41,000–60,000) 3/4': median (range of those that got there), runs that got there of all."""
+    if reach.reached == 0:
+        return f"not reached (0/{reach.runs})"
+    median = "> budget" if reach.median is None else fmt(reach.median)
+    span = fmt(reach.first) if reach.first == reach.last else f"{fmt(reach.first)}–{fmt(reach.last)}"
+    return f"{median} ({span}) {reach.reached}/{reach.runs}"
+
+
+def threshold_columns(rows: list[SummaryRow], thresholds: Optional[list[float]]) -> int:
+    return len(thresholds) if thresholds else max((len(r.reaches) for r in rows), default=0)
+
+
+def summary_headers(rows, metric: str, band: str, smooth: int, baseline: Optional[str],
+                    thresholds: Optional[list[float]]) -> list[str]:
+    what = f"final last-{smooth} return" if metric == "train" else "final eval return"
+    interval = "mean ± std" if band == "std" else "mean [95% CI]"
+    headers = ["env", "configuration", "runs", f"{what}, {interval}", "IQM [95% CI]"]
+    if baseline:
+        headers.append(f"P(better than {baseline}) [95% CI]")
+    for i in range(threshold_columns(rows, thresholds)):
+        target = f"{thresholds[i]:g}" if thresholds else "solve"
+        headers += [f"steps to {target}: median (range) reached", f"hours to {target}: median (range)"]
+    return headers + ["train hours", "threads @ machine"]
+
+
+def summary_cells(row: SummaryRow, band: str, baseline: Optional[str], columns: int,
+                  explicit: bool) -> list[str]:
+    pooled = row.final_band is None
+    if pooled:
+        final = "-"
+    else:
+        mean, lo, hi = row.final_band
+        final = f"{mean:.1f} ± {hi - mean:.1f}" if band == "std" else f"{mean:.1f} [{lo:.1f}, {hi:.1f}]"
+    cells = [row.env_id, row.experiment_id, str(len(row.runs)), final, _estimate_cell(row.iqm, 2 if pooled else 1)]
+    if baseline:
+        if row.is_baseline:
+            cells.append("baseline")
+        elif row.improvement is None:
+            cells.append(f"no {baseline} runs here")
+        elif row.improvement.lo is None:
+            cells.append(f"{row.improvement.value:.2f} (one run each, no interval)")
+        else:
+            e = row.improvement
+            cells.append(f"{e.value:.2f} [{e.lo:.2f}, {e.hi:.2f}]")
+    for i in range(columns):
+        if i < len(row.reaches):
+            reach = row.reaches[i]
+            suffix = "" if explicit else f" @ {reach.threshold:g}"
+            cells += [reach_cell(reach.steps, _steps) + suffix, reach_cell(reach.hours, _hours_label)]
+        else:
+            cells += ["-" if pooled else "no threshold", "-"]
+    if row.hours:
+        std = float(np.std(row.hours, ddof=1)) if len(row.hours) > 1 else 0.0
+        cells.append(f"{np.mean(row.hours):.2f} ± {std:.2f}")
+    else:
+        cells.append("-")
+    cells.append(", ".join(dict.fromkeys(setup_label(s) for s in row.setups)) or "-")
+    return cells
+
+
+def table_cells(rows: list[SummaryRow], band: str, baseline: Optional[str],
+                thresholds: Optional[list[float]]) -> list[list[str]]:
+    columns = threshold_columns(rows, thresholds)
+    return [summary_cells(r, band, baseline, columns, bool(thresholds)) for r in rows]
+
+
+def render_markdown(headers: list[str], cells: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join(" --- " for _ in headers) + "|"]
+    return "\n".join(lines + ["| " + " | ".join(c) + " |" for c in cells])
+
+
+def render_rich(headers: list[str], cells: list[list[str]], console) -> None:
+    from rich.table import Table
+
+    table = Table(header_style="bold", show_edge=False)
+    for i, h in enumerate(headers):
+        table.add_column(h, justify="right" if 2 <= i < len(headers) - 1 else "left")
+    for c in cells:
+        table.add_row(*c)
+    console.print(table)
+
+
+# ---------------------------------------------------------------------------- JSON
+
+def _estimate_json(e: Optional[Estimate]) -> Optional[dict[str, Any]]:
+    return None if e is None else {"value": e.value, "lo": e.lo, "hi": e.hi, "n": e.n}
+
+
+def _reach_json(r: Reach) -> dict[str, Any]:
+    return {"runs": r.runs, "reached": r.reached, "median": r.median, "first": r.first, "last": r.last}
+
+
+def row_json(row: SummaryRow) -> dict[str, Any]:
+    out: dict[str, Any] = {"env_id": row.env_id, "experiment_id": row.experiment_id, "n": len(row.runs),
+                           "runs": row.runs, "final_returns": row.finals, "iqm": _estimate_json(row.iqm),
+                           "improvement": _estimate_json(row.improvement), "is_baseline": row.is_baseline}
+    if row.envs:
+        out["envs"] = row.envs
+        return out
+    mean, lo, hi = row.final_band
+    out["final_mean"] = {"value": mean, "lo": lo, "hi": hi}
+    out["thresholds"] = [{"threshold": t.threshold, "steps": _reach_json(t.steps), "hours": _reach_json(t.hours),
+                          "per_run": t.per_run} for t in row.reaches]
+    out["train_hours"] = row.hours
+    out["setups"] = row.setups
+    return out
+
+
+def summary_document(rows: list[SummaryRow], pooled: list[SummaryRow], settings: dict[str, Any]) -> dict[str, Any]:
+    return {**settings,
+            "bootstrap": {"method": "percentile", "level": LEVEL, "resamples": BOOTSTRAP_SAMPLES,
+                          "seed": BOOTSTRAP_SEED, "stratified_by": "env"},
+            "normalisation": {e: {"random_policy": RANDOM_POLICY_RETURNS[e], "solved": reward_threshold(e)}
+                              for e in dict.fromkeys(e for r in pooled for e in r.envs)},
+            "configurations": [row_json(r) for r in rows], "pooled": [row_json(r) for r in pooled]}
+
+
+def print_summary(groups, metric: str, smooth: int, band: str, baseline: Optional[str],
+                  thresholds: Optional[list[float]], output: str, figures: dict[str, str], warn: Warn) -> None:
+    """The table on stdout: output is 'rich', 'markdown' or 'json' (one document, nothing else)."""
+    rows = summarize(groups, metric, smooth, band, baseline, thresholds)
+    pooled = pooled_rows(rows, baseline, warn)
+    if output == "json":
+        settings = {"metric": metric, "smooth": smooth, "band": band, "baseline": baseline,
+                    "thresholds": thresholds or None, "figures": figures}
+        print(json.dumps(summary_document(rows, pooled, settings), indent=2, allow_nan=False))
+        return
+    headers = summary_headers(rows, metric, band, smooth, baseline, thresholds)
+    cells = table_cells(rows + pooled, band, baseline, thresholds)
+    if output == "markdown":
+        print(render_markdown(headers, cells))
+        return
+    import sys
+
+    from rich.console import Console
+
+    render_rich(headers, cells, Console() if sys.stdout.isatty() else Console(width=240))
