@@ -189,7 +189,7 @@ def _tensorboard_listener():
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
 def sweep(
     ctx: typer.Context,
-    preset: Optional[str] = typer.Argument(None, help="'table1': the report's Table 1 (5 configurations, 13 runs per env). Omit to sweep the grid of the options below. [default: none]"),
+    preset: Optional[str] = typer.Argument(None, help="'table1': the report's Table 1 (5 configurations, 13 runs per env); 'study': Table 1 plus DroQ, CrossQ and REDQ with learned alpha, each with its own seeds and budget (22 runs, see docs/sweeps-and-plots.md). Omit to sweep the grid of the options below. [default: none]"),
     env: Optional[str] = typer.Option(None, "--env", help="Comma list of envs, e.g. lunar,bipedal. [default: lunar]"),
     algo: Optional[str] = typer.Option(None, "--algo", help="Comma list of presets (sac, redq, droq). [default: redq]"),
     n_critics: Optional[str] = typer.Option(None, "-N", "--n-critics", help="Comma list of N. [default: from --algo]"),
@@ -197,8 +197,8 @@ def sweep(
     utd: Optional[str] = typer.Option(None, "-G", "--utd", help="Comma list of G. [default: from --algo]"),
     alpha: Optional[str] = typer.Option(None, "--alpha", help="Comma list of alphas, numbers or auto. [default: auto]"),
     seeds: Optional[str] = typer.Option(None, "--seeds", help="Seeds: a range 0-3, a list 0,5,9 or both 0-2,7. [default: 0]"),
-    steps: Optional[int] = typer.Option(None, "--steps", help="Total steps of every run (a larger value extends a finished sweep). [default: 200000 lunar, 500000 bipedal]"),
-    name: Optional[str] = typer.Option(None, "--name", help="Sweep folder name under --runs-dir. [default: table1-<envs> or sweep-<algos>-<envs>-<hash of the grid>]"),
+    steps: Optional[int] = typer.Option(None, "--steps", help="Total steps of every run, replacing a preset's own budgets (a larger value extends a finished sweep). [default: the study's budgets; else 200000 lunar, 500000 bipedal]"),
+    name: Optional[str] = typer.Option(None, "--name", help="Sweep folder name under --runs-dir. [default: <preset>-<envs> or sweep-<algos>-<envs>-<hash of the grid>]"),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where the sweep folder goes (with Ray: a path every node can reach). [default: runs]"),
     backend: str = typer.Option("local", "--backend", help="local (process pool on this machine) or ray (tasks on a Ray cluster). [default: local]"),
     workers: int = typer.Option(0, "--workers", help="Local backend: runs at once (0: one per core, at most the number of runs). [default: 0]"),

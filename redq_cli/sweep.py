@@ -1,4 +1,4 @@
-"""Sweeps: grids of configurations x seeds (or the report's Table 1), run on a local process pool or Ray.
+"""Sweeps: grids of configurations x seeds (or a preset: the report's Table 1, the study), run locally or on Ray.
 
 A sweep folder `runs/<sweep>/` holds `manifest.json` (the grid, every run
 and its status), the run folders (named like `redq train` names them, so
@@ -29,15 +29,45 @@ from .envs import resolve_env, short_name
 from .store import CheckpointStore, RunError, read_json, write_json_atomic
 from .sweep_args import parse_list, parse_seeds
 
-# Table 1 of the report: (algo, alpha, N, G, M, number of seeds).
+@dataclass(frozen=True)
+class PresetRun:
+    """One configuration of a sweep preset: its seeds are 0..seeds-1.
+
+    steps None: the run takes --steps or the env's default length; a number
+    is this configuration's own budget (which --steps still replaces).
+    """
+
+    algo: str
+    alpha: Optional[float]  # None: learned
+    n: Optional[int] = None  # N, G, M: None is the algorithm's preset
+    g: Optional[int] = None
+    m: Optional[int] = None
+    seeds: int = 1
+    steps: Optional[int] = None
+
+
+# Table 1 of the report, with its seed counts.
 TABLE1 = (
-    ("sac", 0.05, None, None, None, 4),
-    ("sac", 0.2, None, None, None, 4),
-    ("redq", 0.05, 5, 5, 2, 2),
-    ("redq", 0.2, 5, 5, 2, 2),
-    ("redq", 0.05, 10, 20, 2, 1),
+    PresetRun("sac", 0.05, seeds=4),
+    PresetRun("sac", 0.2, seeds=4),
+    PresetRun("redq", 0.05, 5, 5, 2, seeds=2),
+    PresetRun("redq", 0.2, 5, 5, 2, seeds=2),
+    PresetRun("redq", 0.05, 10, 20, 2, seeds=1),
 )
-PRESETS = ("table1",)
+# The study of docs/sweeps-and-plots.md: Table 1 at half the report's LunarLander budget, the fastest
+# configurations at 60k (REDQ N5 G5 reaches a trailing-100 return of 200 near 55k), and learned alpha.
+STUDY = (
+    PresetRun("sac", 0.05, seeds=4, steps=100_000),
+    PresetRun("sac", 0.2, seeds=4, steps=100_000),
+    PresetRun("redq", 0.05, 5, 5, 2, seeds=2, steps=100_000),
+    PresetRun("redq", 0.2, 5, 5, 2, seeds=2, steps=100_000),
+    PresetRun("redq", 0.05, 10, 20, 2, seeds=1, steps=60_000),
+    PresetRun("droq", None, seeds=2, steps=60_000),
+    PresetRun("crossq", None, seeds=2, steps=60_000),
+    PresetRun("redq", None, 5, 5, 2, seeds=3, steps=100_000),
+)
+SWEEP_PRESETS = {"table1": TABLE1, "study": STUDY}
+PRESETS = tuple(SWEEP_PRESETS)
 
 
 @dataclass
@@ -85,9 +115,20 @@ def grid_configs(grid: GridSpec, steps: Optional[int], overrides: dict[str, Any]
     return _unique(configs)
 
 
-def table1_configs(envs: list[str], steps: Optional[int], overrides: dict[str, Any]) -> list[RunConfig]:
-    configs = [_config(algo, n, m, g, alpha, env, seed, steps, overrides)
-               for env in envs for algo, alpha, n, g, m, count in TABLE1 for seed in range(count)]
+def available_runs(preset: str) -> tuple[list[PresetRun], list[PresetRun]]:
+    """(runs of the preset whose algorithm this version has, the others)."""
+    from .config import PRESETS as ALGORITHMS
+
+    entries = SWEEP_PRESETS[preset]
+    return [e for e in entries if e.algo in ALGORITHMS], [e for e in entries if e.algo not in ALGORITHMS]
+
+
+def preset_configs(preset: str, envs: list[str], steps: Optional[int], overrides: dict[str, Any]) -> list[RunConfig]:
+    """Every run of a preset on every env; --steps (steps) replaces each configuration's own budget."""
+    entries, _ = available_runs(preset)
+    configs = [_config(e.algo, e.n, e.m, e.g, e.alpha, env, seed, steps if steps is not None else e.steps,
+                       overrides)
+               for env in envs for e in entries for seed in range(e.seeds)]
     return _unique(configs)
 
 
@@ -122,8 +163,8 @@ def default_sweep_name(kind: str, configs: list[RunConfig]) -> str:
     The hash leaves out the step count so `--steps` can extend an existing sweep.
     """
     envs = "+".join(dict.fromkeys(short_name(c.env_id) for c in configs))
-    if kind == "table1":
-        return f"table1-{envs}"
+    if kind in SWEEP_PRESETS:
+        return f"{kind}-{envs}"
     algos = "+".join(dict.fromkeys(c.algo for c in configs))
     digest = hashlib.sha1(json.dumps([{k: c.to_json()[k] for k in ALGORITHM_FIELDS} for c in configs],
                                      sort_keys=True, default=str).encode()).hexdigest()[:6]
@@ -239,19 +280,27 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
     if req.preset is None:
         grid = build_grid(req.algo, req.n_critics, req.m_subset, req.utd, req.alpha, req.env, req.seeds)
         return "grid", grid.to_json(), grid_configs(grid, req.steps, req.overrides)
-    if req.preset.lower() not in PRESETS:
+    preset = req.preset.lower()
+    if preset not in PRESETS:
         raise ConfigError(f"unknown sweep preset {req.preset!r} (available: {', '.join(PRESETS)}); "
                           "omit it to sweep a grid given by --algo/-N/-M/-G/--alpha/--env/--seeds")
     fixed = [flag for flag, value in (("--algo", req.algo), ("-N", req.n_critics), ("-M", req.m_subset),
                                       ("-G", req.utd), ("--alpha", req.alpha), ("--seeds", req.seeds))
              if value is not None]
     if fixed:
-        raise ConfigError(f"table1 fixes the configurations and seeds of the report; drop {', '.join(fixed)} "
+        raise ConfigError(f"{preset} fixes its configurations and seeds; drop {', '.join(fixed)} "
                           "(or sweep a grid without the preset)")
     envs = parse_list(req.env or "lunar", "--env", str)
-    table = [{"algo": a, "alpha": al, "N": n, "G": g, "M": m, "runs": k} for a, al, n, g, m, k in TABLE1]
-    return "table1", {"preset": "table1", "envs": envs, "table": table}, table1_configs(envs, req.steps,
-                                                                                          req.overrides)
+    entries, missing = available_runs(preset)
+    if missing:
+        from .runs_table import warn_stderr
+
+        warn_stderr(f"warning: {preset} leaves out {', '.join(sorted({e.algo for e in missing}))}: "
+                    "not an algorithm of this version")
+    table = [{"algo": e.algo, "alpha": e.alpha, "N": e.n, "G": e.g, "M": e.m, "runs": e.seeds,
+              **({"steps": e.steps} if e.steps is not None else {})} for e in entries]
+    return preset, {"preset": preset, "envs": envs, "table": table}, preset_configs(preset, envs, req.steps,
+                                                                                    req.overrides)
 
 
 def check_backend(req: SweepRequest) -> None:

@@ -148,13 +148,16 @@ def test_plot_cli_summary_table_and_cut_off_line(tmp_path):
     out = tmp_path / "figs" / "fig.png"
     proc = run_redq("plot", sweep, "--out", out, "--smooth", "1", "--markdown", check=True)
     assert out.exists() and (tmp_path / "figs" / "fig-time.png").exists()
+    assert (tmp_path / "figs" / "fig-hours.png").exists()
     assert "skipped 1 incomplete row" in proc.stderr and "s1/episodes.csv" in proc.stderr
     lines = [line for line in proc.stdout.splitlines() if "LunarLander-v3" in line]
     assert len(lines) == 1, proc.stdout
     cells = [c.strip() for c in lines[0].strip("|").split("|")]
-    # final return: mean(300, 400); 95% bootstrap CI of two seeds = their range; solved (>= 200) at step
-    # 700 (seed 0: 210) and 500 (seed 1: 200) -> 600 on average; hours mean 2 ± std sqrt(2)
-    assert cells[1:] == ["SAC_alpha0.05", "2", "350.0 [300.0, 400.0]", "600 (2/2) @ 200", "2.00 ± 1.41"]
+    # final return: mean(300, 400); 95% bootstrap CI of two seeds = their range (and so is the IQM's); solved
+    # (>= 200) at step 700 (seed 0: 210) and 500 (seed 1: 200) -> median 600, after 0.7 h (7 of 10 episodes
+    # of 1 h) and 1.5 h (5 of 10 of 3 h); hours mean 2 ± std sqrt(2); no machine recorded in these folders
+    assert cells[1:] == ["SAC_alpha0.05", "2", "350.0 [300.0, 400.0]", "350.0 [300.0, 400.0] n=2",
+                         "600 (500–700) 2/2 @ 200", "1.10 h (0.70 h–1.50 h) 2/2", "2.00 ± 1.41", "? @ ?"]
     assert "BipedalWalker-v3" in proc.stdout and "not reached (0/1) @ 300" in proc.stdout
 
 

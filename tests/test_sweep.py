@@ -19,7 +19,7 @@ import pytest
 from conftest import run_redq
 from redq_cli.config import ConfigError, resolve_config
 from redq_cli.session import default_run_name, start_run
-from redq_cli.sweep import default_sweep_name, table1_configs
+from redq_cli.sweep import default_sweep_name, preset_configs
 from redq_cli.sweep_args import parse_seeds
 from redq_cli.sweep_backends import split_cores
 
@@ -51,7 +51,7 @@ def test_seed_lists_and_ranges():
 
 
 def test_table1_has_the_reports_configurations_and_run_counts():
-    configs = table1_configs(["lunar", "bipedal"], None, {})
+    configs = preset_configs("table1", ["lunar", "bipedal"], None, {})
     assert len(configs) == 26
     lunar = [c for c in configs if c.env_id == "LunarLander-v3"]
     counts: dict[str, int] = {}
@@ -63,6 +63,31 @@ def test_table1_has_the_reports_configurations_and_run_counts():
     assert {c.steps for c in configs if c.env_id == "BipedalWalker-v3"} == {500_000}
     assert default_sweep_name("table1", configs) == "table1-LunarLander+BipedalWalker"
     assert len({default_run_name(c) for c in configs}) == 26
+
+
+def test_study_gives_each_configuration_its_seeds_and_budget():
+    from redq_cli.config import PRESETS as ALGORITHMS
+
+    configs = preset_configs("study", ["lunar"], None, {})
+    plan = {}
+    for c in configs:
+        plan.setdefault(c.experiment_id, set()).add((c.seed, c.steps))
+    expected = {"SAC_alpha0.05": (4, 100_000), "SAC_alpha0.2": (4, 100_000),
+                "REDQ_alpha0.05_N5_G5_M2": (2, 100_000), "REDQ_alpha0.2_N5_G5_M2": (2, 100_000),
+                "REDQ_alpha0.05_N10_G20_M2": (1, 60_000), "DROQ_alphaauto": (2, 60_000),
+                "REDQ_alphaauto_N5_G5_M2": (3, 100_000)}
+    for exp_id, (seeds, steps) in expected.items():
+        assert plan.pop(exp_id) == {(s, steps) for s in range(seeds)}, exp_id
+    assert {c.alpha for c in configs if c.algo == "droq"} == {None}  # learned
+    assert default_sweep_name("study", configs) == "study-LunarLander"
+    # --steps replaces every budget (a quick trial of the whole study)
+    assert {c.steps for c in preset_configs("study", ["lunar"], 2000, {})} == {2000}
+    if "crossq" not in ALGORITHMS:
+        assert plan == {}
+        pytest.skip("crossq is not an algorithm of this version: its study entries are not checked")
+    crossq = [c for c in configs if c.algo == "crossq"]
+    assert plan == {crossq[0].experiment_id: {(0, 60_000), (1, 60_000)}}
+    assert {c.alpha for c in crossq} == {None}
 
 
 def test_workers_times_threads_fit_the_cores():
@@ -92,6 +117,11 @@ def test_dry_run_lists_runs_and_creates_nothing(tmp_path, capsys):
     code, out, err = redq_inprocess(capsys, "sweep", "table1", "--env", "lunar,bipedal", "--runs-dir", tmp_path,
                                     "--dry-run")
     assert code == 0 and "26 runs (26 start)" in out and "REDQ_alpha0.05_N10_G20_M2-BipedalWalker-s0" in out
+    code, out, err = redq_inprocess(capsys, "sweep", "study", "--env", "lunar", "--runs-dir", tmp_path, "--dry-run")
+    assert code == 0 and "sweep " + str(tmp_path / "study-LunarLander") in out
+    assert "start    REDQ_alpha0.05_N10_G20_M2-LunarLander-s0  (LunarLander-v3, 60000 steps)" in out
+    assert "start    REDQ_alphaauto_N5_G5_M2-LunarLander-s2  (LunarLander-v3, 100000 steps)" in out
+    assert not any(tmp_path.iterdir())
 
 
 @pytest.mark.parametrize("args, fragment", [
@@ -218,7 +248,7 @@ def test_overview_table_stays_readable_with_26_runs():
 
     from redq_cli.sweep_view import OverviewRow, SweepOverview
 
-    configs = table1_configs(["lunar", "bipedal"], None, {})
+    configs = preset_configs("table1", ["lunar", "bipedal"], None, {})
     overview = SweepOverview("sweep table1", [OverviewRow(default_run_name(c), c.steps) for c in configs])
     first, second = default_run_name(configs[0]), default_run_name(configs[1])
     overview.event("started", first, 0, 1000.0)
