@@ -189,7 +189,7 @@ def _tensorboard_listener():
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
 def sweep(
     ctx: typer.Context,
-    preset: Optional[str] = typer.Argument(None, help="'table1': the report's Table 1 (5 configurations, 13 runs per env); 'study': Table 1 plus DroQ, CrossQ and REDQ with learned alpha, each with its own seeds and budget (22 runs, see docs/sweeps-and-plots.md). Omit to sweep the grid of the options below. [default: none]"),
+    preset: Optional[str] = typer.Argument(None, help="'table1': the report's Table 1 (5 configurations, 13 runs per env); 'study': Table 1 plus DroQ, CrossQ and REDQ with learned alpha, each with its own seeds and budget (20 runs, see docs/sweeps-and-plots.md). Omit to sweep the grid of the options below. [default: none]"),
     env: Optional[str] = typer.Option(None, "--env", help="Comma list of envs, e.g. lunar,bipedal. [default: lunar]"),
     algo: Optional[str] = typer.Option(None, "--algo", help="Comma list of presets (sac, redq, droq). [default: redq]"),
     n_critics: Optional[str] = typer.Option(None, "-N", "--n-critics", help="Comma list of N. [default: from --algo]"),

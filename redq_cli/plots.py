@@ -155,7 +155,7 @@ def plot_hours(groups, path: Path, band: str) -> dict[str, dict[str, tuple[float
         ax.bar(pos, means, yerr=np.array(errs).T if errs else None, capsize=4,
                color=[colors[n] for n in names])
         for p, m, e, ratio in zip(pos, means, errs, ratios):
-            label = _hours_label(m) + (f"\n{ratio:.1f}× SAC" if ratio is not None else "")
+            label = hours_label(m) + (f"\n{ratio:.1f}× SAC" if ratio is not None else "")
             ax.text(p, m + e[1], label, ha="center", va="bottom", fontsize="small")
         ax.set_xticks(pos, names, rotation=25, ha="right", fontsize="small")
         ax.set_ylabel("training time (hours)")
@@ -169,7 +169,7 @@ def plot_hours(groups, path: Path, band: str) -> dict[str, dict[str, tuple[float
     return bars
 
 
-def _hours_label(hours: float) -> str:
+def hours_label(hours: float) -> str:
     """'3.42 h' for real runs, '4.5 min' for short ones (which would all read '0.00 h')."""
     return f"{hours:.2f} h" if hours >= 0.1 else f"{hours * 60:.1f} min"
 
@@ -214,7 +214,7 @@ def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", 
                  env: Optional[str] = None, points: int = 200, warn: Warn = warn_stderr,
                  baseline: Optional[str] = None, thresholds: Optional[list[float]] = None,
                  json_out: bool = False) -> int:
-    from . import summary
+    from . import summary, summary_table
 
     if metric not in ("train", "eval"):
         raise ConfigError(f"--metric must be train or eval, got {metric!r}")
@@ -246,5 +246,5 @@ def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", 
     warn(f"wrote {hours_path}")
     figures["train_hours"] = str(hours_path)
     output = "json" if json_out else "markdown" if markdown else "rich"
-    summary.print_summary(groups, metric, smooth, band, baseline, thresholds, output, figures, warn)
+    summary_table.print_summary(groups, metric, smooth, band, baseline, thresholds, output, figures, warn)
     return 0

@@ -6,6 +6,7 @@ import io
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -71,6 +72,9 @@ def test_stop_and_resume_equals_training_in_one_go(tmp_path, one_go_runs, algo, 
     assert_same_run(one_go_runs[algo], tmp_path / "run")
     status = json.loads((tmp_path / "run" / "status.json").read_text())
     assert [s["start_step"] for s in status["sessions"]] == [0, stop_at]
+    # each session records where it ran, so `redq plot` can say which hours compare (TINY: one thread)
+    assert [(s["machine"]["host"], s["machine"]["threads"]) for s in status["sessions"]] == \
+        [(socket.gethostname(), 1)] * 2
     assert status["state"] == "finished" and status["step"] == 1000 and status["stopped_time_s"] >= 0
 
 
