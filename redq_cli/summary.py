@@ -74,7 +74,8 @@ def first_reach(run: RunRecord, metric: str, smooth: int, threshold: float) -> t
 
 def run_setups(run: RunRecord) -> list[dict[str, Any]]:
     """Threads and machine of each training session (status.json); older runs recorded only the thread setting."""
-    found = [s["machine"] for s in run.status.get("sessions") or []
+    sessions = run.status.get("sessions")
+    found = [s["machine"] for s in (sessions if isinstance(sessions, list) else [])
              if isinstance(s, dict) and isinstance(s.get("machine"), dict)]
     if found:
         return found
