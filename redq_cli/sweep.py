@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 from .config import ALGORITHM_FIELDS, ConfigError, RunConfig, format_alpha, parse_alpha, resolve_config
+from .config import PRESETS as ALGORITHMS
 from .envs import resolve_env, short_name
 from .store import CheckpointStore, RunError, read_json, write_json_atomic
 from .sweep_args import parse_list, parse_seeds
@@ -117,8 +118,6 @@ def grid_configs(grid: GridSpec, steps: Optional[int], overrides: dict[str, Any]
 
 def available_runs(preset: str) -> tuple[list[PresetRun], list[PresetRun]]:
     """(runs of the preset whose algorithm this version has, the others)."""
-    from .config import PRESETS as ALGORITHMS
-
     entries = SWEEP_PRESETS[preset]
     return [e for e in entries if e.algo in ALGORITHMS], [e for e in entries if e.algo not in ALGORITHMS]
 
