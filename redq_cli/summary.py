@@ -121,19 +121,21 @@ def summarize(groups, metric: str, smooth: int, band: str, baseline: Optional[st
             improvement = None
             if baseline in finals and exp_id != baseline:
                 improvement = improvement_estimate([(values, finals[baseline])])
-            reaches = []
-            for t in env_thresholds(env_id, thresholds):
-                per_run = [dict(zip(("run", "step", "hours"), (r.name, *first_reach(r, metric, smooth, t))))
-                           for r in runs]
-                reaches.append(ThresholdReach(t, summarise_reach([p["step"] for p in per_run]),
-                                              summarise_reach([p["hours"] for p in per_run]), per_run))
             setups = [s for r in runs for s in run_setups(r)]
             rows.append(SummaryRow(
                 env_id, exp_id, [r.name for r in runs], values, iqm_estimate([values]), improvement,
                 is_baseline=exp_id == baseline, final_band=(float(np.mean(values)), float(lo[0]), float(hi[0])),
-                reaches=reaches, hours=[r.train_hours for r in runs if r.train_hours is not None],
+                reaches=[threshold_reach(runs, metric, smooth, t) for t in env_thresholds(env_id, thresholds)],
+                hours=[r.train_hours for r in runs if r.train_hours is not None],
                 setups=list({json.dumps(s, sort_keys=True): s for s in setups}.values())))
     return rows
+
+
+def threshold_reach(runs: list[RunRecord], metric: str, smooth: int, threshold: float) -> ThresholdReach:
+    per_run = [dict(zip(("run", "step", "hours"), (r.name, *first_reach(r, metric, smooth, threshold))))
+               for r in runs]
+    return ThresholdReach(threshold, summarise_reach([p["step"] for p in per_run]),
+                          summarise_reach([p["hours"] for p in per_run]), per_run)
 
 
 def pooled_rows(rows: list[SummaryRow], baseline: Optional[str], warn: Warn) -> list[SummaryRow]:
@@ -158,8 +160,8 @@ def pooled_rows(rows: list[SummaryRow], baseline: Optional[str], warn: Warn) -> 
         base = scores.get(baseline, {}) if baseline else {}
         shared = [(by_env[e], base[e]) for e in by_env if e in base]
         improvement = improvement_estimate(shared) if shared and exp_id != baseline else None
-        pooled.append(SummaryRow(POOLED_ENV, exp_id, [n for r in rows if r.experiment_id == exp_id
-                                                      and r.env_id in by_env for n in r.runs],
-                                 [float(v) for e in by_env for v in by_env[e]], iqm_estimate(list(by_env.values())),
+        names = [n for r in rows if r.experiment_id == exp_id and r.env_id in by_env for n in r.runs]
+        values = [float(v) for e in by_env for v in by_env[e]]  # in the order of `names` (rows are by env)
+        pooled.append(SummaryRow(POOLED_ENV, exp_id, names, values, iqm_estimate(list(by_env.values())),
                                  improvement, is_baseline=exp_id == baseline, envs=list(by_env)))
     return pooled
