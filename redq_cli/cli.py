@@ -263,7 +263,7 @@ def _tensorboard_listener():
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
 def sweep(
     ctx: typer.Context,
-    preset: Optional[str] = typer.Argument(None, help="'table1': the report's Table 1 (5 configurations, 13 runs per env). Omit to sweep the grid of the options below. [default: none]"),
+    preset: Optional[str] = typer.Argument(None, help="'table1': the report's Table 1 (5 configurations, 13 runs per env); 'study': Table 1 plus DroQ, CrossQ and REDQ with learned alpha, each with its own seeds and budget (20 runs, see docs/sweeps-and-plots.md). Omit to sweep the grid of the options below. [default: none]"),
     env: Optional[str] = typer.Option(None, "--env", help="Comma list of envs, e.g. lunar,bipedal. [default: lunar]"),
     algo: Optional[str] = typer.Option(None, "--algo", help="Comma list of presets (sac, redq, droq). [default: redq]"),
     n_critics: Optional[str] = typer.Option(None, "-N", "--n-critics", help="Comma list of N. [default: from --algo]"),
@@ -271,8 +271,8 @@ def sweep(
     utd: Optional[str] = typer.Option(None, "-G", "--utd", help="Comma list of G. [default: from --algo]"),
     alpha: Optional[str] = typer.Option(None, "--alpha", help="Comma list of alphas, numbers or auto. [default: auto]"),
     seeds: Optional[str] = typer.Option(None, "--seeds", help="Seeds: a range 0-3, a list 0,5,9 or both 0-2,7. [default: 0]"),
-    steps: Optional[int] = typer.Option(None, "--steps", help="Total steps of every run (a larger value extends a finished sweep). [default: 200000 lunar, 500000 bipedal]"),
-    name: Optional[str] = typer.Option(None, "--name", help="Sweep folder name under --runs-dir. [default: table1-<envs> or sweep-<algos>-<envs>-<hash of the grid>]"),
+    steps: Optional[int] = typer.Option(None, "--steps", help="Total steps of every run, replacing a preset's own budgets (a larger value extends a finished sweep). [default: the study's budgets; else 200000 lunar, 500000 bipedal]"),
+    name: Optional[str] = typer.Option(None, "--name", help="Sweep folder name under --runs-dir. [default: <preset>-<envs> or sweep-<algos>-<envs>-<hash of the grid>]"),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where the sweep folder goes (with Ray: a path every node can reach). [default: runs]"),
     backend: str = typer.Option("local", "--backend", help="local (process pool on this machine) or ray (tasks on a Ray cluster). [default: local]"),
     workers: int = typer.Option(0, "--workers", help="Local backend: runs at once (0: one per core, at most the number of runs). [default: 0]"),
@@ -306,7 +306,7 @@ def sweep(
 @app.command()
 def plot(
     runs: List[Path] = typer.Argument(..., help="Run folders and/or sweep folders (searched recursively)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Learning-curve figure (.png, .svg or .pdf); the training-time figure goes beside it as <name>-time<ext>. [default: <first folder>/curves.png]"),
+    out: Optional[Path] = typer.Option(None, "--out", help="Learning-curve figure (.png, .svg or .pdf); beside it go <name>-hours<ext> (the curves against training hours, with --x steps) and <name>-time<ext> (training time per configuration). [default: <first folder>/curves.png]"),
     metric: str = typer.Option("train", "--metric", help="train (episodes.csv, smoothed) or eval (evals.csv). [default: train]"),
     x: str = typer.Option("steps", "--x", help="steps (environment steps) or time (training hours). [default: steps]"),
     band: str = typer.Option("ci", "--band", help="ci (95% bootstrap CI of the mean over seeds) or std (±1 std). [default: ci]"),
@@ -314,12 +314,17 @@ def plot(
     env: Optional[str] = typer.Option(None, "--env", help="Only runs of this env (alias or id). [default: all, one panel per env]"),
     points: int = typer.Option(200, "--points", help="Points of the common step grid. [default: 200]"),
     markdown: bool = typer.Option(False, "--markdown", help="Print the summary table as Markdown. [default: rich table]"),
+    baseline: Optional[str] = typer.Option(None, "--baseline", help="Configuration (experiment id) the probability of improvement compares with. [default: SAC_alpha0.2 when plotted, else none]"),
+    threshold: List[float] = typer.Option([], "--threshold", help="Return whose first crossing (steps and hours) the table shows; repeatable. [default: the env's solve threshold, 200 lunar, 300 bipedal]"),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary's numbers as one JSON document on stdout. [default: off]"),
 ):
-    """Figure 3 (learning curves, band across seeds), Figure 4 (training hours, ratio to SAC) and a summary table."""
+    """Figure 3 (learning curves, band across seeds), the same against training hours, Figure 4 (training
+    hours, ratio to SAC) and a summary table (IQM, probability of improvement, steps and hours to a threshold)."""
     from .plots import plot_command
 
     raise typer.Exit(_guard(lambda: plot_command(runs, out, metric=metric, x_axis=x, band=band, smooth=smooth,
-                                                 markdown=markdown, env=env, points=points)))
+                                                 markdown=markdown, env=env, points=points, baseline=baseline,
+                                                 thresholds=list(threshold), json_out=json_out)))
 
 
 @app.command("ls")

@@ -37,6 +37,10 @@ RETIRED_IDS: dict[str, str] = {
 def _note_to_stderr(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
+# Mean return of a uniform random policy, the 0 of `redq plot`'s normalised scores (1 is the solve threshold).
+# Measured with `python bench/random_policy.py` (1000 episodes per env, seeds 0-999; standard errors 4.0 and 0.4).
+RANDOM_POLICY_RETURNS = {"LunarLander-v3": -209.67, "BipedalWalker-v3": -98.78}
+
 
 @dataclass(frozen=True)
 class EnvSpec:
@@ -138,6 +142,16 @@ def make_env_with_render_mode(env_id: str, kwargs: Optional[dict[str, Any]], mod
 
         env = TimeLimit(env, max_episode_steps=max_steps)
     return env
+
+
+def reward_threshold(env_id: str) -> Optional[float]:
+    """The registered spec's solve threshold (LunarLander 200, BipedalWalker 300); None if it has none."""
+    import gymnasium as gym
+
+    try:
+        return gym.spec(env_id).reward_threshold
+    except gym.error.Error:  # not registered (a run folder of an env this install lacks)
+        return None
 
 
 def solve_threshold(env) -> Optional[float]:

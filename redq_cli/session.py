@@ -22,6 +22,7 @@ from typing import Any, Optional
 from .config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, validate
 from .envs import short_name
 from .events import MultiEvents, TrainEvents
+from .machine import session_machine
 from .progress import format_optional, make_progress
 from .errors import RunError
 from .records import RunStatus
@@ -225,7 +226,8 @@ def run_session(cfg: RunConfig, trainer: Trainer, quiet: bool, extra_events: Opt
     trainer.events = MultiEvents(progress, extra_events)
     trainer.live_refresh_s = progress.refresh_s
     trainer.stop = StopFlag()
-    session = {"started_at": now_iso(), "start_step": trainer.step, "pid": os.getpid()}
+    session = {"started_at": now_iso(), "start_step": trainer.step, "pid": os.getpid(),
+               "machine": session_machine()}
     update_status(run_dir, state="running", steps=cfg.steps, updated_at=now_iso())
     result: Optional[TrainResult] = None
     try:
