@@ -248,7 +248,13 @@ def print_pins() -> int:
                 raise SystemExit(f"error: {preset} run exited {proc.returncode}: {proc.stderr.strip()}")
             pins[preset] = pin_statistics(Path(tmp) / preset)
     print(f"# python bench/numerics_guard.py --print-pins  (torch {torch.__version__})")
-    print("PINS = " + json.dumps(pins, indent=4))
+    print("PINS = {")
+    for preset, stats in pins.items():
+        print(f"    {preset!r}: {{")
+        for key, value in stats.items():
+            print(f"        {key!r}: {json.dumps(value)},")
+        print("    },")
+    print("}")
     return 0
 
 
