@@ -30,7 +30,17 @@ deviation from these pins, worst over presets and statistics):
 - so: weight statistics rel 5e-5 (about 100x the worst noise), returns
   rel 1e-5 (over 500x), both with abs 1e-7.
 - broken updates (each made temporarily in redq_cli/agent.py, then this file
-  run): BREAKS_RESULT
+  run): all fail, with 11-19 of the 20 statistics of a preset outside
+  their tolerance: one polyak step more (sac, redq, droq fail), the last M
+  of the permutation as the target subset instead of the first (redq fails;
+  sac and droq have M = N, where the subset is every critic), the policy
+  step on the first minibatch instead of the last (redq, droq fail; sac has
+  G = 1, one minibatch), the Adam learning rate +1% and +0.1%, tau +1%
+  (sac, redq, droq fail). Measured on the same runs for the first four
+  breaks: in every preset a break reaches, its most-moved weight statistic
+  moved 7.5e-3 relative or more (least: other target subset, redq) and its
+  most-moved return 5e-5 or more (least: one polyak step more, droq): over
+  100x the tolerances above, which are over 80x the float noise.
 """
 
 from __future__ import annotations
