@@ -284,12 +284,18 @@ def parse_args(argv=None):
     return args
 
 
+def usage_error(message: str) -> None:
+    """Bad input: one line on stderr, exit code 2."""
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def add_worktree(rev: str, parent: Path) -> Path:
     path = parent / "baseline-src"
     proc = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(path), rev],
                           capture_output=True, text=True)
     if proc.returncode != 0:
-        raise SystemExit(f"error: git worktree add {rev}: {proc.stderr.strip().splitlines()[-1:]}")
+        usage_error(f"git worktree add {rev}: {' '.join(proc.stderr.strip().splitlines()[-1:])}")
     return path
 
 
@@ -303,7 +309,7 @@ def compare_trees(base_tree: Path, workdir: Path, only: Optional[list[str]]) -> 
     if only is not None:
         unknown = [n for n in only if n not in names]
         if unknown:
-            raise SystemExit(f"error: --presets {','.join(unknown)}: in neither tree (have {', '.join(names)})")
+            usage_error(f"--presets {','.join(unknown)}: in neither tree (have {', '.join(names)})")
         names = only
     results = []
     for preset in names:
@@ -341,7 +347,8 @@ def main(argv=None) -> int:
         for r in results:
             print(f"{r['preset']:<10}{r['status']:<20}{r['detail']}")
         skipped = [r["preset"] for r in results if r["status"].startswith("only in")]
-        print(("all compared presets identical" if ok else "NOT identical")
+        verdict = "all compared presets identical" if ok else "NOT identical" if compared else "nothing compared"
+        print(verdict
               + (f"; not compared (preset in one tree only): {', '.join(skipped)}" if skipped else ""))
     return 0 if ok else 1
 
