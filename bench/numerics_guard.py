@@ -19,6 +19,10 @@ One line per preset: identical, differs (the first file or tensor that
 differs and by how much), only in one tree (not compared, said so), or
 error. Exit code 0 only when every preset present in both trees is
 identical; 1 otherwise; 2 for bad arguments.
+
+One module over 300 lines on purpose: it has to work against any older
+checkout, so it imports nothing of redq_cli (or of bench/) and reads run
+folders by their file layout alone.
 """
 
 from __future__ import annotations
@@ -47,6 +51,7 @@ RUN_FLAGS = ["--seed", "0", "--steps", "600", "--start-steps", "200", "--batch-s
 MAX_CRITICS, MAX_UTD = 3, 2
 WALL_CLOCK_COLUMNS = {"time_s"}
 COMPARED_CSVS = ("episodes.csv", "evals.csv")
+RUNS_PLACEHOLDER = "<runs-dir>"  # in the recorded arguments: each tree's own runs folder
 # Where a tree may define PRESETS (the flat layout first, then the layout issue 14 proposes).
 PRESET_MODULES = ("redq_cli.config", "redq_cli.algo.config", "redq_cli.algo.presets", "redq_cli.algo")
 
@@ -151,7 +156,7 @@ def first_csv_difference(base_dir: Path, ours_dir: Path) -> Optional[str]:
     for name in COMPARED_CSVS:
         base, ours = read_csv_without_wall_clock(base_dir / name), read_csv_without_wall_clock(ours_dir / name)
         if len(base) != len(ours):
-            return f"{name}: {len(base)} rows in the baseline, {len(ours)} here"
+            return f"{name}: {len(base)} rows in the baseline, {len(ours)} in the working tree"
         for index, (row_base, row_ours) in enumerate(zip(base, ours)):
             for column in row_base.keys() & row_ours.keys():  # a column only one version writes is no numerics
                 if row_base[column] != row_ours[column]:
@@ -193,7 +198,7 @@ def compare_preset(preset: str, base_tree: Path, ours_tree: Path, args: list[str
     for side, tree in (("baseline", base_tree), ("working tree", ours_tree)):
         side_dir = workdir / side.replace(" ", "-")
         side_dir.mkdir(exist_ok=True)
-        side_args = [a if a != "{runs}" else str(side_dir) for a in args]
+        side_args = [a if a != RUNS_PLACEHOLDER else str(side_dir) for a in args]
         proc = run_in_tree(tree, side_args, workdir)
         if proc.returncode != 0:
             tail = (proc.stderr.strip() or proc.stdout.strip()).splitlines()[-3:]
@@ -318,7 +323,7 @@ def compare_trees(base_tree: Path, workdir: Path, only: Optional[list[str]]) -> 
             results.append({"preset": preset, "status": f"only in {where}",
                             "detail": "not compared: the other tree has no such preset"})
             continue
-        args = train_args(preset, our_presets[preset], Path("{runs}"), preset)
+        args = train_args(preset, our_presets[preset], Path(RUNS_PLACEHOLDER), preset)
         results.append(compare_preset(preset, base_tree, ROOT, args, workdir))
         print(f"{preset}: {results[-1]['status']}", file=sys.stderr, flush=True)
     return results
