@@ -64,7 +64,7 @@ def build_learners(args, base, loop, device):
     baseline_agent = load_baseline_agent(args.baseline_src) if args.baseline_src else None
     learners = {}
     torch.manual_seed(0)
-    learners["reference"] = ReferenceREDQ(loop.obs_dim, loop.act_dim, base.n_critics, base.m_subset, base.hidden,
+    learners["reference"] = ReferenceREDQ(loop.obs_dim, loop.act_dim, base.n_critics, base.m_subset, base.critic_hidden,
                                           base.lr, base.gamma, base.tau, base.alpha, device=str(device))
     for name in (part.strip() for part in args.variants.split(",")):
         precision, _, extra = name.partition("+")
@@ -146,7 +146,7 @@ def main(argv=None) -> int:
             row["speedup_vs_base"] = same_round_speedup(times[f"{name}@base"], times[name])
         rows.append(row)
     settings = {"env_id": base.env_id, "algo": args.algo, "N": base.n_critics, "M": base.m_subset, "G": base.utd,
-                "batch_size": base.batch_size, "hidden": list(base.hidden), "steps_per_round": steps,
+                "batch_size": base.batch_size, "hidden": list(base.critic_hidden), "steps_per_round": steps,
                 "rounds": args.rounds, "threads": torch.get_num_threads(), "device": str(device),
                 "torch": torch.__version__, "gflop_per_update": flops / 1e9}
     if args.json:

@@ -255,7 +255,7 @@ def main(argv=None) -> int:
     loop = BenchLoop(cfg, device)
     torch.manual_seed(0)
     learners = {
-        "reference": ReferenceREDQ(loop.obs_dim, loop.act_dim, cfg.n_critics, cfg.m_subset, cfg.hidden, cfg.lr,
+        "reference": ReferenceREDQ(loop.obs_dim, loop.act_dim, cfg.n_critics, cfg.m_subset, cfg.critic_hidden, cfg.lr,
                                    cfg.gamma, cfg.tau, cfg.alpha, device=str(device)),
         f"ours {args.precision}": Agent(cfg, loop.obs_dim, loop.act_dim, device),
     }

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .batch_renorm import RenormSettings
 from .config import RunConfig
 from .nets import CriticEnsemble, TanhGaussianPolicy
 from .policy_gradient import policy_loss_with_gradient
@@ -59,6 +60,24 @@ class NextActions:
     log_prob: torch.Tensor
 
 
+def build_networks(cfg: RunConfig, obs_dim: int, act_dim: int) -> tuple[TanhGaussianPolicy, CriticEnsemble]:
+    """The policy and the critic ensemble a run's config describes (training and `redq eval` alike)."""
+    renorm = RenormSettings(warmup=cfg.renorm_warmup) if cfg.batch_renorm else None
+    policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.policy_hidden, renorm=renorm)
+    critics = CriticEnsemble(cfg.n_critics, obs_dim, act_dim, cfg.critic_hidden, dropout=cfg.dropout,
+                             layer_norm=cfg.layer_norm, renorm=renorm)
+    return policy, critics
+
+
+def make_agent(cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device) -> "Agent":
+    """The agent class of `cfg.algo`: CrossQ's own update (crossq.py), else Algorithm 1 (REDQ, SAC, DroQ)."""
+    if cfg.algo == "crossq":
+        from .crossq import CrossQAgent
+
+        return CrossQAgent(cfg, obs_dim, act_dim, device)
+    return Agent(cfg, obs_dim, act_dim, device)
+
+
 class Agent:
     """Policy, critic ensemble, target critics, temperature and their optimizers."""
 
@@ -66,28 +85,46 @@ class Agent:
         self.cfg = cfg
         self.device = device
         keep_freed_memory()
-        self.policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.hidden).to(device)
-        self.critic_ensemble = CriticEnsemble(cfg.n_critics, obs_dim, act_dim, cfg.hidden,
-                                              dropout=cfg.dropout, layer_norm=cfg.layer_norm).to(device)
-        self.target_ensemble = copy.deepcopy(self.critic_ensemble)  # phi_targ_i <- phi_i (line 1)
-        self.target_ensemble.requires_grad_(False)
+        policy, critics = build_networks(cfg, obs_dim, act_dim)
+        self.policy, self.critic_ensemble = policy.to(device), critics.to(device)
+        self.target_ensemble = self.make_target_ensemble()
         self.log_alpha = torch.zeros((), device=device, requires_grad=cfg.alpha_auto)
         self.target_entropy = -float(act_dim)
-        adam = dict(lr=cfg.lr, **adam_options(device))
+        adam = dict(lr=cfg.lr, betas=cfg.adam_betas, **adam_options(device))
         self.policy_optimizer = torch.optim.Adam(self.policy.parameters(), **adam)
         self.critic_optimizer = torch.optim.Adam(self.critic_ensemble.parameters(), **adam)
-        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], **adam) if cfg.alpha_auto else None
-        self._online_params = list(self.critic_ensemble.parameters())
-        self._target_params = list(self.target_ensemble.parameters())
+        # alpha's Adam keeps torch's default betas (CrossQ's authors set beta1 = 0.5 for policy and critics only).
+        self.alpha_optimizer = (torch.optim.Adam([self.log_alpha], lr=cfg.lr, **adam_options(device))
+                                if cfg.alpha_auto else None)
         if cfg.alpha is not None:
             with torch.no_grad():
                 self.log_alpha.fill_(float(torch.log(torch.tensor(cfg.alpha))))
         # Eager or compiled versions of the two differentiable objectives.
         self._critic_objective = maybe_compile(self.critic_objective, device, cfg.compile)
         self._policy_loss = maybe_compile(self.policy_loss, device, cfg.compile)
-        # policy_loss's gradient written out (policy_gradient.py) where it applies: eager fp32, plain ReLU critics.
+        # policy_loss's gradient written out (policy_gradient.py) where it applies: eager fp32, plain ReLU networks.
         self.policy_gradient_by_hand = (cfg.precision == "fp32" and not cfg.compile
-                                        and self.critic_ensemble.is_plain_relu_mlp)
+                                        and self.critic_ensemble.is_plain_relu_mlp and self.policy.is_plain_relu_trunk)
+
+    def make_target_ensemble(self) -> CriticEnsemble:
+        """phi_targ_i <- phi_i (line 1); polyak-averaged after every critic step."""
+        target = copy.deepcopy(self.critic_ensemble)
+        target.requires_grad_(False)
+        self._online_params = list(self.critic_ensemble.parameters())
+        self._target_params = list(target.parameters())
+        return target
+
+    @property
+    def update_path(self) -> str:
+        """Which implementation the update runs on (recorded in checkpoints and status.json)."""
+        critics = ("fused ensemble backward (ensemble_mlp.py)" if self.critic_ensemble.is_plain_relu_mlp
+                   and not self.cfg.compile else "autograd")
+        policy = "written-out gradient (policy_gradient.py)" if self.policy_gradient_by_hand else "autograd"
+        return f"critics: {critics}; policy: {policy}" + ("; torch.compile" if self.cfg.compile else "")
+
+    def summary(self) -> dict:
+        """What a run records about its agent beyond config.json."""
+        return {"update_path": self.update_path}
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -189,13 +226,17 @@ class Agent:
             # One backward pass for both: the policy loss sees alpha detached and the alpha loss
             # log pi detached, so each parameter gets exactly the gradient of its own loss.
             self.alpha_optimizer.zero_grad(set_to_none=True)
-            losses_to_backpropagate.append(-(self.log_alpha * (log_prob + self.target_entropy)).mean())
+            losses_to_backpropagate.append(self.alpha_loss(log_prob))
         if losses_to_backpropagate:
             sum(losses_to_backpropagate).backward()
         self.policy_optimizer.step()
         if self.alpha_optimizer is not None:
             self.alpha_optimizer.step()
         return loss.detach()
+
+    def alpha_loss(self, log_prob: torch.Tensor) -> torch.Tensor:
+        """-log alpha (log pi + target entropy): its gradient moves alpha towards the target entropy."""
+        return -(self.log_alpha * (log_prob + self.target_entropy)).mean()
 
     def update(self, batches: list[Batch]) -> dict[str, torch.Tensor]:
         """G critic steps, then one policy (and alpha) step on the last minibatch."""
@@ -211,11 +252,12 @@ class Agent:
         state = {
             "policy": self.policy.state_dict(),
             "critic_ensemble": self.critic_ensemble.state_dict(),
-            "target_ensemble": self.target_ensemble.state_dict(),
             "log_alpha": self.log_alpha.detach().clone(),
             "policy_optimizer": self.policy_optimizer.state_dict(),
             "critic_optimizer": self.critic_optimizer.state_dict(),
         }
+        if self.target_ensemble is not None:
+            state["target_ensemble"] = self.target_ensemble.state_dict()
         if self.alpha_optimizer is not None:
             state["alpha_optimizer"] = self.alpha_optimizer.state_dict()
         return state
@@ -223,7 +265,8 @@ class Agent:
     def load_state_dict(self, state: dict) -> None:
         self.policy.load_state_dict(state["policy"])
         self.critic_ensemble.load_state_dict(state["critic_ensemble"])
-        self.target_ensemble.load_state_dict(state["target_ensemble"])
+        if self.target_ensemble is not None:
+            self.target_ensemble.load_state_dict(state["target_ensemble"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         self.policy_optimizer.load_state_dict(state["policy_optimizer"])

@@ -33,7 +33,7 @@ from typing import Any, Optional, Protocol
 import numpy as np
 import torch
 
-from .agent import Agent
+from .agent import make_agent
 from .buffer import ReplayBuffer
 from .config import ConfigError, RunConfig, resolve_config
 from .envs import ActionScaler, make_env, resolve_env
@@ -59,7 +59,9 @@ class BenchOptions:
     device: str = "cpu"
     threads: int = 0
     batch_size: int = 256
-    hidden: tuple[int, ...] = (256, 256)
+    hidden: Optional[tuple[int, ...]] = None  # None: the preset's widths
+    policy_hidden: Optional[tuple[int, ...]] = None
+    critic_hidden: Optional[tuple[int, ...]] = None
     prefill: int = 2000  # random transitions in the buffer before the first update
     seed: int = 0
     rss_1m: bool = True
@@ -75,7 +77,8 @@ def bench_config(opts: BenchOptions) -> RunConfig:
     return resolve_config(
         opts.algo, env=opts.env, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=opts.n_critics,
         m_subset=opts.m_subset, utd=opts.utd, precision=opts.precision, compile=opts.compile,
-        device=opts.device, threads=opts.threads, batch_size=opts.batch_size, hidden=tuple(opts.hidden),
+        device=opts.device, threads=opts.threads, batch_size=opts.batch_size, hidden=opts.hidden,
+        policy_hidden=opts.policy_hidden, critic_hidden=opts.critic_hidden,
         start_steps=prefill, buffer_size=prefill + opts.warmup + opts.steps + 1, seed=opts.seed,
         steps=prefill + opts.warmup + opts.steps)
 
@@ -136,14 +139,18 @@ def flops_per_update(cfg: RunConfig, obs_dim: int, act_dim: int) -> float:
     """Matrix-product FLOPs per critic update, with 1/G of the policy step.
 
     Critic step: policy forward on s' (target actions), M target critics
-    forward, N critics forward and backward (backward ~ 2x forward).
+    forward, N critics forward and backward (backward ~ 2x forward); CrossQ
+    instead runs its N critics forward and backward on the joint batch of 2B.
     Policy step: policy forward+backward, N critics forward and backward to
-    the action input only (~ 2x forward in all).
+    the action input only (~ 2x forward in all), once per G critic steps
+    (CrossQ: once per policy_delay).
     """
-    critic = mlp_flops([obs_dim + act_dim, *cfg.hidden, 1], cfg.batch_size)
-    policy = mlp_flops([obs_dim, *cfg.hidden, 2 * act_dim], cfg.batch_size)
-    critic_step = policy + cfg.m_subset * critic + 3 * cfg.n_critics * critic
+    critic = mlp_flops([obs_dim + act_dim, *cfg.critic_hidden, 1], cfg.batch_size)
+    policy = mlp_flops([obs_dim, *cfg.policy_hidden, 2 * act_dim], cfg.batch_size)
     policy_step = 3 * policy + 2 * cfg.n_critics * critic
+    if cfg.algo == "crossq":
+        return policy + 3 * cfg.n_critics * 2 * critic + policy_step / cfg.policy_delay
+    critic_step = policy + cfg.m_subset * critic + 3 * cfg.n_critics * critic
     return critic_step + policy_step / cfg.utd
 
 
@@ -161,7 +168,7 @@ def rss_probe(capacity: int, cfg_json: str) -> None:
     buffer = ReplayBuffer(capacity, obs_dim, act_dim)
     for array in buffer.data.values():
         array.fill(1.0)  # np.zeros pages are lazy; a full buffer has written all of them
-    Agent(cfg, obs_dim, act_dim, torch.device("cpu"))
+    make_agent(cfg, obs_dim, act_dim, torch.device("cpu"))
     print(json.dumps({"peak_rss_mb": peak_rss_mb(),
                       "buffer_mb": sum(a.nbytes for a in buffer.data.values()) / 2**20}))
 
@@ -184,7 +191,7 @@ def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
     torch.manual_seed(cfg.seed)
     say(f"pre-filling the buffer with {cfg.start_steps} random transitions")
     loop = BenchLoop(cfg, device)
-    agent = Agent(cfg, loop.obs_dim, loop.act_dim, device)
+    agent = make_agent(cfg, loop.obs_dim, loop.act_dim, device)
     say(f"warm-up: {opts.warmup} training steps" + (" (includes torch.compile)" if cfg.compile else ""))
     warmup_s = time_steps(agent, loop, opts.warmup) if opts.warmup else 0.0
     say(f"timing {opts.steps} training steps ({opts.steps * cfg.utd} critic updates)")
@@ -202,7 +209,8 @@ def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
         "timed_s": loop_s,
         "settings": {
             "env_id": cfg.env_id, "algo": cfg.algo, "n_critics": cfg.n_critics, "m_subset": cfg.m_subset,
-            "utd": cfg.utd, "batch_size": cfg.batch_size, "hidden": list(cfg.hidden),
+            "utd": cfg.utd, "batch_size": cfg.batch_size,
+            "policy_hidden": list(cfg.policy_hidden), "critic_hidden": list(cfg.critic_hidden),
             "precision": cfg.precision, "compile": cfg.compile, "device": str(device),
             "threads": torch.get_num_threads(), "steps": opts.steps, "warmup": opts.warmup,
             "prefill": cfg.start_steps, "torch": torch.__version__, "machine": platform.processor() or platform.machine(),
@@ -219,7 +227,8 @@ def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
 def format_bench(result: dict[str, Any]) -> str:
     s = result["settings"]
     lines = [
-        f"{s['algo']} N={s['n_critics']} M={s['m_subset']} G={s['utd']} on {s['env_id']}  "
+        f"{s['algo']} N={s['n_critics']} M={s['m_subset']} G={s['utd']} critics "
+        f"{'x'.join(map(str, s['critic_hidden']))} on {s['env_id']}  "
         f"({s['precision']}, compile {'on' if s['compile'] else 'off'}, {s['device']}, {s['threads']} threads)",
         f"  env steps/s      {result['env_steps_per_s']:10.2f}",
         f"  updates/s        {result['updates_per_s']:10.1f}",

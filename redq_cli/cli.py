@@ -18,12 +18,12 @@ try:  # typer >= 0.20 vendors click
 except ImportError:  # older typer depends on click
     from click import exceptions as click_exceptions
 
-from .config import ConfigError, parse_alpha, parse_env_kwargs, resolve_config
+from .config import ConfigError, parse_alpha, parse_env_kwargs, parse_widths, resolve_config
 from .store import RunError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   pretty_exceptions_enable=False,
-                  help="Train, resume, evaluate and render REDQ / SAC / DroQ agents on Gymnasium Box2D tasks.")
+                  help="Train, resume, evaluate and render REDQ / SAC / DroQ / CrossQ agents on Gymnasium Box2D tasks.")
 
 EXIT_USAGE, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 1, 130
 STATE = {"debug": False}
@@ -34,20 +34,15 @@ def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for
     STATE["debug"] = debug
 
 
-def _hidden(text: Optional[str]) -> Optional[tuple[int, ...]]:
-    if text is None:
-        return None
-    try:
-        return tuple(int(x) for x in text.replace("x", ",").split(",") if x.strip())
-    except ValueError:
-        raise ConfigError(f"--hidden expects comma-separated widths like 256,256, got {text!r}") from None
-
-
 # The ensemble-shape options `train` and `bench` share ...
-AlgoOption = Annotated[str, typer.Option("--algo", help="Preset: sac (N=M=2,G=1), redq (N=10,M=2,G=20), droq (N=M=2,G=20, dropout+LayerNorm). [default: redq]")]
+AlgoOption = Annotated[str, typer.Option("--algo", help="Preset: sac (N=M=2,G=1), redq (N=10,M=2,G=20), droq (N=M=2,G=20, dropout+LayerNorm), crossq (N=M=2,G=1, batch renorm, no target networks, policy delay 3). [default: redq]")]
 NCriticsOption = Annotated[Optional[int], typer.Option("-N", "--n-critics", help="Number of critics N. [default: from --algo]")]
 MSubsetOption = Annotated[Optional[int], typer.Option("-M", "--m-subset", help="Target-subset size M (M <= N). [default: from --algo]")]
 UtdOption = Annotated[Optional[int], typer.Option("-G", "--utd", help="Critic updates per env step G. [default: from --algo]")]
+# ... the network widths they share ...
+HiddenOption = Annotated[Optional[str], typer.Option("--hidden", help="Hidden layer widths of policy and critics alike, e.g. 256,256. [default: 256,256; crossq: see --policy-hidden, --critic-hidden]")]
+PolicyHiddenOption = Annotated[Optional[str], typer.Option("--policy-hidden", help="Policy hidden widths (overrides --hidden for the policy). [default: 256,256]")]
+CriticHiddenOption = Annotated[Optional[str], typer.Option("--critic-hidden", help="Critic hidden widths (overrides --hidden for the critics). [default: 256,256; crossq 2048,2048]")]
 # ... and the compute options they share.
 PrecisionOption = Annotated[str, typer.Option("--precision", help="fp32 or bf16 (hidden-layer matmuls in bf16; fp32 weights, output layers, targets and losses). [default: fp32]")]
 CompileOption = Annotated[bool, typer.Option("--compile/--no-compile", help="torch.compile the update. [default: off]")]
@@ -66,8 +61,12 @@ def train(
     seed: int = typer.Option(0, "--seed", help="Seeds torch, numpy, env resets and random actions. [default: 0]"),
     start_steps: int = typer.Option(5000, "--start-steps", help="Uniform random actions before the first update. [default: 5000]"),
     batch_size: int = typer.Option(256, "--batch-size", help="Minibatch size. [default: 256]"),
-    hidden: str = typer.Option("256,256", "--hidden", help="Hidden layer widths of policy and critics. [default: 256,256]"),
-    lr: float = typer.Option(3e-4, "--lr", help="Adam learning rate for policy, critics and alpha. [default: 3e-4]"),
+    hidden: HiddenOption = None,
+    policy_hidden: PolicyHiddenOption = None,
+    critic_hidden: CriticHiddenOption = None,
+    lr: Optional[float] = typer.Option(None, "--lr", help="Adam learning rate for policy, critics and alpha. [default: 3e-4; crossq 1e-3]"),
+    policy_delay: Optional[int] = typer.Option(None, "--policy-delay", help="crossq: critic steps per policy and alpha step. [default: 3]"),
+    renorm_warmup: Optional[int] = typer.Option(None, "--renorm-warmup", help="crossq: training-mode calls of each batch-renorm layer with plain batch statistics before renormalizing. [default: 100000]"),
     gamma: float = typer.Option(0.99, "--gamma", help="Discount factor. [default: 0.99]"),
     tau: float = typer.Option(0.005, "--tau", help="Polyak rate: target <- (1-tau) target + tau online (rho = 1 - tau). [default: 0.005]"),
     buffer_size: int = typer.Option(1_000_000, "--buffer-size", help="Replay buffer capacity (transitions). [default: 1000000]"),
@@ -95,8 +94,9 @@ def train(
         cfg = resolve_config(
             algo, env=env, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=n_critics, m_subset=m_subset,
             utd=utd, alpha=parse_alpha(alpha), steps=steps if steps is not None else spec.default_steps,
-            seed=seed, start_steps=start_steps, batch_size=batch_size, hidden=_hidden(hidden), lr=lr, gamma=gamma,
-            tau=tau, buffer_size=buffer_size, eval_every=eval_every, eval_episodes=eval_episodes,
+            seed=seed, start_steps=start_steps, batch_size=batch_size, hidden=parse_widths(hidden, "--hidden"),
+            policy_hidden=parse_widths(policy_hidden, "--policy-hidden"), critic_hidden=parse_widths(critic_hidden, "--critic-hidden"),
+            lr=lr, policy_delay=policy_delay, renorm_warmup=renorm_warmup, gamma=gamma, tau=tau, buffer_size=buffer_size, eval_every=eval_every, eval_episodes=eval_episodes,
             save_every=save_every, keep=keep, video_every=video_every, device=device, threads=threads,
             precision=precision, compile=compile)
         from .envs import make_env
@@ -191,7 +191,7 @@ def sweep(
     ctx: typer.Context,
     preset: Optional[str] = typer.Argument(None, help="'table1': the report's Table 1 (5 configurations, 13 runs per env). Omit to sweep the grid of the options below. [default: none]"),
     env: Optional[str] = typer.Option(None, "--env", help="Comma list of envs, e.g. lunar,bipedal. [default: lunar]"),
-    algo: Optional[str] = typer.Option(None, "--algo", help="Comma list of presets (sac, redq, droq). [default: redq]"),
+    algo: Optional[str] = typer.Option(None, "--algo", help="Comma list of presets (sac, redq, droq, crossq). [default: redq]"),
     n_critics: Optional[str] = typer.Option(None, "-N", "--n-critics", help="Comma list of N. [default: from --algo]"),
     m_subset: Optional[str] = typer.Option(None, "-M", "--m-subset", help="Comma list of M (a point with M > N refuses the sweep). [default: from --algo]"),
     utd: Optional[str] = typer.Option(None, "-G", "--utd", help="Comma list of G. [default: from --algo]"),
@@ -268,7 +268,9 @@ def bench(
     device: str = typer.Option("cpu", "--device", help="cpu, cuda or auto. [default: cpu]"),
     threads: ThreadsOption = 0,
     batch_size: int = typer.Option(256, "--batch-size", help="Minibatch size. [default: 256]"),
-    hidden: str = typer.Option("256,256", "--hidden", help="Hidden layer widths. [default: 256,256]"),
+    hidden: HiddenOption = None,
+    policy_hidden: PolicyHiddenOption = None,
+    critic_hidden: CriticHiddenOption = None,
     rss_1m: bool = typer.Option(True, "--rss-1m/--no-rss-1m", help="Also report the peak RSS of a 1M-transition buffer (child process, a few seconds). [default: on]"),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout. [default: off]"),
 ):
@@ -278,7 +280,9 @@ def bench(
     def build():
         return BenchOptions(env=env, algo=algo.lower(), n_critics=n_critics, m_subset=m_subset, utd=utd, steps=steps,
                             warmup=warmup, precision=precision, compile=compile, device=device, threads=threads,
-                            batch_size=batch_size, hidden=_hidden(hidden), rss_1m=rss_1m)
+                            batch_size=batch_size, hidden=parse_widths(hidden, "--hidden"),
+                            policy_hidden=parse_widths(policy_hidden, "--policy-hidden"),
+                            critic_hidden=parse_widths(critic_hidden, "--critic-hidden"), rss_1m=rss_1m)
 
     opts = _guard(build)
     raise typer.Exit(_guard(lambda: bench_command(opts, json_out)))

@@ -20,13 +20,22 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Preset:
-    """Ensemble shape and critic architecture of a named algorithm."""
+    """Ensemble shape, architecture and optimizer settings of a named algorithm."""
 
     n_critics: int  # N: size of the critic ensemble
     m_subset: int  # M: critics minimised over in the target
     utd: int  # G: critic updates per environment step (update-to-data ratio)
     dropout: float = 0.0  # DroQ: dropout rate in each critic hidden layer
     layer_norm: bool = False  # DroQ: LayerNorm after each critic hidden layer
+    policy_hidden: tuple[int, ...] = (256, 256)
+    critic_hidden: tuple[int, ...] = (256, 256)
+    lr: float = 3e-4
+    adam_betas: tuple[float, float] = (0.9, 0.999)  # policy and critic optimizers (alpha's keeps torch's default)
+    policy_delay: int = 1  # CrossQ: critic steps per policy (and alpha) step
+    batch_renorm: bool = False  # CrossQ: Batch Renormalization in policy and critics, no target networks
+    # RunConfig fields whose value, where it differs from this preset's, the experiment id names.
+    # Empty for sac/redq/droq: their ids are the report's Table 1 names and never named widths or rates.
+    id_fields: tuple[str, ...] = ()
 
 
 PRESETS: dict[str, Preset] = {
@@ -36,7 +45,15 @@ PRESETS: dict[str, Preset] = {
     "redq": Preset(n_critics=10, m_subset=2, utd=20),
     # Dropout Q-functions (Hiraoka et al. 2022).
     "droq": Preset(n_critics=2, m_subset=2, utd=20, dropout=0.01, layer_norm=True),
+    # CrossQ (Bhatt et al. 2024), as the authors' code sets it up; see crossq.py. Critic width: docs/performance.md.
+    "crossq": Preset(n_critics=2, m_subset=2, utd=1, critic_hidden=(2048, 2048), lr=1e-3, adam_betas=(0.5, 0.999),
+                     policy_delay=3, batch_renorm=True,
+                     id_fields=("critic_hidden", "policy_hidden", "lr", "policy_delay", "renorm_warmup")),
 }
+# How the experiment id names a field that differs from the preset, e.g. CROSSQ_alphaauto_critic1024x1024.
+ID_LABELS = {"critic_hidden": "critic", "policy_hidden": "policy", "lr": "lr", "policy_delay": "delay",
+             "renorm_warmup": "warmup"}
+DEFAULT_RENORM_WARMUP = 100_000  # CrossQ: training-mode calls of a layer with plain batch statistics
 
 
 @dataclass
@@ -55,8 +72,13 @@ class RunConfig:
     alpha: Optional[float] = None  # None: learned (auto) towards target entropy -|A|
     dropout: float = 0.0
     layer_norm: bool = False
-    hidden: tuple[int, ...] = (256, 256)
+    policy_hidden: tuple[int, ...] = (256, 256)  # config.json before CrossQ had one `hidden` for both
+    critic_hidden: tuple[int, ...] = (256, 256)
     lr: float = 3e-4
+    adam_betas: tuple[float, float] = (0.9, 0.999)
+    policy_delay: int = 1  # crossq only: critic steps per policy step (the others: one per env step)
+    batch_renorm: bool = False  # crossq only
+    renorm_warmup: int = DEFAULT_RENORM_WARMUP  # crossq only
     batch_size: int = 256
     buffer_size: int = 1_000_000
     gamma: float = 0.99
@@ -87,24 +109,47 @@ class RunConfig:
 
     def to_json(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
-        data["hidden"] = list(self.hidden)
+        for name in TUPLE_FIELDS:
+            data[name] = list(data[name])
         data["experiment_id"] = self.experiment_id
         return data
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> "RunConfig":
+        data = migrate_config_json(data)
         names = {f.name for f in dataclasses.fields(cls)}
         kwargs = {k: v for k, v in data.items() if k in names}
-        if "hidden" in kwargs:
-            kwargs["hidden"] = tuple(int(h) for h in kwargs["hidden"])
+        for name in TUPLE_FIELDS:
+            if name in kwargs:
+                kwargs[name] = tuple(kwargs[name])
+        for name in ("policy_hidden", "critic_hidden"):
+            if name in kwargs:
+                kwargs[name] = tuple(int(h) for h in kwargs[name])
         return cls(**kwargs)
+
+
+TUPLE_FIELDS = ("policy_hidden", "critic_hidden", "adam_betas")
+
+
+def migrate_config_json(data: dict[str, Any]) -> dict[str, Any]:
+    """A config.json (or checkpoint meta config) of an earlier version, in the current field names.
+
+    Before CrossQ, one `hidden` list gave the widths of policy and critics alike.
+    """
+    data = dict(data)
+    hidden = data.pop("hidden", None)
+    if hidden is not None:
+        data.setdefault("policy_hidden", hidden)
+        data.setdefault("critic_hidden", hidden)
+    return data
 
 
 # Fields that change what is learned; `resume` refuses to change them.
 ALGORITHM_FIELDS = (
     "env_id", "env_kwargs", "algo", "n_critics", "m_subset", "utd", "alpha", "dropout",
-    "layer_norm", "hidden", "lr", "batch_size", "buffer_size", "gamma", "tau",
-    "start_steps", "seed", "eval_episodes", "precision",
+    "layer_norm", "policy_hidden", "critic_hidden", "lr", "batch_size", "buffer_size", "gamma", "tau",
+    "start_steps", "seed", "eval_episodes", "precision", "adam_betas", "policy_delay", "batch_renorm",
+    "renorm_warmup",
 )
 # Fields `resume` may change; they do not alter the learning trajectory.
 RESUME_SAFE_FIELDS = ("steps", "device", "threads", "eval_every", "save_every", "keep",
@@ -116,18 +161,42 @@ def format_alpha(alpha: Optional[float]) -> str:
 
 
 def experiment_id(cfg: RunConfig) -> str:
-    """Table 1 naming: SAC_alpha0.05, REDQ_alpha0.05_N5_G5_M2, DROQ_alphaauto.
+    """Table 1 naming: SAC_alpha0.05, REDQ_alpha0.05_N5_G5_M2, DROQ_alphaauto, CROSSQ_alphaauto.
 
     A preset run with its own N, G, M keeps the short name; any override adds
     the _N_G_M suffix so two different configurations never share an id.
-    REDQ always carries the suffix, as in the report.
+    REDQ always carries the suffix, as in the report. A preset's `id_fields`
+    (CrossQ's widths, lr, policy delay and warm-up) are named where they
+    differ from the preset: CROSSQ_alphaauto_critic1024x1024.
     """
     name = f"{cfg.algo.upper()}_alpha{format_alpha(cfg.alpha)}"
     preset = PRESETS[cfg.algo]
     shape_changed = (cfg.n_critics, cfg.utd, cfg.m_subset) != (preset.n_critics, preset.utd, preset.m_subset)
     if cfg.algo == "redq" or shape_changed:
         name += f"_N{cfg.n_critics}_G{cfg.utd}_M{cfg.m_subset}"
+    for field_name in preset.id_fields:
+        value = getattr(cfg, field_name)
+        if value != _preset_value(preset, field_name):
+            shown = "x".join(map(str, value)) if isinstance(value, tuple) else f"{value:g}"
+            name += f"_{ID_LABELS[field_name]}{shown}"
     return name
+
+
+def _preset_value(preset: Preset, field_name: str) -> Any:
+    """The preset's value of a RunConfig field; the RunConfig default where the preset does not set it."""
+    if hasattr(preset, field_name):
+        return getattr(preset, field_name)
+    return next(f.default for f in dataclasses.fields(RunConfig) if f.name == field_name)
+
+
+def parse_widths(text: Optional[str], flag: str) -> Optional[tuple[int, ...]]:
+    """'256,256' or '256x256' -> (256, 256); None stays None (not given)."""
+    if text is None:
+        return None
+    try:
+        return tuple(int(x) for x in str(text).replace("x", ",").split(",") if x.strip())
+    except ValueError:
+        raise ConfigError(f"{flag} expects comma-separated widths like 256,256, got {text!r}") from None
 
 
 def parse_alpha(text: str | float | None) -> Optional[float]:
@@ -172,19 +241,23 @@ def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:
     if algo not in PRESETS:
         raise ConfigError(f"unknown --algo {algo!r}; choose one of: {', '.join(PRESETS)}")
     preset = PRESETS[algo]
-    base = dict(algo=algo, n_critics=preset.n_critics, m_subset=preset.m_subset, utd=preset.utd,
-                dropout=preset.dropout, layer_norm=preset.layer_norm)
+    base = {f.name: getattr(preset, f.name) for f in dataclasses.fields(Preset) if f.name != "id_fields"}
+    base["algo"] = algo
     alpha_given = "alpha" in overrides
     alpha = overrides.pop("alpha", None)
     given = {k: v for k, v in overrides.items() if v is not None}
+    hidden = given.pop("hidden", None)  # --hidden: the widths of policy and critics alike
+    if hidden is not None:
+        given.setdefault("policy_hidden", hidden)
+        given.setdefault("critic_hidden", hidden)
     unknown = set(given) - {f.name for f in dataclasses.fields(RunConfig)}
     if unknown:
         raise ConfigError(f"unknown setting(s): {', '.join(sorted(unknown))}")
     cfg = RunConfig(**{**base, **given})
     if alpha_given:
         cfg.alpha = alpha
-    if "hidden" in given:
-        cfg.hidden = tuple(int(h) for h in cfg.hidden)
+    for name in TUPLE_FIELDS:
+        setattr(cfg, name, tuple(getattr(cfg, name)))
     validate(cfg)
     return cfg
 
@@ -210,8 +283,18 @@ def validate(cfg: RunConfig) -> None:
     need(0.0 < cfg.gamma <= 1.0, f"--gamma must be in (0, 1], got {cfg.gamma}")
     need(0.0 < cfg.tau <= 1.0, f"--tau must be in (0, 1], got {cfg.tau}")
     need(cfg.lr > 0, f"--lr must be positive, got {cfg.lr}")
-    need(len(cfg.hidden) >= 1 and all(h >= 1 for h in cfg.hidden),
-         f"--hidden must list positive layer widths, got {cfg.hidden}")
+    for flag, widths in (("--policy-hidden", cfg.policy_hidden), ("--critic-hidden", cfg.critic_hidden)):
+        need(len(widths) >= 1 and all(h >= 1 for h in widths), f"{flag} must list positive layer widths, got {widths}")
+    need(len(cfg.adam_betas) == 2 and all(0.0 <= b < 1.0 for b in cfg.adam_betas),
+         f"adam_betas must be two numbers in [0, 1), got {cfg.adam_betas}")
+    crossq = cfg.algo == "crossq"
+    need(cfg.policy_delay >= 1, f"--policy-delay must be at least 1, got {cfg.policy_delay}")
+    need(crossq or cfg.policy_delay == 1,
+         f"--policy-delay applies to --algo crossq only ({cfg.algo} takes one policy step per environment step)")
+    need(cfg.renorm_warmup >= 0, f"--renorm-warmup must be >= 0, got {cfg.renorm_warmup}")
+    need(crossq or not cfg.batch_renorm, f"batch renormalization is implemented for --algo crossq only, not {cfg.algo}")
+    need(not crossq or cfg.m_subset == cfg.n_critics,
+         f"CrossQ's target takes the min over all N critics: -M ({cfg.m_subset}) must equal -N ({cfg.n_critics})")
     need(0.0 <= cfg.dropout < 1.0, f"dropout must be in [0, 1), got {cfg.dropout}")
     need(cfg.eval_every >= 0, f"--eval-every must be >= 0 (0 disables), got {cfg.eval_every}")
     need(cfg.eval_episodes >= 1, f"--eval-episodes must be at least 1, got {cfg.eval_episodes}")

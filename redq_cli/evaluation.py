@@ -56,6 +56,7 @@ import torch
 
 from .config import ConfigError, RunConfig
 from .envs import make_env, solve_threshold
+from .agent import build_networks
 from .nets import CriticEnsemble, TanhGaussianPolicy
 from .rollout import Episode, evaluation_seeds, run_episode
 from .store import (CheckpointCorrupt, CheckpointStore, RunError, find_latest_run, require_run_dir,
@@ -111,9 +112,7 @@ def load_agent(run_dir: Path, which: str = "latest", device: str = "cpu") -> Loa
     store = CheckpointStore(run_dir)
     path = store.resolve(which)
     loaded = store.load(path, device=device, with_buffer=False)
-    policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.hidden)
-    critics = CriticEnsemble(cfg.n_critics, obs_dim, act_dim, cfg.hidden, dropout=cfg.dropout,
-                             layer_norm=cfg.layer_norm)
+    policy, critics = build_networks(cfg, obs_dim, act_dim)
     try:
         state = loaded.tensors["agent"]
         policy.load_state_dict(state["policy"])

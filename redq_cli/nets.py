@@ -14,7 +14,8 @@ tiny share of the work. Weights are always fp32 (autocast casts copies).
 
 In eager mode a plain ReLU ensemble (no dropout, no LayerNorm) runs through
 `ensemble_mlp.EnsembleReluMLP`, whose hand-written backward does one pass per
-step; DroQ's critics and everything under torch.compile use the autograd ops
+step; DroQ's critics, CrossQ's batch-renormalized critics and policy
+(batch_renorm.py) and everything under torch.compile use the autograd ops
 here. Acting and the targets' next actions (no autograd) run the policy trunk
 with explicit casts too (`_trunk_without_autograd`).
 """
@@ -28,6 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .batch_renorm import BatchRenorm, RenormSettings
 from .ensemble_mlp import ensemble_relu_mlp, relu_by_sign_bit_
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
@@ -37,7 +39,7 @@ class CriticEnsemble(nn.Module):
     """N independent Q(s, a) MLPs evaluated with batched matrix products."""
 
     def __init__(self, n_critics: int, obs_dim: int, act_dim: int, hidden: Sequence[int],
-                 dropout: float = 0.0, layer_norm: bool = False) -> None:
+                 dropout: float = 0.0, layer_norm: bool = False, renorm: Optional[RenormSettings] = None) -> None:
         super().__init__()
         self.n_critics = n_critics
         self.dropout = dropout
@@ -56,6 +58,10 @@ class CriticEnsemble(nn.Module):
             for width in hidden:
                 self.norm_weights.append(nn.Parameter(torch.ones(n_critics, 1, width)))
                 self.norm_biases.append(nn.Parameter(torch.zeros(n_critics, 1, width)))
+        # CrossQ's Batch Renormalization: on the input and after every hidden ReLU, statistics per critic.
+        self.renorms = nn.ModuleList()
+        if renorm is not None:
+            self.renorms.extend(BatchRenorm(width, (n_critics,), renorm) for width in sizes[:-1])
 
     @property
     def layer_norm(self) -> bool:
@@ -72,12 +78,16 @@ class CriticEnsemble(nn.Module):
         """
         x = torch.cat([obs, act], dim=-1)
         k = self.n_critics if members is None else members.shape[0]
+        if self.batch_renorm and members is not None:
+            raise ValueError("batch-renormalized critics keep statistics per critic: evaluate all of them")
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(k, *x.shape)
         if self.is_plain_relu_mlp and not torch.compiler.is_compiling():
             # Eager: the hand-written backward. Under torch.compile, inductor fuses the plain ops below itself.
             return ensemble_relu_mlp(x, self.stacked_params(members, detach_params), compute_dtype(x))
         *hidden_layers, output_layer = range(len(self.weights))
+        if self.batch_renorm:
+            x = self.renorms[0](x, detach_params)
         for layer in hidden_layers:
             w, b = self._pick(self.weights[layer], self.biases[layer], members, detach_params)
             x = torch.baddbmm(b, x, w)
@@ -87,15 +97,21 @@ class CriticEnsemble(nn.Module):
                 g, beta = self._pick(self.norm_weights[layer], self.norm_biases[layer], members, detach_params)
                 x = F.layer_norm(x, x.shape[-1:]) * g + beta
             x = torch.relu_(x)  # in place: x is a fresh intermediate; saves one [K, B, width] buffer
+            if self.batch_renorm:
+                x = self.renorms[layer + 1](x, detach_params)
         w, b = self._pick(self.weights[output_layer], self.biases[output_layer], members, detach_params)
         with full_precision(x):
             q = torch.baddbmm(b, x.float(), w)
         return q.squeeze(-1)
 
     @property
+    def batch_renorm(self) -> bool:
+        return len(self.renorms) > 0
+
+    @property
     def is_plain_relu_mlp(self) -> bool:
-        """No dropout, no LayerNorm: the hand-written forward/backward of ensemble_mlp.py applies."""
-        return self.dropout == 0 and not self.layer_norm and len(self.weights) >= 2
+        """No dropout, LayerNorm or batch renorm: the hand-written forward/backward of ensemble_mlp.py applies."""
+        return self.dropout == 0 and not self.layer_norm and not self.batch_renorm and len(self.weights) >= 2
 
     def stacked_params(self, members: Optional[torch.Tensor] = None, detach: bool = False) -> list[torch.Tensor]:
         """[W_1, b_1, ..., W_out, b_out] of the critics in `members` (all when None), as ensemble_mlp takes them."""
@@ -149,15 +165,27 @@ def squashed_gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, pre_ta
 class TanhGaussianPolicy(nn.Module):
     """pi(a|s): a = tanh(u), u ~ N(mu(s), sigma(s)), actions in [-1, 1]."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int]) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int],
+                 renorm: Optional[RenormSettings] = None) -> None:
         super().__init__()
-        self.trunk = mlp([obs_dim, *hidden])
-        self.trunk.append(nn.ReLU())
+        if renorm is None:
+            self.trunk = mlp([obs_dim, *hidden])
+            self.trunk.append(nn.ReLU())
+        else:  # CrossQ: Batch Renormalization on the input and after every hidden ReLU
+            self.trunk = nn.Sequential(BatchRenorm(obs_dim, settings=renorm))
+            for fan_in, fan_out in zip([obs_dim, *hidden[:-1]], hidden):
+                self.trunk.extend([nn.Linear(fan_in, fan_out), nn.ReLU(), BatchRenorm(fan_out, settings=renorm)])
+        self._plain_relu_trunk = renorm is None  # read on every action: kept, not recomputed
         self.mean = nn.Linear(hidden[-1], act_dim)
         self.log_std = nn.Linear(hidden[-1], act_dim)
 
+    @property
+    def is_plain_relu_trunk(self) -> bool:
+        """Linear and ReLU layers only: the explicit no-autograd trunk and policy_gradient.py apply."""
+        return self._plain_relu_trunk
+
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        use_modules = torch.is_grad_enabled() or torch.compiler.is_compiling()
+        use_modules = torch.is_grad_enabled() or torch.compiler.is_compiling() or not self.is_plain_relu_trunk
         h = self.trunk(obs) if use_modules else self._trunk_without_autograd(obs)
         with full_precision(h):
             mean, log_std = F.linear(h.float(), *self.joint_heads()).chunk(2, dim=-1)
@@ -179,6 +207,8 @@ class TanhGaussianPolicy(nn.Module):
         per-layer casts and bf16 `relu` dominate a policy pass. policy_gradient.py
         keeps the earlier outputs for its backward pass.
         """
+        if not self.is_plain_relu_trunk:
+            raise ValueError("the explicit trunk handles Linear and ReLU layers only (not batch renorm)")
         dtype = compute_dtype(obs)
         outputs = []
         with full_precision(obs):

@@ -101,7 +101,7 @@ def _record_session(run_dir: Path, session: dict[str, Any], outcome: str, result
     if result is not None:
         session["end_step"] = result.step
         status.update(step=result.step, train_time_s=round(result.train_time_s, 3),
-                      last100=result.last100, best_eval=result.best_eval)
+                      last100=result.last100, best_eval=result.best_eval, agent=result.agent)
     status["sessions"] = [*status.get("sessions", []), session]
     status["stopped_time_s"] = round(_stopped_seconds(status["sessions"]), 3)
     status.update(state=outcome, error=error or None, updated_at=now_iso())
@@ -236,6 +236,10 @@ def _print_summary(result: TrainResult, cfg: RunConfig, out) -> None:
     out(f"{verb} at step {result.step}/{cfg.steps}: {result.episodes} episodes, last-100 return "
         f"{format_optional(result.last100)}, best eval {format_optional(result.best_eval)}, "
         f"{result.train_time_s / 3600:.2f} h training")
+    renorm = result.agent.get("batch_renorm")
+    if renorm:
+        out("batch renorm phase: " + ", ".join(f"{net} {s['phase']} after {s['calls']} training calls "
+                                               f"(warm-up {s['warmup']})" for net, s in renorm.items()))
     out(f"run folder: {result.run_dir}")
     if result.interrupted:
         out(f"resume with: redq resume {result.run_dir}")

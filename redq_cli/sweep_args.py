@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from typing import Any, Optional
 
-from .config import ConfigError, parse_env_kwargs
+from .config import ConfigError, parse_env_kwargs, parse_widths
 
 # `redq train` options a sweep passes through to every run (grid axes and sweep options are not among them).
 PASSTHROUGH = ("start_steps", "batch_size", "hidden", "lr", "gamma", "tau", "buffer_size", "eval_every",
-               "eval_episodes", "save_every", "keep", "video_every", "env_kwarg", "device", "precision", "compile")
+               "eval_episodes", "save_every", "keep", "video_every", "env_kwarg", "device", "precision", "compile",
+               "policy_hidden", "critic_hidden", "policy_delay", "renorm_warmup")
 
 
 def parse_seeds(text: Optional[str]) -> list[int]:
@@ -81,12 +82,9 @@ def parse_passthrough(train_command, preset: Optional[str], args: list[str]) -> 
 
 def to_config_overrides(given: dict[str, Any]) -> dict[str, Any]:
     out = dict(given)
-    if "hidden" in out:
-        try:
-            out["hidden"] = tuple(int(x) for x in str(out["hidden"]).replace("x", ",").split(",") if x.strip())
-        except ValueError:
-            raise ConfigError(f"--hidden expects comma-separated widths like 256,256, got {given['hidden']!r}") \
-                from None
+    for name in ("hidden", "policy_hidden", "critic_hidden"):
+        if name in out:
+            out[name] = parse_widths(out[name], "--" + name.replace("_", "-"))
     if "env_kwarg" in out:
         out["env_kwargs"] = parse_env_kwargs(list(out.pop("env_kwarg")))
     return out

@@ -17,7 +17,7 @@ from typing import Any, Optional
 import numpy as np
 import torch
 
-from .agent import Agent
+from .agent import make_agent
 from .buffer import ReplayBuffer
 from .config import ConfigError, RunConfig
 from .envs import ActionScaler, make_env
@@ -58,6 +58,7 @@ class TrainResult:
     last100: Optional[float]
     best_eval: Optional[float]
     train_time_s: float
+    agent: dict  # Agent.summary(): its update path (and CrossQ's batch-renorm phase)
 
 
 class Trainer:
@@ -78,7 +79,7 @@ class Trainer:
         random.seed(cfg.seed)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)  # random actions, minibatches, episode seeds
-        self.agent = Agent(cfg, obs_dim, act_dim, self.device)
+        self.agent = make_agent(cfg, obs_dim, act_dim, self.device)
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
         self.store = CheckpointStore(self.run_dir, keep=cfg.keep)
         self.episodes_csv = CsvLog(self.run_dir / "episodes.csv", EPISODE_COLUMNS)
@@ -195,7 +196,7 @@ class Trainer:
 
     def result(self, interrupted: bool) -> TrainResult:
         summary = TrainResult(self.run_dir, self.step, self.episode, interrupted, self.last100(),
-                              self.best_eval, self.train_time())
+                              self.best_eval, self.train_time(), self.agent.summary())
         self.events.run_finished(summary.__dict__)
         return summary
 
@@ -213,6 +214,7 @@ class Trainer:
             "python_rng": _python_rng_to_json(random.getstate()),
             "partial_episode": {"seed": self.episode_seed, "return": self.episode_return},
             "latest_scalars": self.latest_scalars,
+            "agent": self.agent.summary(),
         }
         tensors = {"agent": self.agent.state_dict(), "torch_rng": torch.get_rng_state()}
         if torch.cuda.is_available():

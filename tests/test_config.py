@@ -23,7 +23,7 @@ def test_presets_and_overrides():
     assert (sac.n_critics, sac.m_subset, sac.utd) == (2, 2, 1)
     redq = resolve_config("redq", n_critics=5, utd=5)
     assert (redq.n_critics, redq.m_subset, redq.utd) == (5, 2, 5)
-    assert redq.hidden == (256, 256) and redq.lr == 3e-4 and redq.batch_size == 256
+    assert redq.policy_hidden == redq.critic_hidden == (256, 256) and redq.lr == 3e-4 and redq.batch_size == 256
     assert redq.buffer_size == 1_000_000 and redq.gamma == 0.99 and redq.start_steps == 5000
     assert redq.tau == pytest.approx(1 - 0.995)
 

@@ -22,6 +22,8 @@ from redq_cli.store import CheckpointStore, CheckpointWriteError
 ALGOS = {
     "sac": ["--algo", "sac", "--alpha", "auto"],
     "redq": ["--algo", "redq", "-N", "3", "-M", "2", "-G", "2", "--alpha", "auto"],
+    # warm-up 200: the critics' batch renorm leaves it at step 455 and the policy's at step 855 (of 1000)
+    "crossq": ["--algo", "crossq", "--alpha", "auto", "--critic-hidden", "48,48", "--renorm-warmup", "200"],
 }
 
 
@@ -37,10 +39,12 @@ def final_tensors(run: Path) -> dict:
 
 
 def assert_same_weights(a: dict, b: dict) -> None:
-    for part in ("policy", "critic_ensemble", "target_ensemble"):
-        for key in a[part]:
+    assert a.keys() == b.keys()
+    for part in ("policy", "critic_ensemble", "target_ensemble"):  # with batch-renorm statistics and counters
+        for key in a.get(part, {}):
             assert torch.equal(a[part][key], b[part][key]), f"{part}.{key} differs"
     assert torch.equal(a["log_alpha"], b["log_alpha"])
+    assert torch.equal(a.get("critic_steps", torch.zeros(())), b.get("critic_steps", torch.zeros(())))
     sa, sb = a["critic_optimizer"]["state"], b["critic_optimizer"]["state"]
     assert all(torch.equal(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"]) for k in sa)
 
@@ -51,18 +55,25 @@ def assert_same_run(one_go: Path, resumed: Path) -> None:
     assert_same_weights(final_tensors(one_go), final_tensors(resumed))
 
 
+class OneGoRuns(dict):
+    """Reference runs trained to 2T = 1000 steps without stopping (Pendulum), each trained when first asked for."""
+
+    def __init__(self, base: Path) -> None:
+        super().__init__()
+        self.base = base
+
+    def __missing__(self, algo: str) -> Path:
+        run_redq(*train_args("Pendulum-v1", algo, 1000, self.base / algo), check=True)
+        self[algo] = self.base / algo / "run"
+        return self[algo]
+
+
 @pytest.fixture(scope="module")
 def one_go_runs(tmp_path_factory):
-    """Reference runs trained to 2T = 1000 steps without stopping (SAC and REDQ, Pendulum)."""
-    base = tmp_path_factory.mktemp("one_go")
-    runs = {}
-    for algo in ALGOS:
-        run_redq(*train_args("Pendulum-v1", algo, 1000, base / algo), check=True)
-        runs[algo] = base / algo / "run"
-    return runs
+    return OneGoRuns(tmp_path_factory.mktemp("one_go"))
 
 
-@pytest.mark.parametrize("algo", list(ALGOS))
+@pytest.mark.parametrize("algo", [pytest.param(a, marks=[pytest.mark.slow] if a == "crossq" else []) for a in ALGOS])
 @pytest.mark.parametrize("stop_at", [400, 500], ids=["episode-boundary", "mid-episode"])
 def test_stop_and_resume_equals_training_in_one_go(tmp_path, one_go_runs, algo, stop_at):
     run_redq(*train_args("Pendulum-v1", algo, stop_at, tmp_path), check=True)
@@ -72,6 +83,39 @@ def test_stop_and_resume_equals_training_in_one_go(tmp_path, one_go_runs, algo, 
     status = json.loads((tmp_path / "run" / "status.json").read_text())
     assert [s["start_step"] for s in status["sessions"]] == [0, stop_at]
     assert status["state"] == "finished" and status["step"] == 1000 and status["stopped_time_s"] >= 0
+
+
+@pytest.mark.slow
+def test_crossq_resume_crosses_the_renorm_warm_up(tmp_path, one_go_runs):
+    status = json.loads((one_go_runs["crossq"] / "status.json").read_text())["agent"]["batch_renorm"]
+    assert status["critics"]["calls"] == status["policy"]["calls"] * 3 + 1 == 745
+    assert status["critics"]["phase"] == status["policy"]["phase"] == "renorm"
+
+
+def _write_old_format(config: dict) -> dict:
+    """A config as redq-cli wrote it before CrossQ: one `hidden` list, none of the CrossQ fields."""
+    old = {k: v for k, v in config.items() if k not in ("policy_hidden", "critic_hidden", "adam_betas",
+                                                        "policy_delay", "batch_renorm", "renorm_warmup")}
+    old["hidden"] = config["critic_hidden"]
+    return old
+
+
+@pytest.mark.slow
+def test_run_folder_of_the_previous_format_resumes_exactly(tmp_path, one_go_runs):
+    run_redq(*train_args("Pendulum-v1", "sac", 500, tmp_path), check=True)
+    run = tmp_path / "run"
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps(_write_old_format(config)))
+    for ckpt in (run / "checkpoints").glob("step-*"):
+        meta = json.loads((ckpt / "meta.json").read_text())
+        meta["config"] = _write_old_format(meta["config"])
+        meta.pop("agent", None)
+        (ckpt / "meta.json").write_text(json.dumps(meta))
+    proc = run_redq("resume", run, "--steps", "1000", "--quiet", check=True)
+    assert "warning" not in proc.stdout + proc.stderr
+    assert_same_run(one_go_runs["sac"], run)
+    proc = run_redq("eval", run, "--episodes", "1", "--json", check=True)
+    assert json.loads(proc.stdout)["experiment_id"] == "SAC_alphaauto"
 
 
 def test_box2d_mid_episode_replay_is_exact(tmp_path):

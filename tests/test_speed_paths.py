@@ -105,7 +105,7 @@ def test_fp32_update_matches_the_plain_per_critic_reference():
     cfg = small_cfg(m_subset=3)  # M = N: the target subset is all critics, so both draw no subset randomness
     torch.manual_seed(0)
     agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
-    ref = ReferenceREDQ(OBS, ACT, cfg.n_critics, cfg.m_subset, cfg.hidden, cfg.lr, cfg.gamma, cfg.tau, None)
+    ref = ReferenceREDQ(OBS, ACT, cfg.n_critics, cfg.m_subset, cfg.critic_hidden, cfg.lr, cfg.gamma, cfg.tau, None)
     copy_into_reference(agent, ref)
     agent.sample_target_subset = lambda: torch.arange(cfg.n_critics)  # consume no RNG, like the reference
     buf, rng = filled_buffer(), np.random.default_rng(1)
