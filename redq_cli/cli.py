@@ -42,7 +42,7 @@ UtdOption = Annotated[Optional[int], typer.Option("-G", "--utd", help="Critic up
 # ... the network widths they share ...
 HiddenOption = Annotated[Optional[str], typer.Option("--hidden", help="Hidden layer widths of policy and critics alike, e.g. 256,256. [default: 256,256; crossq: see --policy-hidden, --critic-hidden]")]
 PolicyHiddenOption = Annotated[Optional[str], typer.Option("--policy-hidden", help="Policy hidden widths (overrides --hidden for the policy). [default: 256,256]")]
-CriticHiddenOption = Annotated[Optional[str], typer.Option("--critic-hidden", help="Critic hidden widths (overrides --hidden for the critics). [default: 256,256; crossq 2048,2048]")]
+CriticHiddenOption = Annotated[Optional[str], typer.Option("--critic-hidden", help="Critic hidden widths (overrides --hidden for the critics). [default: 256,256; crossq 1024,1024 (the paper: 2048,2048)]")]
 # ... and the compute options they share.
 PrecisionOption = Annotated[str, typer.Option("--precision", help="fp32 or bf16 (hidden-layer matmuls in bf16; fp32 weights, output layers, targets and losses). [default: fp32]")]
 CompileOption = Annotated[bool, typer.Option("--compile/--no-compile", help="torch.compile the update. [default: off]")]

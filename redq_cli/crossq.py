@@ -1,6 +1,7 @@
 """CrossQ (Bhatt et al., ICLR 2024): SAC without target networks, with Batch Renormalization.
 
-The update, as the authors' code runs it (N = 2 critics, G = 1, policy delay 3):
+The update, as the authors' code runs it (N = 2 critics, G = 1, policy delay 3; critics 1024 wide by
+default here, 2048 in the paper: see docs/performance.md):
 
     for each of the G minibatches (s, a, r, s', terminated):
         a~' ~ pi(.|s'), log pi(a~'|s')          policy in eval mode (running statistics), no gradient

@@ -46,7 +46,7 @@ def test_preset_follows_the_paper_and_the_authors_code():
     cfg = resolve_config("crossq")
     assert (cfg.n_critics, cfg.m_subset, cfg.utd, cfg.policy_delay) == (2, 2, 1, 3)
     assert cfg.lr == 1e-3 and cfg.adam_betas == (0.5, 0.999) and cfg.batch_renorm and cfg.renorm_warmup == 100_000
-    assert cfg.policy_hidden == (256, 256) and cfg.critic_hidden == (2048, 2048)
+    assert cfg.policy_hidden == (256, 256) and cfg.critic_hidden == (1024, 1024)  # the paper: 2048 (see docs)
     agent = make_agent(resolve_config("crossq", critic_hidden=(32, 32)), OBS, ACT, torch.device("cpu"))
     assert isinstance(agent, CrossQAgent) and agent.target_ensemble is None
     assert "target_ensemble" not in agent.state_dict()
@@ -63,7 +63,8 @@ def test_preset_follows_the_paper_and_the_authors_code():
 
 @pytest.mark.parametrize("kw, expected", [
     ({}, "CROSSQ_alphaauto"),
-    ({"critic_hidden": (1024, 1024)}, "CROSSQ_alphaauto_critic1024x1024"),
+    ({"critic_hidden": (2048, 2048)}, "CROSSQ_alphaauto_critic2048x2048"),
+    ({"critic_hidden": (1024, 1024)}, "CROSSQ_alphaauto"),
     ({"hidden": (64, 64)}, "CROSSQ_alphaauto_critic64x64_policy64x64"),
     ({"alpha": 0.1, "lr": 3e-4, "policy_delay": 1, "renorm_warmup": 0},
      "CROSSQ_alpha0.1_lr0.0003_delay1_warmup0"),
