@@ -51,7 +51,7 @@ PRESETS: dict[str, Preset] = {
                      policy_delay=3, batch_renorm=True,
                      id_fields=("critic_hidden", "policy_hidden", "lr", "policy_delay", "renorm_warmup")),
 }
-# How the experiment id names a field that differs from the preset, e.g. CROSSQ_alphaauto_critic1024x1024.
+# How the experiment id names a field that differs from the preset, e.g. CROSSQ_alphaauto_critic2048x2048.
 ID_LABELS = {"critic_hidden": "critic", "policy_hidden": "policy", "lr": "lr", "policy_delay": "delay",
              "renorm_warmup": "warmup"}
 DEFAULT_RENORM_WARMUP = 100_000  # CrossQ: training-mode calls of a layer with plain batch statistics
@@ -120,16 +120,13 @@ class RunConfig:
         data = migrate_config_json(data)
         names = {f.name for f in dataclasses.fields(cls)}
         kwargs = {k: v for k, v in data.items() if k in names}
-        for name in TUPLE_FIELDS:
+        for name, item_type in TUPLE_FIELDS.items():
             if name in kwargs:
-                kwargs[name] = tuple(kwargs[name])
-        for name in ("policy_hidden", "critic_hidden"):
-            if name in kwargs:
-                kwargs[name] = tuple(int(h) for h in kwargs[name])
+                kwargs[name] = tuple(item_type(v) for v in kwargs[name])
         return cls(**kwargs)
 
 
-TUPLE_FIELDS = ("policy_hidden", "critic_hidden", "adam_betas")
+TUPLE_FIELDS = {"policy_hidden": int, "critic_hidden": int, "adam_betas": float}  # JSON lists -> tuples of these
 
 
 def migrate_config_json(data: dict[str, Any]) -> dict[str, Any]:
@@ -168,7 +165,7 @@ def experiment_id(cfg: RunConfig) -> str:
     the _N_G_M suffix so two different configurations never share an id.
     REDQ always carries the suffix, as in the report. A preset's `id_fields`
     (CrossQ's widths, lr, policy delay and warm-up) are named where they
-    differ from the preset: CROSSQ_alphaauto_critic1024x1024.
+    differ from the preset: CROSSQ_alphaauto_critic2048x2048.
     """
     name = f"{cfg.algo.upper()}_alpha{format_alpha(cfg.alpha)}"
     preset = PRESETS[cfg.algo]
