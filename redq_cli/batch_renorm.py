@@ -28,6 +28,12 @@ mu_B and var_B; r and d do not. Eval mode normalises with the running
 statistics alone and changes nothing. The warm-up switch is a 0/1 factor, not
 a Python branch, so no value is read back to the host.
 
+A feature constant over the batch (a ReLU unit dead for the whole batch) has
+var_B = 0, where sqrt's gradient is infinite: the gradient reaching that
+feature of x is NaN, as in the authors' code, and the ReLU in front of every
+hidden layer masks it (its backward selects 0 where its output was 0); the
+input layer's x is data, whose gradient is never asked for in training mode.
+
 Statistics and the normalisation run in fp32 whatever the input's dtype
 (under --precision bf16 the matrix products around the layer are bf16).
 """

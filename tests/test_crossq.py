@@ -140,6 +140,24 @@ def test_joint_pass_equals_two_passes_in_eval_mode_only():
     torch.testing.assert_close(joint_stats[0], 0.99 * before[0] + 0.01 * x.mean(0).expand(2, 1, -1))
 
 
+def test_a_dead_relu_unit_gives_finite_gradients():
+    """A unit dead for the whole batch has batch variance 0, where sqrt's gradient is infinite: the ReLU's
+    backward must mask the NaN it makes, in the warm-up (r = 1, d = 0) and after it."""
+    from redq_cli.batch_renorm import RenormSettings
+
+    for warmup in (10, 0):
+        torch.manual_seed(0)
+        ens = CriticEnsemble(2, OBS, ACT, (16, 16), renorm=RenormSettings(warmup=warmup))
+        with torch.no_grad():
+            ens.weights[0][:, :, 3] = 0.0  # unit 3 of the first hidden layer: always -1 before its ReLU
+            ens.biases[0][:, :, 3] = -1.0
+        batch = make_batch()
+        with training_mode(ens):
+            q = ens(torch.cat([batch.obs, batch.next_obs]), torch.cat([batch.act, batch.act]))
+        q.sum().backward()
+        assert all(torch.isfinite(p.grad).all() for p in ens.parameters() if p.grad is not None), warmup
+
+
 def test_critic_target_bootstraps_from_the_online_critics_min_without_targets():
     agent = make_crossq()
     with torch.no_grad():  # critic i outputs c_i for every input: zero last weights, constant bias
