@@ -233,9 +233,18 @@ def pin_statistics(run_dir: Path) -> dict[str, Any]:
         tensors = group(f"agent/{name}/")
         stats[f"{name}_sum"] = sum(t.sum().item() for t in tensors)
         stats[f"{name}_sum_sq"] = sum(t.square().sum().item() for t in tensors)
-    stats["policy_first_layer"] = state["agent/policy/trunk.0.weight"].flatten()[[0, 5, 17, 40]].tolist()
-    stats["critic_first_layer"] = state["agent/critic_ensemble/weights.0"].flatten()[[0, 9, 33, 70]].tolist()
+    stats["policy_first_layer"] = first_matrix(state, "agent/policy/").flatten()[[0, 5, 17, 40]].tolist()
+    stats["critic_first_layer"] = first_matrix(state, "agent/critic_ensemble/").flatten()[[0, 9, 33, 70]].tolist()
     return stats
+
+
+def first_matrix(state: dict[str, torch.Tensor], prefix: str) -> torch.Tensor:
+    """The first weight matrix of a network, in state-dict order (trunk.0 before trunk.2, weights.0 before weights.1).
+
+    A batch-renorm layer before it (CrossQ) has a weight of shape [1, width] (or [N, 1, width]): not a matrix.
+    """
+    return next(v for k, v in state.items() if k.startswith(prefix) and isinstance(v, torch.Tensor)
+                and "weight" in k and v.dim() >= 2 and v.shape[-2] > 1)
 
 
 def pin_run_args(preset: str, shape: tuple[int, int, int], runs_dir: Path) -> list[str]:

@@ -56,6 +56,7 @@ import torch
 
 from .config import ConfigError, RunConfig
 from .envs import make_env, solve_threshold
+from .agent import build_networks
 from .nets import CriticEnsemble, TanhGaussianPolicy
 from .rollout import Episode, evaluation_seeds, iter_episode, run_episode
 from .errors import CheckpointCorrupt, RunError, refuse_if_out_of_memory
@@ -116,9 +117,7 @@ def load_agent(run_dir: Path, which: str = "latest", device: str = "cpu",
     env.close()
     store = CheckpointStore(run_dir)
     with refuse_if_out_of_memory(f"the networks {RunPaths(run_dir).config} describes"):
-        policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.hidden)
-        critics = CriticEnsemble(cfg.n_critics, obs_dim, act_dim, cfg.hidden, dropout=cfg.dropout,
-                                 layer_norm=cfg.layer_norm)
+        policy, critics = build_networks(cfg, obs_dim, act_dim)
     found: dict[str, Any] = {}
 
     def take_weights(loaded) -> None:

@@ -24,8 +24,11 @@ else:  # Python 3.10: the same parser as a package
 NOT_IN_FILES = ("config", "print_config")
 # RunConfig fields `--print-config` writes, in `redq train --help` order; each key is the field's flag name.
 PRINTED_FIELDS = ("algo", "n_critics", "m_subset", "utd", "alpha", "steps", "seed", "start_steps", "batch_size",
-                  "hidden", "lr", "gamma", "tau", "buffer_size", "eval_every", "eval_episodes", "save_every",
-                  "keep", "video_every", "device", "threads", "precision", "compile")
+                  "policy_hidden", "critic_hidden", "lr", "policy_delay", "renorm_warmup", "gamma", "tau",
+                  "buffer_size", "eval_every", "eval_episodes", "save_every", "keep", "milestone_every",
+                  "video_every", "device", "threads", "precision", "compile")
+CROSSQ_ONLY = ("policy_delay", "renorm_warmup")  # refused for the other algorithms, so not printed for them
+WIDTH_KEYS = ("hidden", "policy-hidden", "critic-hidden")
 
 
 def long_flag_names(command) -> dict[str, str]:
@@ -67,7 +70,7 @@ def _flag_value(path: Path, key: str, value: Any) -> Any:
     """TOML value -> what the flag takes: `hidden = [256, 256]` becomes '256,256'; tables are refused."""
     if isinstance(value, dict):
         raise ConfigError(f"{path}: {key!r} must be a single value, not a table")
-    if key == "hidden" and isinstance(value, list):
+    if key in WIDTH_KEYS and isinstance(value, list):
         return ",".join(str(width) for width in value)
     return value
 
@@ -78,10 +81,12 @@ def dump_train_options(cfg: RunConfig, env_kwarg: list[str]) -> str:
 
     options: dict[str, Any] = {"env": cfg.env}
     for name in PRINTED_FIELDS:
+        if name in CROSSQ_ONLY and not cfg.batch_renorm:
+            continue
         value = getattr(cfg, name)
         if name == "alpha":
             value = "auto" if value is None else value
-        elif name == "hidden":
+        elif isinstance(value, tuple):
             value = list(value)
         options[name.replace("_", "-")] = value
     options["env-kwarg"] = list(env_kwarg)  # as typed: the alias's own kwargs are implied by `env`

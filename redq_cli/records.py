@@ -160,10 +160,11 @@ class CheckpointMeta:
     buffer_segments: list[str]
     sha256: dict[str, str]
     latest_scalars: dict[str, float] = field(default_factory=dict)
+    agent: dict[str, Any] = field(default_factory=dict)  # Agent.summary(): update path, CrossQ's renorm phase
 
     REQUIRED = STORE_KEYS | {"episode", "updates", "train_time_s", "best_eval", "recent_returns", "numpy_rng",
                              "python_rng", "partial_episode", "config"}
-    OPTIONAL = {"latest_scalars"}
+    OPTIONAL = {"latest_scalars", "agent"}
 
     @classmethod
     def parse(cls, data: Any, path: Path, checkpoint_dir: Optional[Path] = None) -> "CheckpointMeta":
@@ -208,7 +209,7 @@ class CheckpointMeta:
                    best_eval=need_optional_float(data["best_eval"], "best_eval"), recent_returns=returns,
                    numpy_rng=rng, python_rng=python_rng, partial_episode=partial, config=config,
                    buffer_added=added, buffer_segments=list(data["buffer_segments"]), sha256=dict(data["sha256"]),
-                   latest_scalars=scalars)
+                   latest_scalars=scalars, agent=need_dict(data.get("agent", {}), "agent"))
 
 
 # ---------------------------------------------------------------------------- status.json
@@ -223,7 +224,7 @@ class RunStatus:
     data: dict[str, Any]
 
     OPTIONAL = {"sessions", "state", "steps", "step", "train_time_s", "last100", "best_eval", "stopped_time_s",
-                "error", "updated_at"}
+                "error", "updated_at", "agent"}
 
     @classmethod
     def parse(cls, data: Any, path: Path) -> "RunStatus":
@@ -242,6 +243,7 @@ class RunStatus:
             for key in ("error", "updated_at"):
                 if data.get(key) is not None:
                     need_str(data[key], key)
+            need_dict(data.get("agent", {}), "agent")
             for session in need_list(data.get("sessions", []), "sessions"):
                 session = need_dict(session, "sessions[]")
                 for key in ("started_at", "ended_at", "outcome"):

@@ -17,7 +17,7 @@ from typing import Any, Optional
 import numpy as np
 import torch
 
-from .agent import Agent
+from .agent import make_agent
 from .buffer import ReplayBuffer
 from .config import ConfigError, RunConfig
 from .errors import CheckpointCorrupt, refuse_if_out_of_memory
@@ -61,6 +61,7 @@ class TrainResult:
     last100: Optional[float]
     best_eval: Optional[float]
     train_time_s: float
+    agent: dict  # Agent.summary(): its update path (and CrossQ's batch-renorm phase)
 
 
 class Trainer:
@@ -86,8 +87,8 @@ class Trainer:
         random.seed(cfg.seed)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)  # random actions, minibatches, episode seeds
-        with refuse_if_out_of_memory(f"the networks of --hidden {','.join(map(str, cfg.hidden))} -N {cfg.n_critics}"):
-            self.agent = Agent(cfg, obs_dim, act_dim, self.device)
+        with refuse_if_out_of_memory(f"the networks of --critic-hidden {','.join(map(str, cfg.critic_hidden))} -N {cfg.n_critics}"):
+            self.agent = make_agent(cfg, obs_dim, act_dim, self.device)
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
         # counters and statistics (all saved in checkpoints)
         self.step = 0
@@ -229,7 +230,7 @@ class Trainer:
 
     def result(self, interrupted: bool) -> TrainResult:
         summary = TrainResult(self.run_dir, self.step, self.episode, interrupted, self.last100(),
-                              self.best_eval, self.train_time())
+                              self.best_eval, self.train_time(), self.agent.summary())
         self.events.run_finished(summary.__dict__)
         return summary
 
@@ -249,6 +250,7 @@ class Trainer:
             "python_rng": _python_rng_to_json(random.getstate()),
             "partial_episode": {"seed": self.episode_seed, "return": self.episode_return},
             "latest_scalars": self.latest_scalars,
+            "agent": self.agent.summary(),
         }
         tensors = {"agent": self.agent.state_dict(), "torch_rng": torch.get_rng_state()}
         if torch.cuda.is_available():

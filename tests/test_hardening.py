@@ -246,11 +246,11 @@ def test_sweep_leaves_a_damaged_run_alone_and_plans_the_others(tmp_path, templat
     sweep = tmp_path / "sw"
     common = ["--algo", "sac", "--seeds", "3-4", "--steps", "300", "--name", "sw", "--runs-dir", tmp_path]
     shutil.copytree(template, sweep / "SAC_alphaauto-Pendulum-s3")
-    edit_json(sweep / "SAC_alphaauto-Pendulum-s3" / "config.json", hidden="big")
+    edit_json(sweep / "SAC_alphaauto-Pendulum-s3" / "config.json", critic_hidden="big")
     code, out, err = redq("sweep", "--env", "Pendulum-v1", *common, "--start-steps", "256", "--batch-size", "64",
                           "--hidden", "32,32", "--dry-run")
     assert code == 0, err
-    assert "leaving damaged run" in err and "hidden must be a list of integers" in err
+    assert "leaving damaged run" in err and "critic_hidden must be a list of integers" in err
     assert "damaged  SAC_alphaauto-Pendulum-s3" in out and "start    SAC_alphaauto-Pendulum-s4" in out
 
 

@@ -33,7 +33,7 @@ def test_print_config_round_trips_to_the_same_config_json(tmp_path, capsys):
     assert code == 0, err
     assert not (tmp_path / "none").exists()  # printing creates no folder
     options = tomllib.loads(printed)
-    assert options["n-critics"] == 3 and options["hidden"] == [32, 32] and options["env-kwarg"] == ["g=9.5"]
+    assert options["n-critics"] == 3 and options["policy-hidden"] == options["critic-hidden"] == [32, 32] and options["env-kwarg"] == ["g=9.5"]
     assert options["alpha"] == "auto" and options["env"] == "Pendulum-v1"
     file = tmp_path / "sac.toml"
     file.write_text(printed)
@@ -53,7 +53,7 @@ def test_flags_on_the_command_line_win_over_the_file(tmp_path, capsys):
     assert code == 0, err
     options = tomllib.loads(printed)
     assert (options["n-critics"], options["start-steps"]) == (4, 2000)  # from the command line
-    assert (options["seed"], options["alpha"], options["hidden"], options["algo"]) == (5, 0.2, [64, 64], "redq")
+    assert (options["seed"], options["alpha"], options["critic-hidden"], options["algo"]) == (5, 0.2, [64, 64], "redq")
     assert options["env"] == "Pendulum-v1" and options["utd"] == 20  # the file's algo's preset
 
 
@@ -100,7 +100,7 @@ def test_sweep_config_fixes_options_of_every_run_and_flags_win(tmp_path, capsys,
     assert kind == "grid" and sorted(c.n_critics for c in configs) == [2, 3]
     for cfg in configs:
         assert (cfg.algo, cfg.env_id, cfg.seed, cfg.steps) == ("sac", "Pendulum-v1", 4, 3000)
-        assert (cfg.hidden, cfg.lr, cfg.start_steps) == ((32, 32), 0.001, 500)  # --start-steps wins
+        assert (cfg.policy_hidden, cfg.critic_hidden, cfg.lr, cfg.start_steps) == ((32, 32), (32, 32), 0.001, 500)
     code, _, err = redq(capsys, "sweep", "--config", file, "-N", "5", "--seeds", "0-1", "--runs-dir", tmp_path)
     _, _, configs = sweep.resolve_request(requests[1])
     assert sorted((c.n_critics, c.seed) for c in configs) == [(5, 0), (5, 1)]

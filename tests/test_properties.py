@@ -60,7 +60,7 @@ def _set(path: Path, key: str, value) -> None:
 
 
 _DELETE = object()
-CONFIG_KEYS = st.sampled_from(["env_id", "env_kwargs", "algo", "n_critics", "m_subset", "utd", "alpha", "hidden",
+CONFIG_KEYS = st.sampled_from(["env_id", "env_kwargs", "algo", "n_critics", "m_subset", "utd", "alpha", "hidden", "critic_hidden",
                                "lr", "batch_size", "buffer_size", "steps", "seed", "start_steps", "keep", "device",
                                "threads", "precision", "compile", "experiment_id"]) | st.text(max_size=8)
 META_KEYS = st.sampled_from(["format_version", "step", "episode", "updates", "train_time_s", "best_eval",
