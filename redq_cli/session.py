@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Optional
 
-from .config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, validate
+from .config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, migrate_config_json, validate
 from .envs import short_name
 from .events import MultiEvents, TrainEvents
 from .machine import session_machine
@@ -199,7 +199,7 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
         paths = RunPaths(run_dir)
         paths.buffer  # refuse a linked checkpoints/ or buffer folder before anything is written
         if changed:
-            config = read_json(paths.config)
+            config = migrate_config_json(read_json(paths.config))  # rewritten in today's field names
             history = config.setdefault("resume_overrides", [])
             history.append({"at": now_iso(), "changed": changed})
             config.update(cfg.to_json())
