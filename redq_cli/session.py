@@ -49,7 +49,30 @@ def package_versions() -> dict[str, str]:
             out[name] = version(name)
         except PackageNotFoundError:
             pass
+    commit = source_commit()
+    if commit:
+        out["redq-cli commit"] = commit
     return out
+
+
+def source_commit() -> Optional[str]:
+    """The git commit the running redq_cli comes from ('<sha>-dirty' with uncommitted changes), else None.
+
+    Recorded with every run and session, so a study run from a pinned checkout says which code trained it.
+    """
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        sha = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=10)
+        if sha.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no", "--", "."],
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
 
 
 # ---------------------------------------------------------------------------- lock
@@ -227,7 +250,7 @@ def run_session(cfg: RunConfig, trainer: Trainer, quiet: bool, extra_events: Opt
     trainer.live_refresh_s = progress.refresh_s
     trainer.stop = StopFlag()
     session = {"started_at": now_iso(), "start_step": trainer.step, "pid": os.getpid(),
-               "machine": session_machine()}
+               "machine": session_machine(), "commit": source_commit()}
     update_status(run_dir, state="running", steps=cfg.steps, updated_at=now_iso())
     result: Optional[TrainResult] = None
     try:

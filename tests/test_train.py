@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import TINY, only_run, read_rows, run_redq
+from conftest import ROOT, TINY, only_run, read_rows, run_redq
 
 
 def test_train_writes_the_run_folder_contract(tmp_path):
@@ -105,3 +105,20 @@ def test_sac_learns_pendulum(tmp_path):
     returns = np.array([float(r["mean_return"]) for r in evals])
     assert returns[0] < -900  # the untrained policy is bad ...
     assert returns[-1] > -400  # ... and the trained one swings the pendulum up
+
+
+def test_every_run_and_session_records_the_commit_it_was_trained_from(tmp_path):
+    """A study run from a pinned checkout must say which code trained it (config.json and each session)."""
+    import shutil
+    import subprocess
+
+    if shutil.which("git") is None or subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"],
+                                                     capture_output=True).returncode != 0:
+        pytest.skip("not a git checkout: there is no commit to record")
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    run_redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "50", "--eval-every", "0", "--name", "run",
+             "--runs-dir", tmp_path, *TINY, check=True)
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    status = json.loads((tmp_path / "run" / "status.json").read_text())
+    assert config["versions"]["redq-cli commit"].split("-")[0] == head
+    assert status["sessions"][0]["commit"] == config["versions"]["redq-cli commit"]
