@@ -54,9 +54,9 @@ from typing import Any, Callable, Optional
 import numpy as np
 import torch
 
+from .agent import build_networks
 from .config import ConfigError, RunConfig
 from .envs import make_env, solve_threshold
-from .agent import build_networks
 from .nets import CriticEnsemble, TanhGaussianPolicy
 from .rollout import Episode, evaluation_seeds, run_episode
 from .store import (CheckpointCorrupt, CheckpointStore, RunError, find_latest_run, require_run_dir,
