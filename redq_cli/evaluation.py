@@ -54,9 +54,9 @@ from typing import Any, Callable, Iterator, Optional
 import numpy as np
 import torch
 
+from .agent import build_networks
 from .config import ConfigError, RunConfig
 from .envs import make_env, solve_threshold
-from .agent import build_networks
 from .nets import CriticEnsemble, TanhGaussianPolicy
 from .rollout import Episode, evaluation_seeds, iter_episode, run_episode
 from .errors import CheckpointCorrupt, RunError, refuse_if_out_of_memory
