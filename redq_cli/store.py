@@ -20,6 +20,10 @@ inside the run, links are never followed, and rotation deletes only names the
 store itself writes. Any failure to read a checkpoint, whatever the library
 underneath raises, makes it *damaged*: `resume` sets it aside and falls back,
 `eval` and `render` skip it and change nothing.
+
+Why one module of about 350 lines: saving, rotating and loading share one
+set of invariants (what a complete checkpoint is, which segments are live,
+what may be deleted); kept together, a change to one is read beside the others.
 """
 
 from __future__ import annotations
