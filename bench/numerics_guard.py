@@ -359,7 +359,7 @@ def main(argv=None) -> int:
                           "torch": torch.__version__, "identical": ok, "results": results}, indent=2))
     else:
         for r in results:
-            print(f"{r['preset']:<10}{r['status']:<20}{r['detail']}")
+            print(f"{r['preset']:<10}{r['status']:<22}{r['detail']}")
         skipped = [r["preset"] for r in results if r["status"].startswith("only in")]
         verdict = "all compared presets identical" if ok else "NOT identical" if compared else "nothing compared"
         print(verdict
