@@ -6,7 +6,7 @@ for REDQ N=10 G=20):
     python bench/bf16_learning.py --env lunar -N 5 -G 5 --seeds 0,1,2 --steps 100000 --last 100
 
 A reduced check that fits in about half an hour on 2 shared cores (the one
-reported in the README's bf16 section):
+reported in docs/performance.md's bf16 section):
 
     python bench/bf16_learning.py --env Pendulum-v1 -N 5 -G 5 --seeds 0,1,2 --steps 6000 \
         --start-steps 1000 --last 10 --workers 6 --out runs/bf16-check-pendulum

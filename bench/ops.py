@@ -9,7 +9,7 @@ vs `clamp_min_` on the signed-integer view, the ReLU mask as
 `threshold_backward` on floats vs on the integer views, and choosing 2 of 10
 critics' weights with advanced indexing vs `index_select`. In the training
 loop the same ops run slower (the update's working set does not stay in
-cache); these are the isolated costs the README quotes.
+cache); these are the isolated costs docs/performance.md quotes.
 """
 
 from __future__ import annotations
