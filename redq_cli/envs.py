@@ -15,6 +15,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from .config import ConfigError
+from .errors import describe
 
 # alias -> (Gymnasium id, kwargs the alias implies, default training steps from the report)
 ENV_ALIASES: dict[str, tuple[str, dict[str, Any], int]] = {
@@ -120,8 +121,7 @@ def check_env_runs(env_id: str, kwargs: Optional[dict[str, Any]] = None) -> None
         env.reset(seed=0)
         env.step(((env.action_space.low + env.action_space.high) / 2).astype(env.action_space.dtype))
     except Exception as exc:  # noqa: BLE001 - any failure here is the user's env settings
-        raise ConfigError(f"{env_id} with {kwargs or {}} fails on its first step: {type(exc).__name__}: "
-                          f"{str(exc).splitlines()[0][:160] if str(exc) else ''}") from None
+        raise ConfigError(f"{env_id} with {kwargs or {}} fails on its first step: {describe(exc)}") from None
     finally:
         env.close()
 

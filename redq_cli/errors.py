@@ -25,6 +25,17 @@ class CheckpointWriteError(RuntimeError):
     """Saving failed (disk full, permission denied, ...); the previous checkpoint is untouched."""
 
 
+def first_line(exc: BaseException, limit: int = 160) -> str:
+    """The first line of an exception's message (at most `limit` characters), or its type when it has none."""
+    lines = str(exc).strip().splitlines()
+    return lines[0][:limit] if lines else type(exc).__name__
+
+
+def describe(exc: BaseException) -> str:
+    """`Type: first line of the message`, short enough for a one-line error or warning."""
+    return f"{type(exc).__name__}: {first_line(exc)}" if str(exc).strip() else type(exc).__name__
+
+
 @contextmanager
 def refuse_if_out_of_memory(what: str):
     """Turn a failed allocation (torch raises RuntimeError, numpy MemoryError) into a one-line RunError."""
@@ -33,5 +44,4 @@ def refuse_if_out_of_memory(what: str):
     except (MemoryError, RuntimeError) as exc:
         if not isinstance(exc, MemoryError) and "alloc" not in str(exc).lower():
             raise
-        first = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else type(exc).__name__
-        raise RunError(f"{what} do not fit in memory ({first})") from None
+        raise RunError(f"{what} do not fit in memory ({first_line(exc, 120)})") from None

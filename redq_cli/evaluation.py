@@ -59,7 +59,7 @@ from .config import ConfigError, RunConfig
 from .envs import make_env, solve_threshold
 from .nets import CriticEnsemble, TanhGaussianPolicy
 from .rollout import Episode, evaluation_seeds, iter_episode, run_episode
-from .errors import CheckpointCorrupt, RunError, refuse_if_out_of_memory
+from .errors import CheckpointCorrupt, RunError, first_line, refuse_if_out_of_memory
 from .records import CheckpointMeta
 from .run_files import find_latest_run, require_run_dir, warn_stderr, write_atomic
 from .run_paths import RunPaths
@@ -129,7 +129,7 @@ def load_agent(run_dir: Path, which: str = "latest", device: str = "cpu",
             found["alpha"] = float(torch.as_tensor(state["log_alpha"]).exp())
         except (KeyError, TypeError, RuntimeError, ValueError) as exc:  # RuntimeError: shapes disagree
             raise CheckpointCorrupt(f"{loaded.path} does not hold weights of the network config.json describes "
-                                    f"({str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__})") from None
+                                    f"({first_line(exc)})") from None
 
     loaded = store.load_first(store.candidates(which, warn), device=device, with_buffer=False, warn=warn,
                               apply=take_weights)

@@ -41,7 +41,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 import torch
 
-from .errors import CheckpointCorrupt, CheckpointWriteError, RunError, UnsafePath
+from .errors import CheckpointCorrupt, CheckpointWriteError, RunError, UnsafePath, describe
 from .records import CHECKPOINT_FORMAT, CheckpointMeta, parse_store_meta
 from .run_files import (CsvLog, find_latest_run, fsync_dir, is_run_dir, read_csv_rows, read_json,  # noqa: F401
                         regular_file, require_run_dir, unique_run_dir, write_atomic, write_bytes_durable,
@@ -241,7 +241,7 @@ class CheckpointStore:
         except CheckpointCorrupt:
             raise
         except Exception as exc:  # noqa: BLE001 - torch/numpy raise many types for a bad file; all mean damaged
-            raise CheckpointCorrupt(f"{path} could not be read ({_first_line(exc)})") from None
+            raise CheckpointCorrupt(f"{path} could not be read ({describe(exc)})") from None
 
     def _load(self, path: Path, device, with_buffer: bool) -> LoadedCheckpoint:
         self.paths.checkpoint(path.name)
@@ -258,14 +258,14 @@ class CheckpointStore:
         try:
             tensors = torch.load(io.BytesIO(blobs["state.pt"]), map_location=device, weights_only=True)
         except Exception as exc:  # noqa: BLE001 - UnpicklingError, RuntimeError, ...: all mean damaged
-            raise CheckpointCorrupt(f"{path / 'state.pt'} is not a tensors-only file ({_first_line(exc)})") from None
+            raise CheckpointCorrupt(f"{path / 'state.pt'} is not a tensors-only file ({describe(exc)})") from None
         if not isinstance(tensors, dict):
             raise CheckpointCorrupt(f"{path / 'state.pt'} does not hold a dict of tensors")
         try:
             with np.load(io.BytesIO(blobs["episode.npz"]), allow_pickle=False) as npz:
                 episode = {k: npz[k] for k in npz.files}
         except Exception as exc:  # noqa: BLE001
-            raise CheckpointCorrupt(f"{path / 'episode.npz'} is not a plain npz ({_first_line(exc)})") from None
+            raise CheckpointCorrupt(f"{path / 'episode.npz'} is not a plain npz ({describe(exc)})") from None
         if with_buffer:
             for seg in meta["buffer_segments"]:
                 if not self.paths.segment(seg).is_file():
@@ -311,7 +311,7 @@ class CheckpointStore:
                     raise  # a refusal about the run (e.g. another configuration), not damage to this checkpoint
                 problem = str(exc)
             except Exception as exc:  # noqa: BLE001 - every failure to load or restore means damaged
-                problem = f"{path} could not be restored ({_first_line(exc)})"
+                problem = f"{path} could not be restored ({describe(exc)})"
             then = "fell back to the previous checkpoint" if i + 1 < len(candidates) else "no older checkpoint is left"
             if set_aside and not path.is_symlink():
                 aside = self.root / f"corrupt-{path.name}-{secrets.token_hex(2)}"
@@ -328,12 +328,6 @@ class CheckpointStore:
             raise RunError(f"{self.root.parent} has no checkpoint to resume from")
         return self.load_first(self.candidates("latest", warn), device=device, warn=warn, apply=apply,
                                set_aside=True)
-
-
-def _first_line(exc: BaseException) -> str:
-    """`Type: first line of the message`, short enough for a one-line warning."""
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0][:160]}" if text else type(exc).__name__
 
 
 def _torch_bytes(obj: Any) -> bytes:
