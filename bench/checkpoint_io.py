@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from redq_cli.agent import Agent
-from redq_cli.buffer import ReplayBuffer
-from redq_cli.config import resolve_config
-from redq_cli.store import CheckpointStore
+from redq_cli.algo.agent import Agent
+from redq_cli.algo.buffer import ReplayBuffer
+from redq_cli.algo.config import resolve_config
+from redq_cli.runs.store import CheckpointStore
 
 OBS, ACT = 24, 4  # BipedalWalker-v3
 

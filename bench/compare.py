@@ -10,7 +10,7 @@ this project (learner "<variant>@base"), so a change is measured against the
 code before it in the same rounds.
 
 Every learner (the reference and each variant of ours) runs the same training
-step through `redq_cli.bench.BenchLoop` (act, env step, store, sample G
+step through `redq_cli.train.bench.BenchLoop` (act, env step, store, sample G
 minibatches, update). After an untimed warm-up (compile happens there), the
 learners take turns in rounds, in a rotating order, each timing `--steps`
 training steps. Because the development machine is shared, a disturbance hits
@@ -35,8 +35,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from redq_cli.agent import Agent  # noqa: E402
-from redq_cli.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps  # noqa: E402
+from redq_cli.algo.agent import Agent  # noqa: E402
+from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps  # noqa: E402
 from reference_redq import ReferenceREDQ  # noqa: E402
 
 
@@ -85,7 +85,7 @@ def load_baseline_agent(src: Path):
     """The Agent class of another checkout, imported under its own package name (redq_cli_base)."""
     package = src / "redq_cli"
     if not (package / "agent.py").is_file():
-        raise SystemExit(f"--baseline-src {src}: no redq_cli/agent.py there")
+        raise SystemExit(f"--baseline-src {src}: no redq_cli/algo/agent.py there")
     spec = importlib.util.spec_from_file_location("redq_cli_base", package / "__init__.py",
                                                   submodule_search_locations=[str(package)])
     module = importlib.util.module_from_spec(spec)

@@ -3,7 +3,7 @@
     python bench/crossq_speed.py                      # LunarLander, the default learners below
     python bench/crossq_speed.py --seconds 1 --rounds 2 --out bench/results/crossq-speed-lunar
 
-Every learner runs `redq bench`'s timed loop (redq_cli.bench: act, env step,
+Every learner runs `redq bench`'s timed loop (redq_cli.train.bench: act, env step,
 store, sample G minibatches, update) on its own pre-filled buffer. After an
 untimed warm-up that also sizes each learner's share of a round (about
 `--seconds` of work), the learners take turns in rounds, in a rotating order
@@ -31,8 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from compare import in_rotating_rounds, same_round_speedup  # noqa: E402
-from redq_cli.agent import make_agent  # noqa: E402
-from redq_cli.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps  # noqa: E402
+from redq_cli.algo.agent import make_agent  # noqa: E402
+from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps  # noqa: E402
 
 # name -> BenchOptions fields; each in fp32 and bf16
 LEARNERS = {

@@ -41,8 +41,8 @@ from torch.utils._python_dispatch import TorchDispatchMode
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from redq_cli.agent import Agent  # noqa: E402
-from redq_cli.bench import BenchLoop, BenchOptions, bench_config, time_steps  # noqa: E402
+from redq_cli.algo.agent import Agent  # noqa: E402
+from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps  # noqa: E402
 from compare import in_rotating_rounds, same_round_speedup  # noqa: E402
 from reference_redq import ReferenceREDQ  # noqa: E402
 

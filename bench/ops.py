@@ -24,8 +24,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from redq_cli.ensemble_mlp import relu_mask_backward  # noqa: E402
-from redq_cli.speed import keep_freed_memory  # noqa: E402
+from redq_cli.algo.kernels.ensemble_mlp import relu_mask_backward  # noqa: E402
+from redq_cli.algo.kernels.speed import keep_freed_memory  # noqa: E402
 
 SHAPE = (10, 256, 256)
 

@@ -27,8 +27,8 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from redq_cli.agent import Agent  # noqa: E402
-from redq_cli.bench import BenchLoop, BenchOptions, bench_config  # noqa: E402
+from redq_cli.algo.agent import Agent  # noqa: E402
+from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config  # noqa: E402
 
 PHASES = ("act", "env step", "sample", "next actions", "target", "critic forward", "critic backward",
           "adam", "polyak", "policy + alpha")

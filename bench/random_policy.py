@@ -5,7 +5,7 @@
 
 Episode i resets with seed i and draws its actions uniformly from the env's
 action box with `action_space.sample()` seeded by i, so the numbers are
-reproducible. The results are recorded in redq_cli/envs.py
+reproducible. The results are recorded in redq_cli/algo/envs.py
 (RANDOM_POLICY_RETURNS) and docs/sweeps-and-plots.md.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from redq_cli.envs import make_env, resolve_env  # noqa: E402
+from redq_cli.algo.envs import make_env, resolve_env  # noqa: E402
 
 
 def random_returns(env_name: str, episodes: int) -> list[float]:

@@ -4,12 +4,12 @@ This is how the update is usually written (and roughly how the official REDQ
 code is organised): one `nn.Sequential` and one Adam per critic, Python loops
 over the critics, a per-parameter polyak loop, `torch.distributions.Normal` for
 the policy, and a `.item()` read-out of the losses after every update. It
-computes the same mathematics as `redq_cli.agent.Agent` (same target over M of
+computes the same mathematics as `redq_cli.algo.agent.Agent` (same target over M of
 N, same losses, same default hyperparameters) so that timing the two side by
 side compares implementations, not algorithms. It is not used by the CLI.
 
 Interface (what the bench loop needs): `act(obs) -> np.ndarray` and
-`update(batches)`, where `batches` are `redq_cli.agent.Batch` minibatches.
+`update(batches)`, where `batches` are `redq_cli.algo.agent.Batch` minibatches.
 """
 
 from __future__ import annotations

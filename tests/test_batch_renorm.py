@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from redq_cli.batch_renorm import BatchRenorm, RenormSettings, renorm_phase
+from redq_cli.algo.batch_renorm import BatchRenorm, RenormSettings, renorm_phase
 
 K, B, W = 3, 32, 5  # critics, batch, features
 

@@ -2,7 +2,7 @@
 
 import pytest
 
-from redq_cli.config import ConfigError, RunConfig, experiment_id, parse_alpha, parse_env_kwargs, resolve_config
+from redq_cli.algo.config import ConfigError, RunConfig, experiment_id, parse_alpha, parse_env_kwargs, resolve_config
 
 
 @pytest.mark.parametrize("algo, kw, expected", [

@@ -10,11 +10,11 @@ import pytest
 import torch
 
 from conftest import TINY, only_run, read_rows, run_redq
-from redq_cli.agent import Batch, make_agent
-from redq_cli.batch_renorm import renorm_layers
-from redq_cli.config import ConfigError, RunConfig, experiment_id, resolve_config
-from redq_cli.crossq import CrossQAgent, training_mode
-from redq_cli.nets import CriticEnsemble
+from redq_cli.algo.agent import Batch, make_agent
+from redq_cli.algo.batch_renorm import renorm_layers
+from redq_cli.algo.config import ConfigError, RunConfig, experiment_id, resolve_config
+from redq_cli.algo.crossq import CrossQAgent, training_mode
+from redq_cli.algo.nets import CriticEnsemble
 
 OBS, ACT, B = 5, 2, 16
 
@@ -114,7 +114,7 @@ def test_old_config_json_with_one_hidden_list_migrates():
 
 def test_joint_pass_equals_two_passes_in_eval_mode_only():
     torch.manual_seed(0)
-    from redq_cli.batch_renorm import RenormSettings
+    from redq_cli.algo.batch_renorm import RenormSettings
 
     ens = CriticEnsemble(2, OBS, ACT, (16, 16), renorm=RenormSettings(warmup=0))
     batch, next_act = make_batch(), torch.rand(B, ACT) * 2 - 1
@@ -143,7 +143,7 @@ def test_joint_pass_equals_two_passes_in_eval_mode_only():
 def test_a_dead_relu_unit_gives_finite_gradients():
     """A unit dead for the whole batch has batch variance 0, where sqrt's gradient is infinite: the ReLU's
     backward must mask the NaN it makes, in the warm-up (r = 1, d = 0) and after it."""
-    from redq_cli.batch_renorm import RenormSettings
+    from redq_cli.algo.batch_renorm import RenormSettings
 
     for warmup in (10, 0):
         torch.manual_seed(0)

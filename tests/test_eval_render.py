@@ -13,9 +13,9 @@ import torch
 
 from conftest import read_rows, run_redq
 from redq_cli.cli import main
-from redq_cli.evaluation import q_bias, soft_returns_to_go, usable_steps
-from redq_cli.rollout import Episode
-from redq_cli.video import (STRIP_PAD, Mp4Writer, caption_height, frame_strip, record_training_video,
+from redq_cli.analysis.evaluation import q_bias, soft_returns_to_go, usable_steps
+from redq_cli.analysis.rollout import Episode
+from redq_cli.analysis.video import (STRIP_PAD, Mp4Writer, caption_height, frame_strip, record_training_video,
                             strip_caption, strip_indices)
 
 # A tiny SAC run on Pendulum-v1 (200-step episodes, renders 500x500 at 30 fps).
@@ -305,7 +305,7 @@ def test_a_failed_encode_leaves_no_file(tmp_path):
 
 
 def test_odd_frame_sizes_are_padded_to_even(tmp_path):
-    from redq_cli.video import write_mp4
+    from redq_cli.analysis.video import write_mp4
 
     path = write_mp4([np.full((41, 63, 3), 100, dtype=np.uint8)] * 3, tmp_path / "odd.mp4", 25)
     frames, _ = decode(path)
@@ -315,8 +315,8 @@ def test_odd_frame_sizes_are_padded_to_even(tmp_path):
 # ---------------------------------------------------------------------------- train --video-every
 
 def test_training_video_consumes_no_random_numbers(tmp_path):
-    from redq_cli.config import resolve_config
-    from redq_cli.nets import TanhGaussianPolicy
+    from redq_cli.algo.config import resolve_config
+    from redq_cli.algo.nets import TanhGaussianPolicy
 
     cfg = resolve_config("sac", env="Pendulum-v1", env_id="Pendulum-v1", start_steps=256, steps=1000)
     policy = TanhGaussianPolicy(3, 1, (8,))

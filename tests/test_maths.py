@@ -9,9 +9,9 @@ import pytest
 import torch
 from torch import nn
 
-from redq_cli.agent import Agent, Batch
-from redq_cli.config import resolve_config
-from redq_cli.nets import CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
+from redq_cli.algo.agent import Agent, Batch
+from redq_cli.algo.config import resolve_config
+from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
 
 OBS, ACT, B = 5, 2, 16
 

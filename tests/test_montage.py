@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from redq_cli.cli import main
-from redq_cli.config import RunConfig
-from redq_cli.montage import compose_grid, compose_reel, grid_shape, parse_checkpoint_list, write_clip
-from redq_cli.session import resume_config
-from redq_cli.video import caption_height
+from redq_cli.algo.config import RunConfig
+from redq_cli.analysis.montage import compose_grid, compose_reel, grid_shape, parse_checkpoint_list, write_clip
+from redq_cli.train.session import resume_config
+from redq_cli.analysis.video import caption_height
 
 TINY = ["--start-steps", "256", "--batch-size", "64", "--hidden", "32,32", "--threads", "1", "--quiet"]
 

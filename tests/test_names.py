@@ -5,8 +5,8 @@ import sys
 
 import pytest
 
-from redq_cli.config import ConfigError
-from redq_cli.envs import resolve_env
+from redq_cli.algo.config import ConfigError
+from redq_cli.algo.envs import resolve_env
 from conftest import run_redq
 
 

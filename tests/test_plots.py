@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from conftest import run_redq
-from redq_cli import curves, plots
-from redq_cli.runs_table import load_runs
+from redq_cli.analysis import curves, plots
+from redq_cli.analysis.listing import load_runs
 
 
 def make_run(root: Path, name: str, returns, *, env_id="LunarLander-v3", algo="sac", alpha=0.05,

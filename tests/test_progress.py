@@ -11,12 +11,12 @@ from types import SimpleNamespace
 
 import pytest
 
-from redq_cli.config import resolve_config
-from redq_cli.events import RecordingEvents
-from redq_cli.progress import PlainProgress, RateMeter
-from redq_cli.session import resume_run, start_run
-from redq_cli.store import CheckpointStore
-from redq_cli.trainer import Trainer
+from redq_cli.algo.config import resolve_config
+from redq_cli.train.events import RecordingEvents
+from redq_cli.train.progress import PlainProgress, RateMeter
+from redq_cli.train.session import resume_run, start_run
+from redq_cli.runs.store import CheckpointStore
+from redq_cli.train.trainer import Trainer
 
 
 class FakeClock:
@@ -151,7 +151,7 @@ def test_a_checkpoint_without_saved_scalars_still_resumes_and_shows_the_rest(tmp
 
 
 def test_a_resumed_sweep_run_reports_last100_over_the_checkpoints_episodes_too():
-    from redq_cli.sweep_backends import QueueEvents
+    from redq_cli.sweep.backends import QueueEvents
 
     sent = []
     events = QueueEvents(SimpleNamespace(put=sent.append), "run")

@@ -17,8 +17,8 @@ import pytest
 import torch
 
 from conftest import ROOT, TINY, read_rows, run_redq
-from redq_cli.buffer import ReplayBuffer
-from redq_cli.store import CheckpointStore, CheckpointWriteError
+from redq_cli.algo.buffer import ReplayBuffer
+from redq_cli.runs.store import CheckpointStore, CheckpointWriteError
 
 ALGOS = {
     "sac": ["--algo", "sac", "--alpha", "auto"],
@@ -186,7 +186,7 @@ def test_disk_full_during_save_keeps_the_previous_checkpoint(tmp_path, monkeypat
     episode = {"actions": np.zeros((0, 1), np.float32), "obs": np.zeros(3, np.float32)}
     first = store.save(10, {}, tensors, episode, buf)
 
-    import redq_cli.store as store_module
+    import redq_cli.runs.store as store_module
 
     def no_space(path, data):
         raise OSError(28, "No space left on device")
@@ -311,8 +311,8 @@ def test_lock_blocks_a_second_trainer_and_stale_lock_is_taken_over(tmp_path):
 
 
 def test_resume_refuses_algorithm_changes():
-    from redq_cli.config import ConfigError, resolve_config
-    from redq_cli.session import resume_config
+    from redq_cli.algo.config import ConfigError, resolve_config
+    from redq_cli.train.session import resume_config
 
     saved = resolve_config("sac", steps=1000)
     assert resume_config(saved, {"steps": 2000, "device": "cpu"}).steps == 2000

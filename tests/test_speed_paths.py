@@ -33,14 +33,14 @@ import torch
 import torch.nn.functional as F
 
 from conftest import ROOT, run_redq
-from redq_cli.agent import Agent
-from redq_cli.bench import flops_per_update
-from redq_cli.buffer import ReplayBuffer
-from redq_cli.config import resolve_config
-from redq_cli.ensemble_mlp import relu_by_sign_bit_, relu_mask_backward
-from redq_cli.nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
-from redq_cli.policy_gradient import policy_loss_with_gradient
-from redq_cli.speed import compiler_missing_reason, keep_freed_memory
+from redq_cli.algo.agent import Agent
+from redq_cli.train.bench import flops_per_update
+from redq_cli.algo.buffer import ReplayBuffer
+from redq_cli.algo.config import resolve_config
+from redq_cli.algo.kernels.ensemble_mlp import relu_by_sign_bit_, relu_mask_backward
+from redq_cli.algo.nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
+from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
+from redq_cli.algo.kernels.speed import compiler_missing_reason, keep_freed_memory
 
 sys.path.insert(0, str(ROOT / "bench"))
 from reference_redq import ReferenceREDQ  # noqa: E402

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from redq_cli import stats
+from redq_cli.analysis import stats
 from test_plots import make_run
 
 # ---------------------------------------------------------------------------- pure statistics
@@ -158,7 +158,7 @@ def test_plot_eval_metric_several_thresholds_and_another_baseline(tmp_path, caps
 
 
 def test_pooled_rows_normalise_each_env_and_stratify(tmp_path, capsys):
-    from redq_cli.envs import RANDOM_POLICY_RETURNS
+    from redq_cli.algo.envs import RANDOM_POLICY_RETURNS
 
     for seed, final in enumerate((0.0, 100.0)):
         make_run(tmp_path, f"l{seed}", [final], alpha=0.2, seed=seed)

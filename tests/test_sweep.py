@@ -17,11 +17,11 @@ from pathlib import Path
 import pytest
 
 from conftest import ROOT, run_redq
-from redq_cli.config import ConfigError, resolve_config
-from redq_cli.session import default_run_name, start_run
-from redq_cli.sweep import default_sweep_name, preset_configs
-from redq_cli.sweep_args import parse_seeds
-from redq_cli.sweep_backends import split_cores
+from redq_cli.algo.config import ConfigError, resolve_config
+from redq_cli.train.session import default_run_name, start_run
+from redq_cli.sweep.plan import default_sweep_name, preset_configs
+from redq_cli.sweep.grid import parse_seeds
+from redq_cli.sweep.backends import split_cores
 
 # Two configurations x two seeds of Pendulum-v1, a few hundred steps each.
 FAST = ["--env", "Pendulum-v1", "--steps", "300", "--start-steps", "256", "--batch-size", "64",
@@ -66,7 +66,7 @@ def test_table1_has_the_reports_configurations_and_run_counts():
 
 
 def test_study_gives_each_configuration_its_seeds_and_budget():
-    from redq_cli.config import PRESETS as ALGORITHMS
+    from redq_cli.algo.config import PRESETS as ALGORITHMS
 
     configs = preset_configs("study", ["lunar"], None, {})
     plan = {}
@@ -290,7 +290,7 @@ def test_ray_backend_runs_a_sweep_on_a_local_cluster(tmp_path, ray_cluster):
 def test_overview_table_stays_readable_with_26_runs():
     from rich.console import Console
 
-    from redq_cli.sweep_view import OverviewRow, SweepOverview
+    from redq_cli.sweep.view import OverviewRow, SweepOverview
 
     configs = preset_configs("table1", ["lunar", "bipedal"], None, {})
     overview = SweepOverview("sweep table1", [OverviewRow(default_run_name(c), c.steps) for c in configs])

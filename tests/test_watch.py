@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from conftest import ROOT, TINY, redq_in_process
-from redq_cli.watch import display_available
+from redq_cli.analysis.watch import display_available
 
 DISPLAY_VARS = ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")
 

@@ -1,0 +1,1 @@
+"""The speed implementations of the update (fused ensemble backward, written-out policy gradient, compile)."""

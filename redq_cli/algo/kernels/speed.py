@@ -1,0 +1,93 @@
+"""Plumbing for the update's speed levers, kept out of agent.py so that it reads like Algorithm 1.
+
+- `adam_options`: fused Adam (one kernel per stacked parameter tensor) where
+  this torch supports it, else the multi-tensor `foreach` Adam.
+- `maybe_compile`: `torch.compile` of the update's differentiable functions
+  when `--compile` is on. Random numbers inside compiled code are drawn by
+  eager torch (`fallback_random`), so a compiled run consumes the same random
+  stream as an eager one and agrees with it to float tolerance.
+- `keep_freed_memory`: glibc returns large freed blocks to the OS at once,
+  so every [N, B, 256] activation of every update is a fresh mmap whose
+  pages fault in again (measured: 15-25% of an eager update on the
+  development VM). Raising the mmap and trim thresholds keeps those blocks in
+  the heap for reuse; peak memory is unchanged.
+- CUDA graphs: only on CUDA with `--compile` and REDQ_CUDA_GRAPHS=1 in the
+  environment (compile mode "reduce-overhead"). Experimental: it has not been
+  run on a GPU by this project yet.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import shutil
+import sys
+from typing import Callable
+
+import torch
+
+from redq_cli.algo.config import ConfigError
+
+CUDA_GRAPHS_ENV = "REDQ_CUDA_GRAPHS"
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
+_MALLOC_TUNED = False
+
+
+def keep_freed_memory() -> bool:
+    """Let glibc reuse freed tensor memory instead of unmapping it (Linux/glibc only; idempotent)."""
+    global _MALLOC_TUNED
+    if _MALLOC_TUNED or not sys.platform.startswith("linux"):
+        return _MALLOC_TUNED
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # musl or another libc: leave it alone
+        return False
+    # 32 MiB is glibc's largest mmap threshold; the replay buffer's big arrays stay mmapped.
+    ok = mallopt(_M_MMAP_THRESHOLD, 32 * 1024 * 1024) == 1
+    ok = mallopt(_M_TRIM_THRESHOLD, 1024 * 1024 * 1024) == 1 and ok
+    _MALLOC_TUNED = ok
+    return ok
+
+
+def adam_options(device: torch.device) -> dict:
+    """Keyword arguments for torch.optim.Adam: fused where available (CPU needs torch >= 2.4)."""
+    major, minor = (int(part) for part in torch.__version__.split(".")[:2])
+    if device.type == "cuda" or (device.type == "cpu" and (major, minor) >= (2, 4)):
+        return {"fused": True}
+    return {"foreach": True}
+
+
+def cuda_graphs_requested(device: torch.device) -> bool:
+    return device.type == "cuda" and os.environ.get(CUDA_GRAPHS_ENV, "") == "1"
+
+
+def compiler_missing_reason(device: torch.device) -> str | None:
+    """Why torch.compile cannot work here, or None. On CPU inductor builds C++ with the system compiler."""
+    if device.type != "cpu":
+        return None
+    candidates = [os.environ.get("CXX", ""), "g++", "clang++", "c++"]
+    if not any(name and shutil.which(name) for name in candidates):
+        return "--compile on CPU needs a C++ compiler (g++ or clang++) on PATH; install one or drop --compile"
+    return None
+
+
+def maybe_compile(fn: Callable, device: torch.device, enabled: bool) -> Callable:
+    """`fn` itself, or its compiled version when `enabled`."""
+    if not enabled:
+        return fn
+    reason = compiler_missing_reason(device)
+    if reason:
+        raise ConfigError(reason)
+    import torch._inductor.config as inductor_config
+
+    inductor_config.fallback_random = True  # eager's random numbers: same stream as an eager run
+    mode = "reduce-overhead" if cuda_graphs_requested(device) else None
+    return torch.compile(fn, mode=mode, dynamic=False)
+
+
+def step_begin(device: torch.device) -> None:
+    """Tell CUDA-graph trees a new iteration starts (its earlier outputs may be overwritten)."""
+    if cuda_graphs_requested(device):
+        torch.compiler.cudagraph_mark_step_begin()

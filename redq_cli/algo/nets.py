@@ -1,0 +1,232 @@
+"""The batched critic ensemble and the tanh-Gaussian policy.
+
+`CriticEnsemble` stores the N critics' weights stacked as [N, in, out] tensors,
+so one `baddbmm` per layer evaluates every critic at once. Each critic is still
+an independent MLP: its slice is initialised like `nn.Linear` on its own, and no
+parameter is shared. `forward(..., members=idx)` evaluates only the critics in
+`idx` (REDQ's target needs M of N).
+
+Under bf16 autocast (`--precision bf16`) the wide hidden matrix products run
+in bf16, but the layers whose outputs are read as numbers stay in fp32: the
+critics' 256 -> 1 output layer (a Q value of 200 in bf16 would be off by up to
+0.5) and the policy's mean / log-std heads (the log-probabilities). They are a
+tiny share of the work. Weights are always fp32 (autocast casts copies).
+
+In eager mode a plain ReLU ensemble (no dropout, no LayerNorm) runs through
+`ensemble_mlp.EnsembleReluMLP`, whose hand-written backward does one pass per
+step; DroQ's critics, CrossQ's batch-renormalized critics and policy
+(batch_renorm.py) and everything under torch.compile use the autograd ops
+here. Acting and the targets' next actions (no autograd) run the policy trunk
+with explicit casts too (`_trunk_without_autograd`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from redq_cli.algo.batch_renorm import BatchRenorm, RenormSettings
+from redq_cli.algo.kernels.ensemble_mlp import ensemble_relu_mlp, relu_by_sign_bit_
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+
+class CriticEnsemble(nn.Module):
+    """N independent Q(s, a) MLPs evaluated with batched matrix products."""
+
+    def __init__(self, n_critics: int, obs_dim: int, act_dim: int, hidden: Sequence[int],
+                 dropout: float = 0.0, layer_norm: bool = False, renorm: Optional[RenormSettings] = None) -> None:
+        super().__init__()
+        self.n_critics = n_critics
+        self.dropout = dropout
+        sizes = [obs_dim + act_dim, *hidden, 1]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+            # nn.Linear's default init (kaiming_uniform with a=sqrt(5) == U(-1/sqrt(fan_in), 1/sqrt(fan_in)))
+            bound = 1.0 / math.sqrt(fan_in)
+            self.weights.append(nn.Parameter(torch.empty(n_critics, fan_in, fan_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(torch.empty(n_critics, 1, fan_out).uniform_(-bound, bound)))
+        # DroQ's LayerNorm: one affine pair per critic and hidden layer.
+        self.norm_weights = nn.ParameterList()
+        self.norm_biases = nn.ParameterList()
+        if layer_norm:
+            for width in hidden:
+                self.norm_weights.append(nn.Parameter(torch.ones(n_critics, 1, width)))
+                self.norm_biases.append(nn.Parameter(torch.zeros(n_critics, 1, width)))
+        # CrossQ's Batch Renormalization: on the input and after every hidden ReLU, statistics per critic.
+        self.renorms = nn.ModuleList()
+        if renorm is not None:
+            self.renorms.extend(BatchRenorm(width, (n_critics,), renorm) for width in sizes[:-1])
+
+    @property
+    def layer_norm(self) -> bool:
+        return len(self.norm_weights) > 0
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor,
+                members: Optional[torch.Tensor] = None, detach_params: bool = False) -> torch.Tensor:
+        """Q values, shape [K, B] with K = N (all critics) or len(members).
+
+        obs/act are [B, dim] (the same batch for every critic) or [K, B, dim].
+        `detach_params=True` lets gradients reach the inputs only (the policy
+        objective) without toggling requires_grad on the parameters, which
+        would also make torch.compile recompile.
+        """
+        x = torch.cat([obs, act], dim=-1)
+        k = self.n_critics if members is None else members.shape[0]
+        if self.batch_renorm and members is not None:
+            raise ValueError("batch-renormalized critics keep statistics per critic: evaluate all of them")
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(k, *x.shape)
+        if self.is_plain_relu_mlp and not torch.compiler.is_compiling():
+            # Eager: the hand-written backward. Under torch.compile, inductor fuses the plain ops below itself.
+            return ensemble_relu_mlp(x, self.stacked_params(members, detach_params), compute_dtype(x))
+        *hidden_layers, output_layer = range(len(self.weights))
+        if self.batch_renorm:
+            x = self.renorms[0](x, detach_params)
+        for layer in hidden_layers:
+            w, b = self._pick(self.weights[layer], self.biases[layer], members, detach_params)
+            x = torch.baddbmm(b, x, w)
+            if self.dropout > 0:
+                x = F.dropout(x, p=self.dropout, training=self.training)
+            if self.layer_norm:
+                g, beta = self._pick(self.norm_weights[layer], self.norm_biases[layer], members, detach_params)
+                x = F.layer_norm(x, x.shape[-1:]) * g + beta
+            x = torch.relu_(x)  # in place: x is a fresh intermediate; saves one [K, B, width] buffer
+            if self.batch_renorm:
+                x = self.renorms[layer + 1](x, detach_params)
+        w, b = self._pick(self.weights[output_layer], self.biases[output_layer], members, detach_params)
+        with full_precision(x):
+            q = torch.baddbmm(b, x.float(), w)
+        return q.squeeze(-1)
+
+    @property
+    def batch_renorm(self) -> bool:
+        return len(self.renorms) > 0
+
+    @property
+    def is_plain_relu_mlp(self) -> bool:
+        """No dropout, LayerNorm or batch renorm: the hand-written forward/backward of ensemble_mlp.py applies."""
+        return self.dropout == 0 and not self.layer_norm and not self.batch_renorm and len(self.weights) >= 2
+
+    def stacked_params(self, members: Optional[torch.Tensor] = None, detach: bool = False) -> list[torch.Tensor]:
+        """[W_1, b_1, ..., W_out, b_out] of the critics in `members` (all when None), as ensemble_mlp takes them."""
+        params = []
+        for w, b in zip(self.weights, self.biases):
+            params.extend(self._pick(w, b, members, detach))
+        return params
+
+    @staticmethod
+    def _pick(first: torch.Tensor, second: torch.Tensor, members: Optional[torch.Tensor], detach: bool):
+        if members is not None:  # index_select copies whole rows: ~5x faster than first[members] here
+            first, second = first.index_select(0, members), second.index_select(0, members)
+        if detach:
+            first, second = first.detach(), second.detach()
+        return first, second
+
+
+def compute_dtype(x: torch.Tensor) -> torch.dtype:
+    """bf16 under bf16 autocast (--precision bf16), else fp32."""
+    device = x.device.type
+    if torch.is_autocast_enabled(device) and torch.get_autocast_dtype(device) == torch.bfloat16:
+        return torch.bfloat16
+    return torch.float32
+
+
+def full_precision(x: torch.Tensor):
+    """Leave autocast for a cheap, precision-critical layer (a no-op without autocast)."""
+    return torch.autocast(device_type=x.device.type, enabled=False)
+
+
+def mlp(sizes: Sequence[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(fan_in, fan_out))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def squashed_gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, pre_tanh: torch.Tensor) -> torch.Tensor:
+    """log pi(tanh(u)) for u ~ N(mean, std), summed over action dims.
+
+    The change of variables subtracts log(1 - tanh(u)^2), written in the
+    numerically stable form 2 (log 2 - u - softplus(-2u)).
+    """
+    gaussian = (-0.5 * ((pre_tanh - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+    log_det = (2.0 * (math.log(2.0) - pre_tanh - F.softplus(-2.0 * pre_tanh))).sum(-1)
+    return gaussian - log_det
+
+
+class TanhGaussianPolicy(nn.Module):
+    """pi(a|s): a = tanh(u), u ~ N(mu(s), sigma(s)), actions in [-1, 1]."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int],
+                 renorm: Optional[RenormSettings] = None) -> None:
+        super().__init__()
+        if renorm is None:
+            self.trunk = mlp([obs_dim, *hidden])
+            self.trunk.append(nn.ReLU())
+        else:  # CrossQ: Batch Renormalization on the input and after every hidden ReLU
+            self.trunk = nn.Sequential(BatchRenorm(obs_dim, settings=renorm))
+            for fan_in, fan_out in zip([obs_dim, *hidden[:-1]], hidden):
+                self.trunk.extend([nn.Linear(fan_in, fan_out), nn.ReLU(), BatchRenorm(fan_out, settings=renorm)])
+        self._plain_relu_trunk = renorm is None  # read on every action: kept, not recomputed
+        self.mean = nn.Linear(hidden[-1], act_dim)
+        self.log_std = nn.Linear(hidden[-1], act_dim)
+
+    @property
+    def is_plain_relu_trunk(self) -> bool:
+        """Linear and ReLU layers only: the explicit no-autograd trunk and policy_gradient.py apply."""
+        return self._plain_relu_trunk
+
+    def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        use_modules = torch.is_grad_enabled() or torch.compiler.is_compiling() or not self.is_plain_relu_trunk
+        h = self.trunk(obs) if use_modules else self._trunk_without_autograd(obs)
+        with full_precision(h):
+            mean, log_std = F.linear(h.float(), *self.joint_heads()).chunk(2, dim=-1)
+            return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def joint_heads(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both heads as one [2A, hidden] layer (weight, bias): one pass over h instead of two."""
+        return (torch.cat([self.mean.weight, self.log_std.weight]), torch.cat([self.mean.bias, self.log_std.bias]))
+
+    def _trunk_without_autograd(self, obs: torch.Tensor) -> torch.Tensor:
+        """The trunk for acting and for the targets' next actions: its last layer's output."""
+        return self.trunk_outputs_without_autograd(obs)[-1]
+
+    def trunk_outputs_without_autograd(self, obs: torch.Tensor) -> list[torch.Tensor]:
+        """Every trunk layer's output (after its ReLU), first to last: explicit casts, sign-bit ReLU.
+
+        Same numbers as `self.trunk(obs)` (under autocast when bf16), at about a
+        fifth of the cost in bf16 on the development CPU, where autocast's
+        per-layer casts and bf16 `relu` dominate a policy pass. policy_gradient.py
+        keeps the earlier outputs for its backward pass.
+        """
+        if not self.is_plain_relu_trunk:
+            raise ValueError("the explicit trunk handles Linear and ReLU layers only (not batch renorm)")
+        dtype = compute_dtype(obs)
+        outputs = []
+        with full_precision(obs):
+            h = obs.to(dtype)
+            for layer in self.trunk:
+                if isinstance(layer, nn.Linear):
+                    h = torch.addmm(layer.bias.to(dtype), h, layer.weight.t().to(dtype))
+                else:
+                    h = relu_by_sign_bit_(h)
+                    outputs.append(h)
+        return outputs
+
+    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised action and its log-probability."""
+        mean, log_std = self.distribution(obs)
+        pre_tanh = mean + log_std.exp() * torch.randn_like(mean)
+        return torch.tanh(pre_tanh), squashed_gaussian_log_prob(mean, log_std, pre_tanh)
+
+    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        mean, _ = self.distribution(obs)
+        return torch.tanh(mean)

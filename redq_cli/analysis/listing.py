@@ -1,0 +1,283 @@
+"""Reading run folders into records, and `redq ls`: one table of every run under a folder.
+
+Plots and the sweep overview read runs through `load_runs` too, so a cut-off
+CSV line (a run killed mid-write) is handled in one place: the row is
+skipped and a warning names the file.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Optional
+
+import numpy as np
+
+from redq_cli.algo.config import ConfigError, RunConfig
+from redq_cli.errors import RunError
+from redq_cli.runs.records import RunStatus
+from redq_cli.runs.files import is_run_dir, lock_holder, read_csv_rows, read_json, warn_stderr
+from redq_cli.runs.paths import RunPaths
+
+Warn = Callable[[str], None]
+
+
+# ---------------------------------------------------------------------------- finding run folders
+
+def find_run_dirs(root: Path) -> list[Path]:
+    """`root` itself if it is a run folder, else every run folder below it (sweeps included).
+
+    Folders whose name starts with a dot (e.g. a sweep's `.discarded/`) and
+    anything inside `checkpoints/` are not runs.
+    """
+    root = Path(root)
+    if not root.exists():
+        raise RunError(f"{root} does not exist")
+    if is_run_dir(root):
+        return [root]
+    if not root.is_dir():
+        raise RunError(f"{root} is neither a run folder nor a folder of runs")
+    found = []
+    for cfg in root.rglob("config.json"):
+        parts = cfg.parent.relative_to(root).parts
+        if any(p.startswith(".") or p == "checkpoints" for p in parts):
+            continue
+        found.append(cfg.parent)
+    return sorted(found)
+
+
+# ---------------------------------------------------------------------------- one run
+
+@dataclass
+class RunRecord:
+    path: Path
+    name: str
+    config: dict[str, Any]
+    status: dict[str, Any]
+    episodes: dict[str, np.ndarray] = field(default_factory=dict)  # step, return, time_s
+    evals: dict[str, np.ndarray] = field(default_factory=dict)  # step, mean_return, time_s
+    damage: Optional[str] = None  # why the run's records cannot be trusted (listed by `redq ls`, skipped elsewhere)
+
+    @property
+    def env_id(self) -> str:
+        return str(self.config.get("env_id", "?"))
+
+    @property
+    def experiment_id(self) -> str:
+        return str(self.config.get("experiment_id", "?"))
+
+    @property
+    def seed(self) -> Optional[int]:
+        return self.config.get("seed")
+
+    @property
+    def algo(self) -> str:
+        return str(self.config.get("algo", ""))
+
+    @property
+    def alpha(self) -> Optional[float]:
+        return self.config.get("alpha")
+
+    @property
+    def steps_total(self) -> Optional[int]:
+        return self.status.get("steps", self.config.get("steps"))
+
+    @property
+    def step_done(self) -> int:
+        """status.json is written at session ends; the CSVs show how far a live run has got."""
+        candidates = [int(self.status.get("step") or 0)]
+        for table in (self.episodes, self.evals):
+            if len(table.get("step", ())):
+                candidates.append(int(table["step"][-1]))
+        return max(candidates)
+
+    @property
+    def last100(self) -> Optional[float]:
+        returns = self.episodes.get("return")
+        if returns is None or len(returns) == 0:
+            return self.status.get("last100")
+        return float(np.mean(returns[-100:]))
+
+    @property
+    def best_eval(self) -> Optional[float]:
+        means = self.evals.get("mean_return")
+        if means is None or len(means) == 0:
+            return self.status.get("best_eval")
+        return float(np.max(means))
+
+    @property
+    def train_hours(self) -> Optional[float]:
+        """Training time (excluding time the run was stopped): status.json, else the last CSV time_s."""
+        seconds = self.status.get("train_time_s")
+        if seconds is None:
+            times = [t["time_s"][-1] for t in (self.episodes, self.evals) if len(t.get("time_s", ()))]
+            seconds = max(times) if times else None
+        return None if seconds is None else float(seconds) / 3600.0
+
+    @property
+    def state(self) -> str:
+        if self.damage:
+            return "damaged"
+        state = self.status.get("state")
+        if state is None:
+            return "interrupted" if self.step_done else "new"
+        if state == "running" and not lock_holder(self.path) is not None:
+            return "interrupted"  # the training process died without recording its end (kill -9, power cut)
+        return str(state)
+
+    @property
+    def wall_hours(self) -> Optional[float]:
+        """Wall-clock time of all training sessions (a live one counts up to now)."""
+        sessions = self.status.get("sessions") or []
+        total, now = 0.0, dt.datetime.now(dt.timezone.utc)
+        for s in sessions:
+            try:
+                start = dt.datetime.fromisoformat(s["started_at"])
+                end = dt.datetime.fromisoformat(s["ended_at"]) if s.get("ended_at") else now
+            except (KeyError, TypeError, ValueError):
+                continue
+            total += max((end - start).total_seconds(), 0.0)
+        if self.status.get("state") == "running" and self.status.get("updated_at") and lock_holder(self.path) is not None:
+            try:
+                total += max((now - dt.datetime.fromisoformat(self.status["updated_at"])).total_seconds(), 0.0)
+            except ValueError:
+                pass
+        return total / 3600.0 if sessions or total else None
+
+
+def _read_table(path: Path, columns: tuple[str, ...], warn: Warn) -> dict[str, np.ndarray]:
+    rows = read_csv_rows(path)
+    values: dict[str, list[float]] = {c: [] for c in columns}
+    bad = 0
+    for row in rows:
+        try:
+            parsed = [float(row[c]) for c in columns]
+        except (KeyError, TypeError, ValueError):
+            bad += 1
+            continue
+        for c, v in zip(columns, parsed):
+            values[c].append(v)
+    if path.exists():
+        with open(path, newline="") as fh:
+            lines = sum(1 for line in fh if line.strip())
+        bad = max(bad, lines - 1 - len(values[columns[0]]))
+    if bad:
+        warn(f"warning: skipped {bad} incomplete row(s) in {path} (a run killed mid-write?)")
+    out = {c: np.asarray(v, dtype=np.float64) for c, v in values.items()}
+    order = np.argsort(out["step"], kind="stable")  # resumed runs append in order; be safe anyway
+    return {c: v[order] for c, v in out.items()}
+
+
+def load_run(path: Path, root: Optional[Path] = None, warn: Warn = warn_stderr) -> RunRecord:
+    """One run folder as a record; a damaged config.json gives a record with `damage` set, not an error."""
+    path = Path(path)
+    name = str(path.relative_to(root)) if root is not None and path != Path(root) else path.name
+    paths = RunPaths(path)
+    try:
+        config = read_json(paths.config)
+        RunConfig.from_json(config, source=str(paths.config))
+    except (RunError, ConfigError) as exc:
+        return RunRecord(path=path, name=name, config={}, status={}, damage=str(exc))
+    status = RunStatus.read_or_empty(paths.status, warn, "ignoring it")
+    try:
+        episodes = _read_table(paths.episodes_csv, ("step", "return", "time_s"), warn)
+        evals = _read_table(paths.evals_csv, ("step", "mean_return", "time_s"), warn)
+    except (RunError, OSError, UnicodeDecodeError) as exc:
+        return RunRecord(path=path, name=name, config=config, status=status,
+                         damage=f"{path}: a training log cannot be read ({exc})")
+    return RunRecord(path=path, name=name, config=config, status=status, episodes=episodes, evals=evals)
+
+
+def load_runs(paths: Iterable[Path], warn: Warn = warn_stderr, keep_damaged: bool = False) -> list[RunRecord]:
+    """Every run under each path, each folder once, in a stable order.
+
+    A damaged run is named in a warning with the reason and left out, or kept
+    (with `damage` set) for `redq ls` to list; it never stops the others.
+    """
+    seen: set[Path] = set()
+    records = []
+    for root in paths:
+        root = Path(root)
+        for run_dir in find_run_dirs(root):
+            key = run_dir.resolve()
+            if key in seen:
+                continue
+            seen.add(key)
+            base = root if root != run_dir else None
+            record = load_run(run_dir, base, warn)
+            if record.damage and not keep_damaged:
+                warn(f"warning: skipping damaged run {run_dir}: {record.damage}")
+                continue
+            records.append(record)
+    return records
+
+
+# ---------------------------------------------------------------------------- redq ls
+
+LS_COLUMNS = ("name", "env", "experiment_id", "seed", "step", "steps", "last100", "best_eval", "status",
+              "wall_hours")
+
+
+def ls_rows(records: list[RunRecord]) -> list[dict[str, Any]]:
+    from redq_cli.algo.envs import short_name
+
+    return [{
+        "name": r.name, "path": str(r.path), "env": short_name(r.env_id), "env_id": r.env_id,
+        "experiment_id": r.experiment_id, "seed": r.seed, "step": r.step_done, "steps": r.steps_total,
+        "last100": _round(r.last100), "best_eval": _round(r.best_eval), "status": r.state,
+        "wall_hours": _round(r.wall_hours, 4), "train_hours": _round(r.train_hours, 4),
+        "error": r.damage or r.status.get("error"),
+    } for r in records]
+
+
+def _round(value: Optional[float], digits: int = 2) -> Optional[float]:
+    return None if value is None else round(float(value), digits)
+
+
+def _fmt(value: Any, digits: int = 1) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+STATUS_STYLE = {"finished": "green", "running": "cyan", "interrupted": "yellow", "failed": "red", "damaged": "red"}
+
+
+def render_ls(rows: list[dict[str, Any]], console) -> None:
+    from rich.table import Table
+
+    table = Table(show_edge=False, pad_edge=False, header_style="bold")
+    table.add_column("run", overflow="fold", min_width=16)
+    for col in ("env", "experiment id"):
+        table.add_column(col, no_wrap=True)
+    for col in ("seed", "steps", "last100", "best eval"):
+        table.add_column(col, justify="right", no_wrap=True)
+    table.add_column("status", no_wrap=True)
+    table.add_column("wall h", justify="right", no_wrap=True)
+    for r in rows:
+        style = STATUS_STYLE.get(r["status"], "")
+        table.add_row(r["name"], r["env"], r["experiment_id"], _fmt(r["seed"]),
+                      f"{r['step']}/{_fmt(r['steps'])}", _fmt(r["last100"]), _fmt(r["best_eval"]),
+                      f"[{style}]{r['status']}[/]" if style else r["status"], _fmt(r["wall_hours"], 2))
+    console.print(table)
+
+
+def ls_command(runs_dir: Path, as_json: bool) -> int:
+    records = load_runs([runs_dir], keep_damaged=True)
+    rows = ls_rows(records)
+    if as_json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    if not rows:
+        warn_stderr(f"no runs under {runs_dir}/ (train one with `redq train lunar`)")
+        return 0
+    from rich.console import Console
+
+    # Piped output has no terminal width; a wide one keeps every cell whole.
+    render_ls(rows, Console() if sys.stdout.isatty() else Console(width=220))
+    return 0

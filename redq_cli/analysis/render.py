@@ -1,0 +1,181 @@
+"""`redq render`: episodes of a run's saved policy to mp4 and to captioned PNG frame strips.
+
+Episodes are seeded and played exactly as `redq eval` plays them (same seeds,
+deterministic unless --stochastic), off-screen with render_mode="rgb_array".
+Default outputs are runs/x/videos/<expid>-<Env>-step<k>-ep<i>.mp4 and
+runs/x/frames/<expid>-<Env>-step<k>-ep<i>.png; an existing file is never
+replaced (a -1, -2, ... suffix is added). A strip shows K frames evenly spaced
+over the episode (first and last included); its caption reads
+`<env id> EP<n> <experiment id> (<H:MM:SS>)` where n is the run's training
+episode count at the checkpoint plus i and the duration is the episode length
+over the env's frame rate (simulated time, whatever --fps the video uses).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from redq_cli.algo.config import ConfigError
+from redq_cli.analysis.evaluation import LoadedAgent, check_counts, choose_run, episode_seeds, load_agent, play
+from redq_cli.errors import RunError
+from redq_cli.runs.files import require_run_dir
+from redq_cli.runs.paths import RunPaths
+from redq_cli.analysis.video import (Mp4Writer, env_fps, frame_strip, make_render_env, output_name, strip_caption, strip_indices,
+                    write_png)
+
+FILE_SUFFIXES = {".mp4": "video", ".png": "strip"}
+
+
+@dataclass
+class RenderOptions:
+    checkpoint: str = "latest"
+    episodes: int = 1
+    seed: Optional[int] = None
+    stochastic: bool = False
+    fps: Optional[float] = None  # video playback rate; None: the env's render_fps
+    video: bool = True
+    strip: bool = False
+    strip_frames: int = 8
+    strip_cols: int = 0  # 0: one row
+    frame_scale: float = 0.5
+    tile_scale: float = 1.0  # each tile of a --grid / --checkpoints video
+    out: Optional[Path] = None  # a folder, or one .mp4/.png file
+    max_steps: Optional[int] = None
+
+
+@dataclass
+class RenderedEpisode:
+    index: int
+    seed: int
+    ret: float
+    length: int
+    video: Optional[Path]
+    strip: Optional[Path]
+
+
+def check_options(opts: RenderOptions) -> None:
+    check_counts(opts.episodes, opts.max_steps)
+    if not (opts.video or opts.strip):
+        raise ConfigError("nothing to render: --no-video without --frames")
+    if opts.strip_frames < 1:
+        raise ConfigError(f"--strip-frames must be at least 1, got {opts.strip_frames}")
+    if opts.strip_cols < 0:
+        raise ConfigError(f"--strip-cols must be >= 0 (0: one row), got {opts.strip_cols}")
+    if not 0 < opts.frame_scale <= 4:
+        raise ConfigError(f"--frame-scale must be in (0, 4], got {opts.frame_scale}")
+    if opts.fps is not None and not opts.fps > 0:
+        raise ConfigError(f"--fps must be positive, got {opts.fps}")
+    if opts.out is not None and opts.out.suffix.lower() in FILE_SUFFIXES:
+        kind = FILE_SUFFIXES[opts.out.suffix.lower()]
+        wanted = [k for k, on in (("video", opts.video), ("strip", opts.strip)) if on]
+        if opts.episodes != 1 or wanted != [kind]:
+            raise ConfigError(f"--out {opts.out} names one {kind} file: it needs --episodes 1 and "
+                              f"{'--frames' if kind == 'strip' else 'no --frames'} "
+                              "(or give a folder for several outputs)")
+        if opts.out.exists():
+            raise RunError(f"{opts.out} exists; choose another --out (files are never overwritten)")
+
+
+def writable_dir(path: Path) -> Path:
+    """Create `path` if needed; RunError if it cannot hold new files."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunError(f"cannot create output folder {path}: {exc.strerror or exc}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise RunError(f"output folder {path} is not writable")
+    return path
+
+
+def free_path(folder: Path, name: str) -> Path:
+    """folder/name, or name-1, name-2, ... if taken: rendering never replaces a file."""
+    candidate, k = folder / name, 0
+    stem, suffix = Path(name).stem, Path(name).suffix
+    while candidate.exists():
+        k += 1
+        candidate = folder / f"{stem}-{k}{suffix}"
+    return candidate
+
+
+def output_path(agent: LoadedAgent, opts: RenderOptions, index: int, kind: str) -> Path:
+    suffix, default_dir = ("mp4", "videos") if kind == "video" else ("png", "frames")
+    if opts.out is not None and opts.out.suffix.lower() in FILE_SUFFIXES:
+        return opts.out
+    folder = opts.out if opts.out is not None else RunPaths(agent.run_dir).file(default_dir)
+    return free_path(folder, output_name(agent.cfg.experiment_id, agent.cfg.env_id, agent.step, index, suffix))
+
+
+def output_folders(agent: LoadedAgent, opts: RenderOptions) -> set[Path]:
+    if opts.out is not None:
+        return {opts.out.parent if opts.out.suffix.lower() in FILE_SUFFIXES else opts.out}
+    return {RunPaths(agent.run_dir).file(sub) for sub, on in (("videos", opts.video), ("frames", opts.strip)) if on}
+
+
+def render_run(run_dir: Path, opts: RenderOptions, note: Callable[[str], None] = print) -> list[RenderedEpisode]:
+    from redq_cli.train.session import load_run_config
+
+    check_options(opts)
+    cfg = load_run_config(require_run_dir(run_dir))
+    env = make_render_env(cfg.env_id, cfg.env_kwargs, opts.max_steps)  # no rgb_array: fail before anything else
+    try:
+        agent = load_agent(run_dir, opts.checkpoint)
+        for folder in output_folders(agent, opts):  # an unwritable output fails before any episode is played
+            writable_dir(folder)
+        results = []
+        for index, seed in enumerate(episode_seeds(agent, opts.seed, opts.episodes)):
+            result = render_episode(env, agent, opts, index, seed, env_fps(env))
+            results.append(result)
+            written = ", ".join(str(p) for p in (result.video, result.strip) if p is not None)
+            note(f"episode {index} (seed {seed}): return {result.ret:.2f}, length {result.length} -> {written}")
+        return results
+    finally:
+        env.close()
+
+
+def render_episode(env, agent: LoadedAgent, opts: RenderOptions, index: int, seed: int,
+                   env_rate: int) -> RenderedEpisode:
+    """Play one episode, streaming frames to the mp4 and keeping only the strip's frames."""
+    keep: set[int] = set()
+    if opts.strip:
+        # A first pass without rendering gives the length, so only K frames are ever held in memory;
+        # the episode is seeded (and stochastic actions use a generator seeded per episode), so the
+        # second pass replays it exactly.
+        keep = set(strip_indices(play(env, agent, seed, opts.stochastic).length + 1, opts.strip_frames))
+    kept: dict[int, np.ndarray] = {}
+    counter = [0]
+    video_path = output_path(agent, opts, index, "video") if opts.video else None
+
+    def on_frame(frame, writer: Optional[Mp4Writer] = None) -> None:
+        if not (isinstance(frame, np.ndarray) and frame.ndim == 3 and frame.shape[2] == 3):
+            raise ConfigError(f"{agent.cfg.env_id} does not render RGB frames in rgb_array mode "
+                              f"(got {type(frame).__name__})")
+        if counter[0] in keep:
+            kept[counter[0]] = np.array(frame, copy=True)
+        if writer is not None:
+            writer.append(frame)
+        counter[0] += 1
+
+    if video_path is not None:
+        with Mp4Writer(video_path, opts.fps or env_rate) as writer:
+            episode = play(env, agent, seed, opts.stochastic, render=True, on_frame=lambda f: on_frame(f, writer))
+    else:
+        episode = play(env, agent, seed, opts.stochastic, render=True, on_frame=on_frame)
+    strip_path = None
+    if opts.strip:
+        if len(kept) != len(keep):
+            raise RuntimeError(f"episode seed {seed} did not replay identically (length {episode.length})")
+        caption = strip_caption(agent.cfg.env_id, agent.episode + index, agent.cfg.experiment_id, episode.length,
+                                env_rate)
+        image = frame_strip([kept[i] for i in sorted(kept)], caption, cols=opts.strip_cols, scale=opts.frame_scale)
+        strip_path = write_png(image, output_path(agent, opts, index, "strip"))
+    return RenderedEpisode(index, seed, episode.ret, episode.length, video_path, strip_path)
+
+
+def render_command(run: Optional[Path], runs_dir: Path, opts: RenderOptions) -> list[RenderedEpisode]:
+    """`redq render`: choose the run, render, print one line per episode."""
+    return render_run(choose_run(run, runs_dir), opts)

@@ -1,0 +1,175 @@
+"""`redq plot`'s summary as text: the table's cells, Markdown or rich, and the one JSON document of --json.
+
+The rows and their statistics come from summary.py.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Optional
+
+import numpy as np
+
+from redq_cli.analysis.curves import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
+from redq_cli.algo.envs import RANDOM_POLICY_RETURNS, reward_threshold
+from redq_cli.analysis.plots import hours_label
+from redq_cli.analysis.listing import Warn
+from redq_cli.analysis.stats import LEVEL, Estimate, Reach
+from redq_cli.analysis.summary import SummaryRow, pooled_rows, summarize
+
+
+# ---------------------------------------------------------------------------- table cells
+
+def setup_label(setup: dict[str, Any]) -> str:
+    threads = setup.get("threads")
+    return f"{threads if threads else '?'} @ {setup.get('host') or '?'}"
+
+
+def _estimate_cell(e: Estimate, digits: int) -> str:
+    if e.lo is None:
+        return f"{e.value:.{digits}f} (n = {e.n}, no interval)"
+    return f"{e.value:.{digits}f} [{e.lo:.{digits}f}, {e.hi:.{digits}f}] n={e.n}"
+
+
+def _steps(v: float) -> str:
+    return f"{v:,.0f}"
+
+
+def reach_cell(reach: Reach, fmt) -> str:
+    """'52,000 (41,000–60,000) 3/4': median (range of those that got there), runs that got there of all."""
+    if reach.reached == 0:
+        return f"not reached (0/{reach.runs})"
+    median = "> budget" if reach.median is None else fmt(reach.median)
+    span = fmt(reach.first) if reach.first == reach.last else f"{fmt(reach.first)}–{fmt(reach.last)}"
+    return f"{median} ({span}) {reach.reached}/{reach.runs}"
+
+
+def threshold_columns(rows: list[SummaryRow], thresholds: Optional[list[float]]) -> int:
+    return len(thresholds) if thresholds else max((len(r.reaches) for r in rows), default=0)
+
+
+def summary_headers(rows, metric: str, band: str, smooth: int, baseline: Optional[str],
+                    thresholds: Optional[list[float]]) -> list[str]:
+    what = f"final last-{smooth} return" if metric == "train" else "final eval return"
+    interval = "mean ± std" if band == "std" else "mean [95% CI]"
+    headers = ["env", "configuration", "runs", f"{what}, {interval}", "IQM [95% CI]"]
+    if baseline:
+        headers.append(f"P(better than {baseline}) [95% CI]")
+    for i in range(threshold_columns(rows, thresholds)):
+        target = f"{thresholds[i]:g}" if thresholds else "solve"
+        headers += [f"steps to {target}: median (range) reached", f"hours to {target}: median (range)"]
+    return headers + ["train hours", "threads @ machine"]
+
+
+def summary_cells(row: SummaryRow, band: str, baseline: Optional[str], columns: int,
+                  explicit: bool) -> list[str]:
+    pooled = row.final_band is None
+    if pooled:
+        final = "-"
+    else:
+        mean, lo, hi = row.final_band
+        final = f"{mean:.1f} ± {hi - mean:.1f}" if band == "std" else f"{mean:.1f} [{lo:.1f}, {hi:.1f}]"
+    cells = [row.env_id, row.experiment_id, str(len(row.runs)), final, _estimate_cell(row.iqm, 2 if pooled else 1)]
+    if baseline:
+        if row.is_baseline:
+            cells.append("baseline")
+        elif row.improvement is None:
+            cells.append(f"no {baseline} runs here")
+        elif row.improvement.lo is None:
+            cells.append(f"{row.improvement.value:.2f} (one run each, no interval)")
+        else:
+            e = row.improvement
+            cells.append(f"{e.value:.2f} [{e.lo:.2f}, {e.hi:.2f}]")
+    for i in range(columns):
+        if i < len(row.reaches):
+            reach = row.reaches[i]
+            suffix = "" if explicit else f" @ {reach.threshold:g}"
+            cells += [reach_cell(reach.steps, _steps) + suffix, reach_cell(reach.hours, hours_label)]
+        else:
+            cells += ["-" if pooled else "no threshold", "-"]
+    if row.hours:
+        std = float(np.std(row.hours, ddof=1)) if len(row.hours) > 1 else 0.0
+        cells.append(f"{np.mean(row.hours):.2f} ± {std:.2f}")
+    else:
+        cells.append("-")
+    cells.append(", ".join(dict.fromkeys(setup_label(s) for s in row.setups)) or "-")
+    return cells
+
+
+def table_cells(rows: list[SummaryRow], band: str, baseline: Optional[str],
+                thresholds: Optional[list[float]]) -> list[list[str]]:
+    columns = threshold_columns(rows, thresholds)
+    return [summary_cells(r, band, baseline, columns, bool(thresholds)) for r in rows]
+
+
+def render_markdown(headers: list[str], cells: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join(" --- " for _ in headers) + "|"]
+    return "\n".join(lines + ["| " + " | ".join(c) + " |" for c in cells])
+
+
+def render_rich(headers: list[str], cells: list[list[str]], console) -> None:
+    from rich.table import Table
+
+    table = Table(header_style="bold", show_edge=False)
+    for i, h in enumerate(headers):
+        table.add_column(h, justify="right" if 2 <= i < len(headers) - 1 else "left")
+    for c in cells:
+        table.add_row(*c)
+    console.print(table)
+
+
+# ---------------------------------------------------------------------------- JSON
+
+def _estimate_json(e: Optional[Estimate]) -> Optional[dict[str, Any]]:
+    return None if e is None else {"value": e.value, "lo": e.lo, "hi": e.hi, "n": e.n}
+
+
+def _reach_json(r: Reach) -> dict[str, Any]:
+    return {"runs": r.runs, "reached": r.reached, "median": r.median, "first": r.first, "last": r.last}
+
+
+def row_json(row: SummaryRow) -> dict[str, Any]:
+    out: dict[str, Any] = {"env_id": row.env_id, "experiment_id": row.experiment_id, "n": len(row.runs),
+                           "runs": row.runs, "final_returns": row.finals, "iqm": _estimate_json(row.iqm),
+                           "improvement": _estimate_json(row.improvement), "is_baseline": row.is_baseline}
+    if row.envs:
+        out["envs"] = row.envs
+        return out
+    mean, lo, hi = row.final_band
+    out["final_mean"] = {"value": mean, "lo": lo, "hi": hi}
+    out["thresholds"] = [{"threshold": t.threshold, "steps": _reach_json(t.steps), "hours": _reach_json(t.hours),
+                          "per_run": t.per_run} for t in row.reaches]
+    out["train_hours"] = row.hours
+    out["setups"] = row.setups
+    return out
+
+
+def summary_document(rows: list[SummaryRow], pooled: list[SummaryRow], settings: dict[str, Any]) -> dict[str, Any]:
+    return {**settings,
+            "bootstrap": {"method": "percentile", "level": LEVEL, "resamples": BOOTSTRAP_SAMPLES,
+                          "seed": BOOTSTRAP_SEED, "stratified_by": "env"},
+            "normalisation": {e: {"random_policy": RANDOM_POLICY_RETURNS[e], "solved": reward_threshold(e)}
+                              for e in dict.fromkeys(e for r in pooled for e in r.envs)},
+            "configurations": [row_json(r) for r in rows], "pooled": [row_json(r) for r in pooled]}
+
+
+def print_summary(groups, metric: str, smooth: int, band: str, baseline: Optional[str],
+                  thresholds: Optional[list[float]], output: str, figures: dict[str, str], warn: Warn) -> None:
+    """The table on stdout: output is 'rich', 'markdown' or 'json' (one document, nothing else)."""
+    rows = summarize(groups, metric, smooth, band, baseline, thresholds)
+    pooled = pooled_rows(rows, baseline, warn)
+    if output == "json":
+        settings = {"metric": metric, "smooth": smooth, "band": band, "baseline": baseline,
+                    "thresholds": thresholds or None, "figures": figures}
+        print(json.dumps(summary_document(rows, pooled, settings), indent=2, allow_nan=False))
+        return
+    headers = summary_headers(rows, metric, band, smooth, baseline, thresholds)
+    cells = table_cells(rows + pooled, band, baseline, thresholds)
+    if output == "markdown":
+        print(render_markdown(headers, cells))
+        return
+    import sys
+
+    from rich.console import Console
+
+    render_rich(headers, cells, Console() if sys.stdout.isatty() else Console(width=240))

@@ -1,0 +1,77 @@
+"""`redq watch`: play a run's saved policy in a window (render_mode="human"), like the RL Zoo's `enjoy`.
+
+The policy is loaded and played exactly as `redq eval` plays it (same loader, seeds and actions); the env
+draws each step itself at its own frame rate. Without a display there is no window to open, so the
+command refuses with a pointer to `redq render`, which writes the same episodes to an mp4 off-screen.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Callable, Mapping, Optional
+
+from redq_cli.algo.config import ConfigError
+from redq_cli.algo.envs import make_env_with_render_mode
+from redq_cli.analysis.evaluation import check_counts, choose_run, episode_seeds, load_agent, play
+
+
+def display_available(environ: Optional[Mapping[str, str]] = None, platform: str = sys.platform) -> bool:
+    """True when a window can open: X11 or Wayland is named; on macOS and Windows, or when the user chose
+    an SDL video driver (SDL_VIDEODRIVER=dummy gives an invisible window, for tests), when pygame starts one.
+    Elsewhere SDL's own fallback is an invisible off-screen driver, which is no display."""
+    environ = os.environ if environ is None else environ
+    if environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"):
+        return True
+    chosen_driver = environ.get("SDL_VIDEODRIVER")
+    if not chosen_driver and platform not in ("darwin", "win32"):
+        return False
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")  # pygame greets on stdout otherwise
+    try:
+        import pygame
+    except ImportError:
+        return False
+    try:
+        pygame.display.init()
+    except pygame.error:
+        return False
+    driver = pygame.display.get_driver()
+    pygame.display.quit()  # the env opens its own window
+    return bool(chosen_driver) or driver not in ("offscreen", "dummy")
+
+
+def no_display_message(run_dir: Path) -> str:
+    return (f"no display to open a window on (DISPLAY and WAYLAND_DISPLAY are unset); "
+            f"write the episodes to an mp4 instead: redq render {run_dir}")
+
+
+def watch_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 1, seed: Optional[int] = None,
+              stochastic: bool = False, max_steps: Optional[int] = None,
+              note: Callable[[str], None] = print) -> list[float]:
+    """Play `episodes` episodes in a window; returns their returns."""
+    check_counts(episodes, max_steps)
+    if not display_available():
+        raise ConfigError(no_display_message(run_dir))
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    import pygame
+    agent = load_agent(run_dir, checkpoint)
+    env = make_env_with_render_mode(agent.cfg.env_id, agent.cfg.env_kwargs, "human", "draw in a window", max_steps)
+    note(f"watching {agent.cfg.experiment_id} on {agent.cfg.env_id}, checkpoint step {agent.step} "
+         f"(close with Ctrl-C)")
+    returns = []
+    try:
+        for index, episode_seed in enumerate(episode_seeds(agent, seed, episodes)):
+            episode = play(env, agent, episode_seed, stochastic)
+            returns.append(episode.ret)
+            note(f"episode {index} (seed {episode_seed}): return {episode.ret:.2f}, length {episode.length}")
+    except pygame.error as exc:  # e.g. DISPLAY names a server that is not there
+        raise ConfigError(f"cannot draw in a window ({exc}); write an mp4 instead: redq render {run_dir}") from None
+    finally:
+        env.close()
+    return returns
+
+
+def watch_command(run: Optional[Path], runs_dir: Path, checkpoint: str, episodes: int, seed: Optional[int],
+                  stochastic: bool, max_steps: Optional[int]) -> list[float]:
+    return watch_run(choose_run(run, runs_dir), checkpoint, episodes, seed, stochastic, max_steps)

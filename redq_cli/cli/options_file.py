@@ -1,0 +1,94 @@
+"""Hyperparameter files: `redq train --config FILE.toml`, `--print-config`, and `redq sweep --config`.
+
+A file holds `redq train` options under their long flag names (`n-critics = 5`, `start-steps = 2000`,
+`hidden = [256, 256]`, `env-kwarg = ["enable_wind=true"]`). The CLI hands them to click as the command's
+default map, so a flag given on the command line always wins and every value goes through the same type
+checks as the flag itself.
+"""
+
+from __future__ import annotations
+
+import difflib
+import sys
+from pathlib import Path
+from typing import Any
+
+from redq_cli.algo.config import ConfigError, RunConfig
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser as a package
+    import tomli as tomllib
+
+# Options that make no sense inside the file they would name.
+NOT_IN_FILES = ("config", "print_config")
+# RunConfig fields `--print-config` writes, in `redq train --help` order; each key is the field's flag name.
+PRINTED_FIELDS = ("algo", "n_critics", "m_subset", "utd", "alpha", "steps", "seed", "start_steps", "batch_size",
+                  "policy_hidden", "critic_hidden", "lr", "policy_delay", "renorm_warmup", "gamma", "tau",
+                  "buffer_size", "eval_every", "eval_episodes", "save_every", "keep", "milestone_every",
+                  "video_every", "device", "threads", "precision", "compile")
+CROSSQ_ONLY = ("policy_delay", "renorm_warmup")  # refused for the other algorithms, so not printed for them
+WIDTH_KEYS = ("hidden", "policy-hidden", "critic-hidden")
+
+
+def long_flag_names(command) -> dict[str, str]:
+    """File key (long flag without dashes, or an argument's name) -> click parameter name."""
+    keys: dict[str, str] = {}
+    for param in command.params:
+        if param.name in NOT_IN_FILES:
+            continue
+        flags = [opt[2:] for opt in getattr(param, "opts", []) if opt.startswith("--")]
+        for key in flags or [param.name.replace("_", "-")]:
+            keys[key] = param.name
+    return keys
+
+
+def read_options(path: Path, command) -> dict[str, Any]:
+    """The file's options as {parameter name: value}; a key `command` has no long flag for is an error."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read config file {path}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path} is not valid TOML: {exc}") from None
+    keys = long_flag_names(command)
+    options: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in keys:
+            near = difflib.get_close_matches(key, list(keys), n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            raise ConfigError(f"{path}: unknown key {key!r}{hint}; keys are the long option names of "
+                              f"`redq {command.name}`, e.g. n-critics, start-steps")
+        options[keys[key]] = _flag_value(path, key, value)
+    return options
+
+
+def _flag_value(path: Path, key: str, value: Any) -> Any:
+    """TOML value -> what the flag takes: `hidden = [256, 256]` becomes '256,256'; tables are refused."""
+    if isinstance(value, dict):
+        raise ConfigError(f"{path}: {key!r} must be a single value, not a table")
+    if key in WIDTH_KEYS and isinstance(value, list):
+        return ",".join(str(width) for width in value)
+    return value
+
+
+def dump_train_options(cfg: RunConfig, env_kwarg: list[str]) -> str:
+    """A TOML file of the resolved `redq train` options that `--config` reads back to the same config."""
+    import tomli_w
+
+    options: dict[str, Any] = {"env": cfg.env}
+    for name in PRINTED_FIELDS:
+        if name in CROSSQ_ONLY and not cfg.batch_renorm:
+            continue
+        value = getattr(cfg, name)
+        if name == "alpha":
+            value = "auto" if value is None else value
+        elif isinstance(value, tuple):
+            value = list(value)
+        options[name.replace("_", "-")] = value
+    options["env-kwarg"] = list(env_kwarg)  # as typed: the alias's own kwargs are implied by `env`
+    header = "# redq train options under their long flag names; use with: redq train --config FILE\n"
+    return header + tomli_w.dumps(options)

@@ -1,0 +1,1 @@
+"""The run folder: paths and containment, typed records, checkpoint store, durable files and locks."""

@@ -1,0 +1,242 @@
+"""Files of a run folder that are not checkpoints: durable writes, JSON, CSV logs, finding runs.
+
+Nothing here imports torch, so `redq ls`, `redq plot` and the CLI's own
+checks stay quick to start. The checkpoint store (store.py) writes through
+the same durable helpers.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import secrets
+import socket
+import stat
+import sys
+from pathlib import Path
+from typing import Any, Iterable, Optional
+
+from redq_cli.errors import CheckpointCorrupt, RunError
+from redq_cli.runs.paths import RunPaths, folder_name_problem
+
+
+# ---------------------------------------------------------------------------- small file helpers
+
+def warn_stderr(text: str) -> None:
+    """Warnings go to stderr, so `--json` output on stdout stays one document."""
+    print(text, file=sys.stderr, flush=True)
+
+
+def fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_bytes_durable(path: Path, data: bytes) -> None:
+    with open(path, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write to a temporary sibling, fsync, rename over `path`."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{secrets.token_hex(4)}")
+    try:
+        write_bytes_durable(tmp, data)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_dir(path.parent)
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    write_atomic(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+
+
+MAX_RECORD_BYTES = 16 * 2**20  # config/meta/status records are kilobytes; a bigger one is damage, not data
+
+
+def regular_file(path: Path, limit: Optional[int] = None) -> Path:
+    """`path` if it is absent or a regular file (of at most `limit` bytes); a FIFO or device would block a read."""
+    path = Path(path)
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        return path
+    except OSError as exc:
+        raise RunError(f"{path} cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise CheckpointCorrupt(f"{path} is not a regular file")
+    if limit is not None and info.st_size > limit:
+        raise CheckpointCorrupt(f"{path} is {info.st_size} bytes, more than a record of a run can be ({limit})")
+    return path
+
+
+def read_json(path: Path) -> Any:
+    """A JSON file; missing or unreadable -> RunError, not JSON -> CheckpointCorrupt (damaged)."""
+    try:
+        return json.loads(regular_file(path, MAX_RECORD_BYTES).read_bytes())
+    except FileNotFoundError:
+        raise RunError(f"{path} does not exist") from None
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise CheckpointCorrupt(f"{path} is not valid JSON ({str(exc)[:200]})") from None
+    except OSError as exc:
+        raise RunError(f"{path} cannot be read ({exc.strerror or exc})") from None
+
+
+# ---------------------------------------------------------------------------- run folders
+
+def runs_dir_problem(runs_dir: Path) -> str | None:
+    """Why run folders cannot be created under `runs_dir`, or None (checked before anything is built)."""
+    runs_dir = Path(runs_dir)
+    existing = runs_dir
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        return f"--runs-dir {runs_dir}: {existing} is a file, not a folder"
+    if not os.access(existing, os.W_OK | os.X_OK):
+        return f"--runs-dir {runs_dir}: {existing} is not writable"
+    return None
+
+
+def check_folder_name(name: str, flag: str = "--name") -> str:
+    """`name` if it can be a run or sweep folder (one path component), else RunError (exit 2)."""
+    problem = folder_name_problem(name)
+    if problem:
+        raise RunError(f"{flag} {problem}")
+    return name
+
+
+def unique_run_dir(runs_dir: Path, name: str) -> Path:
+    """Create and return runs_dir/name, or name-1, name-2, ... : never an existing folder."""
+    runs_dir = Path(runs_dir)
+    check_folder_name(name)
+    problem = runs_dir_problem(runs_dir)
+    if problem:
+        raise RunError(problem)
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    candidate, k = runs_dir / name, 0
+    while True:
+        try:
+            candidate.mkdir()
+            return candidate
+        except FileExistsError:
+            k += 1
+            candidate = runs_dir / f"{name}-{k}"
+
+
+def is_run_dir(path: Path) -> bool:
+    return (Path(path) / "config.json").is_file()
+
+
+def require_run_dir(path: Path) -> Path:
+    path = Path(path)
+    if not path.exists():
+        raise RunError(f"{path} does not exist")
+    if not is_run_dir(path):
+        raise RunError(f"{path} is not a run folder (no config.json)")
+    return path
+
+
+def find_latest_run(runs_dir: Path) -> Path:
+    """The run folder under runs_dir (searched recursively, e.g. inside sweeps) updated last."""
+    runs_dir = Path(runs_dir)
+    runs = [p.parent for p in runs_dir.glob("**/config.json")] if runs_dir.is_dir() else []
+    if not runs:
+        raise RunError(f"no runs found under {runs_dir}/ (train one with `redq train lunar`)")
+
+    def updated(run: Path) -> float:
+        files = [run / "episodes.csv", run / "evals.csv", run / "config.json", run / "checkpoints" / "latest"]
+        return max((f.lstat().st_mtime for f in files if f.exists()), default=0.0)
+
+    return max(runs, key=updated)
+
+
+# ---------------------------------------------------------------------------- the training lock
+
+def lock_holder(run_dir: Path) -> Optional[tuple[str, str]]:
+    """(host, pid) of the live process that holds the run's lock, else None (no lock, or a dead process's)."""
+    try:
+        host, _, pid = regular_file(RunPaths(run_dir).lock, limit=4096).read_text().strip().partition(" ")
+    except (OSError, UnicodeDecodeError, RunError):
+        return None
+    if host != socket.gethostname() or not pid.isdigit():
+        return host, pid  # held on another machine: trust it
+    return (host, pid) if _alive(int(pid)) else None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class CsvLog:
+    """Append-only CSV with a fixed header, flushed per row so a kill loses at most one row."""
+
+    def __init__(self, path: Path, columns: Iterable[str]) -> None:
+        self.path = regular_file(path)
+        self.columns = list(columns)
+        if not self.path.exists() or self.path.stat().st_size == 0:
+            with open(self.path, "w", newline="") as fh:
+                csv.writer(fh).writerow(self.columns)
+
+    def append(self, row: dict[str, Any]) -> None:
+        with open(self.path, "a", newline="") as fh:
+            csv.writer(fh).writerow([_fmt(row[c]) for c in self.columns])
+
+    def truncate_after(self, step: int) -> None:
+        """Drop rows with step > `step` (and a cut-off last line) so a resume re-creates them once."""
+        rows = read_csv_rows(self.path)
+        kept = [r for r in rows if float(r["step"]) <= step]
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(self.columns)
+        for r in kept:
+            writer.writerow([r[c] for c in self.columns])
+        write_atomic(self.path, buf.getvalue().encode())
+
+
+def _fmt(value: Any) -> Any:
+    if isinstance(value, float):
+        return repr(value) if value == value else "nan"
+    return value
+
+
+def read_csv_rows(path: Path) -> list[dict[str, str]]:
+    """Rows of a run CSV; a cut-off or malformed line (a run killed mid-write) is skipped."""
+    path = regular_file(path)
+    if not path.exists():
+        return []
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        columns = reader.fieldnames or []
+        rows = []
+        for row in reader:
+            if None in row or any(row.get(c) in (None, "") for c in columns):
+                continue
+            try:
+                float(row["step"])
+            except (KeyError, ValueError):
+                continue
+            rows.append(row)
+    return rows
+
+

@@ -1,0 +1,1 @@
+"""Experiment grids: parsing, planning, backends (local, Ray), live view."""

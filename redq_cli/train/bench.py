@@ -1,0 +1,252 @@
+"""`redq bench`: how fast the training phase runs, measured the way training runs it.
+
+The timed loop is the trainer's inner loop after the random warm-up: act,
+environment step, store, sample G minibatches at once, update. Before timing,
+the buffer is pre-filled with random transitions and a few untimed steps warm
+up the allocator (and torch.compile, whose one-off cost is reported apart).
+
+Numbers reported (an "update" is one critic gradient step; the policy step is
+shared out over the G critic steps of its environment step):
+- env_steps_per_s, updates_per_s, ms_per_update (wall time of the loop);
+- flops_per_update: an analytic count of the matrix products only
+  (multiply-add = 2 FLOPs; elementwise work, Adam and polyak not counted);
+- gflops_per_s: flops_per_update x updates_per_s;
+- peak_rss_mb: this process's peak resident memory (getrusage);
+- peak_rss_1m_buffer_mb: a separate process that allocates a 1M-transition
+  buffer, writes every page of it and builds the agent (no training).
+
+`BenchLoop` and `time_steps` are shared with bench/compare.py, which times the
+plain reference implementation through the same loop.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import resource
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any, Optional, Protocol
+
+import numpy as np
+import torch
+
+from redq_cli.algo.agent import make_agent
+from redq_cli.algo.buffer import ReplayBuffer
+from redq_cli.algo.config import ConfigError, RunConfig, resolve_config
+from redq_cli.algo.envs import ActionScaler, make_env, resolve_env
+from redq_cli.train.trainer import pick_device
+
+
+class Learner(Protocol):
+    def act(self, obs) -> np.ndarray: ...
+    def update(self, batches) -> Any: ...
+
+
+@dataclass
+class BenchOptions:
+    env: str = "bipedal"
+    algo: str = "redq"
+    n_critics: Optional[int] = None
+    m_subset: Optional[int] = None
+    utd: Optional[int] = None
+    steps: int = 20  # timed environment steps
+    warmup: int = 3  # untimed environment steps before timing (compile happens here)
+    precision: str = "fp32"
+    compile: bool = False
+    device: str = "cpu"
+    threads: int = 0
+    batch_size: int = 256
+    hidden: Optional[tuple[int, ...]] = None  # None: the preset's widths
+    policy_hidden: Optional[tuple[int, ...]] = None
+    critic_hidden: Optional[tuple[int, ...]] = None
+    prefill: int = 2000  # random transitions in the buffer before the first update
+    seed: int = 0
+    rss_1m: bool = True
+
+
+def bench_config(opts: BenchOptions) -> RunConfig:
+    if opts.steps < 1:
+        raise ConfigError(f"--steps must be at least 1, got {opts.steps}")
+    if opts.warmup < 0:
+        raise ConfigError(f"--warmup must be >= 0, got {opts.warmup}")
+    spec = resolve_env(opts.env)
+    prefill = max(opts.prefill, opts.batch_size)
+    return resolve_config(
+        opts.algo, env=opts.env, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=opts.n_critics,
+        m_subset=opts.m_subset, utd=opts.utd, precision=opts.precision, compile=opts.compile,
+        device=opts.device, threads=opts.threads, batch_size=opts.batch_size, hidden=opts.hidden,
+        policy_hidden=opts.policy_hidden, critic_hidden=opts.critic_hidden,
+        start_steps=prefill, buffer_size=prefill + opts.warmup + opts.steps + 1, seed=opts.seed,
+        steps=prefill + opts.warmup + opts.steps)
+
+
+class BenchLoop:
+    """An environment and a pre-filled buffer; runs the trainer's per-step work for any learner."""
+
+    def __init__(self, cfg: RunConfig, device: torch.device) -> None:
+        self.cfg, self.device = cfg, device
+        self.env = make_env(cfg.env_id, cfg.env_kwargs)
+        self.scaler = ActionScaler(self.env.action_space)
+        self.obs_dim = self.env.observation_space.shape[0]
+        self.act_dim = self.env.action_space.shape[0]
+        self.rng = np.random.default_rng(cfg.seed)
+        self.buffer = ReplayBuffer(cfg.buffer_size, self.obs_dim, self.act_dim)
+        self.obs, _ = self.env.reset(seed=cfg.seed)
+        for _ in range(cfg.start_steps):
+            self.env_step(self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32))
+
+    def env_step(self, action: np.ndarray) -> None:
+        next_obs, reward, terminated, truncated, _ = self.env.step(self.scaler.to_env(action))
+        self.buffer.add(self.obs, action, reward, next_obs, terminated)
+        self.obs = next_obs
+        if terminated or truncated:
+            self.obs, _ = self.env.reset(seed=int(self.rng.integers(0, 2**31 - 1)))
+
+    def training_step(self, learner: Learner) -> Any:
+        self.env_step(learner.act(self.obs))
+        return learner.update(self.buffer.sample(self.rng, self.cfg.utd, self.cfg.batch_size, self.device))
+
+
+def finish(result: Any, device: torch.device) -> None:
+    """Wait for queued device work: read returned scalars (one host sync) and synchronise CUDA."""
+    if isinstance(result, dict):
+        for value in result.values():
+            if isinstance(value, torch.Tensor):
+                float(value)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def time_steps(learner: Learner, loop: BenchLoop, steps: int) -> float:
+    """Seconds for `steps` training steps (env step + G critic updates + policy update)."""
+    start = time.perf_counter()
+    result = None
+    for _ in range(steps):
+        result = loop.training_step(learner)
+    finish(result, loop.device)
+    return time.perf_counter() - start
+
+
+def mlp_flops(sizes: list[int], batch: int) -> float:
+    """Forward FLOPs of one MLP on a batch (multiply-add = 2)."""
+    return 2.0 * batch * sum(a * b for a, b in zip(sizes[:-1], sizes[1:]))
+
+
+def flops_per_update(cfg: RunConfig, obs_dim: int, act_dim: int) -> float:
+    """Matrix-product FLOPs per critic update, with 1/G of the policy step.
+
+    Critic step: policy forward on s' (target actions), M target critics
+    forward, N critics forward and backward (backward ~ 2x forward); CrossQ
+    instead runs its N critics forward and backward on the joint batch of 2B.
+    Policy step: policy forward+backward, N critics forward and backward to
+    the action input only (~ 2x forward in all), once per G critic steps
+    (CrossQ: once per policy_delay).
+    """
+    critic = mlp_flops([obs_dim + act_dim, *cfg.critic_hidden, 1], cfg.batch_size)
+    policy = mlp_flops([obs_dim, *cfg.policy_hidden, 2 * act_dim], cfg.batch_size)
+    policy_step = 3 * policy + 2 * cfg.n_critics * critic
+    if cfg.algo == "crossq":
+        return policy + 3 * cfg.n_critics * 2 * critic + policy_step / cfg.policy_delay
+    critic_step = policy + cfg.m_subset * critic + 3 * cfg.n_critics * critic
+    return critic_step + policy_step / cfg.utd
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far (Linux reports KiB, macOS bytes)."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
+
+
+def rss_probe(capacity: int, cfg_json: str) -> None:
+    """Child-process body: allocate and touch a buffer of `capacity`, build the agent, print peak RSS."""
+    cfg = RunConfig.from_json(json.loads(cfg_json))
+    env = make_env(cfg.env_id, cfg.env_kwargs)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    buffer = ReplayBuffer(capacity, obs_dim, act_dim)
+    for array in buffer.data.values():
+        array.fill(1.0)  # np.zeros pages are lazy; a full buffer has written all of them
+    make_agent(cfg, obs_dim, act_dim, torch.device("cpu"))
+    print(json.dumps({"peak_rss_mb": peak_rss_mb(),
+                      "buffer_mb": sum(a.nbytes for a in buffer.data.values()) / 2**20}))
+
+
+def one_million_buffer_rss(cfg: RunConfig) -> dict[str, float]:
+    code = "import sys; from redq_cli.train.bench import rss_probe; rss_probe(int(sys.argv[1]), sys.argv[2])"
+    probe_cfg = json.dumps({**cfg.to_json(), "device": "cpu", "compile": False})
+    proc = subprocess.run([sys.executable, "-c", code, "1000000", probe_cfg],
+                          capture_output=True, text=True, timeout=300)
+    if proc.returncode != 0:
+        raise RuntimeError(f"1M-buffer memory probe failed: {proc.stderr.strip()[-300:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
+    cfg = bench_config(opts)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = pick_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    say(f"pre-filling the buffer with {cfg.start_steps} random transitions")
+    loop = BenchLoop(cfg, device)
+    agent = make_agent(cfg, loop.obs_dim, loop.act_dim, device)
+    say(f"warm-up: {opts.warmup} training steps" + (" (includes torch.compile)" if cfg.compile else ""))
+    warmup_s = time_steps(agent, loop, opts.warmup) if opts.warmup else 0.0
+    say(f"timing {opts.steps} training steps ({opts.steps * cfg.utd} critic updates)")
+    loop_s = time_steps(agent, loop, opts.steps)
+    updates = opts.steps * cfg.utd
+    flops = flops_per_update(cfg, loop.obs_dim, loop.act_dim)
+    result: dict[str, Any] = {
+        "env_steps_per_s": opts.steps / loop_s,
+        "updates_per_s": updates / loop_s,
+        "ms_per_update": 1000.0 * loop_s / updates,
+        "flops_per_update": flops,
+        "gflops_per_s": flops * updates / loop_s / 1e9,
+        "peak_rss_mb": peak_rss_mb(),
+        "warmup_s": warmup_s,
+        "timed_s": loop_s,
+        "settings": {
+            "env_id": cfg.env_id, "algo": cfg.algo, "n_critics": cfg.n_critics, "m_subset": cfg.m_subset,
+            "utd": cfg.utd, "batch_size": cfg.batch_size,
+            "policy_hidden": list(cfg.policy_hidden), "critic_hidden": list(cfg.critic_hidden),
+            "precision": cfg.precision, "compile": cfg.compile, "device": str(device),
+            "threads": torch.get_num_threads(), "steps": opts.steps, "warmup": opts.warmup,
+            "prefill": cfg.start_steps, "torch": torch.__version__, "machine": platform.processor() or platform.machine(),
+        },
+    }
+    if opts.rss_1m:
+        say("measuring the peak RSS of a 1M-transition buffer in a child process")
+        probe = one_million_buffer_rss(cfg)
+        result["peak_rss_1m_buffer_mb"] = probe["peak_rss_mb"]
+        result["buffer_1m_mb"] = probe["buffer_mb"]
+    return result
+
+
+def format_bench(result: dict[str, Any]) -> str:
+    s = result["settings"]
+    lines = [
+        f"{s['algo']} N={s['n_critics']} M={s['m_subset']} G={s['utd']} critics "
+        f"{'x'.join(map(str, s['critic_hidden']))} on {s['env_id']}  "
+        f"({s['precision']}, compile {'on' if s['compile'] else 'off'}, {s['device']}, {s['threads']} threads)",
+        f"  env steps/s      {result['env_steps_per_s']:10.2f}",
+        f"  updates/s        {result['updates_per_s']:10.1f}",
+        f"  ms per update    {result['ms_per_update']:10.3f}",
+        f"  GFLOP per update {result['flops_per_update'] / 1e9:10.3f}   (matrix products only)",
+        f"  GFLOP/s          {result['gflops_per_s']:10.1f}",
+        f"  peak RSS         {result['peak_rss_mb']:10.0f} MB",
+        f"  warm-up          {result['warmup_s']:10.2f} s   ({s['warmup']} steps; torch.compile's cost lands here)",
+    ]
+    if "peak_rss_1m_buffer_mb" in result:
+        lines.append(f"  1M buffer run    {result['peak_rss_1m_buffer_mb']:10.0f} MB peak RSS "
+                     f"(buffer itself {result['buffer_1m_mb']:.0f} MB)")
+    return "\n".join(lines)
+
+
+def bench_command(opts: BenchOptions, json_out: bool) -> int:
+    """`redq bench`: progress to stderr, the report (or one JSON object) to stdout."""
+    say = (lambda text: print(text, file=sys.stderr, flush=True))
+    result = run_bench(opts, say=say)
+    print(json.dumps(result, indent=2) if json_out else format_bench(result), flush=True)
+    return 0

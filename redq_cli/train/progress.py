@@ -1,0 +1,239 @@
+"""Live training display: a rich progress bar on a terminal, plain lines otherwise.
+
+Only one rich Live display exists at a time: `RichProgress` owns it for the
+duration of `with`, and messages go through its console so they print above
+the bar instead of fighting it.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+from redq_cli.train.events import TrainEvents
+
+
+def format_optional(value: Optional[float], digits: int = 1) -> str:
+    """A number to `digits` decimals, or '-' when there is none yet."""
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+class RateMeter:
+    """Steps/s of the update phase over a sliding time window, from (time, step) samples.
+
+    Samples before `start_step` (the random warm-up, about 100x faster than updating) are ignored, so
+    after the first update no warm-up step feeds the rate. There is no rate until the kept samples span
+    `min_span_s`; then it is measured over the last `window_s` seconds or more (the oldest sample is
+    dropped only while the next one is still at least `window_s` old), evaluation and checkpoint pauses
+    included, since the remaining steps will pay for them too. Samples closer than `resolution_s` to the
+    previous one are skipped, which keeps the window small when called every step.
+    """
+
+    def __init__(self, start_step: int = 0, window_s: float = 120.0, min_span_s: float = 10.0,
+                 resolution_s: float = 0.5) -> None:
+        self.start_step, self.window_s, self.min_span_s, self.resolution_s = \
+            start_step, window_s, min_span_s, resolution_s
+        self.samples: deque[tuple[float, int]] = deque()
+
+    def add(self, now: float, step: int) -> None:
+        if step < self.start_step or (self.samples and now - self.samples[-1][0] < self.resolution_s):
+            return
+        self.samples.append((now, step))
+        while len(self.samples) > 2 and now - self.samples[1][0] >= self.window_s:
+            self.samples.popleft()
+
+    def rate(self) -> Optional[float]:
+        """Steps per second, or None while measuring (or still in the warm-up)."""
+        if len(self.samples) < 2:
+            return None
+        (t0, s0), (t1, s1) = self.samples[0], self.samples[-1]
+        return (s1 - s0) / (t1 - t0) if t1 - t0 >= self.min_span_s else None
+
+    def eta(self, step: int, total: int) -> Optional[float]:
+        """Seconds to `total` at the current rate; None without a rate (or with a zero one)."""
+        rate = self.rate()
+        return (total - step) / rate if rate else None
+
+    def rate_text(self, step: int) -> str:
+        if step < self.start_step:
+            return "warm-up"
+        rate = self.rate()
+        return "measuring" if rate is None else f"{rate:.1f} steps/s"
+
+
+class StatusLine:
+    """The numbers every display shows, updated from events."""
+
+    def __init__(self) -> None:
+        self.last_return: Optional[float] = None
+        self.recent: list[float] = []
+        self.last_eval: Optional[float] = None
+        self.best_eval: Optional[float] = None
+        self.scalars: dict[str, float] = {}
+
+    def episode(self, row: dict[str, Any]) -> None:
+        self.last_return = float(row["return"])
+        self.recent = (self.recent + [self.last_return])[-100:]
+
+    def evaluation(self, mean_return: float) -> None:
+        self.last_eval = mean_return
+        self.best_eval = mean_return if self.best_eval is None else max(self.best_eval, mean_return)
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Numbers a resumed run had at its checkpoint (`Trainer.restored_numbers`)."""
+        self.recent = [float(r) for r in state["recent_returns"]][-100:]
+        self.last_return = self.recent[-1] if self.recent else None
+        self.last_eval, self.best_eval = state["last_eval"], state["best_eval"]
+        self.scalars = dict(state["scalars"])
+
+    @property
+    def mean100(self) -> Optional[float]:
+        return sum(self.recent) / len(self.recent) if self.recent else None
+
+    def text(self) -> str:
+        s = self.scalars
+        f = format_optional
+        return (f"ret {f(self.last_return)} | last100 {f(self.mean100)} | eval {f(self.last_eval)} "
+                f"(best {f(self.best_eval)}) | alpha {f(s.get('alpha'), 3)} | q_loss {f(s.get('critic_loss'), 2)} | "
+                f"Q {f(s.get('mean_q'), 1)}")
+
+
+class PlainProgress(TrainEvents):
+    """No control characters: a line every `every_s` seconds and on each evaluation."""
+
+    def __init__(self, total: int, stream=None, every_s: float = 10.0, quiet: bool = False,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.total, self.stream, self.every_s, self.quiet = total, stream or sys.stdout, every_s, quiet
+        self.clock = clock
+        # How often the trainer sends fresh training scalars (`live_scalars`); None: never (--quiet).
+        self.refresh_s: Optional[float] = None if quiet else 1.0
+        self.status = StatusLine()
+        self.meter = RateMeter()
+        self._last_print = clock()
+
+    def _print(self, text: str) -> None:
+        print(text, file=self.stream, flush=True)
+
+    def run_started(self, run_dir: Path, cfg, start_step: int) -> None:
+        self.meter = RateMeter(start_step=max(start_step, cfg.start_steps))
+        self._last_print = self.clock()
+        if not self.quiet:
+            self._print(f"training {cfg.experiment_id} on {cfg.env_id} (seed {cfg.seed}) "
+                        f"from step {start_step} to {cfg.steps}")
+
+    def restored(self, state: dict[str, Any]) -> None:
+        self.status.restore(state)
+        if not self.quiet:
+            self._print(f"resumed at step {state['step']} ({state['episode']} episodes) | {self.status.text()}")
+
+    def line(self, step: int) -> str:
+        """The progress line: step, update-phase rate and ETA (or what is missing), and the status numbers."""
+        eta = self.meter.eta(step, self.total)
+        return (f"step {step}/{self.total} ({100 * step / self.total:.1f}%) | {self.meter.rate_text(step)} | "
+                f"eta {'-' if eta is None else _duration(eta)} | {self.status.text()}")
+
+    def progress(self, step: int) -> None:
+        now = self.clock()
+        self.meter.add(now, step)
+        if self.quiet or now - self._last_print < self.every_s:
+            return
+        self._last_print = now
+        self._print(self.line(step))
+
+    def episode_finished(self, row: dict[str, Any]) -> None:
+        self.status.episode(row)
+
+    def evaluated(self, row: dict[str, Any]) -> None:
+        self.status.evaluation(float(row["mean_return"]))
+        if not self.quiet:
+            self._print(f"eval at step {row['step']}: {row['mean_return']:.1f} ± {row['std_return']:.1f} "
+                        f"over {row['episodes']} episodes")
+
+    def scalars(self, step: int, values: dict[str, float]) -> None:
+        self.status.scalars = values
+
+    def live_scalars(self, step: int, values: dict[str, float]) -> None:
+        self.status.scalars = values
+
+    def message(self, text: str) -> None:
+        self._print(text)
+
+
+class RichProgress(PlainProgress):
+    """A rich bar (steps done/total, steps/s, elapsed, ETA) with the status numbers on the line below."""
+
+    def __init__(self, total: int, console=None) -> None:
+        from rich.console import Console, Group
+        from rich.live import Live
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.text import Text
+
+        super().__init__(total)
+        self.refresh_s = 0.25  # the Live display redraws 4x/s
+        self.console = console or Console()
+        # rate and ETA come from our RateMeter (update phase only), not from rich's own estimate over all steps
+        self.bar = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("eta {task.fields[eta]}"),
+            console=self.console)
+        self.task = self.bar.add_task("train", total=total, rate="warm-up", eta="-")
+        self.status_text = Text("")
+        self.live = Live(Group(self.bar, self.status_text), console=self.console, refresh_per_second=4)
+        self._last_update = 0.0
+
+    def __enter__(self) -> "RichProgress":
+        self.live.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.live.stop()
+
+    def _print(self, text: str) -> None:
+        self.console.print(text, markup=False, highlight=False)
+
+    def run_started(self, run_dir: Path, cfg, start_step: int) -> None:
+        super().run_started(run_dir, cfg, start_step)
+        self.bar.update(self.task, completed=start_step, description=cfg.experiment_id)
+
+    def _refresh(self, step: int) -> None:
+        eta = self.meter.eta(step, self.total)
+        self.bar.update(self.task, completed=step, rate=self.meter.rate_text(step),
+                        eta="-" if eta is None else _duration(eta))
+        self.status_text.plain = "  " + self.status.text()
+
+    def restored(self, state: dict[str, Any]) -> None:
+        self.status.restore(state)
+        self._refresh(state["step"])
+
+    def progress(self, step: int) -> None:
+        now = self.clock()
+        self.meter.add(now, step)
+        if now - self._last_update < 0.2:  # the display redraws 4x/s; updating more often only costs time
+            return
+        self._last_update = now
+        self._refresh(step)
+
+    def evaluated(self, row: dict[str, Any]) -> None:
+        self.status.evaluation(float(row["mean_return"]))
+        self._print(f"eval at step {row['step']}: {row['mean_return']:.1f} ± {row['std_return']:.1f}")
+
+    def run_finished(self, summary: dict[str, Any]) -> None:
+        self._refresh(summary["step"])
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
+
+
+def make_progress(total: int, quiet: bool, stream=None):
+    """rich on an interactive terminal, plain lines otherwise, almost nothing with --quiet."""
+    stream = stream or sys.stdout
+    if quiet:
+        return PlainProgress(total, stream=stream, quiet=True)
+    if stream.isatty():
+        return RichProgress(total)
+    return PlainProgress(total, stream=stream)

@@ -1,0 +1,296 @@
+"""One training session on a run folder: lock, status, signals, progress, then the trainer.
+
+`start_run` creates a fresh run folder; `resume_run` continues one in place.
+Both end in `run_session`, which owns everything a process needs around
+`Trainer.run` and nothing of the algorithm.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import os
+import platform
+import secrets
+import signal
+import socket
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Optional
+
+from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, migrate_config_json, validate
+from redq_cli.algo.envs import short_name
+from redq_cli.train.events import MultiEvents, TrainEvents
+from redq_cli.analysis.machine import session_machine
+from redq_cli.train.progress import format_optional, make_progress
+from redq_cli.errors import RunError
+from redq_cli.runs.records import RunStatus
+from redq_cli.runs.files import (check_folder_name, lock_holder, read_json, require_run_dir, runs_dir_problem,
+                        unique_run_dir, write_json_atomic)
+from redq_cli.runs.paths import RunPaths
+from redq_cli.train.trainer import StopFlag, Trainer, TrainResult, write_config
+
+
+def now_iso() -> str:
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def default_run_name(cfg: RunConfig) -> str:
+    return f"{cfg.experiment_id}-{short_name(cfg.env_id)}-s{cfg.seed}"
+
+
+def package_versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in ("redq-cli", "torch", "gymnasium", "numpy", "box2d"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            pass
+    commit = source_commit()
+    if commit:
+        out["redq-cli commit"] = commit
+    return out
+
+
+def source_commit() -> Optional[str]:
+    """The git commit the running redq_cli comes from ('<sha>-dirty' with uncommitted changes), else None.
+
+    Recorded with every run and session, so a study run from a pinned checkout says which code trained it.
+    """
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        sha = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=10)
+        if sha.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no", "--", "."],
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+# ---------------------------------------------------------------------------- lock
+
+@contextmanager
+def run_lock(run_dir: Path, warn=print):
+    """One training process per run folder; a lock left by a dead process is taken over."""
+    lock = RunPaths(run_dir).lock
+    me = f"{socket.gethostname()} {os.getpid()}"
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY | os.O_NOFOLLOW)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(me)
+            break
+        except FileExistsError:
+            holder = lock_holder(run_dir)
+            if holder is None:
+                warn(f"warning: taking over the stale lock {lock} (its process is gone)")
+                lock.unlink(missing_ok=True)
+                continue
+            host, pid = holder
+            raise RunError(f"{run_dir} is being trained by process {pid} on {host} (lock {lock})")
+    else:
+        raise RunError(f"could not lock {run_dir}")
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+# ---------------------------------------------------------------------------- status.json
+
+def read_status(run_dir: Path, warn=print) -> dict[str, Any]:
+    """status.json as a dict; a damaged one (only the lock holder calls this) is set aside with a warning."""
+    path = RunPaths(run_dir).status
+    if not path.exists():
+        return {"sessions": []}
+    try:
+        return RunStatus.parse(read_json(path), path).data
+    except RunError as exc:
+        aside = path.with_name(f"status.json.damaged-{secrets.token_hex(2)}")
+        os.replace(path, aside)
+        warn(f"warning: {exc}; moved it to {aside.name} and started a new one")
+        return {"sessions": []}
+
+
+def update_status(run_dir: Path, **fields: Any) -> dict[str, Any]:
+    status = read_status(run_dir)
+    status.update(fields)
+    write_json_atomic(RunPaths(run_dir).status, status)
+    return status
+
+
+def _record_session(run_dir: Path, session: dict[str, Any], outcome: str, result: Optional[TrainResult],
+                    error: str = "") -> None:
+    status = read_status(run_dir)
+    session = dict(session, ended_at=now_iso(), outcome=outcome)
+    if result is not None:
+        session["end_step"] = result.step
+        status.update(step=result.step, train_time_s=round(result.train_time_s, 3),
+                      last100=result.last100, best_eval=result.best_eval, agent=result.agent)
+    status["sessions"] = [*status.get("sessions", []), session]
+    status["stopped_time_s"] = round(_stopped_seconds(status["sessions"]), 3)
+    status.update(state=outcome, error=error or None, updated_at=now_iso())
+    write_json_atomic(RunPaths(run_dir).status, status)
+
+
+def _stopped_seconds(sessions: list[dict[str, Any]]) -> float:
+    """Wall-clock time between one session's end and the next one's start."""
+    total = 0.0
+    for before, after in zip(sessions, sessions[1:]):
+        try:
+            gap = dt.datetime.fromisoformat(after["started_at"]) - dt.datetime.fromisoformat(before["ended_at"])
+        except (KeyError, TypeError, ValueError):
+            continue
+        total += max(gap.total_seconds(), 0.0)
+    return total
+
+
+# ---------------------------------------------------------------------------- signals
+
+@contextmanager
+def stop_on_signals(stop: StopFlag):
+    """Ctrl-C, SIGTERM and SIGHUP (terminal closed) ask the loop to stop after the current step and save."""
+    def handler(signum, _frame):
+        if stop.requested:  # second Ctrl-C: give up immediately
+            raise KeyboardInterrupt
+        stop.request(signal.Signals(signum).name)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+# ---------------------------------------------------------------------------- entry points
+
+def start_run(cfg: RunConfig, runs_dir: Path, name: Optional[str], quiet: bool = False,
+              extra_events: Optional[TrainEvents] = None, out=print) -> TrainResult:
+    """Build everything that can fail (name, --runs-dir, env, agent, buffer), then create the folder and train."""
+    name = check_folder_name(name) if name is not None else default_run_name(cfg)
+    problem = runs_dir_problem(runs_dir)
+    if problem:
+        raise RunError(problem)
+    trainer = Trainer(cfg)
+    run_dir = unique_run_dir(runs_dir, name)
+    write_config(run_dir, cfg, {"command": sys.argv, "versions": package_versions(), "created_at": now_iso()})
+    for sub in ("checkpoints", "videos", "frames"):
+        (run_dir / sub).mkdir(exist_ok=True)
+    out(f"run folder: {run_dir}")
+    with run_lock(run_dir, warn=out):
+        trainer.attach(run_dir)
+        return run_session(cfg, trainer, quiet=quiet, extra_events=extra_events, out=out)
+
+
+def load_run_config(run_dir: Path) -> RunConfig:
+    """A run's config.json as a validated RunConfig; a damaged one is a one-line RunError (exit 2)."""
+    path = RunPaths(run_dir).config
+    try:
+        return RunConfig.from_json(read_json(path), source=str(path))
+    except ConfigError as exc:
+        raise RunError(str(exc)) from None
+
+
+def resume_config(saved: RunConfig, overrides: dict[str, Any]) -> RunConfig:
+    """Apply the safe overrides of `redq resume`; refuse anything that changes the algorithm."""
+    refused = [k for k, v in overrides.items() if v is not None and k not in RESUME_SAFE_FIELDS]
+    if refused:
+        raise ConfigError(f"resume cannot change {', '.join(refused)}: it would change the algorithm "
+                          f"(allowed: {', '.join(RESUME_SAFE_FIELDS)})")
+    cfg = dataclasses.replace(saved, **{k: v for k, v in overrides.items() if v is not None})
+    validate(cfg)
+    return cfg
+
+
+def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
+               extra_events: Optional[TrainEvents] = None, out=print) -> TrainResult:
+    """Continue a run in place: validate, take the lock, and only then write anything."""
+    run_dir = require_run_dir(run_dir)
+    saved = load_run_config(run_dir)
+    cfg = resume_config(saved, overrides)
+    changed = {k: getattr(cfg, k) for k in RESUME_SAFE_FIELDS if getattr(cfg, k) != getattr(saved, k)}
+    with run_lock(run_dir, warn=out):
+        paths = RunPaths(run_dir)
+        paths.buffer  # refuse a linked checkpoints/ or buffer folder before anything is written
+        if changed:
+            config = migrate_config_json(read_json(paths.config))  # rewritten in today's field names
+            history = config.setdefault("resume_overrides", [])
+            history.append({"at": now_iso(), "changed": changed})
+            config.update(cfg.to_json())
+            write_json_atomic(paths.config, config)
+        out(f"run folder: {run_dir}")
+        trainer = Trainer(cfg, run_dir)
+
+        def restore(loaded) -> None:
+            _check_compatible(cfg, loaded.record().config, loaded.path)
+            trainer.restore(loaded)
+
+        trainer.store.load_with_fallback(device=trainer.device, warn=out, apply=restore)
+        if trainer.step >= cfg.steps:
+            out(f"{run_dir} already has {trainer.step} steps (>= --steps {cfg.steps}); "
+                "pass a larger --steps to extend it")
+        return run_session(cfg, trainer, quiet=quiet, extra_events=extra_events, out=out)
+
+
+def run_session(cfg: RunConfig, trainer: Trainer, quiet: bool, extra_events: Optional[TrainEvents] = None,
+                out=print) -> TrainResult:
+    """Train `trainer` (attached to its run folder, whose lock the caller holds) and record the session."""
+    run_dir = trainer.run_dir
+    progress = make_progress(cfg.steps, quiet=quiet)
+    trainer.events = MultiEvents(progress, extra_events)
+    trainer.live_refresh_s = progress.refresh_s
+    trainer.stop = StopFlag()
+    session = {"started_at": now_iso(), "start_step": trainer.step, "pid": os.getpid(),
+               "machine": session_machine(), "commit": source_commit()}
+    update_status(run_dir, state="running", steps=cfg.steps, updated_at=now_iso())
+    result: Optional[TrainResult] = None
+    try:
+        with stop_on_signals(trainer.stop), _live(progress):
+            result = trainer.run()
+    except BaseException as exc:
+        _record_session(run_dir, session, "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
+                        None, error=f"{type(exc).__name__}: {exc}")
+        raise
+    _record_session(run_dir, session, "interrupted" if result.interrupted else "finished", result)
+    _print_summary(result, cfg, out)
+    return result
+
+
+@contextmanager
+def _live(progress):
+    if hasattr(progress, "__enter__"):
+        with progress:
+            yield
+    else:
+        yield
+
+
+def _check_compatible(cfg: RunConfig, saved: dict[str, Any], path: Path) -> None:
+    current = cfg.to_json()
+    diffs = [k for k in ALGORITHM_FIELDS if k in saved and saved[k] != current.get(k)]
+    if diffs:
+        raise RunError(f"{path} was written with a different configuration ({', '.join(diffs)}); "
+                       "it cannot be resumed with this config.json")
+
+
+def _print_summary(result: TrainResult, cfg: RunConfig, out) -> None:
+    verb = "stopped" if result.interrupted else "finished"
+    out(f"{verb} at step {result.step}/{cfg.steps}: {result.episodes} episodes, last-100 return "
+        f"{format_optional(result.last100)}, best eval {format_optional(result.best_eval)}, "
+        f"{result.train_time_s / 3600:.2f} h training")
+    renorm = result.agent.get("batch_renorm")
+    if renorm:
+        out("batch renorm phase: " + ", ".join(f"{net} {s['phase']} after {s['calls']} training calls "
+                                               f"(warm-up {s['warmup']})" for net, s in renorm.items()))
+    out(f"run folder: {result.run_dir}")
+    if result.interrupted:
+        out(f"resume with: redq resume {result.run_dir}")

@@ -1,0 +1,324 @@
+"""The training loop: act, store, update G times, log, evaluate, checkpoint.
+
+`Trainer.run` is Algorithm 1 of the report read top to bottom; everything else
+in this module is bookkeeping around it (episodes, evaluations, checkpoints,
+exact resume).
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import torch
+
+from redq_cli.algo.agent import make_agent
+from redq_cli.algo.buffer import ReplayBuffer
+from redq_cli.algo.config import ConfigError, RunConfig
+from redq_cli.errors import CheckpointCorrupt, refuse_if_out_of_memory
+from redq_cli.algo.envs import ActionScaler, make_env
+from redq_cli.train.events import TrainEvents
+from redq_cli.analysis.rollout import evaluate, evaluation_seeds
+from redq_cli.runs.files import CsvLog, read_csv_rows, write_json_atomic
+from redq_cli.runs.paths import RunPaths
+from redq_cli.runs.store import CheckpointStore, LoadedCheckpoint
+
+EPISODE_COLUMNS = ("step", "episode", "return", "length", "time_s")
+EVAL_COLUMNS = ("step", "mean_return", "std_return", "episodes", "time_s")
+
+
+def pick_device(name: str) -> torch.device:
+    """'auto' -> CUDA when present, else CPU; asking for CUDA without one is a usage error (exit 2)."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError("--device cuda was asked for but no CUDA device is available")
+    return torch.device(name)
+
+
+class StopFlag:
+    """Set by a signal handler; the loop finishes the current step, saves and returns."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.reason = ""
+
+    def request(self, reason: str = "interrupted") -> None:
+        self.requested, self.reason = True, reason
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    step: int
+    episodes: int
+    interrupted: bool
+    last100: Optional[float]
+    best_eval: Optional[float]
+    train_time_s: float
+    agent: dict  # Agent.summary(): its update path (and CrossQ's batch-renorm phase)
+
+
+class Trainer:
+    def __init__(self, cfg: RunConfig, run_dir: Optional[Path] = None, events: Optional[TrainEvents] = None,
+                 stop: Optional[StopFlag] = None, live_refresh_s: Optional[float] = None) -> None:
+        """Build env, agent and buffer; with `run_dir`, also attach the run folder (see `attach`).
+
+        `live_refresh_s`: how often a live display wants fresh training scalars (None: only every log_every).
+        """
+        self.cfg = cfg
+        self.live_refresh_s = live_refresh_s
+        self.events = events or TrainEvents()
+        self.stop = stop or StopFlag()
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        self.device = pick_device(cfg.device)
+        self.env = make_env(cfg.env_id, cfg.env_kwargs)
+        self.eval_env = make_env(cfg.env_id, cfg.env_kwargs)  # separate: never disturbs training episodes
+        self.scaler = ActionScaler(self.env.action_space)
+        obs_dim = self.env.observation_space.shape[0]
+        act_dim = self.env.action_space.shape[0]
+        # Seed before building networks so initial weights depend on --seed only.
+        random.seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)  # random actions, minibatches, episode seeds
+        with refuse_if_out_of_memory(f"the networks of --critic-hidden {','.join(map(str, cfg.critic_hidden))} -N {cfg.n_critics}"):
+            self.agent = make_agent(cfg, obs_dim, act_dim, self.device)
+        self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
+        # counters and statistics (all saved in checkpoints)
+        self.step = 0
+        self.episode = 0
+        self.updates = 0
+        self.recent_returns: deque[float] = deque(maxlen=100)
+        self.best_eval: Optional[float] = None
+        self.train_time_before = 0.0  # training seconds of earlier sessions
+        self.session_start = time.monotonic()
+        self.latest_scalars: dict[str, float] = {}
+        self._pending: dict[str, torch.Tensor] = {}  # last update's scalars, still on the device
+        self._first_step = 0  # step this session started at (for steps/s)
+        self._last_live_read = float("-inf")  # monotonic time of the last live read-out (the first is at once)
+        self._resumed = False  # restore() ran: the display is told the restored numbers
+        self._saved_step: Optional[int] = None  # step of the newest checkpoint on disk
+        self.obs: Optional[np.ndarray] = None  # None until the first episode begins
+        self.episode_actions: list[np.ndarray] = []
+        if run_dir is not None:
+            self.attach(run_dir)
+
+    def attach(self, run_dir: Path) -> None:
+        """Write into `run_dir` from now on: the checkpoint store and the CSV logs (creates the CSVs).
+
+        Separate from building so that `redq train` builds everything that can
+        fail before it creates the run folder.
+        """
+        self.run_dir = Path(run_dir)
+        paths = RunPaths(self.run_dir)
+        self.store = CheckpointStore(self.run_dir, keep=self.cfg.keep, milestone_every=self.cfg.milestone_every)
+        self.episodes_csv = CsvLog(paths.episodes_csv, EPISODE_COLUMNS)
+        self.evals_csv = CsvLog(paths.evals_csv, EVAL_COLUMNS)
+
+    # ------------------------------------------------------------------ the loop (Algorithm 1)
+    def run(self) -> TrainResult:
+        cfg, agent, buffer = self.cfg, self.agent, self.buffer
+        if self.obs is None:
+            self.begin_episode()
+        self.events.run_started(self.run_dir, cfg, self.step)
+        if self._resumed:
+            self.events.restored(self.restored_numbers())
+        self.session_start = time.monotonic()
+        while self.step < cfg.steps:
+            # Take one action a_t ~ pi(.|s_t) (uniformly random during the warm-up); observe r_t, s_{t+1}.
+            if self.step < cfg.start_steps:
+                action = self.rng.uniform(-1.0, 1.0, size=self.scaler.low.shape).astype(np.float32)
+            else:
+                action = agent.act(self.obs)
+            env_action = self.scaler.to_env(action)
+            next_obs, reward, terminated, truncated, _ = self.env.step(env_action)
+            # Add (s_t, a_t, r_t, s_{t+1}) to the buffer; bootstrapping is masked by `terminated` only.
+            buffer.add(self.obs, action, reward, next_obs, terminated)
+            self.episode_actions.append(env_action)
+            self.episode_return += float(reward)
+            self.obs = next_obs
+            self.step += 1
+            # G critic updates, each on a fresh minibatch, then one policy (and alpha) update.
+            if self.step >= cfg.start_steps:
+                minibatches = buffer.sample(self.rng, cfg.utd, cfg.batch_size, self.device)
+                self._pending = agent.update(minibatches)
+                self.updates += cfg.utd
+            if terminated or truncated:
+                self.end_episode()
+            self.after_step()
+            if self.stop.requested:
+                if self._saved_step != self.step:
+                    self.save_checkpoint()
+                return self.result(interrupted=True)
+        if self._saved_step != self.step:
+            self.save_checkpoint()
+        return self.result(interrupted=False)
+
+    # ------------------------------------------------------------------ episodes
+    def begin_episode(self) -> None:
+        self.episode_seed = int(self.rng.integers(0, 2**31 - 1))
+        self.obs, _ = self.env.reset(seed=self.episode_seed)
+        self.episode_actions = []
+        self.episode_return = 0.0
+
+    def end_episode(self) -> None:
+        self.episode += 1
+        self.recent_returns.append(self.episode_return)
+        row = {"step": self.step, "episode": self.episode, "return": self.episode_return,
+               "length": len(self.episode_actions), "time_s": round(self.train_time(), 3)}
+        self.episodes_csv.append(row)
+        self.events.episode_finished(row)
+        self.begin_episode()
+
+    # ------------------------------------------------------------------ periodic work
+    def after_step(self) -> None:
+        cfg = self.cfg
+        self.events.progress(self.step)
+        if self._pending and self.step % cfg.log_every == 0:
+            self.read_scalars()
+        elif self._pending and self.live_refresh_s is not None:
+            now = time.monotonic()
+            if now - self._last_live_read >= self.live_refresh_s:
+                self._last_live_read = now
+                self.events.live_scalars(self.step, self.collect_scalars())
+        is_best = False
+        if cfg.eval_every and self.step % cfg.eval_every == 0:
+            is_best = self.evaluate()
+        milestone = cfg.milestone_every and self.step % cfg.milestone_every == 0
+        if is_best or milestone or (cfg.save_every and self.step % cfg.save_every == 0 and self.step < cfg.steps):
+            self.save_checkpoint(is_best=is_best)
+        if cfg.video_every and self.step % cfg.video_every == 0:  # own env and seed: no training RNG is touched
+            from redq_cli.analysis.video import record_training_video
+
+            record_training_video(self.run_dir, cfg, self.agent.policy, self.step, self.device, self.events.message)
+
+    def read_scalars(self) -> None:
+        """Logged scalars: one host sync every `log_every` steps, not one per update."""
+        self.events.scalars(self.step, self.collect_scalars())
+
+    def collect_scalars(self) -> dict[str, float]:
+        """The last update's scalars as floats (one host sync); kept as `latest_scalars` for checkpoints."""
+        values = {k: float(v) for k, v in self._pending.items()}
+        values["alpha"] = float(self.agent.alpha)
+        elapsed = max(time.monotonic() - self.session_start, 1e-9)
+        values["steps_per_s"] = (self.step - self._first_step) / elapsed
+        self.latest_scalars = values
+        return values
+
+    def evaluate(self) -> bool:
+        """Deterministic episodes on the separate eval env; True if this is the best mean so far."""
+        episodes = evaluate(self.eval_env, self.agent.policy, evaluation_seeds(self.cfg.seed, self.cfg.eval_episodes),
+                            self.device)
+        returns = np.array([e.ret for e in episodes])
+        row = {"step": self.step, "mean_return": float(returns.mean()), "std_return": float(returns.std()),
+               "episodes": len(returns), "time_s": round(self.train_time(), 3)}
+        self.evals_csv.append(row)
+        self.events.evaluated(row)
+        improved = self.best_eval is None or row["mean_return"] > self.best_eval
+        if improved:
+            self.best_eval = row["mean_return"]
+        return improved
+
+    def train_time(self) -> float:
+        return self.train_time_before + (time.monotonic() - self.session_start)
+
+    def result(self, interrupted: bool) -> TrainResult:
+        summary = TrainResult(self.run_dir, self.step, self.episode, interrupted, self.last100(),
+                              self.best_eval, self.train_time(), self.agent.summary())
+        self.events.run_finished(summary.__dict__)
+        return summary
+
+    def last100(self) -> Optional[float]:
+        return float(np.mean(self.recent_returns)) if self.recent_returns else None
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self, is_best: bool = False) -> Path:
+        if self._pending:  # the checkpoint keeps this step's scalars, so a resumed display starts from them
+            self.collect_scalars()
+        meta = {
+            "config": self.cfg.to_json(),
+            "episode": self.episode, "updates": self.updates,
+            "train_time_s": self.train_time(), "best_eval": self.best_eval,
+            "recent_returns": list(self.recent_returns),
+            "numpy_rng": self.rng.bit_generator.state,
+            "python_rng": _python_rng_to_json(random.getstate()),
+            "partial_episode": {"seed": self.episode_seed, "return": self.episode_return},
+            "latest_scalars": self.latest_scalars,
+            "agent": self.agent.summary(),
+        }
+        tensors = {"agent": self.agent.state_dict(), "torch_rng": torch.get_rng_state()}
+        if torch.cuda.is_available():
+            tensors["cuda_rng"] = torch.cuda.get_rng_state_all()
+        actions = np.array(self.episode_actions, dtype=np.float32).reshape(-1, self.scaler.low.shape[0])
+        episode = {"actions": actions, "obs": np.asarray(self.obs, dtype=np.float32)}
+        path = self.store.save(self.step, meta, tensors, episode, self.buffer, is_best=is_best)
+        self._saved_step = self.step
+        self.events.checkpoint_saved(self.step, path)
+        return path
+
+    def restore(self, loaded: LoadedCheckpoint) -> None:
+        """Continue exactly where `loaded` was taken: weights, optimizers, RNGs, buffer, env state."""
+        meta = loaded.record()
+        for key, kind in (("agent", dict), ("torch_rng", torch.Tensor)):
+            if not isinstance(loaded.tensors.get(key), kind):
+                raise CheckpointCorrupt(f"{loaded.path / 'state.pt'} has no {key}")
+        if set(loaded.episode) != {"actions", "obs"}:
+            raise CheckpointCorrupt(f"{loaded.path / 'episode.npz'} does not hold the partial episode")
+        self.agent.load_state_dict(loaded.tensors["agent"])
+        torch.set_rng_state(loaded.tensors["torch_rng"].cpu())
+        if "cuda_rng" in loaded.tensors and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all([s.cpu() for s in loaded.tensors["cuda_rng"]])
+        self.rng.bit_generator.state = meta.numpy_rng
+        random.setstate(_python_rng_from_json(meta.python_rng))
+        self.store.restore_buffer(loaded, self.buffer)
+        self.step, self.episode, self.updates = meta.step, meta.episode, meta.updates
+        self.recent_returns = deque(meta.recent_returns, maxlen=100)
+        self.best_eval = meta.best_eval
+        self.train_time_before = meta.train_time_s
+        self.latest_scalars = dict(meta.latest_scalars)
+        self._first_step = self._saved_step = self.step
+        self.episodes_csv.truncate_after(self.step)
+        self.evals_csv.truncate_after(self.step)
+        self.replay_partial_episode(meta.partial_episode, loaded.episode)
+        self._resumed = True
+
+    def restored_numbers(self) -> dict[str, Any]:
+        """What a live display shows for a resumed run before its first new episode or evaluation."""
+        evals = read_csv_rows(self.evals_csv.path)  # already cut back to the checkpoint's step
+        return {"step": self.step, "episode": self.episode, "recent_returns": list(self.recent_returns),
+                "last_eval": float(evals[-1]["mean_return"]) if evals else None, "best_eval": self.best_eval,
+                "scalars": dict(self.latest_scalars)}
+
+    def replay_partial_episode(self, partial: dict[str, Any], saved: dict[str, np.ndarray]) -> None:
+        """Box2D cannot be pickled: reset with the episode's seed and replay its actions."""
+        self.episode_seed = int(partial["seed"])
+        self.obs, _ = self.env.reset(seed=self.episode_seed)
+        self.episode_actions = []
+        for action in saved["actions"]:
+            self.obs, _, _, _, _ = self.env.step(action)
+            self.episode_actions.append(action)
+        self.episode_return = float(partial["return"])
+        if not np.array_equal(np.asarray(self.obs, dtype=np.float32), saved["obs"]):
+            self.events.message("warning: replaying the interrupted episode did not reproduce its state; "
+                                "starting a fresh episode (the run is no longer bit-exact)")
+            self.begin_episode()
+
+
+def _python_rng_to_json(state: tuple) -> list:
+    version, internal, gauss = state
+    return [version, list(internal), gauss]
+
+
+def _python_rng_from_json(state: list) -> tuple:
+    version, internal, gauss = state
+    return (version, tuple(internal), gauss)
+
+
+def write_config(run_dir: Path, cfg: RunConfig, extra: dict[str, Any]) -> None:
+    write_json_atomic(RunPaths(run_dir).config, {**cfg.to_json(), **extra})
