@@ -1,103 +1,113 @@
-"""Does bf16 learn like fp32? Trains seeds x {fp32, bf16} with `redq train` and compares final returns.
+"""Does bf16 learn like fp32? Trains seeds x {fp32, bf16} with `redq sweep` and compares final returns.
 
 The full check from issue 5 (hours on the 2-core development machine; days
 for REDQ N=10 G=20):
 
     python bench/bf16_learning.py --env lunar -N 5 -G 5 --seeds 0,1,2 --steps 100000 --last 100
 
-A reduced check that fits in about half an hour on 2 shared cores (the one
-reported in docs/performance.md's bf16 section):
+A reduced check that fits in about half an hour on 2 shared cores:
 
     python bench/bf16_learning.py --env Pendulum-v1 -N 5 -G 5 --seeds 0,1,2 --steps 6000 \
         --start-steps 1000 --last 10 --workers 6 --out runs/bf16-check-pendulum
 
-Each (precision, seed) run is an ordinary run folder under --out (named
-<precision>-s<seed>) that checkpoints every --save-every steps; finished runs
-are reused and interrupted ones resumed (`redq resume`) from their last
-checkpoint, so the script can be stopped and re-run with the same command.
+Each precision is one `redq sweep` over the seeds, in the sweep folder
+<out>/<precision>/ (its log in <out>/<precision>.log); the two sweeps run at
+the same time, each with half of --workers. Skipping finished runs, resuming
+interrupted ones from their latest checkpoint (every --save-every steps) and
+starting missing ones is the sweep's own planning, so the script can be
+stopped and re-run with the same command. (Folders of this script's earlier
+versions, <out>/<precision>-s<seed>, are not reused.)
+
 The verdict follows the issue: bf16 and fp32 "match" when each one's mean
-final return (mean of the last --last training episodes, per seed,
-then over seeds) lies within the other's seed range (min..max over seeds).
-It prints a table and writes summary.json and curves.png (fp32 and bf16 curves).
+final return (per seed the mean of its last --last training episodes, the
+package's `trailing_mean`; then the mean over seeds) lies within the other's
+seed range (min..max over seeds). It prints a table and writes summary.json
+and curves.png (fp32 and bf16 curves, band min..max over seeds).
 """
 
 from __future__ import annotations
 
-import argparse
-import csv
-import json
 import statistics
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
+import numpy as np
+
+from common import ROOT, make_parser, results_document, write_json
+from redq_cli.analysis.curves import common_grid, hold_on_grid, trailing_mean
+from redq_cli.analysis.listing import RunRecord, load_runs
+from redq_cli.sweep.grid import parse_seeds  # the sweep's own reading of --seeds
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env", default="lunar")
-    p.add_argument("--algo", default="redq")
-    p.add_argument("-N", type=int, default=5)
-    p.add_argument("-M", type=int, default=2)
-    p.add_argument("-G", type=int, default=5)
-    p.add_argument("--seeds", default="0,1,2")
-    p.add_argument("--steps", type=int, default=100_000)
-    p.add_argument("--start-steps", type=int, default=5000)
-    p.add_argument("--last", type=int, default=100, help="episodes in the final-return mean")
-    p.add_argument("--workers", type=int, default=2, help="runs at once (each with --threads torch threads)")
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", type=Path, default=ROOT / "runs" / "bf16-check")
-    p.add_argument("--precisions", default="fp32,bf16")
+    p = make_parser(__doc__)
+    p.add_argument("--env", default="lunar", help="env alias or Gymnasium id [default: lunar]")
+    p.add_argument("--algo", default="redq", help="preset [default: redq]")
+    p.add_argument("-N", type=int, default=5, help="critics [default: 5]")
+    p.add_argument("-M", type=int, default=2, help="target-subset size [default: 2]")
+    p.add_argument("-G", type=int, default=5, help="critic updates per env step [default: 5]")
+    p.add_argument("--seeds", default="0,1,2", help="as for redq sweep: 0-3, 0,5,9 [default: 0,1,2]")
+    p.add_argument("--steps", type=int, default=100_000, help="env steps per run [default: 100000]")
+    p.add_argument("--start-steps", type=int, default=5000, help="random steps first [default: 5000]")
+    p.add_argument("--last", type=int, default=100, help="episodes in the final-return mean [default: 100]")
+    p.add_argument("--workers", type=int, default=2,
+                   help="runs at once over both precisions (each with --threads torch threads) [default: 2]")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per run [default: 1]")
+    p.add_argument("--out", type=Path, default=ROOT / "runs" / "bf16-check", help="[default: runs/bf16-check]")
+    p.add_argument("--precisions", default="fp32,bf16", help="[default: fp32,bf16]")
     p.add_argument("--save-every", type=int, default=5000,
-                   help="checkpoint cadence of each run, so that an interrupted check loses at most this many steps")
-    p.add_argument("--extra", default="", help="more `redq train` options, one string")
+                   help="checkpoint cadence of each run, so that an interrupted check loses at most this many "
+                        "steps [default: 5000]")
+    p.add_argument("--extra", default="", help="more `redq train` options, one string [default: none]")
     return p.parse_args(argv)
 
 
-def run_folder(args, precision: str, seed: int) -> Path:
-    return args.out / f"{precision}-s{seed}"
+def sweep_folder(args, precision: str) -> Path:
+    return args.out / precision
 
 
-def finished(folder: Path, steps: int) -> bool:
-    status = folder / "status.json"
-    if not status.exists():
-        return False
-    data = json.loads(status.read_text())
-    return data.get("state") == "finished" and data.get("step", 0) >= steps
+def sweep_command(args, precision: str, workers: int) -> list[str]:
+    """The `redq sweep` of one precision: every seed of the configuration, evaluations off."""
+    return [sys.executable, "-m", "redq_cli", "sweep", "--algo", args.algo, "--env", args.env,
+            "-N", str(args.N), "-M", str(args.M), "-G", str(args.G), "--seeds", args.seeds,
+            "--steps", str(args.steps), "--runs-dir", str(args.out), "--name", precision,
+            "--workers", str(workers), "--threads", str(args.threads),
+            "--precision", precision, "--start-steps", str(args.start_steps), "--eval-every", "0",
+            "--save-every", str(args.save_every), *args.extra.split()]
 
 
-def read_episodes(folder: Path) -> list[tuple[int, float]]:
-    with open(folder / "episodes.csv", newline="") as fh:
-        return [(int(r["step"]), float(r["return"])) for r in csv.DictReader(fh)]
+def run_sweeps(args, precisions: list[str]) -> dict[str, int]:
+    """Both precisions' sweeps at once; their exit codes (0: every run finished)."""
+    workers = max(1, args.workers // len(precisions))
+    procs = {}
+    for precision in precisions:
+        log = open(args.out / f"{precision}.log", "a")
+        procs[precision] = (subprocess.Popen(sweep_command(args, precision, workers), cwd=ROOT,
+                                             stdout=log, stderr=subprocess.STDOUT), log)
+    codes = {}
+    for precision, (proc, log) in procs.items():
+        codes[precision] = proc.wait()
+        log.close()
+        if codes[precision] != 0:
+            print(f"{precision}: redq sweep exited with {codes[precision]}; see {log.name}", file=sys.stderr)
+    return codes
 
 
-def train(args, precision: str, seed: int) -> tuple[str, int, int]:
-    folder = run_folder(args, precision, seed)
-    if folder.exists() and finished(folder, args.steps):
-        return precision, seed, 0
-    if folder.exists():  # an interrupted earlier attempt: continue it in place
-        cmd = [sys.executable, "-m", "redq_cli", "resume", str(folder), "--steps", str(args.steps), "--quiet"]
-    else:
-        cmd = [sys.executable, "-m", "redq_cli", "train", args.env, "--algo", args.algo, "-N", str(args.N),
-               "-M", str(args.M), "-G", str(args.G), "--steps", str(args.steps), "--seed", str(seed),
-               "--start-steps", str(args.start_steps), "--precision", precision, "--threads", str(args.threads),
-               "--eval-every", "0", "--save-every", str(args.save_every), "--name", folder.name,
-               "--runs-dir", str(args.out), "--quiet", *args.extra.split()]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    if proc.returncode != 0:
-        print(f"{precision} seed {seed} failed ({proc.returncode}): {proc.stderr.strip()[-400:]}", file=sys.stderr)
-    return precision, seed, proc.returncode
+def runs_by_seed(args, precision: str) -> dict[int, RunRecord]:
+    return {int(r.seed): r for r in load_runs([sweep_folder(args, precision)]) if r.seed is not None}
+
+
+def final_return(record: RunRecord, last: int) -> float:
+    return float(trailing_mean(record.episodes["return"], last)[-1])
 
 
 def summarise(args, precisions, seeds) -> dict:
     summary = {"settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, "runs": {}}
     for precision in precisions:
-        finals = {}
-        for seed in seeds:
-            rows = read_episodes(run_folder(args, precision, seed))
-            finals[seed] = statistics.fmean(r for _, r in rows[-args.last:])
+        runs = runs_by_seed(args, precision)
+        finals = {seed: final_return(runs[seed], args.last) for seed in seeds}
         values = list(finals.values())
         summary["runs"][precision] = {
             "final_by_seed": finals, "mean": statistics.fmean(values),
@@ -113,15 +123,13 @@ def summarise(args, precisions, seeds) -> dict:
 def main(argv=None) -> int:
     args = parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    seeds = [int(s) for s in args.seeds.split(",")]
+    seeds = parse_seeds(args.seeds)
     precisions = args.precisions.split(",")
-    jobs = [(p, s) for s in seeds for p in precisions]
-    with ThreadPoolExecutor(max_workers=args.workers) as pool:
-        results = list(pool.map(lambda job: train(args, *job), jobs))
-    if any(rc != 0 for _, _, rc in results):
+    if any(code != 0 for code in run_sweeps(args, precisions).values()):
         return 1
     summary = summarise(args, precisions, seeds)
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    document = results_document(summary.pop("settings"), **summary)
+    write_json(args.out / "summary.json", document)
     print(f"final return = mean of the last {args.last} training episodes, per seed")
     for precision, r in summary["runs"].items():
         per_seed = ", ".join(f"s{s}: {v:.1f}" for s, v in r["final_by_seed"].items())
@@ -135,27 +143,25 @@ def main(argv=None) -> int:
 
 
 def plot_curves(args, precisions, seeds) -> Path:
-    """Trailing mean (--last episodes) of training returns per precision: mean over seeds, band min..max."""
+    """Trailing mean (--last episodes) of training returns per precision: mean over seeds, band min..max.
+
+    Each seed's curve is held on a common grid as `redq plot` holds it (its
+    latest value), from the earliest first episode to the last.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
-    first_episode = min(read_episodes(run_folder(args, p, s))[0][0] for p in precisions for s in seeds)
-    grid = np.linspace(first_episode, args.steps, 200)  # every seed has a value from its first episode on
+    runs = {p: runs_by_seed(args, p) for p in precisions}
+    grid = common_grid([runs[p][s].episodes["step"] for p in precisions for s in seeds], 200)
     fig, ax = plt.subplots(figsize=(7, 4))
     for precision in precisions:
-        curves = []
-        for seed in seeds:
-            rows = read_episodes(run_folder(args, precision, seed))
-            steps = np.array([s for s, _ in rows], dtype=float)
-            returns = np.array([r for _, r in rows])
-            smooth = np.array([returns[max(0, i + 1 - args.last): i + 1].mean() for i in range(len(returns))])
-            curves.append(np.interp(grid, steps, smooth))
-        curves = np.array(curves)
-        line, = ax.plot(grid, curves.mean(axis=0), label=f"{precision} ({len(seeds)} seeds)")
-        ax.fill_between(grid, curves.min(axis=0), curves.max(axis=0), alpha=0.2,
+        curves = np.array([hold_on_grid(runs[precision][s].episodes["step"],
+                                        trailing_mean(runs[precision][s].episodes["return"], args.last), grid)
+                           for s in seeds])
+        line, = ax.plot(grid, np.nanmean(curves, axis=0), label=f"{precision} ({len(seeds)} seeds)")
+        ax.fill_between(grid, np.nanmin(curves, axis=0), np.nanmax(curves, axis=0), alpha=0.2,
                         color=line.get_color())
     ax.set_xlabel("environment steps")
     ax.set_ylabel(f"training return, trailing mean of {args.last} episodes")

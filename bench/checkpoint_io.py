@@ -10,15 +10,16 @@ save time stays flat as the buffer grows.
 
 from __future__ import annotations
 
-import argparse
 import json
 import tempfile
 import time
 from pathlib import Path
 
+import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import numpy as np
 import torch
 
+from common import make_parser, results_document
 from redq_cli.algo.agent import Agent
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import resolve_config
@@ -36,10 +37,10 @@ def file_sizes(path: Path) -> dict[Path, int]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--total", type=int, default=500_000)
-    parser.add_argument("--every", type=int, default=50_000)
-    parser.add_argument("--json", action="store_true")
+    parser = make_parser(__doc__)
+    parser.add_argument("--total", type=int, default=500_000, help="transitions at the end [default: 500000]")
+    parser.add_argument("--every", type=int, default=50_000, help="transitions between saves [default: 50000]")
+    parser.add_argument("--json", action="store_true", help="print one JSON document [default: off]")
     args = parser.parse_args()
 
     cfg = resolve_config("redq", alpha=None)
@@ -74,7 +75,7 @@ def main() -> None:
         assert fresh.added == buffer.added and np.array_equal(fresh.data["obs"][: buffer.added],
                                                               buffer.data["obs"][: buffer.added])
     if args.json:
-        print(json.dumps({"saves": rows, "load_s": round(load_s, 3)}))
+        print(json.dumps(results_document(vars(args), saves=rows, load_s=round(load_s, 3))))
         return
     print(f"{'buffer':>8} {'save s':>7} {'written MB':>11} {'checkpoints/ MB':>16}")
     for r in rows:

@@ -21,42 +21,33 @@ numbers are medians too (best round in brackets).
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import importlib.util
 import json
 import statistics
 import sys
 from pathlib import Path
-from typing import Callable
 
+import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from redq_cli.algo.agent import Agent  # noqa: E402
-from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps  # noqa: E402
-from reference_redq import ReferenceREDQ  # noqa: E402
+from common import (add_learner_args, add_timing_args, apply_threads, default_steps, in_rotating_rounds, log,
+                    make_parser, results_document, ring_buffer_size, same_round_speedup)
+from redq_cli.algo.agent import Agent
+from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps
+from reference_redq import ReferenceREDQ
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env", default="bipedal")
-    p.add_argument("--algo", default="redq", choices=["redq", "sac"])
-    p.add_argument("-N", type=int, default=None)
-    p.add_argument("-M", type=int, default=None)
-    p.add_argument("-G", type=int, default=None)
-    p.add_argument("--steps", type=int, default=None, help="timed env steps per learner per round (default: ~200 updates)")
-    p.add_argument("--rounds", type=int, default=5)
-    p.add_argument("--warmup", type=int, default=3)
+    p = make_parser(__doc__)
+    add_learner_args(p, precision=False)
+    add_timing_args(p, rounds=5)
+    p.add_argument("--warmup", type=int, default=3, help="untimed env steps per learner first [default: 3]")
     p.add_argument("--variants", default="fp32,bf16,fp32+compile,bf16+compile",
-                   help="comma list of ours: fp32, bf16, each optionally +compile")
-    p.add_argument("--threads", type=int, default=0)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--json", action="store_true")
+                   help="comma list of ours: fp32, bf16, each optionally +compile [default: all four]")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or auto [default: cpu]")
     p.add_argument("--baseline-src", type=Path, default=None,
-                   help="another checkout of this project whose Agent also runs, as <variant>@base")
+                   help="another checkout of this project whose Agent also runs, as <variant>@base [default: none]")
     return p.parse_args(argv)
 
 
@@ -82,47 +73,55 @@ def build_learners(args, base, loop, device):
 
 
 def load_baseline_agent(src: Path):
-    """The Agent class of another checkout, imported under its own package name (redq_cli_base)."""
-    package = src / "redq_cli"
-    if not (package / "agent.py").is_file():
-        raise SystemExit(f"--baseline-src {src}: no redq_cli/algo/agent.py there")
-    spec = importlib.util.spec_from_file_location("redq_cli_base", package / "__init__.py",
-                                                  submodule_search_locations=[str(package)])
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["redq_cli_base"] = module
-    spec.loader.exec_module(module)
-    return importlib.import_module("redq_cli_base.agent").Agent
+    """The Agent class of another checkout of this project, beside this checkout's own.
 
+    A checkout from before the layer folders (redq_cli/agent.py, relative
+    imports) is imported under its own package name, redq_cli_base. A later one
+    (redq_cli/algo/agent.py, absolute imports) is imported as redq_cli while
+    this checkout's redq_cli modules are set aside; then those are put back, and
+    the baseline's classes keep the modules they were built from. An import that
+    the baseline makes inside a function at call time would find this
+    checkout's module instead; in algo/ the one such import is CrossQ's, which
+    this script does not time.
+    """
+    package = Path(src).resolve() / "redq_cli"
+    if (package / "agent.py").is_file():
+        spec = importlib.util.spec_from_file_location("redq_cli_base", package / "__init__.py",
+                                                      submodule_search_locations=[str(package)])
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["redq_cli_base"] = module
+        spec.loader.exec_module(module)
+        return importlib.import_module("redq_cli_base.agent").Agent
+    if not (package / "algo" / "agent.py").is_file():
+        raise SystemExit(f"--baseline-src {src}: neither redq_cli/agent.py nor redq_cli/algo/agent.py there")
 
-def in_rotating_rounds(jobs: dict[str, Callable[[], float]], rounds: int,
-                       after_round: Callable[[int, dict[str, list[float]]], None]) -> dict[str, list[float]]:
-    """Each job's result per round; the order rotates so that a disturbance of the machine hits every job alike."""
-    results: dict[str, list[float]] = {name: [] for name in jobs}
-    names = list(jobs)
-    for r in range(rounds):
-        for name in names[r % len(names):] + names[: r % len(names)]:
-            results[name].append(jobs[name]())
-        after_round(r, results)
-    return results
+    def ours_loaded() -> dict:
+        return {name: m for name, m in sys.modules.items() if name == "redq_cli" or name.startswith("redq_cli.")}
 
-
-def same_round_speedup(baseline_times: list[float], our_times: list[float]) -> float:
-    """Median over rounds of (baseline time / our time), each ratio taken within one round."""
-    return statistics.median(theirs / ours for theirs, ours in zip(baseline_times, our_times))
+    ours = ours_loaded()
+    for name in ours:
+        del sys.modules[name]
+    sys.path.insert(0, str(package.parent))
+    try:
+        agent_class = importlib.import_module("redq_cli.algo.agent").Agent
+    finally:
+        sys.path.remove(str(package.parent))
+        for name in ours_loaded():
+            del sys.modules[name]
+        sys.modules.update(ours)
+    return agent_class
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    apply_threads(args.threads)
     device = pick_device(args.device)
     base = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
                                      device=args.device, threads=args.threads, rss_1m=False))
-    steps = args.steps or max(2, 200 // base.utd)
-    base.buffer_size = base.start_steps + 10_000  # a ring: the size stays fixed once full
+    steps = args.steps or default_steps(base.utd)
+    base.buffer_size = ring_buffer_size(base)
     loop = BenchLoop(base, device)
     learners = build_learners(args, base, loop, device)
-    log = (lambda text: print(text, file=sys.stderr, flush=True))
     warmup_s = {}
     for name, learner in learners.items():
         log(f"warm-up {name}")
@@ -150,7 +149,7 @@ def main(argv=None) -> int:
                 "rounds": args.rounds, "threads": torch.get_num_threads(), "device": str(device),
                 "torch": torch.__version__, "gflop_per_update": flops / 1e9}
     if args.json:
-        print(json.dumps({"settings": settings, "results": rows}, indent=2))
+        print(json.dumps(results_document(settings, results=rows), indent=2))
         return 0
     print(f"{args.algo} N={base.n_critics} M={base.m_subset} G={base.utd} on {base.env_id}, "
           f"{settings['threads']} threads, {args.rounds} rounds x {steps} env steps, "

@@ -7,7 +7,7 @@ Every learner runs `redq bench`'s timed loop (redq_cli.train.bench: act, env ste
 store, sample G minibatches, update) on its own pre-filled buffer. After an
 untimed warm-up that also sizes each learner's share of a round (about
 `--seconds` of work), the learners take turns in rounds, in a rotating order
-(compare.py's `in_rotating_rounds`), so a disturbance of the shared machine
+(common.py's `in_rotating_rounds`), so a disturbance of the shared machine
 hits all of them alike. Reported per learner: the median and the best round
 of ms per env step (the unit that compares algorithms with different G) and
 env steps/s, the analytic matrix-product GFLOP per env step, and its speed
@@ -19,20 +19,17 @@ of what the step costs; docs/performance.md quotes it.
 
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
 import sys
 from pathlib import Path
 
+import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from compare import in_rotating_rounds, same_round_speedup  # noqa: E402
-from redq_cli.algo.agent import make_agent  # noqa: E402
-from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps  # noqa: E402
+from common import (apply_threads, in_rotating_rounds, log, make_parser, results_document, ring_buffer_size,
+                    same_round_speedup, write_json)
+from redq_cli.algo.agent import make_agent
+from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps
 
 # name -> BenchOptions fields; each in fp32 and bf16
 LEARNERS = {
@@ -45,30 +42,29 @@ LEARNERS = {
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env", default="lunar")
-    p.add_argument("--precisions", default="fp32,bf16")
-    p.add_argument("--learners", default=",".join(LEARNERS), help=f"comma list out of: {', '.join(LEARNERS)}")
-    p.add_argument("--rounds", type=int, default=3)
-    p.add_argument("--seconds", type=float, default=2.0, help="timed work per learner per round")
-    p.add_argument("--warmup", type=int, default=3)
-    p.add_argument("--threads", type=int, default=0)
-    p.add_argument("--out", type=Path, default=None, help="write <out>.json and <out>.txt")
+    p = make_parser(__doc__)
+    p.add_argument("--env", default="lunar", help="env alias or Gymnasium id [default: lunar]")
+    p.add_argument("--precisions", default="fp32,bf16", help="comma list [default: fp32,bf16]")
+    p.add_argument("--learners", default=",".join(LEARNERS),
+                   help=f"comma list out of: {', '.join(LEARNERS)} [default: all]")
+    p.add_argument("--rounds", type=int, default=3, help="timing rounds [default: 3]")
+    p.add_argument("--seconds", type=float, default=2.0, help="timed work per learner per round [default: 2]")
+    p.add_argument("--warmup", type=int, default=3, help="untimed env steps per learner first [default: 3]")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default) [default: 0]")
+    p.add_argument("--out", type=Path, default=None, help="write <out>.json and <out>.txt [default: none]")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    log = (lambda text: print(text, file=sys.stderr, flush=True))
+    apply_threads(args.threads)
     learners, loops, cfgs, steps, warmup_s = {}, {}, {}, {}, {}
     for precision in args.precisions.split(","):
         for base in args.learners.split(","):
             name = f"{base} {precision}"
             cfg = bench_config(BenchOptions(env=args.env, precision=precision, threads=args.threads, rss_1m=False,
                                             **LEARNERS[base]))
-            cfg.buffer_size = cfg.start_steps + 10_000  # a ring: the size stays fixed once full
+            cfg.buffer_size = ring_buffer_size(cfg)
             device = pick_device(cfg.device)
             torch.manual_seed(0)
             loops[name] = BenchLoop(cfg, device)
@@ -103,8 +99,7 @@ def main(argv=None) -> int:
     table = format_table(settings, rows)
     print(table)
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.with_suffix(".json").write_text(json.dumps({"settings": settings, "results": rows}, indent=2) + "\n")
+        write_json(args.out.with_suffix(".json"), results_document(settings, results=rows))
         args.out.with_suffix(".txt").write_text(table + "\n")
     return 0
 

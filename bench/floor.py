@@ -27,24 +27,21 @@ or faster products (lower precision, other hardware).
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
+import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from redq_cli.algo.agent import Agent  # noqa: E402
-from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps  # noqa: E402
-from compare import in_rotating_rounds, same_round_speedup  # noqa: E402
-from reference_redq import ReferenceREDQ  # noqa: E402
+from common import (add_learner_args, add_timing_args, apply_threads, default_steps, in_rotating_rounds, log,
+                    make_parser, results_document, ring_buffer_size, same_round_speedup, time_calls)
+from redq_cli.algo.agent import Agent
+from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps
+from reference_redq import ReferenceREDQ
 
 aten = torch.ops.aten
 # product -> index of its first matrix operand (addmm/baddbmm take the added term first)
@@ -130,29 +127,17 @@ def replayer(products: list[Product], device: torch.device):
     return replay
 
 
-def time_calls(fn, repeats: int) -> float:
-    start = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return time.perf_counter() - start
-
-
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env", default="bipedal")
-    p.add_argument("--algo", default="redq", choices=["redq", "sac"])
-    p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
-    p.add_argument("--steps", type=int, default=None, help="timed env steps per learner per round (default: ~200 updates)")
-    p.add_argument("--rounds", type=int, default=5)
-    p.add_argument("--threads", type=int, default=0)
+    p = make_parser(__doc__)
+    add_learner_args(p)
+    add_timing_args(p, rounds=5)
     p.add_argument("--by-product", action="store_true",
-                   help="instead: each of our products' time inside the step against alone")
-    p.add_argument("--json", action="store_true")
+                   help="instead: each of our products' time inside the step against alone [default: off]")
     return p.parse_args(argv)
 
 
 def say_round(r: int, rounds: int) -> None:
-    print(f"round {r + 1}/{rounds}", file=sys.stderr, flush=True)
+    log(f"round {r + 1}/{rounds}")
 
 
 def ceiling_report(args, cfg, loop, learners, steps) -> dict:
@@ -245,13 +230,12 @@ def print_by_product(report: dict) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    apply_threads(args.threads)
     device = torch.device("cpu")
-    cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, precision=args.precision,
-                                    threads=args.threads, rss_1m=False))
-    cfg.buffer_size = cfg.start_steps + 10_000
-    steps = args.steps or max(2, 200 // cfg.utd)
+    cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
+                                    precision=args.precision, threads=args.threads, rss_1m=False))
+    cfg.buffer_size = ring_buffer_size(cfg)
+    steps = args.steps or default_steps(cfg.utd)
     loop = BenchLoop(cfg, device)
     torch.manual_seed(0)
     learners = {
@@ -269,7 +253,7 @@ def main(argv=None) -> int:
                 "precision": args.precision, "threads": torch.get_num_threads(), "rounds": args.rounds,
                 "steps_per_round": steps, "torch": torch.__version__}
     if args.json:
-        print(json.dumps({"settings": settings, **report}, indent=2))
+        print(json.dumps(results_document(settings, **report), indent=2))
         return 0
     print(f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {args.precision} on {cfg.env_id}, "
           f"{settings['threads']} threads, {args.rounds} rounds x {steps} env steps (times per critic update)")

@@ -14,39 +14,29 @@ cache); these are the isolated costs docs/performance.md quotes.
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
-import time
-from pathlib import Path
 
+import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from redq_cli.algo.kernels.ensemble_mlp import relu_mask_backward  # noqa: E402
-from redq_cli.algo.kernels.speed import keep_freed_memory  # noqa: E402
+from common import make_parser, time_calls
+from redq_cli.algo.kernels.ensemble_mlp import relu_mask_backward
+from redq_cli.algo.kernels.speed import keep_freed_memory
 
 SHAPE = (10, 256, 256)
 
 
 def microseconds(fn, calls: int, repeats: int) -> float:
-    for _ in range(5):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        times.append((time.perf_counter() - start) / calls * 1e6)
-    return statistics.median(times)
+    time_calls(fn, 5)  # warm-up
+    return statistics.median(time_calls(fn, calls) / calls * 1e6 for _ in range(repeats))
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--calls", type=int, default=100)
-    p.add_argument("--repeats", type=int, default=5)
+    p = make_parser(__doc__)
+    p.add_argument("--threads", type=int, default=2, help="torch threads [default: 2]")
+    p.add_argument("--calls", type=int, default=100, help="calls per timing [default: 100]")
+    p.add_argument("--repeats", type=int, default=5, help="timings per op, median taken [default: 5]")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     keep_freed_memory()

@@ -16,19 +16,17 @@ step is shared out over its G critic updates, as in `redq bench`).
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from collections import defaultdict
-from pathlib import Path
 
+import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from redq_cli.algo.agent import Agent  # noqa: E402
-from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config  # noqa: E402
+from common import add_learner_args, apply_threads, default_steps, make_parser, ring_buffer_size, STEPS_HELP
+from redq_cli.algo.agent import Agent
+from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config
 
 PHASES = ("act", "env step", "sample", "next actions", "target", "critic forward", "critic backward",
           "adam", "polyak", "policy + alpha")
@@ -117,16 +115,12 @@ def timed_training_step(agent: Agent, loop: BenchLoop, clock: PhaseClock) -> Non
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env", default="bipedal")
-    p.add_argument("--algo", default="redq", choices=["redq", "sac"])
-    p.add_argument("-N", type=int, default=None)
-    p.add_argument("-G", type=int, default=None)
-    p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
-    p.add_argument("--steps", type=int, default=None, help="timed env steps (default: ~200 critic updates)")
-    p.add_argument("--threads", type=int, default=0)
+    p = make_parser(__doc__)
+    add_learner_args(p)
+    p.add_argument("--steps", type=int, default=None, help=STEPS_HELP)
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default) [default: 0]")
     p.add_argument("--count-ops", action="store_true",
-                   help="instead of timing, count the aten operations of one training step, per phase")
+                   help="instead of timing, count the aten operations of one training step, per phase [default: off]")
     return p.parse_args(argv)
 
 
@@ -139,12 +133,11 @@ def count_ops(agent: Agent, loop: BenchLoop) -> OpCounter:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, utd=args.G,
+    cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
                                     precision=args.precision, threads=args.threads, rss_1m=False))
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    steps = args.steps or max(2, 200 // cfg.utd)
-    cfg.buffer_size = cfg.start_steps + 10_000
+    apply_threads(args.threads)
+    steps = args.steps or default_steps(cfg.utd)
+    cfg.buffer_size = ring_buffer_size(cfg)
     device = torch.device("cpu")
     loop = BenchLoop(cfg, device)
     agent = Agent(cfg, loop.obs_dim, loop.act_dim, device)

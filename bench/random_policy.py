@@ -11,16 +11,13 @@ reproducible. The results are recorded in redq_cli/algo/envs.py
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
-from pathlib import Path
 
+import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from redq_cli.algo.envs import make_env, resolve_env  # noqa: E402
+from common import make_parser
+from redq_cli.algo.envs import make_env, resolve_env
 
 
 def random_returns(env_name: str, episodes: int) -> list[float]:
@@ -41,7 +38,7 @@ def random_returns(env_name: str, episodes: int) -> list[float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = make_parser(__doc__)
     parser.add_argument("--env", action="append", help="env alias or id (repeatable) [default: lunar, bipedal]")
     parser.add_argument("--episodes", type=int, default=1000, help="episodes per env [default: 1000]")
     args = parser.parse_args()

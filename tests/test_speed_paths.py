@@ -445,56 +445,6 @@ def test_bench_bad_precision_is_one_line_exit_2():
     assert proc.stderr.strip().count("\n") == 0 and "fp16" in proc.stderr
 
 
-# ---------------------------------------------------------------------------- bench/bf16_learning.py
-
-def _fake_run(folder, returns):
-    folder.mkdir(parents=True)
-    lines = ["step,episode,return,length,time_s"]
-    lines += [f"{100 * (i + 1)},{i},{r},100,{i}" for i, r in enumerate(returns)]
-    (folder / "episodes.csv").write_text("\n".join(lines) + "\n")
-
-
-def test_bf16_check_verdict_follows_the_seed_range_rule(tmp_path):
-    """match <=> each precision's mean final return lies inside the other's seed range (min..max)."""
-    import bf16_learning
-
-    args = bf16_learning.parse_args(["--seeds", "0,1", "--last", "2", "--out", str(tmp_path)])
-    finals = {("fp32", 0): [0, 10, 20], ("fp32", 1): [0, 30, 50],   # last-2 means 15 and 40
-              ("bf16", 0): [9, 20, 30], ("bf16", 1): [0, 35, 35]}    # last-2 means 25 and 35
-    for (precision, seed), returns in finals.items():
-        _fake_run(bf16_learning.run_folder(args, precision, seed), returns)
-    summary = bf16_learning.summarise(args, ["fp32", "bf16"], [0, 1])
-    assert summary["runs"]["fp32"]["final_by_seed"] == {0: 15.0, 1: 40.0}
-    assert summary["runs"]["fp32"]["mean"] == 27.5 and summary["runs"]["bf16"]["mean"] == 30.0
-    assert summary["match"]  # 30 in [15, 40] and 27.5 in [25, 35]
-
-    _fake_run(bf16_learning.run_folder(args, "bf16", 2), [60, 60, 60])
-    _fake_run(bf16_learning.run_folder(args, "fp32", 2), [20, 20, 20])
-    summary = bf16_learning.summarise(args, ["fp32", "bf16"], [0, 1, 2])
-    # bf16 mean (25+35+60)/3 = 40 is inside fp32's 15..40, fp32's (15+40+20)/3 = 25 is inside bf16's 25..60
-    assert summary["match"]
-    _fake_run(bf16_learning.run_folder(args, "bf16", 3), [90, 90, 90])
-    _fake_run(bf16_learning.run_folder(args, "fp32", 3), [20, 20, 20])
-    summary = bf16_learning.summarise(args, ["fp32", "bf16"], [0, 1, 2, 3])
-    assert summary["bf16_mean_within_fp32_range"] is False and not summary["match"]  # bf16 52.5 > fp32 max 40
-
-
-def test_bf16_check_runs_checkpoint_so_an_interrupted_check_resumes(tmp_path, monkeypatch):
-    import subprocess as sp
-
-    import bf16_learning
-
-    calls = []
-    monkeypatch.setattr(bf16_learning.subprocess, "run",
-                        lambda cmd, **kw: calls.append(cmd) or sp.CompletedProcess(cmd, 0, "", ""))
-    args = bf16_learning.parse_args(["--out", str(tmp_path), "--save-every", "2500"])
-    bf16_learning.train(args, "bf16", 0)
-    assert calls[-1][calls[-1].index("--save-every") + 1] == "2500"
-    bf16_learning.run_folder(args, "bf16", 0).mkdir(parents=True)  # an interrupted earlier attempt
-    bf16_learning.train(args, "bf16", 0)
-    assert calls[-1][2:4] == ["redq_cli", "resume"] and str(bf16_learning.run_folder(args, "bf16", 0)) in calls[-1]
-
-
 def test_product_recorder_notes_every_matrix_product_and_replay_repeats_them_exactly():
     """bench/floor.py: the products of a forward+backward are recorded with their layouts and FLOPs,
     and the replay dispatches the same products on operands of the same shapes, strides and dtypes."""

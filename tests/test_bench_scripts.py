@@ -1,0 +1,83 @@
+"""The bench scripts' own logic that the package does not test: bf16_learning's verdict and its sweeps,
+and common.py's same-round timing."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+from conftest import ROOT
+from redq_cli.algo.config import resolve_config
+from redq_cli.cli import main as redq_main
+
+sys.path.insert(0, str(ROOT / "bench"))
+import bf16_learning  # noqa: E402
+import common  # noqa: E402
+
+
+def _fake_run(args, precision, seed, returns):
+    """A run folder as `redq sweep` names it, with a real config.json and the given episode returns."""
+    cfg = resolve_config("redq", env="Pendulum-v1", env_id="Pendulum-v1", n_critics=args.N, m_subset=args.M,
+                         utd=args.G, seed=seed, precision=precision)
+    folder = bf16_learning.sweep_folder(args, precision) / f"{cfg.experiment_id}-Pendulum-s{seed}"
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps(cfg.to_json()))
+    lines = ["step,episode,return,length,time_s"]
+    lines += [f"{100 * (i + 1)},{i},{r},100,{i}" for i, r in enumerate(returns)]
+    (folder / "episodes.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_bf16_check_verdict_follows_the_seed_range_rule(tmp_path):
+    """match <=> each precision's mean final return lies inside the other's seed range (min..max)."""
+    args = bf16_learning.parse_args(["--seeds", "0,1", "--last", "2", "--out", str(tmp_path)])
+    finals = {("fp32", 0): [0, 10, 20], ("fp32", 1): [0, 30, 50],   # last-2 means 15 and 40
+              ("bf16", 0): [9, 20, 30], ("bf16", 1): [0, 35, 35]}    # last-2 means 25 and 35
+    for (precision, seed), returns in finals.items():
+        _fake_run(args, precision, seed, returns)
+    summary = bf16_learning.summarise(args, ["fp32", "bf16"], [0, 1])
+    assert summary["runs"]["fp32"]["final_by_seed"] == {0: 15.0, 1: 40.0}
+    assert summary["runs"]["fp32"]["mean"] == 27.5 and summary["runs"]["bf16"]["mean"] == 30.0
+    assert summary["match"]  # 30 in [15, 40] and 27.5 in [25, 35]
+
+    _fake_run(args, "bf16", 2, [60, 60, 60])
+    _fake_run(args, "fp32", 2, [20, 20, 20])
+    summary = bf16_learning.summarise(args, ["fp32", "bf16"], [0, 1, 2])
+    # bf16 mean (25+35+60)/3 = 40 is inside fp32's 15..40, fp32's (15+40+20)/3 = 25 is inside bf16's 25..60
+    assert summary["match"]
+    _fake_run(args, "bf16", 3, [90, 90, 90])
+    _fake_run(args, "fp32", 3, [20, 20, 20])
+    summary = bf16_learning.summarise(args, ["fp32", "bf16"], [0, 1, 2, 3])
+    assert summary["bf16_mean_within_fp32_range"] is False and not summary["match"]  # bf16 52.5 > fp32 max 40
+
+
+def test_bf16_check_final_return_is_the_plain_mean_of_the_last_episodes(tmp_path):
+    args = bf16_learning.parse_args(["--seeds", "0", "--last", "3", "--out", str(tmp_path)])
+    returns = list(np.random.default_rng(0).normal(size=11))
+    _fake_run(args, "fp32", 0, returns)
+    record = bf16_learning.runs_by_seed(args, "fp32")[0]
+    assert abs(bf16_learning.final_return(record, 3) - float(np.mean(returns[-3:]))) < 1e-12
+
+
+def test_bf16_check_is_one_redq_sweep_per_precision_that_checkpoints(tmp_path, capsys):
+    """Skip / resume / start is the sweep's planning: the script's command is a valid `redq sweep`
+    that puts each precision's seeds in <out>/<precision>/ and saves every --save-every steps."""
+    args = bf16_learning.parse_args(["--env", "Pendulum-v1", "--seeds", "0-1", "--steps", "3000",
+                                     "--start-steps", "500", "--save-every", "2500", "--out", str(tmp_path)])
+    cmd = bf16_learning.sweep_command(args, "bf16", workers=1)
+    assert cmd[1:4] == ["-m", "redq_cli", "sweep"]
+    assert cmd[cmd.index("--save-every") + 1] == "2500" and cmd[cmd.index("--precision") + 1] == "bf16"
+    assert redq_main([*cmd[3:], "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert f"sweep {tmp_path / 'bf16'}: 2 runs (2 start)" in out
+    assert "REDQ_alphaauto_N5_G5_M2-Pendulum-s0" in out and "REDQ_alphaauto_N5_G5_M2-Pendulum-s1" in out
+
+
+def test_rotating_rounds_change_the_order_and_speedups_pair_runs_of_one_round():
+    order = []
+    jobs = {name: (lambda name=name: order.append(name) or 1.0) for name in "abc"}
+    results = common.in_rotating_rounds(jobs, 3, after_round=lambda r, res: None)
+    assert order == list("abc" "bca" "cab") and results == {n: [1.0] * 3 for n in "abc"}
+    # same-round ratios 2, 2, 3: median 2; the ratio of the medians (6 / 2) would say 3
+    assert common.same_round_speedup([2.0, 6.0, 6.0], [1.0, 3.0, 2.0]) == 2.0
