@@ -12,7 +12,7 @@ A reduced check that fits in about half an hour on 2 shared cores:
 
 Each precision is one `redq sweep` over the seeds, in the sweep folder
 <out>/<precision>/ (its log in <out>/<precision>.log); the two sweeps run at
-the same time, each with half of --workers. Skipping finished runs, resuming
+the same time, each with half of --workers (at least one). Skipping finished runs, resuming
 interrupted ones from their latest checkpoint (every --save-every steps) and
 starting missing ones is the sweep's own planning, so the script can be
 stopped and re-run with the same command. (Folders of this script's earlier

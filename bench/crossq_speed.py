@@ -14,7 +14,7 @@ env steps/s, the analytic matrix-product GFLOP per env step, and its speed
 relative to REDQ N=10 G=20's in the same precision, both as the median of
 same-round ratios and as the ratio of best rounds. On a machine shared with
 other work the best round is the least disturbed one and the better estimate
-of what the step costs; docs/performance.md quotes it.
+of what the step costs; docs/performance.md quotes the median.
 """
 
 from __future__ import annotations
