@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-STEPS_HELP = "timed env steps per learner per round (default: about 200 critic updates)"
+STEPS_HELP = "timed env steps per learner per round [default: about 200 critic updates]"
 
 
 # ---------------------------------------------------------------------------- flags
@@ -48,15 +48,21 @@ def add_learner_args(p: argparse.ArgumentParser, env: str = "bipedal", algos: tu
     p.add_argument("-M", type=int, default=None, help="target-subset size [default: from --algo]")
     p.add_argument("-G", type=int, default=None, help="critic updates per env step [default: from --algo]")
     if precision:
-        p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"], help="[default: fp32]")
+        p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
+                       help="precision of the hidden-layer matrix products [default: fp32]")
 
 
-def add_timing_args(p: argparse.ArgumentParser, rounds: int = 5) -> None:
-    """--steps, --rounds, --threads, --json: how long and on how many threads a script times."""
+def add_timing_args(p: argparse.ArgumentParser, rounds: Optional[int] = 5, json_out: bool = True) -> None:
+    """--steps, --rounds, --threads, --json: how long and on how many threads a script times.
+
+    rounds=None leaves out --rounds (a script that times once), json_out=False leaves out --json.
+    """
     p.add_argument("--steps", type=int, default=None, help=STEPS_HELP)
-    p.add_argument("--rounds", type=int, default=rounds, help=f"timing rounds [default: {rounds}]")
+    if rounds is not None:
+        p.add_argument("--rounds", type=int, default=rounds, help=f"timing rounds [default: {rounds}]")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default) [default: 0]")
-    p.add_argument("--json", action="store_true", help="print one JSON document instead of a table [default: off]")
+    if json_out:
+        p.add_argument("--json", action="store_true", help="print one JSON document instead of a table [default: off]")
 
 
 def apply_threads(threads: int) -> None:

@@ -24,7 +24,7 @@ import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from common import add_learner_args, apply_threads, default_steps, make_parser, ring_buffer_size, STEPS_HELP
+from common import add_learner_args, add_timing_args, apply_threads, default_steps, make_parser, ring_buffer_size
 from redq_cli.algo.agent import Agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config
 
@@ -117,8 +117,7 @@ def timed_training_step(agent: Agent, loop: BenchLoop, clock: PhaseClock) -> Non
 def parse_args(argv=None):
     p = make_parser(__doc__)
     add_learner_args(p)
-    p.add_argument("--steps", type=int, default=None, help=STEPS_HELP)
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default) [default: 0]")
+    add_timing_args(p, rounds=None, json_out=False)
     p.add_argument("--count-ops", action="store_true",
                    help="instead of timing, count the aten operations of one training step, per phase [default: off]")
     return p.parse_args(argv)
