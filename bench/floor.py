@@ -4,7 +4,7 @@
     python bench/floor.py --algo sac
     python bench/floor.py --precision bf16 --json
 
-For each learner (the plain reference of bench/reference_redq.py and our
+For each learner (the plain reference of tests/reference_redq.py and our
 Agent), one training step runs under `ProductRecorder`, which notes every
 matrix product it dispatches (mm, bmm, addmm, baddbmm: shapes, strides,
 dtypes, so transposed and broadcast operands stay as they were). The script
@@ -40,6 +40,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # reference_redq.py: the tests' oracle
 
 from redq_cli.algo.agent import Agent  # noqa: E402
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps  # noqa: E402

@@ -55,8 +55,8 @@ def test_preset_follows_the_paper_and_the_authors_code():
     assert agent.alpha_optimizer.param_groups[0]["betas"] == (0.9, 0.999)  # as in the authors' code
     assert all(g["lr"] == 1e-3 for o in (agent.policy_optimizer, agent.critic_optimizer, agent.alpha_optimizer)
                for g in o.param_groups)
-    assert agent.update_path.startswith("autograd") and not agent.policy_gradient_by_hand
-    assert not agent.critic_ensemble.is_plain_relu_mlp and not agent.policy.is_plain_relu_trunk
+    assert agent.update_path.startswith("autograd") and agent.kernels.ran == "autograd"
+    assert "batch renormalization" in agent.kernels.why and "policy_gradient" not in vars(agent)
     # input plus two hidden layers, in both networks
     assert len(renorm_layers(agent.critic_ensemble)) == len(renorm_layers(agent.policy)) == 3
 
@@ -255,6 +255,7 @@ def test_train_records_widths_phase_and_path_and_eval_loads_it(tmp_path):
     assert status["agent"]["batch_renorm"]["policy"]["calls"] == 48
     assert status["agent"]["batch_renorm"]["policy"]["phase"].startswith("warm-up")
     assert status["agent"]["update_path"].startswith("autograd")
+    assert status["agent"]["kernels"]["ran"] == "autograd" and "batch renormalization" in status["agent"]["kernels"]["why"]
     # redq eval rebuilds the batch-renorm policy, in eval mode: it reproduces the training evaluation exactly
     proc = run_redq("eval", run, "--episodes", "1", "--json", check=True)
     assert json.loads(proc.stdout)["mean_return"] == float(read_rows(run / "evals.csv")[-1]["mean_return"])

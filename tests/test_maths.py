@@ -1,4 +1,4 @@
-"""The REDQ maths against independent computations."""
+"""The REDQ maths against independent computations, on both implementations of the update (--kernels)."""
 
 from __future__ import annotations
 
@@ -11,15 +11,34 @@ from torch import nn
 
 from redq_cli.algo.agent import Agent, Batch
 from redq_cli.algo.config import resolve_config
+from redq_cli.algo.kernels.fused_nets import use_fused_forward
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
 
 OBS, ACT, B = 5, 2, 16
+KERNELS = {"kernels": "auto"}  # set per test by `implementation`
+
+
+@pytest.fixture(autouse=True, params=["fused", "autograd"])
+def implementation(request, monkeypatch):
+    """Every test here runs on both implementations (DroQ's critics: autograd only, so `auto` there)."""
+    monkeypatch.setitem(KERNELS, "kernels", request.param)
 
 
 def make_agent(algo="redq", **kw) -> Agent:
     torch.manual_seed(0)
-    cfg = resolve_config(algo, hidden=(16, 16), start_steps=256, **kw)
-    return Agent(cfg, OBS, ACT, torch.device("cpu"))
+    kernels = KERNELS["kernels"] if algo != "droq" else "auto"
+    cfg = resolve_config(algo, hidden=(16, 16), start_steps=256, kernels=kernels, **kw)
+    agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
+    assert agent.kernels.ran == ("autograd" if algo == "droq" else kernels)
+    return agent
+
+
+def make_ensemble(n_critics: int, hidden, layer_norm: bool = False) -> CriticEnsemble:
+    """A critic ensemble of this test's implementation (the fused one runs plain ReLU critics only)."""
+    ensemble = CriticEnsemble(n_critics, OBS, ACT, hidden, layer_norm=layer_norm)
+    if KERNELS["kernels"] == "fused" and not layer_norm:
+        use_fused_forward(ensemble)
+    return ensemble
 
 
 def make_batch(seed=1, terminated=None) -> Batch:
@@ -64,7 +83,7 @@ def set_constant_outputs(ensemble: CriticEnsemble, values) -> None:
 @pytest.mark.parametrize("layer_norm", [False, True])
 def test_batched_ensemble_equals_separate_mlps_forward_and_gradients(layer_norm):
     torch.manual_seed(0)
-    ens = CriticEnsemble(4, OBS, ACT, (16, 8), layer_norm=layer_norm)
+    ens = make_ensemble(4, (16, 8), layer_norm=layer_norm)
     with torch.no_grad():  # non-trivial LayerNorm affine so its gradient path is exercised
         for p in [*ens.norm_weights, *ens.norm_biases]:
             p.add_(torch.randn_like(p) * 0.1)
@@ -88,7 +107,7 @@ def test_batched_ensemble_equals_separate_mlps_forward_and_gradients(layer_norm)
 
 def test_members_evaluates_only_the_chosen_critics():
     torch.manual_seed(0)
-    ens = CriticEnsemble(5, OBS, ACT, (8,))
+    ens = make_ensemble(5, (8,))
     batch = make_batch()
     members = torch.tensor([3, 1])
     sub = ens(batch.obs, batch.act, members=members)

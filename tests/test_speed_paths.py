@@ -1,9 +1,10 @@
 """Every speed path of the update against the plain computation.
 
 Tolerances (all on CPU):
-- fp32 batched ensemble + fused Adam + foreach polyak vs the plain per-critic
-  reference (bench/reference_redq.py), whole updates: 1e-5 absolute on weights
-  (the two Adams order their float operations differently);
+- fp32 batched ensemble + fused Adam + foreach polyak, on either
+  implementation (--kernels fused and autograd), vs the plain per-critic
+  reference (tests/reference_redq.py), whole updates: 1e-5 absolute on
+  weights (the two Adams order their float operations differently);
 - torch.compile vs eager, whole updates: 1e-5 absolute on weights;
 - bf16 autocast vs fp32 forward: 3e-2 of the output scale (bf16 keeps 8 bits
   of mantissa); gradients: cosine similarity above 0.99;
@@ -12,11 +13,11 @@ Tolerances (all on CPU):
   Q values 1e-5 relative / 1e-6 absolute, input gradients the same (weight
   gradients are covered by test_maths' ensemble-vs-separate-MLPs test);
 - sign-bit ReLU and its mask vs torch.relu / torch.where: bit-identical;
-- the autograd-free policy trunk vs the nn.Module path: 1e-6 in fp32, 2e-2
-  in bf16;
+- the autograd-free policy trunk vs the nn.Module path: bit-identical in
+  fp32, 2e-2 in bf16;
 - the policy objective's gradient written out (policy_gradient.py) vs
-  autograd of Agent.policy_loss: 1e-6 (loss, log pi, every gradient), and
-  whole updates on either path: 1e-6 on weights.
+  autograd of Agent.policy_loss: 1e-6 (loss, log pi, every gradient).
+Whole updates of the two implementations against each other: test_kernels.py.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from redq_cli.train.bench import flops_per_update
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import resolve_config
 from redq_cli.algo.kernels.ensemble_mlp import relu_by_sign_bit_, relu_mask_backward
+from redq_cli.algo.kernels.fused_nets import distribution_without_autograd, use_fused_forward
 from redq_cli.algo.nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
 from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
 from redq_cli.algo.kernels.speed import compiler_missing_reason, keep_freed_memory
@@ -100,11 +102,13 @@ def copy_into_reference(agent: Agent, ref: ReferenceREDQ) -> None:
                     lin.bias.copy_(ens.biases[layer][i, 0])
 
 
-def test_fp32_update_matches_the_plain_per_critic_reference():
+@pytest.mark.parametrize("kernels", ["fused", "autograd"])
+def test_fp32_update_matches_the_plain_per_critic_reference(kernels):
     """Batched ensemble, one fused Adam, foreach polyak, detached critics in the policy step == the plain code."""
-    cfg = small_cfg(m_subset=3)  # M = N: the target subset is all critics, so both draw no subset randomness
+    cfg = small_cfg(m_subset=3, kernels=kernels)  # M = N: the target subset is all critics: no subset draws
     torch.manual_seed(0)
     agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
+    assert agent.kernels.ran == kernels
     ref = ReferenceREDQ(OBS, ACT, cfg.n_critics, cfg.m_subset, cfg.critic_hidden, cfg.lr, cfg.gamma, cfg.tau, None)
     copy_into_reference(agent, ref)
     agent.sample_target_subset = lambda: torch.arange(cfg.n_critics)  # consume no RNG, like the reference
@@ -199,26 +203,6 @@ def test_policy_gradient_by_hand_equals_the_float64_gradient(alpha, clamped):
     assert all(torch.equal(p.grad, g) for p, g in zip(agent.critic_ensemble.parameters(), critic_grads))
 
 
-def test_policy_gradient_by_hand_is_used_where_it_applies_and_updates_like_autograd():
-    assert Agent(small_cfg(), OBS, ACT, torch.device("cpu")).policy_gradient_by_hand
-    assert not Agent(small_cfg(precision="bf16"), OBS, ACT, torch.device("cpu")).policy_gradient_by_hand
-    assert not Agent(resolve_config("droq", hidden=(32, 32)), OBS, ACT, torch.device("cpu")).policy_gradient_by_hand
-    cfg = resolve_config("sac", hidden=(32, 32), batch_size=64, start_steps=64)
-    buf = filled_buffer()
-    agents = []
-    for by_hand in (True, False):
-        torch.manual_seed(0)
-        agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
-        agent.policy_gradient_by_hand = by_hand
-        rng = np.random.default_rng(0)
-        for _ in range(4):
-            agent.update(buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu")))
-        agents.append(agent)
-    assert max_diff(all_params(agents[0]), all_params(agents[1])) < 1e-6
-    assert abs(float(agents[0].log_alpha) - float(agents[1].log_alpha)) < 1e-6
-    assert float(agents[0].log_alpha) != 0.0
-
-
 def test_detached_parameters_keep_values_and_input_gradients():
     torch.manual_seed(0)
     ens = CriticEnsemble(3, OBS, ACT, (16, 16), dropout=0.0, layer_norm=True)
@@ -249,6 +233,7 @@ def test_fused_ensemble_input_gradients_match_separate_mlps():
     """The policy objective's path: gradients reach the action through the hand-written backward only."""
     torch.manual_seed(0)
     ens = CriticEnsemble(3, OBS, ACT, (16, 16))
+    use_fused_forward(ens)
     obs = torch.randn(8, OBS)
     act = torch.randn(8, ACT, requires_grad=True)
     q = ens(obs, act, detach_params=True)
@@ -276,11 +261,13 @@ def test_policy_trunk_without_autograd_equals_the_module_path(precision):
     ctx = torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else contextlib.nullcontext()
     with ctx:
         with torch.no_grad():
-            fast = policy.distribution(obs)
-        module = policy.distribution(obs)  # grad enabled: nn.Linear/nn.ReLU under autocast
+            fast = distribution_without_autograd(policy, obs)
+        module = policy.distribution(obs)  # nn.Linear/nn.ReLU under autocast
     for a, b in zip(fast, module):
-        tol = 1e-6 if precision == "fp32" else 2e-2
-        torch.testing.assert_close(a, b.detach(), rtol=tol, atol=tol)
+        if precision == "fp32":
+            assert torch.equal(a, b.detach())
+        else:
+            torch.testing.assert_close(a, b.detach(), rtol=2e-2, atol=2e-2)
 
 
 def test_phase_timer_runs_exactly_the_update():
@@ -405,7 +392,8 @@ def test_compiled_update_matches_eager():
     cfg = small_cfg()
     eager, out_e = trained_agent(cfg)
     compiled, out_c = trained_agent(small_cfg(compile=True))
-    assert compiled._critic_objective is not compiled.critic_objective  # really the compiled path
+    assert compiled.kernels.ran == "autograd" and "compile" in compiled.kernels.why
+    assert "critic_objective" in vars(compiled) and "policy_loss" in vars(compiled)  # really the compiled path
     assert max_diff(all_params(eager), all_params(compiled)) < 1e-5
     assert all(abs(float(out_e[k]) - float(out_c[k])) < 1e-4 for k in out_e)
 
@@ -502,6 +490,7 @@ def test_product_recorder_notes_every_matrix_product_and_replay_repeats_them_exa
 
     batch, width = 32, 16
     ensemble = CriticEnsemble(3, OBS, ACT, (width,))  # its input is broadcast to the 3 critics (stride 0)
+    use_fused_forward(ensemble)  # as the agent runs it under --kernels fused (the default where it applies)
     obs, act = torch.randn(batch, OBS), torch.randn(batch, ACT)
 
     def forward_backward():

@@ -14,16 +14,18 @@ One environment step triggers `update(batches)`:
 All randomness (subset draws, action noise, dropout) comes from torch's global
 generator, whose state the checkpoint store saves.
 
-Speed without changing the algorithm (see speed.py, ensemble_mlp.py and
-policy_gradient.py): the N critics are one batched ensemble with a
-hand-written backward and one fused Adam over its stacked tensors, the
-policy step's gradient is written out too (eager fp32), polyak is one
-foreach lerp, the G minibatches' next actions come from one policy pass,
-nothing here reads a value back to the host (the trainer reads the
-returned scalars every log_every steps), freed tensor memory stays in the
-heap for reuse (keep_freed_memory), and with --compile the two
-differentiable objectives (lines 8-10 and line 12) run through
-torch.compile.
+This is the reference implementation: plain autograd over the batched
+ensemble of nets.py. The N critics are one module with stacked parameters
+and one Adam, polyak is one foreach lerp, the G minibatches' next actions
+come from one policy pass, and nothing here reads a value back to the host
+(the trainer reads the returned scalars every log_every steps).
+
+The hand-written kernels are a second implementation of the same update
+(algo/kernels/): `choose_kernels`, called once at the end of `__init__`,
+replaces `critic_objective`, `policy_loss`, `policy_gradient` or
+`action_distribution` on the instance (and re-classes the critic ensembles)
+as `--kernels` and `--compile` resolve, and returns what it chose, which the
+run records (`summary`). Speed facts live there.
 """
 
 from __future__ import annotations
@@ -36,9 +38,9 @@ import torch
 
 from redq_cli.algo.batch_renorm import RenormSettings
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy
-from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
-from redq_cli.algo.kernels.speed import adam_options, keep_freed_memory, maybe_compile, step_begin
+from redq_cli.algo.kernels.speed import adam_options
+from redq_cli.algo.kernels.switch import choose_kernels, describe_update_path
+from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy, sample_squashed_gaussian
 
 
 @dataclass
@@ -84,7 +86,6 @@ class Agent:
     def __init__(self, cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device) -> None:
         self.cfg = cfg
         self.device = device
-        keep_freed_memory()
         policy, critics = build_networks(cfg, obs_dim, act_dim)
         self.policy, self.critic_ensemble = policy.to(device), critics.to(device)
         self.target_ensemble = self.make_target_ensemble()
@@ -99,12 +100,8 @@ class Agent:
         if cfg.alpha is not None:
             with torch.no_grad():
                 self.log_alpha.fill_(float(torch.log(torch.tensor(cfg.alpha))))
-        # Eager or compiled versions of the two differentiable objectives.
-        self._critic_objective = maybe_compile(self.critic_objective, device, cfg.compile)
-        self._policy_loss = maybe_compile(self.policy_loss, device, cfg.compile)
-        # policy_loss's gradient written out (policy_gradient.py) where it applies: eager fp32, plain ReLU networks.
-        self.policy_gradient_by_hand = (cfg.precision == "fp32" and not cfg.compile
-                                        and self.critic_ensemble.is_plain_relu_mlp and self.policy.is_plain_relu_trunk)
+        # The implementation of the update, chosen once: --kernels fused may replace methods below.
+        self.kernels = choose_kernels(cfg, self)
 
     def make_target_ensemble(self) -> CriticEnsemble:
         """phi_targ_i <- phi_i (line 1); polyak-averaged after every critic step."""
@@ -116,15 +113,12 @@ class Agent:
 
     @property
     def update_path(self) -> str:
-        """Which implementation the update runs on (recorded in checkpoints and status.json)."""
-        critics = ("fused ensemble backward (ensemble_mlp.py)" if self.critic_ensemble.is_plain_relu_mlp
-                   and not self.cfg.compile else "autograd")
-        policy = "written-out gradient (policy_gradient.py)" if self.policy_gradient_by_hand else "autograd"
-        return f"critics: {critics}; policy: {policy}" + ("; torch.compile" if self.cfg.compile else "")
+        """Which implementation the update runs on, in words (recorded in checkpoints and status.json)."""
+        return describe_update_path(self.kernels, self.cfg)
 
     def summary(self) -> dict:
-        """What a run records about its agent beyond config.json."""
-        return {"update_path": self.update_path}
+        """What a run records about its agent beyond config.json: the implementation that ran, and why."""
+        return {"update_path": self.update_path, "kernels": self.kernels.record()}
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -141,8 +135,13 @@ class Agent:
     def act(self, obs, deterministic: bool = False):
         """One action in [-1, 1] for a single observation (numpy in, numpy out)."""
         obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
-        action = self.policy.deterministic(obs_t) if deterministic else self.policy.sample(obs_t)[0]
+        mean, log_std = self.action_distribution(obs_t)
+        action = torch.tanh(mean) if deterministic else sample_squashed_gaussian(mean, log_std).action
         return action.squeeze(0).cpu().numpy()
+
+    def action_distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """pi(.|s)'s mean and log std where no gradient is needed: acting and the targets' next actions."""
+        return self.policy.distribution(obs)
 
     # ------------------------------------------------------------------ Algorithm 1
     def sample_target_subset(self) -> torch.Tensor:
@@ -160,7 +159,7 @@ class Agent:
         """
         next_obs = torch.cat([batch.next_obs for batch in batches])
         with self.autocast():
-            action, log_prob = self.policy.sample(next_obs)
+            action, log_prob, *_ = sample_squashed_gaussian(*self.action_distribution(next_obs))
         chunks = zip(action.chunk(len(batches)), log_prob.float().chunk(len(batches)))
         return [NextActions(a, lp) for a, lp in chunks]
 
@@ -185,14 +184,13 @@ class Agent:
 
     def critic_objective(self, batch: Batch, members: torch.Tensor,
                          next_actions: NextActions) -> tuple[torch.Tensor, torch.Tensor]:
-        """Lines 8-10 as one differentiable function (the unit torch.compile captures)."""
+        """Lines 8-10 as one differentiable function (the unit --compile compiles)."""
         target = self.compute_target(batch, members, next_actions)
         return self.critic_loss(batch, target)
 
     def update_critics(self, batch: Batch, next_actions: NextActions) -> tuple[torch.Tensor, torch.Tensor]:
-        step_begin(self.device)
         members = self.sample_target_subset()
-        loss, mean_q = self._critic_objective(batch, members, next_actions)
+        loss, mean_q = self.critic_objective(batch, members, next_actions)
         self.critic_optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_optimizer.step()
@@ -213,26 +211,23 @@ class Agent:
         log_prob = log_prob.float()
         return (self.alpha * log_prob - q_mean).mean(), log_prob.detach()
 
+    def policy_gradient(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The policy loss and log pi(a~|s), with the loss's gradient accumulated into the policy's .grad."""
+        loss, log_prob = self.policy_loss(obs)
+        loss.backward()
+        return loss.detach(), log_prob
+
     def update_policy_and_alpha(self, obs: torch.Tensor) -> torch.Tensor:
-        step_begin(self.device)
         self.policy_optimizer.zero_grad(set_to_none=True)
-        if self.policy_gradient_by_hand:  # the same gradient, filled into the policy's .grad directly
-            loss, log_prob = policy_loss_with_gradient(self.policy, self.critic_ensemble, obs, self.alpha)
-            losses_to_backpropagate = []
-        else:
-            loss, log_prob = self._policy_loss(obs)
-            losses_to_backpropagate = [loss]
+        loss, log_prob = self.policy_gradient(obs)
         if self.alpha_optimizer is not None:
-            # One backward pass for both: the policy loss sees alpha detached and the alpha loss
-            # log pi detached, so each parameter gets exactly the gradient of its own loss.
+            # log pi is detached here and alpha is detached in the policy loss: each gets its own loss's gradient.
             self.alpha_optimizer.zero_grad(set_to_none=True)
-            losses_to_backpropagate.append(self.alpha_loss(log_prob))
-        if losses_to_backpropagate:
-            sum(losses_to_backpropagate).backward()
+            self.alpha_loss(log_prob).backward()
         self.policy_optimizer.step()
         if self.alpha_optimizer is not None:
             self.alpha_optimizer.step()
-        return loss.detach()
+        return loss
 
     def alpha_loss(self, log_prob: torch.Tensor) -> torch.Tensor:
         """-log alpha (log pi + target entropy): its gradient moves alpha towards the target entropy."""
@@ -242,9 +237,7 @@ class Agent:
         """G critic steps, then one policy (and alpha) step on the last minibatch."""
         for batch, next_actions in zip(batches, self.sample_next_actions(batches)):
             critic_loss, mean_q = self.update_critics(batch, next_actions)
-        # Clones: under CUDA graphs the next replay would overwrite a graph's own outputs.
-        critic_loss, mean_q = critic_loss.clone(), mean_q.clone()
-        policy_loss = self.update_policy_and_alpha(batches[-1].obs).clone()
+        policy_loss = self.update_policy_and_alpha(batches[-1].obs)
         return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": policy_loss}
 
     # ------------------------------------------------------------------ state

@@ -14,6 +14,8 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
+from redq_cli.algo.kernels import KERNELS, fused_unsupported_reason
+
 
 class ConfigError(ValueError):
     """Bad user input: the CLI prints the message on one line and exits with 2."""
@@ -101,6 +103,7 @@ class RunConfig:
     threads: int = 0  # 0: leave torch's default
     precision: str = "fp32"
     compile: bool = False
+    kernels: str = "auto"  # the update's implementation (algo/kernels/): auto, fused or autograd
 
     @property
     def alpha_auto(self) -> bool:
@@ -215,7 +218,7 @@ ALGORITHM_FIELDS = (
 )
 # Fields `resume` may change; they do not alter the learning trajectory.
 RESUME_SAFE_FIELDS = ("steps", "device", "threads", "eval_every", "save_every", "keep",
-                      "video_every", "log_every", "compile", "milestone_every")
+                      "video_every", "log_every", "compile", "milestone_every", "kernels")
 
 
 def format_alpha(alpha: Optional[float]) -> str:
@@ -375,3 +378,6 @@ def validate(cfg: RunConfig) -> None:
          f"--device must be auto, cpu or cuda, got {cfg.device!r}")
     need(cfg.threads >= 0, f"--threads must be >= 0, got {cfg.threads}")
     need(cfg.precision in ("fp32", "bf16"), f"--precision must be fp32 or bf16, got {cfg.precision!r}")
+    need(cfg.kernels in KERNELS, f"--kernels must be one of {', '.join(KERNELS)}, got {cfg.kernels!r}")
+    unsupported = fused_unsupported_reason(cfg) if cfg.kernels == "fused" else None
+    need(unsupported is None, f"--kernels fused cannot run this configuration: {unsupported} (use auto or autograd)")

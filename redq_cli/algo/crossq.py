@@ -28,10 +28,10 @@ without the authors' factor 1/2 (Adam's step does not depend on a constant
 factor of the loss, up to its epsilon), and torch's default initialisation
 of the linear layers instead of Flax's (LeCun normal weights, zero biases).
 
-Speed path: batch renormalization has no hand-written backward, so CrossQ
-always runs on plain autograd (`update_path`), never on ensemble_mlp.py's
-fused ensemble backward, policy_gradient.py's written-out policy gradient or
-the sign-bit ReLU; the choice is made here, by class, and recorded.
+Implementation: batch renormalization has no hand-written backward, so
+CrossQ always runs on the autograd implementation (`--kernels auto` resolves
+to autograd and records why; `--kernels fused` is refused), never on
+algo/kernels/'s fused ensemble, written-out policy gradient or sign-bit ReLU.
 """
 
 from __future__ import annotations
@@ -43,7 +43,6 @@ from torch import nn
 
 from redq_cli.algo.agent import Agent, Batch, NextActions
 from redq_cli.algo.batch_renorm import renorm_phase
-from redq_cli.algo.kernels.speed import step_begin
 
 
 @contextmanager
@@ -61,8 +60,8 @@ class CrossQAgent(Agent):
 
     def __init__(self, cfg, obs_dim: int, act_dim: int, device: torch.device) -> None:
         super().__init__(cfg, obs_dim, act_dim, device)
-        if self.critic_ensemble.is_plain_relu_mlp or self.policy_gradient_by_hand:
-            raise ValueError("CrossQ needs batch-renormalized networks (cfg.batch_renorm)")
+        if not self.critic_ensemble.batch_renorm or self.kernels.fused:
+            raise ValueError("CrossQ needs batch-renormalized networks (cfg.batch_renorm), on autograd")
         self.policy.eval()
         self.critic_ensemble.eval()
         self.critic_steps = 0  # over the whole run: the policy delay counts these (checkpointed)
@@ -70,11 +69,6 @@ class CrossQAgent(Agent):
 
     def make_target_ensemble(self) -> None:
         return None  # no target networks: the joint pass's next-state half is the bootstrap
-
-    @property
-    def update_path(self) -> str:
-        return "autograd (batch renormalization has no hand-written backward)" + (
-            "; torch.compile" if self.cfg.compile else "")
 
     def summary(self) -> dict:
         return {**super().summary(), "critic_steps": self.critic_steps,
@@ -94,9 +88,8 @@ class CrossQAgent(Agent):
         return loss, q_now.detach().mean()
 
     def update_critics(self, batch: Batch, next_actions: NextActions) -> tuple[torch.Tensor, torch.Tensor]:
-        step_begin(self.device)
         with training_mode(self.critic_ensemble):
-            loss, mean_q = self._critic_objective(batch, next_actions)
+            loss, mean_q = self.critic_objective(batch, next_actions)
         self.critic_optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_optimizer.step()
@@ -128,8 +121,7 @@ class CrossQAgent(Agent):
             critic_loss, mean_q = self.update_critics(batch, next_actions)
             if self.critic_steps % self.cfg.policy_delay == 0:
                 self.last_policy_loss = self.update_policy_and_alpha(batch.obs)
-        return {"critic_loss": critic_loss.clone(), "mean_q": mean_q.clone(),
-                "policy_loss": self.last_policy_loss.clone()}
+        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": self.last_policy_loss}
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:

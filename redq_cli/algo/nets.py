@@ -12,25 +12,22 @@ critics' 256 -> 1 output layer (a Q value of 200 in bf16 would be off by up to
 0.5) and the policy's mean / log-std heads (the log-probabilities). They are a
 tiny share of the work. Weights are always fp32 (autocast casts copies).
 
-In eager mode a plain ReLU ensemble (no dropout, no LayerNorm) runs through
-`ensemble_mlp.EnsembleReluMLP`, whose hand-written backward does one pass per
-step; DroQ's critics, CrossQ's batch-renormalized critics and policy
-(batch_renorm.py) and everything under torch.compile use the autograd ops
-here. Acting and the targets' next actions (no autograd) run the policy trunk
-with explicit casts too (`_trunk_without_autograd`).
+This is the reference implementation: plain autograd ops, whatever the
+grad mode or the compiler. The fused implementation (algo/kernels/, chosen
+once per run by `--kernels`) subclasses these modules; nothing here branches
+on it.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Optional, Sequence
+from typing import NamedTuple, Optional, Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from redq_cli.algo.batch_renorm import BatchRenorm, RenormSettings
-from redq_cli.algo.kernels.ensemble_mlp import ensemble_relu_mlp, relu_by_sign_bit_
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
@@ -76,15 +73,7 @@ class CriticEnsemble(nn.Module):
         objective) without toggling requires_grad on the parameters, which
         would also make torch.compile recompile.
         """
-        x = torch.cat([obs, act], dim=-1)
-        k = self.n_critics if members is None else members.shape[0]
-        if self.batch_renorm and members is not None:
-            raise ValueError("batch-renormalized critics keep statistics per critic: evaluate all of them")
-        if x.dim() == 2:
-            x = x.unsqueeze(0).expand(k, *x.shape)
-        if self.is_plain_relu_mlp and not torch.compiler.is_compiling():
-            # Eager: the hand-written backward. Under torch.compile, inductor fuses the plain ops below itself.
-            return ensemble_relu_mlp(x, self.stacked_params(members, detach_params), compute_dtype(x))
+        x = self.joint_input(obs, act, members)
         *hidden_layers, output_layer = range(len(self.weights))
         if self.batch_renorm:
             x = self.renorms[0](x, detach_params)
@@ -104,17 +93,22 @@ class CriticEnsemble(nn.Module):
             q = torch.baddbmm(b, x.float(), w)
         return q.squeeze(-1)
 
+    def joint_input(self, obs: torch.Tensor, act: torch.Tensor, members: Optional[torch.Tensor]) -> torch.Tensor:
+        """[s; a] for each evaluated critic: [K, B, obs + act] (a broadcast view when obs/act are [B, dim])."""
+        x = torch.cat([obs, act], dim=-1)
+        k = self.n_critics if members is None else members.shape[0]
+        if self.batch_renorm and members is not None:
+            raise ValueError("batch-renormalized critics keep statistics per critic: evaluate all of them")
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(k, *x.shape)
+        return x
+
     @property
     def batch_renorm(self) -> bool:
         return len(self.renorms) > 0
 
-    @property
-    def is_plain_relu_mlp(self) -> bool:
-        """No dropout, LayerNorm or batch renorm: the hand-written forward/backward of ensemble_mlp.py applies."""
-        return self.dropout == 0 and not self.layer_norm and not self.batch_renorm and len(self.weights) >= 2
-
     def stacked_params(self, members: Optional[torch.Tensor] = None, detach: bool = False) -> list[torch.Tensor]:
-        """[W_1, b_1, ..., W_out, b_out] of the critics in `members` (all when None), as ensemble_mlp takes them."""
+        """[W_1, b_1, ..., W_out, b_out] of the critics in `members` (all when None), in layer order."""
         params = []
         for w, b in zip(self.weights, self.biases):
             params.extend(self._pick(w, b, members, detach))
@@ -151,6 +145,27 @@ def mlp(sizes: Sequence[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+class SquashedSample(NamedTuple):
+    """a = tanh(u), u = mean + std * noise, and log pi(a); `noise` and `std` for a gradient written out."""
+
+    action: torch.Tensor
+    log_prob: torch.Tensor
+    noise: torch.Tensor
+    std: torch.Tensor
+
+
+def sample_squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor) -> SquashedSample:
+    """The reparameterised draw of pi(.|s) from its mean and log std: noise ~ N(0, I) from torch's global generator.
+
+    The one place the policy's action noise is drawn (`TanhGaussianPolicy.sample`, the agent's acting and
+    next actions, the written-out policy gradient): every implementation consumes the same random stream.
+    """
+    std = log_std.exp()
+    noise = torch.randn_like(mean)
+    pre_tanh = mean + std * noise
+    return SquashedSample(torch.tanh(pre_tanh), squashed_gaussian_log_prob(mean, log_std, pre_tanh), noise, std)
+
+
 def squashed_gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, pre_tanh: torch.Tensor) -> torch.Tensor:
     """log pi(tanh(u)) for u ~ N(mean, std), summed over action dims.
 
@@ -175,18 +190,15 @@ class TanhGaussianPolicy(nn.Module):
             self.trunk = nn.Sequential(BatchRenorm(obs_dim, settings=renorm))
             for fan_in, fan_out in zip([obs_dim, *hidden[:-1]], hidden):
                 self.trunk.extend([nn.Linear(fan_in, fan_out), nn.ReLU(), BatchRenorm(fan_out, settings=renorm)])
-        self._plain_relu_trunk = renorm is None  # read on every action: kept, not recomputed
         self.mean = nn.Linear(hidden[-1], act_dim)
         self.log_std = nn.Linear(hidden[-1], act_dim)
 
-    @property
-    def is_plain_relu_trunk(self) -> bool:
-        """Linear and ReLU layers only: the explicit no-autograd trunk and policy_gradient.py apply."""
-        return self._plain_relu_trunk
-
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        use_modules = torch.is_grad_enabled() or torch.compiler.is_compiling() or not self.is_plain_relu_trunk
-        h = self.trunk(obs) if use_modules else self._trunk_without_autograd(obs)
+        """mean and log std (clamped) of the Gaussian before the tanh."""
+        return self.heads(self.trunk(obs))
+
+    def heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """mean and clamped log std from the trunk's output h, in fp32 (they give the log-probabilities)."""
         with full_precision(h):
             mean, log_std = F.linear(h.float(), *self.joint_heads()).chunk(2, dim=-1)
             return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
@@ -195,37 +207,10 @@ class TanhGaussianPolicy(nn.Module):
         """Both heads as one [2A, hidden] layer (weight, bias): one pass over h instead of two."""
         return (torch.cat([self.mean.weight, self.log_std.weight]), torch.cat([self.mean.bias, self.log_std.bias]))
 
-    def _trunk_without_autograd(self, obs: torch.Tensor) -> torch.Tensor:
-        """The trunk for acting and for the targets' next actions: its last layer's output."""
-        return self.trunk_outputs_without_autograd(obs)[-1]
-
-    def trunk_outputs_without_autograd(self, obs: torch.Tensor) -> list[torch.Tensor]:
-        """Every trunk layer's output (after its ReLU), first to last: explicit casts, sign-bit ReLU.
-
-        Same numbers as `self.trunk(obs)` (under autocast when bf16), at about a
-        fifth of the cost in bf16 on the development CPU, where autocast's
-        per-layer casts and bf16 `relu` dominate a policy pass. policy_gradient.py
-        keeps the earlier outputs for its backward pass.
-        """
-        if not self.is_plain_relu_trunk:
-            raise ValueError("the explicit trunk handles Linear and ReLU layers only (not batch renorm)")
-        dtype = compute_dtype(obs)
-        outputs = []
-        with full_precision(obs):
-            h = obs.to(dtype)
-            for layer in self.trunk:
-                if isinstance(layer, nn.Linear):
-                    h = torch.addmm(layer.bias.to(dtype), h, layer.weight.t().to(dtype))
-                else:
-                    h = relu_by_sign_bit_(h)
-                    outputs.append(h)
-        return outputs
-
     def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised action and its log-probability."""
-        mean, log_std = self.distribution(obs)
-        pre_tanh = mean + log_std.exp() * torch.randn_like(mean)
-        return torch.tanh(pre_tanh), squashed_gaussian_log_prob(mean, log_std, pre_tanh)
+        draw = sample_squashed_gaussian(*self.distribution(obs))
+        return draw.action, draw.log_prob
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
         mean, _ = self.distribution(obs)

@@ -62,6 +62,7 @@ CriticHiddenOption = Annotated[Optional[str], typer.Option("--critic-hidden", he
 # ... and the compute options they share.
 PrecisionOption = Annotated[str, typer.Option("--precision", help="fp32 or bf16 (hidden-layer matmuls in bf16; fp32 weights, output layers, targets and losses). [default: fp32]")]
 CompileOption = Annotated[bool, typer.Option("--compile/--no-compile", help="torch.compile the update. [default: off]")]
+KernelsOption = Annotated[str, typer.Option("--kernels", help="The update's implementation: fused (hand-written kernels, tested equal to autograd), autograd (plain autograd) or auto (fused where it supports the run: not droq, crossq or --compile). The one that ran is recorded in status.json. [default: auto]")]
 ThreadsOption = Annotated[int, typer.Option("--threads", help="torch CPU threads (0: torch's default). [default: 0]")]
 # The options of commands that play a saved policy (eval, render, watch).
 RunArgument = Annotated[Optional[Path], typer.Argument(help="Run folder. [default: the most recently updated run under --runs-dir]")]
@@ -120,6 +121,7 @@ def train(
     threads: ThreadsOption = 0,
     precision: PrecisionOption = "fp32",
     compile: CompileOption = False,
+    kernels: KernelsOption = "auto",
     quiet: bool = typer.Option(False, "--quiet", help="Print only the run folder and a final summary. [default: off]"),
     tensorboard: bool = typer.Option(False, "--tensorboard", help="Also write TensorBoard scalars to <run>/tensorboard/ (needs the [tensorboard] extra). [default: off]"),
     config: Optional[Path] = typer.Option(None, "--config", is_eager=True, callback=_load_config_file, help="TOML file of train options under their long flag names (n-critics = 5); flags given on the command line win. [default: none]"),
@@ -143,7 +145,7 @@ def train(
             policy_hidden=parse_widths(policy_hidden, "--policy-hidden"), critic_hidden=parse_widths(critic_hidden, "--critic-hidden"),
             lr=lr, policy_delay=policy_delay, renorm_warmup=renorm_warmup, gamma=gamma, tau=tau, buffer_size=buffer_size, eval_every=eval_every, eval_episodes=eval_episodes,
             save_every=save_every, keep=keep, video_every=video_every, device=device, threads=threads,
-            precision=precision, compile=compile, milestone_every=milestone_every)
+            precision=precision, compile=compile, kernels=kernels, milestone_every=milestone_every)
         # Bad env kwargs and action spaces fail before anything is built; the device, networks and
         # buffer are built by start_run before it creates the run folder.
         check_env_runs(cfg.env_id, cfg.env_kwargs)
@@ -349,6 +351,7 @@ def bench(
     warmup: int = typer.Option(3, "--warmup", help="Untimed steps first (torch.compile happens here). [default: 3]"),
     precision: PrecisionOption = "fp32",
     compile: CompileOption = False,
+    kernels: KernelsOption = "auto",
     device: str = typer.Option("cpu", "--device", help="cpu, cuda or auto. [default: cpu]"),
     threads: ThreadsOption = 0,
     batch_size: int = typer.Option(256, "--batch-size", help="Minibatch size. [default: 256]"),
@@ -363,7 +366,7 @@ def bench(
 
     def build():
         return BenchOptions(env=env, algo=algo.lower(), n_critics=n_critics, m_subset=m_subset, utd=utd, steps=steps,
-                            warmup=warmup, precision=precision, compile=compile, device=device, threads=threads,
+                            warmup=warmup, precision=precision, compile=compile, kernels=kernels, device=device, threads=threads,
                             batch_size=batch_size, hidden=parse_widths(hidden, "--hidden"),
                             policy_hidden=parse_widths(policy_hidden, "--policy-hidden"),
                             critic_hidden=parse_widths(critic_hidden, "--critic-hidden"), rss_1m=rss_1m)

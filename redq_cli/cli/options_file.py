@@ -26,7 +26,7 @@ NOT_IN_FILES = ("config", "print_config")
 PRINTED_FIELDS = ("algo", "n_critics", "m_subset", "utd", "alpha", "steps", "seed", "start_steps", "batch_size",
                   "policy_hidden", "critic_hidden", "lr", "policy_delay", "renorm_warmup", "gamma", "tau",
                   "buffer_size", "eval_every", "eval_episodes", "save_every", "keep", "milestone_every",
-                  "video_every", "device", "threads", "precision", "compile")
+                  "video_every", "device", "threads", "precision", "compile", "kernels")
 CROSSQ_ONLY = ("policy_delay", "renorm_warmup")  # refused for the other algorithms, so not printed for them
 WIDTH_KEYS = ("hidden", "policy-hidden", "critic-hidden")
 

@@ -37,6 +37,7 @@ from redq_cli.algo.agent import make_agent
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import ConfigError, RunConfig, resolve_config
 from redq_cli.algo.envs import ActionScaler, make_env, resolve_env
+from redq_cli.train.session import apply_runtime_settings
 from redq_cli.train.trainer import pick_device
 
 
@@ -56,6 +57,7 @@ class BenchOptions:
     warmup: int = 3  # untimed environment steps before timing (compile happens here)
     precision: str = "fp32"
     compile: bool = False
+    kernels: str = "auto"
     device: str = "cpu"
     threads: int = 0
     batch_size: int = 256
@@ -77,7 +79,7 @@ def bench_config(opts: BenchOptions) -> RunConfig:
     return resolve_config(
         opts.algo, env=opts.env, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=opts.n_critics,
         m_subset=opts.m_subset, utd=opts.utd, precision=opts.precision, compile=opts.compile,
-        device=opts.device, threads=opts.threads, batch_size=opts.batch_size, hidden=opts.hidden,
+        kernels=opts.kernels, device=opts.device, threads=opts.threads, batch_size=opts.batch_size, hidden=opts.hidden,
         policy_hidden=opts.policy_hidden, critic_hidden=opts.critic_hidden,
         start_steps=prefill, buffer_size=prefill + opts.warmup + opts.steps + 1, seed=opts.seed,
         steps=prefill + opts.warmup + opts.steps)
@@ -168,6 +170,7 @@ def rss_probe(capacity: int, cfg_json: str) -> None:
     buffer = ReplayBuffer(capacity, obs_dim, act_dim)
     for array in buffer.data.values():
         array.fill(1.0)  # np.zeros pages are lazy; a full buffer has written all of them
+    apply_runtime_settings(cfg)  # as a training process would
     make_agent(cfg, obs_dim, act_dim, torch.device("cpu"))
     print(json.dumps({"peak_rss_mb": peak_rss_mb(),
                       "buffer_mb": sum(a.nbytes for a in buffer.data.values()) / 2**20}))
@@ -185,8 +188,7 @@ def one_million_buffer_rss(cfg: RunConfig) -> dict[str, float]:
 
 def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
     cfg = bench_config(opts)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    apply_runtime_settings(cfg)
     device = pick_device(cfg.device)
     torch.manual_seed(cfg.seed)
     say(f"pre-filling the buffer with {cfg.start_steps} random transitions")
@@ -211,7 +213,7 @@ def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
             "env_id": cfg.env_id, "algo": cfg.algo, "n_critics": cfg.n_critics, "m_subset": cfg.m_subset,
             "utd": cfg.utd, "batch_size": cfg.batch_size,
             "policy_hidden": list(cfg.policy_hidden), "critic_hidden": list(cfg.critic_hidden),
-            "precision": cfg.precision, "compile": cfg.compile, "device": str(device),
+            "precision": cfg.precision, "compile": cfg.compile, "kernels": agent.kernels.ran, "device": str(device),
             "threads": torch.get_num_threads(), "steps": opts.steps, "warmup": opts.warmup,
             "prefill": cfg.start_steps, "torch": torch.__version__, "machine": platform.processor() or platform.machine(),
         },
@@ -229,7 +231,8 @@ def format_bench(result: dict[str, Any]) -> str:
     lines = [
         f"{s['algo']} N={s['n_critics']} M={s['m_subset']} G={s['utd']} critics "
         f"{'x'.join(map(str, s['critic_hidden']))} on {s['env_id']}  "
-        f"({s['precision']}, compile {'on' if s['compile'] else 'off'}, {s['device']}, {s['threads']} threads)",
+        f"({s['precision']}, compile {'on' if s['compile'] else 'off'}, {s['kernels']} kernels, {s['device']}, "
+        f"{s['threads']} threads)",
         f"  env steps/s      {result['env_steps_per_s']:10.2f}",
         f"  updates/s        {result['updates_per_s']:10.1f}",
         f"  ms per update    {result['ms_per_update']:10.3f}",

@@ -1,8 +1,10 @@
 """One training session on a run folder: lock, status, signals, progress, then the trainer.
 
 `start_run` creates a fresh run folder; `resume_run` continues one in place.
-Both end in `run_session`, which owns everything a process needs around
-`Trainer.run` and nothing of the algorithm.
+Both apply the process-wide runtime settings first (`apply_runtime_settings`:
+torch's CPU threads, malloc keeping freed memory) and end in `run_session`,
+which owns everything a process needs around `Trainer.run` and nothing of
+the algorithm.
 """
 
 from __future__ import annotations
@@ -19,8 +21,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Optional
 
+import torch
+
 from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, migrate_config_json, validate
 from redq_cli.algo.envs import short_name
+from redq_cli.algo.kernels.speed import keep_freed_memory
 from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.analysis.machine import session_machine
 from redq_cli.train.progress import format_optional, make_progress
@@ -73,6 +78,16 @@ def source_commit() -> Optional[str]:
     except (OSError, subprocess.TimeoutExpired):
         return None
     return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+def apply_runtime_settings(cfg: RunConfig) -> None:
+    """Settings of the whole process a run trains in: torch's CPU threads (--threads; 0 leaves torch's
+    default) and glibc keeping freed tensor memory for reuse (kernels/speed.py). Applied by whoever owns
+    the process (a training session, `redq bench`), before the trainer or agent is built; the thread
+    count is recorded with each session (status.json's `machine`)."""
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    keep_freed_memory()
 
 
 # ---------------------------------------------------------------------------- lock
@@ -180,6 +195,7 @@ def start_run(cfg: RunConfig, runs_dir: Path, name: Optional[str], quiet: bool =
     problem = runs_dir_problem(runs_dir)
     if problem:
         raise RunError(problem)
+    apply_runtime_settings(cfg)
     trainer = Trainer(cfg)
     run_dir = unique_run_dir(runs_dir, name)
     write_config(run_dir, cfg, {"command": sys.argv, "versions": package_versions(), "created_at": now_iso()})
@@ -228,6 +244,7 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
             config.update(cfg.to_json())
             write_json_atomic(paths.config, config)
         out(f"run folder: {run_dir}")
+        apply_runtime_settings(cfg)
         trainer = Trainer(cfg, run_dir)
 
         def restore(loaded) -> None:

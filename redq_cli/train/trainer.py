@@ -75,8 +75,6 @@ class Trainer:
         self.live_refresh_s = live_refresh_s
         self.events = events or TrainEvents()
         self.stop = stop or StopFlag()
-        if cfg.threads:
-            torch.set_num_threads(cfg.threads)
         self.device = pick_device(cfg.device)
         self.env = make_env(cfg.env_id, cfg.env_kwargs)
         self.eval_env = make_env(cfg.env_id, cfg.env_kwargs)  # separate: never disturbs training episodes

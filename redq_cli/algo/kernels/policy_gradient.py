@@ -1,4 +1,4 @@
-"""The policy objective's gradient written out: the fast path of `Agent.update_policy_and_alpha`.
+"""The policy objective's gradient written out: the fused implementation of `Agent.policy_gradient`.
 
 The objective (Algorithm 1, line 12) over B observations and the N critics:
 
@@ -20,8 +20,9 @@ checks it to 1e-6), from one pass each way and no autograd graph: the
 policy step is about 40% of a SAC environment step on the development CPU,
 and autograd's ~200 operations for it are mostly small ones.
 
-It applies to eager fp32 with plain ReLU critics; bf16, torch.compile and
-DroQ's dropout critics take the autograd path.
+It is the fused implementation's policy step in fp32 (algo/kernels/switch.py
+installs it); under bf16 the fused implementation keeps the policy step on
+autograd.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ import torch
 from torch import nn
 
 from redq_cli.algo.kernels.ensemble_mlp import q_and_input_gradient, relu_mask_backward
-from redq_cli.algo.nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
+from redq_cli.algo.kernels.fused_nets import trunk_outputs_without_autograd
+from redq_cli.algo.nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGaussianPolicy, sample_squashed_gaussian
 
 
 @torch.no_grad()
@@ -38,20 +40,15 @@ def policy_loss_with_gradient(policy: TanhGaussianPolicy, critic_ensemble: Criti
                               alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """L and log pi(a~|s), as `Agent.policy_loss` returns them, with every policy parameter's .grad set to dL/dtheta.
 
-    Draws the action noise exactly as `policy.sample` does, so the random stream is the same as on the
-    autograd path. The critics get no gradient.
+    The action noise comes from `nets.sample_squashed_gaussian`, the draw `policy.sample` makes, so the
+    random stream is the autograd path's. The critics get no gradient.
     """
     layers = [module for module in policy.trunk if isinstance(module, nn.Linear)]  # each followed by a ReLU
-    outputs = policy.trunk_outputs_without_autograd(obs)
+    outputs = trunk_outputs_without_autograd(policy, obs)
     h, layer_inputs = outputs[-1], [obs, *outputs[:-1]]
     head_weight, head_bias = policy.joint_heads()
     mean, raw_log_std = torch.addmm(head_bias, h, head_weight.t()).chunk(2, dim=-1)
-    log_std = raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
-    std = log_std.exp()
-    noise = torch.randn_like(mean)
-    pre_tanh = mean + std * noise
-    action = torch.tanh(pre_tanh)
-    log_prob = squashed_gaussian_log_prob(mean, log_std, pre_tanh)
+    action, log_prob, noise, std = sample_squashed_gaussian(mean, raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX))
 
     n_critics, batch = critic_ensemble.n_critics, obs.shape[0]
     critic_input = torch.cat([obs, action], dim=-1).unsqueeze(0).expand(n_critics, batch, -1)

@@ -2,18 +2,22 @@
 
 - `adam_options`: fused Adam (one kernel per stacked parameter tensor) where
   this torch supports it, else the multi-tensor `foreach` Adam.
-- `maybe_compile`: `torch.compile` of the update's differentiable functions
-  when `--compile` is on. Random numbers inside compiled code are drawn by
-  eager torch (`fallback_random`), so a compiled run consumes the same random
-  stream as an eager one and agrees with it to float tolerance.
+- `compiled`: `torch.compile` of one of the update's differentiable
+  functions (`--compile`; switch.py wraps the agent's critic objective and
+  policy loss). Random numbers inside compiled code are drawn by eager torch
+  (`fallback_random`), so a compiled run consumes the same random stream as
+  an eager one and agrees with it to float tolerance.
+- CUDA graphs: only on CUDA with `--compile` and REDQ_CUDA_GRAPHS=1 in the
+  environment (compile mode "reduce-overhead"). The wrapper marks each call
+  as a new graph-tree iteration and copies the outputs out of graph memory,
+  which the next replay overwrites. Experimental: it has not been run on a
+  GPU by this project yet.
 - `keep_freed_memory`: glibc returns large freed blocks to the OS at once,
   so every [N, B, 256] activation of every update is a fresh mmap whose
   pages fault in again (measured: 15-25% of an eager update on the
   development VM). Raising the mmap and trim thresholds keeps those blocks in
-  the heap for reuse; peak memory is unchanged.
-- CUDA graphs: only on CUDA with `--compile` and REDQ_CUDA_GRAPHS=1 in the
-  environment (compile mode "reduce-overhead"). Experimental: it has not been
-  run on a GPU by this project yet.
+  the heap for reuse; peak memory is unchanged. A process-wide setting: the
+  training session (train/session.py) and `redq bench` apply it, not the agent.
 """
 
 from __future__ import annotations
@@ -73,21 +77,20 @@ def compiler_missing_reason(device: torch.device) -> str | None:
     return None
 
 
-def maybe_compile(fn: Callable, device: torch.device, enabled: bool) -> Callable:
-    """`fn` itself, or its compiled version when `enabled`."""
-    if not enabled:
-        return fn
+def compiled(fn: Callable, device: torch.device) -> Callable:
+    """`fn` through torch.compile (and CUDA graphs where asked for); fn returns a tuple of tensors."""
     reason = compiler_missing_reason(device)
     if reason:
         raise ConfigError(reason)
     import torch._inductor.config as inductor_config
 
     inductor_config.fallback_random = True  # eager's random numbers: same stream as an eager run
-    mode = "reduce-overhead" if cuda_graphs_requested(device) else None
-    return torch.compile(fn, mode=mode, dynamic=False)
+    if not cuda_graphs_requested(device):
+        return torch.compile(fn, dynamic=False)
+    graphed = torch.compile(fn, mode="reduce-overhead", dynamic=False)
 
+    def replay(*args):
+        torch.compiler.cudagraph_mark_step_begin()  # earlier outputs of the graph tree may be overwritten now
+        return tuple(out.clone() for out in graphed(*args))  # so keep copies (clone passes gradients on)
 
-def step_begin(device: torch.device) -> None:
-    """Tell CUDA-graph trees a new iteration starts (its earlier outputs may be overwritten)."""
-    if cuda_graphs_requested(device):
-        torch.compiler.cudagraph_mark_step_begin()
+    return replay

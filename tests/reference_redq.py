@@ -1,4 +1,7 @@
-"""The REDQ update written the plain, per-critic way: the speed baseline for `bench/compare.py`.
+"""The REDQ update written the plain, per-critic way: the test oracle, and the speed baseline of bench/.
+
+tests/test_speed_paths.py checks that `Agent.update` computes what this does;
+bench/compare.py and bench/floor.py time it beside the agent.
 
 This is how the update is usually written (and roughly how the official REDQ
 code is organised): one `nn.Sequential` and one Adam per critic, Python loops

@@ -1,0 +1,178 @@
+"""The update's two implementations (`--kernels fused|autograd`) and the one switch between them.
+
+- Every preset the fused implementation supports runs on both from the same
+  seed and agrees: losses and gradients of every update and the weights
+  after the last to 1e-5 relative / 1e-6 absolute in fp32 (the fused
+  ensemble backward and the written-out policy gradient round differently
+  from autograd; measured worst difference after four updates: ~2e-7);
+  under bf16 the two cast at different points: 2e-2 of the scale.
+- Every preset it does not support records autograd and why, and refuses
+  `--kernels fused` with one line (exit 2).
+- What ran is recorded in status.json and the checkpoints; config.json keeps
+  what was asked; a config.json from before the setting loads as `auto`.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import only_run, redq_in_process
+from redq_cli.algo.agent import make_agent
+from redq_cli.algo.config import PRESETS, ConfigError, RunConfig, resolve_config
+from redq_cli.algo.kernels import fused_unsupported_reason, resolve_kernels
+from redq_cli.algo.kernels import speed
+from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble
+from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
+from redq_cli.algo.nets import CriticEnsemble
+from redq_cli.train.session import apply_runtime_settings
+from test_speed_paths import ACT, OBS, filled_buffer
+
+UPDATES = 4
+
+
+def preset_cfg(preset: str, **kw) -> RunConfig:
+    """A preset at test size: at most 3 critics and 2 critic steps per update, its own M (capped at N)."""
+    shape = PRESETS[preset]
+    n = min(shape.n_critics, 3)
+    return resolve_config(preset, n_critics=n, m_subset=min(shape.m_subset, n), utd=min(shape.utd, 2),
+                          hidden=(32, 32), batch_size=64, start_steps=64, **kw)
+
+
+FUSED_PRESETS = [p for p in PRESETS if fused_unsupported_reason(preset_cfg(p)) is None]
+AUTOGRAD_ONLY_PRESETS = [p for p in PRESETS if p not in FUSED_PRESETS]
+
+
+def train_recording(cfg: RunConfig) -> tuple[object, list[dict[str, torch.Tensor]]]:
+    """An agent after UPDATES updates from seed 0, and after each: its losses and every parameter's gradient."""
+    torch.manual_seed(0)
+    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
+    buf, rng = filled_buffer(), np.random.default_rng(0)
+    history = []
+    for _ in range(UPDATES):
+        out = agent.update(buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu")))
+        grads = {f"policy.{name}": p.grad.clone() for name, p in agent.policy.named_parameters()}
+        grads.update({f"critics.{name}": p.grad.clone() for name, p in agent.critic_ensemble.named_parameters()})
+        history.append({**{k: v.detach().clone() for k, v in out.items()}, **grads})
+    return agent, history
+
+
+def weights(agent) -> dict[str, torch.Tensor]:
+    state = {f"policy.{k}": v for k, v in agent.policy.state_dict().items()}
+    state.update({f"critics.{k}": v for k, v in agent.critic_ensemble.state_dict().items()})
+    if agent.target_ensemble is not None:
+        state.update({f"targets.{k}": v for k, v in agent.target_ensemble.state_dict().items()})
+    return {**state, "log_alpha": agent.log_alpha.detach()}
+
+
+def test_the_presets_split_as_documented():
+    assert FUSED_PRESETS == ["sac", "redq"] and AUTOGRAD_ONLY_PRESETS == ["droq", "crossq"]
+
+
+@pytest.mark.parametrize("precision,tol", [("fp32", dict(rtol=1e-5, atol=1e-6)), ("bf16", dict(rtol=2e-2, atol=2e-2))])
+@pytest.mark.parametrize("preset", FUSED_PRESETS)
+def test_both_implementations_compute_the_same_update(preset, precision, tol):
+    fused, fused_history = train_recording(preset_cfg(preset, precision=precision, kernels="fused"))
+    plain, plain_history = train_recording(preset_cfg(preset, precision=precision, kernels="autograd"))
+    assert (fused.kernels.ran, plain.kernels.ran) == ("fused", "autograd")
+    assert isinstance(fused.critic_ensemble, FusedReluEnsemble) and type(plain.critic_ensemble) is CriticEnsemble
+    assert ("policy_gradient" in vars(fused)) == (precision == "fp32") and "policy_gradient" not in vars(plain)
+    for step, (got, expected) in enumerate(zip(fused_history, plain_history)):
+        assert got.keys() == expected.keys()
+        for key in expected:
+            torch.testing.assert_close(got[key], expected[key], **tol, msg=f"update {step}: {key}")
+    expected_weights = weights(plain)
+    for key, value in weights(fused).items():
+        torch.testing.assert_close(value, expected_weights[key], **tol, msg=key)
+    assert not torch.equal(fused.log_alpha, torch.zeros(())) and fused_history[-1]["policy_loss"] != 0  # it learned
+
+
+@pytest.mark.parametrize("preset", AUTOGRAD_ONLY_PRESETS)
+def test_a_preset_the_fused_implementation_does_not_support_runs_and_records_autograd(preset):
+    cfg = preset_cfg(preset)
+    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
+    record = agent.summary()["kernels"]
+    why = {"droq": "dropout or LayerNorm", "crossq": "batch renormalization"}[preset]
+    assert record["asked"] == "auto" and record["ran"] == "autograd" and why in record["why"]
+    assert agent.update_path.startswith("autograd") and why in agent.update_path
+    assert type(agent.critic_ensemble) is CriticEnsemble and "policy_gradient" not in vars(agent)
+    with pytest.raises(ConfigError, match=f"--kernels fused cannot run this configuration: .*{why}"):
+        preset_cfg(preset, kernels="fused")
+
+
+def test_compile_runs_on_autograd_and_says_why():
+    choice = resolve_kernels(preset_cfg("sac", compile=True))
+    assert choice.ran == "autograd" and "--compile" in choice.why
+    with pytest.raises(ConfigError, match="--compile"):
+        preset_cfg("sac", compile=True, kernels="fused")
+    assert resolve_kernels(preset_cfg("sac", kernels="autograd")).record() == {
+        "asked": "autograd", "ran": "autograd", "why": "asked for with --kernels autograd"}
+
+
+def test_the_written_out_policy_gradient_draws_the_noise_policy_sample_draws():
+    """One draw function for both: same actions' log pi, and the global random stream left in the same state."""
+    cfg = preset_cfg("sac")
+    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
+    obs = torch.randn(cfg.batch_size, OBS)
+    torch.manual_seed(5)
+    _, log_prob = agent.policy.sample(obs)
+    after_sample = torch.get_rng_state()
+    torch.manual_seed(5)
+    _, log_prob_by_hand = policy_loss_with_gradient(agent.policy, agent.critic_ensemble, obs, agent.alpha)
+    assert torch.equal(torch.get_rng_state(), after_sample)
+    torch.testing.assert_close(log_prob_by_hand, log_prob.detach(), rtol=1e-6, atol=1e-6)
+
+
+def test_runtime_settings_belong_to_the_process_not_the_agent(monkeypatch):
+    monkeypatch.setattr(speed, "_MALLOC_TUNED", False)
+    make_agent(preset_cfg("sac"), OBS, ACT, torch.device("cpu"))
+    assert speed._MALLOC_TUNED is False  # building an agent changes no process-wide setting
+    apply_runtime_settings(preset_cfg("sac", threads=1))
+    assert torch.get_num_threads() == 1
+    assert speed._MALLOC_TUNED is (speed.sys.platform.startswith("linux"))
+
+
+# ---------------------------------------------------------------------------- the CLI and the run folder
+
+RUN = ["Pendulum-v1", "--steps", "260", "--start-steps", "200", "--batch-size", "32", "--hidden", "16,16",
+       "--eval-every", "0", "--save-every", "0", "--threads", "1", "--quiet"]
+
+
+def test_train_records_what_ran_and_an_old_config_resumes_as_auto(tmp_path, capsys):
+    code, _, err = redq_in_process(capsys, "train", *RUN, "--algo", "sac", "--runs-dir", tmp_path)
+    assert code == 0, err
+    run = only_run(tmp_path)
+    config = json.loads((run / "config.json").read_text())
+    assert config["kernels"] == "auto"  # what the user asked
+    ran = {"asked": "auto", "ran": "fused", "why": None}
+    assert json.loads((run / "status.json").read_text())["agent"]["kernels"] == ran
+    latest = run / "checkpoints" / (run / "checkpoints" / "latest").read_text().strip()
+    assert json.loads((latest / "meta.json").read_text())["agent"]["kernels"] == ran
+
+    del config["kernels"]  # config.json as written before the setting existed
+    (run / "config.json").write_text(json.dumps(config))
+    assert RunConfig.from_json(config).kernels == "auto"
+    code, _, err = redq_in_process(capsys, "resume", run, "--steps", "280", "--quiet")
+    assert code == 0, err
+    status = json.loads((run / "status.json").read_text())
+    assert status["step"] == 280 and status["agent"]["kernels"] == ran
+
+
+def test_kernels_fused_on_an_unsupported_preset_is_one_line_exit_2(tmp_path, capsys):
+    code, out, err = redq_in_process(capsys, "train", *RUN, "--algo", "droq", "--kernels", "fused",
+                                     "--runs-dir", tmp_path)
+    assert code == 2 and out == "" and err.strip().count("\n") == 0
+    assert "--kernels fused cannot run" in err and "DroQ" in err
+    assert not any(tmp_path.iterdir())  # nothing was created
+
+
+def test_kernels_option_is_in_train_help_with_its_default(capsys):
+    code, out, _ = redq_in_process(capsys, "train", "--help")
+    assert code == 0
+    words = " ".join(out.split())  # the help column wraps
+    entry = words[words.index("--kernels"):]
+    entry = entry[:entry.index("[default:") + len("[default: auto]")]
+    assert entry.endswith("[default: auto]") and "fused" in entry and "autograd" in entry, entry
