@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # reference_redq.py: the tests' oracle
 
 from redq_cli.algo.agent import Agent  # noqa: E402
+from redq_cli.algo.kernels.speed import keep_freed_memory  # noqa: E402
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps  # noqa: E402
 from reference_redq import ReferenceREDQ  # noqa: E402
 
@@ -116,6 +117,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    keep_freed_memory()  # the process-wide malloc setting a training session applies
     device = pick_device(args.device)
     base = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
                                      device=args.device, threads=args.threads, rss_1m=False))

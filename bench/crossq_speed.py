@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from compare import in_rotating_rounds, same_round_speedup  # noqa: E402
 from redq_cli.algo.agent import make_agent  # noqa: E402
+from redq_cli.algo.kernels.speed import keep_freed_memory  # noqa: E402
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps  # noqa: E402
 
 # name -> BenchOptions fields; each in fp32 and bf16
@@ -61,6 +62,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    keep_freed_memory()  # the process-wide malloc setting a training session applies
     log = (lambda text: print(text, file=sys.stderr, flush=True))
     learners, loops, cfgs, steps, warmup_s = {}, {}, {}, {}, {}
     for precision in args.precisions.split(","):

@@ -43,6 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # reference_redq.py: the tests' oracle
 
 from redq_cli.algo.agent import Agent  # noqa: E402
+from redq_cli.algo.kernels.speed import keep_freed_memory  # noqa: E402
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps  # noqa: E402
 from compare import in_rotating_rounds, same_round_speedup  # noqa: E402
 from reference_redq import ReferenceREDQ  # noqa: E402
@@ -248,6 +249,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    keep_freed_memory()  # the process-wide malloc setting a training session applies
     device = torch.device("cpu")
     cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, precision=args.precision,
                                     threads=args.threads, rss_1m=False))

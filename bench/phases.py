@@ -28,6 +28,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from redq_cli.algo.agent import Agent  # noqa: E402
+from redq_cli.algo.kernels.speed import keep_freed_memory  # noqa: E402
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config  # noqa: E402
 
 PHASES = ("act", "env step", "sample", "next actions", "target", "critic forward", "critic backward",
@@ -143,6 +144,7 @@ def main(argv=None) -> int:
                                     precision=args.precision, threads=args.threads, rss_1m=False))
     if args.threads:
         torch.set_num_threads(args.threads)
+    keep_freed_memory()  # the process-wide malloc setting a training session applies
     steps = args.steps or max(2, 200 // cfg.utd)
     cfg.buffer_size = cfg.start_steps + 10_000
     device = torch.device("cpu")

@@ -2,10 +2,11 @@
 
 - Every preset the fused implementation supports runs on both from the same
   seed and agrees: losses and gradients of every update and the weights
-  after the last to 1e-5 relative / 1e-6 absolute in fp32 (the fused
+  after the last, to 1e-5 relative / 1e-6 absolute in fp32 (the fused
   ensemble backward and the written-out policy gradient round differently
-  from autograd; measured worst difference after four updates: ~2e-7);
-  under bf16 the two cast at different points: 2e-2 of the scale.
+  from autograd; measured worst difference over four updates: 1.2e-7
+  absolute, 3.4e-7 of a tensor's largest value) and to 2e-2 under bf16,
+  where the two cast at different points (measured: 2.0e-3 absolute).
 - Every preset it does not support records autograd and why, and refuses
   `--kernels fused` with one line (exit 2).
 - What ran is recorded in status.json and the checkpoints; config.json keeps

@@ -1,4 +1,4 @@
-"""The critic ensemble's ReLU MLP with a hand-written backward (the fast path of `nets.CriticEnsemble`).
+"""The critic ensemble's ReLU MLP with a hand-written backward (`fused_nets.FusedReluEnsemble` runs it).
 
 For a plain ReLU MLP the backward is three lines per layer, so writing it out
 lets each step be one pass over memory, with no autocast casts in between:
@@ -25,7 +25,8 @@ fp32 gains nothing either way); the result is bit-identical to `torch.relu`
 on all non-NaN inputs, except that -0.0 becomes +0.0.
 GPUs run the native ops, which are fast there.
 
-Dropout and LayerNorm (DroQ) take the autograd path in nets.py instead.
+Dropout and LayerNorm (DroQ) have no hand-written backward here: those runs
+use the autograd implementation (nets.py).
 """
 
 from __future__ import annotations
