@@ -100,7 +100,8 @@ class Agent:
         if cfg.alpha is not None:
             with torch.no_grad():
                 self.log_alpha.fill_(float(torch.log(torch.tensor(cfg.alpha))))
-        # The implementation of the update, chosen once: --kernels fused may replace methods below.
+        # The implementation of the update, chosen once (kernels/switch.py): --kernels fused and --compile
+        # may replace methods below on this instance.
         self.kernels = choose_kernels(cfg, self)
 
     def make_target_ensemble(self) -> CriticEnsemble:
