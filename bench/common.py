@@ -28,6 +28,9 @@ from typing import Any, Callable, Optional
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+TESTS = ROOT / "tests"  # reference_redq.py, the tests' oracle, is also what compare.py and floor.py time against
+if str(TESTS) not in sys.path:
+    sys.path.append(str(TESTS))
 
 STEPS_HELP = "timed env steps per learner per round [default: about 200 critic updates]"
 
@@ -66,10 +69,16 @@ def add_timing_args(p: argparse.ArgumentParser, rounds: Optional[int] = 5, json_
 
 
 def apply_threads(threads: int) -> None:
+    """The process-wide settings a training session applies (train/session.py apply_runtime_settings):
+    torch's CPU threads (0 leaves torch's default) and glibc keeping freed tensor memory, without which
+    every timing here would drop."""
+    from redq_cli.algo.kernels.speed import keep_freed_memory
+
     if threads:
         import torch
 
         torch.set_num_threads(threads)
+    keep_freed_memory()
 
 
 def default_steps(utd: int) -> int:

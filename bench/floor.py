@@ -4,7 +4,7 @@
     python bench/floor.py --algo sac
     python bench/floor.py --precision bf16 --json
 
-For each learner (the plain reference of bench/reference_redq.py and our
+For each learner (the plain reference of tests/reference_redq.py and our
 Agent), one training step runs under `ProductRecorder`, which notes every
 matrix product it dispatches (mm, bmm, addmm, baddbmm: shapes, strides,
 dtypes, so transposed and broadcast operands stay as they were). The script
