@@ -305,9 +305,10 @@ def test_a_failed_encode_leaves_no_file(tmp_path):
 
 
 def test_odd_frame_sizes_are_padded_to_even(tmp_path):
-    from redq_cli.analysis.video import write_mp4
-
-    path = write_mp4([np.full((41, 63, 3), 100, dtype=np.uint8)] * 3, tmp_path / "odd.mp4", 25)
+    path = tmp_path / "odd.mp4"
+    with Mp4Writer(path, 25) as writer:
+        for _ in range(3):
+            writer.append(np.full((41, 63, 3), 100, dtype=np.uint8))
     frames, _ = decode(path)
     assert len(frames) == 3 and frames[0].shape == (42, 64, 3)
 

@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import pytest
 
 from redq_cli.algo.config import resolve_config
-from redq_cli.train.events import RecordingEvents
+from redq_cli.train.events import TrainEvents
 from redq_cli.train.progress import PlainProgress, RateMeter
 from redq_cli.train.session import resume_run, start_run
 from redq_cli.runs.store import CheckpointStore
@@ -92,24 +92,32 @@ PENDULUM = dict(env="Pendulum-v1", env_id="Pendulum-v1", steps=600, start_steps=
                 threads=1, eval_every=200, eval_episodes=1, save_every=0)
 
 
-def _trainer_events(tmp_path, name: str, live_refresh_s):
+class LiveScalarsRecorder(TrainEvents):
+    def __init__(self) -> None:
+        self.live: list[tuple[int, dict[str, float]]] = []
+
+    def live_scalars(self, step: int, values: dict[str, float]) -> None:
+        self.live.append((step, values))
+
+
+def _live_scalars(tmp_path, name: str, live_refresh_s):
     cfg = resolve_config("sac", alpha=None, **PENDULUM)
     run_dir = tmp_path / name
     (run_dir / "checkpoints").mkdir(parents=True)
-    events = RecordingEvents()
-    Trainer(cfg, run_dir, events=events, live_refresh_s=live_refresh_s).run()
-    return events
+    recorder = LiveScalarsRecorder()
+    Trainer(cfg, run_dir).run(recorder, live_refresh_s=live_refresh_s)
+    return recorder.live
 
 
 def test_live_scalars_refresh_by_time_not_every_log_every_steps(tmp_path):
-    live = _trainer_events(tmp_path, "fast", 0.0).of("live_scalars")
+    live = _live_scalars(tmp_path, "fast", 0.0)
     # every update step gets fresh numbers (log_every is 1000, beyond this run's 600 steps)
     assert [step for step, _ in live] == list(range(256, 601))
     alphas = [values["alpha"] for _, values in live]
     assert len(set(alphas)) == len(alphas)  # alpha is learned: every refresh shows a new value
     # an interval that never passes: only the first read-out; no display (None): none at all
-    assert len(_trainer_events(tmp_path, "slow", 1e9).of("live_scalars")) == 1
-    assert _trainer_events(tmp_path, "none", None).of("live_scalars") == []
+    assert len(_live_scalars(tmp_path, "slow", 1e9)) == 1
+    assert _live_scalars(tmp_path, "none", None) == []
 
 
 def test_resumed_display_shows_the_checkpoint_numbers_at_once_and_agrees_with_the_summary(tmp_path):

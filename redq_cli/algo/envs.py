@@ -154,11 +154,6 @@ def reward_threshold(env_id: str) -> Optional[float]:
         return None
 
 
-def solve_threshold(env) -> Optional[float]:
-    spec = getattr(env, "spec", None)
-    return None if spec is None else spec.reward_threshold
-
-
 class ActionScaler:
     """Affine map between the policy's [-1, 1] box and the env's [low, high]."""
 

@@ -19,6 +19,17 @@ from redq_cli.algo.config import ConfigError
 
 BOOTSTRAP_SAMPLES = 2000
 BOOTSTRAP_SEED = 0  # fixed: the same runs always give the same band
+RETURN_WINDOW = 100  # episodes: the report's "last-100" return and its curves' smoothing
+
+
+def recent_mean(returns: Sequence[float]) -> Optional[float]:
+    """Mean of the last RETURN_WINDOW episode returns (of all, when fewer); None before the first episode.
+
+    The newest point of `trailing_mean(returns, RETURN_WINDOW)`, taken directly: the trainer, the live
+    displays and `redq ls` all report this number as "last100".
+    """
+    tail = np.asarray(returns, dtype=np.float64)[-RETURN_WINDOW:]
+    return float(np.mean(tail)) if len(tail) else None
 
 
 def trailing_mean(values: np.ndarray, window: int) -> np.ndarray:

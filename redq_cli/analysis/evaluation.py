@@ -56,7 +56,7 @@ import torch
 
 from redq_cli.algo.agent import build_networks
 from redq_cli.algo.config import ConfigError, RunConfig
-from redq_cli.algo.envs import make_env, solve_threshold
+from redq_cli.algo.envs import make_env, reward_threshold
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy
 from redq_cli.analysis.rollout import Episode, evaluation_seeds, iter_episode, run_episode
 from redq_cli.errors import CheckpointCorrupt, RunError, first_line, refuse_if_out_of_memory
@@ -290,7 +290,7 @@ def evaluate_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 20, 
     seeds = episode_seeds(agent, seed, episodes)
     try:
         played = [play(env, agent, s, stochastic, record=bias) for s in seeds]
-        threshold = solve_threshold(env)
+        threshold = reward_threshold(agent.cfg.env_id)
     finally:
         env.close()
     report = EvalReport(

@@ -17,7 +17,9 @@ from typing import Any, Callable, Iterable, Optional
 import numpy as np
 
 from redq_cli.algo.config import ConfigError, RunConfig
+from redq_cli.analysis.curves import recent_mean
 from redq_cli.errors import RunError
+from redq_cli.formatting import format_optional
 from redq_cli.runs.records import RunStatus
 from redq_cli.runs.files import is_run_dir, lock_holder, read_csv_rows, read_json, warn_stderr
 from redq_cli.runs.paths import RunPaths
@@ -99,7 +101,7 @@ class RunRecord:
         returns = self.episodes.get("return")
         if returns is None or len(returns) == 0:
             return self.status.get("last100")
-        return float(np.mean(returns[-100:]))
+        return recent_mean(returns)
 
     @property
     def best_eval(self) -> Optional[float]:
@@ -124,7 +126,7 @@ class RunRecord:
         state = self.status.get("state")
         if state is None:
             return "interrupted" if self.step_done else "new"
-        if state == "running" and not lock_holder(self.path) is not None:
+        if state == "running" and lock_holder(self.path) is None:
             return "interrupted"  # the training process died without recording its end (kill -9, power cut)
         return str(state)
 
@@ -237,14 +239,6 @@ def _round(value: Optional[float], digits: int = 2) -> Optional[float]:
     return None if value is None else round(float(value), digits)
 
 
-def _fmt(value: Any, digits: int = 1) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.{digits}f}"
-    return str(value)
-
-
 STATUS_STYLE = {"finished": "green", "running": "cyan", "interrupted": "yellow", "failed": "red", "damaged": "red"}
 
 
@@ -261,9 +255,9 @@ def render_ls(rows: list[dict[str, Any]], console) -> None:
     table.add_column("wall h", justify="right", no_wrap=True)
     for r in rows:
         style = STATUS_STYLE.get(r["status"], "")
-        table.add_row(r["name"], r["env"], r["experiment_id"], _fmt(r["seed"]),
-                      f"{r['step']}/{_fmt(r['steps'])}", _fmt(r["last100"]), _fmt(r["best_eval"]),
-                      f"[{style}]{r['status']}[/]" if style else r["status"], _fmt(r["wall_hours"], 2))
+        table.add_row(r["name"], r["env"], r["experiment_id"], format_optional(r["seed"]),
+                      f"{r['step']}/{format_optional(r['steps'])}", format_optional(r["last100"]), format_optional(r["best_eval"]),
+                      f"[{style}]{r['status']}[/]" if style else r["status"], format_optional(r["wall_hours"], 2))
     console.print(table)
 
 

@@ -17,7 +17,7 @@ from typing import Optional
 import numpy as np
 
 from redq_cli.algo.config import ConfigError
-from redq_cli.analysis.curves import Curve, aggregate, band_caption, band_of, extend_to_end, trailing_mean
+from redq_cli.analysis.curves import RETURN_WINDOW, Curve, aggregate, band_caption, band_of, extend_to_end, trailing_mean
 from redq_cli.algo.envs import reward_threshold
 from redq_cli.analysis.listing import RunRecord, Warn, load_runs, warn_stderr
 from redq_cli.errors import RunError
@@ -237,7 +237,7 @@ def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", 
     if markdown and json_out:
         raise ConfigError("--markdown and --json each print the summary; pick one")
     summary.check_thresholds(thresholds)
-    smooth = smooth if smooth is not None else (100 if metric == "train" else 1)
+    smooth = smooth if smooth is not None else (RETURN_WINDOW if metric == "train" else 1)
     curves_path, hours_path, hours_curves_path = default_outputs(paths, out)
     if curves_path.suffix.lower() not in FORMATS:
         raise ConfigError(f"--out must end in .png, .svg or .pdf, got {curves_path.name!r}")

@@ -23,7 +23,7 @@ import numpy as np
 from redq_cli.algo.config import ConfigError
 from redq_cli.analysis.evaluation import LoadedAgent, check_counts, choose_run, episode_seeds, load_agent, play
 from redq_cli.errors import RunError
-from redq_cli.runs.files import require_run_dir
+from redq_cli.runs.files import numbered_path, require_run_dir
 from redq_cli.runs.paths import RunPaths
 from redq_cli.analysis.video import (Mp4Writer, env_fps, frame_strip, make_render_env, output_name, strip_caption, strip_indices,
                     write_png)
@@ -94,12 +94,7 @@ def writable_dir(path: Path) -> Path:
 
 def free_path(folder: Path, name: str) -> Path:
     """folder/name, or name-1, name-2, ... if taken: rendering never replaces a file."""
-    candidate, k = folder / name, 0
-    stem, suffix = Path(name).stem, Path(name).suffix
-    while candidate.exists():
-        k += 1
-        candidate = folder / f"{stem}-{k}{suffix}"
-    return candidate
+    return numbered_path(folder, Path(name).stem, Path(name).suffix)
 
 
 def output_path(agent: LoadedAgent, opts: RenderOptions, index: int, kind: str) -> Path:

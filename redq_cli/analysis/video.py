@@ -12,7 +12,6 @@ random number from any stream the training run uses.
 
 from __future__ import annotations
 
-import datetime as dt
 import functools
 import io
 import os
@@ -25,6 +24,7 @@ import numpy as np
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.envs import make_env_with_render_mode, short_name
 from redq_cli.errors import RunError
+from redq_cli.formatting import hms
 from redq_cli.runs.files import write_atomic
 
 DEFAULT_FPS = 30  # for envs whose metadata names no render_fps
@@ -51,14 +51,9 @@ def output_name(experiment_id: str, env_id: str, step: int, episode_index: int, 
     return f"{experiment_id}-{short_name(env_id)}-step{step}-ep{episode_index}.{suffix}"
 
 
-def format_duration(seconds: float) -> str:
-    """Whole seconds as H:MM:SS, like the report's captions: 3.2 -> '0:00:03'."""
-    return str(dt.timedelta(seconds=int(round(seconds))))
-
-
 def strip_caption(env_id: str, episode_number: int, experiment_id: str, length: int, fps: float) -> str:
     """`LunarLander-v3 EP880 REDQ_alpha0.05_N5_G5_M2 (0:00:03)`: duration = episode length / env fps."""
-    return f"{env_id} EP{episode_number} {experiment_id} ({format_duration(length / fps)})"
+    return f"{env_id} EP{episode_number} {experiment_id} ({hms(length / fps)})"
 
 
 # ---------------------------------------------------------------------------- mp4
@@ -125,14 +120,6 @@ class Mp4Writer:
                 raise RunError(f"no frames to write to {self.path}")
             return
         os.replace(self._tmp, self.path)
-
-
-def write_mp4(frames, path: Path, fps: float) -> Path:
-    """All of `frames` (any iterable of HxWx3 uint8 arrays) to `path`, atomically."""
-    with Mp4Writer(path, fps) as writer:
-        for frame in frames:
-            writer.append(frame)
-    return Path(path)
 
 
 # ---------------------------------------------------------------------------- PNG strip

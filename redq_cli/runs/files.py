@@ -1,7 +1,7 @@
 """Files of a run folder that are not checkpoints: durable writes, JSON, CSV logs, finding runs.
 
 Nothing here imports torch, so `redq ls`, `redq plot` and the CLI's own
-checks stay quick to start. The checkpoint store (store.py) writes through
+checks stay quick to start. The checkpoint store (runs/store.py) writes through
 the same durable helpers.
 """
 
@@ -15,8 +15,9 @@ import secrets
 import socket
 import stat
 import sys
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterable, Optional
+from typing import Any, Callable, Iterable, Optional
 
 from redq_cli.errors import CheckpointCorrupt, RunError
 from redq_cli.runs.paths import RunPaths, folder_name_problem
@@ -120,22 +121,40 @@ def check_folder_name(name: str, flag: str = "--name") -> str:
     return name
 
 
+def numbered_path(folder: Path, stem: str, suffix: str = "",
+                  claim: Callable[[Path], bool] = lambda path: not path.exists()) -> Path:
+    """folder/<stem><suffix>, else <stem>-1<suffix>, <stem>-2<suffix>, ...: the first one `claim` takes.
+
+    The never-overwrite naming of run folders, set-aside folders and rendered files. `claim(path)` is
+    True when the path is now the caller's; by default when nothing is there yet.
+    """
+    candidate, k = Path(folder) / f"{stem}{suffix}", 0
+    while not claim(candidate):
+        k += 1
+        candidate = Path(folder) / f"{stem}-{k}{suffix}"
+    return candidate
+
+
+def _made_folder(path: Path) -> bool:
+    try:
+        path.mkdir()
+    except FileExistsError:
+        return False
+    return True
+
+
 def unique_run_dir(runs_dir: Path, name: str) -> Path:
-    """Create and return runs_dir/name, or name-1, name-2, ... : never an existing folder."""
+    """Create and return runs_dir/name, or name-1, name-2, ... : never an existing folder.
+
+    The folder is claimed by creating it, so two processes starting the same name get two folders.
+    """
     runs_dir = Path(runs_dir)
     check_folder_name(name)
     problem = runs_dir_problem(runs_dir)
     if problem:
         raise RunError(problem)
     runs_dir.mkdir(parents=True, exist_ok=True)
-    candidate, k = runs_dir / name, 0
-    while True:
-        try:
-            candidate.mkdir()
-            return candidate
-        except FileExistsError:
-            k += 1
-            candidate = runs_dir / f"{name}-{k}"
+    return numbered_path(runs_dir, name, claim=_made_folder)
 
 
 def is_run_dir(path: Path) -> bool:
@@ -166,6 +185,33 @@ def find_latest_run(runs_dir: Path) -> Path:
 
 
 # ---------------------------------------------------------------------------- the training lock
+# The lock file holds "<host> <pid>" of the one process training the run; written and read only here.
+
+@contextmanager
+def run_lock(run_dir: Path, warn=print):
+    """One training process per run folder; a lock left by a dead process is taken over."""
+    lock = RunPaths(run_dir).lock
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY | os.O_NOFOLLOW)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(f"{socket.gethostname()} {os.getpid()}")
+            break
+        except FileExistsError:
+            holder = lock_holder(run_dir)
+            if holder is None:
+                warn(f"warning: taking over the stale lock {lock} (its process is gone)")
+                lock.unlink(missing_ok=True)
+                continue
+            host, pid = holder
+            raise RunError(f"{run_dir} is being trained by process {pid} on {host} (lock {lock})")
+    else:
+        raise RunError(f"could not lock {run_dir}")
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+
 
 def lock_holder(run_dir: Path) -> Optional[tuple[str, str]]:
     """(host, pid) of the live process that holds the run's lock, else None (no lock, or a dead process's)."""

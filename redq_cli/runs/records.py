@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
+from redq_cli.analysis.curves import RETURN_WINDOW
 from redq_cli.errors import CheckpointCorrupt
 from redq_cli.runs.paths import checkpoint_step, segment_range
 
@@ -185,8 +186,8 @@ class CheckpointMeta:
         if added != step:
             raise ValueError(f"buffer_added ({added}) must equal step ({step}): one transition per step")
         returns = [need_float(r, "recent_returns[]") for r in need_list(data["recent_returns"], "recent_returns")]
-        if len(returns) > min(100, episode):
-            raise ValueError(f"{len(returns)} recent returns but {episode} episodes (at most 100 kept)")
+        if len(returns) > min(RETURN_WINDOW, episode):
+            raise ValueError(f"{len(returns)} recent returns but {episode} episodes (at most {RETURN_WINDOW} kept)")
         config = need_dict(data["config"], "config")
         capacity = config.get("buffer_size")
         ranges = _segments(data["buffer_segments"], added)

@@ -18,6 +18,7 @@ from typing import Any, Optional
 
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.train.events import TrainEvents
+from redq_cli.train.progress import StatusLine
 from redq_cli.errors import RunError
 
 
@@ -28,7 +29,7 @@ class QueueEvents(TrainEvents):
 
     def __init__(self, queue, name: str) -> None:
         self.queue, self.name = queue, name
-        self.recent: list[float] = []
+        self.status = StatusLine()  # the same last-100 return as the run's own display
         self.last_sent = 0.0
 
     def _send(self, *item) -> None:
@@ -42,17 +43,16 @@ class QueueEvents(TrainEvents):
 
     def restored(self, state: dict[str, Any]) -> None:
         """A resumed run: its last-100 return continues from the checkpoint's episodes."""
-        self.recent = [float(r) for r in state["recent_returns"]][-100:]
+        self.status.restore(state)
 
     def episode_finished(self, row: dict[str, Any]) -> None:
-        self.recent = (self.recent + [float(row["return"])])[-100:]
+        self.status.episode(row)
 
     def progress(self, step: int) -> None:
         now = time.monotonic()
         if now - self.last_sent >= 1.0:
             self.last_sent = now
-            last100 = sum(self.recent) / len(self.recent) if self.recent else None
-            self._send("progress", step, last100, time.time())
+            self._send("progress", step, self.status.mean100, time.time())
 
 
 def execute_job(job: dict[str, Any], queue=None) -> dict[str, Any]:

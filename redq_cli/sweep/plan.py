@@ -30,7 +30,7 @@ from redq_cli.algo.config import PRESETS as ALGORITHMS
 from redq_cli.algo.envs import resolve_env, short_name
 from redq_cli.errors import RunError
 from redq_cli.runs.records import RunStatus
-from redq_cli.runs.files import check_folder_name, read_json, write_json_atomic
+from redq_cli.runs.files import check_folder_name, numbered_path, read_json, write_json_atomic
 from redq_cli.runs.paths import RunPaths
 from redq_cli.sweep.grid import parse_list, parse_seeds, refuse_too_many
 
@@ -239,11 +239,7 @@ def set_aside(run_dir: Path) -> Path:
     """Move a run folder that has no checkpoint (nothing to resume) to .discarded/, never deleting it."""
     target_root = run_dir.parent / ".discarded"
     target_root.mkdir(exist_ok=True)
-    target = target_root / f"{run_dir.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    k = 0
-    while target.exists():
-        k += 1
-        target = target_root / f"{run_dir.name}-{time.strftime('%Y%m%d-%H%M%S')}-{k}"
+    target = numbered_path(target_root, f"{run_dir.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     shutil.move(str(run_dir), str(target))
     return target
 

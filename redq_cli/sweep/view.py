@@ -11,7 +11,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Optional
 
-from redq_cli.analysis.listing import STATUS_STYLE, _fmt
+from redq_cli.analysis.listing import STATUS_STYLE
+from redq_cli.formatting import format_optional, hms
 
 
 @dataclass
@@ -40,13 +41,6 @@ class OverviewRow:
     @property
     def eta_s(self) -> Optional[float]:
         return (self.steps - self.step) / self.rate if self.rate else None
-
-
-def _clock(seconds: Optional[float]) -> str:
-    if seconds is None:
-        return "-"
-    seconds = int(seconds)
-    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
 
 
 class SweepOverview:
@@ -104,7 +98,7 @@ class SweepOverview:
             row.last100 = result.get("last100", row.last100)
             row.error = result.get("error")
             detail = f"FAILED: {row.error}" if row.status == "failed" else (
-                f"{row.status} at step {row.step}, last100 {_fmt(row.last100)}")
+                f"{row.status} at step {row.step}, last100 {format_optional(row.last100)}")
             self._line(f"[{self.finished_count}/{len(self.rows)}] {name}: {detail}")
         self.refresh()
 
@@ -122,8 +116,8 @@ class SweepOverview:
             for r in self.rows.values():
                 if r.status == "running":
                     rate = "-" if r.rate is None else f"{r.rate:.1f}"
-                    self._line(f"  {r.name}: step {r.step}/{r.steps}, {rate} steps/s, last100 {_fmt(r.last100)}, "
-                               f"eta {_clock(r.eta_s)}")
+                    self._line(f"  {r.name}: step {r.step}/{r.steps}, {rate} steps/s, last100 {format_optional(r.last100)}, "
+                               f"eta {hms(r.eta_s)}")
 
     def _line(self, text: str) -> None:
         if self.live is None:
@@ -155,8 +149,8 @@ class SweepOverview:
         for r in rows:
             style = STATUS_STYLE.get(r.status, "")
             table.add_row(r.name, f"[{style}]{r.status}[/]" if style else r.status, f"{r.step}/{r.steps}",
-                          "-" if r.rate is None else f"{r.rate:.1f}", _fmt(r.last100),
-                          _clock(r.eta_s) if r.status == "running" else "-")
+                          "-" if r.rate is None else f"{r.rate:.1f}", format_optional(r.last100),
+                          hms(r.eta_s) if r.status == "running" else "-")
         notes = [f"{r.name}: {r.error}" for r in self.rows.values() if r.status == "failed"][:3]
         if hidden:
             notes.append(f"{len(hidden)} finished or pending runs not shown (terminal too small)")

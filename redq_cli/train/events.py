@@ -1,7 +1,8 @@
 """The trainer's reporting interface: it knows nothing of rich or Typer.
 
-`progress.py` renders these events for people; tests record them; a
-TensorBoard writer can listen too. Every method is optional (no-op default).
+train/progress.py renders these events for people, sweep/backends.py sends
+them to the sweep's overview, train/tracking.py writes them to TensorBoard.
+Every method is optional (no-op default).
 """
 
 from __future__ import annotations
@@ -50,24 +51,3 @@ class MultiEvents(TrainEvents):
                 getattr(listener, name)(*args, **kwargs)
 
         return fan_out
-
-
-class RecordingEvents(TrainEvents):
-    """Keeps every event in memory (tests, sweeps)."""
-
-    def __init__(self) -> None:
-        self.log: list[tuple[str, Any]] = []
-
-    def __getattribute__(self, name: str):
-        if name in ("log", "of") or name.startswith("_"):
-            return object.__getattribute__(self, name)
-        log = object.__getattribute__(self, "log")
-
-        def record(*args, **kwargs):
-            if name != "progress":
-                log.append((name, args))
-
-        return record
-
-    def of(self, kind: str) -> list[Any]:
-        return [args for name, args in self.log if name == kind]

@@ -13,12 +13,9 @@ from collections import deque
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+from redq_cli.analysis.curves import RETURN_WINDOW, recent_mean
+from redq_cli.formatting import format_optional, hms
 from redq_cli.train.events import TrainEvents
-
-
-def format_optional(value: Optional[float], digits: int = 1) -> str:
-    """A number to `digits` decimals, or '-' when there is none yet."""
-    return "-" if value is None else f"{value:.{digits}f}"
 
 
 class RateMeter:
@@ -69,14 +66,14 @@ class StatusLine:
 
     def __init__(self) -> None:
         self.last_return: Optional[float] = None
-        self.recent: list[float] = []
+        self.recent: deque[float] = deque(maxlen=RETURN_WINDOW)
         self.last_eval: Optional[float] = None
         self.best_eval: Optional[float] = None
         self.scalars: dict[str, float] = {}
 
     def episode(self, row: dict[str, Any]) -> None:
         self.last_return = float(row["return"])
-        self.recent = (self.recent + [self.last_return])[-100:]
+        self.recent.append(self.last_return)
 
     def evaluation(self, mean_return: float) -> None:
         self.last_eval = mean_return
@@ -84,14 +81,14 @@ class StatusLine:
 
     def restore(self, state: dict[str, Any]) -> None:
         """Numbers a resumed run had at its checkpoint (`Trainer.restored_numbers`)."""
-        self.recent = [float(r) for r in state["recent_returns"]][-100:]
+        self.recent = deque((float(r) for r in state["recent_returns"]), maxlen=RETURN_WINDOW)
         self.last_return = self.recent[-1] if self.recent else None
         self.last_eval, self.best_eval = state["last_eval"], state["best_eval"]
         self.scalars = dict(state["scalars"])
 
     @property
     def mean100(self) -> Optional[float]:
-        return sum(self.recent) / len(self.recent) if self.recent else None
+        return recent_mean(self.recent)
 
     def text(self) -> str:
         s = self.scalars
@@ -133,7 +130,7 @@ class PlainProgress(TrainEvents):
         """The progress line: step, update-phase rate and ETA (or what is missing), and the status numbers."""
         eta = self.meter.eta(step, self.total)
         return (f"step {step}/{self.total} ({100 * step / self.total:.1f}%) | {self.meter.rate_text(step)} | "
-                f"eta {'-' if eta is None else _duration(eta)} | {self.status.text()}")
+                f"eta {hms(eta)} | {self.status.text()}")
 
     def progress(self, step: int) -> None:
         now = self.clock()
@@ -201,7 +198,7 @@ class RichProgress(PlainProgress):
     def _refresh(self, step: int) -> None:
         eta = self.meter.eta(step, self.total)
         self.bar.update(self.task, completed=step, rate=self.meter.rate_text(step),
-                        eta="-" if eta is None else _duration(eta))
+                        eta=hms(eta))
         self.status_text.plain = "  " + self.status.text()
 
     def restored(self, state: dict[str, Any]) -> None:
@@ -222,11 +219,6 @@ class RichProgress(PlainProgress):
 
     def run_finished(self, summary: dict[str, Any]) -> None:
         self._refresh(summary["step"])
-
-
-def _duration(seconds: float) -> str:
-    seconds = int(seconds)
-    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
 
 
 def make_progress(total: int, quiet: bool, stream=None):

@@ -13,7 +13,6 @@ import os
 import platform
 import secrets
 import signal
-import socket
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -23,10 +22,11 @@ from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigErr
 from redq_cli.algo.envs import short_name
 from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.analysis.machine import session_machine
-from redq_cli.train.progress import format_optional, make_progress
+from redq_cli.train.progress import make_progress
 from redq_cli.errors import RunError
+from redq_cli.formatting import format_optional
 from redq_cli.runs.records import RunStatus
-from redq_cli.runs.files import (check_folder_name, lock_holder, read_json, require_run_dir, runs_dir_problem,
+from redq_cli.runs.files import (check_folder_name, read_json, require_run_dir, run_lock, runs_dir_problem,
                         unique_run_dir, write_json_atomic)
 from redq_cli.runs.paths import RunPaths
 from redq_cli.train.trainer import StopFlag, Trainer, TrainResult, write_config
@@ -73,35 +73,6 @@ def source_commit() -> Optional[str]:
     except (OSError, subprocess.TimeoutExpired):
         return None
     return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-
-
-# ---------------------------------------------------------------------------- lock
-
-@contextmanager
-def run_lock(run_dir: Path, warn=print):
-    """One training process per run folder; a lock left by a dead process is taken over."""
-    lock = RunPaths(run_dir).lock
-    me = f"{socket.gethostname()} {os.getpid()}"
-    for _ in range(2):
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY | os.O_NOFOLLOW)
-            with os.fdopen(fd, "w") as fh:
-                fh.write(me)
-            break
-        except FileExistsError:
-            holder = lock_holder(run_dir)
-            if holder is None:
-                warn(f"warning: taking over the stale lock {lock} (its process is gone)")
-                lock.unlink(missing_ok=True)
-                continue
-            host, pid = holder
-            raise RunError(f"{run_dir} is being trained by process {pid} on {host} (lock {lock})")
-    else:
-        raise RunError(f"could not lock {run_dir}")
-    try:
-        yield
-    finally:
-        lock.unlink(missing_ok=True)
 
 
 # ---------------------------------------------------------------------------- status.json
@@ -232,7 +203,7 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
 
         def restore(loaded) -> None:
             _check_compatible(cfg, loaded.record().config, loaded.path)
-            trainer.restore(loaded)
+            trainer.restore(loaded, warn=out)
 
         trainer.store.load_with_fallback(device=trainer.device, warn=out, apply=restore)
         if trainer.step >= cfg.steps:
@@ -246,16 +217,14 @@ def run_session(cfg: RunConfig, trainer: Trainer, quiet: bool, extra_events: Opt
     """Train `trainer` (attached to its run folder, whose lock the caller holds) and record the session."""
     run_dir = trainer.run_dir
     progress = make_progress(cfg.steps, quiet=quiet)
-    trainer.events = MultiEvents(progress, extra_events)
-    trainer.live_refresh_s = progress.refresh_s
-    trainer.stop = StopFlag()
+    stop = StopFlag()
     session = {"started_at": now_iso(), "start_step": trainer.step, "pid": os.getpid(),
                "machine": session_machine(), "commit": source_commit()}
     update_status(run_dir, state="running", steps=cfg.steps, updated_at=now_iso())
     result: Optional[TrainResult] = None
     try:
-        with stop_on_signals(trainer.stop), _live(progress):
-            result = trainer.run()
+        with stop_on_signals(stop), _live(progress):
+            result = trainer.run(MultiEvents(progress, extra_events), stop, progress.refresh_s)
     except BaseException as exc:
         _record_session(run_dir, session, "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
                         None, error=f"{type(exc).__name__}: {exc}")

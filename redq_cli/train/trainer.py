@@ -12,7 +12,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 import torch
@@ -23,6 +23,7 @@ from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.errors import CheckpointCorrupt, refuse_if_out_of_memory
 from redq_cli.algo.envs import ActionScaler, make_env
 from redq_cli.train.events import TrainEvents
+from redq_cli.analysis.curves import RETURN_WINDOW, recent_mean
 from redq_cli.analysis.rollout import evaluate, evaluation_seeds
 from redq_cli.runs.files import CsvLog, read_csv_rows, write_json_atomic
 from redq_cli.runs.paths import RunPaths
@@ -65,16 +66,11 @@ class TrainResult:
 
 
 class Trainer:
-    def __init__(self, cfg: RunConfig, run_dir: Optional[Path] = None, events: Optional[TrainEvents] = None,
-                 stop: Optional[StopFlag] = None, live_refresh_s: Optional[float] = None) -> None:
-        """Build env, agent and buffer; with `run_dir`, also attach the run folder (see `attach`).
+    """One run's env, agent, buffer and counters; `run` gets its session's listeners and stop flag."""
 
-        `live_refresh_s`: how often a live display wants fresh training scalars (None: only every log_every).
-        """
+    def __init__(self, cfg: RunConfig, run_dir: Optional[Path] = None) -> None:
+        """Build env, agent and buffer; with `run_dir`, also attach the run folder (see `attach`)."""
         self.cfg = cfg
-        self.live_refresh_s = live_refresh_s
-        self.events = events or TrainEvents()
-        self.stop = stop or StopFlag()
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         self.device = pick_device(cfg.device)
@@ -94,7 +90,7 @@ class Trainer:
         self.step = 0
         self.episode = 0
         self.updates = 0
-        self.recent_returns: deque[float] = deque(maxlen=100)
+        self.recent_returns: deque[float] = deque(maxlen=RETURN_WINDOW)
         self.best_eval: Optional[float] = None
         self.train_time_before = 0.0  # training seconds of earlier sessions
         self.session_start = time.monotonic()
@@ -122,7 +118,13 @@ class Trainer:
         self.evals_csv = CsvLog(paths.evals_csv, EVAL_COLUMNS)
 
     # ------------------------------------------------------------------ the loop (Algorithm 1)
-    def run(self) -> TrainResult:
+    def run(self, events: Optional[TrainEvents] = None, stop: Optional[StopFlag] = None,
+            live_refresh_s: Optional[float] = None) -> TrainResult:
+        """Train to cfg.steps, reporting to `events`, until done or `stop` is requested (then save and return).
+
+        `live_refresh_s`: how often a live display wants fresh training scalars (None: only every log_every).
+        """
+        self.events, self.stop, self.live_refresh_s = events or TrainEvents(), stop or StopFlag(), live_refresh_s
         cfg, agent, buffer = self.cfg, self.agent, self.buffer
         if self.obs is None:
             self.begin_episode()
@@ -229,13 +231,10 @@ class Trainer:
         return self.train_time_before + (time.monotonic() - self.session_start)
 
     def result(self, interrupted: bool) -> TrainResult:
-        summary = TrainResult(self.run_dir, self.step, self.episode, interrupted, self.last100(),
+        summary = TrainResult(self.run_dir, self.step, self.episode, interrupted, recent_mean(self.recent_returns),
                               self.best_eval, self.train_time(), self.agent.summary())
         self.events.run_finished(summary.__dict__)
         return summary
-
-    def last100(self) -> Optional[float]:
-        return float(np.mean(self.recent_returns)) if self.recent_returns else None
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, is_best: bool = False) -> Path:
@@ -262,7 +261,7 @@ class Trainer:
         self.events.checkpoint_saved(self.step, path)
         return path
 
-    def restore(self, loaded: LoadedCheckpoint) -> None:
+    def restore(self, loaded: LoadedCheckpoint, warn: Callable[[str], None] = print) -> None:
         """Continue exactly where `loaded` was taken: weights, optimizers, RNGs, buffer, env state."""
         meta = loaded.record()
         for key, kind in (("agent", dict), ("torch_rng", torch.Tensor)):
@@ -278,14 +277,14 @@ class Trainer:
         random.setstate(_python_rng_from_json(meta.python_rng))
         self.store.restore_buffer(loaded, self.buffer)
         self.step, self.episode, self.updates = meta.step, meta.episode, meta.updates
-        self.recent_returns = deque(meta.recent_returns, maxlen=100)
+        self.recent_returns = deque(meta.recent_returns, maxlen=RETURN_WINDOW)
         self.best_eval = meta.best_eval
         self.train_time_before = meta.train_time_s
         self.latest_scalars = dict(meta.latest_scalars)
         self._first_step = self._saved_step = self.step
         self.episodes_csv.truncate_after(self.step)
         self.evals_csv.truncate_after(self.step)
-        self.replay_partial_episode(meta.partial_episode, loaded.episode)
+        self.replay_partial_episode(meta.partial_episode, loaded.episode, warn)
         self._resumed = True
 
     def restored_numbers(self) -> dict[str, Any]:
@@ -295,7 +294,8 @@ class Trainer:
                 "last_eval": float(evals[-1]["mean_return"]) if evals else None, "best_eval": self.best_eval,
                 "scalars": dict(self.latest_scalars)}
 
-    def replay_partial_episode(self, partial: dict[str, Any], saved: dict[str, np.ndarray]) -> None:
+    def replay_partial_episode(self, partial: dict[str, Any], saved: dict[str, np.ndarray],
+                               warn: Callable[[str], None]) -> None:
         """Box2D cannot be pickled: reset with the episode's seed and replay its actions."""
         self.episode_seed = int(partial["seed"])
         self.obs, _ = self.env.reset(seed=self.episode_seed)
@@ -305,7 +305,7 @@ class Trainer:
             self.episode_actions.append(action)
         self.episode_return = float(partial["return"])
         if not np.array_equal(np.asarray(self.obs, dtype=np.float32), saved["obs"]):
-            self.events.message("warning: replaying the interrupted episode did not reproduce its state; "
+            warn("warning: replaying the interrupted episode did not reproduce its state; "
                                 "starting a fresh episode (the run is no longer bit-exact)")
             self.begin_episode()
 

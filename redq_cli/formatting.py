@@ -1,0 +1,27 @@
+"""How durations and optional numbers read on screen, in one module that imports nothing heavy.
+
+The training display, the sweep overview, `redq ls`, the end-of-training
+summary and the frame-strip captions all print through these, so a number
+reads the same wherever it appears.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Optional
+
+
+def hms(seconds: Optional[float]) -> str:
+    """Whole seconds as H:MM:SS, like the report's captions (3.2 -> '0:00:03', 90000 -> '25:00:00'); '-' for None."""
+    if seconds is None:
+        return "-"
+    whole = int(round(seconds))
+    return f"{whole // 3600}:{whole % 3600 // 60:02d}:{whole % 60:02d}"
+
+
+def format_optional(value: Any, digits: int = 1) -> str:
+    """A float to `digits` decimals, any other value as it prints, or '-' when there is none yet."""
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
