@@ -58,14 +58,14 @@ def main() -> None:
                      "next_obs": rng.normal(size=(n, OBS)).astype(np.float32),
                      "terminated": (rng.random(n) < 0.01).astype(np.float32)}
             buffer.put_rows(buffer.added, chunk)
-            before = file_sizes(store.root)
+            before = file_sizes(store.paths.checkpoints)
             start = time.perf_counter()
             store.save(upto, {"step": upto}, {"agent": agent.state_dict()}, episode, buffer)
             seconds = time.perf_counter() - start
             rows.append({"buffer": upto, "save_s": round(seconds, 3),
-                         "written_mb": round(sum(size for f, size in file_sizes(store.root).items()
+                         "written_mb": round(sum(size for f, size in file_sizes(store.paths.checkpoints).items()
                                                  if f not in before) / 2**20, 1),
-                         "disk_mb": round(dir_bytes(store.root) / 2**20, 1)})
+                         "disk_mb": round(dir_bytes(store.paths.checkpoints) / 2**20, 1)})
         start = time.perf_counter()
         loaded = store.load(store.resolve("latest"))
         fresh = ReplayBuffer(1_000_000, OBS, ACT)

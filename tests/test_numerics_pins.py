@@ -24,7 +24,7 @@ deviation from these pins, worst over presets and statistics):
   (ATEN_CPU_CAPABILITY=avx2, MKL_ENABLE_INSTRUCTIONS=AVX2): weights 2.2e-7,
   returns 9e-9; non-vectorised ATen and SSE4.2 MKL (=default, =SSE4_2):
   weights 5.8e-7, returns 1.8e-8; the policy gradient through autograd instead
-  of policy_gradient.py (same maths, other rounding): weights 3.4e-7, returns
+  of algo/kernels/policy_gradient.py (same maths, other rounding): weights 3.4e-7, returns
   3e-9; log alpha started 1e-7 off: weights 1.3e-7 (log alpha 8.6e-7),
   returns 6e-9.
 - so: weight statistics rel 5e-5 (about 100x the worst noise), returns

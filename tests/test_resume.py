@@ -197,7 +197,7 @@ def test_disk_full_during_save_keeps_the_previous_checkpoint(tmp_path, monkeypat
         store.save(11, {}, {"w": torch.zeros(4)}, episode, buf)
     monkeypatch.undo()
     assert store.resolve("latest") == first
-    assert not list(store.root.glob(".tmp-*"))
+    assert not list(store.paths.checkpoints.glob(".tmp-*"))
     loaded = store.load(first)
     restored = ReplayBuffer(100, 3, 1)
     store.restore_buffer(loaded, restored)
@@ -226,7 +226,7 @@ def test_buffer_segments_are_incremental_and_survive_wraparound(tmp_path):
         assert np.array_equal(restored.data[key], buf.data[key])
     # rotation: keep=2 checkpoints; segments nobody references are gone
     assert len(store.checkpoints()) == 2
-    on_disk = {p.name for p in store.buffer_dir.iterdir()}
+    on_disk = {p.name for p in store.paths.buffer.iterdir()}
     referenced = set()
     for ckpt in store.checkpoints():
         referenced |= set(json.loads((ckpt / "meta.json").read_text())["buffer_segments"])

@@ -8,13 +8,13 @@ Tolerances (all on CPU):
 - bf16 autocast vs fp32 forward: 3e-2 of the output scale (bf16 keeps 8 bits
   of mantissa); gradients: cosine similarity above 0.99;
 - repeats: bit-identical (fp32 and bf16);
-- the hand-written ensemble backward (ensemble_mlp.py) vs plain autograd ops:
+- the hand-written ensemble backward (algo/kernels/ensemble_mlp.py) vs plain autograd ops:
   Q values 1e-5 relative / 1e-6 absolute, input gradients the same (weight
   gradients are covered by test_maths' ensemble-vs-separate-MLPs test);
 - sign-bit ReLU and its mask vs torch.relu / torch.where: bit-identical;
 - the autograd-free policy trunk vs the nn.Module path: 1e-6 in fp32, 2e-2
   in bf16;
-- the policy objective's gradient written out (policy_gradient.py) vs
+- the policy objective's gradient written out (algo/kernels/policy_gradient.py) vs
   autograd of Agent.policy_loss: 1e-6 (loss, log pi, every gradient), and
   whole updates on either path: 1e-6 on weights.
 """

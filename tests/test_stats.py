@@ -1,4 +1,4 @@
-"""Few-seed statistics (stats.py) on hand-made numbers, and `redq plot --json` on hand-written run folders."""
+"""Few-seed statistics (analysis/stats.py) on hand-made numbers, and `redq plot --json` on hand-written run folders."""
 
 from __future__ import annotations
 

@@ -14,8 +14,8 @@ One environment step triggers `update(batches)`:
 All randomness (subset draws, action noise, dropout) comes from torch's global
 generator, whose state the checkpoint store saves.
 
-Speed without changing the algorithm (see speed.py, ensemble_mlp.py and
-policy_gradient.py): the N critics are one batched ensemble with a
+Speed without changing the algorithm (see kernels/speed.py, kernels/ensemble_mlp.py and
+kernels/policy_gradient.py): the N critics are one batched ensemble with a
 hand-written backward and one fused Adam over its stacked tensors, the
 policy step's gradient is written out too (eager fp32), polyak is one
 foreach lerp, the G minibatches' next actions come from one policy pass,
@@ -102,7 +102,7 @@ class Agent:
         # Eager or compiled versions of the two differentiable objectives.
         self._critic_objective = maybe_compile(self.critic_objective, device, cfg.compile)
         self._policy_loss = maybe_compile(self.policy_loss, device, cfg.compile)
-        # policy_loss's gradient written out (policy_gradient.py) where it applies: eager fp32, plain ReLU networks.
+        # policy_loss's gradient written out (kernels/policy_gradient.py) where it applies: eager fp32, plain ReLU networks.
         self.policy_gradient_by_hand = (cfg.precision == "fp32" and not cfg.compile
                                         and self.critic_ensemble.is_plain_relu_mlp and self.policy.is_plain_relu_trunk)
 

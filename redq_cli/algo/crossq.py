@@ -29,8 +29,8 @@ factor of the loss, up to its epsilon), and torch's default initialisation
 of the linear layers instead of Flax's (LeCun normal weights, zero biases).
 
 Speed path: batch renormalization has no hand-written backward, so CrossQ
-always runs on plain autograd (`update_path`), never on ensemble_mlp.py's
-fused ensemble backward, policy_gradient.py's written-out policy gradient or
+always runs on plain autograd (`update_path`), never on kernels/ensemble_mlp.py's
+fused ensemble backward, kernels/policy_gradient.py's written-out policy gradient or
 the sign-bit ReLU; the choice is made here, by class, and recorded.
 """
 

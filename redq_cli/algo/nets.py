@@ -110,7 +110,7 @@ class CriticEnsemble(nn.Module):
 
     @property
     def is_plain_relu_mlp(self) -> bool:
-        """No dropout, LayerNorm or batch renorm: the hand-written forward/backward of ensemble_mlp.py applies."""
+        """No dropout, LayerNorm or batch renorm: the hand-written forward/backward of kernels/ensemble_mlp.py applies."""
         return self.dropout == 0 and not self.layer_norm and not self.batch_renorm and len(self.weights) >= 2
 
     def stacked_params(self, members: Optional[torch.Tensor] = None, detach: bool = False) -> list[torch.Tensor]:
@@ -181,7 +181,7 @@ class TanhGaussianPolicy(nn.Module):
 
     @property
     def is_plain_relu_trunk(self) -> bool:
-        """Linear and ReLU layers only: the explicit no-autograd trunk and policy_gradient.py apply."""
+        """Linear and ReLU layers only: the explicit no-autograd trunk and kernels/policy_gradient.py apply."""
         return self._plain_relu_trunk
 
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -204,7 +204,7 @@ class TanhGaussianPolicy(nn.Module):
 
         Same numbers as `self.trunk(obs)` (under autocast when bf16), at about a
         fifth of the cost in bf16 on the development CPU, where autocast's
-        per-layer casts and bf16 `relu` dominate a policy pass. policy_gradient.py
+        per-layer casts and bf16 `relu` dominate a policy pass. kernels/policy_gradient.py
         keeps the earlier outputs for its backward pass.
         """
         if not self.is_plain_relu_trunk:

@@ -1,6 +1,6 @@
 """Typed, validated records of a run folder: checkpoint `meta.json` and `status.json`.
 
-(`config.json` is a `RunConfig`; its parser in config.py uses the checks here.)
+(`config.json` is a `RunConfig`; its parser in algo/config.py uses the checks here.)
 
 A record read from disk is parsed into a dataclass, checking each key's type
 and range and the counters against each other. A record that fails is

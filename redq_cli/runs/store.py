@@ -2,28 +2,28 @@
 
 A checkpoint is a directory `checkpoints/step-<step>/` holding
   meta.json    counters, RNG states of python/numpy, progress statistics, sha256 of the other files
-               (a `CheckpointMeta` record, records.py)
+               (a `CheckpointMeta` record, runs/records.py)
   state.pt     tensors only (weights, optimizer states, torch RNG), loaded with weights_only=True
   episode.npz  the partial episode (reset seed, actions so far, current observation)
 The replay buffer lives beside them in `checkpoints/buffer/` as append-only
-segments of the transitions added between two checkpoints; a checkpoint names
-the segments it needs. Nothing here ever unpickles: JSON, npz with
-allow_pickle=False and torch.load(weights_only=True) only.
+segments of the transitions added between two checkpoints (runs/segments.py);
+a checkpoint names the segments it needs. Nothing here ever unpickles: JSON,
+npz with allow_pickle=False and torch.load(weights_only=True) only.
 
 Each checkpoint is written under a temporary name, fsynced, renamed into place,
 and only then do the `latest` / `best` pointers move, so a crash at any moment
 leaves the previous complete checkpoint loadable.
 
-Every path comes from run_paths.RunPaths: names read from the run's own files
+Every path comes from runs/paths.py's RunPaths: names read from the run's own files
 (pointers, segment lists) are checked against the store's patterns and kept
 inside the run, links are never followed, and rotation deletes only names the
 store itself writes. Any failure to read a checkpoint, whatever the library
 underneath raises, makes it *damaged*: `resume` sets it aside and falls back,
 `eval` and `render` skip it and change nothing.
 
-Why one module of about 350 lines: saving, rotating and loading share one
-set of invariants (what a complete checkpoint is, which segments are live,
-what may be deleted); kept together, a change to one is read beside the others.
+Saving, rotating and loading share one set of invariants (what a complete
+checkpoint is, what may be deleted), so they stay together here; only the
+buffer segments' bookkeeping lives in runs/segments.py.
 """
 
 from __future__ import annotations
@@ -43,11 +43,9 @@ import torch
 
 from redq_cli.errors import CheckpointCorrupt, CheckpointWriteError, RunError, UnsafePath, describe
 from redq_cli.runs.records import CHECKPOINT_FORMAT, CheckpointMeta, parse_store_meta
-from redq_cli.runs.files import (CsvLog, find_latest_run, fsync_dir, is_run_dir, read_csv_rows, read_json,  # noqa: F401
-                        regular_file, require_run_dir, unique_run_dir, write_atomic, write_bytes_durable,
-                        write_json_atomic)
-from redq_cli.runs.paths import (RunPaths, checkpoint_name, checkpoint_step, is_segment_name,
-                        is_temporary_name, segment_range)
+from redq_cli.runs.files import fsync_dir, read_json, regular_file, write_atomic, write_bytes_durable
+from redq_cli.runs.paths import RunPaths, checkpoint_name, checkpoint_step, is_temporary_name
+from redq_cli.runs.segments import BufferSegments, npz_bytes
 
 FORMAT_VERSION = CHECKPOINT_FORMAT
 Warn = Callable[[str], None]
@@ -74,15 +72,9 @@ class CheckpointStore:
 
     def __init__(self, run_dir: Path, keep: int = 3, milestone_every: int = 0) -> None:
         self.paths = RunPaths(run_dir)
-        self.root = Path(run_dir) / "checkpoints"
         self.keep = keep
         self.milestone_every = milestone_every  # steps at its multiples are kept for good (0: none)
-        self.saved_buffer_upto: Optional[int] = None  # transitions already in segments
-        self._segments: list[str] = []  # segments the next checkpoint will reference
-
-    @property
-    def buffer_dir(self) -> Path:
-        return self.paths.buffer
+        self.segments = BufferSegments(self.paths)
 
     # -------------------------------------------------------------- listing
     def checkpoints(self) -> list[Path]:
@@ -119,7 +111,7 @@ class CheckpointStore:
             path = self.paths.checkpoint(checkpoint_name(step)) if step < 10**10 else None
             if path is None or path not in self.checkpoints():
                 steps = ", ".join(str(checkpoint_step(p.name)) for p in self.checkpoints()) or "none"
-                raise RunError(f"no checkpoint at step {which} in {self.root} (available: {steps})")
+                raise RunError(f"no checkpoint at step {which} in {self.paths.checkpoints} (available: {steps})")
             return [path]
         if which not in ("latest", "best"):
             raise RunError(f"--checkpoint must be latest, best or a step number, got {which!r}")
@@ -134,7 +126,7 @@ class CheckpointStore:
                 chain.remove(best)
                 chain.insert(0, best)
         if not chain:
-            raise RunError(f"{self.root.parent} has no checkpoint yet")
+            raise RunError(f"{self.paths.root} has no checkpoint yet")
         return chain
 
     def resolve(self, which: str | int = "latest") -> Path:
@@ -153,20 +145,21 @@ class CheckpointStore:
             return self._save(step, meta, tensors, episode, buffer, is_best)
         except OSError as exc:
             raise CheckpointWriteError(
-                f"could not write the checkpoint for step {step} in {self.root}: {exc.strerror or exc}; "
+                f"could not write the checkpoint for step {step} in {self.paths.root}: {exc.strerror or exc}; "
                 "the previous checkpoint is intact") from exc
 
     def _save(self, step, meta, tensors, episode, buffer, is_best) -> Path:
-        self.paths.checkpoints.mkdir(parents=True, exist_ok=True)
+        folder = self.paths.checkpoints
+        folder.mkdir(parents=True, exist_ok=True)
         self.paths.buffer.mkdir(exist_ok=True)
-        segments = self._save_buffer_segment(buffer)
+        segments = self.segments.save(buffer)
         state_bytes = _torch_bytes(tensors)
-        episode_bytes = _npz_bytes(episode)
+        episode_bytes = npz_bytes(episode)
         meta = dict(meta, format_version=FORMAT_VERSION, step=step, buffer_added=buffer.added,
                     buffer_segments=segments,
                     sha256={"state.pt": sha256(state_bytes), "episode.npz": sha256(episode_bytes)})
         final = self.paths.checkpoint(checkpoint_name(step))
-        tmp = self.root / f".tmp-{final.name}-{secrets.token_hex(4)}"
+        tmp = folder / f".tmp-{final.name}-{secrets.token_hex(4)}"
         tmp.mkdir()
         try:
             write_bytes_durable(tmp / "state.pt", state_bytes)
@@ -174,7 +167,7 @@ class CheckpointStore:
             write_bytes_durable(tmp / "meta.json", json.dumps(meta, indent=1).encode())
             fsync_dir(tmp)
             if final.exists():  # the same step saved again: swap, never leave the step missing
-                old = self.root / f".tmp-old-{final.name}-{secrets.token_hex(4)}"
+                old = folder / f".tmp-old-{final.name}-{secrets.token_hex(4)}"
                 os.rename(final, old)
                 os.rename(tmp, final)
                 shutil.rmtree(old, ignore_errors=True)
@@ -183,28 +176,12 @@ class CheckpointStore:
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        fsync_dir(self.root)
+        fsync_dir(folder)
         write_atomic(self.paths.pointer("latest"), final.name.encode())
         if is_best:
             write_atomic(self.paths.pointer("best"), final.name.encode())
         self.rotate()
         return final
-
-    def _save_buffer_segment(self, buffer) -> list[str]:
-        """Write the transitions added since the last save; return the segments still needed."""
-        first_resident = max(0, buffer.added - buffer.capacity)
-        start = max(self.saved_buffer_upto or 0, first_resident)
-        if buffer.added > start:
-            name = f"seg-{start:012d}-{buffer.added:012d}-{secrets.token_hex(3)}.npz"
-            write_atomic(self.paths.segment(name), _npz_bytes(buffer.rows(start, buffer.added)))
-            self._segments = [*self._live_segments(first_resident), name]
-        else:
-            self._segments = self._live_segments(first_resident)
-        self.saved_buffer_upto = buffer.added
-        return list(self._segments)
-
-    def _live_segments(self, first_resident: int) -> list[str]:
-        return [s for s in self._segments if segment_range(s)[1] > first_resident]
 
     def rotate(self) -> None:
         """Keep the newest `keep` checkpoints plus latest, best and milestones; drop unreferenced buffer segments.
@@ -219,15 +196,13 @@ class CheckpointStore:
         for stale in self.paths.entries(self.paths.checkpoints):
             if is_temporary_name(stale.name) and not stale.is_symlink():
                 shutil.rmtree(stale, ignore_errors=True)
-        needed: set[str] = set(self._segments)
+        needed: set[str] = set()
         for ckpt in self.checkpoints():
             try:
                 needed.update(self._read_meta(ckpt)["buffer_segments"])
             except RunError:
                 continue
-        for seg in self.paths.entries(self.paths.buffer):
-            if is_segment_name(seg.name) and seg.name not in needed and not seg.is_symlink():
-                seg.unlink(missing_ok=True)
+        self.segments.prune(needed)
 
     # -------------------------------------------------------------- loading
     def _read_meta(self, path: Path) -> dict[str, Any]:
@@ -266,30 +241,14 @@ class CheckpointStore:
                 episode = {k: npz[k] for k in npz.files}
         except Exception as exc:  # noqa: BLE001
             raise CheckpointCorrupt(f"{path / 'episode.npz'} is not a plain npz ({describe(exc)})") from None
-        if with_buffer:
-            for seg in meta["buffer_segments"]:
-                if not self.paths.segment(seg).is_file():
-                    raise CheckpointCorrupt(f"{self.paths.segment(seg)} (replay buffer segment) is missing")
+        missing = self.segments.missing(meta["buffer_segments"]) if with_buffer else None
+        if missing is not None:
+            raise CheckpointCorrupt(f"{missing} (replay buffer segment) is missing")
         return LoadedCheckpoint(path, meta, tensors, episode)
 
     def restore_buffer(self, loaded: LoadedCheckpoint, buffer) -> None:
-        added = loaded.meta["buffer_added"]
-        first_resident = max(0, added - buffer.capacity)
-        for seg in loaded.meta["buffer_segments"]:
-            start, stop = segment_range(seg)
-            file = regular_file(self.paths.segment(seg))
-            try:
-                with np.load(file, allow_pickle=False) as npz:
-                    rows = {k: npz[k] for k in npz.files}
-            except (OSError, ValueError) as exc:
-                raise CheckpointCorrupt(f"{file} is unreadable ({exc})") from None
-            stop = min(stop, added)
-            lo = max(start, first_resident)
-            if lo < stop:
-                buffer.put_rows(lo, {k: v[lo - start: stop - start] for k, v in rows.items()})
-        buffer.added = added
-        self._segments = list(loaded.meta["buffer_segments"])
-        self.saved_buffer_upto = added
+        """The replay buffer as it was at `loaded`; later saves append segments after it."""
+        self.segments.restore(loaded.meta, buffer)
 
     def load_first(self, candidates: list[Path], device: str | torch.device = "cpu", with_buffer: bool = True,
                    warn: Warn = print, apply: Optional[Callable[[LoadedCheckpoint], Any]] = None,
@@ -314,18 +273,18 @@ class CheckpointStore:
                 problem = f"{path} could not be restored ({describe(exc)})"
             then = "fell back to the previous checkpoint" if i + 1 < len(candidates) else "no older checkpoint is left"
             if set_aside and not path.is_symlink():
-                aside = self.root / f"corrupt-{path.name}-{secrets.token_hex(2)}"
+                aside = self.paths.checkpoints / f"corrupt-{path.name}-{secrets.token_hex(2)}"
                 os.rename(path, aside)
                 warn(f"warning: {problem}; moved it to {aside.name} and {then}")
             else:
                 warn(f"warning: {problem}; skipped it and {then}")
-        raise RunError(f"no readable checkpoint in {self.root}")
+        raise RunError(f"no readable checkpoint in {self.paths.checkpoints}")
 
     def load_with_fallback(self, device: str | torch.device = "cpu", warn: Warn = print,
                            apply: Optional[Callable[[LoadedCheckpoint], Any]] = None) -> LoadedCheckpoint:
         """For resume: the latest complete checkpoint that loads; damaged ones are set aside."""
         if not self.checkpoints():
-            raise RunError(f"{self.root.parent} has no checkpoint to resume from")
+            raise RunError(f"{self.paths.root} has no checkpoint to resume from")
         return self.load_first(self.candidates("latest", warn), device=device, warn=warn, apply=apply,
                                set_aside=True)
 
@@ -333,10 +292,4 @@ class CheckpointStore:
 def _torch_bytes(obj: Any) -> bytes:
     buf = io.BytesIO()
     torch.save(obj, buf)
-    return buf.getvalue()
-
-
-def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
     return buf.getvalue()

@@ -13,6 +13,7 @@ from typing import Optional
 
 from redq_cli.analysis.listing import STATUS_STYLE
 from redq_cli.formatting import format_optional, hms
+from redq_cli.train.progress import RateMeter
 
 
 @dataclass
@@ -23,24 +24,23 @@ class OverviewRow:
     step: int = 0
     last100: Optional[float] = None
     error: Optional[str] = None
-    rate: Optional[float] = None
-    _samples: list[tuple[float, int]] = field(default_factory=list)  # (time, step) of recent progress
+    # Rate over the last minute, so the fast random warm-up does not skew the ETA for long; workers report
+    # about once a second, so a second of samples is enough to measure.
+    meter: RateMeter = field(default_factory=lambda: RateMeter(window_s=60.0, min_span_s=1.0, resolution_s=0.0))
 
-    def update(self, step: int, last100: Optional[float], at: float, window_s: float = 60.0) -> None:
-        """Rate over the last minute, so the fast random warm-up does not skew the ETA for long."""
-        recent = [s for s in self._samples if at - s[0] <= window_s]
-        older = [s for s in self._samples if at - s[0] > window_s][-1:]  # keep one to measure against
-        self._samples = older + recent + [(at, step)]
-        (t0, s0), (t1, s1) = self._samples[0], self._samples[-1]
-        if t1 > t0 and s1 > s0:
-            self.rate = (s1 - s0) / (t1 - t0)
+    def update(self, step: int, last100: Optional[float], at: float) -> None:
+        self.meter.add(at, step)
         self.step = max(self.step, step)
         if last100 is not None:
             self.last100 = last100
 
     @property
+    def rate(self) -> Optional[float]:
+        return self.meter.rate()
+
+    @property
     def eta_s(self) -> Optional[float]:
-        return (self.steps - self.step) / self.rate if self.rate else None
+        return self.meter.eta(self.step, self.steps)
 
 
 class SweepOverview:

@@ -29,7 +29,7 @@ from redq_cli.runs.records import RunStatus
 from redq_cli.runs.files import (check_folder_name, read_json, require_run_dir, run_lock, runs_dir_problem,
                         unique_run_dir, write_json_atomic)
 from redq_cli.runs.paths import RunPaths
-from redq_cli.train.trainer import StopFlag, Trainer, TrainResult, write_config
+from redq_cli.train.trainer import StopFlag, Trainer, TrainResult
 
 
 def now_iso() -> str:
@@ -153,7 +153,8 @@ def start_run(cfg: RunConfig, runs_dir: Path, name: Optional[str], quiet: bool =
         raise RunError(problem)
     trainer = Trainer(cfg)
     run_dir = unique_run_dir(runs_dir, name)
-    write_config(run_dir, cfg, {"command": sys.argv, "versions": package_versions(), "created_at": now_iso()})
+    write_json_atomic(RunPaths(run_dir).config, {**cfg.to_json(), "command": sys.argv, "versions": package_versions(),
+                                                 "created_at": now_iso()})
     for sub in ("checkpoints", "videos", "frames"):
         (run_dir / sub).mkdir(exist_ok=True)
     out(f"run folder: {run_dir}")

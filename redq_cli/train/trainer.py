@@ -7,7 +7,6 @@ exact resume).
 
 from __future__ import annotations
 
-import random
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -22,10 +21,11 @@ from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.errors import CheckpointCorrupt, refuse_if_out_of_memory
 from redq_cli.algo.envs import ActionScaler, make_env
+from redq_cli.train import random_streams
 from redq_cli.train.events import TrainEvents
 from redq_cli.analysis.curves import RETURN_WINDOW, recent_mean
 from redq_cli.analysis.rollout import evaluate, evaluation_seeds
-from redq_cli.runs.files import CsvLog, read_csv_rows, write_json_atomic
+from redq_cli.runs.files import CsvLog, read_csv_rows
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.store import CheckpointStore, LoadedCheckpoint
 
@@ -80,9 +80,7 @@ class Trainer:
         obs_dim = self.env.observation_space.shape[0]
         act_dim = self.env.action_space.shape[0]
         # Seed before building networks so initial weights depend on --seed only.
-        random.seed(cfg.seed)
-        torch.manual_seed(cfg.seed)
-        self.rng = np.random.default_rng(cfg.seed)  # random actions, minibatches, episode seeds
+        self.rng = random_streams.seed_streams(cfg.seed)  # random actions, minibatches, episode seeds
         with refuse_if_out_of_memory(f"the networks of --critic-hidden {','.join(map(str, cfg.critic_hidden))} -N {cfg.n_critics}"):
             self.agent = make_agent(cfg, obs_dim, act_dim, self.device)
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
@@ -182,8 +180,8 @@ class Trainer:
     def after_step(self) -> None:
         cfg = self.cfg
         self.events.progress(self.step)
-        if self._pending and self.step % cfg.log_every == 0:
-            self.read_scalars()
+        if self._pending and self.step % cfg.log_every == 0:  # one host sync every log_every steps, not per update
+            self.events.scalars(self.step, self.collect_scalars())
         elif self._pending and self.live_refresh_s is not None:
             now = time.monotonic()
             if now - self._last_live_read >= self.live_refresh_s:
@@ -199,10 +197,6 @@ class Trainer:
             from redq_cli.analysis.video import record_training_video
 
             record_training_video(self.run_dir, cfg, self.agent.policy, self.step, self.device, self.events.message)
-
-    def read_scalars(self) -> None:
-        """Logged scalars: one host sync every `log_every` steps, not one per update."""
-        self.events.scalars(self.step, self.collect_scalars())
 
     def collect_scalars(self) -> dict[str, float]:
         """The last update's scalars as floats (one host sync); kept as `latest_scalars` for checkpoints."""
@@ -245,15 +239,12 @@ class Trainer:
             "episode": self.episode, "updates": self.updates,
             "train_time_s": self.train_time(), "best_eval": self.best_eval,
             "recent_returns": list(self.recent_returns),
-            "numpy_rng": self.rng.bit_generator.state,
-            "python_rng": _python_rng_to_json(random.getstate()),
+            **random_streams.json_states(self.rng),
             "partial_episode": {"seed": self.episode_seed, "return": self.episode_return},
             "latest_scalars": self.latest_scalars,
             "agent": self.agent.summary(),
         }
-        tensors = {"agent": self.agent.state_dict(), "torch_rng": torch.get_rng_state()}
-        if torch.cuda.is_available():
-            tensors["cuda_rng"] = torch.cuda.get_rng_state_all()
+        tensors = {"agent": self.agent.state_dict(), **random_streams.tensor_states()}
         actions = np.array(self.episode_actions, dtype=np.float32).reshape(-1, self.scaler.low.shape[0])
         episode = {"actions": actions, "obs": np.asarray(self.obs, dtype=np.float32)}
         path = self.store.save(self.step, meta, tensors, episode, self.buffer, is_best=is_best)
@@ -264,17 +255,13 @@ class Trainer:
     def restore(self, loaded: LoadedCheckpoint, warn: Callable[[str], None] = print) -> None:
         """Continue exactly where `loaded` was taken: weights, optimizers, RNGs, buffer, env state."""
         meta = loaded.record()
-        for key, kind in (("agent", dict), ("torch_rng", torch.Tensor)):
-            if not isinstance(loaded.tensors.get(key), kind):
-                raise CheckpointCorrupt(f"{loaded.path / 'state.pt'} has no {key}")
+        if not isinstance(loaded.tensors.get("agent"), dict):
+            raise CheckpointCorrupt(f"{loaded.path / 'state.pt'} has no agent")
+        random_streams.check_tensor_states(loaded.tensors, str(loaded.path / "state.pt"))
         if set(loaded.episode) != {"actions", "obs"}:
             raise CheckpointCorrupt(f"{loaded.path / 'episode.npz'} does not hold the partial episode")
         self.agent.load_state_dict(loaded.tensors["agent"])
-        torch.set_rng_state(loaded.tensors["torch_rng"].cpu())
-        if "cuda_rng" in loaded.tensors and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all([s.cpu() for s in loaded.tensors["cuda_rng"]])
-        self.rng.bit_generator.state = meta.numpy_rng
-        random.setstate(_python_rng_from_json(meta.python_rng))
+        random_streams.restore_streams(self.rng, meta.numpy_rng, meta.python_rng, loaded.tensors)
         self.store.restore_buffer(loaded, self.buffer)
         self.step, self.episode, self.updates = meta.step, meta.episode, meta.updates
         self.recent_returns = deque(meta.recent_returns, maxlen=RETURN_WINDOW)
@@ -306,19 +293,5 @@ class Trainer:
         self.episode_return = float(partial["return"])
         if not np.array_equal(np.asarray(self.obs, dtype=np.float32), saved["obs"]):
             warn("warning: replaying the interrupted episode did not reproduce its state; "
-                                "starting a fresh episode (the run is no longer bit-exact)")
+                 "starting a fresh episode (the run is no longer bit-exact)")
             self.begin_episode()
-
-
-def _python_rng_to_json(state: tuple) -> list:
-    version, internal, gauss = state
-    return [version, list(internal), gauss]
-
-
-def _python_rng_from_json(state: list) -> tuple:
-    version, internal, gauss = state
-    return (version, tuple(internal), gauss)
-
-
-def write_config(run_dir: Path, cfg: RunConfig, extra: dict[str, Any]) -> None:
-    write_json_atomic(RunPaths(run_dir).config, {**cfg.to_json(), **extra})

@@ -25,7 +25,7 @@ fp32 gains nothing either way); the result is bit-identical to `torch.relu`
 on all non-NaN inputs, except that -0.0 becomes +0.0.
 GPUs run the native ops, which are fast there.
 
-Dropout and LayerNorm (DroQ) take the autograd path in nets.py instead.
+Dropout and LayerNorm (DroQ) take the autograd path in algo/nets.py instead.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Plumbing for the update's speed levers, kept out of agent.py so that it reads like Algorithm 1.
+"""Plumbing for the update's speed levers, kept out of algo/agent.py so that it reads like Algorithm 1.
 
 - `adam_options`: fused Adam (one kernel per stacked parameter tensor) where
   this torch supports it, else the multi-tensor `foreach` Adam.
