@@ -1,13 +1,20 @@
-"""How durations and optional numbers read on screen, in one module that imports nothing heavy.
+"""How durations, optional numbers and timestamps are written, in one module that imports nothing heavy.
 
 The training display, the sweep overview, `redq ls`, the end-of-training
 summary and the frame-strip captions all print through these, so a number
-reads the same wherever it appears.
+reads the same wherever it appears; status.json, config.json and
+eval_results.jsonl stamp their times with `now_iso`.
 """
 
 from __future__ import annotations
 
+import datetime as dt
 from typing import Any, Optional
+
+
+def now_iso() -> str:
+    """The current UTC time to the second, ISO 8601: '2026-12-15T21:30:00+00:00'."""
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
 
 
 def hms(seconds: Optional[float]) -> str:

@@ -43,7 +43,6 @@ Q bias (`--bias`), after the REDQ paper's analysis
 
 from __future__ import annotations
 
-import datetime as dt
 import json
 import math
 import sys
@@ -60,6 +59,7 @@ from redq_cli.algo.envs import make_env, reward_threshold
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy
 from redq_cli.analysis.rollout import Episode, evaluation_seeds, iter_episode, run_episode
 from redq_cli.errors import CheckpointCorrupt, RunError, first_line, refuse_if_out_of_memory
+from redq_cli.formatting import now_iso
 from redq_cli.runs.records import CheckpointMeta
 from redq_cli.runs.files import find_latest_run, require_run_dir, warn_stderr, write_atomic
 from redq_cli.runs.paths import RunPaths
@@ -330,7 +330,7 @@ def evaluate_command(run: Optional[Path], runs_dir: Path, checkpoint: str, episo
     run_dir = choose_run(run, runs_dir, note)
     report = evaluate_run(run_dir, checkpoint, episodes, seed, stochastic, bias, max_steps)
     data = report.to_json()
-    append_result(run_dir, {"evaluated_at": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), **data})
+    append_result(run_dir, {"evaluated_at": now_iso(), **data})
     if json_out:
         print(json.dumps(data))
     else:

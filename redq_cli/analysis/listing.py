@@ -21,34 +21,11 @@ from redq_cli.analysis.curves import recent_mean
 from redq_cli.errors import RunError
 from redq_cli.formatting import format_optional
 from redq_cli.runs.records import RunStatus
-from redq_cli.runs.files import is_run_dir, lock_holder, read_csv_rows, read_json, warn_stderr
+from redq_cli.runs.files import find_run_dirs, read_csv_rows, read_json, warn_stderr
+from redq_cli.runs.lock import lock_holder
 from redq_cli.runs.paths import RunPaths
 
 Warn = Callable[[str], None]
-
-
-# ---------------------------------------------------------------------------- finding run folders
-
-def find_run_dirs(root: Path) -> list[Path]:
-    """`root` itself if it is a run folder, else every run folder below it (sweeps included).
-
-    Folders whose name starts with a dot (e.g. a sweep's `.discarded/`) and
-    anything inside `checkpoints/` are not runs.
-    """
-    root = Path(root)
-    if not root.exists():
-        raise RunError(f"{root} does not exist")
-    if is_run_dir(root):
-        return [root]
-    if not root.is_dir():
-        raise RunError(f"{root} is neither a run folder nor a folder of runs")
-    found = []
-    for cfg in root.rglob("config.json"):
-        parts = cfg.parent.relative_to(root).parts
-        if any(p.startswith(".") or p == "checkpoints" for p in parts):
-            continue
-        found.append(cfg.parent)
-    return sorted(found)
 
 
 # ---------------------------------------------------------------------------- one run

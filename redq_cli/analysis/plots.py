@@ -36,11 +36,8 @@ def run_series(run: RunRecord, metric: str, x_axis: str, smooth: int) -> tuple[n
 
 
 def run_end(run: RunRecord, x_axis: str) -> Optional[float]:
-    """How far the run got: its last step (status, CSVs), or its training hours (status) on the time axis."""
-    if x_axis == "steps":
-        return float(run.step_done)
-    seconds = run.status.get("train_time_s")
-    return None if seconds is None else float(seconds) / 3600.0
+    """How far the run got: its last step, or its training hours, as the status and the CSVs record them."""
+    return float(run.step_done) if x_axis == "steps" else run.train_hours
 
 
 def group_runs(runs: list[RunRecord]) -> dict[str, dict[str, list[RunRecord]]]:

@@ -12,15 +12,13 @@ import io
 import json
 import os
 import secrets
-import socket
 import stat
 import sys
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterable, Optional
 
 from redq_cli.errors import CheckpointCorrupt, RunError
-from redq_cli.runs.paths import RunPaths, folder_name_problem
+from redq_cli.runs.paths import folder_name_problem
 
 
 # ---------------------------------------------------------------------------- small file helpers
@@ -170,10 +168,32 @@ def require_run_dir(path: Path) -> Path:
     return path
 
 
+def find_run_dirs(root: Path) -> list[Path]:
+    """`root` itself if it is a run folder, else every run folder below it (sweeps included).
+
+    Folders whose name starts with a dot (e.g. a sweep's `.discarded/`) and
+    anything inside `checkpoints/` are not runs.
+    """
+    root = Path(root)
+    if not root.exists():
+        raise RunError(f"{root} does not exist")
+    if is_run_dir(root):
+        return [root]
+    if not root.is_dir():
+        raise RunError(f"{root} is neither a run folder nor a folder of runs")
+    found = []
+    for cfg in root.rglob("config.json"):
+        parts = cfg.parent.relative_to(root).parts
+        if any(p.startswith(".") or p == "checkpoints" for p in parts):
+            continue
+        found.append(cfg.parent)
+    return sorted(found)
+
+
 def find_latest_run(runs_dir: Path) -> Path:
-    """The run folder under runs_dir (searched recursively, e.g. inside sweeps) updated last."""
+    """The run folder under runs_dir (searched like `find_run_dirs`, e.g. inside sweeps) updated last."""
     runs_dir = Path(runs_dir)
-    runs = [p.parent for p in runs_dir.glob("**/config.json")] if runs_dir.is_dir() else []
+    runs = find_run_dirs(runs_dir) if runs_dir.is_dir() else []
     if not runs:
         raise RunError(f"no runs found under {runs_dir}/ (train one with `redq train lunar`)")
 
@@ -182,56 +202,6 @@ def find_latest_run(runs_dir: Path) -> Path:
         return max((f.lstat().st_mtime for f in files if f.exists()), default=0.0)
 
     return max(runs, key=updated)
-
-
-# ---------------------------------------------------------------------------- the training lock
-# The lock file holds "<host> <pid>" of the one process training the run; written and read only here.
-
-@contextmanager
-def run_lock(run_dir: Path, warn=print):
-    """One training process per run folder; a lock left by a dead process is taken over."""
-    lock = RunPaths(run_dir).lock
-    for _ in range(2):
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY | os.O_NOFOLLOW)
-            with os.fdopen(fd, "w") as fh:
-                fh.write(f"{socket.gethostname()} {os.getpid()}")
-            break
-        except FileExistsError:
-            holder = lock_holder(run_dir)
-            if holder is None:
-                warn(f"warning: taking over the stale lock {lock} (its process is gone)")
-                lock.unlink(missing_ok=True)
-                continue
-            host, pid = holder
-            raise RunError(f"{run_dir} is being trained by process {pid} on {host} (lock {lock})")
-    else:
-        raise RunError(f"could not lock {run_dir}")
-    try:
-        yield
-    finally:
-        lock.unlink(missing_ok=True)
-
-
-def lock_holder(run_dir: Path) -> Optional[tuple[str, str]]:
-    """(host, pid) of the live process that holds the run's lock, else None (no lock, or a dead process's)."""
-    try:
-        host, _, pid = regular_file(RunPaths(run_dir).lock, limit=4096).read_text().strip().partition(" ")
-    except (OSError, UnicodeDecodeError, RunError):
-        return None
-    if host != socket.gethostname() or not pid.isdigit():
-        return host, pid  # held on another machine: trust it
-    return (host, pid) if _alive(int(pid)) else None
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 class CsvLog:

@@ -24,16 +24,13 @@ from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.analysis.machine import session_machine
 from redq_cli.train.progress import make_progress
 from redq_cli.errors import RunError
-from redq_cli.formatting import format_optional
+from redq_cli.formatting import format_optional, now_iso
 from redq_cli.runs.records import RunStatus
-from redq_cli.runs.files import (check_folder_name, read_json, require_run_dir, run_lock, runs_dir_problem,
+from redq_cli.runs.files import (check_folder_name, read_json, require_run_dir, runs_dir_problem,
                         unique_run_dir, write_json_atomic)
+from redq_cli.runs.lock import run_lock
 from redq_cli.runs.paths import RunPaths
 from redq_cli.train.trainer import StopFlag, Trainer, TrainResult
-
-
-def now_iso() -> str:
-    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
 
 
 def default_run_name(cfg: RunConfig) -> str:

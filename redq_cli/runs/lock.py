@@ -1,0 +1,67 @@
+"""The training lock: one process trains a run folder at a time.
+
+The lock file `<run>/.lock` holds "<host> <pid>" of that process; it is
+written and read only here. A lock whose process is gone (killed, machine
+restarted) is stale: the next training process takes it over, and `redq ls`
+shows the run as interrupted rather than running. A lock held on another
+host is trusted, since its process cannot be checked from here.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Optional
+
+from redq_cli.errors import RunError
+from redq_cli.runs.files import regular_file
+from redq_cli.runs.paths import RunPaths
+
+
+@contextmanager
+def run_lock(run_dir: Path, warn=print):
+    """One training process per run folder; a lock left by a dead process is taken over."""
+    lock = RunPaths(run_dir).lock
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY | os.O_NOFOLLOW)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(f"{socket.gethostname()} {os.getpid()}")
+            break
+        except FileExistsError:
+            holder = lock_holder(run_dir)
+            if holder is None:
+                warn(f"warning: taking over the stale lock {lock} (its process is gone)")
+                lock.unlink(missing_ok=True)
+                continue
+            host, pid = holder
+            raise RunError(f"{run_dir} is being trained by process {pid} on {host} (lock {lock})")
+    else:
+        raise RunError(f"could not lock {run_dir}")
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def lock_holder(run_dir: Path) -> Optional[tuple[str, str]]:
+    """(host, pid) of the live process that holds the run's lock, else None (no lock, or a dead process's)."""
+    try:
+        host, _, pid = regular_file(RunPaths(run_dir).lock, limit=4096).read_text().strip().partition(" ")
+    except (OSError, UnicodeDecodeError, RunError):
+        return None
+    if host != socket.gethostname() or not pid.isdigit():
+        return host, pid  # held on another machine: trust it
+    return (host, pid) if _alive(int(pid)) else None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
