@@ -19,8 +19,6 @@ from redq_cli.algo.config import ConfigError
 
 BOOTSTRAP_SAMPLES = 2000
 BOOTSTRAP_SEED = 0  # fixed: the same runs always give the same band
-
-
 def trailing_mean(values: np.ndarray, window: int) -> np.ndarray:
     """out[i] = mean(values[max(0, i-window+1) : i+1]): the mean of the last `window` episodes so far."""
     values = np.asarray(values, dtype=np.float64)

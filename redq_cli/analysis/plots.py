@@ -17,6 +17,7 @@ from typing import Optional
 import numpy as np
 
 from redq_cli.algo.config import ConfigError
+from redq_cli.returns import RETURN_WINDOW
 from redq_cli.analysis.curves import Curve, aggregate, band_caption, band_of, extend_to_end, trailing_mean
 from redq_cli.algo.envs import reward_threshold
 from redq_cli.analysis.listing import RunRecord, Warn, load_runs, warn_stderr
@@ -36,11 +37,8 @@ def run_series(run: RunRecord, metric: str, x_axis: str, smooth: int) -> tuple[n
 
 
 def run_end(run: RunRecord, x_axis: str) -> Optional[float]:
-    """How far the run got: its last step (status, CSVs), or its training hours (status) on the time axis."""
-    if x_axis == "steps":
-        return float(run.step_done)
-    seconds = run.status.get("train_time_s")
-    return None if seconds is None else float(seconds) / 3600.0
+    """How far the run got: its last step, or its training hours, as the status and the CSVs record them."""
+    return float(run.step_done) if x_axis == "steps" else run.train_hours
 
 
 def group_runs(runs: list[RunRecord]) -> dict[str, dict[str, list[RunRecord]]]:
@@ -237,7 +235,7 @@ def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", 
     if markdown and json_out:
         raise ConfigError("--markdown and --json each print the summary; pick one")
     summary.check_thresholds(thresholds)
-    smooth = smooth if smooth is not None else (100 if metric == "train" else 1)
+    smooth = smooth if smooth is not None else (RETURN_WINDOW if metric == "train" else 1)
     curves_path, hours_path, hours_curves_path = default_outputs(paths, out)
     if curves_path.suffix.lower() not in FORMATS:
         raise ConfigError(f"--out must end in .png, .svg or .pdf, got {curves_path.name!r}")

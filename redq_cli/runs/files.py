@@ -1,7 +1,7 @@
 """Files of a run folder that are not checkpoints: durable writes, JSON, CSV logs, finding runs.
 
 Nothing here imports torch, so `redq ls`, `redq plot` and the CLI's own
-checks stay quick to start. The checkpoint store (store.py) writes through
+checks stay quick to start. The checkpoint store (runs/store.py) writes through
 the same durable helpers.
 """
 
@@ -12,14 +12,13 @@ import io
 import json
 import os
 import secrets
-import socket
 import stat
 import sys
 from pathlib import Path
-from typing import Any, Iterable, Optional
+from typing import Any, Callable, Iterable, Optional
 
 from redq_cli.errors import CheckpointCorrupt, RunError
-from redq_cli.runs.paths import RunPaths, folder_name_problem
+from redq_cli.runs.paths import folder_name_problem
 
 
 # ---------------------------------------------------------------------------- small file helpers
@@ -120,22 +119,40 @@ def check_folder_name(name: str, flag: str = "--name") -> str:
     return name
 
 
+def numbered_path(folder: Path, stem: str, suffix: str = "",
+                  claim: Callable[[Path], bool] = lambda path: not path.exists()) -> Path:
+    """folder/<stem><suffix>, else <stem>-1<suffix>, <stem>-2<suffix>, ...: the first one `claim` takes.
+
+    The never-overwrite naming of run folders, set-aside folders and rendered files. `claim(path)` is
+    True when the path is now the caller's; by default when nothing is there yet.
+    """
+    candidate, k = Path(folder) / f"{stem}{suffix}", 0
+    while not claim(candidate):
+        k += 1
+        candidate = Path(folder) / f"{stem}-{k}{suffix}"
+    return candidate
+
+
+def _made_folder(path: Path) -> bool:
+    try:
+        path.mkdir()
+    except FileExistsError:
+        return False
+    return True
+
+
 def unique_run_dir(runs_dir: Path, name: str) -> Path:
-    """Create and return runs_dir/name, or name-1, name-2, ... : never an existing folder."""
+    """Create and return runs_dir/name, or name-1, name-2, ... : never an existing folder.
+
+    The folder is claimed by creating it, so two processes starting the same name get two folders.
+    """
     runs_dir = Path(runs_dir)
     check_folder_name(name)
     problem = runs_dir_problem(runs_dir)
     if problem:
         raise RunError(problem)
     runs_dir.mkdir(parents=True, exist_ok=True)
-    candidate, k = runs_dir / name, 0
-    while True:
-        try:
-            candidate.mkdir()
-            return candidate
-        except FileExistsError:
-            k += 1
-            candidate = runs_dir / f"{name}-{k}"
+    return numbered_path(runs_dir, name, claim=_made_folder)
 
 
 def is_run_dir(path: Path) -> bool:
@@ -151,10 +168,32 @@ def require_run_dir(path: Path) -> Path:
     return path
 
 
+def find_run_dirs(root: Path) -> list[Path]:
+    """`root` itself if it is a run folder, else every run folder below it (sweeps included).
+
+    Folders whose name starts with a dot (e.g. a sweep's `.discarded/`) and
+    anything inside `checkpoints/` are not runs.
+    """
+    root = Path(root)
+    if not root.exists():
+        raise RunError(f"{root} does not exist")
+    if is_run_dir(root):
+        return [root]
+    if not root.is_dir():
+        raise RunError(f"{root} is neither a run folder nor a folder of runs")
+    found = []
+    for cfg in root.rglob("config.json"):
+        parts = cfg.parent.relative_to(root).parts
+        if any(p.startswith(".") or p == "checkpoints" for p in parts):
+            continue
+        found.append(cfg.parent)
+    return sorted(found)
+
+
 def find_latest_run(runs_dir: Path) -> Path:
-    """The run folder under runs_dir (searched recursively, e.g. inside sweeps) updated last."""
+    """The run folder under runs_dir (searched like `find_run_dirs`, e.g. inside sweeps) updated last."""
     runs_dir = Path(runs_dir)
-    runs = [p.parent for p in runs_dir.glob("**/config.json")] if runs_dir.is_dir() else []
+    runs = find_run_dirs(runs_dir) if runs_dir.is_dir() else []
     if not runs:
         raise RunError(f"no runs found under {runs_dir}/ (train one with `redq train lunar`)")
 
@@ -163,29 +202,6 @@ def find_latest_run(runs_dir: Path) -> Path:
         return max((f.lstat().st_mtime for f in files if f.exists()), default=0.0)
 
     return max(runs, key=updated)
-
-
-# ---------------------------------------------------------------------------- the training lock
-
-def lock_holder(run_dir: Path) -> Optional[tuple[str, str]]:
-    """(host, pid) of the live process that holds the run's lock, else None (no lock, or a dead process's)."""
-    try:
-        host, _, pid = regular_file(RunPaths(run_dir).lock, limit=4096).read_text().strip().partition(" ")
-    except (OSError, UnicodeDecodeError, RunError):
-        return None
-    if host != socket.gethostname() or not pid.isdigit():
-        return host, pid  # held on another machine: trust it
-    return (host, pid) if _alive(int(pid)) else None
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 class CsvLog:

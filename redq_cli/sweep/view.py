@@ -11,7 +11,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Optional
 
-from redq_cli.analysis.listing import STATUS_STYLE, _fmt
+from redq_cli.analysis.listing import STATUS_STYLE
+from redq_cli.formatting import format_optional, hms
+from redq_cli.train.progress import RateMeter
 
 
 @dataclass
@@ -22,31 +24,23 @@ class OverviewRow:
     step: int = 0
     last100: Optional[float] = None
     error: Optional[str] = None
-    rate: Optional[float] = None
-    _samples: list[tuple[float, int]] = field(default_factory=list)  # (time, step) of recent progress
+    # Rate over the last minute, so the fast random warm-up does not skew the ETA for long; workers report
+    # about once a second, so a second of samples is enough to measure.
+    meter: RateMeter = field(default_factory=lambda: RateMeter(window_s=60.0, min_span_s=1.0, resolution_s=0.0))
 
-    def update(self, step: int, last100: Optional[float], at: float, window_s: float = 60.0) -> None:
-        """Rate over the last minute, so the fast random warm-up does not skew the ETA for long."""
-        recent = [s for s in self._samples if at - s[0] <= window_s]
-        older = [s for s in self._samples if at - s[0] > window_s][-1:]  # keep one to measure against
-        self._samples = older + recent + [(at, step)]
-        (t0, s0), (t1, s1) = self._samples[0], self._samples[-1]
-        if t1 > t0 and s1 > s0:
-            self.rate = (s1 - s0) / (t1 - t0)
+    def update(self, step: int, last100: Optional[float], at: float) -> None:
+        self.meter.add(at, step)
         self.step = max(self.step, step)
         if last100 is not None:
             self.last100 = last100
 
     @property
+    def rate(self) -> Optional[float]:
+        return self.meter.rate()
+
+    @property
     def eta_s(self) -> Optional[float]:
-        return (self.steps - self.step) / self.rate if self.rate else None
-
-
-def _clock(seconds: Optional[float]) -> str:
-    if seconds is None:
-        return "-"
-    seconds = int(seconds)
-    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
+        return self.meter.eta(self.step, self.steps)
 
 
 class SweepOverview:
@@ -104,7 +98,7 @@ class SweepOverview:
             row.last100 = result.get("last100", row.last100)
             row.error = result.get("error")
             detail = f"FAILED: {row.error}" if row.status == "failed" else (
-                f"{row.status} at step {row.step}, last100 {_fmt(row.last100)}")
+                f"{row.status} at step {row.step}, last100 {format_optional(row.last100)}")
             self._line(f"[{self.finished_count}/{len(self.rows)}] {name}: {detail}")
         self.refresh()
 
@@ -122,8 +116,8 @@ class SweepOverview:
             for r in self.rows.values():
                 if r.status == "running":
                     rate = "-" if r.rate is None else f"{r.rate:.1f}"
-                    self._line(f"  {r.name}: step {r.step}/{r.steps}, {rate} steps/s, last100 {_fmt(r.last100)}, "
-                               f"eta {_clock(r.eta_s)}")
+                    self._line(f"  {r.name}: step {r.step}/{r.steps}, {rate} steps/s, last100 {format_optional(r.last100)}, "
+                               f"eta {hms(r.eta_s)}")
 
     def _line(self, text: str) -> None:
         if self.live is None:
@@ -155,8 +149,8 @@ class SweepOverview:
         for r in rows:
             style = STATUS_STYLE.get(r.status, "")
             table.add_row(r.name, f"[{style}]{r.status}[/]" if style else r.status, f"{r.step}/{r.steps}",
-                          "-" if r.rate is None else f"{r.rate:.1f}", _fmt(r.last100),
-                          _clock(r.eta_s) if r.status == "running" else "-")
+                          "-" if r.rate is None else f"{r.rate:.1f}", format_optional(r.last100),
+                          hms(r.eta_s) if r.status == "running" else "-")
         notes = [f"{r.name}: {r.error}" for r in self.rows.values() if r.status == "failed"][:3]
         if hidden:
             notes.append(f"{len(hidden)} finished or pending runs not shown (terminal too small)")
