@@ -1,13 +1,29 @@
-"""Shared helpers: run the real `redq` entry point and read run folders."""
+"""Shared helpers: run the real `redq` entry point (in this process, or in a fresh one) and read run folders.
+
+Two tiers (docs/testing.md): `pytest -m "not slow"` is the fast tier, `pytest`
+runs everything. CLI tests call `redq(...)`, which runs `redq_cli.cli.main`
+in this process and puts back what a command may change process-wide;
+`redq_process(...)` starts `python -m redq_cli` and is for tests that are
+about processes (signals, kill -9, locks of another process, Ray, a fresh
+interpreter's imports).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import os
+import random
+import shutil
+import signal
 import subprocess
 import sys
+import warnings
 from pathlib import Path
+from typing import NamedTuple
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -15,23 +31,98 @@ ROOT = Path(__file__).resolve().parents[1]
 # Small, fast settings shared by CLI tests: Pendulum-v1 (200-step episodes), tiny networks.
 TINY = ["--start-steps", "256", "--batch-size", "64", "--hidden", "32,32", "--threads", "1", "--quiet"]
 
+# The signals a training session takes over while it trains (train/session.py).
+_HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
-def run_redq(*args: str, cwd: Path | None = None, timeout: float = 300, check: bool = False,
-             env: dict | None = None) -> subprocess.CompletedProcess:
-    """Run `python -m redq_cli ARGS` as a user would; returns the completed process."""
+
+class Ran(NamedTuple):
+    """What one `redq` command did (named like subprocess.CompletedProcess; unpacks as code, out, err)."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def _checked(args: tuple, ran: Ran, check: bool) -> Ran:
+    if check and ran.returncode != 0:
+        raise AssertionError(f"redq {' '.join(map(str, args))} exited {ran.returncode}\n"
+                             f"stdout:\n{ran.stdout}\nstderr:\n{ran.stderr}")
+    return ran
+
+
+@contextlib.contextmanager
+def _process_state_kept(argv: list[str], env: dict | None, cwd: Path | None):
+    """Run a command as if it had the process to itself, then put back what it may change process-wide:
+    sys.argv (config.json records it), the environment, the working directory, signal handlers, torch's
+    thread count, the global random streams (python, numpy, torch) and warning filters."""
+    import torch
+
+    saved_argv, saved_env, saved_cwd = sys.argv, dict(os.environ), os.getcwd()
+    saved_handlers = {s: signal.getsignal(s) for s in _HANDLED_SIGNALS}
+    saved_threads = torch.get_num_threads()
+    saved_rngs = random.getstate(), np.random.get_state(), torch.get_rng_state()
+    sys.argv = argv
+    for name, value in (env or {}).items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
+    if cwd is not None:
+        os.chdir(cwd)
+    try:
+        with warnings.catch_warnings():
+            yield
+    finally:
+        sys.argv = saved_argv
+        os.environ.clear()
+        os.environ.update(saved_env)
+        os.chdir(saved_cwd)
+        for s, handler in saved_handlers.items():
+            signal.signal(s, handler)
+        torch.set_num_threads(saved_threads)
+        random.setstate(saved_rngs[0])
+        np.random.set_state(saved_rngs[1])
+        torch.set_rng_state(saved_rngs[2])
+
+
+def redq(*args, check: bool = False, env: dict | None = None, cwd: Path | None = None) -> Ran:
+    """`redq ARGS` through the CLI's real entry point in this process: (exit code, stdout, stderr).
+
+    `env` sets (a value) or unsets (None) environment variables for the command's duration; `check`
+    raises with both streams on a non-zero exit. Saves the interpreter and torch start-up (about 2 s) a subprocess would pay."""
+    from redq_cli.cli import main
+
+    argv = [str(a) for a in args]
+    out, err = io.StringIO(), io.StringIO()
+    with _process_state_kept(["redq", *argv], env, cwd), contextlib.redirect_stdout(out), \
+            contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # as the console script would end
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    return _checked(args, Ran(code, out.getvalue(), err.getvalue()), check)
+
+
+def redq_process(*args, check: bool = False, env: dict | None = None, cwd: Path | None = None,
+                 timeout: float = 300) -> Ran:
+    """`python -m redq_cli ARGS` in a fresh process, as a user would start it: (exit code, stdout, stderr)."""
     full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
     proc = subprocess.run([sys.executable, "-m", "redq_cli", *map(str, args)], cwd=cwd or ROOT,
                           capture_output=True, text=True, timeout=timeout, env=full_env)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"redq {' '.join(map(str, args))} exited {proc.returncode}\n"
-                             f"stdout:\n{proc.stdout}\nstderr:\n{proc.stderr}")
-    return proc
+    return _checked(args, Ran(proc.returncode, proc.stdout, proc.stderr), check)
 
 
 def read_rows(path: Path, drop=("time_s",)) -> list[dict[str, str]]:
     """CSV rows without wall-clock columns (for exactness comparisons)."""
     with open(path, newline="") as fh:
         return [{k: v for k, v in row.items() if k not in drop} for row in csv.DictReader(fh)]
+
+
+def copy_run(template: Path, where: Path) -> Path:
+    """A copy of a run folder (links kept as links) at `where`/runs/<its name>, for a test to change."""
+    run = Path(where) / "runs" / Path(template).name
+    shutil.copytree(template, run, symlinks=True)
+    return run
 
 
 def only_run(runs_dir: Path) -> Path:
@@ -48,18 +139,13 @@ def _one_thread(monkeypatch):
     torch.set_num_threads(1)
 
 
-def redq_in_process(capsys, *args) -> tuple[int, str, str]:
-    """`redq ARGS` through the real entry point in this process (no torch import per call): (code, out, err)."""
-    from redq_cli.cli import main
-
-    code = main([str(a) for a in args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
-
 @pytest.fixture(scope="session")
 def small_run(tmp_path_factory):
-    """One small real run shared by the hardening tests, which damage copies of it (tests/hostile.py)."""
-    from hostile import make_small_run
+    """One small real run (300 SAC steps on Pendulum, checkpoints at 100, 200 and 300, evals at 150 and 300),
+    trained once per session. Tests only read it or change copies of it (`copy_run`, tests/hostile.py's `lab`)."""
+    from hostile import make_small_run, snapshot
 
-    return make_small_run(tmp_path_factory.mktemp("small_run"))
+    run = make_small_run(tmp_path_factory.mktemp("small_run"))
+    before = snapshot(run)
+    yield run
+    assert snapshot(run) == before, "a test changed the shared small_run; change a copy_run of it instead"

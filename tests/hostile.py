@@ -1,17 +1,16 @@
-"""Helpers for the hardening tests: a small real run to damage, a sibling folder to watch, the CLI in-process."""
+"""Helpers for the hardening tests: a small real run to damage and a sibling folder to watch."""
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
-import io
 import json
 import os
 import shutil
 import sys
 from pathlib import Path
 
-from conftest import TINY, run_redq
+from conftest import TINY, copy_run, redq
 
 # A 300-step SAC run on Pendulum: checkpoints at 100, 200 and 300 (updates start at 256).
 RUN_ARGS = ["train", "Pendulum-v1", "--algo", "sac", "--steps", "300", "--save-every", "100", "--keep", "5",
@@ -19,15 +18,13 @@ RUN_ARGS = ["train", "Pendulum-v1", "--algo", "sac", "--steps", "300", "--save-e
 
 
 def make_small_run(base: Path) -> Path:
-    run_redq(*RUN_ARGS, "--runs-dir", base, check=True)
+    redq(*RUN_ARGS, "--runs-dir", base, check=True)
     return base / "run"
 
 
 def lab(template: Path, where: Path) -> tuple[Path, Path]:
     """A fresh copy of the template run and, beside it, an `outside/` folder an attack would aim at."""
-    where.mkdir(parents=True, exist_ok=True)
-    run = where / "runs" / "run"
-    shutil.copytree(template, run, symlinks=True)
+    run = copy_run(template, where)
     outside = where / "outside"
     (outside / "ckpt" / "step-0000000100").mkdir(parents=True)
     latest = template / "checkpoints" / "step-0000000300"
@@ -87,16 +84,6 @@ def watching(folder: Path):
         yield touches
     finally:
         _WATCHED.remove(entry)
-
-
-def redq(*args) -> tuple[int, str, str]:
-    """`redq ARGS` in this process through the CLI's real entry point: (exit code, stdout, stderr)."""
-    from redq_cli.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main([str(a) for a in args])
-    return code, out.getvalue(), err.getvalue()
 
 
 def edit_json(path: Path, **changes) -> None:

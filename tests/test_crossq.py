@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import TINY, only_run, read_rows, run_redq
+from conftest import TINY, only_run, read_rows, redq
 from redq_cli.algo.agent import Batch, make_agent
 from redq_cli.algo.batch_renorm import renorm_layers
 from redq_cli.algo.config import ConfigError, RunConfig, experiment_id, resolve_config
@@ -241,10 +241,10 @@ def test_alpha_loss_is_the_authors_alpha_times_entropy_gap():
 # ---------------------------------------------------------------------------- end to end
 
 def test_train_records_widths_phase_and_path_and_eval_loads_it(tmp_path):
-    run_redq("train", "Pendulum-v1", "--algo", "crossq", "--steps", "400", "--critic-hidden", "48,48",
-             "--renorm-warmup", "100", "--eval-every", "400", "--eval-episodes", "1", "--save-every", "0",
-             "--runs-dir", tmp_path,
-             *TINY, check=True)
+    redq("train", "Pendulum-v1", "--algo", "crossq", "--steps", "400", "--critic-hidden", "48,48",
+         "--renorm-warmup", "100", "--eval-every", "400", "--eval-episodes", "1", "--save-every", "0",
+         "--runs-dir", tmp_path,
+         *TINY, check=True)
     run = only_run(tmp_path)
     assert run.name == "CROSSQ_alphaauto_critic48x48_policy32x32_warmup100-Pendulum-s0"
     cfg = json.loads((run / "config.json").read_text())
@@ -256,13 +256,13 @@ def test_train_records_widths_phase_and_path_and_eval_loads_it(tmp_path):
     assert status["agent"]["batch_renorm"]["policy"]["phase"].startswith("warm-up")
     assert status["agent"]["update_path"].startswith("autograd")
     # redq eval rebuilds the batch-renorm policy, in eval mode: it reproduces the training evaluation exactly
-    proc = run_redq("eval", run, "--episodes", "1", "--json", check=True)
+    proc = redq("eval", run, "--episodes", "1", "--json", check=True)
     assert json.loads(proc.stdout)["mean_return"] == float(read_rows(run / "evals.csv")[-1]["mean_return"])
 
 
 def test_bench_takes_algo_and_critic_width():
-    proc = run_redq("bench", "Pendulum-v1", "--algo", "crossq", "--critic-hidden", "64,64", "--steps", "3",
-                    "--warmup", "1", "--threads", "1", "--no-rss-1m", "--json", check=True)
+    proc = redq("bench", "Pendulum-v1", "--algo", "crossq", "--critic-hidden", "64,64", "--steps", "3",
+                "--warmup", "1", "--threads", "1", "--no-rss-1m", "--json", check=True)
     result = json.loads(proc.stdout)
     assert result["settings"]["algo"] == "crossq" and result["settings"]["critic_hidden"] == [64, 64]
     assert result["settings"]["policy_hidden"] == [256, 256] and result["env_steps_per_s"] > 0
@@ -271,10 +271,10 @@ def test_bench_takes_algo_and_critic_width():
 @pytest.mark.slow
 def test_crossq_learns_pendulum(tmp_path):
     """The learning check, as SAC's: CrossQ on Pendulum-v1 from about -1400 to above -400 within 5k steps."""
-    run_redq("train", "Pendulum-v1", "--algo", "crossq", "--steps", "5000", "--start-steps", "1000",
-             "--critic-hidden", "256,256", "--policy-hidden", "64,64", "--renorm-warmup", "2000",
-             "--eval-every", "1000", "--eval-episodes", "3", "--threads", "1", "--quiet", "--runs-dir", tmp_path,
-             check=True, timeout=900)
+    redq("train", "Pendulum-v1", "--algo", "crossq", "--steps", "5000", "--start-steps", "1000",
+         "--critic-hidden", "256,256", "--policy-hidden", "64,64", "--renorm-warmup", "2000",
+         "--eval-every", "1000", "--eval-episodes", "3", "--threads", "1", "--quiet", "--runs-dir", tmp_path,
+         check=True)
     evals = read_rows(only_run(tmp_path) / "evals.csv")
     returns = np.array([float(r["mean_return"]) for r in evals])
     assert returns[0] < -900

@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import read_rows, run_redq
-from redq_cli.cli import main
+from conftest import read_rows, redq
 from redq_cli.analysis.evaluation import q_bias, soft_returns_to_go, usable_steps
 from redq_cli.analysis.rollout import Episode
 from redq_cli.analysis.video import (STRIP_PAD, Mp4Writer, caption_height, frame_strip, record_training_video,
@@ -27,15 +26,8 @@ EXPID = "SAC_alphaauto"
 @pytest.fixture(scope="module")
 def pendulum_run(tmp_path_factory) -> Path:
     runs = tmp_path_factory.mktemp("runs")
-    run_redq("train", "Pendulum-v1", *TRAIN, "--runs-dir", runs, "--name", "plain", check=True)
+    redq("train", "Pendulum-v1", *TRAIN, "--runs-dir", runs, "--name", "plain", check=True)
     return runs / "plain"
-
-
-def redq(capsys, *args) -> tuple[int, str, str]:
-    """The real entry point, in-process (saves a torch import per call)."""
-    code = main([str(a) for a in args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def files_under(folder: Path) -> list[Path]:
@@ -54,8 +46,8 @@ def decode(path: Path) -> tuple[list[np.ndarray], dict]:
 
 # ---------------------------------------------------------------------------- eval
 
-def test_eval_json_has_the_documented_fields_and_is_reproducible(pendulum_run, capsys):
-    code, out, err = redq(capsys, "eval", pendulum_run, "--episodes", "3", "--json")
+def test_eval_json_has_the_documented_fields_and_is_reproducible(pendulum_run):
+    code, out, err = redq("eval", pendulum_run, "--episodes", "3", "--json")
     assert code == 0, err
     data = json.loads(out)  # exactly one JSON document on stdout
     for key in ("returns", "lengths", "mean_return", "std_return", "min_return", "max_return", "mean_length",
@@ -66,11 +58,11 @@ def test_eval_json_has_the_documented_fields_and_is_reproducible(pendulum_run, c
     assert data["mean_return"] == pytest.approx(np.mean(data["returns"]))
     assert data["std_return"] == pytest.approx(np.std(data["returns"]))
     assert data["solve_threshold"] is None and data["solved_share"] is None  # Pendulum has no threshold
-    again = json.loads(redq(capsys, "eval", pendulum_run, "--episodes", "3", "--json")[1])
+    again = json.loads(redq("eval", pendulum_run, "--episodes", "3", "--json")[1])
     assert again["returns"] == data["returns"]
-    other_seed = json.loads(redq(capsys, "eval", pendulum_run, "--episodes", "3", "--seed", "7", "--json")[1])
+    other_seed = json.loads(redq("eval", pendulum_run, "--episodes", "3", "--seed", "7", "--json")[1])
     assert other_seed["returns"] != data["returns"]
-    stochastic = [json.loads(redq(capsys, "eval", pendulum_run, "--episodes", "2", "--stochastic", "--json")[1])
+    stochastic = [json.loads(redq("eval", pendulum_run, "--episodes", "2", "--stochastic", "--json")[1])
                   for _ in range(2)]
     assert stochastic[0]["returns"] == stochastic[1]["returns"] != data["returns"][:2]
     lines = (pendulum_run / "eval_results.jsonl").read_text().splitlines()
@@ -80,17 +72,17 @@ def test_eval_json_has_the_documented_fields_and_is_reproducible(pendulum_run, c
     assert "evaluated_at" in record
 
 
-def test_eval_reproduces_the_training_evaluation(pendulum_run, capsys):
+def test_eval_reproduces_the_training_evaluation(pendulum_run):
     """Default seeds are the training evaluations' seeds: the evals.csv row at step 400 comes back."""
     row = read_rows(pendulum_run / "evals.csv")[-1]
-    data = json.loads(redq(capsys, "eval", pendulum_run, "--episodes", "2", "--checkpoint", "400", "--json")[1])
+    data = json.loads(redq("eval", pendulum_run, "--episodes", "2", "--checkpoint", "400", "--json")[1])
     assert int(row["step"]) == data["step"] == 400
     assert data["mean_return"] == pytest.approx(float(row["mean_return"]), rel=1e-6)
 
 
 def test_eval_table_and_bias_through_the_console_script(pendulum_run):
     runs_dir = pendulum_run.parent
-    proc = run_redq("eval", "--runs-dir", runs_dir, "--episodes", "2", "--bias", "--max-steps", "50", "--json")
+    proc = redq("eval", "--runs-dir", runs_dir, "--episodes", "2", "--bias", "--max-steps", "50", "--json")
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
     assert "most recently updated run" in proc.stderr and str(pendulum_run) in proc.stderr
@@ -98,7 +90,7 @@ def test_eval_table_and_bias_through_the_console_script(pendulum_run):
     # Pendulum never terminates and 50 steps leave no pair with gamma^(T-t) <= 0.01: nothing to measure.
     assert data["bias"]["pairs"] == 0 and data["bias"]["mean_normalised_bias"] is None
     assert data["bias"]["entropy_bonus"] is False and data["bias"]["gamma"] == 0.99
-    table = run_redq("eval", pendulum_run, "--episodes", "2", "--max-steps", "20")
+    table = redq("eval", pendulum_run, "--episodes", "2", "--max-steps", "20")
     assert table.returncode == 0, table.stderr
     assert "return mean ± std" in table.stdout and "step-0000000400" in table.stdout
 
@@ -167,8 +159,8 @@ def test_q_bias_uses_only_the_early_steps_of_a_truncated_episode():
 
 # ---------------------------------------------------------------------------- render
 
-def test_render_mp4_decodes_to_the_episode(pendulum_run, capsys):
-    code, out, err = redq(capsys, "render", pendulum_run, "--max-steps", "30")
+def test_render_mp4_decodes_to_the_episode(pendulum_run):
+    code, out, err = redq("render", pendulum_run, "--max-steps", "30")
     assert code == 0, err
     path = pendulum_run / "videos" / f"{EXPID}-Pendulum-step400-ep0.mp4"
     assert "length 30" in out and "return" in out and str(path) in out
@@ -177,14 +169,14 @@ def test_render_mp4_decodes_to_the_episode(pendulum_run, capsys):
     assert meta["fps"] == pytest.approx(30) and meta["codec"] == "h264" and "yuv420p" in meta["pix_fmt"]
     assert frames[0].std() > 0  # not a blank video
     first = path.read_bytes()
-    code, out, _ = redq(capsys, "render", pendulum_run, "--max-steps", "30", "--fps", "10")
+    code, out, _ = redq("render", pendulum_run, "--max-steps", "30", "--fps", "10")
     assert code == 0 and path.read_bytes() == first  # never overwritten: a suffixed name instead
     assert decode(path.with_name(path.stem + "-1.mp4"))[1]["fps"] == pytest.approx(10)
 
 
-def test_render_strip_has_the_expected_size_and_a_caption(pendulum_run, tmp_path, capsys):
+def test_render_strip_has_the_expected_size_and_a_caption(pendulum_run, tmp_path):
     out_png = tmp_path / "strip.png"
-    code, out, err = redq(capsys, "render", pendulum_run, "--frames", "--strip-frames", "4", "--max-steps", "30",
+    code, out, err = redq("render", pendulum_run, "--frames", "--strip-frames", "4", "--max-steps", "30",
                           "--out", out_png)
     assert code == 0, err
     from PIL import Image
@@ -232,11 +224,11 @@ def test_strip_caption_grows_with_the_strip_width():
 
 def test_lunar_lander_renders_600x400_without_a_display(tmp_path):
     runs = tmp_path / "runs"
-    run_redq("train", "lunar", "--algo", "sac", "--steps", "300", "--start-steps", "256", "--batch-size", "64",
-             "--hidden", "32,32", "--eval-every", "0", "--save-every", "0", "--threads", "1", "--quiet",
-             "--runs-dir", runs, "--name", "lunar", check=True)
-    proc = run_redq("render", runs / "lunar", "--frames", "--video", "--max-steps", "20", "--strip-frames", "3",
-                    env={"DISPLAY": "", "SDL_VIDEODRIVER": ""})
+    redq("train", "lunar", "--algo", "sac", "--steps", "300", "--start-steps", "256", "--batch-size", "64",
+         "--hidden", "32,32", "--eval-every", "0", "--save-every", "0", "--threads", "1", "--quiet",
+         "--runs-dir", runs, "--name", "lunar", check=True)
+    proc = redq("render", runs / "lunar", "--frames", "--video", "--max-steps", "20", "--strip-frames", "3",
+                env={"DISPLAY": "", "SDL_VIDEODRIVER": ""})
     assert proc.returncode == 0, proc.stderr
     frames, meta = decode(runs / "lunar" / "videos" / f"{EXPID}-LunarLander-step300-ep0.mp4")
     assert len(frames) == 21 and frames[0].shape == (400, 600, 3) and meta["fps"] == pytest.approx(50)
@@ -248,33 +240,33 @@ def test_lunar_lander_renders_600x400_without_a_display(tmp_path):
 
 # ---------------------------------------------------------------------------- bad input: exit 2, no partial file
 
-def test_bad_input_exits_2_and_leaves_no_file(pendulum_run, tmp_path, capsys):
+def test_bad_input_exits_2_and_leaves_no_file(pendulum_run, tmp_path):
     before = files_under(pendulum_run)
     empty = tmp_path / "empty"
     empty.mkdir()
-    code, _, err = redq(capsys, "eval", "--runs-dir", empty)
+    code, _, err = redq("eval", "--runs-dir", empty)
     assert code == 2 and "no runs found" in err
-    code, _, err = redq(capsys, "render", empty)
+    code, _, err = redq("render", empty)
     assert code == 2 and "not a run folder" in err
-    code, _, err = redq(capsys, "eval", pendulum_run, "--checkpoint", "12345")
+    code, _, err = redq("eval", pendulum_run, "--checkpoint", "12345")
     assert code == 2 and "no checkpoint at step 12345" in err and "400" in err
-    code, _, err = redq(capsys, "render", pendulum_run, "--checkpoint", "nope")
+    code, _, err = redq("render", pendulum_run, "--checkpoint", "nope")
     assert code == 2 and "--checkpoint" in err
     blocker = tmp_path / "a-file"
     blocker.write_text("mine")
-    code, _, err = redq(capsys, "render", pendulum_run, "--out", blocker / "videos", "--max-steps", "5")
+    code, _, err = redq("render", pendulum_run, "--out", blocker / "videos", "--max-steps", "5")
     assert code == 2 and "cannot create output folder" in err and blocker.read_text() == "mine"
-    code, _, err = redq(capsys, "render", pendulum_run, "--out", blocker.with_suffix(".png"), "--max-steps", "5")
+    code, _, err = redq("render", pendulum_run, "--out", blocker.with_suffix(".png"), "--max-steps", "5")
     assert code == 2 and "--frames" in err  # a .png path for an mp4
     existing = tmp_path / "taken.mp4"
     existing.write_text("mine")
-    code, _, err = redq(capsys, "render", pendulum_run, "--out", existing, "--max-steps", "5")
+    code, _, err = redq("render", pendulum_run, "--out", existing, "--max-steps", "5")
     assert code == 2 and "exists" in err and existing.read_text() == "mine"
     assert files_under(pendulum_run) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file", "empty", "taken.mp4"]
 
 
-def test_env_without_rgb_array_rendering_exits_2(pendulum_run, tmp_path, capsys):
+def test_env_without_rgb_array_rendering_exits_2(pendulum_run, tmp_path):
     import gymnasium as gym
     from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
@@ -287,7 +279,7 @@ def test_env_without_rgb_array_rendering_exits_2(pendulum_run, tmp_path, capsys)
     config = json.loads((run / "config.json").read_text())
     (run / "config.json").write_text(json.dumps({**config, "env": "NoPictures-v0", "env_id": "NoPictures-v0"}))
     before = files_under(run)
-    code, _, err = redq(capsys, "render", run)
+    code, _, err = redq("render", run)
     assert code == 2 and "cannot render off-screen" in err
     assert files_under(run) == before
 
@@ -314,6 +306,7 @@ def test_odd_frame_sizes_are_padded_to_even(tmp_path):
 
 # ---------------------------------------------------------------------------- train --video-every
 
+@pytest.mark.slow  # encodes a 201-frame video
 def test_training_video_consumes_no_random_numbers(tmp_path):
     from redq_cli.algo.config import resolve_config
     from redq_cli.algo.nets import TanhGaussianPolicy
@@ -328,10 +321,11 @@ def test_training_video_consumes_no_random_numbers(tmp_path):
     assert len(decode(path)[0]) == 201
 
 
+@pytest.mark.slow  # 400 steps with two 201-frame videos
 def test_train_with_video_every_writes_mp4s_and_changes_nothing_else(pendulum_run):
     runs = pendulum_run.parent
-    run_redq("train", "Pendulum-v1", *TRAIN, "--runs-dir", runs, "--name", "filmed", "--video-every", "200",
-             check=True)
+    redq("train", "Pendulum-v1", *TRAIN, "--runs-dir", runs, "--name", "filmed", "--video-every", "200",
+         check=True)
     filmed = runs / "filmed"
     videos = sorted(p.name for p in (filmed / "videos").iterdir())
     assert videos == [f"{EXPID}-Pendulum-step200-ep0.mp4", f"{EXPID}-Pendulum-step400-ep0.mp4"]

@@ -16,8 +16,8 @@ import socket
 
 import pytest
 
-from conftest import read_rows
-from hostile import edit_json, lab, latest_checkpoint, redq, snapshot
+from conftest import read_rows, redq
+from hostile import edit_json, lab, latest_checkpoint, snapshot
 
 EVAL = ["--episodes", "1", "--max-steps", "5", "--json"]
 

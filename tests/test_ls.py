@@ -9,15 +9,15 @@ import socket
 
 import pytest
 
-from conftest import TINY, run_redq
+from conftest import TINY, redq
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """One real 300-step Pendulum run, trained with TensorBoard scalars on."""
     runs = tmp_path_factory.mktemp("runs")
-    run_redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "300", "--eval-every", "300",
-             "--eval-episodes", "1", "--seed", "2", "--runs-dir", runs, "--tensorboard", *TINY, check=True)
+    redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "300", "--eval-every", "300",
+         "--eval-episodes", "1", "--seed", "2", "--runs-dir", runs, "--tensorboard", *TINY, check=True)
     return runs, runs / "SAC_alphaauto-Pendulum-s2"
 
 
@@ -37,15 +37,7 @@ def test_train_tensorboard_writes_scalars_beside_the_csvs(trained):
     assert acc.Scalars("eval/mean_return")[0].step == 300
 
 
-def redq_inprocess(capsys, *args) -> tuple[int, str, str]:
-    from redq_cli.cli import main
-
-    code = main([str(a) for a in args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
-
-def test_ls_json_lists_real_and_broken_runs(trained, tmp_path, capsys):
+def test_ls_json_lists_real_and_broken_runs(trained, tmp_path):
     runs, run = trained
     root = tmp_path / "runs"
     shutil.copytree(runs, root)
@@ -59,7 +51,7 @@ def test_ls_json_lists_real_and_broken_runs(trained, tmp_path, capsys):
     shutil.copytree(run, failed)
     (failed / "status.json").write_text(json.dumps({**status, "state": "failed", "error": "RuntimeError: boom"}))
 
-    code, out, err = redq_inprocess(capsys, "ls", root, "--json")
+    code, out, err = redq("ls", root, "--json")
     assert code == 0, err
     rows = {r["name"]: r for r in json.loads(out)}  # stdout is exactly one JSON document
     assert set(rows) == {"SAC_alphaauto-Pendulum-s2", "dead", "sweep/failed"}
@@ -73,12 +65,12 @@ def test_ls_json_lists_real_and_broken_runs(trained, tmp_path, capsys):
     assert rows["dead"]["status"] == "interrupted"
     assert rows["sweep/failed"]["status"] == "failed" and rows["sweep/failed"]["error"] == "RuntimeError: boom"
 
-    code, table, _ = redq_inprocess(capsys, "ls", root)
+    code, table, _ = redq("ls", root)
     assert code == 0 and "sweep/failed" in table and "interrupted" in table and "300/300" in table
 
 
-def test_ls_empty_and_missing_folders(tmp_path, capsys):
-    code, out, _ = redq_inprocess(capsys, "ls", tmp_path, "--json")
+def test_ls_empty_and_missing_folders(tmp_path):
+    code, out, _ = redq("ls", tmp_path, "--json")
     assert code == 0 and json.loads(out) == []
-    code, _, err = redq_inprocess(capsys, "ls", tmp_path / "nope")
+    code, _, err = redq("ls", tmp_path / "nope")
     assert code == 2 and "does not exist" in err and "Traceback" not in err

@@ -8,19 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from redq_cli.cli import main
+from conftest import TINY, redq
 from redq_cli.algo.config import RunConfig
 from redq_cli.analysis.montage import compose_grid, compose_reel, grid_shape, parse_checkpoint_list, write_clip
 from redq_cli.train.session import resume_config
 from redq_cli.analysis.video import caption_height
-
-TINY = ["--start-steps", "256", "--batch-size", "64", "--hidden", "32,32", "--threads", "1", "--quiet"]
-
-
-def redq(capsys, *args) -> tuple[int, str, str]:
-    code = main([str(a) for a in args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.fixture(scope="module")
@@ -31,12 +23,12 @@ def two_runs(tmp_path_factory) -> tuple[Path, Path]:
     b: no periodic checkpoints, --keep 1, milestones every 150 -> steps 150 and 300 remain.
     """
     runs = tmp_path_factory.mktemp("runs")
-    assert main(["train", "Pendulum-v1", "--algo", "sac", "--steps", "400", "--eval-every", "400", "--eval-episodes",
-                 "1", "--save-every", "100", "--keep", "1", "--milestone-every", "200", *TINY,
-                 "--runs-dir", str(runs), "--name", "a"]) == 0
-    assert main(["train", "Pendulum-v1", "--algo", "sac", "--alpha", "0.1", "--steps", "300", "--eval-every", "0",
-                 "--save-every", "0", "--keep", "1", "--milestone-every", "150", *TINY,
-                 "--runs-dir", str(runs), "--name", "b"]) == 0
+    redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "400", "--eval-every", "400", "--eval-episodes", "1",
+         "--save-every", "100", "--keep", "1", "--milestone-every", "200", *TINY, "--runs-dir", runs, "--name", "a",
+         check=True)
+    redq("train", "Pendulum-v1", "--algo", "sac", "--alpha", "0.1", "--steps", "300", "--eval-every", "0",
+         "--save-every", "0", "--keep", "1", "--milestone-every", "150", *TINY, "--runs-dir", runs, "--name", "b",
+         check=True)
     return runs / "a", runs / "b"
 
 
@@ -80,9 +72,9 @@ def test_milestone_every_is_resume_safe_and_old_configs_load():
 
 # ---------------------------------------------------------------------------- grid
 
-def test_grid_tiles_side_by_side_captioned_and_seeded_alike(two_runs, capsys):
+def test_grid_tiles_side_by_side_captioned_and_seeded_alike(two_runs):
     a, b = two_runs
-    code, out, err = redq(capsys, "render", a, b, "--grid", "--max-steps", "12", "--frame-scale", "0.5")
+    code, out, err = redq("render", a, b, "--grid", "--max-steps", "12", "--frame-scale", "0.5")
     assert code == 0, err
     path = a / "videos" / "grid-Pendulum-2runs-ep0.mp4"
     assert str(path) in out and "length 12" in out
@@ -99,7 +91,7 @@ def test_grid_tiles_side_by_side_captioned_and_seeded_alike(two_runs, capsys):
     # The same episode seed: both pendulums start from the same state, so the reset pictures agree.
     assert np.abs(left[0, band:] - right[0, band:]).mean() < 1.0
     first = path.read_bytes()
-    code, out, err = redq(capsys, "render", a, b, "--grid", "--max-steps", "3", "--frame-scale", "0.5")
+    code, out, err = redq("render", a, b, "--grid", "--max-steps", "3", "--frame-scale", "0.5")
     assert code == 0 and path.read_bytes() == first  # never overwritten
     assert decode(path.with_name(path.stem + "-1.mp4"))[0].shape[0] == 4
 
@@ -149,9 +141,9 @@ def test_reel_concatenates_exact_frame_counts(tmp_path):
 
 # ---------------------------------------------------------------------------- reel
 
-def test_checkpoint_reel_plays_each_checkpoint_with_its_step_in_the_caption(two_runs, capsys):
+def test_checkpoint_reel_plays_each_checkpoint_with_its_step_in_the_caption(two_runs):
     a, _ = two_runs
-    code, out, err = redq(capsys, "render", a, "--checkpoints", "200,best", "--max-steps", "10",
+    code, out, err = redq("render", a, "--checkpoints", "200,best", "--max-steps", "10",
                           "--frame-scale", "0.5", "--out", a / "reels")
     assert code == 0, err
     path = a / "reels" / "SAC_alphaauto-Pendulum-reel2-step200-400-ep0.mp4"
@@ -163,10 +155,10 @@ def test_checkpoint_reel_plays_each_checkpoint_with_its_step_in_the_caption(two_
     assert np.abs(frames[0, :band] - frames[11, :band]).mean() > 0.3
 
 
-def test_a_missing_checkpoint_names_the_steps_that_exist(two_runs, capsys):
+def test_a_missing_checkpoint_names_the_steps_that_exist(two_runs):
     a, _ = two_runs
     before = sorted(p.name for p in (a / "videos").iterdir()) if (a / "videos").exists() else []
-    code, _, err = redq(capsys, "render", a, "--checkpoints", "100,best")
+    code, _, err = redq("render", a, "--checkpoints", "100,best")
     assert code == 2 and err.count("\n") == 1
     assert "no checkpoint at step 100" in err and "available: 200, 400" in err
     assert (sorted(p.name for p in (a / "videos").iterdir()) if (a / "videos").exists() else []) == before
@@ -180,9 +172,9 @@ def test_a_missing_checkpoint_names_the_steps_that_exist(two_runs, capsys):
     (["B", "--grid", "--frames"], "--frames"),
     (["B", "--grid", "--checkpoints", "200"], "choose one of"),
 ])
-def test_bad_montage_input_exits_2(two_runs, capsys, args, message):
+def test_bad_montage_input_exits_2(two_runs, args, message):
     a, b = two_runs
-    code, _, err = redq(capsys, "render", a, *[str(b) if x == "B" else x for x in args])
+    code, _, err = redq("render", a, *[str(b) if x == "B" else x for x in args])
     assert code == 2 and message in err, err
 
 

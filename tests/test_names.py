@@ -7,7 +7,7 @@ import pytest
 
 from redq_cli.algo.config import ConfigError
 from redq_cli.algo.envs import resolve_env
-from conftest import run_redq
+from conftest import redq
 
 
 @pytest.mark.parametrize("old, env_id, kwargs", [
@@ -52,7 +52,7 @@ def test_nothing_close_gives_no_suggestion():
 
 
 def test_typo_on_the_command_line_is_one_line_exit_2(tmp_path):
-    proc = run_redq("train", "lunr", "--runs-dir", tmp_path / "runs")
+    proc = redq("train", "lunr", "--runs-dir", tmp_path / "runs")
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and "did you mean 'lunar'" in lines[0]
     assert not (tmp_path / "runs").exists()

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import run_redq
+from conftest import redq
 from redq_cli.analysis import curves, plots
 from redq_cli.analysis.listing import load_runs
 
@@ -146,7 +146,7 @@ def test_plot_cli_summary_table_and_cut_off_line(tmp_path):
     with open(sweep / "s1" / "episodes.csv", "a") as fh:
         fh.write("1100,11,99")  # a run killed mid-write
     out = tmp_path / "figs" / "fig.png"
-    proc = run_redq("plot", sweep, "--out", out, "--smooth", "1", "--markdown", check=True)
+    proc = redq("plot", sweep, "--out", out, "--smooth", "1", "--markdown", check=True)
     assert out.exists() and (tmp_path / "figs" / "fig-time.png").exists()
     assert (tmp_path / "figs" / "fig-hours.png").exists()
     assert "skipped 1 incomplete row" in proc.stderr and "s1/episodes.csv" in proc.stderr

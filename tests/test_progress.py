@@ -101,6 +101,7 @@ def _trainer_events(tmp_path, name: str, live_refresh_s):
     return events
 
 
+@pytest.mark.slow  # three runs of 600 steps
 def test_live_scalars_refresh_by_time_not_every_log_every_steps(tmp_path):
     live = _trainer_events(tmp_path, "fast", 0.0).of("live_scalars")
     # every update step gets fresh numbers (log_every is 1000, beyond this run's 600 steps)
@@ -112,6 +113,7 @@ def test_live_scalars_refresh_by_time_not_every_log_every_steps(tmp_path):
     assert _trainer_events(tmp_path, "none", None).of("live_scalars") == []
 
 
+@pytest.mark.slow  # 800 training steps
 def test_resumed_display_shows_the_checkpoint_numbers_at_once_and_agrees_with_the_summary(tmp_path):
     cfg = resolve_config("sac", alpha=None, **PENDULUM)
     first = start_run(cfg, tmp_path, "run", quiet=True, out=lambda *_: None)
@@ -135,6 +137,7 @@ def test_resumed_display_shows_the_checkpoint_numbers_at_once_and_agrees_with_th
     assert display.status.best_eval == pytest.approx(result.best_eval)
 
 
+@pytest.mark.slow  # 700 training steps
 def test_a_checkpoint_without_saved_scalars_still_resumes_and_shows_the_rest(tmp_path):
     cfg = resolve_config("sac", alpha=None, **PENDULUM)
     run = start_run(cfg, tmp_path, "run", quiet=True, out=lambda *_: None).run_dir

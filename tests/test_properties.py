@@ -23,12 +23,21 @@ hypothesis = pytest.importorskip("hypothesis", reason="hypothesis is in the [tes
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from hostile import lab, latest_checkpoint, redq, snapshot, watching  # noqa: E402
+from conftest import redq  # noqa: E402
+from hostile import lab, latest_checkpoint, snapshot, watching  # noqa: E402
+
 
 def fast(examples: int):
     """Reproducible (derandomized, no example database) and without per-example deadlines."""
     return settings(max_examples=examples, deadline=None, derandomize=True, database=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+
+
+def tiers(many: int, few: int = 4):
+    """Run a property twice: `few` examples in the fast tier, `many` in the full run (marked slow)."""
+    return pytest.mark.parametrize("examples", [pytest.param(few, id=f"{few}-examples"),
+                                                pytest.param(many, id=f"{many}-examples", marks=pytest.mark.slow)])
+
 
 SCALARS = (st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True)
            | st.text(max_size=12))
@@ -145,16 +154,24 @@ def attack(template: Path, mutation, command) -> None:
         assert snapshot(outside) == before, context
 
 
-@fast(150)
-@given(mutation=damage(), command=st.sampled_from(sorted(COMMANDS)))
-def test_reading_a_damaged_run_exits_0_or_2_and_never_touches_outside(small_run, mutation, command):
-    attack(small_run, mutation, COMMANDS[command])
+@tiers(150)
+def test_reading_a_damaged_run_exits_0_or_2_and_never_touches_outside(small_run, examples):
+    @fast(examples)
+    @given(mutation=damage(), command=st.sampled_from(sorted(COMMANDS)))
+    def reading(mutation, command):
+        attack(small_run, mutation, COMMANDS[command])
+
+    reading()
 
 
-@fast(30)
-@given(mutation=damage(kinds=("meta key", "meta file", "pointer", "pointer link", "segments", "segments")))
-def test_resuming_a_damaged_run_exits_0_or_2_and_never_touches_outside(small_run, mutation):
-    attack(small_run, mutation, lambda run: ["resume", run, "--quiet"])
+@tiers(30)
+def test_resuming_a_damaged_run_exits_0_or_2_and_never_touches_outside(small_run, examples):
+    @fast(examples)
+    @given(mutation=damage(kinds=("meta key", "meta file", "pointer", "pointer link", "segments", "segments")))
+    def resuming(mutation):
+        attack(small_run, mutation, lambda run: ["resume", run, "--quiet"])
+
+    resuming()
 
 
 FLAG_VALUES = {
@@ -173,10 +190,18 @@ FLAG_VALUES = {
 }
 
 
-@fast(40)
-@given(flags=st.dictionaries(st.sampled_from(sorted(FLAG_VALUES)), st.none(), min_size=1, max_size=4)
-       .flatmap(lambda keys: st.fixed_dictionaries({k: FLAG_VALUES[k] for k in keys})))
-def test_generated_train_command_lines_exit_0_or_2_and_stay_in_runs_dir(flags):
+@tiers(40)
+def test_generated_train_command_lines_exit_0_or_2_and_stay_in_runs_dir(examples):
+    @fast(examples)
+    @given(flags=st.dictionaries(st.sampled_from(sorted(FLAG_VALUES)), st.none(), min_size=1, max_size=4)
+           .flatmap(lambda keys: st.fixed_dictionaries({k: FLAG_VALUES[k] for k in keys})))
+    def train_command_line(flags):
+        check_train_command_line(flags)
+
+    train_command_line()
+
+
+def check_train_command_line(flags: dict) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "outside").mkdir()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -16,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, read_rows, run_redq
+from conftest import ROOT, TINY, copy_run, read_rows, redq
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.runs.store import CheckpointStore, CheckpointWriteError
 
@@ -64,7 +65,7 @@ class OneGoRuns(dict):
         self.base = base
 
     def __missing__(self, algo: str) -> Path:
-        run_redq(*train_args("Pendulum-v1", algo, 1000, self.base / algo), check=True)
+        redq(*train_args("Pendulum-v1", algo, 1000, self.base / algo), check=True)
         self[algo] = self.base / algo / "run"
         return self[algo]
 
@@ -74,11 +75,12 @@ def one_go_runs(tmp_path_factory):
     return OneGoRuns(tmp_path_factory.mktemp("one_go"))
 
 
-@pytest.mark.parametrize("algo", [pytest.param(a, marks=[pytest.mark.slow] if a == "crossq" else []) for a in ALGOS])
+@pytest.mark.slow  # 1000 training steps per run, twice
+@pytest.mark.parametrize("algo", list(ALGOS))
 @pytest.mark.parametrize("stop_at", [400, 500], ids=["episode-boundary", "mid-episode"])
 def test_stop_and_resume_equals_training_in_one_go(tmp_path, one_go_runs, algo, stop_at):
-    run_redq(*train_args("Pendulum-v1", algo, stop_at, tmp_path), check=True)
-    proc = run_redq("resume", tmp_path / "run", "--steps", "1000", "--quiet", check=True)
+    redq(*train_args("Pendulum-v1", algo, stop_at, tmp_path), check=True)
+    proc = redq("resume", tmp_path / "run", "--steps", "1000", "--quiet", check=True)
     assert "warning" not in proc.stdout + proc.stderr
     assert_same_run(one_go_runs[algo], tmp_path / "run")
     status = json.loads((tmp_path / "run" / "status.json").read_text())
@@ -106,7 +108,7 @@ def _write_old_format(config: dict) -> dict:
 
 @pytest.mark.slow
 def test_run_folder_of_the_previous_format_resumes_exactly(tmp_path, one_go_runs):
-    run_redq(*train_args("Pendulum-v1", "sac", 500, tmp_path), check=True)
+    redq(*train_args("Pendulum-v1", "sac", 500, tmp_path), check=True)
     run = tmp_path / "run"
     config = json.loads((run / "config.json").read_text())
     (run / "config.json").write_text(json.dumps(_write_old_format(config)))
@@ -115,20 +117,36 @@ def test_run_folder_of_the_previous_format_resumes_exactly(tmp_path, one_go_runs
         meta["config"] = _write_old_format(meta["config"])
         meta.pop("agent", None)
         (ckpt / "meta.json").write_text(json.dumps(meta))
-    proc = run_redq("resume", run, "--steps", "1000", "--quiet", check=True)
+    proc = redq("resume", run, "--steps", "1000", "--quiet", check=True)
     assert "warning" not in proc.stdout + proc.stderr
     assert_same_run(one_go_runs["sac"], run)
-    proc = run_redq("eval", run, "--episodes", "1", "--json", check=True)
+    proc = redq("eval", run, "--episodes", "1", "--json", check=True)
     assert json.loads(proc.stdout)["experiment_id"] == "SAC_alphaauto"
 
 
+def test_resume_from_an_earlier_checkpoint_equals_training_in_one_go(small_run, tmp_path):
+    """The fast tier's exactness check: the shared 300-step run, rolled back to its step-100 checkpoint
+    (mid-episode, before updates start at 256), resumes to the same CSVs, weights and optimiser state."""
+    run = copy_run(small_run, tmp_path)
+    for later in ("step-0000000150", "step-0000000200", "step-0000000300"):
+        shutil.rmtree(run / "checkpoints" / later)
+    for pointer in ("latest", "best"):
+        (run / "checkpoints" / pointer).write_text("step-0000000100")
+    proc = redq("resume", run, "--quiet", check=True)
+    assert "warning" not in proc.stdout + proc.stderr
+    assert_same_run(small_run, run)
+    status = json.loads((run / "status.json").read_text())
+    assert [s["start_step"] for s in status["sessions"]] == [0, 100] and status["step"] == 300
+
+
+@pytest.mark.slow  # 1400 LunarLander steps
 def test_box2d_mid_episode_replay_is_exact(tmp_path):
     """LunarLander cannot be pickled: the partial episode is replayed from its seed, bit for bit."""
     args = lambda steps, d: ["train", "lunar", "--algo", "sac", "--steps", str(steps), "--eval-every", "0",  # noqa: E731
                              "--save-every", "0", "--name", "run", "--runs-dir", str(d), *TINY]
-    run_redq(*args(700, tmp_path / "a"), check=True)
-    run_redq(*args(333, tmp_path / "b"), check=True)
-    proc = run_redq("resume", tmp_path / "b" / "run", "--steps", "700", check=True)
+    redq(*args(700, tmp_path / "a"), check=True)
+    redq(*args(333, tmp_path / "b"), check=True)
+    proc = redq("resume", tmp_path / "b" / "run", "--steps", "700", check=True)
     assert "did not reproduce" not in proc.stdout
     assert_same_run(tmp_path / "a" / "run", tmp_path / "b" / "run")
 
@@ -147,6 +165,7 @@ def _wait_for(predicate, timeout=120.0):
     raise AssertionError("timed out waiting")
 
 
+@pytest.mark.slow  # 1000 training steps in a fresh process, twice
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL], ids=["term", "int", "kill"])
 def test_signal_then_resume_is_still_exact(tmp_path, one_go_runs, sig):
     proc = _start_background(train_args("Pendulum-v1", "sac", 1000, tmp_path))
@@ -161,17 +180,18 @@ def test_signal_then_resume_is_still_exact(tmp_path, one_go_runs, sig):
         assert f"redq resume {tmp_path / 'run'}" in out
         status = json.loads((tmp_path / "run" / "status.json").read_text())
         assert status["state"] == "interrupted"
-    run_redq("resume", tmp_path / "run", "--quiet", check=True)
+    redq("resume", tmp_path / "run", "--quiet", check=True)
     assert_same_run(one_go_runs["sac"], tmp_path / "run")
 
 
+@pytest.mark.slow  # 1000 training steps, twice
 def test_garbled_latest_checkpoint_falls_back_to_previous(tmp_path, one_go_runs):
-    run_redq(*train_args("Pendulum-v1", "sac", 600, tmp_path), check=True)
+    redq(*train_args("Pendulum-v1", "sac", 600, tmp_path), check=True)
     run = tmp_path / "run"
     latest = CheckpointStore(run).resolve("latest")
     state = latest / "state.pt"
     state.write_bytes(state.read_bytes()[: state.stat().st_size // 2])  # a write cut off half-way
-    proc = run_redq("resume", run, "--steps", "1000", check=True)
+    proc = redq("resume", run, "--steps", "1000", check=True)
     assert "state.pt" in proc.stdout and "falling back" not in proc.stdout and "fell back" in proc.stdout
     assert any(p.name.startswith("corrupt-step-0000000600") for p in (run / "checkpoints").iterdir())
     assert_same_run(one_go_runs["sac"], run)  # the earlier checkpoint still continues exactly
@@ -233,10 +253,11 @@ def test_buffer_segments_are_incremental_and_survive_wraparound(tmp_path):
     assert on_disk == referenced
 
 
+@pytest.mark.slow  # 900 training steps
 def test_rotation_never_removes_best_or_latest(tmp_path):
-    run_redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "900", "--save-every", "100", "--keep", "2",
-             "--eval-every", "300", "--eval-episodes", "1", "--name", "run", "--runs-dir", tmp_path, *TINY,
-             check=True)
+    redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "900", "--save-every", "100", "--keep", "2",
+         "--eval-every", "300", "--eval-episodes", "1", "--name", "run", "--runs-dir", tmp_path, *TINY,
+         check=True)
     store = CheckpointStore(tmp_path / "run")
     names = [p.name for p in store.checkpoints()]
     best, latest = store.resolve("best").name, store.resolve("latest").name
@@ -247,10 +268,9 @@ def test_rotation_never_removes_best_or_latest(tmp_path):
     assert best == f"step-{int(best_step):010d}"
 
 
-def test_loading_never_unpickles(tmp_path):
+def test_loading_never_unpickles(small_run, tmp_path):
     """A state.pt carrying an arbitrary object is refused by weights_only loading."""
-    run_redq(*train_args("Pendulum-v1", "sac", 300, tmp_path), check=True)
-    store = CheckpointStore(tmp_path / "run")
+    store = CheckpointStore(copy_run(small_run, tmp_path))
     path = store.resolve("latest")
 
     class Evil:
@@ -270,43 +290,40 @@ def test_loading_never_unpickles(tmp_path):
     assert not (tmp_path / "pwned").exists()
 
 
-def test_resume_bad_folders_exit_2(tmp_path):
+def test_resume_bad_folders_exit_2(small_run, tmp_path):
     (tmp_path / "empty").mkdir()
-    proc = run_redq("resume", tmp_path / "empty")
+    proc = redq("resume", tmp_path / "empty")
     assert proc.returncode == 2 and "not a run folder" in proc.stderr
-    run_redq(*train_args("Pendulum-v1", "sac", 300, tmp_path), check=True)
-    run = tmp_path / "run"
+    run = copy_run(small_run, tmp_path)
     for ckpt in (run / "checkpoints").glob("step-*"):
-        import shutil
-
         shutil.rmtree(ckpt)
-    proc = run_redq("resume", run, "--steps", "600")
+    proc = redq("resume", run, "--steps", "600")
     assert proc.returncode == 2 and "no checkpoint" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_resume_of_finished_run_says_so_and_extends_with_steps(tmp_path):
-    run_redq(*train_args("Pendulum-v1", "sac", 300, tmp_path), check=True)
-    run = tmp_path / "run"
-    proc = run_redq("resume", run, check=True)
+def test_resume_of_finished_run_says_so_and_extends_with_steps(small_run, tmp_path):
+    run = copy_run(small_run, tmp_path)  # 300 steps
+    proc = redq("resume", run, check=True)
     assert "already has 300 steps" in proc.stdout
-    run_redq("resume", run, "--steps", "450", "--quiet", check=True)
+    redq("resume", run, "--steps", "450", "--quiet", check=True)
     assert json.loads((run / "status.json").read_text())["step"] == 450
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["steps"] == 450 and cfg["resume_overrides"][-1]["changed"] == {"steps": 450}
 
 
-def test_lock_blocks_a_second_trainer_and_stale_lock_is_taken_over(tmp_path):
-    import socket
-
-    run_redq(*train_args("Pendulum-v1", "sac", 300, tmp_path), check=True)
-    lock = tmp_path / "run" / ".lock"
-    lock.write_text(f"{socket.gethostname()} {os.getpid()}")  # this test process is alive
-    proc = run_redq("resume", tmp_path / "run", "--steps", "400")
-    assert proc.returncode == 2 and "being trained by process" in proc.stderr
-    dead = subprocess.Popen([sys.executable, "-c", "pass"])
-    dead.wait()
-    lock.write_text(f"{socket.gethostname()} {dead.pid}")
-    proc = run_redq("resume", tmp_path / "run", "--steps", "400", check=True)
+def test_lock_blocks_a_second_trainer_and_stale_lock_is_taken_over(small_run, tmp_path):
+    run = copy_run(small_run, tmp_path)
+    lock = run / ".lock"
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])  # another live process
+    try:
+        lock.write_text(f"{socket.gethostname()} {holder.pid}")
+        proc = redq("resume", run, "--steps", "400")
+        assert proc.returncode == 2 and f"being trained by process {holder.pid}" in proc.stderr
+    finally:
+        holder.kill()
+        holder.wait()
+    lock.write_text(f"{socket.gethostname()} {holder.pid}")  # that process is gone now
+    proc = redq("resume", run, "--steps", "400", check=True)
     assert "stale lock" in proc.stdout and not lock.exists()
 
 

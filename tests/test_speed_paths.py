@@ -32,7 +32,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from conftest import ROOT, run_redq
+from conftest import ROOT, redq
 from redq_cli.algo.agent import Agent
 from redq_cli.train.bench import flops_per_update
 from redq_cli.algo.buffer import ReplayBuffer
@@ -398,6 +398,7 @@ def test_bf16_update_keeps_fp32_weights_optimizer_state_and_losses():
 
 # ---------------------------------------------------------------------------- torch.compile
 
+@pytest.mark.slow  # torch.compile
 def test_compiled_update_matches_eager():
     reason = compiler_missing_reason(torch.device("cpu"))
     if reason:
@@ -421,9 +422,10 @@ def test_flops_estimate_matches_the_issue_figure():
     assert flops_per_update(tiny, 1, 1) == 12 + 2 * 12 + 6 * 12 + 36 + 4 * 12
 
 
+@pytest.mark.slow  # measures a 1M-transition buffer in a fresh process
 def test_bench_json_end_to_end():
-    proc = run_redq("bench", "Pendulum-v1", "--algo", "sac", "--steps", "3", "--warmup", "1", "--hidden", "16,16",
-                    "--batch-size", "32", "--threads", "1", "--json", timeout=240)
+    proc = redq("bench", "Pendulum-v1", "--algo", "sac", "--steps", "3", "--warmup", "1", "--hidden", "16,16",
+                "--batch-size", "32", "--threads", "1", "--json")
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout)  # stdout is exactly one JSON document
     for key in ("env_steps_per_s", "updates_per_s", "ms_per_update", "gflops_per_s", "peak_rss_mb"):
@@ -439,7 +441,7 @@ def test_bench_json_end_to_end():
 
 
 def test_bench_bad_precision_is_one_line_exit_2():
-    proc = run_redq("bench", "Pendulum-v1", "--precision", "fp16", "--no-rss-1m", "--json")
+    proc = redq("bench", "Pendulum-v1", "--precision", "fp16", "--no-rss-1m", "--json")
     assert proc.returncode == 2
     assert proc.stdout == ""
     assert proc.stderr.strip().count("\n") == 0 and "fp16" in proc.stderr

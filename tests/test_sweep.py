@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, run_redq
+from conftest import ROOT, redq
 from redq_cli.algo.config import ConfigError, resolve_config
 from redq_cli.train.session import default_run_name, start_run
 from redq_cli.sweep.plan import default_sweep_name, preset_configs
@@ -100,24 +100,15 @@ def test_workers_times_threads_fit_the_cores():
     assert warnings and "exceeds" in warnings[0]
 
 
-def redq_inprocess(capsys, *args) -> tuple[int, str, str]:
-    """`redq ARGS` through the real entry point, in this process (no torch import per call)."""
-    from redq_cli.cli import main
-
-    code = main([str(a) for a in args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
-
-def test_dry_run_lists_runs_and_creates_nothing(tmp_path, capsys):
-    code, out, err = redq_inprocess(capsys, "sweep", *GRID, "--runs-dir", tmp_path, "--dry-run")
+def test_dry_run_lists_runs_and_creates_nothing(tmp_path):
+    code, out, err = redq("sweep", *GRID, "--runs-dir", tmp_path, "--dry-run")
     assert code == 0, err
     assert all(f"start    {n}" in out for n in NAMES)
     assert not any(tmp_path.iterdir())
-    code, out, err = redq_inprocess(capsys, "sweep", "table1", "--env", "lunar,bipedal", "--runs-dir", tmp_path,
-                                    "--dry-run")
+    code, out, err = redq("sweep", "table1", "--env", "lunar,bipedal", "--runs-dir", tmp_path,
+                          "--dry-run")
     assert code == 0 and "26 runs (26 start)" in out and "REDQ_alpha0.05_N10_G20_M2-BipedalWalker-s0" in out
-    code, out, err = redq_inprocess(capsys, "sweep", "study", "--env", "lunar", "--runs-dir", tmp_path, "--dry-run")
+    code, out, err = redq("sweep", "study", "--env", "lunar", "--runs-dir", tmp_path, "--dry-run")
     assert code == 0 and "sweep " + str(tmp_path / "study-LunarLander") in out
     assert "start    REDQ_alpha0.05_N10_G20_M2-LunarLander-s0  (LunarLander-v3, 60000 steps)" in out
     assert "start    REDQ_alphaauto_N5_G5_M2-LunarLander-s2  (LunarLander-v3, 100000 steps)" in out
@@ -133,8 +124,8 @@ def test_dry_run_lists_runs_and_creates_nothing(tmp_path, capsys):
     (["--backend", "slurm", *FAST], "--backend must be local or ray"),
     (["--algo", "sac", "--env", "LunarLander-v3"], "Discrete action space"),
 ])
-def test_invalid_sweeps_are_refused_before_anything_starts(tmp_path, capsys, args, fragment):
-    code, _, err = redq_inprocess(capsys, "sweep", *args, "--runs-dir", tmp_path)
+def test_invalid_sweeps_are_refused_before_anything_starts(tmp_path, args, fragment):
+    code, _, err = redq("sweep", *args, "--runs-dir", tmp_path)
     assert code == 2, err
     assert fragment in err and "Traceback" not in err
     assert not any(tmp_path.iterdir())
@@ -142,6 +133,7 @@ def test_invalid_sweeps_are_refused_before_anything_starts(tmp_path, capsys, arg
 
 # ---------------------------------------------------------------------------- local backend
 
+@pytest.mark.slow  # a sweep of 4 runs, twice
 def test_local_sweep_resumes_unfinished_skips_finished_and_survives_a_crash(tmp_path):
     sweep = tmp_path / "tiny"
     # An unfinished run of the grid from before: 200 of its 300 steps, with a checkpoint.
@@ -149,7 +141,7 @@ def test_local_sweep_resumes_unfinished_skips_finished_and_survives_a_crash(tmp_
                          start_steps=256, batch_size=64, eval_every=0, hidden=(32, 32), threads=1)
     start_run(cfg, sweep, NAMES[0], quiet=True, out=lambda *_: None)
 
-    first = run_redq("sweep", *GRID, "--workers", "2", "--name", "tiny", "--runs-dir", tmp_path, check=True)
+    first = redq("sweep", *GRID, "--workers", "2", "--name", "tiny", "--runs-dir", tmp_path, check=True)
     assert "4 finished" in first.stdout
     runs = manifest(sweep)["runs"]
     assert [r["name"] for r in runs] == NAMES
@@ -170,7 +162,7 @@ def test_local_sweep_resumes_unfinished_skips_finished_and_survives_a_crash(tmp_
     latest.write_bytes(latest.read_bytes()[:100])
     before = {n: (sweep / n / "status.json").read_text() for n in NAMES[:3]}
 
-    second = run_redq("sweep", *GRID, "--workers", "2", "--name", "tiny", "--runs-dir", tmp_path)
+    second = redq("sweep", *GRID, "--workers", "2", "--name", "tiny", "--runs-dir", tmp_path)
     assert second.returncode == 1, second.stdout + second.stderr
     runs = {r["name"]: r for r in manifest(sweep)["runs"]}
     assert [runs[n]["action"] for n in NAMES] == ["skip", "skip", "skip", "resume"]

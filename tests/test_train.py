@@ -7,13 +7,13 @@ import json
 import numpy as np
 import pytest
 
-from conftest import ROOT, TINY, only_run, read_rows, run_redq
+from conftest import ROOT, TINY, only_run, read_rows, redq
 
 
 def test_train_writes_the_run_folder_contract(tmp_path):
-    proc = run_redq("train", "Pendulum-v1", "--algo", "redq", "-N", "3", "-G", "2", "--alpha", "0.2",
-                    "--steps", "500", "--eval-every", "250", "--eval-episodes", "2", "--save-every", "200",
-                    "--seed", "3", "--runs-dir", tmp_path, *TINY, check=True)
+    proc = redq("train", "Pendulum-v1", "--algo", "redq", "-N", "3", "-G", "2", "--alpha", "0.2",
+                "--steps", "500", "--eval-every", "250", "--eval-episodes", "2", "--save-every", "200",
+                "--seed", "3", "--runs-dir", tmp_path, *TINY, check=True)
     run = tmp_path / "REDQ_alpha0.2_N3_G2_M2-Pendulum-s3"
     assert run.is_dir()
     assert f"run folder: {run}" in proc.stdout
@@ -36,22 +36,23 @@ def test_train_writes_the_run_folder_contract(tmp_path):
 def test_existing_folder_is_never_overwritten(tmp_path):
     args = ("train", "Pendulum-v1", "--algo", "sac", "--steps", "300", "--eval-every", "0",
             "--name", "same", "--runs-dir", tmp_path, *TINY)
-    run_redq(*args, check=True)
+    redq(*args, check=True)
     first = (tmp_path / "same" / "episodes.csv").read_text()
-    proc = run_redq(*args, check=True)
+    proc = redq(*args, check=True)
     assert (tmp_path / "same-1").is_dir() and "same-1" in proc.stdout
     assert (tmp_path / "same" / "episodes.csv").read_text() == first
 
 
+@pytest.mark.slow  # three runs of 700 steps
 def test_same_seed_gives_identical_runs(tmp_path):
     common = ("train", "Pendulum-v1", "--algo", "redq", "-N", "3", "-G", "2", "--steps", "700",
               "--eval-every", "350", "--eval-episodes", "1", "--seed", "5", "--runs-dir")
-    run_redq(*common, tmp_path / "a", *TINY, check=True)
-    run_redq(*common, tmp_path / "b", *TINY, check=True)
+    redq(*common, tmp_path / "a", *TINY, check=True)
+    redq(*common, tmp_path / "b", *TINY, check=True)
     a, b = only_run(tmp_path / "a"), only_run(tmp_path / "b")
     assert read_rows(a / "episodes.csv") == read_rows(b / "episodes.csv")
     assert read_rows(a / "evals.csv") == read_rows(b / "evals.csv")
-    other = run_redq(*common[:-3], "--seed", "6", "--runs-dir", tmp_path / "c", *TINY, check=True)
+    other = redq(*common[:-3], "--seed", "6", "--runs-dir", tmp_path / "c", *TINY, check=True)
     assert other.returncode == 0
     assert read_rows(only_run(tmp_path / "c") / "episodes.csv") != read_rows(a / "episodes.csv")
 
@@ -71,7 +72,7 @@ def test_same_seed_gives_identical_runs(tmp_path):
                  marks=pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="a GPU is present")),
 ])
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, fragment):
-    proc = run_redq(*args, "--runs-dir", tmp_path / "runs")
+    proc = redq(*args, "--runs-dir", tmp_path / "runs")
     assert proc.returncode == 2, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in proc.stderr
@@ -79,8 +80,8 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, fragmen
 
 
 def test_lunar_alias_is_continuous_lunarlander(tmp_path):
-    run_redq("train", "lunar", "--algo", "sac", "--steps", "300", "--eval-every", "0",
-             "--runs-dir", tmp_path, *TINY, check=True)
+    redq("train", "lunar", "--algo", "sac", "--steps", "300", "--eval-every", "0",
+         "--runs-dir", tmp_path, *TINY, check=True)
     run = only_run(tmp_path)
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["env_id"] == "LunarLander-v3" and cfg["env_kwargs"] == {"continuous": True}
@@ -88,7 +89,7 @@ def test_lunar_alias_is_continuous_lunarlander(tmp_path):
 
 
 def test_help_lists_every_option_with_its_default():
-    proc = run_redq("train", "--help", check=True)
+    proc = redq("train", "--help", check=True)
     for flag in ("--algo", "-N", "-M", "-G", "--alpha", "--steps", "--seed", "--start-steps", "--batch-size",
                  "--hidden", "--lr", "--gamma", "--tau", "--buffer-size", "--device", "--threads",
                  "--env-kwarg", "--eval-every", "--save-every", "--quiet", "--name", "--runs-dir"):
@@ -96,11 +97,12 @@ def test_help_lists_every_option_with_its_default():
     assert proc.stdout.count("[default:") >= 25
 
 
+@pytest.mark.slow
 def test_sac_learns_pendulum(tmp_path):
     """The learning check: SAC on Pendulum-v1 goes from about -1400 to above -400 within 5k steps."""
-    run_redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "5000", "--start-steps", "1000",
-             "--hidden", "64,64", "--lr", "1e-3", "--eval-every", "1000", "--eval-episodes", "3",
-             "--threads", "1", "--quiet", "--runs-dir", tmp_path, check=True, timeout=600)
+    redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "5000", "--start-steps", "1000",
+         "--hidden", "64,64", "--lr", "1e-3", "--eval-every", "1000", "--eval-episodes", "3",
+         "--threads", "1", "--quiet", "--runs-dir", tmp_path, check=True)
     evals = read_rows(only_run(tmp_path) / "evals.csv")
     returns = np.array([float(r["mean_return"]) for r in evals])
     assert returns[0] < -900  # the untrained policy is bad ...
@@ -116,8 +118,8 @@ def test_every_run_and_session_records_the_commit_it_was_trained_from(tmp_path):
                                                      capture_output=True).returncode != 0:
         pytest.skip("not a git checkout: there is no commit to record")
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    run_redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "50", "--eval-every", "0", "--name", "run",
-             "--runs-dir", tmp_path, *TINY, check=True)
+    redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "50", "--eval-every", "0", "--name", "run",
+         "--runs-dir", tmp_path, *TINY, check=True)
     config = json.loads((tmp_path / "run" / "config.json").read_text())
     status = json.loads((tmp_path / "run" / "status.json").read_text())
     assert config["versions"]["redq-cli commit"].split("-")[0] == head

@@ -3,33 +3,24 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 
 import pytest
 
-from conftest import ROOT, TINY, redq_in_process
+from conftest import copy_run, redq
 from redq_cli.analysis.watch import display_available
 
 DISPLAY_VARS = ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    runs = tmp_path_factory.mktemp("runs")
-    from redq_cli.cli import main
-
-    assert main(["train", "Pendulum-v1", "--algo", "sac", "--steps", "300", "--eval-every", "0",
-                 "--runs-dir", str(runs), "--name", "r", *TINY]) == 0
-    return runs / "r"
+def run(small_run, tmp_path_factory):
+    """A copy of the session's small real run (eval appends its results to the run folder)."""
+    return copy_run(small_run, tmp_path_factory.mktemp("watch"))
 
 
-def watch(*args: str, **env: str) -> subprocess.CompletedProcess:
-    """`redq watch` in a fresh process whose environment names no display except what `env` adds."""
-    clean = {k: v for k, v in os.environ.items() if k not in DISPLAY_VARS}
-    return subprocess.run([sys.executable, "-m", "redq_cli", "watch", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120, env={**clean, **env})
+def watch(*args: str, **env: str):
+    """`redq watch` with an environment that names no display except what `env` adds."""
+    return redq("watch", *args, env={**{name: None for name in DISPLAY_VARS}, **env})
 
 
 def test_without_a_display_it_exits_2_with_one_line_pointing_to_render(run):
@@ -39,13 +30,13 @@ def test_without_a_display_it_exits_2_with_one_line_pointing_to_render(run):
     assert f"redq render {run}" in lines[0] and "no display" in lines[0] and proc.stdout == ""
 
 
-def test_with_a_display_it_plays_the_episodes_eval_scores(run, capsys):
+def test_with_a_display_it_plays_the_episodes_eval_scores(run):
     # SDL's dummy driver stands in for a display: the env draws in "human" mode into an invisible window
     proc = watch(str(run), "--episodes", "2", "--max-steps", "15", SDL_VIDEODRIVER="dummy")
     assert proc.returncode == 0, proc.stderr
     played = [float(line.split("return ")[1].split(",")[0]) for line in proc.stdout.splitlines()
               if line.startswith("episode ")]
-    code, out, _ = redq_in_process(capsys, "eval", run, "--episodes", "2", "--max-steps", "15", "--json")
+    code, out, _ = redq("eval", run, "--episodes", "2", "--max-steps", "15", "--json")
     assert code == 0
     assert played == pytest.approx(json.loads(out)["returns"], abs=0.005)  # printed with 2 decimals
 
@@ -60,6 +51,6 @@ def test_display_check(environ, platform, expected):
     assert display_available(environ, platform) is expected
 
 
-def test_bad_counts_are_exit_2(run, capsys):
-    code, _, err = redq_in_process(capsys, "watch", run, "--episodes", "0")
+def test_bad_counts_are_exit_2(run):
+    code, _, err = redq("watch", run, "--episodes", "0")
     assert code == 2 and "--episodes" in err
