@@ -1,11 +1,11 @@
-"""Shared helpers: run the real `redq` entry point (in this process, or in a fresh one) and read run folders.
+"""Shared helpers: run the real `redq` entry point in this process, share one small real run, read run folders.
 
 Two tiers (docs/testing.md): `pytest -m "not slow"` is the fast tier, `pytest`
 runs everything. CLI tests call `redq(...)`, which runs `redq_cli.cli.main`
-in this process and puts back what a command may change process-wide;
-`redq_process(...)` starts `python -m redq_cli` and is for tests that are
-about processes (signals, kill -9, locks of another process, Ray, a fresh
-interpreter's imports).
+in this process and puts back what a command may change process-wide. Only
+tests about processes start one (signals and kill -9 in test_resume.py, a
+lock held by another process, the Ray cluster in test_sweep.py, a fresh
+interpreter's imports in test_hardening.py and test_names.py).
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ import os
 import random
 import shutil
 import signal
-import subprocess
 import sys
 import warnings
 from pathlib import Path
@@ -43,15 +42,8 @@ class Ran(NamedTuple):
     stderr: str
 
 
-def _checked(args: tuple, ran: Ran, check: bool) -> Ran:
-    if check and ran.returncode != 0:
-        raise AssertionError(f"redq {' '.join(map(str, args))} exited {ran.returncode}\n"
-                             f"stdout:\n{ran.stdout}\nstderr:\n{ran.stderr}")
-    return ran
-
-
 @contextlib.contextmanager
-def _process_state_kept(argv: list[str], env: dict | None, cwd: Path | None):
+def _process_state_kept(argv: list[str], env: dict | None):
     """Run a command as if it had the process to itself, then put back what it may change process-wide:
     sys.argv (config.json records it), the environment, the working directory, signal handlers, torch's
     thread count, the global random streams (python, numpy, torch) and warning filters."""
@@ -67,8 +59,6 @@ def _process_state_kept(argv: list[str], env: dict | None, cwd: Path | None):
             os.environ.pop(name, None)
         else:
             os.environ[name] = value
-    if cwd is not None:
-        os.chdir(cwd)
     try:
         with warnings.catch_warnings():
             yield
@@ -85,31 +75,26 @@ def _process_state_kept(argv: list[str], env: dict | None, cwd: Path | None):
         torch.set_rng_state(saved_rngs[2])
 
 
-def redq(*args, check: bool = False, env: dict | None = None, cwd: Path | None = None) -> Ran:
+def redq(*args, check: bool = False, env: dict | None = None) -> Ran:
     """`redq ARGS` through the CLI's real entry point in this process: (exit code, stdout, stderr).
 
     `env` sets (a value) or unsets (None) environment variables for the command's duration; `check`
-    raises with both streams on a non-zero exit. Saves the interpreter and torch start-up (about 2 s) a subprocess would pay."""
+    raises with both streams on a non-zero exit. In this process, a command saves the interpreter's
+    and torch's start-up (about 2 s) that `python -m redq_cli` pays each time."""
     from redq_cli.cli import main
 
     argv = [str(a) for a in args]
     out, err = io.StringIO(), io.StringIO()
-    with _process_state_kept(["redq", *argv], env, cwd), contextlib.redirect_stdout(out), \
+    with _process_state_kept(["redq", *argv], env), contextlib.redirect_stdout(out), \
             contextlib.redirect_stderr(err):
         try:
             code = main(argv)
         except SystemExit as exc:  # as the console script would end
             code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    return _checked(args, Ran(code, out.getvalue(), err.getvalue()), check)
-
-
-def redq_process(*args, check: bool = False, env: dict | None = None, cwd: Path | None = None,
-                 timeout: float = 300) -> Ran:
-    """`python -m redq_cli ARGS` in a fresh process, as a user would start it: (exit code, stdout, stderr)."""
-    full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-    proc = subprocess.run([sys.executable, "-m", "redq_cli", *map(str, args)], cwd=cwd or ROOT,
-                          capture_output=True, text=True, timeout=timeout, env=full_env)
-    return _checked(args, Ran(proc.returncode, proc.stdout, proc.stderr), check)
+    ran = Ran(code, out.getvalue(), err.getvalue())
+    if check and code != 0:
+        raise AssertionError(f"redq {' '.join(argv)} exited {code}\nstdout:\n{ran.stdout}\nstderr:\n{ran.stderr}")
+    return ran
 
 
 def read_rows(path: Path, drop=("time_s",)) -> list[dict[str, str]]:
@@ -141,8 +126,7 @@ def _one_thread(monkeypatch):
 
 @pytest.fixture(scope="session")
 def small_run(tmp_path_factory):
-    """One small real run (300 SAC steps on Pendulum, checkpoints at 100, 200 and 300, evals at 150 and 300),
-    trained once per session. Tests only read it or change copies of it (`copy_run`, tests/hostile.py's `lab`)."""
+    """One small real run (tests/hostile.py's RUN_ARGS: 300 SAC steps on Pendulum), trained once per session. Tests only read it or change copies of it (`copy_run`, tests/hostile.py's `lab`)."""
     from hostile import make_small_run, snapshot
 
     run = make_small_run(tmp_path_factory.mktemp("small_run"))

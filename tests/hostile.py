@@ -12,7 +12,8 @@ from pathlib import Path
 
 from conftest import TINY, copy_run, redq
 
-# A 300-step SAC run on Pendulum: checkpoints at 100, 200 and 300 (updates start at 256).
+# A 300-step SAC run on Pendulum: checkpoints at 100, 200 and 300, and at 150 where its first eval was the
+# best so far (evals at 150 and 300; updates start at 256; one 200-step episode finished).
 RUN_ARGS = ["train", "Pendulum-v1", "--algo", "sac", "--steps", "300", "--save-every", "100", "--keep", "5",
             "--eval-every", "150", "--eval-episodes", "1", "--seed", "3", "--name", "run", *TINY]
 
