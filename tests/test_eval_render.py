@@ -67,7 +67,7 @@ def test_eval_json_has_the_documented_fields_and_is_reproducible(pendulum_run):
     assert stochastic[0]["returns"] == stochastic[1]["returns"] != data["returns"][:2]
     lines = (pendulum_run / "eval_results.jsonl").read_text().splitlines()
     assert len(lines) >= 5
-    record = json.loads(lines[0])
+    record = json.loads(lines[-5])  # the first of this test's five (others may have evaluated this run before)
     assert record["returns"] == data["returns"] and record["checkpoint"] == "step-0000000400"
     assert "evaluated_at" in record
 
