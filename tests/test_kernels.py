@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import only_run, redq_in_process
+from conftest import only_run, redq
 from redq_cli.algo.agent import make_agent
 from redq_cli.algo.config import PRESETS, ConfigError, RunConfig, resolve_config
 from redq_cli.algo.kernels import fused_unsupported_reason, resolve_kernels
@@ -142,8 +142,8 @@ RUN = ["Pendulum-v1", "--steps", "260", "--start-steps", "200", "--batch-size", 
        "--eval-every", "0", "--save-every", "0", "--threads", "1", "--quiet"]
 
 
-def test_train_records_what_ran_and_an_old_config_resumes_as_auto(tmp_path, capsys):
-    code, _, err = redq_in_process(capsys, "train", *RUN, "--algo", "sac", "--runs-dir", tmp_path)
+def test_train_records_what_ran_and_an_old_config_resumes_as_auto(tmp_path):
+    code, _, err = redq("train", *RUN, "--algo", "sac", "--runs-dir", tmp_path)
     assert code == 0, err
     run = only_run(tmp_path)
     config = json.loads((run / "config.json").read_text())
@@ -156,22 +156,22 @@ def test_train_records_what_ran_and_an_old_config_resumes_as_auto(tmp_path, caps
     del config["kernels"]  # config.json as written before the setting existed
     (run / "config.json").write_text(json.dumps(config))
     assert RunConfig.from_json(config).kernels == "auto"
-    code, _, err = redq_in_process(capsys, "resume", run, "--steps", "280", "--quiet")
+    code, _, err = redq("resume", run, "--steps", "280", "--quiet")
     assert code == 0, err
     status = json.loads((run / "status.json").read_text())
     assert status["step"] == 280 and status["agent"]["kernels"] == ran
 
 
-def test_kernels_fused_on_an_unsupported_preset_is_one_line_exit_2(tmp_path, capsys):
-    code, out, err = redq_in_process(capsys, "train", *RUN, "--algo", "droq", "--kernels", "fused",
+def test_kernels_fused_on_an_unsupported_preset_is_one_line_exit_2(tmp_path):
+    code, out, err = redq("train", *RUN, "--algo", "droq", "--kernels", "fused",
                                      "--runs-dir", tmp_path)
     assert code == 2 and out == "" and err.strip().count("\n") == 0
     assert "--kernels fused cannot run" in err and "DroQ" in err
     assert not any(tmp_path.iterdir())  # nothing was created
 
 
-def test_kernels_option_is_in_train_help_with_its_default(capsys):
-    code, out, _ = redq_in_process(capsys, "train", "--help")
+def test_kernels_option_is_in_train_help_with_its_default():
+    code, out, _ = redq("train", "--help")
     assert code == 0
     words = " ".join(out.split())  # the help column wraps
     entry = words[words.index("--kernels"):]
