@@ -9,6 +9,10 @@ from __future__ import annotations
 from contextlib import contextmanager
 
 
+class ConfigError(ValueError):
+    """Bad user input: the CLI prints the message on one line and exits with 2."""
+
+
 class RunError(Exception):
     """A problem with a run folder or checkpoint the user can act on (exit code 2)."""
 

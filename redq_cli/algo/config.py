@@ -1,61 +1,35 @@
-"""The resolved run configuration, algorithm presets and experiment ids.
+"""The resolved run configuration: `RunConfig`, its record in config.json, `resolve_config` and `validate`.
 
 Everything a run needs to be reproduced lives in one `RunConfig`, written to
-`config.json`. `resolve_config` turns user flags (possibly partial) into a
-validated config; every rule it enforces raises `ConfigError` with one line a
-user can act on.
+`config.json`. Each field also declares, with `setting(...)` (algo/fields.py),
+its help text, flags, help group, parser and its role at resume and in a
+sweep: the command line's options and the resume and sweep lists are made
+from these declarations. `resolve_config` turns user settings (possibly
+partial) into a validated config; every rule it enforces raises
+`ConfigError` with one line a user can act on. The presets live in
+algo/presets.py; both are re-exported here.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Optional
 
+from redq_cli.algo.fields import AtResume, InSweep, format_alpha, parse_alpha, parse_env_kwargs, parse_widths
+from redq_cli.algo.fields import setting, spec_of
+from redq_cli.algo.presets import DEFAULT_RENORM_WARMUP, ID_LABELS, PRESETS, Preset, experiment_id
+from redq_cli.algo.validation import validate
+from redq_cli.errors import ConfigError
 
-class ConfigError(ValueError):
-    """Bad user input: the CLI prints the message on one line and exits with 2."""
+__all__ = ["ALGORITHM_FIELDS", "ConfigError", "DEFAULT_RENORM_WARMUP", "ID_LABELS", "PRESETS", "Preset",
+           "RESUME_SAFE_FIELDS", "RunConfig", "experiment_id", "format_alpha", "migrate_config_json",
+           "parse_alpha", "parse_env_kwargs", "parse_widths", "resolve_config", "resume_config", "validate"]
 
-
-@dataclass(frozen=True)
-class Preset:
-    """Ensemble shape, architecture and optimizer settings of a named algorithm."""
-
-    n_critics: int  # N: size of the critic ensemble
-    m_subset: int  # M: critics minimised over in the target
-    utd: int  # G: critic updates per environment step (update-to-data ratio)
-    dropout: float = 0.0  # DroQ: dropout rate in each critic hidden layer
-    layer_norm: bool = False  # DroQ: LayerNorm after each critic hidden layer
-    policy_hidden: tuple[int, ...] = (256, 256)
-    critic_hidden: tuple[int, ...] = (256, 256)
-    lr: float = 3e-4
-    adam_betas: tuple[float, float] = (0.9, 0.999)  # policy and critic optimizers (alpha's keeps torch's default)
-    policy_delay: int = 1  # CrossQ: critic steps per policy (and alpha) step
-    batch_renorm: bool = False  # CrossQ: Batch Renormalization in policy and critics, no target networks
-    # RunConfig fields whose value, where it differs from this preset's, the experiment id names.
-    # Empty for sac/redq/droq: their ids are the report's Table 1 names and never named widths or rates.
-    id_fields: tuple[str, ...] = ()
-
-
-PRESETS: dict[str, Preset] = {
-    # Soft Actor-Critic with clipped double Q (Haarnoja et al. 2018).
-    "sac": Preset(n_critics=2, m_subset=2, utd=1),
-    # REDQ paper defaults (Chen et al. 2021).
-    "redq": Preset(n_critics=10, m_subset=2, utd=20),
-    # Dropout Q-functions (Hiraoka et al. 2022).
-    "droq": Preset(n_critics=2, m_subset=2, utd=20, dropout=0.01, layer_norm=True),
-    # CrossQ (Bhatt et al. 2024), as the authors' code sets it up (crossq.py), except the critic width:
-    # 1024 (as the SBX port), not the paper's 2048, which costs as much as REDQ N10 G20 here (docs/performance.md).
-    "crossq": Preset(n_critics=2, m_subset=2, utd=1, critic_hidden=(1024, 1024), lr=1e-3, adam_betas=(0.5, 0.999),
-                     policy_delay=3, batch_renorm=True,
-                     id_fields=("critic_hidden", "policy_hidden", "lr", "policy_delay", "renorm_warmup")),
-}
-# How the experiment id names a field that differs from the preset, e.g. CROSSQ_alphaauto_critic2048x2048.
-ID_LABELS = {"critic_hidden": "critic", "policy_hidden": "policy", "lr": "lr", "policy_delay": "delay",
-             "renorm_warmup": "warmup"}
-DEFAULT_RENORM_WARMUP = 100_000  # CrossQ: training-mode calls of a layer with plain batch statistics
+FIXED, SAFE, LABEL = AtResume.FIXED, AtResume.SAFE, AtResume.LABEL
+AXIS, OWN, PASS, NONE = InSweep.AXIS, InSweep.OWN, InSweep.PASS, InSweep.NONE
+FROM_ALGO = "from --algo"
 
 
 @dataclass
@@ -63,44 +37,99 @@ class RunConfig:
     """Every hyperparameter of a run. Defaults follow the official REDQ code."""
 
     # --- environment ---
-    env: str = "lunar"  # what the user typed (alias or Gymnasium id)
-    env_id: str = "LunarLander-v3"
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    env: str = setting("lunar", resume=LABEL, sweep=AXIS, positional=True, panel="Environment",
+                       help="Env alias (lunar, bipedal, walker) or a Gymnasium id with Box actions.",
+                       axis_flag="--env", axis_help="Comma list of envs, e.g. lunar,bipedal.")
+    env_id: str = setting("LunarLander-v3", resume=FIXED, sweep=NONE)  # resolved from env
+    env_kwargs: dict[str, Any] = setting(
+        default_factory=dict, resume=FIXED, sweep=PASS, flags=("--env-kwarg",), multiple=True,
+        parse=parse_env_kwargs, panel="Environment", default_text="none",
+        help="Extra env constructor argument key=value (repeatable).")
     # --- algorithm ---
-    algo: str = "redq"
-    n_critics: int = 10
-    m_subset: int = 2
-    utd: int = 20
-    alpha: Optional[float] = None  # None: learned (auto) towards target entropy -|A|
-    dropout: float = 0.0
-    layer_norm: bool = False
-    policy_hidden: tuple[int, ...] = (256, 256)  # config.json before CrossQ had one `hidden` for both
-    critic_hidden: tuple[int, ...] = (256, 256)
-    lr: float = 3e-4
-    adam_betas: tuple[float, float] = (0.9, 0.999)
-    policy_delay: int = 1  # crossq only: critic steps per policy step (the others: one per env step)
-    batch_renorm: bool = False  # crossq only
-    renorm_warmup: int = DEFAULT_RENORM_WARMUP  # crossq only
-    batch_size: int = 256
-    buffer_size: int = 1_000_000
-    gamma: float = 0.99
-    tau: float = 0.005  # polyak: target <- (1 - tau) * target + tau * online (rho = 0.995)
-    start_steps: int = 5000  # uniform random actions before the first update
+    algo: str = setting("redq", resume=FIXED, sweep=AXIS, flags=("--algo",), panel="Algorithm", bench=True,
+                        help="Preset: sac (N=M=2,G=1), redq (N=10,M=2,G=20), droq (N=M=2,G=20, dropout+LayerNorm), "
+                             "crossq (N=M=2,G=1, batch renorm, no target networks, policy delay 3).",
+                        axis_help="Comma list of presets (sac, redq, droq, crossq).")
+    n_critics: int = setting(10, resume=FIXED, sweep=AXIS, flags=("-N", "--n-critics"), panel="Algorithm",
+                             bench=True, default_text=FROM_ALGO, help="Number of critics N.",
+                             axis_help="Comma list of N.")
+    m_subset: int = setting(2, resume=FIXED, sweep=AXIS, flags=("-M", "--m-subset"), panel="Algorithm",
+                            bench=True, default_text=FROM_ALGO, help="Target-subset size M (M <= N).",
+                            axis_help="Comma list of M (a point with M > N refuses the sweep).")
+    utd: int = setting(20, resume=FIXED, sweep=AXIS, flags=("-G", "--utd"), panel="Algorithm", bench=True,
+                       default_text=FROM_ALGO, help="Critic updates per env step G.", axis_help="Comma list of G.")
+    # None: learned (auto) towards target entropy -|A|
+    alpha: Optional[float] = setting(
+        None, resume=FIXED, sweep=AXIS, flags=("--alpha",), parse=parse_alpha, panel="Algorithm", default_text="auto",
+        help="Entropy temperature: a positive number (fixed, as in the report) or 'auto' (learned, target "
+             "entropy -|A|).",
+        axis_help="Comma list of alphas, numbers or auto.")
+    dropout: float = setting(0.0, resume=FIXED, sweep=NONE)  # droq's, from the preset
+    layer_norm: bool = setting(False, resume=FIXED, sweep=NONE)  # droq's, from the preset
+    # config.json before CrossQ had one `hidden` for both
+    policy_hidden: tuple[int, ...] = setting(
+        (256, 256), resume=FIXED, sweep=PASS, flags=("--policy-hidden",), parse=parse_widths, panel="Networks",
+        bench=True, default_text="256,256", help="Policy hidden widths (overrides --hidden for the policy).")
+    critic_hidden: tuple[int, ...] = setting(
+        (256, 256), resume=FIXED, sweep=PASS, flags=("--critic-hidden",), parse=parse_widths, panel="Networks",
+        bench=True, default_text="256,256; crossq 1024,1024 (the paper: 2048,2048)",
+        help="Critic hidden widths (overrides --hidden for the critics).")
+    lr: float = setting(3e-4, resume=FIXED, sweep=PASS, flags=("--lr",), panel="Algorithm",
+                        default_text="3e-4; crossq 1e-3", help="Adam learning rate for policy, critics and alpha.")
+    adam_betas: tuple[float, float] = setting((0.9, 0.999), resume=FIXED, sweep=NONE)  # from the preset
+    # crossq only: critic steps per policy step (the others: one per env step)
+    policy_delay: int = setting(1, resume=FIXED, sweep=PASS, flags=("--policy-delay",), panel="Algorithm",
+                                default_text="3", help="crossq: critic steps per policy and alpha step.")
+    batch_renorm: bool = setting(False, resume=FIXED, sweep=NONE)  # crossq only, from the preset
+    renorm_warmup: int = setting(  # crossq only
+        DEFAULT_RENORM_WARMUP, resume=FIXED, sweep=PASS, flags=("--renorm-warmup",), panel="Algorithm",
+        default_text=str(DEFAULT_RENORM_WARMUP),
+        help="crossq: training-mode calls of each batch-renorm layer with plain batch statistics before "
+             "renormalizing.")
+    batch_size: int = setting(256, resume=FIXED, sweep=PASS, flags=("--batch-size",), panel="Training", bench=True,
+                              help="Minibatch size.")
+    buffer_size: int = setting(1_000_000, resume=FIXED, sweep=PASS, flags=("--buffer-size",), panel="Training",
+                               help="Replay buffer capacity (transitions).")
+    gamma: float = setting(0.99, resume=FIXED, sweep=PASS, flags=("--gamma",), panel="Algorithm",
+                           help="Discount factor.")
+    # polyak: target <- (1 - tau) * target + tau * online (rho = 0.995)
+    tau: float = setting(0.005, resume=FIXED, sweep=PASS, flags=("--tau",), panel="Algorithm",
+                         help="Polyak rate: target <- (1-tau) target + tau online (rho = 1 - tau).")
+    start_steps: int = setting(5000, resume=FIXED, sweep=PASS, flags=("--start-steps",), panel="Training",
+                               help="Uniform random actions before the first update.")
     # --- schedule ---
-    steps: int = 200_000
-    seed: int = 0
-    eval_every: int = 5000
-    eval_episodes: int = 5
-    save_every: int = 10_000
-    keep: int = 3
-    milestone_every: int = 0  # checkpoints at multiples of this are never rotated away (0: none)
-    video_every: int = 0
-    log_every: int = 1000  # env steps between scalar read-outs (host syncs)
+    steps: int = setting(200_000, resume=SAFE, sweep=OWN, flags=("--steps",), panel="Training",
+                         default_text="200000 lunar, 500000 bipedal, 100000 other",
+                         help="Total environment steps.")
+    seed: int = setting(0, resume=FIXED, sweep=AXIS, flags=("--seed",), panel="Training", axis_flag="--seeds",
+                        help="Seeds torch, numpy, env resets and random actions.",
+                        axis_help="Seeds: a range 0-3, a list 0,5,9 or both 0-2,7.")
+    eval_every: int = setting(5000, resume=SAFE, sweep=PASS, flags=("--eval-every",),
+                              panel="Evaluation and checkpoints", help="Deterministic evaluation every K steps (0: never).")
+    eval_episodes: int = setting(5, resume=FIXED, sweep=PASS, flags=("--eval-episodes",),
+                                 panel="Evaluation and checkpoints", help="Episodes per evaluation.")
+    save_every: int = setting(10_000, resume=SAFE, sweep=PASS, flags=("--save-every",),
+                              panel="Evaluation and checkpoints", help="Checkpoint every K steps (0: only at the end).")
+    keep: int = setting(3, resume=SAFE, sweep=PASS, flags=("--keep",), panel="Evaluation and checkpoints",
+                        help="Checkpoints kept (latest and best are never removed).")
+    # checkpoints at multiples of this are never rotated away (0: none)
+    milestone_every: int = setting(
+        0, resume=SAFE, sweep=PASS, flags=("--milestone-every",), panel="Evaluation and checkpoints",
+        help="Also checkpoint at every multiple of K steps and keep those for good, beyond --keep "
+             "(for `render --checkpoints`; 0: none).")
+    video_every: int = setting(0, resume=SAFE, sweep=PASS, flags=("--video-every",), panel="Evaluation and checkpoints",
+                               help="Record an evaluation episode mp4 every K steps (0: never).")
+    log_every: int = setting(1000, resume=SAFE, sweep=NONE)  # env steps between scalar read-outs (host syncs)
     # --- execution ---
-    device: str = "auto"
-    threads: int = 0  # 0: leave torch's default
-    precision: str = "fp32"
-    compile: bool = False
+    device: str = setting("auto", resume=SAFE, sweep=PASS, flags=("--device",), panel="Execution", bench=True,
+                          help="auto (CUDA if present), cpu or cuda.")
+    threads: int = setting(0, resume=SAFE, sweep=OWN, flags=("--threads",), panel="Execution", bench=True,
+                           help="torch CPU threads (0: torch's default).")
+    precision: str = setting(
+        "fp32", resume=FIXED, sweep=PASS, flags=("--precision",), panel="Execution", bench=True,
+        help="fp32 or bf16 (hidden-layer matmuls in bf16; fp32 weights, output layers, targets and losses).")
+    compile: bool = setting(False, resume=SAFE, sweep=PASS, flags=("--compile/--no-compile",), panel="Execution",
+                            bench=True, help="torch.compile the update.")
 
     @property
     def alpha_auto(self) -> bool:
@@ -206,91 +235,16 @@ def migrate_config_json(data: dict[str, Any]) -> dict[str, Any]:
     return data
 
 
-# Fields that change what is learned; `resume` refuses to change them.
-ALGORITHM_FIELDS = (
-    "env_id", "env_kwargs", "algo", "n_critics", "m_subset", "utd", "alpha", "dropout",
-    "layer_norm", "policy_hidden", "critic_hidden", "lr", "batch_size", "buffer_size", "gamma", "tau",
-    "start_steps", "seed", "eval_episodes", "precision", "adam_betas", "policy_delay", "batch_renorm",
-    "renorm_warmup",
-)
+def fields_where(resume: Optional[AtResume] = None, sweep: Optional[InSweep] = None) -> tuple[str, ...]:
+    """RunConfig field names with that role at resume and/or in a sweep, in declaration order."""
+    return tuple(f.name for f in dataclasses.fields(RunConfig)
+                 if (resume is None or spec_of(f).resume is resume) and (sweep is None or spec_of(f).sweep is sweep))
+
+
+# Fields that change what is learned; `resume` refuses to change them and a sweep compares them.
+ALGORITHM_FIELDS = fields_where(resume=FIXED)
 # Fields `resume` may change; they do not alter the learning trajectory.
-RESUME_SAFE_FIELDS = ("steps", "device", "threads", "eval_every", "save_every", "keep",
-                      "video_every", "log_every", "compile", "milestone_every")
-
-
-def format_alpha(alpha: Optional[float]) -> str:
-    return "auto" if alpha is None else f"{alpha:g}"
-
-
-def experiment_id(cfg: RunConfig) -> str:
-    """Table 1 naming: SAC_alpha0.05, REDQ_alpha0.05_N5_G5_M2, DROQ_alphaauto, CROSSQ_alphaauto.
-
-    A preset run with its own N, G, M keeps the short name; any override adds
-    the _N_G_M suffix so two different configurations never share an id.
-    REDQ always carries the suffix, as in the report. A preset's `id_fields`
-    (CrossQ's widths, lr, policy delay and warm-up) are named where they
-    differ from the preset: CROSSQ_alphaauto_critic2048x2048.
-    """
-    name = f"{cfg.algo.upper()}_alpha{format_alpha(cfg.alpha)}"
-    preset = PRESETS[cfg.algo]
-    shape_changed = (cfg.n_critics, cfg.utd, cfg.m_subset) != (preset.n_critics, preset.utd, preset.m_subset)
-    if cfg.algo == "redq" or shape_changed:
-        name += f"_N{cfg.n_critics}_G{cfg.utd}_M{cfg.m_subset}"
-    for field_name in preset.id_fields:
-        value = getattr(cfg, field_name)
-        if value != _preset_value(preset, field_name):
-            shown = "x".join(map(str, value)) if isinstance(value, tuple) else f"{value:g}"
-            name += f"_{ID_LABELS[field_name]}{shown}"
-    return name
-
-
-def _preset_value(preset: Preset, field_name: str) -> Any:
-    """The preset's value of a RunConfig field; the RunConfig default where the preset does not set it."""
-    if hasattr(preset, field_name):
-        return getattr(preset, field_name)
-    return next(f.default for f in dataclasses.fields(RunConfig) if f.name == field_name)
-
-
-def parse_widths(text: Optional[str], flag: str) -> Optional[tuple[int, ...]]:
-    """'256,256' or '256x256' -> (256, 256); None stays None (not given)."""
-    if text is None:
-        return None
-    try:
-        return tuple(int(x) for x in str(text).replace("x", ",").split(",") if x.strip())
-    except ValueError:
-        raise ConfigError(f"{flag} expects comma-separated widths like 256,256, got {text!r}") from None
-
-
-def parse_alpha(text: str | float | None) -> Optional[float]:
-    """'auto' -> None (learned); a number -> that fixed temperature (> 0)."""
-    if text is None:
-        return None
-    if isinstance(text, str) and text.strip().lower() == "auto":
-        return None
-    try:
-        value = float(text)
-    except (TypeError, ValueError):
-        raise ConfigError(f"--alpha must be a positive number or 'auto', got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise ConfigError(f"--alpha must be a positive number or 'auto', got {text!r}")
-    return value
-
-
-def parse_env_kwargs(pairs: list[str]) -> dict[str, Any]:
-    """`key=value` strings to a dict; values parsed as JSON scalars when possible."""
-    import json
-
-    out: dict[str, Any] = {}
-    for pair in pairs:
-        key, sep, raw = pair.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"--env-kwarg expects key=value, got {pair!r}")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
-        out[key.strip()] = value
-    return out
+RESUME_SAFE_FIELDS = fields_where(resume=SAFE)
 
 
 def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:
@@ -302,9 +256,7 @@ def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:
     algo = algo.lower()
     if algo not in PRESETS:
         raise ConfigError(f"unknown --algo {algo!r}; choose one of: {', '.join(PRESETS)}")
-    preset = PRESETS[algo]
-    base = {f.name: getattr(preset, f.name) for f in dataclasses.fields(Preset) if f.name != "id_fields"}
-    base["algo"] = algo
+    base = {**PRESETS[algo].settings(), "algo": algo}
     alpha_given = "alpha" in overrides
     alpha = overrides.pop("alpha", None)
     given = {k: v for k, v in overrides.items() if v is not None}
@@ -324,54 +276,12 @@ def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:
     return cfg
 
 
-def validate(cfg: RunConfig) -> None:
-    def need(cond: bool, message: str) -> None:
-        if not cond:
-            raise ConfigError(message)
-
-    for flag, value in (("--lr", cfg.lr), ("--gamma", cfg.gamma), ("--tau", cfg.tau), ("dropout", cfg.dropout),
-                        ("--alpha", cfg.alpha if cfg.alpha is not None else 1.0)):
-        need(math.isfinite(value), f"{flag} must be a finite number, got {value}")
-    need(0 <= cfg.seed < 2**31, f"--seed must be in 0..{2**31 - 1}, got {cfg.seed}")
-    # gymnasium imports the module named before a ':' in an id; a config.json from elsewhere must not pick one.
-    need(":" not in cfg.env_id, f"env id {cfg.env_id!r} names a module to import; use a registered Gymnasium id")
-    need(cfg.n_critics >= 1, f"-N (number of critics) must be at least 1, got {cfg.n_critics}")
-    need(cfg.m_subset >= 1, f"-M (target subset size) must be at least 1, got {cfg.m_subset}")
-    need(cfg.m_subset <= cfg.n_critics,
-         f"-M ({cfg.m_subset}) cannot exceed -N ({cfg.n_critics}): the target takes M distinct critics out of N")
-    need(cfg.utd >= 1, f"-G (updates per step) must be at least 1, got {cfg.utd}")
-    need(cfg.steps > 0, f"--steps must be positive, got {cfg.steps}")
-    need(cfg.alpha is None or cfg.alpha > 0, f"--alpha must be positive or 'auto', got {cfg.alpha}")
-    need(cfg.batch_size >= 1, f"--batch-size must be at least 1, got {cfg.batch_size}")
-    need(cfg.start_steps >= cfg.batch_size,
-         f"--batch-size ({cfg.batch_size}) cannot exceed --start-steps ({cfg.start_steps}): "
-         "the first update needs a full batch in the buffer")
-    need(cfg.buffer_size >= cfg.start_steps,
-         f"--buffer-size ({cfg.buffer_size}) must hold at least --start-steps ({cfg.start_steps}) transitions")
-    need(0.0 < cfg.gamma <= 1.0, f"--gamma must be in (0, 1], got {cfg.gamma}")
-    need(0.0 < cfg.tau <= 1.0, f"--tau must be in (0, 1], got {cfg.tau}")
-    need(cfg.lr > 0, f"--lr must be positive, got {cfg.lr}")
-    for flag, widths in (("--policy-hidden", cfg.policy_hidden), ("--critic-hidden", cfg.critic_hidden)):
-        need(len(widths) >= 1 and all(h >= 1 for h in widths), f"{flag} must list positive layer widths, got {widths}")
-    need(len(cfg.adam_betas) == 2 and all(0.0 <= b < 1.0 for b in cfg.adam_betas),
-         f"adam_betas must be two numbers in [0, 1), got {cfg.adam_betas}")
-    crossq = cfg.algo == "crossq"
-    need(cfg.policy_delay >= 1, f"--policy-delay must be at least 1, got {cfg.policy_delay}")
-    need(crossq or cfg.policy_delay == 1,
-         f"--policy-delay applies to --algo crossq only ({cfg.algo} takes one policy step per environment step)")
-    need(cfg.renorm_warmup >= 0, f"--renorm-warmup must be >= 0, got {cfg.renorm_warmup}")
-    need(crossq or not cfg.batch_renorm, f"batch renormalization is implemented for --algo crossq only, not {cfg.algo}")
-    need(not crossq or cfg.m_subset == cfg.n_critics,
-         f"CrossQ's target takes the min over all N critics: -M ({cfg.m_subset}) must equal -N ({cfg.n_critics})")
-    need(0.0 <= cfg.dropout < 1.0, f"dropout must be in [0, 1), got {cfg.dropout}")
-    need(cfg.eval_every >= 0, f"--eval-every must be >= 0 (0 disables), got {cfg.eval_every}")
-    need(cfg.eval_episodes >= 1, f"--eval-episodes must be at least 1, got {cfg.eval_episodes}")
-    need(cfg.save_every >= 0, f"--save-every must be >= 0 (0: only the final checkpoint), got {cfg.save_every}")
-    need(cfg.keep >= 1, f"--keep must be at least 1, got {cfg.keep}")
-    need(cfg.milestone_every >= 0, f"--milestone-every must be >= 0 (0: none), got {cfg.milestone_every}")
-    need(cfg.video_every >= 0, f"--video-every must be >= 0 (0 disables), got {cfg.video_every}")
-    need(cfg.log_every >= 1, f"log interval must be at least 1, got {cfg.log_every}")
-    need(cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
-         f"--device must be auto, cpu or cuda, got {cfg.device!r}")
-    need(cfg.threads >= 0, f"--threads must be >= 0, got {cfg.threads}")
-    need(cfg.precision in ("fp32", "bf16"), f"--precision must be fp32 or bf16, got {cfg.precision!r}")
+def resume_config(saved: RunConfig, overrides: dict[str, Any]) -> RunConfig:
+    """Apply the safe overrides of `redq resume`; refuse anything that changes the algorithm."""
+    refused = [k for k, v in overrides.items() if v is not None and k not in RESUME_SAFE_FIELDS]
+    if refused:
+        raise ConfigError(f"resume cannot change {', '.join(refused)}: it would change the algorithm "
+                          f"(allowed: {', '.join(RESUME_SAFE_FIELDS)})")
+    cfg = dataclasses.replace(saved, **{k: v for k, v in overrides.items() if v is not None})
+    validate(cfg)
+    return cfg

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from redq_cli.algo.config import ConfigError, RunConfig
+from redq_cli.algo.options import OPTION_SPECS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -22,13 +23,13 @@ else:  # Python 3.10: the same parser as a package
 
 # Options that make no sense inside the file they would name.
 NOT_IN_FILES = ("config", "print_config")
-# RunConfig fields `--print-config` writes, in `redq train --help` order; each key is the field's flag name.
-PRINTED_FIELDS = ("algo", "n_critics", "m_subset", "utd", "alpha", "steps", "seed", "start_steps", "batch_size",
-                  "policy_hidden", "critic_hidden", "lr", "policy_delay", "renorm_warmup", "gamma", "tau",
-                  "buffer_size", "eval_every", "eval_episodes", "save_every", "keep", "milestone_every",
-                  "video_every", "device", "threads", "precision", "compile")
+# RunConfig fields `--print-config` writes, each under its long flag name: every field with a flag except
+# ENV (written first) and --env-kwarg (written as typed: the alias's own kwargs are implied by ENV).
+PRINTED_FIELDS = tuple(name for name, spec in OPTION_SPECS.items()
+                       if spec.flags and not spec.multiple and hasattr(RunConfig, name))
 CROSSQ_ONLY = ("policy_delay", "renorm_warmup")  # refused for the other algorithms, so not printed for them
-WIDTH_KEYS = ("hidden", "policy-hidden", "critic-hidden")
+# Keys whose flag takes one text its parser splits (hidden = [256, 256] is the flag's 256,256).
+JOINED_KEYS = tuple(spec.long_flag[2:] for spec in OPTION_SPECS.values() if spec.takes_text and not spec.multiple)
 
 
 def long_flag_names(command) -> dict[str, str]:
@@ -70,7 +71,7 @@ def _flag_value(path: Path, key: str, value: Any) -> Any:
     """TOML value -> what the flag takes: `hidden = [256, 256]` becomes '256,256'; tables are refused."""
     if isinstance(value, dict):
         raise ConfigError(f"{path}: {key!r} must be a single value, not a table")
-    if key in WIDTH_KEYS and isinstance(value, list):
+    if key in JOINED_KEYS and isinstance(value, list):
         return ",".join(str(width) for width in value)
     return value
 

@@ -1,16 +1,21 @@
-"""Parsing `redq sweep`'s command line: seed ranges, grid axes, and the `redq train` options it passes on."""
+"""A sweep's grid: seed ranges and comma-list axes, the grid's size limit, and grid points -> RunConfigs."""
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+from dataclasses import dataclass, field
 from typing import Any, Optional
 
-from redq_cli.algo.config import ConfigError, parse_env_kwargs, parse_widths
-
-# `redq train` options a sweep passes through to every run (grid axes and sweep options are not among them).
-PASSTHROUGH = ("start_steps", "batch_size", "hidden", "lr", "gamma", "tau", "buffer_size", "eval_every",
-               "eval_episodes", "save_every", "keep", "video_every", "env_kwarg", "device", "precision", "compile",
-               "milestone_every", "policy_hidden", "critic_hidden", "policy_delay", "renorm_warmup")
-
+from redq_cli.algo.config import ALGORITHM_FIELDS, RunConfig
+from redq_cli.algo.envs import short_name
+from redq_cli.algo.fields import format_alpha, parse_alpha
+from redq_cli.algo.options import config_from_options
+from redq_cli.errors import ConfigError
+from redq_cli.sweep.presets import SWEEP_PRESETS, available_runs
 
 MAX_RUNS = 10_000  # a sweep plans at most this many runs: more is a typo, and planning it would hang
 
@@ -18,40 +23,6 @@ MAX_RUNS = 10_000  # a sweep plans at most this many runs: more is a typo, and p
 def refuse_too_many(count: int, what: str) -> None:
     if count > MAX_RUNS:
         raise ConfigError(f"{what} gives {count} runs; a sweep plans at most {MAX_RUNS} (split it into several)")
-
-
-# `redq train` options that a --config file gives a sweep as the sweep's own option (grid axes become a
-# one-value axis, a file's `seed` fixes --seeds); every other key passes through to each run.
-FILE_KEYS_FOR_SWEEP = {"env": "env", "algo": "algo", "n_critics": "n_critics", "m_subset": "m_subset", "utd": "utd",
-                       "alpha": "alpha", "steps": "steps", "seed": "seeds", "threads": "threads",
-                       "tensorboard": "tensorboard"}
-
-
-def apply_config_file(ctx, path, train_command, options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """A --config file's train options -> (the sweep's options, pass-through defaults for every run).
-
-    `options` holds the sweep's own option values; a file value replaces one only where the command line
-    did not give it, so flags on the command line win here as they do in `redq train --config`.
-    """
-    from redq_cli.cli.options_file import read_options
-
-    sweep_params = {param.name: param for param in ctx.command.params}
-    options, run_defaults = dict(options), {}
-    for name, value in read_options(path, train_command).items():
-        if name not in FILE_KEYS_FOR_SWEEP:
-            run_defaults[name] = value
-            continue
-        target = FILE_KEYS_FOR_SWEEP[name]
-        source = ctx.get_parameter_source(target)
-        if source is not None and source.name == "COMMANDLINE":
-            continue
-        if isinstance(value, list):  # a list in the file is a grid axis: 5,10
-            value = ",".join(str(v) for v in value)
-        try:
-            options[target] = sweep_params[target].process_value(ctx, value)
-        except Exception as exc:  # click's BadParameter for a value of the wrong type
-            raise ConfigError(f"{path}: bad value {value!r} for {name.replace('_', '-')}: {exc}") from None
-    return options, run_defaults
 
 
 def parse_seeds(text: Optional[str]) -> list[int]:
@@ -87,46 +58,94 @@ def parse_list(text: Optional[str], flag: str, kind=int) -> list:
     return out
 
 
-def parse_passthrough(train_command, preset: Optional[str], args: list[str],
-                      defaults: Optional[dict[str, Any]] = None) -> tuple[Optional[str], dict]:
-    """Split the sweep's extra arguments into the preset and `redq train` options for every run.
+@dataclass
+class GridSpec:
+    """The axes of a general sweep; None on an axis means the preset's own value."""
 
-    Unknown options reach the sweep as plain tokens (the first one may even
-    land in the preset argument), so all of them are parsed with train's own
-    parser; the one positional it finds (train's ENV slot) is the preset.
-    `defaults` (from a --config file) apply where the tokens do not give the option.
-    """
-    tokens = list(args)
-    if preset is not None and preset.startswith("-"):
-        tokens, preset = [preset, *tokens], None
-    if not tokens and not defaults:
-        return preset, {}
+    algos: list[str] = field(default_factory=lambda: ["redq"])
+    n_critics: list[Optional[int]] = field(default_factory=lambda: [None])
+    m_subsets: list[Optional[int]] = field(default_factory=lambda: [None])
+    utds: list[Optional[int]] = field(default_factory=lambda: [None])
+    alphas: list[Optional[float]] = field(default_factory=lambda: [None])
+    envs: list[str] = field(default_factory=lambda: ["lunar"])
+    seeds: list[int] = field(default_factory=lambda: [0])
+
+    def to_json(self) -> dict[str, Any]:
+        data = dataclasses.asdict(self)
+        data["alphas"] = [format_alpha(a) for a in self.alphas]
+        return data
+
+
+def build_grid(algo=None, n=None, m=None, g=None, alpha=None, env=None, seeds=None) -> GridSpec:
+    return GridSpec(
+        algos=[a.lower() for a in parse_list(algo or "redq", "--algo", str)],
+        n_critics=parse_list(n, "-N"), m_subsets=parse_list(m, "-M"), utds=parse_list(g, "-G"),
+        alphas=parse_list(alpha, "--alpha", parse_alpha) if alpha else [None],
+        envs=parse_list(env or "lunar", "--env", str), seeds=parse_seeds(seeds))
+
+
+def _config(algo, n, m, g, alpha, env_name, seed, steps, overrides) -> RunConfig:
+    """One grid point's RunConfig, made the way `redq train` makes it; an invalid point names itself."""
     try:
-        ctx = train_command.make_context("train", tokens, resilient_parsing=False, default_map=defaults)
-    except Exception as exc:  # click usage errors: unknown option, bad value
-        message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
-        raise ConfigError(f"sweep: {message}") from None
-    given = {name: value for name, value in ctx.params.items()
-             if (src := ctx.get_parameter_source(name)) is not None and src.name in ("COMMANDLINE", "DEFAULT_MAP")}
-    positional = given.pop("env", None)
-    if positional is not None:
-        if preset is not None:
-            raise ConfigError(f"sweep takes one preset, got {preset!r} and {positional!r} (envs go in --env)")
-        preset = positional
-    refused = sorted(set(given) - set(PASSTHROUGH))
-    if refused:
-        hints = {"seed": "--seeds", "env": "--env"}
-        flags = ", ".join("--" + name.replace("_", "-") + (f" (use {hints[name]})" if name in hints else "")
-                          for name in refused)
-        raise ConfigError(f"sweep: {flags} cannot pass through to the runs; see `redq sweep --help`")
-    return preset, to_config_overrides(given)
+        return config_from_options(env_name, algo, n_critics=n, m_subset=m, utd=g, alpha=alpha, seed=seed,
+                                   steps=steps, **overrides)
+    except ConfigError as exc:
+        point = f"algo={algo} N={n or '-'} M={m or '-'} G={g or '-'} alpha={format_alpha(alpha)} env={env_name}"
+        raise ConfigError(f"the grid point {point} is invalid, nothing was started: {exc}") from None
 
 
-def to_config_overrides(given: dict[str, Any]) -> dict[str, Any]:
-    out = dict(given)
-    for name in ("hidden", "policy_hidden", "critic_hidden"):
-        if name in out:
-            out[name] = parse_widths(out[name], "--" + name.replace("_", "-"))
-    if "env_kwarg" in out:
-        out["env_kwargs"] = parse_env_kwargs(list(out.pop("env_kwarg")))
-    return out
+def grid_configs(grid: GridSpec, steps: Optional[int], overrides: dict[str, Any]) -> list[RunConfig]:
+    """Every combination, validated up front (an M > N point refuses the whole sweep)."""
+    axes = (grid.algos, grid.n_critics, grid.m_subsets, grid.utds, grid.alphas, grid.envs, grid.seeds)
+    refuse_too_many(math.prod(len(axis) for axis in axes), "this grid")
+    configs = [_config(a, n, m, g, al, e, s, steps, overrides) for a, n, m, g, al, e, s in itertools.product(
+        grid.algos, grid.n_critics, grid.m_subsets, grid.utds, grid.alphas, grid.envs, grid.seeds)]
+    return _unique(configs)
+
+
+def preset_configs(preset: str, envs: list[str], steps: Optional[int], overrides: dict[str, Any]) -> list[RunConfig]:
+    """Every run of a preset on every env; --steps (steps) replaces each configuration's own budget."""
+    entries, _ = available_runs(preset)
+    configs = [_config(e.algo, e.n, e.m, e.g, e.alpha, env, seed, steps if steps is not None else e.steps,
+                       overrides)
+               for env in envs for e in entries for seed in range(e.seeds)]
+    return _unique(configs)
+
+
+def _unique(configs: list[RunConfig]) -> list[RunConfig]:
+    from redq_cli.train.session import default_run_name
+
+    seen: dict[str, RunConfig] = {}
+    for cfg in configs:
+        name = default_run_name(cfg)
+        if name in seen and seen[name].to_json() != cfg.to_json():
+            raise ConfigError(f"two different grid points would share the run folder {name} "
+                              f"(e.g. the same env id with different env kwargs); split the sweep")
+        seen.setdefault(name, cfg)  # e.g. `--algo sac -N 2` names the preset twice
+    return list(seen.values())
+
+
+def check_envs(configs: list[RunConfig]) -> None:
+    """Build and step each env once, as `redq train` does, so bad env settings fail before any run starts."""
+    from redq_cli.algo.envs import check_env_runs
+
+    done = set()
+    for cfg in configs:
+        key = (cfg.env_id, json.dumps(cfg.env_kwargs, sort_keys=True, default=str))
+        if key not in done:
+            done.add(key)
+            check_env_runs(cfg.env_id, cfg.env_kwargs)
+
+
+def default_sweep_name(kind: str, configs: list[RunConfig]) -> str:
+    """Stable for the same grid: Table 1 by its envs; a grid by algos, envs and a hash of its runs.
+
+    The hash leaves out the step count so `--steps` can extend an existing sweep.
+    """
+    envs = "+".join(dict.fromkeys(short_name(c.env_id) for c in configs))
+    if kind in SWEEP_PRESETS:
+        return f"{kind}-{envs}"
+    algos = "+".join(dict.fromkeys(c.algo for c in configs))
+    digest = hashlib.sha1(json.dumps([{k: c.to_json()[k] for k in ALGORITHM_FIELDS} for c in configs],
+                                     sort_keys=True, default=str).encode()).hexdigest()[:6]
+    return f"sweep-{algos}-{envs}-{digest}"

@@ -15,7 +15,8 @@ shared out over the G critic steps of its environment step):
 - peak_rss_1m_buffer_mb: a separate process that allocates a 1M-transition
   buffer, writes every page of it and builds the agent (no training).
 
-`BenchLoop` and `time_steps` are shared with bench/compare.py, which times the
+The options and the RunConfig they time are in train/bench_options.py
+(torch-free). `BenchLoop` and `time_steps` are shared with bench/compare.py, which times the
 plain reference implementation through the same loop.
 """
 
@@ -27,60 +28,25 @@ import resource
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
-from typing import Any, Optional, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 
 from redq_cli.algo.agent import make_agent
 from redq_cli.algo.buffer import ReplayBuffer
-from redq_cli.algo.config import ConfigError, RunConfig, resolve_config
-from redq_cli.algo.envs import ActionScaler, make_env, resolve_env
+from redq_cli.algo.config import RunConfig
+from redq_cli.algo.envs import ActionScaler, make_env
+from redq_cli.train.bench_options import BenchOptions, bench_config
 from redq_cli.train.trainer import pick_device
+
+__all__ = ["BenchLoop", "BenchOptions", "bench_command", "bench_config", "flops_per_update", "pick_device",
+           "run_bench", "time_steps"]
 
 
 class Learner(Protocol):
     def act(self, obs) -> np.ndarray: ...
     def update(self, batches) -> Any: ...
-
-
-@dataclass
-class BenchOptions:
-    env: str = "bipedal"
-    algo: str = "redq"
-    n_critics: Optional[int] = None
-    m_subset: Optional[int] = None
-    utd: Optional[int] = None
-    steps: int = 20  # timed environment steps
-    warmup: int = 3  # untimed environment steps before timing (compile happens here)
-    precision: str = "fp32"
-    compile: bool = False
-    device: str = "cpu"
-    threads: int = 0
-    batch_size: int = 256
-    hidden: Optional[tuple[int, ...]] = None  # None: the preset's widths
-    policy_hidden: Optional[tuple[int, ...]] = None
-    critic_hidden: Optional[tuple[int, ...]] = None
-    prefill: int = 2000  # random transitions in the buffer before the first update
-    seed: int = 0
-    rss_1m: bool = True
-
-
-def bench_config(opts: BenchOptions) -> RunConfig:
-    if opts.steps < 1:
-        raise ConfigError(f"--steps must be at least 1, got {opts.steps}")
-    if opts.warmup < 0:
-        raise ConfigError(f"--warmup must be >= 0, got {opts.warmup}")
-    spec = resolve_env(opts.env)
-    prefill = max(opts.prefill, opts.batch_size)
-    return resolve_config(
-        opts.algo, env=opts.env, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=opts.n_critics,
-        m_subset=opts.m_subset, utd=opts.utd, precision=opts.precision, compile=opts.compile,
-        device=opts.device, threads=opts.threads, batch_size=opts.batch_size, hidden=opts.hidden,
-        policy_hidden=opts.policy_hidden, critic_hidden=opts.critic_hidden,
-        start_steps=prefill, buffer_size=prefill + opts.warmup + opts.steps + 1, seed=opts.seed,
-        steps=prefill + opts.warmup + opts.steps)
 
 
 class BenchLoop:

@@ -7,7 +7,6 @@ Both end in `run_session`, which owns everything a process needs around
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as dt
 import os
 import platform
@@ -19,7 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Optional
 
-from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, migrate_config_json, validate
+from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, migrate_config_json, resume_config
 from redq_cli.algo.envs import short_name
 from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.analysis.machine import session_machine
@@ -198,17 +197,6 @@ def load_run_config(run_dir: Path) -> RunConfig:
         return RunConfig.from_json(read_json(path), source=str(path))
     except ConfigError as exc:
         raise RunError(str(exc)) from None
-
-
-def resume_config(saved: RunConfig, overrides: dict[str, Any]) -> RunConfig:
-    """Apply the safe overrides of `redq resume`; refuse anything that changes the algorithm."""
-    refused = [k for k, v in overrides.items() if v is not None and k not in RESUME_SAFE_FIELDS]
-    if refused:
-        raise ConfigError(f"resume cannot change {', '.join(refused)}: it would change the algorithm "
-                          f"(allowed: {', '.join(RESUME_SAFE_FIELDS)})")
-    cfg = dataclasses.replace(saved, **{k: v for k, v in overrides.items() if v is not None})
-    validate(cfg)
-    return cfg
 
 
 def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,

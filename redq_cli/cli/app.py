@@ -1,0 +1,99 @@
+"""The Typer app of `redq`: the root options, the error guard every command runs its work in, and `main(argv)`.
+
+Exit codes: 0 done; 2 bad usage or input (one line, no traceback); 1 failure at
+run time (readable message, traceback with --debug); 130 interrupted after
+saving a checkpoint. The command modules (cli/train.py, ...) register their
+commands on `app`; cli/__init__.py imports them all.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional, TypeVar
+
+import typer
+
+try:  # typer >= 0.20 vendors click
+    from typer._click import exceptions as click_exceptions
+except ImportError:  # older typer depends on click
+    from click import exceptions as click_exceptions
+
+from redq_cli.errors import ConfigError, RunError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
+                  pretty_exceptions_enable=False,
+                  help="Train, resume, evaluate and render REDQ / SAC / DroQ / CrossQ agents on Gymnasium Box2D tasks.")
+
+EXIT_USAGE, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 1, 130
+STATE = {"debug": False}
+T = TypeVar("T")
+
+
+def _print_version(value: bool) -> None:
+    """--version: the installed package's version, read from its metadata (no torch import)."""
+    if value:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            typer.echo(f"redq-cli {version('redq-cli')}")
+        except PackageNotFoundError:
+            from redq_cli import __version__
+
+            typer.echo(f"redq-cli {__version__} (not installed)")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for run-time failures. [default: off]"),
+          version: bool = typer.Option(False, "--version", is_eager=True, callback=_print_version,
+                                       help="Print the package version and exit. [default: off]")):
+    STATE["debug"] = debug
+
+
+def guard(fn: Callable[[], T]) -> T:
+    """Run fn; bad input -> one line + exit 2; run-time failure -> message + exit 1."""
+    try:
+        return fn()
+    except (ConfigError, RunError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(EXIT_USAGE)
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        raise typer.Exit(EXIT_INTERRUPTED)
+    except typer.Exit:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
+        if STATE["debug"]:
+            raise
+        typer.echo(f"error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)", err=True)
+        raise typer.Exit(EXIT_FAILURE)
+
+
+def build_command():
+    """The click command tree, with typer's own default display turned off where the help already says it."""
+    command = typer.main.get_command(app)
+
+    def walk(cmd):
+        for param in getattr(cmd, "params", []):
+            if "[default:" in (getattr(param, "help", None) or ""):
+                param.show_default = False
+        for sub in getattr(cmd, "commands", {}).values():
+            walk(sub)
+
+    walk(command)
+    return command
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    """Console-script entry point: click usage errors become one line and exit code 2."""
+    try:
+        rv = build_command()(args=argv, standalone_mode=False, prog_name="redq")
+        return rv if isinstance(rv, int) else 0
+    except click_exceptions.UsageError as exc:
+        hint = f" (see `{exc.ctx.command_path} --help`)" if exc.ctx is not None else ""
+        typer.echo(f"error: {exc.format_message()}{hint}", err=True)
+        return EXIT_USAGE
+    except click_exceptions.Exit as exc:
+        return exc.exit_code
+    except click_exceptions.Abort:
+        typer.echo("interrupted", err=True)
+        return EXIT_INTERRUPTED

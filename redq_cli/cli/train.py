@@ -1,0 +1,112 @@
+"""`redq train` and `redq resume`: options -> RunConfig -> a training session. No maths here.
+
+The RunConfig options are generated from the field specs (cli/options.py);
+the options below are the session's own (where the run folder goes, output).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+
+from redq_cli.algo.config import RunConfig, resume_config
+from redq_cli.cli.app import EXIT_INTERRUPTED, app, click_exceptions, guard
+from redq_cli.cli.options import PanelledCommand, resume_parameters, train_parameters, with_options
+from redq_cli.errors import ConfigError
+from redq_cli.runs.files import check_folder_name, read_json, require_run_dir, runs_dir_problem
+from redq_cli.runs.paths import RunPaths
+
+QUIET_HELP = "Print only the run folder and a final summary. [default: off]"
+
+
+def _load_config_file(ctx: typer.Context, param: typer.CallbackParam, value: Optional[Path]) -> Optional[Path]:
+    """--config (eager): the file's options become the command's defaults, so flags on the command line win."""
+    if value is not None:
+        from redq_cli.cli.options_file import read_options
+
+        try:
+            options = read_options(value, ctx.command)
+        except ConfigError as exc:
+            raise click_exceptions.BadParameter(str(exc), ctx=ctx, param=param) from None
+        ctx.default_map = {**(ctx.default_map or {}), **options}
+    return value
+
+
+def _tensorboard_listener():
+    from redq_cli.train.tracking import TensorBoardEvents, require_tensorboard
+
+    require_tensorboard()
+    return TensorBoardEvents()
+
+
+@app.command(cls=PanelledCommand)
+@with_options(train_parameters())
+def train(
+    ctx: typer.Context,
+    *,
+    name: Optional[str] = typer.Option(None, "--name", rich_help_panel="Output",
+                                       help="Run folder name. [default: <expid>-<Env>-s<seed>]"),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", rich_help_panel="Output",
+                                  help="Where run folders go. [default: runs]"),
+    quiet: bool = typer.Option(False, "--quiet", rich_help_panel="Output", help=QUIET_HELP),
+    tensorboard: bool = typer.Option(False, "--tensorboard", rich_help_panel="Output",
+                                     help="Also write TensorBoard scalars to <run>/tensorboard/ (needs the "
+                                          "[tensorboard] extra). [default: off]"),
+    config: Optional[Path] = typer.Option(None, "--config", is_eager=True, callback=_load_config_file,
+                                          help="TOML file of train options under their long flag names "
+                                               "(n-critics = 5); flags given on the command line win. [default: none]"),
+    print_config: bool = typer.Option(False, "--print-config",
+                                      help="Print the resolved options as a TOML file for --config and exit "
+                                           "without training. [default: off]"),
+    **settings: Any,
+):
+    """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
+    from redq_cli.algo.envs import check_env_runs  # numpy and gymnasium: not for --help
+    from redq_cli.algo.options import config_from_options
+
+    def build():
+        if name is not None:
+            check_folder_name(name)
+        problem = runs_dir_problem(runs_dir)
+        if problem:
+            raise ConfigError(problem)
+        cfg = config_from_options(**settings)
+        # Bad env kwargs and action spaces fail before anything is built; the device, networks and
+        # buffer are built by start_run before it creates the run folder.
+        check_env_runs(cfg.env_id, cfg.env_kwargs)
+        return cfg
+
+    cfg = guard(build)
+    if print_config:
+        from redq_cli.cli.options_file import dump_train_options
+
+        typer.echo(dump_train_options(cfg, settings["env_kwargs"]), nl=False)
+        raise typer.Exit(0)
+    from redq_cli.train.session import start_run  # torch: only once the options are known to be good
+    listener = guard(_tensorboard_listener) if tensorboard else None
+    result = guard(lambda: start_run(cfg, runs_dir, name, quiet=quiet, extra_events=listener))
+    raise typer.Exit(EXIT_INTERRUPTED if result.interrupted else 0)
+
+
+@app.command(cls=PanelledCommand)
+@with_options(resume_parameters())
+def resume(
+    run: Path = typer.Argument(..., help="Run folder to continue in place."),
+    *,
+    quiet: bool = typer.Option(False, "--quiet", rich_help_panel="Output", help=QUIET_HELP),
+    **overrides: Any,
+):
+    """Continue a run exactly where its latest checkpoint left it, in the same folder."""
+    guard(lambda: _check_resume(run, overrides))
+    from redq_cli.train.session import resume_run  # torch: only once the options are known to be good
+
+    result = guard(lambda: resume_run(run, overrides, quiet=quiet))
+    raise typer.Exit(EXIT_INTERRUPTED if result.interrupted else 0)
+
+
+def _check_resume(run: Path, overrides: dict[str, Any]) -> None:
+    """The checks of resume's options that need no torch: the folder, its config.json, the overrides."""
+    path = RunPaths(require_run_dir(run)).config
+    resume_config(RunConfig.from_json(read_json(path), source=str(path)), overrides)

@@ -1,0 +1,106 @@
+"""A sweep's plan (start, resume, skip or restart each run, from its folder) and its manifest.json."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Optional
+
+from redq_cli.algo.config import ALGORITHM_FIELDS, ConfigError, RunConfig
+from redq_cli.errors import RunError
+from redq_cli.runs.files import read_json, write_json_atomic
+from redq_cli.runs.paths import RunPaths
+from redq_cli.runs.records import RunStatus
+
+
+@dataclass
+class PlannedRun:
+    name: str
+    config: RunConfig
+    action: str  # start | resume | skip | restart (a folder without any checkpoint is set aside)
+    done_step: int = 0
+
+
+def plan_sweep(sweep_dir: Path, configs: list[RunConfig], warn=print) -> list[PlannedRun]:
+    """Decide per run: skip (finished), resume (checkpoint), start (no folder) or restart (no checkpoint).
+
+    A run folder whose records are damaged is planned as "damaged": named with
+    the reason, left untouched, and the other runs go ahead.
+    """
+    from redq_cli.train.session import default_run_name
+
+    plan = []
+    for cfg in configs:
+        name = default_run_name(cfg)
+        run_dir = sweep_dir / name
+        if not run_dir.exists():
+            plan.append(PlannedRun(name, cfg, "start"))
+            continue
+        if not (run_dir / "config.json").exists():
+            raise RunError(f"{run_dir} exists but is not a run folder; move it away or pick another --name")
+        try:
+            plan.append(_plan_existing(run_dir, name, cfg, warn))
+        except (RunError, ConfigError) as exc:
+            warn(f"warning: leaving damaged run {run_dir} alone: {exc}")
+            plan.append(PlannedRun(name, cfg, "damaged"))
+    return plan
+
+
+def _plan_existing(run_dir: Path, name: str, cfg: RunConfig, warn) -> PlannedRun:
+    paths = RunPaths(run_dir)
+    saved = RunConfig.from_json(read_json(paths.config), source=str(paths.config)).to_json()
+    diffs = [k for k in ALGORITHM_FIELDS if _norm(saved[k]) != _norm(cfg.to_json()[k])]
+    if diffs:
+        raise RunError(f"{run_dir} was trained with different {', '.join(diffs)} than this sweep asks for; "
+                       "use another --name for a different grid")
+    status = RunStatus.read_or_empty(paths.status, warn, "deciding from the checkpoints alone")
+    step = int(status.get("step") or 0)
+    if status.get("state") == "finished" and step >= cfg.steps:
+        return PlannedRun(name, cfg, "skip", step)
+    if paths.complete_checkpoints():
+        return PlannedRun(name, cfg, "resume", step)
+    return PlannedRun(name, cfg, "restart")
+
+
+RUNNABLE = ("start", "resume", "restart")  # plan actions that start a job
+PLANNED_STATUS = {"skip": "skipped", "damaged": "damaged"}  # status of the rest before the sweep runs
+
+
+def _norm(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+def set_aside(run_dir: Path) -> Path:
+    """Move a run folder that has no checkpoint (nothing to resume) to .discarded/, never deleting it."""
+    target_root = run_dir.parent / ".discarded"
+    target_root.mkdir(exist_ok=True)
+    target = target_root / f"{run_dir.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    k = 0
+    while target.exists():
+        k += 1
+        target = target_root / f"{run_dir.name}-{time.strftime('%Y%m%d-%H%M%S')}-{k}"
+    shutil.move(str(run_dir), str(target))
+    return target
+
+
+# ---------------------------------------------------------------------------- the manifest
+
+def write_manifest(sweep_dir: Path, header: dict[str, Any], rows: dict[str, dict[str, Any]]) -> None:
+    write_json_atomic(sweep_dir / "manifest.json", {**header, "updated_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                                   "runs": list(rows.values())})
+
+
+def manifest_rows(plan: list[PlannedRun], previous: Optional[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    rows: dict[str, dict[str, Any]] = {}
+    for p in plan:
+        c = p.config
+        rows[p.name] = {"name": p.name, "experiment_id": c.experiment_id, "env_id": c.env_id, "seed": c.seed,
+                        "steps": c.steps, "action": p.action,
+                        "status": {"skip": "finished", "damaged": "damaged"}.get(p.action, "pending"),
+                        "step": p.done_step,
+                        "last100": None, "error": None}
+    for old in (previous or {}).get("runs", []):  # runs of an earlier, different grid under the same name
+        rows.setdefault(old["name"], {**old, "action": "not in this grid"})
+    return rows

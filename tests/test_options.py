@@ -1,0 +1,167 @@
+"""One definition per option: every RunConfig field declares its role, every command option shows help and a
+default, the generated option lists match the roles, and the command line starts without importing torch."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT
+from conftest import redq_in_process as redq
+
+from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, resolve_config
+from redq_cli.algo.config import resume_config
+from redq_cli.algo.fields import AtResume, InSweep, spec_of
+from redq_cli.algo.options import BENCH_SETTINGS, OPTION_SPECS, config_from_options
+from redq_cli.cli.app import build_command
+
+FIELDS = dataclasses.fields(RunConfig)
+
+
+def click_params(command_name: str) -> dict[str, object]:
+    command = build_command().commands[command_name]
+    return {param.name: param for param in command.params}
+
+
+def test_every_field_declares_its_role_at_resume_and_in_a_sweep():
+    missing = [f.name for f in FIELDS if spec_of(f) is None]
+    assert not missing, f"RunConfig fields without setting(...): {missing}"
+    for f in FIELDS:
+        spec = spec_of(f)
+        assert isinstance(spec.resume, AtResume) and isinstance(spec.sweep, InSweep), f.name
+        if spec.flags or spec.positional:
+            assert spec.help and spec.panel, f"{f.name}: a flag needs its help and its help group"
+        else:
+            assert spec.sweep is InSweep.NONE and spec.resume is not AtResume.SAFE or f.name == "log_every", \
+                f"{f.name}: a setting without a flag cannot be passed on or overridden"
+        if spec.sweep is InSweep.AXIS:
+            assert spec.axis_help, f"{f.name}: a sweep axis needs the help of its comma-list option"
+
+
+@pytest.mark.parametrize("name", ["train", "resume", "eval", "render", "watch", "sweep", "plot", "ls", "bench"])
+def test_every_option_has_help_and_shows_its_default(name):
+    for param in build_command().commands[name].params:
+        if param.param_type_name != "option" or param.name == "help":
+            continue
+        assert param.help, f"redq {name} {param.opts}: no help"
+        assert "[default:" in param.help, f"redq {name} {param.opts}: no [default: ...] in its help"
+
+
+def test_train_has_a_flag_for_every_field_that_declares_one_and_keeps_the_flag_names():
+    params = click_params("train")
+    for f in FIELDS:
+        spec = spec_of(f)
+        if spec.flags:
+            assert f.name in params and set(params[f.name].opts) >= {s for flag in spec.flags for s in flag.split("/")
+                                                                     if not s.startswith("--no-")}
+    assert params["n_critics"].opts == ["-N", "--n-critics"] and params["env_kwargs"].opts == ["--env-kwarg"]
+    assert params["hidden"].opts == ["--hidden"] and params["env"].param_type_name == "argument"
+
+
+def test_resume_offers_exactly_the_safe_fields_and_refuses_every_fixed_one():
+    params = click_params("resume")
+    safe_with_flags = {name for name in RESUME_SAFE_FIELDS if spec_of(next(f for f in FIELDS if f.name == name)).flags}
+    assert set(params) - {"run", "quiet", "help"} == safe_with_flags
+    assert {"steps", "keep", "device", "compile"} <= safe_with_flags and "lr" not in params
+    saved = resolve_config("sac", steps=1000, start_steps=256, batch_size=64)
+    assert resume_config(saved, {"keep": 7, "compile": True}).keep == 7
+    for name in ALGORITHM_FIELDS:
+        with pytest.raises(ConfigError, match=f"cannot change {name}"):
+            resume_config(saved, {name: "changed"})  # refused by name, before any value is looked at
+    assert not set(ALGORITHM_FIELDS) & set(RESUME_SAFE_FIELDS) and "env" not in ALGORITHM_FIELDS
+
+
+def test_sweep_axes_and_pass_through_follow_the_roles(tmp_path, capsys):
+    params = click_params("sweep")
+    axes = [f.name for f in FIELDS if spec_of(f).sweep is InSweep.AXIS]
+    assert {"seeds" if a == "seed" else a for a in axes} <= set(params)
+    # a pass-through option reaches every run; an axis given as a train option is refused with the sweep's flag
+    code, out, err = redq(capsys, "sweep", "--env", "Pendulum-v1", "--algo", "sac", "--lr", "0.002", "--hidden", "8,8",
+                          "--runs-dir", tmp_path, "--dry-run", "--steps", "1000", "--start-steps", "256")
+    assert code == 0, err
+    code, _, err = redq(capsys, "sweep", "--env", "Pendulum-v1", "--seed", "3", "--runs-dir", tmp_path, "--dry-run")
+    assert code == 2 and "--seed (use --seeds)" in err
+
+
+def test_bench_takes_the_settings_marked_for_it():
+    params = click_params("bench")
+    assert set(BENCH_SETTINGS) <= set(params)
+    assert params["device"].default == "cpu" and params["steps"].default == 20  # bench's own --steps
+    assert {"lr", "seed", "eval_every"}.isdisjoint(params)
+
+
+def test_config_from_options_takes_flag_text_or_values_alike():
+    from_text = config_from_options("Pendulum-v1", "sac", hidden="32x32", alpha="0.2", env_kwargs=["g=9.5"],
+                                    start_steps=256, batch_size=64)
+    from_values = config_from_options("Pendulum-v1", "sac", hidden=(32, 32), alpha=0.2, env_kwargs={"g": 9.5},
+                                      start_steps=256, batch_size=64)
+    assert from_text.to_json() == from_values.to_json()
+    assert (from_text.policy_hidden, from_text.critic_hidden, from_text.alpha) == ((32, 32), (32, 32), 0.2)
+    assert from_text.steps == 100_000 and from_text.env_kwargs == {"g": 9.5}  # the env's default length
+    assert config_from_options("lunar", "crossq").critic_hidden == (1024, 1024)  # the preset's, not the field's
+    with pytest.raises(ConfigError, match="--hidden expects comma-separated widths"):
+        config_from_options("Pendulum-v1", hidden="wide")
+    assert set(OPTION_SPECS) == {f.name for f in FIELDS} | {"hidden"}
+
+
+# ---------------------------------------------------------------------------- a torch-free start
+
+# Runs each command line through main() in one fresh interpreter; after each, says whether torch was imported.
+_CHILD = """
+import contextlib, io, json, sys
+from redq_cli.cli import main
+report = []
+for argv in json.loads(sys.argv[1]):
+    with contextlib.redirect_stdout(io.StringIO()) as out, contextlib.redirect_stderr(io.StringIO()) as err:
+        code = main(argv)
+    report.append({"argv": argv, "code": code, "torch": "torch" in sys.modules, "out": out.getvalue(),
+                   "err": err.getvalue()})
+    if "torch" in sys.modules:
+        break
+print(json.dumps(report))
+"""
+COMMANDS = ["train", "resume", "eval", "render", "watch", "sweep", "plot", "ls", "bench"]
+
+
+def run_fresh(argvs: list[list[str]]) -> list[dict]:
+    proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(argvs)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
+def assert_torch_free(report: list[dict], argvs: list[list[str]]) -> None:
+    imported = [r["argv"] for r in report if r["torch"]]
+    assert not imported, f"imported torch: redq {' '.join(imported[0])}"
+    assert len(report) == len(argvs)
+
+
+def test_help_version_ls_and_option_errors_import_no_torch(tmp_path):
+    argvs = [["--help"], ["--version"], *[[name, "--help"] for name in COMMANDS],
+             ["ls", str(tmp_path)], ["ls", str(tmp_path), "--json"],
+             ["train", "--algo", "nope"], ["train", "--hidden", "wide"], ["train", "--seed", "-1"],
+             ["train", "-N", "2", "-M", "3"], ["train", "--steps", "x"], ["train", "--alpha", "-1"],
+             ["resume", str(tmp_path / "missing")], ["resume", str(tmp_path), "--keep", "x"],
+             ["sweep", "--seeds", "3-1"], ["sweep", "--algo", "nope"],
+             ["bench", "--steps", "0"], ["bench", "--precision", "fp8"], ["bench", "-N", "2", "-M", "5"]]
+    report = run_fresh(argvs)
+    assert_torch_free(report, argvs)
+    codes = {" ".join(r["argv"][:3]): r["code"] for r in report}
+    assert all(r["code"] == 0 for r in report[:len(COMMANDS) + 4]), report[:len(COMMANDS) + 4]
+    assert all(r["code"] == 2 and r["err"].startswith("error:") for r in report[len(COMMANDS) + 4:]), codes
+    assert json.loads(report[len(COMMANDS) + 3]["out"]) == []
+
+
+@pytest.mark.slow
+def test_ls_and_resume_option_errors_on_a_real_run_import_no_torch(small_run):
+    argvs = [["ls", str(small_run.parent)], ["ls", str(small_run), "--json"],
+             ["resume", str(small_run), "--keep", "0"], ["resume", str(small_run), "--device", "tpu"]]
+    report = run_fresh(argvs)
+    assert_torch_free(report, argvs)
+    assert report[0]["code"] == 0 and small_run.name in report[0]["out"]
+    assert [row["name"] for row in json.loads(report[1]["out"])] == [small_run.name]
+    assert [r["code"] for r in report[2:]] == [2, 2] and "--keep must be at least 1" in report[2]["err"]
