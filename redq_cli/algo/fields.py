@@ -6,6 +6,10 @@ Every field of `RunConfig` is declared with `setting(...)`, which stores an
 `redq bench`'s options, `--config` files and the resume and sweep field
 lists are all generated from these specs (cli/options.py reads them), so an
 option is defined once, here and beside its field. No torch, no Typer.
+
+A new setting is a new RunConfig field declared with `setting(default,
+resume=..., sweep=..., flags=(...), help=..., panel=...)`; tests/test_options.py
+fails for a field without its roles or an option without help and a default.
 """
 
 from __future__ import annotations

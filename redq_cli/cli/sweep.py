@@ -12,7 +12,7 @@ from redq_cli.cli.app import app, guard
 from redq_cli.cli.options import FIELDS, axis_option_name, passthrough_names, sweep_axis_parameters, with_options
 from redq_cli.cli.options import PanelledCommand
 from redq_cli.algo.fields import InSweep, spec_of
-from redq_cli.cli.options_file import read_options
+from redq_cli.algo.options import parse_options
 from redq_cli.errors import ConfigError
 
 # `redq train` options a sweep passes through to every run (grid axes and sweep options are not among them).
@@ -69,6 +69,8 @@ def apply_config_file(ctx, path, train_command, options: dict[str, Any]) -> tupl
     `options` holds the sweep's own option values; a file value replaces one only where the command line
     did not give it, so flags on the command line win here as they do in `redq train --config`.
     """
+    from redq_cli.cli.options_file import read_options
+
     sweep_params = {param.name: param for param in ctx.command.params}
     options, run_defaults = dict(options), {}
     for name, value in read_options(path, train_command).items():
@@ -97,8 +99,6 @@ def parse_passthrough(train_command, preset: Optional[str], args: list[str],
     parser; the one positional it finds (train's ENV slot) is the preset.
     `defaults` (from a --config file) apply where the tokens do not give the option.
     """
-    from redq_cli.algo.options import parse_options  # numpy and gymnasium: not for --help
-
     tokens = list(args)
     if preset is not None and preset.startswith("-"):
         tokens, preset = [preset, *tokens], None

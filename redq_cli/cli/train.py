@@ -12,11 +12,10 @@ from typing import Any, Optional
 import typer
 
 from redq_cli.algo.config import RunConfig, resume_config
+from redq_cli.algo.options import config_from_options
 from redq_cli.cli.app import EXIT_INTERRUPTED, app, click_exceptions, guard
 from redq_cli.cli.options import PanelledCommand, resume_parameters, train_parameters, with_options
 from redq_cli.errors import ConfigError
-from redq_cli.runs.files import check_folder_name, read_json, require_run_dir, runs_dir_problem
-from redq_cli.runs.paths import RunPaths
 
 QUIET_HELP = "Print only the run folder and a final summary. [default: off]"
 
@@ -64,7 +63,7 @@ def train(
 ):
     """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
     from redq_cli.algo.envs import check_env_runs  # numpy and gymnasium: not for --help
-    from redq_cli.algo.options import config_from_options
+    from redq_cli.runs.files import check_folder_name, runs_dir_problem
 
     def build():
         if name is not None:
@@ -108,5 +107,8 @@ def resume(
 
 def _check_resume(run: Path, overrides: dict[str, Any]) -> None:
     """The checks of resume's options that need no torch: the folder, its config.json, the overrides."""
+    from redq_cli.runs.files import read_json, require_run_dir
+    from redq_cli.runs.paths import RunPaths
+
     path = RunPaths(require_run_dir(run)).config
     resume_config(RunConfig.from_json(read_json(path), source=str(path)), overrides)
