@@ -14,7 +14,7 @@ from conftest import ROOT
 from conftest import redq_in_process as redq
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, resolve_config
-from redq_cli.algo.config import resume_config
+from redq_cli.algo.config import require_specs, resume_config
 from redq_cli.algo.fields import AtResume, InSweep, spec_of
 from redq_cli.algo.options import BENCH_SETTINGS, OPTION_SPECS, config_from_options
 from redq_cli.cli.app import build_command
@@ -36,10 +36,20 @@ def test_every_field_declares_its_role_at_resume_and_in_a_sweep():
         if spec.flags or spec.positional:
             assert spec.help and spec.panel, f"{f.name}: a flag needs its help and its help group"
         else:
-            assert spec.sweep is InSweep.NONE and spec.resume is not AtResume.SAFE or f.name == "log_every", \
-                f"{f.name}: a setting without a flag cannot be passed on or overridden"
+            assert spec.sweep is InSweep.NONE, f"{f.name}: a setting without a flag cannot pass through a sweep"
+            assert spec.resume is not AtResume.SAFE or f.name == "log_every", f"{f.name}: nothing could override it"
         if spec.sweep is InSweep.AXIS:
             assert spec.axis_help, f"{f.name}: a sweep axis needs the help of its comma-list option"
+
+
+def test_a_field_declared_without_its_roles_is_refused_by_name():
+    @dataclasses.dataclass
+    class WithABareField(RunConfig):
+        kernels: str = "auto"
+
+    with pytest.raises(TypeError, match="kernels declared without setting"):
+        require_specs(WithABareField)
+    require_specs(RunConfig)
 
 
 @pytest.mark.parametrize("name", ["train", "resume", "eval", "render", "watch", "sweep", "plot", "ls", "bench"])

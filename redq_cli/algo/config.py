@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any, Optional
 
 from redq_cli.algo.fields import AtResume, InSweep, format_alpha, parse_alpha, parse_env_kwargs, parse_widths
-from redq_cli.algo.fields import setting, spec_of
+from redq_cli.algo.fields import HIDDEN_SETS, setting, spec_of
 from redq_cli.algo.presets import DEFAULT_RENORM_WARMUP, ID_LABELS, PRESETS, Preset, experiment_id
 from redq_cli.algo.validation import validate
 from redq_cli.errors import ConfigError
@@ -235,12 +235,21 @@ def migrate_config_json(data: dict[str, Any]) -> dict[str, Any]:
     return data
 
 
+def require_specs(config_class: type) -> None:
+    """A field declared without setting(...) would have no flag, help or role: say so at import, by name."""
+    bare = [f.name for f in dataclasses.fields(config_class) if spec_of(f) is None]
+    if bare:
+        raise TypeError(f"RunConfig field(s) {', '.join(bare)} declared without setting(...): give each its "
+                        "roles at resume and in a sweep (and its flag and help), see algo/fields.py")
+
+
 def fields_where(resume: Optional[AtResume] = None, sweep: Optional[InSweep] = None) -> tuple[str, ...]:
     """RunConfig field names with that role at resume and/or in a sweep, in declaration order."""
     return tuple(f.name for f in dataclasses.fields(RunConfig)
                  if (resume is None or spec_of(f).resume is resume) and (sweep is None or spec_of(f).sweep is sweep))
 
 
+require_specs(RunConfig)
 # Fields that change what is learned; `resume` refuses to change them and a sweep compares them.
 ALGORITHM_FIELDS = fields_where(resume=FIXED)
 # Fields `resume` may change; they do not alter the learning trajectory.
@@ -262,8 +271,8 @@ def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:
     given = {k: v for k, v in overrides.items() if v is not None}
     hidden = given.pop("hidden", None)  # --hidden: the widths of policy and critics alike
     if hidden is not None:
-        given.setdefault("policy_hidden", hidden)
-        given.setdefault("critic_hidden", hidden)
+        for name in HIDDEN_SETS:
+            given.setdefault(name, hidden)
     unknown = set(given) - {f.name for f in dataclasses.fields(RunConfig)}
     if unknown:
         raise ConfigError(f"unknown setting(s): {', '.join(sorted(unknown))}")
