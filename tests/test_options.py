@@ -11,7 +11,7 @@ import sys
 import pytest
 
 from conftest import ROOT
-from conftest import redq_in_process as redq
+from conftest import redq
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, resolve_config
 from redq_cli.algo.config import require_specs, resume_config
@@ -85,15 +85,15 @@ def test_resume_offers_exactly_the_safe_fields_and_refuses_every_fixed_one():
     assert not set(ALGORITHM_FIELDS) & set(RESUME_SAFE_FIELDS) and "env" not in ALGORITHM_FIELDS
 
 
-def test_sweep_axes_and_pass_through_follow_the_roles(tmp_path, capsys):
+def test_sweep_axes_and_pass_through_follow_the_roles(tmp_path):
     params = click_params("sweep")
     axes = [f.name for f in FIELDS if spec_of(f).sweep is InSweep.AXIS]
     assert {"seeds" if a == "seed" else a for a in axes} <= set(params)
     # a pass-through option reaches every run; an axis given as a train option is refused with the sweep's flag
-    code, out, err = redq(capsys, "sweep", "--env", "Pendulum-v1", "--algo", "sac", "--lr", "0.002", "--hidden", "8,8",
+    code, out, err = redq("sweep", "--env", "Pendulum-v1", "--algo", "sac", "--lr", "0.002", "--hidden", "8,8",
                           "--runs-dir", tmp_path, "--dry-run", "--steps", "1000", "--start-steps", "256")
     assert code == 0, err
-    code, _, err = redq(capsys, "sweep", "--env", "Pendulum-v1", "--seed", "3", "--runs-dir", tmp_path, "--dry-run")
+    code, _, err = redq("sweep", "--env", "Pendulum-v1", "--seed", "3", "--runs-dir", tmp_path, "--dry-run")
     assert code == 2 and "--seed (use --seeds)" in err
 
 
