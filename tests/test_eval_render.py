@@ -13,7 +13,7 @@ import torch
 
 from conftest import read_rows, run_redq
 from redq_cli.cli import main
-from redq_cli.analysis.evaluation import q_bias, soft_returns_to_go, usable_steps
+from redq_cli.analysis.q_bias import q_bias, soft_returns_to_go, usable_steps
 from redq_cli.analysis.rollout import Episode
 from redq_cli.analysis.video import (STRIP_PAD, Mp4Writer, caption_height, frame_strip, record_training_video,
                             strip_caption, strip_indices)

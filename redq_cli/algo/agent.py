@@ -69,6 +69,17 @@ def build_networks(cfg: RunConfig, obs_dim: int, act_dim: int) -> tuple[TanhGaus
     return policy, critics
 
 
+def load_policy_and_critics(policy: TanhGaussianPolicy, critics: CriticEnsemble, state: dict) -> torch.Tensor:
+    """Fill `policy` and the online `critics` from an `Agent.state_dict()` (a checkpoint's agent state); its log alpha.
+
+    The one reader of the layout `Agent.state_dict` writes, for training's resume and for playing a saved
+    policy (analysis/policy.py). KeyError, TypeError or RuntimeError when the state does not hold them.
+    """
+    policy.load_state_dict(state["policy"])
+    critics.load_state_dict(state["critic_ensemble"])
+    return torch.as_tensor(state["log_alpha"])
+
+
 def make_agent(cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device) -> "Agent":
     """The agent class of `cfg.algo`: CrossQ's own update (crossq.py), else Algorithm 1 (REDQ, SAC, DroQ)."""
     if cfg.algo == "crossq":
@@ -263,12 +274,11 @@ class Agent:
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        self.policy.load_state_dict(state["policy"])
-        self.critic_ensemble.load_state_dict(state["critic_ensemble"])
+        log_alpha = load_policy_and_critics(self.policy, self.critic_ensemble, state)
         if self.target_ensemble is not None:
             self.target_ensemble.load_state_dict(state["target_ensemble"])
         with torch.no_grad():
-            self.log_alpha.copy_(state["log_alpha"])
+            self.log_alpha.copy_(log_alpha)
         self.policy_optimizer.load_state_dict(state["policy_optimizer"])
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
         if self.alpha_optimizer is not None:

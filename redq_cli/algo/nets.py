@@ -221,10 +221,13 @@ class TanhGaussianPolicy(nn.Module):
                     outputs.append(h)
         return outputs
 
-    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reparameterised action and its log-probability."""
+    def sample(self, obs: torch.Tensor,
+               generator: Optional[torch.Generator] = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised action and its log-probability; noise from `generator` if given, else the global stream."""
         mean, log_std = self.distribution(obs)
-        pre_tanh = mean + log_std.exp() * torch.randn_like(mean)
+        noise = torch.randn_like(mean) if generator is None else torch.randn(
+            mean.shape, generator=generator, device=generator.device, dtype=mean.dtype).to(mean.device)
+        pre_tanh = mean + log_std.exp() * noise
         return torch.tanh(pre_tanh), squashed_gaussian_log_prob(mean, log_std, pre_tanh)
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:

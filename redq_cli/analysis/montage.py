@@ -34,7 +34,7 @@ import numpy as np
 
 from redq_cli.algo.config import ConfigError
 from redq_cli.algo.envs import short_name
-from redq_cli.analysis.evaluation import LoadedAgent, choose_run, episode_seeds, load_agent, play, play_steps
+from redq_cli.analysis.policy import Policy, choose_run, episode_seeds, load_policy, play, play_steps
 from redq_cli.analysis.render import RenderOptions, check_options, free_path, writable_dir
 from redq_cli.analysis.rollout import evaluation_seeds
 from redq_cli.runs.paths import RunPaths
@@ -74,11 +74,11 @@ class EpisodeTile:
     last one replays the episode from its reset (it is seeded, so it replays identically).
     """
 
-    def __init__(self, env, agent: LoadedAgent, seed: int, stochastic: bool, scale: float) -> None:
+    def __init__(self, env, agent: Policy, seed: int, stochastic: bool, scale: float) -> None:
         self.env, self.agent, self.seed, self.stochastic = env, agent, seed, stochastic
         probe = play(env, agent, seed, stochastic)  # no frames: only the length and the final return
         self.length, self.ret = probe.length, probe.ret
-        self.label = f"{agent.cfg.experiment_id} s{agent.cfg.seed} | step {agent.step}"
+        self.label = f"{agent.config.experiment_id} s{agent.config.seed} | step {agent.step}"
         self._steps = None  # the episode's step iterator; _episode is where it stands, _index its frame number
         self._episode = None
         self._index = -1
@@ -119,7 +119,7 @@ class EpisodeTile:
                 raise RuntimeError(f"episode seed {self.seed} did not replay identically (length {self.length})")
         frame = self.env.render()
         if not (isinstance(frame, np.ndarray) and frame.ndim == 3 and frame.shape[2] == 3):
-            raise ConfigError(f"{self.agent.cfg.env_id} does not render RGB frames in rgb_array mode")
+            raise ConfigError(f"{self.agent.config.env_id} does not render RGB frames in rgb_array mode")
         return frame
 
     def _captioned(self, raw: np.ndarray, running_return: float) -> np.ndarray:
@@ -195,13 +195,13 @@ def montage_path(opts: RenderOptions, default_dir: Path, name: str) -> Path:
     return free_path(opts.out if opts.out is not None else default_dir, name)
 
 
-def render_montage(agents: list[LoadedAgent], seeds: list[int], opts: RenderOptions, compose, name: Callable[[int], str],
+def render_montage(agents: list[Policy], seeds: list[int], opts: RenderOptions, compose, name: Callable[[int], str],
                    note: Callable[[str], None]) -> list[Montage]:
     """One video per seed, each of one tile per agent, composed by `compose` (compose_grid or compose_reel)."""
     envs = []
     try:
         for agent in agents:  # every env first: one that cannot render fails before any episode is played
-            envs.append(make_render_env(agent.cfg.env_id, agent.cfg.env_kwargs, opts.max_steps))
+            envs.append(make_render_env(agent.config.env_id, agent.config.env_kwargs, opts.max_steps))
         folder = RunPaths(agents[0].run_dir).file("videos")
         writable_dir(montage_path(opts, folder, "probe.mp4").parent)  # an unwritable output fails before playing
         results = []
@@ -225,11 +225,11 @@ def render_grid(runs: list[Path], opts: RenderOptions, note: Callable[[str], Non
     check_montage_options(opts)
     if len(runs) < 2:
         raise ConfigError("--grid needs at least two runs")
-    agents = [load_agent(choose_run(run), opts.checkpoint) for run in runs]
-    env_ids = sorted({a.cfg.env_id for a in agents})
+    agents = [load_policy(choose_run(run), opts.checkpoint) for run in runs]
+    env_ids = sorted({a.config.env_id for a in agents})
     if len(env_ids) > 1:
         raise ConfigError(f"--grid compares runs of one env (same seed, same terrain); got {', '.join(env_ids)}")
-    seeds = evaluation_seeds(agents[0].cfg.seed if opts.seed is None else opts.seed, opts.episodes)
+    seeds = evaluation_seeds(agents[0].config.seed if opts.seed is None else opts.seed, opts.episodes)
     env = short_name(env_ids[0])
     return render_montage(agents, seeds, opts, compose_grid, lambda i: f"grid-{env}-{len(runs)}runs-ep{i}.mp4",
                           note)
@@ -240,10 +240,10 @@ def render_reel(run: Optional[Path], runs_dir: Path, checkpoints: list[str], opt
     """`redq render RUN --checkpoints 20000,60000,best`: every checkpoint is found before anything is played."""
     check_montage_options(opts)
     run_dir = choose_run(run, runs_dir)
-    agents = [load_agent(run_dir, which) for which in checkpoints]
+    agents = [load_policy(run_dir, which) for which in checkpoints]
     first = agents[0]
     steps = f"step{agents[0].step}-{agents[-1].step}" if len(agents) > 1 else f"step{first.step}"
-    name = f"{first.cfg.experiment_id}-{short_name(first.cfg.env_id)}-reel{len(agents)}-{steps}"
+    name = f"{first.config.experiment_id}-{short_name(first.config.env_id)}-reel{len(agents)}-{steps}"
     return render_montage(agents, episode_seeds(first, opts.seed, opts.episodes), opts, compose_reel,
                           lambda i: f"{name}-ep{i}.mp4", note)
 

@@ -35,6 +35,15 @@ def run_series(run: RunRecord, metric: str, x_axis: str, smooth: int) -> tuple[n
     return extend_to_end(x, y, run_end(run, x_axis))
 
 
+def curve_smoothing(metric: str, x_axis: str, smooth: Optional[int]) -> int:
+    """Check --metric and --x; the trailing-mean window: `smooth`, by default 100 episodes (train) or 1 (eval)."""
+    if metric not in ("train", "eval"):
+        raise ConfigError(f"--metric must be train or eval, got {metric!r}")
+    if x_axis not in ("steps", "time"):
+        raise ConfigError(f"--x must be steps or time, got {x_axis!r}")
+    return smooth if smooth is not None else (100 if metric == "train" else 1)
+
+
 def run_end(run: RunRecord, x_axis: str) -> Optional[float]:
     """How far the run got: its last step (status, CSVs), or its training hours (status) on the time axis."""
     if x_axis == "steps":
@@ -227,17 +236,13 @@ def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", 
                  json_out: bool = False) -> int:
     from redq_cli.analysis import summary; from redq_cli.analysis import summary_table
 
-    if metric not in ("train", "eval"):
-        raise ConfigError(f"--metric must be train or eval, got {metric!r}")
-    if x_axis not in ("steps", "time"):
-        raise ConfigError(f"--x must be steps or time, got {x_axis!r}")
+    smooth = curve_smoothing(metric, x_axis, smooth)
     band_of(np.zeros((1, 1)), band)  # validates --band before any work
     if points < 2:
         raise ConfigError(f"--points must be at least 2, got {points}")
     if markdown and json_out:
         raise ConfigError("--markdown and --json each print the summary; pick one")
     summary.check_thresholds(thresholds)
-    smooth = smooth if smooth is not None else (100 if metric == "train" else 1)
     curves_path, hours_path, hours_curves_path = default_outputs(paths, out)
     if curves_path.suffix.lower() not in FORMATS:
         raise ConfigError(f"--out must end in .png, .svg or .pdf, got {curves_path.name!r}")

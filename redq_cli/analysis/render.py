@@ -21,7 +21,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from redq_cli.algo.config import ConfigError
-from redq_cli.analysis.evaluation import LoadedAgent, check_counts, choose_run, episode_seeds, load_agent, play
+from redq_cli.analysis.policy import Policy, check_counts, choose_run, episode_seeds, load_policy, play
 from redq_cli.errors import RunError
 from redq_cli.runs.files import require_run_dir
 from redq_cli.runs.paths import RunPaths
@@ -102,18 +102,19 @@ def free_path(folder: Path, name: str) -> Path:
     return candidate
 
 
-def output_path(agent: LoadedAgent, opts: RenderOptions, index: int, kind: str) -> Path:
+def output_path(policy: Policy, opts: RenderOptions, index: int, kind: str) -> Path:
     suffix, default_dir = ("mp4", "videos") if kind == "video" else ("png", "frames")
     if opts.out is not None and opts.out.suffix.lower() in FILE_SUFFIXES:
         return opts.out
-    folder = opts.out if opts.out is not None else RunPaths(agent.run_dir).file(default_dir)
-    return free_path(folder, output_name(agent.cfg.experiment_id, agent.cfg.env_id, agent.step, index, suffix))
+    folder = opts.out if opts.out is not None else RunPaths(policy.run_dir).file(default_dir)
+    cfg = policy.config
+    return free_path(folder, output_name(cfg.experiment_id, cfg.env_id, policy.step, index, suffix))
 
 
-def output_folders(agent: LoadedAgent, opts: RenderOptions) -> set[Path]:
+def output_folders(policy: Policy, opts: RenderOptions) -> set[Path]:
     if opts.out is not None:
         return {opts.out.parent if opts.out.suffix.lower() in FILE_SUFFIXES else opts.out}
-    return {RunPaths(agent.run_dir).file(sub) for sub, on in (("videos", opts.video), ("frames", opts.strip)) if on}
+    return {RunPaths(policy.run_dir).file(sub) for sub, on in (("videos", opts.video), ("frames", opts.strip)) if on}
 
 
 def render_run(run_dir: Path, opts: RenderOptions, note: Callable[[str], None] = print) -> list[RenderedEpisode]:
@@ -123,12 +124,12 @@ def render_run(run_dir: Path, opts: RenderOptions, note: Callable[[str], None] =
     cfg = load_run_config(require_run_dir(run_dir))
     env = make_render_env(cfg.env_id, cfg.env_kwargs, opts.max_steps)  # no rgb_array: fail before anything else
     try:
-        agent = load_agent(run_dir, opts.checkpoint)
-        for folder in output_folders(agent, opts):  # an unwritable output fails before any episode is played
+        policy = load_policy(run_dir, opts.checkpoint)
+        for folder in output_folders(policy, opts):  # an unwritable output fails before any episode is played
             writable_dir(folder)
         results = []
-        for index, seed in enumerate(episode_seeds(agent, opts.seed, opts.episodes)):
-            result = render_episode(env, agent, opts, index, seed, env_fps(env))
+        for index, seed in enumerate(episode_seeds(policy, opts.seed, opts.episodes)):
+            result = render_episode(env, policy, opts, index, seed, env_fps(env))
             results.append(result)
             written = ", ".join(str(p) for p in (result.video, result.strip) if p is not None)
             note(f"episode {index} (seed {seed}): return {result.ret:.2f}, length {result.length} -> {written}")
@@ -137,7 +138,7 @@ def render_run(run_dir: Path, opts: RenderOptions, note: Callable[[str], None] =
         env.close()
 
 
-def render_episode(env, agent: LoadedAgent, opts: RenderOptions, index: int, seed: int,
+def render_episode(env, policy: Policy, opts: RenderOptions, index: int, seed: int,
                    env_rate: int) -> RenderedEpisode:
     """Play one episode, streaming frames to the mp4 and keeping only the strip's frames."""
     keep: set[int] = set()
@@ -145,14 +146,14 @@ def render_episode(env, agent: LoadedAgent, opts: RenderOptions, index: int, see
         # A first pass without rendering gives the length, so only K frames are ever held in memory;
         # the episode is seeded (and stochastic actions use a generator seeded per episode), so the
         # second pass replays it exactly.
-        keep = set(strip_indices(play(env, agent, seed, opts.stochastic).length + 1, opts.strip_frames))
+        keep = set(strip_indices(play(env, policy, seed, opts.stochastic).length + 1, opts.strip_frames))
     kept: dict[int, np.ndarray] = {}
     counter = [0]
-    video_path = output_path(agent, opts, index, "video") if opts.video else None
+    video_path = output_path(policy, opts, index, "video") if opts.video else None
 
     def on_frame(frame, writer: Optional[Mp4Writer] = None) -> None:
         if not (isinstance(frame, np.ndarray) and frame.ndim == 3 and frame.shape[2] == 3):
-            raise ConfigError(f"{agent.cfg.env_id} does not render RGB frames in rgb_array mode "
+            raise ConfigError(f"{policy.config.env_id} does not render RGB frames in rgb_array mode "
                               f"(got {type(frame).__name__})")
         if counter[0] in keep:
             kept[counter[0]] = np.array(frame, copy=True)
@@ -162,17 +163,17 @@ def render_episode(env, agent: LoadedAgent, opts: RenderOptions, index: int, see
 
     if video_path is not None:
         with Mp4Writer(video_path, opts.fps or env_rate) as writer:
-            episode = play(env, agent, seed, opts.stochastic, render=True, on_frame=lambda f: on_frame(f, writer))
+            episode = play(env, policy, seed, opts.stochastic, render=True, on_frame=lambda f: on_frame(f, writer))
     else:
-        episode = play(env, agent, seed, opts.stochastic, render=True, on_frame=on_frame)
+        episode = play(env, policy, seed, opts.stochastic, render=True, on_frame=on_frame)
     strip_path = None
     if opts.strip:
         if len(kept) != len(keep):
             raise RuntimeError(f"episode seed {seed} did not replay identically (length {episode.length})")
-        caption = strip_caption(agent.cfg.env_id, agent.episode + index, agent.cfg.experiment_id, episode.length,
-                                env_rate)
+        caption = strip_caption(policy.config.env_id, policy.episode + index, policy.config.experiment_id,
+                                episode.length, env_rate)
         image = frame_strip([kept[i] for i in sorted(kept)], caption, cols=opts.strip_cols, scale=opts.frame_scale)
-        strip_path = write_png(image, output_path(agent, opts, index, "strip"))
+        strip_path = write_png(image, output_path(policy, opts, index, "strip"))
     return RenderedEpisode(index, seed, episode.ret, episode.length, video_path, strip_path)
 
 

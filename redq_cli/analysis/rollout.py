@@ -1,4 +1,4 @@
-"""One episode with a policy: shared by training evaluations, `eval` and `render`.
+"""One episode with a policy: shared by training evaluations, `eval`, `render`, `watch` and the Python API.
 
 Rollouts never touch the training RNG streams: episodes are reset with explicit
 seeds, deterministic actions use no randomness, and stochastic actions draw
@@ -29,20 +29,25 @@ class Episode:
     terminated: bool = False
 
 
-def policy_action(policy, obs: np.ndarray, device: torch.device, deterministic: bool,
-                  generator: Optional[torch.Generator] = None) -> tuple[np.ndarray, float]:
-    """Action in [-1, 1] (tanh of the mean when deterministic) and its log-prob (nan if deterministic)."""
-    from redq_cli.algo.nets import squashed_gaussian_log_prob
+def policy_actions(policy, obs: np.ndarray, device: torch.device, deterministic: bool,
+                   generator: Optional[torch.Generator] = None) -> tuple[np.ndarray, np.ndarray]:
+    """Actions in [-1, 1] for one observation [d] or a batch [B, d], and their log-probs (nan if deterministic).
 
+    Deterministic: tanh of the mean. Stochastic: `policy.sample`, its noise from `generator` when given.
+    """
     with torch.no_grad():
-        obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device).unsqueeze(0)
-        mean, log_std = policy.distribution(obs_t)
+        obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device)
+        single = obs_t.dim() == 1
+        if single:
+            obs_t = obs_t.unsqueeze(0)
         if deterministic:
-            return torch.tanh(mean).squeeze(0).cpu().numpy(), float("nan")
-        noise = torch.randn(mean.shape, generator=generator, device="cpu").to(device)
-        pre_tanh = mean + log_std.exp() * noise
-        log_prob = squashed_gaussian_log_prob(mean, log_std, pre_tanh)
-        return torch.tanh(pre_tanh).squeeze(0).cpu().numpy(), float(log_prob.item())
+            action = policy.deterministic(obs_t)
+            log_prob = torch.full(action.shape[:-1], float("nan"))
+        else:
+            action, log_prob = policy.sample(obs_t, generator=generator)
+        if single:
+            action, log_prob = action.squeeze(0), log_prob.squeeze(0)
+        return action.cpu().numpy(), log_prob.cpu().numpy()
 
 
 def run_episode(env, policy, seed: int, device: torch.device, deterministic: bool = True,
@@ -66,7 +71,7 @@ def iter_episode(env, policy, seed: int, device: torch.device, deterministic: bo
     obs, _ = env.reset(seed=seed)
     yield episode
     while True:
-        action, log_prob = policy_action(policy, obs, device, deterministic, generator)
+        action, log_prob = policy_actions(policy, obs, device, deterministic, generator)
         next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
         episode.ret += float(reward)
         episode.length += 1
@@ -74,7 +79,7 @@ def iter_episode(env, policy, seed: int, device: torch.device, deterministic: bo
             episode.observations.append(np.asarray(obs, dtype=np.float32))
             episode.actions.append(action.astype(np.float32))
             episode.rewards.append(float(reward))
-            episode.log_probs.append(log_prob)
+            episode.log_probs.append(float(log_prob))
         obs = next_obs
         episode.terminated = bool(terminated)
         yield episode

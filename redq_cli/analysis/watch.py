@@ -14,7 +14,7 @@ from typing import Callable, Mapping, Optional
 
 from redq_cli.algo.config import ConfigError
 from redq_cli.algo.envs import make_env_with_render_mode
-from redq_cli.analysis.evaluation import check_counts, choose_run, episode_seeds, load_agent, play
+from redq_cli.analysis.policy import check_counts, choose_run, episode_seeds, load_policy, play
 
 
 def display_available(environ: Optional[Mapping[str, str]] = None, platform: str = sys.platform) -> bool:
@@ -55,14 +55,15 @@ def watch_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 1, seed
         raise ConfigError(no_display_message(run_dir))
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     import pygame
-    agent = load_agent(run_dir, checkpoint)
-    env = make_env_with_render_mode(agent.cfg.env_id, agent.cfg.env_kwargs, "human", "draw in a window", max_steps)
-    note(f"watching {agent.cfg.experiment_id} on {agent.cfg.env_id}, checkpoint step {agent.step} "
+    policy = load_policy(run_dir, checkpoint)
+    env = make_env_with_render_mode(policy.config.env_id, policy.config.env_kwargs, "human", "draw in a window",
+                                    max_steps)
+    note(f"watching {policy.config.experiment_id} on {policy.config.env_id}, checkpoint step {policy.step} "
          f"(close with Ctrl-C)")
     returns = []
     try:
-        for index, episode_seed in enumerate(episode_seeds(agent, seed, episodes)):
-            episode = play(env, agent, episode_seed, stochastic)
+        for index, episode_seed in enumerate(episode_seeds(policy, seed, episodes)):
+            episode = play(env, policy, episode_seed, stochastic)
             returns.append(episode.ret)
             note(f"episode {index} (seed {episode_seed}): return {episode.ret:.2f}, length {episode.length}")
     except pygame.error as exc:  # e.g. DISPLAY names a server that is not there

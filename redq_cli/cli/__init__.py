@@ -18,7 +18,7 @@ try:  # typer >= 0.20 vendors click
 except ImportError:  # older typer depends on click
     from click import exceptions as click_exceptions
 
-from redq_cli.algo.config import ConfigError, parse_alpha, parse_env_kwargs, parse_widths, resolve_config
+from redq_cli.algo.config import ConfigError, parse_env_kwargs, parse_widths
 from redq_cli.errors import RunError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
@@ -126,7 +126,7 @@ def train(
     print_config: bool = typer.Option(False, "--print-config", help="Print the resolved options as a TOML file for --config and exit without training. [default: off]"),
 ):
     """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
-    from redq_cli.algo.envs import check_env_runs, resolve_env
+    from redq_cli.api import train_config
     from redq_cli.runs.files import check_folder_name, runs_dir_problem
 
     def build():
@@ -135,19 +135,16 @@ def train(
         problem = runs_dir_problem(runs_dir)
         if problem:
             raise ConfigError(problem)
-        spec = resolve_env(env, parse_env_kwargs(env_kwarg))
-        cfg = resolve_config(
-            algo, env=spec.name, env_id=spec.env_id, env_kwargs=spec.kwargs, n_critics=n_critics, m_subset=m_subset,
-            utd=utd, alpha=parse_alpha(alpha), steps=steps if steps is not None else spec.default_steps,
-            seed=seed, start_steps=start_steps, batch_size=batch_size, hidden=parse_widths(hidden, "--hidden"),
-            policy_hidden=parse_widths(policy_hidden, "--policy-hidden"), critic_hidden=parse_widths(critic_hidden, "--critic-hidden"),
+        # Bad env kwargs and action spaces fail here, before anything is built; the device, networks and
+        # buffer are built by start_run before it creates the run folder.
+        return train_config(
+            env, algo, env_kwargs=parse_env_kwargs(env_kwarg), n_critics=n_critics, m_subset=m_subset,
+            utd=utd, alpha=alpha, steps=steps,
+            seed=seed, start_steps=start_steps, batch_size=batch_size, hidden=hidden,
+            policy_hidden=policy_hidden, critic_hidden=critic_hidden,
             lr=lr, policy_delay=policy_delay, renorm_warmup=renorm_warmup, gamma=gamma, tau=tau, buffer_size=buffer_size, eval_every=eval_every, eval_episodes=eval_episodes,
             save_every=save_every, keep=keep, video_every=video_every, device=device, threads=threads,
             precision=precision, compile=compile, milestone_every=milestone_every)
-        # Bad env kwargs and action spaces fail before anything is built; the device, networks and
-        # buffer are built by start_run before it creates the run folder.
-        check_env_runs(cfg.env_id, cfg.env_kwargs)
-        return cfg
 
     cfg = _guard(build)
     if print_config:
