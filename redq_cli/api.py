@@ -37,8 +37,8 @@ if TYPE_CHECKING:
     from redq_cli.analysis.evaluation import EvalReport
     from redq_cli.analysis.policy import Policy
 
-__all__ = ["ConfigError", "RunError", "TrainedRun", "RunCurve", "train_config", "train", "load_policy", "evaluate",
-           "load_runs", "load_curves"]
+__all__ = ["ConfigError", "RunError", "TrainedRun", "RunCurve", "Policy", "EvalReport", "RunRecord", "train_config",
+           "train", "load_policy", "evaluate", "load_runs", "load_curves"]
 
 WIDTH_FIELDS = ("hidden", "policy_hidden", "critic_hidden")  # also accepted as text, as on the command line
 
@@ -147,12 +147,12 @@ def evaluate(run: RunLike, checkpoint: Union[str, int] = "latest", episodes: int
     `report.to_json()` the document `redq eval --json` prints. With `record=True` the result is also
     appended to the run's eval_results.jsonl, as the command does.
     """
-    from redq_cli.analysis.evaluation import append_result, evaluate_run, now_record
+    from redq_cli.analysis.evaluation import append_result, evaluate_run, results_line
 
     run_dir = _run_dir(run)
     report = evaluate_run(run_dir, _checkpoint(checkpoint), episodes, seed, stochastic, bias, max_steps)
     if record:
-        append_result(run_dir, now_record(report))
+        append_result(run_dir, results_line(report))
     return report
 
 
@@ -187,6 +187,20 @@ def load_curves(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.Pa
         x, y = run_series(record, metric, x_axis, window)
         curves.append(RunCurve(record, metric, x_axis, window, x, y))
     return curves
+
+
+def __getattr__(name: str) -> Any:
+    """`api.Policy` and `api.EvalReport`, the classes `load_policy` and `evaluate` return, imported (with torch)
+    only when asked for, so that importing this module stays light."""
+    if name == "Policy":
+        from redq_cli.analysis.policy import Policy
+
+        return Policy
+    if name == "EvalReport":
+        from redq_cli.analysis.evaluation import EvalReport
+
+        return EvalReport
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ---------------------------------------------------------------------------- argument helpers

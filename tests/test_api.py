@@ -121,6 +121,7 @@ def test_policy_actions_replay_redq_evals_episodes(trained, capsys):
     assert code == 0, err
     report = json.loads(out)
     policy = api.load_policy(trained)
+    assert isinstance(policy, api.Policy) and isinstance(api.evaluate(trained, episodes=1), api.EvalReport)
     assert policy.step == report["step"] == 300 and policy.checkpoint.name == report["checkpoint"]
     env = gym.make("Pendulum-v1")
     returns = []

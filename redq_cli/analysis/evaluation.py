@@ -90,7 +90,7 @@ def evaluate_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 20, 
     return report
 
 
-def now_record(report: EvalReport) -> dict[str, Any]:
+def results_line(report: EvalReport) -> dict[str, Any]:
     """The eval_results.jsonl line of a report: when it was made, then `redq eval --json`'s document."""
     return {"evaluated_at": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), **report.to_json()}
 
@@ -120,7 +120,7 @@ def evaluate_command(run: Optional[Path], runs_dir: Path, checkpoint: str, episo
     run_dir = choose_run(run, runs_dir, note)
     report = evaluate_run(run_dir, checkpoint, episodes, seed, stochastic, bias, max_steps)
     data = report.to_json()
-    append_result(run_dir, now_record(report))
+    append_result(run_dir, results_line(report))
     if json_out:
         print(json.dumps(data))
     else:

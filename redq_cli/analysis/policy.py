@@ -24,7 +24,7 @@ Episodes
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional
 
@@ -51,11 +51,11 @@ class Policy:
     """
 
     run_dir: Path
-    config: RunConfig
+    config: RunConfig = field(repr=False)
     checkpoint: Path  # the checkpoint folder the weights came from (after any fallback)
-    meta: CheckpointMeta
-    network: TanhGaussianPolicy
-    critics: CriticEnsemble
+    meta: CheckpointMeta = field(repr=False)
+    network: TanhGaussianPolicy = field(repr=False)
+    critics: CriticEnsemble = field(repr=False)
     alpha: float  # exp(log alpha) at the checkpoint
     device: torch.device
     observation_space: Any  # gymnasium.spaces.Box of the run's env
