@@ -154,14 +154,17 @@ class SquashedSample(NamedTuple):
     std: torch.Tensor
 
 
-def sample_squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor) -> SquashedSample:
-    """The reparameterised draw of pi(.|s) from its mean and log std: noise ~ N(0, I) from torch's global generator.
+def sample_squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor,
+                             generator: Optional[torch.Generator] = None) -> SquashedSample:
+    """The reparameterised draw of pi(.|s) from its mean and log std: noise ~ N(0, I) from torch's global
+    generator, or from `generator` (the seeded stochastic episodes of `redq eval`/`render`).
 
     The one place the policy's action noise is drawn (`TanhGaussianPolicy.sample`, the agent's acting and
     next actions, the written-out policy gradient): every implementation consumes the same random stream.
     """
     std = log_std.exp()
-    noise = torch.randn_like(mean)
+    noise = torch.randn_like(mean) if generator is None else torch.randn(
+        mean.shape, generator=generator, device=generator.device, dtype=mean.dtype).to(mean.device)
     pre_tanh = mean + std * noise
     return SquashedSample(torch.tanh(pre_tanh), squashed_gaussian_log_prob(mean, log_std, pre_tanh), noise, std)
 
@@ -207,9 +210,10 @@ class TanhGaussianPolicy(nn.Module):
         """Both heads as one [2A, hidden] layer (weight, bias): one pass over h instead of two."""
         return (torch.cat([self.mean.weight, self.log_std.weight]), torch.cat([self.mean.bias, self.log_std.bias]))
 
-    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reparameterised action and its log-probability."""
-        draw = sample_squashed_gaussian(*self.distribution(obs))
+    def sample(self, obs: torch.Tensor,
+               generator: Optional[torch.Generator] = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised action and its log-probability; noise from `generator` if given, else the global stream."""
+        draw = sample_squashed_gaussian(*self.distribution(obs), generator=generator)
         return draw.action, draw.log_prob
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:

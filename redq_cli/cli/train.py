@@ -12,7 +12,7 @@ from typing import Any, Optional
 import typer
 
 from redq_cli.algo.config import RunConfig, resume_config
-from redq_cli.algo.options import config_from_options
+from redq_cli.api import train_config
 from redq_cli.cli.app import EXIT_INTERRUPTED, app, click_exceptions, guard
 from redq_cli.cli.options import PanelledCommand, resume_parameters, train_parameters, with_options
 from redq_cli.errors import ConfigError
@@ -62,7 +62,6 @@ def train(
     **settings: Any,
 ):
     """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
-    from redq_cli.algo.envs import check_env_runs  # numpy and gymnasium: not for --help
     from redq_cli.runs.files import check_folder_name, runs_dir_problem
 
     def build():
@@ -71,11 +70,10 @@ def train(
         problem = runs_dir_problem(runs_dir)
         if problem:
             raise ConfigError(problem)
-        cfg = config_from_options(**settings)
-        # Bad env kwargs and action spaces fail before anything is built; the device, networks and
-        # buffer are built by start_run before it creates the run folder.
-        check_env_runs(cfg.env_id, cfg.env_kwargs)
-        return cfg
+        # The API's path: options to a config, then the env built and stepped once (bad env kwargs and
+        # action spaces fail here); the device, networks and buffer are built by start_run before it
+        # creates the run folder.
+        return train_config(**settings)
 
     cfg = guard(build)
     if print_config:
