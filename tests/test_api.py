@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, read_rows, redq_in_process
+from conftest import ROOT, read_rows, redq
 from redq_cli import api
 
 # The same tiny SAC run as tests/hostile.py's: Pendulum, 300 steps, checkpoints at 100, 150 (the evaluation
@@ -55,8 +55,8 @@ def files_of(run_dir: Path) -> set[str]:
 
 # ---------------------------------------------------------------------------- train
 
-def test_train_writes_the_run_redq_train_writes(trained, tmp_path, capsys):
-    code, _, err = redq_in_process(capsys, "train", "Pendulum-v1", "--algo", "sac", *CLI_FLAGS,
+def test_train_writes_the_run_redq_train_writes(trained, tmp_path):
+    code, _, err = redq("train", "Pendulum-v1", "--algo", "sac", *CLI_FLAGS,
                                    "--runs-dir", tmp_path, "--name", "run")
     assert code == 0, err
     cli_run = tmp_path / "run"
@@ -83,12 +83,12 @@ def test_trained_run_summarises_the_session(trained):
     assert 0 < trained.train_hours < 1
 
 
-def test_bad_options_raise_the_commands_message(tmp_path, capsys):
+def test_bad_options_raise_the_commands_message(tmp_path):
     for flags, options in ((["--steps", "0"], dict(steps=0)),
                            (["-N", "2", "-M", "3"], dict(n_critics=2, m_subset=3)),
                            (["--alpha", "-1"], dict(alpha="-1")),
                            (["--hidden", "32,a"], dict(hidden="32,a"))):
-        code, _, err = redq_in_process(capsys, "train", "Pendulum-v1", *flags, "--runs-dir", tmp_path)
+        code, _, err = redq("train", "Pendulum-v1", *flags, "--runs-dir", tmp_path)
         assert code == 2
         with pytest.raises(api.ConfigError) as caught:
             api.train("Pendulum-v1", runs_dir=tmp_path, **options)
@@ -116,8 +116,8 @@ def test_importing_the_api_loads_neither_torch_nor_gymnasium():
 
 # ---------------------------------------------------------------------------- load_policy
 
-def test_policy_actions_replay_redq_evals_episodes(trained, capsys):
-    code, out, err = redq_in_process(capsys, "eval", trained.run_dir, "--episodes", "2", "--json")
+def test_policy_actions_replay_redq_evals_episodes(trained):
+    code, out, err = redq("eval", trained.run_dir, "--episodes", "2", "--json")
     assert code == 0, err
     report = json.loads(out)
     policy = api.load_policy(trained)
@@ -140,9 +140,9 @@ def test_policy_actions_replay_redq_evals_episodes(trained, capsys):
     assert returns == api.evaluate(trained, episodes=2).returns
 
 
-def test_stochastic_actions_replay_redq_eval_stochastic(trained, capsys):
+def test_stochastic_actions_replay_redq_eval_stochastic(trained):
     """A generator seeded with the episode seed, one draw per step: `redq eval --stochastic`'s episode."""
-    code, out, err = redq_in_process(capsys, "eval", trained.run_dir, "--episodes", "1", "--stochastic", "--json")
+    code, out, err = redq("eval", trained.run_dir, "--episodes", "1", "--stochastic", "--json")
     assert code == 0, err
     policy = api.load_policy(trained.run_dir)
     env = gym.make("Pendulum-v1")
@@ -223,8 +223,8 @@ def test_evaluate_records_only_when_asked(trained, tmp_path):
 
 # ---------------------------------------------------------------------------- runs and curves
 
-def test_load_runs_matches_redq_ls_json(trained, capsys):
-    code, out, err = redq_in_process(capsys, "ls", trained.run_dir.parent, "--json")
+def test_load_runs_matches_redq_ls_json(trained):
+    code, out, err = redq("ls", trained.run_dir.parent, "--json")
     assert code == 0, err
     rows = json.loads(out)
     records = api.load_runs(trained.run_dir.parent)
