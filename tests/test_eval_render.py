@@ -13,9 +13,9 @@ import torch
 
 from conftest import read_rows, redq
 from redq_cli.analysis.q_bias import q_bias, soft_returns_to_go, usable_steps
-from redq_cli.analysis.rollout import Episode
-from redq_cli.analysis.video import (STRIP_PAD, Mp4Writer, caption_height, frame_strip, record_training_video,
-                            strip_caption, strip_indices)
+from redq_cli.analysis.strip import STRIP_PAD, caption_height, frame_strip, strip_caption, strip_indices
+from redq_cli.train.rollout import Episode
+from redq_cli.train.video import Mp4Writer, record_training_video
 
 # A tiny SAC run on Pendulum-v1 (200-step episodes, renders 500x500 at 30 fps).
 TRAIN = ["--algo", "sac", "--steps", "400", "--start-steps", "300", "--batch-size", "64", "--hidden", "32,32",

@@ -12,7 +12,7 @@ from conftest import TINY, redq
 from redq_cli.algo.config import RunConfig
 from redq_cli.analysis.montage import compose_grid, compose_reel, grid_shape, parse_checkpoint_list, write_clip
 from redq_cli.train.session import resume_config
-from redq_cli.analysis.video import caption_height
+from redq_cli.analysis.strip import caption_height
 
 
 @pytest.fixture(scope="module")

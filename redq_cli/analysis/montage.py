@@ -36,10 +36,10 @@ from redq_cli.algo.config import ConfigError
 from redq_cli.algo.envs import short_name
 from redq_cli.analysis.policy import Policy, choose_run, episode_seeds, load_policy, play, play_steps
 from redq_cli.analysis.render import RenderOptions, check_options, free_path, writable_dir
-from redq_cli.analysis.rollout import evaluation_seeds
+from redq_cli.analysis.strip import STRIP_BACKGROUND, caption_font_size, caption_height, draw_caption
 from redq_cli.runs.paths import RunPaths
-from redq_cli.analysis.video import (STRIP_BACKGROUND, Mp4Writer, caption_font_size, caption_height, draw_caption, env_fps,
-                    make_render_env)
+from redq_cli.train.rollout import evaluation_seeds
+from redq_cli.train.video import Mp4Writer, env_fps, make_render_env
 
 GRID_MAX_ONE_ROW = 3  # up to this many tiles side by side in one row; more go into a near-square grid
 

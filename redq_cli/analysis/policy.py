@@ -35,7 +35,7 @@ from redq_cli.algo.agent import build_networks, load_policy_and_critics
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.envs import ActionScaler, make_env
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy
-from redq_cli.analysis.rollout import Episode, evaluation_seeds, iter_episode, policy_actions, run_episode
+from redq_cli.train.rollout import Episode, evaluation_seeds, iter_episode, policy_actions, run_episode
 from redq_cli.errors import CheckpointCorrupt, first_line, refuse_if_out_of_memory
 from redq_cli.runs.files import find_latest_run, require_run_dir, warn_stderr
 from redq_cli.runs.paths import RunPaths

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from redq_cli.algo.nets import CriticEnsemble
-from redq_cli.analysis.rollout import Episode
+from redq_cli.train.rollout import Episode
 
 BIAS_TAIL = 0.01  # a truncated episode's step t is used when gamma^(T - t) <= BIAS_TAIL
 

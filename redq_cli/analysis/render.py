@@ -25,8 +25,8 @@ from redq_cli.analysis.policy import Policy, check_counts, choose_run, episode_s
 from redq_cli.errors import RunError
 from redq_cli.runs.files import numbered_path, require_run_dir
 from redq_cli.runs.paths import RunPaths
-from redq_cli.analysis.video import (Mp4Writer, env_fps, frame_strip, make_render_env, output_name, strip_caption, strip_indices,
-                    write_png)
+from redq_cli.analysis.strip import frame_strip, strip_caption, strip_indices, write_png
+from redq_cli.train.video import Mp4Writer, env_fps, make_render_env, output_name
 
 FILE_SUFFIXES = {".mp4": "video", ".png": "strip"}
 

@@ -23,8 +23,9 @@ from redq_cli.errors import CheckpointCorrupt, refuse_if_out_of_memory
 from redq_cli.algo.envs import ActionScaler, make_env
 from redq_cli.train import random_streams
 from redq_cli.train.events import TrainEvents
+from redq_cli.train.rollout import evaluate, evaluation_seeds
+from redq_cli.train.video import record_training_video
 from redq_cli.returns import RETURN_WINDOW, recent_mean
-from redq_cli.analysis.rollout import evaluate, evaluation_seeds
 from redq_cli.runs.files import CsvLog, read_csv_rows
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.store import CheckpointStore, LoadedCheckpoint
@@ -192,8 +193,6 @@ class Trainer:
         if is_best or milestone or (cfg.save_every and self.step % cfg.save_every == 0 and self.step < cfg.steps):
             self.save_checkpoint(is_best=is_best)
         if cfg.video_every and self.step % cfg.video_every == 0:  # own env and seed: no training RNG is touched
-            from redq_cli.analysis.video import record_training_video
-
             record_training_video(self.run_dir, cfg, self.agent.policy, self.step, self.device, self.events.message)
 
     def collect_scalars(self) -> dict[str, float]:

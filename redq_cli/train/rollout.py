@@ -1,5 +1,7 @@
 """One episode with a policy: shared by training evaluations, `eval`, `render`, `watch` and the Python API.
 
+In train/ because the trainer's periodic evaluations play these episodes; analysis/ uses it from here.
+
 Rollouts never touch the training RNG streams: episodes are reset with explicit
 seeds, deterministic actions use no randomness, and stochastic actions draw
 from a private torch.Generator.

@@ -1,0 +1,110 @@
+"""Frames -> a captioned PNG strip (the report's Figures 5 and 6), and the caption drawing video tiles share.
+
+The mp4 writing and the off-screen render env are train/video.py (the trainer records videos too).
+A PNG is written under a temporary name and renamed into place only when complete.
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from redq_cli.errors import RunError
+from redq_cli.formatting import hms
+from redq_cli.runs.files import write_atomic
+
+STRIP_PAD = 4  # pixels between and around the frames of a strip
+STRIP_BACKGROUND = (225, 225, 225)  # light grey, so white-background frames keep their edges
+CAPTION_COLOUR = (0, 0, 0)
+
+
+def strip_caption(env_id: str, episode_number: int, experiment_id: str, length: int, fps: float) -> str:
+    """`LunarLander-v3 EP880 REDQ_alpha0.05_N5_G5_M2 (0:00:03)`: duration = episode length / env fps."""
+    return f"{env_id} EP{episode_number} {experiment_id} ({hms(length / fps)})"
+
+
+# ---------------------------------------------------------------------------- PNG strip
+
+def strip_indices(n_frames: int, k: int) -> list[int]:
+    """k frame indices evenly spaced over 0..n_frames-1, first and last included (fewer if n_frames < k)."""
+    if n_frames <= 0:
+        return []
+    return sorted({int(i) for i in np.linspace(0, n_frames - 1, num=min(k, n_frames)).round()})
+
+
+# Caption text scales with the width it spans (a full-width strip of 8 frames gets large type), capped at
+# a fifth of the frame height so the band never dwarfs the pictures, and never below a legible minimum.
+CAPTION_WIDTH_PER_POINT = 35  # pixels of caption width per point of font size
+CAPTION_MAX_SHARE = 0.2  # font size at most this share of the frame height
+CAPTION_MIN_FONT = 12
+
+
+def caption_font_size(width: int, frame_height: int) -> int:
+    cap = max(CAPTION_MIN_FONT, int(frame_height * CAPTION_MAX_SHARE))
+    return int(min(max(CAPTION_MIN_FONT, round(width / CAPTION_WIDTH_PER_POINT)), cap))
+
+
+def caption_height(width: int, frame_height: int) -> int:
+    """Height of the caption band over `width` pixels of frames `frame_height` tall: 1.5x the font, even."""
+    return 2 * -(-3 * caption_font_size(width, frame_height) // 4)
+
+
+def draw_caption(image, text: str, band: int, font_size: int) -> None:
+    """Dark `text` left-aligned in the top `band` rows of a PIL image, shrunk if needed to fit its width."""
+    from PIL import ImageDraw
+
+    room = image.width - 2 * (STRIP_PAD + 2)
+    font = _caption_font(font_size)
+    while font_size > 6 and font.getlength(text) > room:
+        font_size -= 1
+        font = _caption_font(font_size)
+    ImageDraw.Draw(image).text((STRIP_PAD + 2, band // 2 + STRIP_PAD // 2), text, fill=CAPTION_COLOUR, font=font,
+                               anchor="lm")
+
+
+@functools.lru_cache(maxsize=32)
+def _caption_font(size: int):
+    """Pillow's built-in font at `size` points, loaded once (video tiles caption every frame)."""
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=size)
+
+
+def frame_strip(frames: Sequence[np.ndarray], caption: str, cols: int = 0, scale: float = 0.5):
+    """A PIL image: a caption band on top, then the frames (scaled) in a grid of `cols` columns (0: one row).
+
+    Size: width W = cols * w + (cols + 1) * STRIP_PAD and height = caption_height(W, h) + rows * h + (rows + 1) *
+    STRIP_PAD, where w, h are the scaled frame width and height.
+    """
+    from PIL import Image
+
+    if not frames:
+        raise RunError("no frames for the strip")
+    cols = len(frames) if cols <= 0 else min(cols, len(frames))
+    rows = -(-len(frames) // cols)
+    first = np.asarray(frames[0])
+    w, h = max(1, int(round(first.shape[1] * scale))), max(1, int(round(first.shape[0] * scale)))
+    width = cols * w + (cols + 1) * STRIP_PAD
+    band = caption_height(width, h)
+    image = Image.new("RGB", (width, band + rows * h + (rows + 1) * STRIP_PAD), STRIP_BACKGROUND)
+    for i, frame in enumerate(frames):
+        thumb = Image.fromarray(np.asarray(frame, dtype=np.uint8)).resize((w, h), Image.Resampling.LANCZOS)
+        r, c = divmod(i, cols)
+        image.paste(thumb, (STRIP_PAD + c * (w + STRIP_PAD), band + STRIP_PAD + r * (h + STRIP_PAD)))
+    if caption:
+        draw_caption(image, caption, band, caption_font_size(width, h))
+    return image
+
+
+def write_png(image, path: Path) -> Path:
+    buf = io.BytesIO()
+    image.save(buf, format="PNG")
+    try:
+        write_atomic(Path(path), buf.getvalue())
+    except OSError as exc:
+        raise RunError(f"cannot write {path}: {exc}") from None
+    return Path(path)

@@ -1,0 +1,139 @@
+"""The package folders are its layers: a module imports only its own layer or lower ones.
+
+Layer order, lowest first (issue 14): errors, formatting, returns < algo (with algo/kernels)
+< runs < train < analysis < sweep < cli and api (cli may use api). Every import in every module
+(top level and inside functions) is read with `ast`, so a lazy import cannot hide a layer break.
+The second check keeps the cheap layers cheap: algo/ and runs/ load no rendering, plotting,
+video or cluster library at import time, and the modules the torch-free start goes through
+(`redq --help`, `redq ls`, option errors, `import redq_cli.api`) import no torch at top level.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "redq_cli"
+
+# Rank of each layer; a module may import a module of equal or lower rank.
+LAYER_RANK = {
+    "errors": 0, "formatting": 0, "returns": 0,
+    "algo": 1,
+    "runs": 2,
+    "train": 3,
+    "analysis": 4,
+    "sweep": 5,
+    "api": 6,
+    "cli": 7,
+}
+# redq_cli/__init__.py holds only the version (lowest); redq_cli/__main__.py starts the CLI (top).
+ROOT_RANK = 0
+MAIN_RANK = 8
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def layer_rank(module: str) -> int:
+    """Rank of a redq_cli module named by its dotted name ("redq_cli.train.trainer")."""
+    parts = module.split(".")
+    if len(parts) == 1:
+        return ROOT_RANK
+    if parts[1] == "__main__":
+        return MAIN_RANK
+    return LAYER_RANK[parts[1]]
+
+
+def imports_of(path: Path, top_level_only: bool = False) -> list[tuple[int, str]]:
+    """(line, imported module) for every import in the file; relative imports resolved."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    nodes = tree.body if top_level_only else list(ast.walk(tree))
+    if top_level_only:
+        # `if TYPE_CHECKING:` / try blocks at top level still run at import time.
+        nodes = [n for top in tree.body for n in ast.walk(top)
+                 if not isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))]
+    package = module_name(path).split(".")
+    if path.name != "__init__.py":
+        package = package[:-1]
+    found = []
+    for node in nodes:
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(package[: len(package) - node.level + 1] + ([base] if base else []))
+            found.append((node.lineno, base))
+            # `from redq_cli import api` imports the module redq_cli.api.
+            if base == "redq_cli":
+                found += [(node.lineno, f"redq_cli.{alias.name}") for alias in node.names
+                          if (PACKAGE / f"{alias.name}.py").exists() or (PACKAGE / alias.name).is_dir()]
+    return found
+
+
+def package_modules() -> list[Path]:
+    return sorted(PACKAGE.rglob("*.py"))
+
+
+def test_every_layer_is_known():
+    for path in package_modules():
+        layer_rank(module_name(path))  # KeyError names an unlisted folder
+
+
+def test_no_module_imports_a_higher_layer():
+    breaks = []
+    for path in package_modules():
+        own = layer_rank(module_name(path))
+        for line, target in imports_of(path):
+            if target.startswith("redq_cli.") and layer_rank(target) > own:
+                breaks.append(f"{path.relative_to(PACKAGE.parent)}:{line} imports {target}")
+    assert not breaks, "imports of a higher layer:\n" + "\n".join(breaks)
+
+
+def top_level_breaks(paths, banned_prefixes) -> list[str]:
+    breaks = []
+    for path in paths:
+        for line, target in imports_of(path, top_level_only=True):
+            if any(target == p or target.startswith(p + ".") for p in banned_prefixes):
+                breaks.append(f"{path.relative_to(PACKAGE.parent)}:{line} imports {target}")
+    return breaks
+
+
+def test_algo_and_runs_load_no_rendering_plotting_video_or_cluster_library():
+    paths = sorted((PACKAGE / "algo").rglob("*.py")) + sorted((PACKAGE / "runs").rglob("*.py"))
+    banned = ["gymnasium.wrappers.rendering", "gymnasium.utils.save_video", "pygame",
+              "matplotlib", "moviepy", "imageio", "ray"]
+    breaks = top_level_breaks(paths, banned)
+    assert not breaks, "heavy imports at top level:\n" + "\n".join(breaks)
+
+
+TORCH_FREE = [
+    "algo/kernels/__init__.py", "algo/config.py",
+    "runs/records.py", "runs/paths.py", "runs/files.py",
+    "analysis/listing.py", "api.py",
+    *sorted(str(p.relative_to(PACKAGE)) for p in (PACKAGE / "cli").glob("*.py")),
+]
+
+
+def test_the_torch_free_start_imports_no_torch_at_top_level():
+    breaks = top_level_breaks([PACKAGE / rel for rel in TORCH_FREE], ["torch"])
+    assert not breaks, "torch at top level on the torch-free start:\n" + "\n".join(breaks)
+
+
+def test_the_checks_see_imports(tmp_path):
+    """The scanner finds in-function and relative imports, so an empty result means something."""
+    assert (ROOT := PACKAGE / "train" / "trainer.py").exists()
+    lines = dict((t, n) for n, t in imports_of(ROOT))
+    assert any(t.startswith("redq_cli.algo") for t in lines)
+    probe = PACKAGE / "train" / "_probe_for_test.py"
+    try:
+        probe.write_text("def f():\n    from ..sweep import plan\n    import redq_cli.cli.app\n")
+        found = [t for _, t in imports_of(probe)]
+        assert found == ["redq_cli.sweep", "redq_cli.cli.app"] or sorted(found) == sorted(
+            ["redq_cli.sweep", "redq_cli.cli.app"])
+    finally:
+        probe.unlink()
