@@ -49,16 +49,23 @@ def layer_rank(module: str) -> int:
 
 
 def imports_of(path: Path, top_level_only: bool = False) -> list[tuple[int, str]]:
-    """(line, imported module) for every import in the file; relative imports resolved."""
-    tree = ast.parse(path.read_text(), filename=str(path))
-    nodes = tree.body if top_level_only else list(ast.walk(tree))
-    if top_level_only:
-        # `if TYPE_CHECKING:` / try blocks at top level still run at import time.
-        nodes = [n for top in tree.body for n in ast.walk(top)
-                 if not isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))]
+    """(line, imported module) for every import in a package file; relative imports resolved."""
     package = module_name(path).split(".")
     if path.name != "__init__.py":
         package = package[:-1]
+    return imports_in(path.read_text(), package, top_level_only, filename=str(path))
+
+
+def imports_in(source: str, package: list[str], top_level_only: bool = False,
+               filename: str = "<source>") -> list[tuple[int, str]]:
+    """(line, imported module) for the imports of `source`, a module of the dotted package `package`."""
+    tree = ast.parse(source, filename=filename)
+    if top_level_only:
+        # Everything outside function and class bodies runs at import time (try / if blocks included).
+        nodes = [n for top in tree.body if not isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+                 for n in ast.walk(top)]
+    else:
+        nodes = list(ast.walk(tree))
     found = []
     for node in nodes:
         if isinstance(node, ast.Import):
@@ -124,16 +131,17 @@ def test_the_torch_free_start_imports_no_torch_at_top_level():
     assert not breaks, "torch at top level on the torch-free start:\n" + "\n".join(breaks)
 
 
-def test_the_checks_see_imports(tmp_path):
-    """The scanner finds in-function and relative imports, so an empty result means something."""
-    assert (ROOT := PACKAGE / "train" / "trainer.py").exists()
-    lines = dict((t, n) for n, t in imports_of(ROOT))
-    assert any(t.startswith("redq_cli.algo") for t in lines)
-    probe = PACKAGE / "train" / "_probe_for_test.py"
-    try:
-        probe.write_text("def f():\n    from ..sweep import plan\n    import redq_cli.cli.app\n")
-        found = [t for _, t in imports_of(probe)]
-        assert found == ["redq_cli.sweep", "redq_cli.cli.app"] or sorted(found) == sorted(
-            ["redq_cli.sweep", "redq_cli.cli.app"])
-    finally:
-        probe.unlink()
+def test_the_scanner_sees_in_function_relative_and_top_level_imports():
+    """An empty list of breaks means something only if the scanner finds every kind of import."""
+    source = ("import torch\n"
+              "try:\n    import matplotlib\nexcept ImportError:\n    pass\n"
+              "def f():\n    from ..sweep import plan\n    import redq_cli.cli.app\n"
+              "from redq_cli import api, __version__\n")
+    package = ["redq_cli", "train"]
+    assert sorted(imports_in(source, package)) == [
+        (1, "torch"), (3, "matplotlib"), (7, "redq_cli.sweep"), (8, "redq_cli.cli.app"),
+        (9, "redq_cli"), (9, "redq_cli.api")]
+    assert sorted(imports_in(source, package, top_level_only=True)) == [
+        (1, "torch"), (3, "matplotlib"), (9, "redq_cli"), (9, "redq_cli.api")]
+    assert layer_rank("redq_cli.sweep") > layer_rank("redq_cli.train.trainer")
+    assert layer_rank("redq_cli.cli.app") > layer_rank("redq_cli.api") > layer_rank("redq_cli.sweep.plan")
