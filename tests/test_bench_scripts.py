@@ -1,5 +1,5 @@
 """The bench scripts' own logic that the package does not test: bf16_learning's verdict and its sweeps,
-and common.py's same-round timing."""
+and bench/common.py's same-round timing."""
 
 from __future__ import annotations
 

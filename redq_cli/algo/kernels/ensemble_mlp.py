@@ -26,7 +26,7 @@ on all non-NaN inputs, except that -0.0 becomes +0.0.
 GPUs run the native ops, which are fast there.
 
 Dropout and LayerNorm (DroQ) have no hand-written backward here: those runs
-use the autograd implementation (nets.py).
+use the autograd implementation (algo/nets.py).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The fused implementation's networks: the same modules and parameters as nets.py, other arithmetic.
+"""The fused implementation's networks: the same modules and parameters as algo/nets.py, other arithmetic.
 
 - `FusedReluEnsemble`: a plain ReLU `CriticEnsemble` (no dropout, LayerNorm
   or batch renorm) whose forward runs ensemble_mlp.py's fused forward and
