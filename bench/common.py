@@ -125,16 +125,6 @@ def same_round_speedup(baseline_times: list[float], our_times: list[float]) -> f
 
 # ---------------------------------------------------------------------------- results
 
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _commit() -> Optional[str]:
     """This checkout's commit, with "-dirty" when the working tree has changes; None outside git."""
     try:
@@ -153,8 +143,10 @@ def machine_info() -> dict[str, Any]:
     """Where and when a result was measured: CPU, cores, load, torch build and threads, GPU, commit."""
     import torch
 
+    from redq_cli.train.machine import cpu_model
+
     info: dict[str, Any] = {
-        "cpu": _cpu_model(), "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+        "cpu": cpu_model(), "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
         else os.cpu_count(), "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
         "python": platform.python_version(), "commit": _commit(),
         "measured_at": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}

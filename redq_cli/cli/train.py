@@ -62,14 +62,10 @@ def train(
     **settings: Any,
 ):
     """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
-    from redq_cli.runs.files import check_folder_name, runs_dir_problem
+    from redq_cli.runs.files import check_run_target
 
     def build():
-        if name is not None:
-            check_folder_name(name)
-        problem = runs_dir_problem(runs_dir)
-        if problem:
-            raise ConfigError(problem)
+        check_run_target(runs_dir, name)
         # The API's path: options to a config, then the env built and stepped once (bad env kwargs and
         # action spaces fail here); the device, networks and buffer are built by start_run before it
         # creates the run folder.

@@ -141,16 +141,26 @@ def _made_folder(path: Path) -> bool:
     return True
 
 
+def check_run_target(runs_dir: Path, name: Optional[str]) -> None:
+    """RunError (exit 2) unless a run folder `name` (when given) can be created under `runs_dir`.
+
+    Checked before anything is built (the command line checks it before torch loads), and again
+    when the folder is made.
+    """
+    if name is not None:
+        check_folder_name(name)
+    problem = runs_dir_problem(runs_dir)
+    if problem:
+        raise RunError(problem)
+
+
 def unique_run_dir(runs_dir: Path, name: str) -> Path:
     """Create and return runs_dir/name, or name-1, name-2, ... : never an existing folder.
 
     The folder is claimed by creating it, so two processes starting the same name get two folders.
     """
     runs_dir = Path(runs_dir)
-    check_folder_name(name)
-    problem = runs_dir_problem(runs_dir)
-    if problem:
-        raise RunError(problem)
+    check_run_target(runs_dir, name)
     runs_dir.mkdir(parents=True, exist_ok=True)
     return numbered_path(runs_dir, name, claim=_made_folder)
 

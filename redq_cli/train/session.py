@@ -30,7 +30,7 @@ from redq_cli.train.progress import make_progress
 from redq_cli.errors import RunError
 from redq_cli.formatting import format_optional, now_iso
 from redq_cli.runs.records import RunStatus
-from redq_cli.runs.files import (check_folder_name, read_json, require_run_dir, runs_dir_problem,
+from redq_cli.runs.files import (check_run_target, read_json, require_run_dir,
                         unique_run_dir, write_json_atomic)
 from redq_cli.runs.lock import run_lock
 from redq_cli.runs.paths import RunPaths
@@ -158,10 +158,8 @@ def stop_on_signals(stop: StopFlag):
 def start_run(cfg: RunConfig, runs_dir: Path, name: Optional[str], quiet: bool = False,
               extra_events: Optional[TrainEvents] = None, out=print) -> TrainResult:
     """Build everything that can fail (name, --runs-dir, env, agent, buffer), then create the folder and train."""
-    name = check_folder_name(name) if name is not None else default_run_name(cfg)
-    problem = runs_dir_problem(runs_dir)
-    if problem:
-        raise RunError(problem)
+    check_run_target(runs_dir, name)
+    name = name if name is not None else default_run_name(cfg)
     apply_runtime_settings(cfg)
     trainer = Trainer(cfg)
     run_dir = unique_run_dir(runs_dir, name)
