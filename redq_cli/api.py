@@ -33,6 +33,9 @@ from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.options import config_from_options
 from redq_cli.analysis.listing import RunRecord
 from redq_cli.errors import RunError
+from redq_cli.algo.envs import check_env_runs
+from redq_cli.analysis.listing import load_runs as read_runs
+from redq_cli.analysis.plots import curve_smoothing, run_series
 
 if TYPE_CHECKING:
     from redq_cli.analysis.evaluation import EvalReport
@@ -81,8 +84,6 @@ def train_config(env: str = "lunar", algo: str = "redq", *, env_kwargs: Optional
     builds the env and takes one step, as `redq train` does (through this function) before it creates
     anything.
     """
-    from redq_cli.algo.envs import check_env_runs  # gymnasium: on the first call, not at import
-
     for taken in ("env_id",):
         if taken in options:
             raise ConfigError(f"{taken} follows from the first argument of train (env), not an option")
@@ -156,9 +157,7 @@ def load_runs(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.Path
     `.step_done`, `.train_hours`, `.state`, ... A damaged run is left out with a warning on stderr,
     or kept with `.damage` set when keep_damaged (as `redq ls` lists it).
     """
-    from redq_cli.analysis.listing import load_runs as read
-
-    return read(_paths(paths), keep_damaged=keep_damaged)
+    return read_runs(_paths(paths), keep_damaged=keep_damaged)
 
 
 def load_curves(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.PathLike[str]"]]] = "runs",
@@ -170,8 +169,6 @@ def load_curves(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.Pa
     at its last value out to the step (or hour) the run reached. Average seeds with
     `redq_cli.analysis.curves.aggregate([(c.x, c.y) for c in curves])`.
     """
-    from redq_cli.analysis.plots import curve_smoothing, run_series
-
     window = curve_smoothing(metric, x_axis, smooth)
     curves = []
     for record in load_runs(paths):

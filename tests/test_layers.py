@@ -61,9 +61,10 @@ def imports_in(source: str, package: list[str], top_level_only: bool = False,
     """(line, imported module) for the imports of `source`, a module of the dotted package `package`."""
     tree = ast.parse(source, filename=filename)
     if top_level_only:
-        # Everything outside function and class bodies runs at import time (try / if blocks included).
+        # Everything outside function and class bodies runs at import time (try / if blocks included),
+        # except the body of `if TYPE_CHECKING:`.
         nodes = [n for top in tree.body if not isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
-                 for n in ast.walk(top)]
+                 and not is_type_checking_block(top) for n in ast.walk(top)]
     else:
         nodes = list(ast.walk(tree))
     found = []
@@ -75,11 +76,18 @@ def imports_in(source: str, package: list[str], top_level_only: bool = False,
             if node.level:
                 base = ".".join(package[: len(package) - node.level + 1] + ([base] if base else []))
             found.append((node.lineno, base))
-            # `from redq_cli import api` imports the module redq_cli.api.
-            if base == "redq_cli":
-                found += [(node.lineno, f"redq_cli.{alias.name}") for alias in node.names
-                          if (PACKAGE / f"{alias.name}.py").exists() or (PACKAGE / alias.name).is_dir()]
+            # `from redq_cli.cli import train` imports the module redq_cli.cli.train.
+            if base == "redq_cli" or base.startswith("redq_cli."):
+                folder = PACKAGE.parent.joinpath(*base.split("."))
+                found += [(node.lineno, f"{base}.{alias.name}") for alias in node.names
+                          if (folder / f"{alias.name}.py").exists() or (folder / alias.name).is_dir()]
     return found
+
+
+def is_type_checking_block(node: ast.stmt) -> bool:
+    test = getattr(node, "test", None) if isinstance(node, ast.If) else None
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
 
 
 def package_modules() -> list[Path]:
@@ -136,11 +144,12 @@ def test_the_scanner_sees_in_function_relative_and_top_level_imports():
     source = ("import torch\n"
               "try:\n    import matplotlib\nexcept ImportError:\n    pass\n"
               "def f():\n    from ..sweep import plan\n    import redq_cli.cli.app\n"
-              "from redq_cli import api, __version__\n")
+              "from redq_cli import api, __version__\n"
+              "if TYPE_CHECKING:\n    from redq_cli.analysis.policy import Policy\n")
     package = ["redq_cli", "train"]
     assert sorted(imports_in(source, package)) == [
-        (1, "torch"), (3, "matplotlib"), (7, "redq_cli.sweep"), (8, "redq_cli.cli.app"),
-        (9, "redq_cli"), (9, "redq_cli.api")]
+        (1, "torch"), (3, "matplotlib"), (7, "redq_cli.sweep"), (7, "redq_cli.sweep.plan"),
+        (8, "redq_cli.cli.app"), (9, "redq_cli"), (9, "redq_cli.api"), (11, "redq_cli.analysis.policy")]
     assert sorted(imports_in(source, package, top_level_only=True)) == [
         (1, "torch"), (3, "matplotlib"), (9, "redq_cli"), (9, "redq_cli.api")]
     assert layer_rank("redq_cli.sweep") > layer_rank("redq_cli.train.trainer")

@@ -85,7 +85,7 @@ def load_policy_and_critics(policy: TanhGaussianPolicy, critics: CriticEnsemble,
 def make_agent(cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device) -> "Agent":
     """The agent class of `cfg.algo`: CrossQ's own update (crossq.py), else Algorithm 1 (REDQ, SAC, DroQ)."""
     if cfg.algo == "crossq":
-        from redq_cli.algo.crossq import CrossQAgent
+        from redq_cli.algo.crossq import CrossQAgent  # a cycle: crossq.py subclasses this module's Agent
 
         return CrossQAgent(cfg, obs_dim, act_dim, device)
     return Agent(cfg, obs_dim, act_dim, device)

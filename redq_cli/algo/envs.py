@@ -2,6 +2,9 @@
 
 The agent always acts in [-1, 1]^|A| (tanh-squashed); `ActionScaler` maps that
 box affinely onto the environment's own bounds.
+
+gymnasium is imported inside the functions that build or look up envs: this module is on the
+torch-free start (`redq --help`, option errors, `import redq_cli.api`), which should not pay for it.
 """
 
 from __future__ import annotations
@@ -137,11 +140,16 @@ def make_env_with_render_mode(env_id: str, kwargs: Optional[dict[str, Any]], mod
         env.close()
         raise ConfigError(f"{env_id} cannot {purpose} (its render modes are "
                           f"{env.metadata.get('render_modes') or 'none'}; {mode} is needed)")
-    if max_steps is not None:
-        from gymnasium.wrappers import TimeLimit
+    return cut_episodes(env, max_steps)
 
-        env = TimeLimit(env, max_episode_steps=max_steps)
-    return env
+
+def cut_episodes(env, max_steps: Optional[int]):
+    """`env` with episodes cut after `max_steps` steps (`--max-steps` of eval and render); unchanged if None."""
+    if max_steps is None:
+        return env
+    from gymnasium.wrappers import TimeLimit
+
+    return TimeLimit(env, max_episode_steps=max_steps)
 
 
 def reward_threshold(env_id: str) -> Optional[float]:

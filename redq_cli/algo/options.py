@@ -16,6 +16,7 @@ from typing import Any
 
 from redq_cli.algo.config import RunConfig, resolve_config
 from redq_cli.algo.fields import SHORTHANDS, OptionSpec, spec_of
+from redq_cli.algo.envs import resolve_env
 
 # name -> spec of every option that sets RunConfig fields: the fields themselves, then the shorthands.
 OPTION_SPECS: dict[str, OptionSpec] = {**{f.name: spec_of(f) for f in dataclasses.fields(RunConfig)}, **SHORTHANDS}
@@ -39,8 +40,6 @@ def config_from_options(env: str = "lunar", algo: str = "redq", **options: Any) 
     env); `steps` not given (None) is the env's default length; any other
     option not given takes the preset's value. Raises ConfigError with one line.
     """
-    from redq_cli.algo.envs import resolve_env  # numpy and gymnasium: once a config is made, not for --help
-
     values = parse_options(options)
     spec = resolve_env(env, values.pop("env_kwargs", None))
     steps = values.pop("steps", None)

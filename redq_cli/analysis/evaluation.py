@@ -19,8 +19,10 @@ from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
+from rich.console import Console
+from rich.table import Table
 
-from redq_cli.algo.envs import make_env, reward_threshold
+from redq_cli.algo.envs import cut_episodes, make_env, reward_threshold
 from redq_cli.analysis.policy import check_counts, choose_run, episode_seeds, load_policy, play
 from redq_cli.analysis.q_bias import BiasStats, ensemble_q, q_bias
 from redq_cli.errors import RunError
@@ -67,11 +69,7 @@ def evaluate_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 20, 
     """Play `episodes` seeded episodes of one checkpoint of a run (see policy.py) and summarise them."""
     check_counts(episodes, max_steps)
     policy = load_policy(run_dir, checkpoint)
-    env = make_env(policy.config.env_id, policy.config.env_kwargs)
-    if max_steps is not None:
-        from gymnasium.wrappers import TimeLimit
-
-        env = TimeLimit(env, max_episode_steps=max_steps)
+    env = cut_episodes(make_env(policy.config.env_id, policy.config.env_kwargs), max_steps)
     seeds = episode_seeds(policy, seed, episodes)
     try:
         played = [play(env, policy, s, stochastic, record=bias) for s in seeds]
@@ -131,9 +129,6 @@ def evaluate_command(run: Optional[Path], runs_dir: Path, checkpoint: str, episo
 
 
 def print_table(report: EvalReport) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
     s = report.summary()
     mode = "stochastic" if report.stochastic else "deterministic"
     table = Table(title=f"{report.experiment_id} on {report.env_id}")

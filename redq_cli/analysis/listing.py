@@ -24,6 +24,7 @@ from redq_cli.runs.records import RunStatus
 from redq_cli.runs.files import find_run_dirs, read_csv_rows, read_json, warn_stderr
 from redq_cli.runs.lock import lock_holder
 from redq_cli.runs.paths import RunPaths
+from redq_cli.algo.envs import short_name
 
 Warn = Callable[[str], None]
 
@@ -201,8 +202,6 @@ LS_COLUMNS = ("name", "env", "experiment_id", "seed", "step", "steps", "last100"
 
 
 def ls_rows(records: list[RunRecord]) -> list[dict[str, Any]]:
-    from redq_cli.algo.envs import short_name
-
     return [{
         "name": r.name, "path": str(r.path), "env": short_name(r.env_id), "env_id": r.env_id,
         "experiment_id": r.experiment_id, "seed": r.seed, "step": r.step_done, "steps": r.steps_total,
@@ -220,7 +219,7 @@ STATUS_STYLE = {"finished": "green", "running": "cyan", "interrupted": "yellow",
 
 
 def render_ls(rows: list[dict[str, Any]], console) -> None:
-    from rich.table import Table
+    from rich.table import Table  # rich: for the table only, not for `import redq_cli.api` or `redq --help`
 
     table = Table(show_edge=False, pad_edge=False, header_style="bold")
     table.add_column("run", overflow="fold", min_width=16)
@@ -247,7 +246,7 @@ def ls_command(runs_dir: Path, as_json: bool) -> int:
     if not rows:
         warn_stderr(f"no runs under {runs_dir}/ (train one with `redq train lunar`)")
         return 0
-    from rich.console import Console
+    from rich.console import Console  # see render_ls
 
     # Piped output has no terminal width; a wide one keeps every cell whole.
     render_ls(rows, Console() if sys.stdout.isatty() else Console(width=220))

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
+from PIL import Image
 
 from redq_cli.algo.config import ConfigError
 from redq_cli.algo.envs import short_name
@@ -123,8 +124,6 @@ class EpisodeTile:
         return frame
 
     def _captioned(self, raw: np.ndarray, running_return: float) -> np.ndarray:
-        from PIL import Image
-
         image = Image.new("RGB", self.size, STRIP_BACKGROUND)
         picture = Image.fromarray(np.asarray(raw, dtype=np.uint8))
         if picture.size != self.frame_size:

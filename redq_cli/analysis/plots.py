@@ -19,7 +19,7 @@ import numpy as np
 from redq_cli.algo.config import ConfigError
 from redq_cli.returns import RETURN_WINDOW
 from redq_cli.analysis.curves import Curve, aggregate, band_caption, band_of, extend_to_end, trailing_mean
-from redq_cli.algo.envs import reward_threshold
+from redq_cli.algo.envs import resolve_env, reward_threshold
 from redq_cli.analysis.listing import RunRecord, Warn, load_runs, warn_stderr
 from redq_cli.errors import RunError
 
@@ -206,8 +206,6 @@ def default_outputs(paths: list[Path], out: Optional[Path]) -> tuple[Path, Path,
 
 def select_runs(runs: list[RunRecord], env: Optional[str], metric: str, warn: Warn) -> list[RunRecord]:
     if env:
-        from redq_cli.algo.envs import resolve_env
-
         env_id = resolve_env(env).env_id
         found = sorted({r.env_id for r in runs})
         runs = [r for r in runs if r.env_id == env_id]
@@ -232,7 +230,8 @@ def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", 
                  env: Optional[str] = None, points: int = 200, warn: Warn = warn_stderr,
                  baseline: Optional[str] = None, thresholds: Optional[list[float]] = None,
                  json_out: bool = False) -> int:
-    from redq_cli.analysis import summary; from redq_cli.analysis import summary_table
+    # a cycle: summary.py and summary_table.py import this module
+    from redq_cli.analysis import summary, summary_table
 
     smooth = curve_smoothing(metric, x_axis, smooth)
     band_of(np.zeros((1, 1)), band)  # validates --band before any work

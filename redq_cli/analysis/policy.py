@@ -41,6 +41,7 @@ from redq_cli.runs.files import find_latest_run, require_run_dir, warn_stderr
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.records import CheckpointMeta
 from redq_cli.runs.store import CheckpointStore
+from redq_cli.train.session import load_run_config
 
 
 @dataclass
@@ -98,8 +99,6 @@ def choose_run(run: Optional[Path], runs_dir: Path = Path("runs"), note: Callabl
 def load_policy(run_dir: Path, which: str | int = "latest", device: str = "cpu",
                 warn: Callable[[str], None] = warn_stderr) -> Policy:
     """The policy and critics of a run's checkpoint ('latest', 'best' or a step), read-only (module docstring)."""
-    from redq_cli.train.session import load_run_config
-
     run_dir = require_run_dir(run_dir)
     cfg = load_run_config(run_dir)
     env = make_env(cfg.env_id, cfg.env_kwargs)

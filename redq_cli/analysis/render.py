@@ -27,6 +27,7 @@ from redq_cli.runs.files import numbered_path, require_run_dir
 from redq_cli.runs.paths import RunPaths
 from redq_cli.analysis.strip import frame_strip, strip_caption, strip_indices, write_png
 from redq_cli.train.video import Mp4Writer, env_fps, make_render_env, output_name
+from redq_cli.train.session import load_run_config
 
 FILE_SUFFIXES = {".mp4": "video", ".png": "strip"}
 
@@ -113,8 +114,6 @@ def output_folders(policy: Policy, opts: RenderOptions) -> set[Path]:
 
 
 def render_run(run_dir: Path, opts: RenderOptions, note: Callable[[str], None] = print) -> list[RenderedEpisode]:
-    from redq_cli.train.session import load_run_config
-
     check_options(opts)
     cfg = load_run_config(require_run_dir(run_dir))
     env = make_render_env(cfg.env_id, cfg.env_kwargs, opts.max_steps)  # no rgb_array: fail before anything else

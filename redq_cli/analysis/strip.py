@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
 from redq_cli.errors import RunError
 from redq_cli.formatting import hms
@@ -55,8 +56,6 @@ def caption_height(width: int, frame_height: int) -> int:
 
 def draw_caption(image, text: str, band: int, font_size: int) -> None:
     """Dark `text` left-aligned in the top `band` rows of a PIL image, shrunk if needed to fit its width."""
-    from PIL import ImageDraw
-
     room = image.width - 2 * (STRIP_PAD + 2)
     font = _caption_font(font_size)
     while font_size > 6 and font.getlength(text) > room:
@@ -69,8 +68,6 @@ def draw_caption(image, text: str, band: int, font_size: int) -> None:
 @functools.lru_cache(maxsize=32)
 def _caption_font(size: int):
     """Pillow's built-in font at `size` points, loaded once (video tiles caption every frame)."""
-    from PIL import ImageFont
-
     return ImageFont.load_default(size=size)
 
 
@@ -80,8 +77,6 @@ def frame_strip(frames: Sequence[np.ndarray], caption: str, cols: int = 0, scale
     Size: width W = cols * w + (cols + 1) * STRIP_PAD and height = caption_height(W, h) + rows * h + (rows + 1) *
     STRIP_PAD, where w, h are the scaled frame width and height.
     """
-    from PIL import Image
-
     if not frames:
         raise RunError("no frames for the strip")
     cols = len(frames) if cols <= 0 else min(cols, len(frames))

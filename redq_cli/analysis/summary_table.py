@@ -6,9 +6,12 @@ The rows and their statistics come from summary.py.
 from __future__ import annotations
 
 import json
+import sys
 from typing import Any, Optional
 
 import numpy as np
+from rich.console import Console
+from rich.table import Table
 
 from redq_cli.analysis.curves import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 from redq_cli.algo.envs import RANDOM_POLICY_RETURNS, reward_threshold
@@ -108,8 +111,6 @@ def render_markdown(headers: list[str], cells: list[list[str]]) -> str:
 
 
 def render_rich(headers: list[str], cells: list[list[str]], console) -> None:
-    from rich.table import Table
-
     table = Table(header_style="bold", show_edge=False)
     for i, h in enumerate(headers):
         table.add_column(h, justify="right" if 2 <= i < len(headers) - 1 else "left")
@@ -168,8 +169,4 @@ def print_summary(groups, metric: str, smooth: int, band: str, baseline: Optiona
     if output == "markdown":
         print(render_markdown(headers, cells))
         return
-    import sys
-
-    from rich.console import Console
-
     render_rich(headers, cells, Console() if sys.stdout.isatty() else Console(width=240))

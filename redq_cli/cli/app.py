@@ -18,6 +18,7 @@ except ImportError:  # older typer depends on click
     from click import exceptions as click_exceptions
 
 from redq_cli.errors import ConfigError, RunError
+from redq_cli import __version__
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   pretty_exceptions_enable=False,
@@ -31,13 +32,11 @@ T = TypeVar("T")
 def _print_version(value: bool) -> None:
     """--version: the installed package's version, read from its metadata (no torch import)."""
     if value:
-        from importlib.metadata import PackageNotFoundError, version
+        from importlib.metadata import PackageNotFoundError, version  # ~20 ms: only --version reads it
 
         try:
             typer.echo(f"redq-cli {version('redq-cli')}")
         except PackageNotFoundError:
-            from redq_cli import __version__
-
             typer.echo(f"redq-cli {__version__} (not installed)")
         raise typer.Exit(0)
 

@@ -13,6 +13,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import tomli_w
+
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.options import OPTION_SPECS
 
@@ -78,8 +80,6 @@ def _flag_value(path: Path, key: str, value: Any) -> Any:
 
 def dump_train_options(cfg: RunConfig, env_kwarg: list[str]) -> str:
     """A TOML file of the resolved `redq train` options that `--config` reads back to the same config."""
-    import tomli_w
-
     options: dict[str, Any] = {"env": cfg.env}
     for name in PRINTED_FIELDS:
         if name in CROSSQ_ONLY and not cfg.batch_renorm:

@@ -8,6 +8,8 @@ from typing import List, Optional
 import typer
 
 from redq_cli.cli.app import app, guard
+from redq_cli.analysis.plots import plot_command
+from redq_cli.analysis.listing import ls_command as list_runs
 
 
 @app.command()
@@ -27,8 +29,6 @@ def plot(
 ):
     """Figure 3 (learning curves, band across seeds), the same against training hours, Figure 4 (training
     hours, ratio to SAC) and a summary table (IQM, probability of improvement, steps and hours to a threshold)."""
-    from redq_cli.analysis.plots import plot_command
-
     raise typer.Exit(guard(lambda: plot_command(runs, out, metric=metric, x_axis=x, band=band, smooth=smooth,
                                                  markdown=markdown, env=env, points=points, baseline=baseline,
                                                  thresholds=list(threshold), json_out=json_out)))
@@ -40,6 +40,4 @@ def ls_command(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON list of runs on stdout. [default: off]"),
 ):
     """List runs: env, experiment id, seed, steps, last-100 return, best eval, status, wall time."""
-    from redq_cli.analysis.listing import ls_command as list_runs
-
     raise typer.Exit(guard(lambda: list_runs(runs_dir, json_out)))

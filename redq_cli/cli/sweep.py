@@ -14,6 +14,7 @@ from redq_cli.cli.options import PanelledCommand
 from redq_cli.algo.fields import InSweep, spec_of
 from redq_cli.algo.options import parse_options
 from redq_cli.errors import ConfigError
+from redq_cli.cli.options_file import read_options
 
 # `redq train` options a sweep passes through to every run (grid axes and sweep options are not among them).
 PASSTHROUGH = passthrough_names()
@@ -49,18 +50,19 @@ def sweep(
     """Run a grid of configurations x seeds (or Table 1) into runs/<sweep>/, skipping finished runs and
     resuming unfinished ones. Any other `redq train` option (e.g. --start-steps, --hidden, --eval-every)
     passes through to every run."""
-    from redq_cli.sweep.plan import SweepRequest, sweep_command  # looked up now: tests replace sweep_command
-
+    # The sweep machinery (grid, planning, backends, the live view: ~16 ms) loads when a sweep starts,
+    # not at every `redq` start; sweep_command is looked up now because tests replace it.
+    from redq_cli.sweep import plan as sweep_plan
     train_command = ctx.parent.command.get_command(ctx.parent, "train")
     options = dict(**axes, steps=steps, threads=threads, tensorboard=tensorboard)
     run_defaults: dict = {}
     if config is not None:
         options, run_defaults = guard(lambda: apply_config_file(ctx, config, train_command, options))
     preset, overrides = guard(lambda: parse_passthrough(train_command, preset, ctx.args, run_defaults))
-    req = SweepRequest(preset=preset, **options, name=name, runs_dir=runs_dir, backend=backend, workers=workers,
-                       address=address, cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, dry_run=dry_run,
-                       overrides=overrides)
-    raise typer.Exit(guard(lambda: sweep_command(req)))
+    req = sweep_plan.SweepRequest(preset=preset, **options, name=name, runs_dir=runs_dir, backend=backend,
+                                  workers=workers, address=address, cpus_per_run=cpus_per_run,
+                                  gpus_per_run=gpus_per_run, dry_run=dry_run, overrides=overrides)
+    raise typer.Exit(guard(lambda: sweep_plan.sweep_command(req)))
 
 
 def apply_config_file(ctx, path, train_command, options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -69,8 +71,6 @@ def apply_config_file(ctx, path, train_command, options: dict[str, Any]) -> tupl
     `options` holds the sweep's own option values; a file value replaces one only where the command line
     did not give it, so flags on the command line win here as they do in `redq train --config`.
     """
-    from redq_cli.cli.options_file import read_options
-
     sweep_params = {param.name: param for param in ctx.command.params}
     options, run_defaults = dict(options), {}
     for name, value in read_options(path, train_command).items():

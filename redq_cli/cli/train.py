@@ -16,6 +16,10 @@ from redq_cli.api import train_config
 from redq_cli.cli.app import EXIT_INTERRUPTED, app, click_exceptions, guard
 from redq_cli.cli.options import PanelledCommand, resume_parameters, train_parameters, with_options
 from redq_cli.errors import ConfigError
+from redq_cli.cli.options_file import dump_train_options, read_options
+from redq_cli.train.tracking import TensorBoardEvents, require_tensorboard
+from redq_cli.runs.files import check_run_target, read_json, require_run_dir
+from redq_cli.runs.paths import RunPaths
 
 QUIET_HELP = "Print only the run folder and a final summary. [default: off]"
 
@@ -23,8 +27,6 @@ QUIET_HELP = "Print only the run folder and a final summary. [default: off]"
 def _load_config_file(ctx: typer.Context, param: typer.CallbackParam, value: Optional[Path]) -> Optional[Path]:
     """--config (eager): the file's options become the command's defaults, so flags on the command line win."""
     if value is not None:
-        from redq_cli.cli.options_file import read_options
-
         try:
             options = read_options(value, ctx.command)
         except ConfigError as exc:
@@ -34,8 +36,6 @@ def _load_config_file(ctx: typer.Context, param: typer.CallbackParam, value: Opt
 
 
 def _tensorboard_listener():
-    from redq_cli.train.tracking import TensorBoardEvents, require_tensorboard
-
     require_tensorboard()
     return TensorBoardEvents()
 
@@ -62,8 +62,6 @@ def train(
     **settings: Any,
 ):
     """Train an agent; writes runs/<expid>-<Env>-s<seed>/."""
-    from redq_cli.runs.files import check_run_target
-
     def build():
         check_run_target(runs_dir, name)
         # The API's path: options to a config, then the env built and stepped once (bad env kwargs and
@@ -73,8 +71,6 @@ def train(
 
     cfg = guard(build)
     if print_config:
-        from redq_cli.cli.options_file import dump_train_options
-
         typer.echo(dump_train_options(cfg, settings["env_kwargs"]), nl=False)
         raise typer.Exit(0)
     from redq_cli.train.session import start_run  # torch: only once the options are known to be good
@@ -101,8 +97,5 @@ def resume(
 
 def _check_resume(run: Path, overrides: dict[str, Any]) -> None:
     """The checks of resume's options that need no torch: the folder, its config.json, the overrides."""
-    from redq_cli.runs.files import read_json, require_run_dir
-    from redq_cli.runs.paths import RunPaths
-
     path = RunPaths(require_run_dir(run)).config
     resume_config(RunConfig.from_json(read_json(path), source=str(path)), overrides)

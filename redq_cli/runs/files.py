@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Iterable, Optional
 
+from redq_cli.algo.envs import short_name
 from redq_cli.errors import CheckpointCorrupt, RunError
 from redq_cli.runs.paths import folder_name_problem
 
@@ -139,6 +140,11 @@ def _made_folder(path: Path) -> bool:
     except FileExistsError:
         return False
     return True
+
+
+def default_run_name(cfg) -> str:
+    """A run's folder name unless --name gives one: `<expid>-<Env>-s<seed>`, e.g. SAC_alpha0.2-LunarLander-s0."""
+    return f"{cfg.experiment_id}-{short_name(cfg.env_id)}-s{cfg.seed}"
 
 
 def check_run_target(runs_dir: Path, name: Optional[str]) -> None:

@@ -20,6 +20,7 @@ from typing import Any, Optional
 from redq_cli.returns import RETURN_WINDOW
 from redq_cli.errors import CheckpointCorrupt
 from redq_cli.runs.paths import checkpoint_step, segment_range
+from redq_cli.runs.files import read_json
 
 CHECKPOINT_FORMAT = 1
 SHA256_RE = re.compile(r"[0-9a-f]{64}")
@@ -260,8 +261,6 @@ class RunStatus:
     @classmethod
     def read_or_empty(cls, path: Path, warn, then: str) -> dict[str, Any]:
         """status.json's data for a reader that can do without it: {} when absent; damaged: warn `then`, {}."""
-        from redq_cli.runs.files import read_json
-
         try:
             return cls.parse(read_json(path), path).data if path.exists() else {}
         except CheckpointCorrupt as exc:

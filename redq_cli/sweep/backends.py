@@ -9,17 +9,22 @@ imported only inside `run_ray`.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
+import queue as queue_mod
+import signal
 import time
 import traceback
+from collections import deque
 from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 from typing import Any, Optional
 
 from redq_cli.algo.config import ConfigError, RunConfig
-from redq_cli.train.events import TrainEvents
+from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.train.progress import StatusLine
 from redq_cli.errors import RunError
+from redq_cli.train.tracking import TensorBoardEvents
 
 
 # ---------------------------------------------------------------------------- one run, in a worker
@@ -57,8 +62,7 @@ class QueueEvents(TrainEvents):
 
 def execute_job(job: dict[str, Any], queue=None) -> dict[str, Any]:
     """Train or resume one run; never raises: a failure comes back as a result with its error."""
-    from redq_cli.train.events import MultiEvents
-    from redq_cli.train.session import resume_run, start_run
+    from redq_cli.train.session import resume_run, start_run  # torch: in the worker, not while a sweep is planned
 
     sweep_dir, name = Path(job["sweep_dir"]), job["name"]
     log_path = sweep_dir / "logs" / f"{name}.log"
@@ -69,8 +73,6 @@ def execute_job(job: dict[str, Any], queue=None) -> dict[str, Any]:
         try:
             listeners = [QueueEvents(queue, name) if queue is not None else None]
             if job.get("tensorboard"):
-                from redq_cli.train.tracking import TensorBoardEvents
-
                 listeners.append(TensorBoardEvents())
             events = MultiEvents(*listeners)
             cfg = RunConfig.from_json(job["config"])
@@ -133,11 +135,6 @@ def run_local(jobs: list[dict[str, Any]], workers: int, handle) -> None:
     Workers live for the whole sweep so Python, torch and gymnasium are imported
     once per worker, not once per run; a dead worker is replaced.
     """
-    import multiprocessing as mp
-    import queue as queue_mod
-    import signal
-    from collections import deque
-
     ctx = mp.get_context("spawn")  # no fork: torch thread pools and rich do not survive it
     outbox = ctx.Queue()
     pending = deque(jobs)

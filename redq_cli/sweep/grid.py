@@ -11,10 +11,11 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, RunConfig
-from redq_cli.algo.envs import short_name
+from redq_cli.algo.envs import check_env_runs, short_name
 from redq_cli.algo.fields import format_alpha, parse_alpha
 from redq_cli.algo.options import config_from_options
 from redq_cli.errors import ConfigError
+from redq_cli.runs.files import default_run_name
 from redq_cli.sweep.presets import SWEEP_PRESETS, available_runs
 
 MAX_RUNS = 10_000  # a sweep plans at most this many runs: more is a typo, and planning it would hang
@@ -113,8 +114,6 @@ def preset_configs(preset: str, envs: list[str], steps: Optional[int], overrides
 
 
 def _unique(configs: list[RunConfig]) -> list[RunConfig]:
-    from redq_cli.train.session import default_run_name
-
     seen: dict[str, RunConfig] = {}
     for cfg in configs:
         name = default_run_name(cfg)
@@ -127,8 +126,6 @@ def _unique(configs: list[RunConfig]) -> list[RunConfig]:
 
 def check_envs(configs: list[RunConfig]) -> None:
     """Build and step each env once, as `redq train` does, so bad env settings fail before any run starts."""
-    from redq_cli.algo.envs import check_env_runs
-
     done = set()
     for cfg in configs:
         key = (cfg.env_id, json.dumps(cfg.env_kwargs, sort_keys=True, default=str))

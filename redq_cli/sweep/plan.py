@@ -30,6 +30,10 @@ from redq_cli.sweep.grid import build_grid, check_envs, default_sweep_name, grid
 from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, set_aside,
                                      write_manifest)
 from redq_cli.sweep.presets import PRESETS, available_runs
+from redq_cli.analysis.listing import warn_stderr
+from redq_cli.sweep.view import OverviewRow, SweepOverview
+from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
+from redq_cli.train.tracking import require_tensorboard
 
 __all__ = ["SweepRequest", "check_backend", "default_sweep_name", "plan_sweep", "preset_configs", "print_plan",
            "resolve_request", "sweep_command"]
@@ -79,8 +83,6 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
     envs = parse_list(req.env or "lunar", "--env", str)
     entries, missing = available_runs(preset)
     if missing:
-        from redq_cli.analysis.listing import warn_stderr
-
         warn_stderr(f"warning: {preset} leaves out {', '.join(sorted({e.algo for e in missing}))}: "
                     "not an algorithm of this version")
     table = [{"algo": e.algo, "alpha": e.alpha, "N": e.n, "G": e.g, "M": e.m, "runs": e.seeds,
@@ -97,12 +99,8 @@ def check_backend(req: SweepRequest) -> None:
     if req.cpus_per_run <= 0 or req.gpus_per_run < 0:
         raise ConfigError("--cpus-per-run must be > 0 and --gpus-per-run >= 0 (fractions allowed)")
     if req.backend == "ray":
-        from redq_cli.sweep.backends import ray_module
-
         ray_module()  # missing extra: refuse before any folder exists
     if req.tensorboard:
-        from redq_cli.train.tracking import require_tensorboard
-
         require_tensorboard()
 
 
@@ -119,10 +117,6 @@ def print_plan(sweep_dir: Path, plan: list[PlannedRun]) -> None:
 
 def sweep_command(req: SweepRequest) -> int:
     """Plan, then run what is not finished; exit code 0 all finished, 1 some failed, 130 interrupted."""
-    from redq_cli.analysis.listing import warn_stderr
-    from redq_cli.sweep.view import OverviewRow, SweepOverview
-    from redq_cli.sweep.backends import available_cores, run_local, run_ray, split_cores
-
     kind, grid, configs = resolve_request(req)
     check_envs(configs)
     check_backend(req)

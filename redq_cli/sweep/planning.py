@@ -10,7 +10,7 @@ from typing import Any, Optional
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, ConfigError, RunConfig
 from redq_cli.errors import RunError
-from redq_cli.runs.files import numbered_path, read_json, write_json_atomic
+from redq_cli.runs.files import default_run_name, numbered_path, read_json, write_json_atomic
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.records import RunStatus
 
@@ -29,8 +29,6 @@ def plan_sweep(sweep_dir: Path, configs: list[RunConfig], warn=print) -> list[Pl
     A run folder whose records are damaged is planned as "damaged": named with
     the reason, left untouched, and the other runs go ahead.
     """
-    from redq_cli.train.session import default_run_name
-
     plan = []
     for cfg in configs:
         name = default_run_name(cfg)

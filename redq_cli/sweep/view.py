@@ -11,6 +11,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Optional
 
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
 from redq_cli.analysis.listing import STATUS_STYLE
 from redq_cli.formatting import format_optional, hms
 from redq_cli.train.progress import RateMeter
@@ -62,9 +66,6 @@ class SweepOverview:
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> "SweepOverview":
         if self.stream.isatty():
-            from rich.console import Console
-            from rich.live import Live
-
             self.console = Console(file=self.stream)
             self.live = Live(self.table(), console=self.console, refresh_per_second=2, transient=False)
             self.live.start()
@@ -131,8 +132,6 @@ class SweepOverview:
         return ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
 
     def table(self, full: bool = False):
-        from rich.table import Table
-
         rows = list(self.rows.values())
         hidden: list[OverviewRow] = []
         height = self.console.height if self.console is not None else 100

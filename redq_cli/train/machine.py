@@ -11,6 +11,8 @@ import platform
 import socket
 from typing import Any
 
+import torch
+
 
 def cpu_model() -> str:
     """'Intel(R) Xeon(R) Platinum 8480+' from /proc/cpuinfo on Linux, else what platform knows."""
@@ -26,7 +28,5 @@ def cpu_model() -> str:
 
 def session_machine() -> dict[str, Any]:
     """Host, CPU model, core count and torch's thread count (after the trainer has set it)."""
-    import torch
-
     return {"host": socket.gethostname(), "cpu": cpu_model(), "cores": os.cpu_count(),
             "threads": torch.get_num_threads()}

@@ -13,6 +13,11 @@ from collections import deque
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+from rich.console import Console, Group
+from rich.live import Live
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.text import Text
+
 from redq_cli.returns import RETURN_WINDOW, recent_mean
 from redq_cli.formatting import format_optional, hms
 from redq_cli.train.events import TrainEvents
@@ -163,11 +168,6 @@ class RichProgress(PlainProgress):
     """A rich bar (steps done/total, steps/s, elapsed, ETA) with the status numbers on the line below."""
 
     def __init__(self, total: int, console=None) -> None:
-        from rich.console import Console, Group
-        from rich.live import Live
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-        from rich.text import Text
-
         super().__init__(total)
         self.refresh_s = 0.25  # the Live display redraws 4x/s
         self.console = console or Console()

@@ -14,15 +14,16 @@ import os
 import platform
 import secrets
 import signal
+import subprocess
 import sys
 from contextlib import contextmanager
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Optional
 
 import torch
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, migrate_config_json, resume_config
-from redq_cli.algo.envs import short_name
 from redq_cli.algo.kernels.speed import keep_freed_memory
 from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.train.machine import session_machine
@@ -30,20 +31,14 @@ from redq_cli.train.progress import make_progress
 from redq_cli.errors import RunError
 from redq_cli.formatting import format_optional, now_iso
 from redq_cli.runs.records import RunStatus
-from redq_cli.runs.files import (check_run_target, read_json, require_run_dir,
+from redq_cli.runs.files import (check_run_target, default_run_name, read_json, require_run_dir,
                         unique_run_dir, write_json_atomic)
 from redq_cli.runs.lock import run_lock
 from redq_cli.runs.paths import RunPaths
 from redq_cli.train.trainer import StopFlag, Trainer, TrainResult
 
 
-def default_run_name(cfg: RunConfig) -> str:
-    return f"{cfg.experiment_id}-{short_name(cfg.env_id)}-s{cfg.seed}"
-
-
 def package_versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
     out = {"python": platform.python_version()}
     for name in ("redq-cli", "torch", "gymnasium", "numpy", "box2d"):
         try:
@@ -61,8 +56,6 @@ def source_commit() -> Optional[str]:
 
     Recorded with every run and session, so a study run from a pinned checkout says which code trained it.
     """
-    import subprocess
-
     here = Path(__file__).resolve().parent
     try:
         sha = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,

@@ -78,7 +78,7 @@ class Mp4Writer:
         self._writer = None
 
     def __enter__(self) -> "Mp4Writer":
-        import imageio.v2 as iio
+        import imageio.v2 as iio  # the trainer imports this module; imageio loads only when a video is made
 
         try:
             # macro_block_size=1: imageio would otherwise rescale 600x400 to a multiple of 16 (608x400);

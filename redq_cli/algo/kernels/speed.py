@@ -82,7 +82,7 @@ def compiled(fn: Callable, device: torch.device) -> Callable:
     reason = compiler_missing_reason(device)
     if reason:
         raise ConfigError(reason)
-    import torch._inductor.config as inductor_config
+    import torch._inductor.config as inductor_config  # loads the compiler stack: only for --compile
 
     inductor_config.fallback_random = True  # eager's random numbers: same stream as an eager run
     if not cuda_graphs_requested(device):
