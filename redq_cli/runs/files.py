@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Iterable, Optional
 
+from redq_cli.algo.envs import short_name
 from redq_cli.errors import CheckpointCorrupt, RunError
 from redq_cli.runs.paths import folder_name_problem
 
@@ -141,16 +142,31 @@ def _made_folder(path: Path) -> bool:
     return True
 
 
+def default_run_name(cfg) -> str:
+    """A run's folder name unless --name gives one: `<expid>-<Env>-s<seed>`, e.g. SAC_alpha0.2-LunarLander-s0."""
+    return f"{cfg.experiment_id}-{short_name(cfg.env_id)}-s{cfg.seed}"
+
+
+def check_run_target(runs_dir: Path, name: Optional[str]) -> None:
+    """RunError (exit 2) unless a run folder `name` (when given) can be created under `runs_dir`.
+
+    Checked before anything is built (the command line checks it before torch loads), and again
+    when the folder is made.
+    """
+    if name is not None:
+        check_folder_name(name)
+    problem = runs_dir_problem(runs_dir)
+    if problem:
+        raise RunError(problem)
+
+
 def unique_run_dir(runs_dir: Path, name: str) -> Path:
     """Create and return runs_dir/name, or name-1, name-2, ... : never an existing folder.
 
     The folder is claimed by creating it, so two processes starting the same name get two folders.
     """
     runs_dir = Path(runs_dir)
-    check_folder_name(name)
-    problem = runs_dir_problem(runs_dir)
-    if problem:
-        raise RunError(problem)
+    check_run_target(runs_dir, name)
     runs_dir.mkdir(parents=True, exist_ok=True)
     return numbered_path(runs_dir, name, claim=_made_folder)
 
