@@ -86,7 +86,7 @@ def test_retired_env_id_in_print_config_is_written_as_its_alias():
 
 
 def test_sweep_config_fixes_options_of_every_run_and_flags_win(tmp_path, monkeypatch):
-    import redq_cli.sweep.plan as sweep
+    import redq_cli.sweep.command as sweep
 
     requests = []
     monkeypatch.setattr(sweep, "sweep_command", lambda req: requests.append(req) or 0)

@@ -52,17 +52,17 @@ def sweep(
     passes through to every run."""
     # The sweep machinery (grid, planning, backends, the live view: ~16 ms) loads when a sweep starts,
     # not at every `redq` start; sweep_command is looked up now because tests replace it.
-    from redq_cli.sweep import plan as sweep_plan
+    from redq_cli.sweep import command as sweep_command
     train_command = ctx.parent.command.get_command(ctx.parent, "train")
     options = dict(**axes, steps=steps, threads=threads, tensorboard=tensorboard)
     run_defaults: dict = {}
     if config is not None:
         options, run_defaults = guard(lambda: apply_config_file(ctx, config, train_command, options))
     preset, overrides = guard(lambda: parse_passthrough(train_command, preset, ctx.args, run_defaults))
-    req = sweep_plan.SweepRequest(preset=preset, **options, name=name, runs_dir=runs_dir, backend=backend,
+    req = sweep_command.SweepRequest(preset=preset, **options, name=name, runs_dir=runs_dir, backend=backend,
                                   workers=workers, address=address, cpus_per_run=cpus_per_run,
                                   gpus_per_run=gpus_per_run, dry_run=dry_run, overrides=overrides)
-    raise typer.Exit(guard(lambda: sweep_plan.sweep_command(req)))
+    raise typer.Exit(guard(lambda: sweep_command.sweep_command(req)))
 
 
 def apply_config_file(ctx, path, train_command, options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
