@@ -143,12 +143,12 @@ def test_the_scanner_sees_in_function_relative_and_top_level_imports():
     """An empty list of breaks means something only if the scanner finds every kind of import."""
     source = ("import torch\n"
               "try:\n    import matplotlib\nexcept ImportError:\n    pass\n"
-              "def f():\n    from ..sweep import plan\n    import redq_cli.cli.app\n"
+              "def f():\n    from ..sweep import command\n    import redq_cli.cli.app\n"
               "from redq_cli import api, __version__\n"
               "if TYPE_CHECKING:\n    from redq_cli.analysis.policy import Policy\n")
     package = ["redq_cli", "train"]
     assert sorted(imports_in(source, package)) == [
-        (1, "torch"), (3, "matplotlib"), (7, "redq_cli.sweep"), (7, "redq_cli.sweep.plan"),
+        (1, "torch"), (3, "matplotlib"), (7, "redq_cli.sweep"), (7, "redq_cli.sweep.command"),
         (8, "redq_cli.cli.app"), (9, "redq_cli"), (9, "redq_cli.api"), (11, "redq_cli.analysis.policy")]
     assert sorted(imports_in(source, package, top_level_only=True)) == [
         (1, "torch"), (3, "matplotlib"), (9, "redq_cli"), (9, "redq_cli.api")]
