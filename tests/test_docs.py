@@ -11,13 +11,8 @@ import pytest
 from conftest import ROOT
 
 README_BUDGET_BYTES = 15_000
-DOCUMENTS = sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md"), *(ROOT / "bench").glob("*.md"),
-                    ROOT / "bench" / "results" / "INDEX.md"])
-# Pages that issue 14's other branches add (the tests' tiers, the Python API, the study's results).
-# A link to one of them is checked like any other once the page exists; drop this list once all are merged.
-PAGES_FROM_OTHER_BRANCHES = {ROOT / "docs" / "testing.md", ROOT / "docs" / "python-api.md",
-                             ROOT / "docs" / "results" / "lunar.md"}
-
+DOCUMENTS = sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md"), *(ROOT / "docs" / "results").glob("*.md"),
+                    *(ROOT / "bench").glob("*.md"), ROOT / "bench" / "results" / "INDEX.md"])
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 FENCE = re.compile(r"^(```|~~~)")
 
@@ -62,8 +57,7 @@ def test_every_relative_link_points_to_an_existing_file_and_heading(doc):
         file_part, _, anchor = target.partition("#")
         dest = (doc.parent / file_part).resolve() if file_part else doc
         if not dest.exists():
-            if dest not in PAGES_FROM_OTHER_BRANCHES:
-                broken.append(f"{target}: no such file")
+            broken.append(f"{target}: no such file")
             continue
         if anchor and dest.suffix == ".md" and anchor not in heading_anchors(dest.read_text()):
             broken.append(f"{target}: no heading with anchor #{anchor} in {dest.relative_to(ROOT)}")
