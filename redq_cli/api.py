@@ -84,9 +84,8 @@ def train_config(env: str = "lunar", algo: str = "redq", *, env_kwargs: Optional
     builds the env and takes one step, as `redq train` does (through this function) before it creates
     anything.
     """
-    for taken in ("env_id",):
-        if taken in options:
-            raise ConfigError(f"{taken} follows from the first argument of train (env), not an option")
+    if "env_id" in options:
+        raise ConfigError("env_id follows from the first argument of train (env), not an option")
     cfg = config_from_options(env, algo, env_kwargs=env_kwargs, **options)
     check_env_runs(cfg.env_id, cfg.env_kwargs)
     return cfg
