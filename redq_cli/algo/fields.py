@@ -27,7 +27,8 @@ class AtResume(enum.Enum):
     """What `redq resume` may do with a field."""
 
     FIXED = "fixed: it changes what is learned; resume refuses it and a sweep compares it"
-    SAFE = "safe to override at resume: it changes when things happen, never the learning trajectory"
+    SAFE = ("safe to override at resume: it changes when things happen, or how the same update is computed "
+            "(device, threads, compile, kernels: other rounding), never what is learned")
     LABEL = "fixed, but only how the user named another field (env as typed: env_id and env_kwargs are compared)"
 
 
