@@ -68,19 +68,6 @@ def add_timing_args(p: argparse.ArgumentParser, rounds: Optional[int] = 5, json_
         p.add_argument("--json", action="store_true", help="print one JSON document instead of a table [default: off]")
 
 
-def apply_threads(threads: int) -> None:
-    """The process-wide settings a training session applies (train/session.py apply_runtime_settings):
-    torch's CPU threads (0 leaves torch's default) and glibc keeping freed tensor memory, without which
-    every timing here would drop."""
-    from redq_cli.algo.kernels.speed import keep_freed_memory
-
-    if threads:
-        import torch
-
-        torch.set_num_threads(threads)
-    keep_freed_memory()
-
-
 def default_steps(utd: int) -> int:
     """Timed env steps that make about 200 critic updates (at least 2)."""
     return max(2, 200 // utd)

@@ -31,10 +31,11 @@ from pathlib import Path
 import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
 
-from common import (add_learner_args, add_timing_args, apply_threads, default_steps, in_rotating_rounds, log,
+from common import (add_learner_args, add_timing_args, default_steps, in_rotating_rounds, log,
                     make_parser, results_document, ring_buffer_size, same_round_speedup)
 from redq_cli.algo.agent import Agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps
+from redq_cli.train.session import apply_runtime_settings
 from reference_redq import ReferenceREDQ
 
 
@@ -114,7 +115,7 @@ def load_baseline_agent(src: Path):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    apply_threads(args.threads)
+    apply_runtime_settings(args.threads)  # as a training session does: timings without it would drop
     device = pick_device(args.device)
     base = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
                                      device=args.device, threads=args.threads, rss_1m=False))

@@ -26,10 +26,11 @@ from pathlib import Path
 import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
 
-from common import (apply_threads, in_rotating_rounds, log, make_parser, results_document, ring_buffer_size,
+from common import (in_rotating_rounds, log, make_parser, results_document, ring_buffer_size,
                     same_round_speedup, write_json)
 from redq_cli.algo.agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps
+from redq_cli.train.session import apply_runtime_settings
 
 # name -> BenchOptions fields; each in fp32 and bf16
 LEARNERS = {
@@ -57,7 +58,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    apply_threads(args.threads)
+    apply_runtime_settings(args.threads)  # as a training session does: timings without it would drop
     learners, loops, cfgs, steps, warmup_s = {}, {}, {}, {}, {}
     for precision in args.precisions.split(","):
         for base in args.learners.split(","):

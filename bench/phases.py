@@ -24,9 +24,10 @@ import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from common import add_learner_args, add_timing_args, apply_threads, default_steps, make_parser, ring_buffer_size
+from common import add_learner_args, add_timing_args, default_steps, make_parser, ring_buffer_size
 from redq_cli.algo.agent import Agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config
+from redq_cli.train.session import apply_runtime_settings
 
 PHASES = ("act", "env step", "sample", "next actions", "target", "critic forward", "critic backward",
           "adam", "polyak", "policy + alpha")
@@ -134,7 +135,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
                                     precision=args.precision, threads=args.threads, rss_1m=False))
-    apply_threads(args.threads)
+    apply_runtime_settings(args.threads)  # as a training session does: timings without it would drop
     steps = args.steps or default_steps(cfg.utd)
     cfg.buffer_size = ring_buffer_size(cfg)
     device = torch.device("cpu")

@@ -131,7 +131,7 @@ def test_runtime_settings_belong_to_the_process_not_the_agent(monkeypatch):
     monkeypatch.setattr(speed, "_MALLOC_TUNED", False)
     make_agent(preset_cfg("sac"), OBS, ACT, torch.device("cpu"))
     assert speed._MALLOC_TUNED is False  # building an agent changes no process-wide setting
-    apply_runtime_settings(preset_cfg("sac", threads=1))
+    apply_runtime_settings(1)
     assert torch.get_num_threads() == 1
     assert speed._MALLOC_TUNED is (speed.sys.platform.startswith("linux"))
 

@@ -135,7 +135,7 @@ def rss_probe(capacity: int, cfg_json: str) -> None:
     buffer = ReplayBuffer(capacity, obs_dim, act_dim)
     for array in buffer.data.values():
         array.fill(1.0)  # np.zeros pages are lazy; a full buffer has written all of them
-    apply_runtime_settings(cfg)  # as a training process would
+    apply_runtime_settings(cfg.threads)  # as a training process would
     make_agent(cfg, obs_dim, act_dim, torch.device("cpu"))
     print(json.dumps({"peak_rss_mb": peak_rss_mb(),
                       "buffer_mb": sum(a.nbytes for a in buffer.data.values()) / 2**20}))
@@ -153,7 +153,7 @@ def one_million_buffer_rss(cfg: RunConfig) -> dict[str, float]:
 
 def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
     cfg = bench_config(opts)
-    apply_runtime_settings(cfg)
+    apply_runtime_settings(cfg.threads)
     device = pick_device(cfg.device)
     torch.manual_seed(cfg.seed)
     say(f"pre-filling the buffer with {cfg.start_steps} random transitions")

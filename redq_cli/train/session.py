@@ -69,13 +69,13 @@ def source_commit() -> Optional[str]:
     return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
 
 
-def apply_runtime_settings(cfg: RunConfig) -> None:
+def apply_runtime_settings(threads: int) -> None:
     """Settings of the whole process a run trains in: torch's CPU threads (--threads; 0 leaves torch's
     default) and glibc keeping freed tensor memory for reuse (kernels/speed.py). Applied by whoever owns
-    the process (a training session, `redq bench`), before the trainer or agent is built; the thread
-    count is recorded with each session (status.json's `machine`)."""
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    the process (a training session, `redq bench`, the bench/ scripts), before the trainer or agent is
+    built; the thread count is recorded with each session (status.json's `machine`)."""
+    if threads:
+        torch.set_num_threads(threads)
     keep_freed_memory()
 
 
@@ -153,7 +153,7 @@ def start_run(cfg: RunConfig, runs_dir: Path, name: Optional[str], quiet: bool =
     """Build everything that can fail (name, --runs-dir, env, agent, buffer), then create the folder and train."""
     check_run_target(runs_dir, name)
     name = name if name is not None else default_run_name(cfg)
-    apply_runtime_settings(cfg)
+    apply_runtime_settings(cfg.threads)
     trainer = Trainer(cfg)
     run_dir = unique_run_dir(runs_dir, name)
     write_json_atomic(RunPaths(run_dir).config, {**cfg.to_json(), "command": sys.argv, "versions": package_versions(),
@@ -192,7 +192,7 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
             config.update(cfg.to_json())
             write_json_atomic(paths.config, config)
         out(f"run folder: {run_dir}")
-        apply_runtime_settings(cfg)
+        apply_runtime_settings(cfg.threads)
         trainer = Trainer(cfg, run_dir)
 
         def restore(loaded) -> None:
