@@ -161,6 +161,15 @@ def test_plot_cli_summary_table_and_cut_off_line(tmp_path):
     assert "BipedalWalker-v3" in proc.stdout and "not reached (0/1) @ 300" in proc.stdout
 
 
+def test_summary_names_the_cpu_of_each_machine():
+    from redq_cli.analysis.summary_table import setup_label
+
+    xeon = {"threads": 1, "host": "vm", "cpu": "Intel Xeon", "cores": 2}
+    assert setup_label(xeon) == "1 @ vm (Intel Xeon)"
+    assert setup_label({**xeon, "cpu": "AMD EPYC"}) != setup_label(xeon)
+    assert setup_label({"threads": None, "host": None, "cpu": None}) == "? @ ?"
+
+
 @pytest.mark.parametrize("args, fragment", [
     (["{missing}"], "does not exist"),
     (["{empty}"], "no run folders"),

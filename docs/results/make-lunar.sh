@@ -20,6 +20,15 @@ print(max(rows, key=lambda r: r["last100"] if r["last100"] is not None else floa
 PY
 )
   redq render "$best" --frames --strip-frames 8 --strip-cols 4 --out "$OUT/figure5-strip.png"
-  redq render --grid "$SWEEP/SAC_alpha0.2-LunarLander-s0" "$best" "$SWEEP/CROSSQ_alphaauto-LunarLander-s0" \
-    --seed 0 --out "$OUT/grid-sac-redq-crossq.mp4"
+  # The grid video: SAC (alpha 0.2, else 0.05), that REDQ run and CrossQ, each where its folder has checkpoints
+  # (a run restored from records by lunar-records.sh has none).
+  grid=()
+  for run in "$SWEEP/SAC_alpha0.2-LunarLander-s0" "$SWEEP/SAC_alpha0.05-LunarLander-s0" "$best" \
+             "$SWEEP/CROSSQ_alphaauto-LunarLander-s0"; do
+    [[ -e "$run/checkpoints/latest" ]] || continue
+    [[ "$run" == *SAC_alpha0.05* && " ${grid[*]} " == *SAC_alpha0.2* ]] && continue
+    grid+=("$run")
+  done
+  echo "grid video of: ${grid[*]##*/}"
+  redq render --grid "${grid[@]}" --seed 0 --out "$OUT/grid-video.mp4"
 fi

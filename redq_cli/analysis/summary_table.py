@@ -24,8 +24,9 @@ from redq_cli.analysis.summary import SummaryRow, pooled_rows, summarize
 # ---------------------------------------------------------------------------- table cells
 
 def setup_label(setup: dict[str, Any]) -> str:
-    threads = setup.get("threads")
-    return f"{threads if threads else '?'} @ {setup.get('host') or '?'}"
+    """Threads @ host (CPU): hours depend on the CPU, and machines are often all called something like `vm`."""
+    threads, cpu = setup.get("threads"), setup.get("cpu")
+    return f"{threads if threads else '?'} @ {setup.get('host') or '?'}" + (f" ({cpu})" if cpu else "")
 
 
 def _estimate_cell(e: Estimate, digits: int) -> str:
