@@ -60,6 +60,17 @@ RETURNS_RTOL = 1e-5
 WEIGHTS_RTOL = 5e-5
 ATOL = 1e-7
 
+# CrossQ on another real CPU. The pins above come from an Intel Xeon (AVX-512, AMX). On an AMD EPYC
+# (AVX2, real, not emulated), same torch, the crossq run moved further than the emulated AVX2 above
+# predicts. Its returns moved up to 7.9e-4 relative (eval), log alpha and the sums up to 1.4e-4, and
+# single first-layer weights up to 0.006 absolute (0.24 relative for one near 0). CrossQ's batch
+# renormalisation over the joint batch carries each rounding on into the next update. sac, redq and
+# droq stayed inside the tolerances above. So crossq is held to 5e-3 relative (over 6x what that CPU
+# showed) on its returns, log alpha and sums, and its single weights are not compared. Whether a broken
+# crossq update still fails at 5e-3 was not measured again.
+CROSS_CPU_RTOL = {"crossq": 5e-3}
+UNSTABLE_ACROSS_CPUS = {"crossq": ("policy_first_layer", "critic_first_layer")}
+
 PINS = {
     'sac': {
         'episode_returns': [-1084.5750200171558, -1271.81695790853, -1185.0887798922167],
@@ -116,12 +127,15 @@ PINS = {
 }
 
 
-def deviations(pinned: dict, got: dict) -> list[str]:
+def deviations(pinned: dict, got: dict, preset: str = "") -> list[str]:
     """Every statistic outside its tolerance, as 'name: pinned vs got (relative deviation)'."""
     out = []
     assert got.keys() == pinned.keys(), f"statistics {sorted(got)} vs pinned {sorted(pinned)}: renew the pins"
     for name, expected in pinned.items():
+        if name in UNSTABLE_ACROSS_CPUS.get(preset, ()):
+            continue
         rtol = RETURNS_RTOL if name.endswith("returns") else WEIGHTS_RTOL
+        rtol = CROSS_CPU_RTOL.get(preset, rtol)
         values, wanted = (got[name], expected) if isinstance(expected, list) else ([got[name]], [expected])
         if len(values) != len(wanted):
             out.append(f"{name}: {len(wanted)} values pinned, {len(values)} now")
@@ -138,7 +152,7 @@ def test_short_run_matches_its_pins(preset, tmp_path):
     assert preset in PINS, f"preset {preset} has no pins: run `python bench/numerics_guard.py --print-pins`"
     shape = (PRESETS[preset].n_critics, PRESETS[preset].m_subset, PRESETS[preset].utd)
     assert main(pin_run_args(preset, shape, tmp_path)) == 0
-    problems = deviations(PINS[preset], pin_statistics(tmp_path / preset))
+    problems = deviations(PINS[preset], pin_statistics(tmp_path / preset), preset)
     assert not problems, f"{preset}: {len(problems)} pinned statistics moved:\n" + "\n".join(problems)
 
 
@@ -149,3 +163,13 @@ def test_pins_flag_a_moved_statistic():
     moved = {**pinned, "policy_sum": pinned["policy_sum"] * (1 + 2 * WEIGHTS_RTOL),
              "eval_returns": [pinned["eval_returns"][0] * (1 + 2 * RETURNS_RTOL), pinned["eval_returns"][1]]}
     assert [p.split(":")[0] for p in deviations(pinned, moved)] == ["eval_returns[0]", "policy_sum[0]"]
+
+
+def test_crossq_is_held_to_its_cross_cpu_tolerance():
+    """crossq: a sum moved past 5e-3 fails, one moved within it passes, its single weights are not compared."""
+    pinned, rtol = PINS["crossq"], CROSS_CPU_RTOL["crossq"]
+    within = {**pinned, "critic_ensemble_sum": pinned["critic_ensemble_sum"] * (1 + rtol / 2),
+              "policy_first_layer": [w + 0.01 for w in pinned["policy_first_layer"]]}
+    assert deviations(pinned, within, "crossq") == []
+    past = {**pinned, "critic_ensemble_sum": pinned["critic_ensemble_sum"] * (1 + 2 * rtol)}
+    assert [p.split(":")[0] for p in deviations(pinned, past, "crossq")] == ["critic_ensemble_sum[0]"]
