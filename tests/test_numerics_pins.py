@@ -134,8 +134,7 @@ def deviations(pinned: dict, got: dict, preset: str = "") -> list[str]:
     for name, expected in pinned.items():
         if name in UNSTABLE_ACROSS_CPUS.get(preset, ()):
             continue
-        rtol = RETURNS_RTOL if name.endswith("returns") else WEIGHTS_RTOL
-        rtol = CROSS_CPU_RTOL.get(preset, rtol)
+        rtol = CROSS_CPU_RTOL.get(preset, RETURNS_RTOL if name.endswith("returns") else WEIGHTS_RTOL)
         values, wanted = (got[name], expected) if isinstance(expected, list) else ([got[name]], [expected])
         if len(values) != len(wanted):
             out.append(f"{name}: {len(wanted)} values pinned, {len(values)} now")

@@ -12,7 +12,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from conftest import copy_run, redq
+from conftest import redq
 from redq_cli.algo.config import RunConfig
 from redq_cli.runs.files import default_run_name
 from redq_cli.sweep.planning import plan_sweep
@@ -25,20 +25,24 @@ def records(mode: str, sweep: Path, kept: Path) -> subprocess.CompletedProcess:
     return subprocess.run(["bash", str(SCRIPT), mode, str(sweep), str(kept)], capture_output=True, text=True)
 
 
+def run_config(run: Path) -> RunConfig:
+    return RunConfig.from_json(json.loads((run / "config.json").read_text()))
+
+
 def sweep_name(run: Path) -> str:
     """The folder name a sweep gives this run's configuration."""
-    return default_run_name(RunConfig.from_json(json.loads((run / "config.json").read_text())))
+    return default_run_name(run_config(run))
 
 
 def a_sweep(small_run: Path, where: Path) -> Path:
     """A sweep folder with the finished small run, named as a sweep names it, and an interrupted copy."""
-    done = copy_run(small_run, where)
-    done = done.rename(done.with_name(sweep_name(small_run)))
-    unfinished = done.with_name("unfinished")
+    sweep = where / "runs"
+    shutil.copytree(small_run, sweep / sweep_name(small_run), symlinks=True)
+    unfinished = sweep / "unfinished"
     shutil.copytree(small_run, unfinished, symlinks=True)
     status = json.loads((unfinished / "status.json").read_text())
     (unfinished / "status.json").write_text(json.dumps({**status, "state": "interrupted"}))
-    return done.parent
+    return sweep
 
 
 def test_save_keeps_only_finished_runs_and_only_their_records(small_run, tmp_path):
@@ -57,8 +61,7 @@ def test_a_restored_run_is_skipped_by_the_sweep_and_reads_the_same(small_run, tm
     restored = records("restore", fresh, kept)
     assert restored.returncode == 0 and f"restored {sweep_name(small_run)}" in restored.stdout
 
-    cfg = RunConfig.from_json(json.loads((small_run / "config.json").read_text()))
-    assert [p.action for p in plan_sweep(fresh, [cfg])] == ["skip"]
+    assert [p.action for p in plan_sweep(fresh, [run_config(small_run)])] == ["skip"]
 
     def listed(folder: Path) -> dict:
         ran = redq("ls", folder, "--json", check=True)
