@@ -116,6 +116,35 @@ def only_run(runs_dir: Path) -> Path:
     return runs[0]
 
 
+def final_tensors(run: Path) -> dict:
+    """The agent state of a run's latest checkpoint."""
+    from redq_cli.runs.store import CheckpointStore
+
+    store = CheckpointStore(run)
+    path = store.resolve("latest")
+    return store.load(path, with_buffer=False).tensors["agent"]
+
+
+def assert_same_weights(a: dict, b: dict) -> None:
+    import torch
+
+    assert a.keys() == b.keys()
+    for part in ("policy", "critic_ensemble", "target_ensemble"):  # with batch-renorm statistics and counters
+        for key in a.get(part, {}):
+            assert torch.equal(a[part][key], b[part][key]), f"{part}.{key} differs"
+    assert torch.equal(a["log_alpha"], b["log_alpha"])
+    assert torch.equal(a.get("critic_steps", torch.zeros(())), b.get("critic_steps", torch.zeros(())))
+    sa, sb = a["critic_optimizer"]["state"], b["critic_optimizer"]["state"]
+    assert all(torch.equal(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"]) for k in sa)
+
+
+def assert_same_run(one_go: Path, resumed: Path) -> None:
+    """Same CSV rows (wall-clock columns aside), weights and optimiser state: a resume that really continues."""
+    assert read_rows(one_go / "episodes.csv") == read_rows(resumed / "episodes.csv")
+    assert read_rows(one_go / "evals.csv") == read_rows(resumed / "evals.csv")
+    assert_same_weights(final_tensors(one_go), final_tensors(resumed))
+
+
 @pytest.fixture(autouse=True)
 def _one_thread(monkeypatch):
     """Tests share two cores with each other; keep torch in-process to one thread."""

@@ -339,3 +339,22 @@ def test_train_with_video_every_writes_mp4s_and_changes_nothing_else(pendulum_ru
     for key, tensor in a["agent"]["policy"].items():
         assert torch.equal(tensor, b["agent"]["policy"][key]), key
     assert torch.equal(a["torch_rng"], b["torch_rng"])
+
+
+def test_strip_frames_carry_their_step_and_time():
+    """Each frame of a strip is labelled with its step in the episode and the time it shows."""
+    import numpy as np
+
+    from redq_cli.analysis.strip import frame_label, frame_strip
+
+    frames = [np.full((120, 160, 3), 40 * k, dtype=np.uint8) for k in range(3)]
+    plain = np.asarray(frame_strip(frames, "caption", cols=3, scale=1.0))
+    labelled = np.asarray(frame_strip(frames, "caption", cols=3, scale=1.0,
+                                      labels=[frame_label(k * 25, 50) for k in range(3)]))
+    assert frame_label(150, 50) == "t 150  3.0 s"
+    differs = np.argwhere((plain != labelled).any(axis=2))
+    assert differs.size, "no label drawn"
+    # every label sits in the top-left quarter of its own frame
+    top = differs[:, 0].min()
+    assert all(((differs[:, 1] >= x) & (differs[:, 1] < x + 80)).any() for x in (4, 168, 332))
+    assert differs[:, 0].max() < top + 60

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, copy_run, read_rows, redq
+from conftest import ROOT, TINY, assert_same_run, assert_same_weights, copy_run, final_tensors, read_rows, redq
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.runs.store import CheckpointStore, CheckpointWriteError
 
@@ -32,29 +32,6 @@ ALGOS = {
 def train_args(env: str, algo: str, steps: int, runs_dir: Path, *extra: str) -> list[str]:
     return ["train", env, *ALGOS[algo], "--steps", str(steps), "--eval-every", "300", "--eval-episodes", "1",
             "--save-every", "250", "--seed", "1", "--name", "run", "--runs-dir", str(runs_dir), *TINY, *extra]
-
-
-def final_tensors(run: Path) -> dict:
-    store = CheckpointStore(run)
-    path = store.resolve("latest")
-    return store.load(path, with_buffer=False).tensors["agent"]
-
-
-def assert_same_weights(a: dict, b: dict) -> None:
-    assert a.keys() == b.keys()
-    for part in ("policy", "critic_ensemble", "target_ensemble"):  # with batch-renorm statistics and counters
-        for key in a.get(part, {}):
-            assert torch.equal(a[part][key], b[part][key]), f"{part}.{key} differs"
-    assert torch.equal(a["log_alpha"], b["log_alpha"])
-    assert torch.equal(a.get("critic_steps", torch.zeros(())), b.get("critic_steps", torch.zeros(())))
-    sa, sb = a["critic_optimizer"]["state"], b["critic_optimizer"]["state"]
-    assert all(torch.equal(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"]) for k in sa)
-
-
-def assert_same_run(one_go: Path, resumed: Path) -> None:
-    assert read_rows(one_go / "episodes.csv") == read_rows(resumed / "episodes.csv")
-    assert read_rows(one_go / "evals.csv") == read_rows(resumed / "evals.csv")
-    assert_same_weights(final_tensors(one_go), final_tensors(resumed))
 
 
 class OneGoRuns(dict):

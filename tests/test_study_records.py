@@ -1,28 +1,28 @@
-"""docs/results/lunar-records.sh: a finished run's records carry the study across machines.
+"""`redq records save|restore`: a study's runs carried across machines through a repository.
 
-The study outlives a working session's machine; what it keeps of a finished run is its records
-(config, status, CSVs). These tests check the script's two promises: `redq sweep` skips a run
-restored from records, and `redq ls` / `redq plot` read the same numbers from it as from the run.
+The study outlives a working session's machine. What it keeps of a finished run is its record (config,
+status, CSVs and its published final policy); an unfinished run is carried with its latest checkpoint
+and buffer segments. These tests check the promises: a restored finished run is skipped by `redq sweep`
+and reads the same numbers; a record plays and renders like the run; a carried run resumes to exactly
+what training in one go gives (same CPU); a later carry adds only new segments; the cap refuses state;
+nothing finished is overwritten; links and non-regular files are refused.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
-import subprocess
+import zlib
 from pathlib import Path
 
-from conftest import redq
+from conftest import assert_same_run, copy_run, redq
 from redq_cli.algo.config import RunConfig
 from redq_cli.runs.files import default_run_name
 from redq_cli.sweep.planning import plan_sweep
 
-SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "results" / "lunar-records.sh"
 RECORDS = ["config.json", "episodes.csv", "evals.csv", "status.json"]
-
-
-def records(mode: str, sweep: Path, kept: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(["bash", str(SCRIPT), mode, str(sweep), str(kept)], capture_output=True, text=True)
+PUBLISHED = ["policy.json", "policy.pt"]
 
 
 def run_config(run: Path) -> RunConfig:
@@ -34,60 +34,168 @@ def sweep_name(run: Path) -> str:
     return default_run_name(run_config(run))
 
 
-def a_sweep(small_run: Path, where: Path) -> Path:
-    """A sweep folder with the finished small run, named as a sweep names it, and an interrupted copy."""
+def rolled_back(run: Path, step: int = 100) -> Path:
+    """`run` rolled back to its checkpoint at `step` as an interrupted run (what a SIGTERM leaves)."""
+    keep = f"step-{step:010d}"
+    for later in (run / "checkpoints").glob("step-*"):
+        if later.name != keep:
+            shutil.rmtree(later)
+    for pointer in ("latest", "best"):
+        (run / "checkpoints" / pointer).write_text(keep)
+    status = json.loads((run / "status.json").read_text())
+    (run / "status.json").write_text(json.dumps({**status, "state": "interrupted", "step": step}))
+    return run
+
+
+def a_sweep(small_run: Path, where: Path, unfinished: bool = True) -> Path:
+    """A sweep folder with the finished small run (named as a sweep names it) and an interrupted copy."""
     sweep = where / "runs"
     shutil.copytree(small_run, sweep / sweep_name(small_run), symlinks=True)
-    unfinished = sweep / "unfinished"
-    shutil.copytree(small_run, unfinished, symlinks=True)
-    status = json.loads((unfinished / "status.json").read_text())
-    (unfinished / "status.json").write_text(json.dumps({**status, "state": "interrupted"}))
+    if unfinished:
+        rolled_back(Path(shutil.copytree(small_run, sweep / "unfinished", symlinks=True)))
     return sweep
 
 
-def test_save_keeps_only_finished_runs_and_only_their_records(small_run, tmp_path):
+def files_of(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def save(sweep: Path, kept: Path, *extra: str):
+    return redq("records", "save", sweep, "--to", kept, *extra)
+
+
+def test_save_records_finished_runs_with_their_policy_and_carries_the_unfinished(small_run, tmp_path):
     sweep, kept = a_sweep(small_run, tmp_path), tmp_path / "kept"
-    saved = records("save", sweep, kept)
+    saved = save(sweep, kept)
     assert saved.returncode == 0, saved.stderr
-    assert sorted(p.name for p in kept.iterdir()) == [sweep_name(small_run)]
-    assert sorted(p.name for p in (kept / sweep_name(small_run)).iterdir()) == RECORDS
+    finished = kept / sweep_name(small_run)
+    assert sorted(p.name for p in finished.iterdir()) == sorted(RECORDS + PUBLISHED)
     for name in RECORDS:
-        assert (kept / sweep_name(small_run) / name).read_bytes() == (small_run / name).read_bytes()
+        assert (finished / name).read_bytes() == (small_run / name).read_bytes()
+    carried = kept / "unfinished"
+    assert (carried / "checkpoints" / "step-0000000100" / "state.pt").is_file()
+    assert (carried / "checkpoints" / "latest").read_text().strip() == "step-0000000100"
+    meta = json.loads((carried / "checkpoints" / "step-0000000100" / "meta.json").read_text())
+    assert sorted(p.name for p in (carried / "checkpoints" / "buffer").iterdir()) == sorted(meta["buffer_segments"])
+    ledger = json.loads((tmp_path / "carry-ledger.json").read_text())
+    assert [c["run"] for c in ledger["carries"]] == ["unfinished"] and ledger["total_bytes"] > 0
+    assert "carried at step 100" in saved.stdout
+
+
+def test_a_record_plays_and_renders_like_its_run(small_run, tmp_path):
+    """The published policy gives `redq eval` the returns of the run's latest checkpoint, and renders."""
+    kept = tmp_path / "kept"
+    assert save(a_sweep(small_run, tmp_path, unfinished=False), kept).returncode == 0
+    record = kept / sweep_name(small_run)
+    from_record = json.loads(redq("eval", record, "--episodes", "2", "--json", check=True).stdout)
+    from_run = json.loads(redq("eval", copy_run(small_run, tmp_path / "copy"), "--episodes", "2", "--json",
+                               check=True).stdout)
+    assert from_record["returns"] == from_run["returns"] and from_record["step"] == from_run["step"] == 300
+    rendered = redq("render", record, "--frames", "--episodes", "1", check=True)
+    assert list((record / "frames").glob("*.png")), rendered.stdout
+    refused = redq("eval", record, "--checkpoint", "best")
+    assert refused.returncode == 2 and "keeps only its final policy" in refused.stderr
+    assert redq("eval", record, "--bias").returncode == 2
+
+
+def test_a_carried_run_resumes_exactly_after_restore(small_run, tmp_path):
+    """Carried at step 100, restored into a fresh sweep folder, resumed: equal to training in one go."""
+    sweep = tmp_path / "runs"
+    rolled_back(shutil.copytree(small_run, sweep / sweep_name(small_run), symlinks=True))
+    kept, fresh = tmp_path / "kept", tmp_path / "fresh"
+    assert save(sweep, kept).returncode == 0
+    restored = redq("records", "restore", kept, "--to", fresh, check=True)
+    assert "resumes from step-0000000100" in restored.stdout
+    run = fresh / sweep_name(small_run)
+    assert [p.action for p in plan_sweep(fresh, [run_config(small_run)])] == ["resume"]
+    redq("resume", run, "--quiet", check=True)
+    assert_same_run(small_run, run)
+
+    # The run finished: saving again turns its carry into a finished record and removes the state.
+    again = save(fresh, kept)
+    assert again.returncode == 0, again.stderr
+    assert sorted(p.name for p in (kept / run.name).iterdir()) == sorted(RECORDS + PUBLISHED)
+
+
+def test_a_second_carry_adds_only_new_segments(small_run, tmp_path):
+    sweep = tmp_path / "runs"
+    run = rolled_back(shutil.copytree(small_run, sweep / sweep_name(small_run), symlinks=True), 200)
+    kept = tmp_path / "kept"
+    assert save(sweep, kept).returncode == 0
+    first = files_of(kept / run.name)
+    redq("resume", run, "--steps", "300", "--quiet", check=True)
+    status = json.loads((run / "status.json").read_text())
+    (run / "status.json").write_text(json.dumps({**status, "state": "interrupted"}))  # as if stopped at 300
+    assert save(sweep, kept).returncode == 0
+    second = files_of(kept / run.name)
+    segments = lambda files: {k: v for k, v in files.items() if "/buffer/" in k}  # noqa: E731
+    assert set(segments(first)) < set(segments(second))
+    assert all(second[name] == data for name, data in segments(first).items())
+    ledger = json.loads((tmp_path / "carry-ledger.json").read_text())["carries"]
+    # what git would add: the files that are new or changed since the first carry, compressed
+    changed = sum(len(zlib.compress(data, 6)) for rel, data in second.items() if first.get(rel) != data)
+    assert len(ledger) == 2 and ledger[1]["bytes"] == changed
+    assert changed < sum(len(zlib.compress(data, 6)) for data in second.values())
+
+
+def test_the_cap_keeps_the_record_and_policy_only(small_run, tmp_path):
+    kept = tmp_path / "kept"
+    saved = save(a_sweep(small_run, tmp_path), kept, "--cap-mb", "0.001")
+    assert saved.returncode == 0 and "over the cap" in saved.stdout
+    assert sorted(p.name for p in (kept / "unfinished").iterdir()) == sorted(RECORDS + PUBLISHED)
+    assert json.loads((tmp_path / "carry-ledger.json").read_text())["carries"] == []
 
 
 def test_a_restored_run_is_skipped_by_the_sweep_and_reads_the_same(small_run, tmp_path):
     kept, fresh = tmp_path / "kept", tmp_path / "fresh" / "sweep"
-    assert records("save", a_sweep(small_run, tmp_path), kept).returncode == 0
-    restored = records("restore", fresh, kept)
+    assert save(a_sweep(small_run, tmp_path, unfinished=False), kept).returncode == 0
+    restored = redq("records", "restore", kept, "--to", fresh)
     assert restored.returncode == 0 and f"restored {sweep_name(small_run)}" in restored.stdout
-
     assert [p.action for p in plan_sweep(fresh, [run_config(small_run)])] == ["skip"]
 
     def listed(folder: Path) -> dict:
-        ran = redq("ls", folder, "--json", check=True)
-        row = json.loads(ran.stdout)[0]
+        row = json.loads(redq("ls", folder, "--json", check=True).stdout)[0]
         return {k: row[k] for k in ("experiment_id", "seed", "step", "last100", "best_eval", "train_hours")}
 
     assert listed(fresh) == listed(small_run.parent)
+    again = redq("records", "restore", kept, "--to", fresh)
+    assert again.returncode == 0 and "kept" in again.stdout
 
 
-def test_nothing_is_overwritten(small_run, tmp_path):
-    sweep, kept = a_sweep(small_run, tmp_path), tmp_path / "kept"
-    assert records("save", sweep, kept).returncode == 0
+def test_nothing_finished_is_overwritten_and_a_half_folder_is_not_taken_as_restored(small_run, tmp_path):
+    sweep, kept = a_sweep(small_run, tmp_path, unfinished=False), tmp_path / "kept"
+    assert save(sweep, kept).returncode == 0
     saved_csv = kept / sweep_name(small_run) / "episodes.csv"
     saved_csv.write_text(saved_csv.read_text() + "changed\n")
-    again = records("save", sweep, kept)
-    assert again.returncode == 1 and "nothing overwritten" in again.stderr
+    again = save(sweep, kept)
+    assert again.returncode == 1 and "nothing overwritten" in again.stdout
     assert saved_csv.read_text().endswith("changed\n")
 
     target = tmp_path / "fresh"
-    (target / sweep_name(small_run)).mkdir(parents=True)
-    restored = records("restore", target, kept)
-    assert restored.returncode == 0 and "kept" in restored.stdout
+    (target / sweep_name(small_run)).mkdir(parents=True)  # what an interrupted copy could leave
+    restored = redq("records", "restore", kept, "--to", target)
+    assert restored.returncode == 1 and "left" in restored.stdout and "kept" not in restored.stdout
     assert list((target / sweep_name(small_run)).iterdir()) == []
 
 
-def test_bad_mode_and_missing_folders_exit_2(tmp_path):
-    assert records("copy", tmp_path, tmp_path).returncode == 2
-    assert records("save", tmp_path / "none", tmp_path).returncode == 2
-    assert records("restore", tmp_path, tmp_path / "none").returncode == 2
+def test_links_and_fifos_in_a_record_are_refused(small_run, tmp_path):
+    kept = tmp_path / "kept"
+    assert save(a_sweep(small_run, tmp_path, unfinished=False), kept).returncode == 0
+    record = kept / sweep_name(small_run)
+    outside = tmp_path / "secret"
+    outside.write_text("not yours")
+    (record / "evals.csv").unlink()
+    (record / "evals.csv").symlink_to(outside)
+    refused = redq("records", "restore", kept, "--to", tmp_path / "fresh")
+    assert refused.returncode == 2 and "plain file" in refused.stderr
+    assert not (tmp_path / "fresh" / record.name).exists()
+    (record / "evals.csv").unlink()
+    os.mkfifo(record / "evals.csv")
+    refused = redq("records", "restore", kept, "--to", tmp_path / "fresh")
+    assert refused.returncode == 2 and "not a regular file" in refused.stderr
+
+
+def test_missing_folders_exit_2(tmp_path):
+    assert save(tmp_path / "none", tmp_path / "kept").returncode == 2
+    assert redq("records", "restore", tmp_path / "none", "--to", tmp_path).returncode == 2
+    assert redq("records", "copy", tmp_path).returncode == 2

@@ -87,7 +87,8 @@ def test_study_gives_each_configuration_its_seeds_and_budget():
         assert plan == {}
         pytest.skip("crossq is not an algorithm of this version: its study entries are not checked")
     crossq = [c for c in configs if c.algo == "crossq"]
-    assert plan == {crossq[0].experiment_id: {(0, 60_000), (1, 60_000)}}
+    assert {c.critic_hidden for c in crossq} == {(1024, 1024), (256, 256)}  # the preset's, and 256-wide
+    assert plan == {c.experiment_id: {(0, 60_000), (1, 60_000)} for c in crossq}
     assert {c.alpha for c in crossq} == {None}
 
 
@@ -102,14 +103,14 @@ def test_workers_times_threads_fit_the_cores():
 
 
 def test_dry_run_lists_runs_and_creates_nothing(tmp_path):
-    code, out, err = redq("sweep", *GRID, "--runs-dir", tmp_path, "--dry-run")
+    code, out, err = redq("sweep", *GRID, "--runs-dir", tmp_path, "--dry-run", "--no-estimate")
     assert code == 0, err
     assert all(f"start    {n}" in out for n in NAMES)
     assert not any(tmp_path.iterdir())
     code, out, err = redq("sweep", "table1", "--env", "lunar,bipedal", "--runs-dir", tmp_path,
-                          "--dry-run")
+                          "--dry-run", "--no-estimate")
     assert code == 0 and "26 runs (26 start)" in out and "REDQ_alpha0.05_N10_G20_M2-BipedalWalker-s0" in out
-    code, out, err = redq("sweep", "study", "--env", "lunar", "--runs-dir", tmp_path, "--dry-run")
+    code, out, err = redq("sweep", "study", "--env", "lunar", "--runs-dir", tmp_path, "--dry-run", "--no-estimate")
     assert code == 0 and "sweep " + str(tmp_path / "study-LunarLander") in out
     assert "start    REDQ_alpha0.05_N10_G20_M2-LunarLander-s0  (LunarLander-v3, 60000 steps)" in out
     assert "start    REDQ_alphaauto_N5_G5_M2-LunarLander-s2  (LunarLander-v3, 100000 steps)" in out

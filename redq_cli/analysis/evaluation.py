@@ -69,6 +69,8 @@ def evaluate_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 20, 
     """Play `episodes` seeded episodes of one checkpoint of a run (see policy.py) and summarise them."""
     check_counts(episodes, max_steps)
     policy = load_policy(run_dir, checkpoint)
+    if bias and policy.critics is None:
+        raise RunError(f"{run_dir} keeps only its published policy, without critics: --bias needs a checkpoint")
     env = cut_episodes(make_env(policy.config.env_id, policy.config.env_kwargs), max_steps)
     seeds = episode_seeds(policy, seed, episodes)
     try:

@@ -9,7 +9,10 @@ Loading
   which keeps every path inside the run folder; the replay buffer is not
   read. Another process may be training the run, so nothing is changed: a
   damaged checkpoint is skipped with a warning for the previous complete
-  one (a step asked for explicitly has no fallback). The policy runs on the
+  one (a step asked for explicitly has no fallback). A study's record of a
+  finished run has no checkpoints but its published final policy
+  (runs/published.py: policy.pt, policy.json); it is read when the run has
+  no checkpoint, for `latest` only, and has no critics (no Q bias). The policy runs on the
   CPU whatever device trained the run, in eval mode (no dropout; CrossQ's
   batch renormalization uses its running statistics).
 
@@ -36,9 +39,10 @@ from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.envs import ActionScaler, make_env
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy
 from redq_cli.train.rollout import Episode, evaluation_seeds, iter_episode, policy_actions, run_episode
-from redq_cli.errors import CheckpointCorrupt, first_line, refuse_if_out_of_memory
+from redq_cli.errors import CheckpointCorrupt, RunError, first_line, refuse_if_out_of_memory
 from redq_cli.runs.files import find_latest_run, require_run_dir, warn_stderr
 from redq_cli.runs.paths import RunPaths
+from redq_cli.runs.published import has_published_policy, load_published_state
 from redq_cli.runs.records import CheckpointMeta
 from redq_cli.runs.store import CheckpointStore
 from redq_cli.train.session import load_run_config
@@ -53,24 +57,16 @@ class Policy:
 
     run_dir: Path
     config: RunConfig = field(repr=False)
-    checkpoint: Path  # the checkpoint folder the weights came from (after any fallback)
-    meta: CheckpointMeta = field(repr=False)
+    checkpoint: Path  # the checkpoint folder the weights came from (after any fallback), or policy.pt
+    step: int  # environment steps trained when the weights were saved
+    episode: int  # training episodes finished by then
+    meta: Optional[CheckpointMeta] = field(repr=False)  # None for a published policy
     network: TanhGaussianPolicy = field(repr=False)
-    critics: CriticEnsemble = field(repr=False)
+    critics: Optional[CriticEnsemble] = field(repr=False)  # None for a published policy (no critics kept)
     alpha: float  # exp(log alpha) at the checkpoint
     device: torch.device
     observation_space: Any  # gymnasium.spaces.Box of the run's env
     action_space: Any
-
-    @property
-    def step(self) -> int:
-        """Environment steps trained when the checkpoint was taken."""
-        return self.meta.step
-
-    @property
-    def episode(self) -> int:
-        """Training episodes finished when the checkpoint was taken."""
-        return self.meta.episode
 
     def __call__(self, obs: np.ndarray, deterministic: bool = True,
                  generator: Optional[torch.Generator] = None) -> np.ndarray:
@@ -107,6 +103,8 @@ def load_policy(run_dir: Path, which: str | int = "latest", device: str = "cpu",
     store = CheckpointStore(run_dir)
     with refuse_if_out_of_memory(f"the networks {RunPaths(run_dir).config} describes"):
         network, critics = build_networks(cfg, observation_space.shape[0], action_space.shape[0])
+    if not store.checkpoints() and has_published_policy(run_dir):
+        return _published(run_dir, cfg, which, network, device, observation_space, action_space)
     found: dict[str, Any] = {}
 
     def take_weights(loaded) -> None:
@@ -122,8 +120,27 @@ def load_policy(run_dir: Path, which: str | int = "latest", device: str = "cpu",
                               apply=take_weights)
     network.to(device).eval()
     critics.to(device).eval()
-    return Policy(run_dir, cfg, loaded.path, found["meta"], network, critics, found["alpha"], torch.device(device),
-                  observation_space, action_space)
+    meta = found["meta"]
+    return Policy(run_dir, cfg, loaded.path, meta.step, meta.episode, meta, network, critics, found["alpha"],
+                  torch.device(device), observation_space, action_space)
+
+
+def _published(run_dir: Path, cfg: RunConfig, which: str | int, network: TanhGaussianPolicy, device: str,
+               observation_space, action_space) -> Policy:
+    """The policy of a record that keeps only its published final policy (no critics)."""
+    meta, state = load_published_state(run_dir)
+    if str(which) not in ("latest", str(meta.step)):
+        raise RunError(f"{run_dir} is a record that keeps only its final policy (step {meta.step}); "
+                       f"--checkpoint {which} is not there (use latest)")
+    try:
+        network.load_state_dict(state["policy"])
+        alpha = float(torch.as_tensor(state["log_alpha"]).exp())
+    except (KeyError, TypeError, RuntimeError, ValueError) as exc:
+        raise CheckpointCorrupt(f"{meta.path} does not hold weights of the network config.json describes "
+                                f"({first_line(exc)})") from None
+    network.to(device).eval()
+    return Policy(run_dir, cfg, meta.path, meta.step, meta.episode, None, network, None, alpha,
+                  torch.device(device), observation_space, action_space)
 
 
 def episode_seeds(policy: Policy, seed: Optional[int], episodes: int) -> list[int]:

@@ -25,7 +25,7 @@ from redq_cli.analysis.policy import Policy, check_counts, choose_run, episode_s
 from redq_cli.errors import RunError
 from redq_cli.runs.files import numbered_path, require_run_dir
 from redq_cli.runs.paths import RunPaths
-from redq_cli.analysis.strip import frame_strip, strip_caption, strip_indices, write_png
+from redq_cli.analysis.strip import frame_label, frame_strip, strip_caption, strip_indices, write_png
 from redq_cli.train.video import Mp4Writer, env_fps, make_render_env, output_name
 from redq_cli.train.session import load_run_config
 
@@ -166,7 +166,8 @@ def render_episode(env, policy: Policy, opts: RenderOptions, index: int, seed: i
             raise RuntimeError(f"episode seed {seed} did not replay identically (length {episode.length})")
         caption = strip_caption(policy.config.env_id, policy.episode + index, policy.config.experiment_id,
                                 episode.length, env_rate)
-        image = frame_strip([kept[i] for i in sorted(kept)], caption, cols=opts.strip_cols, scale=opts.frame_scale)
+        image = frame_strip([kept[i] for i in sorted(kept)], caption, cols=opts.strip_cols, scale=opts.frame_scale,
+                            labels=[frame_label(i, env_rate) for i in sorted(kept)])
         strip_path = write_png(image, output_path(policy, opts, index, "strip"))
     return RenderedEpisode(index, seed, episode.ret, episode.length, video_path, strip_path)
 

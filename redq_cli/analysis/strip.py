@@ -71,8 +71,15 @@ def _caption_font(size: int):
     return ImageFont.load_default(size=size)
 
 
-def frame_strip(frames: Sequence[np.ndarray], caption: str, cols: int = 0, scale: float = 0.5):
-    """A PIL image: a caption band on top, then the frames (scaled) in a grid of `cols` columns (0: one row).
+def frame_label(step: int, fps: float) -> str:
+    """What a strip's frame says of itself: its step in the episode and the time it shows ('t 120  2.4 s')."""
+    return f"t {step}  {step / fps:.1f} s"
+
+
+def frame_strip(frames: Sequence[np.ndarray], caption: str, cols: int = 0, scale: float = 0.5,
+                labels: Sequence[str] = ()):
+    """A PIL image: a caption band on top, then the frames (scaled) in a grid of `cols` columns (0: one row),
+    each with its label (if given) in its top-left corner, so a reader sees when in the episode it was.
 
     Size: width W = cols * w + (cols + 1) * STRIP_PAD and height = caption_height(W, h) + rows * h + (rows + 1) *
     STRIP_PAD, where w, h are the scaled frame width and height.
@@ -89,10 +96,23 @@ def frame_strip(frames: Sequence[np.ndarray], caption: str, cols: int = 0, scale
     for i, frame in enumerate(frames):
         thumb = Image.fromarray(np.asarray(frame, dtype=np.uint8)).resize((w, h), Image.Resampling.LANCZOS)
         r, c = divmod(i, cols)
-        image.paste(thumb, (STRIP_PAD + c * (w + STRIP_PAD), band + STRIP_PAD + r * (h + STRIP_PAD)))
+        x, y = STRIP_PAD + c * (w + STRIP_PAD), band + STRIP_PAD + r * (h + STRIP_PAD)
+        image.paste(thumb, (x, y))
+        if i < len(labels):
+            draw_label(image, labels[i], (x, y), max(8, h // 14))
     if caption:
         draw_caption(image, caption, band, caption_font_size(width, h))
     return image
+
+
+def draw_label(image, text: str, corner: tuple[int, int], size: int) -> None:
+    """Dark text on a light box at `corner`: readable on the sky and on the ground alike."""
+    draw = ImageDraw.Draw(image)
+    font = _caption_font(size)
+    x, y = corner
+    left, top, right, bottom = draw.textbbox((x + 3, y + 2), text, font=font)
+    draw.rectangle((left - 2, top - 1, right + 2, bottom + 1), fill=(245, 245, 245))
+    draw.text((x + 3, y + 2), text, fill=(20, 20, 20), font=font)
 
 
 def write_png(image, path: Path) -> Path:

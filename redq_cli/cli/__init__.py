@@ -19,6 +19,7 @@ from redq_cli.cli import policy  # noqa: F401,E402  eval, render, watch
 from redq_cli.cli import sweep  # noqa: F401,E402
 from redq_cli.cli import runs  # noqa: F401,E402  plot, ls
 from redq_cli.cli import bench  # noqa: F401,E402
+from redq_cli.cli import records  # noqa: F401,E402  records save, records restore
 
 __all__ = ["EXIT_FAILURE", "EXIT_INTERRUPTED", "EXIT_USAGE", "app", "main"]
 

@@ -43,7 +43,9 @@ def sweep(
     cpus_per_run: float = typer.Option(1.0, "--cpus-per-run", help="Ray: CPUs reserved per run (fractions allowed). [default: 1]"),
     gpus_per_run: float = typer.Option(0.0, "--gpus-per-run", help="Ray: GPUs reserved per run (fractions allowed, e.g. 0.25). [default: 0]"),
     tensorboard: bool = typer.Option(False, "--tensorboard", help="Each run also writes TensorBoard scalars. [default: off]"),
-    dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs it would start, resume or skip, and stop. [default: off]"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the runs it would start, resume or skip, each with its expected hours here, and the totals (core-hours, wall-clock), and stop. [default: off]"),
+    estimate: bool = typer.Option(True, "--estimate/--no-estimate", help="With --dry-run: time each distinct configuration for a few seconds (cached in the sweep folder's rates.json with the CPU's name) to print the expected hours. [default: on]"),
+    chapter: Optional[str] = typer.Option(None, "--chapter", help="With the study preset: run only this chapter (a session-sized part; --dry-run lists each run's chapter). [default: every chapter]"),
     config: Optional[Path] = typer.Option(None, "--config", help="TOML file of `redq train` options (as for `redq train --config`) fixed for every run; options on the command line win. [default: none]"),
     **axes: Any,
 ):
@@ -61,7 +63,8 @@ def sweep(
     preset, overrides = guard(lambda: parse_passthrough(train_command, preset, ctx.args, run_defaults))
     req = sweep_command.SweepRequest(preset=preset, **options, name=name, runs_dir=runs_dir, backend=backend,
                                   workers=workers, address=address, cpus_per_run=cpus_per_run,
-                                  gpus_per_run=gpus_per_run, dry_run=dry_run, overrides=overrides)
+                                  gpus_per_run=gpus_per_run, dry_run=dry_run, chapter=chapter,
+                                  estimate=estimate, overrides=overrides)
     raise typer.Exit(guard(lambda: sweep_command.sweep_command(req)))
 
 

@@ -26,9 +26,11 @@ from typing import Any, Optional
 
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.runs.files import check_folder_name, read_json
-from redq_cli.sweep.grid import build_grid, check_envs, default_sweep_name, grid_configs, parse_list, preset_configs
+from redq_cli.sweep.grid import (build_grid, chapter_of, check_envs, default_sweep_name, grid_configs, parse_list, preset_configs,
+                                 preset_runs)
 from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, set_aside,
                                      write_manifest)
+from redq_cli.sweep.estimate import Estimate, estimate_lines, estimate_sweep
 from redq_cli.sweep.presets import PRESETS, available_runs
 from redq_cli.analysis.listing import warn_stderr
 from redq_cli.sweep.view import OverviewRow, SweepOverview
@@ -60,6 +62,8 @@ class SweepRequest:
     gpus_per_run: float = 0.0
     tensorboard: bool = False
     dry_run: bool = False
+    chapter: Optional[str] = None  # the study only: run this chapter alone
+    estimate: bool = True  # --dry-run: measure (or reuse) rates and print the expected hours
     overrides: dict[str, Any] = field(default_factory=dict)  # train options passed through
 
 
@@ -68,6 +72,8 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
     if req.steps is not None and req.steps <= 0:
         raise ConfigError(f"--steps must be positive, got {req.steps}")
     if req.preset is None:
+        if req.chapter is not None:
+            raise ConfigError("--chapter is for the study preset (redq sweep study --chapter NAME)")
         grid = build_grid(req.algo, req.n_critics, req.m_subset, req.utd, req.alpha, req.env, req.seeds)
         return "grid", grid.to_json(), grid_configs(grid, req.steps, req.overrides)
     preset = req.preset.lower()
@@ -81,14 +87,20 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
         raise ConfigError(f"{preset} fixes its configurations and seeds; drop {', '.join(fixed)} "
                           "(or sweep a grid without the preset)")
     envs = parse_list(req.env or "lunar", "--env", str)
-    entries, missing = available_runs(preset)
+    _, missing = available_runs(preset)
     if missing:
         warn_stderr(f"warning: {preset} leaves out {', '.join(sorted({e.algo for e in missing}))}: "
                     "not an algorithm of this version")
-    table = [{"algo": e.algo, "alpha": e.alpha, "N": e.n, "G": e.g, "M": e.m, "runs": e.seeds,
-              **({"steps": e.steps} if e.steps is not None else {})} for e in entries]
-    return preset, {"preset": preset, "envs": envs, "table": table}, preset_configs(preset, envs, req.steps,
-                                                                                    req.overrides)
+    runs = preset_runs(preset, envs, req.chapter)
+    seeds: dict[tuple, list[int]] = {}
+    for env, e, seed in runs:
+        seeds.setdefault((env, e), []).append(seed)
+    table = [{"env": env, "algo": e.algo, "alpha": e.alpha, "N": e.n, "G": e.g, "M": e.m, "seeds": chosen,
+              **({"steps": e.steps} if e.steps is not None else {}),
+              **({"critic_hidden": list(e.critic_hidden)} if e.critic_hidden is not None else {})}
+             for (env, e), chosen in seeds.items()]
+    grid = {"preset": preset, "envs": envs, "table": table, **({"chapter": req.chapter} if req.chapter else {})}
+    return preset, grid, preset_configs(preset, envs, req.steps, req.overrides, req.chapter)
 
 
 def check_backend(req: SweepRequest) -> None:
@@ -104,15 +116,21 @@ def check_backend(req: SweepRequest) -> None:
         require_tensorboard()
 
 
-def print_plan(sweep_dir: Path, plan: list[PlannedRun]) -> None:
+def print_plan(sweep_dir: Path, plan: list[PlannedRun], estimate: Optional[Estimate] = None) -> None:
     counts: dict[str, int] = {}
     for p in plan:
         counts[p.action] = counts.get(p.action, 0) + 1
     print(f"sweep {sweep_dir}: {len(plan)} runs ({', '.join(f'{n} {a}' for a, n in counts.items())})")
     for p in plan:
         c = p.config
+        chapter = chapter_of(c)
+        expected = estimate.runs.get(p.name) if estimate is not None else None
         print(f"  {p.action:<8} {p.name}  ({c.env_id}, {c.steps} steps"
-              + (f", from step {p.done_step}" if p.action == "resume" else "") + ")")
+              + (f", from step {p.done_step}" if p.action == "resume" else "") + ")"
+              + (f"  chapter {chapter}" if chapter else "")
+              + (f"  ~{expected.hours:.2f} h at {expected.rate:.1f} steps/s" if expected else ""))
+    if estimate is not None:
+        print("\n".join(estimate_lines(estimate)))
 
 
 def sweep_command(req: SweepRequest) -> int:
@@ -131,7 +149,9 @@ def sweep_command(req: SweepRequest) -> int:
     else:
         workers, threads = 0, req.threads or max(1, int(req.cpus_per_run))
     if req.dry_run:
-        print_plan(sweep_dir, plan)
+        estimate = (estimate_sweep(sweep_dir, plan, workers or 1, threads or 1, cores, say=warn_stderr)
+                    if req.estimate and any(p.action in RUNNABLE for p in plan) else None)
+        print_plan(sweep_dir, plan, estimate)
         return 0
     sweep_dir.mkdir(parents=True, exist_ok=True)
     previous = read_json(sweep_dir / "manifest.json") if (sweep_dir / "manifest.json").exists() else None

@@ -11,12 +11,13 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, RunConfig
-from redq_cli.algo.envs import check_env_runs, short_name
+from redq_cli.algo.envs import check_env_runs, resolve_env, short_name
+from redq_cli.algo.presets import PRESETS as ALGORITHMS
 from redq_cli.algo.fields import format_alpha, parse_alpha
 from redq_cli.algo.options import config_from_options
 from redq_cli.errors import ConfigError
 from redq_cli.runs.files import default_run_name
-from redq_cli.sweep.presets import SWEEP_PRESETS, available_runs
+from redq_cli.sweep.presets import SWEEP_PRESETS, PresetRun, available_runs, study_chapters
 
 MAX_RUNS = 10_000  # a sweep plans at most this many runs: more is a typo, and planning it would hang
 
@@ -104,13 +105,49 @@ def grid_configs(grid: GridSpec, steps: Optional[int], overrides: dict[str, Any]
     return _unique(configs)
 
 
-def preset_configs(preset: str, envs: list[str], steps: Optional[int], overrides: dict[str, Any]) -> list[RunConfig]:
-    """Every run of a preset on every env; --steps (steps) replaces each configuration's own budget."""
-    entries, _ = available_runs(preset)
-    configs = [_config(e.algo, e.n, e.m, e.g, e.alpha, env, seed, steps if steps is not None else e.steps,
-                       overrides)
-               for env in envs for e in entries for seed in range(e.seeds)]
-    return _unique(configs)
+def preset_configs(preset: str, envs: list[str], steps: Optional[int], overrides: dict[str, Any],
+                   chapter: Optional[str] = None) -> list[RunConfig]:
+    """Every run of a preset on every env (the study: each env's chapters, or the one named `chapter`);
+    --steps (steps) replaces each configuration's own budget."""
+    return _unique([entry_config(entry, env, seed, steps if steps is not None else entry.steps, overrides)
+                    for env, entry, seed in preset_runs(preset, envs, chapter)])
+
+
+def preset_runs(preset: str, envs: list[str], chapter: Optional[str] = None) -> list[tuple[str, PresetRun, int]]:
+    """(env, configuration, seed) of every run of a preset, in its order; a chapter only with the study."""
+    if preset != "study":
+        if chapter is not None:
+            raise ConfigError(f"--chapter is for the study preset, not {preset}")
+        entries, _ = available_runs(preset)
+        return [(env, e, seed) for env in envs for e in entries for seed in range(e.seeds)]
+    runs = []
+    for env in envs:
+        chapters = study_chapters(short_name(resolve_env(env).env_id))
+        if not chapters:
+            raise ConfigError(f"the study has no chapters for {env} (it has lunar and bipedal)")
+        names = [c.name for c in chapters]
+        if chapter is not None and chapter not in names:
+            raise ConfigError(f"the study on {env} has no chapter {chapter!r} (chapters: {', '.join(names)})")
+        runs += [(env, entry, seed) for c in chapters if chapter in (None, c.name)
+                 for entry, seeds in c.runs if entry.algo in ALGORITHMS for seed in seeds]
+    return runs
+
+
+def chapter_of(cfg: RunConfig) -> Optional[str]:
+    """The study chapter a run belongs to (by env, algorithm fields and seed), None outside the study."""
+    for chapter in study_chapters(short_name(cfg.env_id)):
+        for entry, seeds in chapter.runs:
+            if cfg.seed in seeds and entry.algo in ALGORITHMS:
+                probe = entry_config(entry, cfg.env, cfg.seed, entry.steps, {}).to_json()
+                if all(probe[k] == cfg.to_json()[k] for k in ALGORITHM_FIELDS):
+                    return chapter.name
+    return None
+
+
+def entry_config(entry: PresetRun, env: str, seed: int, steps: Optional[int], overrides: dict[str, Any]) -> RunConfig:
+    """The RunConfig of one preset configuration's seed (its own critic widths, if any, win)."""
+    extra = {"critic_hidden": entry.critic_hidden} if entry.critic_hidden is not None else {}
+    return _config(entry.algo, entry.n, entry.m, entry.g, entry.alpha, env, seed, steps, {**overrides, **extra})
 
 
 def _unique(configs: list[RunConfig]) -> list[RunConfig]:

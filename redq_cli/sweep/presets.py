@@ -1,4 +1,13 @@
-"""Sweep presets: the report's Table 1 and the study of docs/sweeps-and-plots.md, each a list of configurations."""
+"""Sweep presets: the report's Table 1, and the study as chapters per env (docs/sweeps-and-plots.md).
+
+A *chapter* is a session-sized part of the study: runs that two workers at
+one thread each finish in about one three-hour working period (about 4.5
+core-hours). A run longer than that is carried to the next period with
+`redq records save` (sweep/records.py) and its chapter spans periods.
+`redq sweep study --env lunar --chapter NAME` runs one chapter into the
+study's sweep folder; the study is all of its chapters, in the order below
+(cheapest decisive ones first).
+"""
 
 from __future__ import annotations
 
@@ -14,6 +23,7 @@ class PresetRun:
 
     steps None: the run takes --steps or the env's default length; a number
     is this configuration's own budget (which --steps still replaces).
+    critic_hidden None: the algorithm's own critic widths.
     """
 
     algo: str
@@ -23,6 +33,20 @@ class PresetRun:
     m: Optional[int] = None
     seeds: int = 1
     steps: Optional[int] = None
+    critic_hidden: Optional[tuple[int, ...]] = None
+
+
+@dataclass(frozen=True)
+class Chapter:
+    """A session-sized part of a study: some seeds of some of its configurations, and what it decides."""
+
+    name: str
+    decides: str
+    runs: tuple[tuple[PresetRun, tuple[int, ...]], ...]  # (configuration, its seeds in this chapter)
+
+    @property
+    def entries(self) -> list[PresetRun]:
+        return [entry for entry, _ in self.runs]
 
 
 # Table 1 of the report, with its seed counts.
@@ -33,20 +57,58 @@ TABLE1 = (
     PresetRun("redq", 0.2, 5, 5, 2, seeds=2),
     PresetRun("redq", 0.05, 10, 20, 2, seeds=1),
 )
-# The study of docs/sweeps-and-plots.md: Table 1 at half the report's LunarLander budget, the fastest
-# configurations at 60k (REDQ N5 G5 reaches a trailing-100 return of 200 near 55k), and learned alpha.
-STUDY = (
-    PresetRun("sac", 0.05, seeds=4, steps=100_000),
-    PresetRun("sac", 0.2, seeds=4, steps=100_000),
-    PresetRun("redq", 0.05, 5, 5, 2, seeds=2, steps=100_000),
-    PresetRun("redq", 0.2, 5, 5, 2, seeds=2, steps=100_000),
-    PresetRun("redq", 0.05, 10, 20, 2, seeds=1, steps=60_000),
-    PresetRun("droq", None, seeds=2, steps=60_000),
-    PresetRun("crossq", None, seeds=2, steps=60_000),
-    PresetRun("redq", None, 5, 5, 2, seeds=3, steps=100_000),
+
+# LunarLander: Table 1 at half the report's budget, the fastest configurations at 60k (REDQ N5 G5 reaches a
+# trailing-100 return of 200 near 55k), the cheaper ways to REDQ's sample efficiency, and learned alpha.
+_SAC_005, _SAC_02 = PresetRun("sac", 0.05, seeds=4, steps=100_000), PresetRun("sac", 0.2, seeds=4, steps=100_000)
+_REDQ_005 = PresetRun("redq", 0.05, 5, 5, 2, seeds=2, steps=100_000)
+_REDQ_02 = PresetRun("redq", 0.2, 5, 5, 2, seeds=2, steps=100_000)
+_REDQ_N10 = PresetRun("redq", 0.05, 10, 20, 2, seeds=1, steps=60_000)
+_DROQ = PresetRun("droq", None, seeds=2, steps=60_000)
+_CROSSQ = PresetRun("crossq", None, seeds=2, steps=60_000)
+_CROSSQ_256 = PresetRun("crossq", None, seeds=2, steps=60_000, critic_hidden=(256, 256))
+_REDQ_AUTO = PresetRun("redq", None, 5, 5, 2, seeds=3, steps=100_000)
+LUNAR_CHAPTERS = (
+    Chapter("table1-sac", "SAC at both alphas (Table 1's SAC rows, 4 seeds each)",
+            ((_SAC_005, (0, 1, 2, 3)), (_SAC_02, (0, 1, 2, 3)))),
+    Chapter("table1-redq", "REDQ N5 G5 at both alphas: REDQ against SAC, and the alpha effect",
+            ((_REDQ_005, (0, 1)), (_REDQ_02, (0, 1)))),
+    Chapter("crossq", "CrossQ with 1024- and 256-wide critics: REDQ's steps at lower cost?",
+            ((_CROSSQ, (0, 1)), (_CROSSQ_256, (0, 1)))),
+    Chapter("learned-alpha", "REDQ N5 G5 with learned alpha: its seed spread", ((_REDQ_AUTO, (0, 1, 2)),)),
+    Chapter("table1-n10", "REDQ N10 G20 (Table 1's last row; carried over periods)", ((_REDQ_N10, (0,)),)),
+    Chapter("droq", "DroQ: REDQ's steps at lower cost? (after the speed work)", ((_DROQ, (0, 1)),)),
 )
-SWEEP_PRESETS = {"table1": TABLE1, "study": STUDY}
+
+# BipedalWalker: SAC at both alphas at 300k, REDQ N5 G5 alpha=0.05 at 200k (the report: one of its two runs
+# learns in under 200k); the REDQ runs are carried over periods.
+_B_SAC_005 = PresetRun("sac", 0.05, seeds=2, steps=300_000)
+_B_SAC_02 = PresetRun("sac", 0.2, seeds=2, steps=300_000)
+_B_REDQ = PresetRun("redq", 0.05, 5, 5, 2, seeds=2, steps=200_000)
+BIPEDAL_CHAPTERS = (
+    Chapter("sac-0.05", "SAC alpha=0.05, 2 seeds", ((_B_SAC_005, (0, 1)),)),
+    Chapter("sac-0.2", "SAC alpha=0.2, 2 seeds", ((_B_SAC_02, (0, 1)),)),
+    Chapter("redq", "REDQ N5 G5 alpha=0.05, 2 seeds: its seed dependence, Figure 6", ((_B_REDQ, (0, 1)),)),
+)
+STUDY_CHAPTERS = {"LunarLander": LUNAR_CHAPTERS, "BipedalWalker": BIPEDAL_CHAPTERS}
+
+
+def _entries_of(chapters: tuple[Chapter, ...]) -> tuple[PresetRun, ...]:
+    """Each configuration of a study once, with its seed count over all chapters."""
+    seeds: dict[PresetRun, set[int]] = {}
+    for chapter in chapters:
+        for entry, chosen in chapter.runs:
+            seeds.setdefault(entry, set()).update(chosen)
+    return tuple(entry for entry in seeds)
+
+
+SWEEP_PRESETS = {"table1": TABLE1, "study": _entries_of(LUNAR_CHAPTERS)}
 PRESETS = tuple(SWEEP_PRESETS)
+
+
+def study_chapters(env_short: str) -> tuple[Chapter, ...]:
+    """The study's chapters for an env by its short name (LunarLander, BipedalWalker); ConfigError-free: () if none."""
+    return STUDY_CHAPTERS.get(env_short, ())
 
 
 def available_runs(preset: str) -> tuple[list[PresetRun], list[PresetRun]]:

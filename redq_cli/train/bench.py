@@ -151,6 +151,23 @@ def one_million_buffer_rss(cfg: RunConfig) -> dict[str, float]:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def rate_probe(cfg_json: str, threads: int, seconds: float) -> None:
+    """Child-process body of the sweep's estimate (sweep/estimate.py): print the env steps per second of a
+    run's training phase at `threads`, timed for about `seconds` after two warm-up steps."""
+    full = RunConfig.from_json(json.loads(cfg_json))
+    prefill = max(full.batch_size, 2000)
+    cfg = RunConfig.from_json({**full.to_json(), "start_steps": prefill, "buffer_size": prefill + 100_000,
+                               "steps": prefill + 100_000, "threads": threads})
+    apply_runtime_settings(threads)
+    device = pick_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    loop = BenchLoop(cfg, device)
+    agent = make_agent(cfg, loop.obs_dim, loop.act_dim, device)
+    per_step = time_steps(agent, loop, 2) / 2
+    steps = int(min(5000, max(3, seconds / max(per_step, 1e-6))))
+    print(json.dumps({"env_steps_per_s": steps / time_steps(agent, loop, steps), "steps": steps}))
+
+
 def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
     cfg = bench_config(opts)
     apply_runtime_settings(cfg.threads)

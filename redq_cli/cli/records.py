@@ -1,0 +1,51 @@
+"""`redq records save|restore`: a study's runs kept in a repository across machines (sweep/records.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from redq_cli.cli.app import app, guard
+
+records_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help=(
+    "Keep a sweep's runs across machines: records of finished runs (with their final policy) and the carried "
+    "state of unfinished ones, in a folder a repository can hold."))
+app.add_typer(records_app, name="records")
+
+
+@records_app.command("save")
+def save(
+    sweep_dir: Path = typer.Argument(..., help="Sweep folder whose runs are saved."),
+    to: Path = typer.Option(..., "--to", help="Records folder (one folder per run), e.g. docs/results/lunar/runs."),
+    ledger: Path = typer.Option(None, "--ledger", help="Carry ledger that caps the bytes all carries add. [default: <records folder>/../carry-ledger.json]"),
+    cap_mb: float = typer.Option(200.0, "--cap-mb", help="Most megabytes (as git stores them) that all carries in the ledger may add. [default: 200]"),
+):
+    """Finished runs -> records with their final policy; unfinished runs -> carried with their latest checkpoint
+    and replay-buffer segments (within the ledger's cap). Nothing finished is ever overwritten."""
+    from redq_cli.sweep.records import save_records
+
+    raise typer.Exit(guard(lambda: save_records(sweep_dir, to, ledger or to.parent / "carry-ledger.json", cap_mb)))
+
+
+@records_app.command("restore")
+def restore(
+    records_dir: Path = typer.Argument(..., help="Records folder written by `redq records save`."),
+    to: Path = typer.Option(..., "--to", help="Sweep folder to restore into; the same `redq sweep` then skips the finished runs and resumes the carried ones."),
+):
+    """Records -> a sweep folder (carried runs with their checkpoint); a run already there is kept."""
+    from redq_cli.sweep.records import restore_records
+
+    raise typer.Exit(guard(lambda: restore_records(records_dir, to)))
+
+
+@records_app.command("chapters")
+def chapters(
+    records_dir: Path = typer.Argument(..., help="Records folder of a study, e.g. docs/results/lunar/runs."),
+    env: str = typer.Option("lunar", "--env", help="The study's env: lunar or bipedal. [default: lunar]"),
+    markdown: bool = typer.Option(False, "--markdown", help="A Markdown table instead of JSON. [default: JSON]"),
+):
+    """Where the study stands: each chapter's runs finished or carried, and the CPUs and commits they ran on."""
+    from redq_cli.sweep.campaign import chapters_command
+
+    raise typer.Exit(guard(lambda: chapters_command(records_dir, env, markdown)))

@@ -1,0 +1,120 @@
+"""The study as chapters (sweep/presets.py) and the estimate a dry run prints (sweep/estimate.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from conftest import redq
+from redq_cli.algo.config import RunConfig
+from redq_cli.runs.files import default_run_name
+from redq_cli.sweep.command import preset_configs
+from redq_cli.sweep.estimate import RATES_FILE, cpu_name, estimate_sweep, rate_key
+from redq_cli.sweep.grid import chapter_of
+from redq_cli.sweep.planning import PlannedRun
+from redq_cli.sweep.presets import BIPEDAL_CHAPTERS, LUNAR_CHAPTERS
+
+
+def names(configs: list[RunConfig]) -> list[str]:
+    return [default_run_name(c) for c in configs]
+
+
+def test_the_chapters_make_up_the_study_each_run_once():
+    study = names(preset_configs("study", ["lunar"], None, {}))
+    parts = [names(preset_configs("study", ["lunar"], None, {}, c.name)) for c in LUNAR_CHAPTERS]
+    assert sorted(study) == sorted(n for part in parts for n in part)
+    assert len(set(study)) == len(study) == 22  # the 20 runs of the study before chapters, and CrossQ 256-wide x2
+    sac = names(preset_configs("study", ["lunar"], None, {}, "table1-sac"))
+    assert sac == [f"SAC_alpha{a}-LunarLander-s{s}" for a in ("0.05", "0.2") for s in range(4)]
+
+
+def test_the_bipedal_study_has_its_own_budgets():
+    configs = preset_configs("study", ["bipedal"], None, {})
+    budgets = {(c.experiment_id, c.seed): c.steps for c in configs}
+    assert budgets == {("SAC_alpha0.05", 0): 300_000, ("SAC_alpha0.05", 1): 300_000,
+                       ("SAC_alpha0.2", 0): 300_000, ("SAC_alpha0.2", 1): 300_000,
+                       ("REDQ_alpha0.05_N5_G5_M2", 0): 200_000, ("REDQ_alpha0.05_N5_G5_M2", 1): 200_000}
+    assert [c.name for c in BIPEDAL_CHAPTERS] == ["sac-0.05", "sac-0.2", "redq"]
+
+
+def test_each_run_knows_its_chapter():
+    for chapter in LUNAR_CHAPTERS + BIPEDAL_CHAPTERS:
+        env = "lunar" if chapter in LUNAR_CHAPTERS else "bipedal"
+        for cfg in preset_configs("study", [env], None, {}, chapter.name):
+            assert chapter_of(cfg) == chapter.name
+    outside = preset_configs("table1", ["lunar"], None, {})[-1]  # REDQ N10 G20 at 200k: same fields as the study's
+    assert chapter_of(outside) == "table1-n10"  # the chapter is a matter of the algorithm fields, not the budget
+
+
+def test_chapter_refusals(tmp_path):
+    code, _, err = redq("sweep", "study", "--chapter", "nope", "--runs-dir", tmp_path, "--dry-run")
+    assert code == 2 and "no chapter 'nope'" in err and "table1-sac" in err
+    code, _, err = redq("sweep", "table1", "--chapter", "table1-sac", "--runs-dir", tmp_path, "--dry-run")
+    assert code == 2 and "--chapter is for the study" in err
+    code, _, err = redq("sweep", "study", "--env", "Pendulum-v1", "--runs-dir", tmp_path, "--dry-run")
+    assert code == 2 and "no chapters for Pendulum-v1" in err
+
+
+def fake_rates(sweep: Path, configs: list[RunConfig], threads: int, rate: float) -> None:
+    sweep.mkdir(parents=True, exist_ok=True)
+    (sweep / RATES_FILE).write_text(json.dumps({"cpu": cpu_name(), "rates": {
+        rate_key(c, threads): {"env_steps_per_s": rate} for c in configs}}))
+
+
+def test_dry_run_prints_each_runs_hours_and_the_totals_from_cached_rates(tmp_path):
+    configs = preset_configs("study", ["lunar"], None, {}, "table1-sac")
+    fake_rates(tmp_path / "study-LunarLander", configs, 1, 95.0)  # (100000 - 5000) / 95 = 1000 s per run
+    code, out, err = redq("sweep", "study", "--chapter", "table1-sac", "--runs-dir", tmp_path, "--workers", "2",
+                          "--threads", "1", "--dry-run")
+    assert code == 0, err
+    assert out.count("~0.28 h at 95.0 steps/s") == 8 and "chapter table1-sac" in out
+    assert "2 worker(s) x 1 thread(s): 2.2 core-hours, 1.1 h wall-clock for 8 run(s)" in out
+    assert "0 rate(s) timed now" in out and "timing" not in err
+
+
+def test_estimate_measures_each_distinct_configuration_once_and_caches_it(tmp_path):
+    # CrossQ with 1024- and 256-wide critics, two seeds each: two costs; REDQ at two fixed alphas: one cost
+    configs = preset_configs("study", ["lunar"], None, {}, "crossq")
+    plan = [PlannedRun(default_run_name(c), c, "start") for c in configs]
+    timed = []
+
+    def measure(cfg: RunConfig, threads: int) -> float:
+        timed.append(cfg.experiment_id)
+        return 10.0 if cfg.critic_hidden == (1024, 1024) else 20.0
+
+    say = lambda text: None  # noqa: E731
+    est = estimate_sweep(tmp_path, plan, workers=1, threads=1, cores=2, measure=measure, say=say, cpu="Test CPU")
+    assert len(timed) == 2 and len(set(timed)) == 2
+    train = 60_000 - configs[0].start_steps
+    assert est.core_hours == pytest.approx(2 * train / 10 / 3600 + 2 * train / 20 / 3600)
+    assert est.wall_hours == pytest.approx(est.core_hours)  # one worker
+    again = estimate_sweep(tmp_path, plan, workers=2, threads=1, cores=2, measure=measure, say=say, cpu="Test CPU")
+    assert len(timed) == 2 and again.measured == 0
+    # list scheduling: the two slow runs first, one on each worker, then the two fast ones after them
+    assert again.wall_hours == pytest.approx(train / 10 / 3600 + train / 20 / 3600)
+    assert estimate_sweep(tmp_path, plan, 1, 1, 2, measure, say, "Another CPU").measured == 2  # measured anew
+    resumed = [PlannedRun(plan[0].name, plan[0].config, "resume", 50_000)]
+    assert estimate_sweep(tmp_path, resumed, 1, 1, 2, measure, say, "Another CPU").core_hours == \
+        pytest.approx(10_000 / 10 / 3600)
+    redq_chapter = preset_configs("study", ["lunar"], None, {}, "table1-redq")
+    assert len({rate_key(c, 1) for c in redq_chapter}) == 1  # alpha's value does not change the cost
+
+
+def test_oversubscribed_cores_slow_the_estimate(tmp_path):
+    cfg = preset_configs("study", ["lunar"], None, {}, "table1-sac")[0]
+    plan = [PlannedRun(default_run_name(cfg), cfg, "start")]
+    fit = estimate_sweep(tmp_path, plan, 2, 1, 2, lambda c, t: 100.0, lambda t: None, "X")
+    over = estimate_sweep(tmp_path, plan, 4, 1, 2, lambda c, t: 100.0, lambda t: None, "X")
+    assert over.runs[plan[0].name].hours == pytest.approx(2 * fit.runs[plan[0].name].hours)
+
+
+@pytest.mark.slow  # a real probe of a tiny config: a few seconds
+def test_a_real_probe_gives_a_positive_rate(tmp_path):
+    from redq_cli.sweep.estimate import measure_rate
+    from redq_cli.algo.options import config_from_options
+
+    cfg = config_from_options("Pendulum-v1", "sac", steps=1000, start_steps=256, batch_size=64,
+                              policy_hidden=(32, 32), critic_hidden=(32, 32))
+    assert measure_rate(cfg, 1) > 1.0
