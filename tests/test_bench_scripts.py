@@ -81,3 +81,23 @@ def test_rotating_rounds_change_the_order_and_speedups_pair_runs_of_one_round():
     assert order == list("abc" "bca" "cab") and results == {n: [1.0] * 3 for n in "abc"}
     # same-round ratios 2, 2, 3: median 2; the ratio of the medians (6 / 2) would say 3
     assert common.same_round_speedup([2.0, 6.0, 6.0], [1.0, 3.0, 2.0]) == 2.0
+
+
+def test_study_rates_predicts_each_records_hours_and_its_error_on_the_same_cpu(tmp_path):
+    """bench/study_rates.py: predicted hours = steps after the warm-up / rate; the error only on one CPU."""
+    import study_rates
+    from redq_cli.runs.files import default_run_name
+    from redq_cli.sweep.grid import preset_configs
+
+    configs = study_rates.distinct_configs("lunar", 1)
+    assert "SAC_alpha0.05" in configs and "SAC_alpha0.2" not in configs  # alpha's value does not change the cost
+    sac = [c for c in preset_configs("study", ["lunar"], None, {}) if c.experiment_id == "SAC_alpha0.2"]
+    for cfg, cpu in zip(sac[:2], ("CPU A", "CPU B")):
+        run = tmp_path / default_run_name(cfg)
+        run.mkdir()
+        (run / "status.json").write_text(json.dumps({"state": "finished", "train_time_s": 1000.0,
+                                                     "sessions": [{"machine": {"cpu": cpu}}]}))
+    medians = {exp_id: 95.0 for exp_id in configs}  # (100000 - 5000) / 95 = 1000 s
+    rows = study_rates.predictions("lunar", tmp_path, configs, medians, 1, "CPU A")
+    assert [(r["run"], r["predicted_hours"], r["error"]) for r in rows] == [
+        (default_run_name(sac[0]), round(1000 / 3600, 3), 0.0), (default_run_name(sac[1]), round(1000 / 3600, 3), None)]
