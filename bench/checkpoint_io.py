@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from common import make_parser, results_document
-from redq_cli.algo.agent import Agent
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import resolve_config
 from redq_cli.runs.store import CheckpointStore
@@ -44,7 +44,7 @@ def main() -> None:
     args = parser.parse_args()
 
     cfg = resolve_config("redq", alpha=None)
-    agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
+    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
     buffer = ReplayBuffer(1_000_000, OBS, ACT)
     rng = np.random.default_rng(0)
     rows = []

@@ -33,7 +33,7 @@ import torch
 
 from common import (add_learner_args, add_timing_args, default_steps, in_rotating_rounds, log,
                     make_parser, results_document, ring_buffer_size, same_round_speedup)
-from redq_cli.algo.agent import Agent
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps
 from redq_cli.train.session import apply_runtime_settings
 from reference_redq import ReferenceREDQ
@@ -66,7 +66,7 @@ def build_learners(args, base, loop, device):
                                         utd=args.G, precision=precision, compile=extra == "compile",
                                         device=args.device, threads=args.threads, rss_1m=False))
         torch.manual_seed(0)
-        learners[name] = Agent(cfg, loop.obs_dim, loop.act_dim, device)
+        learners[name] = make_agent(cfg, loop.obs_dim, loop.act_dim, device)
         if baseline_agent is not None:
             torch.manual_seed(0)
             learners[f"{name}@base"] = baseline_agent(cfg, loop.obs_dim, loop.act_dim, device)
@@ -74,7 +74,7 @@ def build_learners(args, base, loop, device):
 
 
 def load_baseline_agent(src: Path):
-    """The Agent class of another checkout of this project, beside this checkout's own.
+    """The agent builder of another checkout of this project (make_agent, or its Agent class), beside ours.
 
     A checkout from before the layer folders (redq_cli/agent.py, relative
     imports) is imported under its own package name, redq_cli_base. A later one
@@ -82,8 +82,8 @@ def load_baseline_agent(src: Path):
     this checkout's redq_cli modules are set aside; then those are put back, and
     the baseline's classes keep the modules they were built from. An import that
     the baseline makes inside a function at call time would find this
-    checkout's module instead; in algo/ the one such import is CrossQ's, which
-    this script does not time.
+    checkout's module instead; in algo/ the one such import (before
+    algo/make_agent.py) is CrossQ's, which this script does not time.
     """
     package = Path(src).resolve() / "redq_cli"
     if (package / "agent.py").is_file():
@@ -103,8 +103,11 @@ def load_baseline_agent(src: Path):
     for name in ours:
         del sys.modules[name]
     sys.path.insert(0, str(package.parent))
-    try:
-        agent_class = importlib.import_module("redq_cli.algo.agent").Agent
+    try:  # the agent's builder: make_agent where it has its own module, else the Agent class
+        if (package / "algo" / "make_agent.py").is_file():
+            agent_class = importlib.import_module("redq_cli.algo.make_agent").make_agent
+        else:
+            agent_class = importlib.import_module("redq_cli.algo.agent").Agent
     finally:
         sys.path.remove(str(package.parent))
         for name in ours_loaded():

@@ -39,7 +39,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 from common import (add_learner_args, add_timing_args, default_steps, in_rotating_rounds, log,
                     make_parser, results_document, ring_buffer_size, same_round_speedup, time_calls)
-from redq_cli.algo.agent import Agent
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps
 from redq_cli.train.session import apply_runtime_settings
 from reference_redq import ReferenceREDQ
@@ -242,7 +242,7 @@ def main(argv=None) -> int:
     learners = {
         "reference": ReferenceREDQ(loop.obs_dim, loop.act_dim, cfg.n_critics, cfg.m_subset, cfg.critic_hidden, cfg.lr,
                                    cfg.gamma, cfg.tau, cfg.alpha, device=str(device)),
-        f"ours {args.precision}": Agent(cfg, loop.obs_dim, loop.act_dim, device),
+        f"ours {args.precision}": make_agent(cfg, loop.obs_dim, loop.act_dim, device),
     }
     for learner in learners.values():
         time_steps(learner, loop, 2)  # warm-up

@@ -1,12 +1,14 @@
 """Numerics guard: the same fixed-seed short runs from an older checkout and from this tree, compared bit for bit.
 
-    python bench/numerics_guard.py --baseline ea8cad6            # worktree of that commit in a temp dir, removed after
+    python bench/numerics_guard.py --baseline ea8cad6            # `git archive` of that commit in a temp dir, removed after
     python bench/numerics_guard.py --baseline-src /tmp/redq-old  # an existing checkout of an older commit
     python bench/numerics_guard.py --baseline HEAD~1 --json      # one JSON document
     python bench/numerics_guard.py --print-pins                  # this tree only: the pins of tests/test_numerics_pins.py
 
 Every preset of either tree's `PRESETS` (so a preset added later is covered
-without editing this file) trains once per tree: Pendulum-v1, tiny networks,
+without editing this file) trains once per tree under each implementation and
+precision, named on the command line (`--kernels autograd` and `--kernels
+fused`, each with `--precision fp32` and `--precision bf16`): Pendulum-v1, tiny networks,
 a few hundred steps past the random warm-up, an evaluation halfway and at the
 end, the final checkpoint. Each run is its own `redq train` subprocess with
 PYTHONPATH at that tree and one torch thread. The guard then compares
@@ -15,10 +17,12 @@ the final checkpoint's state.pt (agent state and torch RNG, read with
 torch.load(weights_only=True) through the `latest` pointer file, so it works
 whatever the store code of either version looks like) bit for bit.
 
-One line per preset: identical, differs (the first file or tensor that
-differs and by how much), only in one tree (not compared, said so), or
-error. Exit code 0 only when every preset present in both trees is
-identical; 1 otherwise; 2 for bad arguments.
+One line per preset and implementation: identical, differs (the first file
+or tensor that differs and by how much), refused by both (a usage error, exit
+2, with the same message in both trees: `--kernels fused` where the fused
+implementation does not apply), only in one tree (not compared, said so), or
+error. Exit code 0 only when every run present in both trees is identical or
+refused alike; 1 otherwise; 2 for bad arguments.
 
 One module over 300 lines on purpose: it has to work against any older
 checkout, so it imports nothing of redq_cli (or of bench/) and reads run
@@ -49,6 +53,8 @@ RUN_FLAGS = ["--seed", "0", "--steps", "600", "--start-steps", "200", "--batch-s
              "--device", "cpu", "--threads", "1", "--quiet"]
 # Ensemble shape capped so every preset stays a few seconds long; M stays the preset's own (capped at N).
 MAX_CRITICS, MAX_UTD = 3, 2
+# Each preset runs under every implementation and precision, named explicitly (never `auto`).
+IMPLEMENTATIONS = tuple((kernels, precision) for kernels in ("autograd", "fused") for precision in ("fp32", "bf16"))
 WALL_CLOCK_COLUMNS = {"time_s"}
 COMPARED_CSVS = ("episodes.csv", "evals.csv")
 RUNS_PLACEHOLDER = "<runs-dir>"  # in the recorded arguments: each tree's own runs folder
@@ -97,12 +103,15 @@ def list_presets(tree: Path) -> dict[str, tuple[int, int, int]]:
     return {name: tuple(shape) for name, shape in json.loads(proc.stdout).items()}
 
 
-def train_args(preset: str, shape: tuple[int, int, int], runs_dir: Path, name: str) -> list[str]:
-    """`redq train` arguments of a preset's short run (without the program name)."""
+def train_args(preset: str, shape: tuple[int, int, int], runs_dir: Path, name: str,
+               implementation: Optional[tuple[str, str]] = None) -> list[str]:
+    """`redq train` arguments of a preset's short run (without the program name); `implementation` is
+    (kernels, precision), else the tree's defaults (the pins' runs)."""
     n_critics, m_subset, utd = shape
     n_small = min(n_critics, MAX_CRITICS)
+    chosen = ["--kernels", implementation[0], "--precision", implementation[1]] if implementation else []
     return ["train", ENV_ID, "--algo", preset, "-N", str(n_small), "-M", str(min(m_subset, n_small)),
-            "-G", str(min(utd, MAX_UTD)), *RUN_FLAGS, "--runs-dir", str(runs_dir), "--name", name]
+            "-G", str(min(utd, MAX_UTD)), *RUN_FLAGS, *chosen, "--runs-dir", str(runs_dir), "--name", name]
 
 
 def run_in_tree(tree: Path, args: list[str], workdir: Path) -> subprocess.CompletedProcess:
@@ -192,18 +201,28 @@ def first_state_difference(base_dir: Path, ours_dir: Path) -> Optional[str]:
     return None
 
 
-def compare_preset(preset: str, base_tree: Path, ours_tree: Path, args: list[str], workdir: Path) -> dict:
-    record = {"preset": preset, "args": args}
-    run_dirs = {}
+def compare_preset(preset: str, base_tree: Path, ours_tree: Path, args: list[str], workdir: Path,
+                   run_name: Optional[str] = None) -> dict:
+    """Train `args` in both trees and compare; `run_name` is the run folder's name (--name), the preset's
+    by default."""
+    record = {"preset": run_name or preset, "args": args}
+    run_dirs, refusals = {}, {}
     for side, tree in (("baseline", base_tree), ("working tree", ours_tree)):
         side_dir = workdir / side.replace(" ", "-")
         side_dir.mkdir(exist_ok=True)
         side_args = [a if a != RUNS_PLACEHOLDER else str(side_dir) for a in args]
         proc = run_in_tree(tree, side_args, workdir)
+        tail = (proc.stderr.strip() or proc.stdout.strip()).splitlines()[-3:]
+        if proc.returncode == 2:  # a usage error: compared as a message below
+            refusals[side] = " | ".join(tail)
+            continue
         if proc.returncode != 0:
-            tail = (proc.stderr.strip() or proc.stdout.strip()).splitlines()[-3:]
             return {**record, "status": "error", "detail": f"{side} run exited {proc.returncode}: {' | '.join(tail)}"}
-        run_dirs[side] = side_dir / preset
+        run_dirs[side] = side_dir / (run_name or preset)
+    if refusals:
+        if len(refusals) == 2 and refusals["baseline"] == refusals["working tree"]:
+            return {**record, "status": "refused by both", "detail": refusals["baseline"]}
+        return {**record, "status": "differs", "detail": f"exit 2 in {' and '.join(refusals)} only: {refusals}"}
     difference = (first_csv_difference(run_dirs["baseline"], run_dirs["working tree"])
                   or first_state_difference(run_dirs["baseline"], run_dirs["working tree"]))
     if difference is None:
@@ -277,8 +296,8 @@ def print_pins() -> int:
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--baseline", metavar="REV", help="git revision to compare against; checked out with "
-                       "`git worktree add` into a temp dir and removed after. [default: none]")
+    which.add_argument("--baseline", metavar="REV", help="git revision to compare against; exported with "
+                       "`git archive` into a temp dir and removed after. [default: none]")
     which.add_argument("--baseline-src", type=Path, metavar="PATH",
                        help="an existing checkout of the older version (its root, holding redq_cli/). [default: none]")
     p.add_argument("--presets", default=None,
@@ -304,17 +323,15 @@ def usage_error(message: str) -> None:
     raise SystemExit(2)
 
 
-def add_worktree(rev: str, parent: Path) -> Path:
+def export_revision(rev: str, parent: Path) -> Path:
+    """The tracked files of `rev`, written under `parent` by `git archive` (the repository is only read)."""
     path = parent / "baseline-src"
-    proc = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(path), rev],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        usage_error(f"git worktree add {rev}: {' '.join(proc.stderr.strip().splitlines()[-1:])}")
+    path.mkdir()
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", rev], capture_output=True)
+    if archive.returncode != 0:
+        usage_error(f"git archive {rev}: {' '.join(archive.stderr.decode(errors='replace').strip().splitlines()[-1:])}")
+    subprocess.run(["tar", "-x", "-C", str(path)], input=archive.stdout, check=True)
     return path
-
-
-def remove_worktree(path: Path) -> None:
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(path)], capture_output=True)
 
 
 def compare_trees(base_tree: Path, workdir: Path, only: Optional[list[str]]) -> list[dict]:
@@ -332,9 +349,11 @@ def compare_trees(base_tree: Path, workdir: Path, only: Optional[list[str]]) -> 
             results.append({"preset": preset, "status": f"only in {where}",
                             "detail": "not compared: the other tree has no such preset"})
             continue
-        args = train_args(preset, our_presets[preset], Path(RUNS_PLACEHOLDER), preset)
-        results.append(compare_preset(preset, base_tree, ROOT, args, workdir))
-        print(f"{preset}: {results[-1]['status']}", file=sys.stderr, flush=True)
+        for kernels, precision in IMPLEMENTATIONS:
+            name = f"{preset}-{kernels}-{precision}"
+            args = train_args(preset, our_presets[preset], Path(RUNS_PLACEHOLDER), name, (kernels, precision))
+            results.append(compare_preset(preset, base_tree, ROOT, args, workdir, run_name=name))
+            print(f"{name}: {results[-1]['status']}", file=sys.stderr, flush=True)
     return results
 
 
@@ -345,21 +364,17 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="numerics-guard-") as tmp:
         workdir = args.keep_runs or Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
-        base_tree = args.baseline_src.resolve() if args.baseline_src else add_worktree(args.baseline, Path(tmp))
-        try:
-            only = [n.strip() for n in args.presets.split(",")] if args.presets else None
-            results = compare_trees(base_tree, workdir, only)
-        finally:
-            if args.baseline_src is None:
-                remove_worktree(base_tree)
+        base_tree = args.baseline_src.resolve() if args.baseline_src else export_revision(args.baseline, Path(tmp))
+        only = [n.strip() for n in args.presets.split(",")] if args.presets else None
+        results = compare_trees(base_tree, workdir, only)
     compared = [r for r in results if not r["status"].startswith("only in")]
-    ok = bool(compared) and all(r["status"] == "identical" for r in compared)
+    ok = bool(compared) and all(r["status"] in ("identical", "refused by both") for r in compared)
     if args.json:
         print(json.dumps({"baseline": args.baseline or str(args.baseline_src), "working_tree": str(ROOT),
                           "torch": torch.__version__, "identical": ok, "results": results}, indent=2))
     else:
         for r in results:
-            print(f"{r['preset']:<10}{r['status']:<22}{r['detail']}")
+            print(f"{r['preset']:<22}{r['status']:<18}{r['detail']}")
         skipped = [r["preset"] for r in results if r["status"].startswith("only in")]
         verdict = "all compared presets identical" if ok else "NOT identical" if compared else "nothing compared"
         print(verdict

@@ -6,11 +6,11 @@
     python bench/phases.py --algo sac --count-ops            # aten operations per phase instead of times
 
 `timed_training_step` runs the same calls in the same order as the trainer's
-step (act, env step, sample, `Agent.update`'s body), with a clock read between
+step (act, env step, sample, the update's parts), with a clock read between
 phases; on CPU every op finishes before the next starts, so the split is
 exact there (on CUDA each phase would need a synchronize, which this script
 does not add). A test checks that it changes the agent exactly as
-`Agent.update` does. Prints ms per critic update for each phase (the policy
+`Agent.update` does. Algorithm 1 only (not CrossQ's delayed policy). Prints ms per critic update for each phase (the policy
 step is shared out over its G critic updates, as in `redq bench`).
 """
 
@@ -25,11 +25,11 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from common import add_learner_args, add_timing_args, default_steps, make_parser, ring_buffer_size
-from redq_cli.algo.agent import Agent
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config
 from redq_cli.train.session import apply_runtime_settings
 
-PHASES = ("act", "env step", "sample", "next actions", "target", "critic forward", "critic backward",
+PHASES = ("act", "env step", "sample", "next actions", "target + critic forward", "critic backward",
           "adam", "polyak", "policy + alpha")
 
 
@@ -83,28 +83,30 @@ class CountingClock(PhaseClock):
         self.counter.lap(phase)
 
 
-def timed_update(agent: Agent, batches, clock: PhaseClock) -> None:
-    """The body of `Agent.update`, phase by phase."""
-    all_next_actions = agent.sample_next_actions(batches)
+def timed_update(agent, batches, clock: PhaseClock) -> None:
+    """Algorithm 1's `AutogradUpdate.update` (algo/agent.py), its own parts called in its order, phase by phase.
+
+    Only `critic_step` is opened up, to read the clock between the objective, its backward, Adam and polyak.
+    """
+    update = agent.implementation
+    all_next_actions = update.sample_next_actions(batches)
     clock.lap("next actions")
     for batch, next_actions in zip(batches, all_next_actions):
-        members = agent.sample_target_subset()
-        target = agent.compute_target(batch, members, next_actions)
-        clock.lap("target")
-        loss, _ = agent.critic_loss(batch, target)
-        clock.lap("critic forward")
+        loss, _ = update.critic_objective(batch, update.target_members(), next_actions)
+        clock.lap("target + critic forward")
         agent.critic_optimizer.zero_grad(set_to_none=True)
         loss.backward()
         clock.lap("critic backward")
         agent.critic_optimizer.step()
         clock.lap("adam")
-        agent.polyak_update()
+        update.polyak_update()
+        agent.critic_steps += 1
         clock.lap("polyak")
-    agent.update_policy_and_alpha(batches[-1].obs)
+    update.policy_and_alpha_step(batches[-1].obs)
     clock.lap("policy + alpha")
 
 
-def timed_training_step(agent: Agent, loop: BenchLoop, clock: PhaseClock) -> None:
+def timed_training_step(agent, loop: BenchLoop, clock: PhaseClock) -> None:
     clock.start()
     action = agent.act(loop.obs)
     clock.lap("act")
@@ -124,7 +126,7 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def count_ops(agent: Agent, loop: BenchLoop) -> OpCounter:
+def count_ops(agent, loop: BenchLoop) -> OpCounter:
     counter = OpCounter()
     with counter:
         timed_training_step(agent, loop, CountingClock(counter))
@@ -140,7 +142,7 @@ def main(argv=None) -> int:
     cfg.buffer_size = ring_buffer_size(cfg)
     device = torch.device("cpu")
     loop = BenchLoop(cfg, device)
-    agent = Agent(cfg, loop.obs_dim, loop.act_dim, device)
+    agent = make_agent(cfg, loop.obs_dim, loop.act_dim, device)
     warmup = PhaseClock()
     for _ in range(3):
         timed_training_step(agent, loop, warmup)
@@ -149,7 +151,7 @@ def main(argv=None) -> int:
         print(f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {cfg.precision} on {cfg.env_id}: "
               f"{counter.total} aten operations per environment step (views included)")
         for phase in PHASES:
-            print(f"  {phase:<16}{counter.by_phase[phase]:8d}")
+            print(f"  {phase:<24}{counter.by_phase[phase]:8d}")
         return 0
     clock = PhaseClock()
     start = time.perf_counter()
@@ -161,7 +163,7 @@ def main(argv=None) -> int:
           f"{torch.get_num_threads()} threads: {1000 * total / updates:.2f} ms per critic update")
     for phase in PHASES:
         ms = 1000 * clock.seconds[phase] / updates
-        print(f"  {phase:<16}{ms:8.3f} ms  {100 * clock.seconds[phase] / total:5.1f}%")
+        print(f"  {phase:<24}{ms:8.3f} ms  {100 * clock.seconds[phase] / total:5.1f}%")
     return 0
 
 

@@ -10,16 +10,18 @@ import pytest
 import torch
 
 from conftest import TINY, only_run, read_rows, redq
-from redq_cli.algo.agent import Batch, make_agent
+from redq_cli.algo.agent import Agent, AutogradUpdate
 from redq_cli.algo.batch_renorm import renorm_layers
+from redq_cli.algo.buffer import Batch
 from redq_cli.algo.config import ConfigError, RunConfig, experiment_id, resolve_config
-from redq_cli.algo.crossq import CrossQAgent, training_mode
+from redq_cli.algo.make_agent import make_agent
+from redq_cli.algo.variants import CROSSQ, training_mode
 from redq_cli.algo.nets import CriticEnsemble
 
 OBS, ACT, B = 5, 2, 16
 
 
-def make_crossq(**kw) -> CrossQAgent:
+def make_crossq(**kw) -> Agent:
     torch.manual_seed(0)
     cfg = resolve_config("crossq", policy_hidden=(16, 16), critic_hidden=(32, 32), start_steps=256, **kw)
     return make_agent(cfg, OBS, ACT, torch.device("cpu"))
@@ -48,15 +50,15 @@ def test_preset_follows_the_paper_and_the_authors_code():
     assert cfg.lr == 1e-3 and cfg.adam_betas == (0.5, 0.999) and cfg.batch_renorm and cfg.renorm_warmup == 100_000
     assert cfg.policy_hidden == (256, 256) and cfg.critic_hidden == (1024, 1024)  # the paper: 2048 (see docs)
     agent = make_agent(resolve_config("crossq", critic_hidden=(32, 32)), OBS, ACT, torch.device("cpu"))
-    assert isinstance(agent, CrossQAgent) and agent.target_ensemble is None
+    assert agent.variant is CROSSQ and agent.target_ensemble is None
     assert "target_ensemble" not in agent.state_dict()
     assert agent.policy_optimizer.param_groups[0]["betas"] == (0.5, 0.999)
     assert agent.critic_optimizer.param_groups[0]["betas"] == (0.5, 0.999)
     assert agent.alpha_optimizer.param_groups[0]["betas"] == (0.9, 0.999)  # as in the authors' code
     assert all(g["lr"] == 1e-3 for o in (agent.policy_optimizer, agent.critic_optimizer, agent.alpha_optimizer)
                for g in o.param_groups)
-    assert agent.update_path.startswith("autograd") and agent.kernels.ran == "autograd"
-    assert "batch renormalization" in agent.kernels.why and "policy_gradient" not in vars(agent)
+    assert agent.update_path.startswith("autograd") and agent.kernel_choice.ran == "autograd"
+    assert "batch renormalization" in agent.kernel_choice.why and type(agent.implementation) is AutogradUpdate
     # input plus two hidden layers, in both networks
     assert len(renorm_layers(agent.critic_ensemble)) == len(renorm_layers(agent.policy)) == 3
 
@@ -164,9 +166,9 @@ def test_critic_target_bootstraps_from_the_online_critics_min_without_targets():
         agent.critic_ensemble.weights[-1].zero_()
         agent.critic_ensemble.biases[-1].copy_(torch.tensor([1.0, 3.0]).view(2, 1, 1))
     batch = make_batch()
-    next_actions = agent.sample_next_actions([batch])[0]
+    next_actions = agent.implementation.sample_next_actions([batch])[0]
     with training_mode(agent.critic_ensemble):
-        loss, _ = agent.critic_objective(batch, next_actions)
+        loss, _ = agent.implementation.critic_objective(batch, None, next_actions)
     y = batch.rew + 0.99 * (1 - batch.terminated) * (1.0 - agent.alpha * next_actions.log_prob)
     expected = ((1.0 - y) ** 2).mean() + ((3.0 - y) ** 2).mean()
     torch.testing.assert_close(loss, expected)
@@ -181,7 +183,7 @@ def test_policy_loss_takes_the_min_over_critics_in_eval_mode():
     critics_before, policy_before = renorm_state(agent.critic_ensemble), renorm_state(agent.policy)
     torch.manual_seed(3)
     with training_mode(agent.policy):
-        loss, log_prob = agent.policy_loss(obs)
+        loss, log_prob = agent.implementation.policy_loss(obs)
     torch.testing.assert_close(loss, (agent.alpha * log_prob - 2.0).mean())
     assert same(critics_before, renorm_state(agent.critic_ensemble))  # critics: running statistics only
     assert not same(policy_before, renorm_state(agent.policy))  # policy: training mode
@@ -190,7 +192,7 @@ def test_policy_loss_takes_the_min_over_critics_in_eval_mode():
 def test_next_actions_and_acting_use_the_policy_in_eval_mode():
     agent = make_crossq()
     before = renorm_state(agent.policy)
-    agent.sample_next_actions([make_batch()])
+    agent.implementation.sample_next_actions([make_batch()])
     agent.act(np.zeros(OBS, dtype=np.float32))
     assert same(before, renorm_state(agent.policy)) and not agent.policy.training
 
@@ -232,7 +234,7 @@ def test_alpha_loss_is_the_authors_alpha_times_entropy_gap():
     agent = make_crossq()
     log_prob = torch.tensor([-1.0, 0.5, 2.0])
     agent.log_alpha.data.fill_(np.log(0.3))
-    loss = agent.alpha_loss(log_prob)
+    loss = agent.variant.alpha_loss(agent.log_alpha, log_prob, agent.target_entropy)
     torch.testing.assert_close(loss, torch.tensor(0.3 * (-log_prob.mean().item() + ACT)))
     loss.backward()  # d/d log alpha = alpha (entropy - target)
     torch.testing.assert_close(agent.log_alpha.grad, torch.tensor(0.3 * (-log_prob.mean().item() + ACT)))

@@ -22,7 +22,9 @@ import pytest
 import torch
 
 from conftest import only_run, redq
-from redq_cli.algo.agent import make_agent
+from redq_cli.algo.agent import AutogradUpdate
+from redq_cli.algo.kernels.fused_update import FusedUpdate
+from redq_cli.algo.make_agent import UPDATE_IMPLEMENTATIONS, make_agent
 from redq_cli.algo.config import PRESETS, ConfigError, RunConfig, resolve_config
 from redq_cli.algo.kernels import fused_unsupported_reason, resolve_kernels
 from redq_cli.algo.kernels import speed
@@ -78,9 +80,10 @@ def test_the_presets_split_as_documented():
 def test_both_implementations_compute_the_same_update(preset, precision, tol):
     fused, fused_history = train_recording(preset_cfg(preset, precision=precision, kernels="fused"))
     plain, plain_history = train_recording(preset_cfg(preset, precision=precision, kernels="autograd"))
-    assert (fused.kernels.ran, plain.kernels.ran) == ("fused", "autograd")
+    assert (fused.kernel_choice.ran, plain.kernel_choice.ran) == ("fused", "autograd")
     assert isinstance(fused.critic_ensemble, FusedReluEnsemble) and type(plain.critic_ensemble) is CriticEnsemble
-    assert ("policy_gradient" in vars(fused)) == (precision == "fp32") and "policy_gradient" not in vars(plain)
+    assert type(fused.implementation) is FusedUpdate and type(plain.implementation) is AutogradUpdate
+    assert ("policy step: written-out gradient" in fused.update_path) == (precision == "fp32")
     for step, (got, expected) in enumerate(zip(fused_history, plain_history)):
         assert got.keys() == expected.keys()
         for key in expected:
@@ -99,9 +102,21 @@ def test_a_preset_the_fused_implementation_does_not_support_runs_and_records_aut
     why = {"droq": "dropout or LayerNorm", "crossq": "batch renormalization"}[preset]
     assert record["asked"] == "auto" and record["ran"] == "autograd" and why in record["why"]
     assert agent.update_path.startswith("autograd") and why in agent.update_path
-    assert type(agent.critic_ensemble) is CriticEnsemble and "policy_gradient" not in vars(agent)
+    assert type(agent.critic_ensemble) is CriticEnsemble and type(agent.implementation) is AutogradUpdate
     with pytest.raises(ConfigError, match=f"--kernels fused cannot run this configuration: .*{why}"):
         preset_cfg(preset, kernels="fused")
+
+
+def test_each_kernels_value_names_its_implementation_class():
+    """The seam: `--kernels` resolves to a name, the name to one class (no method replaced on an instance)."""
+    assert UPDATE_IMPLEMENTATIONS == {"autograd": AutogradUpdate, "fused": FusedUpdate}
+    for kernels, expected in (("fused", FusedUpdate), ("autograd", AutogradUpdate), ("auto", FusedUpdate)):
+        agent = make_agent(preset_cfg("sac", kernels=kernels), OBS, ACT, torch.device("cpu"))
+        assert type(agent.implementation) is expected and agent.kernel_choice.ran == expected.name
+        assert type(agent.critic_ensemble) is expected.critic_class
+        assert type(agent.target_ensemble) is expected.critic_class
+        assert not {"update", "act", "action_distribution", "policy_gradient"} & set(vars(agent))
+        assert not {"update", "action_distribution", "policy_gradient"} & set(vars(agent.implementation))
 
 
 def test_compile_runs_on_autograd_and_says_why():

@@ -9,9 +9,11 @@ import pytest
 import torch
 from torch import nn
 
-from redq_cli.algo.agent import Agent, Batch
+from redq_cli.algo.agent import Agent, critic_loss, soft_target
+from redq_cli.algo.buffer import Batch
 from redq_cli.algo.config import resolve_config
-from redq_cli.algo.kernels.fused_nets import use_fused_forward
+from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble
+from redq_cli.algo.make_agent import make_agent as build_agent
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
 
 OBS, ACT, B = 5, 2, 16
@@ -28,17 +30,21 @@ def make_agent(algo="redq", **kw) -> Agent:
     torch.manual_seed(0)
     kernels = KERNELS["kernels"] if algo != "droq" else "auto"
     cfg = resolve_config(algo, hidden=(16, 16), start_steps=256, kernels=kernels, **kw)
-    agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
-    assert agent.kernels.ran == ("autograd" if algo == "droq" else kernels)
+    agent = build_agent(cfg, OBS, ACT, torch.device("cpu"))
+    assert agent.kernel_choice.ran == ("autograd" if algo == "droq" else kernels)
     return agent
 
 
 def make_ensemble(n_critics: int, hidden, layer_norm: bool = False) -> CriticEnsemble:
     """A critic ensemble of this test's implementation (the fused one runs plain ReLU critics only)."""
-    ensemble = CriticEnsemble(n_critics, OBS, ACT, hidden, layer_norm=layer_norm)
-    if KERNELS["kernels"] == "fused" and not layer_norm:
-        use_fused_forward(ensemble)
-    return ensemble
+    fused = KERNELS["kernels"] == "fused" and not layer_norm
+    return (FusedReluEnsemble if fused else CriticEnsemble)(n_critics, OBS, ACT, hidden, layer_norm=layer_norm)
+
+
+def target_of(agent: Agent, batch: Batch, members: torch.Tensor, next_actions) -> torch.Tensor:
+    """The update's target y for `members` of the target critics (line 8), as its critic step computes it."""
+    _, next_q = agent.variant.critic_values(agent, batch, members, next_actions)
+    return soft_target(batch, next_q, next_actions, agent.alpha, agent.cfg.gamma)
 
 
 def make_batch(seed=1, terminated=None) -> Batch:
@@ -130,7 +136,7 @@ def test_target_subset_has_m_distinct_indices_and_covers_all_pairs():
     agent = make_agent(n_critics=5, m_subset=2, utd=1)
     seen = set()
     for _ in range(400):
-        idx = agent.sample_target_subset().tolist()
+        idx = agent.implementation.sample_target_subset().tolist()
         assert len(idx) == 2 and len(set(idx)) == 2 and all(0 <= i < 5 for i in idx)
         seen.add(frozenset(idx))
     assert seen == {frozenset(p) for p in itertools.combinations(range(5), 2)}
@@ -144,8 +150,8 @@ def test_target_is_min_over_the_drawn_subset_minus_entropy():
     term[:4] = 1.0
     batch = make_batch(terminated=term)
     members = torch.tensor([0, 2, 4])
-    (next_actions,) = agent.sample_next_actions([batch])
-    y = agent.compute_target(batch, members, next_actions)
+    (next_actions,) = agent.implementation.sample_next_actions([batch])
+    y = target_of(agent, batch, members, next_actions)
     log_prob = next_actions.log_prob
     expected = batch.rew + 0.99 * (1 - term) * (min(values[i] for i in (0, 2, 4)) - 0.3 * log_prob)
     torch.testing.assert_close(y, expected)
@@ -156,13 +162,13 @@ def test_target_with_m_equal_n_is_the_min_over_every_critic_in_any_order():
     """SAC's case: the subset is a permutation of all critics; the target is their plain min."""
     agent = make_agent(n_critics=3, m_subset=3, utd=1, alpha=0.2)
     batch = make_batch()
-    (next_actions,) = agent.sample_next_actions([batch])
+    (next_actions,) = agent.implementation.sample_next_actions([batch])
     with torch.no_grad():
         each = torch.stack([c(torch.cat([batch.next_obs, next_actions.action], -1)).squeeze(-1)
                             for c in separate_critics(agent.target_ensemble)])
     expected = batch.rew + 0.99 * (each.min(dim=0).values - 0.2 * next_actions.log_prob)
     for members in ([2, 0, 1], [0, 1, 2], [1, 2, 0]):
-        y = agent.compute_target(batch, torch.tensor(members), next_actions)
+        y = target_of(agent, batch, torch.tensor(members), next_actions)
         torch.testing.assert_close(y, expected)
 
 
@@ -170,7 +176,7 @@ def test_next_actions_of_all_minibatches_are_drawn_from_the_policy_at_their_next
     """One batched policy pass for G minibatches == G separate draws from pi(.|s'_g)."""
     agent = make_agent(n_critics=3, m_subset=2, utd=3)
     batches = [make_batch(s) for s in range(3)]
-    drawn = agent.sample_next_actions(batches)
+    drawn = agent.implementation.sample_next_actions(batches)
     assert len(drawn) == 3
     for batch, next_actions in zip(batches, drawn):
         assert next_actions.action.shape == batch.act.shape
@@ -195,7 +201,7 @@ def test_target_evaluates_only_m_target_critics(monkeypatch):
 
     monkeypatch.setattr(agent.target_ensemble, "forward", spy)
     batch = make_batch()
-    agent.update_critics(batch, agent.sample_next_actions([batch])[0])
+    agent.implementation.critic_step(batch, agent.implementation.sample_next_actions([batch])[0])
     assert shapes == [(2, B)]
 
 
@@ -203,8 +209,8 @@ def test_n2_m2_target_equals_sac_clipped_double_q():
     agent = make_agent("sac", alpha=0.2)
     q1, q2 = separate_critics(agent.target_ensemble)
     batch = make_batch()
-    (next_actions,) = agent.sample_next_actions([batch])
-    y = agent.compute_target(batch, agent.sample_target_subset(), next_actions)
+    (next_actions,) = agent.implementation.sample_next_actions([batch])
+    y = target_of(agent, batch, agent.implementation.sample_target_subset(), next_actions)
     a, logp = next_actions.action, next_actions.log_prob
     x = torch.cat([batch.next_obs, a], -1)
     with torch.no_grad():
@@ -216,7 +222,7 @@ def test_critic_loss_is_sum_of_per_critic_mse():
     agent = make_agent(n_critics=3, m_subset=2, utd=1)
     batch = make_batch()
     y = torch.randn(B)
-    loss, _ = agent.critic_loss(batch, y)
+    loss, _ = critic_loss(agent.critic_ensemble(batch.obs, batch.act), y)
     x = torch.cat([batch.obs, batch.act], -1)
     ref = sum(nn.functional.mse_loss(c(x).squeeze(-1), y) for c in separate_critics(agent.critic_ensemble))
     torch.testing.assert_close(loss, ref, rtol=1e-5, atol=1e-6)
@@ -267,13 +273,13 @@ def test_policy_step_leaves_critics_unchanged_and_critic_step_leaves_policy_unch
     agent = make_agent(n_critics=3, m_subset=2, utd=1)
     batch = make_batch()
     critics, policy = params(agent.critic_ensemble), params(agent.policy)
-    agent.update_policy_and_alpha(batch.obs)
+    agent.implementation.policy_and_alpha_step(batch.obs)
     assert unchanged(critics, agent.critic_ensemble)
     assert not unchanged(policy, agent.policy)
     assert all(p.grad is None or p.grad.abs().sum() == 0 for p in agent.critic_ensemble.parameters())
 
     critics, policy, targets = params(agent.critic_ensemble), params(agent.policy), params(agent.target_ensemble)
-    agent.update_critics(batch, agent.sample_next_actions([batch])[0])
+    agent.implementation.critic_step(batch, agent.implementation.sample_next_actions([batch])[0])
     assert unchanged(policy, agent.policy)
     assert not unchanged(critics, agent.critic_ensemble)
     assert not unchanged(targets, agent.target_ensemble)
@@ -285,7 +291,7 @@ def test_polyak_moves_targets_by_tau():
         for p in agent.critic_ensemble.parameters():
             p.add_(1.0)
     before_t, online = params(agent.target_ensemble), params(agent.critic_ensemble)
-    agent.polyak_update()
+    agent.implementation.polyak_update()
     for t0, o, t1 in zip(before_t, online, agent.target_ensemble.parameters()):
         torch.testing.assert_close(t1, 0.9 * t0 + 0.1 * o)
 
@@ -296,7 +302,7 @@ def test_alpha_auto_moves_towards_target_entropy():
     batch = make_batch()
     _, log_prob = agent.policy.sample(batch.obs)
     entropy_above_target = (-log_prob.mean()).item() > agent.target_entropy
-    agent.update_policy_and_alpha(batch.obs)
+    agent.implementation.policy_and_alpha_step(batch.obs)
     # entropy above the target -> alpha shrinks; below -> it grows
     assert (agent.alpha.item() < 1.0) == entropy_above_target
 
@@ -306,7 +312,7 @@ def test_joint_policy_and_alpha_backward_equals_two_separate_steps():
     agent, reference = make_agent(n_critics=3, m_subset=2, utd=1), make_agent(n_critics=3, m_subset=2, utd=1)
     obs = make_batch().obs
     torch.manual_seed(5)
-    agent.update_policy_and_alpha(obs)
+    agent.implementation.policy_and_alpha_step(obs)
 
     torch.manual_seed(5)
     action, log_prob = reference.policy.sample(obs)
@@ -330,7 +336,7 @@ def test_joint_policy_and_alpha_backward_equals_two_separate_steps():
 def test_fixed_alpha_never_changes():
     agent = make_agent(alpha=0.05, n_critics=2, m_subset=2, utd=1)
     for _ in range(3):
-        agent.update_policy_and_alpha(make_batch().obs)
+        agent.implementation.policy_and_alpha_step(make_batch().obs)
     assert agent.alpha.item() == pytest.approx(0.05)
     assert agent.alpha_optimizer is None
 
@@ -338,8 +344,9 @@ def test_fixed_alpha_never_changes():
 def test_update_runs_g_critic_steps_then_one_policy_step(monkeypatch):
     agent = make_agent(n_critics=3, m_subset=2, utd=4)
     calls = []
-    monkeypatch.setattr(agent, "update_critics", lambda b, a: calls.append("critic") or (torch.tensor(0.), torch.tensor(0.)))
-    monkeypatch.setattr(agent, "update_policy_and_alpha", lambda obs: calls.append("policy") or torch.tensor(0.))
+    monkeypatch.setattr(agent.implementation, "critic_step",
+                        lambda b, a: calls.append("critic") or (torch.tensor(0.), torch.tensor(0.)))
+    monkeypatch.setattr(agent.implementation, "policy_and_alpha_step", lambda obs: calls.append("policy") or torch.tensor(0.))
     agent.update([make_batch(s) for s in range(4)])
     assert calls == ["critic"] * 4 + ["policy"]
 

@@ -16,7 +16,7 @@ Tolerances (all on CPU):
 - the autograd-free policy trunk vs the nn.Module path: bit-identical in
   fp32, 2e-2 in bf16;
 - the policy objective's gradient written out (algo/kernels/policy_gradient.py) vs
-  autograd of Agent.policy_loss: 1e-6 (loss, log pi, every gradient).
+  autograd of the policy loss (AutogradUpdate.policy_loss): 1e-6 (loss, log pi, every gradient).
 Whole updates of the two implementations against each other: test_kernels.py.
 """
 
@@ -35,11 +35,12 @@ import torch.nn.functional as F
 
 from conftest import ROOT, redq
 from redq_cli.algo.agent import Agent
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import flops_per_update
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import resolve_config
 from redq_cli.algo.kernels.ensemble_mlp import relu_by_sign_bit_, relu_mask_backward
-from redq_cli.algo.kernels.fused_nets import distribution_without_autograd, use_fused_forward
+from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble, distribution_without_autograd
 from redq_cli.algo.nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
 from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
 from redq_cli.algo.kernels.speed import compiler_missing_reason, keep_freed_memory
@@ -68,7 +69,7 @@ def filled_buffer(seed=0, n=300) -> ReplayBuffer:
 
 def trained_agent(cfg, updates=2, seed=0) -> tuple[Agent, dict]:
     torch.manual_seed(seed)
-    agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
+    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
     buf, rng = filled_buffer(), np.random.default_rng(seed)
     out = {}
     for _ in range(updates):
@@ -107,11 +108,11 @@ def test_fp32_update_matches_the_plain_per_critic_reference(kernels):
     """Batched ensemble, one fused Adam, foreach polyak, detached critics in the policy step == the plain code."""
     cfg = small_cfg(m_subset=3, kernels=kernels)  # M = N: the target subset is all critics: no subset draws
     torch.manual_seed(0)
-    agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
-    assert agent.kernels.ran == kernels
+    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
+    assert agent.kernel_choice.ran == kernels
     ref = ReferenceREDQ(OBS, ACT, cfg.n_critics, cfg.m_subset, cfg.critic_hidden, cfg.lr, cfg.gamma, cfg.tau, None)
     copy_into_reference(agent, ref)
-    agent.sample_target_subset = lambda: torch.arange(cfg.n_critics)  # consume no RNG, like the reference
+    agent.implementation.sample_target_subset = lambda: torch.arange(cfg.n_critics)  # consume no RNG, like the reference
     buf, rng = filled_buffer(), np.random.default_rng(1)
     for _ in range(3):
         batches = buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu"))
@@ -145,7 +146,7 @@ def test_policy_step_gives_the_critics_no_gradient_and_toggles_nothing():
     cfg = small_cfg()
     agent, _ = trained_agent(cfg, updates=1)
     before = [p.grad.clone() for p in agent.critic_ensemble.parameters()]
-    agent.update_policy_and_alpha(torch.randn(cfg.batch_size, OBS))
+    agent.implementation.policy_and_alpha_step(torch.randn(cfg.batch_size, OBS))
     after = [p.grad for p in agent.critic_ensemble.parameters()]
     assert all(torch.equal(b, a) for b, a in zip(before, after))
     assert all(p.requires_grad for p in agent.critic_ensemble.parameters())
@@ -186,7 +187,7 @@ def test_policy_gradient_by_hand_equals_the_float64_gradient(alpha, clamped):
         agent.policy, agent.critic_ensemble, obs, agent.alpha, noise)
 
     torch.manual_seed(7)
-    autograd_loss, autograd_log_prob = agent.policy_loss(obs)  # the same float32 formulas, for the values
+    autograd_loss, autograd_log_prob = agent.implementation.policy_loss(obs)  # the same float32 formulas, for the values
     critic_grads = [p.grad.clone() for p in agent.critic_ensemble.parameters()]
     torch.manual_seed(7)
     loss, log_prob = policy_loss_with_gradient(agent.policy, agent.critic_ensemble, obs, agent.alpha)
@@ -232,8 +233,7 @@ def test_sign_bit_relu_and_mask_equal_torch_relu_and_its_backward(dtype):
 def test_fused_ensemble_input_gradients_match_separate_mlps():
     """The policy objective's path: gradients reach the action through the hand-written backward only."""
     torch.manual_seed(0)
-    ens = CriticEnsemble(3, OBS, ACT, (16, 16))
-    use_fused_forward(ens)
+    ens = FusedReluEnsemble(3, OBS, ACT, (16, 16))
     obs = torch.randn(8, OBS)
     act = torch.randn(8, ACT, requires_grad=True)
     q = ens(obs, act, detach_params=True)
@@ -277,7 +277,7 @@ def test_phase_timer_runs_exactly_the_update():
     agents = []
     for timed in (False, True):
         torch.manual_seed(0)
-        agent = Agent(cfg, OBS, ACT, torch.device("cpu"))
+        agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
         rng = np.random.default_rng(0)
         clock = PhaseClock()
         for _ in range(2):
@@ -285,7 +285,7 @@ def test_phase_timer_runs_exactly_the_update():
             timed_update(agent, batches, clock) if timed else agent.update(batches)
         agents.append(agent)
     assert max_diff(all_params(agents[0]), all_params(agents[1])) == 0.0
-    assert set(clock.seconds) == {"next actions", "target", "critic forward", "critic backward", "adam",
+    assert set(clock.seconds) == {"next actions", "target + critic forward", "critic backward", "adam",
                                   "polyak", "policy + alpha"}
 
 
@@ -312,7 +312,7 @@ def test_polyak_as_one_lerp_equals_the_per_parameter_loop():
             p.add_(torch.randn_like(p))
     expected = [(1 - cfg.tau) * t + cfg.tau * p
                 for t, p in zip(agent.target_ensemble.parameters(), agent.critic_ensemble.parameters())]
-    agent.polyak_update()
+    agent.implementation.polyak_update()
     assert max_diff(list(agent.target_ensemble.parameters()), expected) < 1e-6
 
 
@@ -330,7 +330,7 @@ def test_same_results_on_repeat(precision, algo):
 def test_state_dict_round_trip_continues_bit_identically():
     cfg = small_cfg()
     agent, _ = trained_agent(cfg, updates=1)
-    twin = Agent(cfg, OBS, ACT, torch.device("cpu"))
+    twin = make_agent(cfg, OBS, ACT, torch.device("cpu"))
     saved = io.BytesIO()
     torch.save(agent.state_dict(), saved)  # as a checkpoint would (state_dict() holds live optimizer tensors)
     saved.seek(0)
@@ -393,8 +393,9 @@ def test_compiled_update_matches_eager():
     cfg = small_cfg()
     eager, out_e = trained_agent(cfg)
     compiled, out_c = trained_agent(small_cfg(compile=True))
-    assert compiled.kernels.ran == "autograd" and "compile" in compiled.kernels.why
-    assert "critic_objective" in vars(compiled) and "policy_loss" in vars(compiled)  # really the compiled path
+    assert compiled.kernel_choice.ran == "autograd" and "compile" in compiled.kernel_choice.why
+    update = compiled.implementation  # really the compiled path
+    assert update.critic_objective != update.critic_objective_eager and update.policy_loss != update.policy_loss_eager
     assert max_diff(all_params(eager), all_params(compiled)) < 1e-5
     assert all(abs(float(out_e[k]) - float(out_c[k])) < 1e-4 for k in out_e)
 
@@ -441,8 +442,9 @@ def test_product_recorder_notes_every_matrix_product_and_replay_repeats_them_exa
     from floor import ProductRecorder, record_products, replayer
 
     batch, width = 32, 16
-    ensemble = CriticEnsemble(3, OBS, ACT, (width,))  # its input is broadcast to the 3 critics (stride 0)
-    use_fused_forward(ensemble)  # as the agent runs it under --kernels fused (the default where it applies)
+    # as the agent runs it under --kernels fused (the default where it applies); its input is broadcast to the
+    # 3 critics (stride 0)
+    ensemble = FusedReluEnsemble(3, OBS, ACT, (width,))
     obs, act = torch.randn(batch, OBS), torch.randn(batch, ACT)
 
     def forward_backward():

@@ -1,6 +1,6 @@
-"""The REDQ update (Algorithm 1, lines 6-12), which with N=M=2, G=1 is SAC.
+"""The agent and the REDQ update (Algorithm 1, lines 5-12), which with N=M=2, G=1 is SAC.
 
-One environment step triggers `update(batches)`:
+One environment step triggers `agent.update(batches)`:
 
     a~' ~ pi(.|s') for the s' of all G minibatches         # (line 8's sample; pi is fixed during lines 5-11)
     for each of the G minibatches:                         # line 5-6
@@ -8,24 +8,35 @@ One environment step triggers `update(batches)`:
         y = r + gamma (1 - terminated) (min_{i in M} Q_targ_i(s', a~') - alpha log pi(a~'|s'))   # line 8
         critic step on sum_i MSE(Q_i(s, a), y)             # lines 9-10
         polyak all target critics                          # line 11
-    policy step on mean_i Q_i(s, a~) - alpha log pi(a~|s)  # line 12
-    alpha step (if learned)
+    policy step on mean_i Q_i(s, a~) - alpha log pi(a~|s)  # line 12, after the G critic steps (the
+    alpha step (if learned)                                #   paper's order), on the last minibatch
 
-All randomness (subset draws, action noise, dropout) comes from torch's global
-generator, whose state the checkpoint store saves.
+CrossQ runs the same update with the parts algo/variants.py lists changed
+(no targets, one joint critic pass, min in the actor loss, its alpha loss,
+a policy delay counted over the run). All randomness (subset draws, action
+noise, dropout) comes from torch's global generator, whose state the
+checkpoint store saves.
 
-This is the reference implementation: plain autograd over the batched
-ensemble of nets.py. The N critics are one module with stacked parameters
-and one Adam, polyak is one foreach lerp, the G minibatches' next actions
-come from one policy pass, and nothing here reads a value back to the host
-(the trainer reads the returned scalars every log_every steps).
+An update implementation (the seam where the agent is built, make_agent.py)
+is a class chosen once by name; this module's `AutogradUpdate` is the
+reference one, kernels/fused_update.py's `FusedUpdate` the other. It has:
 
-The hand-written kernels are a second implementation of the same update
-(algo/kernels/): `choose_kernels`, called once at the end of `__init__`,
-replaces `critic_objective`, `policy_loss`, `policy_gradient` or
-`action_distribution` on the instance (and re-classes the critic ensembles)
-as `--kernels` and `--compile` resolve, and returns what it chose, which the
-run records (`summary`). Speed facts live there.
+    name: str                      what ran, as status.json records it ("autograd", "fused")
+    critic_class                   the CriticEnsemble (sub)class it needs; make_agent builds the
+                                   critics (and so the targets) of that class
+    __init__(self, agent)          once, after the agent's networks, temperature and optimizers exist
+    update(self, batches)          ONE environment step's whole update: all G critic steps, the
+                                   policy and alpha step(s); returns {"critic_loss", "mean_q",
+                                   "policy_loss"} as tensors, never read back to the host (the
+                                   trainer reads them every log_every steps)
+    action_distribution(self, obs) pi(.|s)'s mean and log std without gradient (acting)
+    describe(self, choice) -> str  the update path in words (status.json's agent.update_path)
+
+A new implementation (say, one compiled whole update) subclasses
+AutogradUpdate or writes these five members, and adds its name to
+make_agent.UPDATE_IMPLEMENTATIONS; it must leave the agent's state (its
+networks' and optimizers' state_dicts, log_alpha, critic_steps) as this one
+would, so checkpoints stay exchangeable.
 """
 
 from __future__ import annotations
@@ -33,25 +44,17 @@ from __future__ import annotations
 import contextlib
 import copy
 from dataclasses import dataclass
+from typing import Optional
 
 import torch
 
-from redq_cli.algo.batch_renorm import RenormSettings
+from redq_cli.algo.batch_renorm import renorm_phase
+from redq_cli.algo.buffer import Batch
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.kernels.speed import adam_options
-from redq_cli.algo.kernels.switch import choose_kernels, describe_update_path
+from redq_cli.algo.kernels import KernelChoice
+from redq_cli.algo.kernels.speed import adam_options, compiled
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy, sample_squashed_gaussian
-
-
-@dataclass
-class Batch:
-    """A minibatch of transitions; every tensor has leading shape [B]."""
-
-    obs: torch.Tensor
-    act: torch.Tensor
-    rew: torch.Tensor
-    next_obs: torch.Tensor
-    terminated: torch.Tensor  # 1.0 where the episode ended in a terminal state (not a time limit)
+from redq_cli.algo.variants import Variant
 
 
 @dataclass
@@ -60,15 +63,6 @@ class NextActions:
 
     action: torch.Tensor
     log_prob: torch.Tensor
-
-
-def build_networks(cfg: RunConfig, obs_dim: int, act_dim: int) -> tuple[TanhGaussianPolicy, CriticEnsemble]:
-    """The policy and the critic ensemble a run's config describes (training and `redq eval` alike)."""
-    renorm = RenormSettings(warmup=cfg.renorm_warmup) if cfg.batch_renorm else None
-    policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.policy_hidden, renorm=renorm)
-    critics = CriticEnsemble(cfg.n_critics, obs_dim, act_dim, cfg.critic_hidden, dropout=cfg.dropout,
-                             layer_norm=cfg.layer_norm, renorm=renorm)
-    return policy, critics
 
 
 def load_policy_and_critics(policy: TanhGaussianPolicy, critics: CriticEnsemble, state: dict) -> torch.Tensor:
@@ -82,26 +76,18 @@ def load_policy_and_critics(policy: TanhGaussianPolicy, critics: CriticEnsemble,
     return torch.as_tensor(state["log_alpha"])
 
 
-def make_agent(cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device) -> "Agent":
-    """The agent class of `cfg.algo`: CrossQ's own update (crossq.py), else Algorithm 1 (REDQ, SAC, DroQ)."""
-    if cfg.algo == "crossq":
-        from redq_cli.algo.crossq import CrossQAgent  # a cycle: crossq.py subclasses this module's Agent
-
-        return CrossQAgent(cfg, obs_dim, act_dim, device)
-    return Agent(cfg, obs_dim, act_dim, device)
-
-
 class Agent:
-    """Policy, critic ensemble, target critics, temperature and their optimizers."""
+    """Policy, critic ensemble, target critics, temperature, optimizers, and the update implementation."""
 
-    def __init__(self, cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device) -> None:
-        self.cfg = cfg
-        self.device = device
-        policy, critics = build_networks(cfg, obs_dim, act_dim)
+    def __init__(self, cfg: RunConfig, variant: Variant, policy: TanhGaussianPolicy, critics: CriticEnsemble,
+                 implementation: type, kernel_choice: KernelChoice, device: torch.device) -> None:
+        self.cfg, self.variant, self.device = cfg, variant, device
         self.policy, self.critic_ensemble = policy.to(device), critics.to(device)
-        self.target_ensemble = self.make_target_ensemble()
+        # phi_targ_i <- phi_i (line 1); CrossQ has none (its joint pass's next-state half is the bootstrap).
+        self.target_ensemble = copy.deepcopy(self.critic_ensemble).requires_grad_(False) \
+            if variant.target_networks else None
         self.log_alpha = torch.zeros((), device=device, requires_grad=cfg.alpha_auto)
-        self.target_entropy = -float(act_dim)
+        self.target_entropy = -float(policy.mean.out_features)  # -|A|
         adam = dict(lr=cfg.lr, betas=cfg.adam_betas, **adam_options(device))
         self.policy_optimizer = torch.optim.Adam(self.policy.parameters(), **adam)
         self.critic_optimizer = torch.optim.Adam(self.critic_ensemble.parameters(), **adam)
@@ -111,28 +97,14 @@ class Agent:
         if cfg.alpha is not None:
             with torch.no_grad():
                 self.log_alpha.fill_(float(torch.log(torch.tensor(cfg.alpha))))
-        # The implementation of the update, chosen once (kernels/switch.py): --kernels fused and --compile
-        # may replace methods below on this instance.
-        self.kernels = choose_kernels(cfg, self)
+        if variant.eval_mode_at_rest:
+            self.policy.eval()
+            self.critic_ensemble.eval()
+        self.critic_steps = 0  # over the whole run: a delayed policy counts these (checkpointed then)
+        self.last_policy_loss = torch.full((), float("nan"), device=device)
+        self.kernel_choice = kernel_choice
+        self.implementation = implementation(self)
 
-    def make_target_ensemble(self) -> CriticEnsemble:
-        """phi_targ_i <- phi_i (line 1); polyak-averaged after every critic step."""
-        target = copy.deepcopy(self.critic_ensemble)
-        target.requires_grad_(False)
-        self._online_params = list(self.critic_ensemble.parameters())
-        self._target_params = list(target.parameters())
-        return target
-
-    @property
-    def update_path(self) -> str:
-        """Which implementation the update runs on, in words (recorded in checkpoints and status.json)."""
-        return describe_update_path(self.kernels, self.cfg)
-
-    def summary(self) -> dict:
-        """What a run records about its agent beyond config.json: the implementation that ran, and why."""
-        return {"update_path": self.update_path, "kernels": self.kernels.record()}
-
-    # ------------------------------------------------------------------ helpers
     @property
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.detach().exp()
@@ -147,113 +119,32 @@ class Agent:
     def act(self, obs, deterministic: bool = False):
         """One action in [-1, 1] for a single observation (numpy in, numpy out)."""
         obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
-        mean, log_std = self.action_distribution(obs_t)
+        mean, log_std = self.implementation.action_distribution(obs_t)
         action = torch.tanh(mean) if deterministic else sample_squashed_gaussian(mean, log_std).action
         return action.squeeze(0).cpu().numpy()
 
-    def action_distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """pi(.|s)'s mean and log std where no gradient is needed: acting and the targets' next actions."""
-        return self.policy.distribution(obs)
-
-    # ------------------------------------------------------------------ Algorithm 1
-    def sample_target_subset(self) -> torch.Tensor:
-        """M distinct indices drawn uniformly from {0..N-1} (line 7)."""
-        return torch.randperm(self.cfg.n_critics, device=self.device)[: self.cfg.m_subset]
-
-    @torch.no_grad()
-    def sample_next_actions(self, batches: list[Batch]) -> list[NextActions]:
-        """a~' ~ pi(.|s') and log pi(a~'|s') for every minibatch, in one policy pass.
-
-        The policy (and alpha) change only after the G critic steps, so sampling
-        all G minibatches' next actions up front draws from the same
-        distribution as sampling each inside its critic step, in one large
-        matrix product instead of G small ones.
-        """
-        next_obs = torch.cat([batch.next_obs for batch in batches])
-        with self.autocast():
-            action, log_prob, *_ = sample_squashed_gaussian(*self.action_distribution(next_obs))
-        chunks = zip(action.chunk(len(batches)), log_prob.float().chunk(len(batches)))
-        return [NextActions(a, lp) for a, lp in chunks]
-
-    @torch.no_grad()
-    def compute_target(self, batch: Batch, members: torch.Tensor, next_actions: NextActions) -> torch.Tensor:
-        """y = r + gamma (1 - terminated) (min over the M target critics - alpha log pi) (line 8)."""
-        # With M = N the subset is every critic and the min ignores their order: skip picking their weights.
-        subset = None if members.shape[0] == self.cfg.n_critics else members
-        with self.autocast():
-            next_q = self.target_ensemble(batch.next_obs, next_actions.action, members=subset)
-        target_min_over_subset = next_q.float().min(dim=0).values
-        soft_value = target_min_over_subset - self.alpha * next_actions.log_prob
-        return batch.rew + self.cfg.gamma * (1.0 - batch.terminated) * soft_value
-
-    def critic_loss(self, batch: Batch, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Sum over the N critics of each critic's MSE to the shared target (line 10)."""
-        with self.autocast():
-            q = self.critic_ensemble(batch.obs, batch.act)  # [N, B]
-        q = q.float()
-        loss = ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum()
-        return loss, q.detach().mean()
-
-    def critic_objective(self, batch: Batch, members: torch.Tensor,
-                         next_actions: NextActions) -> tuple[torch.Tensor, torch.Tensor]:
-        """Lines 8-10 as one differentiable function (the unit --compile compiles)."""
-        target = self.compute_target(batch, members, next_actions)
-        return self.critic_loss(batch, target)
-
-    def update_critics(self, batch: Batch, next_actions: NextActions) -> tuple[torch.Tensor, torch.Tensor]:
-        members = self.sample_target_subset()
-        loss, mean_q = self.critic_objective(batch, members, next_actions)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.critic_optimizer.step()
-        self.polyak_update()
-        return loss.detach(), mean_q
-
-    @torch.no_grad()
-    def polyak_update(self) -> None:
-        """phi_targ <- rho phi_targ + (1 - rho) phi, all critics in one fused op (line 11)."""
-        torch._foreach_lerp_(self._target_params, self._online_params, self.cfg.tau)
-
-    def policy_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """-(mean over all N critics of Q(s, a~) - alpha log pi(a~|s)) (line 12)."""
-        with self.autocast():
-            action, log_prob = self.policy.sample(obs)
-            # The critics receive no gradient from the policy objective.
-            q_mean = self.critic_ensemble(obs, action, detach_params=True).float().mean(dim=0)
-        log_prob = log_prob.float()
-        return (self.alpha * log_prob - q_mean).mean(), log_prob.detach()
-
-    def policy_gradient(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The policy loss and log pi(a~|s), with the loss's gradient accumulated into the policy's .grad."""
-        loss, log_prob = self.policy_loss(obs)
-        loss.backward()
-        return loss.detach(), log_prob
-
-    def update_policy_and_alpha(self, obs: torch.Tensor) -> torch.Tensor:
-        self.policy_optimizer.zero_grad(set_to_none=True)
-        loss, log_prob = self.policy_gradient(obs)
-        if self.alpha_optimizer is not None:
-            # log pi is detached here and alpha is detached in the policy loss: each gets its own loss's gradient.
-            self.alpha_optimizer.zero_grad(set_to_none=True)
-            self.alpha_loss(log_prob).backward()
-        self.policy_optimizer.step()
-        if self.alpha_optimizer is not None:
-            self.alpha_optimizer.step()
-        return loss
-
-    def alpha_loss(self, log_prob: torch.Tensor) -> torch.Tensor:
-        """-log alpha (log pi + target entropy): its gradient moves alpha towards the target entropy."""
-        return -(self.log_alpha * (log_prob + self.target_entropy)).mean()
-
     def update(self, batches: list[Batch]) -> dict[str, torch.Tensor]:
-        """G critic steps, then one policy (and alpha) step on the last minibatch."""
-        for batch, next_actions in zip(batches, self.sample_next_actions(batches)):
-            critic_loss, mean_q = self.update_critics(batch, next_actions)
-        policy_loss = self.update_policy_and_alpha(batches[-1].obs)
-        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": policy_loss}
+        """One environment step's update (the module docstring), on the chosen implementation."""
+        return self.implementation.update(batches)
+
+    @property
+    def update_path(self) -> str:
+        """Which implementation the update runs on, in words (recorded in checkpoints and status.json)."""
+        return self.implementation.describe(self.kernel_choice)
+
+    def summary(self) -> dict:
+        """What a run records about its agent beyond config.json: the implementation that ran, and why."""
+        summary = {"update_path": self.update_path, "kernels": self.kernel_choice.record()}
+        if self.variant.delayed_policy:
+            summary.update(critic_steps=self.critic_steps, policy_steps=self.critic_steps // self.cfg.policy_delay)
+        if self.critic_ensemble.batch_renorm:
+            summary["batch_renorm"] = {"critics": renorm_phase(self.critic_ensemble),
+                                       "policy": renorm_phase(self.policy)}
+        return summary
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:
+        # Batch-renorm running statistics and call counters are buffers inside the two networks' states.
         state = {
             "policy": self.policy.state_dict(),
             "critic_ensemble": self.critic_ensemble.state_dict(),
@@ -265,6 +156,9 @@ class Agent:
             state["target_ensemble"] = self.target_ensemble.state_dict()
         if self.alpha_optimizer is not None:
             state["alpha_optimizer"] = self.alpha_optimizer.state_dict()
+        if self.variant.delayed_policy:
+            state.update(critic_steps=torch.tensor(self.critic_steps),
+                         last_policy_loss=self.last_policy_loss.detach().clone())
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -277,3 +171,141 @@ class Agent:
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
         if self.alpha_optimizer is not None:
             self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+        if self.variant.delayed_policy:
+            self.critic_steps = int(state["critic_steps"])
+            self.last_policy_loss = state["last_policy_loss"].to(self.device)
+
+
+def soft_target(batch: Batch, next_q: torch.Tensor, next_actions: NextActions, alpha: torch.Tensor,
+                gamma: float) -> torch.Tensor:
+    """y = r + gamma (1 - terminated) (min over next_q's critics - alpha log pi(a~'|s')) (line 8); no gradient."""
+    soft_value = next_q.min(dim=0).values - alpha * next_actions.log_prob
+    return batch.rew + gamma * (1.0 - batch.terminated) * soft_value
+
+
+def critic_loss(q: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sum over the N critics of each critic's MSE to the shared target (line 10), and the mean Q."""
+    return ((q - target.unsqueeze(0)) ** 2).mean(dim=1).sum(), q.detach().mean()
+
+
+class AutogradUpdate:
+    """The reference implementation: plain autograd over the batched ensemble of nets.py.
+
+    The N critics are one module with stacked parameters and one Adam, polyak is one foreach lerp, the G
+    minibatches' next actions come from one policy pass, and nothing here reads a value back to the host.
+    With --compile the two differentiable functions (critic objective, policy loss) run through
+    torch.compile (kernels/speed.py).
+    """
+
+    name = "autograd"
+    critic_class = CriticEnsemble
+
+    def __init__(self, agent: Agent) -> None:
+        self.agent, self.cfg, self.variant = agent, agent.cfg, agent.variant
+        self._online_params = list(agent.critic_ensemble.parameters())
+        self._target_params = list(agent.target_ensemble.parameters()) if agent.target_ensemble is not None else []
+        self.critic_objective = self.critic_objective_eager
+        self.policy_loss = self.policy_loss_eager
+        if self.cfg.compile:
+            self.critic_objective = compiled(self.critic_objective_eager, agent.device)
+            self.policy_loss = compiled(self.policy_loss_eager, agent.device)
+
+    def update(self, batches: list[Batch]) -> dict[str, torch.Tensor]:
+        """G critic steps; the policy and alpha step after the last (or, CrossQ, every policy_delay-th)."""
+        agent, delayed = self.agent, self.variant.delayed_policy
+        # With the policy fixed during the G critic steps, all next actions come from one policy pass.
+        up_front = None if delayed else self.sample_next_actions(batches)
+        for g, batch in enumerate(batches):
+            next_actions = self.sample_next_actions([batch])[0] if delayed else up_front[g]
+            critic_loss, mean_q = self.critic_step(batch, next_actions)
+            due = agent.critic_steps % self.cfg.policy_delay == 0 if delayed else g == len(batches) - 1
+            if due:
+                agent.last_policy_loss = self.policy_and_alpha_step(batch.obs)
+        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": agent.last_policy_loss}
+
+    @torch.no_grad()
+    def sample_next_actions(self, batches: list[Batch]) -> list[NextActions]:
+        """a~' ~ pi(.|s') and log pi(a~'|s') for every minibatch given, in one policy pass.
+
+        The policy (and alpha) change only after the G critic steps, so sampling all G minibatches' next
+        actions up front draws from the same distribution as sampling each inside its critic step, in one
+        large matrix product instead of G small ones.
+        """
+        next_obs = torch.cat([batch.next_obs for batch in batches])
+        with self.agent.autocast():
+            action, log_prob = sample_squashed_gaussian(*self.action_distribution(next_obs))
+        chunks = zip(action.chunk(len(batches)), log_prob.float().chunk(len(batches)))
+        return [NextActions(a, lp) for a, lp in chunks]
+
+    def sample_target_subset(self) -> torch.Tensor:
+        """M distinct indices drawn uniformly from {0..N-1} (line 7)."""
+        return torch.randperm(self.cfg.n_critics, device=self.agent.device)[: self.cfg.m_subset]
+
+    def target_members(self) -> Optional[torch.Tensor]:
+        """The target critics of one critic step: a fresh subset (line 7); None for all of them."""
+        if not self.variant.target_networks:
+            return None  # CrossQ: the joint pass evaluates every online critic
+        members = self.sample_target_subset()
+        # With M = N the subset is every critic and the min ignores their order: skip picking their weights.
+        return None if members.shape[0] == self.cfg.n_critics else members
+
+    def critic_step(self, batch: Batch, next_actions: NextActions) -> tuple[torch.Tensor, torch.Tensor]:
+        """Lines 7-11: the subset, the target, one Adam step on the critic loss, polyak."""
+        agent = self.agent
+        with self.variant.critic_step_mode(agent):
+            loss, mean_q = self.critic_objective(batch, self.target_members(), next_actions)
+        agent.critic_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        agent.critic_optimizer.step()
+        if self._target_params:
+            self.polyak_update()
+        agent.critic_steps += 1
+        return loss.detach(), mean_q
+
+    def critic_objective_eager(self, batch: Batch, members: Optional[torch.Tensor], next_actions: NextActions):
+        """Lines 8-10 as one differentiable function (the unit --compile compiles): the loss and mean Q."""
+        q, next_q = self.variant.critic_values(self.agent, batch, members, next_actions)
+        return critic_loss(q, soft_target(batch, next_q, next_actions, self.agent.alpha, self.cfg.gamma))
+
+    @torch.no_grad()
+    def polyak_update(self) -> None:
+        """phi_targ <- rho phi_targ + (1 - rho) phi, all critics in one fused op (line 11)."""
+        torch._foreach_lerp_(self._target_params, self._online_params, self.cfg.tau)
+
+    def policy_and_alpha_step(self, obs: torch.Tensor) -> torch.Tensor:
+        """Line 12 and the temperature: one Adam step each; the policy loss."""
+        agent = self.agent
+        with self.variant.policy_step_mode(agent):
+            agent.policy_optimizer.zero_grad(set_to_none=True)
+            loss, log_prob = self.policy_gradient(obs)
+            if agent.alpha_optimizer is not None:
+                # log pi is detached here and alpha in the policy loss: each gets its own loss's gradient.
+                agent.alpha_optimizer.zero_grad(set_to_none=True)
+                self.variant.alpha_loss(agent.log_alpha, log_prob, agent.target_entropy).backward()
+            agent.policy_optimizer.step()
+            if agent.alpha_optimizer is not None:
+                agent.alpha_optimizer.step()
+        return loss
+
+    def policy_loss_eager(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """-(the critics' Q(s, a~), mean or min, - alpha log pi(a~|s)) (line 12), and log pi detached."""
+        agent = self.agent
+        with agent.autocast():
+            action, log_prob = agent.policy.sample(obs)
+            # The critics receive no gradient from the policy objective.
+            q = self.variant.actor_q(agent.critic_ensemble(obs, action, detach_params=True).float())
+        log_prob = log_prob.float()
+        return (agent.alpha * log_prob - q).mean(), log_prob.detach()
+
+    def policy_gradient(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The policy loss and log pi(a~|s), with the loss's gradient accumulated into the policy's .grad."""
+        loss, log_prob = self.policy_loss(obs)
+        loss.backward()
+        return loss.detach(), log_prob
+
+    def action_distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """pi(.|s)'s mean and log std where no gradient is needed: acting and the targets' next actions."""
+        return self.agent.policy.distribution(obs)
+
+    def describe(self, choice: KernelChoice) -> str:
+        return f"autograd: {choice.why}" + ("; torch.compile" if self.cfg.compile else "")

@@ -8,12 +8,23 @@ previous checkpoint (`rows(start, stop)`), never the whole buffer again.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from redq_cli.algo.agent import Batch
 from redq_cli.algo.config import ConfigError
+
+
+@dataclass
+class Batch:
+    """A minibatch of transitions; every tensor has leading shape [B]."""
+
+    obs: torch.Tensor
+    act: torch.Tensor
+    rew: torch.Tensor
+    next_obs: torch.Tensor
+    terminated: torch.Tensor  # 1.0 where the episode ended in a terminal state (not a time limit)
 
 
 def physical_memory_bytes() -> int:
@@ -23,7 +34,8 @@ def physical_memory_bytes() -> int:
     except (ValueError, OSError, AttributeError):
         return 0
 
-FIELDS = ("obs", "act", "rew", "next_obs", "terminated")
+
+TRANSITION_FIELDS = ("obs", "act", "rew", "next_obs", "terminated")
 
 
 class ReplayBuffer:
@@ -70,7 +82,7 @@ class ReplayBuffer:
         idx = rng.integers(0, self.size, size=n_batches * batch_size)
         tensors = {k: torch.from_numpy(v[idx]).to(device, non_blocking=True) for k, v in self.data.items()}
         shaped = {k: t.view(n_batches, batch_size, *t.shape[1:]) for k, t in tensors.items()}
-        return [Batch(**{k: shaped[k][g] for k in FIELDS}) for g in range(n_batches)]
+        return [Batch(**{k: shaped[k][g] for k in TRANSITION_FIELDS}) for g in range(n_batches)]
 
     # ------------------------------------------------------------------ checkpoint support
     def rows(self, start: int, stop: int) -> dict[str, np.ndarray]:
@@ -84,6 +96,6 @@ class ReplayBuffer:
         """Inverse of `rows`: write transitions number start.. into their slots."""
         count = len(rows["rew"])
         slots = np.arange(start, start + count) % self.capacity
-        for k in FIELDS:
+        for k in TRANSITION_FIELDS:
             self.data[k][slots] = rows[k]
         self.added = max(self.added, start + count)

@@ -14,8 +14,9 @@ tiny share of the work. Weights are always fp32 (autocast casts copies).
 
 This is the reference implementation: plain autograd ops, whatever the
 grad mode or the compiler. The fused implementation (algo/kernels/, chosen
-once per run by `--kernels`) subclasses these modules; nothing here branches
-on it.
+once per run by `--kernels` where the agent is built) subclasses
+`CriticEnsemble` and builds that subclass from the start; nothing here
+branches on it.
 """
 
 from __future__ import annotations
@@ -78,17 +79,17 @@ class CriticEnsemble(nn.Module):
         if self.batch_renorm:
             x = self.renorms[0](x, detach_params)
         for layer in hidden_layers:
-            w, b = self._pick(self.weights[layer], self.biases[layer], members, detach_params)
+            w, b = self.pick(self.weights[layer], self.biases[layer], members, detach_params)
             x = torch.baddbmm(b, x, w)
             if self.dropout > 0:
                 x = F.dropout(x, p=self.dropout, training=self.training)
             if self.layer_norm:
-                g, beta = self._pick(self.norm_weights[layer], self.norm_biases[layer], members, detach_params)
+                g, beta = self.pick(self.norm_weights[layer], self.norm_biases[layer], members, detach_params)
                 x = F.layer_norm(x, x.shape[-1:]) * g + beta
             x = torch.relu_(x)  # in place: x is a fresh intermediate; saves one [K, B, width] buffer
             if self.batch_renorm:
                 x = self.renorms[layer + 1](x, detach_params)
-        w, b = self._pick(self.weights[output_layer], self.biases[output_layer], members, detach_params)
+        w, b = self.pick(self.weights[output_layer], self.biases[output_layer], members, detach_params)
         with full_precision(x):
             q = torch.baddbmm(b, x.float(), w)
         return q.squeeze(-1)
@@ -107,28 +108,14 @@ class CriticEnsemble(nn.Module):
     def batch_renorm(self) -> bool:
         return len(self.renorms) > 0
 
-    def stacked_params(self, members: Optional[torch.Tensor] = None, detach: bool = False) -> list[torch.Tensor]:
-        """[W_1, b_1, ..., W_out, b_out] of the critics in `members` (all when None), in layer order."""
-        params = []
-        for w, b in zip(self.weights, self.biases):
-            params.extend(self._pick(w, b, members, detach))
-        return params
-
     @staticmethod
-    def _pick(first: torch.Tensor, second: torch.Tensor, members: Optional[torch.Tensor], detach: bool):
+    def pick(first: torch.Tensor, second: torch.Tensor, members: Optional[torch.Tensor], detach: bool):
+        """A layer's two stacked tensors for the critics in `members` (all when None), detached if asked."""
         if members is not None:  # index_select copies whole rows: ~5x faster than first[members] here
             first, second = first.index_select(0, members), second.index_select(0, members)
         if detach:
             first, second = first.detach(), second.detach()
         return first, second
-
-
-def compute_dtype(x: torch.Tensor) -> torch.dtype:
-    """bf16 under bf16 autocast (--precision bf16), else fp32."""
-    device = x.device.type
-    if torch.is_autocast_enabled(device) and torch.get_autocast_dtype(device) == torch.bfloat16:
-        return torch.bfloat16
-    return torch.float32
 
 
 def full_precision(x: torch.Tensor):
@@ -146,27 +133,34 @@ def mlp(sizes: Sequence[int]) -> nn.Sequential:
 
 
 class SquashedSample(NamedTuple):
-    """a = tanh(u), u = mean + std * noise, and log pi(a); `noise` and `std` for a gradient written out."""
+    """a = tanh(u), u = mean + std * noise, and log pi(a)."""
 
     action: torch.Tensor
     log_prob: torch.Tensor
-    noise: torch.Tensor
-    std: torch.Tensor
 
 
-def sample_squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor,
-                             generator: Optional[torch.Generator] = None) -> SquashedSample:
-    """The reparameterised draw of pi(.|s) from its mean and log std: noise ~ N(0, I) from torch's global
-    generator, or from `generator` (the seeded stochastic episodes of `redq eval`/`render`).
+def standard_noise(mean: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
+    """noise ~ N(0, I) shaped like `mean`: from torch's global generator, or from `generator` (the seeded
+    stochastic episodes of `redq eval`/`render`).
 
     The one place the policy's action noise is drawn (`TanhGaussianPolicy.sample`, the agent's acting and
     next actions, the written-out policy gradient): every implementation consumes the same random stream.
     """
-    std = log_std.exp()
-    noise = torch.randn_like(mean) if generator is None else torch.randn(
-        mean.shape, generator=generator, device=generator.device, dtype=mean.dtype).to(mean.device)
-    pre_tanh = mean + std * noise
-    return SquashedSample(torch.tanh(pre_tanh), squashed_gaussian_log_prob(mean, log_std, pre_tanh), noise, std)
+    if generator is None:
+        return torch.randn_like(mean)
+    return torch.randn(mean.shape, generator=generator, device=generator.device, dtype=mean.dtype).to(mean.device)
+
+
+def squash(mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor) -> SquashedSample:
+    """The reparameterised draw of pi(.|s) for given standard noise: a = tanh(mean + std * noise), log pi(a)."""
+    pre_tanh = mean + log_std.exp() * noise
+    return SquashedSample(torch.tanh(pre_tanh), squashed_gaussian_log_prob(mean, log_std, pre_tanh))
+
+
+def sample_squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor,
+                             generator: Optional[torch.Generator] = None) -> SquashedSample:
+    """A reparameterised draw of pi(.|s) from its mean and log std (noise from `standard_noise`)."""
+    return squash(mean, log_std, standard_noise(mean, generator))
 
 
 def squashed_gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, pre_tanh: torch.Tensor) -> torch.Tensor:

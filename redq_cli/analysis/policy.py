@@ -3,8 +3,8 @@
 Loading
   `load_policy` builds the networks from the run's config.json and fills
   them from one checkpoint (`latest`, `best` or a step number) through the
-  agent's own state layout (algo/agent.py: `build_networks`,
-  `load_policy_and_critics`). It reads config.json, meta.json and state.pt
+  agent's own state layout (algo/make_agent.py's `build_networks`,
+  algo/agent.py's `load_policy_and_critics`). It reads config.json, meta.json and state.pt
   only (torch.load with weights_only=True), through the checkpoint store,
   which keeps every path inside the run folder; the replay buffer is not
   read. Another process may be training the run, so nothing is changed: a
@@ -31,7 +31,8 @@ from typing import Any, Callable, Iterator, Optional
 import numpy as np
 import torch
 
-from redq_cli.algo.agent import build_networks, load_policy_and_critics
+from redq_cli.algo.agent import load_policy_and_critics
+from redq_cli.algo.make_agent import build_networks
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.envs import ActionScaler, make_env
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy

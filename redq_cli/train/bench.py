@@ -33,7 +33,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from redq_cli.algo.agent import make_agent
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import RunConfig
 from redq_cli.algo.envs import ActionScaler, make_env
@@ -178,7 +178,7 @@ def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
             "env_id": cfg.env_id, "algo": cfg.algo, "n_critics": cfg.n_critics, "m_subset": cfg.m_subset,
             "utd": cfg.utd, "batch_size": cfg.batch_size,
             "policy_hidden": list(cfg.policy_hidden), "critic_hidden": list(cfg.critic_hidden),
-            "precision": cfg.precision, "compile": cfg.compile, "kernels": agent.kernels.ran, "device": str(device),
+            "precision": cfg.precision, "compile": cfg.compile, "kernels": agent.kernel_choice.ran, "device": str(device),
             "threads": torch.get_num_threads(), "steps": opts.steps, "warmup": opts.warmup,
             "prefill": cfg.start_steps, "torch": torch.__version__, "machine": platform.processor() or platform.machine(),
         },

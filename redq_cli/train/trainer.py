@@ -16,7 +16,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 import torch
 
-from redq_cli.algo.agent import make_agent
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.errors import CheckpointCorrupt, refuse_if_out_of_memory

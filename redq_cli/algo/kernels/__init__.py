@@ -1,11 +1,12 @@
 """The update's second implementation: hand-written kernels, chosen once per run by `--kernels`.
 
-The reference implementation is algo/agent.py with algo/nets.py: plain
-autograd over the batched ensemble (stacked parameters, one `baddbmm` per
-layer), the policy always through its modules. This package holds the
-other one and the speed plumbing around both; `switch.choose_kernels`
-installs it on an agent once, at construction, and nothing inside a model
-branches on it afterwards.
+The reference implementation is algo/agent.py's `AutogradUpdate` with
+algo/nets.py: plain autograd over the batched ensemble (stacked parameters,
+one `baddbmm` per layer), the policy always through its modules. This
+package holds the other one, `fused_update.FusedUpdate`, and the speed
+plumbing around both; algo/make_agent.py picks one of them by the name
+`resolve_kernels` returns, once, when it builds the agent, and nothing inside
+a model branches on it afterwards.
 
 The fused implementation (`--kernels fused`) changes how the same numbers
 are computed, not what is computed (tests/test_kernels.py runs both from the
@@ -18,6 +19,7 @@ same seed and compares losses, gradients and weights):
 - fused_nets.py: the ensemble module that runs ensemble_mlp.py, and the
   policy trunk for acting and for the targets' next actions without
   autograd (explicit casts, sign-bit ReLU);
+- fused_update.py: the implementation that puts those together;
 - speed.py, used by both implementations: fused Adam, `torch.compile` and
   its CUDA-graph wrapper, and the glibc setting (`keep_freed_memory`) that
   the training session applies to its process.

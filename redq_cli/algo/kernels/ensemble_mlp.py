@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import torch
 
+from redq_cli.algo.nets import full_precision
+
 _SIGNED_VIEW = {torch.float32: torch.int32, torch.bfloat16: torch.int16}
 
 
@@ -52,10 +54,6 @@ def relu_mask_backward(grad: torch.Tensor, relu_out: torch.Tensor) -> torch.Tens
     return torch.ops.aten.threshold_backward(grad.view(ints), relu_out.view(ints), 0).view(grad.dtype)
 
 
-def _no_autocast(x: torch.Tensor):
-    return torch.autocast(device_type=x.device.type, enabled=False)
-
-
 def _forward(x: torch.Tensor, params: tuple[torch.Tensor, ...], dtype: torch.dtype):
     """q and what backward needs: the hidden weights cast once, the input of every layer, h_L in fp32."""
     hidden_params = [p.to(dtype) for p in params[:-2]]  # one cast per update, reused by backward
@@ -72,7 +70,7 @@ class EnsembleReluMLP(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x: torch.Tensor, dtype: torch.dtype, *params: torch.Tensor) -> torch.Tensor:
-        with _no_autocast(x):
+        with full_precision(x):
             q, hidden_params, activations, last = _forward(x, params, dtype)
         ctx.dtype, ctx.n_activations = dtype, len(activations)
         ctx.save_for_backward(*activations, last, *hidden_params[0::2], params[-2])
@@ -82,7 +80,7 @@ class EnsembleReluMLP(torch.autograd.Function):
     def backward(ctx, grad_q: torch.Tensor):
         n, saved = ctx.n_activations, ctx.saved_tensors
         activations, last, hidden_weights, w_out = saved[:n], saved[n], saved[n + 1:-1], saved[-1]
-        with _no_autocast(grad_q):
+        with full_precision(grad_q):
             grad_x, grads = _backward(grad_q.contiguous(), activations, last, hidden_weights, w_out, ctx.dtype,
                                       needs_x=ctx.needs_input_grad[0], needs_params=any(ctx.needs_input_grad[2:]))
         return (grad_x, None, *grads)
@@ -114,7 +112,7 @@ def _backward(grad_q, activations, last, hidden_weights, w_out, dtype, needs_x: 
 def q_and_input_gradient(x: torch.Tensor, params: list[torch.Tensor], dtype: torch.dtype,
                          grad_q: float) -> tuple[torch.Tensor, torch.Tensor]:
     """q[K, B] and d(sum(grad_q * q))/dx[K, B, in] for a constant grad_q, without autograd (no weight gradients)."""
-    with _no_autocast(x):
+    with full_precision(x):
         q, hidden_params, activations, last = _forward(x, tuple(params), dtype)
         grad_x, _ = _backward(torch.full_like(q, grad_q), activations, last, hidden_params[0::2], params[-2], dtype,
                               needs_x=True, needs_params=False)
@@ -125,5 +123,5 @@ def ensemble_relu_mlp(x: torch.Tensor, params: list[torch.Tensor], dtype: torch.
     """q[K, B] for x[K, B, in]; params = [W_1, b_1, ..., W_out, b_out] as [K, in, out] / [K, 1, out]."""
     if torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in params)):
         return EnsembleReluMLP.apply(x, dtype, *params).squeeze(-1)
-    with _no_autocast(x):
+    with full_precision(x):
         return _forward(x, tuple(params), dtype)[0].squeeze(-1)

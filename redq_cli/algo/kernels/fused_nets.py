@@ -2,9 +2,11 @@
 
 - `FusedReluEnsemble`: a plain ReLU `CriticEnsemble` (no dropout, LayerNorm
   or batch renorm) whose forward runs ensemble_mlp.py's fused forward and
-  hand-written backward. `use_fused_forward` re-classes an ensemble the
-  agent already built, in place (as torch.nn.utils.parametrize does), so
-  its parameters, the optimizer over them and the state_dict keys stay.
+  hand-written backward. The fused implementation names it as its critic
+  class, so make_agent.py builds it from the start: same constructor, same
+  initialisation draws, same parameters and state_dict keys.
+- `stacked_params` and `compute_dtype`: the ensemble's weights as the flat
+  list the kernels take, and the dtype they compute in.
 - `distribution_without_autograd`: pi(.|s) for acting and for the targets'
   next actions (no gradient), with the trunk's casts written out and the
   sign-bit ReLU. Same numbers as `policy.distribution` (bit for bit in fp32),
@@ -21,23 +23,39 @@ import torch
 from torch import nn
 
 from redq_cli.algo.kernels.ensemble_mlp import ensemble_relu_mlp, relu_by_sign_bit_
-from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy, compute_dtype, full_precision
+from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy, full_precision
+
+
+def compute_dtype(x: torch.Tensor) -> torch.dtype:
+    """bf16 under bf16 autocast (--precision bf16), else fp32."""
+    device = x.device.type
+    if torch.is_autocast_enabled(device) and torch.get_autocast_dtype(device) == torch.bfloat16:
+        return torch.bfloat16
+    return torch.float32
+
+
+def stacked_params(ensemble: CriticEnsemble, members: Optional[torch.Tensor] = None,
+                   detach: bool = False) -> list[torch.Tensor]:
+    """[W_1, b_1, ..., W_out, b_out] of the critics in `members` (all when None), in layer order."""
+    params = []
+    for w, b in zip(ensemble.weights, ensemble.biases):
+        params.extend(ensemble.pick(w, b, members, detach))
+    return params
 
 
 class FusedReluEnsemble(CriticEnsemble):
     """N plain ReLU critics evaluated by ensemble_mlp.py (fused forward, hand-written backward)."""
 
+    def __init__(self, n_critics: int, obs_dim: int, act_dim: int, hidden, dropout: float = 0.0,
+                 layer_norm: bool = False, renorm=None) -> None:
+        if dropout > 0 or layer_norm or renorm is not None:
+            raise ValueError("the fused ensemble kernels handle plain ReLU critics only (no dropout, LayerNorm, renorm)")
+        super().__init__(n_critics, obs_dim, act_dim, hidden)
+
     def forward(self, obs: torch.Tensor, act: torch.Tensor,
                 members: Optional[torch.Tensor] = None, detach_params: bool = False) -> torch.Tensor:
         x = self.joint_input(obs, act, members)
-        return ensemble_relu_mlp(x, self.stacked_params(members, detach_params), compute_dtype(x))
-
-
-def use_fused_forward(ensemble: CriticEnsemble) -> None:
-    """Run `ensemble` through the fused kernels from now on (its parameters and state stay the same objects)."""
-    if ensemble.dropout > 0 or ensemble.layer_norm or ensemble.batch_renorm:
-        raise ValueError("the fused ensemble kernels handle plain ReLU critics only (no dropout, LayerNorm, renorm)")
-    ensemble.__class__ = FusedReluEnsemble
+        return ensemble_relu_mlp(x, stacked_params(self, members, detach_params), compute_dtype(x))
 
 
 def trunk_outputs_without_autograd(policy: TanhGaussianPolicy, obs: torch.Tensor) -> list[torch.Tensor]:

@@ -1,4 +1,4 @@
-"""The policy objective's gradient written out: the fused implementation of `Agent.policy_gradient`.
+"""The policy objective's gradient written out: the fused implementation's policy gradient (fp32).
 
 The objective (Algorithm 1, line 12) over B observations and the N critics:
 
@@ -15,14 +15,13 @@ the mean's gradient):
     dL/dlog_sigma = (c sigma eps - alpha / B), where log_sigma is inside its clamp, else 0
 
 and from the two heads back through the ReLU trunk like any MLP. This is
-the same gradient that autograd computes for `Agent.policy_loss` (a test
+the same gradient that autograd computes for the policy loss in algo/agent.py (a test
 checks it to 1e-6), from one pass each way and no autograd graph: the
 policy step is about 40% of a SAC environment step on the development CPU,
 and autograd's ~200 operations for it are mostly small ones.
 
-It is the fused implementation's policy step in fp32 (algo/kernels/switch.py
-installs it); under bf16 the fused implementation keeps the policy step on
-autograd.
+It is the fused implementation's policy step in fp32 (kernels/fused_update.py);
+under bf16 the fused implementation keeps the policy step on autograd.
 """
 
 from __future__ import annotations
@@ -31,28 +30,32 @@ import torch
 from torch import nn
 
 from redq_cli.algo.kernels.ensemble_mlp import q_and_input_gradient, relu_mask_backward
-from redq_cli.algo.kernels.fused_nets import trunk_outputs_without_autograd
-from redq_cli.algo.nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGaussianPolicy, sample_squashed_gaussian
+from redq_cli.algo.kernels.fused_nets import stacked_params, trunk_outputs_without_autograd
+from redq_cli.algo.nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGaussianPolicy, squash, standard_noise
 
 
 @torch.no_grad()
 def policy_loss_with_gradient(policy: TanhGaussianPolicy, critic_ensemble: CriticEnsemble, obs: torch.Tensor,
                               alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """L and log pi(a~|s), as `Agent.policy_loss` returns them, with every policy parameter's .grad set to dL/dtheta.
+    """L and log pi(a~|s), as the autograd policy loss returns them, with every policy parameter's .grad set
+    to dL/dtheta.
 
-    The action noise comes from `nets.sample_squashed_gaussian`, the draw `policy.sample` makes, so the
-    random stream is the autograd path's. The critics get no gradient.
+    The action noise comes from `nets.standard_noise` and the action from `nets.squash`, as in
+    `policy.sample`, so the random stream is the autograd path's. The critics get no gradient.
     """
     layers = [module for module in policy.trunk if isinstance(module, nn.Linear)]  # each followed by a ReLU
     outputs = trunk_outputs_without_autograd(policy, obs)
     h, layer_inputs = outputs[-1], [obs, *outputs[:-1]]
     head_weight, head_bias = policy.joint_heads()
     mean, raw_log_std = torch.addmm(head_bias, h, head_weight.t()).chunk(2, dim=-1)
-    action, log_prob, noise, std = sample_squashed_gaussian(mean, raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX))
+    log_std = raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+    noise = standard_noise(mean)
+    action, log_prob = squash(mean, log_std, noise)
+    std = log_std.exp()
 
     n_critics, batch = critic_ensemble.n_critics, obs.shape[0]
     critic_input = torch.cat([obs, action], dim=-1).unsqueeze(0).expand(n_critics, batch, -1)
-    q, grad_input = q_and_input_gradient(critic_input, critic_ensemble.stacked_params(detach=True),
+    q, grad_input = q_and_input_gradient(critic_input, stacked_params(critic_ensemble, detach=True),
                                          torch.float32, grad_q=-1.0 / (batch * n_critics))
     loss = (alpha * log_prob - q.mean(dim=0)).mean()
 

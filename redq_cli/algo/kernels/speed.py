@@ -3,8 +3,8 @@
 - `adam_options`: fused Adam (one kernel per stacked parameter tensor) where
   this torch supports it, else the multi-tensor `foreach` Adam.
 - `compiled`: `torch.compile` of one of the update's differentiable
-  functions (`--compile`; switch.py wraps the agent's critic objective and
-  policy loss). Random numbers inside compiled code are drawn by eager torch
+  functions (`--compile`; agent.py's AutogradUpdate wraps its critic
+  objective and policy loss). Random numbers inside compiled code are drawn by eager torch
   (`fallback_random`), so a compiled run consumes the same random stream as
   an eager one and agrees with it to float tolerance.
 - CUDA graphs: only on CUDA with `--compile` and REDQ_CUDA_GRAPHS=1 in the

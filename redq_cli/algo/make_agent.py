@@ -1,0 +1,47 @@
+"""`make_agent`: where an agent is built from its config, and the one place its update implementation is chosen.
+
+    variant         variants.variant_of(cfg.algo): Algorithm 1 (REDQ, SAC, DroQ) or CrossQ
+    implementation  UPDATE_IMPLEMENTATIONS[name], the name `--kernels` resolves to (kernels/__init__.py:
+                    `auto` is fused wherever it supports the run); the classes' interface is written
+                    out in algo/agent.py's docstring
+    networks        build_networks, with the implementation's critic class
+
+It sits above agent.py, variants.py and kernels/ and is imported by the trainer, `redq bench` and the bench/
+scripts; analysis/policy.py uses `build_networks` alone to play a saved policy.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from redq_cli.algo.agent import Agent, AutogradUpdate
+from redq_cli.algo.batch_renorm import RenormSettings
+from redq_cli.algo.config import RunConfig
+from redq_cli.algo.kernels import resolve_kernels
+from redq_cli.algo.kernels.fused_update import FusedUpdate
+from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy
+from redq_cli.algo.variants import variant_of
+
+# What `--kernels` resolves to (KernelChoice.ran) -> the implementation of one environment step's update.
+UPDATE_IMPLEMENTATIONS = {AutogradUpdate.name: AutogradUpdate, FusedUpdate.name: FusedUpdate}
+
+
+def build_networks(cfg: RunConfig, obs_dim: int, act_dim: int,
+                   critic_class: type = CriticEnsemble) -> tuple[TanhGaussianPolicy, CriticEnsemble]:
+    """The policy and the critic ensemble a run's config describes (training and `redq eval` alike)."""
+    renorm = RenormSettings(warmup=cfg.renorm_warmup) if cfg.batch_renorm else None
+    policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.policy_hidden, renorm=renorm)
+    critics = critic_class(cfg.n_critics, obs_dim, act_dim, cfg.critic_hidden, dropout=cfg.dropout,
+                           layer_norm=cfg.layer_norm, renorm=renorm)
+    return policy, critics
+
+
+def make_agent(cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device) -> Agent:
+    """The agent `cfg` describes, its update on the implementation `cfg.kernels` resolves to."""
+    variant = variant_of(cfg.algo)
+    if cfg.algo == "crossq" and not cfg.batch_renorm:
+        raise ValueError("CrossQ needs batch-renormalized networks (cfg.batch_renorm)")
+    choice = resolve_kernels(cfg)
+    implementation = UPDATE_IMPLEMENTATIONS[choice.ran]
+    policy, critics = build_networks(cfg, obs_dim, act_dim, critic_class=implementation.critic_class)
+    return Agent(cfg, variant, policy, critics, implementation, choice, device)
