@@ -35,7 +35,7 @@ from redq_cli.analysis.listing import RunRecord
 from redq_cli.errors import RunError
 from redq_cli.algo.envs import check_env_runs
 from redq_cli.analysis.listing import load_runs as read_runs
-from redq_cli.analysis.plots import curve_smoothing, run_series
+from redq_cli.analysis.curves import curve_smoothing, run_series
 
 if TYPE_CHECKING:
     from redq_cli.analysis.evaluation import EvalReport

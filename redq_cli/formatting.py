@@ -32,3 +32,8 @@ def format_optional(value: Any, digits: int = 1) -> str:
     if isinstance(value, float):
         return f"{value:.{digits}f}"
     return str(value)
+
+
+def hours_label(hours: float) -> str:
+    """'3.42 h' for real runs, '4.5 min' for short ones (which would all read '0.00 h')."""
+    return f"{hours:.2f} h" if hours >= 0.1 else f"{hours * 60:.1f} min"

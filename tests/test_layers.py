@@ -6,12 +6,15 @@ Layer order, lowest first (issue 14): errors, formatting, returns < algo (with a
 The second check keeps the cheap layers cheap: algo/ and runs/ load no rendering, plotting,
 video or cluster library at import time, and the modules the torch-free start goes through
 (`redq --help`, `redq ls`, option errors, `import redq_cli.api`) import no torch at top level.
+The third finds no import circle among the modules, lazy imports inside functions included.
 """
 
 from __future__ import annotations
 
 import ast
+import graphlib
 from pathlib import Path
+from typing import Optional
 
 PACKAGE = Path(__file__).resolve().parents[1] / "redq_cli"
 
@@ -154,3 +157,34 @@ def test_the_scanner_sees_in_function_relative_and_top_level_imports():
         (1, "torch"), (3, "matplotlib"), (9, "redq_cli"), (9, "redq_cli.api")]
     assert layer_rank("redq_cli.sweep") > layer_rank("redq_cli.train.trainer")
     assert layer_rank("redq_cli.cli.app") > layer_rank("redq_cli.api") > layer_rank("redq_cli.sweep.command")
+
+
+def import_graph(paths) -> dict[str, set[str]]:
+    """redq_cli module -> the redq_cli modules it imports anywhere (in functions and TYPE_CHECKING blocks too)."""
+    modules = {module_name(path): path for path in paths}
+    return {name: {target for _, target in imports_of(path) if target in modules and target != name}
+            for name, path in modules.items()}
+
+
+def import_cycle(graph: dict[str, set[str]]) -> Optional[list[str]]:
+    """One import circle of `graph` (its modules, the first repeated at the end), or None."""
+    try:
+        graphlib.TopologicalSorter(graph).prepare()
+    except graphlib.CycleError as error:
+        return list(error.args[1])
+    return None
+
+
+def test_no_import_circle_even_through_imports_inside_functions():
+    cycle = import_cycle(import_graph(package_modules()))
+    assert cycle is None, "an import circle: " + " -> ".join(cycle or [])
+
+
+def test_the_circle_check_finds_a_lazy_import_circle():
+    """The check means something only if it sees a circle closed by an import inside a function."""
+    agent = "from redq_cli.algo.buffer import Batch\n"
+    buffer = "def sample():\n    from redq_cli.algo.agent import Agent\n"
+    graph = {"redq_cli.algo.agent": {t for _, t in imports_in(agent, ["redq_cli", "algo"])},
+             "redq_cli.algo.buffer": {t for _, t in imports_in(buffer, ["redq_cli", "algo"])}}
+    assert sorted(import_cycle(graph)[:-1]) == ["redq_cli.algo.agent", "redq_cli.algo.buffer"]
+    assert import_cycle({"redq_cli.algo.agent": {"redq_cli.algo.buffer"}, "redq_cli.algo.buffer": set()}) is None

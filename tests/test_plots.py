@@ -231,9 +231,9 @@ def test_curves_reach_the_step_the_run_got_to(tmp_path):
                                                    "train_time_s": 5400}))
     make_run(tmp_path, "s1", [2.0] * 10, seed=1)  # episodes to step 1000
     runs = {r.name: r for r in load_runs([tmp_path])}
-    x, y = plots.run_series(runs["s0"], "train", "steps", 1)
+    x, y = curves.run_series(runs["s0"], "train", "steps", 1)
     assert x[-2:].tolist() == [500, 730] and y[-2:].tolist() == [5.0, 5.0]  # held from the last episode on
-    x, y = plots.run_series(runs["s0"], "train", "time", 1)
+    x, y = curves.run_series(runs["s0"], "train", "time", 1)
     assert x[-1] == pytest.approx(1.5) and y[-1] == 5.0  # 5400 s of training
     assert curves.extend_to_end(np.array([1.0, 2.0]), np.array([3.0, 4.0]), 2.0)[0].tolist() == [1.0, 2.0]
     curve = plots.plot_curves(plots.group_runs(list(runs.values())), tmp_path / "c.png", "train", "steps", smooth=1,

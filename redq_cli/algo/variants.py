@@ -45,14 +45,15 @@ from __future__ import annotations
 
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Optional
+from typing import Callable, Optional
 
 import torch
 from torch import nn
 
-if TYPE_CHECKING:  # annotations only: agent.py imports this module
-    from redq_cli.algo.agent import Agent, NextActions
-    from redq_cli.algo.buffer import Batch
+from redq_cli.algo.buffer import Batch
+
+# The functions below take the agent (algo/agent.py's Agent) and a minibatch's next actions (its NextActions:
+# .action, .log_prob); agent.py imports this module, so they are not imported here for annotations.
 
 
 @contextmanager
@@ -67,8 +68,8 @@ def training_mode(module: nn.Module):
 
 # ---------------------------------------------------------------------------- critic_values
 
-def values_with_targets(agent: "Agent", batch: "Batch", members: Optional[torch.Tensor],
-                        next_actions: "NextActions") -> tuple[torch.Tensor, torch.Tensor]:
+def values_with_targets(agent, batch: Batch, members: Optional[torch.Tensor],
+                        next_actions) -> tuple[torch.Tensor, torch.Tensor]:
     """Q_i(s, a) for the N online critics [N, B] and Q_targ_j(s', a~') for the target critics j in `members`
     [M, B] (all when None), in fp32; the targets first (DroQ's dropout draws in that order)."""
     with torch.no_grad(), agent.autocast():
@@ -78,8 +79,8 @@ def values_with_targets(agent: "Agent", batch: "Batch", members: Optional[torch.
     return q.float(), next_q.float()
 
 
-def values_from_joint_pass(agent: "Agent", batch: "Batch", members: Optional[torch.Tensor],
-                           next_actions: "NextActions") -> tuple[torch.Tensor, torch.Tensor]:
+def values_from_joint_pass(agent, batch: Batch, members: Optional[torch.Tensor],
+                           next_actions) -> tuple[torch.Tensor, torch.Tensor]:
     """CrossQ: one pass of the online critics over [s; s'], [a; a~'], split into Q(s, a) [N, B] and the
     detached Q(s', a~') [N, B] (no subset: batch-renormalized critics are evaluated together)."""
     with agent.autocast():
@@ -124,11 +125,11 @@ class Variant:
     delayed_policy: bool
     eval_mode_at_rest: bool
 
-    def critic_step_mode(self, agent: "Agent"):
+    def critic_step_mode(self, agent):
         """The mode the critics run their critic step in."""
         return training_mode(agent.critic_ensemble) if self.eval_mode_at_rest else nullcontext()
 
-    def policy_step_mode(self, agent: "Agent"):
+    def policy_step_mode(self, agent):
         """The mode the policy runs its policy step in."""
         return training_mode(agent.policy) if self.eval_mode_at_rest else nullcontext()
 

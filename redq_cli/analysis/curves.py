@@ -16,6 +16,8 @@ from typing import Optional, Sequence
 import numpy as np
 
 from redq_cli.algo.config import ConfigError
+from redq_cli.analysis.listing import RunRecord
+from redq_cli.returns import RETURN_WINDOW
 
 BOOTSTRAP_SAMPLES = 2000
 BOOTSTRAP_SEED = 0  # fixed: the same runs always give the same band
@@ -158,3 +160,30 @@ def band_caption(band: str, seed_counts: Sequence[int], kind: str = "shaded") ->
     seeds = f"{banded[0]} seeds" if banded[0] == banded[-1] else f"{banded[0]}-{banded[-1]} seeds"
     line = f"mean over seeds; {kind}: {BAND_WORDS[band, kind]} over {seeds}"
     return line + ("; none for one-seed configurations" if len(banded) < len(counts) else "")
+
+
+# ---------------------------------------------------------------------------- a run -> its curve
+
+def run_series(run: RunRecord, metric: str, x_axis: str, smooth: int) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) of one run: smoothed training return (or eval mean) against steps or training hours."""
+    table = run.episodes if metric == "train" else run.evals
+    column = "return" if metric == "train" else "mean_return"
+    if not len(table.get("step", ())):
+        return np.zeros(0), np.zeros(0)
+    y = trailing_mean(table[column], smooth)
+    x = table["step"] if x_axis == "steps" else table["time_s"] / 3600.0
+    return extend_to_end(x, y, run_end(run, x_axis))
+
+
+def curve_smoothing(metric: str, x_axis: str, smooth: Optional[int]) -> int:
+    """Check --metric and --x; the trailing-mean window: `smooth`, by default 100 episodes (train) or 1 (eval)."""
+    if metric not in ("train", "eval"):
+        raise ConfigError(f"--metric must be train or eval, got {metric!r}")
+    if x_axis not in ("steps", "time"):
+        raise ConfigError(f"--x must be steps or time, got {x_axis!r}")
+    return smooth if smooth is not None else (RETURN_WINDOW if metric == "train" else 1)
+
+
+def run_end(run: RunRecord, x_axis: str) -> Optional[float]:
+    """How far the run got: its last step, or its training hours, as the status and the CSVs record them."""
+    return float(run.step_done) if x_axis == "steps" else run.train_hours

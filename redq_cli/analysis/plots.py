@@ -4,7 +4,8 @@ The maths lives in small pure functions in curves.py (smoothing, the common
 grid, the band, and the rule for averaging runs of unequal length); the
 figures only draw what they return. The legend gives each configuration's
 seed count, and a line turns dotted where only some of its seeds still have
-data. The summary table printed after the figures is summary.py's.
+data. `redq plot` itself (the figures, then summary.py's table) is
+plot_command.py, above this module and the summary's.
 """
 
 from __future__ import annotations
@@ -17,38 +18,10 @@ from typing import Optional
 import numpy as np
 
 from redq_cli.algo.config import ConfigError
-from redq_cli.returns import RETURN_WINDOW
-from redq_cli.analysis.curves import Curve, aggregate, band_caption, band_of, extend_to_end, trailing_mean
-from redq_cli.algo.envs import resolve_env, reward_threshold
-from redq_cli.analysis.listing import RunRecord, Warn, load_runs, warn_stderr
-from redq_cli.errors import RunError
-
-# ---------------------------------------------------------------------------- runs -> series
-
-def run_series(run: RunRecord, metric: str, x_axis: str, smooth: int) -> tuple[np.ndarray, np.ndarray]:
-    """(x, y) of one run: smoothed training return (or eval mean) against steps or training hours."""
-    table = run.episodes if metric == "train" else run.evals
-    column = "return" if metric == "train" else "mean_return"
-    if not len(table.get("step", ())):
-        return np.zeros(0), np.zeros(0)
-    y = trailing_mean(table[column], smooth)
-    x = table["step"] if x_axis == "steps" else table["time_s"] / 3600.0
-    return extend_to_end(x, y, run_end(run, x_axis))
-
-
-def curve_smoothing(metric: str, x_axis: str, smooth: Optional[int]) -> int:
-    """Check --metric and --x; the trailing-mean window: `smooth`, by default 100 episodes (train) or 1 (eval)."""
-    if metric not in ("train", "eval"):
-        raise ConfigError(f"--metric must be train or eval, got {metric!r}")
-    if x_axis not in ("steps", "time"):
-        raise ConfigError(f"--x must be steps or time, got {x_axis!r}")
-    return smooth if smooth is not None else (RETURN_WINDOW if metric == "train" else 1)
-
-
-def run_end(run: RunRecord, x_axis: str) -> Optional[float]:
-    """How far the run got: its last step, or its training hours, as the status and the CSVs record them."""
-    return float(run.step_done) if x_axis == "steps" else run.train_hours
-
+from redq_cli.analysis.curves import Curve, aggregate, band_caption, band_of, run_series
+from redq_cli.algo.envs import reward_threshold
+from redq_cli.analysis.listing import RunRecord
+from redq_cli.formatting import hours_label
 
 def group_runs(runs: list[RunRecord]) -> dict[str, dict[str, list[RunRecord]]]:
     """env id -> experiment id -> runs (envs are never mixed in one panel)."""
@@ -185,79 +158,3 @@ def plot_hours(groups, path: Path, band: str) -> dict[str, dict[str, tuple[float
                  "ratio to SAC with the same alpha", fontsize="medium")
     _save(fig, path)
     return bars
-
-
-def hours_label(hours: float) -> str:
-    """'3.42 h' for real runs, '4.5 min' for short ones (which would all read '0.00 h')."""
-    return f"{hours:.2f} h" if hours >= 0.1 else f"{hours * 60:.1f} min"
-
-
-# ---------------------------------------------------------------------------- the command
-
-def default_outputs(paths: list[Path], out: Optional[Path]) -> tuple[Path, Path, Path]:
-    """Figure 3, Figure 4 (<name>-time) and the return against training hours (<name>-hours)."""
-    if out is None:
-        first = Path(paths[0])
-        base = first if first.is_dir() else Path(".")
-        out = base / "curves.png"
-    out = Path(out)
-    return out, out.with_name(f"{out.stem}-time{out.suffix}"), out.with_name(f"{out.stem}-hours{out.suffix}")
-
-
-def select_runs(runs: list[RunRecord], env: Optional[str], metric: str, warn: Warn) -> list[RunRecord]:
-    if env:
-        env_id = resolve_env(env).env_id
-        found = sorted({r.env_id for r in runs})
-        runs = [r for r in runs if r.env_id == env_id]
-        if not runs:
-            raise ConfigError(f"no runs of {env_id} (found: {', '.join(found)})")
-    kept = []
-    for run in runs:
-        table = run.episodes if metric == "train" else run.evals
-        if not len(table.get("step", ())):
-            file = "episodes.csv" if metric == "train" else "evals.csv"
-            warn(f"warning: skipping {run.path}: no rows in {file} yet")
-            continue
-        kept.append(run)
-    if not kept:
-        raise RunError("nothing to plot: no run has " +
-                       ("finished episodes" if metric == "train" else "evaluations (train with --eval-every > 0)"))
-    return kept
-
-
-def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", x_axis: str = "steps",
-                 band: str = "ci", smooth: Optional[int] = None, markdown: bool = False,
-                 env: Optional[str] = None, points: int = 200, warn: Warn = warn_stderr,
-                 baseline: Optional[str] = None, thresholds: Optional[list[float]] = None,
-                 json_out: bool = False) -> int:
-    # a cycle: summary.py and summary_table.py import this module
-    from redq_cli.analysis import summary, summary_table
-
-    smooth = curve_smoothing(metric, x_axis, smooth)
-    band_of(np.zeros((1, 1)), band)  # validates --band before any work
-    if points < 2:
-        raise ConfigError(f"--points must be at least 2, got {points}")
-    if markdown and json_out:
-        raise ConfigError("--markdown and --json each print the summary; pick one")
-    summary.check_thresholds(thresholds)
-    curves_path, hours_path, hours_curves_path = default_outputs(paths, out)
-    if curves_path.suffix.lower() not in FORMATS:
-        raise ConfigError(f"--out must end in .png, .svg or .pdf, got {curves_path.name!r}")
-    runs = load_runs(paths, warn)
-    if not runs:
-        raise RunError(f"no run folders under {', '.join(map(str, paths))}")
-    groups = group_runs(select_runs(runs, env, metric, warn))
-    baseline = summary.resolve_baseline(groups, baseline)
-    plot_curves(groups, curves_path, metric, x_axis, smooth, band, points)
-    warn(f"wrote {curves_path}")
-    figures = {"curves": str(curves_path)}
-    if x_axis == "steps":  # the same curves against training hours, for the steps-or-hours trade-off
-        plot_curves(groups, hours_curves_path, metric, "time", smooth, band, points)
-        warn(f"wrote {hours_curves_path}")
-        figures["curves_hours"] = str(hours_curves_path)
-    plot_hours(group_runs(runs if not env else [r for r in runs if r.env_id in groups]), hours_path, band)
-    warn(f"wrote {hours_path}")
-    figures["train_hours"] = str(hours_path)
-    output = "json" if json_out else "markdown" if markdown else "rich"
-    summary_table.print_summary(groups, metric, smooth, band, baseline, thresholds, output, figures, warn)
-    return 0

@@ -22,9 +22,8 @@ from typing import Any, Optional
 import numpy as np
 
 from redq_cli.algo.config import ConfigError
-from redq_cli.analysis.curves import band_of, first_crossing
+from redq_cli.analysis.curves import band_of, first_crossing, run_series
 from redq_cli.algo.envs import RANDOM_POLICY_RETURNS, reward_threshold
-from redq_cli.analysis.plots import run_series
 from redq_cli.analysis.listing import RunRecord, Warn
 from redq_cli.analysis.stats import Estimate, Reach, improvement_estimate, iqm_estimate, normalise, summarise_reach
 

@@ -8,7 +8,7 @@ from typing import List, Optional
 import typer
 
 from redq_cli.cli.app import app, guard
-from redq_cli.analysis.plots import plot_command
+from redq_cli.analysis.plot_command import plot_command
 from redq_cli.analysis.listing import ls_command as list_runs
 
 
