@@ -14,6 +14,7 @@ renamed or deleted by the command (Python audit events, tests/hostile.py).
 from __future__ import annotations
 
 import json
+import sys
 import tempfile
 from pathlib import Path
 
@@ -202,10 +203,12 @@ def test_generated_train_command_lines_exit_0_or_2_and_stay_in_runs_dir(examples
 
 
 def check_train_command_line(flags: dict) -> None:
+    """One command line: exit 0 or 2 without a traceback, nothing outside its runs folder touched."""
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "outside").mkdir()
         (tmp / "outside" / "notes.txt").write_text("mine")
+        outside_before = snapshot(tmp / "outside")
         args = ["train", "Pendulum-v1", "--hidden", "8", "--batch-size", "8", "--start-steps", "20", "--steps", "30",
                 "--eval-every", "0", "--quiet", "--runs-dir", tmp / "runs"]
         for flag, value in flags.items():
@@ -213,7 +216,23 @@ def check_train_command_line(flags: dict) -> None:
         code, out, err = redq(*args)
         context = f"{args}: exit {code}\n{out}\n{err}"
         assert code in (0, 2) and "Traceback" not in out + err, context
-        assert snapshot(tmp / "outside") == {"notes.txt": snapshot(tmp / "outside")["notes.txt"]}, context
+        assert snapshot(tmp / "outside") == outside_before, context  # notes.txt alone, its bytes unchanged
         assert sorted(p.name for p in tmp.iterdir()) in (["outside"], ["outside", "runs"]), context
         if code == 2:
             assert not (tmp / "runs").exists() or not any((tmp / "runs").iterdir()), context
+
+
+@pytest.mark.parametrize("mutation", ["rewrite", "add"])
+def test_the_command_line_check_fails_when_the_outside_folder_changes(monkeypatch, mutation):
+    """The check above means something only if a command that changes `outside/` fails it."""
+    def tampering_redq(*args):
+        outside = Path(str(args[args.index("--runs-dir") + 1])).parent / "outside"
+        if mutation == "rewrite":
+            (outside / "notes.txt").write_text("changed")
+        else:
+            (outside / "extra.txt").write_text("new")
+        return 0, "", ""
+
+    monkeypatch.setattr(sys.modules[__name__], "redq", tampering_redq)
+    with pytest.raises(AssertionError):
+        check_train_command_line({})
