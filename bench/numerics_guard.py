@@ -58,7 +58,7 @@ IMPLEMENTATIONS = tuple((kernels, precision) for kernels in ("autograd", "fused"
 WALL_CLOCK_COLUMNS = {"time_s"}
 COMPARED_CSVS = ("episodes.csv", "evals.csv")
 RUNS_PLACEHOLDER = "<runs-dir>"  # in the recorded arguments: each tree's own runs folder
-# Where a tree may define PRESETS (the flat layout first, then the layout issue 14 proposes).
+# Where a tree may define PRESETS (the flat layout first, then the layer folders).
 PRESET_MODULES = ("redq_cli.config", "redq_cli.algo.config", "redq_cli.algo.presets", "redq_cli.algo")
 
 # Run in the child with PYTHONPATH at one tree: refuses to train from any other copy of redq_cli.

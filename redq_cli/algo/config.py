@@ -34,7 +34,15 @@ FROM_ALGO = "from --algo"
 
 @dataclass
 class RunConfig:
-    """Every hyperparameter of a run. Defaults follow the official REDQ code."""
+    """Every hyperparameter of a run.
+
+    The REDQ defaults follow the official REDQ code (N=10, M=2, G=20, lr 3e-4, batch 256, gamma 0.99,
+    tau 0.005, 5000 random start steps) with two differences a reader comparing the two should know:
+    a learned temperature aims at the target entropy -|A| (the official code looks the target up in a
+    per-environment table), and the policy (and alpha) step comes after the G critic steps of an
+    environment step, the paper's Algorithm 1 order (the official code steps the policy before the
+    last of the G critic steps).
+    """
 
     # --- environment ---
     env: str = setting("lunar", resume=LABEL, sweep=AXIS, positional=True, panel="Environment",

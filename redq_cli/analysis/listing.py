@@ -197,10 +197,6 @@ def load_runs(paths: Iterable[Path], warn: Warn = warn_stderr, keep_damaged: boo
 
 # ---------------------------------------------------------------------------- redq ls
 
-LS_COLUMNS = ("name", "env", "experiment_id", "seed", "step", "steps", "last100", "best_eval", "status",
-              "wall_hours")
-
-
 def ls_rows(records: list[RunRecord]) -> list[dict[str, Any]]:
     return [{
         "name": r.name, "path": str(r.path), "env": short_name(r.env_id), "env_id": r.env_id,
