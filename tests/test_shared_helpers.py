@@ -3,12 +3,14 @@ the sweep overview's rate. Each is checked against a hand computation; the calle
 
 from __future__ import annotations
 
+import datetime as dt
+
 import numpy as np
 import pytest
 
 from redq_cli.analysis.curves import trailing_mean
 from redq_cli.returns import RETURN_WINDOW, recent_mean
-from redq_cli.formatting import format_optional, hms
+from redq_cli.formatting import format_optional, hms, now_iso, parse_iso
 from redq_cli.runs.files import numbered_path, unique_run_dir
 from redq_cli.sweep.view import OverviewRow
 
@@ -57,3 +59,16 @@ def test_sweep_overview_rate_is_measured_over_the_last_minute():
     assert row.rate == pytest.approx(10.0)
     assert row.eta_s == pytest.approx((10_000 - row.step) / 10.0)
     assert row.last100 == 1.5
+
+
+def test_timestamps_are_utc_iso_8601_with_z_and_the_older_forms_still_read():
+    stamp = now_iso()
+    assert stamp.endswith("Z") and parse_iso(stamp).utcoffset() == dt.timedelta(0)
+    assert abs((parse_iso(stamp) - dt.datetime.now(dt.timezone.utc)).total_seconds()) < 5
+    same_instant = dt.datetime(2026, 12, 15, 21, 30, tzinfo=dt.timezone.utc)
+    for old in ("2026-12-15T21:30:00+00:00",  # run files before the Z
+                "2026-12-15T22:30:00+0100",  # a sweep's manifest.json (local time, strftime %z)
+                "2026-12-15T21:30:00Z"):
+        assert parse_iso(old) == same_instant, old
+    with pytest.raises(ValueError):
+        parse_iso("yesterday")

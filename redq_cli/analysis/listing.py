@@ -19,7 +19,7 @@ import numpy as np
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.returns import recent_mean
 from redq_cli.errors import RunError
-from redq_cli.formatting import format_optional
+from redq_cli.formatting import format_optional, parse_iso
 from redq_cli.runs.records import RunStatus
 from redq_cli.runs.files import find_run_dirs, read_csv_rows, read_json, warn_stderr
 from redq_cli.runs.lock import lock_holder
@@ -115,14 +115,14 @@ class RunRecord:
         total, now = 0.0, dt.datetime.now(dt.timezone.utc)
         for s in sessions:
             try:
-                start = dt.datetime.fromisoformat(s["started_at"])
-                end = dt.datetime.fromisoformat(s["ended_at"]) if s.get("ended_at") else now
+                start = parse_iso(s["started_at"])
+                end = parse_iso(s["ended_at"]) if s.get("ended_at") else now
             except (KeyError, TypeError, ValueError):
                 continue
             total += max((end - start).total_seconds(), 0.0)
         if self.status.get("state") == "running" and self.status.get("updated_at") and lock_holder(self.path) is not None:
             try:
-                total += max((now - dt.datetime.fromisoformat(self.status["updated_at"])).total_seconds(), 0.0)
+                total += max((now - parse_iso(self.status["updated_at"])).total_seconds(), 0.0)
             except ValueError:
                 pass
         return total / 3600.0 if sessions or total else None

@@ -19,12 +19,12 @@ backend (sweep/backends.py) under the live overview (sweep/view.py).
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
 from redq_cli.algo.config import ConfigError, RunConfig
+from redq_cli.formatting import now_iso
 from redq_cli.runs.files import check_folder_name, read_json
 from redq_cli.sweep.grid import build_grid, check_envs, default_sweep_name, grid_configs, parse_list, preset_configs
 from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, set_aside,
@@ -140,7 +140,7 @@ def sweep_command(req: SweepRequest) -> int:
               "backend": {"kind": req.backend, "workers": workers, "threads_per_run": threads,
                           "address": req.address, "cpus_per_run": req.cpus_per_run,
                           "gpus_per_run": req.gpus_per_run},
-              "created_at": (previous or {}).get("created_at") or time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+              "created_at": (previous or {}).get("created_at") or now_iso()}
     rows = manifest_rows(plan, previous)
     for p in plan:
         if p.action == "restart":
@@ -159,12 +159,12 @@ def sweep_command(req: SweepRequest) -> int:
         overview.event(kind, run, *args)
         row = rows[run]
         if kind == "started":
-            row.update(status="running", started_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+            row.update(status="running", started_at=now_iso())
         elif kind == "done":
             result = args[0]
             row.update(status=result["status"], error=result.get("error"),
                        step=result.get("step", row["step"]), last100=result.get("last100"),
-                       ended_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+                       ended_at=now_iso())
         else:
             return
         write_manifest(sweep_dir, header, rows)

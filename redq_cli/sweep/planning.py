@@ -10,6 +10,7 @@ from typing import Any, Optional
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, ConfigError, RunConfig
 from redq_cli.errors import RunError
+from redq_cli.formatting import now_iso
 from redq_cli.runs.files import default_run_name, numbered_path, read_json, write_json_atomic
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.records import RunStatus
@@ -82,7 +83,7 @@ def set_aside(run_dir: Path) -> Path:
 # ---------------------------------------------------------------------------- the manifest
 
 def write_manifest(sweep_dir: Path, header: dict[str, Any], rows: dict[str, dict[str, Any]]) -> None:
-    write_json_atomic(sweep_dir / "manifest.json", {**header, "updated_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    write_json_atomic(sweep_dir / "manifest.json", {**header, "updated_at": now_iso(),
                                                    "runs": list(rows.values())})
 
 

@@ -9,7 +9,6 @@ the algorithm.
 
 from __future__ import annotations
 
-import datetime as dt
 import os
 import platform
 import secrets
@@ -29,7 +28,7 @@ from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.train.machine import session_machine
 from redq_cli.train.progress import make_progress
 from redq_cli.errors import RunError
-from redq_cli.formatting import format_optional, now_iso
+from redq_cli.formatting import format_optional, now_iso, parse_iso
 from redq_cli.runs.records import RunStatus
 from redq_cli.runs.files import (check_run_target, default_run_name, read_json, require_run_dir,
                         unique_run_dir, write_json_atomic)
@@ -121,7 +120,7 @@ def _stopped_seconds(sessions: list[dict[str, Any]]) -> float:
     total = 0.0
     for before, after in zip(sessions, sessions[1:]):
         try:
-            gap = dt.datetime.fromisoformat(after["started_at"]) - dt.datetime.fromisoformat(before["ended_at"])
+            gap = parse_iso(after["started_at"]) - parse_iso(before["ended_at"])
         except (KeyError, TypeError, ValueError):
             continue
         total += max(gap.total_seconds(), 0.0)
