@@ -18,9 +18,11 @@ from redq_cli.cli.options_file import read_options
 
 # `redq train` options a sweep passes through to every run (grid axes and sweep options are not among them).
 PASSTHROUGH = passthrough_names()
+# The grid axes by RunConfig field name (each the sweep option axis_option_name(name)), and the
 # `redq train` options that a --config file gives a sweep as the sweep's own option (grid axes become a
 # one-value axis, a file's `seed` fixes --seeds); every other key passes through to each run.
-FILE_KEYS_FOR_SWEEP = {**{name: axis_option_name(name) for name, f in FIELDS.items() if spec_of(f).sweep is InSweep.AXIS},
+AXIS_FIELDS = tuple(name for name, f in FIELDS.items() if spec_of(f).sweep is InSweep.AXIS)
+FILE_KEYS_FOR_SWEEP = {**{name: axis_option_name(name) for name in AXIS_FIELDS},
                        **{name: name for name, f in FIELDS.items() if spec_of(f).sweep is InSweep.OWN},
                        "tensorboard": "tensorboard"}
 # A train option given to a sweep where the sweep has an axis of another name: the flag to use instead.
@@ -59,9 +61,10 @@ def sweep(
     if config is not None:
         options, run_defaults = guard(lambda: apply_config_file(ctx, config, train_command, options))
     preset, overrides = guard(lambda: parse_passthrough(train_command, preset, ctx.args, run_defaults))
-    req = sweep_command.SweepRequest(preset=preset, **options, name=name, runs_dir=runs_dir, backend=backend,
-                                  workers=workers, address=address, cpus_per_run=cpus_per_run,
-                                  gpus_per_run=gpus_per_run, dry_run=dry_run, overrides=overrides)
+    grid_axes = {field_name: options.pop(axis_option_name(field_name)) for field_name in AXIS_FIELDS}
+    req = sweep_command.SweepRequest(preset=preset, axes=grid_axes, **options, name=name, runs_dir=runs_dir,
+                                     backend=backend, workers=workers, address=address, cpus_per_run=cpus_per_run,
+                                     gpus_per_run=gpus_per_run, dry_run=dry_run, overrides=overrides)
     raise typer.Exit(guard(lambda: sweep_command.sweep_command(req)))
 
 

@@ -26,10 +26,11 @@ from typing import Any, Optional
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.formatting import now_iso
 from redq_cli.runs.files import check_folder_name, read_json
-from redq_cli.sweep.grid import build_grid, check_envs, default_sweep_name, grid_configs, parse_list, preset_configs
+from redq_cli.sweep.grid import (AXES, GridSpec, axis_flag, axis_values, build_grid, check_envs, default_sweep_name,
+                                 grid_configs, preset_configs)
 from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, set_aside,
                                      write_manifest)
-from redq_cli.sweep.presets import PRESETS, available_runs
+from redq_cli.sweep.presets import PRESETS, PresetRun, available_runs
 from redq_cli.analysis.listing import warn_stderr
 from redq_cli.sweep.view import OverviewRow, SweepOverview
 from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
@@ -42,13 +43,7 @@ __all__ = ["SweepRequest", "check_backend", "default_sweep_name", "plan_sweep", 
 @dataclass
 class SweepRequest:
     preset: Optional[str] = None
-    env: Optional[str] = None
-    algo: Optional[str] = None
-    n_critics: Optional[str] = None
-    m_subset: Optional[str] = None
-    utd: Optional[str] = None
-    alpha: Optional[str] = None
-    seeds: Optional[str] = None
+    axes: dict[str, Optional[str]] = field(default_factory=dict)  # grid axis (field name) -> its comma text
     steps: Optional[int] = None
     name: Optional[str] = None
     runs_dir: Path = Path("runs")
@@ -68,27 +63,27 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
     if req.steps is not None and req.steps <= 0:
         raise ConfigError(f"--steps must be positive, got {req.steps}")
     if req.preset is None:
-        grid = build_grid(req.algo, req.n_critics, req.m_subset, req.utd, req.alpha, req.env, req.seeds)
+        grid = build_grid(req.axes)
         return "grid", grid.to_json(), grid_configs(grid, req.steps, req.overrides)
     preset = req.preset.lower()
     if preset not in PRESETS:
         raise ConfigError(f"unknown sweep preset {req.preset!r} (available: {', '.join(PRESETS)}); "
-                          "omit it to sweep a grid given by --algo/-N/-M/-G/--alpha/--env/--seeds")
-    fixed = [flag for flag, value in (("--algo", req.algo), ("-N", req.n_critics), ("-M", req.m_subset),
-                                      ("-G", req.utd), ("--alpha", req.alpha), ("--seeds", req.seeds))
-             if value is not None]
+                          f"omit it to sweep a grid given by {'/'.join(axis_flag(name) for name in AXES)}")
+    fixed = [axis_flag(name) for name in PresetRun.fixes() if req.axes.get(name) is not None]
     if fixed:
         raise ConfigError(f"{preset} fixes its configurations and seeds; drop {', '.join(fixed)} "
                           "(or sweep a grid without the preset)")
-    envs = parse_list(req.env or "lunar", "--env", str)
+    envs = [env if env is not None else RunConfig.env for env in axis_values("env", req.axes.get("env"))]
+    free_axes = GridSpec({name: axis_values(name, req.axes.get(name)) for name in AXES
+                          if name not in PresetRun.fixes() and name != "env"})
     entries, missing = available_runs(preset)
     if missing:
         warn_stderr(f"warning: {preset} leaves out {', '.join(sorted({e.algo for e in missing}))}: "
                     "not an algorithm of this version")
     table = [{"algo": e.algo, "alpha": e.alpha, "N": e.n, "G": e.g, "M": e.m, "runs": e.seeds,
               **({"steps": e.steps} if e.steps is not None else {})} for e in entries]
-    return preset, {"preset": preset, "envs": envs, "table": table}, preset_configs(preset, envs, req.steps,
-                                                                                    req.overrides)
+    description = {"preset": preset, "envs": envs, "table": table, **free_axes.to_json()}
+    return preset, description, preset_configs(preset, envs, req.steps, req.overrides, free_axes)
 
 
 def check_backend(req: SweepRequest) -> None:

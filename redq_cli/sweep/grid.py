@@ -10,9 +10,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
-from redq_cli.algo.config import ALGORITHM_FIELDS, RunConfig
+from redq_cli.algo.config import ALGORITHM_FIELDS, RunConfig, fields_where
 from redq_cli.algo.envs import check_env_runs, short_name
-from redq_cli.algo.fields import format_alpha, parse_alpha
+from redq_cli.algo.fields import InSweep, format_alpha, spec_of
 from redq_cli.algo.options import config_from_options
 from redq_cli.errors import ConfigError
 from redq_cli.runs.files import default_run_name
@@ -59,57 +59,88 @@ def parse_list(text: Optional[str], flag: str, kind=int) -> list:
     return out
 
 
+# The grid's axes: the RunConfig fields declared with sweep=AXIS (algo/config.py), in declaration order.
+AXES = fields_where(sweep=InSweep.AXIS)
+_AXIS_SPECS = {f.name: (spec_of(f), f.type) for f in dataclasses.fields(RunConfig) if f.name in AXES}
+# How the sweep's text becomes an axis's values where a comma list of the field's type is not it.
+AXIS_PARSERS = {"seed": parse_seeds}
+
+
+def axis_flag(name: str) -> str:
+    spec, _ = _AXIS_SPECS[name]
+    return spec.axis_flag or spec.long_flag
+
+
+def axis_values(name: str, text: Optional[str]) -> list:
+    """One axis's values from its text on the sweep's command line; [None] ("not given") without one."""
+    if name in AXIS_PARSERS:
+        return AXIS_PARSERS[name](text) if text is not None and str(text).strip() else [None]
+    spec, hint = _AXIS_SPECS[name]
+    kind = (lambda part: spec.parse(part, axis_flag(name))) if spec.parse else {"int": int, "float": float}.get(
+        str(hint), str)
+    return parse_list(text, axis_flag(name), kind)
+
+
+def point_label(point: dict[str, Any]) -> str:
+    """'env=lunar algo=redq N=- M=- G=- alpha=auto seed=0': a grid point as the sweep's flags name it."""
+    def label(name: str) -> str:
+        short = [flag[1:] for flag in _AXIS_SPECS[name][0].flags if len(flag) == 2]
+        return short[0] if short else name
+
+    def shown(name: str, value: Any) -> str:
+        return format_alpha(value) if name == "alpha" else "-" if value is None else str(value)
+
+    return " ".join(f"{label(name)}={shown(name, value)}" for name, value in point.items())
+
+
 @dataclass
 class GridSpec:
-    """The axes of a general sweep; None on an axis means the preset's own value."""
+    """The axes of a general sweep, field name -> values; None on an axis means "not given" there (the
+    preset's or the field's own value)."""
 
-    algos: list[str] = field(default_factory=lambda: ["redq"])
-    n_critics: list[Optional[int]] = field(default_factory=lambda: [None])
-    m_subsets: list[Optional[int]] = field(default_factory=lambda: [None])
-    utds: list[Optional[int]] = field(default_factory=lambda: [None])
-    alphas: list[Optional[float]] = field(default_factory=lambda: [None])
-    envs: list[str] = field(default_factory=lambda: ["lunar"])
-    seeds: list[int] = field(default_factory=lambda: [0])
+    axes: dict[str, list] = field(default_factory=lambda: {name: [None] for name in AXES})
+
+    def points(self) -> list[dict[str, Any]]:
+        names = list(self.axes)
+        return [dict(zip(names, values)) for values in itertools.product(*self.axes.values())]
 
     def to_json(self) -> dict[str, Any]:
-        data = dataclasses.asdict(self)
-        data["alphas"] = [format_alpha(a) for a in self.alphas]
-        return data
+        return {name: [format_alpha(v) if name == "alpha" else v for v in values]
+                for name, values in self.axes.items()}
 
 
-def build_grid(algo=None, n=None, m=None, g=None, alpha=None, env=None, seeds=None) -> GridSpec:
-    return GridSpec(
-        algos=[a.lower() for a in parse_list(algo or "redq", "--algo", str)],
-        n_critics=parse_list(n, "-N"), m_subsets=parse_list(m, "-M"), utds=parse_list(g, "-G"),
-        alphas=parse_list(alpha, "--alpha", parse_alpha) if alpha else [None],
-        envs=parse_list(env or "lunar", "--env", str), seeds=parse_seeds(seeds))
+def build_grid(axes: dict[str, Optional[str]]) -> GridSpec:
+    """The grid of the sweep's axis options (field name -> comma text or None)."""
+    unknown = sorted(set(axes) - set(AXES))
+    if unknown:
+        raise ValueError(f"not grid axes: {unknown}")
+    return GridSpec({name: axis_values(name, axes.get(name)) for name in AXES})
 
 
-def _config(algo, n, m, g, alpha, env_name, seed, steps, overrides) -> RunConfig:
+def _config(point: dict[str, Any], steps: Optional[int], overrides: dict[str, Any]) -> RunConfig:
     """One grid point's RunConfig, made the way `redq train` makes it; an invalid point names itself."""
+    given = {name: value for name, value in point.items() if value is not None}
     try:
-        return config_from_options(env_name, algo, n_critics=n, m_subset=m, utd=g, alpha=alpha, seed=seed,
-                                   steps=steps, **overrides)
+        return config_from_options(**given, steps=steps, **overrides)
     except ConfigError as exc:
-        point = f"algo={algo} N={n or '-'} M={m or '-'} G={g or '-'} alpha={format_alpha(alpha)} env={env_name}"
-        raise ConfigError(f"the grid point {point} is invalid, nothing was started: {exc}") from None
+        raise ConfigError(f"the grid point {point_label(point)} is invalid, nothing was started: {exc}") from None
 
 
 def grid_configs(grid: GridSpec, steps: Optional[int], overrides: dict[str, Any]) -> list[RunConfig]:
     """Every combination, validated up front (an M > N point refuses the whole sweep)."""
-    axes = (grid.algos, grid.n_critics, grid.m_subsets, grid.utds, grid.alphas, grid.envs, grid.seeds)
-    refuse_too_many(math.prod(len(axis) for axis in axes), "this grid")
-    configs = [_config(a, n, m, g, al, e, s, steps, overrides) for a, n, m, g, al, e, s in itertools.product(
-        grid.algos, grid.n_critics, grid.m_subsets, grid.utds, grid.alphas, grid.envs, grid.seeds)]
-    return _unique(configs)
+    refuse_too_many(math.prod(len(values) for values in grid.axes.values()), "this grid")
+    return _unique([_config(point, steps, overrides) for point in grid.points()])
 
 
-def preset_configs(preset: str, envs: list[str], steps: Optional[int], overrides: dict[str, Any]) -> list[RunConfig]:
-    """Every run of a preset on every env; --steps (steps) replaces each configuration's own budget."""
+def preset_configs(preset: str, envs: list[str], steps: Optional[int], overrides: dict[str, Any],
+                   free_axes: Optional[GridSpec] = None) -> list[RunConfig]:
+    """Every run of a preset on every env, crossed with `free_axes` (the axes other than env it does not
+    fix, when given); --steps (steps) replaces each configuration's own budget."""
     entries, _ = available_runs(preset)
-    configs = [_config(e.algo, e.n, e.m, e.g, e.alpha, env, seed, steps if steps is not None else e.steps,
-                       overrides)
-               for env in envs for e in entries for seed in range(e.seeds)]
+    points = free_axes.points() if free_axes is not None else [{}]
+    configs = [_config({"env": env, **point, **entry.settings(), "seed": seed},
+                       steps if steps is not None else entry.steps, overrides)
+               for env in envs for point in points for entry in entries for seed in range(entry.seeds)]
     return _unique(configs)
 
 

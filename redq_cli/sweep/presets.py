@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Any, Optional
 
 from redq_cli.algo.presets import PRESETS as ALGORITHMS
 
@@ -23,6 +23,15 @@ class PresetRun:
     m: Optional[int] = None
     seeds: int = 1
     steps: Optional[int] = None
+
+    def settings(self) -> dict[str, Any]:
+        """The grid axes this configuration fixes (RunConfig field names; None: the algorithm's preset)."""
+        return {"algo": self.algo, "alpha": self.alpha, "n_critics": self.n, "utd": self.g, "m_subset": self.m}
+
+    @staticmethod
+    def fixes() -> tuple[str, ...]:
+        """Every grid axis a sweep preset fixes: its configurations' settings and the seeds."""
+        return (*PresetRun("sac", None).settings(), "seed")
 
 
 # Table 1 of the report, with its seed counts.
