@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import subprocess
 import sys
 
@@ -18,6 +19,7 @@ from redq_cli.algo.config import require_specs, resume_config
 from redq_cli.algo.fields import AtResume, InSweep, spec_of
 from redq_cli.algo.options import BENCH_SETTINGS, OPTION_SPECS, config_from_options
 from redq_cli.cli.app import build_command
+from redq_cli.cli.options import _field_default, shown
 
 FIELDS = dataclasses.fields(RunConfig)
 
@@ -175,3 +177,42 @@ def test_ls_and_resume_option_errors_on_a_real_run_import_no_torch(small_run):
     assert report[0]["code"] == 0 and small_run.name in report[0]["out"]
     assert [row["name"] for row in json.loads(report[1]["out"])] == [small_run.name]
     assert [r["code"] for r in report[2:]] == [2, 2] and "--keep must be at least 1" in report[2]["err"]
+
+
+# ---------------------------------------------------------------------------- docs/training.md's table
+
+def documented_defaults() -> dict[str, str]:
+    """flag -> the default cell of docs/training.md's options table ('a / b' cells split between 'x / y' flags)."""
+    rows = {}
+    for line in (ROOT / "docs" / "training.md").read_text().splitlines():
+        if line.startswith("| `-"):
+            flags_cell, default_cell = [cell.strip() for cell in line.strip("|").split(" | ")][:2]
+            flags = re.findall(r"`(-[-\w]+)", flags_cell)
+            defaults = default_cell.split(" / ") if " / " in flags_cell else [default_cell] * len(flags)
+            rows.update(zip(flags, defaults))
+    return rows
+
+
+def leading_value(text: str) -> str:
+    """'`256,256` (crossq: ...)' -> '256,256'; '3e-4; crossq 1e-3' -> '3e-4': the default before any note."""
+    return re.split(r" \(|;", text.replace("`", ""), maxsplit=1)[0].strip()
+
+
+def test_the_training_docs_table_lists_every_option_with_its_declared_default():
+    documented = documented_defaults()
+    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    for name, spec in OPTION_SPECS.items():
+        if not spec.flags or spec.positional:
+            continue  # config.json only, or the ENV argument
+        short = [flag for flag in spec.flags if len(flag) == 2]
+        cell = documented.get(spec.long_flag) or (documented.get(short[0]) if short else None)
+        assert cell is not None, f"{spec.long_flag} is missing from docs/training.md's options table"
+        declared = spec.default_text if spec.default_text is not None or name not in fields else shown(
+            _field_default(name))
+        assert leading_value(cell) == leading_value(declared), (spec.long_flag, cell, declared)
+
+
+def test_the_table_check_reads_a_cell_as_the_docs_write_it():
+    assert leading_value("`256,256` (crossq: critics `1024,1024`)") == "256,256"
+    assert leading_value("256,256; crossq 1024,1024 (the paper: 2048,2048)") == "256,256"
+    assert leading_value("0 (torch's default)") == leading_value("0") != leading_value("1")
