@@ -8,8 +8,11 @@ lists are all generated from these specs (cli/options.py reads them), so an
 option is defined once, here and beside its field. No torch, no Typer.
 
 A new setting is a new RunConfig field declared with `setting(default,
-resume=..., sweep=..., flags=(...), help=..., panel=...)`; tests/test_options.py
-fails for a field without its roles or an option without help and a default.
+resume=..., sweep=..., flags=(...), help=..., panel=...)`, plus its check in
+validation.py and its use (the steps: docs/training.md, "Adding an option";
+tests/test_adding_an_option.py follows them with a real field);
+tests/test_options.py fails for a field without its roles, an option without
+help and a default, or one missing from docs/training.md's table.
 """
 
 from __future__ import annotations
