@@ -19,19 +19,19 @@ backend (sweep/backends.py) under the live overview (sweep/view.py).
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
 from redq_cli.algo.config import ConfigError, RunConfig
+from redq_cli.formatting import now_iso
 from redq_cli.runs.files import check_folder_name, read_json
-from redq_cli.sweep.grid import (build_grid, chapter_of, check_envs, default_sweep_name, grid_configs, parse_list, preset_configs,
-                                 preset_runs)
+from redq_cli.sweep.grid import (AXES, GridSpec, axis_flag, axis_values, build_grid, chapter_of, check_envs,
+                                 default_sweep_name, grid_configs, preset_configs, preset_runs)
 from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, set_aside,
                                      write_manifest)
 from redq_cli.sweep.estimate import Estimate, estimate_lines, estimate_sweep
-from redq_cli.sweep.presets import PRESETS, available_runs
+from redq_cli.sweep.presets import PRESETS, PresetRun, available_runs
 from redq_cli.analysis.listing import warn_stderr
 from redq_cli.sweep.view import OverviewRow, SweepOverview
 from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
@@ -44,13 +44,7 @@ __all__ = ["SweepRequest", "check_backend", "default_sweep_name", "plan_sweep", 
 @dataclass
 class SweepRequest:
     preset: Optional[str] = None
-    env: Optional[str] = None
-    algo: Optional[str] = None
-    n_critics: Optional[str] = None
-    m_subset: Optional[str] = None
-    utd: Optional[str] = None
-    alpha: Optional[str] = None
-    seeds: Optional[str] = None
+    axes: dict[str, Optional[str]] = field(default_factory=dict)  # grid axis (field name) -> its comma text
     steps: Optional[int] = None
     name: Optional[str] = None
     runs_dir: Path = Path("runs")
@@ -74,33 +68,33 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
     if req.preset is None:
         if req.chapter is not None:
             raise ConfigError("--chapter is for the study preset (redq sweep study --chapter NAME)")
-        grid = build_grid(req.algo, req.n_critics, req.m_subset, req.utd, req.alpha, req.env, req.seeds)
+        grid = build_grid(req.axes)
         return "grid", grid.to_json(), grid_configs(grid, req.steps, req.overrides)
     preset = req.preset.lower()
     if preset not in PRESETS:
         raise ConfigError(f"unknown sweep preset {req.preset!r} (available: {', '.join(PRESETS)}); "
-                          "omit it to sweep a grid given by --algo/-N/-M/-G/--alpha/--env/--seeds")
-    fixed = [flag for flag, value in (("--algo", req.algo), ("-N", req.n_critics), ("-M", req.m_subset),
-                                      ("-G", req.utd), ("--alpha", req.alpha), ("--seeds", req.seeds))
-             if value is not None]
+                          f"omit it to sweep a grid given by {'/'.join(axis_flag(name) for name in AXES)}")
+    fixed = [axis_flag(name) for name in PresetRun.fixes() if req.axes.get(name) is not None]
     if fixed:
         raise ConfigError(f"{preset} fixes its configurations and seeds; drop {', '.join(fixed)} "
                           "(or sweep a grid without the preset)")
-    envs = parse_list(req.env or "lunar", "--env", str)
+    envs = [env if env is not None else RunConfig.env for env in axis_values("env", req.axes.get("env"))]
+    free_axes = GridSpec({name: axis_values(name, req.axes.get(name)) for name in AXES
+                          if name not in PresetRun.fixes() and name != "env"})
     _, missing = available_runs(preset)
     if missing:
         warn_stderr(f"warning: {preset} leaves out {', '.join(sorted({e.algo for e in missing}))}: "
                     "not an algorithm of this version")
-    runs = preset_runs(preset, envs, req.chapter)
     seeds: dict[tuple, list[int]] = {}
-    for env, e, seed in runs:
+    for env, e, seed in preset_runs(preset, envs, req.chapter):
         seeds.setdefault((env, e), []).append(seed)
     table = [{"env": env, "algo": e.algo, "alpha": e.alpha, "N": e.n, "G": e.g, "M": e.m, "seeds": chosen,
               **({"steps": e.steps} if e.steps is not None else {}),
               **({"critic_hidden": list(e.critic_hidden)} if e.critic_hidden is not None else {})}
              for (env, e), chosen in seeds.items()]
-    grid = {"preset": preset, "envs": envs, "table": table, **({"chapter": req.chapter} if req.chapter else {})}
-    return preset, grid, preset_configs(preset, envs, req.steps, req.overrides, req.chapter)
+    description = {"preset": preset, "envs": envs, "table": table, **free_axes.to_json(),
+                   **({"chapter": req.chapter} if req.chapter else {})}
+    return preset, description, preset_configs(preset, envs, req.steps, req.overrides, free_axes, req.chapter)
 
 
 def check_backend(req: SweepRequest) -> None:
@@ -160,7 +154,7 @@ def sweep_command(req: SweepRequest) -> int:
               "backend": {"kind": req.backend, "workers": workers, "threads_per_run": threads,
                           "address": req.address, "cpus_per_run": req.cpus_per_run,
                           "gpus_per_run": req.gpus_per_run},
-              "created_at": (previous or {}).get("created_at") or time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+              "created_at": (previous or {}).get("created_at") or now_iso()}
     rows = manifest_rows(plan, previous)
     for p in plan:
         if p.action == "restart":
@@ -179,12 +173,12 @@ def sweep_command(req: SweepRequest) -> int:
         overview.event(kind, run, *args)
         row = rows[run]
         if kind == "started":
-            row.update(status="running", started_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+            row.update(status="running", started_at=now_iso())
         elif kind == "done":
             result = args[0]
             row.update(status=result["status"], error=result.get("error"),
                        step=result.get("step", row["step"]), last100=result.get("last100"),
-                       ended_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+                       ended_at=now_iso())
         else:
             return
         write_manifest(sweep_dir, header, rows)

@@ -12,7 +12,7 @@ study's sweep folder; the study is all of its chapters, in the order below
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Any, Optional
 
 from redq_cli.algo.presets import PRESETS as ALGORITHMS
 
@@ -34,6 +34,17 @@ class PresetRun:
     seeds: int = 1
     steps: Optional[int] = None
     critic_hidden: Optional[tuple[int, ...]] = None
+
+    def settings(self) -> dict[str, Any]:
+        """The RunConfig fields this configuration fixes (None: the algorithm's preset); all but the critic
+        widths are grid axes."""
+        return {"algo": self.algo, "alpha": self.alpha, "n_critics": self.n, "utd": self.g, "m_subset": self.m,
+                "critic_hidden": self.critic_hidden}
+
+    @staticmethod
+    def fixes() -> tuple[str, ...]:
+        """Every grid axis a sweep preset fixes: its configurations' settings and the seeds."""
+        return (*PresetRun("sac", None).settings(), "seed")
 
 
 @dataclass(frozen=True)
