@@ -23,10 +23,10 @@ def names(configs: list[RunConfig]) -> list[str]:
 
 def test_the_chapters_make_up_the_study_each_run_once():
     study = names(preset_configs("study", ["lunar"], None, {}))
-    parts = [names(preset_configs("study", ["lunar"], None, {}, c.name)) for c in LUNAR_CHAPTERS]
+    parts = [names(preset_configs("study", ["lunar"], None, {}, chapter=c.name)) for c in LUNAR_CHAPTERS]
     assert sorted(study) == sorted(n for part in parts for n in part)
     assert len(set(study)) == len(study) == 22  # the 20 runs of the study before chapters, and CrossQ 256-wide x2
-    sac = names(preset_configs("study", ["lunar"], None, {}, "table1-sac"))
+    sac = names(preset_configs("study", ["lunar"], None, {}, chapter="table1-sac"))
     assert sac == [f"SAC_alpha{a}-LunarLander-s{s}" for a in ("0.05", "0.2") for s in range(4)]
 
 
@@ -42,7 +42,7 @@ def test_the_bipedal_study_has_its_own_budgets():
 def test_each_run_knows_its_chapter():
     for chapter in LUNAR_CHAPTERS + BIPEDAL_CHAPTERS:
         env = "lunar" if chapter in LUNAR_CHAPTERS else "bipedal"
-        for cfg in preset_configs("study", [env], None, {}, chapter.name):
+        for cfg in preset_configs("study", [env], None, {}, chapter=chapter.name):
             assert chapter_of(cfg) == chapter.name
     outside = preset_configs("table1", ["lunar"], None, {})[-1]  # REDQ N10 G20 at 200k: same fields as the study's
     assert chapter_of(outside) == "table1-n10"  # the chapter is a matter of the algorithm fields, not the budget
@@ -64,7 +64,7 @@ def fake_rates(sweep: Path, configs: list[RunConfig], threads: int, rate: float)
 
 
 def test_dry_run_prints_each_runs_hours_and_the_totals_from_cached_rates(tmp_path):
-    configs = preset_configs("study", ["lunar"], None, {}, "table1-sac")
+    configs = preset_configs("study", ["lunar"], None, {}, chapter="table1-sac")
     fake_rates(tmp_path / "study-LunarLander", configs, 1, 95.0)  # (100000 - 5000) / 95 = 1000 s per run
     code, out, err = redq("sweep", "study", "--chapter", "table1-sac", "--runs-dir", tmp_path, "--workers", "2",
                           "--threads", "1", "--dry-run")
@@ -76,7 +76,7 @@ def test_dry_run_prints_each_runs_hours_and_the_totals_from_cached_rates(tmp_pat
 
 def test_estimate_measures_each_distinct_configuration_once_and_caches_it(tmp_path):
     # CrossQ with 1024- and 256-wide critics, two seeds each: two costs; REDQ at two fixed alphas: one cost
-    configs = preset_configs("study", ["lunar"], None, {}, "crossq")
+    configs = preset_configs("study", ["lunar"], None, {}, chapter="crossq")
     plan = [PlannedRun(default_run_name(c), c, "start") for c in configs]
     timed = []
 
@@ -98,12 +98,12 @@ def test_estimate_measures_each_distinct_configuration_once_and_caches_it(tmp_pa
     resumed = [PlannedRun(plan[0].name, plan[0].config, "resume", 50_000)]
     assert estimate_sweep(tmp_path, resumed, 1, 1, 2, measure, say, "Another CPU").core_hours == \
         pytest.approx(10_000 / 10 / 3600)
-    redq_chapter = preset_configs("study", ["lunar"], None, {}, "table1-redq")
+    redq_chapter = preset_configs("study", ["lunar"], None, {}, chapter="table1-redq")
     assert len({rate_key(c, 1) for c in redq_chapter}) == 1  # alpha's value does not change the cost
 
 
 def test_oversubscribed_cores_slow_the_estimate(tmp_path):
-    cfg = preset_configs("study", ["lunar"], None, {}, "table1-sac")[0]
+    cfg = preset_configs("study", ["lunar"], None, {}, chapter="table1-sac")[0]
     plan = [PlannedRun(default_run_name(cfg), cfg, "start")]
     fit = estimate_sweep(tmp_path, plan, 2, 1, 2, lambda c, t: 100.0, lambda t: None, "X")
     over = estimate_sweep(tmp_path, plan, 4, 1, 2, lambda c, t: 100.0, lambda t: None, "X")

@@ -33,7 +33,7 @@ def chapter_states(records_dir: Path, env: str) -> list[ChapterState]:
     """Each chapter of the study on `env`, with what its runs' records say."""
     states = []
     for chapter in study_chapters(short_name(resolve_env(env).env_id)):
-        names = [default_run_name(c) for c in preset_configs("study", [env], None, {}, chapter.name)]
+        names = [default_run_name(c) for c in preset_configs("study", [env], None, {}, chapter=chapter.name)]
         state = ChapterState(chapter.name, chapter.decides, names)
         for name in names:
             status_file = records_dir / name / "status.json"
