@@ -73,6 +73,7 @@ def test_save_records_finished_runs_with_their_policy_and_carries_the_unfinished
     for name in RECORDS:
         assert (finished / name).read_bytes() == (small_run / name).read_bytes()
     carried = kept / "unfinished"
+    assert sorted(p.name for p in carried.iterdir()) == sorted(RECORDS + ["checkpoints"])  # its policy: in there
     assert (carried / "checkpoints" / "step-0000000100" / "state.pt").is_file()
     assert (carried / "checkpoints" / "latest").read_text().strip() == "step-0000000100"
     meta = json.loads((carried / "checkpoints" / "step-0000000100" / "meta.json").read_text())

@@ -126,19 +126,25 @@ def _state(run: Path) -> RunStatus:
     return RunStatus.read_or_empty(RunPaths(run).status, lambda text: None, "")
 
 
-def _publish_into(staging: Path, run: Path) -> Optional[int]:
-    """Write the policy of `run`'s latest checkpoint into `staging`; its step, or None without a checkpoint."""
+def _published_policy(staging: Path, run: Path) -> tuple[dict[str, bytes], Optional[int]]:
+    """({policy.pt, policy.json: bytes} of `run`'s latest checkpoint, its step), or ({}, None) without one.
+
+    A finished record keeps it; a carried run has its checkpoint instead (the policy is in there)."""
     store = CheckpointStore(run)
     if not store.checkpoints():
-        return None
+        return {}, None
     loaded = store.load_first(store.candidates("latest", lambda text: None), with_buffer=False,
                               warn=lambda text: None)
     meta = loaded.record()
-    publish_policy(staging, loaded.tensors["agent"], meta.step, meta.episode, loaded.path.name)
-    return meta.step
+    folder = staging / ".policy"
+    folder.mkdir()
+    publish_policy(folder, loaded.tensors["agent"], meta.step, meta.episode, loaded.path.name)
+    files = {name: (folder / name).read_bytes() for name in (POLICY_FILE, POLICY_META)}
+    shutil.rmtree(folder)
+    return files, meta.step
 
 
-def _carry_into(staging: Path, run: Path, previous: Optional[Path]) -> dict[str, bytes]:
+def _carry_into(run: Path, previous: Optional[Path]) -> dict[str, bytes]:
     """The files of `run`'s latest complete checkpoint and its segments, by relative path (segments reused
     from the previous carry of the run where it has them: a segment's name fixes its content)."""
     paths = RunPaths(run)
@@ -205,15 +211,15 @@ def save_records(sweep_dir: Path, records_dir: Path, ledger_path: Path, cap_mb: 
         staging = records_dir / f".{run.name}.tmp-{secrets.token_hex(3)}"
         staging.mkdir()
         try:
-            step = _publish_into(staging, run)
-            if step is not None:
-                files.update({name: (staging / name).read_bytes() for name in (POLICY_FILE, POLICY_META)})
+            policy, step = _published_policy(staging, run)
             if state == "finished" or step is None:
+                files.update(policy)
                 action = "saved" if state == "finished" else "saved without state (no checkpoint yet)"
             else:
-                carried = _carry_into(staging, run, previous)
+                carried = _carry_into(run, previous)
                 added = _new_bytes({**files, **carried}, previous)
                 if ledger.total + added > ledger.cap_bytes:
+                    files.update(policy)
                     action = (f"saved without state: carrying it would bring the carries to "
                               f"{(ledger.total + added) / 1e6:.1f} MB, over the cap of {ledger.cap_bytes / 1e6:.0f} MB "
                               f"({ledger_path}); it restarts from step 0 later")
