@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -23,6 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 from hostile import edit_json, lab, latest_checkpoint, make_small_run, snapshot  # noqa: E402
+sys.path.insert(0, str(ROOT / "bench"))
+from attack_classes import ATTACKS as SECOND_PASS, Attack, write_template_config  # noqa: E402
 
 
 def fifo(path: Path) -> None:
@@ -107,50 +110,134 @@ def object_npz(run: Path, outside: Path) -> None:
 
 
 def attack(template: Path, name: str, setup, command: list[str], timeout: float) -> dict:
+    """A first-pass attack: one command on a damaged copy of the run."""
+    return run_attack(template, Attack(name, "run folder as a sandbox (first pass)",
+                                       object_npz if setup == "object-npz" else setup, command), timeout)
+
+
+def _limits(limits: dict):
+    """preexec_fn: resource limits for the attacked process (and ffmpeg under it); SIGXFSZ ignored so a
+    write past RLIMIT_FSIZE fails with EFBIG as on a full disk instead of killing the process."""
+    if not limits:
+        return None
+
+    def apply() -> None:
+        import resource
+
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        for key, value in limits.items():
+            resource.setrlimit(getattr(resource, key), (value, value))
+    return apply
+
+
+def _start(argv: list[str], cwd: Path, spec: Attack) -> subprocess.Popen:
+    env = {**os.environ, **spec.env}
+    if argv[0] == "python":
+        full = [sys.executable, "-c", argv[1], *argv[2:]]
+    else:
+        full = [sys.executable, "-m", "redq_cli", *argv]
+    return subprocess.Popen(full, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                            preexec_fn=_limits(spec.limits))
+
+
+def _signal_when(proc: subprocess.Popen, spec: Attack, runs: Path, timeout: float) -> None:
+    when, signum = spec.signal_after
+    deadline = time.monotonic() + timeout
+    if when == "start":
+        time.sleep(0.4)  # inside the interpreter's imports
+    else:  # "folder": as soon as a new run folder holds its config.json
+        while time.monotonic() < deadline and proc.poll() is None and not list(runs.glob("new/*/config.json")):
+            time.sleep(0.01)
+    if proc.poll() is None:
+        proc.send_signal(signum)
+
+
+def _finish(proc: subprocess.Popen, timeout: float) -> dict:
+    try:
+        text, _ = proc.communicate(timeout=timeout)
+        return {"exit": proc.returncode, "text": text}
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        return {"exit": None, "text": f"no answer within {timeout:.0f} s"}
+
+
+def run_attack(template: Path, spec: Attack, timeout: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         run, outside = lab(template, Path(tmp))
-        (object_npz if setup == "object-npz" else setup)(run, outside)
+        write_template_config(run)
+        spec.setup(run, outside)
         before = snapshot(outside)
-        args = [a.format(run=run, runs=run.parent) for a in command]
+
+        def argv(command: list[str]) -> list[str]:
+            newest = sorted(run.parent.glob("new/*"))
+            values = dict(run=run, runs=run.parent, newest=newest[-1] if newest else run.parent / "new")
+            return [command[0], command[1], str(run)] if command[0] == "python" else \
+                [a.format(**values) for a in command]
+
         start = time.monotonic()
-        try:
-            proc = subprocess.run([sys.executable, "-m", "redq_cli", *args], cwd=run, capture_output=True,
-                                  text=True, timeout=timeout)
-            code, text = proc.returncode, proc.stdout + proc.stderr
-        except subprocess.TimeoutExpired:
-            code, text = None, f"no answer within {timeout:.0f} s"
+        procs = [_start(argv(spec.command), run, spec) for _ in range(spec.copies)]
+        if spec.signal_after:
+            _signal_when(procs[0], spec, run.parent, timeout)
+        results = [_finish(proc, timeout) for proc in procs]
+        if spec.then:
+            results.append(_finish(_start(argv(spec.then), run, Attack("", "", None, [])), timeout))
         problems = []
-        if code not in (0, 2):
-            problems.append(f"exit {code}")
-        if "Traceback" in text:
+        for r in results[:len(procs)]:
+            if r["exit"] not in spec.ok:
+                problems.append(f"exit {r['exit']}")
+        if any("Traceback" in r["text"] for r in results):
             problems.append("traceback")
+        if any(r["exit"] is None for r in results) and "exit None" not in problems:
+            problems.append("hang")
         if snapshot(outside) != before:
             problems.append("outside changed")
         if os.path.exists("/tmp/redq-attack-ran"):
             os.unlink("/tmp/redq-attack-ran")
             problems.append("code from the run folder ran")
+        if spec.check is not None:
+            problems += spec.check(run, outside, results)
+        text = "\n".join(r["text"] for r in results)
         lines = [line for line in text.splitlines() if line.strip()]
         said = [line for line in lines if line.startswith(("warning:", "error:"))]
         last = (said or lines)[-1:] or [""]
-        return {"attack": name, "command": command[0], "held": not problems, "problems": problems, "exit": code,
-                "seconds": round(time.monotonic() - start, 1), "last_line": last[0][:200]}
+        return {"attack": spec.name, "class": spec.klass, "command": spec.command[0], "held": not problems,
+                "problems": sorted(set(problems), key=problems.index), "exit": results[0]["exit"],
+                "seconds": round(time.monotonic() - start, 1),
+                "last_line": last[0].replace(str(Path(tmp)), "…")[:200]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", type=Path, help="also write the results here")
+    parser.add_argument("--label", default="after",
+                        help="record the results under this name in --json (e.g. 'before' for the unfixed code); "
+                             "'after' also sets the file's top-level held/broke/results")
+    parser.add_argument("--only", default="", help="run only the attacks whose name or class contains this text")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds per attack before it counts as a hang")
     args = parser.parse_args()
+    specs = [Attack(name, "run folder as a sandbox (first pass)", object_npz if setup == "object-npz" else setup,
+                    command) for name, setup, command in ATTACKS] + SECOND_PASS
+    specs = [s for s in specs if args.only in s.name or args.only in s.klass]
     with tempfile.TemporaryDirectory() as tmp:
         template = make_small_run(Path(tmp))
-        results = [attack(template, name, setup, command, args.timeout) for name, setup, command in ATTACKS]
-    for r in results:
-        print(f"{'held ' if r['held'] else 'BROKE'}  {r['attack']:<45} exit {r['exit']}  {', '.join(r['problems'])}"
-              f"  | {r['last_line']}")
+        results = []
+        for spec in specs:
+            results.append(run_attack(template, spec, args.timeout))
+            r = results[-1]
+            print(f"{'held ' if r['held'] else 'BROKE'}  {r['attack']:<45} exit {r['exit']}  "
+                  f"{', '.join(r['problems'])}  | {r['last_line']}", flush=True)
     held = sum(r["held"] for r in results)
-    print(f"{held} held, {len(results) - held} broke, of {len(results)} attack classes")
+    print(f"{held} held, {len(results) - held} broke, of {len(results)} attacks")
     if args.json:
-        args.json.write_text(json.dumps({"held": held, "broke": len(results) - held, "results": results}, indent=1))
+        doc = json.loads(args.json.read_text()) if args.json.exists() else {}
+        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True).stdout.strip()
+        entry = {"commit": commit, "held": held, "broke": len(results) - held, "results": results}
+        doc.setdefault("passes", {})[args.label] = entry
+        if args.label == "after":
+            doc.update(held=held, broke=len(results) - held, results=results)
+        args.json.write_text(json.dumps(doc, indent=1))
 
 
 if __name__ == "__main__":
