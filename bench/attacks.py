@@ -214,11 +214,13 @@ def main() -> None:
                         help="record the results under this name in --json (e.g. 'before' for the unfixed code); "
                              "'after' also sets the file's top-level held/broke/results")
     parser.add_argument("--only", default="", help="run only the attacks whose name or class contains this text")
+    parser.add_argument("--second-pass", action="store_true", help="only the second pass's classes (issue 25)")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds per attack before it counts as a hang")
     args = parser.parse_args()
     specs = [Attack(name, "run folder as a sandbox (first pass)", object_npz if setup == "object-npz" else setup,
                     command) for name, setup, command in ATTACKS] + SECOND_PASS
-    specs = [s for s in specs if args.only in s.name or args.only in s.klass]
+    specs = [s for s in specs if (args.only in s.name or args.only in s.klass)
+             and not (args.second_pass and s.klass.endswith("(first pass)"))]
     with tempfile.TemporaryDirectory() as tmp:
         template = make_small_run(Path(tmp))
         results = []

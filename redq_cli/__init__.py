@@ -2,7 +2,8 @@
 
 The folders are layers; a module imports only its own layer or a lower one (tests/test_layers.py):
 
-    errors.py, formatting.py, returns.py   no project imports
+    errors.py, formatting.py, returns.py,  no project imports
+    checks.py
     algo/ (algo/kernels/)                  configs, envs, networks, the agents' updates
     runs/                                  a run folder's files: paths, records, checkpoints, lock
     train/                                 the training loop, its sessions, rollouts and videos

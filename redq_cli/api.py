@@ -22,7 +22,10 @@ load on the first call that needs them. See docs/python-api.md.
 
 from __future__ import annotations
 
+import functools
+import inspect
 import os
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Iterable, Optional, Union
@@ -31,6 +34,7 @@ import numpy as np
 
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.options import config_from_options
+from redq_cli.checks import conforms, described, is_integer, is_step_text
 from redq_cli.analysis.listing import RunRecord
 from redq_cli.errors import RunError
 from redq_cli.algo.envs import check_env_runs
@@ -73,7 +77,37 @@ class RunCurve:
     y: np.ndarray
 
 
-def train_config(env: str = "lunar", algo: str = "redq", *, env_kwargs: Optional[dict[str, Any]] = None,
+def checked_arguments(fn):
+    """Check each argument of an API call against the function's annotations before anything runs, by the
+    rules of redq_cli/checks.py (a bool is not an int, 300.5 is not an int): a wrong type is a ConfigError
+    naming the argument, never a TypeError or AttributeError from deep inside. `**options` are checked by
+    the config they build (RunConfig's field types), `checkpoint` by `_checkpoint` (the command's message)."""
+    signature = inspect.signature(fn)
+    hints: dict[str, Any] = {}
+
+    @functools.wraps(fn)
+    def call(*args: Any, **kwargs: Any) -> Any:
+        if not hints:
+            hints.update(typing.get_type_hints(fn, localns={"Policy": Any, "EvalReport": Any}))
+        try:
+            bound = signature.bind(*args, **kwargs)
+        except TypeError as exc:
+            raise ConfigError(f"{fn.__name__}(): {exc}") from None
+        for name, value in bound.arguments.items():
+            if signature.parameters[name].kind is inspect.Parameter.VAR_KEYWORD or name in OWN_CHECKS:
+                continue
+            if not conforms(value, hints[name]):
+                raise ConfigError(f"{fn.__name__}(): {name} must be {described(hints[name])}, got {value!r}")
+        return fn(*args, **kwargs)
+    return call
+
+
+OWN_CHECKS = ("checkpoint",)
+
+
+@checked_arguments
+def train_config(env: str = "lunar", algo: str = "redq", *,
+                 env_kwargs: Optional[Union[dict[str, Any], list[str]]] = None,
                  **options: Any) -> RunConfig:
     """The validated RunConfig `redq train ENV --algo ALGO` builds from the same options; nothing is trained.
 
@@ -91,9 +125,10 @@ def train_config(env: str = "lunar", algo: str = "redq", *, env_kwargs: Optional
     return cfg
 
 
+@checked_arguments
 def train(env: str = "lunar", algo: str = "redq", *, steps: Optional[int] = None, seed: int = 0,
           runs_dir: Union[str, "os.PathLike[str]"] = "runs", name: Optional[str] = None, quiet: bool = True,
-          env_kwargs: Optional[dict[str, Any]] = None, **options: Any) -> TrainedRun:
+          env_kwargs: Optional[Union[dict[str, Any], list[str]]] = None, **options: Any) -> TrainedRun:
     """Train a new run, as `redq train` does, into runs_dir/<name> (default `<expid>-<Env>-s<seed>`).
 
     Options are those of `train_config`. An existing folder is never reused: a -1, -2, ... suffix is
@@ -111,6 +146,7 @@ def train(env: str = "lunar", algo: str = "redq", *, steps: Optional[int] = None
                       interrupted=result.interrupted)
 
 
+@checked_arguments
 def load_policy(run: RunLike, checkpoint: Union[str, int] = "latest", *, device: str = "cpu") -> "Policy":
     """A run's saved policy, as `redq eval`, `render` and `watch` load it (analysis/policy.py).
 
@@ -127,6 +163,7 @@ def load_policy(run: RunLike, checkpoint: Union[str, int] = "latest", *, device:
     return load(_run_dir(run), _checkpoint(checkpoint), device=device)
 
 
+@checked_arguments
 def evaluate(run: RunLike, checkpoint: Union[str, int] = "latest", episodes: int = 20, seed: Optional[int] = None,
              stochastic: bool = False, bias: bool = False, max_steps: Optional[int] = None,
              record: bool = False) -> "EvalReport":
@@ -147,6 +184,7 @@ def evaluate(run: RunLike, checkpoint: Union[str, int] = "latest", episodes: int
     return report
 
 
+@checked_arguments
 def load_runs(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.PathLike[str]"]]] = "runs",
               *, keep_damaged: bool = False) -> list[RunRecord]:
     """Every run under one folder or several (run folders or folders of runs, sweeps included), as records.
@@ -159,6 +197,7 @@ def load_runs(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.Path
     return read_runs(_paths(paths), keep_damaged=keep_damaged)
 
 
+@checked_arguments
 def load_curves(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.PathLike[str]"]]] = "runs",
                 metric: str = "train", x_axis: str = "steps", smooth: Optional[int] = None) -> list[RunCurve]:
     """Each run's learning curve as `redq plot` draws it (before averaging over seeds).
@@ -206,9 +245,9 @@ def _run_dir(run: RunLike) -> Path:
 
 def _checkpoint(checkpoint: Union[str, int]) -> str:
     """'latest', 'best' or a step number (int or digits) as the checkpoint store takes it."""
-    if isinstance(checkpoint, int) and not isinstance(checkpoint, bool) and checkpoint >= 0:
+    if is_integer(checkpoint) and checkpoint >= 0:
         return str(checkpoint)
-    if isinstance(checkpoint, str) and (checkpoint in ("latest", "best") or checkpoint.isdigit()):
+    if isinstance(checkpoint, str) and (checkpoint in ("latest", "best") or is_step_text(checkpoint)):
         return checkpoint
     raise ConfigError(f"checkpoint must be 'latest', 'best' or a step number, got {checkpoint!r}")
 
@@ -216,4 +255,8 @@ def _checkpoint(checkpoint: Union[str, int]) -> str:
 def _paths(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.PathLike[str]"]]]) -> list[Path]:
     if isinstance(paths, (str, os.PathLike)):
         return [Path(paths)]
+    paths = list(paths)
+    bad = [p for p in paths if not isinstance(p, (str, os.PathLike))]
+    if bad:
+        raise ConfigError(f"paths must be run folders or folders of runs (str or Path), got {bad[0]!r}")
     return [Path(p) for p in paths]

@@ -25,6 +25,14 @@ class UnsafePath(CheckpointCorrupt):
     """A name read from a run folder's own files would lead outside the folder, or through a symlink."""
 
 
+class NotRegularFile(CheckpointCorrupt):
+    """A FIFO, device, socket or folder where a file of ours should be: reading it could block forever."""
+
+
+class NewerFormat(RunError):
+    """A checkpoint or run folder written by a newer version of redq-cli: refused as it is, never damage."""
+
+
 class CheckpointWriteError(RuntimeError):
     """Saving failed (disk full, permission denied, ...); the previous checkpoint is untouched."""
 

@@ -1,6 +1,6 @@
 """The package folders are its layers: a module imports only its own layer or lower ones.
 
-Layer order, lowest first (issue 14): errors, formatting, returns < algo (with algo/kernels)
+Layer order, lowest first (issue 14): errors, formatting, returns, checks < algo (with algo/kernels)
 < runs < train < analysis < sweep < cli and api (cli may use api). Every import in every module
 (top level and inside functions) is read with `ast`, so a lazy import cannot hide a layer break.
 The second check keeps the cheap layers cheap: algo/ and runs/ load no rendering, plotting,
@@ -17,7 +17,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "redq_cli"
 
 # Rank of each layer; a module may import a module of equal or lower rank.
 LAYER_RANK = {
-    "errors": 0, "formatting": 0, "returns": 0,
+    "errors": 0, "formatting": 0, "returns": 0, "checks": 0,
     "algo": 1,
     "runs": 2,
     "train": 3,

@@ -21,7 +21,9 @@ from redq_cli.algo.fields import AtResume, InSweep, format_alpha, parse_alpha, p
 from redq_cli.algo.fields import HIDDEN_SETS, setting, spec_of
 from redq_cli.algo.presets import DEFAULT_RENORM_WARMUP, ID_LABELS, PRESETS, Preset, experiment_id
 from redq_cli.algo.validation import validate
-from redq_cli.errors import ConfigError
+from redq_cli.checks import is_integer, is_number
+from redq_cli import __version__
+from redq_cli.errors import ConfigError, NewerFormat
 
 __all__ = ["ALGORITHM_FIELDS", "ConfigError", "DEFAULT_RENORM_WARMUP", "ID_LABELS", "PRESETS", "Preset",
            "RESUME_SAFE_FIELDS", "RunConfig", "experiment_id", "format_alpha", "migrate_config_json",
@@ -163,6 +165,8 @@ class RunConfig:
             return cls._from_json(data)
         except ConfigError as exc:
             raise ConfigError(f"{source} is damaged: {exc}") from None
+        except NewerFormat as exc:
+            raise NewerFormat(f"{source}: {exc}") from None
 
     @classmethod
     def _from_json(cls, data: Any) -> "RunConfig":
@@ -174,6 +178,10 @@ class RunConfig:
         fields = {f.name: f for f in dataclasses.fields(cls)}
         unknown = set(data) - set(fields) - RECORD_KEYS
         if unknown:
+            written_by = newer_writer(data)
+            if written_by:
+                raise NewerFormat(f"it was written by redq-cli {written_by}, newer than this {__version__} "
+                                  f"(unknown key(s) {', '.join(sorted(unknown))}); upgrade redq-cli to use this run")
             raise ConfigError(f"unknown key(s) {', '.join(sorted(unknown))}")
         hints = typing.get_type_hints(cls)
         kwargs = {name: _typed(name, data[name], hints[name]) for name in fields if name in data}
@@ -182,6 +190,18 @@ class RunConfig:
             raise ConfigError(f"unknown algo {cfg.algo!r}")
         validate(cfg)
         return cfg
+
+
+def newer_writer(data: dict[str, Any]) -> Optional[str]:
+    """The redq-cli version recorded in a config.json (`versions`) when it is newer than this one, else None."""
+    recorded = data.get("versions", {}).get("redq-cli") if isinstance(data.get("versions"), dict) else None
+
+    def parts(text: Any) -> Optional[tuple[int, ...]]:
+        numbers = str(text).split("+")[0].split(".")
+        return tuple(int(n) for n in numbers) if all(n.isascii() and n.isdigit() for n in numbers) else None
+
+    mine, theirs = parts(__version__), parts(recorded)
+    return str(recorded) if mine and theirs and theirs > mine else None
 
 
 # Keys config.json holds beside the fields: derived or provenance, never read back into a RunConfig.
@@ -196,17 +216,16 @@ def _typed(name: str, value: Any, hint: Any) -> Any:
     if hint is bool:
         ok = isinstance(value, bool)
     elif hint is int:
-        ok = isinstance(value, int) and not isinstance(value, bool)
+        ok = is_integer(value)
     elif hint is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        ok = is_number(value)
         value = float(value) if ok else value
     elif hint is str:
         ok = isinstance(value, str)
     elif origin is tuple:  # tuple[int, ...] or tuple[float, float], stored as a JSON list
         kinds = [args[0]] * len(value) if len(args) == 2 and args[1] is Ellipsis else list(args)
         ok = isinstance(value, (list, tuple)) and len(kinds) == len(value) and all(
-            isinstance(v, (int, float) if kind is float else kind) and not isinstance(v, bool)
-            for v, kind in zip(value, kinds))
+            (is_number if kind is float else is_integer)(v) for v, kind in zip(value, kinds))
         value = tuple(kind(v) for v, kind in zip(value, kinds)) if ok else value
     elif origin is dict:
         ok = isinstance(value, dict)
@@ -285,9 +304,20 @@ def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:
     if alpha_given:
         cfg.alpha = alpha
     for name in TUPLE_FIELDS:
-        setattr(cfg, name, tuple(getattr(cfg, name)))
+        value = getattr(cfg, name)
+        setattr(cfg, name, tuple(value) if isinstance(value, (list, tuple)) else value)
+    check_field_types(cfg)
     validate(cfg)
     return cfg
+
+
+def check_field_types(cfg: RunConfig) -> None:
+    """Every field of the type it is declared with (the rule config.json is read by), so a value from the
+    Python API (steps=300.5, seed='3', n_critics=True) is a ConfigError, never a config written and then
+    called damaged by every later command."""
+    hints = typing.get_type_hints(RunConfig)
+    for f in dataclasses.fields(RunConfig):
+        setattr(cfg, f.name, _typed(f.name, getattr(cfg, f.name), hints[f.name]))
 
 
 def resume_config(saved: RunConfig, overrides: dict[str, Any]) -> RunConfig:
@@ -297,5 +327,6 @@ def resume_config(saved: RunConfig, overrides: dict[str, Any]) -> RunConfig:
         raise ConfigError(f"resume cannot change {', '.join(refused)}: it would change the algorithm "
                           f"(allowed: {', '.join(RESUME_SAFE_FIELDS)})")
     cfg = dataclasses.replace(saved, **{k: v for k, v in overrides.items() if v is not None})
+    check_field_types(cfg)
     validate(cfg)
     return cfg

@@ -8,6 +8,10 @@ from typing import Any
 from redq_cli.algo.kernels import KERNELS, fused_unsupported_reason
 from redq_cli.errors import ConfigError
 
+# More threads than any machine has cores; torch.set_num_threads crashes the process on huge counts, so
+# the count is refused before torch sees it.
+MAX_THREADS = 1024
+
 
 def validate(cfg: Any) -> None:
     """Every rule a RunConfig must meet, each a one-line ConfigError naming the flag to change."""
@@ -59,7 +63,7 @@ def validate(cfg: Any) -> None:
     need(cfg.log_every >= 1, f"log interval must be at least 1, got {cfg.log_every}")
     need(cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
          f"--device must be auto, cpu or cuda, got {cfg.device!r}")
-    need(cfg.threads >= 0, f"--threads must be >= 0, got {cfg.threads}")
+    need(0 <= cfg.threads <= MAX_THREADS, f"--threads must be in 0..{MAX_THREADS} (0: torch's default), got {cfg.threads}")
     need(cfg.precision in ("fp32", "bf16"), f"--precision must be fp32 or bf16, got {cfg.precision!r}")
     need(cfg.kernels in KERNELS, f"--kernels must be one of {', '.join(KERNELS)}, got {cfg.kernels!r}")
     unsupported = fused_unsupported_reason(cfg) if cfg.kernels == "fused" else None

@@ -16,12 +16,11 @@ from typing import Any, Callable, Iterable, Optional
 
 import numpy as np
 
-from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.returns import recent_mean
 from redq_cli.errors import RunError
 from redq_cli.formatting import format_optional
 from redq_cli.runs.records import RunStatus
-from redq_cli.runs.files import find_run_dirs, read_csv_rows, read_json, warn_stderr
+from redq_cli.runs.files import find_run_dirs, read_csv_rows, run_config_record, warn_stderr
 from redq_cli.runs.lock import lock_holder
 from redq_cli.runs.paths import RunPaths
 from redq_cli.algo.envs import short_name
@@ -157,9 +156,8 @@ def load_run(path: Path, root: Optional[Path] = None, warn: Warn = warn_stderr) 
     name = str(path.relative_to(root)) if root is not None and path != Path(root) else path.name
     paths = RunPaths(path)
     try:
-        config = read_json(paths.config)
-        RunConfig.from_json(config, source=str(paths.config))
-    except (RunError, ConfigError) as exc:
+        config, _ = run_config_record(path)
+    except RunError as exc:
         return RunRecord(path=path, name=name, config={}, status={}, damage=str(exc))
     status = RunStatus.read_or_empty(paths.status, warn, "ignoring it")
     try:

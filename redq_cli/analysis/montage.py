@@ -34,6 +34,7 @@ import numpy as np
 from PIL import Image
 
 from redq_cli.algo.config import ConfigError
+from redq_cli.checks import is_step_text
 from redq_cli.algo.envs import short_name
 from redq_cli.analysis.policy import Policy, choose_run, episode_seeds, load_policy, play, play_steps
 from redq_cli.analysis.render import RenderOptions, check_options, free_path, writable_dir
@@ -56,7 +57,7 @@ class Montage:
 def parse_checkpoint_list(text: str) -> list[str]:
     """'20000,60000,best' -> ['20000', '60000', 'best']; ConfigError on anything but steps, best, latest."""
     items = [item.strip() for item in text.split(",") if item.strip()]
-    bad = [item for item in items if not (item.isdigit() or item in ("best", "latest"))]
+    bad = [item for item in items if not (is_step_text(item) or item in ("best", "latest"))]
     if not items or bad:
         raise ConfigError(f"--checkpoints takes steps, best or latest separated by commas (e.g. 20000,60000,best), "
                           f"got {text!r}")

@@ -42,6 +42,8 @@ def curve_smoothing(metric: str, x_axis: str, smooth: Optional[int]) -> int:
         raise ConfigError(f"--metric must be train or eval, got {metric!r}")
     if x_axis not in ("steps", "time"):
         raise ConfigError(f"--x must be steps or time, got {x_axis!r}")
+    if smooth is not None and smooth < 1:
+        raise ConfigError(f"--smooth must be at least 1, got {smooth}")
     return smooth if smooth is not None else (RETURN_WINDOW if metric == "train" else 1)
 
 

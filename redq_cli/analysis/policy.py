@@ -37,11 +37,11 @@ from redq_cli.algo.envs import ActionScaler, make_env
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy
 from redq_cli.train.rollout import Episode, evaluation_seeds, iter_episode, policy_actions, run_episode
 from redq_cli.errors import CheckpointCorrupt, first_line, refuse_if_out_of_memory
-from redq_cli.runs.files import find_latest_run, require_run_dir, warn_stderr
+from redq_cli.runs.files import find_latest_run, read_run_config, require_run_dir, warn_stderr
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.records import CheckpointMeta
 from redq_cli.runs.store import CheckpointStore
-from redq_cli.train.session import load_run_config
+from redq_cli.train.trainer import pick_device
 
 
 @dataclass
@@ -83,6 +83,8 @@ class Policy:
         expected = tuple(self.observation_space.shape)
         if obs.shape[-1:] != expected or obs.ndim not in (1, 2):
             raise ConfigError(f"observations must have shape {expected} or (batch, {expected[0]}), got {obs.shape}")
+        if not np.isfinite(obs).all():  # the network would answer NaN, outside every action bound
+            raise ConfigError("observations must be finite numbers (got NaN or infinity)")
         actions, _ = policy_actions(self.network, obs, self.device, deterministic, generator)
         return ActionScaler(self.action_space).to_env(actions)
 
@@ -100,7 +102,8 @@ def load_policy(run_dir: Path, which: str | int = "latest", device: str = "cpu",
                 warn: Callable[[str], None] = warn_stderr) -> Policy:
     """The policy and critics of a run's checkpoint ('latest', 'best' or a step), read-only (module docstring)."""
     run_dir = require_run_dir(run_dir)
-    cfg = load_run_config(run_dir)
+    device = str(pick_device(device))  # an absent CUDA is said as such, not as every checkpoint unreadable
+    cfg = read_run_config(run_dir)
     env = make_env(cfg.env_id, cfg.env_kwargs)
     observation_space, action_space = env.observation_space, env.action_space
     env.close()

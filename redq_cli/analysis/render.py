@@ -23,13 +23,13 @@ import numpy as np
 from redq_cli.algo.config import ConfigError
 from redq_cli.analysis.policy import Policy, check_counts, choose_run, episode_seeds, load_policy, play
 from redq_cli.errors import RunError
-from redq_cli.runs.files import numbered_path, require_run_dir
+from redq_cli.runs.files import numbered_path, read_run_config, require_run_dir
 from redq_cli.runs.paths import RunPaths
 from redq_cli.analysis.strip import frame_strip, strip_caption, strip_indices, write_png
 from redq_cli.train.video import Mp4Writer, env_fps, make_render_env, output_name
-from redq_cli.train.session import load_run_config
 
 FILE_SUFFIXES = {".mp4": "video", ".png": "strip"}
+MIN_FPS, MAX_FPS = 0.1, 1000.0
 
 
 @dataclass
@@ -69,8 +69,8 @@ def check_options(opts: RenderOptions) -> None:
         raise ConfigError(f"--strip-cols must be >= 0 (0: one row), got {opts.strip_cols}")
     if not 0 < opts.frame_scale <= 4:
         raise ConfigError(f"--frame-scale must be in (0, 4], got {opts.frame_scale}")
-    if opts.fps is not None and not opts.fps > 0:
-        raise ConfigError(f"--fps must be positive, got {opts.fps}")
+    if opts.fps is not None and not MIN_FPS <= opts.fps <= MAX_FPS:  # beyond these ffmpeg fails after the episode
+        raise ConfigError(f"--fps must be in [{MIN_FPS:g}, {MAX_FPS:g}], got {opts.fps}")
     if opts.out is not None and opts.out.suffix.lower() in FILE_SUFFIXES:
         kind = FILE_SUFFIXES[opts.out.suffix.lower()]
         wanted = [k for k, on in (("video", opts.video), ("strip", opts.strip)) if on]
@@ -115,7 +115,7 @@ def output_folders(policy: Policy, opts: RenderOptions) -> set[Path]:
 
 def render_run(run_dir: Path, opts: RenderOptions, note: Callable[[str], None] = print) -> list[RenderedEpisode]:
     check_options(opts)
-    cfg = load_run_config(require_run_dir(run_dir))
+    cfg = read_run_config(require_run_dir(run_dir))
     env = make_render_env(cfg.env_id, cfg.env_kwargs, opts.max_steps)  # no rgb_array: fail before anything else
     try:
         policy = load_policy(run_dir, opts.checkpoint)

@@ -1,7 +1,7 @@
 """The `redq` command line: parse, validate, call one function per command. No maths here, no torch at import.
 
 cli/app.py holds the Typer app, the root options, the error guard and
-`main(argv)` (the console script `redq_cli.cli:main`); each command group has
+`main(argv)` (which the console script, redq_cli/__main__.py, calls); each command group has
 its module, imported here so that its commands are registered on `app`:
 train.py (train, resume), policy.py (eval, render, watch), runs.py (ls, plot),
 sweep.py and bench.py. The RunConfig options of train, resume, sweep and

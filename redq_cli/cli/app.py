@@ -1,8 +1,11 @@
 """The Typer app of `redq`: the root options, the error guard every command runs its work in, and `main(argv)`.
 
 Exit codes: 0 done; 2 bad usage or input (one line, no traceback); 1 failure at
-run time (readable message, traceback with --debug); 130 interrupted after
-saving a checkpoint. The command modules (cli/train.py, ...) register their
+run time (readable message, traceback with --debug); 130 interrupted (after
+saving a checkpoint where a run was training). `main` is the one exit path:
+whatever escapes a command, its option callbacks or click itself ends there
+as one of these codes and at most one line, on the installed Typer (which
+vendors its own click, with `Exit` and `Abort` in typer.exceptions). The command modules (cli/train.py, ...) register their
 commands on `app`; cli/__init__.py imports them all.
 """
 
@@ -12,12 +15,12 @@ from typing import Callable, Optional, TypeVar
 
 import typer
 
-try:  # typer >= 0.20 vendors click
+try:  # typer >= 0.20 vendors click (its Exit and Abort live in typer.exceptions, as typer.Exit, typer.Abort)
     from typer._click import exceptions as click_exceptions
 except ImportError:  # older typer depends on click
     from click import exceptions as click_exceptions
 
-from redq_cli.errors import ConfigError, RunError
+from redq_cli.errors import ConfigError, RunError, first_line
 from redq_cli import __version__
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
@@ -63,7 +66,8 @@ def guard(fn: Callable[[], T]) -> T:
     except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
         if STATE["debug"]:
             raise
-        typer.echo(f"error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)", err=True)
+        typer.echo(f"error: {type(exc).__name__}: {first_line(exc)} (rerun with --debug for the traceback)",
+                   err=True)
         raise typer.Exit(EXIT_FAILURE)
 
 
@@ -83,7 +87,7 @@ def build_command():
 
 
 def main(argv: Optional[list[str]] = None) -> int:
-    """Console-script entry point: click usage errors become one line and exit code 2."""
+    """Console-script entry point: every way out of a command becomes its exit code and at most one line."""
     try:
         rv = build_command()(args=argv, standalone_mode=False, prog_name="redq")
         return rv if isinstance(rv, int) else 0
@@ -91,8 +95,20 @@ def main(argv: Optional[list[str]] = None) -> int:
         hint = f" (see `{exc.ctx.command_path} --help`)" if exc.ctx is not None else ""
         typer.echo(f"error: {exc.format_message()}{hint}", err=True)
         return EXIT_USAGE
-    except click_exceptions.Exit as exc:
+    except typer.Exit as exc:
         return exc.exit_code
-    except click_exceptions.Abort:
+    except (typer.Abort, KeyboardInterrupt):
         typer.echo("interrupted", err=True)
         return EXIT_INTERRUPTED
+    except (ConfigError, RunError) as exc:  # raised outside a guard (an option callback)
+        typer.echo(f"error: {exc}", err=True)
+        return EXIT_USAGE
+    except click_exceptions.ClickException as exc:
+        typer.echo(f"error: {exc.format_message()}", err=True)
+        return exc.exit_code
+    except Exception as exc:  # noqa: BLE001 - nothing escapes as a traceback without --debug
+        if STATE["debug"]:
+            raise
+        typer.echo(f"error: {type(exc).__name__}: {first_line(exc)} (rerun with --debug for the traceback)",
+                   err=True)
+        return EXIT_FAILURE

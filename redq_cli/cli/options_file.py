@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 import sys
+import typing
 from pathlib import Path
 from typing import Any
 
@@ -17,12 +18,20 @@ import tomli_w
 
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.options import OPTION_SPECS
+from redq_cli.checks import is_integer, is_number
+from redq_cli.errors import NotRegularFile, first_line
+from redq_cli.runs.paths import open_regular
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # Python 3.10: the same parser as a package
     import tomli as tomllib
 
+MAX_OPTIONS_BYTES = 2**20
+# The declared type of each RunConfig field an option sets (Optional[X] as X), and the session's switches.
+FIELD_TYPES = {name: next((a for a in typing.get_args(hint) if a is not type(None)), hint)
+               for name, hint in typing.get_type_hints(RunConfig).items()}
+SWITCHES = ("quiet", "tensorboard")
 # Options that make no sense inside the file they would name.
 NOT_IN_FILES = ("config", "print_config")
 # RunConfig fields `--print-config` writes, each under its long flag name: every field with a flag except
@@ -50,13 +59,15 @@ def read_options(path: Path, command) -> dict[str, Any]:
     """The file's options as {parameter name: value}; a key `command` has no long flag for is an error."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(read_small_file(path).decode("utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"config file {path} does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"cannot read config file {path}: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path} is not valid TOML: {exc}") from None
+    except (RecursionError, ValueError) as exc:  # nested too deep; an integer of more than 4300 digits
+        raise ConfigError(f"{path} is not a usable TOML file ({first_line(exc, 120)})") from None
     keys = long_flag_names(command)
     options: dict[str, Any] = {}
     for key, value in data.items():
@@ -65,8 +76,37 @@ def read_options(path: Path, command) -> dict[str, Any]:
             hint = f" (did you mean {near[0]!r}?)" if near else ""
             raise ConfigError(f"{path}: unknown key {key!r}{hint}; keys are the long option names of "
                               f"`redq {command.name}`, e.g. n-critics, start-steps")
-        options[keys[key]] = _flag_value(path, key, value)
+        options[keys[key]] = _flag_value(path, key, _checked_type(path, key, keys[key], value))
     return options
+
+
+def _checked_type(path: Path, key: str, name: str, value: Any) -> Any:
+    """A TOML number or switch of the kind its option takes, by the rule config.json is read by
+    (redq_cli/checks.py): `seed = true` or `steps = 300.5` is refused here, where the option parser would
+    take them as 1 and 300. Text goes to the option's own parser, as typed on the command line."""
+    hint = FIELD_TYPES.get(name, bool if name in SWITCHES else None)
+    if isinstance(value, str) or hint not in (int, float, bool) or (name in FIELD_TYPES
+                                                                   and OPTION_SPECS[name].takes_text):
+        return value
+    ok = {int: is_integer, float: is_number, bool: lambda v: isinstance(v, bool)}[hint](value)
+    if not ok:
+        kind = {int: "an integer", float: "a number", bool: "true or false"}[hint]
+        raise ConfigError(f"{path}: {key!r} (--{key}) must be {kind}, got {value!r}")
+    return value
+
+
+def read_small_file(path: Path) -> bytes:
+    """The bytes of a regular file of at most MAX_OPTIONS_BYTES; a FIFO or a device (/dev/zero) is refused
+    before it is read, since reading it would block or never end."""
+    try:
+        fh = open_regular(path, "rb")
+    except NotRegularFile:
+        raise ConfigError(f"config file {path} is not a regular file") from None
+    with fh:
+        data = fh.read(MAX_OPTIONS_BYTES + 1)
+    if len(data) > MAX_OPTIONS_BYTES:
+        raise ConfigError(f"config file {path} is larger than {MAX_OPTIONS_BYTES} bytes; an options file is a few lines")
+    return data
 
 
 def _flag_value(path: Path, key: str, value: Any) -> Any:

@@ -11,15 +11,14 @@ from typing import Any, Optional
 
 import typer
 
-from redq_cli.algo.config import RunConfig, resume_config
+from redq_cli.algo.config import resume_config
 from redq_cli.api import train_config
 from redq_cli.cli.app import EXIT_INTERRUPTED, app, click_exceptions, guard
 from redq_cli.cli.options import PanelledCommand, resume_parameters, train_parameters, with_options
 from redq_cli.errors import ConfigError
 from redq_cli.cli.options_file import dump_train_options, read_options
 from redq_cli.train.tracking import TensorBoardEvents, require_tensorboard
-from redq_cli.runs.files import check_run_target, read_json, require_run_dir
-from redq_cli.runs.paths import RunPaths
+from redq_cli.runs.files import check_run_target, read_run_config, require_run_dir
 
 QUIET_HELP = "Print only the run folder and a final summary. [default: off]"
 
@@ -97,5 +96,4 @@ def resume(
 
 def _check_resume(run: Path, overrides: dict[str, Any]) -> None:
     """The checks of resume's options that need no torch: the folder, its config.json, the overrides."""
-    path = RunPaths(require_run_dir(run)).config
-    resume_config(RunConfig.from_json(read_json(path), source=str(path)), overrides)
+    resume_config(read_run_config(require_run_dir(run)), overrides)

@@ -17,9 +17,10 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Iterable, Optional
 
+from redq_cli.algo.config import RunConfig
 from redq_cli.algo.envs import short_name
-from redq_cli.errors import CheckpointCorrupt, RunError
-from redq_cli.runs.paths import folder_name_problem
+from redq_cli.errors import CheckpointCorrupt, ConfigError, RunError
+from redq_cli.runs.paths import RunPaths, folder_name_problem
 
 
 # ---------------------------------------------------------------------------- small file helpers
@@ -98,6 +99,25 @@ def read_json(path: Path) -> Any:
 
 
 # ---------------------------------------------------------------------------- run folders
+
+def run_config_record(run_dir: Path) -> tuple[dict[str, Any], RunConfig]:
+    """The one reader of a run's config.json: (the record as stored, the validated RunConfig).
+
+    Missing or unreadable: RunError; damaged (wrong types, ranges, unknown keys): a one-line RunError
+    naming the file (exit 2 in every command); written by a newer redq-cli: NewerFormat.
+    """
+    path = RunPaths(run_dir).config
+    record = read_json(path)
+    try:
+        return record, RunConfig.from_json(record, source=str(path))
+    except ConfigError as exc:
+        raise RunError(str(exc)) from None
+
+
+def read_run_config(run_dir: Path) -> RunConfig:
+    """A run's config.json as a validated RunConfig (`run_config_record`)."""
+    return run_config_record(run_dir)[1]
+
 
 def runs_dir_problem(runs_dir: Path) -> str | None:
     """Why run folders cannot be created under `runs_dir`, or None (checked before anything is built)."""

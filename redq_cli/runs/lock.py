@@ -15,9 +15,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
+from redq_cli.checks import is_step_text
 from redq_cli.errors import RunError
 from redq_cli.runs.files import regular_file
-from redq_cli.runs.paths import RunPaths
+from redq_cli.runs.paths import RunPaths, check_regular_file
 
 
 @contextmanager
@@ -31,6 +32,7 @@ def run_lock(run_dir: Path, warn=print):
                 fh.write(f"{socket.gethostname()} {os.getpid()}")
             break
         except FileExistsError:
+            check_regular_file(lock)  # a folder or FIFO named .lock: refused (exit 2), never removed
             holder = lock_holder(run_dir)
             if holder is None:
                 warn(f"warning: taking over the stale lock {lock} (its process is gone)")
@@ -52,8 +54,10 @@ def lock_holder(run_dir: Path) -> Optional[tuple[str, str]]:
         host, _, pid = regular_file(RunPaths(run_dir).lock, limit=4096).read_text().strip().partition(" ")
     except (OSError, UnicodeDecodeError, RunError):
         return None
-    if host != socket.gethostname() or not pid.isdigit():
+    if host != socket.gethostname():
         return host, pid  # held on another machine: trust it
+    if not is_step_text(pid) or int(pid) > 2**31:  # damaged (not a pid of ours): no live process holds it
+        return None
     return (host, pid) if _alive(int(pid)) else None
 
 

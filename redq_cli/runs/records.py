@@ -11,14 +11,15 @@ refuse with exit 2). Nothing here imports torch.
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
+from redq_cli.checks import (need_dict, need_float, need_int, need_keys, need_list, need_optional_float,
+                             need_str)
 from redq_cli.returns import RETURN_WINDOW
-from redq_cli.errors import CheckpointCorrupt
+from redq_cli.errors import CheckpointCorrupt, NewerFormat
 from redq_cli.runs.paths import checkpoint_step, segment_range
 from redq_cli.runs.files import read_json
 
@@ -32,60 +33,6 @@ class RecordDamaged(CheckpointCorrupt):
     def __init__(self, path: Path | str, reason: str) -> None:
         super().__init__(f"{path} is damaged: {reason}")
         self.path, self.reason = path, reason
-
-
-# ---------------------------------------------------------------------------- field checks
-# Each returns the value when it is of the expected kind, else raises ValueError with the reason.
-
-def need_int(value: Any, name: str, minimum: Optional[int] = 0) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
-    if minimum is not None and value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return value
-
-
-def need_float(value: Any, name: str, minimum: Optional[float] = None, finite: bool = True) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    if finite and not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    if minimum is not None and value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return float(value)
-
-
-def need_optional_float(value: Any, name: str) -> Optional[float]:
-    return None if value is None else need_float(value, name)
-
-
-def need_str(value: Any, name: str) -> str:
-    if not isinstance(value, str):
-        raise ValueError(f"{name} must be a string, got {value!r}")
-    return value
-
-
-def need_dict(value: Any, name: str) -> dict[str, Any]:
-    if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
-        raise ValueError(f"{name} must be an object with string keys, got {type(value).__name__}")
-    return value
-
-
-def need_list(value: Any, name: str) -> list[Any]:
-    if not isinstance(value, list):
-        raise ValueError(f"{name} must be a list, got {type(value).__name__}")
-    return value
-
-
-def need_keys(data: Any, required: set[str], optional: set[str], what: str) -> dict[str, Any]:
-    data = need_dict(data, what)
-    missing = required - set(data)
-    unknown = set(data) - required - optional
-    if missing:
-        raise ValueError(f"missing key(s) {', '.join(sorted(missing))}")
-    if unknown:
-        raise ValueError(f"unknown key(s) {', '.join(sorted(unknown))}")
-    return data
 
 
 # ---------------------------------------------------------------------------- checkpoint meta.json
@@ -105,6 +52,10 @@ def parse_store_meta(data: Any, path: Path, checkpoint_dir: Optional[Path] = Non
         if missing:
             raise ValueError(f"missing key(s) {', '.join(sorted(missing))}")
         version = need_int(data["format_version"], "format_version")
+        if version > CHECKPOINT_FORMAT:  # not damage: a newer redq-cli wrote it, and it must stay as it is
+            raise NewerFormat(f"{path} was written by a newer redq-cli (checkpoint format_version {version}; this "
+                              f"version reads format {CHECKPOINT_FORMAT}); upgrade redq-cli to use it. Nothing "
+                              "was changed")
         if version != CHECKPOINT_FORMAT:
             raise ValueError(f"checkpoint format {version}, this redq-cli reads format {CHECKPOINT_FORMAT}")
         step = need_int(data["step"], "step")

@@ -41,7 +41,9 @@ from typing import Any, Callable, Optional
 import numpy as np
 import torch
 
-from redq_cli.errors import CheckpointCorrupt, CheckpointWriteError, RunError, UnsafePath, describe
+from redq_cli.checks import is_integer, is_step_text
+from redq_cli.errors import (CheckpointCorrupt, CheckpointWriteError, NewerFormat, RunError, UnsafePath,
+                             describe)
 from redq_cli.runs.records import CHECKPOINT_FORMAT, CheckpointMeta, parse_store_meta
 from redq_cli.runs.files import fsync_dir, read_json, regular_file, write_atomic, write_bytes_durable
 from redq_cli.runs.paths import RunPaths, checkpoint_name, checkpoint_step, is_temporary_name
@@ -106,7 +108,7 @@ class CheckpointStore:
         A step number names exactly one checkpoint (no fallback: the user asked for it).
         'best' falls back to the latest chain when its checkpoint is damaged or gone.
         """
-        if isinstance(which, int) or str(which).isdigit():
+        if is_integer(which) or is_step_text(which):
             step = int(which)
             path = self.paths.checkpoint(checkpoint_name(step)) if step < 10**10 else None
             if path is None or path not in self.checkpoints():
@@ -200,6 +202,8 @@ class CheckpointStore:
         for ckpt in self.checkpoints():
             try:
                 needed.update(self._read_meta(ckpt)["buffer_segments"])
+            except NewerFormat:
+                return  # a newer version's checkpoint may need any segment: prune nothing
             except RunError:
                 continue
         self.segments.prune(needed)
@@ -213,7 +217,7 @@ class CheckpointStore:
         """Read and verify one checkpoint; any problem raises CheckpointCorrupt (the checkpoint is damaged)."""
         try:
             return self._load(Path(path), device, with_buffer)
-        except CheckpointCorrupt:
+        except (CheckpointCorrupt, NewerFormat):
             raise
         except Exception as exc:  # noqa: BLE001 - torch/numpy raise many types for a bad file; all mean damaged
             raise CheckpointCorrupt(f"{path} could not be read ({describe(exc)})") from None

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 from redq_cli.algo.config import ConfigError, RunConfig
+from redq_cli.algo.validation import MAX_THREADS
 from redq_cli.runs.files import check_folder_name, read_json
 from redq_cli.sweep.grid import build_grid, check_envs, default_sweep_name, grid_configs, parse_list, preset_configs
 from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, set_aside,
@@ -96,6 +97,8 @@ def check_backend(req: SweepRequest) -> None:
         raise ConfigError(f"--backend must be local or ray, got {req.backend!r}")
     if req.backend == "local" and req.address:
         raise ConfigError("--address is for --backend ray")
+    if req.threads > MAX_THREADS:  # torch.set_num_threads would kill each worker
+        raise ConfigError(f"--threads must be in 0..{MAX_THREADS} (0: automatic), got {req.threads}")
     if req.cpus_per_run <= 0 or req.gpus_per_run < 0:
         raise ConfigError("--cpus-per-run must be > 0 and --gpus-per-run >= 0 (fractions allowed)")
     if req.backend == "ray":

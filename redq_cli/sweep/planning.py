@@ -10,7 +10,7 @@ from typing import Any, Optional
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, ConfigError, RunConfig
 from redq_cli.errors import RunError
-from redq_cli.runs.files import default_run_name, numbered_path, read_json, write_json_atomic
+from redq_cli.runs.files import default_run_name, numbered_path, read_run_config, write_json_atomic
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.records import RunStatus
 
@@ -48,7 +48,7 @@ def plan_sweep(sweep_dir: Path, configs: list[RunConfig], warn=print) -> list[Pl
 
 def _plan_existing(run_dir: Path, name: str, cfg: RunConfig, warn) -> PlannedRun:
     paths = RunPaths(run_dir)
-    saved = RunConfig.from_json(read_json(paths.config), source=str(paths.config)).to_json()
+    saved = read_run_config(run_dir).to_json()
     diffs = [k for k in ALGORITHM_FIELDS if _norm(saved[k]) != _norm(cfg.to_json()[k])]
     if diffs:
         raise RunError(f"{run_dir} was trained with different {', '.join(diffs)} than this sweep asks for; "

@@ -23,7 +23,7 @@ from typing import Any, Optional
 
 import torch
 
-from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, migrate_config_json, resume_config
+from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, RunConfig, migrate_config_json, resume_config
 from redq_cli.algo.kernels.speed import keep_freed_memory
 from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.train.machine import session_machine
@@ -31,8 +31,8 @@ from redq_cli.train.progress import make_progress
 from redq_cli.errors import RunError
 from redq_cli.formatting import format_optional, now_iso
 from redq_cli.runs.records import RunStatus
-from redq_cli.runs.files import (check_run_target, default_run_name, read_json, require_run_dir,
-                        unique_run_dir, write_json_atomic)
+from redq_cli.runs.files import (check_run_target, default_run_name, read_json, read_run_config, require_run_dir,
+                                 unique_run_dir, write_json_atomic)
 from redq_cli.runs.lock import run_lock
 from redq_cli.runs.paths import RunPaths
 from redq_cli.train.trainer import StopFlag, Trainer, TrainResult
@@ -166,31 +166,18 @@ def start_run(cfg: RunConfig, runs_dir: Path, name: Optional[str], quiet: bool =
         return run_session(cfg, trainer, quiet=quiet, extra_events=extra_events, out=out)
 
 
-def load_run_config(run_dir: Path) -> RunConfig:
-    """A run's config.json as a validated RunConfig; a damaged one is a one-line RunError (exit 2)."""
-    path = RunPaths(run_dir).config
-    try:
-        return RunConfig.from_json(read_json(path), source=str(path))
-    except ConfigError as exc:
-        raise RunError(str(exc)) from None
-
-
 def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
                extra_events: Optional[TrainEvents] = None, out=print) -> TrainResult:
-    """Continue a run in place: validate, take the lock, and only then write anything."""
+    """Continue a run in place: validate, take the lock, build and restore everything, and only then record
+    the overrides in config.json (check, then change: a resume refused for its options, such as a device
+    that is not there, leaves config.json as it was)."""
     run_dir = require_run_dir(run_dir)
-    saved = load_run_config(run_dir)
+    saved = read_run_config(run_dir)
     cfg = resume_config(saved, overrides)
     changed = {k: getattr(cfg, k) for k in RESUME_SAFE_FIELDS if getattr(cfg, k) != getattr(saved, k)}
     with run_lock(run_dir, warn=out):
         paths = RunPaths(run_dir)
         paths.buffer  # refuse a linked checkpoints/ or buffer folder before anything is written
-        if changed:
-            config = migrate_config_json(read_json(paths.config))  # rewritten in today's field names
-            history = config.setdefault("resume_overrides", [])
-            history.append({"at": now_iso(), "changed": changed})
-            config.update(cfg.to_json())
-            write_json_atomic(paths.config, config)
         out(f"run folder: {run_dir}")
         apply_runtime_settings(cfg.threads)
         trainer = Trainer(cfg, run_dir)
@@ -200,6 +187,12 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
             trainer.restore(loaded, warn=out)
 
         trainer.store.load_with_fallback(device=trainer.device, warn=out, apply=restore)
+        if changed:
+            config = migrate_config_json(read_json(paths.config))  # rewritten in today's field names
+            history = config.setdefault("resume_overrides", [])
+            history.append({"at": now_iso(), "changed": changed})
+            config.update(cfg.to_json())
+            write_json_atomic(paths.config, config)
         if trainer.step >= cfg.steps:
             out(f"{run_dir} already has {trainer.step} steps (>= --steps {cfg.steps}); "
                 "pass a larger --steps to extend it")

@@ -19,7 +19,7 @@ import torch
 from redq_cli.algo.agent import make_agent
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import ConfigError, RunConfig
-from redq_cli.errors import CheckpointCorrupt, refuse_if_out_of_memory
+from redq_cli.errors import CheckpointCorrupt, first_line, refuse_if_out_of_memory
 from redq_cli.algo.envs import ActionScaler, make_env
 from redq_cli.train import random_streams
 from redq_cli.train.events import TrainEvents
@@ -39,8 +39,14 @@ def pick_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError("--device cuda was asked for but no CUDA device is available")
-    return torch.device(name)
+        raise ConfigError(f"--device {name} was asked for but CUDA is not available on this machine")
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError) as exc:
+        raise ConfigError(f"--device must be auto, cpu, cuda or cuda:<index>, got {name!r} ({first_line(exc)})") from None
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise ConfigError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return device
 
 
 class StopFlag:
