@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, TINY, assert_same_run, assert_same_weights, copy_run, final_tensors, read_rows, redq
+from conftest import ROOT, TINY, assert_same_run, copy_run, read_rows, redq
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.runs.store import CheckpointStore, CheckpointWriteError
 
