@@ -200,3 +200,12 @@ def test_missing_folders_exit_2(tmp_path):
     assert save(tmp_path / "none", tmp_path / "kept").returncode == 2
     assert redq("records", "restore", tmp_path / "none", "--to", tmp_path).returncode == 2
     assert redq("records", "copy", tmp_path).returncode == 2
+
+
+def test_an_unfinished_run_without_a_checkpoint_is_left_out(small_run, tmp_path):
+    sweep = tmp_path / "runs"
+    run = rolled_back(Path(shutil.copytree(small_run, sweep / "early", symlinks=True)))
+    shutil.rmtree(run / "checkpoints")
+    saved = save(sweep, tmp_path / "kept")
+    assert saved.returncode == 0 and "left out early" in saved.stdout
+    assert not (tmp_path / "kept" / "early").exists()

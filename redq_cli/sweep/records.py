@@ -212,9 +212,12 @@ def save_records(sweep_dir: Path, records_dir: Path, ledger_path: Path, cap_mb: 
         staging.mkdir()
         try:
             policy, step = _published_policy(staging, run)
-            if state == "finished" or step is None:
+            if state != "finished" and step is None:
+                say(f"left out {run.name}: unfinished and without a checkpoint yet, nothing to carry")
+                continue
+            if state == "finished":
                 files.update(policy)
-                action = "saved" if state == "finished" else "saved without state (no checkpoint yet)"
+                action = "saved"
             else:
                 carried = _carry_into(run, previous)
                 added = _new_bytes({**files, **carried}, previous)
