@@ -33,6 +33,10 @@ class NewerFormat(RunError):
     """A checkpoint or run folder written by a newer version of redq-cli: refused as it is, never damage."""
 
 
+class OutputWriteError(RuntimeError):
+    """An output (video, strip, result line) could not be written completely: exit 1, and no partial file."""
+
+
 class CheckpointWriteError(RuntimeError):
     """Saving failed (disk full, permission denied, ...); the previous checkpoint is untouched."""
 

@@ -35,10 +35,10 @@ def run(small_run, tmp_path):
 @pytest.mark.parametrize("content, fragment", [
     ("x = " + "[" * 100_000, "not a usable TOML file"),
     ("steps = " + "9" * 5000, "not a usable TOML file"),
-    ("seed = true\n", "'seed' must be an integer, got True"),
-    ("steps = 300.5\n", "'steps' must be an integer, got 300.5"),
-    ("lr = true\n", "'lr' must be a number, got True"),
-    ("quiet = 1\n", "'quiet' must be true or false"),
+    ("seed = true\n", "'seed' (--seed) must be an integer, got True"),
+    ("steps = 300.5\n", "'steps' (--steps) must be an integer, got 300.5"),
+    ("lr = true\n", "'lr' (--lr) must be a number, got True"),
+    ("quiet = 1\n", "'quiet' (--quiet) must be true or false"),
 ])
 def test_a_bad_options_file_is_one_line_exit_2(tmp_path, content, fragment):
     (tmp_path / "opts.toml").write_text(content)
@@ -180,7 +180,7 @@ def test_loading_on_an_absent_cuda_device_says_so(small_run):
 
     if torch.cuda.is_available():
         pytest.skip("this machine has CUDA")
-    with pytest.raises(api.ConfigError, match="CUDA is not available"):
+    with pytest.raises(api.ConfigError, match="no CUDA device is available"):
         api.load_policy(small_run, device="cuda")
 
 

@@ -25,10 +25,8 @@ from rich.table import Table
 from redq_cli.algo.envs import cut_episodes, make_env, reward_threshold
 from redq_cli.analysis.policy import check_counts, choose_run, episode_seeds, load_policy, play
 from redq_cli.analysis.q_bias import BiasStats, ensemble_q, q_bias
-from redq_cli.errors import RunError
-from redq_cli.runs.files import write_atomic
+from redq_cli.runs.files import append_line
 from redq_cli.formatting import now_iso
-from redq_cli.runs.paths import RunPaths
 
 
 # ---------------------------------------------------------------------------- evaluation
@@ -94,16 +92,9 @@ def results_line(report: EvalReport) -> dict[str, Any]:
 
 
 def append_result(run_dir: Path, record: dict[str, Any]) -> Path:
-    """Add one line to runs/x/eval_results.jsonl (rewritten whole via a temporary file: never half a line)."""
-    path = RunPaths(run_dir).eval_results
-    old = path.read_bytes() if path.exists() else b""
-    if old and not old.endswith(b"\n"):
-        old += b"\n"
-    try:
-        write_atomic(path, old + (json.dumps(record) + "\n").encode())
-    except OSError as exc:
-        raise RunError(f"cannot write {path}: {exc}") from None
-    return path
+    """Add one line to runs/x/eval_results.jsonl: appended (O_APPEND, under the file's lock), never by
+    rewriting the file, so evaluations of one run at once each keep their line (runs/files.py append_line)."""
+    return append_line(run_dir, "eval_results.jsonl", json.dumps(record))
 
 
 # ---------------------------------------------------------------------------- the command
@@ -118,13 +109,13 @@ def evaluate_command(run: Optional[Path], runs_dir: Path, checkpoint: str, episo
     run_dir = choose_run(run, runs_dir, note)
     report = evaluate_run(run_dir, checkpoint, episodes, seed, stochastic, bias, max_steps)
     data = report.to_json()
-    append_result(run_dir, results_line(report))
-    if json_out:
-        print(json.dumps(data))
+    if json_out:  # the scores first: a run folder that cannot take the result line still shows them
+        print(json.dumps(data), flush=True)
     else:
         print_table(report)
         if report.bias is not None and report.bias.note:
             note(f"note: {report.bias.note}")
+    append_result(run_dir, results_line(report))
     return data
 
 

@@ -37,7 +37,7 @@ from redq_cli.algo.config import ConfigError
 from redq_cli.checks import is_step_text
 from redq_cli.algo.envs import short_name
 from redq_cli.analysis.policy import Policy, choose_run, episode_seeds, load_policy, play, play_steps
-from redq_cli.analysis.render import RenderOptions, check_options, free_path, writable_dir
+from redq_cli.analysis.render import RenderOptions, check_options, writable_dir
 from redq_cli.analysis.strip import STRIP_BACKGROUND, caption_font_size, caption_height, draw_caption
 from redq_cli.runs.paths import RunPaths
 from redq_cli.train.rollout import evaluation_seeds
@@ -169,16 +169,16 @@ def compose_reel(tiles: list[EpisodeTile], fps: float):
     return concatenate_videoclips(clips, method="chain"), sum(t.n_frames for t in tiles)
 
 
-def write_clip(clip, frames: int, fps: float, path: Path) -> Path:
+def write_clip(clip, frames: int, fps: float, path: Path, publish_as: str = "numbered") -> Path:
     """`frames` frames of a moviepy clip, each taken at the middle of its interval, to an H.264 mp4.
 
     Sampling at (k + 0.5) / fps keeps every sample half a frame away from the clip boundaries, which
     moviepy computes as floating-point sums of durations.
     """
-    with Mp4Writer(path, fps) as writer:
+    with Mp4Writer(path, fps, publish_as) as writer:
         for k in range(frames):
             writer.append(clip.get_frame((k + 0.5) / fps))
-    return path
+    return writer.path
 
 
 # ---------------------------------------------------------------------------- the commands
@@ -189,10 +189,11 @@ def check_montage_options(opts: RenderOptions) -> None:
     check_options(opts)
 
 
-def montage_path(opts: RenderOptions, default_dir: Path, name: str) -> Path:
+def montage_path(opts: RenderOptions, default_dir: Path, name: str) -> tuple[Path, str]:
+    """(the name the video asks for, how it is published: exactly an --out file, else the next free name)."""
     if opts.out is not None and opts.out.suffix.lower() == ".mp4":
-        return opts.out
-    return free_path(opts.out if opts.out is not None else default_dir, name)
+        return opts.out, "exclusive"
+    return (opts.out if opts.out is not None else default_dir) / name, "numbered"
 
 
 def render_montage(agents: list[Policy], seeds: list[int], opts: RenderOptions, compose, name: Callable[[int], str],
@@ -203,13 +204,13 @@ def render_montage(agents: list[Policy], seeds: list[int], opts: RenderOptions, 
         for agent in agents:  # every env first: one that cannot render fails before any episode is played
             envs.append(make_render_env(agent.config.env_id, agent.config.env_kwargs, opts.max_steps))
         folder = RunPaths(agents[0].run_dir).file("videos")
-        writable_dir(montage_path(opts, folder, "probe.mp4").parent)  # an unwritable output fails before playing
+        writable_dir(montage_path(opts, folder, "probe.mp4")[0].parent)  # an unwritable output fails before playing
         results = []
         for index, seed in enumerate(seeds):
             tiles = [EpisodeTile(env, agent, seed, opts.stochastic, opts.tile_scale) for env, agent in zip(envs, agents)]
             fps = opts.fps or env_fps(envs[0])
             clip, frames = compose(tiles, fps)
-            path = write_clip(clip, frames, fps, montage_path(opts, folder, name(index)))
+            path = write_clip(clip, frames, fps, *montage_path(opts, folder, name(index)))
             results.append(Montage(path, seed, frames, tiles))
             note(f"episode {index} (seed {seed}) -> {path}")
             for tile in tiles:

@@ -23,7 +23,7 @@ import numpy as np
 from redq_cli.algo.config import ConfigError
 from redq_cli.analysis.policy import Policy, check_counts, choose_run, episode_seeds, load_policy, play
 from redq_cli.errors import RunError
-from redq_cli.runs.files import numbered_path, read_run_config, require_run_dir
+from redq_cli.runs.files import read_run_config, require_run_dir
 from redq_cli.runs.paths import RunPaths
 from redq_cli.analysis.strip import frame_strip, strip_caption, strip_indices, write_png
 from redq_cli.train.video import Mp4Writer, env_fps, make_render_env, output_name
@@ -93,18 +93,18 @@ def writable_dir(path: Path) -> Path:
     return path
 
 
-def free_path(folder: Path, name: str) -> Path:
-    """folder/name, or name-1, name-2, ... if taken: rendering never replaces a file."""
-    return numbered_path(folder, Path(name).stem, Path(name).suffix)
+def output_path(policy: Policy, opts: RenderOptions, index: int, kind: str) -> tuple[Path, bool]:
+    """(the name an output asks for, whether a -1, -2, ... suffix may be added when it is taken).
 
-
-def output_path(policy: Policy, opts: RenderOptions, index: int, kind: str) -> Path:
+    The name is claimed only when the finished file is published (runs/files.py publish), so two renders
+    at once never write the same file; an --out file name is taken exactly or refused.
+    """
     suffix, default_dir = ("mp4", "videos") if kind == "video" else ("png", "frames")
     if opts.out is not None and opts.out.suffix.lower() in FILE_SUFFIXES:
-        return opts.out
+        return opts.out, False
     folder = opts.out if opts.out is not None else RunPaths(policy.run_dir).file(default_dir)
     cfg = policy.config
-    return free_path(folder, output_name(cfg.experiment_id, cfg.env_id, policy.step, index, suffix))
+    return folder / output_name(cfg.experiment_id, cfg.env_id, policy.step, index, suffix), True
 
 
 def output_folders(policy: Policy, opts: RenderOptions) -> set[Path]:
@@ -143,7 +143,7 @@ def render_episode(env, policy: Policy, opts: RenderOptions, index: int, seed: i
         keep = set(strip_indices(play(env, policy, seed, opts.stochastic).length + 1, opts.strip_frames))
     kept: dict[int, np.ndarray] = {}
     counter = [0]
-    video_path = output_path(policy, opts, index, "video") if opts.video else None
+    video_path = None
 
     def on_frame(frame, writer: Optional[Mp4Writer] = None) -> None:
         if not (isinstance(frame, np.ndarray) and frame.ndim == 3 and frame.shape[2] == 3):
@@ -155,9 +155,11 @@ def render_episode(env, policy: Policy, opts: RenderOptions, index: int, seed: i
             writer.append(frame)
         counter[0] += 1
 
-    if video_path is not None:
-        with Mp4Writer(video_path, opts.fps or env_rate) as writer:
+    if opts.video:
+        asked, numbered = output_path(policy, opts, index, "video")
+        with Mp4Writer(asked, opts.fps or env_rate, "numbered" if numbered else "exclusive") as writer:
             episode = play(env, policy, seed, opts.stochastic, render=True, on_frame=lambda f: on_frame(f, writer))
+        video_path = writer.path
     else:
         episode = play(env, policy, seed, opts.stochastic, render=True, on_frame=on_frame)
     strip_path = None
@@ -167,7 +169,7 @@ def render_episode(env, policy: Policy, opts: RenderOptions, index: int, seed: i
         caption = strip_caption(policy.config.env_id, policy.episode + index, policy.config.experiment_id,
                                 episode.length, env_rate)
         image = frame_strip([kept[i] for i in sorted(kept)], caption, cols=opts.strip_cols, scale=opts.frame_scale)
-        strip_path = write_png(image, output_path(policy, opts, index, "strip"))
+        strip_path = write_png(image, *output_path(policy, opts, index, "strip"))
     return RenderedEpisode(index, seed, episode.ret, episode.length, video_path, strip_path)
 
 

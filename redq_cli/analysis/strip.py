@@ -16,7 +16,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from redq_cli.errors import RunError
 from redq_cli.formatting import hms
-from redq_cli.runs.files import write_atomic
+from redq_cli.runs.files import write_new
 
 STRIP_PAD = 4  # pixels between and around the frames of a strip
 STRIP_BACKGROUND = (225, 225, 225)  # light grey, so white-background frames keep their edges
@@ -95,11 +95,9 @@ def frame_strip(frames: Sequence[np.ndarray], caption: str, cols: int = 0, scale
     return image
 
 
-def write_png(image, path: Path) -> Path:
+def write_png(image, path: Path, numbered: bool = True) -> Path:
+    """The image as a new PNG at `path` (or the next free -1, -2, ... name when `numbered`), written
+    then published (runs/files.py write_new); returns the name it got."""
     buf = io.BytesIO()
     image.save(buf, format="PNG")
-    try:
-        write_atomic(Path(path), buf.getvalue())
-    except OSError as exc:
-        raise RunError(f"cannot write {path}: {exc}") from None
-    return Path(path)
+    return write_new(Path(path), buf.getvalue(), numbered)

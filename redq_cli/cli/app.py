@@ -20,7 +20,7 @@ try:  # typer >= 0.20 vendors click (its Exit and Abort live in typer.exceptions
 except ImportError:  # older typer depends on click
     from click import exceptions as click_exceptions
 
-from redq_cli.errors import ConfigError, RunError, first_line
+from redq_cli.errors import ConfigError, OutputWriteError, RunError, first_line
 from redq_cli import __version__
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
@@ -63,6 +63,9 @@ def guard(fn: Callable[[], T]) -> T:
         raise typer.Exit(EXIT_INTERRUPTED)
     except typer.Exit:
         raise
+    except OutputWriteError as exc:  # a run-time failure with its own readable message
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(EXIT_FAILURE)
     except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
         if STATE["debug"]:
             raise

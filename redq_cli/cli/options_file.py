@@ -83,9 +83,10 @@ def read_options(path: Path, command) -> dict[str, Any]:
 def _checked_type(path: Path, key: str, name: str, value: Any) -> Any:
     """A TOML number or switch of the kind its option takes, by the rule config.json is read by
     (redq_cli/checks.py): `seed = true` or `steps = 300.5` is refused here, where the option parser would
-    take them as 1 and 300. Text goes to the option's own parser, as typed on the command line."""
+    take them as 1 and 300. Text and lists (a sweep's axis, n-critics = [2, 3]) go to the option's own
+    parser, as typed on the command line."""
     hint = FIELD_TYPES.get(name, bool if name in SWITCHES else None)
-    if isinstance(value, str) or hint not in (int, float, bool) or (name in FIELD_TYPES
+    if isinstance(value, (str, list)) or hint not in (int, float, bool) or (name in FIELD_TYPES
                                                                    and OPTION_SPECS[name].takes_text):
         return value
     ok = {int: is_integer, float: is_number, bool: lambda v: isinstance(v, bool)}[hint](value)

@@ -8,6 +8,8 @@ the same durable helpers.
 from __future__ import annotations
 
 import csv
+import errno
+import fcntl
 import io
 import json
 import os
@@ -19,8 +21,8 @@ from typing import Any, Callable, Iterable, Optional
 
 from redq_cli.algo.config import RunConfig
 from redq_cli.algo.envs import short_name
-from redq_cli.errors import CheckpointCorrupt, ConfigError, RunError
-from redq_cli.runs.paths import RunPaths, folder_name_problem
+from redq_cli.errors import CheckpointCorrupt, ConfigError, OutputWriteError, RunError
+from redq_cli.runs.paths import RunPaths, create_new, folder_name_problem, open_inside
 
 
 # ---------------------------------------------------------------------------- small file helpers
@@ -61,6 +63,86 @@ def write_atomic(path: Path, data: bytes) -> None:
         tmp.unlink(missing_ok=True)
         raise
     fsync_dir(path.parent)
+
+
+def temporary_sibling(path: Path) -> Path:
+    """A hidden temporary name beside `path` (.<name>.tmp-<hex><suffix>), for write-then-publish."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.tmp-{secrets.token_hex(4)}{path.suffix}")
+
+
+def publish(tmp: Path, target: Path, numbered: bool = True) -> Path:
+    """Give the finished file `tmp` its final name, never replacing a file, and return that name.
+
+    The name is claimed atomically with a hard link (it fails when the name exists), so two commands
+    finishing at once never publish the same name: with `numbered` the next free name is taken
+    (<stem>-1<suffix>, ...), else an existing target is a RunError. On a file system without hard links
+    the name is claimed by exclusive create and the file renamed over the empty claim.
+    """
+    target = Path(target)
+
+    def claim(path: Path) -> bool:
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            if not numbered:
+                raise RunError(f"{path} exists; choose another --out (files are never overwritten)") from None
+            return False
+        except OSError as exc:
+            if exc.errno not in (errno.EPERM, errno.ENOTSUP, errno.EXDEV, errno.EMLINK):
+                raise
+            if not create_new(path):
+                if not numbered:
+                    raise RunError(f"{path} exists; choose another --out (files are never overwritten)") from None
+                return False
+            os.replace(tmp, path)
+        return True
+
+    try:
+        final = numbered_path(target.parent, target.stem, target.suffix, claim=claim)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    fsync_dir(final.parent)
+    return final
+
+
+def write_new(path: Path, data: bytes, numbered: bool = True) -> Path:
+    """Write a new output file (a strip, a PNG): durably under a temporary name, then `publish` it.
+
+    A failed write (a full disk) leaves nothing behind and is an OutputWriteError (exit 1)."""
+    tmp = temporary_sibling(path)
+    try:
+        write_bytes_durable(tmp, data)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OutputWriteError(f"cannot write {path}: {exc.strerror or exc}; nothing was left behind") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return publish(tmp, path, numbered)
+
+
+def append_line(root: Path, relpath: str, line: str) -> Path:
+    """Append one line to a log of a run folder (eval_results.jsonl) without rewriting the file.
+
+    The file is opened inside the run (`open_inside`: no link outside, no FIFO), with O_APPEND, and
+    the line written in one call under an exclusive lock of the file (flock), so concurrent commands
+    each add their line and lose none; a cut-off last line (a writer killed mid-line) is ended first.
+    """
+    path = RunPaths(root).file(*Path(relpath).parts)
+    data = (line.rstrip("\n") + "\n").encode()
+    try:
+        with open_inside(root, relpath, "ab") as fh:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+            size = os.fstat(fh.fileno()).st_size
+            if size and os.pread(fh.fileno(), 1, size - 1) != b"\n":
+                data = b"\n" + data
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as exc:
+        raise OutputWriteError(f"cannot append to {path}: {exc.strerror or exc}") from None
+    return path
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:

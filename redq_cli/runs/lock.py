@@ -22,8 +22,9 @@ from redq_cli.runs.paths import RunPaths, check_regular_file
 
 
 @contextmanager
-def run_lock(run_dir: Path, warn=print):
-    """One training process per run folder; a lock left by a dead process is taken over."""
+def run_lock(run_dir: Path, warn=print, doing: str = "trained"):
+    """One training process per run folder (or sweep process per sweep folder: `doing`="run as a sweep");
+    a lock left by a dead process is taken over."""
     lock = RunPaths(run_dir).lock
     for _ in range(2):
         try:
@@ -39,7 +40,7 @@ def run_lock(run_dir: Path, warn=print):
                 lock.unlink(missing_ok=True)
                 continue
             host, pid = holder
-            raise RunError(f"{run_dir} is being trained by process {pid} on {host} (lock {lock})")
+            raise RunError(f"{run_dir} is being {doing} by process {pid} on {host} (lock {lock})")
     else:
         raise RunError(f"could not lock {run_dir}")
     try:

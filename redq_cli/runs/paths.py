@@ -95,7 +95,7 @@ def is_temporary_name(name: str) -> bool:
     return TEMPORARY_RE.fullmatch(name) is not None
 
 
-_MODES = {"rb": os.O_RDONLY, "ab": os.O_WRONLY | os.O_APPEND | os.O_CREAT,
+_MODES = {"rb": os.O_RDONLY, "ab": os.O_RDWR | os.O_APPEND | os.O_CREAT,  # read too: the last byte is checked
           "xb": os.O_WRONLY | os.O_CREAT | os.O_EXCL, "r+b": os.O_RDWR}
 
 
@@ -112,6 +112,8 @@ def open_regular(path: Path, mode: str = "rb", follow: bool = True) -> IO[bytes]
     except IsADirectoryError:
         raise NotRegularFile(f"{path} is not a regular file") from None
     except OSError as exc:
+        if exc.errno == errno.ENXIO:  # a FIFO opened for writing with no reader
+            raise NotRegularFile(f"{path} is not a regular file") from None
         if exc.errno == errno.ELOOP and not follow:
             raise UnsafePath(f"{path} is a symbolic link; refusing to follow it") from None
         raise

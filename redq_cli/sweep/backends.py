@@ -9,6 +9,7 @@ imported only inside `run_ray`.
 
 from __future__ import annotations
 
+import io
 import multiprocessing as mp
 import os
 import queue as queue_mod
@@ -24,6 +25,7 @@ from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.train.progress import StatusLine
 from redq_cli.errors import RunError
+from redq_cli.runs.paths import RunPaths, open_inside
 from redq_cli.train.tracking import TensorBoardEvents
 
 
@@ -65,10 +67,13 @@ def execute_job(job: dict[str, Any], queue=None) -> dict[str, Any]:
     from redq_cli.train.session import resume_run, start_run  # torch: in the worker, not while a sweep is planned
 
     sweep_dir, name = Path(job["sweep_dir"]), job["name"]
-    log_path = sweep_dir / "logs" / f"{name}.log"
-    log_path.parent.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {"name": name, "status": "failed", "error": None}
-    with open(log_path, "a", buffering=1) as log, redirect_stdout(log), redirect_stderr(log):
+    try:  # logs/ and the log file inside the sweep folder only, never through a link or into a FIFO
+        RunPaths(sweep_dir).folder("logs")
+        log = io.TextIOWrapper(open_inside(sweep_dir, f"logs/{name}.log", "ab"), encoding="utf-8", line_buffering=True)
+    except (RunError, OSError) as exc:
+        return {**result, "error": f"cannot write its log: {exc}"}
+    with log, redirect_stdout(log), redirect_stderr(log):
         print(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} {job['action']} {name} (pid {os.getpid()})")
         try:
             listeners = [QueueEvents(queue, name) if queue is not None else None]

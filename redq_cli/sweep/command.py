@@ -26,14 +26,15 @@ from typing import Any, Optional
 
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.validation import MAX_THREADS
-from redq_cli.runs.files import check_folder_name, read_json
+from redq_cli.runs.files import check_folder_name
 from redq_cli.sweep.grid import build_grid, check_envs, default_sweep_name, grid_configs, parse_list, preset_configs
-from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, set_aside,
-                                     write_manifest)
+from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, read_manifest,
+                                     set_aside, write_manifest)
 from redq_cli.sweep.presets import PRESETS, available_runs
 from redq_cli.analysis.listing import warn_stderr
 from redq_cli.sweep.view import OverviewRow, SweepOverview
 from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
+from redq_cli.runs.lock import run_lock
 from redq_cli.train.tracking import require_tensorboard
 
 __all__ = ["SweepRequest", "check_backend", "default_sweep_name", "plan_sweep", "preset_configs", "print_plan",
@@ -126,18 +127,32 @@ def sweep_command(req: SweepRequest) -> int:
     name = check_folder_name(req.name or default_sweep_name(kind, configs))
     # Absolute: Ray workers on other nodes must find the same (shared) storage path.
     sweep_dir = (Path(req.runs_dir) / name).absolute()
-    plan = plan_sweep(sweep_dir, configs, warn_stderr)
-    cores = available_cores()
-    if req.backend == "local":  # checked before --dry-run returns: a dry run validates what the real one does
-        workers, threads = split_cores(req.workers, req.threads, sum(p.action in RUNNABLE for p in plan), cores,
-                                       warn_stderr)
-    else:
-        workers, threads = 0, req.threads or max(1, int(req.cpus_per_run))
     if req.dry_run:
+        plan = plan_sweep(sweep_dir, configs, warn_stderr)
+        worker_split(req, plan)  # a dry run validates what the real one does
         print_plan(sweep_dir, plan)
         return 0
     sweep_dir.mkdir(parents=True, exist_ok=True)
-    previous = read_json(sweep_dir / "manifest.json") if (sweep_dir / "manifest.json").exists() else None
+    # One sweep per folder at a time: a second identical sweep would plan the same runs and start them
+    # twice (duplicate folders `plot` would count as seeds); it is refused with the holder's pid.
+    with run_lock(sweep_dir, warn=warn_stderr, doing="run as a sweep"):
+        return _run_sweep(req, name, kind, grid, sweep_dir, configs)
+
+
+def worker_split(req: SweepRequest, plan: list[PlannedRun]) -> tuple[int, int]:
+    """(workers, threads per run) of the backend for this plan."""
+    if req.backend == "local":
+        return split_cores(req.workers, req.threads, sum(p.action in RUNNABLE for p in plan), available_cores(),
+                           warn_stderr)
+    return 0, req.threads or max(1, int(req.cpus_per_run))
+
+
+def _run_sweep(req: SweepRequest, name: str, kind: str, grid: dict[str, Any], sweep_dir: Path,
+               configs: list[RunConfig]) -> int:
+    """Plan and run the sweep (the caller holds the sweep folder's lock)."""
+    plan = plan_sweep(sweep_dir, configs, warn_stderr)
+    workers, threads = worker_split(req, plan)
+    previous = read_manifest(sweep_dir)
     header = {"format": 1, "name": name, "kind": kind, "grid": grid,
               "overrides": json.loads(json.dumps(req.overrides, default=list)),
               "backend": {"kind": req.backend, "workers": workers, "threads_per_run": threads,

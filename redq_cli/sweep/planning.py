@@ -10,7 +10,7 @@ from typing import Any, Optional
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, ConfigError, RunConfig
 from redq_cli.errors import RunError
-from redq_cli.runs.files import default_run_name, numbered_path, read_run_config, write_json_atomic
+from redq_cli.runs.files import default_run_name, numbered_path, read_json, read_run_config, write_json_atomic
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.records import RunStatus
 
@@ -72,14 +72,30 @@ def _norm(value: Any) -> Any:
 
 def set_aside(run_dir: Path) -> Path:
     """Move a run folder that has no checkpoint (nothing to resume) to .discarded/, never deleting it."""
-    target_root = run_dir.parent / ".discarded"
-    target_root.mkdir(exist_ok=True)
+    target_root = RunPaths(run_dir.parent).folder(".discarded")  # inside the sweep folder, never through a link
     target = numbered_path(target_root, f"{run_dir.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     shutil.move(str(run_dir), str(target))
     return target
 
 
 # ---------------------------------------------------------------------------- the manifest
+
+def read_manifest(sweep_dir: Path) -> Optional[dict[str, Any]]:
+    """The sweep's manifest.json from an earlier invocation, checked before anything uses it, or None.
+
+    A damaged one (not JSON, not an object, runs that are not records with a name) is refused with one
+    line (exit 2), left as it is for the user to look at.
+    """
+    path = RunPaths(sweep_dir).file("manifest.json")
+    if not path.exists():
+        return None
+    data = read_json(path)
+    runs = data.get("runs", []) if isinstance(data, dict) else None
+    if not isinstance(runs, list) or not all(isinstance(r, dict) and isinstance(r.get("name"), str) for r in runs):
+        raise RunError(f"{path} is damaged (expected an object whose runs are records with a name); move it "
+                       "away to start the sweep's manifest again")
+    return data
+
 
 def write_manifest(sweep_dir: Path, header: dict[str, Any], rows: dict[str, dict[str, Any]]) -> None:
     write_json_atomic(sweep_dir / "manifest.json", {**header, "updated_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 from redq_cli.algo.config import ConfigError
+from redq_cli.runs.paths import RunPaths
 from redq_cli.train.events import TrainEvents
 
 TB_SUBDIR = "tensorboard"
@@ -37,7 +38,7 @@ class TensorBoardEvents(TrainEvents):
 
         # purge_step drops events a killed session wrote after the checkpoint we resume from,
         # so a resumed curve has no doubled segment.
-        self.writer = SummaryWriter(log_dir=str(Path(run_dir) / TB_SUBDIR), flush_secs=self.flush_secs,
+        self.writer = SummaryWriter(log_dir=str(RunPaths(run_dir).folder(TB_SUBDIR)), flush_secs=self.flush_secs,
                                     purge_step=start_step if start_step > 0 else None)
         atexit.register(self.close)  # a failed run never reaches run_finished
         self.writer.add_text("config/experiment_id", f"{cfg.experiment_id} on {cfg.env_id}, seed {cfg.seed}",

@@ -39,7 +39,7 @@ def pick_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"--device {name} was asked for but CUDA is not available on this machine")
+        raise ConfigError(f"--device {name} was asked for but no CUDA device is available on this machine")
     try:
         device = torch.device(name)
     except (RuntimeError, TypeError) as exc:

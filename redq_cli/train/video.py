@@ -18,7 +18,6 @@ consumes no random number from any stream the training run uses.
 from __future__ import annotations
 
 import os
-import secrets
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -26,7 +25,9 @@ import numpy as np
 
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.envs import make_env_with_render_mode, short_name
-from redq_cli.errors import RunError
+from redq_cli.errors import OutputWriteError, RunError, first_line
+from redq_cli.runs.files import publish, temporary_sibling
+from redq_cli.runs.paths import RunPaths
 from redq_cli.train.rollout import evaluation_seeds, run_episode
 
 DEFAULT_FPS = 30  # for envs whose metadata names no render_fps
@@ -64,17 +65,23 @@ def even_frame(frame: np.ndarray) -> np.ndarray:
 
 
 class Mp4Writer:
-    """Stream frames into an H.264/yuv420p mp4 at `fps`; the file appears only on a clean exit.
+    """Stream frames into an H.264/yuv420p mp4 at `fps`; the file appears only on a clean exit, complete.
 
-    Use as a context manager: `with Mp4Writer(path, fps) as w: w.append(frame)`.
+    Use as a context manager: `with Mp4Writer(path, fps) as w: w.append(frame)`; `w.path` is then the
+    name the video was published under. The encoder writes a temporary file; on exit it is decoded
+    again and must hold every frame appended (the video library does not report a failed close, e.g.
+    on a full disk) before it gets its name: `publish` ("numbered": the next free name, "exclusive":
+    exactly `path` or a RunError, "replace": over `path`, for the training video of a step). A video
+    that cannot be completed is an OutputWriteError (exit 1) and leaves no file.
     """
 
-    def __init__(self, path: Path, fps: float) -> None:
+    def __init__(self, path: Path, fps: float, publish_as: str = "numbered") -> None:
         self.path = Path(path)
         self.fps = fps
+        self.publish_as = publish_as
         self.frames = 0
         self.size: Optional[tuple[int, int]] = None
-        self._tmp = self.path.with_name(f".{self.path.stem}.tmp-{secrets.token_hex(4)}.mp4")
+        self._tmp = temporary_sibling(self.path)
         self._writer = None
 
     def __enter__(self) -> "Mp4Writer":
@@ -103,17 +110,36 @@ class Mp4Writer:
     def __exit__(self, exc_type, exc, tb) -> None:
         try:
             self._writer.close()
-        except Exception:  # noqa: BLE001 - a failed encode must still remove the temporary file
+        except Exception as close_error:  # noqa: BLE001 - a failed encode must still remove the temporary file
             self._tmp.unlink(missing_ok=True)
             if exc_type is None:
-                raise
+                raise OutputWriteError(f"cannot write {self.path}: the encoder failed ({first_line(close_error)}); "
+                                       "no file was left") from None
             return
         if exc_type is not None or self.frames == 0:
             self._tmp.unlink(missing_ok=True)
             if exc_type is None:
                 raise RunError(f"no frames to write to {self.path}")
             return
-        os.replace(self._tmp, self.path)
+        found = frames_in(self._tmp)
+        if found != self.frames:
+            self._tmp.unlink(missing_ok=True)
+            raise OutputWriteError(f"cannot write {self.path}: the finished file holds {found} of {self.frames} "
+                                   "frames (disk full?); no file was left")
+        if self.publish_as == "replace":
+            os.replace(self._tmp, self.path)
+        else:
+            self.path = publish(self._tmp, self.path, numbered=self.publish_as == "numbered")
+
+
+def frames_in(path: Path) -> int:
+    """Frames an mp4 decodes to (0 when it cannot be read at all): the check of a finished video."""
+    import imageio_ffmpeg
+
+    try:
+        return imageio_ffmpeg.count_frames_and_secs(str(path))[0]
+    except (RuntimeError, OSError, ValueError):
+        return 0
 
 
 # ---------------------------------------------------------------------------- training hook
@@ -127,17 +153,16 @@ def record_training_video(run_dir: Path, cfg: RunConfig, policy, step: int, devi
     again after a resume is replaced by the identical video. A video that cannot be made is a
     warning, not the end of a long training run.
     """
-    path = Path(run_dir) / "videos" / output_name(cfg.experiment_id, cfg.env_id, step, 0, "mp4")
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path = RunPaths(run_dir).folder("videos") / output_name(cfg.experiment_id, cfg.env_id, step, 0, "mp4")
         env = make_render_env(cfg.env_id, cfg.env_kwargs)
         try:
-            with Mp4Writer(path, env_fps(env)) as writer:
+            with Mp4Writer(path, env_fps(env), publish_as="replace") as writer:
                 run_episode(env, policy, evaluation_seeds(cfg.seed, 1)[0], device, deterministic=True,
                             render=True, on_frame=writer.append)
         finally:
             env.close()
-    except (ConfigError, RunError, OSError) as exc:
+    except (ConfigError, RunError, OSError, OutputWriteError) as exc:
         warn(f"warning: no video at step {step}: {exc}")
         return None
     return path
