@@ -54,3 +54,11 @@ def test_display_check(environ, platform, expected):
 def test_bad_counts_are_exit_2(run):
     code, _, err = redq("watch", run, "--episodes", "0")
     assert code == 2 and "--episodes" in err
+
+
+def test_a_display_that_cannot_be_opened_is_exit_2_not_a_silent_success(run):
+    """DISPLAY names no server: SDL would fall back to its off-screen driver and play in no window."""
+    proc = watch(str(run), "--episodes", "1", DISPLAY=":97")
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert ":97 cannot be opened" in lines[0] and f"redq render {run}" in lines[0]

@@ -42,8 +42,25 @@ def display_available(environ: Optional[Mapping[str, str]] = None, platform: str
 
 
 def no_display_message(run_dir: Path) -> str:
-    return (f"no display to open a window on (DISPLAY and WAYLAND_DISPLAY are unset); "
-            f"write the episodes to an mp4 instead: redq render {run_dir}")
+    named = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    why = f"{named} cannot be opened" if named else "DISPLAY and WAYLAND_DISPLAY are unset"
+    return f"no display to open a window on ({why}); write the episodes to an mp4 instead: redq render {run_dir}"
+
+
+def named_display_opens() -> bool:
+    """False when DISPLAY (or WAYLAND_DISPLAY) names a server SDL cannot open: SDL then falls back to its
+    off-screen driver and the episodes would play in no window. A driver the user chose is trusted."""
+    if os.environ.get("SDL_VIDEODRIVER"):
+        return True
+    import pygame
+
+    try:
+        pygame.display.init()
+    except pygame.error:
+        return False
+    driver = pygame.display.get_driver()
+    pygame.display.quit()  # the env opens its own window
+    return driver not in ("offscreen", "dummy")
 
 
 def watch_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 1, seed: Optional[int] = None,
@@ -55,6 +72,8 @@ def watch_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 1, seed
         raise ConfigError(no_display_message(run_dir))
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     import pygame
+    if not named_display_opens():
+        raise ConfigError(no_display_message(run_dir))
     policy = load_policy(run_dir, checkpoint)
     env = make_env_with_render_mode(policy.config.env_id, policy.config.env_kwargs, "human", "draw in a window",
                                     max_steps)
