@@ -215,12 +215,14 @@ def main() -> None:
                              "'after' also sets the file's top-level held/broke/results")
     parser.add_argument("--only", default="", help="run only the attacks whose name or class contains this text")
     parser.add_argument("--second-pass", action="store_true", help="only the second pass's classes (issue 25)")
+    parser.add_argument("--first", type=int, default=0, help="only the first N of the selected attacks (0: all)")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds per attack before it counts as a hang")
     args = parser.parse_args()
     specs = [Attack(name, "run folder as a sandbox (first pass)", object_npz if setup == "object-npz" else setup,
                     command) for name, setup, command in ATTACKS] + SECOND_PASS
     specs = [s for s in specs if (args.only in s.name or args.only in s.klass)
              and not (args.second_pass and s.klass.endswith("(first pass)"))]
+    specs = specs[:args.first] if args.first else specs
     with tempfile.TemporaryDirectory() as tmp:
         template = make_small_run(Path(tmp))
         results = []
@@ -229,17 +231,23 @@ def main() -> None:
             r = results[-1]
             print(f"{'held ' if r['held'] else 'BROKE'}  {r['attack']:<45} exit {r['exit']}  "
                   f"{', '.join(r['problems'])}  | {r['last_line']}", flush=True)
+            if args.json:  # after each attack: a long campaign cut short still records what it found
+                record(args.json, args.label, results)
     held = sum(r["held"] for r in results)
     print(f"{held} held, {len(results) - held} broke, of {len(results)} attacks")
-    if args.json:
-        doc = json.loads(args.json.read_text()) if args.json.exists() else {}
-        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True).stdout.strip()
-        entry = {"commit": commit, "held": held, "broke": len(results) - held, "results": results}
-        doc.setdefault("passes", {})[args.label] = entry
-        if args.label == "after":
-            doc.update(held=held, broke=len(results) - held, results=results)
-        args.json.write_text(json.dumps(doc, indent=1))
+
+
+def record(path: Path, label: str, results: list[dict]) -> None:
+    """Put `results` under passes[label] of the JSON file (and at its top level for 'after')."""
+    doc = json.loads(path.read_text()) if path.exists() else {}
+    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    held = sum(r["held"] for r in results)
+    entry = {"commit": commit, "held": held, "broke": len(results) - held, "results": results}
+    doc.setdefault("passes", {})[label] = entry
+    if label == "after":
+        doc.update(held=held, broke=len(results) - held, results=results)
+    path.write_text(json.dumps(doc, indent=1))
 
 
 if __name__ == "__main__":

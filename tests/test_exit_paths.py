@@ -226,3 +226,35 @@ def test_a_config_json_of_a_newer_version_is_named_as_such(run):
         code, _, err = redq(*args)
         one_line_error(code, err)
         assert "written by redq-cli 9.0.0, newer than this" in err and "replay_ratio" in err
+
+
+# ---------------------------------------------------------------------------- signals during a save
+
+def test_a_second_signal_during_a_save_lets_it_finish_and_outside_one_gives_up():
+    import signal
+
+    from redq_cli.train.session import signal_handler
+    from redq_cli.train.trainer import StopFlag
+
+    stop = StopFlag()
+    handler = signal_handler(stop)
+    handler(signal.SIGINT, None)
+    assert stop.requested and stop.reason == "SIGINT"
+    with stop.saving():
+        handler(signal.SIGINT, None)  # the checkpoint being written is not abandoned
+        handler(signal.SIGTERM, None)
+    assert not stop.in_save
+    with pytest.raises(KeyboardInterrupt):
+        handler(signal.SIGINT, None)
+
+
+def test_giving_up_before_the_save_says_which_checkpoint_is_the_last_complete_one(run, monkeypatch):
+    from redq_cli.train.trainer import Trainer
+
+    def interrupted_twice(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Trainer, "run", interrupted_twice)
+    code, _, err = redq("resume", run, "--steps", "400", "--quiet")
+    assert code == 1 and err.strip().splitlines()[-1].startswith(
+        "error: interrupted again: no checkpoint saved; the last complete one is step 300"), err

@@ -28,13 +28,13 @@ from redq_cli.algo.kernels.speed import keep_freed_memory
 from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.train.machine import session_machine
 from redq_cli.train.progress import make_progress
-from redq_cli.errors import RunError
+from redq_cli.errors import OutputWriteError, RunError
 from redq_cli.formatting import format_optional, now_iso
 from redq_cli.runs.records import RunStatus
 from redq_cli.runs.files import (check_run_target, default_run_name, read_json, read_run_config, require_run_dir,
                                  unique_run_dir, write_json_atomic)
 from redq_cli.runs.lock import run_lock
-from redq_cli.runs.paths import RunPaths
+from redq_cli.runs.paths import RunPaths, checkpoint_step
 from redq_cli.train.trainer import StopFlag, Trainer, TrainResult
 
 
@@ -130,14 +130,25 @@ def _stopped_seconds(sessions: list[dict[str, Any]]) -> float:
 
 # ---------------------------------------------------------------------------- signals
 
+def signal_handler(stop: StopFlag):
+    """The handler of Ctrl-C, SIGTERM and SIGHUP: the first asks the loop to stop after the current step
+    and save; another one gives up at once, except while a checkpoint is being written, which it lets
+    finish (the loop then stops, exit 130 with the checkpoint saved)."""
+    def handler(signum, _frame):
+        if stop.in_save:
+            print("saving the checkpoint; training stops once it is written", file=sys.stderr, flush=True)
+            stop.request(signal.Signals(signum).name)
+            return
+        if stop.requested:  # second Ctrl-C outside a save: give up immediately
+            raise KeyboardInterrupt
+        stop.request(signal.Signals(signum).name)
+    return handler
+
+
 @contextmanager
 def stop_on_signals(stop: StopFlag):
     """Ctrl-C, SIGTERM and SIGHUP (terminal closed) ask the loop to stop after the current step and save."""
-    def handler(signum, _frame):
-        if stop.requested:  # second Ctrl-C: give up immediately
-            raise KeyboardInterrupt
-        stop.request(signal.Signals(signum).name)
-
+    handler = signal_handler(stop)
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         yield
@@ -215,6 +226,11 @@ def run_session(cfg: RunConfig, trainer: Trainer, quiet: bool, extra_events: Opt
     except BaseException as exc:
         _record_session(run_dir, session, "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
                         None, error=f"{type(exc).__name__}: {exc}")
+        if isinstance(exc, KeyboardInterrupt):  # given up before a checkpoint of this step was saved
+            complete = trainer.store.checkpoints()
+            last = f"step {checkpoint_step(complete[-1].name)}" if complete else "none"
+            raise OutputWriteError(f"interrupted again: no checkpoint saved; the last complete one is {last} "
+                                   f"(resume with: redq resume {run_dir})") from None
         raise
     _record_session(run_dir, session, "interrupted" if result.interrupted else "finished", result)
     _print_summary(result, cfg, out)

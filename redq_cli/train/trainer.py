@@ -8,6 +8,7 @@ exact resume).
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager, nullcontext
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,9 +56,18 @@ class StopFlag:
     def __init__(self) -> None:
         self.requested = False
         self.reason = ""
+        self.in_save = False  # a checkpoint is being written: a second signal lets it finish
 
     def request(self, reason: str = "interrupted") -> None:
         self.requested, self.reason = True, reason
+
+    @contextmanager
+    def saving(self):
+        self.in_save = True
+        try:
+            yield
+        finally:
+            self.in_save = False
 
 
 @dataclass
@@ -250,7 +260,9 @@ class Trainer:
         tensors = {"agent": self.agent.state_dict(), **random_streams.tensor_states()}
         actions = np.array(self.episode_actions, dtype=np.float32).reshape(-1, self.scaler.low.shape[0])
         episode = {"actions": actions, "obs": np.asarray(self.obs, dtype=np.float32)}
-        path = self.store.save(self.step, meta, tensors, episode, self.buffer, is_best=is_best)
+        stop = getattr(self, "stop", None)  # set by run(); a save outside it has no signals to defer
+        with stop.saving() if stop is not None else nullcontext():
+            path = self.store.save(self.step, meta, tensors, episode, self.buffer, is_best=is_best)
         self._saved_step = self.step
         self.events.checkpoint_saved(self.step, path)
         return path
