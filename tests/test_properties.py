@@ -217,3 +217,40 @@ def check_train_command_line(flags: dict) -> None:
         assert sorted(p.name for p in tmp.iterdir()) in (["outside"], ["outside", "runs"]), context
         if code == 2:
             assert not (tmp / "runs").exists() or not any((tmp / "runs").iterdir()), context
+
+
+# ---------------------------------------------------------------------------- the Python API (issue 25)
+
+API_FIELDS = st.sampled_from(["steps", "seed", "n_critics", "utd", "lr", "gamma", "batch_size", "threads", "hidden"])
+
+
+@tiers(many=60, few=6)
+def test_the_api_answers_any_argument_with_a_config_or_a_config_error(examples):
+    """Generated values (any JSON-like type, bools, huge integers, NaN, text) for train_config's options and
+    load_curves' arguments: a valid RunConfig whose fields have their declared types, or ConfigError /
+    RunError; never another exception."""
+    import dataclasses
+    import typing
+
+    from redq_cli import api
+    from redq_cli.algo.config import RunConfig
+    from redq_cli.checks import conforms
+
+    hints = typing.get_type_hints(RunConfig)
+
+    @fast(examples)
+    @given(field=API_FIELDS, value=JSON, metric=SCALARS | st.sampled_from(["train", "eval"]), smooth=SCALARS)
+    def prop(field, value, metric, smooth):
+        try:
+            cfg = api.train_config("Pendulum-v1", "sac", **{field: value})
+        except (api.ConfigError, api.RunError):
+            pass
+        else:
+            for f in dataclasses.fields(cfg):
+                assert conforms(getattr(cfg, f.name), hints[f.name]) or typing.get_origin(hints[f.name]) is tuple
+        try:
+            api.load_curves([], metric=metric, smooth=smooth)
+        except (api.ConfigError, api.RunError):
+            pass
+
+    prop()
