@@ -222,13 +222,14 @@ def api_call(code: str) -> list[str]:
 
 ATTACKS = [
     # a result reported that is not there
-    Attack("render mp4 on a full disk", "result reported", nothing, RENDER, ok=(1,),
-           check=playable_or_absent("videos", ".mp4"), limits=FULL_DISK),
+    # (a video that fits in the limit is a success; the check is that no unreadable file is announced)
+    Attack("render mp4 on a full disk", "result reported", nothing, ["render", "{run}", "--max-steps", "200"],
+           ok=(0, 1), check=playable_or_absent("videos", ".mp4"), limits=FULL_DISK),
     Attack("render --frames on a full disk", "result reported", nothing,
            ["render", "{run}", "--frames", "--max-steps", "20"], ok=(1,), check=playable_or_absent("frames", ".png"),
            limits=FULL_DISK),
     Attack("render --checkpoints reel on a full disk", "result reported", nothing,
-           ["render", "{run}", "--checkpoints", "100,300", "--max-steps", "20"], ok=(1,),
+           ["render", "{run}", "--checkpoints", "100,300", "--max-steps", "20"], ok=(0, 1),
            check=playable_or_absent("videos", ".mp4"), limits=FULL_DISK),
     Attack("resume --video-every on a full disk", "result reported", nothing,
            ["resume", "{run}", "--steps", "400", "--video-every", "400", "--quiet"], ok=(0, 1),
