@@ -1,0 +1,142 @@
+"""One environment step's whole update (Algorithm 1, lines 6-12) as compiled programs, Adam and polyak inside.
+
+A third implementation of `Agent.update(batches)` for the Algorithm-1 agents (SAC, REDQ, DroQ). It is
+built beside an agent, `WholeUpdate(agent)`, and called where the agent's `update` is; it reads and writes
+only the agent's own state, so checkpoints, resume and `state_dict` are unchanged:
+
+- the networks: `agent.policy`, `agent.critic_ensemble`, `agent.target_ensemble`, `agent.log_alpha`;
+- the optimizers' state: `agent.{critic,policy,alpha}_optimizer.state[p]` ("step", "exp_avg",
+  "exp_avg_sq", the layout torch.optim.Adam keeps and saves) and their lr, betas and eps;
+- the agent's Algorithm-1 pieces, unchanged: `sample_next_actions`, `sample_target_subset`,
+  `critic_objective`, `policy_loss`, `alpha_loss`, `polyak_update`.
+
+Per environment step it runs the same computation as the reference, in the same order, drawing the same
+random numbers (subset draws, action noise, dropout, in the same order):
+
+    next actions for all G minibatches           (eager: agent.sample_next_actions)
+    G times: critic_step                         (one compiled program: target, loss, its gradient by
+                                                  torch.autograd.grad, Adam on every critic, polyak)
+    policy_and_alpha_step                        (one compiled program: policy loss and gradient, alpha
+                                                  loss and gradient, both Adam steps)
+
+What differs from the reference is how the numbers are computed: gradients come from
+`torch.autograd.grad` traced into the program (not `.backward()`: Dynamo cannot trace it, and would
+split the program there), Adam is `adam_step_` below, the formula of torch's Adam without weight decay
+or amsgrad written as foreach operations (torch's fused CPU kernel cannot be traced), and inductor fuses
+the elementwise work into loops of its own. `.grad` fields are left untouched.
+`compile=False` runs the same two functions eagerly: the written-out Adam and autograd.grad on their own.
+
+Random numbers inside the programs are drawn by eager torch (inductor's `fallback_random`), in program
+order, so a run consumes its random stream as the reference does; tests/test_compiled_update.py checks
+losses and weights against the reference update by update.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+Tensors = list[torch.Tensor]
+
+
+def adam_state(optimizer: torch.optim.Optimizer, params: Tensors) -> tuple[Tensors, Tensors, Tensors]:
+    """(steps, exp_avgs, exp_avg_sqs) of `params` in `optimizer.state`, created as torch's Adam creates them.
+
+    Read at every call, not once: `load_state_dict` (a resume) replaces these tensors.
+    """
+    steps, exp_avgs, exp_avg_sqs = [], [], []
+    for p in params:
+        state = optimizer.state[p]
+        if not state:  # torch.optim.Adam's lazy initialisation (a float32 step tensor beside the parameter)
+            state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+            state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        steps.append(state["step"])
+        exp_avgs.append(state["exp_avg"])
+        exp_avg_sqs.append(state["exp_avg_sq"])
+    return steps, exp_avgs, exp_avg_sqs
+
+
+def adam_hyperparameters(optimizer: torch.optim.Optimizer) -> tuple[float, float, float, float]:
+    group = optimizer.param_groups[0]
+    if group["weight_decay"] or group["amsgrad"] or group["maximize"] or len(optimizer.param_groups) != 1:
+        raise ValueError("the written-out Adam covers one parameter group without weight decay, amsgrad or maximize")
+    return group["lr"], group["betas"][0], group["betas"][1], group["eps"]
+
+
+@torch.no_grad()
+def adam_step_(params: Tensors, grads: Tensors, state: tuple[Tensors, Tensors, Tensors],
+               lr: float, beta1: float, beta2: float, eps: float) -> None:
+    """torch.optim.Adam's update (no weight decay, no amsgrad), in place on params and state:
+
+        m <- beta1 m + (1 - beta1) g,   v <- beta2 v + (1 - beta2) g^2,   t <- t + 1
+        p <- p - lr / (1 - beta1^t) * m / (sqrt(v) / sqrt(1 - beta2^t) + eps)
+    """
+    steps, exp_avgs, exp_avg_sqs = state
+    torch._foreach_add_(steps, 1.0)
+    torch._foreach_lerp_(exp_avgs, grads, 1.0 - beta1)
+    torch._foreach_mul_(exp_avg_sqs, beta2)
+    torch._foreach_addcmul_(exp_avg_sqs, grads, grads, value=1.0 - beta2)
+    for p, t, m, v in zip(params, steps, exp_avgs, exp_avg_sqs):
+        step_size = lr / (1.0 - beta1 ** t)
+        denom = v.sqrt() / (1.0 - beta2 ** t).sqrt() + eps
+        p.sub_(step_size * m / denom)
+
+
+class WholeUpdate:
+    """`update(batches)` of an Algorithm-1 agent (agent.py's `Agent`, not CrossQ) as two compiled programs."""
+
+    def __init__(self, agent, compile: bool = True) -> None:
+        if agent.target_ensemble is None:
+            raise ValueError("WholeUpdate runs Algorithm 1 (target critics); CrossQ has its own update")
+        self.agent = agent
+        self.critic_params = list(agent.critic_ensemble.parameters())
+        self.policy_params = list(agent.policy.parameters())
+        self.critic_step = self._compiled(self.critic_step_eager) if compile else self.critic_step_eager
+        self.policy_and_alpha_step = (self._compiled(self.policy_and_alpha_step_eager) if compile
+                                      else self.policy_and_alpha_step_eager)
+
+    @staticmethod
+    def _compiled(fn: Callable) -> Callable:
+        import torch._dynamo.config as dynamo_config
+        import torch._inductor.config as inductor_config
+
+        dynamo_config.trace_autograd_ops = True  # torch.autograd.grad inside the program, not a split there
+        inductor_config.fallback_random = True  # eager's random numbers: the reference's random stream
+        return torch.compile(fn, dynamic=False)
+
+    def critic_step_eager(self, batch, next_actions, critic_state: tuple) -> tuple[torch.Tensor, torch.Tensor]:
+        """Lines 7-11 for one minibatch: subset, target, loss, gradient, Adam on all critics, polyak."""
+        agent = self.agent
+        members = agent.sample_target_subset()
+        loss, mean_q = agent.critic_objective(batch, members, next_actions)
+        grads = torch.autograd.grad(loss, self.critic_params)
+        adam_step_(self.critic_params, list(grads), critic_state, *adam_hyperparameters(agent.critic_optimizer))
+        agent.polyak_update()
+        return loss.detach(), mean_q
+
+    def policy_and_alpha_step_eager(self, obs: torch.Tensor, policy_state: tuple,
+                                    alpha_state: tuple | None) -> torch.Tensor:
+        """Line 12 and the alpha step: both losses and gradients first, then both Adam steps (as the reference)."""
+        agent = self.agent
+        loss, log_prob = agent.policy_loss(obs)
+        grads = torch.autograd.grad(loss, self.policy_params)
+        if alpha_state is not None:
+            (alpha_grad,) = torch.autograd.grad(agent.alpha_loss(log_prob), [agent.log_alpha])
+        adam_step_(self.policy_params, list(grads), policy_state, *adam_hyperparameters(agent.policy_optimizer))
+        if alpha_state is not None:
+            adam_step_([agent.log_alpha], [alpha_grad], alpha_state, *adam_hyperparameters(agent.alpha_optimizer))
+        return loss.detach()
+
+    def __call__(self, batches) -> dict[str, torch.Tensor]:
+        """G critic steps, then one policy (and alpha) step on the last minibatch: `Agent.update`'s contract."""
+        agent = self.agent
+        critic_state = adam_state(agent.critic_optimizer, self.critic_params)
+        for batch, next_actions in zip(batches, agent.sample_next_actions(batches)):
+            critic_loss, mean_q = self.critic_step(batch, next_actions, critic_state)
+        policy_state = adam_state(agent.policy_optimizer, self.policy_params)
+        alpha_state = (adam_state(agent.alpha_optimizer, [agent.log_alpha])
+                       if agent.alpha_optimizer is not None else None)
+        policy_loss = self.policy_and_alpha_step(batches[-1].obs, policy_state, alpha_state)
+        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": policy_loss}

@@ -1,0 +1,105 @@
+"""The whole-update implementation (algo/kernels/compiled_update.py) against the autograd reference.
+
+From the same seed, the reference agent (`--kernels autograd`, `Agent.update`) and a second agent driven
+by `WholeUpdate` run UPDATES updates on the same minibatches; after every update their losses and all
+weights (policy, critics, target critics, log alpha) and Adam's state are compared:
+
+- eager (`compile=False`: the written-out Adam and torch.autograd.grad): 1e-5 relative, 1e-6 absolute
+  (the written-out Adam rounds differently from torch's fused CPU kernel);
+- compiled (`torch.compile`, inductor's own fused loops): 1e-4 relative, 1e-5 absolute;
+- the written-out Adam alone against torch.optim.Adam (fused) on random gradients: 1e-6.
+
+DroQ's dropout draws come from the global stream in the reference's order, so DroQ matching at all
+tolerances shows the random stream is consumed alike.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from redq_cli.algo.agent import make_agent
+from redq_cli.algo.config import PRESETS, resolve_config
+from redq_cli.algo.kernels.compiled_update import WholeUpdate, adam_state, adam_step_, adam_hyperparameters
+from test_speed_paths import ACT, OBS, filled_buffer
+
+UPDATES = 3
+EAGER_TOL = dict(rtol=1e-5, atol=1e-6)
+COMPILED_TOL = dict(rtol=1e-4, atol=1e-5)
+
+
+def small_cfg(preset: str):
+    shape = PRESETS[preset]
+    n = min(shape.n_critics, 3)
+    return resolve_config(preset, n_critics=n, m_subset=min(shape.m_subset, n), utd=min(shape.utd, 2),
+                          hidden=(32, 32), batch_size=64, start_steps=64, kernels="autograd")
+
+
+def snapshot(agent) -> dict[str, torch.Tensor]:
+    state = {f"policy.{k}": v.clone() for k, v in agent.policy.state_dict().items()}
+    state.update({f"critics.{k}": v.clone() for k, v in agent.critic_ensemble.state_dict().items()})
+    state.update({f"targets.{k}": v.clone() for k, v in agent.target_ensemble.state_dict().items()})
+    for name in ("critic_optimizer", "policy_optimizer"):
+        for i, s in enumerate(getattr(agent, name).state_dict()["state"].values()):
+            state.update({f"{name}.{i}.{k}": v.clone() for k, v in s.items()})
+    return {**state, "log_alpha": agent.log_alpha.detach().clone()}
+
+
+def run(preset: str, whole: bool, compile: bool = False) -> list[dict[str, torch.Tensor]]:
+    cfg = small_cfg(preset)
+    torch.manual_seed(0)
+    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
+    update = WholeUpdate(agent, compile=compile) if whole else agent.update
+    buf, rng = filled_buffer(), np.random.default_rng(0)
+    history = []
+    for _ in range(UPDATES):
+        out = update(buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu")))
+        history.append({**{k: v.detach().clone() for k, v in out.items()}, **snapshot(agent)})
+    return history
+
+
+def assert_same(got, expected, tol) -> None:
+    for step, (g, e) in enumerate(zip(got, expected)):
+        assert g.keys() == e.keys()
+        for key in e:
+            torch.testing.assert_close(g[key], e[key], **tol, msg=f"update {step}: {key}")
+    assert not torch.equal(expected[0]["policy.mean.weight"], expected[-1]["policy.mean.weight"])  # it learned
+
+
+@pytest.mark.parametrize("preset", ["sac", "redq", "droq"])
+def test_the_eager_whole_update_computes_the_reference_update(preset):
+    assert_same(run(preset, whole=True), run(preset, whole=False), EAGER_TOL)
+
+
+@pytest.mark.slow
+def test_the_compiled_whole_update_computes_the_reference_update():
+    """DroQ: dropout draws inside the compiled programs (SAC's ops are a subset of DroQ's; compiling costs
+    minutes on two cores, so one preset)."""
+    assert_same(run("droq", whole=True, compile=True), run("droq", whole=False), COMPILED_TOL)
+
+
+def test_the_written_out_adam_is_torchs_adam():
+    torch.manual_seed(1)
+    params = [torch.nn.Parameter(torch.randn(4, 5)), torch.nn.Parameter(torch.randn(3))]
+    mine = [p.detach().clone() for p in params]
+    reference = torch.optim.Adam(params, lr=1e-2, betas=(0.5, 0.999), fused=True)
+    shadow = torch.optim.Adam([torch.nn.Parameter(p) for p in mine], lr=1e-2, betas=(0.5, 0.999))
+    state = adam_state(shadow, shadow.param_groups[0]["params"])
+    for _ in range(5):
+        grads = [torch.randn_like(p) for p in params]
+        for p, g in zip(params, grads):
+            p.grad = g.clone()
+        reference.step()
+        adam_step_(shadow.param_groups[0]["params"], grads, state, *adam_hyperparameters(shadow))
+    for p, q in zip(params, shadow.param_groups[0]["params"]):
+        torch.testing.assert_close(q.detach(), p.detach(), rtol=1e-6, atol=1e-6)
+    # the state it wrote is torch's layout: a plain Adam carries on from it
+    assert float(shadow.state[shadow.param_groups[0]["params"][0]]["step"]) == 5.0
+
+
+def test_crossq_is_refused():
+    cfg = resolve_config("crossq", hidden=(32, 32), batch_size=64, start_steps=64)
+    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
+    with pytest.raises(ValueError, match="CrossQ"):
+        WholeUpdate(agent)
