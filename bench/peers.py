@@ -40,8 +40,9 @@ HERE = Path(__file__).resolve().parent
 PEERS_VENV = HERE / ".peers-venv"
 PEER_PACKAGES = ["stable-baselines3==2.9.2", "sbx-rl==0.28.0", "gymnasium[box2d]>=1.0"]
 WORKER = HERE / "peers_worker.py"
-FRAMEWORKS = {"sac": ["redq-cli", "sb3", "sbx"], "droq": ["redq-cli", "sbx"], "crossq": ["redq-cli", "sbx"],
-              "redq-n5-g5": ["redq-cli", "sbx"]}
+FRAMEWORKS = {"sac": ["redq-cli", "redq-cli-whole", "sb3", "sbx"], "droq": ["redq-cli", "redq-cli-whole", "sbx"],
+              "crossq": ["redq-cli", "sbx"], "redq-n5-g5": ["redq-cli", "redq-cli-whole", "sbx"]}
+OURS, PEERS = ("redq-cli", "redq-cli-whole"), ("sb3", "sbx")
 
 
 def parse_args(argv=None):
@@ -50,6 +51,10 @@ def parse_args(argv=None):
     p.add_argument("--rounds", type=int, default=5, help="alternating rounds [default: 5]")
     p.add_argument("--seconds", type=float, default=12.0, help="timed seconds per worker per round [default: 12]")
     p.add_argument("--core", type=int, default=0, help="the core every worker is pinned to [default: 0]")
+    p.add_argument("--device", default="cpu", help="cpu or cuda, for every learner [default: cpu]")
+    p.add_argument("--frameworks", default="redq-cli,sb3,sbx",
+                   help="comma list of redq-cli, redq-cli-whole (the compiled whole update, "
+                        "algo/kernels/compiled_update.py), sb3, sbx [default: redq-cli,sb3,sbx]")
     p.add_argument("--out", type=Path, default=None, help="result file [default: bench/results/peers-<cpu>.json]")
     p.add_argument("--setup-only", action="store_true", help="create bench/.peers-venv and stop")
     args = p.parse_args(argv)
@@ -79,10 +84,11 @@ def uptime() -> str:
 class Worker:
     """One learner in its own process; `run(steps)` returns the seconds it took."""
 
-    def __init__(self, framework: str, learner: str, python: Path, core: int) -> None:
+    def __init__(self, framework: str, learner: str, python: Path, core: int, device: str) -> None:
         self.name = f"{framework}/{learner}"
         pin = ["taskset", "-c", str(core)] if shutil.which("taskset") else []
-        self.proc = subprocess.Popen([*pin, str(python), str(WORKER), "--framework", framework, "--learner", learner],
+        self.proc = subprocess.Popen([*pin, str(python), str(WORKER), "--framework", framework, "--learner", learner,
+                                      "--device", device],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
         self.ready = self._reply()
 
@@ -111,34 +117,35 @@ def median(values):
 
 
 def summarise(rates: dict[str, list[float]], learners: list[str]) -> dict:
-    """Per learner: redq-cli / peer per round and their median."""
+    """Per learner and each of ours: ours / peer per round and their median."""
     summary = {}
     for learner in learners:
-        ours = rates.get(f"redq-cli/{learner}", [])
-        for peer in FRAMEWORKS[learner][1:]:
-            theirs = rates.get(f"{peer}/{learner}", [])
-            ratios = [a / b for a, b in zip(ours, theirs)]
-            if ratios:
-                summary[f"{learner} vs {peer}"] = {"per_round": [round(r, 3) for r in ratios],
-                                                   "median": round(median(ratios), 3)}
+        for us in OURS:
+            for peer in PEERS:
+                ratios = [a / b for a, b in zip(rates.get(f"{us}/{learner}", []), rates.get(f"{peer}/{learner}", []))]
+                if ratios:
+                    summary[f"{learner}: {us} vs {peer}"] = {"per_round": [round(r, 3) for r in ratios],
+                                                             "median": round(median(ratios), 3)}
     return summary
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    python_peers = peers_python()
+    frameworks = args.frameworks.split(",")
+    python_peers = peers_python() if set(frameworks) - set(OURS) or args.setup_only else None
     if args.setup_only:
         print(python_peers)
         return 0
     from redq_cli.train.machine import cpu_model
 
     learners = args.learners.split(",")
-    pairs = [(fw, learner) for learner in learners for fw in FRAMEWORKS[learner]]
+    pairs = [(fw, learner) for learner in learners for fw in FRAMEWORKS[learner] if fw in frameworks]
     workers: dict[str, Worker] = {}
     try:
         for fw, learner in pairs:  # one at a time: warm-ups do not overlap
             log(f"starting {fw}/{learner}")
-            worker = Worker(fw, learner, Path(sys.executable) if fw == "redq-cli" else python_peers, args.core)
+            worker = Worker(fw, learner, Path(sys.executable) if fw in OURS else python_peers, args.core,
+                            args.device)
             workers[worker.name] = worker
         steps = {name: max(1, round(w.ready["steps_per_s"] * args.seconds)) for name, w in workers.items()}
         rates: dict[str, list[float]] = {name: [] for name in workers}
@@ -157,6 +164,7 @@ def main(argv=None) -> int:
     cpu = cpu_model()
     settings = {"env": "LunarLander-v3 continuous", "batch_size": 256, "rounds": args.rounds,
                 "seconds_per_round": args.seconds, "core": args.core, "threads_per_learner": 1,
+                "device": args.device,
                 "steps_per_round": steps, "command": "python bench/peers.py " + " ".join(argv or sys.argv[1:])}
     document = results_document(settings, peers={n: w.ready for n, w in workers.items()},
                                 env_steps_per_s={n: [round(v, 2) for v in vals] for n, vals in rates.items()},
@@ -164,7 +172,7 @@ def main(argv=None) -> int:
     slug = re.sub(r"[^a-z0-9]+", "-", cpu.lower()).strip("-") or "cpu"
     path = write_json(args.out or HERE / "results" / f"peers-{slug}.json", document)
     for key, value in summary.items():
-        print(f"{key:28s} median {value['median']:.2f}  per round {value['per_round']}")
+        print(f"{key:36s} median {value['median']:.2f}  per round {value['per_round']}")
     log(f"wrote {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
     return 0
 

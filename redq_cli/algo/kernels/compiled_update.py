@@ -26,9 +26,10 @@ or amsgrad written as foreach operations (torch's fused CPU kernel cannot be tra
 the elementwise work into loops of its own. `.grad` fields are left untouched.
 `compile=False` runs the same two functions eagerly: the written-out Adam and autograd.grad on their own.
 
-Random numbers inside the programs are drawn by eager torch (inductor's `fallback_random`), in program
-order, so a run consumes its random stream as the reference does; tests/test_compiled_update.py checks
-losses and weights against the reference update by update.
+The programs go through kernels/speed.py's `compiled`, as `--compile` does: random numbers inside them
+are drawn by eager torch (inductor's `fallback_random`), in program order, so a run consumes its random stream as the reference does; tests/test_compiled_update.py checks
+losses and weights against the reference update by update. On CUDA with REDQ_CUDA_GRAPHS=1 `compiled`
+replays each program as a CUDA graph (not yet run on a GPU by this project).
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ from __future__ import annotations
 from typing import Callable
 
 import torch
+
+from redq_cli.algo.kernels.speed import compiled
 
 Tensors = list[torch.Tensor]
 
@@ -97,14 +100,12 @@ class WholeUpdate:
         self.policy_and_alpha_step = (self._compiled(self.policy_and_alpha_step_eager) if compile
                                       else self.policy_and_alpha_step_eager)
 
-    @staticmethod
-    def _compiled(fn: Callable) -> Callable:
+    def _compiled(self, fn: Callable) -> Callable:
+        """fn through kernels/speed.py's `compiled` (torch.compile; CUDA graphs on CUDA with REDQ_CUDA_GRAPHS=1)."""
         import torch._dynamo.config as dynamo_config
-        import torch._inductor.config as inductor_config
 
         dynamo_config.trace_autograd_ops = True  # torch.autograd.grad inside the program, not a split there
-        inductor_config.fallback_random = True  # eager's random numbers: the reference's random stream
-        return torch.compile(fn, dynamic=False)
+        return compiled(fn, self.agent.device)
 
     def critic_step_eager(self, batch, next_actions, critic_state: tuple) -> tuple[torch.Tensor, torch.Tensor]:
         """Lines 7-11 for one minibatch: subset, target, loss, gradient, Adam on all critics, polyak."""
@@ -117,7 +118,7 @@ class WholeUpdate:
         return loss.detach(), mean_q
 
     def policy_and_alpha_step_eager(self, obs: torch.Tensor, policy_state: tuple,
-                                    alpha_state: tuple | None) -> torch.Tensor:
+                                    alpha_state: tuple | None) -> tuple[torch.Tensor]:
         """Line 12 and the alpha step: both losses and gradients first, then both Adam steps (as the reference)."""
         agent = self.agent
         loss, log_prob = agent.policy_loss(obs)
@@ -127,7 +128,7 @@ class WholeUpdate:
         adam_step_(self.policy_params, list(grads), policy_state, *adam_hyperparameters(agent.policy_optimizer))
         if alpha_state is not None:
             adam_step_([agent.log_alpha], [alpha_grad], alpha_state, *adam_hyperparameters(agent.alpha_optimizer))
-        return loss.detach()
+        return (loss.detach(),)  # a tuple, as `compiled` expects of a program's outputs
 
     def __call__(self, batches) -> dict[str, torch.Tensor]:
         """G critic steps, then one policy (and alpha) step on the last minibatch: `Agent.update`'s contract."""
@@ -138,5 +139,5 @@ class WholeUpdate:
         policy_state = adam_state(agent.policy_optimizer, self.policy_params)
         alpha_state = (adam_state(agent.alpha_optimizer, [agent.log_alpha])
                        if agent.alpha_optimizer is not None else None)
-        policy_loss = self.policy_and_alpha_step(batches[-1].obs, policy_state, alpha_state)
+        (policy_loss,) = self.policy_and_alpha_step(batches[-1].obs, policy_state, alpha_state)
         return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": policy_loss}
