@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Prepared CUDA benchmark of the REDQ update: `redq bench` on one GPU, then ours vs the plain
-# reference side by side. Designed to finish in under 5 minutes (each step has its own
-# timeout and the script skips what no longer fits in its 270 s budget).
+# Prepared CUDA benchmark of the REDQ update: `redq bench` on one GPU, ours vs the plain
+# reference side by side, then bench/peers.py's comparison (SAC, DroQ, CrossQ, REDQ N5 G5) with the
+# compiled whole update replayed as CUDA graphs. Designed to finish in under 10 minutes (each step
+# has its own timeout and the script skips what no longer fits in its 560 s budget).
 #
 #   bash bench/gpu.sh [OUT_DIR]          # OUT_DIR default: $OUT or runs/bench-gpu
 #   PYTHON=/path/to/python bash bench/gpu.sh
@@ -9,6 +10,8 @@
 # Needs a Python with a CUDA build of torch plus gymnasium[box2d], typer and rich; it runs the
 # working tree in place (PYTHONPATH), no install and no network. Prints one line per setting
 # and writes every JSON result under OUT_DIR. Not yet run by this project (no GPU was lent).
+# GPU_SH_PEERS=1 adds SB3 and SBX to the peers comparison: that needs bench/.peers-venv made with CUDA
+# builds of torch and jax on the GPU machine (the one bench/peers.py makes holds the CPU builds).
 set -u
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PY="${PYTHON:-python}"
@@ -17,7 +20,7 @@ mkdir -p "$OUT_DIR"
 export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
 export PYTHONUNBUFFERED=1
 START=$(date +%s)
-BUDGET="${GPU_SH_BUDGET:-270}"
+BUDGET="${GPU_SH_BUDGET:-560}"
 DEVICE="${GPU_SH_DEVICE:-cuda}"  # GPU_SH_DEVICE=cpu dry-runs the script's logic on a CPU machine
 
 if [[ "$DEVICE" == cuda* ]] && ! "$PY" -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)"; then
@@ -57,9 +60,24 @@ REDQ_CUDA_GRAPHS=1 one_bench sac-fp32-compile-graphs  90 bipedal --algo sac --st
 left=$(( BUDGET - ($(date +%s) - START) ))
 if (( left > 30 )); then
   echo "ours vs reference (same process, $DEVICE):"
+  (( left > 120 )) && left=120
   timeout "$left" "$PY" "$ROOT/bench/compare.py" --device "$DEVICE" --variants fp32,bf16 --steps 5 --rounds 3 \
     2> "$OUT_DIR/compare.err" | tee "$OUT_DIR/compare.txt"
 else
   echo "compare: skipped (time budget spent)"
+fi
+left=$(( BUDGET - ($(date +%s) - START) ))
+if (( left > 60 )); then
+  # redq-cli as it is and with its whole update compiled (algo/kernels/compiled_update.py), whose two
+  # programs REDQ_CUDA_GRAPHS=1 replays as CUDA graphs; CrossQ has no whole update (redq-cli only).
+  frameworks="redq-cli,redq-cli-whole"
+  [[ "${GPU_SH_PEERS:-0}" == 1 ]] && frameworks+=",sb3,sbx"
+  echo "peers on $DEVICE ($frameworks, CUDA graphs for the whole update):"
+  REDQ_CUDA_GRAPHS=1 timeout "$left" "$PY" "$ROOT/bench/peers.py" --device "$DEVICE" --frameworks "$frameworks" \
+    --rounds 3 --seconds 6 --out "$OUT_DIR/peers.json" 2> "$OUT_DIR/peers.err" | tee "$OUT_DIR/peers.txt"
+  "$PY" -c "import json, sys; d = json.load(open(sys.argv[1])); [print(k, v) for k, v in d['env_steps_per_s'].items()]" \
+    "$OUT_DIR/peers.json" 2>/dev/null || { echo "peers: failed or timed out"; tail -n 3 "$OUT_DIR/peers.err"; }
+else
+  echo "peers: skipped (time budget spent)"
 fi
 echo "total $(( $(date +%s) - START )) s; results in $OUT_DIR"
