@@ -81,3 +81,23 @@ def test_rotating_rounds_change_the_order_and_speedups_pair_runs_of_one_round():
     assert order == list("abc" "bca" "cab") and results == {n: [1.0] * 3 for n in "abc"}
     # same-round ratios 2, 2, 3: median 2; the ratio of the medians (6 / 2) would say 3
     assert common.same_round_speedup([2.0, 6.0, 6.0], [1.0, 3.0, 2.0]) == 2.0
+
+
+def test_peers_ratios_are_taken_within_each_round_and_every_listed_learner_has_a_recipe():
+    import peers
+    import peers_worker
+
+    rates = {"redq-cli/sac": [10.0, 20.0, 30.0], "sbx/sac": [20.0, 10.0, 30.0], "sb3/sac": [5.0, 10.0, 10.0],
+             "redq-cli-whole/sac": [40.0, 40.0, 40.0]}
+    summary = peers.summarise(rates, ["sac"])
+    assert summary["sac: redq-cli vs sbx"] == {"per_round": [0.5, 2.0, 1.0], "median": 1.0}
+    assert summary["sac: redq-cli vs sb3"]["median"] == 2.0  # ratios 2, 2, 3
+    assert summary["sac: redq-cli-whole vs sbx"]["per_round"] == [2.0, 4.0, 1.333]
+    assert "sac: redq-cli-whole vs sb3" in summary and len(summary) == 4
+    for learner, frameworks in peers.FRAMEWORKS.items():
+        for framework in frameworks:
+            recipe = peers_worker.LEARNERS[learner].get("redq-cli" if framework.startswith("redq-cli") else framework)
+            assert recipe is not None, (learner, framework)
+    # the nearest peer of REDQ N5 G5: SAC with 5 critics, 5 gradient steps and one policy step per 5
+    sbx_redq = peers_worker.LEARNERS["redq-n5-g5"]["sbx"]
+    assert (sbx_redq["gradient_steps"], sbx_redq["policy_delay"], sbx_redq["policy_kwargs"]["n_critics"]) == (5, 5, 5)
