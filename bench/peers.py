@@ -107,7 +107,10 @@ class Worker:
         if self.proc.poll() is None:
             self.proc.stdin.write("quit\n")
             self.proc.stdin.flush()
-            self.proc.wait(timeout=60)
+            try:
+                self.proc.wait(timeout=120)
+            except subprocess.TimeoutExpired:  # a slow exit must not lose the rounds measured
+                self.proc.kill()
 
 
 def median(values):
