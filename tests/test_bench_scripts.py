@@ -101,3 +101,23 @@ def test_study_rates_predicts_each_records_hours_and_its_error_on_the_same_cpu(t
     rows = study_rates.predictions("lunar", tmp_path, configs, medians, 1, "CPU A")
     assert [(r["run"], r["predicted_hours"], r["error"]) for r in rows] == [
         (default_run_name(sac[0]), round(1000 / 3600, 3), 0.0), (default_run_name(sac[1]), round(1000 / 3600, 3), None)]
+
+
+def test_peers_ratios_are_taken_within_each_round_and_every_listed_learner_has_a_recipe():
+    import peers
+    import peers_worker
+
+    rates = {"redq-cli/sac": [10.0, 20.0, 30.0], "sbx/sac": [20.0, 10.0, 30.0], "sb3/sac": [5.0, 10.0, 10.0],
+             "redq-cli-whole/sac": [40.0, 40.0, 40.0]}
+    summary = peers.summarise(rates, ["sac"])
+    assert summary["sac: redq-cli vs sbx"] == {"per_round": [0.5, 2.0, 1.0], "median": 1.0}
+    assert summary["sac: redq-cli vs sb3"]["median"] == 2.0  # ratios 2, 2, 3
+    assert summary["sac: redq-cli-whole vs sbx"]["per_round"] == [2.0, 4.0, 1.333]
+    assert "sac: redq-cli-whole vs sb3" in summary and len(summary) == 4
+    for learner, frameworks in peers.FRAMEWORKS.items():
+        for framework in frameworks:
+            recipe = peers_worker.LEARNERS[learner].get("redq-cli" if framework.startswith("redq-cli") else framework)
+            assert recipe is not None, (learner, framework)
+    # the nearest peer of REDQ N5 G5: SAC with 5 critics, 5 gradient steps and one policy step per 5
+    sbx_redq = peers_worker.LEARNERS["redq-n5-g5"]["sbx"]
+    assert (sbx_redq["gradient_steps"], sbx_redq["policy_delay"], sbx_redq["policy_kwargs"]["n_critics"]) == (5, 5, 5)
