@@ -31,7 +31,7 @@ import torch
 from torch.profiler import ProfilerActivity, profile
 
 from common import add_learner_args, add_timing_args, log, make_parser, results_document
-from redq_cli.algo.agent import make_agent
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps
 from redq_cli.train.session import apply_runtime_settings
 
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
         print(json.dumps(results_document({"algo": args.algo, "steps": steps, "threads": torch.get_num_threads(),
                                            "kernels": args.kernels}, classes=rows, **summary), indent=2))
         return 0
-    print(f"{args.algo} on {cfg.env_id}, {torch.get_num_threads()} thread(s), {agent.kernels.ran}: "
+    print(f"{args.algo} on {cfg.env_id}, {torch.get_num_threads()} thread(s), {agent.kernel_choice.ran}: "
           f"{summary['unprofiled_ms_per_env_step']} ms per env step unprofiled, "
           f"{summary['profiled_ms_per_env_step']} profiled")
     for name, row in rows.items():

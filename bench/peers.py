@@ -25,12 +25,10 @@ Writes bench/results/peers-<cpu>.json (or --out).
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)

@@ -57,7 +57,7 @@ class RedqCli:
         sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         import torch
 
-        from redq_cli.algo.agent import make_agent
+        from redq_cli.algo.make_agent import make_agent
         from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, finish
         from redq_cli.train.session import apply_runtime_settings
 
@@ -76,7 +76,7 @@ class RedqCli:
             from redq_cli.algo.kernels.compiled_update import WholeUpdate
 
             self.learner = argparse.Namespace(act=self.agent.act, update=WholeUpdate(self.agent, compile=True))
-        self.describe = {"kernels": "whole-update compiled" if whole_update else self.agent.kernels.ran, "torch": torch.__version__,
+        self.describe = {"kernels": "whole-update compiled" if whole_update else self.agent.kernel_choice.ran, "torch": torch.__version__,
                          "threads": torch.get_num_threads(), "update_path": self.agent.update_path}
 
     def train(self, steps: int) -> None:

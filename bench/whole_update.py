@@ -20,7 +20,7 @@ import torch
 
 from common import (add_learner_args, add_timing_args, default_steps, in_rotating_rounds, log, make_parser,
                     results_document, same_round_speedup)
-from redq_cli.algo.agent import make_agent
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.kernels.compiled_update import WholeUpdate
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps
 from redq_cli.train.session import apply_runtime_settings

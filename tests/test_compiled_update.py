@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import torch
 
-from redq_cli.algo.agent import make_agent
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.config import PRESETS, resolve_config
 from redq_cli.algo.kernels.compiled_update import WholeUpdate, adam_state, adam_step_, adam_hyperparameters
 from test_speed_paths import ACT, OBS, filled_buffer

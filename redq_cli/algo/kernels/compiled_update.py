@@ -7,8 +7,9 @@ only the agent's own state, so checkpoints, resume and `state_dict` are unchange
 - the networks: `agent.policy`, `agent.critic_ensemble`, `agent.target_ensemble`, `agent.log_alpha`;
 - the optimizers' state: `agent.{critic,policy,alpha}_optimizer.state[p]` ("step", "exp_avg",
   "exp_avg_sq", the layout torch.optim.Adam keeps and saves) and their lr, betas and eps;
-- the agent's Algorithm-1 pieces, unchanged: `sample_next_actions`, `sample_target_subset`,
-  `critic_objective`, `policy_loss`, `alpha_loss`, `polyak_update`.
+- the reference implementation's Algorithm-1 pieces, unchanged (it subclasses agent.py's AutogradUpdate):
+  `sample_next_actions`, `target_members`, `critic_objective_eager`, `policy_loss_eager`, the variant's
+  `alpha_loss`, `polyak_update`.
 
 Per environment step it runs the same computation as the reference, in the same order, drawing the same
 random numbers (subset draws, action noise, dropout, in the same order):
@@ -38,6 +39,7 @@ from typing import Callable
 
 import torch
 
+from redq_cli.algo.agent import AutogradUpdate
 from redq_cli.algo.kernels.speed import compiled
 
 Tensors = list[torch.Tensor]
@@ -87,18 +89,26 @@ def adam_step_(params: Tensors, grads: Tensors, state: tuple[Tensors, Tensors, T
         p.sub_(step_size * m / denom)
 
 
-class WholeUpdate:
-    """`update(batches)` of an Algorithm-1 agent (agent.py's `Agent`, not CrossQ) as two compiled programs."""
+class WholeUpdate(AutogradUpdate):
+    """`update(batches)` of an Algorithm-1 agent (SAC, REDQ, DroQ; not CrossQ) as two compiled programs.
+
+    An update implementation beside agent.py's AutogradUpdate (whose parts it reuses: the next actions,
+    the target subset, the critic objective, the policy loss, polyak); built on an agent as
+    `WholeUpdate(agent)` and called as `update(batches)` or `WholeUpdate(agent)(batches)`. Not yet a
+    `--kernels` choice: bench/whole_update.py and bench/peers.py build it beside an agent.
+    """
+
+    name = "whole"
 
     def __init__(self, agent, compile: bool = True) -> None:
-        if agent.target_ensemble is None:
+        if not agent.variant.target_networks:
             raise ValueError("WholeUpdate runs Algorithm 1 (target critics); CrossQ has its own update")
-        self.agent = agent
+        super().__init__(agent)
         self.critic_params = list(agent.critic_ensemble.parameters())
         self.policy_params = list(agent.policy.parameters())
-        self.critic_step = self._compiled(self.critic_step_eager) if compile else self.critic_step_eager
-        self.policy_and_alpha_step = (self._compiled(self.policy_and_alpha_step_eager) if compile
-                                      else self.policy_and_alpha_step_eager)
+        self.compiled_critic_step = self._compiled(self.critic_step_eager) if compile else self.critic_step_eager
+        self.compiled_policy_and_alpha_step = (self._compiled(self.policy_and_alpha_step_eager) if compile
+                                               else self.policy_and_alpha_step_eager)
 
     def _compiled(self, fn: Callable) -> Callable:
         """fn through kernels/speed.py's `compiled` (torch.compile; CUDA graphs on CUDA with REDQ_CUDA_GRAPHS=1)."""
@@ -109,35 +119,38 @@ class WholeUpdate:
 
     def critic_step_eager(self, batch, next_actions, critic_state: tuple) -> tuple[torch.Tensor, torch.Tensor]:
         """Lines 7-11 for one minibatch: subset, target, loss, gradient, Adam on all critics, polyak."""
-        agent = self.agent
-        members = agent.sample_target_subset()
-        loss, mean_q = agent.critic_objective(batch, members, next_actions)
+        loss, mean_q = self.critic_objective_eager(batch, self.target_members(), next_actions)
         grads = torch.autograd.grad(loss, self.critic_params)
-        adam_step_(self.critic_params, list(grads), critic_state, *adam_hyperparameters(agent.critic_optimizer))
-        agent.polyak_update()
+        adam_step_(self.critic_params, list(grads), critic_state, *adam_hyperparameters(self.agent.critic_optimizer))
+        self.polyak_update()
         return loss.detach(), mean_q
 
     def policy_and_alpha_step_eager(self, obs: torch.Tensor, policy_state: tuple,
                                     alpha_state: tuple | None) -> tuple[torch.Tensor]:
         """Line 12 and the alpha step: both losses and gradients first, then both Adam steps (as the reference)."""
         agent = self.agent
-        loss, log_prob = agent.policy_loss(obs)
+        loss, log_prob = self.policy_loss_eager(obs)
         grads = torch.autograd.grad(loss, self.policy_params)
         if alpha_state is not None:
-            (alpha_grad,) = torch.autograd.grad(agent.alpha_loss(log_prob), [agent.log_alpha])
+            alpha_loss = self.variant.alpha_loss(agent.log_alpha, log_prob, agent.target_entropy)
+            (alpha_grad,) = torch.autograd.grad(alpha_loss, [agent.log_alpha])
         adam_step_(self.policy_params, list(grads), policy_state, *adam_hyperparameters(agent.policy_optimizer))
         if alpha_state is not None:
             adam_step_([agent.log_alpha], [alpha_grad], alpha_state, *adam_hyperparameters(agent.alpha_optimizer))
         return (loss.detach(),)  # a tuple, as `compiled` expects of a program's outputs
 
-    def __call__(self, batches) -> dict[str, torch.Tensor]:
+    def update(self, batches) -> dict[str, torch.Tensor]:
         """G critic steps, then one policy (and alpha) step on the last minibatch: `Agent.update`'s contract."""
         agent = self.agent
         critic_state = adam_state(agent.critic_optimizer, self.critic_params)
-        for batch, next_actions in zip(batches, agent.sample_next_actions(batches)):
-            critic_loss, mean_q = self.critic_step(batch, next_actions, critic_state)
+        for batch, next_actions in zip(batches, self.sample_next_actions(batches)):
+            critic_loss, mean_q = self.compiled_critic_step(batch, next_actions, critic_state)
+            agent.critic_steps += 1
         policy_state = adam_state(agent.policy_optimizer, self.policy_params)
         alpha_state = (adam_state(agent.alpha_optimizer, [agent.log_alpha])
                        if agent.alpha_optimizer is not None else None)
-        (policy_loss,) = self.policy_and_alpha_step(batches[-1].obs, policy_state, alpha_state)
+        (policy_loss,) = self.compiled_policy_and_alpha_step(batches[-1].obs, policy_state, alpha_state)
+        agent.last_policy_loss = policy_loss
         return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": policy_loss}
+
+    __call__ = update
