@@ -144,7 +144,7 @@ def test_the_cap_keeps_the_record_and_policy_only(small_run, tmp_path):
     saved = save(a_sweep(small_run, tmp_path), kept, "--cap-mb", "0.001")
     assert saved.returncode == 0 and "over the cap" in saved.stdout
     assert sorted(p.name for p in (kept / "unfinished").iterdir()) == sorted(RECORDS + PUBLISHED)
-    assert json.loads((tmp_path / "carry-ledger.json").read_text())["carries"] == []
+    assert not (tmp_path / "carry-ledger.json").exists()  # nothing was carried
 
 
 def test_a_restored_run_is_skipped_by_the_sweep_and_reads_the_same(small_run, tmp_path):
@@ -200,6 +200,13 @@ def test_missing_folders_exit_2(tmp_path):
     assert save(tmp_path / "none", tmp_path / "kept").returncode == 2
     assert redq("records", "restore", tmp_path / "none", "--to", tmp_path).returncode == 2
     assert redq("records", "copy", tmp_path).returncode == 2
+
+
+def test_finished_only_carries_nothing(small_run, tmp_path):
+    saved = save(a_sweep(small_run, tmp_path), tmp_path / "kept", "--finished-only")
+    assert saved.returncode == 0 and "left out unfinished" in saved.stdout
+    assert sorted(p.name for p in (tmp_path / "kept").iterdir()) == [sweep_name(small_run)]
+    assert not (tmp_path / "carry-ledger.json").exists()
 
 
 def test_an_unfinished_run_without_a_checkpoint_is_left_out(small_run, tmp_path):

@@ -20,12 +20,14 @@ def save(
     to: Path = typer.Option(..., "--to", help="Records folder (one folder per run), e.g. docs/results/lunar/runs."),
     ledger: Path = typer.Option(None, "--ledger", help="Carry ledger that caps the bytes all carries add. [default: <records folder>/../carry-ledger.json]"),
     cap_mb: float = typer.Option(200.0, "--cap-mb", help="Most megabytes (as git stores them) that all carries in the ledger may add. [default: 200]"),
+    finished_only: bool = typer.Option(False, "--finished-only", help="Record the finished runs only, carrying none (while the sweep still trains). [default: off]"),
 ):
     """Finished runs -> records with their final policy; unfinished runs -> carried with their latest checkpoint
     and replay-buffer segments (within the ledger's cap). Nothing finished is ever overwritten."""
     from redq_cli.sweep.records import save_records
 
-    raise typer.Exit(guard(lambda: save_records(sweep_dir, to, ledger or to.parent / "carry-ledger.json", cap_mb)))
+    raise typer.Exit(guard(lambda: save_records(sweep_dir, to, ledger or to.parent / "carry-ledger.json", cap_mb,
+                                                   finished_only=finished_only)))
 
 
 @records_app.command("restore")

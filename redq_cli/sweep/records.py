@@ -181,7 +181,7 @@ def _new_bytes(files: dict[str, bytes], previous: Optional[Path]) -> int:
 
 
 def save_records(sweep_dir: Path, records_dir: Path, ledger_path: Path, cap_mb: float = DEFAULT_CAP_MB,
-                 say: Say = print) -> int:
+                 say: Say = print, finished_only: bool = False) -> int:
     """Record every finished run of `sweep_dir` and carry every unfinished one (module docstring); exit code."""
     runs = run_folders(sweep_dir)
     records_dir.mkdir(parents=True, exist_ok=True)
@@ -212,8 +212,9 @@ def save_records(sweep_dir: Path, records_dir: Path, ledger_path: Path, cap_mb: 
         staging.mkdir()
         try:
             policy, step = _published_policy(staging, run)
-            if state != "finished" and step is None:
-                say(f"left out {run.name}: unfinished and without a checkpoint yet, nothing to carry")
+            if state != "finished" and (step is None or finished_only):
+                say(f"left out {run.name}: unfinished and " + ("--finished-only" if step is not None else
+                                                               "without a checkpoint yet, nothing to carry"))
                 continue
             if state == "finished":
                 files.update(policy)
@@ -233,7 +234,8 @@ def save_records(sweep_dir: Path, records_dir: Path, ledger_path: Path, cap_mb: 
                     action = f"carried at step {step} ({added / 1e6:.1f} MB added, {ledger.total / 1e6:.1f} MB in all)"
             _write_tree(staging, files)
             _replace(staging, target)
-            ledger.write()
+            if action.startswith("carried"):
+                ledger.write()
             say(f"{action}: {run.name}" if action.startswith(("carried", "saved without")) else f"saved {run.name}")
         finally:
             shutil.rmtree(staging, ignore_errors=True)
