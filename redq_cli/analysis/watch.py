@@ -29,16 +29,23 @@ def display_available(environ: Optional[Mapping[str, str]] = None, platform: str
         return False
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")  # pygame greets on stdout otherwise
     try:
-        import pygame
+        driver = sdl_driver()
     except ImportError:
         return False
+    return driver is not None and (bool(chosen_driver) or driver not in ("offscreen", "dummy"))
+
+
+def sdl_driver() -> Optional[str]:
+    """The video driver SDL starts with (pygame's display, opened and closed again), None when it cannot."""
+    import pygame
+
     try:
         pygame.display.init()
     except pygame.error:
-        return False
+        return None
     driver = pygame.display.get_driver()
     pygame.display.quit()  # the env opens its own window
-    return bool(chosen_driver) or driver not in ("offscreen", "dummy")
+    return driver
 
 
 def no_display_message(run_dir: Path) -> str:
@@ -52,15 +59,8 @@ def named_display_opens() -> bool:
     off-screen driver and the episodes would play in no window. A driver the user chose is trusted."""
     if os.environ.get("SDL_VIDEODRIVER"):
         return True
-    import pygame
-
-    try:
-        pygame.display.init()
-    except pygame.error:
-        return False
-    driver = pygame.display.get_driver()
-    pygame.display.quit()  # the env opens its own window
-    return driver not in ("offscreen", "dummy")
+    driver = sdl_driver()
+    return driver is not None and driver not in ("offscreen", "dummy")
 
 
 def watch_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 1, seed: Optional[int] = None,
