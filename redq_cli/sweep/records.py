@@ -37,7 +37,6 @@ import io
 import os
 import secrets
 import shutil
-import stat
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,10 +45,10 @@ from typing import Callable, Optional
 import numpy as np
 
 from redq_cli.algo.config import ALGORITHM_FIELDS
-from redq_cli.errors import ConfigError, RunError
+from redq_cli.errors import ConfigError, NotRegularFile, RunError, UnsafePath
 from redq_cli.formatting import now_iso
 from redq_cli.runs.files import read_json, write_atomic, write_json_atomic
-from redq_cli.runs.paths import RunPaths, is_checkpoint_name, is_segment_name
+from redq_cli.runs.paths import RunPaths, is_checkpoint_name, is_segment_name, open_regular
 from redq_cli.runs.published import POLICY_FILE, POLICY_META, publish_policy
 from redq_cli.runs.records import RunStatus
 from redq_cli.runs.store import CheckpointStore
@@ -86,18 +85,15 @@ class Ledger:
 
 
 def regular_bytes(path: Path) -> bytes:
-    """The bytes of a regular file, opened without following a link (a FIFO or device is refused, not read)."""
+    """The bytes of a regular file, opened without following a link (runs/paths.py `open_regular`: a FIFO or
+    device is refused, never read)."""
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        with open_regular(path, "rb", follow=False) as fh:
+            return fh.read()
+    except (UnsafePath, NotRegularFile) as exc:
+        raise RunError(f"{exc}; records copy plain files only") from None
     except OSError as exc:
         raise RunError(f"{path} cannot be read as a plain file ({exc.strerror or exc})") from None
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise RunError(f"{path} is not a regular file; records copy plain files only")
-        with os.fdopen(os.dup(fd), "rb") as fh:
-            return fh.read()
-    finally:
-        os.close(fd)
 
 
 def stored_size(data: bytes) -> int:
