@@ -27,12 +27,13 @@ from pathlib import Path
 
 import common
 from redq_cli.runs.files import default_run_name
-from redq_cli.sweep.estimate import cpu_name, measure_rate, rate_key
+from redq_cli.algo.cost import rate_key
+from redq_cli.sweep.estimate import cpu_name, measure_rate
 from redq_cli.sweep.grid import preset_configs
 
 
 def distinct_configs(env: str, threads: int) -> dict[str, object]:
-    """One RunConfig per distinct cost (sweep/estimate.rate_key), named by its first run's experiment id."""
+    """One RunConfig per distinct cost (algo/cost.rate_key), named by its first run's experiment id."""
     found: dict[str, object] = {}
     for cfg in preset_configs("study", [env], None, {}):
         found.setdefault(rate_key(cfg, threads), cfg)
@@ -87,6 +88,7 @@ if __name__ == "__main__":
          "cpu": cpu, "load_before": load_before, "load_after": os.getloadavg()},
         env_steps_per_s={k: {"median": medians[k], "rounds": results[k]} for k in results},
         seconds_per_step={k: 1.0 / v for k, v in medians.items()},
+        rate_keys={k: rate_key(cfg, args.threads) for k, cfg in configs.items()},  # what `redq plot --rates` matches
         predicted_vs_measured=predictions(args.env, out_dir / "runs", configs, medians, args.threads, cpu))
     slug = re.sub(r"[^A-Za-z0-9]+", "-", cpu).strip("-").lower()
     print(common.write_json(out_dir / f"rates-{slug}.json", doc))

@@ -11,7 +11,8 @@ from conftest import redq
 from redq_cli.algo.config import RunConfig
 from redq_cli.runs.files import default_run_name
 from redq_cli.sweep.command import preset_configs
-from redq_cli.sweep.estimate import RATES_FILE, cpu_name, estimate_sweep, rate_key
+from redq_cli.algo.cost import rate_key
+from redq_cli.sweep.estimate import RATES_FILE, cpu_name, estimate_sweep
 from redq_cli.sweep.grid import chapter_of
 from redq_cli.sweep.planning import PlannedRun
 from redq_cli.sweep.presets import BIPEDAL_CHAPTERS, LUNAR_CHAPTERS

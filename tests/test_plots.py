@@ -156,7 +156,7 @@ def test_plot_cli_summary_table_and_cut_off_line(tmp_path):
     # final return: mean(300, 400); 95% bootstrap CI of two seeds = their range (and so is the IQM's); solved
     # (>= 200) at step 700 (seed 0: 210) and 500 (seed 1: 200) -> median 600, after 0.7 h (7 of 10 episodes
     # of 1 h) and 1.5 h (5 of 10 of 3 h); hours mean 2 ± std sqrt(2); no machine recorded in these folders
-    assert cells[1:] == ["SAC_alpha0.05", "2", "350.0 [300.0, 400.0]", "350.0 [300.0, 400.0] n=2",
+    assert cells[1:] == ["SAC_alpha0.05", "2", "350.0 [300.0, 400.0] n=2 (= range)", "350.0 [300.0, 400.0] n=2 (= range)",
                          "600 (500–700) 2/2 @ 200", "1.10 h (0.70 h–1.50 h) 2/2", "2.00 ± 1.41", "? @ ?"]
     assert "BipedalWalker-v3" in proc.stdout and "not reached (0/1) @ 300" in proc.stdout
 
@@ -198,7 +198,8 @@ def test_band_caption_describes_only_the_band_drawn():
     assert curves.band_caption("ci", [3, 3]) == "mean over seeds; shaded: 95% bootstrap CI of the mean over 3 seeds"
     assert curves.band_caption("std", [2, 5, 1]) == \
         "mean over seeds; shaded: ±1 std over 2-5 seeds; none for one-seed configurations"
-    assert curves.band_caption("ci", [2], "error bars") == "mean over seeds; error bars: 95% bootstrap CI over 2 seeds"
+    assert curves.band_caption("ci", [2], "error bars") == ("mean over seeds; error bars: 95% bootstrap CI over 2 seeds"
+                                                            " (for 2 seeds: their range)")
 
 
 def _figures(monkeypatch) -> list:

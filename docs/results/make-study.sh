@@ -7,15 +7,19 @@
 # finished ones only: a clone remakes them byte for byte (paths are relative, the options are fixed here).
 # --media re-renders Figure 5 (lunar) / 6 (bipedal) and the grid video from the records' published policies.
 # Writes docs/results/<env>/: ls.json (every finished record), curves.png (Figure 3), curves-hours.png,
-# curves-time.png (Figure 4), summary.md + summary.json (the summary table), chapters.md (which chapter is
-# done, on which CPUs), and with --media figure-strip.png and grid-video.mp4.
+# curves-time.png (Figure 4), summary.md + summary.json (the summary table by training return, then each
+# run's measured hours beside its predicted ones), curves-eval.png + summary-eval.md/json (the same by
+# evaluation), chapters.md (which chapter is done, on which CPUs), and with --media figure-strip.png and
+# grid-video.mp4. Every hour in the figures and tables is on the clock of the committed rate file
+# <env>/rates-amd-epyc.json (bench/study_rates.py: seconds per step measured side by side on one machine);
+# the hours each run measured stay beside them in the tables.
 set -euo pipefail
 HERE=$(cd "$(dirname "$0")" && pwd)
 ENV=${1:?usage: make-study.sh lunar|bipedal [--save SWEEP_DIR] [--media]}
 shift
 case "$ENV" in
-  lunar) STRIP_ID=REDQ_alpha0.05_N5_G5_M2; THRESHOLDS=(--threshold 200 --threshold 100) ;;
-  bipedal) STRIP_ID=REDQ_alpha0.05_N5_G5_M2; THRESHOLDS=(--threshold 300 --threshold 100) ;;
+  lunar) THRESHOLDS=(--threshold 200 --threshold 100) ;;
+  bipedal) THRESHOLDS=(--threshold 300 --threshold 100) ;;
   *) echo "error: the study's envs are lunar and bipedal, not '$ENV'" >&2; exit 2 ;;
 esac
 SAVE="" MEDIA=no
@@ -41,7 +45,11 @@ for run in sorted(pathlib.Path("runs").iterdir()):
             print(run)
 PY
 )
-[[ ${#FINISHED[@]} -gt 0 ]] || { echo "error: no finished record in $OUT/runs" >&2; exit 1; }
+redq records chapters runs --env "$ENV" --markdown > chapters.md
+if [[ ${#FINISHED[@]} -eq 0 ]]; then
+  echo "no finished record in $OUT/runs yet: wrote chapters.md only" >&2
+  exit 0
+fi
 python3 - "${FINISHED[@]}" > ls.json <<'PY'
 import json, subprocess, sys
 rows = []
@@ -49,20 +57,25 @@ for run in sys.argv[1:]:
     rows += json.loads(subprocess.run(["redq", "ls", run, "--json"], check=True, capture_output=True, text=True).stdout)
 print(json.dumps(rows, indent=2))
 PY
-plot=(redq plot "${FINISHED[@]}" --out curves.png "${THRESHOLDS[@]}")
+RATES=()
+[[ -f rates-amd-epyc.json ]] && RATES=(--rates rates-amd-epyc.json)
+plot=(redq plot "${FINISHED[@]}" --out curves.png "${THRESHOLDS[@]}" "${RATES[@]}")
 "${plot[@]}" --markdown > summary.md
 "${plot[@]}" --json > summary.json
-redq records chapters runs --env "$ENV" --markdown > chapters.md
+plot_eval=(redq plot "${FINISHED[@]}" --out curves-eval.png --metric eval "${THRESHOLDS[@]}" "${RATES[@]}")
+"${plot_eval[@]}" --markdown > summary-eval.md
+"${plot_eval[@]}" --json > summary-eval.json
+rm -f curves-eval-time.png  # the same training-time figure as curves-time.png
 if [[ "$MEDIA" == yes ]]; then
-  # The strip: the STRIP_ID record with a published policy and the highest final (last-100) return.
-  best=$(python3 - "$STRIP_ID" <<'PY'
-import json, pathlib, sys
-rows = [r for r in json.load(open("ls.json")) if r["experiment_id"] == sys.argv[1]
-        and (pathlib.Path("runs") / r["name"] / "policy.json").is_file()]
+  # The strip (Figure 5 / 6): the REDQ N5 G5 record with a published policy and the highest final return.
+  best=$(python3 - <<'PY'
+import json, pathlib
+rows = [r for r in json.load(open("ls.json")) if r["experiment_id"].startswith("REDQ_")
+        and "_N5_G5_" in r["experiment_id"] and (pathlib.Path("runs") / r["name"] / "policy.json").is_file()]
 print(max(rows, key=lambda r: r["last100"])["name"] if rows else "")
 PY
 )
-  [[ -n "$best" ]] || { echo "error: no finished $STRIP_ID record keeps a policy to render" >&2; exit 1; }
+  [[ -n "$best" ]] || { echo "error: no finished REDQ N5 G5 record keeps a policy to render" >&2; exit 1; }
   redq render "runs/$best" --frames --strip-frames 8 --strip-cols 4 --seed 0 --out figure-strip.png
   # The grid video: each configuration's best record with a policy, at most four.
   mapfile -t GRID < <(python3 - <<'PY'

@@ -159,6 +159,8 @@ def band_caption(band: str, seed_counts: Sequence[int], kind: str = "shaded") ->
         return "one run per configuration, no band" if len(counts) > 1 else "one run, no band"
     seeds = f"{banded[0]} seeds" if banded[0] == banded[-1] else f"{banded[0]}-{banded[-1]} seeds"
     line = f"mean over seeds; {kind}: {BAND_WORDS[band, kind]} over {seeds}"
+    if band == "ci" and banded[0] == 2:  # a percentile bootstrap of two values spans exactly the two
+        line += " (for 2 seeds: their range)"
     return line + ("; none for one-seed configurations" if len(banded) < len(counts) else "")
 
 
@@ -187,5 +189,5 @@ def curve_smoothing(metric: str, x_axis: str, smooth: Optional[int]) -> int:
 
 
 def run_end(run: RunRecord, x_axis: str) -> Optional[float]:
-    """How far the run got: its last step, or its training hours, as the status and the CSVs record them."""
-    return float(run.step_done) if x_axis == "steps" else run.train_hours
+    """How far the run got: its last step, or its training hours (on the rate clock with `plot --rates`)."""
+    return float(run.step_done) if x_axis == "steps" else run.figure_hours

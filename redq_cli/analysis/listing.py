@@ -39,6 +39,9 @@ class RunRecord:
     episodes: dict[str, np.ndarray] = field(default_factory=dict)  # step, return, time_s
     evals: dict[str, np.ndarray] = field(default_factory=dict)  # step, mean_return, time_s
     damage: Optional[str] = None  # why the run's records cannot be trusted (listed by `redq ls`, skipped elsewhere)
+    # Set by analysis/rate_clock.py (`redq plot --rates`): the run's hours on a rate file's clock, which the
+    # figures then use (its CSVs' time_s are on that clock too); train_hours always stays what it measured.
+    predicted_hours: Optional[float] = None
 
     @property
     def env_id(self) -> str:
@@ -95,6 +98,11 @@ class RunRecord:
             times = [t["time_s"][-1] for t in (self.episodes, self.evals) if len(t.get("time_s", ()))]
             seconds = max(times) if times else None
         return None if seconds is None else float(seconds) / 3600.0
+
+    @property
+    def figure_hours(self) -> Optional[float]:
+        """The hours the wall-clock figures use: the rate clock's when there is one, else the measured ones."""
+        return self.predicted_hours if self.predicted_hours is not None else self.train_hours
 
     @property
     def state(self) -> str:

@@ -15,6 +15,7 @@ from redq_cli.algo.envs import resolve_env
 from redq_cli.analysis import summary, summary_table
 from redq_cli.analysis.curves import band_of, curve_smoothing
 from redq_cli.analysis.listing import RunRecord, Warn, load_runs, warn_stderr
+from redq_cli.analysis.rate_clock import RateClock
 from redq_cli.analysis.plots import FORMATS, group_runs, plot_curves, plot_hours
 from redq_cli.errors import RunError
 
@@ -54,7 +55,7 @@ def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", 
                  band: str = "ci", smooth: Optional[int] = None, markdown: bool = False,
                  env: Optional[str] = None, points: int = 200, warn: Warn = warn_stderr,
                  baseline: Optional[str] = None, thresholds: Optional[list[float]] = None,
-                 json_out: bool = False) -> int:
+                 json_out: bool = False, rates: Optional[Path] = None) -> int:
     smooth = curve_smoothing(metric, x_axis, smooth)
     band_of(np.zeros((1, 1)), band)  # validates --band before any work
     if points < 2:
@@ -65,21 +66,25 @@ def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", 
     curves_path, hours_path, hours_curves_path = default_outputs(paths, out)
     if curves_path.suffix.lower() not in FORMATS:
         raise ConfigError(f"--out must end in .png, .svg or .pdf, got {curves_path.name!r}")
+    clock = RateClock.load(rates) if rates is not None else None
     runs = load_runs(paths, warn)
     if not runs:
         raise RunError(f"no run folders under {', '.join(map(str, paths))}")
+    if clock:
+        runs = [clock.retime(r) for r in runs]
+    label = clock.label if clock else ""
     groups = group_runs(select_runs(runs, env, metric, warn))
     baseline = summary.resolve_baseline(groups, baseline)
-    plot_curves(groups, curves_path, metric, x_axis, smooth, band, points)
+    plot_curves(groups, curves_path, metric, x_axis, smooth, band, points, label)
     warn(f"wrote {curves_path}")
     figures = {"curves": str(curves_path)}
     if x_axis == "steps":  # the same curves against training hours, for the steps-or-hours trade-off
-        plot_curves(groups, hours_curves_path, metric, "time", smooth, band, points)
+        plot_curves(groups, hours_curves_path, metric, "time", smooth, band, points, label)
         warn(f"wrote {hours_curves_path}")
         figures["curves_hours"] = str(hours_curves_path)
-    plot_hours(group_runs(runs if not env else [r for r in runs if r.env_id in groups]), hours_path, band)
+    plot_hours(group_runs(runs if not env else [r for r in runs if r.env_id in groups]), hours_path, band, label)
     warn(f"wrote {hours_path}")
     figures["train_hours"] = str(hours_path)
     output = "json" if json_out else "markdown" if markdown else "rich"
-    summary_table.print_summary(groups, metric, smooth, band, baseline, thresholds, output, figures, warn)
+    summary_table.print_summary(groups, metric, smooth, band, baseline, thresholds, output, figures, warn, clock)
     return 0

@@ -42,10 +42,10 @@ def _config_order(item: tuple[str, list[RunRecord]]):
 
 def sac_reference(configs: dict[str, list[RunRecord]], runs: list[RunRecord]) -> Optional[float]:
     """Hours of the SAC configuration a config is compared with: same alpha if present, else all SAC runs."""
-    sac = [r for rs in configs.values() for r in rs if r.algo == "sac" and r.train_hours is not None]
+    sac = [r for rs in configs.values() for r in rs if r.algo == "sac" and r.figure_hours is not None]
     same_alpha = [r for r in sac if r.alpha == runs[0].alpha]
     chosen = same_alpha or sac
-    return float(np.mean([r.train_hours for r in chosen])) if chosen else None
+    return float(np.mean([r.figure_hours for r in chosen])) if chosen else None
 
 
 # ---------------------------------------------------------------------------- figures
@@ -74,8 +74,12 @@ def _colors(groups) -> dict[str, tuple]:
     return {exp: cmap(i % cmap.N) for i, exp in enumerate(ids)}
 
 
-def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band: str, points: int) -> dict:
-    """Figure 3: one panel per env, one line per configuration, band across seeds. Returns the curves."""
+def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band: str, points: int,
+                clock: str = "") -> dict:
+    """Figure 3: one panel per env, one line per configuration, band across seeds. Returns the curves.
+
+    clock: how the hours were found, for the time axis' label ("" for the hours the runs measured).
+    """
     from matplotlib.figure import Figure  # no pyplot: no GUI backend, no global state
 
     colors = _colors(groups)
@@ -104,7 +108,7 @@ def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band:
         if threshold is not None:
             ax.axhline(threshold, color="0.4", ls="--", lw=0.9, label=f"solved ({threshold:g})")
         ax.set_title(env_id)
-        ax.set_xlabel("environment steps" if x_axis == "steps" else "training time (hours)")
+        ax.set_xlabel("environment steps" if x_axis == "steps" else hours_axis(clock))
         ax.set_ylabel("training episode return" if metric == "train" else "evaluation return (deterministic)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small", loc="best")
@@ -116,7 +120,11 @@ def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band:
     return curves
 
 
-def plot_hours(groups, path: Path, band: str) -> dict[str, dict[str, tuple[float, Optional[float]]]]:
+def hours_axis(clock: str) -> str:
+    return "training time (hours)" if not clock else f"training hours {clock}".replace(" (", "\n(", 1)
+
+
+def plot_hours(groups, path: Path, band: str, clock: str = "") -> dict[str, dict[str, tuple[float, Optional[float]]]]:
     """Figure 4: training hours per configuration (mean over seeds, error bars), ratio to SAC on each bar."""
     from matplotlib.figure import Figure
 
@@ -129,7 +137,7 @@ def plot_hours(groups, path: Path, band: str) -> dict[str, dict[str, tuple[float
     for ax, (env_id, configs) in zip(axes, groups.items()):
         names, means, errs, ratios = [], [], [], []
         for exp_id, runs in configs.items():
-            hours = np.array([r.train_hours for r in runs if r.train_hours is not None])
+            hours = np.array([r.figure_hours for r in runs if r.figure_hours is not None])
             if not len(hours):
                 continue
             mean = float(hours.mean())
@@ -150,7 +158,7 @@ def plot_hours(groups, path: Path, band: str) -> dict[str, dict[str, tuple[float
             label = hours_label(m) + (f"\n{ratio:.1f}× SAC" if ratio is not None else "")
             ax.text(p, m + np.nan_to_num(e[1]), label, ha="center", va="bottom", fontsize="small")
         ax.set_xticks(pos, names, rotation=25, ha="right", fontsize="small")
-        ax.set_ylabel("training time (hours)")
+        ax.set_ylabel(hours_axis(clock))
         ax.set_title(env_id)
         ax.margins(y=0.2)
         ax.grid(axis="y", alpha=0.3)

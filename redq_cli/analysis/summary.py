@@ -50,7 +50,8 @@ class SummaryRow:
     is_baseline: bool = False
     final_band: Optional[tuple[float, float, float]] = None  # mean, lo, hi (not in pooled rows)
     reaches: list[ThresholdReach] = field(default_factory=list)
-    hours: list[float] = field(default_factory=list)
+    hours: list[float] = field(default_factory=list)  # measured train hours
+    predicted_hours: list[float] = field(default_factory=list)  # on the rate clock (`plot --rates`), else empty
     setups: list[dict[str, Any]] = field(default_factory=list)
     envs: list[str] = field(default_factory=list)  # pooled rows: the envs behind it
 
@@ -126,6 +127,7 @@ def summarize(groups, metric: str, smooth: int, band: str, baseline: Optional[st
                 is_baseline=exp_id == baseline, final_band=(float(np.mean(values)), float(lo[0]), float(hi[0])),
                 reaches=[threshold_reach(runs, metric, smooth, t) for t in env_thresholds(env_id, thresholds)],
                 hours=[r.train_hours for r in runs if r.train_hours is not None],
+                predicted_hours=[r.predicted_hours for r in runs if r.predicted_hours is not None],
                 setups=list({json.dumps(s, sort_keys=True): s for s in setups}.values())))
     return rows
 

@@ -16,6 +16,7 @@ from rich.table import Table
 from redq_cli.analysis.curves import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 from redq_cli.algo.envs import RANDOM_POLICY_RETURNS, reward_threshold
 from redq_cli.analysis.listing import Warn
+from redq_cli.analysis.rate_clock import RateClock, hours_check, hours_check_markdown
 from redq_cli.analysis.stats import LEVEL, Estimate, Reach
 from redq_cli.formatting import hours_label
 from redq_cli.analysis.summary import SummaryRow, pooled_rows, summarize
@@ -29,10 +30,15 @@ def setup_label(setup: dict[str, Any]) -> str:
     return f"{threads if threads else '?'} @ {setup.get('host') or '?'}" + (f" ({cpu})" if cpu else "")
 
 
+def seeds_note(n: int) -> str:
+    """What a percentile-bootstrap interval over n runs is: for two runs exactly their range."""
+    return f"n={n} (= range)" if n == 2 else f"n={n}"
+
+
 def _estimate_cell(e: Estimate, digits: int) -> str:
     if e.lo is None:
         return f"{e.value:.{digits}f} (n = {e.n}, no interval)"
-    return f"{e.value:.{digits}f} [{e.lo:.{digits}f}, {e.hi:.{digits}f}] n={e.n}"
+    return f"{e.value:.{digits}f} [{e.lo:.{digits}f}, {e.hi:.{digits}f}] {seeds_note(e.n)}"
 
 
 def _steps(v: float) -> str:
@@ -53,7 +59,7 @@ def threshold_columns(rows: list[SummaryRow], thresholds: Optional[list[float]])
 
 
 def summary_headers(rows, metric: str, band: str, smooth: int, baseline: Optional[str],
-                    thresholds: Optional[list[float]]) -> list[str]:
+                    thresholds: Optional[list[float]], clock: Optional[RateClock] = None) -> list[str]:
     what = f"final last-{smooth} return" if metric == "train" else "final eval return"
     interval = "mean ± std" if band == "std" else "mean [95% CI]"
     headers = ["env", "configuration", "runs", f"{what}, {interval}", "IQM [95% CI]"]
@@ -61,18 +67,28 @@ def summary_headers(rows, metric: str, band: str, smooth: int, baseline: Optiona
         headers.append(f"P(better than {baseline}) [95% CI]")
     for i in range(threshold_columns(rows, thresholds)):
         target = f"{thresholds[i]:g}" if thresholds else "solve"
-        headers += [f"steps to {target}: median (range) reached", f"hours to {target}: median (range)"]
-    return headers + ["train hours", "threads @ machine"]
+        hours = f"hours to {target} at the {clock.cpu} rates" if clock else f"hours to {target}"
+        headers += [f"steps to {target}: median (range) reached", f"{hours}: median (range)"]
+    predicted = [f"train hours at the {clock.cpu} rates"] if clock else []
+    return headers + ["train hours (measured)" if clock else "train hours", *predicted, "threads @ machine"]
+
+
+def mean_std_cell(hours: list[float]) -> str:
+    if not hours:
+        return "-"
+    std = float(np.std(hours, ddof=1)) if len(hours) > 1 else 0.0
+    return f"{np.mean(hours):.2f} ± {std:.2f}"
 
 
 def summary_cells(row: SummaryRow, band: str, baseline: Optional[str], columns: int,
-                  explicit: bool) -> list[str]:
+                  explicit: bool, clock: Optional[RateClock] = None) -> list[str]:
     pooled = row.final_band is None
     if pooled:
         final = "-"
     else:
         mean, lo, hi = row.final_band
-        final = f"{mean:.1f} ± {hi - mean:.1f}" if band == "std" else f"{mean:.1f} [{lo:.1f}, {hi:.1f}]"
+        final = (f"{mean:.1f} ± {hi - mean:.1f}" if band == "std"
+                 else f"{mean:.1f} [{lo:.1f}, {hi:.1f}] {seeds_note(len(row.runs))}")
     cells = [row.env_id, row.experiment_id, str(len(row.runs)), final, _estimate_cell(row.iqm, 2 if pooled else 1)]
     if baseline:
         if row.is_baseline:
@@ -91,19 +107,17 @@ def summary_cells(row: SummaryRow, band: str, baseline: Optional[str], columns: 
             cells += [reach_cell(reach.steps, _steps) + suffix, reach_cell(reach.hours, hours_label)]
         else:
             cells += ["-" if pooled else "no threshold", "-"]
-    if row.hours:
-        std = float(np.std(row.hours, ddof=1)) if len(row.hours) > 1 else 0.0
-        cells.append(f"{np.mean(row.hours):.2f} ± {std:.2f}")
-    else:
-        cells.append("-")
+    cells.append(mean_std_cell(row.hours))
+    if clock:
+        cells.append(mean_std_cell(row.predicted_hours))
     cells.append(", ".join(dict.fromkeys(setup_label(s) for s in row.setups)) or "-")
     return cells
 
 
 def table_cells(rows: list[SummaryRow], band: str, baseline: Optional[str],
-                thresholds: Optional[list[float]]) -> list[list[str]]:
+                thresholds: Optional[list[float]], clock: Optional[RateClock] = None) -> list[list[str]]:
     columns = threshold_columns(rows, thresholds)
-    return [summary_cells(r, band, baseline, columns, bool(thresholds)) for r in rows]
+    return [summary_cells(r, band, baseline, columns, bool(thresholds), clock) for r in rows]
 
 
 def render_markdown(headers: list[str], cells: list[list[str]]) -> str:
@@ -142,6 +156,8 @@ def row_json(row: SummaryRow) -> dict[str, Any]:
     out["thresholds"] = [{"threshold": t.threshold, "steps": _reach_json(t.steps), "hours": _reach_json(t.hours),
                           "per_run": t.per_run} for t in row.reaches]
     out["train_hours"] = row.hours
+    if row.predicted_hours:
+        out["predicted_hours"] = row.predicted_hours
     out["setups"] = row.setups
     return out
 
@@ -156,18 +172,32 @@ def summary_document(rows: list[SummaryRow], pooled: list[SummaryRow], settings:
 
 
 def print_summary(groups, metric: str, smooth: int, band: str, baseline: Optional[str],
-                  thresholds: Optional[list[float]], output: str, figures: dict[str, str], warn: Warn) -> None:
-    """The table on stdout: output is 'rich', 'markdown' or 'json' (one document, nothing else)."""
+                  thresholds: Optional[list[float]], output: str, figures: dict[str, str], warn: Warn,
+                  clock: Optional[RateClock] = None) -> None:
+    """The table on stdout: output is 'rich', 'markdown' or 'json' (one document, nothing else).
+
+    With a rate clock, a second table follows: each run's measured hours beside the predicted ones.
+    """
     rows = summarize(groups, metric, smooth, band, baseline, thresholds)
     pooled = pooled_rows(rows, baseline, warn)
+    check = hours_check([r for configs in groups.values() for rs in configs.values() for r in rs], clock) \
+        if clock else []
     if output == "json":
         settings = {"metric": metric, "smooth": smooth, "band": band, "baseline": baseline,
                     "thresholds": thresholds or None, "figures": figures}
+        if clock:
+            settings["rates"] = {"file": clock.source, "cpu": clock.cpu, "threads": clock.threads,
+                                 "measured_at": clock.measured_at, "hours_check": check}
         print(json.dumps(summary_document(rows, pooled, settings), indent=2, allow_nan=False))
         return
-    headers = summary_headers(rows, metric, band, smooth, baseline, thresholds)
-    cells = table_cells(rows + pooled, band, baseline, thresholds)
+    headers = summary_headers(rows, metric, band, smooth, baseline, thresholds, clock)
+    cells = table_cells(rows + pooled, band, baseline, thresholds, clock)
     if output == "markdown":
         print(render_markdown(headers, cells))
+        if clock:
+            print("\n" + hours_check_markdown(check, clock))
         return
-    render_rich(headers, cells, Console() if sys.stdout.isatty() else Console(width=240))
+    console = Console() if sys.stdout.isatty() else Console(width=240)
+    render_rich(headers, cells, console)
+    if clock:
+        console.print(hours_check_markdown(check, clock), markup=False, highlight=False)

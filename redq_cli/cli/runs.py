@@ -26,12 +26,13 @@ def plot(
     baseline: Optional[str] = typer.Option(None, "--baseline", help="Configuration (experiment id) the probability of improvement compares with. [default: SAC_alpha0.2 when plotted, else none]"),
     threshold: List[float] = typer.Option([], "--threshold", help="Return whose first crossing (steps and hours) the table shows; repeatable. [default: the env's solve threshold, 200 lunar, 300 bipedal]"),
     json_out: bool = typer.Option(False, "--json", help="Print the summary's numbers as one JSON document on stdout. [default: off]"),
+    rates: Optional[Path] = typer.Option(None, "--rates", help="A rate file (bench/study_rates.py): every wall-clock figure and the hours to a threshold use its seconds per step, measured side by side on one machine, instead of the hours each run measured (which the table keeps beside them). [default: the measured hours]"),
 ):
     """Figure 3 (learning curves, band across seeds), the same against training hours, Figure 4 (training
     hours, ratio to SAC) and a summary table (IQM, probability of improvement, steps and hours to a threshold)."""
     raise typer.Exit(guard(lambda: plot_command(runs, out, metric=metric, x_axis=x, band=band, smooth=smooth,
                                                  markdown=markdown, env=env, points=points, baseline=baseline,
-                                                 thresholds=list(threshold), json_out=json_out)))
+                                                 thresholds=list(threshold), json_out=json_out, rates=rates)))
 
 
 @app.command("ls")

@@ -22,16 +22,13 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.options import BENCH_SETTINGS
+from redq_cli.algo.cost import rate_key
 from redq_cli.errors import RunError
 from redq_cli.formatting import now_iso
 from redq_cli.runs.files import read_json, write_json_atomic
 from redq_cli.sweep.planning import RUNNABLE, PlannedRun
 
 RATES_FILE = "rates.json"
-# Settings that change the update's cost beside bench's (algorithm, sizes, precision, ...): DroQ's critic
-# layers, CrossQ's batch renormalization and policy delay, and whether alpha has its own step.
-COST_FIELDS = ("dropout", "layer_norm", "batch_renorm", "policy_delay")
 PROBE_SECONDS = 4.0
 Measure = Callable[[RunConfig, int], float]
 
@@ -40,14 +37,6 @@ def cpu_name() -> str:
     from redq_cli.train.machine import cpu_model  # torch loads with it: only when an estimate is made
 
     return cpu_model()
-
-
-def rate_key(cfg: RunConfig, threads: int) -> str:
-    """What a rate depends on: the env, the update-shaping settings and the threads per run."""
-    data = cfg.to_json()
-    shape = {name: data[name] for name in (*BENCH_SETTINGS, *COST_FIELDS) if name in data and name != "threads"}
-    return json.dumps({"env_id": cfg.env_id, **shape, "alpha_learned": cfg.alpha is None, "threads": threads},
-                      sort_keys=True)
 
 
 def measure_rate(cfg: RunConfig, threads: int) -> float:
