@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any, Iterable, Optional, Union
 import numpy as np
 
 from redq_cli.algo.config import ConfigError, RunConfig
-from redq_cli.algo.options import config_from_options
+from redq_cli.algo.options_to_config import config_from_options
 from redq_cli.checks import conforms, described, is_integer, is_step_text
 from redq_cli.analysis.listing import RunRecord
 from redq_cli.errors import RunError

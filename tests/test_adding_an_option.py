@@ -1,7 +1,7 @@
 """Adding an option is one declaration: a real RunConfig field, added to a copy of the package, reaches
 `redq train --help`, `--config`, a sweep axis and `api.train` with nothing else edited.
 
-The steps this test follows are those of docs/training.md's "Adding an option" (and algo/fields.py's
+The steps this test follows are those of docs/training.md's "Adding an option" (and algo/declarations.py's
 docstring). The copy runs in a child process (PYTHONPATH at the copy), so this process's modules and
 registries are never patched.
 """

@@ -113,7 +113,7 @@ def test_oversubscribed_cores_slow_the_estimate(tmp_path):
 @pytest.mark.slow  # a real probe of a tiny config: a few seconds
 def test_a_real_probe_gives_a_positive_rate(tmp_path):
     from redq_cli.sweep.estimate import measure_rate
-    from redq_cli.algo.options import config_from_options
+    from redq_cli.algo.options_to_config import config_from_options
 
     cfg = config_from_options("Pendulum-v1", "sac", steps=1000, start_steps=256, batch_size=64,
                               policy_hidden=(32, 32), critic_hidden=(32, 32))

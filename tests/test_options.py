@@ -16,12 +16,12 @@ from conftest import redq
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, resolve_config
 from redq_cli.algo.config import require_specs, resume_config
-from redq_cli.algo.fields import AtResume, InSweep, spec_of
-from redq_cli.algo.options import BENCH_SETTINGS, OPTION_SPECS, config_from_options
+from redq_cli.algo.declarations import AtResume, InSweep, spec_of
+from redq_cli.algo.options_to_config import BENCH_SETTINGS, OPTION_SPECS, config_from_options
 from redq_cli.cli.app import build_command
-from redq_cli.cli.options import _field_default, shown
+from redq_cli.cli.typer_parameters import _field_default, shown
 
-FIELDS = dataclasses.fields(RunConfig)
+DECLARED_FIELDS = dataclasses.fields(RunConfig)
 
 
 def click_params(command_name: str) -> dict[str, object]:
@@ -30,9 +30,9 @@ def click_params(command_name: str) -> dict[str, object]:
 
 
 def test_every_field_declares_its_role_at_resume_and_in_a_sweep():
-    missing = [f.name for f in FIELDS if spec_of(f) is None]
+    missing = [f.name for f in DECLARED_FIELDS if spec_of(f) is None]
     assert not missing, f"RunConfig fields without setting(...): {missing}"
-    for f in FIELDS:
+    for f in DECLARED_FIELDS:
         spec = spec_of(f)
         assert isinstance(spec.resume, AtResume) and isinstance(spec.sweep, InSweep), f.name
         if spec.flags or spec.positional:
@@ -65,7 +65,7 @@ def test_every_option_has_help_and_shows_its_default(name):
 
 def test_train_has_a_flag_for_every_field_that_declares_one_and_keeps_the_flag_names():
     params = click_params("train")
-    for f in FIELDS:
+    for f in DECLARED_FIELDS:
         spec = spec_of(f)
         if spec.flags:
             assert f.name in params and set(params[f.name].opts) >= {s for flag in spec.flags for s in flag.split("/")
@@ -76,7 +76,7 @@ def test_train_has_a_flag_for_every_field_that_declares_one_and_keeps_the_flag_n
 
 def test_resume_offers_exactly_the_safe_fields_and_refuses_every_fixed_one():
     params = click_params("resume")
-    safe_with_flags = {name for name in RESUME_SAFE_FIELDS if spec_of(next(f for f in FIELDS if f.name == name)).flags}
+    safe_with_flags = {name for name in RESUME_SAFE_FIELDS if spec_of(next(f for f in DECLARED_FIELDS if f.name == name)).flags}
     assert set(params) - {"run", "quiet", "help"} == safe_with_flags
     assert {"steps", "keep", "device", "compile"} <= safe_with_flags and "lr" not in params
     saved = resolve_config("sac", steps=1000, start_steps=256, batch_size=64)
@@ -89,7 +89,7 @@ def test_resume_offers_exactly_the_safe_fields_and_refuses_every_fixed_one():
 
 def test_sweep_axes_and_pass_through_follow_the_roles(tmp_path):
     params = click_params("sweep")
-    axes = [f.name for f in FIELDS if spec_of(f).sweep is InSweep.AXIS]
+    axes = [f.name for f in DECLARED_FIELDS if spec_of(f).sweep is InSweep.AXIS]
     assert {"seeds" if a == "seed" else a for a in axes} <= set(params)
     # a pass-through option reaches every run; an axis given as a train option is refused with the sweep's flag
     code, out, err = redq("sweep", "--env", "Pendulum-v1", "--algo", "sac", "--lr", "0.002", "--hidden", "8,8",
@@ -117,7 +117,7 @@ def test_config_from_options_takes_flag_text_or_values_alike():
     assert config_from_options("lunar", "crossq").critic_hidden == (1024, 1024)  # the preset's, not the field's
     with pytest.raises(ConfigError, match="--hidden expects comma-separated widths"):
         config_from_options("Pendulum-v1", hidden="wide")
-    assert set(OPTION_SPECS) == {f.name for f in FIELDS} | {"hidden"}
+    assert set(OPTION_SPECS) == {f.name for f in DECLARED_FIELDS} | {"hidden"}
 
 
 # ---------------------------------------------------------------------------- a torch-free start

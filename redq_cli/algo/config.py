@@ -1,7 +1,7 @@
 """The resolved run configuration: `RunConfig`, its record in config.json, `resolve_config` and `validate`.
 
 Everything a run needs to be reproduced lives in one `RunConfig`, written to
-`config.json`. Each field also declares, with `setting(...)` (algo/fields.py),
+`config.json`. Each field also declares, with `setting(...)` (algo/declarations.py),
 its help text, flags, help group, parser and its role at resume and in a
 sweep: the command line's options and the resume and sweep lists are made
 from these declarations. `resolve_config` turns user settings (possibly
@@ -17,8 +17,8 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Optional
 
-from redq_cli.algo.fields import AtResume, InSweep, format_alpha, parse_alpha, parse_env_kwargs, parse_widths
-from redq_cli.algo.fields import HIDDEN_SETS, setting, spec_of
+from redq_cli.algo.declarations import AtResume, InSweep, format_alpha, parse_alpha, parse_env_kwargs, parse_widths
+from redq_cli.algo.declarations import HIDDEN_SETS, setting, spec_of
 from redq_cli.algo.presets import DEFAULT_RENORM_WARMUP, ID_LABELS, PRESETS, Preset, experiment_id
 from redq_cli.algo.validation import validate
 from redq_cli.checks import is_integer, is_number
@@ -70,7 +70,8 @@ class RunConfig:
                        default_text=FROM_ALGO, help="Critic updates per env step G.", axis_help="Comma list of G.")
     # None: learned (auto) towards target entropy -|A|
     alpha: Optional[float] = setting(
-        None, resume=FIXED, sweep=AXIS, flags=("--alpha",), parse=parse_alpha, panel="Algorithm", default_text="auto",
+        None, resume=FIXED, sweep=AXIS, flags=("--alpha",), parse=parse_alpha, show=format_alpha,
+        none_means="auto", panel="Algorithm", default_text="auto",
         help="Entropy temperature: a positive number (fixed, as in the report) or 'auto' (learned, target "
              "entropy -|A|).",
         axis_help="Comma list of alphas, numbers or auto.")
@@ -89,10 +90,12 @@ class RunConfig:
     adam_betas: tuple[float, float] = setting((0.9, 0.999), resume=FIXED, sweep=NONE)  # from the preset
     # crossq only: critic steps per policy step (the others: one per env step)
     policy_delay: int = setting(1, resume=FIXED, sweep=PASS, flags=("--policy-delay",), panel="Algorithm",
-                                default_text="3", help="crossq: critic steps per policy and alpha step.")
+                                only_for=("crossq",), default_text="3",
+                                help="crossq: critic steps per policy and alpha step.")
     batch_renorm: bool = setting(False, resume=FIXED, sweep=NONE)  # crossq only, from the preset
-    renorm_warmup: int = setting(  # crossq only
+    renorm_warmup: int = setting(
         DEFAULT_RENORM_WARMUP, resume=FIXED, sweep=PASS, flags=("--renorm-warmup",), panel="Algorithm",
+        only_for=("crossq",),
         default_text=str(DEFAULT_RENORM_WARMUP),
         help="crossq: training-mode calls of each batch-renorm layer with plain batch statistics before "
              "renormalizing.")
@@ -155,9 +158,8 @@ class RunConfig:
         return experiment_id(self)
 
     def to_json(self) -> dict[str, Any]:
-        data = dataclasses.asdict(self)
-        for name in TUPLE_FIELDS:
-            data[name] = list(data[name])
+        data = {name: list(value) if isinstance(value, tuple) else value  # JSON has lists, not tuples
+                for name, value in dataclasses.asdict(self).items()}
         data["experiment_id"] = self.experiment_id
         return data
 
@@ -251,9 +253,6 @@ def _type_name(hint: Any) -> str:
     return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(hint, "an object")
 
 
-TUPLE_FIELDS = {"policy_hidden": int, "critic_hidden": int, "adam_betas": float}  # JSON lists -> tuples of these
-
-
 def migrate_config_json(data: dict[str, Any]) -> dict[str, Any]:
     """A config.json (or checkpoint meta config) of an earlier version, in the current field names.
 
@@ -272,7 +271,7 @@ def require_specs(config_class: type) -> None:
     bare = [f.name for f in dataclasses.fields(config_class) if spec_of(f) is None]
     if bare:
         raise TypeError(f"RunConfig field(s) {', '.join(bare)} declared without setting(...): give each its "
-                        "roles at resume and in a sweep (and its flag and help), see algo/fields.py")
+                        "roles at resume and in a sweep (and its flag and help), see algo/declarations.py")
 
 
 def fields_where(resume: Optional[AtResume] = None, sweep: Optional[InSweep] = None) -> tuple[str, ...]:
@@ -282,6 +281,7 @@ def fields_where(resume: Optional[AtResume] = None, sweep: Optional[InSweep] = N
 
 
 require_specs(RunConfig)
+FIELD_SPECS = {f.name: spec_of(f) for f in dataclasses.fields(RunConfig)}  # field name -> its declaration
 # Fields that change what is learned; `resume` refuses to change them and a sweep compares them.
 ALGORITHM_FIELDS = fields_where(resume=FIXED)
 # Fields `resume` may change; they do not alter the learning trajectory.
@@ -291,16 +291,15 @@ RESUME_SAFE_FIELDS = fields_where(resume=SAFE)
 def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:
     """Apply the preset of `algo`, then the user's overrides, then validate.
 
-    Overrides whose value is None are treated as "not given" (except `alpha`,
-    which must be passed already parsed; pass alpha=None for auto).
+    Overrides whose value is None are treated as "not given", except for a field whose declaration
+    says what None means (`none_means`: alpha=None is auto); values are passed already parsed. A list
+    for a tuple field becomes the tuple (check_field_types).
     """
     algo = algo.lower()
     if algo not in PRESETS:
         raise ConfigError(f"unknown --algo {algo!r}; choose one of: {', '.join(PRESETS)}")
     base = {**PRESETS[algo].settings(), "algo": algo}
-    alpha_given = "alpha" in overrides
-    alpha = overrides.pop("alpha", None)
-    given = {k: v for k, v in overrides.items() if v is not None}
+    given = {k: v for k, v in overrides.items() if v is not None or _none_is_a_value(k)}
     hidden = given.pop("hidden", None)  # --hidden: the widths of policy and critics alike
     if hidden is not None:
         for name in HIDDEN_SETS:
@@ -309,14 +308,14 @@ def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:
     if unknown:
         raise ConfigError(f"unknown setting(s): {', '.join(sorted(unknown))}")
     cfg = RunConfig(**{**base, **given})
-    if alpha_given:
-        cfg.alpha = alpha
-    for name in TUPLE_FIELDS:
-        value = getattr(cfg, name)
-        setattr(cfg, name, tuple(value) if isinstance(value, (list, tuple)) else value)
     check_field_types(cfg)
     validate(cfg)
     return cfg
+
+
+def _none_is_a_value(name: str) -> bool:
+    spec = FIELD_SPECS.get(name)
+    return spec is not None and bool(spec.none_means)
 
 
 def check_field_types(cfg: RunConfig) -> None:

@@ -5,7 +5,7 @@ cli/app.py holds the Typer app, the root options, the error guard and
 its module, imported here so that its commands are registered on `app`:
 train.py (train, resume), policy.py (eval, render, watch), runs.py (ls, plot),
 sweep.py and bench.py. The RunConfig options of train, resume, sweep and
-bench are generated from the field specs by options.py.
+bench are generated from the field declarations by typer_parameters.py.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ from typing import Any
 import typer
 
 from redq_cli.cli.app import app, guard
-from redq_cli.cli.options import PanelledCommand, bench_parameters, with_options
+from redq_cli.cli.typer_parameters import PanelledCommand, bench_parameters, with_options
 from redq_cli.train.bench_options import BENCH_DEFAULTS, BenchOptions, bench_config
 
 

@@ -17,7 +17,7 @@ from typing import Any
 import tomli_w
 
 from redq_cli.algo.config import ConfigError, RunConfig
-from redq_cli.algo.options import OPTION_SPECS
+from redq_cli.algo.options_to_config import OPTION_SPECS
 from redq_cli.checks import is_integer, is_number
 from redq_cli.errors import NotRegularFile, first_line
 from redq_cli.runs.paths import open_regular
@@ -38,7 +38,6 @@ NOT_IN_FILES = ("config", "print_config")
 # ENV (written first) and --env-kwarg (written as typed: the alias's own kwargs are implied by ENV).
 PRINTED_FIELDS = tuple(name for name, spec in OPTION_SPECS.items()
                        if spec.flags and not spec.multiple and hasattr(RunConfig, name))
-CROSSQ_ONLY = ("policy_delay", "renorm_warmup")  # refused for the other algorithms, so not printed for them
 # Keys whose flag takes one text its parser splits (hidden = [256, 256] is the flag's 256,256).
 JOINED_KEYS = tuple(spec.long_flag[2:] for spec in OPTION_SPECS.values() if spec.takes_text and not spec.multiple)
 
@@ -123,11 +122,12 @@ def dump_train_options(cfg: RunConfig, env_kwarg: list[str]) -> str:
     """A TOML file of the resolved `redq train` options that `--config` reads back to the same config."""
     options: dict[str, Any] = {"env": cfg.env}
     for name in PRINTED_FIELDS:
-        if name in CROSSQ_ONLY and not cfg.batch_renorm:
+        spec = OPTION_SPECS[name]
+        if not spec.applies_to(cfg.algo):  # refused for this algorithm, so not printed for it
             continue
         value = getattr(cfg, name)
-        if name == "alpha":
-            value = "auto" if value is None else value
+        if value is None and spec.none_means:
+            value = spec.none_means
         elif isinstance(value, tuple):
             value = list(value)
         options[name.replace("_", "-")] = value

@@ -1,6 +1,6 @@
 """`redq train` and `redq resume`: options -> RunConfig -> a training session. No maths here.
 
-The RunConfig options are generated from the field specs (cli/options.py);
+The RunConfig options are generated from the field specs (cli/typer_parameters.py);
 the options below are the session's own (where the run folder goes, output).
 """
 
@@ -14,7 +14,7 @@ import typer
 from redq_cli.algo.config import resume_config
 from redq_cli.api import train_config
 from redq_cli.cli.app import EXIT_INTERRUPTED, app, click_exceptions, guard
-from redq_cli.cli.options import PanelledCommand, resume_parameters, train_parameters, with_options
+from redq_cli.cli.typer_parameters import PanelledCommand, resume_parameters, train_parameters, with_options
 from redq_cli.errors import ConfigError
 from redq_cli.cli.options_file import dump_train_options, read_options
 from redq_cli.train.tracking import TensorBoardEvents, require_tensorboard

@@ -32,7 +32,7 @@ from redq_cli.sweep.grid import (AXES, GridSpec, axis_flag, axis_values, build_g
 from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, read_manifest,
                                      set_aside, write_manifest)
 from redq_cli.sweep.estimate import Estimate, estimate_lines, estimate_sweep
-from redq_cli.sweep.presets import PRESETS, PresetRun, available_runs
+from redq_cli.sweep.presets import SWEEP_PRESET_NAMES, PresetRun, available_runs
 from redq_cli.analysis.listing import warn_stderr
 from redq_cli.sweep.view import OverviewRow, SweepOverview
 from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
@@ -73,8 +73,8 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
         grid = build_grid(req.axes)
         return "grid", grid.to_json(), grid_configs(grid, req.steps, req.overrides)
     preset = req.preset.lower()
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown sweep preset {req.preset!r} (available: {', '.join(PRESETS)}); "
+    if preset not in SWEEP_PRESET_NAMES:
+        raise ConfigError(f"unknown sweep preset {req.preset!r} (available: {', '.join(SWEEP_PRESET_NAMES)}); "
                           f"omit it to sweep a grid given by {'/'.join(axis_flag(name) for name in AXES)}")
     fixed = [axis_flag(name) for name in PresetRun.fixes() if req.axes.get(name) is not None]
     if fixed:

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.options import BENCH_SETTINGS
+from redq_cli.algo.options_to_config import BENCH_SETTINGS
 from redq_cli.errors import RunError
 from redq_cli.formatting import now_iso
 from redq_cli.runs.files import read_json, write_json_atomic

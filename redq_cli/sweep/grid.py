@@ -12,9 +12,9 @@ from typing import Any, Optional
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, RunConfig, fields_where
 from redq_cli.algo.envs import check_env_runs, resolve_env, short_name
-from redq_cli.algo.fields import InSweep, format_alpha, spec_of
-from redq_cli.algo.presets import PRESETS as ALGORITHMS
-from redq_cli.algo.options import config_from_options
+from redq_cli.algo.declarations import InSweep, spec_of
+from redq_cli.algo.presets import PRESETS
+from redq_cli.algo.options_to_config import config_from_options
 from redq_cli.errors import ConfigError
 from redq_cli.runs.files import default_run_name
 from redq_cli.sweep.presets import SWEEP_PRESETS, PresetRun, available_runs, study_chapters
@@ -89,7 +89,8 @@ def point_label(point: dict[str, Any]) -> str:
         return short[0] if short else name
 
     def shown(name: str, value: Any) -> str:
-        return format_alpha(value) if name == "alpha" else "-" if value is None else str(value)
+        spec = _AXIS_SPECS[name][0]
+        return spec.show(value) if spec.show else "-" if value is None else str(value)
 
     return " ".join(f"{label(name)}={shown(name, value)}" for name, value in point.items())
 
@@ -106,8 +107,7 @@ class GridSpec:
         return [dict(zip(names, values)) for values in itertools.product(*self.axes.values())]
 
     def to_json(self) -> dict[str, Any]:
-        return {name: [format_alpha(v) if name == "alpha" else v for v in values]
-                for name, values in self.axes.items()}
+        return {name: [_AXIS_SPECS[name][0].text(v) for v in values] for name, values in self.axes.items()}
 
 
 def build_grid(axes: dict[str, Optional[str]]) -> GridSpec:
@@ -159,7 +159,7 @@ def preset_runs(preset: str, envs: list[str], chapter: Optional[str] = None) -> 
         if chapter is not None and chapter not in names:
             raise ConfigError(f"the study on {env} has no chapter {chapter!r} (chapters: {', '.join(names)})")
         runs += [(env, entry, seed) for c in chapters if chapter in (None, c.name)
-                 for entry, seeds in c.runs if entry.algo in ALGORITHMS for seed in seeds]
+                 for entry, seeds in c.runs if entry.algo in PRESETS for seed in seeds]
     return runs
 
 
@@ -167,7 +167,7 @@ def chapter_of(cfg: RunConfig) -> Optional[str]:
     """The study chapter a run belongs to (by env, algorithm fields and seed), None outside the study."""
     for chapter in study_chapters(short_name(cfg.env_id)):
         for entry, seeds in chapter.runs:
-            if cfg.seed in seeds and entry.algo in ALGORITHMS:
+            if cfg.seed in seeds and entry.algo in PRESETS:
                 probe = entry_config(entry, cfg.env, cfg.seed, entry.steps, {}).to_json()
                 if all(probe[k] == cfg.to_json()[k] for k in ALGORITHM_FIELDS):
                     return chapter.name

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Optional
 
-from redq_cli.algo.presets import PRESETS as ALGORITHMS
+from redq_cli.algo.presets import PRESETS
 
 
 @dataclass(frozen=True)
@@ -114,7 +114,7 @@ def _entries_of(chapters: tuple[Chapter, ...]) -> tuple[PresetRun, ...]:
 
 
 SWEEP_PRESETS = {"table1": TABLE1, "study": _entries_of(LUNAR_CHAPTERS)}
-PRESETS = tuple(SWEEP_PRESETS)
+SWEEP_PRESET_NAMES = tuple(SWEEP_PRESETS)  # the names `redq sweep --preset` takes
 
 
 def study_chapters(env_short: str) -> tuple[Chapter, ...]:
@@ -125,4 +125,4 @@ def study_chapters(env_short: str) -> tuple[Chapter, ...]:
 def available_runs(preset: str) -> tuple[list[PresetRun], list[PresetRun]]:
     """(runs of the preset whose algorithm this version has, the others)."""
     entries = SWEEP_PRESETS[preset]
-    return [e for e in entries if e.algo in ALGORITHMS], [e for e in entries if e.algo not in ALGORITHMS]
+    return [e for e in entries if e.algo in PRESETS], [e for e in entries if e.algo not in PRESETS]

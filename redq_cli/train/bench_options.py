@@ -2,7 +2,7 @@
 
 The settings that shape the timed update (algo, -N/-M/-G, widths, precision,
 compile, device, threads, batch size) are RunConfig options whose spec says
-`bench=True` (algo/fields.py); `BenchOptions` takes them by those names, as
+`bench=True` (algo/declarations.py); `BenchOptions` takes them by those names, as
 `redq train` does, and adds bench's own: how long to time and warm up, the
 pre-filled buffer, the seed and the 1M-buffer memory probe.
 """
@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from redq_cli.algo.config import ConfigError, RunConfig
-from redq_cli.algo.options import BENCH_SETTINGS, config_from_options, parse_options
+from redq_cli.algo.options_to_config import BENCH_SETTINGS, config_from_options, parse_options
 
 BENCH_DEFAULTS = {"device": "cpu"}  # where bench's default differs from `redq train`'s
 

@@ -1,10 +1,11 @@
-"""What each `RunConfig` field is to the command line: its help, flags, group, parser and role.
+"""The declarations of `RunConfig`'s fields: each one's help, flags, group, parser and roles.
 
 Every field of `RunConfig` is declared with `setting(...)`, which stores an
 `OptionSpec` in the field's metadata. The Typer options of `redq train`,
 `redq resume`'s overrides, `redq sweep`'s axes and pass-through options,
 `redq bench`'s options, `--config` files and the resume and sweep field
-lists are all generated from these specs (cli/options.py reads them), so an
+lists are all generated from these specs (cli/typer_parameters.py makes the Typer
+parameters, algo/options_to_config.py turns given options into a RunConfig), so an
 option is defined once, here and beside its field. No torch, no Typer.
 
 A new setting is a new RunConfig field declared with `setting(default,
@@ -62,6 +63,13 @@ class OptionSpec:
     bench: bool = False  # also an option of `redq bench` (what shapes the timed update)
     axis_help: str = ""  # InSweep.AXIS: help of the sweep's comma-list option
     axis_flag: str = ""  # InSweep.AXIS: the sweep's flag where it differs from the field's (--seeds, --env)
+    # None is a value of this field, not "not given": what it stands for as the flag writes it (alpha: "auto",
+    # learned). "": None means "not given" (the preset's or the field's own value).
+    none_means: str = ""
+    show: Optional[Callable[[Any], str]] = None  # value -> the flag's text (parse's inverse), where str() is not it
+    # The algorithms the field applies to (empty: all): --print-config leaves it out for the others, and
+    # validation.py may refuse a value there (--policy-delay) or, for old records' sake, let it be (ignored).
+    only_for: tuple[str, ...] = ()
 
     @property
     def long_flag(self) -> str:
@@ -72,6 +80,13 @@ class OptionSpec:
     @property
     def takes_text(self) -> bool:
         return self.parse is not None
+
+    def text(self, value: Any) -> Any:
+        """A value as the flag's text where the field declares how (`show`), else the value itself."""
+        return self.show(value) if self.show is not None else value
+
+    def applies_to(self, algo: str) -> bool:
+        return not self.only_for or algo in self.only_for
 
 
 def setting(default: Any = MISSING, *, default_factory: Any = MISSING, **spec: Any) -> Any:

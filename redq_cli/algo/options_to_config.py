@@ -4,22 +4,21 @@ The options are RunConfig field names (plus the `hidden` shorthand), given
 either as the command line's text (`hidden="256,256"`, `alpha="auto"`,
 `env_kwargs=["continuous=true"]`) or as values (`hidden=(256, 256)`,
 `alpha=0.2`, `env_kwargs={"continuous": True}`); each goes through its
-field's parser (algo/fields.py), then the env is resolved and the preset
+field's parser (algo/declarations.py), then the env is resolved and the preset
 applied. Torch-free: bad options fail before anything heavy is imported.
 The Python API (redq_cli/api.py) and `redq train` both call `config_from_options`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
-from redq_cli.algo.config import RunConfig, resolve_config
-from redq_cli.algo.fields import SHORTHANDS, OptionSpec, spec_of
+from redq_cli.algo.config import FIELD_SPECS, RunConfig, resolve_config
+from redq_cli.algo.declarations import SHORTHANDS, OptionSpec
 from redq_cli.algo.envs import resolve_env
 
 # name -> spec of every option that sets RunConfig fields: the fields themselves, then the shorthands.
-OPTION_SPECS: dict[str, OptionSpec] = {**{f.name: spec_of(f) for f in dataclasses.fields(RunConfig)}, **SHORTHANDS}
+OPTION_SPECS: dict[str, OptionSpec] = {**FIELD_SPECS, **SHORTHANDS}
 # The options of `redq bench` (bench=True in their spec): the settings that shape the timed update.
 BENCH_SETTINGS = tuple(name for name, spec in OPTION_SPECS.items() if spec.bench)
 

@@ -1,4 +1,4 @@
-"""Typer options made from the RunConfig field specs (algo/fields.py), so each option is defined once.
+"""Typer options made from the RunConfig field specs (algo/declarations.py), so each option is defined once.
 
 `with_options(parameters)` puts generated parameters into a command
 function's signature (its `**settings` receives them); the functions below
@@ -18,10 +18,10 @@ import typer
 from typer.core import TyperCommand
 
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.fields import SHORTHANDS, AtResume, InSweep, OptionSpec, spec_of
-from redq_cli.algo.options import OPTION_SPECS
+from redq_cli.algo.declarations import SHORTHANDS, AtResume, InSweep, OptionSpec, spec_of
+from redq_cli.algo.options_to_config import OPTION_SPECS
 
-FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
+RUNCONFIG_FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
 HINTS = typing.get_type_hints(RunConfig)
 # The order of the help groups in `--help`; options without a group come last, under "Options".
 PANELS = ("Environment", "Algorithm", "Networks", "Training", "Evaluation and checkpoints", "Execution", "Output")
@@ -41,7 +41,7 @@ def with_default(text: str, default: str) -> str:
 
 
 def _field_default(name: str) -> Any:
-    f = FIELDS[name]
+    f = RUNCONFIG_FIELDS[name]
     return f.default_factory() if f.default is dataclasses.MISSING else f.default
 
 
@@ -96,7 +96,7 @@ def train_parameters() -> list[inspect.Parameter]:
 def resume_parameters() -> list[inspect.Parameter]:
     """The fields `redq resume` may change (AtResume.SAFE with a flag), each defaulting to the saved value."""
     out = []
-    for name, f in FIELDS.items():
+    for name, f in RUNCONFIG_FIELDS.items():
         spec = spec_of(f)
         if spec.resume is AtResume.SAFE and spec.flags:
             out.append(_parameter(name, Optional[_flag_type(name, spec)], typer.Option(
@@ -119,7 +119,7 @@ def axis_option_name(name: str) -> str:
 def sweep_axis_parameters() -> list[inspect.Parameter]:
     """One comma-list option per grid axis (InSweep.AXIS), e.g. -N 5,10 or --seeds 0-3."""
     out = []
-    for name, f in FIELDS.items():
+    for name, f in RUNCONFIG_FIELDS.items():
         spec = spec_of(f)
         if spec.sweep is InSweep.AXIS:
             flags = (spec.axis_flag,) if spec.axis_flag else spec.flags
