@@ -1,4 +1,5 @@
-"""The errors the command line turns into exit codes, in a module that imports nothing heavy.
+"""The errors the command line turns into exit codes, and where warnings go, in a module that imports
+nothing heavy.
 
 `redq --help` and every error in the options themselves must not import torch,
 so the CLI catches these classes from here, not from the modules that do the work.
@@ -6,7 +7,16 @@ so the CLI catches these classes from here, not from the modules that do the wor
 
 from __future__ import annotations
 
+import sys
 from contextlib import contextmanager
+from typing import Callable
+
+Warn = Callable[[str], None]  # where a function that carries on past a problem says so
+
+
+def warn_stderr(text: str) -> None:
+    """Warnings and notes go to stderr, so `--json` output on stdout stays one document."""
+    print(text, file=sys.stderr, flush=True)
 
 
 class ConfigError(ValueError):

@@ -25,7 +25,7 @@ from redq_cli.checks import is_integer, is_number
 from redq_cli import __version__
 from redq_cli.errors import ConfigError, NewerFormat
 
-__all__ = ["ALGORITHM_FIELDS", "ConfigError", "DEFAULT_RENORM_WARMUP", "ID_LABELS", "PRESETS", "Preset",
+__all__ = ["ALGORITHM_FIELDS", "algorithm_differences", "ConfigError", "DEFAULT_RENORM_WARMUP", "ID_LABELS", "PRESETS", "Preset",
            "RESUME_SAFE_FIELDS", "RunConfig", "experiment_id", "format_alpha", "migrate_config_json",
            "parse_alpha", "parse_env_kwargs", "parse_widths", "resolve_config", "resume_config", "validate"]
 
@@ -286,6 +286,18 @@ FIELD_SPECS = {f.name: spec_of(f) for f in dataclasses.fields(RunConfig)}  # fie
 ALGORITHM_FIELDS = fields_where(resume=FIXED)
 # Fields `resume` may change; they do not alter the learning trajectory.
 RESUME_SAFE_FIELDS = fields_where(resume=SAFE)
+
+
+def algorithm_differences(saved: dict[str, Any], cfg: RunConfig) -> list[str]:
+    """The fields that change what is learned (ALGORITHM_FIELDS) whose value in `saved` differs from `cfg`'s.
+
+    `saved` is a config record as config.json or a checkpoint holds it (`to_json()` form: lists, not
+    tuples); a field the record lacks (it was written before the field existed) is not compared. The one
+    "same run?" rule: resume against its checkpoint, a sweep against its run folders, the study's
+    chapters, records against their copies.
+    """
+    current = cfg.to_json()
+    return [name for name in ALGORITHM_FIELDS if name in saved and saved[name] != current[name]]
 
 
 def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:

@@ -10,15 +10,14 @@ torch-free start (`redq --help`, option errors, `import redq_cli.api`), which sh
 from __future__ import annotations
 
 import difflib
-import sys
 import warnings
 from dataclasses import dataclass
-from typing import Any, Callable, Optional
+from typing import Any, Optional
 
 import numpy as np
 
 from redq_cli.algo.config import ConfigError
-from redq_cli.errors import describe
+from redq_cli.errors import Warn, describe, warn_stderr
 
 # alias -> (Gymnasium id, kwargs the alias implies, default training steps from the report)
 ENV_ALIASES: dict[str, tuple[str, dict[str, Any], int]] = {
@@ -38,9 +37,6 @@ RETIRED_IDS: dict[str, str] = {
 }
 
 
-def _note_to_stderr(text: str) -> None:
-    print(text, file=sys.stderr, flush=True)
-
 # Mean return of a uniform random policy, the 0 of `redq plot`'s normalised scores (1 is the solve threshold).
 # Measured with `python bench/random_policy.py` (1000 episodes per env, seeds 0-999; standard errors 4.0 and 0.4).
 RANDOM_POLICY_RETURNS = {"LunarLander-v3": -209.67, "BipedalWalker-v3": -98.78}
@@ -55,7 +51,7 @@ class EnvSpec:
 
 
 def resolve_env(name: str, extra_kwargs: Optional[dict[str, Any]] = None,
-                note: Callable[[str], None] = _note_to_stderr) -> EnvSpec:
+                note: Warn = warn_stderr) -> EnvSpec:
     """Alias or Gymnasium id -> EnvSpec. A retired id of our envs is mapped to its current name with a
     one-line `note`; an unknown name raises ConfigError with the nearest aliases and ids."""
     import gymnasium as gym

@@ -111,7 +111,7 @@ class CriticEnsemble(nn.Module):
     @staticmethod
     def pick(first: torch.Tensor, second: torch.Tensor, members: Optional[torch.Tensor], detach: bool):
         """A layer's two stacked tensors for the critics in `members` (all when None), detached if asked."""
-        if members is not None:  # index_select copies whole rows: ~5x faster than first[members] here
+        if members is not None:  # index_select copies whole rows, faster than first[members] (docs/performance.md)
             first, second = first.index_select(0, members), second.index_select(0, members)
         if detach:
             first, second = first.detach(), second.detach()

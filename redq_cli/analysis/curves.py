@@ -17,10 +17,9 @@ import numpy as np
 
 from redq_cli.algo.config import ConfigError
 from redq_cli.analysis.listing import RunRecord
+from redq_cli.analysis.stats import LEVEL, percentile_bootstrap
 from redq_cli.returns import RETURN_WINDOW
 
-BOOTSTRAP_SAMPLES = 2000
-BOOTSTRAP_SEED = 0  # fixed: the same runs always give the same band
 def trailing_mean(values: np.ndarray, window: int) -> np.ndarray:
     """out[i] = mean(values[max(0, i-window+1) : i+1]): the mean of the last `window` episodes so far."""
     values = np.asarray(values, dtype=np.float64)
@@ -53,28 +52,26 @@ def hold_on_grid(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return out
 
 
-def bootstrap_mean_ci(samples: np.ndarray, level: float = 0.95, n_boot: int = BOOTSTRAP_SAMPLES,
-                      seed: int = BOOTSTRAP_SEED) -> tuple[np.ndarray, np.ndarray]:
-    """Percentile bootstrap interval of the mean over rows, per column, ignoring NaNs.
+def bootstrap_mean_ci(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Percentile bootstrap interval of the mean over rows, per column, ignoring NaNs (stats.py's bootstrap).
 
-    samples: [runs, points]. For each column the k valid values are resampled
-    with replacement n_boot times; the band is the (1-level)/2 and (1+level)/2
-    quantiles of the resampled means. One valid value gives a zero-width band.
+    samples: [runs, points]. The columns with the same runs present (a run has data from its first to
+    its last point) are bootstrapped together, one batch each; one valid value gives a zero-width band.
     """
     samples = np.atleast_2d(np.asarray(samples, dtype=np.float64))
-    rng = np.random.default_rng(seed)
     lo = np.full(samples.shape[1], np.nan)
     hi = np.full(samples.shape[1], np.nan)
-    q = [100 * (1 - level) / 2, 100 * (1 + level) / 2]
-    for j in range(samples.shape[1]):
-        values = samples[:, j][~np.isnan(samples[:, j])]
-        if len(values) == 0:
-            continue
-        if len(values) == 1:
-            lo[j] = hi[j] = values[0]
-            continue
-        means = values[rng.integers(0, len(values), size=(n_boot, len(values)))].mean(axis=1)
-        lo[j], hi[j] = np.percentile(means, q)
+    present = ~np.isnan(samples)
+    by_runs: dict[bytes, list[int]] = {}
+    for column in range(samples.shape[1]):
+        by_runs.setdefault(present[:, column].tobytes(), []).append(column)
+    for columns in by_runs.values():
+        rows = present[:, columns[0]]
+        values = samples[np.ix_(rows, columns)].T  # [columns, runs]
+        if values.shape[1] == 1:
+            lo[columns] = hi[columns] = values[:, 0]
+        elif values.shape[1] > 1:
+            lo[columns], hi[columns] = percentile_bootstrap([values], np.mean)
     return lo, hi
 
 
@@ -142,8 +139,8 @@ def extend_to_end(x: np.ndarray, y: np.ndarray, end: Optional[float]) -> tuple[n
     return np.append(x, float(end)), np.append(y, y[-1])
 
 
-BAND_WORDS = {("ci", "shaded"): "95% bootstrap CI of the mean", ("std", "shaded"): "±1 std",
-              ("ci", "error bars"): "95% bootstrap CI", ("std", "error bars"): "±1 std"}
+BAND_WORDS = {("ci", "shaded"): f"{LEVEL:.0%} bootstrap CI of the mean", ("std", "shaded"): "±1 std",
+              ("ci", "error bars"): f"{LEVEL:.0%} bootstrap CI", ("std", "error bars"): "±1 std"}
 
 
 def band_caption(band: str, seed_counts: Sequence[int], kind: str = "shaded") -> str:

@@ -12,20 +12,19 @@ import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Optional
+from typing import Any, Iterable, Optional
 
 import numpy as np
 
 from redq_cli.returns import recent_mean
-from redq_cli.errors import RunError
+from redq_cli.errors import RunError, Warn, warn_stderr
 from redq_cli.formatting import format_optional, parse_iso
-from redq_cli.runs.records import RunStatus
-from redq_cli.runs.files import find_run_dirs, read_csv_rows, run_config_record, warn_stderr
+from redq_cli.runs.records import RunStatus, session_spans
+from redq_cli.runs.files import find_run_dirs, read_csv_rows, run_config_record
 from redq_cli.runs.lock import lock_holder
 from redq_cli.runs.paths import RunPaths
 from redq_cli.algo.envs import short_name
 
-Warn = Callable[[str], None]
 
 
 # ---------------------------------------------------------------------------- one run
@@ -111,14 +110,9 @@ class RunRecord:
     def wall_hours(self) -> Optional[float]:
         """Wall-clock time of all training sessions (a live one counts up to now)."""
         sessions = self.status.get("sessions") or []
-        total, now = 0.0, dt.datetime.now(dt.timezone.utc)
-        for s in sessions:
-            try:
-                start = parse_iso(s["started_at"])
-                end = parse_iso(s["ended_at"]) if s.get("ended_at") else now
-            except (KeyError, TypeError, ValueError):
-                continue
-            total += max((end - start).total_seconds(), 0.0)
+        now = dt.datetime.now(dt.timezone.utc)
+        spans = filter(None, session_spans(sessions, now))
+        total = sum(max((end - start).total_seconds(), 0.0) for start, end in spans)
         if self.status.get("state") == "running" and self.status.get("updated_at") and lock_holder(self.path) is not None:
             try:
                 total += max((now - parse_iso(self.status["updated_at"])).total_seconds(), 0.0)

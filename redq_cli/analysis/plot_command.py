@@ -14,7 +14,8 @@ from redq_cli.algo.config import ConfigError
 from redq_cli.algo.envs import resolve_env
 from redq_cli.analysis import summary, summary_table
 from redq_cli.analysis.curves import band_of, curve_smoothing
-from redq_cli.analysis.listing import RunRecord, Warn, load_runs, warn_stderr
+from redq_cli.analysis.listing import RunRecord, load_runs
+from redq_cli.errors import Warn, warn_stderr
 from redq_cli.analysis.plots import FORMATS, group_runs, plot_curves, plot_hours
 from redq_cli.errors import RunError
 

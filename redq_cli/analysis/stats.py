@@ -25,9 +25,9 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 from scipy import stats as scipy_stats
 
-from redq_cli.analysis.curves import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
-
-LEVEL = 0.95
+LEVEL = 0.95  # of every interval: the summary's and the plots' bands
+BOOTSTRAP_SAMPLES = 2000
+BOOTSTRAP_SEED = 0  # fixed: the same runs always give the same interval
 IQM_CUT = 0.25  # cut at each end: the interquartile mean
 
 
@@ -61,6 +61,20 @@ def normalise(values, random_return: float, threshold: float) -> np.ndarray:
     return (np.asarray(values, dtype=np.float64) - random_return) / (threshold - random_return)
 
 
+def percentile_bootstrap(samples: Sequence[np.ndarray], statistic: Callable[..., np.ndarray]
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """The LEVEL percentile-bootstrap interval (low, high) of statistic(*samples): the one bootstrap here.
+
+    Each sample's last axis holds the runs and is resampled on its own; leading axes are batches
+    (each gets its interval). `statistic` is vectorized (takes `axis=-1`). BOOTSTRAP_SAMPLES resamples
+    from BOOTSTRAP_SEED.
+    """
+    result = scipy_stats.bootstrap(
+        tuple(samples), statistic, n_resamples=BOOTSTRAP_SAMPLES, vectorized=True, axis=-1,
+        method="percentile", confidence_level=LEVEL, rng=np.random.default_rng(BOOTSTRAP_SEED))
+    return result.confidence_interval.low, result.confidence_interval.high
+
+
 def stratified_interval(samples: Sequence[np.ndarray], statistic: Callable[..., np.ndarray]
                         ) -> Optional[tuple[float, float]]:
     """95% percentile-bootstrap interval of statistic(*samples), each sample resampled on its own.
@@ -85,10 +99,8 @@ def stratified_interval(samples: Sequence[np.ndarray], statistic: Callable[..., 
                 full.append(np.broadcast_to(s, (*batch, len(s))))
         return statistic(*full)
 
-    result = scipy_stats.bootstrap(
-        tuple(samples[i] for i in varying), with_fixed, n_resamples=BOOTSTRAP_SAMPLES, vectorized=True,
-        axis=-1, method="percentile", confidence_level=LEVEL, rng=np.random.default_rng(BOOTSTRAP_SEED))
-    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+    low, high = percentile_bootstrap([samples[i] for i in varying], with_fixed)
+    return float(low), float(high)
 
 
 def _pooled_iqm(*strata):

@@ -24,7 +24,8 @@ import numpy as np
 from redq_cli.algo.config import ConfigError
 from redq_cli.analysis.curves import band_of, first_crossing, run_series
 from redq_cli.algo.envs import RANDOM_POLICY_RETURNS, reward_threshold
-from redq_cli.analysis.listing import RunRecord, Warn
+from redq_cli.analysis.listing import RunRecord
+from redq_cli.errors import Warn
 from redq_cli.analysis.stats import Estimate, Reach, improvement_estimate, iqm_estimate, normalise, summarise_reach
 
 DEFAULT_BASELINE = "SAC_alpha0.2"

@@ -13,10 +13,9 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from redq_cli.analysis.curves import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED
 from redq_cli.algo.envs import RANDOM_POLICY_RETURNS, reward_threshold
-from redq_cli.analysis.listing import Warn
-from redq_cli.analysis.stats import LEVEL, Estimate, Reach
+from redq_cli.errors import Warn
+from redq_cli.analysis.stats import BOOTSTRAP_SAMPLES, BOOTSTRAP_SEED, LEVEL, Estimate, Reach
 from redq_cli.formatting import hours_label
 from redq_cli.analysis.summary import SummaryRow, pooled_rows, summarize
 

@@ -35,7 +35,7 @@ T = TypeVar("T")
 def _print_version(value: bool) -> None:
     """--version: the installed package's version, read from its metadata (no torch import)."""
     if value:
-        from importlib.metadata import PackageNotFoundError, version  # ~20 ms: only --version reads it
+        from importlib.metadata import PackageNotFoundError, version  # costs import time (docs/performance.md): only --version reads it
 
         try:
             typer.echo(f"redq-cli {version('redq-cli')}")

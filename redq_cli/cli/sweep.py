@@ -54,8 +54,9 @@ def sweep(
     """Run a grid of configurations x seeds (or Table 1) into runs/<sweep>/, skipping finished runs and
     resuming unfinished ones. Any other `redq train` option (e.g. --start-steps, --hidden, --eval-every)
     passes through to every run."""
-    # The sweep machinery (grid, planning, backends, the live view: ~16 ms) loads when a sweep starts,
-    # not at every `redq` start; sweep_command is looked up now because tests replace it.
+    # The sweep machinery (grid, planning, backends, the live view; its import time: docs/performance.md)
+    # loads when a sweep starts, not at every `redq` start; sweep_command is looked up now because tests
+    # replace it.
     from redq_cli.sweep import command as sweep_command
     train_command = ctx.parent.command.get_command(ctx.parent, "train")
     options = dict(**axes, steps=steps, threads=threads, tensorboard=tensorboard)

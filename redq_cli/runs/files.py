@@ -15,7 +15,6 @@ import json
 import os
 import secrets
 import stat
-import sys
 from pathlib import Path
 from typing import Any, Callable, Iterable, Optional
 
@@ -26,11 +25,6 @@ from redq_cli.runs.paths import RunPaths, create_new, folder_name_problem, open_
 
 
 # ---------------------------------------------------------------------------- small file helpers
-
-def warn_stderr(text: str) -> None:
-    """Warnings go to stderr, so `--json` output on stdout stays one document."""
-    print(text, file=sys.stderr, flush=True)
-
 
 def fsync_dir(path: Path) -> None:
     try:

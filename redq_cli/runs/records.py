@@ -11,6 +11,7 @@ refuse with exit 2). Nothing here imports torch.
 
 from __future__ import annotations
 
+import datetime as dt
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,7 @@ from redq_cli.checks import (need_dict, need_float, need_int, need_keys, need_li
                              need_str)
 from redq_cli.returns import RETURN_WINDOW
 from redq_cli.errors import CheckpointCorrupt, NewerFormat
+from redq_cli.formatting import parse_iso
 from redq_cli.runs.paths import checkpoint_step, segment_range
 from redq_cli.runs.files import read_json
 
@@ -217,3 +219,20 @@ class RunStatus:
         except CheckpointCorrupt as exc:
             warn(f"warning: {exc}; {then}")
             return {}
+
+
+def session_spans(sessions: list[Any], now: dt.datetime) -> list[Optional[tuple[dt.datetime, dt.datetime]]]:
+    """(start, end) of each status.json session, in order; a session without an end (one being recorded)
+    ends `now`, and one whose times cannot be read is None. The one walk over the sessions: a run's
+    wall-clock hours add the spans up (`redq ls`), its stopped time the gaps between them (status.json)."""
+    spans: list[Optional[tuple[dt.datetime, dt.datetime]]] = []
+    for session in sessions:
+        try:
+            start = parse_iso(session["started_at"])
+            end = parse_iso(session["ended_at"]) if session.get("ended_at") else now
+        except (KeyError, TypeError, ValueError):
+            spans.append(None)
+            continue
+        spans.append((start, end))
+    return spans
+

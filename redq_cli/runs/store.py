@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from redq_cli.checks import is_integer, is_step_text
-from redq_cli.errors import (CheckpointCorrupt, CheckpointWriteError, NewerFormat, RunError, UnsafePath,
+from redq_cli.errors import (CheckpointCorrupt, Warn, CheckpointWriteError, NewerFormat, RunError, UnsafePath,
                              describe)
 from redq_cli.runs.records import CHECKPOINT_FORMAT, CheckpointMeta, parse_store_meta
 from redq_cli.runs.files import fsync_dir, read_json, regular_file, write_atomic, write_bytes_durable
@@ -50,7 +50,6 @@ from redq_cli.runs.paths import RunPaths, checkpoint_name, checkpoint_step, is_t
 from redq_cli.runs.segments import BufferSegments, npz_bytes
 
 FORMAT_VERSION = CHECKPOINT_FORMAT
-Warn = Callable[[str], None]
 
 
 def sha256(data: bytes) -> str:

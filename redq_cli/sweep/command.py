@@ -33,7 +33,7 @@ from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manif
                                      set_aside, write_manifest)
 from redq_cli.sweep.estimate import Estimate, estimate_lines, estimate_sweep
 from redq_cli.sweep.presets import SWEEP_PRESET_NAMES, PresetRun, available_runs
-from redq_cli.analysis.listing import warn_stderr
+from redq_cli.errors import warn_stderr
 from redq_cli.sweep.view import OverviewRow, SweepOverview
 from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
 from redq_cli.runs.lock import run_lock

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
-from redq_cli.algo.config import ALGORITHM_FIELDS, RunConfig, fields_where
+from redq_cli.algo.config import ALGORITHM_FIELDS, RunConfig, algorithm_differences, fields_where
 from redq_cli.algo.envs import check_env_runs, resolve_env, short_name
 from redq_cli.algo.declarations import InSweep, spec_of
 from redq_cli.algo.presets import PRESETS
@@ -169,7 +169,7 @@ def chapter_of(cfg: RunConfig) -> Optional[str]:
         for entry, seeds in chapter.runs:
             if cfg.seed in seeds and entry.algo in PRESETS:
                 probe = entry_config(entry, cfg.env, cfg.seed, entry.steps, {}).to_json()
-                if all(probe[k] == cfg.to_json()[k] for k in ALGORITHM_FIELDS):
+                if not algorithm_differences(probe, cfg):
                     return chapter.name
     return None
 

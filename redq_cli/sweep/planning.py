@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
 
-from redq_cli.algo.config import ALGORITHM_FIELDS, ConfigError, RunConfig
+from redq_cli.algo.config import ConfigError, RunConfig, algorithm_differences
 from redq_cli.errors import RunError
 from redq_cli.formatting import now_iso
 from redq_cli.runs.files import default_run_name, numbered_path, read_json, read_run_config, write_json_atomic
@@ -49,8 +49,7 @@ def plan_sweep(sweep_dir: Path, configs: list[RunConfig], warn=print) -> list[Pl
 
 def _plan_existing(run_dir: Path, name: str, cfg: RunConfig, warn) -> PlannedRun:
     paths = RunPaths(run_dir)
-    saved = read_run_config(run_dir).to_json()
-    diffs = [k for k in ALGORITHM_FIELDS if _norm(saved[k]) != _norm(cfg.to_json()[k])]
+    diffs = algorithm_differences(read_run_config(run_dir).to_json(), cfg)
     if diffs:
         raise RunError(f"{run_dir} was trained with different {', '.join(diffs)} than this sweep asks for; "
                        "use another --name for a different grid")
@@ -65,10 +64,6 @@ def _plan_existing(run_dir: Path, name: str, cfg: RunConfig, warn) -> PlannedRun
 
 RUNNABLE = ("start", "resume", "restart")  # plan actions that start a job
 PLANNED_STATUS = {"skip": "skipped", "damaged": "damaged"}  # status of the rest before the sweep runs
-
-
-def _norm(value: Any) -> Any:
-    return list(value) if isinstance(value, tuple) else value
 
 
 def set_aside(run_dir: Path) -> Path:

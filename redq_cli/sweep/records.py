@@ -44,10 +44,10 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from redq_cli.algo.config import ALGORITHM_FIELDS
+from redq_cli.algo.config import algorithm_differences
 from redq_cli.errors import ConfigError, NotRegularFile, RunError, UnsafePath
 from redq_cli.formatting import now_iso
-from redq_cli.runs.files import read_json, write_atomic, write_json_atomic
+from redq_cli.runs.files import read_json, run_config_record, write_atomic, write_json_atomic
 from redq_cli.runs.paths import RunPaths, is_checkpoint_name, is_segment_name, open_regular
 from redq_cli.runs.published import POLICY_FILE, POLICY_META, publish_policy
 from redq_cli.runs.records import RunStatus
@@ -239,10 +239,13 @@ def save_records(sweep_dir: Path, records_dir: Path, ledger_path: Path, cap_mb: 
 
 
 def same_run(a: Path, b: Path) -> bool:
-    """Do two run folders hold the same run: its env, seed and every algorithm field (resume may add others)?"""
-    keys = ("env_id", "env_kwargs", "seed", *ALGORITHM_FIELDS)
-    left, right = read_json(a / "config.json"), read_json(b / "config.json")
-    return isinstance(left, dict) and isinstance(right, dict) and all(left.get(k) == right.get(k) for k in keys)
+    """Do two run folders hold the same run: its env, seed and every algorithm field (resume may change the
+    others)? A config.json that cannot be read as a run's (damaged, newer) is no match."""
+    try:
+        left, right = run_config_record(a)[1], run_config_record(b)[1]
+    except RunError:
+        return False
+    return not algorithm_differences(left.to_json(), right)
 
 
 def _step(run: Path) -> int:

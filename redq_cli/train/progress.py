@@ -26,7 +26,7 @@ from redq_cli.train.events import TrainEvents
 class RateMeter:
     """Steps/s of the update phase over a sliding time window, from (time, step) samples.
 
-    Samples before `start_step` (the random warm-up, about 100x faster than updating) are ignored, so
+    Samples before `start_step` (the random warm-up, far faster than updating) are ignored, so
     after the first update no warm-up step feeds the rate. There is no rate until the kept samples span
     `min_span_s`; then it is measured over the last `window_s` seconds or more (the oldest sample is
     dropped only while the next one is still at least `window_s` old), evaluation and checkpoint pauses

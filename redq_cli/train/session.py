@@ -9,6 +9,7 @@ the algorithm.
 
 from __future__ import annotations
 
+import datetime as dt
 import os
 import platform
 import secrets
@@ -22,16 +23,16 @@ from typing import Any, Optional
 
 import torch
 
-from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, RunConfig, migrate_config_json, resume_config
+from redq_cli.algo.config import RESUME_SAFE_FIELDS, algorithm_differences, RunConfig, migrate_config_json, resume_config
 from redq_cli.algo.kernels.speed import keep_freed_memory
 from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.train.machine import session_machine
 from redq_cli.train.progress import make_progress
 from redq_cli.errors import OutputWriteError, RunError
-from redq_cli.formatting import format_optional, now_iso, parse_iso
-from redq_cli.runs.records import RunStatus
+from redq_cli.formatting import format_optional, now_iso
+from redq_cli.runs.records import RunStatus, session_spans
 from redq_cli.runs.files import (check_run_target, default_run_name, read_json, read_run_config, require_run_dir,
-                                 unique_run_dir, write_json_atomic)
+                                 run_config_record, unique_run_dir, write_json_atomic)
 from redq_cli.runs.lock import run_lock
 from redq_cli.runs.paths import RunPaths, checkpoint_step
 from redq_cli.train.trainer import StopFlag, Trainer, TrainResult
@@ -117,14 +118,9 @@ def _record_session(run_dir: Path, session: dict[str, Any], outcome: str, result
 
 def _stopped_seconds(sessions: list[dict[str, Any]]) -> float:
     """Wall-clock time between one session's end and the next one's start."""
-    total = 0.0
-    for before, after in zip(sessions, sessions[1:]):
-        try:
-            gap = parse_iso(after["started_at"]) - parse_iso(before["ended_at"])
-        except (KeyError, TypeError, ValueError):
-            continue
-        total += max(gap.total_seconds(), 0.0)
-    return total
+    spans = session_spans(sessions, dt.datetime.now(dt.timezone.utc))
+    return sum(max((after[0] - before[1]).total_seconds(), 0.0)
+               for before, after in zip(spans, spans[1:]) if before and after)
 
 
 # ---------------------------------------------------------------------------- signals
@@ -198,7 +194,7 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
 
         trainer.store.load_with_fallback(device=trainer.device, warn=out, apply=restore)
         if changed:
-            config = migrate_config_json(read_json(paths.config))  # rewritten in today's field names
+            config = migrate_config_json(run_config_record(run_dir)[0])  # rewritten in today's field names
             history = config.setdefault("resume_overrides", [])
             history.append({"at": now_iso(), "changed": changed})
             config.update(cfg.to_json())
@@ -246,8 +242,7 @@ def _live(progress):
 
 
 def _check_compatible(cfg: RunConfig, saved: dict[str, Any], path: Path) -> None:
-    current = cfg.to_json()
-    diffs = [k for k in ALGORITHM_FIELDS if k in saved and saved[k] != current.get(k)]
+    diffs = algorithm_differences(saved, cfg)
     if diffs:
         raise RunError(f"{path} was written with a different configuration ({', '.join(diffs)}); "
                        "it cannot be resumed with this config.json")
