@@ -44,7 +44,7 @@ from __future__ import annotations
 import contextlib
 import copy
 from dataclasses import dataclass
-from typing import Optional
+from typing import Callable, Optional
 
 import torch
 
@@ -55,6 +55,10 @@ from redq_cli.algo.kernels import KernelChoice
 from redq_cli.algo.kernels.speed import adam_options, compiled
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy, sample_squashed_gaussian
 from redq_cli.algo.variants import Variant
+
+
+def untimed(phase: str) -> None:
+    """The default `lap` of an update: no clock to read."""
 
 
 @dataclass
@@ -210,17 +214,22 @@ class AutogradUpdate:
             self.critic_objective = compiled(self.critic_objective_eager, agent.device)
             self.policy_loss = compiled(self.policy_loss_eager, agent.device)
 
-    def update(self, batches: list[Batch]) -> dict[str, torch.Tensor]:
-        """G critic steps; the policy and alpha step after the last (or, CrossQ, every policy_delay-th)."""
+    def update(self, batches: list[Batch], lap: Callable[[str], None] = untimed) -> dict[str, torch.Tensor]:
+        """G critic steps; the policy and alpha step after the last (or, CrossQ, every policy_delay-th).
+
+        `lap(phase)` is called as each part ends (bench/phases.py reads a clock there; by default nothing).
+        """
         agent, delayed = self.agent, self.variant.delayed_policy
         # With the policy fixed during the G critic steps, all next actions come from one policy pass.
         up_front = None if delayed else self.sample_next_actions(batches)
+        lap("next actions")
         for g, batch in enumerate(batches):
             next_actions = self.sample_next_actions([batch])[0] if delayed else up_front[g]
-            critic_loss, mean_q = self.critic_step(batch, next_actions)
+            critic_loss, mean_q = self.critic_step(batch, next_actions, lap)
             due = agent.critic_steps % self.cfg.policy_delay == 0 if delayed else g == len(batches) - 1
             if due:
                 agent.last_policy_loss = self.policy_and_alpha_step(batch.obs)
+                lap("policy + alpha")
         return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": agent.last_policy_loss}
 
     @torch.no_grad()
@@ -249,17 +258,22 @@ class AutogradUpdate:
         # With M = N the subset is every critic and the min ignores their order: skip picking their weights.
         return None if members.shape[0] == self.cfg.n_critics else members
 
-    def critic_step(self, batch: Batch, next_actions: NextActions) -> tuple[torch.Tensor, torch.Tensor]:
-        """Lines 7-11: the subset, the target, one Adam step on the critic loss, polyak."""
+    def critic_step(self, batch: Batch, next_actions: NextActions,
+                    lap: Callable[[str], None] = untimed) -> tuple[torch.Tensor, torch.Tensor]:
+        """Lines 7-11: the subset, the target, one Adam step on the critic loss, polyak (`lap`: as update's)."""
         agent = self.agent
         with self.variant.critic_step_mode(agent):
             loss, mean_q = self.critic_objective(batch, self.target_members(), next_actions)
+        lap("target + critic forward")
         agent.critic_optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        lap("critic backward")
         agent.critic_optimizer.step()
+        lap("adam")
         if self._target_params:
             self.polyak_update()
         agent.critic_steps += 1
+        lap("polyak")
         return loss.detach(), mean_q
 
     def critic_objective_eager(self, batch: Batch, members: Optional[torch.Tensor], next_actions: NextActions):

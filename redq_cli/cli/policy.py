@@ -9,25 +9,25 @@ import typer
 
 from redq_cli.cli.app import app, guard
 
-# The options of commands that play a saved policy (eval, render, watch).
+# The options of commands that play a saved policy (eval, render, watch), each written once here.
 RunArgument = Annotated[Optional[Path], typer.Argument(help="Run folder. [default: the most recently updated run under --runs-dir]")]
 CheckpointOption = Annotated[str, typer.Option("--checkpoint", help="latest, best or a step number. [default: latest]")]
-EpisodeSeedOption = Annotated[Optional[int], typer.Option("--seed", help="Episode seeds as in eval. [default: the run's seed]")]
-StochasticOption = Annotated[bool, typer.Option("--stochastic", help="Sample actions instead of tanh(mean). [default: off]")]
+EpisodeSeedOption = Annotated[Optional[int], typer.Option("--seed", help="Episode i resets with seed 10000000 + 1000*SEED + i (as training evaluations do). [default: the run's seed; render --grid: the first RUN's]")]
+StochasticOption = Annotated[bool, typer.Option("--stochastic", help="Sample actions from the policy instead of tanh(mean). [default: off]")]
 MaxStepsOption = Annotated[Optional[int], typer.Option("--max-steps", help="Cut episodes after this many steps. [default: the env's time limit]")]
 LatestRunsDirOption = Annotated[Path, typer.Option("--runs-dir", help="Where to look for the latest run when RUN is omitted. [default: runs]")]
 
 
 @app.command("eval")
 def eval_command(
-    run: Optional[Path] = typer.Argument(None, help="Run folder. [default: the most recently updated run under --runs-dir]"),
-    checkpoint: str = typer.Option("latest", "--checkpoint", help="latest, best or a step number. [default: latest]"),
+    run: RunArgument = None,
+    checkpoint: CheckpointOption = "latest",
     episodes: int = typer.Option(20, "--episodes", help="Evaluation episodes. [default: 20]"),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Episode i resets with seed 10000000 + 1000*SEED + i (as training evaluations do). [default: the run's seed]"),
-    stochastic: bool = typer.Option(False, "--stochastic", help="Sample actions from the policy instead of tanh(mean). [default: off]"),
+    seed: EpisodeSeedOption = None,
+    stochastic: StochasticOption = False,
     bias: bool = typer.Option(False, "--bias", help="Also report the critics' normalised Q bias against soft Monte Carlo returns (see docs). [default: off]"),
-    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Cut episodes after this many steps. [default: the env's time limit]"),
-    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where to look for the latest run when RUN is omitted. [default: runs]"),
+    max_steps: MaxStepsOption = None,
+    runs_dir: LatestRunsDirOption = Path("runs"),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON document (per-episode returns, lengths, summary) on stdout. [default: off]"),
 ):
     """Score a run's saved policy; results are also appended to RUN/eval_results.jsonl."""
@@ -48,12 +48,12 @@ def render(
     frame_scale: Optional[float] = typer.Option(None, "--frame-scale", help="Scale of each frame in the strip, or of each tile with --grid/--checkpoints. [default: 0.5 in strips, 1 in tiles]"),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder, or one .mp4/.png file for a single output. [default: RUN/videos, RUN/frames]"),
     episodes: int = typer.Option(1, "--episodes", help="Episodes to render (ep0, ep1, ...). [default: 1]"),
-    checkpoint: str = typer.Option("latest", "--checkpoint", help="latest, best or a step number. [default: latest]"),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Episode seeds as in eval. [default: the run's seed; with --grid the first RUN's]"),
-    stochastic: bool = typer.Option(False, "--stochastic", help="Sample actions instead of tanh(mean). [default: off]"),
+    checkpoint: CheckpointOption = "latest",
+    seed: EpisodeSeedOption = None,
+    stochastic: StochasticOption = False,
     fps: Optional[float] = typer.Option(None, "--fps", help="Video frame rate. [default: the env's, 50 for Box2D]"),
-    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Cut episodes after this many steps. [default: the env's time limit]"),
-    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where to look for the latest run when RUN is omitted. [default: runs]"),
+    max_steps: MaxStepsOption = None,
+    runs_dir: LatestRunsDirOption = Path("runs"),
 ):
     """Render episodes off-screen to an H.264 mp4 and/or a captioned PNG frame strip; --grid compares runs,
     --checkpoints shows one run's progress."""

@@ -22,6 +22,7 @@ plain reference implementation through the same loop.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import resource
@@ -36,10 +37,10 @@ import torch
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.envs import ActionScaler, make_env
+from redq_cli.algo.envs import make_env
 from redq_cli.train.bench_options import BenchOptions, bench_config
 from redq_cli.train.session import apply_runtime_settings
-from redq_cli.train.trainer import pick_device
+from redq_cli.train.trainer import Trainer, pick_device
 
 __all__ = ["BenchLoop", "BenchOptions", "bench_command", "bench_config", "flops_per_update", "pick_device",
            "run_bench", "time_steps"]
@@ -51,30 +52,24 @@ class Learner(Protocol):
 
 
 class BenchLoop:
-    """An environment and a pre-filled buffer; runs the trainer's per-step work for any learner."""
+    """A trainer without a run folder, past its random warm-up: `training_step` is the trainer's own step
+    (Trainer.training_step: act, env step, store, sample G minibatches, update) for any learner."""
 
     def __init__(self, cfg: RunConfig, device: torch.device) -> None:
         self.cfg, self.device = cfg, device
-        self.env = make_env(cfg.env_id, cfg.env_kwargs)
-        self.scaler = ActionScaler(self.env.action_space)
-        self.obs_dim = self.env.observation_space.shape[0]
-        self.act_dim = self.env.action_space.shape[0]
-        self.rng = np.random.default_rng(cfg.seed)
-        self.buffer = ReplayBuffer(cfg.buffer_size, self.obs_dim, self.act_dim)
-        self.obs, _ = self.env.reset(seed=cfg.seed)
-        for _ in range(cfg.start_steps):
-            self.env_step(self.rng.uniform(-1.0, 1.0, self.act_dim).astype(np.float32))
-
-    def env_step(self, action: np.ndarray) -> None:
-        next_obs, reward, terminated, truncated, _ = self.env.step(self.scaler.to_env(action))
-        self.buffer.add(self.obs, action, reward, next_obs, terminated)
-        self.obs = next_obs
-        if terminated or truncated:
-            self.obs, _ = self.env.reset(seed=int(self.rng.integers(0, 2**31 - 1)))
+        self.trainer = Trainer(dataclasses.replace(cfg, device=str(device)))
+        self.agent = self.trainer.agent  # the run's own agent, built as training builds it
+        self.obs_dim = self.trainer.env.observation_space.shape[0]
+        self.act_dim = self.trainer.env.action_space.shape[0]
+        self.trainer.begin_episode()
+        while self.trainer.step < cfg.start_steps - 1:  # random actions and no update: no learner is asked
+            self.training_step(self.agent)
 
     def training_step(self, learner: Learner) -> Any:
-        self.env_step(learner.act(self.obs))
-        return learner.update(self.buffer.sample(self.rng, self.cfg.utd, self.cfg.batch_size, self.device))
+        """One step with updates (the first is the warm-up's last random action); the update's result."""
+        if self.trainer.training_step(learner):
+            self.trainer.begin_episode()
+        return self.trainer.pending_scalars
 
 
 def finish(result: Any, device: torch.device) -> None:
@@ -160,9 +155,8 @@ def rate_probe(cfg_json: str, threads: int, seconds: float) -> None:
                                "steps": prefill + 100_000, "threads": threads})
     apply_runtime_settings(threads)
     device = pick_device(cfg.device)
-    torch.manual_seed(cfg.seed)
     loop = BenchLoop(cfg, device)
-    agent = make_agent(cfg, loop.obs_dim, loop.act_dim, device)
+    agent = loop.agent
     per_step = time_steps(agent, loop, 2) / 2
     steps = int(min(5000, max(3, seconds / max(per_step, 1e-6))))
     print(json.dumps({"env_steps_per_s": steps / time_steps(agent, loop, steps), "steps": steps}))
@@ -172,10 +166,9 @@ def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
     cfg = bench_config(opts)
     apply_runtime_settings(cfg.threads)
     device = pick_device(cfg.device)
-    torch.manual_seed(cfg.seed)
     say(f"pre-filling the buffer with {cfg.start_steps} random transitions")
     loop = BenchLoop(cfg, device)
-    agent = make_agent(cfg, loop.obs_dim, loop.act_dim, device)
+    agent = loop.agent
     say(f"warm-up: {opts.warmup} training steps" + (" (includes torch.compile)" if cfg.compile else ""))
     warmup_s = time_steps(agent, loop, opts.warmup) if opts.warmup else 0.0
     say(f"timing {opts.steps} training steps ({opts.steps * cfg.utd} critic updates)")

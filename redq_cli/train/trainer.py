@@ -138,7 +138,7 @@ class Trainer:
         `live_refresh_s`: how often a live display wants fresh training scalars (None: only every log_every).
         """
         self.events, self.stop, self.live_refresh_s = events or TrainEvents(), stop or StopFlag(), live_refresh_s
-        cfg, agent, buffer = self.cfg, self.agent, self.buffer
+        cfg, agent = self.cfg, self.agent
         if self.obs is None:
             self.begin_episode()
         self.events.run_started(self.run_dir, cfg, self.step)
@@ -146,25 +146,7 @@ class Trainer:
             self.events.restored(self.restored_numbers())
         self.session_start = time.monotonic()
         while self.step < cfg.steps:
-            # Take one action a_t ~ pi(.|s_t) (uniformly random during the warm-up); observe r_t, s_{t+1}.
-            if self.step < cfg.start_steps:
-                action = self.rng.uniform(-1.0, 1.0, size=self.scaler.low.shape).astype(np.float32)
-            else:
-                action = agent.act(self.obs)
-            env_action = self.scaler.to_env(action)
-            next_obs, reward, terminated, truncated, _ = self.env.step(env_action)
-            # Add (s_t, a_t, r_t, s_{t+1}) to the buffer; bootstrapping is masked by `terminated` only.
-            buffer.add(self.obs, action, reward, next_obs, terminated)
-            self.episode_actions.append(env_action)
-            self.episode_return += float(reward)
-            self.obs = next_obs
-            self.step += 1
-            # G critic updates, each on a fresh minibatch, then one policy (and alpha) update.
-            if self.step >= cfg.start_steps:
-                minibatches = buffer.sample(self.rng, cfg.utd, cfg.batch_size, self.device)
-                self._pending = agent.update(minibatches)
-                self.updates += cfg.utd
-            if terminated or truncated:
+            if self.training_step(agent):
                 self.end_episode()
             self.after_step()
             if self.stop.requested:
@@ -174,6 +156,36 @@ class Trainer:
         if self._saved_step != self.step:
             self.save_checkpoint()
         return self.result(interrupted=False)
+
+    def training_step(self, learner: Any) -> bool:
+        """One environment step of Algorithm 1 with `learner` (the run's agent; `redq bench` and bench/
+        time others through this same step): act, step the env, store, update. True when the episode ended.
+        """
+        cfg = self.cfg
+        # Take one action a_t ~ pi(.|s_t) (uniformly random during the warm-up); observe r_t, s_{t+1}.
+        if self.step < cfg.start_steps:
+            action = self.rng.uniform(-1.0, 1.0, size=self.scaler.low.shape).astype(np.float32)
+        else:
+            action = learner.act(self.obs)
+        env_action = self.scaler.to_env(action)
+        next_obs, reward, terminated, truncated, _ = self.env.step(env_action)
+        # Add (s_t, a_t, r_t, s_{t+1}) to the buffer; bootstrapping is masked by `terminated` only.
+        self.buffer.add(self.obs, action, reward, next_obs, terminated)
+        self.episode_actions.append(env_action)
+        self.episode_return += float(reward)
+        self.obs = next_obs
+        self.step += 1
+        # G critic updates, each on a fresh minibatch, then one policy (and alpha) update.
+        if self.step >= cfg.start_steps:
+            minibatches = self.buffer.sample(self.rng, cfg.utd, cfg.batch_size, self.device)
+            self._pending = learner.update(minibatches)
+            self.updates += cfg.utd
+        return bool(terminated or truncated)
+
+    @property
+    def pending_scalars(self) -> dict[str, torch.Tensor]:
+        """The last update's scalars, still on the device (read them with collect_scalars)."""
+        return self._pending
 
     # ------------------------------------------------------------------ episodes
     def begin_episode(self) -> None:
