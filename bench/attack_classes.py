@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-from hostile import edit_json, latest_checkpoint
+from testkit.hostile import edit_json, latest_checkpoint
 
 
 @dataclass

@@ -21,9 +21,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))  # testkit/, shared with the tests
 
-from hostile import edit_json, lab, latest_checkpoint, make_small_run, snapshot  # noqa: E402
+from testkit.hostile import edit_json, lab, latest_checkpoint, make_small_run, snapshot  # noqa: E402
 sys.path.insert(0, str(ROOT / "bench"))
 from attack_classes import ATTACKS as SECOND_PASS, Attack, write_template_config  # noqa: E402
 

@@ -28,9 +28,6 @@ from typing import Any, Callable, Optional
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
-TESTS = ROOT / "tests"  # tests/reference_redq.py, the tests' oracle, is also what compare.py and floor.py time against
-if str(TESTS) not in sys.path:
-    sys.path.append(str(TESTS))
 
 STEPS_HELP = "timed env steps per learner per round [default: about 200 critic updates]"
 

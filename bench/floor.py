@@ -4,7 +4,7 @@
     python bench/floor.py --algo sac
     python bench/floor.py --precision bf16 --json
 
-For each learner (the plain reference of tests/reference_redq.py and our
+For each learner (the plain reference of testkit/reference_redq.py and our
 Agent), one training step runs under `ProductRecorder`, which notes every
 matrix product it dispatches (mm, bmm, addmm, baddbmm: shapes, strides,
 dtypes, so transposed and broadcast operands stay as they were). The script
@@ -42,7 +42,7 @@ from common import (add_learner_args, add_timing_args, default_steps, in_rotatin
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps
 from redq_cli.train.session import apply_runtime_settings
-from reference_redq import ReferenceREDQ
+from testkit.reference_redq import ReferenceREDQ
 
 aten = torch.ops.aten
 # product -> index of its first matrix operand (addmm/baddbmm take the added term first)

@@ -5,13 +5,15 @@
     python bench/phases.py --algo sac --steps 200
     python bench/phases.py --algo sac --count-ops            # aten operations per phase instead of times
 
-`timed_training_step` runs the same calls in the same order as the trainer's
-step (act, env step, sample, the update's parts), with a clock read between
-phases; on CPU every op finishes before the next starts, so the split is
-exact there (on CUDA each phase would need a synchronize, which this script
-does not add). A test checks that it changes the agent exactly as
-`Agent.update` does. Algorithm 1 only (not CrossQ's delayed policy). Prints ms per critic update for each phase (the policy
-step is shared out over its G critic updates, as in `redq bench`).
+Each timed step is the trainer's own (`Trainer.training_step` through
+`redq bench`'s BenchLoop) with a learner that reads a clock as the agent acts
+and as the update starts, and passes the clock to the update implementation's
+`update(batches, lap=...)`, which calls it as each of its parts ends; nothing
+of the step or the update is copied here. On CPU every op finishes before the
+next starts, so the split is exact there (on CUDA each phase would need a
+synchronize, which this script does not add). Prints ms per critic update for
+each phase (the policy step is shared out over its G critic updates, as in
+`redq bench`).
 """
 
 from __future__ import annotations
@@ -25,11 +27,10 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from common import add_learner_args, add_timing_args, default_steps, make_parser, ring_buffer_size
-from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config
 from redq_cli.train.session import apply_runtime_settings
 
-PHASES = ("act", "env step", "sample", "next actions", "target + critic forward", "critic backward",
+PHASES = ("act", "env step, store, sample", "next actions", "target + critic forward", "critic backward",
           "adam", "polyak", "policy + alpha")
 
 
@@ -83,38 +84,25 @@ class CountingClock(PhaseClock):
         self.counter.lap(phase)
 
 
-def timed_update(agent, batches, clock: PhaseClock) -> None:
-    """Algorithm 1's `AutogradUpdate.update` (algo/agent.py), its own parts called in its order, phase by phase.
+class TimedLearner:
+    """The agent as the trainer's step sees it (act, update), reading `clock` between the step's phases."""
 
-    Only `critic_step` is opened up, to read the clock between the objective, its backward, Adam and polyak.
-    """
-    update = agent.implementation
-    all_next_actions = update.sample_next_actions(batches)
-    clock.lap("next actions")
-    for batch, next_actions in zip(batches, all_next_actions):
-        loss, _ = update.critic_objective(batch, update.target_members(), next_actions)
-        clock.lap("target + critic forward")
-        agent.critic_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        clock.lap("critic backward")
-        agent.critic_optimizer.step()
-        clock.lap("adam")
-        update.polyak_update()
-        agent.critic_steps += 1
-        clock.lap("polyak")
-    update.policy_and_alpha_step(batches[-1].obs)
-    clock.lap("policy + alpha")
+    def __init__(self, agent, clock: PhaseClock) -> None:
+        self.agent, self.clock = agent, clock
+
+    def act(self, obs):
+        self.clock.start()
+        action = self.agent.act(obs)
+        self.clock.lap("act")
+        return action
+
+    def update(self, batches):
+        self.clock.lap("env step, store, sample")
+        return self.agent.implementation.update(batches, lap=self.clock.lap)
 
 
 def timed_training_step(agent, loop: BenchLoop, clock: PhaseClock) -> None:
-    clock.start()
-    action = agent.act(loop.obs)
-    clock.lap("act")
-    loop.env_step(action)
-    clock.lap("env step")
-    batches = loop.buffer.sample(loop.rng, loop.cfg.utd, loop.cfg.batch_size, loop.device)
-    clock.lap("sample")
-    timed_update(agent, batches, clock)
+    loop.training_step(TimedLearner(agent, clock))
 
 
 def parse_args(argv=None):
@@ -142,7 +130,7 @@ def main(argv=None) -> int:
     cfg.buffer_size = ring_buffer_size(cfg)
     device = torch.device("cpu")
     loop = BenchLoop(cfg, device)
-    agent = make_agent(cfg, loop.obs_dim, loop.act_dim, device)
+    agent = loop.agent
     warmup = PhaseClock()
     for _ in range(3):
         timed_training_step(agent, loop, warmup)

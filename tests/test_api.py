@@ -21,7 +21,7 @@ import torch
 from conftest import ROOT, read_rows, redq
 from redq_cli import api
 
-# The same tiny SAC run as tests/hostile.py's: Pendulum, 300 steps, checkpoints at 100, 150 (the evaluation
+# The same tiny SAC run as testkit/hostile.py's: Pendulum, 300 steps, checkpoints at 100, 150 (the evaluation
 # there), 200 and 300, one-episode evaluations at 150 and 300.
 OPTIONS = dict(steps=300, seed=3, start_steps=256, batch_size=64, hidden="32,32", threads=1, save_every=100,
                keep=5, eval_every=150, eval_episodes=1)

@@ -1,5 +1,7 @@
 """The bench scripts' own logic that the package does not test: bf16_learning's verdict and its sweeps,
-and bench/common.py's same-round timing."""
+bench/common.py's same-round timing, floor.py's product recorder, study_rates and the peers comparison.
+The one test module besides test_numerics_pins.py that imports bench/ (tests/test_layers.py holds the
+list); what tests and bench share otherwise is in testkit/."""
 
 from __future__ import annotations
 
@@ -7,8 +9,10 @@ import json
 import sys
 
 import numpy as np
+import torch
 
 from conftest import ROOT
+from helpers import ACT, OBS
 from redq_cli.algo.config import resolve_config
 from redq_cli.cli import main as redq_main
 
@@ -121,3 +125,37 @@ def test_peers_ratios_are_taken_within_each_round_and_every_listed_learner_has_a
     # the nearest peer of REDQ N5 G5: SAC with 5 critics, 5 gradient steps and one policy step per 5
     sbx_redq = peers_worker.LEARNERS["redq-n5-g5"]["sbx"]
     assert (sbx_redq["gradient_steps"], sbx_redq["policy_delay"], sbx_redq["policy_kwargs"]["n_critics"]) == (5, 5, 5)
+
+
+def test_product_recorder_notes_every_matrix_product_and_replay_repeats_them_exactly():
+    """bench/floor.py: the products of a forward+backward are recorded with their layouts and FLOPs,
+    and the replay dispatches the same products on operands of the same shapes, strides and dtypes."""
+    from floor import ProductRecorder, record_products, replayer
+    from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble
+
+    batch, width = 32, 16
+    # as the agent runs it under --kernels fused (the default where it applies); its input is broadcast to the
+    # 3 critics (stride 0)
+    ensemble = FusedReluEnsemble(3, OBS, ACT, (width,))
+    obs, act = torch.randn(batch, OBS), torch.randn(batch, ACT)
+
+    def forward_backward():
+        ensemble(obs, act).sum().backward()
+
+    products = record_products(forward_backward)
+    names = sorted(str(p.func) for p in products)
+    # forward: two baddbmm; backward: dW_out, delta (outer product), dW_1; no input gradient was asked for
+    assert names == ["aten.baddbmm.default"] * 2 + ["aten.bmm.default"] * 3
+    x_layout = next(p.args[1] for p in products if p.args[1].shape == (3, batch, OBS + ACT))
+    assert x_layout.stride[0] == 0
+    inp = OBS + ACT
+    expected = 2 * 3 * batch * (inp * width + width * 1)  # forward
+    expected += 2 * 3 * (width * batch * 1 + batch * 1 * width + inp * batch * width)  # dW_out, delta, dW_1
+    assert sum(p.flops for p in products) == expected
+
+    replay = replayer(products, torch.device("cpu"))
+    recorder = ProductRecorder()
+    with recorder:
+        replay()
+    assert recorder.products == products
+    assert len(recorder.seconds) == len(products) and all(seconds > 0 for seconds in recorder.seconds)

@@ -25,7 +25,7 @@ NOT_FILES = {
 
 def citing_files() -> list[Path]:
     """The package, tests, bench scripts and docs (not docs/results/, the lead's; not this file's own examples)."""
-    files = (sorted(PACKAGE.rglob("*.py")) + sorted((ROOT / "tests").glob("*.py"))
+    files = (sorted(PACKAGE.rglob("*.py")) + sorted((ROOT / "tests").glob("*.py")) + sorted((ROOT / "testkit").glob("*.py"))
             + sorted((ROOT / "bench").glob("*.py")) + sorted((ROOT / "bench").glob("*.md"))
             + sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"])
     return [path for path in files if path != Path(__file__).resolve()]

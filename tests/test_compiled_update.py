@@ -22,7 +22,7 @@ import torch
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.config import PRESETS, resolve_config
 from redq_cli.algo.kernels.compiled_update import WholeUpdate, adam_state, adam_step_, adam_hyperparameters
-from test_speed_paths import ACT, OBS, filled_buffer
+from helpers import ACT, OBS, filled_buffer
 
 UPDATES = 3
 EAGER_TOL = dict(rtol=1e-5, atol=1e-6)

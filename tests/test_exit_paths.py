@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, redq
-from hostile import edit_json, lab, latest_checkpoint, snapshot
-from test_hardening import TORCH_FREE, one_line_error
+from testkit.hostile import edit_json, lab, latest_checkpoint, snapshot
+from helpers import TORCH_FREE, one_line_error
 
 EVAL = ["--episodes", "1", "--max-steps", "5"]
 

@@ -17,7 +17,8 @@ import socket
 import pytest
 
 from conftest import read_rows, redq
-from hostile import edit_json, lab, latest_checkpoint, snapshot
+from helpers import TORCH_FREE, one_line_error
+from testkit.hostile import edit_json, lab, latest_checkpoint, snapshot
 
 EVAL = ["--episodes", "1", "--max-steps", "5", "--json"]
 
@@ -32,11 +33,6 @@ def room(template, tmp_path):
     run, outside = lab(template, tmp_path)
     return run, outside, snapshot(outside)
 
-
-def one_line_error(code: int, err: str) -> None:
-    assert code == 2, err
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, err
 
 
 # ---------------------------------------------------------------------------- pointers and segment names
@@ -276,14 +272,6 @@ def test_dry_run_validates_workers_like_the_real_run(tmp_path):
 
 
 # ---------------------------------------------------------------------------- option errors stay torch-free
-
-TORCH_FREE = """
-import contextlib, io, json, sys
-from redq_cli.cli import main
-with contextlib.redirect_stderr(io.StringIO()) as err, contextlib.redirect_stdout(io.StringIO()):
-    code = main(sys.argv[1:])
-print(json.dumps({"code": code, "torch": "torch" in sys.modules, "err": err.getvalue()}))
-"""
 
 
 @pytest.mark.parametrize("args", [

@@ -32,7 +32,7 @@ from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble
 from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
 from redq_cli.algo.nets import CriticEnsemble
 from redq_cli.train.session import apply_runtime_settings
-from test_speed_paths import ACT, OBS, filled_buffer
+from helpers import ACT, OBS, filled_buffer
 
 UPDATES = 4
 

@@ -188,3 +188,46 @@ def test_the_circle_check_finds_a_lazy_import_circle():
              "redq_cli.algo.buffer": {t for _, t in imports_in(buffer, ["redq_cli", "algo"])}}
     assert sorted(import_cycle(graph)[:-1]) == ["redq_cli.algo.agent", "redq_cli.algo.buffer"]
     assert import_cycle({"redq_cli.algo.agent": {"redq_cli.algo.buffer"}, "redq_cli.algo.buffer": set()}) is None
+
+
+# ---------------------------------------------------------------------------- tests/ and bench/
+
+REPO = PACKAGE.parent
+# Test modules that test a bench script's own functions in-process (the only imports across the two).
+TESTS_OF_BENCH_SCRIPTS = {"test_bench_scripts.py": {"bf16_learning", "common", "floor", "peers", "peers_worker",
+                                                  "study_rates"},
+                          "test_numerics_pins.py": {"numerics_guard"}}
+
+
+def cross_imports(folder: Path, other: Path) -> list[str]:
+    """'file:line: module' for each import in `folder`'s modules of a module of `other` (top-level names
+    of its .py files), and each line putting `other` on sys.path; testkit/ is what both may share."""
+    mine, theirs = {p.stem for p in folder.glob("*.py")}, {p.stem for p in other.glob("*.py")}
+    found = []
+    for path in sorted(p for p in folder.glob("*.py") if p != Path(__file__).resolve()):
+        source = path.read_text()
+        allowed = TESTS_OF_BENCH_SCRIPTS.get(path.name, set()) if folder.name == "tests" else set()
+        for line, name in imports_in(source, [], filename=str(path)):
+            top = name.split(".")[0]
+            if top in theirs and top not in mine and top not in allowed:
+                found.append(f"{path.name}:{line}: {name}")
+        for number, text in enumerate(source.splitlines(), 1):
+            if "sys.path" in text and f'"{other.name}"' in text and not allowed:
+                found.append(f"{path.name}:{number}: puts {other.name}/ on sys.path")
+    return found
+
+
+def test_tests_and_bench_do_not_import_each_other():
+    """What both need (the reference implementation, the redq runner, the hostile-run toolkit) is in testkit/."""
+    assert cross_imports(REPO / "bench", REPO / "tests") == []
+    assert cross_imports(REPO / "tests", REPO / "bench") == []
+
+
+def test_the_cross_import_check_sees_an_import_and_a_path(tmp_path):
+    (tmp_path / "bench").mkdir()
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "helpers.py").write_text("X = 1\n")
+    (tmp_path / "bench" / "tool.py").write_text('import sys\nsys.path.insert(0, str(ROOT / "tests"))\n'
+                                               "def f():\n    from helpers import X\n")
+    assert cross_imports(tmp_path / "bench", tmp_path / "tests") == ["tool.py:4: helpers",
+                                                                      "tool.py:2: puts tests/ on sys.path"]

@@ -9,6 +9,8 @@ import pytest
 import torch
 from torch import nn
 
+from helpers import separate_critics
+
 from redq_cli.algo.agent import Agent, critic_loss, soft_target
 from redq_cli.algo.buffer import Batch
 from redq_cli.algo.config import resolve_config
@@ -53,28 +55,6 @@ def make_batch(seed=1, terminated=None) -> Batch:
     return Batch(obs=torch.randn(B, OBS, generator=g), act=torch.rand(B, ACT, generator=g) * 2 - 1,
                  rew=torch.randn(B, generator=g), next_obs=torch.randn(B, OBS, generator=g), terminated=term)
 
-
-def separate_critics(ensemble: CriticEnsemble) -> list[nn.Sequential]:
-    """N plain nn.Sequential MLPs carrying the ensemble's weights (the independent reference)."""
-    critics = []
-    for i in range(ensemble.n_critics):
-        layers = []
-        for layer, (w, b) in enumerate(zip(ensemble.weights, ensemble.biases)):
-            linear = nn.Linear(w.shape[1], w.shape[2])
-            with torch.no_grad():
-                linear.weight.copy_(w[i].T)
-                linear.bias.copy_(b[i, 0])
-            layers.append(linear)
-            if layer < len(ensemble.weights) - 1:
-                if ensemble.layer_norm:
-                    norm = nn.LayerNorm(w.shape[2])
-                    with torch.no_grad():
-                        norm.weight.copy_(ensemble.norm_weights[layer][i, 0])
-                        norm.bias.copy_(ensemble.norm_biases[layer][i, 0])
-                    layers.append(norm)
-                layers.append(nn.ReLU())
-        critics.append(nn.Sequential(*layers))
-    return critics
 
 
 def set_constant_outputs(ensemble: CriticEnsemble, values) -> None:

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, redq
-from hostile import lab, snapshot
-from test_hardening import one_line_error
+from testkit.hostile import lab, snapshot
+from helpers import one_line_error
 
 EVAL = ["--episodes", "1", "--max-steps", "5"]
 

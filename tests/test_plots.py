@@ -2,41 +2,16 @@
 
 from __future__ import annotations
 
-import csv
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from conftest import redq
+from helpers import make_run
 from redq_cli.analysis import curves, plots
 from redq_cli.analysis.listing import load_runs
 
-
-def make_run(root: Path, name: str, returns, *, env_id="LunarLander-v3", algo="sac", alpha=0.05,
-             exp_id=None, seed=0, ep_len=100, hours=1.0, evals=None, status=True) -> Path:
-    """A run folder with known curves: episode i (1-based) ends at step i*ep_len with returns[i-1]."""
-    run = root / name
-    run.mkdir(parents=True)
-    n = len(returns)
-    exp_id = exp_id or f"{algo.upper()}_alpha{alpha:g}"
-    (run / "config.json").write_text(json.dumps({"env_id": env_id, "experiment_id": exp_id, "algo": algo,
-                                                 "alpha": alpha, "seed": seed, "steps": n * ep_len}))
-    with open(run / "episodes.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["step", "episode", "return", "length", "time_s"])
-        for i, r in enumerate(returns, 1):
-            w.writerow([i * ep_len, i, r, ep_len, hours * 3600 * i / n])
-    with open(run / "evals.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["step", "mean_return", "std_return", "episodes", "time_s"])
-        for step, mean in evals or []:
-            w.writerow([step, mean, 0.0, 5, hours * 3600 * step / (n * ep_len)])
-    if status:
-        (run / "status.json").write_text(json.dumps({"state": "finished", "step": n * ep_len,
-                                                     "steps": n * ep_len, "train_time_s": hours * 3600}))
-    return run
 
 
 # ---------------------------------------------------------------------------- pure maths

@@ -8,7 +8,7 @@ promises: exit 0 (possibly with the documented fallback warning) or exit 2
 with one line, never a traceback, and an `outside/` folder beside the run
 (holding a foreign checkpoint and a foreign buffer segment with valid names)
 byte-identical before and after, with not one file in it opened, listed,
-renamed or deleted by the command (Python audit events, tests/hostile.py).
+renamed or deleted by the command (Python audit events, testkit/hostile.py).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from conftest import redq  # noqa: E402
-from hostile import lab, latest_checkpoint, snapshot, watching  # noqa: E402
+from testkit.hostile import lab, latest_checkpoint, snapshot, watching  # noqa: E402
 
 
 def fast(examples: int):

@@ -3,7 +3,7 @@
 Tolerances (all on CPU):
 - fp32 batched ensemble + fused Adam + foreach polyak, on either
   implementation (--kernels fused and autograd), vs the plain per-critic
-  reference (tests/reference_redq.py), whole updates: 1e-5 absolute on
+  reference (testkit/reference_redq.py), whole updates: 1e-5 absolute on
   weights (the two Adams order their float operations differently);
 - torch.compile vs eager, whole updates: 1e-5 absolute on weights;
 - bf16 autocast vs fp32 forward: 3e-2 of the output scale (bf16 keeps 8 bits
@@ -26,6 +26,7 @@ import contextlib
 import copy
 import io
 import json
+import subprocess
 import sys
 
 import numpy as np
@@ -34,10 +35,10 @@ import torch
 import torch.nn.functional as F
 
 from conftest import ROOT, redq
+from helpers import ACT, OBS, filled_buffer, separate_critics
 from redq_cli.algo.agent import Agent
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import flops_per_update
-from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import resolve_config
 from redq_cli.algo.kernels.ensemble_mlp import relu_by_sign_bit_, relu_mask_backward
 from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble, distribution_without_autograd
@@ -45,26 +46,13 @@ from redq_cli.algo.nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGau
 from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
 from redq_cli.algo.kernels.speed import compiler_missing_reason, keep_freed_memory
 
-sys.path.insert(0, str(ROOT / "bench"))
-from reference_redq import ReferenceREDQ  # noqa: E402
-from phases import CountingClock, OpCounter, PhaseClock, timed_update  # noqa: E402
-from test_maths import separate_critics  # noqa: E402
-
-OBS, ACT = 6, 2
+from testkit.reference_redq import ReferenceREDQ
 
 
 def small_cfg(**kw):
     base = dict(n_critics=3, m_subset=2, utd=2, hidden=(32, 32), batch_size=64, start_steps=64)
     return resolve_config("redq", **{**base, **kw})
 
-
-def filled_buffer(seed=0, n=300) -> ReplayBuffer:
-    rng = np.random.default_rng(seed)
-    buf = ReplayBuffer(n, OBS, ACT)
-    for _ in range(n):
-        buf.add(rng.standard_normal(OBS), rng.uniform(-1, 1, ACT), rng.standard_normal(),
-                rng.standard_normal(OBS), rng.random() < 0.05)
-    return buf
 
 
 def trained_agent(cfg, updates=2, seed=0) -> tuple[Agent, dict]:
@@ -270,38 +258,37 @@ def test_policy_trunk_without_autograd_equals_the_module_path(precision):
             torch.testing.assert_close(a, b.detach(), rtol=2e-2, atol=2e-2)
 
 
-def test_phase_timer_runs_exactly_the_update():
-    """bench/phases.py times the update phase by phase; it must change the agent exactly as update() does."""
+def test_an_update_reporting_its_phases_changes_the_agent_exactly_as_update_does():
+    """bench/phases.py times the update through `update(batches, lap=...)`: the laps must change nothing,
+    and come as each part of Algorithm 1 ends, in its order."""
     cfg = small_cfg(utd=3)
     buf = filled_buffer()
-    agents = []
+    agents, laps = [], []
     for timed in (False, True):
         torch.manual_seed(0)
         agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
         rng = np.random.default_rng(0)
-        clock = PhaseClock()
         for _ in range(2):
             batches = buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu"))
-            timed_update(agent, batches, clock) if timed else agent.update(batches)
+            agent.implementation.update(batches, lap=laps.append) if timed else agent.update(batches)
         agents.append(agent)
     assert max_diff(all_params(agents[0]), all_params(agents[1])) == 0.0
-    assert set(clock.seconds) == {"next actions", "target + critic forward", "critic backward", "adam",
-                                  "polyak", "policy + alpha"}
+    one_critic_step = ["target + critic forward", "critic backward", "adam", "polyak"]
+    assert laps == 2 * ["next actions", *cfg.utd * one_critic_step, "policy + alpha"]
 
 
-def test_op_counter_books_each_operation_to_the_phase_it_ran_in():
-    counter = OpCounter()
-    clock = CountingClock(counter)
-    x = torch.ones(3)
-    with counter:
-        clock.start()
-        y = x + 1
-        clock.lap("add")
-        z = (y * 2).sum()
-        w = z.view(1)
-        clock.lap("mul, sum, view")
-    assert dict(counter.by_phase) == {"(outside)": 0, "add": 1, "mul, sum, view": 3}
-    assert counter.total == 4 and w.item() == 12.0
+@pytest.mark.slow  # builds BipedalWalker's buffer and agent in a child process
+def test_phases_script_books_the_operations_of_a_training_step_to_its_phases():
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "phases.py"), "--algo", "sac", "--count-ops",
+                           "--threads", "1"], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    total = int(lines[0].split(": ")[1].split()[0])
+    by_phase = {line[:26].strip(): int(line[26:]) for line in lines[1:]}
+    assert set(by_phase) == {"act", "env step, store, sample", "next actions", "target + critic forward",
+                             "critic backward", "adam", "polyak", "policy + alpha"}
+    assert all(count > 0 for phase, count in by_phase.items() if phase != "env step, store, sample"), by_phase
+    assert sum(by_phase.values()) <= total
 
 
 def test_polyak_as_one_lerp_equals_the_per_parameter_loop():
@@ -434,36 +421,3 @@ def test_bench_bad_precision_is_one_line_exit_2():
     assert proc.returncode == 2
     assert proc.stdout == ""
     assert proc.stderr.strip().count("\n") == 0 and "fp16" in proc.stderr
-
-
-def test_product_recorder_notes_every_matrix_product_and_replay_repeats_them_exactly():
-    """bench/floor.py: the products of a forward+backward are recorded with their layouts and FLOPs,
-    and the replay dispatches the same products on operands of the same shapes, strides and dtypes."""
-    from floor import ProductRecorder, record_products, replayer
-
-    batch, width = 32, 16
-    # as the agent runs it under --kernels fused (the default where it applies); its input is broadcast to the
-    # 3 critics (stride 0)
-    ensemble = FusedReluEnsemble(3, OBS, ACT, (width,))
-    obs, act = torch.randn(batch, OBS), torch.randn(batch, ACT)
-
-    def forward_backward():
-        ensemble(obs, act).sum().backward()
-
-    products = record_products(forward_backward)
-    names = sorted(str(p.func) for p in products)
-    # forward: two baddbmm; backward: dW_out, delta (outer product), dW_1; no input gradient was asked for
-    assert names == ["aten.baddbmm.default"] * 2 + ["aten.bmm.default"] * 3
-    x_layout = next(p.args[1] for p in products if p.args[1].shape == (3, batch, OBS + ACT))
-    assert x_layout.stride[0] == 0
-    inp = OBS + ACT
-    expected = 2 * 3 * batch * (inp * width + width * 1)  # forward
-    expected += 2 * 3 * (width * batch * 1 + batch * 1 * width + inp * batch * width)  # dW_out, delta, dW_1
-    assert sum(p.flops for p in products) == expected
-
-    replay = replayer(products, torch.device("cpu"))
-    recorder = ProductRecorder()
-    with recorder:
-        replay()
-    assert recorder.products == products
-    assert len(recorder.seconds) == len(products) and all(seconds > 0 for seconds in recorder.seconds)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from redq_cli.analysis import stats
-from test_plots import make_run
+from helpers import make_run
 
 # ---------------------------------------------------------------------------- pure statistics
 

@@ -10,7 +10,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from conftest import TINY, copy_run, redq
+from testkit.cli_runner import TINY, copy_run, redq
 
 # A 300-step SAC run on Pendulum: checkpoints at 100, 200 and 300, and at 150 where its first eval was the
 # best so far (evals at 150 and 300; updates start at 256; one 200-step episode finished).
