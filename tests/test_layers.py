@@ -231,3 +231,10 @@ def test_the_cross_import_check_sees_an_import_and_a_path(tmp_path):
                                                "def f():\n    from helpers import X\n")
     assert cross_imports(tmp_path / "bench", tmp_path / "tests") == ["tool.py:4: helpers",
                                                                       "tool.py:2: puts tests/ on sys.path"]
+
+
+def test_no_test_module_imports_another():
+    """Helpers two test modules share live in tests/helpers.py (or conftest.py), never in a test module."""
+    found = [f"{path.name}:{line}: {name}" for path in sorted((REPO / "tests").glob("*.py"))
+             for line, name in imports_in(path.read_text(), [], filename=str(path)) if name.startswith("test_")]
+    assert found == []

@@ -249,7 +249,7 @@ def unchanged(before, module) -> bool:
     return all(torch.equal(a, b) for a, b in zip(before, module.parameters()))
 
 
-def test_policy_step_leaves_critics_unchanged_and_critic_step_leaves_policy_unchanged():
+def test_policy_step_leaves_critics_and_their_gradients_alone_and_critic_step_leaves_policy_unchanged():
     agent = make_agent(n_critics=3, m_subset=2, utd=1)
     batch = make_batch()
     critics, policy = params(agent.critic_ensemble), params(agent.policy)
@@ -264,16 +264,23 @@ def test_policy_step_leaves_critics_unchanged_and_critic_step_leaves_policy_unch
     assert not unchanged(critics, agent.critic_ensemble)
     assert not unchanged(targets, agent.target_ensemble)
 
+    # After a critic step the critics hold gradients: a policy step leaves them, and requires_grad, as they are.
+    grads = [p.grad.clone() for p in agent.critic_ensemble.parameters()]
+    agent.implementation.policy_and_alpha_step(batch.obs)
+    assert all(torch.equal(g, p.grad) for g, p in zip(grads, agent.critic_ensemble.parameters()))
+    assert all(p.requires_grad for p in agent.critic_ensemble.parameters())
+
 
 def test_polyak_moves_targets_by_tau():
+    """All target critics in one lerp (polyak_update) equal the per-parameter rule, to 1e-6."""
     agent = make_agent(n_critics=3, m_subset=2, utd=1, tau=0.1)
     with torch.no_grad():
         for p in agent.critic_ensemble.parameters():
-            p.add_(1.0)
+            p.add_(torch.randn_like(p))
     before_t, online = params(agent.target_ensemble), params(agent.critic_ensemble)
     agent.implementation.polyak_update()
     for t0, o, t1 in zip(before_t, online, agent.target_ensemble.parameters()):
-        torch.testing.assert_close(t1, 0.9 * t0 + 0.1 * o)
+        torch.testing.assert_close(t1, 0.9 * t0 + 0.1 * o, rtol=0, atol=1e-6)
 
 
 def test_alpha_auto_moves_towards_target_entropy():

@@ -130,16 +130,6 @@ def test_speed_levers_are_active():
         assert keep_freed_memory() is True
 
 
-def test_policy_step_gives_the_critics_no_gradient_and_toggles_nothing():
-    cfg = small_cfg()
-    agent, _ = trained_agent(cfg, updates=1)
-    before = [p.grad.clone() for p in agent.critic_ensemble.parameters()]
-    agent.implementation.policy_and_alpha_step(torch.randn(cfg.batch_size, OBS))
-    after = [p.grad for p in agent.critic_ensemble.parameters()]
-    assert all(torch.equal(b, a) for b, a in zip(before, after))
-    assert all(p.requires_grad for p in agent.critic_ensemble.parameters())
-
-
 def policy_loss_in_float64(policy, critic_ensemble, obs, alpha, noise):
     """The policy objective built from plain modules in float64, differentiated by autograd: (loss, grads)."""
     policy = copy.deepcopy(policy).double()
@@ -289,18 +279,6 @@ def test_phases_script_books_the_operations_of_a_training_step_to_its_phases():
                              "critic backward", "adam", "polyak", "policy + alpha"}
     assert all(count > 0 for phase, count in by_phase.items() if phase != "env step, store, sample"), by_phase
     assert sum(by_phase.values()) <= total
-
-
-def test_polyak_as_one_lerp_equals_the_per_parameter_loop():
-    cfg = small_cfg()
-    agent, _ = trained_agent(cfg, updates=0)
-    with torch.no_grad():
-        for p in agent.critic_ensemble.parameters():
-            p.add_(torch.randn_like(p))
-    expected = [(1 - cfg.tau) * t + cfg.tau * p
-                for t, p in zip(agent.target_ensemble.parameters(), agent.critic_ensemble.parameters())]
-    agent.implementation.polyak_update()
-    assert max_diff(list(agent.target_ensemble.parameters()), expected) < 1e-6
 
 
 # ---------------------------------------------------------------------------- repeat and resume

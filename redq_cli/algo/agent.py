@@ -29,6 +29,8 @@ reference one, kernels/fused_update.py's `FusedUpdate` the other. It has:
                                    policy and alpha step(s); returns {"critic_loss", "mean_q",
                                    "policy_loss"} as tensors, never read back to the host (the
                                    trainer reads them every log_every steps)
+                                   (AutogradUpdate's also takes `lap`, called as each part ends:
+                                   bench/phases.py times the parts through it)
     action_distribution(self, obs) pi(.|s)'s mean and log std without gradient (acting)
     describe(self, choice) -> str  the update path in words (status.json's agent.update_path)
 
