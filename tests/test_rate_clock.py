@@ -11,7 +11,7 @@ import pytest
 from conftest import redq
 from redq_cli.algo.config import RunConfig
 from redq_cli.algo.cost import rate_key
-from test_plots import make_run
+from helpers import make_run
 
 WARM_UP = 300
 SECONDS = {"SAC_alpha0.05": 0.02, "REDQ_alpha0.05_N5_G5_M2": 0.1}

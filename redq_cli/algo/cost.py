@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.options import BENCH_SETTINGS
+from redq_cli.algo.options_to_config import BENCH_SETTINGS
 
 # Settings that change the update's cost beside bench's (algorithm, sizes, precision, ...): DroQ's critic
 # layers, CrossQ's batch renormalization and policy delay.
