@@ -2,8 +2,9 @@
 
     variant         variants.variant_of(cfg.algo): Algorithm 1 (REDQ, SAC, DroQ) or CrossQ
     implementation  UPDATE_IMPLEMENTATIONS[name], the name `--kernels` resolves to (kernels/__init__.py:
-                    `auto` is fused wherever it supports the run); the classes' interface is written
-                    out in algo/agent.py's docstring
+                    `auto` is fused wherever it supports the run; a plain resume keeps the one the
+                    run's status.json records); the classes' interface is written out in
+                    algo/agent.py's docstring
     networks        build_networks, with the implementation's critic class
 
 It sits above agent.py, variants.py and kernels/ and is imported by the trainer, `redq bench` and the bench/
@@ -12,18 +13,22 @@ scripts; analysis/policy.py uses `build_networks` alone to play a saved policy.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 
 from redq_cli.algo.agent import Agent, AutogradUpdate
 from redq_cli.algo.batch_renorm import RenormSettings
 from redq_cli.algo.config import RunConfig
 from redq_cli.algo.kernels import resolve_kernels
+from redq_cli.algo.kernels.compiled_update import WholeUpdate
 from redq_cli.algo.kernels.fused_update import FusedUpdate
+from redq_cli.algo.kernels.sparse_dropout import SparseDropoutUpdate
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy
 from redq_cli.algo.variants import variant_of
 
 # What `--kernels` resolves to (KernelChoice.ran) -> the implementation of one environment step's update.
-UPDATE_IMPLEMENTATIONS = {AutogradUpdate.name: AutogradUpdate, FusedUpdate.name: FusedUpdate}
+UPDATE_IMPLEMENTATIONS = {cls.name: cls for cls in (AutogradUpdate, FusedUpdate, WholeUpdate, SparseDropoutUpdate)}
 
 
 def build_networks(cfg: RunConfig, obs_dim: int, act_dim: int,
@@ -36,12 +41,14 @@ def build_networks(cfg: RunConfig, obs_dim: int, act_dim: int,
     return policy, critics
 
 
-def make_agent(cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device) -> Agent:
-    """The agent `cfg` describes, its update on the implementation `cfg.kernels` resolves to."""
+def make_agent(cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device,
+               recorded_kernels: Optional[str] = None) -> Agent:
+    """The agent `cfg` describes, its update on the implementation `cfg.kernels` resolves to (or, given by a
+    plain resume, `recorded_kernels`: the one the run's status.json says it ran on, where it still can)."""
     variant = variant_of(cfg.algo)
     if cfg.algo == "crossq" and not cfg.batch_renorm:
         raise ValueError("CrossQ needs batch-renormalized networks (cfg.batch_renorm)")
-    choice = resolve_kernels(cfg)
+    choice = resolve_kernels(cfg, recorded_kernels)
     implementation = UPDATE_IMPLEMENTATIONS[choice.ran]
     policy, critics = build_networks(cfg, obs_dim, act_dim, critic_class=implementation.critic_class)
     return Agent(cfg, variant, policy, critics, implementation, choice, device)

@@ -82,7 +82,7 @@ class CriticEnsemble(nn.Module):
             w, b = self.pick(self.weights[layer], self.biases[layer], members, detach_params)
             x = torch.baddbmm(b, x, w)
             if self.dropout > 0:
-                x = F.dropout(x, p=self.dropout, training=self.training)
+                x = self.drop(x)
             if self.layer_norm:
                 g, beta = self.pick(self.norm_weights[layer], self.norm_biases[layer], members, detach_params)
                 x = F.layer_norm(x, x.shape[-1:]) * g + beta
@@ -93,6 +93,10 @@ class CriticEnsemble(nn.Module):
         with full_precision(x):
             q = torch.baddbmm(b, x.float(), w)
         return q.squeeze(-1)
+
+    def drop(self, x: torch.Tensor) -> torch.Tensor:
+        """DroQ's dropout of one hidden layer's pre-activations (kernels/sparse_dropout.py draws it otherwise)."""
+        return F.dropout(x, p=self.dropout, training=self.training)
 
     def joint_input(self, obs: torch.Tensor, act: torch.Tensor, members: Optional[torch.Tensor]) -> torch.Tensor:
         """[s; a] for each evaluated critic: [K, B, obs + act] (a broadcast view when obs/act are [B, dim])."""

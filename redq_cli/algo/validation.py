@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from redq_cli.algo.kernels import KERNELS, fused_unsupported_reason
+from redq_cli.algo.kernels import KERNELS, unsupported_reason
 from redq_cli.errors import ConfigError
 
 # More threads than any machine has cores; torch.set_num_threads crashes the process on huge counts, so
@@ -66,5 +66,6 @@ def validate(cfg: Any) -> None:
     need(0 <= cfg.threads <= MAX_THREADS, f"--threads must be in 0..{MAX_THREADS} (0: torch's default), got {cfg.threads}")
     need(cfg.precision in ("fp32", "bf16"), f"--precision must be fp32 or bf16, got {cfg.precision!r}")
     need(cfg.kernels in KERNELS, f"--kernels must be one of {', '.join(KERNELS)}, got {cfg.kernels!r}")
-    unsupported = fused_unsupported_reason(cfg) if cfg.kernels == "fused" else None
-    need(unsupported is None, f"--kernels fused cannot run this configuration: {unsupported} (use auto or autograd)")
+    unsupported = unsupported_reason(cfg.kernels, cfg)
+    need(unsupported is None,
+         f"--kernels {cfg.kernels} cannot run this configuration: {unsupported} (use auto or autograd)")

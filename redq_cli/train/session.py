@@ -23,6 +23,7 @@ from typing import Any, Optional
 import torch
 
 from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, RunConfig, migrate_config_json, resume_config
+from redq_cli.algo.kernels import IMPLEMENTATIONS
 from redq_cli.algo.kernels.speed import keep_freed_memory
 from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.train.machine import session_machine
@@ -92,6 +93,15 @@ def read_status(run_dir: Path, warn=print) -> dict[str, Any]:
         os.replace(path, aside)
         warn(f"warning: {exc}; moved it to {aside.name} and started a new one")
         return {"sessions": []}
+
+
+def recorded_kernels(status: dict[str, Any]) -> Optional[str]:
+    """The implementation status.json says the run's update last ran on (agent.kernels.ran), or None for a
+    run folder from before that record or one whose record names no implementation of today's."""
+    agent = status.get("agent")
+    kernels = agent.get("kernels") if isinstance(agent, dict) else None
+    ran = kernels.get("ran") if isinstance(kernels, dict) else None
+    return ran if isinstance(ran, str) and ran in IMPLEMENTATIONS else None
 
 
 def update_status(run_dir: Path, **fields: Any) -> dict[str, Any]:
@@ -190,7 +200,9 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
         paths.buffer  # refuse a linked checkpoints/ or buffer folder before anything is written
         out(f"run folder: {run_dir}")
         apply_runtime_settings(cfg.threads)
-        trainer = Trainer(cfg, run_dir)
+        # A plain resume runs on the implementation the run ran on; an explicit --kernels chooses again.
+        recorded = recorded_kernels(read_status(run_dir, warn=out)) if overrides.get("kernels") is None else None
+        trainer = Trainer(cfg, run_dir, recorded_kernels=recorded)
 
         def restore(loaded) -> None:
             _check_compatible(cfg, loaded.record().config, loaded.path)

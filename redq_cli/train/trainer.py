@@ -85,8 +85,9 @@ class TrainResult:
 class Trainer:
     """One run's env, agent, buffer and counters; `run` gets its session's listeners and stop flag."""
 
-    def __init__(self, cfg: RunConfig, run_dir: Optional[Path] = None) -> None:
-        """Build env, agent and buffer; with `run_dir`, also attach the run folder (see `attach`)."""
+    def __init__(self, cfg: RunConfig, run_dir: Optional[Path] = None, recorded_kernels: Optional[str] = None) -> None:
+        """Build env, agent and buffer; with `run_dir`, also attach the run folder (see `attach`).
+        `recorded_kernels`: a plain resume's implementation from status.json (make_agent)."""
         self.cfg = cfg
         self.device = pick_device(cfg.device)
         self.env = make_env(cfg.env_id, cfg.env_kwargs)
@@ -97,7 +98,7 @@ class Trainer:
         # Seed before building networks so initial weights depend on --seed only.
         self.rng = random_streams.seed_streams(cfg.seed)  # random actions, minibatches, episode seeds
         with refuse_if_out_of_memory(f"the networks of --critic-hidden {','.join(map(str, cfg.critic_hidden))} -N {cfg.n_critics}"):
-            self.agent = make_agent(cfg, obs_dim, act_dim, self.device)
+            self.agent = make_agent(cfg, obs_dim, act_dim, self.device, recorded_kernels)
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
         # counters and statistics (all saved in checkpoints)
         self.step = 0

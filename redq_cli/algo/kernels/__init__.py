@@ -1,10 +1,11 @@
-"""The update's second implementation: hand-written kernels, chosen once per run by `--kernels`.
+"""The update's other implementations (hand-written kernels, a compiled whole update, sparse dropout
+masks), one chosen once per run by `--kernels`.
 
 The reference implementation is algo/agent.py's `AutogradUpdate` with
 algo/nets.py: plain autograd over the batched ensemble (stacked parameters,
 one `baddbmm` per layer), the policy always through its modules. This
-package holds the other one, `fused_update.FusedUpdate`, and the speed
-plumbing around both; algo/make_agent.py picks one of them by the name
+package holds the others (first of them `fused_update.FusedUpdate`) and the speed
+plumbing around them; algo/make_agent.py picks one of them by the name
 `resolve_kernels` returns, once, when it builds the agent, and nothing inside
 a model branches on it afterwards.
 
@@ -24,13 +25,26 @@ same seed and compares losses, gradients and weights):
   its CUDA-graph wrapper, and the glibc setting (`keep_freed_memory`) that
   the training session applies to its process.
 
+Two more implementations are opt-in by name (neither is what `auto` picks: see
+docs/performance.md for why and what they measured):
+
+- `--kernels compiled` (compiled_update.py): one environment step's whole update as two torch.compile'd
+  programs, the written-out Adam and polyak inside; the same random draws in the same order as autograd
+  (SAC, REDQ, DroQ; not CrossQ, not bf16, not with --compile, which compiles the autograd one);
+- `--kernels sparse-dropout` (sparse_dropout.py, DroQ only): the autograd update whose critics draw each
+  dropout mask as the positions of its dropped units (geometric gaps: the same Bernoulli(p) masks in law,
+  about p as many random numbers); it consumes the random stream differently, so its numbers differ
+  from autograd's draw for draw (tests compare it given the same masks).
+
 `--kernels auto` (the default) runs the fused implementation wherever it
-supports the run and the autograd one elsewhere; `fused_unsupported_reason`
-says where it does not: DroQ's dropout and LayerNorm critics, CrossQ's batch
-renormalization (no hand-written backward for either) and `--compile`
-(torch.compile fuses the plain ops itself). Asking for `fused` there is a
-usage error. What ran, and why, is recorded in the agent's summary
-(status.json and every checkpoint's meta); config.json keeps what was asked.
+supports the run and the autograd one elsewhere; `unsupported_reason`
+says where an implementation cannot run: fused not with DroQ's dropout and LayerNorm critics, CrossQ's
+batch renormalization (no hand-written backward for either) or `--compile`
+(torch.compile fuses the plain ops itself). Asking by name for one that cannot run is a usage error.
+What ran, and why, is recorded in the agent's summary (status.json and every
+checkpoint's meta); config.json keeps what was asked. A plain `redq resume`
+keeps the implementation status.json records (`recorded` below), so a later change of what `auto`
+picks never switches a run's implementation halfway; an explicit `--kernels` overrides it.
 
 This module imports no torch: the option check runs before torch loads.
 """
@@ -40,7 +54,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Optional
 
-KERNELS = ("auto", "fused", "autograd")
+IMPLEMENTATIONS = ("fused", "autograd", "compiled", "sparse-dropout")  # what can run (KernelChoice.ran)
+KERNELS = ("auto", *IMPLEMENTATIONS)  # what --kernels accepts
 
 
 def fused_unsupported_reason(cfg: Any) -> Optional[str]:
@@ -55,13 +70,40 @@ def fused_unsupported_reason(cfg: Any) -> Optional[str]:
     return "; ".join(reasons) or None
 
 
+def compiled_unsupported_reason(cfg: Any) -> Optional[str]:
+    reasons = []
+    if cfg.batch_renorm:
+        reasons.append("CrossQ (no target critics) has no compiled whole update")
+    if cfg.precision != "fp32":
+        reasons.append("it is tested in fp32 only")
+    if cfg.compile:
+        reasons.append("it compiles the whole update itself; --compile is for the autograd implementation")
+    return "; ".join(reasons) or None
+
+
+def sparse_dropout_unsupported_reason(cfg: Any) -> Optional[str]:
+    reasons = []
+    if not cfg.dropout > 0:
+        reasons.append("the critics have no dropout (it changes only how DroQ's dropout masks are drawn)")
+    if cfg.compile:
+        reasons.append("--compile is for the autograd implementation")
+    return "; ".join(reasons) or None
+
+
+def unsupported_reason(name: str, cfg: Any) -> Optional[str]:
+    """Why the implementation `name` cannot run this config (a RunConfig), or None where it can."""
+    reason = {"fused": fused_unsupported_reason, "compiled": compiled_unsupported_reason,
+              "sparse-dropout": sparse_dropout_unsupported_reason}.get(name)
+    return reason(cfg) if reason is not None else None
+
+
 @dataclass(frozen=True)
 class KernelChoice:
-    """The implementation a run's update runs on: what was asked, what ran, and why it is autograd."""
+    """The implementation a run's update runs on: what was asked, what ran, and why (None when fused ran)."""
 
-    asked: str  # cfg.kernels: auto, fused or autograd
-    ran: str  # fused or autograd
-    why: Optional[str]  # why autograd ran (None when fused ran)
+    asked: str  # cfg.kernels: auto or an implementation's name
+    ran: str  # one of IMPLEMENTATIONS
+    why: Optional[str]  # why this one ran where auto picked it, or it was asked for or kept at resume
 
     @property
     def fused(self) -> bool:
@@ -71,12 +113,25 @@ class KernelChoice:
         return {"asked": self.asked, "ran": self.ran, "why": self.why}
 
 
-def resolve_kernels(cfg: Any) -> KernelChoice:
-    """`auto` resolved: fused wherever it supports the config. `fused` where it cannot is refused by
-    config.validate before any agent is built; here it raises ValueError."""
+def resolve_kernels(cfg: Any, recorded: Optional[str] = None) -> KernelChoice:
+    """What runs: the implementation `cfg.kernels` names, or for `auto` fused wherever it supports the
+    config, else autograd; an unsupported name is refused by config.validate before any agent is built
+    (here it raises ValueError).
+
+    `recorded` is what the run ran on before (status.json's agent.kernels.ran), given by a plain resume
+    (no --kernels): it is kept wherever it supports the config, whatever config.json's `kernels` says.
+    """
+    if recorded in IMPLEMENTATIONS and unsupported_reason(recorded, cfg) is None:
+        fresh = resolve_kernels(cfg)
+        if fresh.ran == recorded:
+            return fresh
+        return KernelChoice(cfg.kernels, recorded, "kept from the run's status.json at resume")
+    if cfg.kernels not in ("auto", "fused"):
+        unsupported = unsupported_reason(cfg.kernels, cfg)
+        if unsupported is not None:
+            raise ValueError(f"--kernels {cfg.kernels} cannot run this configuration: {unsupported}")
+        return KernelChoice(cfg.kernels, cfg.kernels, f"asked for with --kernels {cfg.kernels}")
     unsupported = fused_unsupported_reason(cfg)
-    if cfg.kernels == "autograd":
-        return KernelChoice(cfg.kernels, "autograd", "asked for with --kernels autograd")
     if unsupported is None:
         return KernelChoice(cfg.kernels, "fused", None)
     if cfg.kernels == "fused":

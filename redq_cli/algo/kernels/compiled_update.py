@@ -1,8 +1,8 @@
 """One environment step's whole update (Algorithm 1, lines 6-12) as compiled programs, Adam and polyak inside.
 
-A third implementation of `Agent.update(batches)` for the Algorithm-1 agents (SAC, REDQ, DroQ). It is
-built beside an agent, `WholeUpdate(agent)`, and called where the agent's `update` is; it reads and writes
-only the agent's own state, so checkpoints, resume and `state_dict` are unchanged:
+`--kernels compiled`: an implementation of `Agent.update(batches)` for the Algorithm-1 agents (SAC, REDQ,
+DroQ). It reads and writes only the agent's own state, so checkpoints, resume and `state_dict` are those
+of the autograd implementation (a run may switch between the two at resume):
 
 - the networks: `agent.policy`, `agent.critic_ensemble`, `agent.target_ensemble`, `agent.log_alpha`;
 - the optimizers' state: `agent.{critic,policy,alpha}_optimizer.state[p]` ("step", "exp_avg",
@@ -92,13 +92,12 @@ def adam_step_(params: Tensors, grads: Tensors, state: tuple[Tensors, Tensors, T
 class WholeUpdate(AutogradUpdate):
     """`update(batches)` of an Algorithm-1 agent (SAC, REDQ, DroQ; not CrossQ) as two compiled programs.
 
-    An update implementation beside agent.py's AutogradUpdate (whose parts it reuses: the next actions,
-    the target subset, the critic objective, the policy loss, polyak); built on an agent as
-    `WholeUpdate(agent)` and called as `update(batches)` or `WholeUpdate(agent)(batches)`. Not yet a
-    `--kernels` choice: bench/whole_update.py and bench/peers.py build it beside an agent.
+    `--kernels compiled`: make_agent builds it as the agent's implementation. Its parts come from agent.py's
+    AutogradUpdate (the next actions, the target subset, the critic objective, the policy loss, polyak);
+    `compile=False` (tests, bench/whole_update.py) runs the same two functions eagerly.
     """
 
-    name = "whole"
+    name = "compiled"
 
     def __init__(self, agent, compile: bool = True) -> None:
         if not agent.variant.target_networks:
@@ -154,3 +153,7 @@ class WholeUpdate(AutogradUpdate):
         return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": policy_loss}
 
     __call__ = update
+
+    def describe(self, choice) -> str:
+        return ("compiled: one env step's update as two torch.compile'd programs, written-out Adam and polyak "
+                f"inside (kernels/compiled_update.py); {choice.why}")
