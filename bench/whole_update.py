@@ -1,18 +1,20 @@
-"""The whole-update implementation (algo/kernels/compiled_update.py) beside the existing ones, same rounds.
+"""The update implementations (`--kernels` names) side by side on one learner, alternating rounds.
 
-    python bench/whole_update.py --algo sac --steps 100 --threads 1
-    python bench/whole_update.py --algo droq --steps 5 --threads 1 --rounds 5
+    python bench/whole_update.py --algo sac --steps 100 --threads 1 --learners auto,compiled
+    python bench/whole_update.py --algo droq --steps 5 --threads 1 --rounds 5 --learners auto,sparse-dropout,compiled
 
 Learners, each through redq_cli.train.bench.BenchLoop (act, env step, store, sample G minibatches,
-update) on LunarLander: `auto` (the default implementation: fused for SAC/REDQ, autograd for DroQ),
-`autograd` (the reference), `whole-eager` (WholeUpdate without compile: written-out Adam, autograd.grad)
-and `whole-compiled` (WholeUpdate through torch.compile; its compile lands in the untimed warm-up).
-Printed: env steps/s per learner (median over rounds) and the median of per-round ratios to `auto`.
+update) on LunarLander, one agent each built by make_agent: any `--kernels` value (`auto`, the default:
+fused for SAC/REDQ, autograd for DroQ; `autograd`, the reference; `fused`; `compiled`, the whole update
+through torch.compile, whose compile lands in the untimed warm-up; `sparse-dropout`, DroQ only) and
+`compiled-eager` (the compiled implementation's two functions run eagerly: written-out Adam, autograd.grad).
+Printed: env steps/s per learner (median over rounds) and the median of per-round ratios to the first.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import statistics
 
 import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
@@ -20,19 +22,20 @@ import torch
 
 from common import (add_learner_args, add_timing_args, default_steps, in_rotating_rounds, log, make_parser,
                     results_document, same_round_speedup)
+from redq_cli.algo.kernels import KERNELS
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.kernels.compiled_update import WholeUpdate
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps
 from redq_cli.train.session import apply_runtime_settings
 
-LEARNERS = ("auto", "autograd", "whole-eager", "whole-compiled")
+LEARNERS = (*KERNELS, "compiled-eager")
 
 
-class Driven:
-    """An agent whose `update` is a WholeUpdate, for BenchLoop (which calls act and update)."""
+class Eager:
+    """An agent whose `update` is the compiled implementation run eagerly, for BenchLoop (act and update)."""
 
-    def __init__(self, agent, compile: bool) -> None:
-        self.act, self.update = agent.act, WholeUpdate(agent, compile=compile)
+    def __init__(self, agent) -> None:
+        self.act, self.update = agent.act, WholeUpdate(agent, compile=False)
 
 
 def main(argv=None) -> int:
@@ -40,9 +43,13 @@ def main(argv=None) -> int:
     add_learner_args(p, env="lunar", algos=("sac", "droq", "redq"), precision=False)
     add_timing_args(p, rounds=5)
     p.add_argument("--warmup", type=int, default=3, help="untimed env steps per learner [default: 3]")
-    p.add_argument("--learners", default=",".join(LEARNERS), help=f"comma list of {', '.join(LEARNERS)}")
+    p.add_argument("--learners", default="auto,autograd,compiled",
+                   help=f"comma list of {', '.join(LEARNERS)}; ratios are to the first [default: auto,autograd,compiled]")
     args = p.parse_args(argv)
     names = args.learners.split(",")
+    unknown = set(names) - set(LEARNERS)
+    if unknown:
+        p.error(f"unknown learner(s) {', '.join(sorted(unknown))}: use {', '.join(LEARNERS)}")
     steps = args.steps or default_steps(20 if args.algo == "droq" else (args.G or 1))
 
     def config(kernels: str):
@@ -57,23 +64,25 @@ def main(argv=None) -> int:
     learners = {}
     for name in names:
         torch.manual_seed(0)
-        agent = make_agent(config("auto" if name == "auto" else "autograd"), loop.obs_dim, loop.act_dim, device)
-        learners[name] = agent if name in ("auto", "autograd") else Driven(agent, compile=name == "whole-compiled")
+        agent = make_agent(config("autograd" if name == "compiled-eager" else name), loop.obs_dim, loop.act_dim, device)
+        learners[name] = Eager(agent) if name == "compiled-eager" else agent
         log(f"warm-up {name}")
         time_steps(learners[name], loop, args.warmup)
     jobs = {name: (lambda learner=learner: time_steps(learner, loop, steps)) for name, learner in learners.items()}
     times = in_rotating_rounds(jobs, args.rounds, lambda r, res: log(
         f"round {r + 1}: " + ", ".join(f"{n} {steps / v[-1]:.1f}/s" for n, v in res.items())))
+    first = names[0]
     rows = {name: {"env_steps_per_s": round(steps / statistics.median(t), 2),
-                   "vs_auto": round(same_round_speedup(times["auto"], t), 3) if "auto" in times else None,
+                   "vs_first": round(same_round_speedup(times[first], t), 3),
                    "per_round_s": [round(x, 3) for x in t]} for name, t in times.items()}
     document = results_document({"algo": args.algo, "env": args.env, "steps": steps, "rounds": args.rounds,
-                                 "threads": torch.get_num_threads()}, learners=rows)
+                                 "threads": torch.get_num_threads(), "ratios_to": first,
+                                 "load": os.getloadavg()}, learners=rows)
     if args.json:
         print(json.dumps(document, indent=2))
     else:
         for name, row in rows.items():
-            print(f"{name:16s} {row['env_steps_per_s']:8.2f} env steps/s   x{row['vs_auto']} vs auto (same rounds)")
+            print(f"{name:16s} {row['env_steps_per_s']:8.2f} env steps/s   x{row['vs_first']} vs {first} (same rounds)")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""The whole-update implementation (algo/kernels/compiled_update.py) against the autograd reference.
+"""`--kernels compiled` (algo/kernels/compiled_update.py's WholeUpdate) against the autograd reference.
 
 From the same seed, the reference agent (`--kernels autograd`, `Agent.update`) and a second agent driven
 by `WholeUpdate` run UPDATES updates on the same minibatches; after every update their losses and all
@@ -10,7 +10,10 @@ weights (policy, critics, target critics, log alpha) and Adam's state are compar
 - the written-out Adam alone against torch.optim.Adam (fused) on random gradients: 1e-6.
 
 DroQ's dropout draws come from the global stream in the reference's order, so DroQ matching at all
-tolerances shows the random stream is consumed alike.
+tolerances shows the random stream is consumed alike. Then the choice itself: `--kernels compiled` builds
+it, refuses CrossQ, bf16 and --compile with one line (exit 2), is recorded in status.json, and a plain
+`redq resume` keeps the implementation status.json records while an explicit --kernels overrides it (an
+old run folder without the record resumes on what config.json asks, as before).
 """
 
 from __future__ import annotations
@@ -19,9 +22,13 @@ import numpy as np
 import pytest
 import torch
 
+import json
+
+from conftest import TINY, redq
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.config import PRESETS, resolve_config
 from redq_cli.algo.kernels.compiled_update import WholeUpdate, adam_state, adam_step_, adam_hyperparameters
+from redq_cli.errors import ConfigError
 from test_speed_paths import ACT, OBS, filled_buffer
 
 UPDATES = 3
@@ -72,11 +79,72 @@ def test_the_eager_whole_update_computes_the_reference_update(preset):
     assert_same(run(preset, whole=True), run(preset, whole=False), EAGER_TOL)
 
 
-@pytest.mark.slow
-def test_the_compiled_whole_update_computes_the_reference_update():
-    """DroQ: dropout draws inside the compiled programs (SAC's ops are a subset of DroQ's; compiling costs
-    minutes on two cores, so one preset)."""
-    assert_same(run("droq", whole=True, compile=True), run("droq", whole=False), COMPILED_TOL)
+@pytest.mark.slow  # compiling costs a minute or more per preset on two cores
+@pytest.mark.parametrize("preset", ["sac", "redq", "droq"])
+def test_the_compiled_whole_update_computes_the_reference_update(preset):
+    """DroQ: dropout draws inside the compiled programs; REDQ: the subset draws between them."""
+    assert_same(run(preset, whole=True, compile=True), run(preset, whole=False), COMPILED_TOL)
+
+
+def test_kernels_compiled_builds_the_whole_update_and_records_it():
+    cfg = resolve_config("sac", hidden=(32, 32), kernels="compiled")
+    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
+    assert type(agent.implementation) is WholeUpdate
+    assert agent.summary()["kernels"] == {"asked": "compiled", "ran": "compiled",
+                                          "why": "asked for with --kernels compiled"}
+    assert agent.update_path.startswith("compiled: ")
+    assert make_agent(resolve_config("sac", hidden=(32, 32)), OBS, ACT, torch.device("cpu")).kernel_choice.ran == "fused"
+
+
+@pytest.mark.parametrize("preset, extra, why", [("crossq", {}, "CrossQ"), ("sac", {"precision": "bf16"}, "fp32 only"),
+                                                ("droq", {"compile": True}, "--compile")])
+def test_kernels_compiled_refuses_what_it_cannot_run(preset, extra, why):
+    with pytest.raises(ConfigError, match=f"--kernels compiled cannot run this configuration: .*{why}"):
+        resolve_config(preset, kernels="compiled", **extra)
+
+
+def test_the_cli_refuses_compiled_crossq_in_one_line(tmp_path):
+    code, out, err = redq("train", "Pendulum-v1", "--algo", "crossq", "--kernels", "compiled", "--runs-dir",
+                          tmp_path, *TINY)
+    assert code == 2 and "--kernels compiled cannot run this configuration" in err
+    assert len(err.strip().splitlines()) == 1 and not any(tmp_path.iterdir())
+
+
+def recorded(run) -> dict:
+    return json.loads((run / "status.json").read_text())["agent"]["kernels"]
+
+
+def train_sac(runs_dir, *extra):
+    redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "270", "--save-every", "0", "--eval-every", "0",
+         "--name", "run", "--runs-dir", runs_dir, *TINY, *extra, check=True)
+    return runs_dir / "run"
+
+
+def test_a_plain_resume_keeps_the_recorded_implementation_and_kernels_overrides_it(tmp_path):
+    run = train_sac(tmp_path)
+    assert recorded(run)["ran"] == "fused"  # auto
+    status = json.loads((run / "status.json").read_text())
+    status["agent"]["kernels"]["ran"] = "autograd"  # as if `auto` had picked autograd when the run began
+    (run / "status.json").write_text(json.dumps(status))
+    redq("resume", run, "--steps", "280", "--quiet", check=True)
+    assert recorded(run) == {"asked": "auto", "ran": "autograd", "why": "kept from the run's status.json at resume"}
+    redq("resume", run, "--steps", "290", "--kernels", "fused", "--quiet", check=True)
+    assert recorded(run)["ran"] == "fused"
+    status = json.loads((run / "status.json").read_text())
+    del status["agent"]  # a run folder from before the record: config.json's `kernels` decides, as before
+    (run / "status.json").write_text(json.dumps(status))
+    redq("resume", run, "--steps", "300", "--quiet", check=True)
+    assert recorded(run)["ran"] == "fused" and json.loads((run / "config.json").read_text())["kernels"] == "fused"
+
+
+@pytest.mark.slow  # compiles in the training process
+def test_train_and_resume_on_kernels_compiled(tmp_path):
+    run = train_sac(tmp_path, "--kernels", "compiled")
+    assert recorded(run)["ran"] == "compiled"
+    redq("resume", run, "--steps", "290", "--quiet", check=True)
+    assert recorded(run)["ran"] == "compiled"
+    redq("resume", run, "--steps", "300", "--kernels", "autograd", "--quiet", check=True)
+    assert recorded(run)["ran"] == "autograd"  # the same checkpoint layout: a run may switch at resume
 
 
 def test_the_written_out_adam_is_torchs_adam():
