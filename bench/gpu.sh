@@ -56,6 +56,10 @@ one_bench sac-fp32             40 bipedal --algo sac --steps 300
 one_bench redq-bf16-compile    90 bipedal --algo redq --steps 20 --precision bf16 --compile
 REDQ_CUDA_GRAPHS=1 one_bench redq-bf16-compile-graphs 90 bipedal --algo redq --steps 20 --precision bf16 --compile
 REDQ_CUDA_GRAPHS=1 one_bench sac-fp32-compile-graphs  90 bipedal --algo sac --steps 300 --compile
+# the whole update as two compiled programs (--kernels compiled), plain and replayed as CUDA graphs
+one_bench sac-fp32-kernels-compiled 90 bipedal --algo sac --steps 300 --kernels compiled
+REDQ_CUDA_GRAPHS=1 one_bench sac-fp32-kernels-compiled-graphs 90 bipedal --algo sac --steps 300 --kernels compiled
+one_bench droq-fp32-sparse-dropout 60 bipedal --algo droq --steps 10 --kernels sparse-dropout
 
 left=$(( BUDGET - ($(date +%s) - START) ))
 if (( left > 30 )); then
@@ -68,13 +72,13 @@ else
 fi
 left=$(( BUDGET - ($(date +%s) - START) ))
 if (( left > 60 )); then
-  # redq-cli as it is and with its whole update compiled (algo/kernels/compiled_update.py), whose two
-  # programs REDQ_CUDA_GRAPHS=1 replays as CUDA graphs; CrossQ has no whole update (redq-cli only).
-  frameworks="redq-cli,redq-cli-whole"
+  # redq-cli on each learner's fastest implementation (bench/peers.py's BEST: --kernels compiled, whose two
+  # programs REDQ_CUDA_GRAPHS=1 replays as CUDA graphs, for SAC and REDQ) and on the default beside it.
+  frameworks="redq-cli"
   [[ "${GPU_SH_PEERS:-0}" == 1 ]] && frameworks+=",sb3,sbx"
-  echo "peers on $DEVICE ($frameworks, CUDA graphs for the whole update):"
+  echo "peers on $DEVICE ($frameworks; best implementation and auto; CUDA graphs for the compiled ones):"
   REDQ_CUDA_GRAPHS=1 timeout "$left" "$PY" "$ROOT/bench/peers.py" --device "$DEVICE" --frameworks "$frameworks" \
-    --rounds 3 --seconds 6 --out "$OUT_DIR/peers.json" 2> "$OUT_DIR/peers.err" | tee "$OUT_DIR/peers.txt"
+    --also-auto --rounds 3 --seconds 6 --out "$OUT_DIR/peers.json" 2> "$OUT_DIR/peers.err" | tee "$OUT_DIR/peers.txt"
   "$PY" -c "import json, sys; d = json.load(open(sys.argv[1])); [print(k, v) for k, v in d['env_steps_per_s'].items()]" \
     "$OUT_DIR/peers.json" 2>/dev/null || { echo "peers: failed or timed out"; tail -n 3 "$OUT_DIR/peers.err"; }
 else

@@ -3,7 +3,7 @@
     python bench/op_classes.py --algo sac --steps 50 --threads 1
     python bench/op_classes.py --algo droq --steps 4 --threads 1
 
-One learner (`auto`, the default implementation) runs --steps training steps of LunarLander through
+One learner (`--kernels`, by default `auto`) runs --steps training steps of LunarLander through
 redq_cli.train.bench.BenchLoop under torch.profiler (CPU, no stacks). Every aten operation's self time
 is put in one class:
 
@@ -31,6 +31,7 @@ import torch
 from torch.profiler import ProfilerActivity, profile
 
 from common import add_learner_args, add_timing_args, log, make_parser, results_document
+from redq_cli.algo.kernels import KERNELS
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps
 from redq_cli.train.session import apply_runtime_settings
@@ -53,7 +54,7 @@ def main(argv=None) -> int:
     p = make_parser(__doc__)
     add_learner_args(p, env="lunar", algos=("sac", "droq", "redq", "crossq"), precision=False)
     add_timing_args(p, rounds=None)
-    p.add_argument("--kernels", default="auto", choices=["auto", "autograd"], help="[default: auto]")
+    p.add_argument("--kernels", default="auto", choices=list(KERNELS), help="the implementation [default: auto]")
     args = p.parse_args(argv)
     cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
                                     threads=args.threads, kernels=args.kernels, rss_1m=False, steps=1000, warmup=0))

@@ -1,8 +1,13 @@
 """redq-cli against the peers a user would pick instead (SB3, SBX), side by side, one core each.
 
-    python bench/peers.py                                 # 5 rounds, all four learners, about 15-20 min
-    python bench/peers.py --rounds 2 --seconds 5 --learners sac,droq
+    python bench/peers.py                                 # 5 rounds, all four learners, about 12 min
+    python bench/peers.py --rounds 1 --seconds 2 --learners sac,droq          # a smoke run
+    python bench/peers.py --kernels sac=fused --also-auto  # another implementation, and the default beside it
     python bench/peers.py --setup-only                    # only create bench/.peers-venv
+
+redq-cli runs each learner on its fastest implementation (BEST below: a `--kernels` name, what was
+measured fastest side by side on a loaded machine, docs/performance.md); --kernels changes one, and
+--also-auto adds a redq-cli worker on the default (`auto`) beside it, for the gain over the default.
 
 The peers run in their own virtual environment, bench/.peers-venv (git-ignored), which this script
 creates on first use with `pip install` of stable-baselines3 and sbx-rl (and so jax, jaxlib, optax and
@@ -25,10 +30,12 @@ Writes bench/results/peers-<cpu>.json (or --out).
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
@@ -38,27 +45,38 @@ HERE = Path(__file__).resolve().parent
 PEERS_VENV = HERE / ".peers-venv"
 PEER_PACKAGES = ["stable-baselines3==2.9.2", "sbx-rl==0.28.0", "gymnasium[box2d]>=1.0"]
 WORKER = HERE / "peers_worker.py"
-FRAMEWORKS = {"sac": ["redq-cli", "redq-cli-whole", "sb3", "sbx"], "droq": ["redq-cli", "redq-cli-whole", "sbx"],
-              "crossq": ["redq-cli", "sbx"], "redq-n5-g5": ["redq-cli", "redq-cli-whole", "sbx"]}
-OURS, PEERS = ("redq-cli", "redq-cli-whole"), ("sb3", "sbx")
+FRAMEWORKS = {"sac": ["redq-cli", "sb3", "sbx"], "droq": ["redq-cli", "sbx"], "crossq": ["redq-cli", "sbx"],
+              "redq-n5-g5": ["redq-cli", "sbx"]}
+PEERS = ("sb3", "sbx")
+# redq-cli's fastest implementation per learner (`--kernels` names; CrossQ runs on autograd only).
+BEST = {"sac": "compiled", "droq": "sparse-dropout", "crossq": "auto", "redq-n5-g5": "compiled"}
 
 
 def parse_args(argv=None):
     p = make_parser(__doc__)
     p.add_argument("--learners", default=",".join(FRAMEWORKS), help=f"comma list of {', '.join(FRAMEWORKS)}")
     p.add_argument("--rounds", type=int, default=5, help="alternating rounds [default: 5]")
-    p.add_argument("--seconds", type=float, default=12.0, help="timed seconds per worker per round [default: 12]")
+    p.add_argument("--seconds", type=float, default=10.0, help="timed seconds per worker per round [default: 10]")
     p.add_argument("--core", type=int, default=0, help="the core every worker is pinned to [default: 0]")
     p.add_argument("--device", default="cpu", help="cpu or cuda, for every learner [default: cpu]")
-    p.add_argument("--frameworks", default="redq-cli,sb3,sbx",
-                   help="comma list of redq-cli, redq-cli-whole (the compiled whole update, "
-                        "algo/kernels/compiled_update.py), sb3, sbx [default: redq-cli,sb3,sbx]")
+    p.add_argument("--frameworks", default="redq-cli,sb3,sbx", help="comma list of redq-cli, sb3, sbx "
+                   "[default: redq-cli,sb3,sbx]")
+    p.add_argument("--kernels", default="", help="comma list of LEARNER=NAME: redq-cli's implementation for a "
+                   f"learner [default: {', '.join(f'{k}={v}' for k, v in BEST.items())}]")
+    p.add_argument("--also-auto", action="store_true", help="also run redq-cli on its default implementation "
+                   "(auto) where it is not the one chosen [default: off]")
     p.add_argument("--out", type=Path, default=None, help="result file [default: bench/results/peers-<cpu>.json]")
     p.add_argument("--setup-only", action="store_true", help="create bench/.peers-venv and stop")
     args = p.parse_args(argv)
     unknown = set(args.learners.split(",")) - set(FRAMEWORKS)
     if unknown:
         p.error(f"unknown learner(s) {', '.join(sorted(unknown))}: use {', '.join(FRAMEWORKS)}")
+    args.implementations = dict(BEST)
+    for item in filter(None, args.kernels.split(",")):
+        learner, _, name = item.partition("=")
+        if learner not in FRAMEWORKS or not name:
+            p.error(f"--kernels takes LEARNER=NAME with a learner of {', '.join(FRAMEWORKS)}, got {item!r}")
+        args.implementations[learner] = name
     return args
 
 
@@ -82,11 +100,11 @@ def uptime() -> str:
 class Worker:
     """One learner in its own process; `run(steps)` returns the seconds it took."""
 
-    def __init__(self, framework: str, learner: str, python: Path, core: int, device: str) -> None:
-        self.name = f"{framework}/{learner}"
+    def __init__(self, framework: str, learner: str, python: Path, core: int, device: str, kernels: str) -> None:
+        self.name = f"redq-cli:{kernels}/{learner}" if framework == "redq-cli" else f"{framework}/{learner}"
         pin = ["taskset", "-c", str(core)] if shutil.which("taskset") else []
         self.proc = subprocess.Popen([*pin, str(python), str(WORKER), "--framework", framework, "--learner", learner,
-                                      "--device", device],
+                                      "--device", device, "--kernels", kernels],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
         self.ready = self._reply()
 
@@ -118,45 +136,67 @@ def median(values):
 
 
 def summarise(rates: dict[str, list[float]], learners: list[str]) -> dict:
-    """Per learner and each of ours: ours / peer per round and their median."""
+    """Per learner and each redq-cli worker: ours / peer per round and their median."""
     summary = {}
     for learner in learners:
-        for us in OURS:
+        ours = [name for name in rates if name.startswith("redq-cli:") and name.endswith(f"/{learner}")]
+        for us in ours:
             for peer in PEERS:
-                ratios = [a / b for a, b in zip(rates.get(f"{us}/{learner}", []), rates.get(f"{peer}/{learner}", []))]
+                ratios = [a / b for a, b in zip(rates[us], rates.get(f"{peer}/{learner}", []))]
                 if ratios:
-                    summary[f"{learner}: {us} vs {peer}"] = {"per_round": [round(r, 3) for r in ratios],
-                                                             "median": round(median(ratios), 3)}
+                    summary[f"{us.split('/')[0]} vs {peer} ({learner})"] = {
+                        "per_round": [round(r, 3) for r in ratios], "median": round(median(ratios), 3)}
     return summary
+
+
+def worker_plan(args) -> list[tuple[str, str, str]]:
+    """(framework, learner, kernels) for every worker, in the order they start and first run."""
+    plan = []
+    for learner in args.learners.split(","):
+        for fw in FRAMEWORKS[learner]:
+            if fw not in args.frameworks.split(","):
+                continue
+            if fw != "redq-cli":
+                plan.append((fw, learner, "auto"))
+                continue
+            plan.append((fw, learner, args.implementations[learner]))
+            if args.also_auto and args.implementations[learner] != "auto":
+                plan.append((fw, learner, "auto"))
+    return plan
+
+
+def load_average() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    frameworks = args.frameworks.split(",")
-    python_peers = peers_python() if set(frameworks) - set(OURS) or args.setup_only else None
+    plan = worker_plan(args)
+    python_peers = peers_python() if any(fw in PEERS for fw, _, _ in plan) or args.setup_only else None
     if args.setup_only:
         print(python_peers)
         return 0
     from redq_cli.train.machine import cpu_model
 
     learners = args.learners.split(",")
-    pairs = [(fw, learner) for learner in learners for fw in FRAMEWORKS[learner] if fw in frameworks]
+    started = time.monotonic()
     workers: dict[str, Worker] = {}
     try:
-        for fw, learner in pairs:  # one at a time: warm-ups do not overlap
-            log(f"starting {fw}/{learner}")
-            worker = Worker(fw, learner, Path(sys.executable) if fw in OURS else python_peers, args.core,
-                            args.device)
+        for fw, learner, kernels in plan:  # one at a time: warm-ups (and compiles) do not overlap
+            log(f"starting {fw}/{learner}" + (f" on --kernels {kernels}" if fw == "redq-cli" else ""))
+            worker = Worker(fw, learner, Path(sys.executable) if fw == "redq-cli" else python_peers, args.core,
+                            args.device, kernels)
             workers[worker.name] = worker
+        warmed_up_s = time.monotonic() - started
         steps = {name: max(1, round(w.ready["steps_per_s"] * args.seconds)) for name, w in workers.items()}
         rates: dict[str, list[float]] = {name: [] for name in workers}
         loads = []
         names = list(workers)
         for r in range(args.rounds):
-            before = uptime()
+            before = {"uptime": uptime(), "loadavg": load_average()}
             for name in names[r % len(names):] + names[: r % len(names)]:
                 rates[name].append(steps[name] / workers[name].run(steps[name]))
-            loads.append({"before": before, "after": uptime()})
+            loads.append({"before": before, "after": {"uptime": uptime(), "loadavg": load_average()}})
             log(f"round {r + 1}/{args.rounds}: " + ", ".join(f"{n} {v[-1]:.1f}" for n, v in rates.items()))
     finally:
         for worker in workers.values():
@@ -165,15 +205,18 @@ def main(argv=None) -> int:
     cpu = cpu_model()
     settings = {"env": "LunarLander-v3 continuous", "batch_size": 256, "rounds": args.rounds,
                 "seconds_per_round": args.seconds, "core": args.core, "threads_per_learner": 1,
-                "device": args.device,
+                "device": args.device, "cpu": cpu, "redq_cli_ran": {n: w.ready["kernels"] for n, w in workers.items()
+                                                                    if n.startswith("redq-cli:")},
+                "warm_up_s": round(warmed_up_s, 1), "total_s": round(time.monotonic() - started, 1),
                 "steps_per_round": steps, "command": "python bench/peers.py " + " ".join(argv or sys.argv[1:])}
     document = results_document(settings, peers={n: w.ready for n, w in workers.items()},
                                 env_steps_per_s={n: [round(v, 2) for v in vals] for n, vals in rates.items()},
                                 ratios=summary, load=loads)
     slug = re.sub(r"[^a-z0-9]+", "-", cpu.lower()).strip("-") or "cpu"
     path = write_json(args.out or HERE / "results" / f"peers-{slug}.json", document)
+    print(f"{cpu}; load average before the first round {loads[0]['before']['loadavg'] if loads else '?'}")
     for key, value in summary.items():
-        print(f"{key:36s} median {value['median']:.2f}  per round {value['per_round']}")
+        print(f"{key:44s} median {value['median']:.2f}  per round {value['per_round']}")
     log(f"wrote {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
     return 0
 

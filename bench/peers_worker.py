@@ -53,7 +53,7 @@ def one_thread() -> None:
 class RedqCli:
     """This project's training step, as `redq bench` times it (redq_cli.train.bench.BenchLoop)."""
 
-    def __init__(self, settings: dict, seed: int, device: str, whole_update: bool = False) -> None:
+    def __init__(self, settings: dict, seed: int, device: str, kernels: str = "auto") -> None:
         sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         import torch
 
@@ -61,28 +61,21 @@ class RedqCli:
         from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, finish
         from redq_cli.train.session import apply_runtime_settings
 
-        if whole_update:
-            settings = {**settings, "kernels": "autograd"}
         opts = BenchOptions(env="lunar", steps=200_000, warmup=0, prefill=PREFILL, seed=seed, rss_1m=False,
-                            threads=1, device=device, **settings)
+                            threads=1, device=device, kernels=kernels, **settings)
         cfg = bench_config(opts)
         apply_runtime_settings(cfg.threads)
         torch.manual_seed(seed)
         self.loop = BenchLoop(cfg, torch.device(device))
         self.agent = make_agent(cfg, self.loop.obs_dim, self.loop.act_dim, torch.device(device))
         self.finish = finish
-        self.learner = self.agent
-        if whole_update:  # the whole update compiled (algo/kernels/compiled_update.py), on the same agent
-            from redq_cli.algo.kernels.compiled_update import WholeUpdate
-
-            self.learner = argparse.Namespace(act=self.agent.act, update=WholeUpdate(self.agent, compile=True))
-        self.describe = {"kernels": "whole-update compiled" if whole_update else self.agent.kernel_choice.ran, "torch": torch.__version__,
+        self.describe = {"kernels": self.agent.kernel_choice.ran, "torch": torch.__version__,
                          "threads": torch.get_num_threads(), "update_path": self.agent.update_path}
 
     def train(self, steps: int) -> None:
         result = None
         for _ in range(steps):
-            result = self.loop.training_step(self.learner)
+            result = self.loop.training_step(self.agent)
         self.finish(result, self.loop.device)
 
 
@@ -119,19 +112,18 @@ class StableBaselines:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--framework", required=True, choices=["redq-cli", "redq-cli-whole", "sb3", "sbx"],
-                   help="redq-cli-whole: redq-cli with the compiled whole update (not CrossQ)")
+    p.add_argument("--framework", required=True, choices=["redq-cli", "sb3", "sbx"])
     p.add_argument("--learner", required=True, choices=sorted(LEARNERS))
+    p.add_argument("--kernels", default="auto", help="redq-cli: its --kernels implementation [default: auto]")
     p.add_argument("--warmup-steps", type=int, default=20, help="untimed training steps after the prefill")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="cpu or cuda (SBX: the device JAX finds) [default: cpu]")
     args = p.parse_args(argv)
-    settings = LEARNERS[args.learner].get("redq-cli" if args.framework == "redq-cli-whole" else args.framework)
+    settings = LEARNERS[args.learner].get(args.framework)
     if settings is None:
         raise SystemExit(f"{args.framework} has no {args.learner}")
     one_thread()
-    learner = RedqCli(settings, args.seed, args.device, args.framework == "redq-cli-whole") \
-        if args.framework.startswith("redq-cli") else \
+    learner = RedqCli(settings, args.seed, args.device, args.kernels) if args.framework == "redq-cli" else \
         StableBaselines(args.framework, settings, args.seed, args.device)
     start = time.perf_counter()
     learner.train(args.warmup_steps)

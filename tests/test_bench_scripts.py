@@ -7,6 +7,7 @@ import json
 import sys
 
 import numpy as np
+import pytest
 
 from conftest import ROOT
 from redq_cli.algo.config import resolve_config
@@ -107,17 +108,32 @@ def test_peers_ratios_are_taken_within_each_round_and_every_listed_learner_has_a
     import peers
     import peers_worker
 
-    rates = {"redq-cli/sac": [10.0, 20.0, 30.0], "sbx/sac": [20.0, 10.0, 30.0], "sb3/sac": [5.0, 10.0, 10.0],
-             "redq-cli-whole/sac": [40.0, 40.0, 40.0]}
+    rates = {"redq-cli:compiled/sac": [10.0, 20.0, 30.0], "sbx/sac": [20.0, 10.0, 30.0], "sb3/sac": [5.0, 10.0, 10.0],
+             "redq-cli:auto/sac": [40.0, 40.0, 40.0]}
     summary = peers.summarise(rates, ["sac"])
-    assert summary["sac: redq-cli vs sbx"] == {"per_round": [0.5, 2.0, 1.0], "median": 1.0}
-    assert summary["sac: redq-cli vs sb3"]["median"] == 2.0  # ratios 2, 2, 3
-    assert summary["sac: redq-cli-whole vs sbx"]["per_round"] == [2.0, 4.0, 1.333]
-    assert "sac: redq-cli-whole vs sb3" in summary and len(summary) == 4
+    assert summary["redq-cli:compiled vs sbx (sac)"] == {"per_round": [0.5, 2.0, 1.0], "median": 1.0}
+    assert summary["redq-cli:compiled vs sb3 (sac)"]["median"] == 2.0  # ratios 2, 2, 3
+    assert summary["redq-cli:auto vs sbx (sac)"]["per_round"] == [2.0, 4.0, 1.333]
+    assert "redq-cli:auto vs sb3 (sac)" in summary and len(summary) == 4
     for learner, frameworks in peers.FRAMEWORKS.items():
         for framework in frameworks:
-            recipe = peers_worker.LEARNERS[learner].get("redq-cli" if framework.startswith("redq-cli") else framework)
+            recipe = peers_worker.LEARNERS[learner].get(framework)
             assert recipe is not None, (learner, framework)
+
+
+def test_peers_runs_each_learner_on_an_implementation_that_supports_it():
+    import peers
+    import peers_worker
+
+    for learner, kernels in peers.BEST.items():
+        recipe = peers_worker.LEARNERS[learner]["redq-cli"]
+        resolve_config(recipe["algo"], kernels=kernels, **{k: v for k, v in recipe.items() if k != "algo"})
+    plan = peers.worker_plan(peers.parse_args(["--learners", "sac,crossq", "--also-auto", "--kernels", "sac=fused"]))
+    assert plan == [("redq-cli", "sac", "fused"), ("redq-cli", "sac", "auto"), ("sb3", "sac", "auto"),
+                    ("sbx", "sac", "auto"), ("redq-cli", "crossq", "auto"), ("sbx", "crossq", "auto")]
+    with pytest.raises(SystemExit):
+        peers.parse_args(["--kernels", "walker=fused"])
+
     # the nearest peer of REDQ N5 G5: SAC with 5 critics, 5 gradient steps and one policy step per 5
     sbx_redq = peers_worker.LEARNERS["redq-n5-g5"]["sbx"]
     assert (sbx_redq["gradient_steps"], sbx_redq["policy_delay"], sbx_redq["policy_kwargs"]["n_critics"]) == (5, 5, 5)
