@@ -58,36 +58,30 @@ IMPLEMENTATIONS = ("fused", "autograd", "compiled", "sparse-dropout")  # what ca
 KERNELS = ("auto", *IMPLEMENTATIONS)  # what --kernels accepts
 
 
+def _reasons(*checks: tuple[bool, str]) -> Optional[str]:
+    """The reasons whose condition holds, joined; None when none does."""
+    return "; ".join(reason for holds, reason in checks if holds) or None
+
+
 def fused_unsupported_reason(cfg: Any) -> Optional[str]:
     """Why the fused implementation cannot run this config (a RunConfig), or None where it can."""
-    reasons = []
-    if cfg.batch_renorm:
-        reasons.append("batch renormalization (CrossQ) has no hand-written backward")
-    if cfg.dropout > 0 or cfg.layer_norm:
-        reasons.append("critics with dropout or LayerNorm (DroQ) have no hand-written backward")
-    if cfg.compile:
-        reasons.append("--compile runs the plain autograd ops, which torch.compile fuses itself")
-    return "; ".join(reasons) or None
+    return _reasons(
+        (cfg.batch_renorm, "batch renormalization (CrossQ) has no hand-written backward"),
+        (cfg.dropout > 0 or cfg.layer_norm, "critics with dropout or LayerNorm (DroQ) have no hand-written backward"),
+        (cfg.compile, "--compile runs the plain autograd ops, which torch.compile fuses itself"))
 
 
 def compiled_unsupported_reason(cfg: Any) -> Optional[str]:
-    reasons = []
-    if cfg.batch_renorm:
-        reasons.append("CrossQ (no target critics) has no compiled whole update")
-    if cfg.precision != "fp32":
-        reasons.append("it is tested in fp32 only")
-    if cfg.compile:
-        reasons.append("it compiles the whole update itself; --compile is for the autograd implementation")
-    return "; ".join(reasons) or None
+    return _reasons(
+        (cfg.batch_renorm, "CrossQ (no target critics) has no compiled whole update"),
+        (cfg.precision != "fp32", "it is tested in fp32 only"),
+        (cfg.compile, "it compiles the whole update itself; --compile is for the autograd implementation"))
 
 
 def sparse_dropout_unsupported_reason(cfg: Any) -> Optional[str]:
-    reasons = []
-    if not cfg.dropout > 0:
-        reasons.append("the critics have no dropout (it changes only how DroQ's dropout masks are drawn)")
-    if cfg.compile:
-        reasons.append("--compile is for the autograd implementation")
-    return "; ".join(reasons) or None
+    return _reasons(
+        (not cfg.dropout > 0, "the critics have no dropout (it changes only how DroQ's dropout masks are drawn)"),
+        (cfg.compile, "--compile is for the autograd implementation"))
 
 
 def unsupported_reason(name: str, cfg: Any) -> Optional[str]:
