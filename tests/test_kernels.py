@@ -26,7 +26,9 @@ from redq_cli.algo.agent import AutogradUpdate
 from redq_cli.algo.kernels.fused_update import FusedUpdate
 from redq_cli.algo.make_agent import UPDATE_IMPLEMENTATIONS, make_agent
 from redq_cli.algo.config import PRESETS, ConfigError, RunConfig, resolve_config
-from redq_cli.algo.kernels import fused_unsupported_reason, resolve_kernels
+from redq_cli.algo.kernels import IMPLEMENTATIONS, fused_unsupported_reason, resolve_kernels
+from redq_cli.algo.kernels.compiled_update import WholeUpdate
+from redq_cli.algo.kernels.sparse_dropout import SparseDropoutUpdate
 from redq_cli.algo.kernels import speed
 from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble
 from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
@@ -109,9 +111,12 @@ def test_a_preset_the_fused_implementation_does_not_support_runs_and_records_aut
 
 def test_each_kernels_value_names_its_implementation_class():
     """The seam: `--kernels` resolves to a name, the name to one class (no method replaced on an instance)."""
-    assert UPDATE_IMPLEMENTATIONS == {"autograd": AutogradUpdate, "fused": FusedUpdate}
-    for kernels, expected in (("fused", FusedUpdate), ("autograd", AutogradUpdate), ("auto", FusedUpdate)):
-        agent = make_agent(preset_cfg("sac", kernels=kernels), OBS, ACT, torch.device("cpu"))
+    assert set(UPDATE_IMPLEMENTATIONS) == set(IMPLEMENTATIONS)
+    assert all(cls.name == name for name, cls in UPDATE_IMPLEMENTATIONS.items())
+    cases = [("sac", "fused", FusedUpdate), ("sac", "autograd", AutogradUpdate), ("sac", "auto", FusedUpdate),
+             ("sac", "compiled", WholeUpdate), ("droq", "sparse-dropout", SparseDropoutUpdate)]
+    for preset, kernels, expected in cases:
+        agent = make_agent(preset_cfg(preset, kernels=kernels), OBS, ACT, torch.device("cpu"))
         assert type(agent.implementation) is expected and agent.kernel_choice.ran == expected.name
         assert type(agent.critic_ensemble) is expected.critic_class
         assert type(agent.target_ensemble) is expected.critic_class
