@@ -44,7 +44,8 @@ def main(argv=None) -> int:
     add_timing_args(p, rounds=5)
     p.add_argument("--warmup", type=int, default=3, help="untimed env steps per learner [default: 3]")
     p.add_argument("--learners", default="auto,autograd,compiled",
-                   help=f"comma list of {', '.join(LEARNERS)}; ratios are to the first [default: auto,autograd,compiled]")
+                   help=f"comma list of {', '.join(LEARNERS)}; ratios are to the first "
+                        "[default: auto,autograd,compiled]")
     args = p.parse_args(argv)
     names = args.learners.split(",")
     unknown = set(names) - set(LEARNERS)

@@ -93,7 +93,8 @@ def test_kernels_compiled_builds_the_whole_update_and_records_it():
     assert agent.summary()["kernels"] == {"asked": "compiled", "ran": "compiled",
                                           "why": "asked for with --kernels compiled"}
     assert agent.update_path.startswith("compiled: ")
-    assert make_agent(resolve_config("sac", hidden=(32, 32)), OBS, ACT, torch.device("cpu")).kernel_choice.ran == "fused"
+    default = make_agent(resolve_config("sac", hidden=(32, 32)), OBS, ACT, torch.device("cpu"))
+    assert default.kernel_choice.ran == "fused"  # compiled is opt-in
 
 
 @pytest.mark.parametrize("preset, extra, why", [("crossq", {}, "CrossQ"), ("sac", {"precision": "bf16"}, "fp32 only"),

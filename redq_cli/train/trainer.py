@@ -86,8 +86,7 @@ class Trainer:
     """One run's env, agent, buffer and counters; `run` gets its session's listeners and stop flag."""
 
     def __init__(self, cfg: RunConfig, run_dir: Optional[Path] = None, recorded_kernels: Optional[str] = None) -> None:
-        """Build env, agent and buffer; with `run_dir`, also attach the run folder (see `attach`).
-        `recorded_kernels`: a plain resume's implementation from status.json (make_agent)."""
+        """Build env, agent and buffer (a plain resume's `recorded_kernels`: make_agent); with `run_dir`, attach it."""
         self.cfg = cfg
         self.device = pick_device(cfg.device)
         self.env = make_env(cfg.env_id, cfg.env_kwargs)
