@@ -236,6 +236,10 @@ ATTACKS = [
            check=playable_or_absent("videos", ".mp4"), limits={"RLIMIT_FSIZE": 2**20}),
     # concurrent writers lose work
     Attack("four evals at once", "concurrency", nothing, EVAL, copies=4, check=eval_lines(4)),
+    # the same race made likely: each of four processes records ten results as fast as it can
+    Attack("four processes recording ten evals each", "concurrency", nothing,
+           api_call("for _ in range(10): api.evaluate(run, episodes=1, max_steps=1, record=True)"), copies=4,
+           check=eval_lines(40)),
     Attack("two renders at once", "concurrency", nothing, RENDER, copies=2, check=distinct_outputs("videos", ".mp4", 2)),
     Attack("two strips at once", "concurrency", nothing, ["render", "{run}", "--frames", "--max-steps", "20"],
            copies=2, check=distinct_outputs("frames", ".png", 2)),

@@ -21,11 +21,18 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# One thread per attacked process: the attacks test behaviour, not speed, and on a small shared machine
+# torch's default of one thread per core only makes the processes of one attack fight each other. Set
+# before torch is imported, so that the forked children (bench/forked.py) inherit it too.
+ONE_THREAD = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+os.environ.update(ONE_THREAD)
 sys.path.insert(0, str(ROOT / "tests"))
 
 from hostile import edit_json, lab, latest_checkpoint, make_small_run, snapshot  # noqa: E402
 sys.path.insert(0, str(ROOT / "bench"))
 from attack_classes import ATTACKS as SECOND_PASS, Attack, write_template_config  # noqa: E402
+from attack_results import record  # noqa: E402
+from forked import Forked, warm  # noqa: E402
 
 
 def fifo(path: Path) -> None:
@@ -130,14 +137,21 @@ def _limits(limits: dict):
     return apply
 
 
-def _start(argv: list[str], cwd: Path, spec: Attack) -> subprocess.Popen:
-    env = {**os.environ, **spec.env}
+FRESH = False  # --fresh: every command in a new interpreter (the imports paid each time)
+
+
+def _start(argv: list[str], cwd: Path, spec: Attack):
+    env = {**os.environ, **ONE_THREAD, **spec.env}
+    if not (FRESH or argv[0] == "sweep" or (spec.signal_after or ("",))[0] == "start"):
+        return Forked(argv, str(cwd), env, _limits(spec.limits))
     if argv[0] == "python":
         full = [sys.executable, "-c", argv[1], *argv[2:]]
     else:
         full = [sys.executable, "-m", "redq_cli", *argv]
+    # A session of its own, so that a hang is ended with everything it started (a sweep's workers hold
+    # the output pipe too: killing the sweep alone would leave communicate() waiting for them).
     return subprocess.Popen(full, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-                            preexec_fn=_limits(spec.limits))
+                            preexec_fn=_limits(spec.limits), start_new_session=True)
 
 
 def _signal_when(proc: subprocess.Popen, spec: Attack, runs: Path, timeout: float) -> None:
@@ -157,12 +171,18 @@ def _finish(proc: subprocess.Popen, timeout: float) -> dict:
         text, _ = proc.communicate(timeout=timeout)
         return {"exit": proc.returncode, "text": text}
     except subprocess.TimeoutExpired:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # the process and whatever it started
+        except ProcessLookupError:
+            pass
         proc.kill()
         proc.communicate()
         return {"exit": None, "text": f"no answer within {timeout:.0f} s"}
 
 
 def run_attack(template: Path, spec: Attack, timeout: float) -> dict:
+    if spec.command[0] == "sweep":  # a sweep trains in spawned workers, each a fresh interpreter: slower to answer
+        timeout *= 3
     with tempfile.TemporaryDirectory() as tmp:
         run, outside = lab(template, Path(tmp))
         write_template_config(run)
@@ -201,10 +221,27 @@ def run_attack(template: Path, spec: Attack, timeout: float) -> dict:
         lines = [line for line in text.splitlines() if line.strip()]
         said = [line for line in lines if line.startswith(("warning:", "error:"))]
         last = (said or lines)[-1:] or [""]
-        return {"attack": spec.name, "class": spec.klass, "command": spec.command[0], "held": not problems,
+        return {"attack": spec.name, "class": spec.klass, "command": spec.command[0], "does": does(spec),
+                "held": not problems,
                 "problems": sorted(set(problems), key=problems.index), "exit": results[0]["exit"],
                 "seconds": round(time.monotonic() - start, 1),
                 "last_line": last[0].replace(str(Path(tmp)), "…")[:200]}
+
+
+def does(spec: Attack) -> str:
+    """What the attack runs, in words a reader can repeat: the command line (the API's code for the API)."""
+    if spec.command[0] == "python":
+        code = [line.strip() for line in spec.command[1].splitlines() if line.strip()]
+        body = code[code.index("try:") + 1] if "try:" in code else code[-1]
+        said = f"python: {body}"
+    else:
+        said = "redq " + " ".join(spec.command)
+    extra = [f"{spec.copies} at once"] if spec.copies > 1 else []
+    extra += [f"limits {spec.limits}"] if spec.limits else []
+    extra += [f"signal {signal.Signals(spec.signal_after[1]).name} at {spec.signal_after[0]}"] \
+        if spec.signal_after else []
+    extra += ["then redq " + " ".join(spec.then)] if spec.then else []
+    return "; ".join([said, *extra])
 
 
 def main() -> None:
@@ -217,14 +254,27 @@ def main() -> None:
     parser.add_argument("--second-pass", action="store_true", help="only the second pass's classes (issue 25)")
     parser.add_argument("--first", type=int, default=0, help="only the first N of the selected attacks (0: all)")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds per attack before it counts as a hang")
+    parser.add_argument("--fresh", action="store_true",
+                        help="start every command in a new interpreter instead of forking a warmed one "
+                             "(bench/forked.py); slower by the imports, about 2 s an attack on an idle machine")
+    parser.add_argument("--commit", default="", help="the attacked code's commit, where PYTHONPATH names an "
+                        "exported tree (git archive) rather than a checkout")
+    parser.add_argument("--start-at", default="", help="skip the selected attacks before the one of this name")
+    parser.add_argument("--merge", action="store_true", help="replace only these attacks' results in --json's "
+                        "pass (a rerun of some attacks keeps the others)")
     args = parser.parse_args()
+    global FRESH
+    FRESH = args.fresh
     specs = [Attack(name, "run folder as a sandbox (first pass)", object_npz if setup == "object-npz" else setup,
                     command) for name, setup, command in ATTACKS] + SECOND_PASS
     specs = [s for s in specs if (args.only in s.name or args.only in s.klass)
              and not (args.second_pass and s.klass.endswith("(first pass)"))]
     specs = specs[:args.first] if args.first else specs
+    if args.start_at:
+        specs = specs[[s.name for s in specs].index(args.start_at):]
     with tempfile.TemporaryDirectory() as tmp:
         template = make_small_run(Path(tmp))
+        warm()
         results = []
         for spec in specs:
             results.append(run_attack(template, spec, args.timeout))
@@ -232,22 +282,9 @@ def main() -> None:
             print(f"{'held ' if r['held'] else 'BROKE'}  {r['attack']:<45} exit {r['exit']}  "
                   f"{', '.join(r['problems'])}  | {r['last_line']}", flush=True)
             if args.json:  # after each attack: a long campaign cut short still records what it found
-                record(args.json, args.label, results)
+                record(args.json, args.label, results, args.commit, args.merge)
     held = sum(r["held"] for r in results)
     print(f"{held} held, {len(results) - held} broke, of {len(results)} attacks")
-
-
-def record(path: Path, label: str, results: list[dict]) -> None:
-    """Put `results` under passes[label] of the JSON file (and at its top level for 'after')."""
-    doc = json.loads(path.read_text()) if path.exists() else {}
-    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True).stdout.strip()
-    held = sum(r["held"] for r in results)
-    entry = {"commit": commit, "held": held, "broke": len(results) - held, "results": results}
-    doc.setdefault("passes", {})[label] = entry
-    if label == "after":
-        doc.update(held=held, broke=len(results) - held, results=results)
-    path.write_text(json.dumps(doc, indent=1))
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import common
-from redq_cli.runs.files import default_run_name
+from redq_cli.runs.folders import default_run_name
 from redq_cli.sweep.estimate import cpu_name, measure_rate, rate_key
 from redq_cli.sweep.grid import preset_configs
 

@@ -86,7 +86,7 @@ def test_rotating_rounds_change_the_order_and_speedups_pair_runs_of_one_round():
 def test_study_rates_predicts_each_records_hours_and_its_error_on_the_same_cpu(tmp_path):
     """bench/study_rates.py: predicted hours = steps after the warm-up / rate; the error only on one CPU."""
     import study_rates
-    from redq_cli.runs.files import default_run_name
+    from redq_cli.runs.folders import default_run_name
     from redq_cli.sweep.grid import preset_configs
 
     configs = study_rates.distinct_configs("lunar", 1)

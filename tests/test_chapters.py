@@ -9,7 +9,7 @@ import pytest
 
 from conftest import redq
 from redq_cli.algo.config import RunConfig
-from redq_cli.runs.files import default_run_name
+from redq_cli.runs.folders import default_run_name
 from redq_cli.sweep.command import preset_configs
 from redq_cli.sweep.estimate import RATES_FILE, cpu_name, estimate_sweep, rate_key
 from redq_cli.sweep.grid import chapter_of

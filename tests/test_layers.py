@@ -131,7 +131,8 @@ def test_algo_and_runs_load_no_rendering_plotting_video_or_cluster_library():
 
 TORCH_FREE = [
     "algo/kernels/__init__.py", "algo/config.py",
-    "runs/records.py", "runs/paths.py", "runs/files.py",
+    "runs/records.py", "runs/paths.py", "runs/durable.py", "runs/reading.py", "runs/folders.py",
+    "runs/csv_logs.py",
     "analysis/listing.py", "api.py",
     *sorted(str(p.relative_to(PACKAGE)) for p in (PACKAGE / "cli").glob("*.py")),
 ]

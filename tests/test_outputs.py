@@ -103,7 +103,7 @@ def test_a_fifo_as_eval_results_is_refused_not_waited_on(room):
 
 def test_outputs_finishing_at_once_get_distinct_names_and_none_is_replaced(tmp_path):
     from redq_cli.errors import RunError
-    from redq_cli.runs.files import write_new
+    from redq_cli.runs.durable import write_new
 
     (tmp_path / "out.png").write_bytes(b"the user's")
     names: list[Path] = []

@@ -11,7 +11,8 @@ import pytest
 from redq_cli.analysis.curves import trailing_mean
 from redq_cli.returns import RETURN_WINDOW, recent_mean
 from redq_cli.formatting import format_optional, hms, now_iso, parse_iso
-from redq_cli.runs.files import numbered_path, unique_run_dir
+from redq_cli.runs.durable import numbered_path
+from redq_cli.runs.folders import unique_run_dir
 from redq_cli.sweep.view import OverviewRow
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from conftest import assert_same_run, copy_run, redq
 from redq_cli.algo.config import RunConfig
-from redq_cli.runs.files import default_run_name
+from redq_cli.runs.folders import default_run_name
 from redq_cli.sweep.planning import plan_sweep
 
 RECORDS = ["config.json", "episodes.csv", "evals.csv", "status.json"]

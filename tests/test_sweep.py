@@ -18,7 +18,7 @@ import pytest
 
 from conftest import ROOT, redq
 from redq_cli.algo.config import ConfigError, resolve_config
-from redq_cli.runs.files import default_run_name
+from redq_cli.runs.folders import default_run_name
 from redq_cli.train.session import start_run
 from redq_cli.sweep.command import default_sweep_name, preset_configs
 from redq_cli.sweep.grid import parse_seeds

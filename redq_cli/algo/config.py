@@ -21,7 +21,7 @@ from redq_cli.algo.fields import AtResume, InSweep, format_alpha, parse_alpha, p
 from redq_cli.algo.fields import HIDDEN_SETS, setting, spec_of
 from redq_cli.algo.presets import DEFAULT_RENORM_WARMUP, ID_LABELS, PRESETS, Preset, experiment_id
 from redq_cli.algo.validation import validate
-from redq_cli.checks import is_integer, is_number
+from redq_cli.checks import need_type
 from redq_cli import __version__
 from redq_cli.errors import ConfigError, NewerFormat
 
@@ -192,7 +192,7 @@ class RunConfig:
                                   f"(unknown key(s) {', '.join(sorted(unknown))}); upgrade redq-cli to use this run")
             raise ConfigError(f"unknown key(s) {', '.join(sorted(unknown))}")
         hints = typing.get_type_hints(cls)
-        kwargs = {name: _typed(name, data[name], hints[name]) for name in fields if name in data}
+        kwargs = {name: need_type(data[name], hints[name], name, ConfigError) for name in fields if name in data}
         cfg = cls(**kwargs)
         if cfg.algo not in PRESETS:
             raise ConfigError(f"unknown algo {cfg.algo!r}")
@@ -214,41 +214,6 @@ def newer_writer(data: dict[str, Any]) -> Optional[str]:
 
 # Keys config.json holds beside the fields: derived or provenance, never read back into a RunConfig.
 RECORD_KEYS = {"experiment_id", "command", "versions", "created_at", "resume_overrides"}
-
-
-def _typed(name: str, value: Any, hint: Any) -> Any:
-    """`value` as field `name` of type `hint` holds it, or ConfigError (bool is not an int here)."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is typing.Union and type(None) in args:  # Optional[X]
-        return None if value is None else _typed(name, value, next(a for a in args if a is not type(None)))
-    if hint is bool:
-        ok = isinstance(value, bool)
-    elif hint is int:
-        ok = is_integer(value)
-    elif hint is float:
-        ok = is_number(value)
-        value = float(value) if ok else value
-    elif hint is str:
-        ok = isinstance(value, str)
-    elif origin is tuple:  # tuple[int, ...] or tuple[float, float], stored as a JSON list
-        kinds = [args[0]] * len(value) if len(args) == 2 and args[1] is Ellipsis else list(args)
-        ok = isinstance(value, (list, tuple)) and len(kinds) == len(value) and all(
-            (is_number if kind is float else is_integer)(v) for v, kind in zip(value, kinds))
-        value = tuple(kind(v) for v, kind in zip(value, kinds)) if ok else value
-    elif origin is dict:
-        ok = isinstance(value, dict)
-    else:
-        raise TypeError(f"RunConfig.{name}: no parser for {hint}")
-    if not ok:
-        raise ConfigError(f"{name} must be {_type_name(hint)}, got {value!r}")
-    return value
-
-
-def _type_name(hint: Any) -> str:
-    if typing.get_origin(hint) is tuple:
-        args = typing.get_args(hint)
-        return "a list of integers" if args[-1] is Ellipsis and args[0] is int else f"a list of {len(args)} numbers"
-    return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(hint, "an object")
 
 
 TUPLE_FIELDS = {"policy_hidden": int, "critic_hidden": int, "adam_betas": float}  # JSON lists -> tuples of these
@@ -325,7 +290,7 @@ def check_field_types(cfg: RunConfig) -> None:
     called damaged by every later command."""
     hints = typing.get_type_hints(RunConfig)
     for f in dataclasses.fields(RunConfig):
-        setattr(cfg, f.name, _typed(f.name, getattr(cfg, f.name), hints[f.name]))
+        setattr(cfg, f.name, need_type(getattr(cfg, f.name), hints[f.name], f.name, ConfigError))
 
 
 def resume_config(saved: RunConfig, overrides: dict[str, Any]) -> RunConfig:

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import Any
+
+from redq_cli import checks
 
 from redq_cli.algo.kernels import KERNELS, fused_unsupported_reason
 from redq_cli.errors import ConfigError
@@ -15,9 +18,7 @@ MAX_THREADS = 1024
 
 def validate(cfg: Any) -> None:
     """Every rule a RunConfig must meet, each a one-line ConfigError naming the flag to change."""
-    def need(cond: bool, message: str) -> None:
-        if not cond:
-            raise ConfigError(message)
+    need = partial(checks.need, error=ConfigError)  # need(condition, message): the rule's one-line ConfigError
 
     for flag, value in (("--lr", cfg.lr), ("--gamma", cfg.gamma), ("--tau", cfg.tau), ("dropout", cfg.dropout),
                         ("--alpha", cfg.alpha if cfg.alpha is not None else 1.0)):

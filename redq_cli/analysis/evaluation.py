@@ -26,7 +26,7 @@ from redq_cli.algo.envs import cut_episodes, make_env, reward_threshold
 from redq_cli.analysis.policy import check_counts, choose_run, episode_seeds, load_policy, play
 from redq_cli.analysis.q_bias import BiasStats, ensemble_q, q_bias
 from redq_cli.errors import RunError
-from redq_cli.runs.files import append_line
+from redq_cli.runs.durable import append_line
 from redq_cli.formatting import now_iso
 
 
@@ -96,7 +96,7 @@ def results_line(report: EvalReport) -> dict[str, Any]:
 
 def append_result(run_dir: Path, record: dict[str, Any]) -> Path:
     """Add one line to runs/x/eval_results.jsonl: appended (O_APPEND, under the file's lock), never by
-    rewriting the file, so evaluations of one run at once each keep their line (runs/files.py append_line)."""
+    rewriting the file, so evaluations of one run at once each keep their line (runs/durable.py append_line)."""
     return append_line(run_dir, "eval_results.jsonl", json.dumps(record))
 
 

@@ -20,12 +20,19 @@ from redq_cli.returns import recent_mean
 from redq_cli.errors import RunError
 from redq_cli.formatting import format_optional, parse_iso
 from redq_cli.runs.records import RunStatus
-from redq_cli.runs.files import find_run_dirs, read_csv_rows, run_config_record, warn_stderr
+from redq_cli.runs.csv_logs import read_csv_rows
+from redq_cli.runs.folders import find_run_dirs
+from redq_cli.runs.reading import run_config_record
 from redq_cli.runs.lock import lock_holder
 from redq_cli.runs.paths import RunPaths
 from redq_cli.algo.envs import short_name
 
 Warn = Callable[[str], None]
+
+
+def warn_stderr(text: str) -> None:
+    """Warnings go to stderr, so `--json` output on stdout stays one document (`ls`, `plot`, `sweep`)."""
+    print(text, file=sys.stderr, flush=True)
 
 
 # ---------------------------------------------------------------------------- one run

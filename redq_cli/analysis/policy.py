@@ -41,7 +41,9 @@ from redq_cli.algo.envs import ActionScaler, make_env
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy
 from redq_cli.train.rollout import Episode, evaluation_seeds, iter_episode, policy_actions, run_episode
 from redq_cli.errors import CheckpointCorrupt, RunError, first_line, refuse_if_out_of_memory
-from redq_cli.runs.files import find_latest_run, read_run_config, require_run_dir, warn_stderr
+from redq_cli.runs.folders import find_latest_run, require_run_dir
+from redq_cli.analysis.listing import warn_stderr
+from redq_cli.runs.reading import read_run_config
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.published import has_published_policy, load_published_state
 from redq_cli.runs.records import CheckpointMeta

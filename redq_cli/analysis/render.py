@@ -23,7 +23,8 @@ import numpy as np
 from redq_cli.algo.config import ConfigError
 from redq_cli.analysis.policy import Policy, check_counts, choose_run, episode_seeds, load_policy, play
 from redq_cli.errors import RunError
-from redq_cli.runs.files import read_run_config, require_run_dir
+from redq_cli.runs.folders import require_run_dir
+from redq_cli.runs.reading import read_run_config
 from redq_cli.runs.paths import RunPaths
 from redq_cli.analysis.strip import frame_label, frame_strip, strip_caption, strip_indices, write_png
 from redq_cli.train.video import Mp4Writer, env_fps, make_render_env, output_name
@@ -96,7 +97,7 @@ def writable_dir(path: Path) -> Path:
 def output_path(policy: Policy, opts: RenderOptions, index: int, kind: str) -> tuple[Path, bool]:
     """(the name an output asks for, whether a -1, -2, ... suffix may be added when it is taken).
 
-    The name is claimed only when the finished file is published (runs/files.py publish), so two renders
+    The name is claimed only when the finished file is published (runs/durable.py publish), so two renders
     at once never write the same file; an --out file name is taken exactly or refused.
     """
     suffix, default_dir = ("mp4", "videos") if kind == "video" else ("png", "frames")

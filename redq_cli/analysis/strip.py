@@ -16,7 +16,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from redq_cli.errors import RunError
 from redq_cli.formatting import hms
-from redq_cli.runs.files import write_new
+from redq_cli.runs.durable import write_new
 
 STRIP_PAD = 4  # pixels between and around the frames of a strip
 STRIP_BACKGROUND = (225, 225, 225)  # light grey, so white-background frames keep their edges
@@ -117,7 +117,7 @@ def draw_label(image, text: str, corner: tuple[int, int], size: int) -> None:
 
 def write_png(image, path: Path, numbered: bool = True) -> Path:
     """The image as a new PNG at `path` (or the next free -1, -2, ... name when `numbered`), written
-    then published (runs/files.py write_new); returns the name it got."""
+    then published (runs/durable.py write_new); returns the name it got."""
     buf = io.BytesIO()
     image.save(buf, format="PNG")
     return write_new(Path(path), buf.getvalue(), numbered)

@@ -18,7 +18,7 @@ import tomli_w
 
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.options import OPTION_SPECS
-from redq_cli.checks import is_integer, is_number
+from redq_cli.checks import need_type
 from redq_cli.errors import NotRegularFile, first_line
 from redq_cli.runs.paths import open_regular
 
@@ -89,11 +89,7 @@ def _checked_type(path: Path, key: str, name: str, value: Any) -> Any:
     if isinstance(value, (str, list)) or hint not in (int, float, bool) or (name in FIELD_TYPES
                                                                    and OPTION_SPECS[name].takes_text):
         return value
-    ok = {int: is_integer, float: is_number, bool: lambda v: isinstance(v, bool)}[hint](value)
-    if not ok:
-        kind = {int: "an integer", float: "a number", bool: "true or false"}[hint]
-        raise ConfigError(f"{path}: {key!r} (--{key}) must be {kind}, got {value!r}")
-    return value
+    return need_type(value, hint, f"{path}: {key!r} (--{key})", ConfigError)
 
 
 def read_small_file(path: Path) -> bytes:

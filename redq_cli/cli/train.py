@@ -18,7 +18,8 @@ from redq_cli.cli.options import PanelledCommand, resume_parameters, train_param
 from redq_cli.errors import ConfigError
 from redq_cli.cli.options_file import dump_train_options, read_options
 from redq_cli.train.tracking import TensorBoardEvents, require_tensorboard
-from redq_cli.runs.files import check_run_target, read_run_config, require_run_dir
+from redq_cli.runs.folders import check_run_target, require_run_dir
+from redq_cli.runs.reading import read_run_config
 
 QUIET_HELP = "Print only the run folder and a final summary. [default: off]"
 

@@ -17,7 +17,7 @@ from typing import Optional
 
 from redq_cli.checks import is_step_text
 from redq_cli.errors import RunError
-from redq_cli.runs.files import regular_file
+from redq_cli.runs.reading import regular_file
 from redq_cli.runs.paths import RunPaths, check_regular_file
 
 

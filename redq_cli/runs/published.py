@@ -26,8 +26,10 @@ from typing import Any
 
 import torch
 
+from redq_cli.checks import is_integer
 from redq_cli.errors import CheckpointCorrupt, RunError
-from redq_cli.runs.files import read_json, regular_file, write_atomic, write_json_atomic
+from redq_cli.runs.durable import write_atomic, write_json_atomic
+from redq_cli.runs.reading import read_json, regular_file
 from redq_cli.runs.paths import RunPaths
 
 PUBLISHED_FORMAT = 1
@@ -72,11 +74,11 @@ def read_published_meta(run_dir: Path) -> PublishedPolicy:
     if not isinstance(meta, dict):
         raise CheckpointCorrupt(f"{meta_file} is not a JSON object")
     version = meta.get("format")
-    if isinstance(version, int) and not isinstance(version, bool) and version > PUBLISHED_FORMAT:
+    if is_integer(version) and version > PUBLISHED_FORMAT:
         raise RunError(f"{meta_file} is format {version}, newer than this version of redq-cli reads "
                        f"({PUBLISHED_FORMAT}); upgrade redq-cli")
     ints = [meta.get(k) for k in ("step", "episode")]
-    if (version != PUBLISHED_FORMAT or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in ints)
+    if (version != PUBLISHED_FORMAT or not all(is_integer(v) and v >= 0 for v in ints)
             or not isinstance(meta.get("sha256"), str) or not isinstance(meta.get("checkpoint"), str)):
         raise CheckpointCorrupt(f"{meta_file} is not a published-policy record (format, step, episode, "
                                 "checkpoint, sha256)")

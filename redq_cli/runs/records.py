@@ -21,7 +21,7 @@ from redq_cli.checks import (need_dict, need_float, need_int, need_keys, need_li
 from redq_cli.returns import RETURN_WINDOW
 from redq_cli.errors import CheckpointCorrupt, NewerFormat
 from redq_cli.runs.paths import checkpoint_step, segment_range
-from redq_cli.runs.files import read_json
+from redq_cli.runs.reading import read_json
 
 CHECKPOINT_FORMAT = 1
 SHA256_RE = re.compile(r"[0-9a-f]{64}")

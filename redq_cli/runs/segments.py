@@ -18,7 +18,8 @@ from typing import Any, Optional
 import numpy as np
 
 from redq_cli.errors import CheckpointCorrupt
-from redq_cli.runs.files import regular_file, write_atomic
+from redq_cli.runs.durable import write_atomic
+from redq_cli.runs.reading import regular_file
 from redq_cli.runs.paths import RunPaths, is_segment_name, segment_range
 
 

@@ -7,7 +7,8 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from redq_cli.runs.files import default_run_name, read_json
+from redq_cli.runs.folders import default_run_name
+from redq_cli.runs.reading import read_json
 from redq_cli.sweep.grid import preset_configs
 from redq_cli.sweep.presets import study_chapters
 from redq_cli.algo.envs import resolve_env, short_name

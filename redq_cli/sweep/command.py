@@ -26,7 +26,7 @@ from typing import Any, Optional
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.validation import MAX_THREADS
 from redq_cli.formatting import now_iso
-from redq_cli.runs.files import check_folder_name
+from redq_cli.runs.folders import check_folder_name
 from redq_cli.sweep.grid import (AXES, GridSpec, axis_flag, axis_values, build_grid, chapter_of, check_envs,
                                  default_sweep_name, grid_configs, preset_configs, preset_runs)
 from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, read_manifest,

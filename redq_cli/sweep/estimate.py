@@ -25,7 +25,8 @@ from redq_cli.algo.config import RunConfig
 from redq_cli.algo.options import BENCH_SETTINGS
 from redq_cli.errors import RunError
 from redq_cli.formatting import now_iso
-from redq_cli.runs.files import read_json, write_json_atomic
+from redq_cli.runs.durable import write_json_atomic
+from redq_cli.runs.reading import read_json
 from redq_cli.sweep.planning import RUNNABLE, PlannedRun
 
 RATES_FILE = "rates.json"

@@ -16,7 +16,7 @@ from redq_cli.algo.fields import InSweep, format_alpha, spec_of
 from redq_cli.algo.presets import PRESETS as ALGORITHMS
 from redq_cli.algo.options import config_from_options
 from redq_cli.errors import ConfigError
-from redq_cli.runs.files import default_run_name
+from redq_cli.runs.folders import default_run_name
 from redq_cli.sweep.presets import SWEEP_PRESETS, PresetRun, available_runs, study_chapters
 
 MAX_RUNS = 10_000  # a sweep plans at most this many runs: more is a typo, and planning it would hang

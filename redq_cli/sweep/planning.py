@@ -11,7 +11,9 @@ from typing import Any, Optional
 from redq_cli.algo.config import ALGORITHM_FIELDS, ConfigError, RunConfig
 from redq_cli.errors import RunError
 from redq_cli.formatting import now_iso
-from redq_cli.runs.files import default_run_name, numbered_path, read_json, read_run_config, write_json_atomic
+from redq_cli.runs.durable import numbered_path, write_json_atomic
+from redq_cli.runs.folders import default_run_name
+from redq_cli.runs.reading import read_json, read_run_config
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.records import RunStatus
 

@@ -44,10 +44,12 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from redq_cli.checks import is_integer
 from redq_cli.algo.config import ALGORITHM_FIELDS
 from redq_cli.errors import ConfigError, NotRegularFile, RunError, UnsafePath
 from redq_cli.formatting import now_iso
-from redq_cli.runs.files import read_json, write_atomic, write_json_atomic
+from redq_cli.runs.durable import write_atomic, write_json_atomic
+from redq_cli.runs.reading import read_json
 from redq_cli.runs.paths import RunPaths, is_checkpoint_name, is_segment_name, open_regular
 from redq_cli.runs.published import POLICY_FILE, POLICY_META, publish_policy
 from redq_cli.runs.records import RunStatus
@@ -247,7 +249,7 @@ def same_run(a: Path, b: Path) -> bool:
 
 def _step(run: Path) -> int:
     step = _state(run).get("step")
-    return step if isinstance(step, int) and not isinstance(step, bool) else -1
+    return step if is_integer(step) else -1
 
 
 def _cpu_of(run: Path) -> Optional[str]:

@@ -30,8 +30,9 @@ from redq_cli.train.progress import make_progress
 from redq_cli.errors import OutputWriteError, RunError
 from redq_cli.formatting import format_optional, now_iso, parse_iso
 from redq_cli.runs.records import RunStatus
-from redq_cli.runs.files import (check_run_target, default_run_name, read_json, read_run_config, require_run_dir,
-                                 unique_run_dir, write_json_atomic)
+from redq_cli.runs.durable import write_json_atomic
+from redq_cli.runs.folders import check_run_target, default_run_name, require_run_dir, unique_run_dir
+from redq_cli.runs.reading import read_json, read_run_config
 from redq_cli.runs.lock import run_lock
 from redq_cli.runs.paths import RunPaths, checkpoint_step
 from redq_cli.train.trainer import StopFlag, Trainer, TrainResult
@@ -160,20 +161,27 @@ def stop_on_signals(stop: StopFlag):
 
 def start_run(cfg: RunConfig, runs_dir: Path, name: Optional[str], quiet: bool = False,
               extra_events: Optional[TrainEvents] = None, out=print) -> TrainResult:
-    """Build everything that can fail (name, --runs-dir, env, agent, buffer), then create the folder and train."""
+    """Build everything that can fail (name, --runs-dir, env, agent, buffer), then create the folder and train.
+
+    The signals are taken over before the folder is created: a SIGTERM or Ctrl-C in the moment between
+    the folder appearing and the first step asks the loop to stop, as it does at any later moment, so
+    the run still ends with a checkpoint and `redq resume` continues it.
+    """
     check_run_target(runs_dir, name)
     name = name if name is not None else default_run_name(cfg)
     apply_runtime_settings(cfg.threads)
     trainer = Trainer(cfg)
-    run_dir = unique_run_dir(runs_dir, name)
-    write_json_atomic(RunPaths(run_dir).config, {**cfg.to_json(), "command": sys.argv, "versions": package_versions(),
-                                                 "created_at": now_iso()})
-    for sub in ("checkpoints", "videos", "frames"):
-        (run_dir / sub).mkdir(exist_ok=True)
-    out(f"run folder: {run_dir}")
-    with run_lock(run_dir, warn=out):
-        trainer.attach(run_dir)
-        return run_session(cfg, trainer, quiet=quiet, extra_events=extra_events, out=out)
+    stop = StopFlag()
+    with stop_on_signals(stop):
+        run_dir = unique_run_dir(runs_dir, name)
+        write_json_atomic(RunPaths(run_dir).config, {**cfg.to_json(), "command": sys.argv,
+                                                     "versions": package_versions(), "created_at": now_iso()})
+        for sub in ("checkpoints", "videos", "frames"):
+            (run_dir / sub).mkdir(exist_ok=True)
+        out(f"run folder: {run_dir}")
+        with run_lock(run_dir, warn=out):
+            trainer.attach(run_dir)
+            return run_session(cfg, trainer, quiet=quiet, extra_events=extra_events, out=out, stop=stop)
 
 
 def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
@@ -196,7 +204,13 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
             _check_compatible(cfg, loaded.record().config, loaded.path)
             trainer.restore(loaded, warn=out)
 
-        trainer.store.load_with_fallback(device=trainer.device, warn=out, apply=restore)
+        if trainer.store.never_saved():  # stopped before its first save: its config is all there is to go on
+            out(f"{run_dir} has no checkpoint yet (it stopped before its first save); "
+                "training it from step 0 with its recorded configuration")
+            trainer.episodes_csv.truncate_after(0)
+            trainer.evals_csv.truncate_after(0)
+        else:
+            trainer.store.load_with_fallback(device=trainer.device, warn=out, apply=restore)
         if changed:
             config = migrate_config_json(read_json(paths.config))  # rewritten in today's field names
             history = config.setdefault("resume_overrides", [])
@@ -210,11 +224,13 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
 
 
 def run_session(cfg: RunConfig, trainer: Trainer, quiet: bool, extra_events: Optional[TrainEvents] = None,
-                out=print) -> TrainResult:
-    """Train `trainer` (attached to its run folder, whose lock the caller holds) and record the session."""
+                out=print, stop: Optional[StopFlag] = None) -> TrainResult:
+    """Train `trainer` (attached to its run folder, whose lock the caller holds) and record the session.
+
+    `stop`: the flag of signals the caller took over already (a request made before the loop is kept)."""
     run_dir = trainer.run_dir
     progress = make_progress(cfg.steps, quiet=quiet)
-    stop = StopFlag()
+    stop = stop if stop is not None else StopFlag()
     session = {"started_at": now_iso(), "start_step": trainer.step, "pid": os.getpid(),
                "machine": session_machine(), "commit": source_commit()}
     update_status(run_dir, state="running", steps=cfg.steps, updated_at=now_iso())

@@ -27,7 +27,7 @@ from redq_cli.train.events import TrainEvents
 from redq_cli.train.rollout import evaluate, evaluation_seeds
 from redq_cli.train.video import record_training_video
 from redq_cli.returns import RETURN_WINDOW, recent_mean
-from redq_cli.runs.files import CsvLog, read_csv_rows
+from redq_cli.runs.csv_logs import CsvLog, read_csv_rows
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.store import CheckpointStore, LoadedCheckpoint
 

@@ -26,7 +26,7 @@ import numpy as np
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.envs import make_env_with_render_mode, short_name
 from redq_cli.errors import OutputWriteError, RunError, first_line
-from redq_cli.runs.files import publish, temporary_sibling
+from redq_cli.runs.durable import publish, temporary_sibling
 from redq_cli.runs.paths import RunPaths
 from redq_cli.train.rollout import evaluation_seeds, run_episode
 

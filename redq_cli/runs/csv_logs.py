@@ -1,0 +1,63 @@
+"""A run's CSV logs (episodes.csv, evals.csv): appended a row at a time, cut back on resume, read leniently."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import Any, Iterable
+
+from redq_cli.runs.durable import write_atomic
+from redq_cli.runs.reading import regular_file
+
+
+class CsvLog:
+    """Append-only CSV with a fixed header, flushed per row so a kill loses at most one row."""
+
+    def __init__(self, path: Path, columns: Iterable[str]) -> None:
+        self.path = regular_file(path)
+        self.columns = list(columns)
+        if not self.path.exists() or self.path.stat().st_size == 0:
+            with open(self.path, "w", newline="") as fh:
+                csv.writer(fh).writerow(self.columns)
+
+    def append(self, row: dict[str, Any]) -> None:
+        with open(self.path, "a", newline="") as fh:
+            csv.writer(fh).writerow([_fmt(row[c]) for c in self.columns])
+
+    def truncate_after(self, step: int) -> None:
+        """Drop rows with step > `step` (and a cut-off last line) so a resume re-creates them once."""
+        rows = read_csv_rows(self.path)
+        kept = [r for r in rows if float(r["step"]) <= step]
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(self.columns)
+        for r in kept:
+            writer.writerow([r[c] for c in self.columns])
+        write_atomic(self.path, buf.getvalue().encode())
+
+
+def _fmt(value: Any) -> Any:
+    if isinstance(value, float):
+        return repr(value) if value == value else "nan"
+    return value
+
+
+def read_csv_rows(path: Path) -> list[dict[str, str]]:
+    """Rows of a run CSV; a cut-off or malformed line (a run killed mid-write) is skipped."""
+    path = regular_file(path)
+    if not path.exists():
+        return []
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        columns = reader.fieldnames or []
+        rows = []
+        for row in reader:
+            if None in row or any(row.get(c) in (None, "") for c in columns):
+                continue
+            try:
+                float(row["step"])
+            except (KeyError, ValueError):
+                continue
+            rows.append(row)
+    return rows
