@@ -46,3 +46,36 @@ def side_by_side(passes: dict) -> dict:
                 counts = by_class.setdefault(row["class"], {}).setdefault(label, {"held": 0, "broke": 0})
                 counts["held" if row[label]["held"] else "broke"] += 1
     return {"attacks": list(attacks.values()), "by_class": by_class}
+
+
+def markdown_table(doc: dict) -> str:
+    """docs/reliability.md's table of the second pass: per class held/broke before and after, then each attack."""
+    def outcome(side: dict | None) -> str:
+        if side is None:
+            return "not run"
+        if side["held"]:
+            return f"held (exit {side['exit']})"
+        return f"broke: {', '.join(side['problems'])}"
+
+    rows = [row for row in doc["attacks"] if not row["class"].endswith("(first pass)")]
+    lines = ["| class | before: held / broke | after: held / broke |", "| --- | --- | --- |"]
+    for klass, counts in doc["by_class"].items():
+        if klass.endswith("(first pass)"):
+            continue
+        before, after = counts.get("before", {}), counts.get("after", {})
+        lines.append(f"| {klass} | {before.get('held', 0)} / {before.get('broke', 0)} | "
+                     f"{after.get('held', 0)} / {after.get('broke', 0)} |")
+    lines += ["", "| attack | class | before | after | what redq said after (last line, paths shortened) |",
+              "| --- | --- | --- | --- | --- |"]
+    for row in rows:
+        said = (row.get("after") or {}).get("evidence", "").replace("|", "\\|")[:110]
+        lines.append(f"| {row['attack']} | {row['class']} | {outcome(row.get('before'))} | "
+                     f"{outcome(row.get('after'))} | {said} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import sys
+
+    print(markdown_table(json.loads(Path(sys.argv[1] if len(sys.argv) > 1 else
+                                         "bench/results/attacks.json").read_text())))

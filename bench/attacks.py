@@ -30,24 +30,10 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from hostile import edit_json, lab, latest_checkpoint, make_small_run, snapshot  # noqa: E402
 sys.path.insert(0, str(ROOT / "bench"))
+from attack_checks import fifo, relink as link  # noqa: E402
 from attack_classes import ATTACKS as SECOND_PASS, Attack, write_template_config  # noqa: E402
 from attack_results import record  # noqa: E402
 from forked import Forked, warm  # noqa: E402
-
-
-def fifo(path: Path) -> None:
-    path.unlink(missing_ok=True)
-    os.mkfifo(path)
-
-
-def link(path: Path, target: Path) -> None:
-    if path.is_dir() and not path.is_symlink():
-        for child in sorted(path.rglob("*"), reverse=True):
-            child.rmdir() if child.is_dir() else child.unlink()
-        path.rmdir()
-    else:
-        path.unlink(missing_ok=True)
-    path.symlink_to(target)
 
 
 EVAL = ["eval", "{run}", "--episodes", "1", "--max-steps", "3"]
@@ -87,7 +73,7 @@ ATTACKS = [
     ("env kwargs clash (render_mode)", lambda r, o: edit_json(r / "config.json", env_kwargs={"render_mode": "human"}),
      EVAL),
     ("config algo not a preset", lambda r, o: edit_json(r / "config.json", algo="../../x"), RESUME),
-    ("config hidden as a huge layer", lambda r, o: edit_json(r / "config.json", hidden=[2**40]), EVAL),
+    ("config hidden as a huge layer", lambda r, o: edit_json(r / "config.json", **{widest_key(r): [2**40]}), EVAL),
     ("buffer_size shrunk below the saved buffer",
      lambda r, o: edit_json(r / "config.json", buffer_size=256, start_steps=256), RESUME),
     ("object array in episode.npz (pickle)", "object-npz", RESUME),
@@ -98,6 +84,11 @@ ATTACKS = [
     ("train --name with a newline", lambda r, o: None,
      ["train", "Pendulum-v1", "--name", "a\nb", "--steps", "10", "--runs-dir", "{runs}"]),
 ]
+
+
+def widest_key(run: Path) -> str:
+    """The key of the critics' layer widths in this config.json (`hidden` before it was split in two)."""
+    return "critic_hidden" if "critic_hidden" in json.loads((run / "config.json").read_text()) else "hidden"
 
 
 def object_npz(run: Path, outside: Path) -> None:

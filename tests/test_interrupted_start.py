@@ -64,10 +64,16 @@ def test_sigterm_right_after_the_folder_appears_ends_with_a_checkpoint_that_resu
     assert (run / "checkpoints" / "latest").read_text().strip() == f"step-{STEPS:010d}"
 
 
-def test_a_run_folder_that_never_saved_a_checkpoint_resumes_from_step_0(small_run, tmp_path):
-    run = copy_run(small_run, tmp_path)
-    for entry in (run / "checkpoints").iterdir():  # as if killed (SIGKILL, power) before its first save
+def without_checkpoints(run):
+    for entry in (run / "checkpoints").iterdir():
         shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+    return run
+
+
+def test_a_run_folder_that_never_saved_a_checkpoint_resumes_from_step_0(small_run, tmp_path):
+    run = without_checkpoints(copy_run(small_run, tmp_path))  # as if killed (SIGKILL, power) before its first save
+    status = json.loads((run / "status.json").read_text())
+    (run / "status.json").write_text(json.dumps({"sessions": status["sessions"][:1], "state": "running"}))
     saved = (run / "config.json").read_text()
     code, out, err = redq("resume", run, "--quiet")
     assert code == 0, (out, err)
@@ -90,3 +96,13 @@ def test_a_run_whose_checkpoints_were_set_aside_is_not_restarted_from_step_0(sma
     code, out, err = redq("resume", run, "--quiet")
     assert code == 2 and "no checkpoint to resume from" in err, (out, err)
     assert "from step 0" not in out
+
+
+def test_a_record_of_a_finished_run_is_not_restarted_from_step_0(small_run, tmp_path):
+    """No checkpoint, but status.json records its steps (what `redq records restore` gives): resume refuses
+    it instead of training it again from step 0 over its logs."""
+    run = without_checkpoints(copy_run(small_run, tmp_path))
+    logs = (run / "episodes.csv").read_bytes()
+    code, out, err = redq("resume", run, "--steps", "400", "--quiet")
+    assert code == 2 and "no checkpoint to resume from" in err, (out, err)
+    assert (run / "episodes.csv").read_bytes() == logs

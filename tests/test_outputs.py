@@ -57,6 +57,21 @@ def test_open_inside_refuses_fifos_devices_and_links_outside_without_blocking(tm
     assert create_new(run / "claimed") and not create_new(run / "claimed") and not create_new(run / "notes.txt")
 
 
+@pytest.mark.parametrize("thing", ["file", "fifo", "file as parent"])
+def test_a_folder_of_ours_with_something_else_in_its_place_is_refused_in_one_line(tmp_path, thing):
+    from redq_cli.errors import NotRegularFile
+    from redq_cli.runs.paths import RunPaths
+
+    if thing == "fifo":
+        os.mkfifo(tmp_path / "logs")
+    else:
+        (tmp_path / "logs").write_text("a file of the user's\n")
+    parts = ("logs", "run") if thing == "file as parent" else ("logs",)
+    with pytest.raises(NotRegularFile, match="is not a folder"):  # not FileExistsError from mkdir
+        RunPaths(tmp_path).folder(*parts)
+    assert thing == "fifo" or (tmp_path / "logs").read_text() == "a file of the user's\n"
+
+
 # ---------------------------------------------------------------------------- eval_results.jsonl
 
 def _append_many(run: str, worker: int) -> None:

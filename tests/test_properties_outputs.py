@@ -55,13 +55,32 @@ def one_answer(code: int, out: str, err: str, context: str) -> None:
         assert len([line for line in err.splitlines() if line.startswith("error:")]) == 1, context
 
 
-# The path of a run each command writes, and that command (cheap: a 3-step episode, or a resume that
-# is already at its steps, which still opens its TensorBoard folder).
+def tensorboard_session(run: Path) -> tuple[int, str, str]:
+    """What a training session with TensorBoard does first (train/tracking.py, run_started: open <run>/tensorboard/),
+    answered as the CLI answers: exit 0, or 2 with the one-line refusal. (`resume` has no --tensorboard, and a
+    sweep resuming the run costs a worker process per example.)"""
+    from redq_cli.algo.config import RunConfig
+    from redq_cli.errors import RunError
+    from redq_cli.runs.reading import read_run_config
+    from redq_cli.train.tracking import TensorBoardEvents
+
+    events = TensorBoardEvents()
+    try:
+        cfg: RunConfig = read_run_config(run)
+        events.run_started(run, cfg, 300)
+    except RunError as exc:
+        return 2, "", f"error: {exc}\n"
+    finally:
+        events.close()
+    return 0, "", ""
+
+
+# The path of a run each command writes, and that command (cheap: a 3-step episode).
 RUN_OUTPUTS = {
     "eval_results.jsonl": ["eval", "{run}", "--episodes", "1", "--max-steps", "3"],
     "videos": ["render", "{run}", "--max-steps", "3"],
     "frames": ["render", "{run}", "--frames", "--strip-frames", "2", "--max-steps", "3"],
-    "tensorboard": ["resume", "{run}", "--steps", "300", "--tensorboard", "--quiet"],
+    "tensorboard": tensorboard_session,
 }
 
 
@@ -74,9 +93,10 @@ def test_damaged_output_paths_of_a_run_are_refused_or_used_and_never_lead_outsid
             run, outside = lab(small_run, Path(tmp))
             before = snapshot(outside)
             replace(run / target, how, outside)
-            args = [a.format(run=run) for a in RUN_OUTPUTS[target]]
+            command = RUN_OUTPUTS[target]
+            args = [target] if callable(command) else [a.format(run=run) for a in command]
             with watching(outside) as touches:
-                code, out, err = redq(*args)
+                code, out, err = command(run) if callable(command) else redq(*args)
             context = f"{target} as {how}, then {' '.join(args)}: exit {code}\n{out}\n{err}"
             one_answer(code, out, err, context)
             assert not touches, f"{context}\nreached outside: {touches}"

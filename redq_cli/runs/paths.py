@@ -185,7 +185,10 @@ class RunPaths:
         """A folder of ours (videos/, frames/, tensorboard/, logs/, .discarded/) inside the run or sweep
         folder, created if missing; a link leading outside, or a file in its place, is refused."""
         path = self.file(*parts)
-        path.mkdir(parents=True, exist_ok=True)
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError):  # a file, FIFO or device in its place (or a parent's)
+            pass
         if not self.inside(path).is_dir():
             raise NotRegularFile(f"{path} is not a folder")
         return path
