@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from redq_cli.checks import (need_dict, need_float, need_int, need_keys, need_list, need_optional_float,
+from redq_cli.checks import (is_integer, need_dict, need_float, need_int, need_keys, need_list, need_optional_float,
                              need_str)
 from redq_cli.returns import RETURN_WINDOW
 from redq_cli.errors import CheckpointCorrupt, NewerFormat
@@ -143,7 +143,7 @@ class CheckpointMeta:
         config = need_dict(data["config"], "config")
         capacity = config.get("buffer_size")
         ranges = _segments(data["buffer_segments"], added)
-        if ranges and isinstance(capacity, int) and ranges[0][0] > max(0, added - capacity):
+        if ranges and is_integer(capacity) and ranges[0][0] > max(0, added - capacity):
             raise ValueError(f"buffer segments start at {ranges[0][0]}; the resident transitions start at "
                              f"{max(0, added - capacity)}")
         partial = need_keys(data["partial_episode"], {"seed", "return"}, set(), "partial_episode")
