@@ -42,6 +42,7 @@ class Forked:
         os.close(write)
         self._pipe = os.fdopen(read, "r", errors="replace")
         self.returncode: Optional[int] = None
+        self._chunks: list[bytes] = []
 
     def poll(self) -> Optional[int]:
         if self.returncode is None:
@@ -69,7 +70,7 @@ class Forked:
         import time
 
         deadline = None if timeout is None else time.monotonic() + timeout
-        chunks = []
+        chunks = self._chunks  # kept across a timeout, as subprocess's communicate keeps them
         with selectors.DefaultSelector() as sel:
             sel.register(self._pipe, selectors.EVENT_READ)
             while True:
@@ -95,6 +96,10 @@ def _child(argv: list[str], cwd: str, env: dict, preexec, write: int) -> None:
         os.dup2(write, 1)
         os.dup2(write, 2)
         os.close(write)
+        # Streams on the new descriptors, as a fresh interpreter's on a pipe (the runner's own may be
+        # replaced, e.g. by pytest's capture, and would not reach the pipe).
+        sys.stdout = open(1, "w", closefd=False)
+        sys.stderr = open(2, "w", closefd=False, errors="backslashreplace", buffering=1)
         os.chdir(cwd)
         os.environ.clear()
         os.environ.update(env)
@@ -114,8 +119,11 @@ def _child(argv: list[str], cwd: str, env: dict, preexec, write: int) -> None:
         code = 1
     finally:
         try:
-            sys.stdout.flush()
-            sys.stderr.flush()
+            for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
+                try:
+                    stream.flush()
+                except (OSError, ValueError, AttributeError):
+                    pass
         finally:
             os._exit(code)  # no atexit handlers: they are the runner's (its temporary folders among them)
 
