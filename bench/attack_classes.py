@@ -36,7 +36,8 @@ class Attack:
 
 
 SWEEP = ["sweep", "--algo", "sac", "--env", "Pendulum-v1", "--seeds", "3", "--steps", "300", "--start-steps", "256",
-         "--batch-size", "64", "--hidden", "32,32", "--save-every", "100", "--eval-every", "0", "--name", "sw",
+         "--batch-size", "64", "--hidden", "32,32", "--save-every", "100", "--eval-every", "0", "--eval-episodes", "1",
+         "--name", "sw",
          "--runs-dir", "{runs}", "--workers", "1"]
 EVAL = ["eval", "{run}", "--episodes", "1", "--max-steps", "5"]
 RENDER = ["render", "{run}", "--max-steps", "20"]
@@ -130,7 +131,8 @@ ATTACKS = [
     Attack("render --checkpoints ³,best", "exit codes", nothing,
            ["render", "{run}", "--checkpoints", "³,best", "--max-steps", "5"], ok=(2,)),
     Attack("train --seed ٣ (Arabic-Indic digit)", "exit codes", nothing, [*TRAIN, "--seed", "٣"], ok=(2,)),
-    Attack(".lock with pid ²", "exit codes", lock_text("HOST ²"), ["resume", "{run}", "--quiet"], ok=(2,)),
+    # a lock whose pid is not a number names no live process: stale, taken over (docs/reliability.md)
+    Attack(".lock with pid ²", "exit codes", lock_text("HOST ²"), ["resume", "{run}", "--quiet"], ok=(0, 2)),
     Attack(".lock a folder", "exit codes", lambda r, o: (r / ".lock").mkdir(), ["resume", "{run}", "--quiet"],
            ok=(2,)),
     Attack("damaged sweep manifest", "exit codes",

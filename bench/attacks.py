@@ -138,7 +138,8 @@ def _start(argv: list[str], cwd: Path, spec: Attack):
     if argv[0] == "python":
         full = [sys.executable, "-c", argv[1], *argv[2:]]
     else:
-        full = [sys.executable, "-m", "redq_cli", *argv]
+        # -X importtime names each module on stderr as it is loaded: a start-up signal waits for the CLI's
+        full = [sys.executable, *(["-X", "importtime"] if spec.signal_after else []), "-m", "redq_cli", *argv]
     # A session of its own, so that a hang is ended with everything it started (a sweep's workers hold
     # the output pipe too: killing the sweep alone would leave communicate() waiting for them).
     return subprocess.Popen(full, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
@@ -148,8 +149,13 @@ def _start(argv: list[str], cwd: Path, spec: Attack):
 def _signal_when(proc: subprocess.Popen, spec: Attack, runs: Path, timeout: float) -> None:
     when, signum = spec.signal_after
     deadline = time.monotonic() + timeout
-    if when == "start":
-        time.sleep(0.4)  # inside the interpreter's imports
+    if when == "start":  # while the CLI is imported (its own modules load), not in the interpreter's start
+        seen = []
+        for line in proc.stdout:
+            seen.append(line)
+            if "redq_cli." in line or time.monotonic() > deadline:
+                break
+        proc.early_output = "".join(seen)
     else:  # "folder": as soon as a new run folder holds its config.json
         while time.monotonic() < deadline and proc.poll() is None and not list(runs.glob("new/*/config.json")):
             time.sleep(0.01)
@@ -160,6 +166,8 @@ def _signal_when(proc: subprocess.Popen, spec: Attack, runs: Path, timeout: floa
 def _finish(proc: subprocess.Popen, timeout: float) -> dict:
     try:
         text, _ = proc.communicate(timeout=timeout)
+        text = getattr(proc, "early_output", "") + text
+        text = "".join(line for line in text.splitlines(True) if not line.startswith("import time:"))
         return {"exit": proc.returncode, "text": text}
     except subprocess.TimeoutExpired:
         try:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
+import queue
 import socket
 import subprocess
 import sys
@@ -212,8 +213,11 @@ def test_a_sweep_log_is_never_written_through_a_link(tmp_path):
         else:
             (sweep / "logs").mkdir()
             (sweep / "logs" / "run.log").symlink_to(outside / "notes.txt")
-        result = execute_job({"name": "run", "sweep_dir": str(sweep), "config": {}, "action": "start"})
+        told = queue.Queue()
+        result = execute_job({"name": "run", "sweep_dir": str(sweep), "config": {}, "action": "start"}, told)
         assert result["status"] == "failed" and "cannot write its log" in result["error"]
+        # the sweep is told, or it waits for this run forever (a local sweep hands out work on "done")
+        assert told.get_nowait() == ("done", "run", result)
     assert sorted(p.name for p in outside.iterdir()) == ["notes.txt"] and (outside / "notes.txt").read_text() == "mine"
 
 

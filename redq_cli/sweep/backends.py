@@ -72,7 +72,7 @@ def execute_job(job: dict[str, Any], queue=None) -> dict[str, Any]:
         RunPaths(sweep_dir).folder("logs")
         log = io.TextIOWrapper(open_inside(sweep_dir, f"logs/{name}.log", "ab"), encoding="utf-8", line_buffering=True)
     except (RunError, OSError) as exc:
-        return {**result, "error": f"cannot write its log: {exc}"}
+        return _reported({**result, "error": f"cannot write its log: {exc}"}, queue)
     with log, redirect_stdout(log), redirect_stderr(log):
         print(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} {job['action']} {name} (pid {os.getpid()})")
         try:
@@ -94,9 +94,15 @@ def execute_job(job: dict[str, Any], queue=None) -> dict[str, Any]:
         except BaseException as exc:  # noqa: BLE001 - recorded in the manifest; the sweep goes on
             traceback.print_exc()
             result.update(error=f"{type(exc).__name__}: {exc}")
+    return _reported(result, queue)
+
+
+def _reported(result: dict[str, Any], queue) -> dict[str, Any]:
+    """`result`, after telling the sweep (its queue) that this run is done: every way out of `execute_job`
+    passes here, since a local sweep waits for that message before it hands the worker its next run."""
     if queue is not None:
         try:
-            queue.put(("done", name, result))
+            queue.put(("done", result["name"], result))
         except Exception:  # noqa: BLE001 - the parent also reads the return value / exit code
             pass
     return result
