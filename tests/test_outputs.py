@@ -221,6 +221,26 @@ def test_a_sweep_log_is_never_written_through_a_link(tmp_path):
     assert sorted(p.name for p in outside.iterdir()) == ["notes.txt"] and (outside / "notes.txt").read_text() == "mine"
 
 
+@pytest.mark.parametrize("how", ["folder", "file", "fifo"])
+def test_a_sweep_with_a_linked_or_odd_log_is_refused_before_any_run_starts(tmp_path, how):
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "notes.txt").write_text("mine")
+    sweep = tmp_path / "sw"
+    sweep.mkdir()
+    if how == "folder":
+        (sweep / "logs").symlink_to(outside)
+    else:
+        (sweep / "logs").mkdir()
+        log = sweep / "logs" / "SAC_alphaauto-Pendulum-s3.log"
+        log.symlink_to(outside / "notes.txt") if how == "file" else os.mkfifo(log)
+    code, _, err = redq(*SWEEP, "--runs-dir", tmp_path)
+    one_line_error(code, err)  # exit 2 from the sweep itself, not exit 1 with a failed run per log
+    assert "leads outside" in err or "not a regular file" in err, err
+    assert sorted(p.name for p in sweep.iterdir() if p.name != ".lock") == ["logs"]  # no run folder, no manifest
+    assert sorted(p.name for p in outside.iterdir()) == ["notes.txt"] and (outside / "notes.txt").read_text() == "mine"
+
+
 def test_set_aside_never_moves_a_run_through_a_linked_discarded(tmp_path):
     from redq_cli.errors import UnsafePath
     from redq_cli.sweep.planning import set_aside

@@ -37,6 +37,7 @@ from redq_cli.analysis.listing import warn_stderr
 from redq_cli.sweep.view import OverviewRow, SweepOverview
 from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
 from redq_cli.runs.lock import run_lock
+from redq_cli.runs.paths import RunPaths, check_regular_file
 from redq_cli.train.tracking import require_tensorboard
 
 __all__ = ["SweepRequest", "check_backend", "default_sweep_name", "plan_sweep", "preset_configs", "print_plan",
@@ -153,6 +154,15 @@ def sweep_command(req: SweepRequest) -> int:
         return _run_sweep(req, name, kind, grid, sweep_dir, configs)
 
 
+def check_log_files(sweep_dir: Path, names: list[str]) -> None:
+    """Check, then change: logs/ and the log file of every run about to start are inside the sweep folder
+    and plain files (or absent), else one RunError (exit 2) before anything is moved, written or started.
+    Each worker opens its log through the same rule again (backends.py), where a change since is refused."""
+    RunPaths(sweep_dir).folder("logs")
+    for name in names:
+        check_regular_file(RunPaths(sweep_dir).file("logs", f"{name}.log"))
+
+
 def worker_split(req: SweepRequest, plan: list[PlannedRun]) -> tuple[int, int]:
     """(workers, threads per run) of the backend for this plan."""
     if req.backend == "local":
@@ -166,6 +176,7 @@ def _run_sweep(req: SweepRequest, name: str, kind: str, grid: dict[str, Any], sw
     """Plan and run the sweep (the caller holds the sweep folder's lock)."""
     plan = plan_sweep(sweep_dir, configs, warn_stderr)
     workers, threads = worker_split(req, plan)
+    check_log_files(sweep_dir, [p.name for p in plan if p.action in RUNNABLE])
     previous = read_manifest(sweep_dir)
     header = {"format": 1, "name": name, "kind": kind, "grid": grid,
               "overrides": json.loads(json.dumps(req.overrides, default=list)),
