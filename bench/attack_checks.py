@@ -152,6 +152,8 @@ def checkpointless_run_in_sweep(run: Path, outside: Path) -> None:
     shutil.copytree(run, target)
     shutil.rmtree(target / "checkpoints")
     (target / "checkpoints").mkdir()
+    # not finished (a finished run is skipped): stopped before its first checkpoint, so the sweep sets it aside
+    edit_json(target / "status.json", state="interrupted", step=0)
     (sweep / ".discarded").symlink_to(outside)
 
 
