@@ -3,7 +3,7 @@
 Two mechanisms, each with a test that fails without it: `redq train` takes the signals over before
 it creates the folder (train/session.py `start_run`), so a SIGTERM right after the folder appears
 ends as any interruption does, with a checkpoint and exit 130; and a run folder that never saved a
-checkpoint (killed outright) resumes from step 0 with its recorded config (`CheckpointStore.never_saved`)
+checkpoint (killed outright) resumes from step 0 with its recorded config (train/session.py `never_trained`)
 instead of being a folder nothing can resume.
 """
 

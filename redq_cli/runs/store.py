@@ -47,8 +47,7 @@ from redq_cli.errors import (CheckpointCorrupt, CheckpointWriteError, NewerForma
 from redq_cli.runs.records import CHECKPOINT_FORMAT, CheckpointMeta, parse_store_meta
 from redq_cli.runs.durable import fsync_dir, write_atomic, write_bytes_durable
 from redq_cli.runs.reading import read_json, regular_file
-from redq_cli.runs.paths import (POINTERS, RunPaths, checkpoint_name, checkpoint_step, is_checkpoint_name,
-                                 is_temporary_name)
+from redq_cli.runs.paths import RunPaths, checkpoint_name, checkpoint_step, is_temporary_name
 from redq_cli.runs.segments import BufferSegments, npz_bytes
 
 FORMAT_VERSION = CHECKPOINT_FORMAT
@@ -84,13 +83,6 @@ class CheckpointStore:
     def checkpoints(self) -> list[Path]:
         """Complete checkpoint directories, oldest first."""
         return self.paths.complete_checkpoints()
-
-    def never_saved(self) -> bool:
-        """True when this run has not saved any checkpoint yet: no checkpoint folder, pointer or set-aside
-        `corrupt-*` one (a run stopped between the folder's creation and its first save). Its state is then
-        its config alone, so it resumes from step 0; a run whose checkpoints are damaged is not one."""
-        return not any(is_checkpoint_name(p.name) or p.name in POINTERS or p.name.startswith("corrupt-")
-                       for p in self.paths.entries(self.paths.checkpoints))
 
     def pointer(self, name: str) -> Optional[Path]:
         """The checkpoint a pointer names; None when absent; UnsafePath when its content is not a checkpoint name."""

@@ -35,7 +35,7 @@ from redq_cli.runs.folders import check_run_target, default_run_name, require_ru
 from redq_cli.runs.reading import read_json, read_run_config
 from redq_cli.runs.lock import run_lock
 from redq_cli.runs.published import has_published_policy
-from redq_cli.runs.paths import RunPaths, checkpoint_step
+from redq_cli.runs.paths import POINTERS, RunPaths, checkpoint_step, is_checkpoint_name
 from redq_cli.train.trainer import StopFlag, Trainer, TrainResult
 
 
@@ -205,7 +205,7 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
             _check_compatible(cfg, loaded.record().config, loaded.path)
             trainer.restore(loaded, warn=out)
 
-        if never_trained(run_dir, trainer):  # stopped before its first save: its config is all there is to go on
+        if never_trained(run_dir):  # stopped before its first save: its config is all there is to go on
             out(f"{run_dir} has no checkpoint yet (it stopped before its first save); "
                 "training it from step 0 with its recorded configuration")
             trainer.episodes_csv.truncate_after(0)
@@ -224,12 +224,14 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
         return run_session(cfg, trainer, quiet=quiet, extra_events=extra_events, out=out)
 
 
-def never_trained(run_dir: Path, trainer: Trainer) -> bool:
+def never_trained(run_dir: Path) -> bool:
     """A run folder that holds no trained state at all, so resuming it is starting it: no checkpoint (not
     even a damaged or set-aside one), no step recorded in status.json and no published policy. A record
     of a finished run (`redq records`: its CSVs, status and final policy, no checkpoint) is not one."""
-    return (trainer.store.never_saved() and not read_status(run_dir).get("step")
-            and not has_published_policy(run_dir))
+    paths = RunPaths(run_dir)
+    saved = any(is_checkpoint_name(p.name) or p.name in POINTERS or p.name.startswith("corrupt-")
+                for p in paths.entries(paths.checkpoints))  # a damaged or set-aside checkpoint counts too
+    return not saved and not read_status(run_dir).get("step") and not has_published_policy(run_dir)
 
 
 def run_session(cfg: RunConfig, trainer: Trainer, quiet: bool, extra_events: Optional[TrainEvents] = None,
