@@ -241,6 +241,20 @@ def test_a_sweep_with_a_linked_or_odd_log_is_refused_before_any_run_starts(tmp_p
     assert sorted(p.name for p in outside.iterdir()) == ["notes.txt"] and (outside / "notes.txt").read_text() == "mine"
 
 
+def test_a_sweep_refuses_a_linked_tensorboard_folder_of_a_run_it_would_resume(tmp_path):
+    from redq_cli.errors import UnsafePath
+    from redq_cli.sweep.command import check_output_paths
+
+    (tmp_path / "outside").mkdir()
+    run = tmp_path / "sw" / "run"
+    run.mkdir(parents=True)
+    (run / "tensorboard").symlink_to(tmp_path / "outside")
+    check_output_paths(tmp_path / "sw", ["run"], tensorboard=False)  # not opened without --tensorboard
+    with pytest.raises(UnsafePath, match="leads outside"):
+        check_output_paths(tmp_path / "sw", ["run"], tensorboard=True)
+    assert not any((tmp_path / "outside").iterdir())
+
+
 def test_set_aside_never_moves_a_run_through_a_linked_discarded(tmp_path):
     from redq_cli.errors import UnsafePath
     from redq_cli.sweep.planning import set_aside

@@ -37,6 +37,7 @@ from redq_cli.analysis.listing import warn_stderr
 from redq_cli.sweep.view import OverviewRow, SweepOverview
 from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
 from redq_cli.runs.lock import run_lock
+from redq_cli.errors import NotRegularFile
 from redq_cli.runs.paths import RunPaths, check_regular_file
 from redq_cli.train.tracking import require_tensorboard
 
@@ -154,13 +155,17 @@ def sweep_command(req: SweepRequest) -> int:
         return _run_sweep(req, name, kind, grid, sweep_dir, configs)
 
 
-def check_log_files(sweep_dir: Path, names: list[str]) -> None:
-    """Check, then change: logs/ and the log file of every run about to start are inside the sweep folder
-    and plain files (or absent), else one RunError (exit 2) before anything is moved, written or started.
-    Each worker opens its log through the same rule again (backends.py), where a change since is refused."""
+def check_output_paths(sweep_dir: Path, names: list[str], tensorboard: bool) -> None:
+    """Check, then change: logs/ and the log file of every run about to start (and, with --tensorboard, the
+    tensorboard/ folder of each run resumed) are inside their folder and of their kind or absent, else one
+    RunError (exit 2) before anything is moved, written or started. The workers open them through the
+    same rule again (backends.py, train/tracking.py), where a change since is refused."""
     RunPaths(sweep_dir).folder("logs")
     for name in names:
         check_regular_file(RunPaths(sweep_dir).file("logs", f"{name}.log"))
+        board = RunPaths(sweep_dir / name).file("tensorboard") if tensorboard else None
+        if board is not None and board.exists() and not board.is_dir():
+            raise NotRegularFile(f"{board} is not a folder")
 
 
 def worker_split(req: SweepRequest, plan: list[PlannedRun]) -> tuple[int, int]:
@@ -176,7 +181,7 @@ def _run_sweep(req: SweepRequest, name: str, kind: str, grid: dict[str, Any], sw
     """Plan and run the sweep (the caller holds the sweep folder's lock)."""
     plan = plan_sweep(sweep_dir, configs, warn_stderr)
     workers, threads = worker_split(req, plan)
-    check_log_files(sweep_dir, [p.name for p in plan if p.action in RUNNABLE])
+    check_output_paths(sweep_dir, [p.name for p in plan if p.action in RUNNABLE], req.tensorboard)
     previous = read_manifest(sweep_dir)
     header = {"format": 1, "name": name, "kind": kind, "grid": grid,
               "overrides": json.loads(json.dumps(req.overrides, default=list)),
