@@ -61,10 +61,15 @@ _PATH_EVENTS = {"open", "os.listdir", "os.scandir", "os.remove", "os.rename", "o
 def _audit(event: str, args: tuple) -> None:
     if not _WATCHED or event not in _PATH_EVENTS or not args:
         return
+    # An open with O_NOFOLLOW (open_regular(follow=False)) does not follow a link in the last component:
+    # only the folders above it are resolved, or refusing a link would count as reaching its target.
+    nofollow = event == "open" and len(args) > 2 and isinstance(args[2], int) and bool(args[2] & os.O_NOFOLLOW)
     for arg in args[:2]:
         if isinstance(arg, (str, bytes, os.PathLike)):
             try:
-                path = os.path.realpath(os.fsdecode(arg))
+                name = os.fsdecode(arg)
+                path = (os.path.join(os.path.realpath(os.path.dirname(name)), os.path.basename(name)) if nofollow
+                        else os.path.realpath(name))
             except (TypeError, ValueError):
                 continue
             for folder, touches in _WATCHED:
