@@ -131,7 +131,8 @@ def test_algo_and_runs_load_no_rendering_plotting_video_or_cluster_library():
 
 TORCH_FREE = [
     "algo/kernels/__init__.py", "algo/config.py",
-    "runs/records.py", "runs/paths.py", "runs/files.py",
+    "runs/records.py", "runs/paths.py", "runs/durable.py", "runs/reading.py", "runs/folders.py",
+    "runs/csv_logs.py",
     "analysis/listing.py", "api.py",
     *sorted(str(p.relative_to(PACKAGE)) for p in (PACKAGE / "cli").glob("*.py")),
 ]
@@ -196,7 +197,8 @@ REPO = PACKAGE.parent
 # Test modules that test a bench script's own functions in-process (the only imports across the two).
 TESTS_OF_BENCH_SCRIPTS = {"test_bench_scripts.py": {"bf16_learning", "common", "floor", "peers", "peers_worker",
                                                   "study_rates"},
-                          "test_numerics_pins.py": {"numerics_guard"}}
+                          "test_numerics_pins.py": {"numerics_guard"},
+                          "test_attack_runner.py": {"attack_results", "forked"}}
 
 
 def cross_imports(folder: Path, other: Path) -> list[str]:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
+import queue
 import socket
 import subprocess
 import sys
@@ -57,6 +58,21 @@ def test_open_inside_refuses_fifos_devices_and_links_outside_without_blocking(tm
     assert create_new(run / "claimed") and not create_new(run / "claimed") and not create_new(run / "notes.txt")
 
 
+@pytest.mark.parametrize("thing", ["file", "fifo", "file as parent"])
+def test_a_folder_of_ours_with_something_else_in_its_place_is_refused_in_one_line(tmp_path, thing):
+    from redq_cli.errors import NotRegularFile
+    from redq_cli.runs.paths import RunPaths
+
+    if thing == "fifo":
+        os.mkfifo(tmp_path / "logs")
+    else:
+        (tmp_path / "logs").write_text("a file of the user's\n")
+    parts = ("logs", "run") if thing == "file as parent" else ("logs",)
+    with pytest.raises(NotRegularFile, match="is not a folder"):  # not FileExistsError from mkdir
+        RunPaths(tmp_path).folder(*parts)
+    assert thing == "fifo" or (tmp_path / "logs").read_text() == "a file of the user's\n"
+
+
 # ---------------------------------------------------------------------------- eval_results.jsonl
 
 def _append_many(run: str, worker: int) -> None:
@@ -103,7 +119,7 @@ def test_a_fifo_as_eval_results_is_refused_not_waited_on(room):
 
 def test_outputs_finishing_at_once_get_distinct_names_and_none_is_replaced(tmp_path):
     from redq_cli.errors import RunError
-    from redq_cli.runs.files import write_new
+    from redq_cli.runs.durable import write_new
 
     (tmp_path / "out.png").write_bytes(b"the user's")
     names: list[Path] = []
@@ -197,9 +213,46 @@ def test_a_sweep_log_is_never_written_through_a_link(tmp_path):
         else:
             (sweep / "logs").mkdir()
             (sweep / "logs" / "run.log").symlink_to(outside / "notes.txt")
-        result = execute_job({"name": "run", "sweep_dir": str(sweep), "config": {}, "action": "start"})
+        told = queue.Queue()
+        result = execute_job({"name": "run", "sweep_dir": str(sweep), "config": {}, "action": "start"}, told)
         assert result["status"] == "failed" and "cannot write its log" in result["error"]
+        # the sweep is told, or it waits for this run forever (a local sweep hands out work on "done")
+        assert told.get_nowait() == ("done", "run", result)
     assert sorted(p.name for p in outside.iterdir()) == ["notes.txt"] and (outside / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("how", ["folder", "file", "fifo"])
+def test_a_sweep_with_a_linked_or_odd_log_is_refused_before_any_run_starts(tmp_path, how):
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "notes.txt").write_text("mine")
+    sweep = tmp_path / "sw"
+    sweep.mkdir()
+    if how == "folder":
+        (sweep / "logs").symlink_to(outside)
+    else:
+        (sweep / "logs").mkdir()
+        log = sweep / "logs" / "SAC_alphaauto-Pendulum-s3.log"
+        log.symlink_to(outside / "notes.txt") if how == "file" else os.mkfifo(log)
+    code, _, err = redq(*SWEEP, "--runs-dir", tmp_path)
+    one_line_error(code, err)  # exit 2 from the sweep itself, not exit 1 with a failed run per log
+    assert "leads outside" in err or "not a regular file" in err, err
+    assert sorted(p.name for p in sweep.iterdir() if p.name != ".lock") == ["logs"]  # no run folder, no manifest
+    assert sorted(p.name for p in outside.iterdir()) == ["notes.txt"] and (outside / "notes.txt").read_text() == "mine"
+
+
+def test_a_sweep_refuses_a_linked_tensorboard_folder_of_a_run_it_would_resume(tmp_path):
+    from redq_cli.errors import UnsafePath
+    from redq_cli.sweep.command import check_output_paths
+
+    (tmp_path / "outside").mkdir()
+    run = tmp_path / "sw" / "run"
+    run.mkdir(parents=True)
+    (run / "tensorboard").symlink_to(tmp_path / "outside")
+    check_output_paths(tmp_path / "sw", ["run"], tensorboard=False)  # not opened without --tensorboard
+    with pytest.raises(UnsafePath, match="leads outside"):
+        check_output_paths(tmp_path / "sw", ["run"], tensorboard=True)
+    assert not any((tmp_path / "outside").iterdir())
 
 
 def test_set_aside_never_moves_a_run_through_a_linked_discarded(tmp_path):

@@ -21,29 +21,14 @@ from pathlib import Path
 import pytest
 
 hypothesis = pytest.importorskip("hypothesis", reason="hypothesis is in the [test] extra")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from conftest import redq  # noqa: E402
 from testkit.hostile import lab, latest_checkpoint, snapshot, watching  # noqa: E402
+from strategies import JSON, SCALARS, fast, tiers  # noqa: E402
 
 
-def fast(examples: int):
-    """Reproducible (derandomized, no example database) and without per-example deadlines."""
-    return settings(max_examples=examples, deadline=None, derandomize=True, database=None,
-                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-
-
-def tiers(many: int, few: int = 4):
-    """Run a property twice: `few` examples in the fast tier, `many` in the full run (marked slow)."""
-    return pytest.mark.parametrize("examples", [pytest.param(few, id=f"{few}-examples"),
-                                                pytest.param(many, id=f"{many}-examples", marks=pytest.mark.slow)])
-
-
-SCALARS = (st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True)
-           | st.text(max_size=12))
-JSON = st.recursive(SCALARS, lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner,
-                                                                                         max_size=3), max_leaves=5)
 PATHS = st.sampled_from([
     "../../../outside/ckpt/step-0000000100", "OUTSIDE/ckpt/step-0000000100", "../outside", "/", "/etc/passwd",
     "step-0000000100", "step-0000000200", "step-0000000300/../../../../outside/notes.txt", "step-0000000200\n",

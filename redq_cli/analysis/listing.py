@@ -20,7 +20,9 @@ from redq_cli.returns import recent_mean
 from redq_cli.errors import RunError, Warn, warn_stderr
 from redq_cli.formatting import format_optional, parse_iso
 from redq_cli.runs.records import RunStatus, session_spans
-from redq_cli.runs.files import find_run_dirs, read_csv_rows, run_config_record
+from redq_cli.runs.csv_logs import read_csv_rows
+from redq_cli.runs.folders import find_run_dirs
+from redq_cli.runs.reading import run_config_record
 from redq_cli.runs.lock import lock_holder
 from redq_cli.runs.paths import RunPaths
 from redq_cli.algo.envs import short_name

@@ -45,7 +45,8 @@ from redq_cli.checks import is_integer, is_step_text
 from redq_cli.errors import (CheckpointCorrupt, Warn, CheckpointWriteError, NewerFormat, RunError, UnsafePath,
                              describe)
 from redq_cli.runs.records import CHECKPOINT_FORMAT, CheckpointMeta, parse_store_meta
-from redq_cli.runs.files import fsync_dir, read_json, regular_file, write_atomic, write_bytes_durable
+from redq_cli.runs.durable import fsync_dir, write_atomic, write_bytes_durable
+from redq_cli.runs.reading import read_json, regular_file
 from redq_cli.runs.paths import RunPaths, checkpoint_name, checkpoint_step, is_temporary_name
 from redq_cli.runs.segments import BufferSegments, npz_bytes
 

@@ -26,7 +26,7 @@ from typing import Any, Optional
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.validation import MAX_THREADS
 from redq_cli.formatting import now_iso
-from redq_cli.runs.files import check_folder_name
+from redq_cli.runs.folders import check_folder_name
 from redq_cli.sweep.grid import (AXES, GridSpec, axis_flag, axis_values, build_grid, chapter_of, check_envs,
                                  default_sweep_name, grid_configs, preset_configs, preset_runs)
 from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, read_manifest,
@@ -37,6 +37,8 @@ from redq_cli.errors import warn_stderr
 from redq_cli.sweep.view import OverviewRow, SweepOverview
 from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
 from redq_cli.runs.lock import run_lock
+from redq_cli.errors import NotRegularFile
+from redq_cli.runs.paths import RunPaths, check_regular_file
 from redq_cli.train.tracking import require_tensorboard
 
 __all__ = ["SweepRequest", "check_backend", "default_sweep_name", "plan_sweep", "preset_configs", "print_plan",
@@ -153,6 +155,19 @@ def sweep_command(req: SweepRequest) -> int:
         return _run_sweep(req, name, kind, grid, sweep_dir, configs)
 
 
+def check_output_paths(sweep_dir: Path, names: list[str], tensorboard: bool) -> None:
+    """Check, then change: logs/ and the log file of every run about to start (and, with --tensorboard, the
+    tensorboard/ folder of each run resumed) are inside their folder and of their kind or absent, else one
+    RunError (exit 2) before anything is moved, written or started. The workers open them through the
+    same rule again (backends.py, train/tracking.py), where a change since is refused."""
+    RunPaths(sweep_dir).folder("logs")
+    for name in names:
+        check_regular_file(RunPaths(sweep_dir).file("logs", f"{name}.log"))
+        board = RunPaths(sweep_dir / name).file("tensorboard") if tensorboard else None
+        if board is not None and board.exists() and not board.is_dir():
+            raise NotRegularFile(f"{board} is not a folder")
+
+
 def worker_split(req: SweepRequest, plan: list[PlannedRun]) -> tuple[int, int]:
     """(workers, threads per run) of the backend for this plan."""
     if req.backend == "local":
@@ -166,6 +181,7 @@ def _run_sweep(req: SweepRequest, name: str, kind: str, grid: dict[str, Any], sw
     """Plan and run the sweep (the caller holds the sweep folder's lock)."""
     plan = plan_sweep(sweep_dir, configs, warn_stderr)
     workers, threads = worker_split(req, plan)
+    check_output_paths(sweep_dir, [p.name for p in plan if p.action in RUNNABLE], req.tensorboard)
     previous = read_manifest(sweep_dir)
     header = {"format": 1, "name": name, "kind": kind, "grid": grid,
               "overrides": json.loads(json.dumps(req.overrides, default=list)),
