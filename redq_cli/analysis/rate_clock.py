@@ -25,7 +25,7 @@ from redq_cli.algo.cost import rate_key
 from redq_cli.analysis.listing import RunRecord
 from redq_cli.checks import need_dict, need_float, need_int, need_str
 from redq_cli.errors import RunError
-from redq_cli.runs.files import read_json
+from redq_cli.runs.reading import read_json
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 Why this sits in train/: the trainer records videos while it trains, and a layer may only use its
 own or lower layers, so the mp4 writing lives at the lowest layer that needs it. Nothing here
-depends on analysis/ (it uses algo/envs, runs/files and the rollout in train/rollout.py);
+depends on analysis/ (it uses algo/envs, runs/ and the rollout in train/rollout.py);
 `redq render`, `watch` and `montage` (analysis/) use the same writer from here. The captioned PNG
 strips (the report's Figures 5 and 6) are analysis/strip.py.
 
