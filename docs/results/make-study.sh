@@ -76,6 +76,7 @@ print(max(rows, key=lambda r: r["last100"])["name"] if rows else "")
 PY
 )
   [[ -n "$best" ]] || { echo "error: no finished REDQ N5 G5 record keeps a policy to render" >&2; exit 1; }
+  rm -f figure-strip.png grid-video.mp4  # this script's own outputs: render never overwrites a file
   redq render "runs/$best" --frames --strip-frames 8 --strip-cols 4 --seed 0 --out figure-strip.png
   # The grid video: each configuration's best record with a policy, at most four.
   mapfile -t GRID < <(python3 - <<'PY'
