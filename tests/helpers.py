@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,9 @@ import torch
 from torch import nn
 
 from redq_cli.algo.buffer import ReplayBuffer
+from redq_cli.algo.config import RunConfig
 from redq_cli.algo.nets import CriticEnsemble
+from redq_cli.runs.folders import default_run_name
 
 # Observation and action sizes of the update tests' agents and buffers.
 OBS, ACT = 6, 2
@@ -101,3 +104,36 @@ def snapshot(agent) -> dict[str, torch.Tensor]:
         for i, s in enumerate(getattr(agent, name).state_dict()["state"].values()):
             state.update({f"{name}.{i}.{k}": v.clone() for k, v in s.items()})
     return {**state, "log_alpha": agent.log_alpha.detach().clone()}
+
+
+# ---------------------------------------------------------------------------- study records
+
+def run_config(run: Path) -> RunConfig:
+    return RunConfig.from_json(json.loads((run / "config.json").read_text()))
+
+
+def sweep_name(run: Path) -> str:
+    """The folder name a sweep gives this run's configuration."""
+    return default_run_name(run_config(run))
+
+
+def rolled_back(run: Path, step: int = 100) -> Path:
+    """`run` rolled back to its checkpoint at `step` as an interrupted run (what a SIGTERM leaves)."""
+    keep = f"step-{step:010d}"
+    for later in (run / "checkpoints").glob("step-*"):
+        if later.name != keep:
+            shutil.rmtree(later)
+    for pointer in ("latest", "best"):
+        (run / "checkpoints" / pointer).write_text(keep)
+    status = json.loads((run / "status.json").read_text())
+    (run / "status.json").write_text(json.dumps({**status, "state": "interrupted", "step": step}))
+    return run
+
+
+def a_sweep(small_run: Path, where: Path, unfinished: bool = True) -> Path:
+    """A sweep folder with the finished small run (named as a sweep names it) and an interrupted copy."""
+    sweep = where / "runs"
+    shutil.copytree(small_run, sweep / sweep_name(small_run), symlinks=True)
+    if unfinished:
+        rolled_back(Path(shutil.copytree(small_run, sweep / "unfinished", symlinks=True)))
+    return sweep

@@ -20,11 +20,12 @@ NOT_FILES = {
     ("bench/HISTORY.md", "bench/reference_redq.py"),  # where the oracle was when measured; the text says where it is now
     ("bench/attacks.py", "evilmod.py"),  # the file the attack plants in a run folder
     ("bench/compare.py", "redq_cli/agent.py"),  # a baseline checkout from before the layer folders
+    ("tests/test_layers.py", "tool.py"),  # the made-up bench script of the import check's self-test
 }
 
 
 def citing_files() -> list[Path]:
-    """The package, tests, bench scripts and docs (not docs/results/, the lead's; not this file's own examples)."""
+    """The package, tests, the test kit, bench scripts and docs (not docs/results/, the lead's; not this file's own examples)."""
     files = (sorted(PACKAGE.rglob("*.py")) + sorted((ROOT / "tests").glob("*.py")) + sorted((ROOT / "testkit").glob("*.py"))
             + sorted((ROOT / "bench").glob("*.py")) + sorted((ROOT / "bench").glob("*.md"))
             + sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"])
@@ -32,7 +33,9 @@ def citing_files() -> list[Path]:
 
 
 def search_folders() -> list[Path]:
-    return [ROOT, PACKAGE] + sorted(p for p in PACKAGE.rglob("*") if p.is_dir() and p.name != "__pycache__")
+    """The repository, the package and its layer folders, and the test, test-kit and bench folders."""
+    return ([ROOT, PACKAGE] + sorted(p for p in PACKAGE.rglob("*") if p.is_dir() and p.name != "__pycache__")
+            + [ROOT / "tests", ROOT / "testkit", ROOT / "bench"])
 
 
 def unresolved(path: Path, text: str, folders: list[Path]) -> list[str]:

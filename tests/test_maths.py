@@ -332,7 +332,7 @@ def test_update_runs_g_critic_steps_then_one_policy_step(monkeypatch):
     agent = make_agent(n_critics=3, m_subset=2, utd=4)
     calls = []
     monkeypatch.setattr(agent.implementation, "critic_step",
-                        lambda b, a: calls.append("critic") or (torch.tensor(0.), torch.tensor(0.)))
+                        lambda b, a, lap=None: calls.append("critic") or (torch.tensor(0.), torch.tensor(0.)))
     monkeypatch.setattr(agent.implementation, "policy_and_alpha_step", lambda obs: calls.append("policy") or torch.tensor(0.))
     agent.update([make_batch(s) for s in range(4)])
     assert calls == ["critic"] * 4 + ["policy"]

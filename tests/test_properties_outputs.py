@@ -151,7 +151,7 @@ RECORD_FILES = ["config.json", "episodes.csv", "evals.csv", "status.json", "poli
 def test_a_damaged_record_restores_whole_or_not_at_all(small_run, examples):
     """`redq records restore` of a record with one file or the record itself damaged: exit 0 with every
     file a plain copy, or a one-line refusal that leaves no half-restored run folder behind."""
-    from test_study_records import a_sweep, sweep_name
+    from helpers import a_sweep, sweep_name
 
     with tempfile.TemporaryDirectory() as tmp:
         kept = Path(tmp) / "kept"

@@ -17,43 +17,11 @@ import zlib
 from pathlib import Path
 
 from conftest import assert_same_run, copy_run, redq
-from redq_cli.algo.config import RunConfig
-from redq_cli.runs.folders import default_run_name
+from helpers import a_sweep, rolled_back, run_config, sweep_name
 from redq_cli.sweep.planning import plan_sweep
 
 RECORDS = ["config.json", "episodes.csv", "evals.csv", "status.json"]
 PUBLISHED = ["policy.json", "policy.pt"]
-
-
-def run_config(run: Path) -> RunConfig:
-    return RunConfig.from_json(json.loads((run / "config.json").read_text()))
-
-
-def sweep_name(run: Path) -> str:
-    """The folder name a sweep gives this run's configuration."""
-    return default_run_name(run_config(run))
-
-
-def rolled_back(run: Path, step: int = 100) -> Path:
-    """`run` rolled back to its checkpoint at `step` as an interrupted run (what a SIGTERM leaves)."""
-    keep = f"step-{step:010d}"
-    for later in (run / "checkpoints").glob("step-*"):
-        if later.name != keep:
-            shutil.rmtree(later)
-    for pointer in ("latest", "best"):
-        (run / "checkpoints" / pointer).write_text(keep)
-    status = json.loads((run / "status.json").read_text())
-    (run / "status.json").write_text(json.dumps({**status, "state": "interrupted", "step": step}))
-    return run
-
-
-def a_sweep(small_run: Path, where: Path, unfinished: bool = True) -> Path:
-    """A sweep folder with the finished small run (named as a sweep names it) and an interrupted copy."""
-    sweep = where / "runs"
-    shutil.copytree(small_run, sweep / sweep_name(small_run), symlinks=True)
-    if unfinished:
-        rolled_back(Path(shutil.copytree(small_run, sweep / "unfinished", symlinks=True)))
-    return sweep
 
 
 def files_of(folder: Path) -> dict[str, bytes]:
