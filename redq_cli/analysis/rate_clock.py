@@ -23,6 +23,7 @@ import numpy as np
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.cost import rate_key
 from redq_cli.analysis.listing import RunRecord
+from redq_cli.analysis.summary import run_setups
 from redq_cli.checks import need_dict, need_float, need_int, need_str
 from redq_cli.errors import RunError
 from redq_cli.runs.reading import read_json
@@ -95,8 +96,7 @@ def hours_check(runs: list[RunRecord], clock: RateClock) -> list[dict[str, Any]]
     rows = []
     for run in runs:
         measured, predicted = run.train_hours, run.predicted_hours
-        cpus = sorted({str((s.get("machine") or {}).get("cpu")) for s in run.status.get("sessions") or []
-                       if isinstance(s, dict)})
+        cpus = sorted({str(setup["cpu"]) for setup in run_setups(run) if setup.get("cpu")})
         same_cpu = cpus == [clock.cpu]
         error: Optional[float] = None
         if same_cpu and measured and predicted is not None:
