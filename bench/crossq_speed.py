@@ -29,7 +29,8 @@ import torch
 from common import (in_rotating_rounds, log, make_parser, results_document, ring_buffer_size,
                     same_round_speedup, write_json)
 from redq_cli.algo.make_agent import make_agent
-from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, pick_device, time_steps
+from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, time_steps
+from redq_cli.algo.devices import pick_device
 from redq_cli.train.session import apply_runtime_settings
 
 # name -> BenchOptions fields; each in fp32 and bf16

@@ -1,7 +1,7 @@
 """Helpers more than one test module uses (conftest.py holds the `redq` runner and the shared run).
 
 Test modules import these from here, never from one another: the ensemble's reference MLPs, a filled
-replay buffer of the update tests' shapes, synthetic run folders for the plot and summary tests, and the
+replay buffer of the update tests' shapes, the test-size agents whose whole updates the implementation tests compare, synthetic run folders for the plot and summary tests, and the
 one-line-error and torch-free checks of the CLI tests.
 """
 
@@ -17,7 +17,8 @@ import torch
 from torch import nn
 
 from redq_cli.algo.buffer import ReplayBuffer
-from redq_cli.algo.config import RunConfig
+from redq_cli.algo.config import PRESETS, RunConfig, resolve_config
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.nets import CriticEnsemble
 from redq_cli.runs.folders import default_run_name
 
@@ -96,10 +97,60 @@ print(json.dumps({"code": code, "torch": "torch" in sys.modules, "err": err.getv
 """
 
 
+# ---------------------------------------------------------------------------- whole updates compared
+
+def small_config(preset: str, **overrides) -> RunConfig:
+    """A preset at test size: at most 3 critics and 2 critic steps per update, its own M (capped at N)."""
+    shape = PRESETS[preset]
+    n = min(shape.n_critics, 3)
+    base = dict(n_critics=n, m_subset=min(shape.m_subset, n), utd=min(shape.utd, 2), hidden=(32, 32),
+                batch_size=64, start_steps=64)
+    return resolve_config(preset, **{**base, **overrides})
+
+
+def updated_agent(cfg: RunConfig, updates: int, update=None, gradients: bool = False, seed: int = 0):
+    """The agent `cfg` builds from `seed`, after `updates` updates on the minibatches every caller draws alike,
+    and after each update: its losses and `snapshot` (and, with `gradients`, every parameter's .grad).
+
+    `update(agent)` gives the function to drive (default: `agent.update`, the implementation make_agent chose).
+    """
+    torch.manual_seed(seed)
+    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
+    step = update(agent) if update is not None else agent.update
+    buf, rng = filled_buffer(), np.random.default_rng(seed)
+    history = []
+    for _ in range(updates):
+        out = step(buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu")))
+        record = {**{k: v.detach().clone() for k, v in out.items()}, **snapshot(agent)}
+        if gradients:
+            record.update({f"grad.policy.{name}": p.grad.clone() for name, p in agent.policy.named_parameters()})
+            record.update({f"grad.critics.{name}": p.grad.clone()
+                           for name, p in agent.critic_ensemble.named_parameters()})
+        history.append(record)
+    return agent, history
+
+
+def assert_same_history(got: list[dict], expected: list[dict], **tol) -> None:
+    """Two `updated_agent` histories agree key by key after every update (`tol`: assert_close's; none: equal),
+    and the expected one learned (its policy moved)."""
+    assert len(got) == len(expected) > 0
+    for step, (g, e) in enumerate(zip(got, expected)):
+        assert g.keys() == e.keys()
+        for key in e:
+            if tol:
+                torch.testing.assert_close(g[key], e[key], **tol, msg=f"update {step}: {key}")
+            else:
+                assert torch.equal(g[key], e[key]), f"update {step}: {key} differs"
+    first, last = expected[0]["policy.mean.weight"], expected[-1]["policy.mean.weight"]
+    assert len(expected) == 1 or not torch.equal(first, last)  # it learned
+
+
 def snapshot(agent) -> dict[str, torch.Tensor]:
+    """Every number an update changes: weights (policy, critics, targets), batch-renorm buffers, Adam state, log alpha."""
     state = {f"policy.{k}": v.clone() for k, v in agent.policy.state_dict().items()}
     state.update({f"critics.{k}": v.clone() for k, v in agent.critic_ensemble.state_dict().items()})
-    state.update({f"targets.{k}": v.clone() for k, v in agent.target_ensemble.state_dict().items()})
+    if agent.target_ensemble is not None:
+        state.update({f"targets.{k}": v.clone() for k, v in agent.target_ensemble.state_dict().items()})
     for name in ("critic_optimizer", "policy_optimizer"):
         for i, s in enumerate(getattr(agent, name).state_dict()["state"].values()):
             state.update({f"{name}.{i}.{k}": v.clone() for k, v in s.items()})

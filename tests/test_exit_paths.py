@@ -234,7 +234,7 @@ def test_a_second_signal_during_a_save_lets_it_finish_and_outside_one_gives_up()
     import signal
 
     from redq_cli.train.session import signal_handler
-    from redq_cli.train.trainer import StopFlag
+    from redq_cli.train.stopping import StopFlag
 
     stop = StopFlag()
     handler = signal_handler(stop)

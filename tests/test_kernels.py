@@ -1,12 +1,14 @@
 """The update's two implementations (`--kernels fused|autograd`) and the one switch between them.
 
 - Every preset the fused implementation supports runs on both from the same
-  seed and agrees: losses and gradients of every update and the weights
-  after the last, to 1e-5 relative / 1e-6 absolute in fp32 (the fused
-  ensemble backward and the written-out policy gradient round differently
-  from autograd; measured worst difference over four updates: 1.2e-7
-  absolute, 3.4e-7 of a tensor's largest value) and to 2e-2 under bf16,
-  where the two cast at different points (measured: 2.0e-3 absolute).
+  seed and agrees after every update: losses, every gradient, the weights
+  (policy, critics, targets), Adam's state and log alpha, to 1e-5 relative /
+  1e-6 absolute in fp32 (the fused ensemble backward and the written-out
+  policy gradient round differently from autograd; measured worst difference
+  over four updates: 1.2e-7 absolute, 3.4e-7 of a tensor's largest value) and
+  to 2e-2 under bf16, where the two cast at different points (measured: 2.0e-3
+  absolute). The comparison is helpers.updated_agent / assert_same_history, the
+  one every implementation test uses (test_compiled_update.py, test_speed_paths.py).
 - Every preset it does not support records autograd and why, and refuses
   `--kernels fused` with one line (exit 2).
 - What ran is recorded in status.json and the checkpoints; config.json keeps
@@ -17,7 +19,6 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 import torch
 
@@ -25,7 +26,7 @@ from conftest import only_run, redq
 from redq_cli.algo.agent import AutogradUpdate
 from redq_cli.algo.kernels.fused_update import FusedUpdate
 from redq_cli.algo.make_agent import UPDATE_IMPLEMENTATIONS, make_agent
-from redq_cli.algo.config import PRESETS, ConfigError, RunConfig, resolve_config
+from redq_cli.algo.config import PRESETS, ConfigError, RunConfig
 from redq_cli.algo.kernels import IMPLEMENTATIONS, fused_unsupported_reason, resolve_kernels
 from redq_cli.algo.kernels.compiled_update import WholeUpdate
 from redq_cli.algo.kernels.sparse_dropout import SparseDropoutUpdate
@@ -34,71 +35,37 @@ from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble
 from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
 from redq_cli.algo.nets import CriticEnsemble
 from redq_cli.train.session import apply_runtime_settings
-from helpers import ACT, OBS, filled_buffer
+from helpers import ACT, OBS, assert_same_history, small_config, updated_agent
 
 UPDATES = 4
+FP32_TOL, BF16_TOL = dict(rtol=1e-5, atol=1e-6), dict(rtol=2e-2, atol=2e-2)
 
-
-def preset_cfg(preset: str, **kw) -> RunConfig:
-    """A preset at test size: at most 3 critics and 2 critic steps per update, its own M (capped at N)."""
-    shape = PRESETS[preset]
-    n = min(shape.n_critics, 3)
-    return resolve_config(preset, n_critics=n, m_subset=min(shape.m_subset, n), utd=min(shape.utd, 2),
-                          hidden=(32, 32), batch_size=64, start_steps=64, **kw)
-
-
-FUSED_PRESETS = [p for p in PRESETS if fused_unsupported_reason(preset_cfg(p)) is None]
+FUSED_PRESETS = [p for p in PRESETS if fused_unsupported_reason(small_config(p)) is None]
 AUTOGRAD_ONLY_PRESETS = [p for p in PRESETS if p not in FUSED_PRESETS]
-
-
-def train_recording(cfg: RunConfig) -> tuple[object, list[dict[str, torch.Tensor]]]:
-    """An agent after UPDATES updates from seed 0, and after each: its losses and every parameter's gradient."""
-    torch.manual_seed(0)
-    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
-    buf, rng = filled_buffer(), np.random.default_rng(0)
-    history = []
-    for _ in range(UPDATES):
-        out = agent.update(buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu")))
-        grads = {f"policy.{name}": p.grad.clone() for name, p in agent.policy.named_parameters()}
-        grads.update({f"critics.{name}": p.grad.clone() for name, p in agent.critic_ensemble.named_parameters()})
-        history.append({**{k: v.detach().clone() for k, v in out.items()}, **grads})
-    return agent, history
-
-
-def weights(agent) -> dict[str, torch.Tensor]:
-    state = {f"policy.{k}": v for k, v in agent.policy.state_dict().items()}
-    state.update({f"critics.{k}": v for k, v in agent.critic_ensemble.state_dict().items()})
-    if agent.target_ensemble is not None:
-        state.update({f"targets.{k}": v for k, v in agent.target_ensemble.state_dict().items()})
-    return {**state, "log_alpha": agent.log_alpha.detach()}
 
 
 def test_the_presets_split_as_documented():
     assert FUSED_PRESETS == ["sac", "redq"] and AUTOGRAD_ONLY_PRESETS == ["droq", "crossq"]
 
 
-@pytest.mark.parametrize("precision,tol", [("fp32", dict(rtol=1e-5, atol=1e-6)), ("bf16", dict(rtol=2e-2, atol=2e-2))])
+@pytest.mark.parametrize("precision,tol", [("fp32", FP32_TOL), ("bf16", BF16_TOL)])
 @pytest.mark.parametrize("preset", FUSED_PRESETS)
 def test_both_implementations_compute_the_same_update(preset, precision, tol):
-    fused, fused_history = train_recording(preset_cfg(preset, precision=precision, kernels="fused"))
-    plain, plain_history = train_recording(preset_cfg(preset, precision=precision, kernels="autograd"))
+    fused, fused_history = updated_agent(small_config(preset, precision=precision, kernels="fused"), UPDATES,
+                                         gradients=True)
+    plain, plain_history = updated_agent(small_config(preset, precision=precision, kernels="autograd"), UPDATES,
+                                         gradients=True)
     assert (fused.kernel_choice.ran, plain.kernel_choice.ran) == ("fused", "autograd")
     assert isinstance(fused.critic_ensemble, FusedReluEnsemble) and type(plain.critic_ensemble) is CriticEnsemble
     assert type(fused.implementation) is FusedUpdate and type(plain.implementation) is AutogradUpdate
     assert ("policy step: written-out gradient" in fused.update_path) == (precision == "fp32")
-    for step, (got, expected) in enumerate(zip(fused_history, plain_history)):
-        assert got.keys() == expected.keys()
-        for key in expected:
-            torch.testing.assert_close(got[key], expected[key], **tol, msg=f"update {step}: {key}")
-    expected_weights = weights(plain)
-    for key, value in weights(fused).items():
-        torch.testing.assert_close(value, expected_weights[key], **tol, msg=key)
+    assert_same_history(fused_history, plain_history, **tol)
     assert not torch.equal(fused.log_alpha, torch.zeros(())) and fused_history[-1]["policy_loss"] != 0  # it learned
 
 
 @pytest.mark.parametrize("preset", AUTOGRAD_ONLY_PRESETS)
 def test_a_preset_the_fused_implementation_does_not_support_runs_and_records_autograd(preset):
-    cfg = preset_cfg(preset)
+    cfg = small_config(preset)
     agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
     record = agent.summary()["kernels"]
     why = {"droq": "dropout or LayerNorm", "crossq": "batch renormalization"}[preset]
@@ -106,7 +73,7 @@ def test_a_preset_the_fused_implementation_does_not_support_runs_and_records_aut
     assert agent.update_path.startswith("autograd") and why in agent.update_path
     assert type(agent.critic_ensemble) is CriticEnsemble and type(agent.implementation) is AutogradUpdate
     with pytest.raises(ConfigError, match=f"--kernels fused cannot run this configuration: .*{why}"):
-        preset_cfg(preset, kernels="fused")
+        small_config(preset, kernels="fused")
 
 
 def test_each_kernels_value_names_its_implementation_class():
@@ -116,7 +83,7 @@ def test_each_kernels_value_names_its_implementation_class():
     cases = [("sac", "fused", FusedUpdate), ("sac", "autograd", AutogradUpdate), ("sac", "auto", FusedUpdate),
              ("sac", "compiled", WholeUpdate), ("droq", "sparse-dropout", SparseDropoutUpdate)]
     for preset, kernels, expected in cases:
-        agent = make_agent(preset_cfg(preset, kernels=kernels), OBS, ACT, torch.device("cpu"))
+        agent = make_agent(small_config(preset, kernels=kernels), OBS, ACT, torch.device("cpu"))
         assert type(agent.implementation) is expected and agent.kernel_choice.ran == expected.name
         assert type(agent.critic_ensemble) is expected.critic_class
         assert type(agent.target_ensemble) is expected.critic_class
@@ -125,17 +92,17 @@ def test_each_kernels_value_names_its_implementation_class():
 
 
 def test_compile_runs_on_autograd_and_says_why():
-    choice = resolve_kernels(preset_cfg("sac", compile=True))
+    choice = resolve_kernels(small_config("sac", compile=True))
     assert choice.ran == "autograd" and "--compile" in choice.why
     with pytest.raises(ConfigError, match="--compile"):
-        preset_cfg("sac", compile=True, kernels="fused")
-    assert resolve_kernels(preset_cfg("sac", kernels="autograd")).record() == {
+        small_config("sac", compile=True, kernels="fused")
+    assert resolve_kernels(small_config("sac", kernels="autograd")).record() == {
         "asked": "autograd", "ran": "autograd", "why": "asked for with --kernels autograd"}
 
 
 def test_the_written_out_policy_gradient_draws_the_noise_policy_sample_draws():
     """One draw function for both: same actions' log pi, and the global random stream left in the same state."""
-    cfg = preset_cfg("sac")
+    cfg = small_config("sac")
     agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
     obs = torch.randn(cfg.batch_size, OBS)
     torch.manual_seed(5)
@@ -149,7 +116,7 @@ def test_the_written_out_policy_gradient_draws_the_noise_policy_sample_draws():
 
 def test_runtime_settings_belong_to_the_process_not_the_agent(monkeypatch):
     monkeypatch.setattr(speed, "_MALLOC_TUNED", False)
-    make_agent(preset_cfg("sac"), OBS, ACT, torch.device("cpu"))
+    make_agent(small_config("sac"), OBS, ACT, torch.device("cpu"))
     assert speed._MALLOC_TUNED is False  # building an agent changes no process-wide setting
     apply_runtime_settings(1)
     assert torch.get_num_threads() == 1

@@ -11,7 +11,7 @@ import pytest
 from conftest import TINY, redq
 from redq_cli.algo.config import RunConfig
 from redq_cli.analysis.montage import compose_grid, compose_reel, grid_shape, parse_checkpoint_list, write_clip
-from redq_cli.train.session import resume_config
+from redq_cli.algo.field_roles import resume_config
 from redq_cli.analysis.strip import caption_height
 
 

@@ -14,8 +14,8 @@ import pytest
 from conftest import ROOT
 from conftest import redq
 
-from redq_cli.algo.config import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, ConfigError, RunConfig, resolve_config
-from redq_cli.algo.config import require_specs, resume_config
+from redq_cli.algo.config import ConfigError, RunConfig, require_specs, resolve_config
+from redq_cli.algo.field_roles import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, resume_config
 from redq_cli.algo.declarations import AtResume, InSweep, spec_of
 from redq_cli.algo.options_to_config import BENCH_SETTINGS, OPTION_SPECS, config_from_options
 from redq_cli.cli.app import build_command

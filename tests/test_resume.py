@@ -306,7 +306,7 @@ def test_lock_blocks_a_second_trainer_and_stale_lock_is_taken_over(small_run, tm
 
 def test_resume_refuses_algorithm_changes():
     from redq_cli.algo.config import ConfigError, resolve_config
-    from redq_cli.train.session import resume_config
+    from redq_cli.algo.field_roles import resume_config
 
     saved = resolve_config("sac", steps=1000)
     assert resume_config(saved, {"steps": 2000, "device": "cpu"}).steps == 2000

@@ -5,7 +5,7 @@ Tolerances (all on CPU):
   implementation (--kernels fused and autograd), vs the plain per-critic
   reference (testkit/reference_redq.py), whole updates: 1e-5 absolute on
   weights (the two Adams order their float operations differently);
-- torch.compile vs eager, whole updates: 1e-5 absolute on weights;
+- torch.compile vs eager, whole updates: 1e-4 relative / 1e-5 absolute on losses, weights and Adam state;
 - bf16 autocast vs fp32 forward: 3e-2 of the output scale (bf16 keeps 8 bits
   of mantissa); gradients: cosine similarity above 0.99;
 - repeats: bit-identical (fp32 and bf16);
@@ -17,7 +17,8 @@ Tolerances (all on CPU):
   fp32, 2e-2 in bf16;
 - the policy objective's gradient written out (algo/kernels/policy_gradient.py) vs
   autograd of the policy loss (AutogradUpdate.policy_loss): 1e-6 (loss, log pi, every gradient).
-Whole updates of the two implementations against each other: test_kernels.py.
+Whole updates of two implementations against each other: test_kernels.py (fused) and
+test_compiled_update.py (compiled), through helpers.updated_agent and assert_same_history.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ import torch
 import torch.nn.functional as F
 
 from conftest import ROOT, redq
-from helpers import ACT, OBS, filled_buffer, separate_critics
+from helpers import ACT, OBS, assert_same_history, filled_buffer, separate_critics, small_config, updated_agent
 from redq_cli.algo.agent import Agent
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import flops_per_update
@@ -50,19 +51,7 @@ from testkit.reference_redq import ReferenceREDQ
 
 
 def small_cfg(**kw):
-    base = dict(n_critics=3, m_subset=2, utd=2, hidden=(32, 32), batch_size=64, start_steps=64)
-    return resolve_config("redq", **{**base, **kw})
-
-
-
-def trained_agent(cfg, updates=2, seed=0) -> tuple[Agent, dict]:
-    torch.manual_seed(seed)
-    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
-    buf, rng = filled_buffer(), np.random.default_rng(seed)
-    out = {}
-    for _ in range(updates):
-        out = agent.update(buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu")))
-    return agent, out
+    return small_config("redq", **kw)
 
 
 def all_params(agent: Agent) -> list[torch.Tensor]:
@@ -120,8 +109,7 @@ def test_fp32_update_matches_the_plain_per_critic_reference(kernels):
 
 
 def test_speed_levers_are_active():
-    cfg = small_cfg()
-    agent, _ = trained_agent(cfg, updates=0)
+    agent, _ = updated_agent(small_cfg(), 0)
     major, minor = (int(x) for x in torch.__version__.split(".")[:2])
     if (major, minor) >= (2, 4):  # fused Adam on CPU
         assert all(opt.param_groups[0]["fused"] for opt in (agent.critic_optimizer, agent.policy_optimizer))
@@ -150,7 +138,7 @@ def policy_loss_in_float64(policy, critic_ensemble, obs, alpha, noise):
 @pytest.mark.parametrize("clamped", [False, True])
 def test_policy_gradient_by_hand_equals_the_float64_gradient(alpha, clamped):
     cfg = small_cfg(alpha=alpha)
-    agent, _ = trained_agent(cfg, updates=1)
+    agent, _ = updated_agent(cfg, 1)
     obs = torch.randn(cfg.batch_size, OBS)
     if clamped:  # push one log-std above its clamp for some states and the other below it for all
         with torch.no_grad():
@@ -251,18 +239,10 @@ def test_policy_trunk_without_autograd_equals_the_module_path(precision):
 def test_an_update_reporting_its_phases_changes_the_agent_exactly_as_update_does():
     """bench/phases.py times the update through `update(batches, lap=...)`: the laps must change nothing,
     and come as each part of Algorithm 1 ends, in its order."""
-    cfg = small_cfg(utd=3)
-    buf = filled_buffer()
-    agents, laps = [], []
-    for timed in (False, True):
-        torch.manual_seed(0)
-        agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
-        rng = np.random.default_rng(0)
-        for _ in range(2):
-            batches = buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu"))
-            agent.implementation.update(batches, lap=laps.append) if timed else agent.update(batches)
-        agents.append(agent)
-    assert max_diff(all_params(agents[0]), all_params(agents[1])) == 0.0
+    cfg, laps = small_cfg(utd=3), []
+    _, plain = updated_agent(cfg, 2)
+    _, timed = updated_agent(cfg, 2, update=lambda agent: lambda batches: agent.implementation.update(batches, lap=laps.append))
+    assert_same_history(timed, plain)
     one_critic_step = ["target + critic forward", "critic backward", "adam", "polyak"]
     assert laps == 2 * ["next actions", *cfg.utd * one_critic_step, "policy + alpha"]
 
@@ -286,15 +266,12 @@ def test_phases_script_books_the_operations_of_a_training_step_to_its_phases():
 @pytest.mark.parametrize("precision,algo", [("fp32", "redq"), ("bf16", "redq"), ("bf16", "droq")])
 def test_same_results_on_repeat(precision, algo):
     cfg = resolve_config(algo, utd=2, hidden=(32, 32), batch_size=64, start_steps=64, precision=precision)
-    a, out_a = trained_agent(cfg)
-    b, out_b = trained_agent(cfg)
-    assert all(torch.equal(x, y) for x, y in zip(all_params(a), all_params(b)))
-    assert all(torch.equal(out_a[k], out_b[k]) for k in out_a)
+    assert_same_history(updated_agent(cfg, 2)[1], updated_agent(cfg, 2)[1])
 
 
 def test_state_dict_round_trip_continues_bit_identically():
     cfg = small_cfg()
-    agent, _ = trained_agent(cfg, updates=1)
+    agent, _ = updated_agent(cfg, 1)
     twin = make_agent(cfg, OBS, ACT, torch.device("cpu"))
     saved = io.BytesIO()
     torch.save(agent.state_dict(), saved)  # as a checkpoint would (state_dict() holds live optimizer tensors)
@@ -338,8 +315,9 @@ def test_bf16_forward_and_gradients_close_to_fp32():
 
 def test_bf16_update_keeps_fp32_weights_optimizer_state_and_losses():
     cfg = small_cfg(precision="bf16")
-    agent, out = trained_agent(cfg)
-    fp32_agent, out32 = trained_agent(small_cfg())
+    agent, history = updated_agent(cfg, 2)
+    _, history32 = updated_agent(small_cfg(), 2)
+    out, out32 = history[-1], history32[-1]  # losses, weights and Adam state after the second update
     assert all(p.dtype == torch.float32 for p in all_params(agent))
     for opt in (agent.critic_optimizer, agent.policy_optimizer):
         assert all(v.dtype == torch.float32 for s in opt.state.values() for v in s.values() if v.dim() > 0)
@@ -355,14 +333,12 @@ def test_compiled_update_matches_eager():
     reason = compiler_missing_reason(torch.device("cpu"))
     if reason:
         pytest.skip(reason)
-    cfg = small_cfg()
-    eager, out_e = trained_agent(cfg)
-    compiled, out_c = trained_agent(small_cfg(compile=True))
+    _, eager = updated_agent(small_cfg(), 2)
+    compiled, compiled_history = updated_agent(small_cfg(compile=True), 2)
     assert compiled.kernel_choice.ran == "autograd" and "compile" in compiled.kernel_choice.why
     update = compiled.implementation  # really the compiled path
     assert update.critic_objective != update.critic_objective_eager and update.policy_loss != update.policy_loss_eager
-    assert max_diff(all_params(eager), all_params(compiled)) < 1e-5
-    assert all(abs(float(out_e[k]) - float(out_c[k])) < 1e-4 for k in out_e)
+    assert_same_history(compiled_history, eager, rtol=1e-4, atol=1e-5)
 
 
 # ---------------------------------------------------------------------------- bench

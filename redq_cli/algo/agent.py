@@ -17,28 +17,9 @@ a policy delay counted over the run). All randomness (subset draws, action
 noise, dropout) comes from torch's global generator, whose state the
 checkpoint store saves.
 
-An update implementation (the seam where the agent is built, make_agent.py)
-is a class chosen once by name; this module's `AutogradUpdate` is the
-reference one, kernels/fused_update.py's `FusedUpdate` the other. It has:
-
-    name: str                      what ran, as status.json records it ("autograd", "fused")
-    critic_class                   the CriticEnsemble (sub)class it needs; make_agent builds the
-                                   critics (and so the targets) of that class
-    __init__(self, agent)          once, after the agent's networks, temperature and optimizers exist
-    update(self, batches)          ONE environment step's whole update: all G critic steps, the
-                                   policy and alpha step(s); returns {"critic_loss", "mean_q",
-                                   "policy_loss"} as tensors, never read back to the host (the
-                                   trainer reads them every log_every steps)
-                                   (AutogradUpdate's also takes `lap`, called as each part ends:
-                                   bench/phases.py times the parts through it)
-    action_distribution(self, obs) pi(.|s)'s mean and log std without gradient (acting)
-    describe(self, choice) -> str  the update path in words (status.json's agent.update_path)
-
-A new implementation (say, one compiled whole update) subclasses
-AutogradUpdate or writes these five members, and adds its name to
-make_agent.UPDATE_IMPLEMENTATIONS; it must leave the agent's state (its
-networks' and optimizers' state_dicts, log_alpha, critic_steps) as this one
-would, so checkpoints stay exchangeable.
+An update implementation is a class chosen once by name where the agent is built
+(make_agent.py, whose docstring gives the interface every one provides); this
+module's `AutogradUpdate` is the reference one.
 """
 
 from __future__ import annotations

@@ -25,9 +25,9 @@ from redq_cli.checks import need_type
 from redq_cli import __version__
 from redq_cli.errors import ConfigError, NewerFormat
 
-__all__ = ["ALGORITHM_FIELDS", "algorithm_differences", "ConfigError", "DEFAULT_RENORM_WARMUP", "ID_LABELS", "PRESETS", "Preset",
-           "RESUME_SAFE_FIELDS", "RunConfig", "experiment_id", "format_alpha", "migrate_config_json",
-           "parse_alpha", "parse_env_kwargs", "parse_widths", "resolve_config", "resume_config", "validate"]
+__all__ = ["ConfigError", "DEFAULT_RENORM_WARMUP", "ID_LABELS", "PRESETS", "Preset",
+           "RunConfig", "experiment_id", "format_alpha", "migrate_config_json",
+           "parse_alpha", "parse_env_kwargs", "parse_widths", "resolve_config", "validate"]
 
 FIXED, SAFE, LABEL = AtResume.FIXED, AtResume.SAFE, AtResume.LABEL
 AXIS, OWN, PASS, NONE = InSweep.AXIS, InSweep.OWN, InSweep.PASS, InSweep.NONE
@@ -243,32 +243,8 @@ def require_specs(config_class: type) -> None:
                         "roles at resume and in a sweep (and its flag and help), see algo/declarations.py")
 
 
-def fields_where(resume: Optional[AtResume] = None, sweep: Optional[InSweep] = None) -> tuple[str, ...]:
-    """RunConfig field names with that role at resume and/or in a sweep, in declaration order."""
-    return tuple(f.name for f in dataclasses.fields(RunConfig)
-                 if (resume is None or spec_of(f).resume is resume) and (sweep is None or spec_of(f).sweep is sweep))
-
-
 require_specs(RunConfig)
 FIELD_SPECS = {f.name: spec_of(f) for f in dataclasses.fields(RunConfig)}  # field name -> its declaration
-# Fields that change what is learned; `resume` refuses to change them and a sweep compares them.
-ALGORITHM_FIELDS = fields_where(resume=FIXED)
-# Fields `resume` may change; they do not alter the learning trajectory.
-RESUME_SAFE_FIELDS = fields_where(resume=SAFE)
-
-
-def algorithm_differences(saved: dict[str, Any], cfg: RunConfig) -> list[str]:
-    """The fields that change what is learned (ALGORITHM_FIELDS) whose value in `saved` differs from `cfg`'s.
-
-    `saved` is a config record as config.json or a checkpoint holds it (`to_json()` form: lists, not
-    tuples); a field the record lacks (it was written before the field existed) is not compared. The one
-    "same run?" rule: resume against its checkpoint, a sweep against its run folders, the study's
-    chapters, records against their copies.
-    """
-    current = cfg.to_json()
-    return [name for name in ALGORITHM_FIELDS if name in saved and saved[name] != current[name]]
-
-
 def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:
     """Apply the preset of `algo`, then the user's overrides, then validate.
 
@@ -306,15 +282,3 @@ def check_field_types(cfg: RunConfig) -> None:
     hints = typing.get_type_hints(RunConfig)
     for f in dataclasses.fields(RunConfig):
         setattr(cfg, f.name, need_type(getattr(cfg, f.name), hints[f.name], f.name, ConfigError))
-
-
-def resume_config(saved: RunConfig, overrides: dict[str, Any]) -> RunConfig:
-    """Apply the safe overrides of `redq resume`; refuse anything that changes the algorithm."""
-    refused = [k for k, v in overrides.items() if v is not None and k not in RESUME_SAFE_FIELDS]
-    if refused:
-        raise ConfigError(f"resume cannot change {', '.join(refused)}: it would change the algorithm "
-                          f"(allowed: {', '.join(RESUME_SAFE_FIELDS)})")
-    cfg = dataclasses.replace(saved, **{k: v for k, v in overrides.items() if v is not None})
-    check_field_types(cfg)
-    validate(cfg)
-    return cfg

@@ -3,9 +3,30 @@
     variant         variants.variant_of(cfg.algo): Algorithm 1 (REDQ, SAC, DroQ) or CrossQ
     implementation  UPDATE_IMPLEMENTATIONS[name], the name `--kernels` resolves to (kernels/__init__.py:
                     `auto` is fused wherever it supports the run; a plain resume keeps the one the
-                    run's status.json records); the classes' interface is written out in
-                    algo/agent.py's docstring
+                    run's status.json records); their interface is below
     networks        build_networks, with the implementation's critic class
+
+An update implementation is a class chosen once by name, here; agent.py's `AutogradUpdate` is the
+reference one, kernels/fused_update.py's `FusedUpdate`, kernels/compiled_update.py's `WholeUpdate` and
+kernels/sparse_dropout.py's `SparseDropoutUpdate` the others. Each has:
+
+    name: str                      what ran, as status.json records it ("autograd", "fused")
+    critic_class                   the CriticEnsemble (sub)class it needs; make_agent builds the
+                                   critics (and so the targets) of that class
+    __init__(self, agent)          once, after the agent's networks, temperature and optimizers exist
+    update(self, batches)          ONE environment step's whole update: all G critic steps, the
+                                   policy and alpha step(s); returns {"critic_loss", "mean_q",
+                                   "policy_loss"} as tensors, never read back to the host (the
+                                   trainer reads them every log_every steps)
+                                   (AutogradUpdate's also takes `lap`, called as each part ends:
+                                   bench/phases.py times the parts through it)
+    action_distribution(self, obs) pi(.|s)'s mean and log std without gradient (acting)
+    describe(self, choice) -> str  the update path in words (status.json's agent.update_path)
+
+A new implementation subclasses AutogradUpdate or writes these five members and adds its class to
+UPDATE_IMPLEMENTATIONS below (and its name to kernels/__init__.py's IMPLEMENTATIONS); it must leave the
+agent's state (its networks' and optimizers' state_dicts, log_alpha, critic_steps) as AutogradUpdate
+would, so checkpoints stay exchangeable.
 
 It sits above agent.py, variants.py and kernels/ and is imported by the trainer, `redq bench` and the bench/
 scripts; analysis/policy.py uses `build_networks` alone to play a saved policy.

@@ -48,7 +48,7 @@ from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.published import has_published_policy, load_published_state
 from redq_cli.runs.records import CheckpointMeta
 from redq_cli.runs.store import CheckpointStore
-from redq_cli.train.trainer import pick_device
+from redq_cli.algo.devices import pick_device
 
 
 @dataclass

@@ -11,7 +11,7 @@ from typing import Any, Optional
 
 import typer
 
-from redq_cli.algo.config import resume_config
+from redq_cli.algo.field_roles import resume_config
 from redq_cli.api import train_config
 from redq_cli.cli.app import EXIT_INTERRUPTED, app, click_exceptions, guard
 from redq_cli.cli.typer_parameters import PanelledCommand, resume_parameters, train_parameters, with_options

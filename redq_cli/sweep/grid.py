@@ -10,7 +10,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
-from redq_cli.algo.config import ALGORITHM_FIELDS, RunConfig, algorithm_differences, fields_where
+from redq_cli.algo.config import RunConfig
+from redq_cli.algo.field_roles import ALGORITHM_FIELDS, algorithm_differences, fields_where
 from redq_cli.algo.envs import check_env_runs, resolve_env, short_name
 from redq_cli.algo.declarations import InSweep, spec_of
 from redq_cli.algo.presets import PRESETS

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
 
-from redq_cli.algo.config import ConfigError, RunConfig, algorithm_differences
+from redq_cli.algo.config import ConfigError, RunConfig
+from redq_cli.algo.field_roles import algorithm_differences
 from redq_cli.errors import RunError
 from redq_cli.formatting import now_iso
 from redq_cli.runs.durable import numbered_path, write_json_atomic

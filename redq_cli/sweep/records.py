@@ -45,7 +45,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from redq_cli.checks import is_integer
-from redq_cli.algo.config import algorithm_differences
+from redq_cli.algo.field_roles import algorithm_differences
 from redq_cli.errors import ConfigError, NotRegularFile, RunError, UnsafePath
 from redq_cli.formatting import now_iso
 from redq_cli.runs.durable import write_atomic, write_json_atomic

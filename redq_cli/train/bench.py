@@ -40,9 +40,10 @@ from redq_cli.algo.config import RunConfig
 from redq_cli.algo.envs import make_env
 from redq_cli.train.bench_options import BenchOptions, bench_config
 from redq_cli.train.session import apply_runtime_settings
-from redq_cli.train.trainer import Trainer, pick_device
+from redq_cli.algo.devices import pick_device
+from redq_cli.train.trainer import Trainer
 
-__all__ = ["BenchLoop", "BenchOptions", "bench_command", "bench_config", "flops_per_update", "pick_device",
+__all__ = ["BenchLoop", "BenchOptions", "bench_command", "bench_config", "flops_per_update",
            "run_bench", "time_steps"]
 
 

@@ -13,7 +13,6 @@ import datetime as dt
 import os
 import platform
 import secrets
-import signal
 import subprocess
 import sys
 from contextlib import contextmanager
@@ -23,7 +22,8 @@ from typing import Any, Optional
 
 import torch
 
-from redq_cli.algo.config import RESUME_SAFE_FIELDS, algorithm_differences, RunConfig, migrate_config_json, resume_config
+from redq_cli.algo.config import RunConfig, migrate_config_json
+from redq_cli.algo.field_roles import RESUME_SAFE_FIELDS, algorithm_differences, resume_config
 from redq_cli.algo.kernels import IMPLEMENTATIONS
 from redq_cli.algo.kernels.speed import keep_freed_memory
 from redq_cli.train.events import MultiEvents, TrainEvents
@@ -38,7 +38,8 @@ from redq_cli.runs.reading import read_json, read_run_config, run_config_record
 from redq_cli.runs.lock import run_lock
 from redq_cli.runs.published import has_published_policy
 from redq_cli.runs.paths import POINTERS, RunPaths, checkpoint_step, is_checkpoint_name
-from redq_cli.train.trainer import StopFlag, Trainer, TrainResult
+from redq_cli.train.stopping import StopFlag, stop_on_signals
+from redq_cli.train.trainer import Trainer, TrainResult
 
 
 def package_versions() -> dict[str, str]:
@@ -133,35 +134,6 @@ def _stopped_seconds(sessions: list[dict[str, Any]]) -> float:
     spans = session_spans(sessions, dt.datetime.now(dt.timezone.utc))
     return sum(max((after[0] - before[1]).total_seconds(), 0.0)
                for before, after in zip(spans, spans[1:]) if before and after)
-
-
-# ---------------------------------------------------------------------------- signals
-
-def signal_handler(stop: StopFlag):
-    """The handler of Ctrl-C, SIGTERM and SIGHUP: the first asks the loop to stop after the current step
-    and save; another one gives up at once, except while a checkpoint is being written, which it lets
-    finish (the loop then stops, exit 130 with the checkpoint saved)."""
-    def handler(signum, _frame):
-        if stop.in_save:
-            print("saving the checkpoint; training stops once it is written", file=sys.stderr, flush=True)
-            stop.request(signal.Signals(signum).name)
-            return
-        if stop.requested:  # second Ctrl-C outside a save: give up immediately
-            raise KeyboardInterrupt
-        stop.request(signal.Signals(signum).name)
-    return handler
-
-
-@contextmanager
-def stop_on_signals(stop: StopFlag):
-    """Ctrl-C, SIGTERM and SIGHUP (terminal closed) ask the loop to stop after the current step and save."""
-    handler = signal_handler(stop)
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
-    try:
-        yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
 
 
 # ---------------------------------------------------------------------------- entry points

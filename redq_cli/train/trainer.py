@@ -8,7 +8,7 @@ exact resume).
 from __future__ import annotations
 
 import time
-from contextlib import contextmanager, nullcontext
+from contextlib import nullcontext
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,11 +19,13 @@ import torch
 
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.buffer import ReplayBuffer
-from redq_cli.algo.config import ConfigError, RunConfig
-from redq_cli.errors import CheckpointCorrupt, first_line, refuse_if_out_of_memory
+from redq_cli.algo.config import RunConfig
+from redq_cli.errors import CheckpointCorrupt, refuse_if_out_of_memory
+from redq_cli.algo.devices import pick_device
 from redq_cli.algo.envs import ActionScaler, make_env
 from redq_cli.train import random_streams
 from redq_cli.train.events import TrainEvents
+from redq_cli.train.stopping import StopFlag
 from redq_cli.train.rollout import evaluate, evaluation_seeds
 from redq_cli.train.video import record_training_video
 from redq_cli.returns import RETURN_WINDOW, recent_mean
@@ -33,41 +35,6 @@ from redq_cli.runs.store import CheckpointStore, LoadedCheckpoint
 
 EPISODE_COLUMNS = ("step", "episode", "return", "length", "time_s")
 EVAL_COLUMNS = ("step", "mean_return", "std_return", "episodes", "time_s")
-
-
-def pick_device(name: str) -> torch.device:
-    """'auto' -> CUDA when present, else CPU; asking for CUDA without one is a usage error (exit 2)."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"--device {name} was asked for but no CUDA device is available on this machine")
-    try:
-        device = torch.device(name)
-    except (RuntimeError, TypeError) as exc:
-        raise ConfigError(f"--device must be auto, cpu, cuda or cuda:<index>, got {name!r} ({first_line(exc)})") from None
-    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
-        raise ConfigError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s)")
-    return device
-
-
-class StopFlag:
-    """Set by a signal handler; the loop finishes the current step, saves and returns."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self.reason = ""
-        self.in_save = False  # a checkpoint is being written: a second signal lets it finish
-
-    def request(self, reason: str = "interrupted") -> None:
-        self.requested, self.reason = True, reason
-
-    @contextmanager
-    def saving(self):
-        self.in_save = True
-        try:
-            yield
-        finally:
-            self.in_save = False
 
 
 @dataclass
