@@ -18,7 +18,6 @@ Stop a running study first (SIGTERM to its sweep; the same command resumes it).
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import statistics
@@ -26,7 +25,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import common
-from redq_cli.runs.folders import default_run_name
+from redq_cli.analysis.listing import load_runs
+from redq_cli.analysis.rate_clock import RateClock, hours_check
 from redq_cli.algo.cost import rate_key
 from redq_cli.sweep.estimate import cpu_name, measure_rate
 from redq_cli.sweep.grid import preset_configs
@@ -47,25 +47,12 @@ def side_by_side(cfg, threads: int, copies: int) -> float:
     return statistics.fmean(rates)
 
 
-def predictions(env: str, records: Path, configs: dict[str, object], medians: dict[str, float], threads: int,
-                cpu: str) -> list[dict]:
-    """Each finished record's predicted hours at the measured rate, beside the hours it measured."""
-    by_key = {rate_key(cfg, threads): medians[exp_id] for exp_id, cfg in configs.items()}
-    rows = []
-    for cfg in preset_configs("study", [env], None, {}):
-        status_file = records / default_run_name(cfg) / "status.json"
-        if not status_file.is_file():
-            continue
-        status = json.loads(status_file.read_text())
-        if status.get("state") != "finished":
-            continue
-        cpus = sorted({str((s.get("machine") or {}).get("cpu")) for s in status.get("sessions", [])})
-        predicted = (cfg.steps - cfg.start_steps) / by_key[rate_key(cfg, threads)] / 3600
-        measured = status["train_time_s"] / 3600
-        rows.append({"run": default_run_name(cfg), "cpus": cpus, "predicted_hours": round(predicted, 3),
-                     "measured_hours": round(measured, 3),
-                     "error": round(predicted / measured - 1, 3) if cpus == [cpu] else None})
-    return rows
+def predictions(records: Path, rate_file: Path) -> list[dict]:
+    """Each finished record's hours on the clock of `rate_file` beside the hours it measured, with the error
+    where it trained on the rate file's CPU alone: rate_clock.hours_check, the table `redq plot --rates` prints."""
+    clock = RateClock.load(rate_file)
+    finished = [run for run in load_runs([records]) if run.state == "finished"] if records.is_dir() else []
+    return hours_check([clock.retime(run) for run in finished], clock)
 
 
 if __name__ == "__main__":
@@ -88,7 +75,8 @@ if __name__ == "__main__":
          "cpu": cpu, "load_before": load_before, "load_after": os.getloadavg()},
         env_steps_per_s={k: {"median": medians[k], "rounds": results[k]} for k in results},
         seconds_per_step={k: 1.0 / v for k, v in medians.items()},
-        rate_keys={k: rate_key(cfg, args.threads) for k, cfg in configs.items()},  # what `redq plot --rates` matches
-        predicted_vs_measured=predictions(args.env, out_dir / "runs", configs, medians, args.threads, cpu))
+        rate_keys={k: rate_key(cfg, args.threads) for k, cfg in configs.items()})  # what `redq plot --rates` matches
     slug = re.sub(r"[^A-Za-z0-9]+", "-", cpu).strip("-").lower()
-    print(common.write_json(out_dir / f"rates-{slug}.json", doc))
+    rate_file = common.write_json(out_dir / f"rates-{slug}.json", doc)
+    doc["predicted_vs_measured"] = predictions(out_dir / "runs", rate_file)
+    print(common.write_json(rate_file, doc))
