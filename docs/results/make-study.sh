@@ -10,7 +10,7 @@
 # curves-time.png (Figure 4), summary.md + summary.json (the summary table by training return, then each
 # run's measured hours beside its predicted ones), curves-eval.png + summary-eval.md/json (the same by
 # evaluation), chapters.md (which chapter is done, on which CPUs), and with --media figure-strip.png and
-# grid-video.mp4. Every hour in the figures and tables is on the clock of the committed rate file
+# grid-video.mp4; then the tables into <env>.md (page_tables.py). Every hour in the figures and tables is on the clock of the committed rate file
 # <env>/rates-amd-epyc.json (bench/study_rates.py: seconds per step measured side by side on one machine);
 # the hours each run measured stay beside them in the tables.
 set -euo pipefail
@@ -47,6 +47,7 @@ PY
 )
 redq records chapters runs --env "$ENV" --markdown > chapters.md
 if [[ ${#FINISHED[@]} -eq 0 ]]; then
+  python3 "$HERE/page_tables.py" "$ENV"
   echo "no finished record in $OUT/runs yet: wrote chapters.md only" >&2
   exit 0
 fi
@@ -66,6 +67,7 @@ plot_eval=(redq plot "${FINISHED[@]}" --out curves-eval.png --metric eval "${THR
 "${plot_eval[@]}" --markdown > summary-eval.md
 "${plot_eval[@]}" --json > summary-eval.json
 rm -f curves-eval-time.png  # the same training-time figure as curves-time.png
+python3 "$HERE/page_tables.py" "$ENV"  # the tables above, into docs/results/<env>.md between its markers
 if [[ "$MEDIA" == yes ]]; then
   # The strip (Figure 5 / 6): the REDQ N5 G5 record with a published policy and the highest final return.
   best=$(python3 - <<'PY'
