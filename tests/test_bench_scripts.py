@@ -90,22 +90,28 @@ def test_rotating_rounds_change_the_order_and_speedups_pair_runs_of_one_round():
 
 def test_study_rates_predicts_each_records_hours_and_its_error_on_the_same_cpu(tmp_path):
     """bench/study_rates.py: predicted hours = steps after the warm-up / rate; the error only on one CPU."""
+    import shutil
     import study_rates
-    from redq_cli.runs.folders import default_run_name
-    from redq_cli.sweep.grid import preset_configs
+    from redq_cli.algo.cost import rate_key
 
     configs = study_rates.distinct_configs("lunar", 1)
     assert "SAC_alpha0.05" in configs and "SAC_alpha0.2" not in configs  # alpha's value does not change the cost
-    sac = [c for c in preset_configs("study", ["lunar"], None, {}) if c.experiment_id == "SAC_alpha0.2"]
-    for cfg, cpu in zip(sac[:2], ("CPU A", "CPU B")):
-        run = tmp_path / default_run_name(cfg)
-        run.mkdir()
-        (run / "status.json").write_text(json.dumps({"state": "finished", "train_time_s": 1000.0,
-                                                     "sessions": [{"machine": {"cpu": cpu}}]}))
-    medians = {exp_id: 95.0 for exp_id in configs}  # (100000 - 5000) / 95 = 1000 s
-    rows = study_rates.predictions("lunar", tmp_path, configs, medians, 1, "CPU A")
-    assert [(r["run"], r["predicted_hours"], r["error"]) for r in rows] == [
-        (default_run_name(sac[0]), round(1000 / 3600, 3), 0.0), (default_run_name(sac[1]), round(1000 / 3600, 3), None)]
+    records = tmp_path / "runs"
+    for seed, cpu in ((0, "AMD EPYC"), (1, "CPU B")):  # two committed records, the second said to be elsewhere
+        run = shutil.copytree(ROOT / "docs/results/lunar/runs" / f"SAC_alpha0.2-LunarLander-s{seed}",
+                              records / f"SAC_alpha0.2-LunarLander-s{seed}")
+        status = json.loads((run / "status.json").read_text())
+        for session in status["sessions"]:
+            session["machine"]["cpu"] = cpu
+        status["train_time_s"] = 2000.0
+        (run / "status.json").write_text(json.dumps(status))
+    rate_file = tmp_path / "rates.json"
+    rate_file.write_text(json.dumps({
+        "machine": {"measured_at": "2026-12-17T00:00:00Z"}, "settings": {"cpu": "AMD EPYC", "threads": 1},
+        "seconds_per_step": {"SAC_alpha0.05": 1 / 95}, "rate_keys": {"SAC_alpha0.05": rate_key(configs["SAC_alpha0.05"], 1)}}))
+    rows = study_rates.predictions(records, rate_file)  # (100000 - 5000) / 95 = 1000 s predicted, 2000 s measured
+    assert [(r["run"], round(r["predicted_hours"] * 3600, 6), r["error"]) for r in rows] == [
+        ("SAC_alpha0.2-LunarLander-s0", 1000.0, -0.5), ("SAC_alpha0.2-LunarLander-s1", 1000.0, None)]
 
 
 def test_peers_ratios_are_taken_within_each_round_and_every_listed_learner_has_a_recipe():
