@@ -233,8 +233,7 @@ def test_a_config_json_of_a_newer_version_is_named_as_such(run):
 def test_a_second_signal_during_a_save_lets_it_finish_and_outside_one_gives_up():
     import signal
 
-    from redq_cli.train.session import signal_handler
-    from redq_cli.train.stopping import StopFlag
+    from redq_cli.train.stopping import StopFlag, signal_handler
 
     stop = StopFlag()
     handler = signal_handler(stop)

@@ -13,10 +13,11 @@ from pathlib import Path
 from conftest import ROOT
 
 RESULTS = ROOT / "docs" / "results"
+SCRIPT = ROOT / "docs/results/page_tables.py"
 
 
 def page_tables():
-    spec = importlib.util.spec_from_file_location("page_tables", RESULTS / "page_tables.py")
+    spec = importlib.util.spec_from_file_location("page_tables", SCRIPT)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
