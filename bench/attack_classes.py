@@ -1,4 +1,4 @@
-"""The second pass's attack classes (issue 25), run by bench/attacks.py beside the first pass's.
+"""The second pass's attack classes (docs/reliability.md), run by bench/attacks.py beside the first pass's.
 
 Each `Attack` damages a fresh copy of the small run (or builds what it needs beside it), runs one or
 more commands, and adds its own check to the common ones (exit code, no traceback, no hang, the

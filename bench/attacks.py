@@ -250,7 +250,7 @@ def main() -> None:
                         help="record the results under this name in --json (e.g. 'before' for the unfixed code); "
                              "'after' also sets the file's top-level held/broke/results")
     parser.add_argument("--only", default="", help="run only the attacks whose name or class contains this text")
-    parser.add_argument("--second-pass", action="store_true", help="only the second pass's classes (issue 25)")
+    parser.add_argument("--second-pass", action="store_true", help="only the second pass's classes (docs/reliability.md)")
     parser.add_argument("--first", type=int, default=0, help="only the first N of the selected attacks (0: all)")
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds per attack before it counts as a hang")
     parser.add_argument("--fresh", action="store_true",

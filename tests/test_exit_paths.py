@@ -1,4 +1,4 @@
-"""One exit path, validated numbers, check then change (issue 25; docs/reliability.md, second pass).
+"""One exit path, validated numbers, check then change (docs/reliability.md, second pass).
 
 Each test fails without its mechanism: cli/app.py's `main` catching every exception class on the
 installed Typer, redq_cli/checks.py's rules in TOML files and the API, the thread cap, the folder

@@ -1,4 +1,4 @@
-"""A run stopped in the moment after its folder appears, before any checkpoint (issue 25, second pass).
+"""A run stopped in the moment after its folder appears, before any checkpoint (docs/reliability.md, second pass).
 
 Two mechanisms, each with a test that fails without it: `redq train` takes the signals over before
 it creates the folder (train/session.py `start_run`), so a SIGTERM right after the folder appears

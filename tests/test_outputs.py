@@ -1,5 +1,5 @@
 """Write-then-publish, names that cannot collide, and one containment rule for every folder we write
-(issue 25; docs/reliability.md, second pass). Each test fails without its mechanism.
+(docs/reliability.md, second pass). Each test fails without its mechanism.
 """
 
 from __future__ import annotations

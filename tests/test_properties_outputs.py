@@ -1,4 +1,4 @@
-"""Property-based attacks on the folders and files the second pass contains (issue 25; hypothesis).
+"""Property-based attacks on the folders and files the second pass contains (hypothesis; docs/reliability.md, second pass).
 
 The first suite (tests/test_properties.py) damages a run's checkpoints and records; this one damages
 what commands write beside them: `videos/`, `frames/`, `tensorboard/` and `eval_results.jsonl` of a
