@@ -80,12 +80,13 @@ PY
   [[ -n "$best" ]] || { echo "error: no finished REDQ N5 G5 record keeps a policy to render" >&2; exit 1; }
   rm -f figure-strip.png grid-video.mp4  # this script's own outputs: render never overwrites a file
   redq render "runs/$best" --frames --strip-frames 8 --strip-cols 4 --seed 0 --out figure-strip.png
-  # The grid video: each configuration's best record with a policy, at most four.
+  # The grid video: each of the report's configurations (SAC, REDQ) by its best record with a policy, at most four.
   mapfile -t GRID < <(python3 - <<'PY'
 import json, pathlib
 best = {}
 for r in json.load(open("ls.json")):
-    if (pathlib.Path("runs") / r["name"] / "policy.json").is_file():
+    report_config = r["experiment_id"].startswith(("SAC_", "REDQ_"))
+    if report_config and (pathlib.Path("runs") / r["name"] / "policy.json").is_file():
         if r["experiment_id"] not in best or r["last100"] > best[r["experiment_id"]]["last100"]:
             best[r["experiment_id"]] = r
 for r in sorted(best.values(), key=lambda r: r["experiment_id"])[:4]:
