@@ -99,7 +99,8 @@ print(json.dumps({"code": code, "torch": "torch" in sys.modules, "err": err.getv
 def snapshot(agent) -> dict[str, torch.Tensor]:
     state = {f"policy.{k}": v.clone() for k, v in agent.policy.state_dict().items()}
     state.update({f"critics.{k}": v.clone() for k, v in agent.critic_ensemble.state_dict().items()})
-    state.update({f"targets.{k}": v.clone() for k, v in agent.target_ensemble.state_dict().items()})
+    if agent.target_ensemble is not None:  # CrossQ has none
+        state.update({f"targets.{k}": v.clone() for k, v in agent.target_ensemble.state_dict().items()})
     for name in ("critic_optimizer", "policy_optimizer"):
         for i, s in enumerate(getattr(agent, name).state_dict()["state"].values()):
             state.update({f"{name}.{i}.{k}": v.clone() for k, v in s.items()})

@@ -10,8 +10,12 @@ weights (policy, critics, target critics, log alpha) and Adam's state are compar
 - the written-out Adam alone against torch.optim.Adam (fused) on random gradients: 1e-6.
 
 DroQ's dropout draws come from the global stream in the reference's order, so DroQ matching at all
-tolerances shows the random stream is consumed alike. Then the choice itself: `--kernels compiled` builds
-it, refuses CrossQ, bf16 and --compile with one line (exit 2), is recorded in status.json, and a plain
+tolerances shows the random stream is consumed alike. CrossQ's snapshot holds the batch-renorm buffers
+(running means and variances, call counters) of critics and policy, and its config is chosen to reach
+every branch: G=2 with policy delay 3 puts policy steps both between two critic steps of one env step and
+after the last, and a renorm warm-up of 3 calls has the later updates renormalize (r and d in play).
+Then the choice itself: `--kernels compiled` builds it (CrossQ included, while `auto` still picks
+autograd for CrossQ), refuses bf16 and --compile with one line (exit 2), is recorded in status.json, and a plain
 `redq resume` keeps the implementation status.json records while an explicit --kernels overrides it (an
 old run folder without the record resumes on what config.json asks, as before).
 """
@@ -36,11 +40,25 @@ EAGER_TOL = dict(rtol=1e-5, atol=1e-6)
 COMPILED_TOL = dict(rtol=1e-4, atol=1e-5)
 
 
+UPDATES_CROSSQ = 4  # critic steps 1-8: policy steps after critic steps 3 and 6 (mid-update), renorm from call 4
+CROSSQ_SETTINGS = dict(utd=2, policy_delay=3, renorm_warmup=3)
+
+
 def small_cfg(preset: str):
     shape = PRESETS[preset]
     n = min(shape.n_critics, 3)
-    return resolve_config(preset, n_critics=n, m_subset=min(shape.m_subset, n), utd=min(shape.utd, 2),
-                          hidden=(32, 32), batch_size=64, start_steps=64, kernels="autograd")
+    extra = CROSSQ_SETTINGS if preset == "crossq" else dict(utd=min(shape.utd, 2))
+    return resolve_config(preset, n_critics=n, m_subset=min(shape.m_subset, n), hidden=(32, 32), batch_size=64,
+                          start_steps=64, kernels="autograd", **extra)
+
+
+def optimizer_states(agent) -> dict[str, torch.Tensor]:
+    """The alpha optimizer's Adam state and the run's critic-step count, beyond helpers.snapshot."""
+    state = {"critic_steps": torch.tensor(agent.critic_steps)}
+    if agent.alpha_optimizer is not None:
+        for k, v in agent.alpha_optimizer.state_dict()["state"].get(0, {}).items():  # empty before its first step
+            state[f"alpha_optimizer.{k}"] = v.clone()
+    return state
 
 
 def run(preset: str, whole: bool, compile: bool = False) -> list[dict[str, torch.Tensor]]:
@@ -50,9 +68,11 @@ def run(preset: str, whole: bool, compile: bool = False) -> list[dict[str, torch
     update = WholeUpdate(agent, compile=compile) if whole else agent.update
     buf, rng = filled_buffer(), np.random.default_rng(0)
     history = []
-    for _ in range(UPDATES):
+    for _ in range(UPDATES_CROSSQ if preset == "crossq" else UPDATES):
         out = update(buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu")))
-        history.append({**{k: v.detach().clone() for k, v in out.items()}, **snapshot(agent)})
+        history.append({**{k: v.detach().clone() for k, v in out.items()}, **snapshot(agent),
+                        **optimizer_states(agent)})
+    assert not agent.policy.training and not agent.critic_ensemble.training or preset != "crossq"  # eval at rest
     return history
 
 
@@ -60,19 +80,32 @@ def assert_same(got, expected, tol) -> None:
     for step, (g, e) in enumerate(zip(got, expected)):
         assert g.keys() == e.keys()
         for key in e:
-            torch.testing.assert_close(g[key], e[key], **tol, msg=f"update {step}: {key}")
+            torch.testing.assert_close(g[key], e[key], **tol, equal_nan=True,  # CrossQ: no policy loss before its first
+                                       msg=f"update {step}: {key}")
     assert not torch.equal(expected[0]["policy.mean.weight"], expected[-1]["policy.mean.weight"])  # it learned
 
 
-@pytest.mark.parametrize("preset", ["sac", "redq", "droq"])
+@pytest.mark.parametrize("preset", ["sac", "redq", "droq", "crossq"])
 def test_the_eager_whole_update_computes_the_reference_update(preset):
     assert_same(run(preset, whole=True), run(preset, whole=False), EAGER_TOL)
 
 
+def test_the_crossq_comparison_reaches_renormalization_and_both_policy_step_places():
+    """The CrossQ case above is not vacuous: its buffers move, the renorm phase is reached, and the policy
+    (and alpha) stepped in the middle of an env step's update as well as at its end."""
+    history = run("crossq", whole=False)
+    calls = [h["critics.renorms.1.calls"] for h in history]
+    assert [int(c) for c in calls] == [2, 4, 6, 8] and int(calls[-1]) > CROSSQ_SETTINGS["renorm_warmup"]
+    assert not torch.equal(history[0]["critics.renorms.1.running_var"], history[-1]["critics.renorms.1.running_var"])
+    assert [int(h["policy.trunk.0.calls"]) for h in history] == [0, 1, 2, 2]  # steps after critic steps 3 and 6
+    assert not torch.equal(history[1]["log_alpha"], history[2]["log_alpha"])
+
+
 @pytest.mark.slow  # compiling costs a minute or more per preset on two cores
-@pytest.mark.parametrize("preset", ["sac", "redq", "droq"])
+@pytest.mark.parametrize("preset", ["sac", "redq", "droq", "crossq"])
 def test_the_compiled_whole_update_computes_the_reference_update(preset):
-    """DroQ: dropout draws inside the compiled programs; REDQ: the subset draws between them."""
+    """DroQ: dropout draws inside the compiled programs; REDQ: the subset draws between them; CrossQ: the
+    renorm buffers written inside the programs, the modes switched between them."""
     assert_same(run(preset, whole=True, compile=True), run(preset, whole=False), COMPILED_TOL)
 
 
@@ -87,16 +120,24 @@ def test_kernels_compiled_builds_the_whole_update_and_records_it():
     assert default.kernel_choice.ran == "fused"  # compiled is opt-in
 
 
-@pytest.mark.parametrize("preset, extra, why", [("crossq", {}, "CrossQ"), ("sac", {"precision": "bf16"}, "fp32 only"),
+def test_kernels_compiled_builds_crossq_and_auto_still_picks_autograd_for_it():
+    agent = make_agent(resolve_config("crossq", hidden=(32, 32), kernels="compiled"), OBS, ACT, torch.device("cpu"))
+    assert type(agent.implementation) is WholeUpdate and agent.kernel_choice.ran == "compiled"
+    default = make_agent(resolve_config("crossq", hidden=(32, 32)), OBS, ACT, torch.device("cpu"))
+    assert default.kernel_choice.ran == "autograd"  # compiled is opt-in: auto runs stay bit-identical
+
+
+@pytest.mark.parametrize("preset, extra, why", [("crossq", {"precision": "bf16"}, "fp32 only"),
+                                                ("sac", {"precision": "bf16"}, "fp32 only"),
                                                 ("droq", {"compile": True}, "--compile")])
 def test_kernels_compiled_refuses_what_it_cannot_run(preset, extra, why):
     with pytest.raises(ConfigError, match=f"--kernels compiled cannot run this configuration: .*{why}"):
         resolve_config(preset, kernels="compiled", **extra)
 
 
-def test_the_cli_refuses_compiled_crossq_in_one_line(tmp_path):
-    code, out, err = redq("train", "Pendulum-v1", "--algo", "crossq", "--kernels", "compiled", "--runs-dir",
-                          tmp_path, *TINY)
+def test_the_cli_refuses_compiled_bf16_in_one_line(tmp_path):
+    code, out, err = redq("train", "Pendulum-v1", "--algo", "crossq", "--kernels", "compiled", "--precision", "bf16",
+                          "--runs-dir", tmp_path, *TINY)
     assert code == 2 and "--kernels compiled cannot run this configuration" in err
     assert len(err.strip().splitlines()) == 1 and not any(tmp_path.iterdir())
 
@@ -155,10 +196,3 @@ def test_the_written_out_adam_is_torchs_adam():
         torch.testing.assert_close(q.detach(), p.detach(), rtol=1e-6, atol=1e-6)
     # the state it wrote is torch's layout: a plain Adam carries on from it
     assert float(shadow.state[shadow.param_groups[0]["params"][0]]["step"]) == 5.0
-
-
-def test_crossq_is_refused():
-    cfg = resolve_config("crossq", hidden=(32, 32), batch_size=64, start_steps=64)
-    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
-    with pytest.raises(ValueError, match="CrossQ"):
-        WholeUpdate(agent)

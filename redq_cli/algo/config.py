@@ -147,7 +147,7 @@ class RunConfig:
     kernels: str = setting(
         "auto", resume=SAFE, sweep=PASS, flags=("--kernels",), panel="Execution", bench=True,
         help="The update's implementation: fused (hand-written kernels, tested equal to autograd), autograd "
-             "(plain autograd), compiled (the whole update torch.compile'd; not crossq), sparse-dropout (droq: "
+             "(plain autograd), compiled (the whole update torch.compile'd, crossq included; fp32), sparse-dropout (droq: "
              "dropout masks drawn as dropped positions) or auto (fused where it supports the run: not droq, "
              "crossq or --compile). A plain resume keeps the one the run ran on.")
 

@@ -30,7 +30,8 @@ docs/performance.md for why and what they measured):
 
 - `--kernels compiled` (compiled_update.py): one environment step's whole update as two torch.compile'd
   programs, the written-out Adam and polyak inside; the same random draws in the same order as autograd
-  (SAC, REDQ, DroQ; not CrossQ, not bf16, not with --compile, which compiles the autograd one);
+  (SAC, REDQ, DroQ and CrossQ, whose renorm buffers the programs update as the reference does; not bf16,
+  not with --compile, which compiles the autograd one);
 - `--kernels sparse-dropout` (sparse_dropout.py, DroQ only): the autograd update whose critics draw each
   dropout mask as the positions of its dropped units (geometric gaps: the same Bernoulli(p) masks in law,
   about p as many random numbers); it consumes the random stream differently, so its numbers differ
@@ -73,7 +74,6 @@ def fused_unsupported_reason(cfg: Any) -> Optional[str]:
 
 def compiled_unsupported_reason(cfg: Any) -> Optional[str]:
     return _reasons(
-        (cfg.batch_renorm, "CrossQ (no target critics) has no compiled whole update"),
         (cfg.precision != "fp32", "it is tested in fp32 only"),
         (cfg.compile, "it compiles the whole update itself; --compile is for the autograd implementation"))
 

@@ -1,10 +1,12 @@
 """One environment step's whole update (Algorithm 1, lines 6-12) as compiled programs, Adam and polyak inside.
 
-`--kernels compiled`: an implementation of `Agent.update(batches)` for the Algorithm-1 agents (SAC, REDQ,
-DroQ). It reads and writes only the agent's own state, so checkpoints, resume and `state_dict` are those
+`--kernels compiled`: an implementation of `Agent.update(batches)` for every agent (SAC, REDQ, DroQ and
+CrossQ). It reads and writes only the agent's own state, so checkpoints, resume and `state_dict` are those
 of the autograd implementation (a run may switch between the two at resume):
 
-- the networks: `agent.policy`, `agent.critic_ensemble`, `agent.target_ensemble`, `agent.log_alpha`;
+- the networks: `agent.policy`, `agent.critic_ensemble`, `agent.target_ensemble` (none for CrossQ),
+  `agent.log_alpha`, and CrossQ's batch-renormalization buffers (running mean and variance, call counter),
+  which the programs update in place as the reference's training-mode passes do;
 - the optimizers' state: `agent.{critic,policy,alpha}_optimizer.state[p]` ("step", "exp_avg",
   "exp_avg_sq", the layout torch.optim.Adam keeps and saves) and their lr, betas and eps;
 - the reference implementation's Algorithm-1 pieces, unchanged (it subclasses agent.py's AutogradUpdate):
@@ -19,6 +21,13 @@ random numbers (subset draws, action noise, dropout, in the same order):
                                                   torch.autograd.grad, Adam on every critic, polyak)
     policy_and_alpha_step                        (one compiled program: policy loss and gradient, alpha
                                                   loss and gradient, both Adam steps)
+
+CrossQ (variants.py) runs the same two programs in its own order: per minibatch its next actions (eager,
+policy in eval mode), the critic step (critics in training mode: the joint pass over [s; s'] updates their
+running statistics; no targets, so no polyak), and after every policy_delay-th critic step of the run the
+policy step (policy in training mode, critics in eval mode). The modes are set eagerly around each
+program, as the reference sets them around its step; each program always sees the same modes, so Dynamo
+compiles each once.
 
 What differs from the reference is how the numbers are computed: gradients come from
 `torch.autograd.grad` traced into the program (not `.backward()`: Dynamo cannot trace it, and would
@@ -90,7 +99,7 @@ def adam_step_(params: Tensors, grads: Tensors, state: tuple[Tensors, Tensors, T
 
 
 class WholeUpdate(AutogradUpdate):
-    """`update(batches)` of an Algorithm-1 agent (SAC, REDQ, DroQ; not CrossQ) as two compiled programs.
+    """`update(batches)` of any agent (SAC, REDQ, DroQ, CrossQ) as two compiled programs.
 
     `--kernels compiled`: make_agent builds it as the agent's implementation. Its parts come from agent.py's
     AutogradUpdate (the next actions, the target subset, the critic objective, the policy loss, polyak);
@@ -100,8 +109,6 @@ class WholeUpdate(AutogradUpdate):
     name = "compiled"
 
     def __init__(self, agent, compile: bool = True) -> None:
-        if not agent.variant.target_networks:
-            raise ValueError("WholeUpdate runs Algorithm 1 (target critics); CrossQ has its own update")
         super().__init__(agent)
         self.critic_params = list(agent.critic_ensemble.parameters())
         self.policy_params = list(agent.policy.parameters())
@@ -117,11 +124,13 @@ class WholeUpdate(AutogradUpdate):
         return compiled(fn, self.agent.device)
 
     def critic_step_eager(self, batch, next_actions, critic_state: tuple) -> tuple[torch.Tensor, torch.Tensor]:
-        """Lines 7-11 for one minibatch: subset, target, loss, gradient, Adam on all critics, polyak."""
+        """Lines 7-11 for one minibatch: subset, target, loss, gradient, Adam on all critics, polyak (CrossQ:
+        the joint pass, whose training-mode renorm layers update their buffers, and no polyak)."""
         loss, mean_q = self.critic_objective_eager(batch, self.target_members(), next_actions)
         grads = torch.autograd.grad(loss, self.critic_params)
         adam_step_(self.critic_params, list(grads), critic_state, *adam_hyperparameters(self.agent.critic_optimizer))
-        self.polyak_update()
+        if self._target_params:
+            self.polyak_update()
         return loss.detach(), mean_q
 
     def policy_and_alpha_step_eager(self, obs: torch.Tensor, policy_state: tuple,
@@ -139,18 +148,41 @@ class WholeUpdate(AutogradUpdate):
         return (loss.detach(),)  # a tuple, as `compiled` expects of a program's outputs
 
     def update(self, batches) -> dict[str, torch.Tensor]:
-        """G critic steps, then one policy (and alpha) step on the last minibatch: `Agent.update`'s contract."""
+        """One env step's critic steps and policy (and alpha) step(s): `Agent.update`'s contract."""
+        if self.variant.delayed_policy:
+            return self.delayed_policy_update(batches)
         agent = self.agent
         critic_state = adam_state(agent.critic_optimizer, self.critic_params)
         for batch, next_actions in zip(batches, self.sample_next_actions(batches)):
             critic_loss, mean_q = self.compiled_critic_step(batch, next_actions, critic_state)
             agent.critic_steps += 1
+        agent.last_policy_loss = self.policy_step(batches[-1].obs)
+        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": agent.last_policy_loss}
+
+    def delayed_policy_update(self, batches) -> dict[str, torch.Tensor]:
+        """CrossQ: per minibatch its next actions and a critic step (critics in training mode), and the policy
+        step after every policy_delay-th critic step of the run, on that minibatch (the reference's order)."""
+        agent = self.agent
+        critic_state = adam_state(agent.critic_optimizer, self.critic_params)
+        for batch in batches:
+            # Sampled per minibatch: a policy step in between changes the policy (and its running statistics).
+            (next_actions,) = self.sample_next_actions([batch])
+            with self.variant.critic_step_mode(agent):
+                critic_loss, mean_q = self.compiled_critic_step(batch, next_actions, critic_state)
+            agent.critic_steps += 1
+            if agent.critic_steps % self.cfg.policy_delay == 0:
+                agent.last_policy_loss = self.policy_step(batch.obs)
+        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": agent.last_policy_loss}
+
+    def policy_step(self, obs: torch.Tensor) -> torch.Tensor:
+        """The policy and alpha program on the optimizers' current state, in the variant's policy-step mode."""
+        agent = self.agent
         policy_state = adam_state(agent.policy_optimizer, self.policy_params)
         alpha_state = (adam_state(agent.alpha_optimizer, [agent.log_alpha])
                        if agent.alpha_optimizer is not None else None)
-        (policy_loss,) = self.compiled_policy_and_alpha_step(batches[-1].obs, policy_state, alpha_state)
-        agent.last_policy_loss = policy_loss
-        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": policy_loss}
+        with self.variant.policy_step_mode(agent):
+            (policy_loss,) = self.compiled_policy_and_alpha_step(obs, policy_state, alpha_state)
+        return policy_loss
 
     __call__ = update
 
