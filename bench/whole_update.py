@@ -2,12 +2,15 @@
 
     python bench/whole_update.py --algo sac --steps 100 --threads 1 --learners auto,compiled
     python bench/whole_update.py --algo droq --steps 5 --threads 1 --rounds 5 --learners auto,sparse-dropout,compiled
+    python bench/whole_update.py --algo crossq --steps 20 --threads 1 --learners auto,compiled,autograd+compile,auto+bf16
 
 Learners, each through redq_cli.train.bench.BenchLoop (act, env step, store, sample G minibatches,
 update) on LunarLander, one agent each built by make_agent: any `--kernels` value (`auto`, the default:
 fused for SAC/REDQ, autograd for DroQ; `autograd`, the reference; `fused`; `compiled`, the whole update
 through torch.compile, whose compile lands in the untimed warm-up; `sparse-dropout`, DroQ only) and
 `compiled-eager` (the compiled implementation's two functions run eagerly: written-out Adam, autograd.grad).
+A name may carry run settings after a `+`: `+compile` (`--compile`, torch.compile of the autograd
+implementation's two differentiable functions) and `+bf16` (`--precision bf16`), e.g. `autograd+compile`.
 Printed: env steps/s per learner (median over rounds) and the median of per-round ratios to the first.
 """
 
@@ -29,6 +32,15 @@ from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_ste
 from redq_cli.train.session import apply_runtime_settings
 
 LEARNERS = (*KERNELS, "compiled-eager")
+SETTINGS = {"compile": {"compile": True}, "bf16": {"precision": "bf16"}}  # what a learner's `+NAME` adds
+
+
+def learner_parts(name: str) -> tuple[str, dict]:
+    """`autograd+compile` -> ("autograd", {"compile": True}); ValueError for an unknown part."""
+    base, *extras = name.split("+")
+    if base not in LEARNERS or any(extra not in SETTINGS for extra in extras):
+        raise ValueError(name)
+    return base, {k: v for extra in extras for k, v in SETTINGS[extra].items()}
 
 
 class Eager:
@@ -40,23 +52,28 @@ class Eager:
 
 def main(argv=None) -> int:
     p = make_parser(__doc__)
-    add_learner_args(p, env="lunar", algos=("sac", "droq", "redq"), precision=False)
+    add_learner_args(p, env="lunar", algos=("sac", "droq", "redq", "crossq"), precision=False)
     add_timing_args(p, rounds=5)
     p.add_argument("--warmup", type=int, default=3, help="untimed env steps per learner [default: 3]")
     p.add_argument("--learners", default="auto,autograd,compiled",
-                   help=f"comma list of {', '.join(LEARNERS)}; ratios are to the first "
-                        "[default: auto,autograd,compiled]")
+                   help=f"comma list of {', '.join(LEARNERS)}, each optionally with +compile or +bf16; "
+                        "ratios are to the first [default: auto,autograd,compiled]")
     args = p.parse_args(argv)
     names = args.learners.split(",")
-    unknown = set(names) - set(LEARNERS)
+    unknown = []
+    for name in names:
+        try:
+            learner_parts(name)
+        except ValueError:
+            unknown.append(name)
     if unknown:
         p.error(f"unknown learner(s) {', '.join(sorted(unknown))}: use {', '.join(LEARNERS)}")
     steps = args.steps or default_steps(20 if args.algo == "droq" else (args.G or 1))
 
-    def config(kernels: str):
+    def config(kernels: str, **settings):
         return bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M,
                                          utd=args.G, threads=args.threads, kernels=kernels, rss_1m=False,
-                                         steps=1000, warmup=0))
+                                         steps=1000, warmup=0, **settings))
 
     cfg = config("auto")
     apply_runtime_settings(cfg.threads)
@@ -64,9 +81,11 @@ def main(argv=None) -> int:
     loop = BenchLoop(cfg, device)
     learners = {}
     for name in names:
+        base, settings = learner_parts(name)
         torch.manual_seed(0)
-        agent = make_agent(config("autograd" if name == "compiled-eager" else name), loop.obs_dim, loop.act_dim, device)
-        learners[name] = Eager(agent) if name == "compiled-eager" else agent
+        agent = make_agent(config("autograd" if base == "compiled-eager" else base, **settings), loop.obs_dim,
+                           loop.act_dim, device)
+        learners[name] = Eager(agent) if base == "compiled-eager" else agent
         log(f"warm-up {name}")
         time_steps(learners[name], loop, args.warmup)
     jobs = {name: (lambda learner=learner: time_steps(learner, loop, steps)) for name, learner in learners.items()}

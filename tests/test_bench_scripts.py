@@ -143,6 +143,17 @@ def test_peers_runs_each_learner_on_an_implementation_that_supports_it():
     assert (sbx_redq["gradient_steps"], sbx_redq["policy_delay"], sbx_redq["policy_kwargs"]["n_critics"]) == (5, 5, 5)
 
 
+def test_whole_update_learner_names_carry_run_settings_after_a_plus():
+    import whole_update
+
+    assert whole_update.learner_parts("autograd+compile") == ("autograd", {"compile": True})
+    assert whole_update.learner_parts("auto+bf16") == ("auto", {"precision": "bf16"})
+    assert whole_update.learner_parts("compiled-eager") == ("compiled-eager", {})
+    for bad in ("autograd+fast", "jit", "compiled+"):
+        with pytest.raises(ValueError):
+            whole_update.learner_parts(bad)
+
+
 def test_product_recorder_notes_every_matrix_product_and_replay_repeats_them_exactly():
     """bench/floor.py: the products of a forward+backward are recorded with their layouts and FLOPs,
     and the replay dispatches the same products on operands of the same shapes, strides and dtypes."""
