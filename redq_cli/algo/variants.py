@@ -36,9 +36,10 @@ Where this code differs: critic loss without the authors' factor 1/2 (Adam's
 step does not depend on a constant factor of the loss, up to its epsilon),
 and torch's default initialisation of the linear layers instead of Flax's
 (LeCun normal weights, zero biases). Batch renormalization has no
-hand-written backward, so CrossQ always runs on the autograd implementation
-(`--kernels auto` resolves to autograd and records why; `--kernels fused`
-is refused).
+hand-written backward, so CrossQ runs on the autograd implementation by
+default (`--kernels auto` resolves to autograd and records why; `--kernels
+fused` is refused) or, asked for by name, on `--kernels compiled`
+(kernels/compiled_update.py: the same update as compiled programs).
 """
 
 from __future__ import annotations
