@@ -2,7 +2,7 @@
 
     python bench/whole_update.py --algo sac --steps 100 --threads 1 --learners auto,compiled
     python bench/whole_update.py --algo droq --steps 5 --threads 1 --rounds 5 --learners auto,sparse-dropout,compiled
-    python bench/whole_update.py --algo crossq --steps 20 --threads 1 --learners auto,compiled,autograd+compile,auto+bf16
+    python bench/whole_update.py --algo crossq --steps 6 --threads 1 --learners auto,compiled,autograd+compile
 
 Learners, each through redq_cli.train.bench.BenchLoop (act, env step, store, sample G minibatches,
 update) on LunarLander, one agent each built by make_agent: any `--kernels` value (`auto`, the default:

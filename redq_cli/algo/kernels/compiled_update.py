@@ -37,8 +37,9 @@ the elementwise work into loops of its own. `.grad` fields are left untouched.
 `compile=False` runs the same two functions eagerly: the written-out Adam and autograd.grad on their own.
 
 The programs go through kernels/speed.py's `compiled`, as `--compile` does: random numbers inside them
-are drawn by eager torch (inductor's `fallback_random`), in program order, so a run consumes its random stream as the reference does; tests/test_compiled_update.py checks
-losses and weights against the reference update by update. On CUDA with REDQ_CUDA_GRAPHS=1 `compiled`
+are drawn by eager torch (inductor's `fallback_random`), in program order, so a run consumes its random
+stream as the reference does; tests/test_compiled_update.py checks losses, weights, optimizer state and
+CrossQ's renorm buffers against the reference update by update. On CUDA with REDQ_CUDA_GRAPHS=1 `compiled`
 replays each program as a CUDA graph (not yet run on a GPU by this project).
 """
 
