@@ -48,8 +48,9 @@ WORKER = HERE / "peers_worker.py"
 FRAMEWORKS = {"sac": ["redq-cli", "sb3", "sbx"], "droq": ["redq-cli", "sbx"], "crossq": ["redq-cli", "sbx"],
               "redq-n5-g5": ["redq-cli", "sbx"]}
 PEERS = ("sb3", "sbx")
-# redq-cli's fastest implementation per learner (`--kernels` names; CrossQ runs on autograd only).
-BEST = {"sac": "compiled", "droq": "sparse-dropout", "crossq": "auto", "redq-n5-g5": "compiled"}
+# redq-cli's fastest implementation per learner (`--kernels` names), as measured side by side on a loaded
+# machine (docs/performance.md): compiled on every learner, DroQ's ahead of sparse-dropout's 1.08x.
+BEST = {"sac": "compiled", "droq": "compiled", "crossq": "compiled", "redq-n5-g5": "compiled"}
 
 
 def parse_args(argv=None):

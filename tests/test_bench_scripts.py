@@ -1,5 +1,6 @@
 """The bench scripts' own logic that the package does not test: bf16_learning's verdict and its sweeps,
-bench/common.py's same-round timing, floor.py's product recorder, study_rates and the peers comparison.
+bench/common.py's same-round timing, floor.py's product recorder, study_rates, the peers comparison and
+whole_update's learner names.
 The one test module besides test_numerics_pins.py that imports bench/ (tests/test_layers.py holds the
 list); what tests and bench share otherwise is in testkit/."""
 
@@ -134,7 +135,8 @@ def test_peers_runs_each_learner_on_an_implementation_that_supports_it():
         resolve_config(recipe["algo"], kernels=kernels, **{k: v for k, v in recipe.items() if k != "algo"})
     plan = peers.worker_plan(peers.parse_args(["--learners", "sac,crossq", "--also-auto", "--kernels", "sac=fused"]))
     assert plan == [("redq-cli", "sac", "fused"), ("redq-cli", "sac", "auto"), ("sb3", "sac", "auto"),
-                    ("sbx", "sac", "auto"), ("redq-cli", "crossq", "auto"), ("sbx", "crossq", "auto")]
+                    ("sbx", "sac", "auto"), ("redq-cli", "crossq", "compiled"), ("redq-cli", "crossq", "auto"),
+                    ("sbx", "crossq", "auto")]
     with pytest.raises(SystemExit):
         peers.parse_args(["--kernels", "walker=fused"])
 
