@@ -131,16 +131,15 @@ def updated_agent(cfg: RunConfig, updates: int, update=None, gradients: bool = F
 
 
 def assert_same_history(got: list[dict], expected: list[dict], **tol) -> None:
-    """Two `updated_agent` histories agree key by key after every update (`tol`: assert_close's; none: equal),
-    and the expected one learned (its policy moved)."""
+    """Two `updated_agent` histories agree key by key after every update (`tol`: assert_close's; none: equal,
+    bit for bit), and the expected one learned (its policy moved). A NaN matches a NaN: CrossQ reports no
+    policy loss before its first (delayed) policy step."""
     assert len(got) == len(expected) > 0
+    tol = tol or dict(rtol=0.0, atol=0.0)
     for step, (g, e) in enumerate(zip(got, expected)):
         assert g.keys() == e.keys()
         for key in e:
-            if tol:
-                torch.testing.assert_close(g[key], e[key], **tol, msg=f"update {step}: {key}")
-            else:
-                assert torch.equal(g[key], e[key]), f"update {step}: {key} differs"
+            torch.testing.assert_close(g[key], e[key], **tol, equal_nan=True, msg=f"update {step}: {key}")
     first, last = expected[0]["policy.mean.weight"], expected[-1]["policy.mean.weight"]
     assert len(expected) == 1 or not torch.equal(first, last)  # it learned
 
@@ -149,12 +148,13 @@ def snapshot(agent) -> dict[str, torch.Tensor]:
     """Every number an update changes: weights (policy, critics, targets), batch-renorm buffers, Adam state, log alpha."""
     state = {f"policy.{k}": v.clone() for k, v in agent.policy.state_dict().items()}
     state.update({f"critics.{k}": v.clone() for k, v in agent.critic_ensemble.state_dict().items()})
-    if agent.target_ensemble is not None:
+    if agent.target_ensemble is not None:  # CrossQ has none
         state.update({f"targets.{k}": v.clone() for k, v in agent.target_ensemble.state_dict().items()})
-    for name in ("critic_optimizer", "policy_optimizer"):
-        for i, s in enumerate(getattr(agent, name).state_dict()["state"].values()):
-            state.update({f"{name}.{i}.{k}": v.clone() for k, v in s.items()})
-    return {**state, "log_alpha": agent.log_alpha.detach().clone()}
+    for name in ("critic_optimizer", "policy_optimizer", "alpha_optimizer"):
+        optimizer = getattr(agent, name)
+        for i, s in enumerate(optimizer.state_dict()["state"].values() if optimizer is not None else ()):
+            state.update({f"{name}.{i}.{k}": v.clone() for k, v in s.items()})  # alpha's: empty before its first step
+    return {**state, "log_alpha": agent.log_alpha.detach().clone(), "critic_steps": torch.tensor(agent.critic_steps)}
 
 
 # ---------------------------------------------------------------------------- study records

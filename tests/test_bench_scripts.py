@@ -1,5 +1,6 @@
 """The bench scripts' own logic that the package does not test: bf16_learning's verdict and its sweeps,
-bench/common.py's same-round timing, floor.py's product recorder, study_rates and the peers comparison.
+bench/common.py's same-round timing, floor.py's product recorder, study_rates, the peers comparison and
+whole_update's learner names.
 The one test module besides test_numerics_pins.py that imports bench/ (tests/test_layers.py holds the
 list); what tests and bench share otherwise is in testkit/."""
 
@@ -140,13 +141,25 @@ def test_peers_runs_each_learner_on_an_implementation_that_supports_it():
         resolve_config(recipe["algo"], kernels=kernels, **{k: v for k, v in recipe.items() if k != "algo"})
     plan = peers.worker_plan(peers.parse_args(["--learners", "sac,crossq", "--also-auto", "--kernels", "sac=fused"]))
     assert plan == [("redq-cli", "sac", "fused"), ("redq-cli", "sac", "auto"), ("sb3", "sac", "auto"),
-                    ("sbx", "sac", "auto"), ("redq-cli", "crossq", "auto"), ("sbx", "crossq", "auto")]
+                    ("sbx", "sac", "auto"), ("redq-cli", "crossq", "compiled"), ("redq-cli", "crossq", "auto"),
+                    ("sbx", "crossq", "auto")]
     with pytest.raises(SystemExit):
         peers.parse_args(["--kernels", "walker=fused"])
 
     # the nearest peer of REDQ N5 G5: SAC with 5 critics, 5 gradient steps and one policy step per 5
     sbx_redq = peers_worker.LEARNERS["redq-n5-g5"]["sbx"]
     assert (sbx_redq["gradient_steps"], sbx_redq["policy_delay"], sbx_redq["policy_kwargs"]["n_critics"]) == (5, 5, 5)
+
+
+def test_whole_update_learner_names_carry_run_settings_after_a_plus():
+    import whole_update
+
+    assert whole_update.learner_parts("autograd+compile") == ("autograd", {"compile": True})
+    assert whole_update.learner_parts("auto+bf16") == ("auto", {"precision": "bf16"})
+    assert whole_update.learner_parts("compiled-eager") == ("compiled-eager", {})
+    for bad in ("autograd+fast", "jit", "compiled+"):
+        with pytest.raises(ValueError):
+            whole_update.learner_parts(bad)
 
 
 def test_product_recorder_notes_every_matrix_product_and_replay_repeats_them_exactly():

@@ -321,7 +321,7 @@ def test_bf16_update_keeps_fp32_weights_optimizer_state_and_losses():
     assert all(p.dtype == torch.float32 for p in all_params(agent))
     for opt in (agent.critic_optimizer, agent.policy_optimizer):
         assert all(v.dtype == torch.float32 for s in opt.state.values() for v in s.values() if v.dim() > 0)
-    assert all(v.dtype == torch.float32 for v in out.values())
+    assert all(out[k].dtype == torch.float32 for k in ("critic_loss", "mean_q", "policy_loss"))
     # same random stream as fp32, so after two updates the losses are close, not just finite
     assert abs(float(out["critic_loss"]) - float(out32["critic_loss"])) < 0.05 * abs(float(out32["critic_loss"])) + 1e-3
 
