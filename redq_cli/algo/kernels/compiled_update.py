@@ -49,7 +49,7 @@ from typing import Callable
 
 import torch
 
-from redq_cli.algo.agent import AutogradUpdate
+from redq_cli.algo.agent import AutogradUpdate, untimed
 from redq_cli.algo.kernels.speed import compiled
 
 Tensors = list[torch.Tensor]
@@ -148,34 +148,20 @@ class WholeUpdate(AutogradUpdate):
             adam_step_([agent.log_alpha], [alpha_grad], alpha_state, *adam_hyperparameters(agent.alpha_optimizer))
         return (loss.detach(),)  # a tuple, as `compiled` expects of a program's outputs
 
-    def update(self, batches) -> dict[str, torch.Tensor]:
-        """One env step's critic steps and policy (and alpha) step(s): `Agent.update`'s contract."""
-        if self.variant.delayed_policy:
-            return self.delayed_policy_update(batches)
+    # AutogradUpdate.update runs the loop (next actions, the G critic steps, the policy step where due, for
+    # Algorithm 1 and CrossQ alike); these two steps are the compiled programs it calls.
+
+    def critic_step(self, batch, next_actions,
+                    lap: Callable[[str], None] = untimed) -> tuple[torch.Tensor, torch.Tensor]:
+        """Lines 7-11 as one program on the critic optimizer's current state, in the variant's critic-step mode."""
         agent = self.agent
         critic_state = adam_state(agent.critic_optimizer, self.critic_params)
-        for batch, next_actions in zip(batches, self.sample_next_actions(batches)):
+        with self.variant.critic_step_mode(agent):
             critic_loss, mean_q = self.compiled_critic_step(batch, next_actions, critic_state)
-            agent.critic_steps += 1
-        agent.last_policy_loss = self.policy_step(batches[-1].obs)
-        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": agent.last_policy_loss}
+        agent.critic_steps += 1
+        return critic_loss, mean_q
 
-    def delayed_policy_update(self, batches) -> dict[str, torch.Tensor]:
-        """CrossQ: per minibatch its next actions and a critic step (critics in training mode), and the policy
-        step after every policy_delay-th critic step of the run, on that minibatch (the reference's order)."""
-        agent = self.agent
-        critic_state = adam_state(agent.critic_optimizer, self.critic_params)
-        for batch in batches:
-            # Sampled per minibatch: a policy step in between changes the policy (and its running statistics).
-            (next_actions,) = self.sample_next_actions([batch])
-            with self.variant.critic_step_mode(agent):
-                critic_loss, mean_q = self.compiled_critic_step(batch, next_actions, critic_state)
-            agent.critic_steps += 1
-            if agent.critic_steps % self.cfg.policy_delay == 0:
-                agent.last_policy_loss = self.policy_step(batch.obs)
-        return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": agent.last_policy_loss}
-
-    def policy_step(self, obs: torch.Tensor) -> torch.Tensor:
+    def policy_and_alpha_step(self, obs: torch.Tensor) -> torch.Tensor:
         """The policy and alpha program on the optimizers' current state, in the variant's policy-step mode."""
         agent = self.agent
         policy_state = adam_state(agent.policy_optimizer, self.policy_params)
@@ -185,7 +171,8 @@ class WholeUpdate(AutogradUpdate):
             (policy_loss,) = self.compiled_policy_and_alpha_step(obs, policy_state, alpha_state)
         return policy_loss
 
-    __call__ = update
+    def __call__(self, batches) -> dict[str, torch.Tensor]:
+        return self.update(batches)
 
     def describe(self, choice) -> str:
         return ("compiled: one env step's update as two torch.compile'd programs, written-out Adam and polyak "
