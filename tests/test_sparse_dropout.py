@@ -10,7 +10,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -19,9 +18,8 @@ from scipy import stats
 from redq_cli.algo.config import resolve_config
 from redq_cli.algo.kernels import resolve_kernels
 from redq_cli.algo.kernels.sparse_dropout import SparseDropoutEnsemble, ZeroAtPositions, dropped_positions, keep_scale
-from redq_cli.algo.make_agent import make_agent
 from redq_cli.errors import ConfigError
-from helpers import ACT, OBS, filled_buffer, snapshot
+from helpers import assert_same_history, updated_agent
 
 
 @pytest.mark.parametrize("p", [0.01, 0.2])
@@ -73,16 +71,10 @@ def droq_cfg(kernels: str):
 
 
 def run_droq(kernels: str, updates: int = 3) -> list[dict[str, torch.Tensor]]:
-    cfg = droq_cfg(kernels)
-    torch.manual_seed(0)
-    agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
+    """helpers.updated_agent's history of a test-size DroQ on `kernels`."""
+    agent, history = updated_agent(droq_cfg(kernels), updates)
     if kernels == "sparse-dropout":
         assert type(agent.critic_ensemble) is SparseDropoutEnsemble is type(agent.target_ensemble)
-    buf, rng = filled_buffer(), np.random.default_rng(0)
-    history = []
-    for _ in range(updates):
-        out = agent.update(buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu")))
-        history.append({**{k: v.detach().clone() for k, v in out.items()}, **snapshot(agent)})
     return history
 
 
@@ -101,11 +93,7 @@ def test_droq_on_sparse_masks_is_the_reference_given_the_same_masks(monkeypatch)
     monkeypatch.setattr(F, "dropout", dropout_with_the_same_mask)
     reference = run_droq("autograd")
     assert len(calls) == 3 * (3 * 2 * 2 + 2)  # updates x (G critic steps x 2 passes + the policy's) x layers
-    for step, (got, expected) in enumerate(zip(mine, reference)):
-        assert got.keys() == expected.keys()
-        for key in expected:
-            torch.testing.assert_close(got[key], expected[key], rtol=0, atol=0, msg=f"update {step}: {key}")
-    assert not torch.equal(reference[0]["policy.mean.weight"], reference[-1]["policy.mean.weight"])
+    assert_same_history(mine, reference)  # bit for bit, and the reference learned
 
 
 def test_the_global_stream_drives_the_masks_and_differs_from_autograds_draws():
