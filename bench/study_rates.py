@@ -47,10 +47,9 @@ def side_by_side(cfg, threads: int, copies: int) -> float:
     return statistics.fmean(rates)
 
 
-def predictions(records: Path, rate_file: Path) -> list[dict]:
-    """Each finished record's hours on the clock of `rate_file` beside the hours it measured, with the error
-    where it trained on the rate file's CPU alone: rate_clock.hours_check, the table `redq plot --rates` prints."""
-    clock = RateClock.load(rate_file)
+def predictions(records: Path, clock: RateClock) -> list[dict]:
+    """Each finished record's hours on `clock` beside the hours it measured, with the error where it trained
+    on the clock's CPU alone: rate_clock.hours_check, the table `redq plot --rates` prints."""
     finished = [run for run in load_runs([records]) if run.state == "finished"] if records.is_dir() else []
     return hours_check([clock.retime(run) for run in finished], clock)
 
@@ -77,6 +76,6 @@ if __name__ == "__main__":
         seconds_per_step={k: 1.0 / v for k, v in medians.items()},
         rate_keys={k: rate_key(cfg, args.threads) for k, cfg in configs.items()})  # what `redq plot --rates` matches
     slug = re.sub(r"[^A-Za-z0-9]+", "-", cpu).strip("-").lower()
-    rate_file = common.write_json(out_dir / f"rates-{slug}.json", doc)
-    doc["predicted_vs_measured"] = predictions(out_dir / "runs", rate_file)
+    rate_file = out_dir / f"rates-{slug}.json"
+    doc["predicted_vs_measured"] = predictions(out_dir / "runs", RateClock.from_document(doc, rate_file.name))
     print(common.write_json(rate_file, doc))

@@ -94,6 +94,7 @@ def test_study_rates_predicts_each_records_hours_and_its_error_on_the_same_cpu(t
     import shutil
     import study_rates
     from redq_cli.algo.cost import rate_key
+    from redq_cli.analysis.rate_clock import RateClock
 
     configs = study_rates.distinct_configs("lunar", 1)
     assert "SAC_alpha0.05" in configs and "SAC_alpha0.2" not in configs  # alpha's value does not change the cost
@@ -110,7 +111,7 @@ def test_study_rates_predicts_each_records_hours_and_its_error_on_the_same_cpu(t
     rate_file.write_text(json.dumps({
         "machine": {"measured_at": "2026-12-17T00:00:00Z"}, "settings": {"cpu": "AMD EPYC", "threads": 1},
         "seconds_per_step": {"SAC_alpha0.05": 1 / 95}, "rate_keys": {"SAC_alpha0.05": rate_key(configs["SAC_alpha0.05"], 1)}}))
-    rows = study_rates.predictions(records, rate_file)  # (100000 - 5000) / 95 = 1000 s predicted, 2000 s measured
+    rows = study_rates.predictions(records, RateClock.load(rate_file))  # (100000 - 5000) / 95 = 1000 s predicted, 2000 s measured
     assert [(r["run"], round(r["predicted_hours"] * 3600, 6), r["error"]) for r in rows] == [
         ("SAC_alpha0.2-LunarLander-s0", 1000.0, -0.5), ("SAC_alpha0.2-LunarLander-s1", 1000.0, None)]
 

@@ -45,6 +45,12 @@ class RateClock:
             data = read_json(Path(path))
         except RunError as exc:
             raise ConfigError(f"--rates: {exc}") from None
+        return cls.from_document(data, Path(path).name, where=str(path))
+
+    @classmethod
+    def from_document(cls, data: Any, source: str, where: Optional[str] = None) -> "RateClock":
+        """A rate file's document (as bench/study_rates.py writes it), checked; `source` names it in labels,
+        `where` (default: `source`) in errors."""
         try:
             data = need_dict(data, "the file")
             settings = need_dict(data.get("settings"), "settings")
@@ -56,11 +62,11 @@ class RateClock:
                 seconds[need_str(key, f"rate_keys.{exp_id}")] = need_float(
                     per_step.get(exp_id), f"seconds_per_step.{exp_id}", minimum=1e-9)
                 names[key] = exp_id
-            return cls(Path(path).name, need_str(settings.get("cpu"), "settings.cpu"),
+            return cls(source, need_str(settings.get("cpu"), "settings.cpu"),
                        need_int(settings.get("threads"), "settings.threads", minimum=1),
                        need_str(machine.get("measured_at"), "machine.measured_at"), seconds, names)
         except ValueError as exc:
-            raise ConfigError(f"--rates {path}: {exc}") from None
+            raise ConfigError(f"--rates {where or source}: {exc}") from None
 
     @property
     def label(self) -> str:
