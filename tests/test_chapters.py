@@ -119,3 +119,53 @@ def test_a_real_probe_gives_a_positive_rate(tmp_path):
     cfg = config_from_options("Pendulum-v1", "sac", steps=1000, start_steps=256, batch_size=64,
                               policy_hidden=(32, 32), critic_hidden=(32, 32))
     assert measure_rate(cfg, 1) > 1.0
+
+
+def study_rate_file(path: Path, seconds: dict[str, float], default: float) -> None:
+    """A rate file (bench/study_rates.py's form) with a rate for every configuration of the LunarLander study:
+    `seconds` by experiment id, the others `default`."""
+    keys = {c.experiment_id: rate_key(c, 1) for c in preset_configs("study", ["lunar"], None, {})}
+    path.write_text(json.dumps({"settings": {"cpu": "Test CPU", "threads": 1},
+                                "machine": {"measured_at": "2026-12-17T00:00:00Z"},
+                                "seconds_per_step": {e: seconds.get(e, default) for e in keys}, "rate_keys": keys}))
+
+
+def test_chapters_count_the_core_hours_left_from_each_carried_step(tmp_path):
+    configs = preset_configs("study", ["lunar"], None, {}, chapter="crossq")
+    wide = [c for c in configs if c.critic_hidden != (256, 256)]
+    narrow = [c for c in configs if c.critic_hidden == (256, 256)]
+    study_rate_file(tmp_path / "rates.json", {wide[0].experiment_id: 0.2, narrow[0].experiment_id: 0.02}, 0.01)
+    records = tmp_path / "runs"
+    finished, carried = default_run_name(narrow[0]), default_run_name(wide[0])
+    for name, state, step in ((finished, "finished", 60_000), (carried, "interrupted", 35_000)):
+        (records / name / "checkpoints").mkdir(parents=True)
+        (records / name / "status.json").write_text(json.dumps({"state": state, "step": step, "sessions": [
+            {"machine": {"cpu": "Test CPU"}, "commit": "abcdef0123"}]}))
+    (records / carried / "checkpoints" / "latest").write_text("step_35000.pt")
+    code, out, err = redq("records", "chapters", records, "--env", "lunar", "--rates", tmp_path / "rates.json")
+    assert code == 0, err
+    chapters = json.loads(out)
+    crossq = next(c for c in chapters if c["chapter"] == "crossq")
+    warm_up = wide[0].start_steps
+    expected = ((60_000 - 35_000) * 0.2 + (60_000 - warm_up) * 0.2 + (60_000 - warm_up) * 0.02) / 3600
+    assert crossq["left_core_hours"] == pytest.approx(expected)
+    assert crossq["finished"] == [finished] and crossq["carried"] == {carried: 35_000}
+    code, out, err = redq("records", "chapters", records, "--env", "lunar", "--rates", tmp_path / "rates.json",
+                          "--markdown")
+    assert code == 0, err
+    assert f"| 1/4 | {carried} (35,000) | Test CPU | abcdef0 | {expected:.1f} |" in out
+    sac = preset_configs("study", ["lunar"], None, {}, chapter="table1-sac")[0]
+    assert next(c for c in chapters if c["chapter"] == "table1-sac")["left_core_hours"] == \
+        pytest.approx(8 * (sac.steps - sac.start_steps) * 0.01 / 3600)  # not begun: all of it
+    total = sum(c["left_core_hours"] for c in chapters)
+    assert f"In all: 1 of 22 runs finished, 1 carried; {total:.1f} core-hours left at the Test CPU rates" in out
+
+
+def test_chapters_refuse_a_rate_file_without_a_chapters_configuration(tmp_path):
+    cfg = preset_configs("study", ["lunar"], None, {}, chapter="table1-sac")[0]
+    rates = {"settings": {"cpu": "Test CPU", "threads": 1}, "machine": {"measured_at": "2026-12-17T00:00:00Z"},
+             "seconds_per_step": {"SAC_alpha0.05": 0.01}, "rate_keys": {"SAC_alpha0.05": rate_key(cfg, 1)}}
+    (tmp_path / "rates.json").write_text(json.dumps(rates))
+    (tmp_path / "runs").mkdir()
+    code, _, err = redq("records", "chapters", tmp_path / "runs", "--env", "lunar", "--rates", tmp_path / "rates.json")
+    assert code == 2 and "has no rate for REDQ_alpha0.05_N5_G5_M2-LunarLander-s0" in err and len(err.splitlines()) == 1

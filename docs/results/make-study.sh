@@ -9,8 +9,9 @@
 # Writes docs/results/<env>/: ls.json (every finished record), curves.png (Figure 3), curves-hours.png,
 # curves-time.png (Figure 4), summary.md + summary.json (the summary table by training return, then each
 # run's measured hours beside its predicted ones), curves-eval.png + summary-eval.md/json (the same by
-# evaluation), chapters.md (which chapter is done, on which CPUs), and with --media figure-strip.png and
-# grid-video.mp4; then the tables into <env>.md (page_tables.py). Every hour in the figures and tables is on the clock of the committed rate file
+# evaluation), chapters.md (which chapter is done, on which CPUs, and the core-hours left on the rate clock),
+# and with --media figure-strip.png, grid-video.mp4 and media.txt (their episodes' returns); then the tables
+# into <env>.md (page_tables.py). Every hour in the figures and tables is on the clock of the committed rate file
 # <env>/rates-amd-epyc.json (bench/study_rates.py: seconds per step measured side by side on one machine);
 # the hours each run measured stay beside them in the tables.
 set -euo pipefail
@@ -36,6 +37,9 @@ mkdir -p "$OUT/runs"
 if [[ -n "$SAVE" ]]; then redq records save "$SAVE" --to "$OUT/runs" --ledger "$HERE/carry-ledger.json"; fi
 cd "$OUT"
 # The finished records, by name (a carried run is not finished and is left out of every figure).
+RATES=()
+[[ -f rates-amd-epyc.json ]] && RATES=(--rates rates-amd-epyc.json)
+redq records chapters runs --env "$ENV" --markdown "${RATES[@]}" > chapters.md
 mapfile -t FINISHED < <(python3 - <<'PY'
 import json, pathlib
 for run in sorted(pathlib.Path("runs").iterdir()):
@@ -45,7 +49,6 @@ for run in sorted(pathlib.Path("runs").iterdir()):
             print(run)
 PY
 )
-redq records chapters runs --env "$ENV" --markdown > chapters.md
 if [[ ${#FINISHED[@]} -eq 0 ]]; then
   python3 "$HERE/page_tables.py" "$ENV"
   echo "no finished record in $OUT/runs yet: wrote chapters.md only" >&2
@@ -58,8 +61,6 @@ for run in sys.argv[1:]:
     rows += json.loads(subprocess.run(["redq", "ls", run, "--json"], check=True, capture_output=True, text=True).stdout)
 print(json.dumps(rows, indent=2))
 PY
-RATES=()
-[[ -f rates-amd-epyc.json ]] && RATES=(--rates rates-amd-epyc.json)
 plot=(redq plot "${FINISHED[@]}" --out curves.png "${THRESHOLDS[@]}" "${RATES[@]}")
 "${plot[@]}" --markdown > summary.md
 "${plot[@]}" --json > summary.json
@@ -78,8 +79,9 @@ print(max(rows, key=lambda r: r["last100"])["name"] if rows else "")
 PY
 )
   [[ -n "$best" ]] || { echo "error: no finished REDQ N5 G5 record keeps a policy to render" >&2; exit 1; }
-  rm -f figure-strip.png grid-video.mp4  # this script's own outputs: render never overwrites a file
-  redq render "runs/$best" --frames --strip-frames 8 --strip-cols 4 --seed 0 --out figure-strip.png
+  rm -f figure-strip.png grid-video.mp4 media.txt  # this script's own outputs: render never overwrites a file
+  # media.txt keeps what each render printed (every episode's return and length): a remake matches it to 0.1
+  redq render "runs/$best" --frames --strip-frames 8 --strip-cols 4 --seed 0 --out figure-strip.png | tee media.txt
   # The grid video: each of the report's configurations (SAC, REDQ) by its best record with a policy, at most four.
   mapfile -t GRID < <(python3 - <<'PY'
 import json, pathlib
@@ -93,5 +95,5 @@ for r in sorted(best.values(), key=lambda r: r["experiment_id"])[:4]:
     print("runs/" + r["name"])
 PY
 )
-  redq render --grid "${GRID[@]}" --seed 0 --out grid-video.mp4
+  redq render --grid "${GRID[@]}" --seed 0 --out grid-video.mp4 | tee -a media.txt
 fi

@@ -46,8 +46,10 @@ def chapters(
     records_dir: Path = typer.Argument(..., help="Records folder of a study, e.g. docs/results/lunar/runs."),
     env: str = typer.Option("lunar", "--env", help="The study's env: lunar or bipedal. [default: lunar]"),
     markdown: bool = typer.Option(False, "--markdown", help="A Markdown table instead of JSON. [default: JSON]"),
+    rates: Path = typer.Option(None, "--rates", help="Rate file (bench/study_rates.py) to add each chapter's core-hours left, from its carried steps. [default: none]"),
 ):
-    """Where the study stands: each chapter's runs finished or carried, and the CPUs and commits they ran on."""
+    """Where the study stands: each chapter's runs finished or carried, the CPUs and commits they ran on, and
+    with --rates the core-hours left."""
     from redq_cli.sweep.campaign import chapters_command
 
-    raise typer.Exit(guard(lambda: chapters_command(records_dir, env, markdown)))
+    raise typer.Exit(guard(lambda: chapters_command(records_dir, env, markdown, rates)))

@@ -1,12 +1,17 @@
-"""Where a study stands, from its records: each chapter's runs finished, carried or not begun, and the
-CPUs and commits they trained on (`redq records chapters RECORDS --env lunar`)."""
+"""Where a study stands, from its records: each chapter's runs finished, carried or not begun, the
+CPUs and commits they trained on, and with a rate file what is left of it in core-hours
+(`redq records chapters RECORDS --env lunar [--rates FILE]`)."""
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
 
+from redq_cli.algo.config import ConfigError, RunConfig
+from redq_cli.algo.cost import rate_key
+from redq_cli.analysis.rate_clock import RateClock
 from redq_cli.runs.folders import default_run_name
 from redq_cli.runs.reading import read_json
 from redq_cli.sweep.grid import preset_configs
@@ -24,17 +29,30 @@ class ChapterState:
     cpus: set[str] = field(default_factory=set)
     commits: set[str] = field(default_factory=set)
     other_cpu_resumes: list[str] = field(default_factory=list)  # runs resumed on another CPU than they began on
+    left_core_hours: Optional[float] = None  # training left in its unfinished runs, on a rate file's clock
 
     @property
     def done(self) -> bool:
         return len(self.finished) == len(self.runs)
 
 
-def chapter_states(records_dir: Path, env: str) -> list[ChapterState]:
-    """Each chapter of the study on `env`, with what its runs' records say."""
+def core_hours_left(cfg: RunConfig, done_step: int, clock: RateClock) -> float:
+    """A run's training left from `done_step`, at the clock's seconds per step and threads (the random
+    warm-up costs about nothing, as in the clock's hours and the sweep's estimate)."""
+    key = rate_key(cfg, clock.threads)
+    if key not in clock.seconds_per_step:
+        raise ConfigError(f"--rates {clock.source} has no rate for {default_run_name(cfg)}; it has "
+                          f"{', '.join(sorted(clock.names.values()))}")
+    steps = max(0, cfg.steps - max(done_step, cfg.start_steps))
+    return steps * clock.seconds_per_step[key] * clock.threads / 3600.0
+
+
+def chapter_states(records_dir: Path, env: str, clock: Optional[RateClock] = None) -> list[ChapterState]:
+    """Each chapter of the study on `env`, with what its runs' records say (and with `clock`, what is left)."""
     states = []
     for chapter in study_chapters(short_name(resolve_env(env).env_id)):
-        names = [default_run_name(c) for c in preset_configs("study", [env], None, {}, chapter=chapter.name)]
+        configs = preset_configs("study", [env], None, {}, chapter=chapter.name)
+        names = [default_run_name(c) for c in configs]
         state = ChapterState(chapter.name, chapter.decides, names)
         for name in names:
             status_file = records_dir / name / "status.json"
@@ -51,17 +69,29 @@ def chapter_states(records_dir: Path, env: str) -> list[ChapterState]:
                 state.finished.append(name)
             elif (records_dir / name / "checkpoints" / "latest").is_file():
                 state.carried[name] = int(status.get("step") or 0)
+        if clock is not None:
+            state.left_core_hours = sum(core_hours_left(cfg, state.carried.get(name, 0), clock)
+                                        for cfg, name in zip(configs, names) if name not in state.finished)
         states.append(state)
     return states
 
 
-def chapters_markdown(states: list[ChapterState]) -> str:
-    lines = ["| chapter | what it decides | runs finished | carried (step) | CPUs | commits |",
-             "| --- | --- | ---: | --- | --- | --- |"]
+def chapters_markdown(states: list[ChapterState], clock: Optional[RateClock] = None) -> str:
+    left_head = " core-hours left |" if clock else ""
+    lines = [f"| chapter | what it decides | runs finished | carried (step) | CPUs | commits |{left_head}",
+             "| --- | --- | ---: | --- | --- | --- |" + (" ---: |" if clock else "")]
     for s in states:
         carried = ", ".join(f"{n} ({k:,})" for n, k in s.carried.items()) or "-"
+        left = f" {s.left_core_hours:.1f} |" if clock else ""
         lines.append(f"| {s.name}{' (done)' if s.done else ''} | {s.decides} | {len(s.finished)}/{len(s.runs)} | "
-                     f"{carried} | {', '.join(sorted(s.cpus)) or '-'} | {', '.join(sorted(s.commits)) or '-'} |")
+                     f"{carried} | {', '.join(sorted(s.cpus)) or '-'} | {', '.join(sorted(s.commits)) or '-'} |{left}")
+    finished = sum(len(s.finished) for s in states)
+    carried_runs = sum(len(s.carried) for s in states)
+    total = f"{finished} of {sum(len(s.runs) for s in states)} runs finished, {carried_runs} carried"
+    if clock:
+        total += (f"; {sum(s.left_core_hours or 0.0 for s in states):.1f} core-hours left {clock.label}, "
+                  "one thread per run, from each carried run's step")
+    lines += ["", f"In all: {total}."]
     resumed = [n for s in states for n in s.other_cpu_resumes]
     if resumed:
         lines.append("")
@@ -70,12 +100,13 @@ def chapters_markdown(states: list[ChapterState]) -> str:
     return "\n".join(lines)
 
 
-def chapters_command(records_dir: Path, env: str, markdown: bool) -> int:
-    states = chapter_states(records_dir, env)
+def chapters_command(records_dir: Path, env: str, markdown: bool, rates: Optional[Path] = None) -> int:
+    clock = RateClock.load(rates) if rates is not None else None
+    states = chapter_states(records_dir, env, clock)
     if markdown:
-        print(chapters_markdown(states))
+        print(chapters_markdown(states, clock))
     else:
         print(json.dumps([{"chapter": s.name, "decides": s.decides, "runs": s.runs, "finished": s.finished,
                            "carried": s.carried, "cpus": sorted(s.cpus), "commits": sorted(s.commits),
-                           "done": s.done} for s in states], indent=2))
+                           "done": s.done, "left_core_hours": s.left_core_hours} for s in states], indent=2))
     return 0
