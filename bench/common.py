@@ -65,6 +65,15 @@ def add_timing_args(p: argparse.ArgumentParser, rounds: Optional[int] = 5, json_
         p.add_argument("--json", action="store_true", help="print one JSON document instead of a table [default: off]")
 
 
+def name_and_settings(name: str, bases, settings: dict[str, dict]) -> tuple[str, dict]:
+    """A learner named `base+extra+...` (compare.py's `bf16+compile`, whole_update.py's `autograd+compile`)
+    -> (base, every extra's run settings merged); ValueError for a base or an extra not listed."""
+    base, *extras = name.strip().split("+")
+    if base not in bases or any(extra not in settings for extra in extras):
+        raise ValueError(name)
+    return base, {k: v for extra in extras for k, v in settings[extra].items()}
+
+
 def default_steps(utd: int) -> int:
     """Timed env steps that make about 200 critic updates (at least 2)."""
     return max(2, 200 // utd)

@@ -32,7 +32,7 @@ import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
 
 from common import (add_learner_args, add_timing_args, default_steps, in_rotating_rounds, log,
-                    make_parser, results_document, ring_buffer_size, same_round_speedup)
+                    make_parser, name_and_settings, results_document, ring_buffer_size, same_round_speedup)
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, time_steps
 from redq_cli.algo.devices import pick_device
@@ -60,11 +60,12 @@ def build_learners(args, base, loop, device):
     learners["reference"] = ReferenceREDQ(loop.obs_dim, loop.act_dim, base.n_critics, base.m_subset, base.critic_hidden,
                                           base.lr, base.gamma, base.tau, base.alpha, device=str(device))
     for name in (part.strip() for part in args.variants.split(",")):
-        precision, _, extra = name.partition("+")
-        if precision not in ("fp32", "bf16") or extra not in ("", "compile"):
-            raise SystemExit(f"unknown variant {name!r}: use fp32, bf16, fp32+compile or bf16+compile")
+        try:
+            precision, settings = name_and_settings(name, ("fp32", "bf16"), {"compile": {"compile": True}})
+        except ValueError:
+            raise SystemExit(f"unknown variant {name!r}: use fp32, bf16, fp32+compile or bf16+compile") from None
         cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M,
-                                        utd=args.G, precision=precision, compile=extra == "compile",
+                                        utd=args.G, precision=precision, compile=settings.get("compile", False),
                                         device=args.device, threads=args.threads, rss_1m=False))
         torch.manual_seed(0)
         learners[name] = make_agent(cfg, loop.obs_dim, loop.act_dim, device)

@@ -24,7 +24,7 @@ import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
 
 from common import (add_learner_args, add_timing_args, default_steps, in_rotating_rounds, log, make_parser,
-                    results_document, same_round_speedup)
+                    name_and_settings, results_document, same_round_speedup)
 from redq_cli.algo.kernels import KERNELS
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.kernels.compiled_update import WholeUpdate
@@ -37,10 +37,7 @@ SETTINGS = {"compile": {"compile": True}, "bf16": {"precision": "bf16"}}  # what
 
 def learner_parts(name: str) -> tuple[str, dict]:
     """`autograd+compile` -> ("autograd", {"compile": True}); ValueError for an unknown part."""
-    base, *extras = name.split("+")
-    if base not in LEARNERS or any(extra not in SETTINGS for extra in extras):
-        raise ValueError(name)
-    return base, {k: v for extra in extras for k, v in SETTINGS[extra].items()}
+    return name_and_settings(name, LEARNERS, SETTINGS)
 
 
 class Eager:

@@ -163,6 +163,18 @@ def test_whole_update_learner_names_carry_run_settings_after_a_plus():
             whole_update.learner_parts(bad)
 
 
+
+def test_compare_variant_names_are_parsed_by_the_same_rule():
+    from common import name_and_settings
+
+    compile_setting = {"compile": {"compile": True}}
+    assert name_and_settings("bf16+compile", ("fp32", "bf16"), compile_setting) == ("bf16", {"compile": True})
+    assert name_and_settings(" fp32", ("fp32", "bf16"), compile_setting) == ("fp32", {})
+    for bad in ("fp16", "fp32+bf16", "bf16+"):
+        with pytest.raises(ValueError):
+            name_and_settings(bad, ("fp32", "bf16"), compile_setting)
+
+
 def test_product_recorder_notes_every_matrix_product_and_replay_repeats_them_exactly():
     """bench/floor.py: the products of a forward+backward are recorded with their layouts and FLOPs,
     and the replay dispatches the same products on operands of the same shapes, strides and dtypes."""
