@@ -33,15 +33,16 @@ def make_study(results: Path, env: str, *options: str) -> subprocess.CompletedPr
 @pytest.mark.parametrize("env", ["lunar", "bipedal"])
 def test_a_clone_remakes_the_page_byte_for_byte(env, tmp_path):
     copy = shutil.copytree(RESULTS, tmp_path / "results")
-    media = (RESULTS / env / "media.txt").is_file()
+    before = files_under(copy)  # as committed (in a checkout without local edits)
+    media = (copy / env / "media.txt").is_file()
     made = make_study(copy, env, *(["--media"] if media else []))
     assert made.returncode == 0, made.stderr[-2000:]
-    before, after = files_under(RESULTS), files_under(copy)
+    after = files_under(copy)
     assert sorted(after) == sorted(before)  # nothing left out, nothing new
     changed = [name for name in before if before[name] != after[name] and Path(name).name not in MEDIA]
     assert changed == []
     if media:
-        committed = EPISODE.findall((RESULTS / env / "media.txt").read_text())
+        committed = EPISODE.findall(before[f"{env}/media.txt"].decode())
         remade = EPISODE.findall((copy / env / "media.txt").read_text())
         assert committed and len(remade) == len(committed)
         for (r0, n0), (r1, n1) in zip(committed, remade):
