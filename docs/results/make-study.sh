@@ -70,11 +70,13 @@ plot_eval=(redq plot "${FINISHED[@]}" --out curves-eval.png --metric eval "${THR
 rm -f curves-eval-time.png  # the same training-time figure as curves-time.png
 python3 "$HERE/page_tables.py" "$ENV"  # the tables above, into docs/results/<env>.md between its markers
 if [[ "$MEDIA" == yes ]]; then
-  # The strip (Figure 5 / 6): the REDQ N5 G5 record with a published policy and the highest final return.
+  # The strip (Figure 5 / 6): the REDQ N5 G5 record at a fixed alpha (the report's) with a published policy and
+  # the highest final return.
   best=$(python3 - <<'PY'
 import json, pathlib
 rows = [r for r in json.load(open("ls.json")) if r["experiment_id"].startswith("REDQ_")
-        and "_N5_G5_" in r["experiment_id"] and (pathlib.Path("runs") / r["name"] / "policy.json").is_file()]
+        and "_N5_G5_" in r["experiment_id"] and "_alphaauto" not in r["experiment_id"]  # the report's: fixed alpha
+        and (pathlib.Path("runs") / r["name"] / "policy.json").is_file()]
 print(max(rows, key=lambda r: r["last100"])["name"] if rows else "")
 PY
 )
@@ -82,12 +84,13 @@ PY
   rm -f figure-strip.png grid-video.mp4 media.txt  # this script's own outputs: render never overwrites a file
   # media.txt keeps what each render printed (every episode's return and length): a remake matches it to 0.1
   redq render "runs/$best" --frames --strip-frames 8 --strip-cols 4 --seed 0 --out figure-strip.png | tee media.txt
-  # The grid video: each of the report's configurations (SAC, REDQ) by its best record with a policy, at most four.
+  # The grid video: each of the report's configurations (SAC, REDQ at a fixed alpha) by its best record with a
+  # policy, at most four.
   mapfile -t GRID < <(python3 - <<'PY'
 import json, pathlib
 best = {}
 for r in json.load(open("ls.json")):
-    report_config = r["experiment_id"].startswith(("SAC_", "REDQ_"))
+    report_config = r["experiment_id"].startswith(("SAC_", "REDQ_")) and "_alphaauto" not in r["experiment_id"]
     if report_config and (pathlib.Path("runs") / r["name"] / "policy.json").is_file():
         if r["experiment_id"] not in best or r["last100"] > best[r["experiment_id"]]["last100"]:
             best[r["experiment_id"]] = r
