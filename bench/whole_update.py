@@ -44,7 +44,7 @@ class Eager:
     """An agent whose `update` is the compiled implementation run eagerly, for BenchLoop (act and update)."""
 
     def __init__(self, agent) -> None:
-        self.act, self.update = agent.act, WholeUpdate(agent, compile=False)
+        self.act, self.update = agent.act, WholeUpdate(agent, compile=False).update
 
 
 def main(argv=None) -> int:

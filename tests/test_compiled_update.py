@@ -52,7 +52,7 @@ def run(preset: str, whole: bool, compile: bool = False) -> list[dict[str, torch
     """helpers.updated_agent's history of `preset` on the reference update or on a WholeUpdate of the same agent."""
     updates = UPDATES_CROSSQ if preset == "crossq" else UPDATES
     agent, history = updated_agent(small_cfg(preset), updates,
-                                   update=lambda agent: WholeUpdate(agent, compile=compile) if whole else agent.update)
+                                   update=lambda agent: WholeUpdate(agent, compile=compile).update if whole else agent.update)
     assert not agent.policy.training and not agent.critic_ensemble.training or preset != "crossq"  # eval at rest
     return history
 

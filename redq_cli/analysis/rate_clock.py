@@ -72,13 +72,17 @@ class RateClock:
     def label(self) -> str:
         return f"at the {self.cpu} rates of {self.source} (measured side by side, {self.measured_at[:10]})"
 
-    def seconds_of(self, run: RunRecord) -> float:
-        cfg = RunConfig.from_json(run.config, source=str(run.path))
+    def seconds_per_step_of(self, cfg: RunConfig, what: str) -> float:
+        """The seconds per env step of `cfg`'s configuration; `what` names the run in the error."""
         key = rate_key(cfg, self.threads)
         if key not in self.seconds_per_step:
-            raise ConfigError(f"--rates {self.source} has no rate for {run.name} ({run.experiment_id} on "
-                              f"{run.env_id}); it has {', '.join(sorted(self.names.values()))}")
+            raise ConfigError(f"--rates {self.source} has no rate for {what}; it has "
+                              f"{', '.join(sorted(self.names.values()))}")
         return self.seconds_per_step[key]
+
+    def seconds_of(self, run: RunRecord) -> float:
+        cfg = RunConfig.from_json(run.config, source=str(run.path))
+        return self.seconds_per_step_of(cfg, f"{run.name} ({run.experiment_id} on {run.env_id})")
 
     def hours_at(self, run: RunRecord, steps) -> np.ndarray:
         """Predicted training hours when the run had done `steps` env steps."""

@@ -9,11 +9,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
-from redq_cli.algo.config import ConfigError, RunConfig
-from redq_cli.algo.cost import rate_key
+from redq_cli.algo.config import RunConfig
 from redq_cli.analysis.rate_clock import RateClock
 from redq_cli.runs.folders import default_run_name
 from redq_cli.runs.reading import read_json
+from redq_cli.sweep.estimate import training_steps_left
 from redq_cli.sweep.grid import preset_configs
 from redq_cli.sweep.presets import study_chapters
 from redq_cli.algo.envs import resolve_env, short_name
@@ -37,14 +37,10 @@ class ChapterState:
 
 
 def core_hours_left(cfg: RunConfig, done_step: int, clock: RateClock) -> float:
-    """A run's training left from `done_step`, at the clock's seconds per step and threads (the random
-    warm-up costs about nothing, as in the clock's hours and the sweep's estimate)."""
-    key = rate_key(cfg, clock.threads)
-    if key not in clock.seconds_per_step:
-        raise ConfigError(f"--rates {clock.source} has no rate for {default_run_name(cfg)}; it has "
-                          f"{', '.join(sorted(clock.names.values()))}")
-    steps = max(0, cfg.steps - max(done_step, cfg.start_steps))
-    return steps * clock.seconds_per_step[key] * clock.threads / 3600.0
+    """A run's training left from `done_step` at the clock's seconds per step and threads (the steps as the
+    sweep's estimate counts them)."""
+    seconds = clock.seconds_per_step_of(cfg, default_run_name(cfg))
+    return training_steps_left(cfg, done_step) * seconds * clock.threads / 3600.0
 
 
 def chapter_states(records_dir: Path, env: str, clock: Optional[RateClock] = None) -> list[ChapterState]:

@@ -52,6 +52,12 @@ def measure_rate(cfg: RunConfig, threads: int) -> float:
     return float(json.loads(proc.stdout.strip().splitlines()[-1])["env_steps_per_s"])
 
 
+def training_steps_left(cfg: RunConfig, done_step: int) -> int:
+    """The env steps a run has left to train from `done_step`; the random warm-up's steps cost about
+    nothing beside the updates, so they are not counted."""
+    return max(0, cfg.steps - max(done_step, cfg.start_steps))
+
+
 @dataclass
 class RunEstimate:
     name: str
@@ -104,8 +110,7 @@ def estimate_sweep(sweep_dir: Path, plan: list[PlannedRun], workers: int, thread
     runs: dict[str, RunEstimate] = {}
     for p in todo:
         rate = rates[rate_key(p.config, threads)]["env_steps_per_s"] * share
-        steps_left = p.config.steps - max(p.done_step, p.config.start_steps)  # random warm-up steps: ~free
-        runs[p.name] = RunEstimate(p.name, max(0, steps_left) / rate / 3600.0, rate)
+        runs[p.name] = RunEstimate(p.name, training_steps_left(p.config, p.done_step) / rate / 3600.0, rate)
     free = [0.0] * max(1, workers)
     for p in todo:  # list scheduling in plan order: each run takes the first worker to come free
         i = free.index(min(free))

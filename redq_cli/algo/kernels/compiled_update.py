@@ -171,9 +171,6 @@ class WholeUpdate(AutogradUpdate):
             (policy_loss,) = self.compiled_policy_and_alpha_step(obs, policy_state, alpha_state)
         return policy_loss
 
-    def __call__(self, batches) -> dict[str, torch.Tensor]:
-        return self.update(batches)
-
     def describe(self, choice) -> str:
         return ("compiled: one env step's update as two torch.compile'd programs, written-out Adam and polyak "
                 f"inside (kernels/compiled_update.py); {choice.why}")
