@@ -203,30 +203,53 @@ def loopback_namespace():
         subprocess.run(["ip", "netns", "delete", name], capture_output=True)
 
 
+def _start_ray_head(prefix: list[str], env: dict, log_path: Path) -> tuple[subprocess.Popen, int, Path] | None:
+    """`ray start --head --block` on free ports; (process, port, temp dir) once it says it started, None
+    if it gave up on its own start (Ray allows its node 30 s to register, which a loaded machine can pass)."""
+    port = _free_port()
+    temp_dir = Path(f"/tmp/redq-ray-{os.getpid()}-{secrets.token_hex(2)}")  # short: Ray's socket paths
+    ray_cli = Path(sys.executable).with_name("ray")
+    cmd = [*prefix, str(ray_cli), "start", "--head", "--block", f"--port={port}",
+           "--node-ip-address=127.0.0.1", "--num-cpus=2", "--num-gpus=0", "--include-dashboard=false",
+           "--disable-usage-stats", f"--temp-dir={temp_dir}", f"--dashboard-agent-listen-port={_free_port()}",
+           f"--dashboard-agent-grpc-port={_free_port()}", f"--runtime-env-agent-port={_free_port()}",
+           f"--metrics-export-port={_free_port()}", f"--ray-client-server-port={_free_port()}"]
+    with open(log_path, "w") as log:
+        head = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    deadline = time.monotonic() + 90
+    while "Ray runtime started" not in log_path.read_text():
+        if head.poll() is not None:
+            shutil.rmtree(temp_dir, ignore_errors=True)
+            if "timed out during startup" in log_path.read_text():
+                return None
+            raise AssertionError(log_path.read_text())
+        if time.monotonic() > deadline:
+            os.killpg(head.pid, signal.SIGKILL)  # its own session: only the processes this test started
+            head.wait()
+            shutil.rmtree(temp_dir, ignore_errors=True)
+            raise AssertionError(log_path.read_text())
+        time.sleep(0.5)
+    return head, port, temp_dir
+
+
 @pytest.fixture
 def ray_cluster(tmp_path, loopback_namespace):
     """A real single-node Ray cluster inside the loopback-only namespace, started with `ray start --block`.
 
     Every port is picked free so parallel test runs never meet. Ray 2.5x
-    enables token authentication: the test makes a token.
+    enables token authentication: the test makes a token. A head that gives
+    up on its own start is started again, twice at most.
     """
     pytest.importorskip("ray", reason="Ray is an optional extra (pip install -e '.[ray]')")
-    port = _free_port()
     env = {**os.environ, "RAY_AUTH_TOKEN": secrets.token_hex(32), "RAY_USAGE_STATS_ENABLED": "0"}
-    temp_dir = Path(f"/tmp/redq-ray-{os.getpid()}-{secrets.token_hex(2)}")  # short: Ray's socket paths
-    ray_cli = Path(sys.executable).with_name("ray")
-    cmd = [*loopback_namespace, str(ray_cli), "start", "--head", "--block", f"--port={port}",
-           "--node-ip-address=127.0.0.1", "--num-cpus=2", "--num-gpus=0", "--include-dashboard=false",
-           "--disable-usage-stats", f"--temp-dir={temp_dir}", f"--dashboard-agent-listen-port={_free_port()}",
-           f"--dashboard-agent-grpc-port={_free_port()}", f"--runtime-env-agent-port={_free_port()}",
-           f"--metrics-export-port={_free_port()}", f"--ray-client-server-port={_free_port()}"]
-    log = open(tmp_path / "ray-start.log", "w")
-    head = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    log_path = tmp_path / "ray-start.log"
+    for _ in range(3):
+        started = _start_ray_head(loopback_namespace, env, log_path)
+        if started is not None:
+            break
+    assert started is not None, log_path.read_text()
+    head, port, temp_dir = started
     try:
-        deadline = time.monotonic() + 90
-        while "Ray runtime started" not in (tmp_path / "ray-start.log").read_text():
-            assert head.poll() is None and time.monotonic() < deadline, (tmp_path / "ray-start.log").read_text()
-            time.sleep(0.5)
         yield f"127.0.0.1:{port}", env, loopback_namespace
     finally:
         head.send_signal(signal.SIGTERM)  # --block: stops every process this head started
@@ -235,7 +258,6 @@ def ray_cluster(tmp_path, loopback_namespace):
         except subprocess.TimeoutExpired:
             os.killpg(head.pid, signal.SIGKILL)  # its own session: only the processes this test started
             head.wait()
-        log.close()
         shutil.rmtree(temp_dir, ignore_errors=True)
 
 
