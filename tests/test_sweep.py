@@ -218,18 +218,24 @@ def _start_ray_head(prefix: list[str], env: dict, log_path: Path) -> tuple[subpr
         head = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     deadline = time.monotonic() + 90
     while "Ray runtime started" not in log_path.read_text():
-        if head.poll() is not None:
-            shutil.rmtree(temp_dir, ignore_errors=True)
+        if head.poll() is not None or time.monotonic() > deadline:
+            _stop_ray_head(head, temp_dir)
             if "timed out during startup" in log_path.read_text():
                 return None
             raise AssertionError(log_path.read_text())
-        if time.monotonic() > deadline:
-            os.killpg(head.pid, signal.SIGKILL)  # its own session: only the processes this test started
-            head.wait()
-            shutil.rmtree(temp_dir, ignore_errors=True)
-            raise AssertionError(log_path.read_text())
         time.sleep(0.5)
     return head, port, temp_dir
+
+
+def _stop_ray_head(head: subprocess.Popen, temp_dir: Path) -> None:
+    """Stop a head (a no-op on one that has exited) and every process it started, and remove its files."""
+    head.send_signal(signal.SIGTERM)  # --block: stops every process this head started
+    try:
+        head.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        os.killpg(head.pid, signal.SIGKILL)  # its own session: only the processes this test started
+        head.wait()
+    shutil.rmtree(temp_dir, ignore_errors=True)
 
 
 @pytest.fixture
@@ -252,13 +258,7 @@ def ray_cluster(tmp_path, loopback_namespace):
     try:
         yield f"127.0.0.1:{port}", env, loopback_namespace
     finally:
-        head.send_signal(signal.SIGTERM)  # --block: stops every process this head started
-        try:
-            head.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(head.pid, signal.SIGKILL)  # its own session: only the processes this test started
-            head.wait()
-        shutil.rmtree(temp_dir, ignore_errors=True)
+        _stop_ray_head(head, temp_dir)
 
 
 def _in_namespace(prefix: list[str], args: list, env: dict) -> subprocess.CompletedProcess:
