@@ -13,9 +13,9 @@ from redq_cli.runs.folders import default_run_name
 from redq_cli.sweep.command import preset_configs
 from redq_cli.algo.cost import rate_key
 from redq_cli.sweep.estimate import RATES_FILE, cpu_name, estimate_sweep
-from redq_cli.sweep.grid import chapter_of
+from redq_cli.sweep.grid import chapter_of, entry_config
 from redq_cli.sweep.planning import PlannedRun
-from redq_cli.sweep.presets import BIPEDAL_CHAPTERS, LUNAR_CHAPTERS
+from redq_cli.sweep.presets import BIPEDAL_CHAPTERS, LUNAR_CHAPTERS, PresetRun
 
 
 def names(configs: list[RunConfig]) -> list[str]:
@@ -47,6 +47,18 @@ def test_each_run_knows_its_chapter():
             assert chapter_of(cfg) == chapter.name
     outside = preset_configs("table1", ["lunar"], None, {})[-1]  # REDQ N10 G20 at 200k: same fields as the study's
     assert chapter_of(outside) == "table1-n10"  # the chapter is a matter of the algorithm fields, not the budget
+
+
+def test_a_configuration_may_fix_its_kernels_which_the_command_line_replaces():
+    fixed = PresetRun("droq", None, seeds=2, steps=60_000, kernels="compiled")
+    cfg = entry_config(fixed, "lunar", 1, fixed.steps, {})
+    assert cfg.kernels == "compiled" and cfg.dropout > 0 and cfg.steps == 60_000
+    assert entry_config(fixed, "lunar", 1, fixed.steps, {"kernels": "autograd"}).kernels == "autograd"
+    plain = entry_config(PresetRun("droq", None, seeds=2, steps=60_000), "lunar", 1, 60_000, {})
+    assert plain.kernels == "auto"
+    assert rate_key(cfg, 1) != rate_key(plain, 1)  # timed under its own key: another implementation's cost
+    # the chapter is the algorithm's: a record of either implementation belongs to the one chapter
+    assert chapter_of(cfg) == chapter_of(plain) == "droq"
 
 
 def test_chapter_refusals(tmp_path):

@@ -94,7 +94,8 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
         seeds.setdefault((env, e), []).append(seed)
     table = [{"env": env, "algo": e.algo, "alpha": e.alpha, "N": e.n, "G": e.g, "M": e.m, "seeds": chosen,
               **({"steps": e.steps} if e.steps is not None else {}),
-              **({"critic_hidden": list(e.critic_hidden)} if e.critic_hidden is not None else {})}
+              **({"critic_hidden": list(e.critic_hidden)} if e.critic_hidden is not None else {}),
+              **({"kernels": e.kernels} if e.kernels is not None else {})}
              for (env, e), chosen in seeds.items()]
     description = {"preset": preset, "envs": envs, "table": table, **free_axes.to_json(),
                    **({"chapter": req.chapter} if req.chapter else {})}

@@ -24,6 +24,9 @@ class PresetRun:
     steps None: the run takes --steps or the env's default length; a number
     is this configuration's own budget (which --steps still replaces).
     critic_hidden None: the algorithm's own critic widths.
+    kernels None: the default implementation (`--kernels auto`); a name is the
+    one this configuration's runs train on (the fastest measured for it, bench/),
+    which `--kernels` still replaces.
     """
 
     algo: str
@@ -34,12 +37,13 @@ class PresetRun:
     seeds: int = 1
     steps: Optional[int] = None
     critic_hidden: Optional[tuple[int, ...]] = None
+    kernels: Optional[str] = None
 
     def settings(self) -> dict[str, Any]:
         """The RunConfig fields this configuration fixes (None: the algorithm's preset); all but the critic
-        widths are grid axes."""
+        widths and the kernels are grid axes."""
         return {"algo": self.algo, "alpha": self.alpha, "n_critics": self.n, "utd": self.g, "m_subset": self.m,
-                "critic_hidden": self.critic_hidden}
+                "critic_hidden": self.critic_hidden, "kernels": self.kernels}
 
     @staticmethod
     def fixes() -> tuple[str, ...]:
