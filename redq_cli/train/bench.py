@@ -149,7 +149,8 @@ def one_million_buffer_rss(cfg: RunConfig) -> dict[str, float]:
 
 def rate_probe(cfg_json: str, threads: int, seconds: float) -> None:
     """Child-process body of the sweep's estimate (sweep/estimate.py): print the env steps per second of a
-    run's training phase at `threads`, timed for about `seconds` after two warm-up steps."""
+    run's training phase at `threads`, timed for about `seconds` after two warm-up steps and one that sizes
+    the timing (the warm-up holds torch.compile's first calls, far slower than a step of `--kernels compiled`)."""
     full = RunConfig.from_json(json.loads(cfg_json))
     prefill = max(full.batch_size, 2000)
     cfg = RunConfig.from_json({**full.to_json(), "start_steps": prefill, "buffer_size": prefill + 100_000,
@@ -158,7 +159,8 @@ def rate_probe(cfg_json: str, threads: int, seconds: float) -> None:
     device = pick_device(cfg.device)
     loop = BenchLoop(cfg, device)
     agent = loop.agent
-    per_step = time_steps(agent, loop, 2) / 2
+    time_steps(agent, loop, 2)
+    per_step = time_steps(agent, loop, 1)
     steps = int(min(5000, max(3, seconds / max(per_step, 1e-6))))
     print(json.dumps({"env_steps_per_s": steps / time_steps(agent, loop, steps), "steps": steps}))
 
