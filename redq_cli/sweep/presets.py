@@ -79,7 +79,9 @@ _SAC_005, _SAC_02 = PresetRun("sac", 0.05, seeds=4, steps=100_000), PresetRun("s
 _REDQ_005 = PresetRun("redq", 0.05, 5, 5, 2, seeds=2, steps=100_000)
 _REDQ_02 = PresetRun("redq", 0.2, 5, 5, 2, seeds=2, steps=100_000)
 _REDQ_N10 = PresetRun("redq", 0.05, 10, 20, 2, seeds=1, steps=60_000)
-_DROQ = PresetRun("droq", None, seeds=2, steps=60_000)
+# DroQ on its fastest implementation here, the same update with dropout masks drawn as dropped positions:
+# 1.28x autograd's env steps/s quiet (bench/results/whole-update-droq-quiet-amd-epyc.json)
+_DROQ = PresetRun("droq", None, seeds=2, steps=60_000, kernels="sparse-dropout")
 _CROSSQ = PresetRun("crossq", None, seeds=2, steps=60_000)
 _CROSSQ_256 = PresetRun("crossq", None, seeds=2, steps=60_000, critic_hidden=(256, 256))
 _REDQ_AUTO = PresetRun("redq", None, 5, 5, 2, seeds=3, steps=100_000)
