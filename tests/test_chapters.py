@@ -59,6 +59,8 @@ def test_a_configuration_may_fix_its_kernels_which_the_command_line_replaces():
     assert rate_key(cfg, 1) != rate_key(plain, 1)  # timed under its own key: another implementation's cost
     # the chapter is the algorithm's: a record of either implementation belongs to the one chapter
     assert chapter_of(cfg) == chapter_of(plain) == "droq"
+    narrow = PresetRun("crossq", None, seeds=2, steps=60_000, critic_hidden=(256, 256))  # the same for widths
+    assert entry_config(narrow, "lunar", 0, 60_000, {"critic_hidden": (128, 128)}).critic_hidden == (128, 128)
 
 
 def test_chapter_refusals(tmp_path):

@@ -122,7 +122,7 @@ def build_grid(axes: dict[str, Optional[str]]) -> GridSpec:
 def _config(point: dict[str, Any], steps: Optional[int], overrides: dict[str, Any]) -> RunConfig:
     """One grid point's RunConfig, made the way `redq train` makes it; an invalid point names itself."""
     given = {name: value for name, value in point.items() if value is not None}
-    try:  # a train option passed through replaces what a preset configuration fixes beside its axes (kernels)
+    try:  # a train option passed through replaces what a preset configuration fixes beside its axes (widths, kernels)
         return config_from_options(**{**given, **overrides}, steps=steps)
     except ConfigError as exc:
         raise ConfigError(f"the grid point {point_label(point)} is invalid, nothing was started: {exc}") from None

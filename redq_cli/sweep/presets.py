@@ -23,7 +23,7 @@ class PresetRun:
 
     steps None: the run takes --steps or the env's default length; a number
     is this configuration's own budget (which --steps still replaces).
-    critic_hidden None: the algorithm's own critic widths.
+    critic_hidden None: the algorithm's own critic widths (`--critic-hidden` replaces a given one).
     kernels None: the default implementation (`--kernels auto`); a name is the
     one this configuration's runs train on (the fastest measured for it, bench/),
     which `--kernels` still replaces.
