@@ -1,7 +1,8 @@
 """docs/results/page_tables.py: the results pages' tables are the committed summaries' cells, put in place.
 
-The test runs the script on a copy of the committed LunarLander outputs and reads every cell it wrote back
-against summary.md and summary-eval.md, parsed here by splitting the lines (not with the script's parser).
+The tests run the script on a copy of the committed outputs (LunarLander's; BipedalWalker's for the whole
+page) and read every cell it wrote back against summary.md and summary-eval.md, parsed here by splitting
+the lines (not with the script's parser).
 """
 
 from __future__ import annotations
@@ -9,6 +10,8 @@ from __future__ import annotations
 import importlib.util
 import shutil
 from pathlib import Path
+
+import pytest
 
 from conftest import ROOT
 
@@ -33,19 +36,19 @@ def block(page: str, name: str) -> str:
     return page.split(f"<!-- make-study: {name} -->\n", 1)[1].split(f"\n<!-- /make-study: {name} -->", 1)[0]
 
 
-def copy_of_lunar(tmp_path: Path) -> Path:
-    (tmp_path / "lunar").mkdir()
+def copy_of_results(tmp_path: Path, env: str = "lunar") -> Path:
+    (tmp_path / env).mkdir()
     for name in ("chapters.md", "summary.md", "summary.json", "summary-eval.md"):
-        shutil.copy(RESULTS / "lunar" / name, tmp_path / "lunar" / name)
-    page = (RESULTS / "lunar.md").read_text()
+        shutil.copy(RESULTS / env / name, tmp_path / env / name)
+    page = (RESULTS / f"{env}.md").read_text()
     for name in ("chapters", "summary", "hours-check"):  # empty the blocks: the script must refill them
         page = page.replace(block(page, name), "stale")
-    (tmp_path / "lunar.md").write_text(page)
+    (tmp_path / f"{env}.md").write_text(page)
     return tmp_path
 
 
 def test_the_page_gets_every_cell_from_the_two_summaries(tmp_path):
-    results = copy_of_lunar(tmp_path)
+    results = copy_of_results(tmp_path)
     page_tables().main("lunar", results)
     page = (results / "lunar.md").read_text()
     train = rows_of((results / "lunar" / "summary.md").read_text())
@@ -64,10 +67,11 @@ def test_the_page_gets_every_cell_from_the_two_summaries(tmp_path):
     assert (results / "lunar.md").read_text() == again  # remaking changes nothing
 
 
-def test_the_committed_page_holds_what_the_script_makes(tmp_path):
-    results = copy_of_lunar(tmp_path)
-    page_tables().main("lunar", results)
-    assert (results / "lunar.md").read_text() == (RESULTS / "lunar.md").read_text()
+@pytest.mark.parametrize("env", ["lunar", "bipedal"])
+def test_the_committed_page_holds_what_the_script_makes(env, tmp_path):
+    results = copy_of_results(tmp_path, env)
+    page_tables().main(env, results)
+    assert (results / f"{env}.md").read_text() == (RESULTS / f"{env}.md").read_text()
 
 
 def test_configuration_names_read_as_the_report_writes_them():
@@ -79,7 +83,7 @@ def test_configuration_names_read_as_the_report_writes_them():
 
 
 def test_a_page_without_markers_is_left_as_it_is(tmp_path):
-    results = copy_of_lunar(tmp_path)
+    results = copy_of_results(tmp_path)
     (results / "lunar.md").write_text("# a page\n\nno markers here\n")
     page_tables().main("lunar", results)
     assert (results / "lunar.md").read_text() == "# a page\n\nno markers here\n"
