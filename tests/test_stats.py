@@ -154,6 +154,9 @@ def test_plot_eval_metric_several_thresholds_and_another_baseline(tmp_path, caps
     at50, at100 = sac["thresholds"]
     assert [p["step"] for p in at50["per_run"]] == [200.0, 100.0]
     assert [p["step"] for p in at100["per_run"]] == [300.0, None]
+    # From its first reach on, the lowest the curve fell: sac1 reached 50 with 70 and then fell to 40.
+    assert [p["lowest_after"] for p in at50["per_run"]] == [60.0, 40.0]
+    assert [p["lowest_after"] for p in at100["per_run"]] == [110.0, None]
     assert at100["steps"]["median"] is None and at100["steps"]["reached"] == 1
 
 

@@ -37,7 +37,7 @@ class ThresholdReach:
     threshold: float
     steps: Reach
     hours: Reach
-    per_run: list[dict[str, Any]]  # run, step, hours (None: not reached)
+    per_run: list[dict[str, Any]]  # run, step, hours, lowest_after (None: not reached)
 
 
 @dataclass
@@ -65,12 +65,14 @@ def final_return(run: RunRecord, metric: str, smooth: int) -> float:
     return float(y[-1])
 
 
-def first_reach(run: RunRecord, metric: str, smooth: int, threshold: float) -> tuple[Optional[float],
-                                                                                     Optional[float]]:
-    """(step, training hours) where the run's curve first reaches the threshold; None, None if never."""
+def first_reach(run: RunRecord, metric: str, smooth: int, threshold: float) -> dict[str, Optional[float]]:
+    """Where the run's curve first reaches the threshold (step, training hours) and the lowest it fell from
+    there on (lowest_after: the report's "later less stable" as one number); all None if never reached."""
     steps, y = run_series(run, metric, "steps", smooth)
     hours, _ = run_series(run, metric, "time", smooth)
-    return first_crossing(steps, y, threshold), first_crossing(hours, y, threshold)
+    step = first_crossing(steps, y, threshold)
+    lowest = None if step is None else float(np.min(np.asarray(y)[np.asarray(steps) >= step]))
+    return {"step": step, "hours": first_crossing(hours, y, threshold), "lowest_after": lowest}
 
 
 def run_setups(run: RunRecord) -> list[dict[str, Any]]:
@@ -134,8 +136,7 @@ def summarize(groups, metric: str, smooth: int, band: str, baseline: Optional[st
 
 
 def threshold_reach(runs: list[RunRecord], metric: str, smooth: int, threshold: float) -> ThresholdReach:
-    per_run = [dict(zip(("run", "step", "hours"), (r.name, *first_reach(r, metric, smooth, threshold))))
-               for r in runs]
+    per_run = [{"run": r.name, **first_reach(r, metric, smooth, threshold)} for r in runs]
     return ThresholdReach(threshold, summarise_reach([p["step"] for p in per_run]),
                           summarise_reach([p["hours"] for p in per_run]), per_run)
 
