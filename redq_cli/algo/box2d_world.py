@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import Box2D
 import gymnasium as gym
-from gymnasium.envs.box2d.bipedal_walker import BipedalWalker
 
 
 class FreshWorldPerEpisode(gym.Wrapper):
@@ -23,8 +22,3 @@ class FreshWorldPerEpisode(gym.Wrapper):
         walker._destroy()  # the old world's bodies, while they still belong to it; the env's own reset then finds none
         walker.world = Box2D.b2World()
         return self.env.reset(**kwargs)
-
-
-def with_fresh_worlds(env: gym.Env) -> gym.Env:
-    """`env` wrapped if it is a BipedalWalker (normal or hardcore), else `env` itself."""
-    return FreshWorldPerEpisode(env) if isinstance(env.unwrapped, BipedalWalker) else env

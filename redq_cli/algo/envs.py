@@ -110,9 +110,9 @@ def make_env(env_id: str, kwargs: Optional[dict[str, Any]] = None, render_mode: 
     if len(env.observation_space.shape or ()) != 1:
         env.close()
         raise ConfigError(f"{env_id} observations must be flat vectors, got shape {env.observation_space.shape}")
-    if ".box2d." in type(env.unwrapped).__module__:  # gymnasium.envs.box2d.*
-        from redq_cli.algo.box2d_world import with_fresh_worlds  # imports Box2D: only for its envs
-        env = with_fresh_worlds(env)
+    if type(env.unwrapped).__module__ == "gymnasium.envs.box2d.bipedal_walker":  # normal and hardcore
+        from redq_cli.algo.box2d_world import FreshWorldPerEpisode  # imports Box2D: only for this env
+        env = FreshWorldPerEpisode(env)
     return env
 
 
