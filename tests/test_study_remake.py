@@ -29,7 +29,7 @@ def make_study(results: Path, env: str, *options: str) -> subprocess.CompletedPr
                           env={**os.environ, "PATH": path}, timeout=1800)
 
 
-@pytest.mark.slow  # a few minutes: every plot of both pages, and Figure 5 and the grid video rendered
+@pytest.mark.slow  # a few minutes: every plot of both pages, and Figures 5 and 6 and both grid videos rendered
 @pytest.mark.parametrize("env", ["lunar", "bipedal"])
 def test_a_clone_remakes_the_page_byte_for_byte(env, tmp_path):
     copy = shutil.copytree(RESULTS, tmp_path / "results")
