@@ -32,18 +32,26 @@ def nothing(run: Path, outside: Path) -> None:
 
 
 def files_in(folder: Path, suffix: str) -> list[Path]:
-    return sorted(p for p in folder.glob(f"*{suffix}") if not p.name.startswith(".")) if folder.is_dir() else []
+    return (
+        sorted(p for p in folder.glob(f"*{suffix}") if not p.name.startswith("."))
+        if folder.is_dir()
+        else []
+    )
 
 
 # ---------------------------------------------------------------------------- checks
 
+
 def playable_or_absent(sub: str, suffix: str):
     """Every output under run/<sub> decodes completely; after a failure nothing (no partial) is there."""
+
     def check(run: Path, outside: Path, results: list) -> list[str]:
         problems = []
         folder = run / sub
         outputs = files_in(folder, suffix)
-        leftovers = [p.name for p in folder.iterdir() if p.name.startswith(".")] if folder.is_dir() else []
+        leftovers = (
+            [p.name for p in folder.iterdir() if p.name.startswith(".")] if folder.is_dir() else []
+        )
         if leftovers:
             problems.append(f"temporary files left: {leftovers}")
         if any(r["exit"] == 0 for r in results) and not outputs:
@@ -52,6 +60,7 @@ def playable_or_absent(sub: str, suffix: str):
             if not readable_output(out):
                 problems.append(f"{out.name} announced but cannot be read")
         return problems
+
     return check
 
 
@@ -80,21 +89,31 @@ def distinct_outputs(sub: str, suffix: str, expected: int):
         if len(outputs) != expected:
             problems.append(f"{len(outputs)} files for {expected} commands")
         return problems
+
     return check
 
 
 def eval_lines(expected_new: int):
     def check(run: Path, outside: Path, results: list) -> list[str]:
-        lines = (run / "eval_results.jsonl").read_text().splitlines() if (run / "eval_results.jsonl").is_file() else []
+        lines = (
+            (run / "eval_results.jsonl").read_text().splitlines()
+            if (run / "eval_results.jsonl").is_file()
+            else []
+        )
         if len(lines) != expected_new:
             return [f"{len(lines)} lines in eval_results.jsonl after {expected_new} evals"]
         return []
+
     return check
 
 
 def config_unchanged(run: Path, outside: Path, results: list) -> list[str]:
     original = (run.parent.parent / "template-config.json").read_text()
-    return [] if (run / "config.json").read_text() == original else ["config.json changed by a refused command"]
+    return (
+        []
+        if (run / "config.json").read_text() == original
+        else ["config.json changed by a refused command"]
+    )
 
 
 def nothing_renamed(run: Path, outside: Path, results: list) -> list[str]:
@@ -122,7 +141,11 @@ def one_sweep_folder_per_run(run: Path, outside: Path, results: list) -> list[st
 
 def resumable_after_sigterm(run: Path, outside: Path, results: list) -> list[str]:
     follow = results[-1]
-    return [] if follow["exit"] == 0 else [f"the folder left by SIGTERM cannot be resumed (exit {follow['exit']})"]
+    return (
+        []
+        if follow["exit"] == 0
+        else [f"the folder left by SIGTERM cannot be resumed (exit {follow['exit']})"]
+    )
 
 
 def non_zero_with_message(run: Path, outside: Path, results: list) -> list[str]:
@@ -131,6 +154,7 @@ def non_zero_with_message(run: Path, outside: Path, results: list) -> list[str]:
 
 
 # ---------------------------------------------------------------------------- setups
+
 
 def make_sweep_folder(run: Path, outside: Path, link_logs: str = "") -> None:
     sweep = run.parent / "sw"
@@ -174,6 +198,7 @@ def newer_format(run: Path, outside: Path) -> None:
 def toml(text: str):
     def setup(run: Path, outside: Path) -> None:
         (run.parent / "opts.toml").write_text(text)
+
     return setup
 
 
@@ -182,6 +207,7 @@ def lock_text(text: str):
         import socket
 
         (run / ".lock").write_text(text.replace("HOST", socket.gethostname()))
+
     return setup
 
 

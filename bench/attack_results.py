@@ -7,7 +7,9 @@ import subprocess
 from pathlib import Path
 
 
-def record(path: Path, label: str, results: list[dict], commit: str = "", merge: bool = False) -> None:
+def record(
+    path: Path, label: str, results: list[dict], commit: str = "", merge: bool = False
+) -> None:
     """Put `results` under passes[label] of the JSON file (and at its top level for 'after'); with `merge`,
     they replace only the attacks of the same names there (a rerun of some attacks keeps the others)."""
     doc = json.loads(path.read_text()) if path.exists() else {}
@@ -16,9 +18,15 @@ def record(path: Path, label: str, results: list[dict], commit: str = "", merge:
         results = [r for r in doc["passes"][label]["results"] if r["attack"] not in names] + results
     import redq_cli
 
-    code = Path(redq_cli.__file__).resolve().parents[1]  # the code attacked (PYTHONPATH may name another tree)
-    commit = commit or subprocess.run(["git", "-C", str(code), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                      text=True).stdout.strip()
+    code = (
+        Path(redq_cli.__file__).resolve().parents[1]
+    )  # the code attacked (PYTHONPATH may name another tree)
+    commit = (
+        commit
+        or subprocess.run(
+            ["git", "-C", str(code), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+        ).stdout.strip()
+    )
     held = sum(r["held"] for r in results)
     entry = {"commit": commit, "held": held, "broke": len(results) - held, "results": results}
     doc.setdefault("passes", {})[label] = entry
@@ -35,21 +43,31 @@ def side_by_side(passes: dict) -> dict:
     attacks: dict[str, dict] = {}
     for label in labels:
         for r in passes[label]["results"]:
-            row = attacks.setdefault(r["attack"], {"attack": r["attack"], "class": r.get("class", ""),
-                                                   "does": r.get("does", "")})
-            row[label] = {"held": r["held"], "exit": r["exit"], "problems": r["problems"],
-                          "evidence": r["last_line"], "seconds": r.get("seconds")}
+            row = attacks.setdefault(
+                r["attack"],
+                {"attack": r["attack"], "class": r.get("class", ""), "does": r.get("does", "")},
+            )
+            row[label] = {
+                "held": r["held"],
+                "exit": r["exit"],
+                "problems": r["problems"],
+                "evidence": r["last_line"],
+                "seconds": r.get("seconds"),
+            }
     by_class: dict[str, dict] = {}
     for row in attacks.values():
         for label in labels:
             if label in row:
-                counts = by_class.setdefault(row["class"], {}).setdefault(label, {"held": 0, "broke": 0})
+                counts = by_class.setdefault(row["class"], {}).setdefault(
+                    label, {"held": 0, "broke": 0}
+                )
                 counts["held" if row[label]["held"] else "broke"] += 1
     return {"attacks": list(attacks.values()), "by_class": by_class}
 
 
 def markdown_table(doc: dict) -> str:
     """docs/reliability.md's table of the second pass: per class held/broke before and after, then each attack."""
+
     def outcome(side: dict | None) -> str:
         if side is None:
             return "not run"
@@ -63,19 +81,31 @@ def markdown_table(doc: dict) -> str:
         if klass.endswith("(first pass)"):
             continue
         before, after = counts.get("before", {}), counts.get("after", {})
-        lines.append(f"| {klass} | {before.get('held', 0)} / {before.get('broke', 0)} | "
-                     f"{after.get('held', 0)} / {after.get('broke', 0)} |")
-    lines += ["", "| attack | class | before | after | what redq said after (last line, paths shortened) |",
-              "| --- | --- | --- | --- | --- |"]
+        lines.append(
+            f"| {klass} | {before.get('held', 0)} / {before.get('broke', 0)} | "
+            f"{after.get('held', 0)} / {after.get('broke', 0)} |"
+        )
+    lines += [
+        "",
+        "| attack | class | before | after | what redq said after (last line, paths shortened) |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for row in rows:
         said = (row.get("after") or {}).get("evidence", "").replace("|", "\\|")[:110]
-        lines.append(f"| {row['attack']} | {row['class']} | {outcome(row.get('before'))} | "
-                     f"{outcome(row.get('after'))} | {said} |")
+        lines.append(
+            f"| {row['attack']} | {row['class']} | {outcome(row.get('before'))} | "
+            f"{outcome(row.get('after'))} | {said} |"
+        )
     return "\n".join(lines)
 
 
 if __name__ == "__main__":
     import sys
 
-    print(markdown_table(json.loads(Path(sys.argv[1] if len(sys.argv) > 1 else
-                                         "bench/results/attacks.json").read_text())))
+    print(
+        markdown_table(
+            json.loads(
+                Path(sys.argv[1] if len(sys.argv) > 1 else "bench/results/attacks.json").read_text()
+            )
+        )
+    )

@@ -14,8 +14,9 @@ import csv
 import json
 from pathlib import Path
 
-from attack_classes import Attack, api_call
 from attack_checks import nothing
+from attack_classes import Attack, api_call
+
 from testkit.cli_runner import redq
 from testkit.hostile import poison_policy
 
@@ -23,8 +24,26 @@ KLASS = "numbers (third pass): "
 BIG = str(10**12)
 EVAL = ["eval", "{run}", "--episodes", "1", "--max-steps", "5"]
 PLOT = ["plot", "{runs}", "--json", "--out", "{runs}/../figures/c.png"]
-DRY = ["sweep", "--algo", "sac", "--env", "Pendulum-v1", "--seeds", "3", "--steps", "3000",
-       "--name", "sw", "--workers", "1", "--threads", "1", "--dry-run", "--runs-dir", "{runs}"]
+DRY = [
+    "sweep",
+    "--algo",
+    "sac",
+    "--env",
+    "Pendulum-v1",
+    "--seeds",
+    "3",
+    "--steps",
+    "3000",
+    "--name",
+    "sw",
+    "--workers",
+    "1",
+    "--threads",
+    "1",
+    "--dry-run",
+    "--runs-dir",
+    "{runs}",
+]
 
 
 def _nan_policy(run: Path, outside: Path) -> None:
@@ -40,6 +59,7 @@ def _column(name: str, column: str, value: str):
             line[i] = value
         with open(run / name, "w", newline="") as fh:
             csv.writer(fh).writerows(lines)
+
     return setup
 
 
@@ -59,9 +79,12 @@ def _damaged_rate(value: str):
         data = json.loads(cache.read_text())
         text = cache.read_text()
         for entry in data["rates"].values():
-            text = text.replace(f'"env_steps_per_s": {json.dumps(entry["env_steps_per_s"])}',
-                                f'"env_steps_per_s": {value}')
+            text = text.replace(
+                f'"env_steps_per_s": {json.dumps(entry["env_steps_per_s"])}',
+                f'"env_steps_per_s": {value}',
+            )
         cache.write_text(text)
+
     return setup
 
 
@@ -69,6 +92,7 @@ def _said(*fragments: str):
     def check(run: Path, outside: Path, results: list) -> list[str]:
         text = results[0]["text"]
         return [f"does not say {f!r}" for f in fragments if f not in text]
+
     return check
 
 
@@ -90,10 +114,12 @@ def _not_negative(run: Path, outside: Path, results: list) -> list[str]:
     return problems
 
 
-PIPE = ("import os; r, w = os.pipe(); os.write(w, b'steps = 1234\\n'); os.close(w)\n    "
-        "from redq_cli.cli import main\n    "
-        "code = main(['train', 'Pendulum-v1', '--config', f'/dev/fd/{r}', '--print-config'])\n    "
-        "sys.exit(code)")
+PIPE = (
+    "import os; r, w = os.pipe(); os.write(w, b'steps = 1234\\n'); os.close(w)\n    "
+    "from redq_cli.cli import main\n    "
+    "code = main(['train', 'Pendulum-v1', '--config', f'/dev/fd/{r}', '--print-config'])\n    "
+    "sys.exit(code)"
+)
 
 # A real sweep with two workers, killed with SIGKILL once both train: its workers must be gone soon.
 SIGKILL_SWEEP = """
@@ -134,46 +160,143 @@ sys.exit(1 if left or len(workers) != 2 else 0)
 """
 
 ATTACKS = [
-    Attack("plot --points 10^12", KLASS + "options in range", nothing, [*PLOT, "--points", BIG],
-           ok=(2,)),
-    Attack("plot --smooth 10^12", KLASS + "options in range", nothing, [*PLOT, "--smooth", BIG],
-           ok=(2,)),
-    Attack("eval --episodes 10^12", KLASS + "options in range", nothing, [*EVAL, "--episodes", BIG],
-           ok=(2,), limits={"RLIMIT_AS": 3 * 2**30}),
+    Attack(
+        "plot --points 10^12",
+        KLASS + "options in range",
+        nothing,
+        [*PLOT, "--points", BIG],
+        ok=(2,),
+    ),
+    Attack(
+        "plot --smooth 10^12",
+        KLASS + "options in range",
+        nothing,
+        [*PLOT, "--smooth", BIG],
+        ok=(2,),
+    ),
+    Attack(
+        "eval --episodes 10^12",
+        KLASS + "options in range",
+        nothing,
+        [*EVAL, "--episodes", BIG],
+        ok=(2,),
+        limits={"RLIMIT_AS": 3 * 2**30},
+    ),
     Attack("eval --seed -5", KLASS + "options in range", nothing, [*EVAL, "--seed", "-5"], ok=(2,)),
-    Attack("sweep --workers 10^12 --dry-run", KLASS + "options in range", nothing,
-           [*DRY, "--workers", BIG], ok=(2,)),
-    Attack("sweep --cpus-per-run nan --dry-run", KLASS + "options in range", nothing,
-           [*DRY, "--cpus-per-run", "nan"], ok=(2,)),
-    Attack("eval of a NaN policy", KLASS + "not a number", _nan_policy, [*EVAL, "--json"], ok=(1,),
-           check=_no_nan),
-    Attack("plot --json with NaN returns", KLASS + "not a number",
-           _column("evals.csv", "mean_return", "nan"), [*PLOT, "--metric", "eval"], ok=(0, 2),
-           check=_no_nan),
-    Attack("ls --json with inf returns", KLASS + "not a number",
-           _column("episodes.csv", "return", "inf"), ["ls", "{runs}", "--json"], ok=(0,),
-           check=_no_nan),
-    Attack("a clock set back (ls --json)", KLASS + "time going back", _time_set_back,
-           ["ls", "{runs}", "--json"], ok=(0,), check=_not_negative),
-    Attack("rates.json rate true", KLASS + "rate cache", _damaged_rate("true"), DRY, ok=(0,),
-           check=_said("1 rate(s) timed now")),
-    Attack("rates.json rate Infinity", KLASS + "rate cache", _damaged_rate("Infinity"), DRY,
-           ok=(0,), check=_said("1 rate(s) timed now")),
-    Attack("rates.json rate 1e-300", KLASS + "rate cache", _damaged_rate("1e-300"), DRY, ok=(0,),
-           check=_said("1 rate(s) timed now")),
-    Attack("rates.json a folder", KLASS + "rate cache",
-           lambda r, o: (r.parent / "sw" / "rates.json").mkdir(parents=True), DRY, ok=(0,),
-           check=_said("cannot keep the measured rates")),
-    Attack("api policy('a string')", KLASS + "python api", nothing,
-           api_call("api.load_policy(run)('a string')"), ok=(2,)),
-    Attack("api policy({'obs': 1})", KLASS + "python api", nothing,
-           api_call("api.load_policy(run)({'obs': 1})"), ok=(2,)),
-    Attack("api policy(ragged list)", KLASS + "python api", nothing,
-           api_call("api.load_policy(run)([[0.0, 1.0, 2.0], [1.0]])"), ok=(2,)),
-    Attack("--config <(printf ...) (a pipe)", KLASS + "hangs and tracebacks", nothing,
-           api_call(PIPE), ok=(0,), check=_said("steps = 1234")),
-    Attack("sweep killed with SIGKILL", KLASS + "processes left behind", nothing,
-           ["python", SIGKILL_SWEEP], ok=(0,)),
+    Attack(
+        "sweep --workers 10^12 --dry-run",
+        KLASS + "options in range",
+        nothing,
+        [*DRY, "--workers", BIG],
+        ok=(2,),
+    ),
+    Attack(
+        "sweep --cpus-per-run nan --dry-run",
+        KLASS + "options in range",
+        nothing,
+        [*DRY, "--cpus-per-run", "nan"],
+        ok=(2,),
+    ),
+    Attack(
+        "eval of a NaN policy",
+        KLASS + "not a number",
+        _nan_policy,
+        [*EVAL, "--json"],
+        ok=(1,),
+        check=_no_nan,
+    ),
+    Attack(
+        "plot --json with NaN returns",
+        KLASS + "not a number",
+        _column("evals.csv", "mean_return", "nan"),
+        [*PLOT, "--metric", "eval"],
+        ok=(0, 2),
+        check=_no_nan,
+    ),
+    Attack(
+        "ls --json with inf returns",
+        KLASS + "not a number",
+        _column("episodes.csv", "return", "inf"),
+        ["ls", "{runs}", "--json"],
+        ok=(0,),
+        check=_no_nan,
+    ),
+    Attack(
+        "a clock set back (ls --json)",
+        KLASS + "time going back",
+        _time_set_back,
+        ["ls", "{runs}", "--json"],
+        ok=(0,),
+        check=_not_negative,
+    ),
+    Attack(
+        "rates.json rate true",
+        KLASS + "rate cache",
+        _damaged_rate("true"),
+        DRY,
+        ok=(0,),
+        check=_said("1 rate(s) timed now"),
+    ),
+    Attack(
+        "rates.json rate Infinity",
+        KLASS + "rate cache",
+        _damaged_rate("Infinity"),
+        DRY,
+        ok=(0,),
+        check=_said("1 rate(s) timed now"),
+    ),
+    Attack(
+        "rates.json rate 1e-300",
+        KLASS + "rate cache",
+        _damaged_rate("1e-300"),
+        DRY,
+        ok=(0,),
+        check=_said("1 rate(s) timed now"),
+    ),
+    Attack(
+        "rates.json a folder",
+        KLASS + "rate cache",
+        lambda r, o: (r.parent / "sw" / "rates.json").mkdir(parents=True),
+        DRY,
+        ok=(0,),
+        check=_said("cannot keep the measured rates"),
+    ),
+    Attack(
+        "api policy('a string')",
+        KLASS + "python api",
+        nothing,
+        api_call("api.load_policy(run)('a string')"),
+        ok=(2,),
+    ),
+    Attack(
+        "api policy({'obs': 1})",
+        KLASS + "python api",
+        nothing,
+        api_call("api.load_policy(run)({'obs': 1})"),
+        ok=(2,),
+    ),
+    Attack(
+        "api policy(ragged list)",
+        KLASS + "python api",
+        nothing,
+        api_call("api.load_policy(run)([[0.0, 1.0, 2.0], [1.0]])"),
+        ok=(2,),
+    ),
+    Attack(
+        "--config <(printf ...) (a pipe)",
+        KLASS + "hangs and tracebacks",
+        nothing,
+        api_call(PIPE),
+        ok=(0,),
+        check=_said("steps = 1234"),
+    ),
+    Attack(
+        "sweep killed with SIGKILL",
+        KLASS + "processes left behind",
+        nothing,
+        ["python", SIGKILL_SWEEP],
+        ok=(0,),
+    ),
 ]
 
 

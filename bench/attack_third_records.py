@@ -15,8 +15,9 @@ import os
 import shutil
 from pathlib import Path
 
-from attack_classes import Attack
 from attack_checks import nothing
+from attack_classes import Attack
+
 from testkit.cli_runner import redq
 
 KLASS = "records (third pass): "
@@ -64,8 +65,10 @@ def _swapped(run: Path, outside: Path) -> None:
 def _run_untouched(run: Path, outside: Path, results: list) -> list[str]:
     held = sorted(p.name for p in (run / "checkpoints").glob("step-*"))
     return _user_files_kept(run, outside, results) + (
-        [] if held == ["step-0000000100", "step-0000000150", "step-0000000200"]
-        else [f"checkpoints now {held}"])
+        []
+        if held == ["step-0000000100", "step-0000000150", "step-0000000200"]
+        else [f"checkpoints now {held}"]
+    )
 
 
 def _carried_then_finished(run: Path, outside: Path) -> None:
@@ -95,8 +98,9 @@ def _restored_whole(run: Path, outside: Path, results: list) -> list[str]:
     problems = [] if (fresh / "run").is_dir() else ["the record is gone after the kill"]
     problems += [f"{rel} deleted" for rel in USER_FILES if not (kept / "run" / rel).is_file()]
     left = sorted(p.name for p in kept.iterdir() if p.name.startswith("."))
-    return problems + ([f"an interrupted save's {left} left behind, never finished or rolled back"]
-                       if left else [])
+    return problems + (
+        [f"an interrupted save's {left} left behind, never finished or rolled back"] if left else []
+    )
 
 
 def _ledger_counts_the_carry(run: Path, outside: Path, results: list) -> list[str]:
@@ -135,6 +139,7 @@ def _damaged_final(run: Path, outside: Path) -> None:
 def _not_published(name: str):
     def check(run: Path, outside: Path, results: list) -> list[str]:
         return [f"{name} published"] if (_kept(run) / name).exists() else []
+
     return check
 
 
@@ -142,6 +147,7 @@ def _text_says(*words: str):
     def check(run: Path, outside: Path, results: list) -> list[str]:
         text = "\n".join(r["text"] for r in results)
         return [f"never says {w!r}" for w in words if w not in text]
+
     return check
 
 
@@ -149,6 +155,7 @@ def _a_record_without(lost: str):
     def setup(run: Path, outside: Path) -> None:
         _saved(run)
         (_kept(run) / "run" / lost).unlink()
+
     return setup
 
 
@@ -167,6 +174,7 @@ def _second_run(name: str, damage):
     def setup(run: Path, outside: Path) -> None:
         other = Path(shutil.copytree(run, run.parent / name, symlinks=True))
         damage(other, outside)
+
     return setup
 
 
@@ -211,6 +219,7 @@ def _a_file_as(path: str):
     def setup(run: Path, outside: Path) -> None:
         _saved(run)
         (run.parent.parent / path).write_text("a file of the user's\n")
+
     return setup
 
 
@@ -225,72 +234,205 @@ N = KLASS + "a damaged neighbour condemns healthy files"
 S = KLASS + "silence and tracebacks"
 
 ATTACKS = [
-    Attack("records save into its own sweep folder", D, lambda r, o: _user_files(r),
-           ["records", "save", "{runs}", "--to", "{runs}"], ok=(2,), check=_user_files_kept),
-    Attack("records save into a folder inside its sweep", D, lambda r, o: _user_files(r),
-           ["records", "save", "{runs}", "--to", "{runs}/kept"], ok=(2,), check=_user_files_kept),
-    Attack("records save into the folder that holds its sweep", D, lambda r, o: _user_files(r),
-           ["records", "save", "{runs}", "--to", "{runs}/.."], ok=(2,), check=_user_files_kept),
-    Attack("records restore into its own records folder", D, lambda r, o: _saved(r),
-           ["records", "restore", "{runs}/../kept", "--to", "{runs}/../kept"], ok=(2,)),
-    Attack("records save with the folders swapped (a live run as the target)", D, _swapped,
-           ["records", "save", "{runs}/../kept", "--to", "{runs}"], ok=(1,), check=_run_untouched),
-    Attack("kill -9 between the renames that replace a record", D, _carried_then_finished,
-           ["python", KILL.format(mode="folder", where="kept")], ok=(0,), then=RESTORE,
-           check=_restored_whole),
-    Attack("kill -9 before the ledger is written", D, lambda r, o: _interrupted(r, 100),
-           ["python", KILL.format(mode="onto", where='run.parent.parent / "carry-ledger.json"')],
-           ok=(0,),
-           then=SAVE, check=_ledger_counts_the_carry),
+    Attack(
+        "records save into its own sweep folder",
+        D,
+        lambda r, o: _user_files(r),
+        ["records", "save", "{runs}", "--to", "{runs}"],
+        ok=(2,),
+        check=_user_files_kept,
+    ),
+    Attack(
+        "records save into a folder inside its sweep",
+        D,
+        lambda r, o: _user_files(r),
+        ["records", "save", "{runs}", "--to", "{runs}/kept"],
+        ok=(2,),
+        check=_user_files_kept,
+    ),
+    Attack(
+        "records save into the folder that holds its sweep",
+        D,
+        lambda r, o: _user_files(r),
+        ["records", "save", "{runs}", "--to", "{runs}/.."],
+        ok=(2,),
+        check=_user_files_kept,
+    ),
+    Attack(
+        "records restore into its own records folder",
+        D,
+        lambda r, o: _saved(r),
+        ["records", "restore", "{runs}/../kept", "--to", "{runs}/../kept"],
+        ok=(2,),
+    ),
+    Attack(
+        "records save with the folders swapped (a live run as the target)",
+        D,
+        _swapped,
+        ["records", "save", "{runs}/../kept", "--to", "{runs}"],
+        ok=(1,),
+        check=_run_untouched,
+    ),
+    Attack(
+        "kill -9 between the renames that replace a record",
+        D,
+        _carried_then_finished,
+        ["python", KILL.format(mode="folder", where="kept")],
+        ok=(0,),
+        then=RESTORE,
+        check=_restored_whole,
+    ),
+    Attack(
+        "kill -9 before the ledger is written",
+        D,
+        lambda r, o: _interrupted(r, 100),
+        ["python", KILL.format(mode="onto", where='run.parent.parent / "carry-ledger.json"')],
+        ok=(0,),
+        then=SAVE,
+        check=_ledger_counts_the_carry,
+    ),
     Attack("two saves sharing a ledger at once", D, nothing, ["python", TWO_SAVES], ok=(0,)),
-    Attack("a finished run whose final checkpoint is damaged", R, _damaged_final, SAVE, ok=(1,),
-           check=lambda r, o, res: (_not_published("run")(r, o, res)
-                                    + _text_says("step-0000000300")(r, o, res))),
-    Attack("a damaged final checkpoint published with --fall-back", R, _damaged_final,
-           [*SAVE, "--fall-back"],
-           ok=(0,), check=_text_says("step-0000000300", "policy of step 200")),
-    *[Attack(f"a record without {lost} restored", R, _a_record_without(lost), RESTORE, ok=(1,),
-             check=lambda r, o, res, lost=lost: (_not_restored(r, o, res)
-                                                 + _text_says(lost)(r, o, res)))
-      for lost in ("episodes.csv", "policy.pt", "status.json")],
-    Attack("a record without episodes.csv read by chapters", R,
-           lambda r, o: _a_study_record(r, o, "episodes.csv"), CHAPTERS, ok=(1,),
-           check=_text_says("episodes.csv")),
-    Attack("a run with a damaged config.json saved", R,
-           _second_run("0-damaged", lambda other, o: (other / "config.json").write_text(
-               '{"env_id": 5')), SAVE,
-           ok=(1,), check=_not_published("0-damaged")),
-    Attack("a CSV with a 200 KB field and non-UTF-8 bytes (resume)", N, _damage_csv,
-           ["resume", "{run}", "--steps", "400", "--quiet"], ok=(0,), check=_none_set_aside),
-    Attack("a CSV with a 200 KB field and non-UTF-8 bytes (ls)", N,
-           _second_run("damaged", _damage_csv),
-           ["ls", "{runs}"], ok=(0,), check=_text_says("damaged/episodes.csv", "run")),
-    Attack("a CSV with a 200 KB field and non-UTF-8 bytes (plot)", N,
-           _second_run("damaged", _damage_csv),
-           ["plot", "{runs}", "--out", "{runs}/../curves.png", "--json"], ok=(0,),
-           check=_text_says("damaged/episodes.csv")),
-    Attack("one bad run among the runs records save saves", N,
-           _second_run("0-bad", _linked_episodes), SAVE,
-           ok=(1,), check=lambda r, o, res: ["the healthy run was not saved"]
-           if not (_kept(r) / "run" / "policy.pt").is_file() else []),
-    Attack("records restore of unreadable records (a link, an empty folder)", S,
-           _unreadable_records, RESTORE,
-           ok=(1,), check=_text_says("refused linked", "refused empty")),
+    Attack(
+        "a finished run whose final checkpoint is damaged",
+        R,
+        _damaged_final,
+        SAVE,
+        ok=(1,),
+        check=lambda r, o, res: (
+            _not_published("run")(r, o, res) + _text_says("step-0000000300")(r, o, res)
+        ),
+    ),
+    Attack(
+        "a damaged final checkpoint published with --fall-back",
+        R,
+        _damaged_final,
+        [*SAVE, "--fall-back"],
+        ok=(0,),
+        check=_text_says("step-0000000300", "policy of step 200"),
+    ),
+    *[
+        Attack(
+            f"a record without {lost} restored",
+            R,
+            _a_record_without(lost),
+            RESTORE,
+            ok=(1,),
+            check=lambda r, o, res, lost=lost: (
+                _not_restored(r, o, res) + _text_says(lost)(r, o, res)
+            ),
+        )
+        for lost in ("episodes.csv", "policy.pt", "status.json")
+    ],
+    Attack(
+        "a record without episodes.csv read by chapters",
+        R,
+        lambda r, o: _a_study_record(r, o, "episodes.csv"),
+        CHAPTERS,
+        ok=(1,),
+        check=_text_says("episodes.csv"),
+    ),
+    Attack(
+        "a run with a damaged config.json saved",
+        R,
+        _second_run(
+            "0-damaged", lambda other, o: (other / "config.json").write_text('{"env_id": 5')
+        ),
+        SAVE,
+        ok=(1,),
+        check=_not_published("0-damaged"),
+    ),
+    Attack(
+        "a CSV with a 200 KB field and non-UTF-8 bytes (resume)",
+        N,
+        _damage_csv,
+        ["resume", "{run}", "--steps", "400", "--quiet"],
+        ok=(0,),
+        check=_none_set_aside,
+    ),
+    Attack(
+        "a CSV with a 200 KB field and non-UTF-8 bytes (ls)",
+        N,
+        _second_run("damaged", _damage_csv),
+        ["ls", "{runs}"],
+        ok=(0,),
+        check=_text_says("damaged/episodes.csv", "run"),
+    ),
+    Attack(
+        "a CSV with a 200 KB field and non-UTF-8 bytes (plot)",
+        N,
+        _second_run("damaged", _damage_csv),
+        ["plot", "{runs}", "--out", "{runs}/../curves.png", "--json"],
+        ok=(0,),
+        check=_text_says("damaged/episodes.csv"),
+    ),
+    Attack(
+        "one bad run among the runs records save saves",
+        N,
+        _second_run("0-bad", _linked_episodes),
+        SAVE,
+        ok=(1,),
+        check=lambda r, o, res: (
+            ["the healthy run was not saved"]
+            if not (_kept(r) / "run" / "policy.pt").is_file()
+            else []
+        ),
+    ),
+    Attack(
+        "records restore of unreadable records (a link, an empty folder)",
+        S,
+        _unreadable_records,
+        RESTORE,
+        ok=(1,),
+        check=_text_says("refused linked", "refused empty"),
+    ),
     Attack("records chapters of a missing folder", S, nothing, CHAPTERS, ok=(2,)),
-    Attack("records chapters of a file", S,
-           lambda r, o: (r.parent.parent / "kept").write_text("x\n"), CHAPTERS,
-           ok=(2,)),
-    Attack("records chapters of an env without a study", S, lambda r, o: _saved(r),
-           ["records", "chapters", "{runs}/../kept", "--env", "Pendulum-v1"], ok=(2,)),
-    Attack("records chapters through a linked record", S, _linked_study_record, CHAPTERS, ok=(1,),
-           check=_text_says("symbolic link")),
-    Attack("records chapters of a status.json that is a list", S, _status_a_list, CHAPTERS, ok=(1,),
-           check=_text_says("status.json")),
-    *[Attack(f"records save --cap-mb {cap}", S, nothing, [*SAVE, "--cap-mb", cap], ok=(2,))
-      for cap in ("nan", "inf", "-1")],
-    Attack("records restore --to a file", S, _a_file_as("a-file"),
-           ["records", "restore", "{runs}/../kept", "--to", "{runs}/../a-file"], ok=(2,)),
-    Attack("records save of a run with a 250-byte name", S,
-           _second_run("x" * 250, lambda other, o: None), SAVE,
-           ok=(1,), check=_no_errno),
+    Attack(
+        "records chapters of a file",
+        S,
+        lambda r, o: (r.parent.parent / "kept").write_text("x\n"),
+        CHAPTERS,
+        ok=(2,),
+    ),
+    Attack(
+        "records chapters of an env without a study",
+        S,
+        lambda r, o: _saved(r),
+        ["records", "chapters", "{runs}/../kept", "--env", "Pendulum-v1"],
+        ok=(2,),
+    ),
+    Attack(
+        "records chapters through a linked record",
+        S,
+        _linked_study_record,
+        CHAPTERS,
+        ok=(1,),
+        check=_text_says("symbolic link"),
+    ),
+    Attack(
+        "records chapters of a status.json that is a list",
+        S,
+        _status_a_list,
+        CHAPTERS,
+        ok=(1,),
+        check=_text_says("status.json"),
+    ),
+    *[
+        Attack(f"records save --cap-mb {cap}", S, nothing, [*SAVE, "--cap-mb", cap], ok=(2,))
+        for cap in ("nan", "inf", "-1")
+    ],
+    Attack(
+        "records restore --to a file",
+        S,
+        _a_file_as("a-file"),
+        ["records", "restore", "{runs}/../kept", "--to", "{runs}/../a-file"],
+        ok=(2,),
+    ),
+    Attack(
+        "records save of a run with a 250-byte name",
+        S,
+        _second_run("x" * 250, lambda other, o: None),
+        SAVE,
+        ok=(1,),
+        check=_no_errno,
+    ),
 ]

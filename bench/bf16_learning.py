@@ -34,8 +34,8 @@ from pathlib import Path
 
 import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import numpy as np
-
 from common import ROOT, make_parser, results_document, write_json
+
 from redq_cli.analysis.curves import common_grid, hold_on_grid, trailing_mean
 from redq_cli.analysis.listing import RunRecord, load_runs
 from redq_cli.sweep.grid import parse_seeds  # the sweep's own reading of --seeds
@@ -48,19 +48,37 @@ def parse_args(argv=None):
     p.add_argument("-N", type=int, default=5, help="critics [default: 5]")
     p.add_argument("-M", type=int, default=2, help="target-subset size [default: 2]")
     p.add_argument("-G", type=int, default=5, help="critic updates per env step [default: 5]")
-    p.add_argument("--seeds", default="0,1,2", help="as for redq sweep: 0-3, 0,5,9 [default: 0,1,2]")
+    p.add_argument(
+        "--seeds", default="0,1,2", help="as for redq sweep: 0-3, 0,5,9 [default: 0,1,2]"
+    )
     p.add_argument("--steps", type=int, default=100_000, help="env steps per run [default: 100000]")
-    p.add_argument("--start-steps", type=int, default=5000, help="random steps first [default: 5000]")
-    p.add_argument("--last", type=int, default=100, help="episodes in the final-return mean [default: 100]")
-    p.add_argument("--workers", type=int, default=2,
-                   help="runs at once over both precisions (each with --threads torch threads) [default: 2]")
+    p.add_argument(
+        "--start-steps", type=int, default=5000, help="random steps first [default: 5000]"
+    )
+    p.add_argument(
+        "--last", type=int, default=100, help="episodes in the final-return mean [default: 100]"
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="runs at once over both precisions (each with --threads torch threads) [default: 2]",
+    )
     p.add_argument("--threads", type=int, default=1, help="torch threads per run [default: 1]")
-    p.add_argument("--out", type=Path, default=ROOT / "runs" / "bf16-check", help="[default: runs/bf16-check]")
+    p.add_argument(
+        "--out", type=Path, default=ROOT / "runs" / "bf16-check", help="[default: runs/bf16-check]"
+    )
     p.add_argument("--precisions", default="fp32,bf16", help="[default: fp32,bf16]")
-    p.add_argument("--save-every", type=int, default=5000,
-                   help="checkpoint cadence of each run, so that an interrupted check loses at most this many "
-                        "steps [default: 5000]")
-    p.add_argument("--extra", default="", help="more `redq train` options, one string [default: none]")
+    p.add_argument(
+        "--save-every",
+        type=int,
+        default=5000,
+        help="checkpoint cadence of each run, so that an interrupted check loses at most this many "
+        "steps [default: 5000]",
+    )
+    p.add_argument(
+        "--extra", default="", help="more `redq train` options, one string [default: none]"
+    )
     return p.parse_args(argv)
 
 
@@ -70,12 +88,43 @@ def sweep_folder(args, precision: str) -> Path:
 
 def sweep_command(args, precision: str, workers: int) -> list[str]:
     """The `redq sweep` of one precision: every seed of the configuration, evaluations off."""
-    return [sys.executable, "-m", "redq_cli", "sweep", "--algo", args.algo, "--env", args.env,
-            "-N", str(args.N), "-M", str(args.M), "-G", str(args.G), "--seeds", args.seeds,
-            "--steps", str(args.steps), "--runs-dir", str(args.out), "--name", precision,
-            "--workers", str(workers), "--threads", str(args.threads),
-            "--precision", precision, "--start-steps", str(args.start_steps), "--eval-every", "0",
-            "--save-every", str(args.save_every), *args.extra.split()]
+    return [
+        sys.executable,
+        "-m",
+        "redq_cli",
+        "sweep",
+        "--algo",
+        args.algo,
+        "--env",
+        args.env,
+        "-N",
+        str(args.N),
+        "-M",
+        str(args.M),
+        "-G",
+        str(args.G),
+        "--seeds",
+        args.seeds,
+        "--steps",
+        str(args.steps),
+        "--runs-dir",
+        str(args.out),
+        "--name",
+        precision,
+        "--workers",
+        str(workers),
+        "--threads",
+        str(args.threads),
+        "--precision",
+        precision,
+        "--start-steps",
+        str(args.start_steps),
+        "--eval-every",
+        "0",
+        "--save-every",
+        str(args.save_every),
+        *args.extra.split(),
+    ]
 
 
 def run_sweeps(args, precisions: list[str]) -> dict[str, int]:
@@ -84,19 +133,31 @@ def run_sweeps(args, precisions: list[str]) -> dict[str, int]:
     procs = {}
     for precision in precisions:
         log = open(args.out / f"{precision}.log", "a")
-        procs[precision] = (subprocess.Popen(sweep_command(args, precision, workers), cwd=ROOT,
-                                             stdout=log, stderr=subprocess.STDOUT), log)
+        procs[precision] = (
+            subprocess.Popen(
+                sweep_command(args, precision, workers),
+                cwd=ROOT,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+            ),
+            log,
+        )
     codes = {}
     for precision, (proc, log) in procs.items():
         codes[precision] = proc.wait()
         log.close()
         if codes[precision] != 0:
-            print(f"{precision}: redq sweep exited with {codes[precision]}; see {log.name}", file=sys.stderr)
+            print(
+                f"{precision}: redq sweep exited with {codes[precision]}; see {log.name}",
+                file=sys.stderr,
+            )
     return codes
 
 
 def runs_by_seed(args, precision: str) -> dict[int, RunRecord]:
-    return {int(r.seed): r for r in load_runs([sweep_folder(args, precision)]) if r.seed is not None}
+    return {
+        int(r.seed): r for r in load_runs([sweep_folder(args, precision)]) if r.seed is not None
+    }
 
 
 def final_return(record: RunRecord, last: int) -> float:
@@ -104,19 +165,28 @@ def final_return(record: RunRecord, last: int) -> float:
 
 
 def summarise(args, precisions, seeds) -> dict:
-    summary = {"settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, "runs": {}}
+    summary = {
+        "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "runs": {},
+    }
     for precision in precisions:
         runs = runs_by_seed(args, precision)
         finals = {seed: final_return(runs[seed], args.last) for seed in seeds}
         values = list(finals.values())
         summary["runs"][precision] = {
-            "final_by_seed": finals, "mean": statistics.fmean(values),
-            "std": statistics.stdev(values) if len(values) > 1 else 0.0, "min": min(values), "max": max(values)}
+            "final_by_seed": finals,
+            "mean": statistics.fmean(values),
+            "std": statistics.stdev(values) if len(values) > 1 else 0.0,
+            "min": min(values),
+            "max": max(values),
+        }
     if {"fp32", "bf16"} <= set(summary["runs"]):
         a, b = summary["runs"]["fp32"], summary["runs"]["bf16"]
         summary["bf16_mean_within_fp32_range"] = a["min"] <= b["mean"] <= a["max"]
         summary["fp32_mean_within_bf16_range"] = b["min"] <= a["mean"] <= b["max"]
-        summary["match"] = summary["bf16_mean_within_fp32_range"] and summary["fp32_mean_within_bf16_range"]
+        summary["match"] = (
+            summary["bf16_mean_within_fp32_range"] and summary["fp32_mean_within_bf16_range"]
+        )
     return summary
 
 
@@ -133,11 +203,15 @@ def main(argv=None) -> int:
     print(f"final return = mean of the last {args.last} training episodes, per seed")
     for precision, r in summary["runs"].items():
         per_seed = ", ".join(f"s{s}: {v:.1f}" for s, v in r["final_by_seed"].items())
-        print(f"{precision:>5}: mean {r['mean']:.1f} +- {r['std']:.1f} (range {r['min']:.1f}..{r['max']:.1f}); {per_seed}")
+        print(
+            f"{precision:>5}: mean {r['mean']:.1f} +- {r['std']:.1f} (range {r['min']:.1f}..{r['max']:.1f}); {per_seed}"
+        )
     if "match" in summary:
-        print(f"bf16 mean within fp32 seed range: {summary['bf16_mean_within_fp32_range']}; "
-              f"fp32 mean within bf16 seed range: {summary['fp32_mean_within_bf16_range']}; "
-              f"match: {summary['match']}")
+        print(
+            f"bf16 mean within fp32 seed range: {summary['bf16_mean_within_fp32_range']}; "
+            f"fp32 mean within bf16 seed range: {summary['fp32_mean_within_bf16_range']}; "
+            f"match: {summary['match']}"
+        )
     print(f"curves: {plot_curves(args, precisions, seeds)}")
     return 0
 
@@ -157,15 +231,31 @@ def plot_curves(args, precisions, seeds) -> Path:
     grid = common_grid([runs[p][s].episodes["step"] for p in precisions for s in seeds], 200)
     fig, ax = plt.subplots(figsize=(7, 4))
     for precision in precisions:
-        curves = np.array([hold_on_grid(runs[precision][s].episodes["step"],
-                                        trailing_mean(runs[precision][s].episodes["return"], args.last), grid)
-                           for s in seeds])
-        line, = ax.plot(grid, np.nanmean(curves, axis=0), label=f"{precision} ({len(seeds)} seeds)")
-        ax.fill_between(grid, np.nanmin(curves, axis=0), np.nanmax(curves, axis=0), alpha=0.2,
-                        color=line.get_color())
+        curves = np.array(
+            [
+                hold_on_grid(
+                    runs[precision][s].episodes["step"],
+                    trailing_mean(runs[precision][s].episodes["return"], args.last),
+                    grid,
+                )
+                for s in seeds
+            ]
+        )
+        (line,) = ax.plot(
+            grid, np.nanmean(curves, axis=0), label=f"{precision} ({len(seeds)} seeds)"
+        )
+        ax.fill_between(
+            grid,
+            np.nanmin(curves, axis=0),
+            np.nanmax(curves, axis=0),
+            alpha=0.2,
+            color=line.get_color(),
+        )
     ax.set_xlabel("environment steps")
     ax.set_ylabel(f"training return, trailing mean of {args.last} episodes")
-    ax.set_title(f"{args.algo.upper()} N={args.N} M={args.M} G={args.G} on {args.env}: band = min..max over seeds")
+    ax.set_title(
+        f"{args.algo.upper()} N={args.N} M={args.M} G={args.G} on {args.env}: band = min..max over seeds"
+    )
     ax.legend()
     ax.grid(alpha=0.3)
     path = args.out / "curves.png"

@@ -34,35 +34,58 @@ STEPS_HELP = "timed env steps per learner per round [default: about 200 critic u
 
 # ---------------------------------------------------------------------------- flags
 
+
 def make_parser(doc: str) -> argparse.ArgumentParser:
     """A parser whose description is the first line of the script's docstring."""
     return argparse.ArgumentParser(description=doc.splitlines()[0])
 
 
-def add_learner_args(p: argparse.ArgumentParser, env: str = "bipedal", algos: tuple[str, ...] = ("redq", "sac"),
-                     precision: bool = True) -> None:
+def add_learner_args(
+    p: argparse.ArgumentParser,
+    env: str = "bipedal",
+    algos: tuple[str, ...] = ("redq", "sac"),
+    precision: bool = True,
+) -> None:
     """--env, --algo, -N, -M, -G (and --precision): which configuration a script times."""
     p.add_argument("--env", default=env, help=f"env alias or Gymnasium id [default: {env}]")
-    p.add_argument("--algo", default=algos[0], choices=list(algos), help=f"preset [default: {algos[0]}]")
+    p.add_argument(
+        "--algo", default=algos[0], choices=list(algos), help=f"preset [default: {algos[0]}]"
+    )
     p.add_argument("-N", type=int, default=None, help="critics [default: from --algo]")
     p.add_argument("-M", type=int, default=None, help="target-subset size [default: from --algo]")
-    p.add_argument("-G", type=int, default=None, help="critic updates per env step [default: from --algo]")
+    p.add_argument(
+        "-G", type=int, default=None, help="critic updates per env step [default: from --algo]"
+    )
     if precision:
-        p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
-                       help="precision of the hidden-layer matrix products [default: fp32]")
+        p.add_argument(
+            "--precision",
+            default="fp32",
+            choices=["fp32", "bf16"],
+            help="precision of the hidden-layer matrix products [default: fp32]",
+        )
 
 
-def add_timing_args(p: argparse.ArgumentParser, rounds: Optional[int] = 5, json_out: bool = True) -> None:
+def add_timing_args(
+    p: argparse.ArgumentParser, rounds: Optional[int] = 5, json_out: bool = True
+) -> None:
     """--steps, --rounds, --threads, --json: how long and on how many threads a script times.
 
     rounds=None leaves out --rounds (a script that times once), json_out=False leaves out --json.
     """
     p.add_argument("--steps", type=int, default=None, help=STEPS_HELP)
     if rounds is not None:
-        p.add_argument("--rounds", type=int, default=rounds, help=f"timing rounds [default: {rounds}]")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default) [default: 0]")
+        p.add_argument(
+            "--rounds", type=int, default=rounds, help=f"timing rounds [default: {rounds}]"
+        )
+    p.add_argument(
+        "--threads", type=int, default=0, help="torch threads (0: torch's default) [default: 0]"
+    )
     if json_out:
-        p.add_argument("--json", action="store_true", help="print one JSON document instead of a table [default: off]")
+        p.add_argument(
+            "--json",
+            action="store_true",
+            help="print one JSON document instead of a table [default: off]",
+        )
 
 
 def name_and_settings(name: str, bases, settings: dict[str, dict]) -> tuple[str, dict]:
@@ -91,6 +114,7 @@ def log(text: str) -> None:
 
 # ---------------------------------------------------------------------------- timing
 
+
 def time_calls(fn: Callable[[], Any], repeats: int) -> float:
     """Wall seconds of `repeats` calls of fn, back to back."""
     start = time.perf_counter()
@@ -99,13 +123,16 @@ def time_calls(fn: Callable[[], Any], repeats: int) -> float:
     return time.perf_counter() - start
 
 
-def in_rotating_rounds(jobs: dict[str, Callable[[], float]], rounds: int,
-                       after_round: Callable[[int, dict[str, list[float]]], None]) -> dict[str, list[float]]:
+def in_rotating_rounds(
+    jobs: dict[str, Callable[[], float]],
+    rounds: int,
+    after_round: Callable[[int, dict[str, list[float]]], None],
+) -> dict[str, list[float]]:
     """Each job's result per round; the order rotates so that a disturbance of the machine hits every job alike."""
     results: dict[str, list[float]] = {name: [] for name in jobs}
     names = list(jobs)
     for r in range(rounds):
-        for name in names[r % len(names):] + names[: r % len(names)]:
+        for name in names[r % len(names) :] + names[: r % len(names)]:
             results[name].append(jobs[name]())
         after_round(r, results)
     return results
@@ -118,13 +145,24 @@ def same_round_speedup(baseline_times: list[float], our_times: list[float]) -> f
 
 # ---------------------------------------------------------------------------- results
 
+
 def _commit() -> Optional[str]:
     """This checkout's commit, with "-dirty" when the working tree has changes; None outside git."""
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                              text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                               capture_output=True, text=True, timeout=10)
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
     except (OSError, subprocess.TimeoutExpired):
         return None
     if head.returncode != 0:
@@ -140,10 +178,17 @@ def machine_info() -> dict[str, Any]:
     from redq_cli.train.machine import cpu_model
 
     info: dict[str, Any] = {
-        "cpu": cpu_model(), "cpu_kind": cpu_kind()["label"], "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-        else os.cpu_count(), "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
-        "python": platform.python_version(), "commit": _commit(),
-        "measured_at": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}
+        "cpu": cpu_model(),
+        "cpu_kind": cpu_kind()["label"],
+        "cores": len(os.sched_getaffinity(0))
+        if hasattr(os, "sched_getaffinity")
+        else os.cpu_count(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "python": platform.python_version(),
+        "commit": _commit(),
+        "measured_at": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+    }
     if hasattr(os, "getloadavg"):
         info["load_average_1min"] = round(os.getloadavg()[0], 2)
     if torch.cuda.is_available():

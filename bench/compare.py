@@ -30,12 +30,22 @@ from pathlib import Path
 
 import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
+from common import (
+    add_learner_args,
+    add_timing_args,
+    default_steps,
+    in_rotating_rounds,
+    log,
+    make_parser,
+    name_and_settings,
+    results_document,
+    ring_buffer_size,
+    same_round_speedup,
+)
 
-from common import (add_learner_args, add_timing_args, default_steps, in_rotating_rounds, log,
-                    make_parser, name_and_settings, results_document, ring_buffer_size, same_round_speedup)
+from redq_cli.algo.devices import pick_device
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, flops_per_update, time_steps
-from redq_cli.algo.devices import pick_device
 from redq_cli.train.machine import apply_runtime_settings
 from testkit.reference_redq import ReferenceREDQ
 
@@ -44,12 +54,21 @@ def parse_args(argv=None):
     p = make_parser(__doc__)
     add_learner_args(p, precision=False)
     add_timing_args(p, rounds=5)
-    p.add_argument("--warmup", type=int, default=3, help="untimed env steps per learner first [default: 3]")
-    p.add_argument("--variants", default="fp32,bf16,fp32+compile,bf16+compile",
-                   help="comma list of ours: fp32, bf16, each optionally +compile [default: all four]")
+    p.add_argument(
+        "--warmup", type=int, default=3, help="untimed env steps per learner first [default: 3]"
+    )
+    p.add_argument(
+        "--variants",
+        default="fp32,bf16,fp32+compile,bf16+compile",
+        help="comma list of ours: fp32, bf16, each optionally +compile [default: all four]",
+    )
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto [default: cpu]")
-    p.add_argument("--baseline-src", type=Path, default=None,
-                   help="another checkout of this project whose Agent also runs, as <variant>@base [default: none]")
+    p.add_argument(
+        "--baseline-src",
+        type=Path,
+        default=None,
+        help="another checkout of this project whose Agent also runs, as <variant>@base [default: none]",
+    )
     return p.parse_args(argv)
 
 
@@ -57,16 +76,41 @@ def build_learners(args, base, loop, device):
     baseline_agent = load_baseline_agent(args.baseline_src) if args.baseline_src else None
     learners = {}
     torch.manual_seed(0)
-    learners["reference"] = ReferenceREDQ(loop.obs_dim, loop.act_dim, base.n_critics, base.m_subset, base.critic_hidden,
-                                          base.lr, base.gamma, base.tau, base.alpha, device=str(device))
+    learners["reference"] = ReferenceREDQ(
+        loop.obs_dim,
+        loop.act_dim,
+        base.n_critics,
+        base.m_subset,
+        base.critic_hidden,
+        base.lr,
+        base.gamma,
+        base.tau,
+        base.alpha,
+        device=str(device),
+    )
     for name in (part.strip() for part in args.variants.split(",")):
         try:
-            precision, settings = name_and_settings(name, ("fp32", "bf16"), {"compile": {"compile": True}})
+            precision, settings = name_and_settings(
+                name, ("fp32", "bf16"), {"compile": {"compile": True}}
+            )
         except ValueError:
-            raise SystemExit(f"unknown variant {name!r}: use fp32, bf16, fp32+compile or bf16+compile") from None
-        cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M,
-                                        utd=args.G, precision=precision, compile=settings.get("compile", False),
-                                        device=args.device, threads=args.threads, rss_1m=False))
+            raise SystemExit(
+                f"unknown variant {name!r}: use fp32, bf16, fp32+compile or bf16+compile"
+            ) from None
+        cfg = bench_config(
+            BenchOptions(
+                env=args.env,
+                algo=args.algo,
+                n_critics=args.N,
+                m_subset=args.M,
+                utd=args.G,
+                precision=precision,
+                compile=settings.get("compile", False),
+                device=args.device,
+                threads=args.threads,
+                rss_1m=False,
+            )
+        )
         torch.manual_seed(0)
         learners[name] = make_agent(cfg, loop.obs_dim, loop.act_dim, device)
         if baseline_agent is not None:
@@ -89,17 +133,24 @@ def load_baseline_agent(src: Path):
     """
     package = Path(src).resolve() / "redq_cli"
     if (package / "agent.py").is_file():
-        spec = importlib.util.spec_from_file_location("redq_cli_base", package / "__init__.py",
-                                                      submodule_search_locations=[str(package)])
+        spec = importlib.util.spec_from_file_location(
+            "redq_cli_base", package / "__init__.py", submodule_search_locations=[str(package)]
+        )
         module = importlib.util.module_from_spec(spec)
         sys.modules["redq_cli_base"] = module
         spec.loader.exec_module(module)
         return importlib.import_module("redq_cli_base.agent").Agent
     if not (package / "algo" / "agent.py").is_file():
-        raise SystemExit(f"--baseline-src {src}: neither redq_cli/agent.py nor redq_cli/algo/agent.py there")
+        raise SystemExit(
+            f"--baseline-src {src}: neither redq_cli/agent.py nor redq_cli/algo/agent.py there"
+        )
 
     def ours_loaded() -> dict:
-        return {name: m for name, m in sys.modules.items() if name == "redq_cli" or name.startswith("redq_cli.")}
+        return {
+            name: m
+            for name, m in sys.modules.items()
+            if name == "redq_cli" or name.startswith("redq_cli.")
+        }
 
     ours = ours_loaded()
     for name in ours:
@@ -120,10 +171,22 @@ def load_baseline_agent(src: Path):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    apply_runtime_settings(args.threads)  # as a training session does: timings without it would drop
+    apply_runtime_settings(
+        args.threads
+    )  # as a training session does: timings without it would drop
     device = pick_device(args.device)
-    base = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
-                                     device=args.device, threads=args.threads, rss_1m=False))
+    base = bench_config(
+        BenchOptions(
+            env=args.env,
+            algo=args.algo,
+            n_critics=args.N,
+            m_subset=args.M,
+            utd=args.G,
+            device=args.device,
+            threads=args.threads,
+            rss_1m=False,
+        )
+    )
     steps = args.steps or default_steps(base.utd)
     base.buffer_size = ring_buffer_size(base)
     loop = BenchLoop(base, device)
@@ -133,41 +196,74 @@ def main(argv=None) -> int:
         log(f"warm-up {name}")
         warmup_s[name] = time_steps(learner, loop, args.warmup)
     names = list(learners)
-    jobs = {name: (lambda learner=learner: time_steps(learner, loop, steps)) for name, learner in learners.items()}
-    times = in_rotating_rounds(jobs, args.rounds, after_round=lambda r, times: log(
-        f"round {r + 1}/{args.rounds}: " + ", ".join(
-            f"{n} {1000 * times[n][-1] / (steps * base.utd):.2f} ms/update" for n in names)))
+    jobs = {
+        name: (lambda learner=learner: time_steps(learner, loop, steps))
+        for name, learner in learners.items()
+    }
+    times = in_rotating_rounds(
+        jobs,
+        args.rounds,
+        after_round=lambda r, times: log(
+            f"round {r + 1}/{args.rounds}: "
+            + ", ".join(
+                f"{n} {1000 * times[n][-1] / (steps * base.utd):.2f} ms/update" for n in names
+            )
+        ),
+    )
     flops = flops_per_update(base, loop.obs_dim, loop.act_dim)
     updates = steps * base.utd
     rows = []
     for name in names:
         med, best = statistics.median(times[name]), min(times[name])
         row = {
-            "learner": name, "ms_per_update": 1000 * med / updates, "best_ms_per_update": 1000 * best / updates,
-            "env_steps_per_s": steps / med, "gflops_per_s": flops * updates / med / 1e9,
-            "speedup_vs_reference": same_round_speedup(times["reference"], times[name]), "warmup_s": warmup_s[name],
+            "learner": name,
+            "ms_per_update": 1000 * med / updates,
+            "best_ms_per_update": 1000 * best / updates,
+            "env_steps_per_s": steps / med,
+            "gflops_per_s": flops * updates / med / 1e9,
+            "speedup_vs_reference": same_round_speedup(times["reference"], times[name]),
+            "warmup_s": warmup_s[name],
         }
         if f"{name}@base" in times:
             row["speedup_vs_base"] = same_round_speedup(times[f"{name}@base"], times[name])
         rows.append(row)
-    settings = {"env_id": base.env_id, "algo": args.algo, "N": base.n_critics, "M": base.m_subset, "G": base.utd,
-                "batch_size": base.batch_size, "hidden": list(base.critic_hidden), "steps_per_round": steps,
-                "rounds": args.rounds, "threads": torch.get_num_threads(), "device": str(device),
-                "torch": torch.__version__, "gflop_per_update": flops / 1e9}
+    settings = {
+        "env_id": base.env_id,
+        "algo": args.algo,
+        "N": base.n_critics,
+        "M": base.m_subset,
+        "G": base.utd,
+        "batch_size": base.batch_size,
+        "hidden": list(base.critic_hidden),
+        "steps_per_round": steps,
+        "rounds": args.rounds,
+        "threads": torch.get_num_threads(),
+        "device": str(device),
+        "torch": torch.__version__,
+        "gflop_per_update": flops / 1e9,
+    }
     if args.json:
         print(json.dumps(results_document(settings, results=rows), indent=2))
         return 0
-    print(f"{args.algo} N={base.n_critics} M={base.m_subset} G={base.utd} on {base.env_id}, "
-          f"{settings['threads']} threads, {args.rounds} rounds x {steps} env steps, "
-          f"{flops / 1e9:.2f} GFLOP/update")
-    print(f"{'learner':<14}{'ms/update':>10}{'(best)':>8}{'env steps/s':>13}{'GFLOP/s':>9}{'speedup':>9}{'warm-up s':>11}")
+    print(
+        f"{args.algo} N={base.n_critics} M={base.m_subset} G={base.utd} on {base.env_id}, "
+        f"{settings['threads']} threads, {args.rounds} rounds x {steps} env steps, "
+        f"{flops / 1e9:.2f} GFLOP/update"
+    )
+    print(
+        f"{'learner':<14}{'ms/update':>10}{'(best)':>8}{'env steps/s':>13}{'GFLOP/s':>9}{'speedup':>9}{'warm-up s':>11}"
+    )
     for row in rows:
-        print(f"{row['learner']:<14}{row['ms_per_update']:>10.2f}{row['best_ms_per_update']:>8.2f}"
-              f"{row['env_steps_per_s']:>13.2f}{row['gflops_per_s']:>9.1f}{row['speedup_vs_reference']:>8.2f}x"
-              f"{row['warmup_s']:>11.1f}")
+        print(
+            f"{row['learner']:<14}{row['ms_per_update']:>10.2f}{row['best_ms_per_update']:>8.2f}"
+            f"{row['env_steps_per_s']:>13.2f}{row['gflops_per_s']:>9.1f}{row['speedup_vs_reference']:>8.2f}x"
+            f"{row['warmup_s']:>11.1f}"
+        )
     for row in rows:
         if "speedup_vs_base" in row:
-            print(f"{row['learner']} vs {row['learner']}@base (same rounds): {row['speedup_vs_base']:.3f}x")
+            print(
+                f"{row['learner']} vs {row['learner']}@base (same rounds): {row['speedup_vs_base']:.3f}x"
+            )
     return 0
 
 

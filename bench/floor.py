@@ -44,10 +44,20 @@ from dataclasses import dataclass
 
 import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
+from common import (
+    add_learner_args,
+    add_timing_args,
+    default_steps,
+    in_rotating_rounds,
+    log,
+    make_parser,
+    results_document,
+    ring_buffer_size,
+    same_round_speedup,
+    time_calls,
+)
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from common import (add_learner_args, add_timing_args, default_steps, in_rotating_rounds, log,
-                    make_parser, results_document, ring_buffer_size, same_round_speedup, time_calls)
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps
 from redq_cli.train.machine import apply_runtime_settings
@@ -70,7 +80,9 @@ class TensorLayout:
 
     def fresh(self, device: torch.device) -> torch.Tensor:
         """A random tensor with exactly this layout (stride-0, i.e. broadcast, dimensions included)."""
-        extent = 1 + sum((size - 1) * step for size, step in zip(self.shape, self.stride) if size > 0)
+        extent = 1 + sum(
+            (size - 1) * step for size, step in zip(self.shape, self.stride) if size > 0
+        )
         storage = torch.randn(extent, device=device).to(self.dtype)
         return storage.as_strided(self.shape, self.stride)
 
@@ -95,7 +107,9 @@ class ProductRecorder(TorchDispatchMode):
     def __init__(self) -> None:
         super().__init__()
         self.products: list[Product] = []
-        self.seconds: list[float] = []  # of each product, as it ran (CPU ops finish before returning)
+        self.seconds: list[
+            float
+        ] = []  # of each product, as it ran (CPU ops finish before returning)
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
@@ -118,7 +132,9 @@ def record_products(fn) -> list[Product]:
 
 def replayer(products: list[Product], device: torch.device):
     """A function that runs the recorded products, in order, on fresh tensors of the recorded layouts."""
-    operands: dict[TensorLayout, torch.Tensor] = {}  # one tensor per layout: few, small, so they stay in cache
+    operands: dict[
+        TensorLayout, torch.Tensor
+    ] = {}  # one tensor per layout: few, small, so they stay in cache
 
     def operand(layout: TensorLayout) -> torch.Tensor:
         if layout not in operands:
@@ -141,16 +157,28 @@ def parse_args(argv=None):
     p = make_parser(__doc__)
     add_learner_args(p)
     add_timing_args(p, rounds=5)
-    p.add_argument("--by-product", action="store_true",
-                   help="instead: each of our products' time inside the step against alone [default: off]")
-    p.add_argument("--presets", action="store_true",
-                   help="instead: the four presets against their floor, as `redq bench` counts "
-                        "it (one thread unless --threads) [default: off]")
-    p.add_argument("--kernels", default="auto",
-                   help="with --presets: the implementation [default: auto]")
-    p.add_argument("--inductor", type=int, default=0, metavar="N",
-                   help="with --presets: also time inductor's C++ GEMM template on the N shapes "
-                        "with the most work (minutes per shape) [default: 0]")
+    p.add_argument(
+        "--by-product",
+        action="store_true",
+        help="instead: each of our products' time inside the step against alone [default: off]",
+    )
+    p.add_argument(
+        "--presets",
+        action="store_true",
+        help="instead: the four presets against their floor, as `redq bench` counts "
+        "it (one thread unless --threads) [default: off]",
+    )
+    p.add_argument(
+        "--kernels", default="auto", help="with --presets: the implementation [default: auto]"
+    )
+    p.add_argument(
+        "--inductor",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with --presets: also time inductor's C++ GEMM template on the N shapes "
+        "with the most work (minutes per shape) [default: 0]",
+    )
     return p.parse_args(argv)
 
 
@@ -167,36 +195,58 @@ def ceiling_report(args, cfg, loop, learners, steps) -> dict:
         replay()
         jobs[f"{name}: step"] = lambda learner=learner: time_steps(learner, loop, steps)
         jobs[f"{name}: products"] = lambda replay=replay: time_calls(replay, steps)
-    times = in_rotating_rounds(jobs, args.rounds, after_round=lambda r, _: say_round(r, args.rounds))
+    times = in_rotating_rounds(
+        jobs, args.rounds, after_round=lambda r, _: say_round(r, args.rounds)
+    )
     rows = []
     for name in learners:
-        step_ms, products_ms = (1000 * statistics.median(times[f"{name}: {what}"]) / (steps * cfg.utd)
-                                for what in ("step", "products"))
-        rows.append({"learner": name, "step_ms_per_update": step_ms, "products_ms_per_update": products_ms,
-                     "products_share": products_ms / step_ms, "products_per_env_step": counts[name],
-                     "gflop_per_update": flops[name] / 1e9, "products_gflops_per_s": flops[name] / products_ms / 1e6})
+        step_ms, products_ms = (
+            1000 * statistics.median(times[f"{name}: {what}"]) / (steps * cfg.utd)
+            for what in ("step", "products")
+        )
+        rows.append(
+            {
+                "learner": name,
+                "step_ms_per_update": step_ms,
+                "products_ms_per_update": products_ms,
+                "products_share": products_ms / step_ms,
+                "products_per_env_step": counts[name],
+                "gflop_per_update": flops[name] / 1e9,
+                "products_gflops_per_s": flops[name] / products_ms / 1e6,
+            }
+        )
     ours = rows[1]["learner"]
     reference_steps = times["reference: step"]
-    return {"results": rows,
-            "speedup_vs_reference": same_round_speedup(reference_steps, times[f"{ours}: step"]),
-            "ceiling_vs_reference": same_round_speedup(reference_steps, times[f"{ours}: products"])}
+    return {
+        "results": rows,
+        "speedup_vs_reference": same_round_speedup(reference_steps, times[f"{ours}: step"]),
+        "ceiling_vs_reference": same_round_speedup(reference_steps, times[f"{ours}: products"]),
+    }
 
 
 def print_ceiling(report: dict) -> None:
-    print(f"{'learner':<12}{'step':>8}{'products alone':>16}{'share':>7}{'products':>10}{'GFLOP':>7}{'GFLOP/s':>9}")
+    print(
+        f"{'learner':<12}{'step':>8}{'products alone':>16}{'share':>7}{'products':>10}{'GFLOP':>7}{'GFLOP/s':>9}"
+    )
     for row in report["results"]:
-        print(f"{row['learner']:<12}{row['step_ms_per_update']:>8.2f}{row['products_ms_per_update']:>16.2f}"
-              f"{100 * row['products_share']:>6.0f}%{row['products_per_env_step']:>10d}"
-              f"{row['gflop_per_update']:>7.2f}{row['products_gflops_per_s']:>9.0f}")
-    print(f"ours vs reference: {report['speedup_vs_reference']:.2f}x now; ceiling "
-          f"{report['ceiling_vs_reference']:.2f}x (reference step / our products alone, same rounds)")
+        print(
+            f"{row['learner']:<12}{row['step_ms_per_update']:>8.2f}{row['products_ms_per_update']:>16.2f}"
+            f"{100 * row['products_share']:>6.0f}%{row['products_per_env_step']:>10d}"
+            f"{row['gflop_per_update']:>7.2f}{row['products_gflops_per_s']:>9.0f}"
+        )
+    print(
+        f"ours vs reference: {report['speedup_vs_reference']:.2f}x now; ceiling "
+        f"{report['ceiling_vs_reference']:.2f}x (reference step / our products alone, same rounds)"
+    )
 
 
 def by_product_report(args, cfg, loop, agent, steps) -> dict:
     """Per distinct product of our step: its mean time inside the step (timed as it ran) and alone."""
     inside: dict[Product, list[float]] = {}
     alone: dict[Product, list[float]] = {}
-    calls_per_round: dict[Product, int] = {}  # the same in every round: the step's products do not change
+    calls_per_round: dict[
+        Product, int
+    ] = {}  # the same in every round: the step's products do not change
 
     def one_round() -> None:
         recorder = ProductRecorder()
@@ -219,19 +269,32 @@ def by_product_report(args, cfg, loop, agent, steps) -> dict:
     rows = []
     for product, n in calls_per_round.items():
         per_update = n / updates
-        in_us, alone_us = (1e6 * per_update * statistics.median(x[product]) for x in (inside, alone))
-        rows.append({"product": describe(product), "per_update": per_update, "inside_us_per_update": in_us,
-                     "alone_us_per_update": alone_us})
+        in_us, alone_us = (
+            1e6 * per_update * statistics.median(x[product]) for x in (inside, alone)
+        )
+        rows.append(
+            {
+                "product": describe(product),
+                "per_update": per_update,
+                "inside_us_per_update": in_us,
+                "alone_us_per_update": alone_us,
+            }
+        )
     rows.sort(key=lambda row: -row["inside_us_per_update"])
-    return {"results": rows, "inside_ms_per_update": sum(r["inside_us_per_update"] for r in rows) / 1e3,
-            "alone_ms_per_update": sum(r["alone_us_per_update"] for r in rows) / 1e3}
+    return {
+        "results": rows,
+        "inside_ms_per_update": sum(r["inside_us_per_update"] for r in rows) / 1e3,
+        "alone_ms_per_update": sum(r["alone_us_per_update"] for r in rows) / 1e3,
+    }
 
 
 def describe(product: Product) -> str:
     """e.g. 'bmm [10,256,256]^T @ [10,256,256]' (^T: the operand is a transposed view)."""
+
     def operand(layout: TensorLayout) -> str:
         transposed = len(layout.stride) >= 2 and layout.stride[-1] != 1
         return "[" + ",".join(map(str, layout.shape)) + "]" + ("^T" if transposed else "")
+
     first = PRODUCTS[product.func]
     name = str(product.func).split(".")[1]
     return f"{name} {operand(product.args[first])} @ {operand(product.args[first + 1])}"
@@ -240,27 +303,53 @@ def describe(product: Product) -> str:
 def print_by_product(report: dict) -> None:
     print(f"{'product':<44}{'per update':>11}{'inside us':>11}{'alone us':>10}{'ratio':>7}")
     for row in report["results"]:
-        print(f"{row['product']:<44}{row['per_update']:>11.2f}{row['inside_us_per_update']:>11.0f}"
-              f"{row['alone_us_per_update']:>10.0f}{row['inside_us_per_update'] / row['alone_us_per_update']:>6.2f}x")
-    print(f"all products: {report['inside_ms_per_update']:.2f} ms per update inside the step, "
-          f"{report['alone_ms_per_update']:.2f} ms alone")
+        print(
+            f"{row['product']:<44}{row['per_update']:>11.2f}{row['inside_us_per_update']:>11.0f}"
+            f"{row['alone_us_per_update']:>10.0f}{row['inside_us_per_update'] / row['alone_us_per_update']:>6.2f}x"
+        )
+    print(
+        f"all products: {report['inside_ms_per_update']:.2f} ms per update inside the step, "
+        f"{report['alone_ms_per_update']:.2f} ms alone"
+    )
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args.presets:
         return presets_main(args)
-    apply_runtime_settings(args.threads)  # as a training session does: timings without it would drop
+    apply_runtime_settings(
+        args.threads
+    )  # as a training session does: timings without it would drop
     device = torch.device("cpu")
-    cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
-                                    precision=args.precision, threads=args.threads, rss_1m=False))
+    cfg = bench_config(
+        BenchOptions(
+            env=args.env,
+            algo=args.algo,
+            n_critics=args.N,
+            m_subset=args.M,
+            utd=args.G,
+            precision=args.precision,
+            threads=args.threads,
+            rss_1m=False,
+        )
+    )
     cfg.buffer_size = ring_buffer_size(cfg)
     steps = args.steps or default_steps(cfg.utd)
     loop = BenchLoop(cfg, device)
     torch.manual_seed(0)
     learners = {
-        "reference": ReferenceREDQ(loop.obs_dim, loop.act_dim, cfg.n_critics, cfg.m_subset, cfg.critic_hidden, cfg.lr,
-                                   cfg.gamma, cfg.tau, cfg.alpha, device=str(device)),
+        "reference": ReferenceREDQ(
+            loop.obs_dim,
+            loop.act_dim,
+            cfg.n_critics,
+            cfg.m_subset,
+            cfg.critic_hidden,
+            cfg.lr,
+            cfg.gamma,
+            cfg.tau,
+            cfg.alpha,
+            device=str(device),
+        ),
         f"ours {args.precision}": make_agent(cfg, loop.obs_dim, loop.act_dim, device),
     }
     for learner in learners.values():
@@ -269,14 +358,25 @@ def main(argv=None) -> int:
         report = by_product_report(args, cfg, loop, learners[f"ours {args.precision}"], steps)
     else:
         report = ceiling_report(args, cfg, loop, learners, steps)
-    settings = {"env_id": cfg.env_id, "algo": args.algo, "N": cfg.n_critics, "M": cfg.m_subset, "G": cfg.utd,
-                "precision": args.precision, "threads": torch.get_num_threads(), "rounds": args.rounds,
-                "steps_per_round": steps, "torch": torch.__version__}
+    settings = {
+        "env_id": cfg.env_id,
+        "algo": args.algo,
+        "N": cfg.n_critics,
+        "M": cfg.m_subset,
+        "G": cfg.utd,
+        "precision": args.precision,
+        "threads": torch.get_num_threads(),
+        "rounds": args.rounds,
+        "steps_per_round": steps,
+        "torch": torch.__version__,
+    }
     if args.json:
         print(json.dumps(results_document(settings, **report), indent=2))
         return 0
-    print(f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {args.precision} on {cfg.env_id}, "
-          f"{settings['threads']} threads, {args.rounds} rounds x {steps} env steps (times per critic update)")
+    print(
+        f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {args.precision} on {cfg.env_id}, "
+        f"{settings['threads']} threads, {args.rounds} rounds x {steps} env steps (times per critic update)"
+    )
     (print_by_product if args.by_product else print_ceiling)(report)
     return 0
 
@@ -285,9 +385,14 @@ def presets_main(args) -> int:
     from floor_presets import presets_report, print_presets
 
     report = presets_report(args)
-    settings = {"env_id": "LunarLander-v3", "kernels": args.kernels, "rounds": args.rounds,
-                "threads": args.threads or 1, "inductor_shapes": args.inductor,
-                "torch": torch.__version__}
+    settings = {
+        "env_id": "LunarLander-v3",
+        "kernels": args.kernels,
+        "rounds": args.rounds,
+        "threads": args.threads or 1,
+        "inductor_shapes": args.inductor,
+        "torch": torch.__version__,
+    }
     if args.json:
         print(json.dumps(results_document(settings, **report), indent=2))
     else:

@@ -14,9 +14,9 @@ import statistics
 import time
 
 import torch
-
 from common import default_steps, log, ring_buffer_size
 from peers_worker import LEARNERS, PREFILL
+
 from redq_cli.algo.step_work import layer_uses, products_of
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps
 from redq_cli.train.machine import apply_runtime_settings
@@ -28,6 +28,7 @@ PRESETS = {"SAC": "sac", "DroQ": "droq", "REDQ N5 G5": "redq-n5-g5", "CrossQ": "
 
 def inductor_timer(allowed: set[tuple[int, int, int, int]]):
     """A product_floor path timer: inductor's C++ GEMM template, compiling `allowed` shapes only."""
+
     def timer(members: int, m: int, k: int, n: int):
         if (members, m, k, n) not in allowed:
             return None
@@ -35,8 +36,11 @@ def inductor_timer(allowed: set[tuple[int, int, int, int]]):
 
         inductor_config.freezing = True  # the template takes constant weights only
         layer = torch.nn.Linear(k, n, bias=False).eval()
-        program = torch.compile(layer, dynamic=False, options={
-            "max_autotune": True, "max_autotune_gemm_backends": "CPP"})
+        program = torch.compile(
+            layer,
+            dynamic=False,
+            options={"max_autotune": True, "max_autotune_gemm_backends": "CPP"},
+        )
         x = torch.randn(m, k, generator=torch.Generator().manual_seed(0))
         start = time.perf_counter()
         try:
@@ -47,13 +51,21 @@ def inductor_timer(allowed: set[tuple[int, int, int, int]]):
             return None
         log(f"inductor: [{m},{k}]@[{k},{n}] compiled in {time.perf_counter() - start:.0f} s")
         return lambda: program(x)
+
     return timer
 
 
 def preset_row(name: str, args) -> dict:
     settings = LEARNERS[PRESETS[name]]["redq-cli"]
-    opts = BenchOptions(env="lunar", prefill=PREFILL, rss_1m=False, floor=False,
-                        threads=args.threads or 1, kernels=args.kernels, **settings)
+    opts = BenchOptions(
+        env="lunar",
+        prefill=PREFILL,
+        rss_1m=False,
+        floor=False,
+        threads=args.threads or 1,
+        kernels=args.kernels,
+        **settings,
+    )
     cfg = bench_config(opts)
     cfg.buffer_size = ring_buffer_size(cfg)
     apply_runtime_settings(cfg.threads)
@@ -67,15 +79,23 @@ def preset_row(name: str, args) -> dict:
         work: dict[tuple, float] = {}
         for p in products:
             work[(p.members, p.m, p.k, p.n)] = work.get((p.members, p.m, p.k, p.n), 0.0) + p.flops
-        top = set(sorted(work, key=work.get, reverse=True)[:args.inductor])
+        top = set(sorted(work, key=work.get, reverse=True)[: args.inductor])
         extra = {"inductor C++ GEMM": inductor_timer(top)}
-        not_timed = (f"inductor's C++ GEMM template timed on the {args.inductor} shapes with "
-                     "the most work only")
-    floor = floor_report(cfg, loop.obs_dim, loop.act_dim, statistics.median(seconds), extra,
-                         not_timed, say=log)
+        not_timed = (
+            f"inductor's C++ GEMM template timed on the {args.inductor} shapes with "
+            "the most work only"
+        )
+    floor = floor_report(
+        cfg, loop.obs_dim, loop.act_dim, statistics.median(seconds), extra, not_timed, say=log
+    )
     log(f"{name}: {floor['measured_ms']:.1f} ms per env step, floor {floor['floor_ms']:.2f} ms")
-    return {"preset": name, "kernels": loop.agent.kernel_choice.ran, "steps_per_round": steps,
-            "round_ms": [1e3 * s for s in seconds], **floor}
+    return {
+        "preset": name,
+        "kernels": loop.agent.kernel_choice.ran,
+        "steps_per_round": steps,
+        "round_ms": [1e3 * s for s in seconds],
+        **floor,
+    }
 
 
 def presets_report(args) -> dict:
@@ -83,15 +103,23 @@ def presets_report(args) -> dict:
 
 
 def print_presets(report: dict) -> None:
-    print(f"{'preset':<12}{'kernels':<16}{'GFLOP/step':>11}{'fwd':>8}{'bwd':>8}{'opt':>8}"
-          f"{'floor ms':>10}{'ours ms':>10}{'ours/floor':>11}  largest shape: best path")
+    print(
+        f"{'preset':<12}{'kernels':<16}{'GFLOP/step':>11}{'fwd':>8}{'bwd':>8}{'opt':>8}"
+        f"{'floor ms':>10}{'ours ms':>10}{'ours/floor':>11}  largest shape: best path"
+    )
     for row in report["results"]:
-        phases = {phase: sum(parts[phase] for parts in row["gflop_per_env_step"].values())
-                  for phase in ("forward", "backward", "optimizer")}
+        phases = {
+            phase: sum(parts[phase] for parts in row["gflop_per_env_step"].values())
+            for phase in ("forward", "backward", "optimizer")
+        }
         top = row["shapes"][0]
-        print(f"{row['preset']:<12}{row['kernels']:<16}{row['gflop_total']:>11.3f}"
-              f"{phases['forward']:>8.3f}{phases['backward']:>8.3f}{phases['optimizer']:>8.4f}"
-              f"{row['floor_ms']:>10.2f}{row['measured_ms']:>10.2f}"
-              f"{row['measured_percent_of_floor']:>10.0f}%  {top['shape']}: {top['best_path']}")
-    print("floor: the step's work at the best fp32 product rate per shape, timed in the same run "
-          "(paths: " + ", ".join(report["results"][0]["paths"]) + ")")
+        print(
+            f"{row['preset']:<12}{row['kernels']:<16}{row['gflop_total']:>11.3f}"
+            f"{phases['forward']:>8.3f}{phases['backward']:>8.3f}{phases['optimizer']:>8.4f}"
+            f"{row['floor_ms']:>10.2f}{row['measured_ms']:>10.2f}"
+            f"{row['measured_percent_of_floor']:>10.0f}%  {top['shape']}: {top['best_path']}"
+        )
+    print(
+        "floor: the step's work at the best fp32 product rate per shape, timed in the same run "
+        "(paths: " + ", ".join(report["results"][0]["paths"]) + ")"
+    )

@@ -125,7 +125,9 @@ def _child(argv: list[str], cwd: str, env: dict, preexec, write: int) -> None:
                 except (OSError, ValueError, AttributeError):
                     pass
         finally:
-            os._exit(code)  # no atexit handlers: they are the runner's (its temporary folders among them)
+            os._exit(
+                code
+            )  # no atexit handlers: they are the runner's (its temporary folders among them)
 
 
 def _exit_code(value) -> int:

@@ -49,9 +49,31 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # The short run: past the 200 random warm-up steps, so 400 env steps with updates and three whole episodes.
 ENV_ID = "Pendulum-v1"
-RUN_FLAGS = ["--seed", "0", "--steps", "600", "--start-steps", "200", "--batch-size", "32", "--hidden", "16,16",
-             "--eval-every", "300", "--eval-episodes", "1", "--save-every", "0", "--alpha", "auto",
-             "--device", "cpu", "--threads", "1", "--quiet"]
+RUN_FLAGS = [
+    "--seed",
+    "0",
+    "--steps",
+    "600",
+    "--start-steps",
+    "200",
+    "--batch-size",
+    "32",
+    "--hidden",
+    "16,16",
+    "--eval-every",
+    "300",
+    "--eval-episodes",
+    "1",
+    "--save-every",
+    "0",
+    "--alpha",
+    "auto",
+    "--device",
+    "cpu",
+    "--threads",
+    "1",
+    "--quiet",
+]
 # Ensemble shape capped so every preset stays a few seconds long; M stays the preset's own (capped at N).
 MAX_CRITICS, MAX_UTD = 3, 2
 # Each preset runs under every implementation and precision, named explicitly (never `auto`).
@@ -62,11 +84,18 @@ PRECISIONS = ("fp32", "bf16")
 def implementations(kernels: tuple[str, ...] = DEFAULT_KERNELS) -> tuple[tuple[str, str], ...]:
     """(kernels, precision) of every run a preset gets."""
     return tuple((name, precision) for name in kernels for precision in PRECISIONS)
+
+
 WALL_CLOCK_COLUMNS = {"time_s"}
 COMPARED_CSVS = ("episodes.csv", "evals.csv")
 RUNS_PLACEHOLDER = "<runs-dir>"  # in the recorded arguments: each tree's own runs folder
 # Where a tree may define PRESETS (the flat layout first, then the layer folders).
-PRESET_MODULES = ("redq_cli.config", "redq_cli.algo.config", "redq_cli.algo.presets", "redq_cli.algo")
+PRESET_MODULES = (
+    "redq_cli.config",
+    "redq_cli.algo.config",
+    "redq_cli.algo.presets",
+    "redq_cli.algo",
+)
 
 # Run in the child with PYTHONPATH at one tree: refuses to train from any other copy of redq_cli.
 _TRAIN_IN_TREE = """
@@ -95,42 +124,90 @@ else:
 
 # ---------------------------------------------------------------------------- running one tree
 
+
 def child_env(tree: Path) -> dict[str, str]:
     """The environment of a run from `tree`: its sources first on the path, one thread everywhere."""
-    return {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-            "PYTHONHASHSEED": "0", "PYTHONDONTWRITEBYTECODE": "1"}
+    return {
+        **os.environ,
+        "PYTHONPATH": str(tree),
+        "OMP_NUM_THREADS": "1",
+        "MKL_NUM_THREADS": "1",
+        "PYTHONHASHSEED": "0",
+        "PYTHONDONTWRITEBYTECODE": "1",
+    }
 
 
 def list_presets(tree: Path) -> dict[str, tuple[int, int, int]]:
     """name -> (N, M, G) of the tree's presets, read in a child process of that tree."""
-    proc = subprocess.run([sys.executable, "-c", _LIST_PRESETS, *PRESET_MODULES], cwd=tempfile.gettempdir(),
-                          env=child_env(tree), capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", _LIST_PRESETS, *PRESET_MODULES],
+        cwd=tempfile.gettempdir(),
+        env=child_env(tree),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     if proc.returncode != 0:
-        raise SystemExit(f"error: cannot read the presets of {tree}: {proc.stderr.strip().splitlines()[-1:]}")
+        raise SystemExit(
+            f"error: cannot read the presets of {tree}: {proc.stderr.strip().splitlines()[-1:]}"
+        )
     return {name: tuple(shape) for name, shape in json.loads(proc.stdout).items()}
 
 
-def train_args(preset: str, shape: tuple[int, int, int], runs_dir: Path, name: str,
-               implementation: Optional[tuple[str, str]] = None) -> list[str]:
+def train_args(
+    preset: str,
+    shape: tuple[int, int, int],
+    runs_dir: Path,
+    name: str,
+    implementation: Optional[tuple[str, str]] = None,
+) -> list[str]:
     """`redq train` arguments of a preset's short run (without the program name); `implementation` is
     (kernels, precision), else the tree's defaults (the pins' runs)."""
     n_critics, m_subset, utd = shape
     n_small = min(n_critics, MAX_CRITICS)
-    chosen = ["--kernels", implementation[0], "--precision", implementation[1]] if implementation else []
-    return ["train", ENV_ID, "--algo", preset, "-N", str(n_small), "-M", str(min(m_subset, n_small)),
-            "-G", str(min(utd, MAX_UTD)), *RUN_FLAGS, *chosen, "--runs-dir", str(runs_dir), "--name", name]
+    chosen = (
+        ["--kernels", implementation[0], "--precision", implementation[1]] if implementation else []
+    )
+    return [
+        "train",
+        ENV_ID,
+        "--algo",
+        preset,
+        "-N",
+        str(n_small),
+        "-M",
+        str(min(m_subset, n_small)),
+        "-G",
+        str(min(utd, MAX_UTD)),
+        *RUN_FLAGS,
+        *chosen,
+        "--runs-dir",
+        str(runs_dir),
+        "--name",
+        name,
+    ]
 
 
 def run_in_tree(tree: Path, args: list[str], workdir: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", _TRAIN_IN_TREE, str(tree), *args], cwd=workdir,
-                          env=child_env(tree), capture_output=True, text=True, timeout=900)
+    return subprocess.run(
+        [sys.executable, "-c", _TRAIN_IN_TREE, str(tree), *args],
+        cwd=workdir,
+        env=child_env(tree),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
 
 
 # ---------------------------------------------------------------------------- reading a run folder
 
+
 def read_csv_without_wall_clock(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as fh:
-        return [{k: v for k, v in row.items() if k not in WALL_CLOCK_COLUMNS} for row in csv.DictReader(fh)]
+        return [
+            {k: v for k, v in row.items() if k not in WALL_CLOCK_COLUMNS}
+            for row in csv.DictReader(fh)
+        ]
 
 
 def final_checkpoint_dir(run_dir: Path) -> Path:
@@ -139,7 +216,11 @@ def final_checkpoint_dir(run_dir: Path) -> Path:
     pointer = root / "latest"
     if pointer.is_file():
         return root / pointer.read_text().strip()
-    steps = [p for p in root.iterdir() if p.is_dir() and p.name.startswith("step-") and p.name[5:].isdigit()]
+    steps = [
+        p
+        for p in root.iterdir()
+        if p.is_dir() and p.name.startswith("step-") and p.name[5:].isdigit()
+    ]
     if not steps:
         raise FileNotFoundError(f"no checkpoint in {root}")
     return max(steps, key=lambda p: int(p.name[5:]))
@@ -168,17 +249,25 @@ def final_state(run_dir: Path) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------- comparing two runs
 
+
 def first_csv_difference(base_dir: Path, ours_dir: Path) -> Optional[str]:
     for name in COMPARED_CSVS:
-        base, ours = read_csv_without_wall_clock(base_dir / name), read_csv_without_wall_clock(ours_dir / name)
+        base, ours = (
+            read_csv_without_wall_clock(base_dir / name),
+            read_csv_without_wall_clock(ours_dir / name),
+        )
         if len(base) != len(ours):
             return f"{name}: {len(base)} rows in the baseline, {len(ours)} in the working tree"
         for index, (row_base, row_ours) in enumerate(zip(base, ours)):
-            for column in row_base.keys() & row_ours.keys():  # a column only one version writes is no numerics
+            for column in (
+                row_base.keys() & row_ours.keys()
+            ):  # a column only one version writes is no numerics
                 if row_base[column] != row_ours[column]:
                     gap = abs(float(row_base[column]) - float(row_ours[column]))
-                    return (f"{name} row {index + 1} {column}: {row_base[column]} vs {row_ours[column]} "
-                            f"(|diff| {gap:.3g})")
+                    return (
+                        f"{name} row {index + 1} {column}: {row_base[column]} vs {row_ours[column]} "
+                        f"(|diff| {gap:.3g})"
+                    )
     return None
 
 
@@ -189,15 +278,19 @@ def tensor_gap(base: torch.Tensor, ours: torch.Tensor) -> str:
         return f"{int((base != ours).sum())} of {base.numel()} elements differ"
     gap = (base.double() - ours.double()).abs()
     scale = base.double().abs().max().clamp_min(1e-30)
-    return (f"{int((gap > 0).sum())} of {base.numel()} elements differ, max |diff| {gap.max().item():.3g} "
-            f"(relative to max |value| {gap.max().item() / scale.item():.3g})")
+    return (
+        f"{int((gap > 0).sum())} of {base.numel()} elements differ, max |diff| {gap.max().item():.3g} "
+        f"(relative to max |value| {gap.max().item() / scale.item():.3g})"
+    )
 
 
 def first_state_difference(base_dir: Path, ours_dir: Path) -> Optional[str]:
     base, ours = final_state(base_dir), final_state(ours_dir)
     if base.keys() != ours.keys():
         only_base, only_ours = sorted(base.keys() - ours.keys()), sorted(ours.keys() - base.keys())
-        return f"state.pt keys differ: only in the baseline {only_base[:3]}, only here {only_ours[:3]}"
+        return (
+            f"state.pt keys differ: only in the baseline {only_base[:3]}, only here {only_ours[:3]}"
+        )
     for key in base:
         b, o = base[key], ours[key]
         if isinstance(b, torch.Tensor) and isinstance(o, torch.Tensor):
@@ -208,8 +301,14 @@ def first_state_difference(base_dir: Path, ours_dir: Path) -> Optional[str]:
     return None
 
 
-def compare_preset(preset: str, base_tree: Path, ours_tree: Path, args: list[str], workdir: Path,
-                   run_name: Optional[str] = None) -> dict:
+def compare_preset(
+    preset: str,
+    base_tree: Path,
+    ours_tree: Path,
+    args: list[str],
+    workdir: Path,
+    run_name: Optional[str] = None,
+) -> dict:
     """Train `args` in both trees and compare; `run_name` is the run folder's name (--name), the preset's
     by default."""
     record = {"preset": run_name or preset, "args": args}
@@ -224,22 +323,37 @@ def compare_preset(preset: str, base_tree: Path, ours_tree: Path, args: list[str
             refusals[side] = " | ".join(tail)
             continue
         if proc.returncode != 0:
-            return {**record, "status": "error", "detail": f"{side} run exited {proc.returncode}: {' | '.join(tail)}"}
+            return {
+                **record,
+                "status": "error",
+                "detail": f"{side} run exited {proc.returncode}: {' | '.join(tail)}",
+            }
         run_dirs[side] = side_dir / (run_name or preset)
     if refusals:
         if len(refusals) == 2 and refusals["baseline"] == refusals["working tree"]:
             return {**record, "status": "refused by both", "detail": refusals["baseline"]}
-        return {**record, "status": "differs", "detail": f"exit 2 in {' and '.join(refusals)} only: {refusals}"}
-    difference = (first_csv_difference(run_dirs["baseline"], run_dirs["working tree"])
-                  or first_state_difference(run_dirs["baseline"], run_dirs["working tree"]))
+        return {
+            **record,
+            "status": "differs",
+            "detail": f"exit 2 in {' and '.join(refusals)} only: {refusals}",
+        }
+    difference = first_csv_difference(
+        run_dirs["baseline"], run_dirs["working tree"]
+    ) or first_state_difference(run_dirs["baseline"], run_dirs["working tree"])
     if difference is None:
-        tensors = sum(isinstance(v, torch.Tensor) for v in final_state(run_dirs["working tree"]).values())
-        return {**record, "status": "identical",
-                "detail": f"episodes.csv, evals.csv and {tensors} state.pt tensors bit for bit"}
+        tensors = sum(
+            isinstance(v, torch.Tensor) for v in final_state(run_dirs["working tree"]).values()
+        )
+        return {
+            **record,
+            "status": "identical",
+            "detail": f"episodes.csv, evals.csv and {tensors} state.pt tensors bit for bit",
+        }
     return {**record, "status": "differs", "detail": difference}
 
 
 # ---------------------------------------------------------------------------- pins for the test suite
+
 
 def pin_statistics(run_dir: Path) -> dict[str, Any]:
     """The numbers tests/test_numerics_pins.py pins: returns and a few statistics of the final weights."""
@@ -248,7 +362,11 @@ def pin_statistics(run_dir: Path) -> dict[str, Any]:
     evals = read_csv_without_wall_clock(run_dir / "evals.csv")
 
     def group(prefix: str) -> list[torch.Tensor]:
-        return [v.double() for k, v in state.items() if k.startswith(prefix) and isinstance(v, torch.Tensor)]
+        return [
+            v.double()
+            for k, v in state.items()
+            if k.startswith(prefix) and isinstance(v, torch.Tensor)
+        ]
 
     stats: dict[str, Any] = {
         "episode_returns": [float(r["return"]) for r in episodes],
@@ -259,8 +377,12 @@ def pin_statistics(run_dir: Path) -> dict[str, Any]:
         tensors = group(f"agent/{name}/")
         stats[f"{name}_sum"] = sum(t.sum().item() for t in tensors)
         stats[f"{name}_sum_sq"] = sum(t.square().sum().item() for t in tensors)
-    stats["policy_first_layer"] = first_matrix(state, "agent/policy/").flatten()[[0, 5, 17, 40]].tolist()
-    stats["critic_first_layer"] = first_matrix(state, "agent/critic_ensemble/").flatten()[[0, 9, 33, 70]].tolist()
+    stats["policy_first_layer"] = (
+        first_matrix(state, "agent/policy/").flatten()[[0, 5, 17, 40]].tolist()
+    )
+    stats["critic_first_layer"] = (
+        first_matrix(state, "agent/critic_ensemble/").flatten()[[0, 9, 33, 70]].tolist()
+    )
     return stats
 
 
@@ -269,8 +391,15 @@ def first_matrix(state: dict[str, torch.Tensor], prefix: str) -> torch.Tensor:
 
     A batch-renorm layer before it (CrossQ) has a weight of shape [1, width] (or [N, 1, width]): not a matrix.
     """
-    return next(v for k, v in state.items() if k.startswith(prefix) and isinstance(v, torch.Tensor)
-                and "weight" in k and v.dim() >= 2 and v.shape[-2] > 1)
+    return next(
+        v
+        for k, v in state.items()
+        if k.startswith(prefix)
+        and isinstance(v, torch.Tensor)
+        and "weight" in k
+        and v.dim() >= 2
+        and v.shape[-2] > 1
+    )
 
 
 def pin_run_args(preset: str, shape: tuple[int, int, int], runs_dir: Path) -> list[str]:
@@ -285,7 +414,9 @@ def print_pins() -> int:
         for preset, shape in presets.items():
             proc = run_in_tree(ROOT, pin_run_args(preset, shape, Path(tmp)), Path(tmp))
             if proc.returncode != 0:
-                raise SystemExit(f"error: {preset} run exited {proc.returncode}: {proc.stderr.strip()}")
+                raise SystemExit(
+                    f"error: {preset} run exited {proc.returncode}: {proc.stderr.strip()}"
+                )
             pins[preset] = pin_statistics(Path(tmp) / preset)
     print(f"# python bench/numerics_guard.py --print-pins  (torch {torch.__version__})")
     print("PINS = {")
@@ -300,27 +431,56 @@ def print_pins() -> int:
 
 # ---------------------------------------------------------------------------- main
 
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--baseline", metavar="REV", help="git revision to compare against; exported with "
-                       "`git archive` into a temp dir and removed after. [default: none]")
-    which.add_argument("--baseline-src", type=Path, metavar="PATH",
-                       help="an existing checkout of the older version (its root, holding redq_cli/). [default: none]")
-    p.add_argument("--presets", default=None,
-                   help="comma list of presets to compare. [default: every preset of either tree]")
-    p.add_argument("--kernels", default=",".join(DEFAULT_KERNELS),
-                   help="comma list of `--kernels` implementations each preset runs under (compiled "
-                        "compiles for minutes per run). [default: %(default)s]")
-    p.add_argument("--json", action="store_true", help="print one JSON document instead of lines. [default: off]")
-    p.add_argument("--print-pins", action="store_true",
-                   help="run this tree only and print the pins tests/test_numerics_pins.py uses. [default: off]")
-    p.add_argument("--keep-runs", type=Path, default=None,
-                   help="write the run folders here and keep them (must not exist). [default: a temp dir, removed]")
+    which.add_argument(
+        "--baseline",
+        metavar="REV",
+        help="git revision to compare against; exported with "
+        "`git archive` into a temp dir and removed after. [default: none]",
+    )
+    which.add_argument(
+        "--baseline-src",
+        type=Path,
+        metavar="PATH",
+        help="an existing checkout of the older version (its root, holding redq_cli/). [default: none]",
+    )
+    p.add_argument(
+        "--presets",
+        default=None,
+        help="comma list of presets to compare. [default: every preset of either tree]",
+    )
+    p.add_argument(
+        "--kernels",
+        default=",".join(DEFAULT_KERNELS),
+        help="comma list of `--kernels` implementations each preset runs under (compiled "
+        "compiles for minutes per run). [default: %(default)s]",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON document instead of lines. [default: off]",
+    )
+    p.add_argument(
+        "--print-pins",
+        action="store_true",
+        help="run this tree only and print the pins tests/test_numerics_pins.py uses. [default: off]",
+    )
+    p.add_argument(
+        "--keep-runs",
+        type=Path,
+        default=None,
+        help="write the run folders here and keep them (must not exist). [default: a temp dir, removed]",
+    )
     args = p.parse_args(argv)
     if not args.print_pins and args.baseline is None and args.baseline_src is None:
         p.error("give --baseline REV or --baseline-src PATH (or --print-pins)")
-    if args.baseline_src is not None and not (args.baseline_src / "redq_cli" / "__init__.py").is_file():
+    if (
+        args.baseline_src is not None
+        and not (args.baseline_src / "redq_cli" / "__init__.py").is_file()
+    ):
         p.error(f"--baseline-src {args.baseline_src}: no redq_cli/ package there")
     if args.keep_runs is not None and args.keep_runs.exists():
         p.error(f"--keep-runs {args.keep_runs} already exists (nothing is overwritten)")
@@ -337,15 +497,23 @@ def export_revision(rev: str, parent: Path) -> Path:
     """The tracked files of `rev`, written under `parent` by `git archive` (the repository is only read)."""
     path = parent / "baseline-src"
     path.mkdir()
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", rev], capture_output=True)
+    archive = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", "--format=tar", rev], capture_output=True
+    )
     if archive.returncode != 0:
-        usage_error(f"git archive {rev}: {' '.join(archive.stderr.decode(errors='replace').strip().splitlines()[-1:])}")
+        usage_error(
+            f"git archive {rev}: {' '.join(archive.stderr.decode(errors='replace').strip().splitlines()[-1:])}"
+        )
     subprocess.run(["tar", "-x", "-C", str(path)], input=archive.stdout, check=True)
     return path
 
 
-def compare_trees(base_tree: Path, workdir: Path, only: Optional[list[str]],
-                  kernels: tuple[str, ...] = DEFAULT_KERNELS) -> list[dict]:
+def compare_trees(
+    base_tree: Path,
+    workdir: Path,
+    only: Optional[list[str]],
+    kernels: tuple[str, ...] = DEFAULT_KERNELS,
+) -> list[dict]:
     base_presets, our_presets = list_presets(base_tree), list_presets(ROOT)
     names = list(dict.fromkeys([*our_presets, *base_presets]))
     if only is not None:
@@ -357,13 +525,23 @@ def compare_trees(base_tree: Path, workdir: Path, only: Optional[list[str]],
     for preset in names:
         if preset not in base_presets or preset not in our_presets:
             where = "working tree" if preset in our_presets else "baseline"
-            results.append({"preset": preset, "status": f"only in {where}",
-                            "detail": "not compared: the other tree has no such preset"})
+            results.append(
+                {
+                    "preset": preset,
+                    "status": f"only in {where}",
+                    "detail": "not compared: the other tree has no such preset",
+                }
+            )
             continue
         for implementation, precision in implementations(kernels):
             name = f"{preset}-{implementation}-{precision}"
-            args = train_args(preset, our_presets[preset], Path(RUNS_PLACEHOLDER), name,
-                              (implementation, precision))
+            args = train_args(
+                preset,
+                our_presets[preset],
+                Path(RUNS_PLACEHOLDER),
+                name,
+                (implementation, precision),
+            )
             results.append(compare_preset(preset, base_tree, ROOT, args, workdir, run_name=name))
             print(f"{name}: {results[-1]['status']}", file=sys.stderr, flush=True)
     return results
@@ -376,22 +554,44 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="numerics-guard-") as tmp:
         workdir = args.keep_runs or Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
-        base_tree = args.baseline_src.resolve() if args.baseline_src else export_revision(args.baseline, Path(tmp))
+        base_tree = (
+            args.baseline_src.resolve()
+            if args.baseline_src
+            else export_revision(args.baseline, Path(tmp))
+        )
         only = [n.strip() for n in args.presets.split(",")] if args.presets else None
         kernels = tuple(k.strip() for k in args.kernels.split(",") if k.strip())
         results = compare_trees(base_tree, workdir, only, kernels)
     compared = [r for r in results if not r["status"].startswith("only in")]
     ok = bool(compared) and all(r["status"] in ("identical", "refused by both") for r in compared)
     if args.json:
-        print(json.dumps({"baseline": args.baseline or str(args.baseline_src), "working_tree": str(ROOT),
-                          "torch": torch.__version__, "identical": ok, "results": results}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "baseline": args.baseline or str(args.baseline_src),
+                    "working_tree": str(ROOT),
+                    "torch": torch.__version__,
+                    "identical": ok,
+                    "results": results,
+                },
+                indent=2,
+            )
+        )
     else:
         for r in results:
             print(f"{r['preset']:<22}{r['status']:<18}{r['detail']}")
         skipped = [r["preset"] for r in results if r["status"].startswith("only in")]
-        verdict = "all compared presets identical" if ok else "NOT identical" if compared else "nothing compared"
-        print(verdict
-              + (f"; not compared (preset in one tree only): {', '.join(skipped)}" if skipped else ""))
+        verdict = (
+            "all compared presets identical"
+            if ok
+            else "NOT identical"
+            if compared
+            else "nothing compared"
+        )
+        print(
+            verdict
+            + (f"; not compared (preset in one tree only): {', '.join(skipped)}" if skipped else "")
+        )
     return 0 if ok else 1
 
 

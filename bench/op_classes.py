@@ -28,16 +28,23 @@ from collections import defaultdict
 
 import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
+from common import add_learner_args, add_timing_args, log, make_parser, results_document
 from torch.profiler import ProfilerActivity, profile
 
-from common import add_learner_args, add_timing_args, log, make_parser, results_document
 from redq_cli.algo.kernels import KERNELS
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config, time_steps
 from redq_cli.train.machine import apply_runtime_settings
 
 PRODUCTS = {"aten::mm", "aten::bmm", "aten::addmm", "aten::baddbmm"}
-RANDOM = {"aten::randperm", "aten::normal_", "aten::bernoulli_", "aten::uniform_", "aten::randn", "aten::randint"}
+RANDOM = {
+    "aten::randperm",
+    "aten::normal_",
+    "aten::bernoulli_",
+    "aten::uniform_",
+    "aten::randn",
+    "aten::randint",
+}
 
 
 def op_class(name: str) -> str:
@@ -54,10 +61,27 @@ def main(argv=None) -> int:
     p = make_parser(__doc__)
     add_learner_args(p, env="lunar", algos=("sac", "droq", "redq", "crossq"), precision=False)
     add_timing_args(p, rounds=None)
-    p.add_argument("--kernels", default="auto", choices=list(KERNELS), help="the implementation [default: auto]")
+    p.add_argument(
+        "--kernels",
+        default="auto",
+        choices=list(KERNELS),
+        help="the implementation [default: auto]",
+    )
     args = p.parse_args(argv)
-    cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
-                                    threads=args.threads, kernels=args.kernels, rss_1m=False, steps=1000, warmup=0))
+    cfg = bench_config(
+        BenchOptions(
+            env=args.env,
+            algo=args.algo,
+            n_critics=args.N,
+            m_subset=args.M,
+            utd=args.G,
+            threads=args.threads,
+            kernels=args.kernels,
+            rss_1m=False,
+            steps=1000,
+            warmup=0,
+        )
+    )
     steps = args.steps or max(2, 100 // cfg.utd)
     apply_runtime_settings(cfg.threads)
     loop = BenchLoop(cfg, torch.device("cpu"))
@@ -76,20 +100,39 @@ def main(argv=None) -> int:
             classes[op_class(event.key)] += event.self_cpu_time_total / 1e6
     classes["outside aten (upper bound)"] = wall - sum(classes.values())
     per_step = {k: 1e3 * v / steps for k, v in classes.items()}
-    rows = {k: {"ms_per_env_step": round(v, 3), "share": round(v / (1e3 * wall / steps), 3)}
-            for k, v in sorted(per_step.items(), key=lambda kv: -kv[1])}
+    rows = {
+        k: {"ms_per_env_step": round(v, 3), "share": round(v / (1e3 * wall / steps), 3)}
+        for k, v in sorted(per_step.items(), key=lambda kv: -kv[1])
+    }
     products = per_step.get("products", float("nan"))
-    summary = {"unprofiled_ms_per_env_step": round(1e3 * unprofiled / steps, 3),
-               "profiled_ms_per_env_step": round(1e3 * wall / steps, 3),
-               "step_over_products": round(1e3 * unprofiled / steps / products, 2),
-               "update_path": agent.update_path}
+    summary = {
+        "unprofiled_ms_per_env_step": round(1e3 * unprofiled / steps, 3),
+        "profiled_ms_per_env_step": round(1e3 * wall / steps, 3),
+        "step_over_products": round(1e3 * unprofiled / steps / products, 2),
+        "update_path": agent.update_path,
+    }
     if args.json:
-        print(json.dumps(results_document({"algo": args.algo, "steps": steps, "threads": torch.get_num_threads(),
-                                           "kernels": args.kernels}, classes=rows, **summary), indent=2))
+        print(
+            json.dumps(
+                results_document(
+                    {
+                        "algo": args.algo,
+                        "steps": steps,
+                        "threads": torch.get_num_threads(),
+                        "kernels": args.kernels,
+                    },
+                    classes=rows,
+                    **summary,
+                ),
+                indent=2,
+            )
+        )
         return 0
-    print(f"{args.algo} on {cfg.env_id}, {torch.get_num_threads()} thread(s), {agent.kernel_choice.ran}: "
-          f"{summary['unprofiled_ms_per_env_step']} ms per env step unprofiled, "
-          f"{summary['profiled_ms_per_env_step']} profiled")
+    print(
+        f"{args.algo} on {cfg.env_id}, {torch.get_num_threads()} thread(s), {agent.kernel_choice.ran}: "
+        f"{summary['unprofiled_ms_per_env_step']} ms per env step unprofiled, "
+        f"{summary['profiled_ms_per_env_step']} profiled"
+    )
     for name, row in rows.items():
         print(f"  {name:28s} {row['ms_per_env_step']:8.2f} ms  {100 * row['share']:5.1f}%")
     print(f"  step / products (unprofiled step): {summary['step_over_products']}x")

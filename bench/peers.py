@@ -45,8 +45,12 @@ HERE = Path(__file__).resolve().parent
 PEERS_VENV = HERE / ".peers-venv"
 PEER_PACKAGES = ["stable-baselines3==2.9.2", "sbx-rl==0.28.0", "gymnasium[box2d]>=1.0"]
 WORKER = HERE / "peers_worker.py"
-FRAMEWORKS = {"sac": ["redq-cli", "sb3", "sbx"], "droq": ["redq-cli", "sbx"], "crossq": ["redq-cli", "sbx"],
-              "redq-n5-g5": ["redq-cli", "sbx"]}
+FRAMEWORKS = {
+    "sac": ["redq-cli", "sb3", "sbx"],
+    "droq": ["redq-cli", "sbx"],
+    "crossq": ["redq-cli", "sbx"],
+    "redq-n5-g5": ["redq-cli", "sbx"],
+}
 PEERS = ("sb3", "sbx")
 # redq-cli's fastest implementation per learner (`--kernels` names), as measured side by side on a loaded
 # machine (docs/performance.md): compiled on every learner, DroQ's ahead of sparse-dropout's 1.08x.
@@ -55,18 +59,43 @@ BEST = {"sac": "compiled", "droq": "compiled", "crossq": "compiled", "redq-n5-g5
 
 def parse_args(argv=None):
     p = make_parser(__doc__)
-    p.add_argument("--learners", default=",".join(FRAMEWORKS), help=f"comma list of {', '.join(FRAMEWORKS)}")
+    p.add_argument(
+        "--learners", default=",".join(FRAMEWORKS), help=f"comma list of {', '.join(FRAMEWORKS)}"
+    )
     p.add_argument("--rounds", type=int, default=5, help="alternating rounds [default: 5]")
-    p.add_argument("--seconds", type=float, default=10.0, help="timed seconds per worker per round [default: 10]")
-    p.add_argument("--core", type=int, default=0, help="the core every worker is pinned to [default: 0]")
+    p.add_argument(
+        "--seconds",
+        type=float,
+        default=10.0,
+        help="timed seconds per worker per round [default: 10]",
+    )
+    p.add_argument(
+        "--core", type=int, default=0, help="the core every worker is pinned to [default: 0]"
+    )
     p.add_argument("--device", default="cpu", help="cpu or cuda, for every learner [default: cpu]")
-    p.add_argument("--frameworks", default="redq-cli,sb3,sbx", help="comma list of redq-cli, sb3, sbx "
-                   "[default: redq-cli,sb3,sbx]")
-    p.add_argument("--kernels", default="", help="comma list of LEARNER=NAME: redq-cli's implementation for a "
-                   f"learner [default: {', '.join(f'{k}={v}' for k, v in BEST.items())}]")
-    p.add_argument("--also-auto", action="store_true", help="also run redq-cli on its default implementation "
-                   "(auto) where it is not the one chosen [default: off]")
-    p.add_argument("--out", type=Path, default=None, help="result file [default: bench/results/peers-<cpu>.json]")
+    p.add_argument(
+        "--frameworks",
+        default="redq-cli,sb3,sbx",
+        help="comma list of redq-cli, sb3, sbx [default: redq-cli,sb3,sbx]",
+    )
+    p.add_argument(
+        "--kernels",
+        default="",
+        help="comma list of LEARNER=NAME: redq-cli's implementation for a "
+        f"learner [default: {', '.join(f'{k}={v}' for k, v in BEST.items())}]",
+    )
+    p.add_argument(
+        "--also-auto",
+        action="store_true",
+        help="also run redq-cli on its default implementation "
+        "(auto) where it is not the one chosen [default: off]",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="result file [default: bench/results/peers-<cpu>.json]",
+    )
     p.add_argument("--setup-only", action="store_true", help="create bench/.peers-venv and stop")
     args = p.parse_args(argv)
     unknown = set(args.learners.split(",")) - set(FRAMEWORKS)
@@ -76,7 +105,9 @@ def parse_args(argv=None):
     for item in filter(None, args.kernels.split(",")):
         learner, _, name = item.partition("=")
         if learner not in FRAMEWORKS or not name:
-            p.error(f"--kernels takes LEARNER=NAME with a learner of {', '.join(FRAMEWORKS)}, got {item!r}")
+            p.error(
+                f"--kernels takes LEARNER=NAME with a learner of {', '.join(FRAMEWORKS)}, got {item!r}"
+            )
         args.implementations[learner] = name
     return args
 
@@ -101,18 +132,40 @@ def uptime() -> str:
 class Worker:
     """One learner in its own process; `run(steps)` returns the seconds it took."""
 
-    def __init__(self, framework: str, learner: str, python: Path, core: int, device: str, kernels: str) -> None:
-        self.name = f"redq-cli:{kernels}/{learner}" if framework == "redq-cli" else f"{framework}/{learner}"
+    def __init__(
+        self, framework: str, learner: str, python: Path, core: int, device: str, kernels: str
+    ) -> None:
+        self.name = (
+            f"redq-cli:{kernels}/{learner}" if framework == "redq-cli" else f"{framework}/{learner}"
+        )
         pin = ["taskset", "-c", str(core)] if shutil.which("taskset") else []
-        self.proc = subprocess.Popen([*pin, str(python), str(WORKER), "--framework", framework, "--learner", learner,
-                                      "--device", device, "--kernels", kernels],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
+        self.proc = subprocess.Popen(
+            [
+                *pin,
+                str(python),
+                str(WORKER),
+                "--framework",
+                framework,
+                "--learner",
+                learner,
+                "--device",
+                device,
+                "--kernels",
+                kernels,
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
         self.ready = self._reply()
 
     def _reply(self) -> dict:
         line = self.proc.stdout.readline()
         if not line:
-            raise RuntimeError(f"worker {self.name} exited (code {self.proc.wait()}); see its stderr above")
+            raise RuntimeError(
+                f"worker {self.name} exited (code {self.proc.wait()}); see its stderr above"
+            )
         return json.loads(line)
 
     def run(self, steps: int) -> float:
@@ -140,13 +193,17 @@ def summarise(rates: dict[str, list[float]], learners: list[str]) -> dict:
     """Per learner and each redq-cli worker: ours / peer per round and their median."""
     summary = {}
     for learner in learners:
-        ours = [name for name in rates if name.startswith("redq-cli:") and name.endswith(f"/{learner}")]
+        ours = [
+            name for name in rates if name.startswith("redq-cli:") and name.endswith(f"/{learner}")
+        ]
         for us in ours:
             for peer in PEERS:
                 ratios = [a / b for a, b in zip(rates[us], rates.get(f"{peer}/{learner}", []))]
                 if ratios:
                     summary[f"{us.split('/')[0]} vs {peer} ({learner})"] = {
-                        "per_round": [round(r, 3) for r in ratios], "median": round(median(ratios), 3)}
+                        "per_round": [round(r, 3) for r in ratios],
+                        "median": round(median(ratios), 3),
+                    }
     return summary
 
 
@@ -173,7 +230,9 @@ def load_average() -> list[float]:
 def main(argv=None) -> int:
     args = parse_args(argv)
     plan = worker_plan(args)
-    python_peers = peers_python() if any(fw in PEERS for fw, _, _ in plan) or args.setup_only else None
+    python_peers = (
+        peers_python() if any(fw in PEERS for fw, _, _ in plan) or args.setup_only else None
+    )
     if args.setup_only:
         print(python_peers)
         return 0
@@ -184,38 +243,72 @@ def main(argv=None) -> int:
     workers: dict[str, Worker] = {}
     try:
         for fw, learner, kernels in plan:  # one at a time: warm-ups (and compiles) do not overlap
-            log(f"starting {fw}/{learner}" + (f" on --kernels {kernels}" if fw == "redq-cli" else ""))
-            worker = Worker(fw, learner, Path(sys.executable) if fw == "redq-cli" else python_peers, args.core,
-                            args.device, kernels)
+            log(
+                f"starting {fw}/{learner}"
+                + (f" on --kernels {kernels}" if fw == "redq-cli" else "")
+            )
+            worker = Worker(
+                fw,
+                learner,
+                Path(sys.executable) if fw == "redq-cli" else python_peers,
+                args.core,
+                args.device,
+                kernels,
+            )
             workers[worker.name] = worker
         warmed_up_s = time.monotonic() - started
-        steps = {name: max(1, round(w.ready["steps_per_s"] * args.seconds)) for name, w in workers.items()}
+        steps = {
+            name: max(1, round(w.ready["steps_per_s"] * args.seconds))
+            for name, w in workers.items()
+        }
         rates: dict[str, list[float]] = {name: [] for name in workers}
         loads = []
         names = list(workers)
         for r in range(args.rounds):
             before = {"uptime": uptime(), "loadavg": load_average()}
-            for name in names[r % len(names):] + names[: r % len(names)]:
+            for name in names[r % len(names) :] + names[: r % len(names)]:
                 rates[name].append(steps[name] / workers[name].run(steps[name]))
-            loads.append({"before": before, "after": {"uptime": uptime(), "loadavg": load_average()}})
-            log(f"round {r + 1}/{args.rounds}: " + ", ".join(f"{n} {v[-1]:.1f}" for n, v in rates.items()))
+            loads.append(
+                {"before": before, "after": {"uptime": uptime(), "loadavg": load_average()}}
+            )
+            log(
+                f"round {r + 1}/{args.rounds}: "
+                + ", ".join(f"{n} {v[-1]:.1f}" for n, v in rates.items())
+            )
     finally:
         for worker in workers.values():
             worker.close()
     summary = summarise(rates, learners)
     cpu = cpu_model()
-    settings = {"env": "LunarLander-v3 continuous", "batch_size": 256, "rounds": args.rounds,
-                "seconds_per_round": args.seconds, "core": args.core, "threads_per_learner": 1,
-                "device": args.device, "cpu": cpu, "redq_cli_ran": {n: w.ready["kernels"] for n, w in workers.items()
-                                                                    if n.startswith("redq-cli:")},
-                "warm_up_s": round(warmed_up_s, 1), "total_s": round(time.monotonic() - started, 1),
-                "steps_per_round": steps, "command": "python bench/peers.py " + " ".join(argv or sys.argv[1:])}
-    document = results_document(settings, peers={n: w.ready for n, w in workers.items()},
-                                env_steps_per_s={n: [round(v, 2) for v in vals] for n, vals in rates.items()},
-                                ratios=summary, load=loads)
+    settings = {
+        "env": "LunarLander-v3 continuous",
+        "batch_size": 256,
+        "rounds": args.rounds,
+        "seconds_per_round": args.seconds,
+        "core": args.core,
+        "threads_per_learner": 1,
+        "device": args.device,
+        "cpu": cpu,
+        "redq_cli_ran": {
+            n: w.ready["kernels"] for n, w in workers.items() if n.startswith("redq-cli:")
+        },
+        "warm_up_s": round(warmed_up_s, 1),
+        "total_s": round(time.monotonic() - started, 1),
+        "steps_per_round": steps,
+        "command": "python bench/peers.py " + " ".join(argv or sys.argv[1:]),
+    }
+    document = results_document(
+        settings,
+        peers={n: w.ready for n, w in workers.items()},
+        env_steps_per_s={n: [round(v, 2) for v in vals] for n, vals in rates.items()},
+        ratios=summary,
+        load=loads,
+    )
     slug = re.sub(r"[^a-z0-9]+", "-", cpu.lower()).strip("-") or "cpu"
     path = write_json(args.out or HERE / "results" / f"peers-{slug}.json", document)
-    print(f"{cpu}; load average before the first round {loads[0]['before']['loadavg'] if loads else '?'}")
+    print(
+        f"{cpu}; load average before the first round {loads[0]['before']['loadavg'] if loads else '?'}"
+    )
     for key, value in summary.items():
         print(f"{key:44s} median {value['median']:.2f}  per round {value['per_round']}")
     log(f"wrote {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")

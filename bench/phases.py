@@ -29,15 +29,23 @@ from functools import partial
 
 import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import torch
+from common import add_learner_args, add_timing_args, default_steps, make_parser, ring_buffer_size
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from common import add_learner_args, add_timing_args, default_steps, make_parser, ring_buffer_size
+from redq_cli.algo.updates.parts import Parts
 from redq_cli.train.bench import BenchLoop, BenchOptions, bench_config
 from redq_cli.train.machine import apply_runtime_settings
-from redq_cli.algo.updates.parts import Parts
 
-PHASES = ("act", "env step, store, sample", "next actions", "target + critic forward", "critic backward",
-          "adam", "polyak", "policy + alpha")
+PHASES = (
+    "act",
+    "env step, store, sample",
+    "next actions",
+    "target + critic forward",
+    "critic backward",
+    "adam",
+    "polyak",
+    "policy + alpha",
+)
 
 
 class PhaseClock:
@@ -118,8 +126,10 @@ def timed_parts(agent, clock: PhaseClock) -> tuple[Parts, list]:
         clock.lap("policy + alpha")
         return out
 
-    hooks = [agent.critic_optimizer.register_step_pre_hook(lambda *_: clock.lap("critic backward")),
-             agent.critic_optimizer.register_step_post_hook(lambda *_: clock.lap("adam"))]
+    hooks = [
+        agent.critic_optimizer.register_step_pre_hook(lambda *_: clock.lap("critic backward")),
+        agent.critic_optimizer.register_step_post_hook(lambda *_: clock.lap("adam")),
+    ]
     return Parts(parts.distribution, timed_critic_step, timed_policy_step), hooks
 
 
@@ -157,8 +167,11 @@ def parse_args(argv=None):
     p = make_parser(__doc__)
     add_learner_args(p)
     add_timing_args(p, rounds=None, json_out=False)
-    p.add_argument("--count-ops", action="store_true",
-                   help="instead of timing, count the aten operations of one training step, per phase [default: off]")
+    p.add_argument(
+        "--count-ops",
+        action="store_true",
+        help="instead of timing, count the aten operations of one training step, per phase [default: off]",
+    )
     return p.parse_args(argv)
 
 
@@ -171,9 +184,21 @@ def count_ops(agent, loop: BenchLoop) -> OpCounter:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    cfg = bench_config(BenchOptions(env=args.env, algo=args.algo, n_critics=args.N, m_subset=args.M, utd=args.G,
-                                    precision=args.precision, threads=args.threads, rss_1m=False))
-    apply_runtime_settings(args.threads)  # as a training session does: timings without it would drop
+    cfg = bench_config(
+        BenchOptions(
+            env=args.env,
+            algo=args.algo,
+            n_critics=args.N,
+            m_subset=args.M,
+            utd=args.G,
+            precision=args.precision,
+            threads=args.threads,
+            rss_1m=False,
+        )
+    )
+    apply_runtime_settings(
+        args.threads
+    )  # as a training session does: timings without it would drop
     steps = args.steps or default_steps(cfg.utd)
     cfg.buffer_size = ring_buffer_size(cfg)
     device = torch.device("cpu")
@@ -184,8 +209,10 @@ def main(argv=None) -> int:
         timed_training_step(agent, loop, warmup)
     if args.count_ops:
         counter = count_ops(agent, loop)
-        print(f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {cfg.precision} on {cfg.env_id}: "
-              f"{counter.total} aten operations per environment step (views included)")
+        print(
+            f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {cfg.precision} on {cfg.env_id}: "
+            f"{counter.total} aten operations per environment step (views included)"
+        )
         for phase in PHASES:
             print(f"  {phase:<24}{counter.by_phase[phase]:8d}")
         return 0
@@ -195,8 +222,10 @@ def main(argv=None) -> int:
         timed_training_step(agent, loop, clock)
     total = time.perf_counter() - start
     updates = steps * cfg.utd
-    print(f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {cfg.precision} on {cfg.env_id}, "
-          f"{torch.get_num_threads()} threads: {1000 * total / updates:.2f} ms per critic update")
+    print(
+        f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {cfg.precision} on {cfg.env_id}, "
+        f"{torch.get_num_threads()} threads: {1000 * total / updates:.2f} ms per critic update"
+    )
     for phase in PHASES:
         ms = 1000 * clock.seconds[phase] / updates
         print(f"  {phase:<24}{ms:8.3f} ms  {100 * clock.seconds[phase] / total:5.1f}%")

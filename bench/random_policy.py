@@ -15,8 +15,8 @@ import json
 
 import common  # noqa: F401  (first: puts this checkout's redq_cli on sys.path)
 import numpy as np
-
 from common import make_parser
+
 from redq_cli.algo.envs import make_env, resolve_env
 
 
@@ -39,16 +39,22 @@ def random_returns(env_name: str, episodes: int) -> list[float]:
 
 def main() -> None:
     parser = make_parser(__doc__)
-    parser.add_argument("--env", action="append", help="env alias or id (repeatable) [default: lunar, bipedal]")
-    parser.add_argument("--episodes", type=int, default=1000, help="episodes per env [default: 1000]")
+    parser.add_argument(
+        "--env", action="append", help="env alias or id (repeatable) [default: lunar, bipedal]"
+    )
+    parser.add_argument(
+        "--episodes", type=int, default=1000, help="episodes per env [default: 1000]"
+    )
     args = parser.parse_args()
     out = {}
     for name in args.env or ["lunar", "bipedal"]:
         returns = np.array(random_returns(name, args.episodes))
         out[resolve_env(name).env_id] = {
-            "episodes": len(returns), "mean": round(float(returns.mean()), 2),
+            "episodes": len(returns),
+            "mean": round(float(returns.mean()), 2),
             "std": round(float(returns.std(ddof=1)), 2),
-            "sem": round(float(returns.std(ddof=1) / np.sqrt(len(returns))), 2)}
+            "sem": round(float(returns.std(ddof=1) / np.sqrt(len(returns))), 2),
+        }
     print(json.dumps(out, indent=2))
 
 

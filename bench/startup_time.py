@@ -23,26 +23,51 @@ PROBE = "import sys; from redq_cli.cli import main; main(sys.argv[1:]); print('t
 
 
 def commands(empty: Path) -> list[list[str]]:
-    return [["--help"], ["--version"], ["train", "--help"], ["ls", str(empty)], ["ls", str(empty), "--json"],
-            ["train", "--algo", "nope"], ["resume", str(empty / "missing")], ["bench", "--steps", "0"]]
+    return [
+        ["--help"],
+        ["--version"],
+        ["train", "--help"],
+        ["ls", str(empty)],
+        ["ls", str(empty), "--json"],
+        ["train", "--algo", "nope"],
+        ["resume", str(empty / "missing")],
+        ["bench", "--steps", "0"],
+    ]
 
 
 def run(tree: Path, argv: list[str], cwd: Path) -> float:
     env = {**os.environ, "PYTHONPATH": str(tree)}
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "redq_cli", *argv], env=env, cwd=cwd, capture_output=True, timeout=300)
+    subprocess.run(
+        [sys.executable, "-m", "redq_cli", *argv],
+        env=env,
+        cwd=cwd,
+        capture_output=True,
+        timeout=300,
+    )
     return time.perf_counter() - start
 
 
 def imports_torch(tree: Path, argv: list[str], cwd: Path) -> bool:
-    proc = subprocess.run([sys.executable, "-c", PROBE, *argv], env={**os.environ, "PYTHONPATH": str(tree)}, cwd=cwd,
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", PROBE, *argv],
+        env={**os.environ, "PYTHONPATH": str(tree)},
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     return proc.stderr.strip().splitlines()[-1:] == ["True"]
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--baseline-src", type=Path, required=True, help="an older checkout (a folder holding redq_cli/)")
+    p.add_argument(
+        "--baseline-src",
+        type=Path,
+        required=True,
+        help="an older checkout (a folder holding redq_cli/)",
+    )
     p.add_argument("--rounds", type=int, default=5)
     args = p.parse_args(argv)
     trees = {"baseline": args.baseline_src.resolve(), "this tree": ROOT}
@@ -52,13 +77,21 @@ def main(argv=None) -> int:
         print("| command | baseline | this tree |\n| --- | --- | --- |")
         for cmd in commands(cwd / "empty"):
             best = {name: float("inf") for name in trees}
-            for _ in range(args.rounds):  # interleaved, so a busy moment of the machine hits both trees
+            for _ in range(
+                args.rounds
+            ):  # interleaved, so a busy moment of the machine hits both trees
                 for name, tree in trees.items():
                     best[name] = min(best[name], run(tree, cmd, cwd))
-            torch = {name: "torch" if imports_torch(tree, cmd, cwd) else "no torch" for name, tree in trees.items()}
+            torch = {
+                name: "torch" if imports_torch(tree, cmd, cwd) else "no torch"
+                for name, tree in trees.items()
+            }
             shown = " ".join(cmd).replace(str(cwd), "$TMP")
-            print(f"| `redq {shown}` | {best['baseline']:.2f} s ({torch['baseline']}) | "
-                  f"{best['this tree']:.2f} s ({torch['this tree']}) |", flush=True)
+            print(
+                f"| `redq {shown}` | {best['baseline']:.2f} s ({torch['baseline']}) | "
+                f"{best['this tree']:.2f} s ({torch['this tree']}) |",
+                flush=True,
+            )
     return 0
 
 

@@ -29,16 +29,37 @@ README = ["train", "lunar", "--algo", "sac", "--steps", "10000", "--start-steps"
 
 
 def redq(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "redq_cli", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=3600)
+    return subprocess.run(
+        [sys.executable, "-m", "redq_cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=3600,
+    )
 
 
 def start_load(count: int, folder: Path) -> list[subprocess.Popen]:
     """`count` SAC runs on their defaults, each past its 5,000-step warm-up before this returns."""
-    procs = [subprocess.Popen([sys.executable, "-m", "redq_cli", "train", "lunar", "--algo", "sac",
-                               "--quiet", "--runs-dir", str(folder / f"load{i}")],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-              for i in range(count)]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "redq_cli",
+                "train",
+                "lunar",
+                "--algo",
+                "sac",
+                "--quiet",
+                "--runs-dir",
+                str(folder / f"load{i}"),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+        for i in range(count)
+    ]
     if procs:
         time.sleep(45)  # past the random warm-up: the load trains as a run does
     return procs
@@ -51,8 +72,19 @@ def stop_load(procs: list[subprocess.Popen]) -> None:
 
 
 def bench_rate(threads: int, steps: int, cwd: Path) -> float:
-    ran = redq("bench", "lunar", "--algo", "sac", "--steps", str(steps), "--threads", str(threads),
-               "--no-rss-1m", "--json", cwd=cwd)
+    ran = redq(
+        "bench",
+        "lunar",
+        "--algo",
+        "sac",
+        "--steps",
+        str(steps),
+        "--threads",
+        str(threads),
+        "--no-rss-1m",
+        "--json",
+        cwd=cwd,
+    )
     if ran.returncode != 0:
         raise SystemExit(f"redq bench failed: {ran.stderr[-400:]}")
     return json.loads(ran.stdout)["env_steps_per_s"]
@@ -64,18 +96,26 @@ def readme_run(folder: Path) -> dict:
     wall = time.perf_counter() - start
     if ran.returncode != 0:
         raise SystemExit(f"the README's command failed: {ran.stderr[-400:]}")
-    estimate = next((line for line in ran.stdout.splitlines() if line.startswith("expected:")), None)
+    estimate = next(
+        (line for line in ran.stdout.splitlines() if line.startswith("expected:")), None
+    )
     run = next(p for p in folder.iterdir() if p.is_dir())
     status = json.loads((run / "status.json").read_text())
-    return {"wall_s": round(wall, 1), "train_time_s": status["train_time_s"], "estimate": estimate,
-            "threads_auto": status["sessions"][-1].get("threads_auto")}
+    return {
+        "wall_s": round(wall, 1),
+        "train_time_s": status["train_time_s"],
+        "estimate": estimate,
+        "threads_auto": status["sessions"][-1].get("threads_auto"),
+    }
 
 
 def main() -> None:
     p = common.make_parser(__doc__)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--steps", type=int, default=300, help="timed steps of each redq bench")
-    p.add_argument("--load", type=int, action="append", help="competing runs (repeatable) [default: 0 and 2]")
+    p.add_argument(
+        "--load", type=int, action="append", help="competing runs (repeatable) [default: 0 and 2]"
+    )
     p.add_argument("--readme", action="store_true", help="also time the README's first command")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args()
@@ -84,18 +124,27 @@ def main() -> None:
     results: dict = {"machine": common.machine_info(), "loads": {}}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        cache = tmp / "cache"  # a cold rate cache: the README run times its own rate, as a new user's does
+        cache = (
+            tmp / "cache"
+        )  # a cold rate cache: the README run times its own rate, as a new user's does
         os.environ["REDQ_CACHE_DIR"] = str(cache)
         for load in args.load or [0, 2]:
             procs = start_load(load, tmp / f"load-{load}")
             try:
                 rates: dict[int, list[float]] = {c: [] for c in counts}
                 for r in range(args.rounds):
-                    for c in counts[r % len(counts):] + counts[:r % len(counts)]:  # rotating order
+                    for c in (
+                        counts[r % len(counts) :] + counts[: r % len(counts)]
+                    ):  # rotating order
                         rates[c].append(bench_rate(c, args.steps, tmp))
-                        print(f"load {load} round {r} threads {c}: {rates[c][-1]:.1f} env steps/s", flush=True)
-                entry = {"bench_env_steps_per_s": {str(c): v for c, v in rates.items()},
-                         "median": {str(c): statistics.median(v) for c, v in rates.items()}}
+                        print(
+                            f"load {load} round {r} threads {c}: {rates[c][-1]:.1f} env steps/s",
+                            flush=True,
+                        )
+                entry = {
+                    "bench_env_steps_per_s": {str(c): v for c, v in rates.items()},
+                    "median": {str(c): statistics.median(v) for c, v in rates.items()},
+                }
                 if args.readme:
                     folder = tmp / f"readme-{load}"
                     folder.mkdir()

@@ -33,20 +33,34 @@ from typing import TYPE_CHECKING, Any, Iterable, Optional, Union
 import numpy as np
 
 from redq_cli.algo.config import ConfigError, RunConfig
-from redq_cli.algo.options_to_config import config_from_options
-from redq_cli.checks import conforms, described, is_integer, is_step_text
-from redq_cli.analysis.listing import RunRecord
-from redq_cli.errors import RunError
 from redq_cli.algo.envs import check_env_runs
-from redq_cli.analysis.listing import load_runs as read_runs
+from redq_cli.algo.options_to_config import config_from_options
 from redq_cli.analysis.curves import curve_smoothing, run_series
+from redq_cli.analysis.listing import RunRecord
+from redq_cli.analysis.listing import load_runs as read_runs
+from redq_cli.checks import conforms, described, is_integer, is_step_text
+from redq_cli.errors import RunError
 
 if TYPE_CHECKING:
     from redq_cli.analysis.evaluation import EvalReport
     from redq_cli.analysis.policy import Policy
 
-__all__ = ["ConfigError", "RunError", "TrainedRun", "RunCurve", "Policy", "EvalReport", "RunRecord", "train_config",
-           "train", "load_policy", "evaluate", "load_runs", "load_curves"]
+__all__ = [
+    "ConfigError",
+    "RunError",
+    "TrainedRun",
+    "RunCurve",
+    "Policy",
+    "EvalReport",
+    "RunRecord",
+    "train_config",
+    "train",
+    "load_policy",
+    "evaluate",
+    "load_runs",
+    "load_curves",
+]
+
 
 @dataclass(frozen=True)
 class TrainedRun:
@@ -56,10 +70,14 @@ class TrainedRun:
     config: RunConfig
     step: int  # environment steps done (less than config.steps when interrupted)
     episodes: int
-    last100: Optional[float]  # mean return of the last 100 training episodes (None before the first)
+    last100: Optional[
+        float
+    ]  # mean return of the last 100 training episodes (None before the first)
     best_eval: Optional[float]  # best periodic evaluation mean (None without evaluations)
     train_hours: float  # training time, excluding any time the run was stopped
-    interrupted: bool  # True when Ctrl-C or a signal stopped it early (resume with `redq resume RUN`)
+    interrupted: (
+        bool  # True when Ctrl-C or a signal stopped it early (resume with `redq resume RUN`)
+    )
 
 
 RunLike = Union[str, "os.PathLike[str]", TrainedRun]
@@ -94,11 +112,17 @@ def checked_arguments(fn):
         except TypeError as exc:
             raise ConfigError(f"{fn.__name__}(): {exc}") from None
         for name, value in bound.arguments.items():
-            if signature.parameters[name].kind is inspect.Parameter.VAR_KEYWORD or name in OWN_CHECKS:
+            if (
+                signature.parameters[name].kind is inspect.Parameter.VAR_KEYWORD
+                or name in OWN_CHECKS
+            ):
                 continue
             if not conforms(value, hints[name]):
-                raise ConfigError(f"{fn.__name__}(): {name} must be {described(hints[name])}, got {value!r}")
+                raise ConfigError(
+                    f"{fn.__name__}(): {name} must be {described(hints[name])}, got {value!r}"
+                )
         return fn(*args, **kwargs)
+
     return call
 
 
@@ -106,9 +130,13 @@ OWN_CHECKS = ("checkpoint",)
 
 
 @checked_arguments
-def train_config(env: str = "lunar", algo: str = "redq", *,
-                 env_kwargs: Optional[Union[dict[str, Any], list[str]]] = None,
-                 **options: Any) -> RunConfig:
+def train_config(
+    env: str = "lunar",
+    algo: str = "redq",
+    *,
+    env_kwargs: Optional[Union[dict[str, Any], list[str]]] = None,
+    **options: Any,
+) -> RunConfig:
     """The validated RunConfig `redq train ENV --algo ALGO` builds from the same options; nothing is trained.
 
     `options` are RunConfig fields under their own names (steps, seed, n_critics, utd, alpha, lr, ...;
@@ -126,9 +154,18 @@ def train_config(env: str = "lunar", algo: str = "redq", *,
 
 
 @checked_arguments
-def train(env: str = "lunar", algo: str = "redq", *, steps: Optional[int] = None, seed: int = 0,
-          runs_dir: Union[str, "os.PathLike[str]"] = "runs", name: Optional[str] = None, quiet: bool = True,
-          env_kwargs: Optional[Union[dict[str, Any], list[str]]] = None, **options: Any) -> TrainedRun:
+def train(
+    env: str = "lunar",
+    algo: str = "redq",
+    *,
+    steps: Optional[int] = None,
+    seed: int = 0,
+    runs_dir: Union[str, "os.PathLike[str]"] = "runs",
+    name: Optional[str] = None,
+    quiet: bool = True,
+    env_kwargs: Optional[Union[dict[str, Any], list[str]]] = None,
+    **options: Any,
+) -> TrainedRun:
     """Train a new run, as `redq train` does, into runs_dir/<name> (default `<expid>-<Env>-s<seed>`).
 
     Options are those of `train_config`. An existing folder is never reused: a -1, -2, ... suffix is
@@ -141,13 +178,22 @@ def train(env: str = "lunar", algo: str = "redq", *, steps: Optional[int] = None
     from redq_cli.train.session import start_run
 
     result = start_run(cfg, Path(runs_dir), name, quiet=quiet, out=print if not quiet else _silent)
-    return TrainedRun(run_dir=result.run_dir, config=cfg, step=result.step, episodes=result.episodes,
-                      last100=result.last100, best_eval=result.best_eval, train_hours=result.train_time_s / 3600,
-                      interrupted=result.interrupted)
+    return TrainedRun(
+        run_dir=result.run_dir,
+        config=cfg,
+        step=result.step,
+        episodes=result.episodes,
+        last100=result.last100,
+        best_eval=result.best_eval,
+        train_hours=result.train_time_s / 3600,
+        interrupted=result.interrupted,
+    )
 
 
 @checked_arguments
-def load_policy(run: RunLike, checkpoint: Union[str, int] = "latest", *, device: str = "cpu") -> "Policy":
+def load_policy(
+    run: RunLike, checkpoint: Union[str, int] = "latest", *, device: str = "cpu"
+) -> "Policy":
     """A run's saved policy, as `redq eval`, `render` and `watch` load it (analysis/policy.py).
 
     checkpoint: "latest" (falls back, with a warning on stderr, to the previous complete checkpoint when
@@ -164,9 +210,16 @@ def load_policy(run: RunLike, checkpoint: Union[str, int] = "latest", *, device:
 
 
 @checked_arguments
-def evaluate(run: RunLike, checkpoint: Union[str, int] = "latest", episodes: int = 20, seed: Optional[int] = None,
-             stochastic: bool = False, bias: bool = False, max_steps: Optional[int] = None,
-             record: bool = False) -> "EvalReport":
+def evaluate(
+    run: RunLike,
+    checkpoint: Union[str, int] = "latest",
+    episodes: int = 20,
+    seed: Optional[int] = None,
+    stochastic: bool = False,
+    bias: bool = False,
+    max_steps: Optional[int] = None,
+    record: bool = False,
+) -> "EvalReport":
     """Score a run's saved policy over seeded episodes: the function `redq eval` runs.
 
     Episode i resets with seed 10_000_000 + 1000 * seed + i (seed: the run's own by default, so the
@@ -180,7 +233,9 @@ def evaluate(run: RunLike, checkpoint: Union[str, int] = "latest", episodes: int
     from redq_cli.analysis.evaluation import append_result, evaluate_run, results_file, results_line
 
     run_dir = _run_dir(run)
-    report = evaluate_run(run_dir, _checkpoint(checkpoint), episodes, seed, stochastic, bias, max_steps)
+    report = evaluate_run(
+        run_dir, _checkpoint(checkpoint), episodes, seed, stochastic, bias, max_steps
+    )
     if record:
         folder, name = results_file(run_dir, note=_silent)
         append_result(folder, results_line(report), name)
@@ -188,8 +243,11 @@ def evaluate(run: RunLike, checkpoint: Union[str, int] = "latest", episodes: int
 
 
 @checked_arguments
-def load_runs(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.PathLike[str]"]]] = "runs",
-              *, keep_damaged: bool = False) -> list[RunRecord]:
+def load_runs(
+    paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.PathLike[str]"]]] = "runs",
+    *,
+    keep_damaged: bool = False,
+) -> list[RunRecord]:
     """Every run under one folder or several (run folders or folders of runs, sweeps included), as records.
 
     The reader `redq ls` and `redq plot` use: each RunRecord has `.config` and `.status` (dicts),
@@ -201,8 +259,12 @@ def load_runs(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.Path
 
 
 @checked_arguments
-def load_curves(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.PathLike[str]"]]] = "runs",
-                metric: str = "train", x_axis: str = "steps", smooth: Optional[int] = None) -> list[RunCurve]:
+def load_curves(
+    paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.PathLike[str]"]]] = "runs",
+    metric: str = "train",
+    x_axis: str = "steps",
+    smooth: Optional[int] = None,
+) -> list[RunCurve]:
     """Each run's learning curve as `redq plot` draws it (before averaging over seeds).
 
     metric "train" (training episode returns, trailing mean over `smooth` episodes, default 100) or "eval"
@@ -234,6 +296,7 @@ def __getattr__(name: str) -> Any:
 
 # ---------------------------------------------------------------------------- argument helpers
 
+
 def _silent(*_args: Any, **_kwargs: Any) -> None:
     """`out` for a quiet session: the API returns what the command would print."""
 
@@ -250,16 +313,22 @@ def _checkpoint(checkpoint: Union[str, int]) -> str:
     """'latest', 'best' or a step number (int or digits) as the checkpoint store takes it."""
     if is_integer(checkpoint) and checkpoint >= 0:
         return str(checkpoint)
-    if isinstance(checkpoint, str) and (checkpoint in ("latest", "best") or is_step_text(checkpoint)):
+    if isinstance(checkpoint, str) and (
+        checkpoint in ("latest", "best") or is_step_text(checkpoint)
+    ):
         return checkpoint
     raise ConfigError(f"checkpoint must be 'latest', 'best' or a step number, got {checkpoint!r}")
 
 
-def _paths(paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.PathLike[str]"]]]) -> list[Path]:
+def _paths(
+    paths: Union[str, "os.PathLike[str]", Iterable[Union[str, "os.PathLike[str]"]]],
+) -> list[Path]:
     if isinstance(paths, (str, os.PathLike)):
         return [Path(paths)]
     paths = list(paths)
     bad = [p for p in paths if not isinstance(p, (str, os.PathLike))]
     if bad:
-        raise ConfigError(f"paths must be run folders or folders of runs (str or Path), got {bad[0]!r}")
+        raise ConfigError(
+            f"paths must be run folders or folders of runs (str or Path), got {bad[0]!r}"
+        )
     return [Path(p) for p in paths]

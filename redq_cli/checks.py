@@ -24,8 +24,10 @@ from typing import Any, Callable, Optional, Union
 
 # Digits of an integer written as text: ASCII only, at most 30 of them (no counter of ours needs more).
 INT_TEXT_RE = re.compile(r"[+-]?[0-9]{1,30}")
-FLOAT_TEXT_RE = re.compile(r"[+-]?(?:(?:[0-9]{1,40}\.?[0-9]{0,40}|\.[0-9]{1,40})(?:[eE][+-]?[0-9]{1,4})?|inf|infinity|nan)",
-                           re.IGNORECASE)
+FLOAT_TEXT_RE = re.compile(
+    r"[+-]?(?:(?:[0-9]{1,40}\.?[0-9]{0,40}|\.[0-9]{1,40})(?:[eE][+-]?[0-9]{1,4})?|inf|infinity|nan)",
+    re.IGNORECASE,
+)
 STEP_TEXT_RE = re.compile(r"[0-9]{1,19}")
 
 
@@ -68,7 +70,9 @@ def need_int(value: Any, name: str, minimum: Optional[int] = 0) -> int:
     return value
 
 
-def need_float(value: Any, name: str, minimum: Optional[float] = None, finite: bool = True) -> float:
+def need_float(
+    value: Any, name: str, minimum: Optional[float] = None, finite: bool = True
+) -> float:
     need(is_number(value), f"{name} must be a number, got {value!r}")
     need(not finite or math.isfinite(value), f"{name} must be finite, got {value!r}")
     need(minimum is None or value >= minimum, f"{name} must be >= {minimum}, got {value}")
@@ -147,10 +151,21 @@ def of_type(value: Any, hint: Any) -> tuple[bool, Any]:
         ok = SCALARS[hint][0](value)
         return ok, float(value) if ok and hint is float else value
     if origin is tuple:  # tuple[int, ...] or tuple[float, float]; JSON stores it as a list
-        kinds = [args[0]] * len(value) if len(args) == 2 and args[1] is Ellipsis and isinstance(
-            value, (list, tuple)) else list(args)
-        held = [of_type(v, kind) for v, kind in zip(value, kinds)] if isinstance(value, (list, tuple)) else []
-        ok = isinstance(value, (list, tuple)) and len(kinds) == len(value) and all(k for k, _ in held)
+        kinds = (
+            [args[0]] * len(value)
+            if len(args) == 2 and args[1] is Ellipsis and isinstance(value, (list, tuple))
+            else list(args)
+        )
+        held = (
+            [of_type(v, kind) for v, kind in zip(value, kinds)]
+            if isinstance(value, (list, tuple))
+            else []
+        )
+        ok = (
+            isinstance(value, (list, tuple))
+            and len(kinds) == len(value)
+            and all(k for k, _ in held)
+        )
         return ok, tuple(v for _, v in held) if ok else value
     if origin is dict or hint is dict:
         return isinstance(value, dict) and all(isinstance(k, str) for k in value), value
@@ -180,7 +195,11 @@ def type_name(hint: Any) -> str:
     if origin is Union:
         return " or ".join(type_name(a) for a in args if a is not type(None))
     if origin is tuple:
-        return "a list of integers" if args[-1] is Ellipsis and args[0] is int else f"a list of {len(args)} numbers"
+        return (
+            "a list of integers"
+            if args[-1] is Ellipsis and args[0] is int
+            else f"a list of {len(args)} numbers"
+        )
     return SCALARS[hint][1] if hint in SCALARS else "an object"
 
 
@@ -195,5 +214,8 @@ def described(hint: Any) -> str:
     if hint in SCALARS:
         return SCALARS[hint][1]
     origin = typing.get_origin(hint) or hint
-    return {os.PathLike: "a path", IterableABC: "a list of paths", dict: "a dict with string keys"}.get(
-        origin, getattr(origin, "__name__", str(hint)))
+    return {
+        os.PathLike: "a path",
+        IterableABC: "a list of paths",
+        dict: "a dict with string keys",
+    }.get(origin, getattr(origin, "__name__", str(hint)))

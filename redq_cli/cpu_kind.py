@@ -26,9 +26,12 @@ def read_cpuinfo(text: str) -> dict[str, Any]:
         key, _, value = line.partition(":")
         fields.setdefault(key.strip(), value.strip())
     flags = set(fields.get("flags", "").split())
-    return {"vendor": fields.get("vendor_id", ""), "family": fields.get("cpu family", ""),
-            "model_name": fields.get("model name", ""),
-            "flags": [flag for flag in KIND_FLAGS if flag in flags]}
+    return {
+        "vendor": fields.get("vendor_id", ""),
+        "family": fields.get("cpu family", ""),
+        "model_name": fields.get("model name", ""),
+        "flags": [flag for flag in KIND_FLAGS if flag in flags],
+    }
 
 
 def cpu_kind() -> dict[str, Any]:
@@ -37,8 +40,12 @@ def cpu_kind() -> dict[str, Any]:
         with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
             kind = read_cpuinfo(fh.read())
     except OSError:
-        kind = {"vendor": "", "family": "", "model_name": platform.processor() or platform.machine(),
-                "flags": []}
+        kind = {
+            "vendor": "",
+            "family": "",
+            "model_name": platform.processor() or platform.machine(),
+            "flags": [],
+        }
     return {**kind, "label": kind_label(kind)}
 
 

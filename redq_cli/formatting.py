@@ -61,7 +61,7 @@ def shorten_middle(text: str, width: int) -> str:
     if width <= 1:
         return text[:width]
     tail = (width - 1) // 2
-    return text[:width - 1 - tail] + "…" + (text[-tail:] if tail else "")
+    return text[: width - 1 - tail] + "…" + (text[-tail:] if tail else "")
 
 
 def pack_fields(fields: list[str], width: int, sep: str, indent: str = "") -> list[str]:

@@ -10,8 +10,8 @@ and `--episodes 10**12` built a list of 10**12 seeds. Nothing here imports torch
 
 from __future__ import annotations
 
-import math
 import functools
+import math
 from typing import Any, Callable, Optional
 
 from redq_cli.errors import ConfigError
@@ -49,8 +49,13 @@ def check_number(flag: str, value: Any) -> Any:
         raise ConfigError(f"{flag} is too large in size ({_shown(value)}; at most {MAX_MAGNITUDE})")
     too_low, too_high = low is not None and value < low, high is not None and value > high
     if too_low or too_high or (isinstance(value, int) and abs(value) > MAX_MAGNITUDE):
-        allowed = (f"in {_shown(low)}..{_shown(high)}" if low is not None and high is not None
-                   else f"at least {_shown(low)}" if low is not None else f"at most {_shown(high)}")
+        allowed = (
+            f"in {_shown(low)}..{_shown(high)}"
+            if low is not None and high is not None
+            else f"at least {_shown(low)}"
+            if low is not None
+            else f"at most {_shown(high)}"
+        )
         raise ConfigError(f"{flag} must be {allowed}, got {_shown(value)}")
     return value
 
@@ -65,6 +70,7 @@ def _shown(value: Any) -> str:
 def numbers_checked(callback: Callable, flags: dict[str, str]) -> Callable:
     """`callback` (a command's function, called with its parsed options by name) that first checks
     every number it is given (`check_number`, under the flag `flags` names for each parameter)."""
+
     @functools.wraps(callback)
     def checked(*args: Any, **kwargs: Any) -> Any:
         for name, value in kwargs.items():
@@ -74,4 +80,5 @@ def numbers_checked(callback: Callable, flags: dict[str, str]) -> Callable:
                 if isinstance(one, (int, float)):
                     check_number(flags[name], one)
         return callback(*args, **kwargs)
+
     return checked

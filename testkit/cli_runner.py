@@ -17,7 +17,17 @@ from typing import NamedTuple
 import numpy as np
 
 # Small, fast settings shared by CLI tests: Pendulum-v1 (200-step episodes), tiny networks.
-TINY = ["--start-steps", "256", "--batch-size", "64", "--hidden", "32,32", "--threads", "1", "--quiet"]
+TINY = [
+    "--start-steps",
+    "256",
+    "--batch-size",
+    "64",
+    "--hidden",
+    "32,32",
+    "--threads",
+    "1",
+    "--quiet",
+]
 
 # The signals a training session takes over while it trains (train/session.py).
 _HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -74,15 +84,20 @@ def redq(*args, check: bool = False, env: dict | None = None) -> Ran:
 
     argv = [str(a) for a in args]
     out, err = io.StringIO(), io.StringIO()
-    with _process_state_kept(["redq", *argv], env), contextlib.redirect_stdout(out), \
-            contextlib.redirect_stderr(err):
+    with (
+        _process_state_kept(["redq", *argv], env),
+        contextlib.redirect_stdout(out),
+        contextlib.redirect_stderr(err),
+    ):
         try:
             code = main(argv)
         except SystemExit as exc:  # as the console script would end
             code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     ran = Ran(code, out.getvalue(), err.getvalue())
     if check and code != 0:
-        raise AssertionError(f"redq {' '.join(argv)} exited {code}\nstdout:\n{ran.stdout}\nstderr:\n{ran.stderr}")
+        raise AssertionError(
+            f"redq {' '.join(argv)} exited {code}\nstdout:\n{ran.stdout}\nstderr:\n{ran.stderr}"
+        )
     return ran
 
 

@@ -84,8 +84,9 @@ def child(script: str, *args, wait: bool = True):
     inherited)."""
     argv = [sys.executable, "-c", script, *[str(a) for a in args]]
     if not wait:
-        return subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
+        return subprocess.Popen(
+            argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
     return subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=300)
 
 
@@ -97,18 +98,41 @@ def until(condition, seconds: float = 240.0) -> None:
         time.sleep(0.05)
 
 
-def two_saves_at_once(ledger: Path, first: list, second: list,
-                      flags: Path) -> list[tuple[int, str]]:
+def two_saves_at_once(
+    ledger: Path, first: list, second: list, flags: Path
+) -> list[tuple[int, str]]:
     """`redq records save FIRST` paused right after it reads the shared ledger; `SECOND` started
     then, and the first let go once the second has finished or reached the lock on the ledger's
     folder: (exit, output) of each. Without that lock the second saves wholly inside the first's
     read-modify-write of the ledger (the flock of any other file, torch's own, is no signal)."""
     paused, at_lock, go = flags / "first-paused", flags / "second-at-lock", flags / "go"
-    one = child(PAUSE_AT, "open", ledger, paused, go, "records", "save", *first, "--ledger", ledger,
-                wait=False)
+    one = child(
+        PAUSE_AT,
+        "open",
+        ledger,
+        paused,
+        go,
+        "records",
+        "save",
+        *first,
+        "--ledger",
+        ledger,
+        wait=False,
+    )
     until(lambda: paused.exists() or one.poll() is not None)
-    two = child(PAUSE_AT, "flock", ledger.parent, at_lock, go, "records", "save", *second,
-                "--ledger", ledger, wait=False)
+    two = child(
+        PAUSE_AT,
+        "flock",
+        ledger.parent,
+        at_lock,
+        go,
+        "records",
+        "save",
+        *second,
+        "--ledger",
+        ledger,
+        wait=False,
+    )
     until(lambda: at_lock.exists() or two.poll() is not None)
     go.write_text("")
     outputs = [proc.communicate(timeout=300) for proc in (one, two)]

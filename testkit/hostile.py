@@ -14,8 +14,27 @@ from testkit.cli_runner import TINY, copy_run, redq
 
 # A 300-step SAC run on Pendulum: checkpoints at 100, 200 and 300, and at 150 where its first eval was the
 # best so far (evals at 150 and 300; updates start at 256; one 200-step episode finished).
-RUN_ARGS = ["train", "Pendulum-v1", "--algo", "sac", "--steps", "300", "--save-every", "100", "--keep", "5",
-            "--eval-every", "150", "--eval-episodes", "1", "--seed", "3", "--name", "run", *TINY]
+RUN_ARGS = [
+    "train",
+    "Pendulum-v1",
+    "--algo",
+    "sac",
+    "--steps",
+    "300",
+    "--save-every",
+    "100",
+    "--keep",
+    "5",
+    "--eval-every",
+    "150",
+    "--eval-episodes",
+    "1",
+    "--seed",
+    "3",
+    "--name",
+    "run",
+    *TINY,
+]
 
 
 def make_small_run(base: Path) -> Path:
@@ -32,7 +51,9 @@ def lab(template: Path, where: Path) -> tuple[Path, Path]:
     for name in ("meta.json", "state.pt", "episode.npz"):  # a complete foreign checkpoint
         shutil.copy(latest / name, outside / "ckpt" / "step-0000000100" / name)
     segment = sorted((template / "checkpoints" / "buffer").iterdir())[0]
-    shutil.copy(segment, outside / segment.name)  # a foreign replay-buffer segment with a valid name
+    shutil.copy(
+        segment, outside / segment.name
+    )  # a foreign replay-buffer segment with a valid name
     (outside / "notes.txt").write_text("a file of the user's that must stay as it is\n")
     return run, outside
 
@@ -54,8 +75,21 @@ def snapshot(folder: Path) -> dict[str, str]:
 
 
 _WATCHED: list[tuple[str, list[str]]] = []  # (folder, touches) while a `watching` block is open
-_PATH_EVENTS = {"open", "os.listdir", "os.scandir", "os.remove", "os.rename", "os.rmdir", "os.mkdir",
-                "os.symlink", "os.link", "shutil.rmtree", "shutil.copyfile", "os.chmod", "os.truncate"}
+_PATH_EVENTS = {
+    "open",
+    "os.listdir",
+    "os.scandir",
+    "os.remove",
+    "os.rename",
+    "os.rmdir",
+    "os.mkdir",
+    "os.symlink",
+    "os.link",
+    "shutil.rmtree",
+    "shutil.copyfile",
+    "os.chmod",
+    "os.truncate",
+}
 
 
 def _audit(event: str, args: tuple) -> None:
@@ -63,13 +97,21 @@ def _audit(event: str, args: tuple) -> None:
         return
     # An open with O_NOFOLLOW (open_regular(follow=False)) does not follow a link in the last component:
     # only the folders above it are resolved, or refusing a link would count as reaching its target.
-    nofollow = event == "open" and len(args) > 2 and isinstance(args[2], int) and bool(args[2] & os.O_NOFOLLOW)
+    nofollow = (
+        event == "open"
+        and len(args) > 2
+        and isinstance(args[2], int)
+        and bool(args[2] & os.O_NOFOLLOW)
+    )
     for arg in args[:2]:
         if isinstance(arg, (str, bytes, os.PathLike)):
             try:
                 name = os.fsdecode(arg)
-                path = (os.path.join(os.path.realpath(os.path.dirname(name)), os.path.basename(name)) if nofollow
-                        else os.path.realpath(name))
+                path = (
+                    os.path.join(os.path.realpath(os.path.dirname(name)), os.path.basename(name))
+                    if nofollow
+                    else os.path.realpath(name)
+                )
             except (TypeError, ValueError):
                 continue
             for folder, touches in _WATCHED:

@@ -56,9 +56,20 @@ class PlainPolicy(nn.Module):
 class ReferenceREDQ:
     """N separate critics, N separate Adams, Python loops everywhere."""
 
-    def __init__(self, obs_dim: int, act_dim: int, n_critics: int = 10, m_subset: int = 2,
-                 hidden=(256, 256), lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005,
-                 alpha=None, seed: int = 0, device: str = "cpu") -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        n_critics: int = 10,
+        m_subset: int = 2,
+        hidden=(256, 256),
+        lr: float = 3e-4,
+        gamma: float = 0.99,
+        tau: float = 0.005,
+        alpha=None,
+        seed: int = 0,
+        device: str = "cpu",
+    ) -> None:
         self.n, self.m, self.gamma, self.polyak = n_critics, m_subset, gamma, 1.0 - tau
         self.device = torch.device(device)
         self.index_rng = np.random.default_rng(seed)
@@ -87,7 +98,13 @@ class ReferenceREDQ:
 
     def update(self, batches) -> None:
         for g, batch in enumerate(batches):
-            obs, act, rew, next_obs, done = batch.obs, batch.act, batch.rew, batch.next_obs, batch.terminated
+            obs, act, rew, next_obs, done = (
+                batch.obs,
+                batch.act,
+                batch.rew,
+                batch.next_obs,
+                batch.terminated,
+            )
             rew, done = rew.unsqueeze(1), done.unsqueeze(1)
             # target over a random subset of M of the N target critics
             chosen = self.index_rng.choice(self.n, self.m, replace=False)
@@ -97,7 +114,9 @@ class ReferenceREDQ:
                 for i in chosen:
                     next_q_list.append(self.targets[i](torch.cat([next_obs, next_action], 1)))
                 next_q = torch.cat(next_q_list, 1).min(dim=1, keepdim=True)[0]
-                y = rew + self.gamma * (1 - done) * (next_q - self.alpha * next_log_prob.unsqueeze(1))
+                y = rew + self.gamma * (1 - done) * (
+                    next_q - self.alpha * next_log_prob.unsqueeze(1)
+                )
             q_list = []
             for i in range(self.n):
                 q_list.append(self.critics[i](torch.cat([obs, act], 1)))
@@ -110,7 +129,9 @@ class ReferenceREDQ:
                 opt.step()
             with torch.no_grad():
                 for i in range(self.n):
-                    for p_targ, p in zip(self.targets[i].parameters(), self.critics[i].parameters()):
+                    for p_targ, p in zip(
+                        self.targets[i].parameters(), self.critics[i].parameters()
+                    ):
                         p_targ.data.mul_(self.polyak)
                         p_targ.data.add_((1 - self.polyak) * p.data)
             self.last_logs["critic_loss"] = critic_loss.item()
@@ -119,7 +140,9 @@ class ReferenceREDQ:
                 for critic in self.critics:
                     critic.requires_grad_(False)
                 action, log_prob = self.policy(obs)
-                q_pi = torch.cat([critic(torch.cat([obs, action], 1)) for critic in self.critics], 1)
+                q_pi = torch.cat(
+                    [critic(torch.cat([obs, action], 1)) for critic in self.critics], 1
+                )
                 policy_loss = (self.alpha * log_prob - q_pi.mean(dim=1)).mean()
                 self.policy_opt.zero_grad()
                 policy_loss.backward()
@@ -127,7 +150,9 @@ class ReferenceREDQ:
                 for critic in self.critics:
                     critic.requires_grad_(True)
                 if self.auto_alpha:
-                    alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
+                    alpha_loss = -(
+                        self.log_alpha * (log_prob.detach() + self.target_entropy)
+                    ).mean()
                     self.alpha_opt.zero_grad()
                     alpha_loss.backward()
                     self.alpha_opt.step()

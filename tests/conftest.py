@@ -19,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from testkit.cli_runner import TINY, Ran, copy_run, redq  # noqa: F401 (the tests import them from here)
 
+
 def read_rows(path: Path, drop=("time_s",)) -> list[dict[str, str]]:
     """CSV rows without wall-clock columns (for exactness comparisons)."""
     with open(path, newline="") as fh:
@@ -44,11 +45,17 @@ def assert_same_weights(a: dict, b: dict) -> None:
     import torch
 
     assert a.keys() == b.keys()
-    for part in ("policy", "critic_ensemble", "target_ensemble"):  # with batch-renorm statistics and counters
+    for part in (
+        "policy",
+        "critic_ensemble",
+        "target_ensemble",
+    ):  # with batch-renorm statistics and counters
         for key in a.get(part, {}):
             assert torch.equal(a[part][key], b[part][key]), f"{part}.{key} differs"
     assert torch.equal(a["log_alpha"], b["log_alpha"])
-    assert torch.equal(a.get("critic_steps", torch.zeros(())), b.get("critic_steps", torch.zeros(())))
+    assert torch.equal(
+        a.get("critic_steps", torch.zeros(())), b.get("critic_steps", torch.zeros(()))
+    )
     sa, sb = a["critic_optimizer"]["state"], b["critic_optimizer"]["state"]
     assert all(torch.equal(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"]) for k in sa)
 
@@ -76,4 +83,6 @@ def small_run(tmp_path_factory):
     run = make_small_run(tmp_path_factory.mktemp("small_run"))
     before = snapshot(run)
     yield run
-    assert snapshot(run) == before, "a test changed the shared small_run; change a copy_run of it instead"
+    assert snapshot(run) == before, (
+        "a test changed the shared small_run; change a copy_run of it instead"
+    )

@@ -30,8 +30,13 @@ def filled_buffer(seed=0, n=300) -> ReplayBuffer:
     rng = np.random.default_rng(seed)
     buf = ReplayBuffer(n, OBS, ACT)
     for _ in range(n):
-        buf.add(rng.standard_normal(OBS), rng.uniform(-1, 1, ACT), rng.standard_normal(),
-                rng.standard_normal(OBS), rng.random() < 0.05)
+        buf.add(
+            rng.standard_normal(OBS),
+            rng.uniform(-1, 1, ACT),
+            rng.standard_normal(),
+            rng.standard_normal(OBS),
+            rng.random() < 0.05,
+        )
     return buf
 
 
@@ -58,15 +63,38 @@ def separate_critics(ensemble: CriticEnsemble) -> list[nn.Sequential]:
     return critics
 
 
-def make_run(root: Path, name: str, returns, *, env_id="LunarLander-v3", algo="sac", alpha=0.05,
-             exp_id=None, seed=0, ep_len=100, hours=1.0, evals=None, status=True) -> Path:
+def make_run(
+    root: Path,
+    name: str,
+    returns,
+    *,
+    env_id="LunarLander-v3",
+    algo="sac",
+    alpha=0.05,
+    exp_id=None,
+    seed=0,
+    ep_len=100,
+    hours=1.0,
+    evals=None,
+    status=True,
+) -> Path:
     """A run folder with known curves: episode i (1-based) ends at step i*ep_len with returns[i-1]."""
     run = root / name
     run.mkdir(parents=True)
     n = len(returns)
     exp_id = exp_id or f"{algo.upper()}_alpha{alpha:g}"
-    (run / "config.json").write_text(json.dumps({"env_id": env_id, "experiment_id": exp_id, "algo": algo,
-                                                 "alpha": alpha, "seed": seed, "steps": n * ep_len}))
+    (run / "config.json").write_text(
+        json.dumps(
+            {
+                "env_id": env_id,
+                "experiment_id": exp_id,
+                "algo": algo,
+                "alpha": alpha,
+                "seed": seed,
+                "steps": n * ep_len,
+            }
+        )
+    )
     with open(run / "episodes.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["step", "episode", "return", "length", "time_s"])
@@ -78,8 +106,16 @@ def make_run(root: Path, name: str, returns, *, env_id="LunarLander-v3", algo="s
         for step, mean in evals or []:
             w.writerow([step, mean, 0.0, 5, hours * 3600 * step / (n * ep_len)])
     if status:
-        (run / "status.json").write_text(json.dumps({"state": "finished", "step": n * ep_len,
-                                                     "steps": n * ep_len, "train_time_s": hours * 3600}))
+        (run / "status.json").write_text(
+            json.dumps(
+                {
+                    "state": "finished",
+                    "step": n * ep_len,
+                    "steps": n * ep_len,
+                    "train_time_s": hours * 3600,
+                }
+            )
+        )
     return run
 
 
@@ -87,6 +123,7 @@ def one_line_error(code: int, err: str) -> None:
     assert code == 2, err
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, err
+
 
 TORCH_FREE = """
 import contextlib, io, json, sys
@@ -99,16 +136,25 @@ print(json.dumps({"code": code, "torch": "torch" in sys.modules, "err": err.getv
 
 # ---------------------------------------------------------------------------- whole updates compared
 
+
 def small_config(preset: str, **overrides) -> RunConfig:
     """A preset at test size: at most 3 critics and 2 critic steps per update, its own M (capped at N)."""
     shape = PRESETS[preset]
     n = min(shape.n_critics, 3)
-    base = dict(n_critics=n, m_subset=min(shape.m_subset, n), utd=min(shape.utd, 2), hidden=(32, 32),
-                batch_size=64, start_steps=64)
+    base = dict(
+        n_critics=n,
+        m_subset=min(shape.m_subset, n),
+        utd=min(shape.utd, 2),
+        hidden=(32, 32),
+        batch_size=64,
+        start_steps=64,
+    )
     return resolve_config(preset, **{**base, **overrides})
 
 
-def updated_agent(cfg: RunConfig, updates: int, update=None, gradients: bool = False, seed: int = 0):
+def updated_agent(
+    cfg: RunConfig, updates: int, update=None, gradients: bool = False, seed: int = 0
+):
     """The agent `cfg` builds from `seed`, after `updates` updates on the minibatches every caller draws alike,
     and after each update: its losses and `snapshot` (and, with `gradients`, every parameter's .grad).
 
@@ -123,9 +169,18 @@ def updated_agent(cfg: RunConfig, updates: int, update=None, gradients: bool = F
         out = step(buf.sample(rng, cfg.utd, cfg.batch_size, torch.device("cpu")))
         record = {**{k: v.detach().clone() for k, v in out.items()}, **snapshot(agent)}
         if gradients:
-            record.update({f"grad.policy.{name}": p.grad.clone() for name, p in agent.policy.named_parameters()})
-            record.update({f"grad.critics.{name}": p.grad.clone()
-                           for name, p in agent.critic_ensemble.named_parameters()})
+            record.update(
+                {
+                    f"grad.policy.{name}": p.grad.clone()
+                    for name, p in agent.policy.named_parameters()
+                }
+            )
+            record.update(
+                {
+                    f"grad.critics.{name}": p.grad.clone()
+                    for name, p in agent.critic_ensemble.named_parameters()
+                }
+            )
         history.append(record)
     return agent, history
 
@@ -139,7 +194,9 @@ def assert_same_history(got: list[dict], expected: list[dict], **tol) -> None:
     for step, (g, e) in enumerate(zip(got, expected)):
         assert g.keys() == e.keys()
         for key in e:
-            torch.testing.assert_close(g[key], e[key], **tol, equal_nan=True, msg=f"update {step}: {key}")
+            torch.testing.assert_close(
+                g[key], e[key], **tol, equal_nan=True, msg=f"update {step}: {key}"
+            )
     first, last = expected[0]["policy.mean.weight"], expected[-1]["policy.mean.weight"]
     assert len(expected) == 1 or not torch.equal(first, last)  # it learned
 
@@ -149,15 +206,26 @@ def snapshot(agent) -> dict[str, torch.Tensor]:
     state = {f"policy.{k}": v.clone() for k, v in agent.policy.state_dict().items()}
     state.update({f"critics.{k}": v.clone() for k, v in agent.critic_ensemble.state_dict().items()})
     if agent.target_ensemble is not None:  # CrossQ has none
-        state.update({f"targets.{k}": v.clone() for k, v in agent.target_ensemble.state_dict().items()})
+        state.update(
+            {f"targets.{k}": v.clone() for k, v in agent.target_ensemble.state_dict().items()}
+        )
     for name in ("critic_optimizer", "policy_optimizer", "alpha_optimizer"):
         optimizer = getattr(agent, name)
-        for i, s in enumerate(optimizer.state_dict()["state"].values() if optimizer is not None else ()):
-            state.update({f"{name}.{i}.{k}": v.clone() for k, v in s.items()})  # alpha's: empty before its first step
-    return {**state, "log_alpha": agent.log_alpha.detach().clone(), "critic_steps": torch.tensor(agent.critic_steps)}
+        for i, s in enumerate(
+            optimizer.state_dict()["state"].values() if optimizer is not None else ()
+        ):
+            state.update(
+                {f"{name}.{i}.{k}": v.clone() for k, v in s.items()}
+            )  # alpha's: empty before its first step
+    return {
+        **state,
+        "log_alpha": agent.log_alpha.detach().clone(),
+        "critic_steps": torch.tensor(agent.critic_steps),
+    }
 
 
 # ---------------------------------------------------------------------------- study records
+
 
 def run_config(run: Path) -> RunConfig:
     return RunConfig.from_json(json.loads((run / "config.json").read_text()))

@@ -16,19 +16,32 @@ import sys
 import textwrap
 
 import pytest
-
 from conftest import ROOT
 
 ANCHOR = "    start_steps: int = setting(5000,"
-DECLARATION = '''\
+DECLARATION = """\
     knob_for_test: float = setting(0.5, resume=FIXED, sweep=AXIS, flags=("--knob-for-test",), panel="Algorithm",
                                    help="A setting added by tests/test_adding_an_option.py.",
                                    axis_help="Comma list of knobs.")
-'''
-TINY_RUN = ["--steps", "30", "--start-steps", "20", "--batch-size", "8", "--hidden", "8", "--eval-every", "0",
-            "--save-every", "0", "--threads", "1"]
+"""
+TINY_RUN = [
+    "--steps",
+    "30",
+    "--start-steps",
+    "20",
+    "--batch-size",
+    "8",
+    "--hidden",
+    "8",
+    "--eval-every",
+    "0",
+    "--save-every",
+    "0",
+    "--threads",
+    "1",
+]
 
-CHILD = textwrap.dedent('''
+CHILD = textwrap.dedent("""
     import contextlib, io, json, sys
     from pathlib import Path
     import redq_cli
@@ -64,13 +77,17 @@ CHILD = textwrap.dedent('''
                            for k, v in zip(tiny[::2], tiny[1::2])})
     report["api"] = [trained.config.knob_for_test, knob(trained.run_dir)]
     print(json.dumps(report))
-''')
+""")
 
 
 @pytest.mark.slow  # copies the package and trains three tiny runs in a child process
-def test_one_declaration_gives_the_flag_the_config_file_key_the_sweep_axis_and_the_api_keyword(tmp_path):
+def test_one_declaration_gives_the_flag_the_config_file_key_the_sweep_axis_and_the_api_keyword(
+    tmp_path,
+):
     copy = tmp_path / "tree"
-    shutil.copytree(ROOT / "redq_cli", copy / "redq_cli", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(
+        ROOT / "redq_cli", copy / "redq_cli", ignore=shutil.ignore_patterns("__pycache__")
+    )
     config_py = copy / "redq_cli" / "algo" / "config.py"
     source = config_py.read_text()
     assert source.count(ANCHOR) == 1
@@ -78,8 +95,14 @@ def test_one_declaration_gives_the_flag_the_config_file_key_the_sweep_axis_and_t
     work = tmp_path / "work"
     work.mkdir()
     env = {**os.environ, "PYTHONPATH": str(copy), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-c", CHILD, str(copy), str(work), json.dumps(TINY_RUN)],
-                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-c", CHILD, str(copy), str(work), json.dumps(TINY_RUN)],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     assert report["help"] and report["config"], report

@@ -13,7 +13,6 @@ import sys
 import time
 
 import pytest
-
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "bench"))
@@ -21,19 +20,26 @@ from attack_results import markdown_table, side_by_side  # noqa: E402
 from forked import Forked  # noqa: E402
 
 
-def test_a_forked_command_returns_its_exit_code_and_output_and_runs_no_atexit_of_the_runner(tmp_path):
+def test_a_forked_command_returns_its_exit_code_and_output_and_runs_no_atexit_of_the_runner(
+    tmp_path,
+):
     code = "import sys; print('hi'); print('err', file=sys.stderr); sys.exit(int(sys.argv[1]))"
     proc = Forked(["python", code, "3"], str(tmp_path), dict(os.environ), None)
     text, _ = proc.communicate(timeout=60)
-    assert proc.returncode == 3 and sorted(text.splitlines()) == ["err", "hi"]  # stdout is block-buffered on a pipe
+    assert proc.returncode == 3 and sorted(text.splitlines()) == [
+        "err",
+        "hi",
+    ]  # stdout is block-buffered on a pipe
     crash = Forked(["python", "raise ValueError('boom')"], str(tmp_path), dict(os.environ), None)
     text, _ = crash.communicate(timeout=60)
     assert crash.returncode == 1 and "Traceback" in text and "ValueError: boom" in text
 
 
 def test_a_hang_is_ended_with_what_it_started(tmp_path):
-    code = ("import subprocess, time; subprocess.Popen(['sleep', '300']); print('started', flush=True); "
-            "time.sleep(300)")
+    code = (
+        "import subprocess, time; subprocess.Popen(['sleep', '300']); print('started', flush=True); "
+        "time.sleep(300)"
+    )
     proc = Forked(["python", code], str(tmp_path), dict(os.environ), None)
     with pytest.raises(subprocess.TimeoutExpired):
         proc.communicate(timeout=10)
@@ -45,13 +51,28 @@ def test_a_hang_is_ended_with_what_it_started(tmp_path):
 
 def test_before_and_after_are_counted_per_class_side_by_side():
     def result(name, klass, held):
-        return {"attack": name, "class": klass, "held": held, "exit": 0 if held else None,
-                "problems": [] if held else ["hang"], "last_line": "x", "does": "redq eval"}
+        return {
+            "attack": name,
+            "class": klass,
+            "held": held,
+            "exit": 0 if held else None,
+            "problems": [] if held else ["hang"],
+            "last_line": "x",
+            "does": "redq eval",
+        }
 
-    passes = {"before": {"results": [result("a", "c1", False), result("b", "c1", True), result("c", "c2", False)]},
-              "after": {"results": [result("a", "c1", True), result("b", "c1", True), result("c", "c2", True)]}}
+    passes = {
+        "before": {
+            "results": [result("a", "c1", False), result("b", "c1", True), result("c", "c2", False)]
+        },
+        "after": {
+            "results": [result("a", "c1", True), result("b", "c1", True), result("c", "c2", True)]
+        },
+    }
     doc = side_by_side(passes)
-    assert doc["by_class"] == {"c1": {"before": {"held": 1, "broke": 1}, "after": {"held": 2, "broke": 0}},
-                               "c2": {"before": {"held": 0, "broke": 1}, "after": {"held": 1, "broke": 0}}}
+    assert doc["by_class"] == {
+        "c1": {"before": {"held": 1, "broke": 1}, "after": {"held": 2, "broke": 0}},
+        "c2": {"before": {"held": 0, "broke": 1}, "after": {"held": 1, "broke": 0}},
+    }
     assert [row["before"]["held"] for row in doc["attacks"]] == [False, True, False]
     assert "| c1 | 1 / 1 | 2 / 0 |" in markdown_table(doc)

@@ -60,14 +60,17 @@ def check_against_reference(layer: BatchRenorm, x: torch.Tensor, warmed_up: bool
         xk = x.detach()[k].double().requires_grad_(True)
         wk = state["weight"][k, 0].clone().requires_grad_(True)
         bk = state["bias"][k, 0].clone().requires_grad_(True)
-        y_ref, mean_ref, var_ref = reference(xk, state["running_mean"][k, 0], state["running_var"][k, 0],
-                                             wk, bk, warmed_up, s)
+        y_ref, mean_ref, var_ref = reference(
+            xk, state["running_mean"][k, 0], state["running_var"][k, 0], wk, bk, warmed_up, s
+        )
         (y_ref * upstream[k].double()).sum().backward()
         torch.testing.assert_close(y[k].double(), y_ref, rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(x.grad[k].double(), xk.grad, rtol=1e-4, atol=1e-5)
         torch.testing.assert_close(layer.weight.grad[k, 0].double(), wk.grad, rtol=1e-4, atol=1e-5)
         torch.testing.assert_close(layer.bias.grad[k, 0].double(), bk.grad, rtol=1e-4, atol=1e-5)
-        torch.testing.assert_close(layer.running_mean[k, 0].double(), mean_ref, rtol=1e-6, atol=1e-6)
+        torch.testing.assert_close(
+            layer.running_mean[k, 0].double(), mean_ref, rtol=1e-6, atol=1e-6
+        )
         torch.testing.assert_close(layer.running_var[k, 0].double(), var_ref, rtol=1e-6, atol=1e-6)
 
 
@@ -79,12 +82,17 @@ def test_warm_up_is_plain_batch_norm_per_critic():
     layer2 = make_layer()
     y = layer2.train()(x)
     for k in range(K):
-        expected = F.batch_norm(x[k], None, None, layer2.weight[k, 0], layer2.bias[k, 0], training=True, eps=1e-3)
+        expected = F.batch_norm(
+            x[k], None, None, layer2.weight[k, 0], layer2.bias[k, 0], training=True, eps=1e-3
+        )
         torch.testing.assert_close(y[k], expected, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("scale, shift", [(1.0, 0.0), (10.0, 0.0), (0.05, 0.0), (1.0, 30.0)],
-                         ids=["inside-clips", "r-clipped-high", "r-clipped-low", "d-clipped"])
+@pytest.mark.parametrize(
+    "scale, shift",
+    [(1.0, 0.0), (10.0, 0.0), (0.05, 0.0), (1.0, 30.0)],
+    ids=["inside-clips", "r-clipped-high", "r-clipped-low", "d-clipped"],
+)
 def test_after_warm_up_renormalizes_with_clipped_r_and_d(scale, shift):
     layer = make_layer(RenormSettings(warmup=0))
     x = batch(scale=scale, shift=shift)
@@ -136,7 +144,9 @@ def test_warm_up_switches_after_exactly_warmup_training_calls_and_eval_changes_n
     y = layer(x)
     for key, value in layer.state_dict().items():
         assert torch.equal(value, before[key]), key  # no statistics, no counter moved
-    expected = (x - layer.running_mean) / (layer.running_var + 1e-3).sqrt() * layer.weight + layer.bias
+    expected = (x - layer.running_mean) / (
+        layer.running_var + 1e-3
+    ).sqrt() * layer.weight + layer.bias
     torch.testing.assert_close(y, expected)
     check_against_reference(layer, x, warmed_up=True)  # call 2: renormalizes
     assert int(layer.calls) == 3
@@ -145,7 +155,10 @@ def test_warm_up_switches_after_exactly_warmup_training_calls_and_eval_changes_n
 
 def test_one_network_is_the_ensemble_of_one():
     """The policy's layer (no leading axis) computes what a one-member ensemble does."""
-    single, ensemble = BatchRenorm(W, (), RenormSettings(warmup=1)), BatchRenorm(W, (1,), RenormSettings(warmup=1))
+    single, ensemble = (
+        BatchRenorm(W, (), RenormSettings(warmup=1)),
+        BatchRenorm(W, (1,), RenormSettings(warmup=1)),
+    )
     x = batch()[0]
     for _ in range(3):
         torch.testing.assert_close(single.train()(x), ensemble.train()(x.unsqueeze(0))[0])

@@ -17,7 +17,10 @@ CITED_PATH = re.compile(r"(?<![\w/.-])((?:[\w.-]+/)*[\w-]+\.py)\b")
 
 # (citing file, cited path): mentions of files that do not exist on purpose.
 NOT_FILES = {
-    ("bench/HISTORY.md", "bench/reference_redq.py"),  # where the oracle was when measured; the text says where it is now
+    (
+        "bench/HISTORY.md",
+        "bench/reference_redq.py",
+    ),  # where the oracle was when measured; the text says where it is now
     ("bench/attacks.py", "evilmod.py"),  # the file the attack plants in a run folder
     ("bench/compare.py", "redq_cli/agent.py"),  # a baseline checkout from before the layer folders
     ("tests/test_layers.py", "tool.py"),  # the made-up bench script of the import check's self-test
@@ -26,16 +29,25 @@ NOT_FILES = {
 
 def citing_files() -> list[Path]:
     """The package, tests, the test kit, bench scripts and docs (not docs/results/, the lead's; not this file's own examples)."""
-    files = (sorted(PACKAGE.rglob("*.py")) + sorted((ROOT / "tests").glob("*.py")) + sorted((ROOT / "testkit").glob("*.py"))
-            + sorted((ROOT / "bench").glob("*.py")) + sorted((ROOT / "bench").glob("*.md"))
-            + sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"])
+    files = (
+        sorted(PACKAGE.rglob("*.py"))
+        + sorted((ROOT / "tests").glob("*.py"))
+        + sorted((ROOT / "testkit").glob("*.py"))
+        + sorted((ROOT / "bench").glob("*.py"))
+        + sorted((ROOT / "bench").glob("*.md"))
+        + sorted((ROOT / "docs").glob("*.md"))
+        + [ROOT / "README.md"]
+    )
     return [path for path in files if path != Path(__file__).resolve()]
 
 
 def search_folders() -> list[Path]:
     """The repository, the package and its layer folders, and the test, test-kit and bench folders."""
-    return ([ROOT, PACKAGE] + sorted(p for p in PACKAGE.rglob("*") if p.is_dir() and p.name != "__pycache__")
-            + [ROOT / "tests", ROOT / "testkit", ROOT / "bench"])
+    return (
+        [ROOT, PACKAGE]
+        + sorted(p for p in PACKAGE.rglob("*") if p.is_dir() and p.name != "__pycache__")
+        + [ROOT / "tests", ROOT / "testkit", ROOT / "bench"]
+    )
 
 
 def unresolved(path: Path, text: str, folders: list[Path]) -> list[str]:
@@ -59,6 +71,10 @@ def test_every_cited_python_file_exists():
 
 
 def test_the_check_finds_a_stale_citation():
-    text = "see runs/store.py and store.py; the old sweep_args.py and redq_cli/runs_table.py are gone"
+    text = (
+        "see runs/store.py and store.py; the old sweep_args.py and redq_cli/runs_table.py are gone"
+    )
     assert unresolved(ROOT / "docs" / "x.md", text, search_folders()) == [
-        "docs/x.md:1: sweep_args.py", "docs/x.md:1: redq_cli/runs_table.py"]
+        "docs/x.md:1: sweep_args.py",
+        "docs/x.md:1: redq_cli/runs_table.py",
+    ]

@@ -18,13 +18,30 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import ROOT, TINY, assert_same_run, redq
 from helpers import rolled_back
+
 from redq_cli.algo.buffer import TRANSITION_FIELDS
 
-LUNAR = ["train", "lunar", "--algo", "sac", "--alpha", "0.05", "--seed", "4", "--save-every", "250",
-         "--eval-every", "400", "--eval-episodes", "1", "--name", "run", *TINY]
+LUNAR = [
+    "train",
+    "lunar",
+    "--algo",
+    "sac",
+    "--alpha",
+    "0.05",
+    "--seed",
+    "4",
+    "--save-every",
+    "250",
+    "--eval-every",
+    "400",
+    "--eval-episodes",
+    "1",
+    "--name",
+    "run",
+    *TINY,
+]
 # A carry of the full format, saved by d4caf92 (the commit before compact carries) from an interrupted
 # 32-wide SAC run: `redq train lunar --algo sac --alpha 0.2 --seed 8 --hidden 32,32 --start-steps 500
 # --save-every 1000`, Ctrl-C at step 8,193, then `redq records save`.
@@ -78,9 +95,10 @@ def lunar(tmp_path_factory):
 
 @pytest.mark.slow  # trains 1,600 LunarLander steps (the module's fixture)
 def test_the_recovered_seeds_are_the_ones_the_trainer_drew(lunar):
+    from helpers import run_config
+
     from redq_cli.runs.store import CheckpointStore
     from redq_cli.sweep.replay_carry import _run_episodes
-    from helpers import run_config
 
     _, run, drawn = lunar
     store = CheckpointStore(run)
@@ -104,21 +122,47 @@ def test_a_compact_carry_restores_and_resumes_bit_for_bit(lunar, tmp_path):
     # 600 transitions, a third of them random: about 2.5x; 40k of a run's: about 10x (docs)
     assert compact < stored((run / "checkpoints" / "buffer").iterdir()) / 2
     ledger = json.loads((tmp_path / "carry-ledger.json").read_text())
-    assert ledger["total_bytes"] == json.loads((kept / "run" / "record.json").read_text())["carry"]["bytes"]
+    assert (
+        ledger["total_bytes"]
+        == json.loads((kept / "run" / "record.json").read_text())["carry"]["bytes"]
+    )
 
     restored = restore(kept, fresh)
-    assert restored.returncode == 0 and "rebuilding run's replay buffer" in restored.stdout, restored
+    assert restored.returncode == 0 and "rebuilding run's replay buffer" in restored.stdout, (
+        restored
+    )
     assert buffer_files(fresh / "run") == buffer_files(run)
     for name in buffer_files(run):
-        ours, theirs = npz(fresh / "run/checkpoints/buffer" / name), npz(run / "checkpoints/buffer" / name)
+        ours, theirs = (
+            npz(fresh / "run/checkpoints/buffer" / name),
+            npz(run / "checkpoints/buffer" / name),
+        )
         assert all(ours[f].tobytes() == theirs[f].tobytes() for f in TRANSITION_FIELDS), name
     redq("resume", fresh / "run", "--steps", "1000", "--quiet", check=True)
     assert_same_run(one_go, fresh / "run")
 
 
-PENDULUM = ["train", "Pendulum-v1", "--algo", "sac", "--seed", "5", "--save-every", "100",
-            "--buffer-size", "150", "--eval-every", "300", "--eval-episodes", "1", "--name", "run", *TINY,
-            "--start-steps", "100"]  # the last --start-steps given counts: within the buffer of 150
+PENDULUM = [
+    "train",
+    "Pendulum-v1",
+    "--algo",
+    "sac",
+    "--seed",
+    "5",
+    "--save-every",
+    "100",
+    "--buffer-size",
+    "150",
+    "--eval-every",
+    "300",
+    "--eval-episodes",
+    "1",
+    "--name",
+    "run",
+    *TINY,
+    "--start-steps",
+    "100",
+]  # the last --start-steps given counts: within the buffer of 150
 
 
 @pytest.mark.slow  # trains 800 Pendulum steps and resumes 200
@@ -140,7 +184,9 @@ def test_a_wrapped_ring_buffer_keeps_the_head_it_cannot_replay_and_resumes_bit_f
     assert_same_run(tmp_path / "one_go" / "run", fresh / "run")
 
 
-def test_rows_that_do_not_replay_are_carried_as_stored_and_restored_as_they_were(small_run, tmp_path):
+def test_rows_that_do_not_replay_are_carried_as_stored_and_restored_as_they_were(
+    small_run, tmp_path
+):
     """A segment whose rows its actions do not replay to (as from another env wrapper) is copied
     as stored, the others by replay; the save names it."""
     run = rolled_back(shutil.copytree(small_run, tmp_path / "sweep" / "run", symlinks=True), 200)
@@ -149,7 +195,9 @@ def test_rows_that_do_not_replay_are_carried_as_stored_and_restored_as_they_were
     rows["obs"][5, 0] += 1.0
     np.savez(second, **rows)
     saved = save(tmp_path / "sweep", tmp_path / "kept")
-    assert saved.returncode == 0 and f"note: run: {second.name} is carried as stored" in saved.stdout
+    assert (
+        saved.returncode == 0 and f"note: run: {second.name} is carried as stored" in saved.stdout
+    )
     kinds = {int(n.split("-")[1]): n.split("-")[0] for n in buffer_files(tmp_path / "kept" / "run")}
     assert kinds == {0: "replay", 100: "seg", 150: "replay"}  # small_run saved at 100, 150 and 200
     assert restore(tmp_path / "kept", tmp_path / "fresh").returncode == 0
@@ -167,22 +215,31 @@ def test_seeds_that_cannot_be_recovered_carry_the_buffer_as_stored(small_run, tm
     (run / "episodes.csv").write_text(lines[0])  # the episode that ended at step 200 lost
     saved = save(tmp_path / "sweep", tmp_path / "kept")
     assert saved.returncode == 0, saved
-    assert "its buffer is carried as stored: episodes.csv holds 0 episodes up to step 200" in saved.stdout
+    assert (
+        "its buffer is carried as stored: episodes.csv holds 0 episodes up to step 200"
+        in saved.stdout
+    )
     assert all(n.startswith("seg-") for n in buffer_files(tmp_path / "kept" / "run"))
 
 
-def test_a_full_format_carry_carried_again_keeps_its_segments_and_adds_replay_files(small_run, tmp_path):
+def test_a_full_format_carry_carried_again_keeps_its_segments_and_adds_replay_files(
+    small_run, tmp_path
+):
     sweep, kept = tmp_path / "sweep", tmp_path / "kept"
     run = rolled_back(shutil.copytree(small_run, sweep / "run", symlinks=True), 200)
     assert save(sweep, kept, "--full-buffer").returncode == 0
-    before = {n: (kept / "run/checkpoints/buffer" / n).read_bytes() for n in buffer_files(kept / "run")}
+    before = {
+        n: (kept / "run/checkpoints/buffer" / n).read_bytes() for n in buffer_files(kept / "run")
+    }
     assert all(n.startswith("seg-") for n in before)
     redq("resume", run, "--steps", "300", "--quiet", check=True)
     interrupted(run)
     assert save(sweep, kept).returncode == 0
     after = buffer_files(kept / "run")
     assert [n for n in after if n.startswith("seg-")] == sorted(before)
-    assert all((kept / "run/checkpoints/buffer" / n).read_bytes() == data for n, data in before.items())
+    assert all(
+        (kept / "run/checkpoints/buffer" / n).read_bytes() == data for n, data in before.items()
+    )
     assert [n[:20] for n in after if n.startswith("replay-")] == ["replay-000000000200-"]
     assert restore(kept, tmp_path / "fresh").returncode == 0
     assert buffer_files(tmp_path / "fresh" / "run") == buffer_files(run)
@@ -196,12 +253,20 @@ def rewrite(path: Path, change) -> None:
     path.write_bytes(buf.getvalue())
 
 
-@pytest.mark.parametrize("change, said", [
-    (lambda a: a["digests"].__setitem__((0, 0), a["digests"][0, 0] ^ 1), "differ from their sha256"),
-    (lambda a: a["act"].__setitem__((7, 0), -a["act"][7, 0]), "differ from their sha256"),
-    (lambda a: a.pop("lengths"), "is not a replay file of transitions 100..149"),
-])
-def test_a_replay_that_differs_from_its_checksums_refuses_the_restore(small_run, tmp_path, change, said):
+@pytest.mark.parametrize(
+    "change, said",
+    [
+        (
+            lambda a: a["digests"].__setitem__((0, 0), a["digests"][0, 0] ^ 1),
+            "differ from their sha256",
+        ),
+        (lambda a: a["act"].__setitem__((7, 0), -a["act"][7, 0]), "differ from their sha256"),
+        (lambda a: a.pop("lengths"), "is not a replay file of transitions 100..149"),
+    ],
+)
+def test_a_replay_that_differs_from_its_checksums_refuses_the_restore(
+    small_run, tmp_path, change, said
+):
     sweep, kept, fresh = tmp_path / "sweep", tmp_path / "kept", tmp_path / "fresh"
     rolled_back(shutil.copytree(small_run, sweep / "run", symlinks=True), 200)
     assert save(sweep, kept).returncode == 0
@@ -211,7 +276,9 @@ def test_a_replay_that_differs_from_its_checksums_refuses_the_restore(small_run,
     [line] = [line for line in refused.stdout.splitlines() if line.startswith("refused run:")]
     assert said in line and line.endswith("; not restored")
     assert refused.stderr.count("error:") == 1
-    assert not (fresh / "run").exists() and not [p for p in fresh.iterdir() if p.name.startswith(".")]
+    assert not (fresh / "run").exists() and not [
+        p for p in fresh.iterdir() if p.name.startswith(".")
+    ]
 
 
 def committed_copy(tmp_path: Path) -> Path:

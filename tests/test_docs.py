@@ -7,12 +7,18 @@ import re
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT
 
 README_BUDGET_BYTES = 15_000
-DOCUMENTS = sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md"), *(ROOT / "docs" / "results").glob("*.md"),
-                    *(ROOT / "bench").glob("*.md"), ROOT / "bench" / "results" / "INDEX.md"])
+DOCUMENTS = sorted(
+    [
+        ROOT / "README.md",
+        *(ROOT / "docs").glob("*.md"),
+        *(ROOT / "docs" / "results").glob("*.md"),
+        *(ROOT / "bench").glob("*.md"),
+        ROOT / "bench" / "results" / "INDEX.md",
+    ]
+)
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 FENCE = re.compile(r"^(```|~~~)")
 
@@ -46,8 +52,12 @@ def heading_anchors(text: str) -> set[str]:
 
 
 def relative_links(path: Path) -> list[str]:
-    return [target for line in prose_lines(path.read_text()) for target in LINK.findall(line)
-            if not re.match(r"[a-z][a-z0-9+.-]*:", target)]  # http:, https:, mailto: are not checked here
+    return [
+        target
+        for line in prose_lines(path.read_text())
+        for target in LINK.findall(line)
+        if not re.match(r"[a-z][a-z0-9+.-]*:", target)
+    ]  # http:, https:, mailto: are not checked here
 
 
 @pytest.mark.parametrize("doc", DOCUMENTS, ids=lambda p: str(p.relative_to(ROOT)))
@@ -82,4 +92,6 @@ def test_readme_set_up_commands_are_the_ones_ci_runs():
     test_line = 'python3 -m venv .venv && . .venv/bin/activate && pip install torch==2.13.0 -e ".[test]" && python -m pytest'
     assert test_line in readme
     assert 'pip install torch==2.13.0 -e ".[test]"' in ci and "python -m pytest" in ci
-    assert "redq train lunar" in readme.split(test_line)[0]  # the first set-up line trains before the tests line
+    assert (
+        "redq train lunar" in readme.split(test_line)[0]
+    )  # the first set-up line trains before the tests line

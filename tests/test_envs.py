@@ -7,8 +7,8 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import TINY, assert_same_run, redq
+
 from redq_cli.algo.envs import make_env
 
 ENVS = {"BipedalWalker-v3": {}, "LunarLander-v3": {"continuous": True}}
@@ -53,14 +53,35 @@ def test_a_new_env_runs_as_gymnasiums_own(env_id):
     """The wrapper changes nothing a fresh env would do: the first episode equals gymnasium's."""
     import gymnasium as gym
 
-    actions, observations = random_episode(make_env(env_id, ENVS[env_id]), 3, np.random.default_rng(1), 300)
+    actions, observations = random_episode(
+        make_env(env_id, ENVS[env_id]), 3, np.random.default_rng(1), 300
+    )
     raw = replay(gym.make(env_id, **ENVS[env_id]), 3, actions)
     assert all(np.array_equal(a, b) for a, b in zip(observations, raw, strict=True))
 
 
 def _train(runs_dir, steps):
-    return ["train", "bipedal", "--algo", "sac", "--alpha", "0.05", "--steps", str(steps), "--eval-every", "10000",
-            "--save-every", "250", "--seed", "2", "--name", "run", "--runs-dir", str(runs_dir), *TINY]
+    return [
+        "train",
+        "bipedal",
+        "--algo",
+        "sac",
+        "--alpha",
+        "0.05",
+        "--steps",
+        str(steps),
+        "--eval-every",
+        "10000",
+        "--save-every",
+        "250",
+        "--seed",
+        "2",
+        "--name",
+        "run",
+        "--runs-dir",
+        str(runs_dir),
+        *TINY,
+    ]
 
 
 @pytest.mark.slow  # 2,000 BipedalWalker steps
@@ -70,7 +91,9 @@ def test_a_bipedalwalker_run_resumed_mid_episode_equals_one_go(tmp_path):
     run = tmp_path / "resumed" / "run"
     with open(run / "episodes.csv") as f:
         ends = np.cumsum([int(row["length"]) for row in csv.DictReader(f)])
-    assert len(ends) >= 4 and 900 not in ends  # stopped mid-episode, after earlier episodes in the same env
+    assert (
+        len(ends) >= 4 and 900 not in ends
+    )  # stopped mid-episode, after earlier episodes in the same env
     proc = redq("resume", run, "--steps", "1100", "--quiet", check=True)
     assert "warning" not in proc.stdout + proc.stderr
     assert_same_run(tmp_path / "one_go" / "run", run)

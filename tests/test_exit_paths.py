@@ -17,10 +17,10 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import ROOT, redq
-from testkit.hostile import edit_json, lab, latest_checkpoint, snapshot
 from helpers import TORCH_FREE, one_line_error
+
+from testkit.hostile import edit_json, lab, latest_checkpoint, snapshot
 
 EVAL = ["--episodes", "1", "--max-steps", "5"]
 
@@ -32,17 +32,23 @@ def run(small_run, tmp_path):
 
 # ---------------------------------------------------------------------------- one exit path
 
-@pytest.mark.parametrize("content, fragment", [
-    ("x = " + "[" * 100_000, "not a usable TOML file"),
-    ("steps = " + "9" * 5000, "not a usable TOML file"),
-    ("seed = true\n", "'seed' (--seed) must be an integer, got True"),
-    ("steps = 300.5\n", "'steps' (--steps) must be an integer, got 300.5"),
-    ("lr = true\n", "'lr' (--lr) must be a number, got True"),
-    ("quiet = 1\n", "'quiet' (--quiet) must be true or false"),
-])
+
+@pytest.mark.parametrize(
+    "content, fragment",
+    [
+        ("x = " + "[" * 100_000, "not a usable TOML file"),
+        ("steps = " + "9" * 5000, "not a usable TOML file"),
+        ("seed = true\n", "'seed' (--seed) must be an integer, got True"),
+        ("steps = 300.5\n", "'steps' (--steps) must be an integer, got 300.5"),
+        ("lr = true\n", "'lr' (--lr) must be a number, got True"),
+        ("quiet = 1\n", "'quiet' (--quiet) must be true or false"),
+    ],
+)
 def test_a_bad_options_file_is_one_line_exit_2(tmp_path, content, fragment):
     (tmp_path / "opts.toml").write_text(content)
-    code, _, err = redq("train", "Pendulum-v1", "--config", tmp_path / "opts.toml", "--print-config")
+    code, _, err = redq(
+        "train", "Pendulum-v1", "--config", tmp_path / "opts.toml", "--print-config"
+    )
     one_line_error(code, err)
     assert fragment in err
 
@@ -74,18 +80,25 @@ def test_an_exception_outside_the_guard_is_one_line_exit_1(monkeypatch, tmp_path
     (tmp_path / "opts.toml").write_text("")
     code, _, err = redq("train", "Pendulum-v1", "--config", tmp_path / "opts.toml")
     assert code == 1 and err.strip().splitlines() == [
-        "error: RuntimeError: the disk went away (rerun with --debug for the traceback)"], err
-    with pytest.raises(RuntimeError, match="the disk went away"):  # --debug lets it through (the traceback)
+        "error: RuntimeError: the disk went away (rerun with --debug for the traceback)"
+    ], err
+    with pytest.raises(
+        RuntimeError, match="the disk went away"
+    ):  # --debug lets it through (the traceback)
         redq("--debug", "train", "Pendulum-v1", "--config", tmp_path / "opts.toml")
 
 
 def test_ctrl_c_while_the_cli_is_imported_is_exit_130_without_a_traceback():
-    script = ("import builtins, sys\nreal = builtins.__import__\n"
-              "def interrupted(name, *args, **kwargs):\n"
-              "    if name == 'redq_cli.cli':\n        raise KeyboardInterrupt\n"
-              "    return real(name, *args, **kwargs)\n"
-              "builtins.__import__ = interrupted\nfrom redq_cli.__main__ import run\nrun()\n")
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    script = (
+        "import builtins, sys\nreal = builtins.__import__\n"
+        "def interrupted(name, *args, **kwargs):\n"
+        "    if name == 'redq_cli.cli':\n        raise KeyboardInterrupt\n"
+        "    return real(name, *args, **kwargs)\n"
+        "builtins.__import__ = interrupted\nfrom redq_cli.__main__ import run\nrun()\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=60
+    )
     assert proc.returncode == 130 and proc.stderr.strip() == "interrupted", proc.stderr
 
 
@@ -94,28 +107,46 @@ def test_the_console_script_is_the_guarded_start():
     assert 'redq = "redq_cli.__main__:run"' in text
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["train", "Pendulum-v1", "--threads", "1000000000"], "--threads must be in 0..1024"),
-    (["sweep", "--algo", "sac", "--threads", "1000000000", "--dry-run"], "--threads must be in 0..1024"),
-    (["train", "Pendulum-v1", "--name", "é" * 200], "at most 200 characters and 231 bytes"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["train", "Pendulum-v1", "--threads", "1000000000"], "--threads must be in 0..1024"),
+        (
+            ["sweep", "--algo", "sac", "--threads", "1000000000", "--dry-run"],
+            "--threads must be in 0..1024",
+        ),
+        (["train", "Pendulum-v1", "--name", "é" * 200], "at most 200 characters and 231 bytes"),
+    ],
+)
 def test_huge_threads_and_long_names_are_refused_before_torch(args, fragment):
     """torch.set_num_threads(10**9) kills the process; a 400-byte name fails only when the folder is made."""
-    proc = subprocess.run([sys.executable, "-c", TORCH_FREE, *args], capture_output=True, text=True, cwd=ROOT,
-                          timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-c", TORCH_FREE, *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["code"] == 2 and not result["torch"] and fragment in result["err"], result
 
 
 # ---------------------------------------------------------------------------- validated numbers
 
-@pytest.mark.parametrize("args, fragment", [
-    (["eval", "RUN", "--checkpoint", "²", *EVAL], "--checkpoint must be latest, best or a step number"),
-    (["render", "RUN", "--checkpoints", "³,best"], "--checkpoints takes steps"),
-    (["render", "RUN", "--fps", "1e308"], "--fps must be in [0.1, 1000]"),
-    (["render", "RUN", "--fps", "1e-300"], "--fps must be in [0.1, 1000]"),
-    (["train", "Pendulum-v1", "--seed", "٣", "--print-config"], "--seed"),
-])
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (
+            ["eval", "RUN", "--checkpoint", "²", *EVAL],
+            "--checkpoint must be latest, best or a step number",
+        ),
+        (["render", "RUN", "--checkpoints", "³,best"], "--checkpoints takes steps"),
+        (["render", "RUN", "--fps", "1e308"], "--fps must be in [0.1, 1000]"),
+        (["render", "RUN", "--fps", "1e-300"], "--fps must be in [0.1, 1000]"),
+        (["train", "Pendulum-v1", "--seed", "٣", "--print-config"], "--seed"),
+    ],
+)
 def test_numbers_are_ascii_and_in_range(run, args, fragment):
     code, _, err = redq(*[run if a == "RUN" else a for a in args])
     one_line_error(code, err)
@@ -164,7 +195,9 @@ def test_the_api_raises_config_or_run_errors_for_bad_input(run, call):
     assert str(caught.value).strip() and "\n" not in str(caught.value)
 
 
-@pytest.mark.parametrize("obs", [[math.nan, 0, 0], [math.inf, 0, 0], [[0, 0, 0], [0, -math.inf, 0]]])
+@pytest.mark.parametrize(
+    "obs", [[math.nan, 0, 0], [math.inf, 0, 0], [[0, 0, 0], [0, -math.inf, 0]]]
+)
 def test_the_policy_refuses_non_finite_observations(small_run, obs):
     from redq_cli import api
 
@@ -187,7 +220,10 @@ def test_loading_on_an_absent_cuda_device_says_so(small_run):
 
 # ---------------------------------------------------------------------------- check, then change
 
-@pytest.mark.parametrize("args", [["--device", "cuda:7"], ["--threads", "1000000000"], ["--device", "tpu"]])
+
+@pytest.mark.parametrize(
+    "args", [["--device", "cuda:7"], ["--threads", "1000000000"], ["--device", "tpu"]]
+)
 def test_a_resume_refused_for_its_options_leaves_config_json_as_it_was(run, args):
     import torch
 
@@ -231,6 +267,7 @@ def test_a_config_json_of_a_newer_version_is_named_as_such(run):
 
 # ---------------------------------------------------------------------------- signals during a save
 
+
 def test_a_second_signal_during_a_save_lets_it_finish_and_outside_one_gives_up():
     import signal
 
@@ -257,4 +294,5 @@ def test_giving_up_before_the_save_says_which_checkpoint_is_the_last_complete_on
     monkeypatch.setattr(Trainer, "run", interrupted_twice)
     code, _, err = redq("resume", run, "--steps", "400", "--quiet")
     assert code == 1 and err.strip().splitlines()[-1].startswith(
-        "error: interrupted again: no checkpoint saved; the last complete one is step 300"), err
+        "error: interrupted again: no checkpoint saved; the last complete one is step 300"
+    ), err

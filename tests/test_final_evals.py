@@ -17,8 +17,13 @@ SCRIPT = ROOT / "docs/results/final_evals.py"
 def final_evals(results: Path, *args: str) -> subprocess.CompletedProcess:
     path = os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])  # redq
     script = results / SCRIPT.name  # the copy beside the copied records
-    return subprocess.run([sys.executable, str(script), "lunar", *args],
-                          capture_output=True, text=True, env={**os.environ, "PATH": path}, timeout=600)
+    return subprocess.run(
+        [sys.executable, str(script), "lunar", *args],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PATH": path},
+        timeout=600,
+    )
 
 
 def test_a_record_is_scored_once_per_policy_and_the_record_is_only_read(tmp_path):
@@ -49,6 +54,10 @@ def test_a_record_is_scored_once_per_policy_and_the_record_is_only_read(tmp_path
 
 def test_the_committed_evaluations_cover_every_finished_record_with_a_policy():
     """A remake reads the committed evaluations, so every published policy has its 100 episodes."""
-    made = subprocess.run([sys.executable, str(SCRIPT), "lunar", "--check"],
-                          capture_output=True, text=True, timeout=120)
+    made = subprocess.run(
+        [sys.executable, str(SCRIPT), "lunar", "--check"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert made.returncode == 0, made.stderr

@@ -21,9 +21,9 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT, copy_run, redq
 from helpers import one_line_error
+
 from testkit.hostile import lab, poison_policy
 
 EVAL = ["--episodes", "1", "--max-steps", "5"]
@@ -37,28 +37,63 @@ def run(small_run, tmp_path):
 
 def strict_json(text: str):
     """The document as a strict JSON reader (jq, JSON.parse) takes it: no NaN, no Infinity."""
+
     def refuse(name):
         raise AssertionError(f"{name} in JSON output")
+
     return json.loads(text, parse_constant=refuse)
 
 
 # ---------------------------------------------------------------------------- options in range
 
-@pytest.mark.parametrize("args, fragment", [
-    (["plot", "RUN", "--points", BIG, "--json"], "--points must be at most 100000"),
-    (["plot", "RUN", "--smooth", BIG, "--json"], "--smooth must be at most"),
-    (["eval", "RUN", "--seed", "-5", *EVAL], "--seed must be in 0..2147483647"),
-    (["eval", "RUN", "--seed", "1" + "0" * 30, *EVAL], "--seed must be in 0..2147483647"),
-    (["render", "RUN", "--frames", "--strip-frames", BIG, "--max-steps", "3"],
-     "--strip-frames must be at most"),
-    (["train", "Pendulum-v1", "--steps", "1" + "0" * 30, "--print-config"], "--steps is too large"),
-    (["sweep", "--algo", "sac", "--seeds", "0", "--workers", BIG, "--dry-run",
-      "--runs-dir", "RUNS"],
-     "--workers must be at most"),
-    (["sweep", "--algo", "sac", "--seeds", "0", "--cpus-per-run", "nan", "--dry-run",
-      "--runs-dir", "RUNS"],
-     "--cpus-per-run must be a finite number"),
-])
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["plot", "RUN", "--points", BIG, "--json"], "--points must be at most 100000"),
+        (["plot", "RUN", "--smooth", BIG, "--json"], "--smooth must be at most"),
+        (["eval", "RUN", "--seed", "-5", *EVAL], "--seed must be in 0..2147483647"),
+        (["eval", "RUN", "--seed", "1" + "0" * 30, *EVAL], "--seed must be in 0..2147483647"),
+        (
+            ["render", "RUN", "--frames", "--strip-frames", BIG, "--max-steps", "3"],
+            "--strip-frames must be at most",
+        ),
+        (
+            ["train", "Pendulum-v1", "--steps", "1" + "0" * 30, "--print-config"],
+            "--steps is too large",
+        ),
+        (
+            [
+                "sweep",
+                "--algo",
+                "sac",
+                "--seeds",
+                "0",
+                "--workers",
+                BIG,
+                "--dry-run",
+                "--runs-dir",
+                "RUNS",
+            ],
+            "--workers must be at most",
+        ),
+        (
+            [
+                "sweep",
+                "--algo",
+                "sac",
+                "--seeds",
+                "0",
+                "--cpus-per-run",
+                "nan",
+                "--dry-run",
+                "--runs-dir",
+                "RUNS",
+            ],
+            "--cpus-per-run must be a finite number",
+        ),
+    ],
+)
 def test_a_number_option_out_of_range_is_refused_in_one_line(run, tmp_path, args, fragment):
     named = {"RUN": str(run), "RUNS": str(tmp_path / "sweeps")}
     out = ["--out", str(tmp_path / "c.png")] if args[0] == "plot" else []
@@ -75,14 +110,20 @@ def test_episodes_of_ten_to_the_twelve_are_refused_before_any_is_made(run, comma
     limit = "import resource; resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30)); "
     code = limit + "from redq_cli.__main__ import run; run()"
     argv = [sys.executable, "-c", code, command, str(run), "--episodes", BIG, "--max-steps", "1"]
-    proc = subprocess.run(argv,
-                          capture_output=True, text=True, cwd=ROOT, timeout=300,
-                          env={**os.environ, "PYTHONPATH": os.environ.get("PYTHONPATH", str(ROOT))})
+    proc = subprocess.run(
+        argv,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+        env={**os.environ, "PYTHONPATH": os.environ.get("PYTHONPATH", str(ROOT))},
+    )
     one_line_error(proc.returncode, proc.stderr)
     assert "--episodes must be at most 100000" in proc.stderr
 
 
 # ------------------------------------------------------------------------ a NaN policy, strict JSON
+
 
 @pytest.mark.parametrize("json_out", [True, False])
 def test_a_nan_policy_is_an_error_and_nothing_nan_is_written(run, json_out):
@@ -142,6 +183,7 @@ def test_a_return_that_is_not_finite_is_skipped_and_named(small_run, tmp_path, v
 
 # ------------------------------------------------------------------------ time that goes backwards
 
+
 def test_training_time_that_goes_back_is_flagged_never_negative_hours(run):
     """Before: a CSV's time_s set back gave `train_hours: -5.0`."""
     status = json.loads((run / "status.json").read_text())
@@ -170,9 +212,24 @@ def test_a_session_that_ends_before_it_starts_is_flagged(run):
 
 # ------------------------------------------------------------------------ the estimate's rate cache
 
-DRY = ["sweep", "--algo", "sac", "--env", "Pendulum-v1", "--seeds", "3", "--steps", "3000",
-       "--name", "sw",
-       "--workers", "1", "--threads", "1", "--dry-run"]
+DRY = [
+    "sweep",
+    "--algo",
+    "sac",
+    "--env",
+    "Pendulum-v1",
+    "--seeds",
+    "3",
+    "--steps",
+    "3000",
+    "--name",
+    "sw",
+    "--workers",
+    "1",
+    "--threads",
+    "1",
+    "--dry-run",
+]
 FAKE_RATE = 123.0
 
 
@@ -214,8 +271,9 @@ def test_a_damaged_rate_in_the_cache_is_timed_again_not_used(tmp_path, probes, d
 
 
 @pytest.mark.parametrize("how", ["folder", "read-only"])
-def test_a_rate_cache_that_cannot_be_written_costs_only_the_cache(tmp_path, probes, monkeypatch,
-                                                                  how):
+def test_a_rate_cache_that_cannot_be_written_costs_only_the_cache(
+    tmp_path, probes, monkeypatch, how
+):
     """Before: IsADirectoryError or PermissionError (exit 1) instead of the estimate."""
     sweep = tmp_path / "sw"
     sweep.mkdir()
@@ -240,14 +298,16 @@ def test_a_rate_cache_that_cannot_be_written_costs_only_the_cache(tmp_path, prob
 
 # ---------------------------------------------------------------------------- --config from a pipe
 
+
 def test_config_from_a_process_substitution_is_read(tmp_path):
     """Before: `--config <(printf ...)` was refused because a pipe is not a regular file."""
     read_end, write_end = os.pipe()
     os.write(write_end, b"steps = 1234\n")
     os.close(write_end)
     try:
-        code, out, err = redq("train", "Pendulum-v1", "--config", f"/dev/fd/{read_end}",
-                              "--print-config")
+        code, out, err = redq(
+            "train", "Pendulum-v1", "--config", f"/dev/fd/{read_end}", "--print-config"
+        )
     finally:
         os.close(read_end)
     assert code == 0, err
@@ -264,6 +324,7 @@ def test_a_fifo_no_one_writes_is_still_refused_at_once(tmp_path):
 
 
 # ---------------------------------------------------------------------- workers die with the sweep
+
 
 def _children(pid: int) -> list[int]:
     out = []
@@ -290,25 +351,57 @@ def _is_worker(pid: int) -> bool:
         return False
 
 
-@pytest.mark.skipif(not Path("/proc/self/task").exists(),
-                    reason="finds the workers through /proc (Linux)")
+@pytest.mark.skipif(
+    not Path("/proc/self/task").exists(), reason="finds the workers through /proc (Linux)"
+)
 def test_a_sweep_killed_with_sigkill_takes_its_workers_with_it(tmp_path):
     """Before: the workers went on training (and then waited for a next run for ever)."""
-    args = ["sweep", "--algo", "sac", "--env", "Pendulum-v1", "--seeds", "0,1", "--steps", "100000",
-            "--start-steps", "256", "--batch-size", "64", "--hidden", "32,32", "--eval-every", "0",
-            "--save-every", "100000", "--name", "sw", "--workers", "2", "--threads", "1",
-            "--no-estimate",
-            "--runs-dir", str(tmp_path)]
-    sweep = subprocess.Popen([sys.executable, "-m", "redq_cli", *args], cwd=ROOT,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                             start_new_session=True)
+    args = [
+        "sweep",
+        "--algo",
+        "sac",
+        "--env",
+        "Pendulum-v1",
+        "--seeds",
+        "0,1",
+        "--steps",
+        "100000",
+        "--start-steps",
+        "256",
+        "--batch-size",
+        "64",
+        "--hidden",
+        "32,32",
+        "--eval-every",
+        "0",
+        "--save-every",
+        "100000",
+        "--name",
+        "sw",
+        "--workers",
+        "2",
+        "--threads",
+        "1",
+        "--no-estimate",
+        "--runs-dir",
+        str(tmp_path),
+    ]
+    sweep = subprocess.Popen(
+        [sys.executable, "-m", "redq_cli", *args],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     workers: list[int] = []
     try:
         deadline = time.monotonic() + 240
         # the exact point: both workers are training (each run's status.json says so)
         while time.monotonic() < deadline:
-            states = [json.loads(p.read_text()).get("state") if p.stat().st_size else None
-                      for p in tmp_path.glob("sw/*/status.json")]
+            states = [
+                json.loads(p.read_text()).get("state") if p.stat().st_size else None
+                for p in tmp_path.glob("sw/*/status.json")
+            ]
             if states.count("running") == 2:
                 break
             assert sweep.poll() is None, "the sweep ended before its workers trained"
@@ -334,10 +427,35 @@ def test_a_sweep_killed_with_sigkill_takes_its_workers_with_it(tmp_path):
 
 # ---------------------------------------------------------------------- left from the second pass
 
-SWEEP_LIKE_SMALL_RUN = ["sweep", "--algo", "sac", "--env", "Pendulum-v1", "--seeds", "3",
-                        "--start-steps", "256", "--batch-size", "64", "--hidden", "32,32",
-                        "--save-every", "100", "--eval-every", "150", "--eval-episodes", "1",
-                        "--keep", "5", "--name", "sw", "--workers", "1", "--threads", "1"]
+SWEEP_LIKE_SMALL_RUN = [
+    "sweep",
+    "--algo",
+    "sac",
+    "--env",
+    "Pendulum-v1",
+    "--seeds",
+    "3",
+    "--start-steps",
+    "256",
+    "--batch-size",
+    "64",
+    "--hidden",
+    "32,32",
+    "--save-every",
+    "100",
+    "--eval-every",
+    "150",
+    "--eval-episodes",
+    "1",
+    "--keep",
+    "5",
+    "--name",
+    "sw",
+    "--workers",
+    "1",
+    "--threads",
+    "1",
+]
 
 
 def test_a_sweep_never_follows_a_run_entry_that_is_a_link(small_run, tmp_path):
@@ -345,8 +463,9 @@ def test_a_sweep_never_follows_a_run_entry_that_is_a_link(small_run, tmp_path):
     from testkit.hostile import snapshot
 
     runs = tmp_path / "runs"
-    code, out, err = redq(*SWEEP_LIKE_SMALL_RUN, "--steps", "400", "--dry-run", "--no-estimate",
-                          "--runs-dir", runs)
+    code, out, err = redq(
+        *SWEEP_LIKE_SMALL_RUN, "--steps", "400", "--dry-run", "--no-estimate", "--runs-dir", runs
+    )
     assert code == 0, err
     (name,) = [line.split()[1] for line in out.splitlines() if line.strip().startswith("start ")]
     elsewhere = copy_run(small_run, tmp_path / "elsewhere")
@@ -381,9 +500,21 @@ def test_a_10000_run_dry_run_does_the_per_run_work_once(tmp_path, monkeypatch):
     monkeypatch.setattr(RunConfig, "to_json", counted_to_json)
     monkeypatch.setattr(typing, "get_type_hints", counted_hints)
     runs = 1000
-    code, out, err = redq("sweep", "--algo", "sac", "--env", "Pendulum-v1", "--seeds",
-                          f"0-{runs - 1}", "--steps", "300", "--dry-run", "--no-estimate",
-                          "--runs-dir", tmp_path)
+    code, out, err = redq(
+        "sweep",
+        "--algo",
+        "sac",
+        "--env",
+        "Pendulum-v1",
+        "--seeds",
+        f"0-{runs - 1}",
+        "--steps",
+        "300",
+        "--dry-run",
+        "--no-estimate",
+        "--runs-dir",
+        tmp_path,
+    )
     assert code == 0, err
     assert out.count(" start ") >= runs
     assert calls["to_json"] <= 2 * runs and calls["hints"] <= 50, calls
@@ -391,9 +522,11 @@ def test_a_10000_run_dry_run_does_the_per_run_work_once(tmp_path, monkeypatch):
 
 # ---------------------------------------------------------------------- pages made, then published
 
+
 def _files_under(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
 
 
 @pytest.mark.parametrize("damage", ["stray", "damaged status.json"])
@@ -413,12 +546,20 @@ def test_make_study_replaces_nothing_when_anything_fails(tmp_path, damage):
         (first / "status.json").write_text("[1, 2")
     before = _files_under(copy)
     path = os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])
-    made = subprocess.run(["bash", str(copy / "make-study.sh"), "lunar"], capture_output=True,
-                          text=True, env={**os.environ, "PATH": path}, timeout=900)
+    made = subprocess.run(
+        ["bash", str(copy / "make-study.sh"), "lunar"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PATH": path},
+        timeout=900,
+    )
     assert made.returncode != 0, made.stderr[-2000:]
     assert "Traceback" not in made.stderr
     after = _files_under(copy)
-    changed = sorted(name for name in set(before) | set(after)
-                     if before.get(name) != after.get(name) and not name.startswith("lunar/runs/"))
+    changed = sorted(
+        name
+        for name in set(before) | set(after)
+        if before.get(name) != after.get(name) and not name.startswith("lunar/runs/")
+    )
     assert changed == [], changed
     assert not list((copy / "lunar").glob(".make-study-*")), "a stage folder was left behind"

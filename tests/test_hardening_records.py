@@ -17,21 +17,24 @@ import shutil
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT, redq
 from helpers import a_sweep, rolled_back, sweep_name
+
 from testkit.fault_points import KILL_AT_RENAME, child, two_saves_at_once
 from testkit.hostile import snapshot
 
 STUDY_RUN = "SAC_alpha0.05-LunarLander-s0"  # a run of the LunarLander study's table1-sac chapter
+
 
 def save(sweep: Path, kept: Path, *extra):
     return redq("records", "save", sweep, "--to", kept, *extra)
 
 
 def one_error_line(ran) -> bool:
-    return "Traceback" not in ran.stdout + ran.stderr and \
-        len([line for line in ran.stderr.splitlines() if line.startswith("error:")]) == 1
+    return (
+        "Traceback" not in ran.stdout + ran.stderr
+        and len([line for line in ran.stderr.splitlines() if line.startswith("error:")]) == 1
+    )
 
 
 def user_files(run: Path) -> None:
@@ -56,13 +59,20 @@ def an_interrupted_run_with_its_checkpoints(small_run: Path, run: Path) -> Path:
 
 # ------------------------------------------------------------------ a save that destroys what it saves
 
+
 def test_a_save_or_restore_never_writes_where_it_reads(small_run, tmp_path):
     sweep = a_sweep(small_run, tmp_path)
     for run in sweep.iterdir():
         user_files(run)
     (tmp_path / "alias").symlink_to(sweep, target_is_directory=True)
     before = snapshot(tmp_path)
-    for destination in (sweep, sweep / "records", tmp_path, tmp_path / "alias", tmp_path / "alias" / "x"):
+    for destination in (
+        sweep,
+        sweep / "records",
+        tmp_path,
+        tmp_path / "alias",
+        tmp_path / "alias" / "x",
+    ):
         refused = save(sweep, destination)
         assert refused.returncode == 2 and one_error_line(refused), (destination, refused)
         assert "never writes where it reads" in refused.stderr
@@ -116,13 +126,25 @@ def test_a_kill_at_any_rename_of_a_replace_loses_no_record(small_run, tmp_path):
         kept, ledger = tmp_path / f"kept-{nth}", tmp_path / f"ledger-{nth}.json"
         shutil.copytree(template, kept, symlinks=True)
         shutil.copy(tmp_path / "ledger.json", ledger)
-        killed = child(KILL_AT_RENAME, "folder", kept, nth, "records", "save", sweep, "--to", kept,
-                       "--ledger", ledger)
+        killed = child(
+            KILL_AT_RENAME,
+            "folder",
+            kept,
+            nth,
+            "records",
+            "save",
+            sweep,
+            "--to",
+            kept,
+            "--ledger",
+            ledger,
+        )
         restored = redq("records", "restore", kept, "--to", tmp_path / f"fresh-{nth}")
         context = f"killed at rename {nth} (exit {killed.returncode})\n{killed.stderr}\n{restored}"
         assert restored.returncode == 0, context
-        assert sorted(p.name for p in (tmp_path / f"fresh-{nth}").iterdir()) == \
-            sorted([sweep_name(small_run), "unfinished"]), context
+        assert sorted(p.name for p in (tmp_path / f"fresh-{nth}").iterdir()) == sorted(
+            [sweep_name(small_run), "unfinished"]
+        ), context
         assert (kept / "unfinished" / "notes.txt").is_file(), context  # the user's file survives
         assert not [p for p in kept.iterdir() if p.name.startswith(".")], context
         if killed.returncode == 137:
@@ -141,8 +163,19 @@ def test_a_kill_before_the_ledger_is_written_is_counted_by_the_next_save(small_r
     assert clean.returncode == 0
     counted = json.loads((tmp_path / "clean.json").read_text())["total_bytes"]
     ledger = tmp_path / "ledger.json"
-    killed = child(KILL_AT_RENAME, "onto", ledger, 1, "records", "save", sweep, "--to", tmp_path / "kept",
-                   "--ledger", ledger)
+    killed = child(
+        KILL_AT_RENAME,
+        "onto",
+        ledger,
+        1,
+        "records",
+        "save",
+        sweep,
+        "--to",
+        tmp_path / "kept",
+        "--ledger",
+        ledger,
+    )
     assert killed.returncode == 137 and not ledger.exists(), killed
     manifest = tmp_path / "kept" / "unfinished" / "record.json"
     landed = json.loads(manifest.read_text())["carry"] if manifest.is_file() else None
@@ -163,14 +196,19 @@ def test_two_saves_sharing_a_ledger_lose_no_entry(small_run, tmp_path):
         sweep = tmp_path / side / "runs"
         rolled_back(Path(shutil.copytree(small_run, sweep / f"run-{side}", symlinks=True)))
         sweeps.append(sweep)
-    results = two_saves_at_once(ledger, [sweeps[0], "--to", tmp_path / "a" / "kept"],
-                                [sweeps[1], "--to", tmp_path / "b" / "kept"], tmp_path)
+    results = two_saves_at_once(
+        ledger,
+        [sweeps[0], "--to", tmp_path / "a" / "kept"],
+        [sweeps[1], "--to", tmp_path / "b" / "kept"],
+        tmp_path,
+    )
     assert [code for code, _ in results] == [0, 0], results
     runs = sorted(e["run"] for e in json.loads(ledger.read_text())["carries"])
     assert runs == ["earlier", "run-a", "run-b"], results
 
 
 # ------------------------------------------------------------------ a result that is not what it says
+
 
 def test_a_damaged_final_checkpoint_is_named_and_published_only_when_asked(small_run, tmp_path):
     sweep, kept = a_sweep(small_run, tmp_path, unfinished=False), tmp_path / "kept"
@@ -187,14 +225,18 @@ def test_a_damaged_final_checkpoint_is_named_and_published_only_when_asked(small
     assert json.loads((kept / name / "policy.json").read_text())["step"] == 200
     manifest = json.loads((kept / name / "record.json").read_text())
     assert manifest["policy_step"] == 200 and manifest["step"] == 300
-    assert "policy of step 200" in redq("records", "restore", kept, "--to", tmp_path / "fresh").stdout
+    assert (
+        "policy of step 200" in redq("records", "restore", kept, "--to", tmp_path / "fresh").stdout
+    )
 
 
 def test_the_published_policy_step_is_recorded_and_shown(small_run, tmp_path):
     sweep, kept = a_sweep(small_run, tmp_path, unfinished=False), tmp_path / "kept"
     saved = save(sweep, kept)
     assert saved.returncode == 0 and "policy of step 300" in saved.stdout
-    assert json.loads((kept / sweep_name(small_run) / "record.json").read_text())["policy_step"] == 300
+    assert (
+        json.loads((kept / sweep_name(small_run) / "record.json").read_text())["policy_step"] == 300
+    )
 
 
 def a_study_record(small_run: Path, tmp_path: Path) -> Path:
@@ -228,8 +270,11 @@ def test_a_record_missing_a_file_is_refused_by_every_reader(small_run, tmp_path,
 
 
 def test_an_old_record_without_a_manifest_still_restores_and_a_half_one_is_refused(tmp_path):
-    old = next(p for p in sorted((ROOT / "docs" / "results" / "lunar" / "runs").iterdir())
-               if (p / "policy.pt").is_file())
+    old = next(
+        p
+        for p in sorted((ROOT / "docs" / "results" / "lunar" / "runs").iterdir())
+        if (p / "policy.pt").is_file()
+    )
     kept = tmp_path / "kept"
     shutil.copytree(old, kept / old.name)
     assert redq("records", "restore", kept, "--to", tmp_path / "fresh").returncode == 0
@@ -245,10 +290,13 @@ def test_a_damaged_config_json_is_not_published_and_the_others_are(small_run, tm
     saved = save(sweep, kept)
     assert saved.returncode == 1 and one_error_line(saved), saved
     assert "refused 0-damaged" in saved.stdout and "config.json" in saved.stdout
-    assert not (kept / "0-damaged").exists() and (kept / sweep_name(small_run) / "policy.pt").is_file()
+    assert (
+        not (kept / "0-damaged").exists() and (kept / sweep_name(small_run) / "policy.pt").is_file()
+    )
 
 
 # ------------------------------------------------------------------ a damaged neighbour condemns none
+
 
 def damage_csv(path: Path) -> int:
     """Two bad lines appended to a run's CSV; the number of the first."""
@@ -267,7 +315,10 @@ def test_a_damaged_csv_never_condemns_a_healthy_checkpoint(small_run, tmp_path):
     assert resumed.returncode == 0, resumed
     assert not list((run / "checkpoints").glob("corrupt-*"))
     assert set(checkpoints) <= {p.name for p in (run / "checkpoints").glob("step-*")}
-    assert "episodes.csv" in resumed.stderr + resumed.stdout and "line" in resumed.stderr + resumed.stdout
+    assert (
+        "episodes.csv" in resumed.stderr + resumed.stdout
+        and "line" in resumed.stderr + resumed.stdout
+    )
 
 
 def test_ls_and_plot_read_past_a_damaged_csv_naming_its_run_and_line(small_run, tmp_path):
@@ -276,8 +327,14 @@ def test_ls_and_plot_read_past_a_damaged_csv_naming_its_run_and_line(small_run, 
     line = damage_csv(damaged / "episodes.csv")
     listed = redq("ls", sweep, "--json")
     assert listed.returncode == 0, listed
-    assert sorted(r["name"] for r in json.loads(listed.stdout)) == sorted([sweep_name(small_run), "damaged"])
-    assert "damaged/episodes.csv" in listed.stderr and f"line {line} " in listed.stderr and f"line {line + 1} " in listed.stderr
+    assert sorted(r["name"] for r in json.loads(listed.stdout)) == sorted(
+        [sweep_name(small_run), "damaged"]
+    )
+    assert (
+        "damaged/episodes.csv" in listed.stderr
+        and f"line {line} " in listed.stderr
+        and f"line {line + 1} " in listed.stderr
+    )
     plotted = redq("plot", sweep, "--out", tmp_path / "curves.png", "--json")
     assert plotted.returncode == 0 and (tmp_path / "curves.png").is_file(), plotted
     assert "damaged/episodes.csv" in plotted.stderr
@@ -297,6 +354,7 @@ def test_records_save_goes_on_past_a_bad_run_and_names_it(small_run, tmp_path):
 
 # ------------------------------------------------------------------ silence and tracebacks
 
+
 def test_restore_names_every_record_it_cannot_read(small_run, tmp_path):
     kept = a_study_record(small_run, tmp_path)
     elsewhere = shutil.copytree(kept / STUDY_RUN, tmp_path / "elsewhere" / "linked")
@@ -310,7 +368,9 @@ def test_restore_names_every_record_it_cannot_read(small_run, tmp_path):
     assert sorted(p.name for p in (tmp_path / "fresh").iterdir()) == [STUDY_RUN]
 
 
-def test_chapters_refuses_what_is_no_study_record_folder_and_never_reads_through_a_link(small_run, tmp_path):
+def test_chapters_refuses_what_is_no_study_record_folder_and_never_reads_through_a_link(
+    small_run, tmp_path
+):
     for where in (tmp_path / "none", tmp_path / "file"):
         (tmp_path / "file").write_text("")
         ran = chapters(where)
@@ -337,11 +397,15 @@ def test_chapters_on_a_damaged_status_json_answers_in_one_line(small_run, tmp_pa
 def test_cap_mb_must_be_a_finite_size(small_run, tmp_path, cap):
     sweep = a_sweep(small_run, tmp_path)
     refused = save(sweep, tmp_path / "kept", "--cap-mb", cap)
-    assert refused.returncode == 2 and one_error_line(refused) and "--cap-mb" in refused.stderr, refused
+    assert refused.returncode == 2 and one_error_line(refused) and "--cap-mb" in refused.stderr, (
+        refused
+    )
     assert not (tmp_path / "kept").exists()
 
 
-def test_restore_to_a_file_and_a_run_name_too_long_for_a_record_answer_in_one_line(small_run, tmp_path):
+def test_restore_to_a_file_and_a_run_name_too_long_for_a_record_answer_in_one_line(
+    small_run, tmp_path
+):
     sweep, kept = a_sweep(small_run, tmp_path, unfinished=False), tmp_path / "kept"
     long_name = "x" * 250
     shutil.copytree(small_run, sweep / long_name, symlinks=True)

@@ -8,8 +8,8 @@ from __future__ import annotations
 import re
 
 import pytest
-
 from conftest import redq
+
 from redq_cli.cli.app import build_command
 
 
@@ -21,8 +21,9 @@ def _walk(command, path=()):
 
 COMMANDS = list(_walk(build_command()))
 GROUPS = [(path, command) for path, command in COMMANDS if hasattr(command, "commands")]
-LEAVES = {path[-1]: command for path, command in COMMANDS
-          if path and not hasattr(command, "commands")}
+LEAVES = {
+    path[-1]: command for path, command in COMMANDS if path and not hasattr(command, "commands")
+}
 COMMAND_NAMES = {path[-1] for path, _ in COMMANDS if path}
 FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
 # A quoted mention of a command: `redq train`, `render --checkpoints`, `redq records save`.
@@ -57,8 +58,9 @@ def first_sentence(help_text: str) -> str:
 
 
 def flags_of(command) -> set[str]:
-    return {opt for p in command.params for opt in (*p.opts, *p.secondary_opts)
-            if opt.startswith("--")}
+    return {
+        opt for p in command.params for opt in (*p.opts, *p.secondary_opts) if opt.startswith("--")
+    }
 
 
 def texts_of(command) -> list[str]:
@@ -70,8 +72,9 @@ def test_a_command_list_shows_each_commands_whole_first_sentence(path, group):
     listed = dict(section(help_at_80(path), "Commands"))
     assert set(listed) == set(group.commands)
     for name, summary in listed.items():
-        assert summary == first_sentence(group.commands[name].help), \
+        assert summary == first_sentence(group.commands[name].help), (
             f"`{_name(path)} --help` cuts the summary of {name}: {summary!r}"
+        )
 
 
 @pytest.mark.parametrize("path,command", COMMANDS, ids=[_name(p) for p, _ in COMMANDS])
@@ -81,7 +84,7 @@ def test_every_usage_line_writes_its_arguments_one_way(path, command):
     usage = text.splitlines()[0]
     prefix = f"Usage: {_name(path)} [OPTIONS]"
     assert usage.startswith(prefix), usage
-    pieces = usage[len(prefix):].split()
+    pieces = usage[len(prefix) :].split()
     if hasattr(command, "commands"):
         assert pieces == ["COMMAND", "[ARGS]..."]
         return
@@ -112,7 +115,7 @@ def test_no_help_text_speaks_of_an_option_its_command_lacks():
                 before = [r for r in references if r.start() < flag.start()]
                 owner = LEAVES.get(before[-1].group(1)) if before else None
                 if owner is None or flag.group() not in flags_of(owner):
-                    context = text[max(0, flag.start() - 60):flag.end() + 30]
+                    context = text[max(0, flag.start() - 60) : flag.end() + 30]
                     wrong.append(f"{_name(path)}: {flag.group()} in ...{context!r}...")
     assert not wrong, "\n".join(wrong)
 

@@ -16,6 +16,7 @@ import subprocess
 import sys
 
 from conftest import ROOT, TINY, copy_run, redq
+
 from redq_cli.runs.csv_logs import read_csv_rows
 
 STEPS = 300
@@ -40,12 +41,32 @@ run()
 """
 
 
-def test_sigterm_right_after_the_folder_appears_ends_with_a_checkpoint_that_resume_continues(tmp_path):
+def test_sigterm_right_after_the_folder_appears_ends_with_a_checkpoint_that_resume_continues(
+    tmp_path,
+):
     runs = tmp_path / "runs"
-    args = ["train", "Pendulum-v1", "--algo", "sac", "--steps", str(STEPS), "--seed", "3", "--name", "run",
-            "--runs-dir", str(runs), *TINY]
-    proc = subprocess.run([sys.executable, "-c", SIGTERM_AT_THE_NEW_FOLDER, str(runs), *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=600)
+    args = [
+        "train",
+        "Pendulum-v1",
+        "--algo",
+        "sac",
+        "--steps",
+        str(STEPS),
+        "--seed",
+        "3",
+        "--name",
+        "run",
+        "--runs-dir",
+        str(runs),
+        *TINY,
+    ]
+    proc = subprocess.run(
+        [sys.executable, "-c", SIGTERM_AT_THE_NEW_FOLDER, str(runs), *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     run = runs / "run"
     assert proc.returncode == 130, (proc.returncode, proc.stdout, proc.stderr)
     assert "Traceback" not in proc.stderr
@@ -71,9 +92,13 @@ def without_checkpoints(run):
 
 
 def test_a_run_folder_that_never_saved_a_checkpoint_resumes_from_step_0(small_run, tmp_path):
-    run = without_checkpoints(copy_run(small_run, tmp_path))  # as if killed (SIGKILL, power) before its first save
+    run = without_checkpoints(
+        copy_run(small_run, tmp_path)
+    )  # as if killed (SIGKILL, power) before its first save
     status = json.loads((run / "status.json").read_text())
-    (run / "status.json").write_text(json.dumps({"sessions": status["sessions"][:1], "state": "running"}))
+    (run / "status.json").write_text(
+        json.dumps({"sessions": status["sessions"][:1], "state": "running"})
+    )
     saved = (run / "config.json").read_text()
     code, out, err = redq("resume", run, "--quiet")
     assert code == 0, (out, err)

@@ -21,21 +21,20 @@ import json
 
 import pytest
 import torch
-
 from conftest import only_run, redq
-from redq_cli.algo.kernels.fused_update import FUSED
-from redq_cli.algo.make_agent import AUTOGRAD, UPDATE_IMPLEMENTATIONS, make_agent
+from helpers import ACT, OBS, assert_same_history, small_config, updated_agent
+
 from redq_cli.algo.config import PRESETS, ConfigError, RunConfig
-from redq_cli.algo.kernels import IMPLEMENTATIONS, fused_unsupported_reason, resolve_kernels
+from redq_cli.algo.kernels import IMPLEMENTATIONS, fused_unsupported_reason, resolve_kernels, speed
 from redq_cli.algo.kernels.compiled_update import COMPILED
-from redq_cli.algo.kernels.sparse_dropout import SPARSE_DROPOUT
-from redq_cli.algo.kernels import speed
 from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble
+from redq_cli.algo.kernels.fused_update import FUSED
 from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
+from redq_cli.algo.kernels.sparse_dropout import SPARSE_DROPOUT
+from redq_cli.algo.make_agent import AUTOGRAD, UPDATE_IMPLEMENTATIONS, make_agent
 from redq_cli.algo.nets import CriticEnsemble
 from redq_cli.algo.updates import redq as redq_update
 from redq_cli.train.machine import apply_runtime_settings
-from helpers import ACT, OBS, assert_same_history, small_config, updated_agent
 
 UPDATES = 4
 FP32_TOL, BF16_TOL = dict(rtol=1e-5, atol=1e-6), dict(rtol=2e-2, atol=2e-2)
@@ -51,16 +50,23 @@ def test_the_presets_split_as_documented():
 @pytest.mark.parametrize("precision,tol", [("fp32", FP32_TOL), ("bf16", BF16_TOL)])
 @pytest.mark.parametrize("preset", FUSED_PRESETS)
 def test_both_implementations_compute_the_same_update(preset, precision, tol):
-    fused, fused_history = updated_agent(small_config(preset, precision=precision, kernels="fused"), UPDATES,
-                                         gradients=True)
-    plain, plain_history = updated_agent(small_config(preset, precision=precision, kernels="autograd"), UPDATES,
-                                         gradients=True)
+    fused, fused_history = updated_agent(
+        small_config(preset, precision=precision, kernels="fused"), UPDATES, gradients=True
+    )
+    plain, plain_history = updated_agent(
+        small_config(preset, precision=precision, kernels="autograd"), UPDATES, gradients=True
+    )
     assert (fused.kernel_choice.ran, plain.kernel_choice.ran) == ("fused", "autograd")
-    assert isinstance(fused.critic_ensemble, FusedReluEnsemble) and type(plain.critic_ensemble) is CriticEnsemble
+    assert (
+        isinstance(fused.critic_ensemble, FusedReluEnsemble)
+        and type(plain.critic_ensemble) is CriticEnsemble
+    )
     assert fused.implementation is FUSED and plain.implementation is AUTOGRAD
     assert ("policy step: written-out gradient" in fused.update_path) == (precision == "fp32")
     assert_same_history(fused_history, plain_history, **tol)
-    assert not torch.equal(fused.log_alpha, torch.zeros(())) and fused_history[-1]["policy_loss"] != 0  # it learned
+    assert (
+        not torch.equal(fused.log_alpha, torch.zeros(())) and fused_history[-1]["policy_loss"] != 0
+    )  # it learned
 
 
 @pytest.mark.parametrize("preset", AUTOGRAD_ONLY_PRESETS)
@@ -72,7 +78,9 @@ def test_a_preset_the_fused_implementation_does_not_support_runs_and_records_aut
     assert record["asked"] == "auto" and record["ran"] == "autograd" and why in record["why"]
     assert agent.update_path.startswith("autograd") and why in agent.update_path
     assert type(agent.critic_ensemble) is CriticEnsemble and agent.implementation is AUTOGRAD
-    with pytest.raises(ConfigError, match=f"--kernels fused cannot run this configuration: .*{why}"):
+    with pytest.raises(
+        ConfigError, match=f"--kernels fused cannot run this configuration: .*{why}"
+    ):
         small_config(preset, kernels="fused")
 
 
@@ -81,8 +89,13 @@ def test_each_kernels_value_names_its_implementation():
     algorithm's own update calls (no method replaced on an instance)."""
     assert set(UPDATE_IMPLEMENTATIONS) == set(IMPLEMENTATIONS)
     assert all(impl.name == name for name, impl in UPDATE_IMPLEMENTATIONS.items())
-    cases = [("sac", "fused", FUSED), ("sac", "autograd", AUTOGRAD), ("sac", "auto", FUSED),
-             ("sac", "compiled", COMPILED), ("droq", "sparse-dropout", SPARSE_DROPOUT)]
+    cases = [
+        ("sac", "fused", FUSED),
+        ("sac", "autograd", AUTOGRAD),
+        ("sac", "auto", FUSED),
+        ("sac", "compiled", COMPILED),
+        ("droq", "sparse-dropout", SPARSE_DROPOUT),
+    ]
     for preset, kernels, expected in cases:
         agent = make_agent(small_config(preset, kernels=kernels), OBS, ACT, torch.device("cpu"))
         assert agent.implementation is expected and agent.kernel_choice.ran == expected.name
@@ -91,8 +104,10 @@ def test_each_kernels_value_names_its_implementation():
         assert not {"update", "act", "action_distribution", "policy_gradient"} & set(vars(agent))
         assert agent.algorithm is redq_update
         if kernels in ("autograd", "sparse-dropout"):  # the plain update, as the reader reads it
-            assert (agent.parts.critic_step, agent.parts.policy_step) == (redq_update.critic_step,
-                                                                          redq_update.policy_step)
+            assert (agent.parts.critic_step, agent.parts.policy_step) == (
+                redq_update.critic_step,
+                redq_update.policy_step,
+            )
 
 
 def test_compile_runs_on_autograd_and_says_why():
@@ -101,7 +116,10 @@ def test_compile_runs_on_autograd_and_says_why():
     with pytest.raises(ConfigError, match="--compile"):
         small_config("sac", compile=True, kernels="fused")
     assert resolve_kernels(small_config("sac", kernels="autograd")).record() == {
-        "asked": "autograd", "ran": "autograd", "why": "asked for with --kernels autograd"}
+        "asked": "autograd",
+        "ran": "autograd",
+        "why": "asked for with --kernels autograd",
+    }
 
 
 def test_the_written_out_policy_gradient_draws_the_noise_policy_sample_draws():
@@ -113,7 +131,9 @@ def test_the_written_out_policy_gradient_draws_the_noise_policy_sample_draws():
     _, log_prob = agent.policy.sample(obs)
     after_sample = torch.get_rng_state()
     torch.manual_seed(5)
-    _, log_prob_by_hand = policy_loss_with_gradient(agent.policy, agent.critic_ensemble, obs, agent.alpha)
+    _, log_prob_by_hand = policy_loss_with_gradient(
+        agent.policy, agent.critic_ensemble, obs, agent.alpha
+    )
     assert torch.equal(torch.get_rng_state(), after_sample)
     torch.testing.assert_close(log_prob_by_hand, log_prob.detach(), rtol=1e-6, atol=1e-6)
 
@@ -129,8 +149,24 @@ def test_runtime_settings_belong_to_the_process_not_the_agent(monkeypatch):
 
 # ---------------------------------------------------------------------------- the CLI and the run folder
 
-RUN = ["Pendulum-v1", "--steps", "260", "--start-steps", "200", "--batch-size", "32", "--hidden", "16,16",
-       "--eval-every", "0", "--save-every", "0", "--threads", "1", "--quiet"]
+RUN = [
+    "Pendulum-v1",
+    "--steps",
+    "260",
+    "--start-steps",
+    "200",
+    "--batch-size",
+    "32",
+    "--hidden",
+    "16,16",
+    "--eval-every",
+    "0",
+    "--save-every",
+    "0",
+    "--threads",
+    "1",
+    "--quiet",
+]
 
 
 def test_train_records_what_ran_and_an_old_config_resumes_as_auto(tmp_path):
@@ -154,8 +190,9 @@ def test_train_records_what_ran_and_an_old_config_resumes_as_auto(tmp_path):
 
 
 def test_kernels_fused_on_an_unsupported_preset_is_one_line_exit_2(tmp_path):
-    code, out, err = redq("train", *RUN, "--algo", "droq", "--kernels", "fused",
-                                     "--runs-dir", tmp_path)
+    code, out, err = redq(
+        "train", *RUN, "--algo", "droq", "--kernels", "fused", "--runs-dir", tmp_path
+    )
     assert code == 2 and out == "" and err.strip().count("\n") == 0
     assert "--kernels fused cannot run" in err and "DroQ" in err
     assert not any(tmp_path.iterdir())  # nothing was created
@@ -165,6 +202,6 @@ def test_kernels_option_is_in_train_help_with_its_default():
     code, out, _ = redq("train", "--help")
     assert code == 0
     words = " ".join(out.split())  # the help column wraps
-    entry = words[words.index("--kernels"):]
-    entry = entry[:entry.index("[default:") + len("[default: auto]")]
+    entry = words[words.index("--kernels") :]
+    entry = entry[: entry.index("[default:") + len("[default: auto]")]
     assert entry.endswith("[default: auto]") and "fused" in entry and "autograd" in entry, entry

@@ -20,7 +20,12 @@ PACKAGE = Path(__file__).resolve().parents[1] / "redq_cli"
 
 # Rank of each layer; a module may import a module of equal or lower rank.
 LAYER_RANK = {
-    "errors": 0, "formatting": 0, "returns": 0, "checks": 0, "cpu_kind": 0, "number_limits": 0,
+    "errors": 0,
+    "formatting": 0,
+    "returns": 0,
+    "checks": 0,
+    "cpu_kind": 0,
+    "number_limits": 0,
     "user_cache": 0,
     "algo": 1,
     "runs": 2,
@@ -60,15 +65,21 @@ def imports_of(path: Path, top_level_only: bool = False) -> list[tuple[int, str]
     return imports_in(path.read_text(), package, top_level_only, filename=str(path))
 
 
-def imports_in(source: str, package: list[str], top_level_only: bool = False,
-               filename: str = "<source>") -> list[tuple[int, str]]:
+def imports_in(
+    source: str, package: list[str], top_level_only: bool = False, filename: str = "<source>"
+) -> list[tuple[int, str]]:
     """(line, imported module) for the imports of `source`, a module of the dotted package `package`."""
     tree = ast.parse(source, filename=filename)
     if top_level_only:
         # Everything outside function and class bodies runs at import time (try / if blocks included),
         # except the body of `if TYPE_CHECKING:`.
-        nodes = [n for top in tree.body if not isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
-                 and not is_type_checking_block(top) for n in ast.walk(top)]
+        nodes = [
+            n
+            for top in tree.body
+            if not isinstance(top, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+            and not is_type_checking_block(top)
+            for n in ast.walk(top)
+        ]
     else:
         nodes = list(ast.walk(tree))
     found = []
@@ -83,15 +94,19 @@ def imports_in(source: str, package: list[str], top_level_only: bool = False,
             # `from redq_cli.cli import train` imports the module redq_cli.cli.train.
             if base == "redq_cli" or base.startswith("redq_cli."):
                 folder = PACKAGE.parent.joinpath(*base.split("."))
-                found += [(node.lineno, f"{base}.{alias.name}") for alias in node.names
-                          if (folder / f"{alias.name}.py").exists() or (folder / alias.name).is_dir()]
+                found += [
+                    (node.lineno, f"{base}.{alias.name}")
+                    for alias in node.names
+                    if (folder / f"{alias.name}.py").exists() or (folder / alias.name).is_dir()
+                ]
     return found
 
 
 def is_type_checking_block(node: ast.stmt) -> bool:
     test = getattr(node, "test", None) if isinstance(node, ast.If) else None
     return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
 
 
 def package_modules() -> list[Path]:
@@ -124,17 +139,30 @@ def top_level_breaks(paths, banned_prefixes) -> list[str]:
 
 def test_algo_and_runs_load_no_rendering_plotting_video_or_cluster_library():
     paths = sorted((PACKAGE / "algo").rglob("*.py")) + sorted((PACKAGE / "runs").rglob("*.py"))
-    banned = ["gymnasium.wrappers.rendering", "gymnasium.utils.save_video", "pygame",
-              "matplotlib", "moviepy", "imageio", "ray"]
+    banned = [
+        "gymnasium.wrappers.rendering",
+        "gymnasium.utils.save_video",
+        "pygame",
+        "matplotlib",
+        "moviepy",
+        "imageio",
+        "ray",
+    ]
     breaks = top_level_breaks(paths, banned)
     assert not breaks, "heavy imports at top level:\n" + "\n".join(breaks)
 
 
 TORCH_FREE = [
-    "algo/kernels/__init__.py", "algo/config.py",
-    "runs/records.py", "runs/paths.py", "runs/durable.py", "runs/reading.py", "runs/folders.py",
+    "algo/kernels/__init__.py",
+    "algo/config.py",
+    "runs/records.py",
+    "runs/paths.py",
+    "runs/durable.py",
+    "runs/reading.py",
+    "runs/folders.py",
     "runs/csv_logs.py",
-    "analysis/listing.py", "api.py",
+    "analysis/listing.py",
+    "api.py",
     *sorted(str(p.relative_to(PACKAGE)) for p in (PACKAGE / "cli").glob("*.py")),
 ]
 
@@ -148,33 +176,55 @@ def test_wandb_loads_only_inside_the_tracking_listener():
     """`--track`'s wandb takes seconds to import: no module loads it at import time, and only the
     W&B listener (train/wandb_tracking.py) imports it at all, inside its functions."""
     assert not top_level_breaks(package_modules(), ["wandb"])
-    importers = {str(path.relative_to(PACKAGE)) for path in package_modules()
-                 if any(target.split(".")[0] == "wandb" for _, target in imports_of(path))}
+    importers = {
+        str(path.relative_to(PACKAGE))
+        for path in package_modules()
+        if any(target.split(".")[0] == "wandb" for _, target in imports_of(path))
+    }
     assert importers == {"train/wandb_tracking.py"}
 
 
 def test_the_scanner_sees_in_function_relative_and_top_level_imports():
     """An empty list of breaks means something only if the scanner finds every kind of import."""
-    source = ("import torch\n"
-              "try:\n    import matplotlib\nexcept ImportError:\n    pass\n"
-              "def f():\n    from ..sweep import command\n    import redq_cli.cli.app\n"
-              "from redq_cli import api, __version__\n"
-              "if TYPE_CHECKING:\n    from redq_cli.analysis.policy import Policy\n")
+    source = (
+        "import torch\n"
+        "try:\n    import matplotlib\nexcept ImportError:\n    pass\n"
+        "def f():\n    from ..sweep import command\n    import redq_cli.cli.app\n"
+        "from redq_cli import api, __version__\n"
+        "if TYPE_CHECKING:\n    from redq_cli.analysis.policy import Policy\n"
+    )
     package = ["redq_cli", "train"]
     assert sorted(imports_in(source, package)) == [
-        (1, "torch"), (3, "matplotlib"), (7, "redq_cli.sweep"), (7, "redq_cli.sweep.command"),
-        (8, "redq_cli.cli.app"), (9, "redq_cli"), (9, "redq_cli.api"), (11, "redq_cli.analysis.policy")]
+        (1, "torch"),
+        (3, "matplotlib"),
+        (7, "redq_cli.sweep"),
+        (7, "redq_cli.sweep.command"),
+        (8, "redq_cli.cli.app"),
+        (9, "redq_cli"),
+        (9, "redq_cli.api"),
+        (11, "redq_cli.analysis.policy"),
+    ]
     assert sorted(imports_in(source, package, top_level_only=True)) == [
-        (1, "torch"), (3, "matplotlib"), (9, "redq_cli"), (9, "redq_cli.api")]
+        (1, "torch"),
+        (3, "matplotlib"),
+        (9, "redq_cli"),
+        (9, "redq_cli.api"),
+    ]
     assert layer_rank("redq_cli.sweep") > layer_rank("redq_cli.train.trainer")
-    assert layer_rank("redq_cli.cli.app") > layer_rank("redq_cli.api") > layer_rank("redq_cli.sweep.command")
+    assert (
+        layer_rank("redq_cli.cli.app")
+        > layer_rank("redq_cli.api")
+        > layer_rank("redq_cli.sweep.command")
+    )
 
 
 def import_graph(paths) -> dict[str, set[str]]:
     """redq_cli module -> the redq_cli modules it imports anywhere (in functions and TYPE_CHECKING blocks too)."""
     modules = {module_name(path): path for path in paths}
-    return {name: {target for _, target in imports_of(path) if target in modules and target != name}
-            for name, path in modules.items()}
+    return {
+        name: {target for _, target in imports_of(path) if target in modules and target != name}
+        for name, path in modules.items()
+    }
 
 
 def import_cycle(graph: dict[str, set[str]]) -> Optional[list[str]]:
@@ -197,37 +247,66 @@ def test_the_readable_updates_know_no_faster_implementation():
     kernels modules that import no agent, update or implementation back."""
     updates = sorted((PACKAGE / "algo" / "updates").glob("*.py"))
     assert {path.name for path in updates} >= {"redq.py", "crossq.py"}
-    found = [f"{path.name}:{line} imports {target}" for path in updates
-             for line, target in imports_of(path) if target.startswith("redq_cli.algo.kernels")]
+    found = [
+        f"{path.name}:{line} imports {target}"
+        for path in updates
+        for line, target in imports_of(path)
+        if target.startswith("redq_cli.algo.kernels")
+    ]
     assert found == []
-    kernels_of_agent = [target for _, target in imports_of(PACKAGE / "algo" / "agent.py")
-                        if target.startswith("redq_cli.algo.kernels")]
+    kernels_of_agent = [
+        target
+        for _, target in imports_of(PACKAGE / "algo" / "agent.py")
+        if target.startswith("redq_cli.algo.kernels")
+    ]
     assert kernels_of_agent  # the check below means something
     for target in kernels_of_agent:
         path = PACKAGE.parent.joinpath(*target.split(".")).with_suffix(".py")
         path = path if path.exists() else path.with_suffix("") / "__init__.py"
-        assert not [t for _, t in imports_of(path) if t.startswith(("redq_cli.algo.agent",
-                    "redq_cli.algo.updates", "redq_cli.algo.make_agent"))], target
+        assert not [
+            t
+            for _, t in imports_of(path)
+            if t.startswith(
+                ("redq_cli.algo.agent", "redq_cli.algo.updates", "redq_cli.algo.make_agent")
+            )
+        ], target
 
 
 def test_the_circle_check_finds_a_lazy_import_circle():
     """The check means something only if it sees a circle closed by an import inside a function."""
     agent = "from redq_cli.algo.buffer import Batch\n"
     buffer = "def sample():\n    from redq_cli.algo.agent import Agent\n"
-    graph = {"redq_cli.algo.agent": {t for _, t in imports_in(agent, ["redq_cli", "algo"])},
-             "redq_cli.algo.buffer": {t for _, t in imports_in(buffer, ["redq_cli", "algo"])}}
+    graph = {
+        "redq_cli.algo.agent": {t for _, t in imports_in(agent, ["redq_cli", "algo"])},
+        "redq_cli.algo.buffer": {t for _, t in imports_in(buffer, ["redq_cli", "algo"])},
+    }
     assert sorted(import_cycle(graph)[:-1]) == ["redq_cli.algo.agent", "redq_cli.algo.buffer"]
-    assert import_cycle({"redq_cli.algo.agent": {"redq_cli.algo.buffer"}, "redq_cli.algo.buffer": set()}) is None
+    assert (
+        import_cycle(
+            {"redq_cli.algo.agent": {"redq_cli.algo.buffer"}, "redq_cli.algo.buffer": set()}
+        )
+        is None
+    )
 
 
 # ---------------------------------------------------------------------------- tests/ and bench/
 
 REPO = PACKAGE.parent
 # Test modules that test a bench script's own functions in-process (the only imports across the two).
-TESTS_OF_BENCH_SCRIPTS = {"test_bench_scripts.py": {"bf16_learning", "common", "floor", "peers", "peers_worker",
-                                                  "phases", "study_rates", "whole_update"},
-                          "test_numerics_pins.py": {"numerics_guard"},
-                          "test_attack_runner.py": {"attack_results", "forked"}}
+TESTS_OF_BENCH_SCRIPTS = {
+    "test_bench_scripts.py": {
+        "bf16_learning",
+        "common",
+        "floor",
+        "peers",
+        "peers_worker",
+        "phases",
+        "study_rates",
+        "whole_update",
+    },
+    "test_numerics_pins.py": {"numerics_guard"},
+    "test_attack_runner.py": {"attack_results", "forked"},
+}
 
 
 def cross_imports(folder: Path, other: Path) -> list[str]:
@@ -258,14 +337,21 @@ def test_the_cross_import_check_sees_an_import_and_a_path(tmp_path):
     (tmp_path / "bench").mkdir()
     (tmp_path / "tests").mkdir()
     (tmp_path / "tests" / "helpers.py").write_text("X = 1\n")
-    (tmp_path / "bench" / "tool.py").write_text('import sys\nsys.path.insert(0, str(ROOT / "tests"))\n'
-                                               "def f():\n    from helpers import X\n")
-    assert cross_imports(tmp_path / "bench", tmp_path / "tests") == ["tool.py:4: helpers",
-                                                                      "tool.py:2: puts tests/ on sys.path"]
+    (tmp_path / "bench" / "tool.py").write_text(
+        'import sys\nsys.path.insert(0, str(ROOT / "tests"))\ndef f():\n    from helpers import X\n'
+    )
+    assert cross_imports(tmp_path / "bench", tmp_path / "tests") == [
+        "tool.py:4: helpers",
+        "tool.py:2: puts tests/ on sys.path",
+    ]
 
 
 def test_no_test_module_imports_another():
     """Helpers two test modules share live in tests/helpers.py (or conftest.py), never in a test module."""
-    found = [f"{path.name}:{line}: {name}" for path in sorted((REPO / "tests").glob("*.py"))
-             for line, name in imports_in(path.read_text(), [], filename=str(path)) if name.startswith("test_")]
+    found = [
+        f"{path.name}:{line}: {name}"
+        for path in sorted((REPO / "tests").glob("*.py"))
+        for line, name in imports_in(path.read_text(), [], filename=str(path))
+        if name.startswith("test_")
+    ]
     assert found == []

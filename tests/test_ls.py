@@ -8,7 +8,6 @@ import shutil
 import socket
 
 import pytest
-
 from conftest import TINY, redq
 
 
@@ -16,8 +15,25 @@ from conftest import TINY, redq
 def trained(tmp_path_factory):
     """One real 300-step Pendulum run, trained with TensorBoard scalars on."""
     runs = tmp_path_factory.mktemp("runs")
-    redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "300", "--eval-every", "300",
-         "--eval-episodes", "1", "--seed", "2", "--runs-dir", runs, "--tensorboard", *TINY, check=True)
+    redq(
+        "train",
+        "Pendulum-v1",
+        "--algo",
+        "sac",
+        "--steps",
+        "300",
+        "--eval-every",
+        "300",
+        "--eval-episodes",
+        "1",
+        "--seed",
+        "2",
+        "--runs-dir",
+        runs,
+        "--tensorboard",
+        *TINY,
+        check=True,
+    )
     return runs, runs / "SAC_alphaauto-Pendulum-s2"
 
 
@@ -49,7 +65,9 @@ def test_ls_json_lists_real_and_broken_runs(trained, tmp_path):
     (dead / ".lock").write_text(f"{socket.gethostname()} 999999999")
     failed = root / "sweep" / "failed"
     shutil.copytree(run, failed)
-    (failed / "status.json").write_text(json.dumps({**status, "state": "failed", "error": "RuntimeError: boom"}))
+    (failed / "status.json").write_text(
+        json.dumps({**status, "state": "failed", "error": "RuntimeError: boom"})
+    )
 
     code, out, err = redq("ls", root, "--json")
     assert code == 0, err
@@ -59,11 +77,19 @@ def test_ls_json_lists_real_and_broken_runs(trained, tmp_path):
     with open(run / "episodes.csv") as fh:
         returns = [float(r["return"]) for r in csv.DictReader(fh)]
     assert (real["env"], real["experiment_id"], real["seed"], real["step"], real["steps"]) == (
-        "Pendulum", "SAC_alphaauto", 2, 300, 300)
+        "Pendulum",
+        "SAC_alphaauto",
+        2,
+        300,
+        300,
+    )
     assert real["status"] == "finished" and real["last100"] == round(sum(returns) / len(returns), 2)
     assert real["best_eval"] is not None and real["wall_hours"] is not None
     assert rows["dead"]["status"] == "interrupted"
-    assert rows["sweep/failed"]["status"] == "failed" and rows["sweep/failed"]["error"] == "RuntimeError: boom"
+    assert (
+        rows["sweep/failed"]["status"] == "failed"
+        and rows["sweep/failed"]["error"] == "RuntimeError: boom"
+    )
 
     code, table, _ = redq("ls", root)
     assert code == 0 and "sweep/failed" in table and "interrupted" in table and "300/300" in table

@@ -16,7 +16,6 @@ import shutil
 from pathlib import Path
 
 import pytest
-
 from conftest import copy_run, redq
 from helpers import a_sweep, sweep_name
 
@@ -33,8 +32,10 @@ def went_on_past(ran, bad: list[str], total: int) -> None:
 
 def strict_json(text: str):
     """As a strict reader (jq, JSON.parse) takes it: NaN and Infinity are not JSON."""
+
     def refuse(name):
         raise AssertionError(f"{name} in JSON written by the tool")
+
     return json.loads(text, parse_constant=refuse)
 
 
@@ -79,8 +80,9 @@ def test_plot_of_damaged_runs_only_is_one_line_exit_2(two_runs, tmp_path):
     shutil.rmtree(good)
     plotted = redq("plot", runs, "--out", tmp_path / "c.png")
     assert plotted.returncode == 2 and not (tmp_path / "c.png").exists(), plotted
-    assert plotted.stderr.splitlines()[-1] == (f"error: nothing to plot under {runs}: every run "
-                                                "found is damaged (named above)")
+    assert plotted.stderr.splitlines()[-1] == (
+        f"error: nothing to plot under {runs}: every run found is damaged (named above)"
+    )
 
 
 def test_records_save_and_restore_go_on_past_a_bad_run_and_name_it(small_run, tmp_path):
@@ -90,8 +92,9 @@ def test_records_save_and_restore_go_on_past_a_bad_run_and_name_it(small_run, tm
     (bad / "config.json").write_text('{"env_id": 5')
     saved = redq("records", "save", sweep, "--to", kept)
     went_on_past(saved, ["0-bad"], 3)
-    assert sorted(p.name for p in kept.iterdir() if not p.name.startswith(".")) == \
-        sorted([sweep_name(small_run), "other"])
+    assert sorted(p.name for p in kept.iterdir() if not p.name.startswith(".")) == sorted(
+        [sweep_name(small_run), "other"]
+    )
     (kept / "other" / "episodes.csv").unlink()  # an incomplete record
     restored = redq("records", "restore", kept, "--to", tmp_path / "fresh")
     went_on_past(restored, ["other"], 2)
@@ -101,10 +104,38 @@ def test_records_save_and_restore_go_on_past_a_bad_run_and_name_it(small_run, tm
     assert not (tmp_path / "fresh" / "other").exists()
 
 
-SWEEP = ["sweep", "--algo", "sac", "--env", "Pendulum-v1", "--seeds", "3-4", "--steps", "300",
-         "--start-steps", "256", "--batch-size", "64", "--hidden", "32,32", "--save-every", "100",
-         "--eval-every", "150", "--eval-episodes", "1", "--keep", "5", "--name", "sw",
-         "--workers", "1", "--threads", "1", "--no-estimate"]
+SWEEP = [
+    "sweep",
+    "--algo",
+    "sac",
+    "--env",
+    "Pendulum-v1",
+    "--seeds",
+    "3-4",
+    "--steps",
+    "300",
+    "--start-steps",
+    "256",
+    "--batch-size",
+    "64",
+    "--hidden",
+    "32,32",
+    "--save-every",
+    "100",
+    "--eval-every",
+    "150",
+    "--eval-episodes",
+    "1",
+    "--keep",
+    "5",
+    "--name",
+    "sw",
+    "--workers",
+    "1",
+    "--threads",
+    "1",
+    "--no-estimate",
+]
 
 
 def test_sweep_and_its_dry_run_leave_a_damaged_run_alone_name_it_and_exit_1(small_run, tmp_path):
@@ -113,8 +144,9 @@ def test_sweep_and_its_dry_run_leave_a_damaged_run_alone_name_it_and_exit_1(smal
     runs = tmp_path / "runs"
     planned = redq(*SWEEP, "--dry-run", "--runs-dir", runs)
     assert planned.returncode == 0, planned
-    names = sorted(line.split()[1] for line in planned.stdout.splitlines()
-                   if line.strip().startswith("start "))
+    names = sorted(
+        line.split()[1] for line in planned.stdout.splitlines() if line.strip().startswith("start ")
+    )
     assert len(names) == 2 and names[0].endswith("-s3"), names
     shutil.copytree(small_run, runs / "sw" / names[0], symlinks=True)
     damaged = shutil.copytree(small_run, runs / "sw" / names[1], symlinks=True)
@@ -127,16 +159,21 @@ def test_sweep_and_its_dry_run_leave_a_damaged_run_alone_name_it_and_exit_1(smal
     went_on_past(swept, [names[1]], 2)
     assert f"leaving damaged run {damaged} alone" in swept.stderr
     runs_in_manifest = strict_json((runs / "sw" / "manifest.json").read_text())["runs"]
-    assert {r["name"]: r["status"] for r in runs_in_manifest} == {names[0]: "finished",
-                                                                 names[1]: "damaged"}
-    assert {p: p.read_bytes() for p in damaged.rglob("*") if p.is_file()
-            and not p.is_symlink()} == before
+    assert {r["name"]: r["status"] for r in runs_in_manifest} == {
+        names[0]: "finished",
+        names[1]: "damaged",
+    }
+    assert {
+        p: p.read_bytes() for p in damaged.rglob("*") if p.is_file() and not p.is_symlink()
+    } == before
 
 
 # ------------------------------------------------------------------ JSON holds no NaN or Infinity
 
-def test_a_nan_scalar_in_training_leaves_every_json_file_valid_and_resumable(small_run, tmp_path,
-                                                                             monkeypatch):
+
+def test_a_nan_scalar_in_training_leaves_every_json_file_valid_and_resumable(
+    small_run, tmp_path, monkeypatch
+):
     """Before: meta.json held `"critic_loss": NaN` (json.dumps' default), which jq and JSON.parse
     refuse. Now null, read back as NaN, so the checkpoint still resumes."""
     from redq_cli.train.trainer import Trainer
@@ -169,8 +206,15 @@ def test_the_record_writer_keeps_non_finite_numbers_as_null(tmp_path):
     """json_text(refuse=False), which meta.json, status.json and record.json are written through."""
     from redq_cli.runs.durable import json_text
 
-    meta = {"latest_scalars": {"loss": math.nan, "q": -math.inf}, "best_eval": math.inf,
-            "recent_returns": [1.0, math.nan], "step": 3}
+    meta = {
+        "latest_scalars": {"loss": math.nan, "q": -math.inf},
+        "best_eval": math.inf,
+        "recent_returns": [1.0, math.nan],
+        "step": 3,
+    }
     assert strict_json(json_text(meta, tmp_path / "meta.json", indent=1, refuse=False)) == {
-        "latest_scalars": {"loss": None, "q": None}, "best_eval": None,
-        "recent_returns": [1.0, None], "step": 3}
+        "latest_scalars": {"loss": None, "q": None},
+        "best_eval": None,
+        "recent_returns": [1.0, None],
+        "step": 3,
+    }

@@ -7,9 +7,8 @@ import math
 
 import pytest
 import torch
-from torch import nn
-
 from helpers import separate_critics
+from torch import nn
 
 from redq_cli.algo.agent import Agent
 from redq_cli.algo.buffer import Batch
@@ -42,7 +41,9 @@ def make_agent(algo="redq", **kw) -> Agent:
 def make_ensemble(n_critics: int, hidden, layer_norm: bool = False) -> CriticEnsemble:
     """A critic ensemble of this test's implementation (the fused one runs plain ReLU critics only)."""
     fused = KERNELS["kernels"] == "fused" and not layer_norm
-    return (FusedReluEnsemble if fused else CriticEnsemble)(n_critics, OBS, ACT, hidden, layer_norm=layer_norm)
+    return (FusedReluEnsemble if fused else CriticEnsemble)(
+        n_critics, OBS, ACT, hidden, layer_norm=layer_norm
+    )
 
 
 def update_loss(agent: Agent, batch: Batch, members: torch.Tensor, next_actions) -> torch.Tensor:
@@ -63,20 +64,28 @@ def next_actions_of(agent: Agent, batches: list[Batch]):
 
 def spied_parts(agent: Agent, calls: list, critic_step=None) -> Parts:
     """Parts whose steps only record their calls (the subset a critic step is given, or "policy")."""
+
     def record_critic_step(agent, batch, next_action, subset):
         calls.append(subset)
         return torch.tensor(0.0), torch.tensor(0.0)
 
-    return Parts(agent.parts.distribution, critic_step or record_critic_step,
-                 lambda agent, obs: calls.append("policy") or torch.tensor(0.0))
+    return Parts(
+        agent.parts.distribution,
+        critic_step or record_critic_step,
+        lambda agent, obs: calls.append("policy") or torch.tensor(0.0),
+    )
 
 
 def make_batch(seed=1, terminated=None) -> Batch:
     g = torch.Generator().manual_seed(seed)
     term = torch.zeros(B) if terminated is None else terminated
-    return Batch(obs=torch.randn(B, OBS, generator=g), act=torch.rand(B, ACT, generator=g) * 2 - 1,
-                 rew=torch.randn(B, generator=g), next_obs=torch.randn(B, OBS, generator=g), terminated=term)
-
+    return Batch(
+        obs=torch.randn(B, OBS, generator=g),
+        act=torch.rand(B, ACT, generator=g) * 2 - 1,
+        rew=torch.randn(B, generator=g),
+        next_obs=torch.randn(B, OBS, generator=g),
+        terminated=term,
+    )
 
 
 def set_constant_outputs(ensemble: CriticEnsemble, values) -> None:
@@ -87,6 +96,7 @@ def set_constant_outputs(ensemble: CriticEnsemble, values) -> None:
 
 
 # ---------------------------------------------------------------------------- ensemble
+
 
 @pytest.mark.parametrize("layer_norm", [False, True])
 def test_batched_ensemble_equals_separate_mlps_forward_and_gradients(layer_norm):
@@ -110,7 +120,9 @@ def test_batched_ensemble_equals_separate_mlps_forward_and_gradients(layer_norm)
         lin_index = [i for i, m in enumerate(refs[0]) if isinstance(m, nn.Linear)][layer]
         for i, r in enumerate(refs):
             torch.testing.assert_close(w.grad[i], r[lin_index].weight.grad.T, rtol=1e-4, atol=1e-6)
-            torch.testing.assert_close(ens.biases[layer].grad[i, 0], r[lin_index].bias.grad, rtol=1e-4, atol=1e-6)
+            torch.testing.assert_close(
+                ens.biases[layer].grad[i, 0], r[lin_index].bias.grad, rtol=1e-4, atol=1e-6
+            )
 
 
 def test_members_evaluates_only_the_chosen_critics():
@@ -133,6 +145,7 @@ def test_critics_are_initialised_independently():
 
 
 # ---------------------------------------------------------------------------- target
+
 
 def test_target_subset_has_m_distinct_indices_and_covers_all_pairs():
     """Line 7 as the update draws it: each critic step is given a fresh subset."""
@@ -158,8 +171,9 @@ def test_target_is_min_over_the_drawn_subset_minus_entropy():
     log_prob = next_actions.log_prob
     # terminal transitions (the first four) do not bootstrap
     expected = batch.rew + 0.99 * (1 - term) * (min(values[i] for i in (0, 2, 4)) - 0.3 * log_prob)
-    torch.testing.assert_close(update_loss(agent, batch, members, next_actions),
-                               loss_to(agent, batch, expected))
+    torch.testing.assert_close(
+        update_loss(agent, batch, members, next_actions), loss_to(agent, batch, expected)
+    )
 
 
 def test_target_with_m_equal_n_is_the_min_over_every_critic_in_any_order():
@@ -168,9 +182,15 @@ def test_target_with_m_equal_n_is_the_min_over_every_critic_in_any_order():
     batch = make_batch()
     (next_actions,) = next_actions_of(agent, [batch])
     with torch.no_grad():
-        each = torch.stack([c(torch.cat([batch.next_obs, next_actions.action], -1)).squeeze(-1)
-                            for c in separate_critics(agent.target_ensemble)])
-    expected = loss_to(agent, batch, batch.rew + 0.99 * (each.min(dim=0).values - 0.2 * next_actions.log_prob))
+        each = torch.stack(
+            [
+                c(torch.cat([batch.next_obs, next_actions.action], -1)).squeeze(-1)
+                for c in separate_critics(agent.target_ensemble)
+            ]
+        )
+    expected = loss_to(
+        agent, batch, batch.rew + 0.99 * (each.min(dim=0).values - 0.2 * next_actions.log_prob)
+    )
     for members in ([2, 0, 1], [0, 1, 2], [1, 2, 0], None):  # None: the update's way when M = N
         members = None if members is None else torch.tensor(members)
         torch.testing.assert_close(update_loss(agent, batch, members, next_actions), expected)
@@ -187,9 +207,15 @@ def test_next_actions_of_all_minibatches_are_drawn_from_the_policy_at_their_next
         with torch.no_grad():
             mean, log_std = agent.policy.distribution(batch.next_obs)
         pre_tanh = torch.atanh(next_actions.action.double().clamp(-1 + 1e-12, 1 - 1e-12))
-        gaussian = torch.distributions.Normal(mean.double(), log_std.double().exp()).log_prob(pre_tanh).sum(-1)
-        independent = gaussian - torch.log1p(-next_actions.action.double() ** 2).sum(-1)
-        torch.testing.assert_close(next_actions.log_prob.double(), independent, rtol=1e-3, atol=1e-3)
+        gaussian = (
+            torch.distributions.Normal(mean.double(), log_std.double().exp())
+            .log_prob(pre_tanh)
+            .sum(-1)
+        )
+        independent = gaussian - torch.log1p(-(next_actions.action.double() ** 2)).sum(-1)
+        torch.testing.assert_close(
+            next_actions.log_prob.double(), independent, rtol=1e-3, atol=1e-3
+        )
     assert not torch.equal(drawn[0].action, drawn[1].action)  # fresh noise for every minibatch
 
 
@@ -218,8 +244,12 @@ def test_n2_m2_target_equals_sac_clipped_double_q():
     with torch.no_grad():
         sac = batch.rew + 0.99 * (torch.min(q1(x), q2(x)).squeeze(-1) - 0.2 * logp)
     for members in (None, torch.tensor([1, 0])):  # the update passes None when M = N
-        torch.testing.assert_close(update_loss(agent, batch, members, next_actions), loss_to(agent, batch, sac),
-                                   rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(
+            update_loss(agent, batch, members, next_actions),
+            loss_to(agent, batch, sac),
+            rtol=1e-5,
+            atol=1e-5,
+        )
 
 
 def test_critic_loss_is_sum_of_per_critic_mse():
@@ -229,14 +259,19 @@ def test_critic_loss_is_sum_of_per_critic_mse():
     loss = update_loss(agent, batch, None, next_actions)
     with torch.no_grad():
         next_x = torch.cat([batch.next_obs, next_actions.action], -1)
-        next_q = torch.stack([c(next_x).squeeze(-1) for c in separate_critics(agent.target_ensemble)])
+        next_q = torch.stack(
+            [c(next_x).squeeze(-1) for c in separate_critics(agent.target_ensemble)]
+        )
         y = batch.rew + 0.99 * (next_q.min(dim=0).values - 0.2 * next_actions.log_prob)
     x = torch.cat([batch.obs, batch.act], -1)
-    ref = sum(nn.functional.mse_loss(c(x).squeeze(-1), y) for c in separate_critics(agent.critic_ensemble))
+    ref = sum(
+        nn.functional.mse_loss(c(x).squeeze(-1), y) for c in separate_critics(agent.critic_ensemble)
+    )
     torch.testing.assert_close(loss, ref, rtol=1e-5, atol=1e-6)
 
 
 # ---------------------------------------------------------------------------- policy
+
 
 def test_squashed_gaussian_log_prob_matches_change_of_variables():
     torch.manual_seed(0)
@@ -246,7 +281,7 @@ def test_squashed_gaussian_log_prob_matches_change_of_variables():
     ours = squashed_gaussian_log_prob(mean, log_std, u)
     # independent reference: Normal density minus log|d tanh(u)/du| = log(1 - tanh(u)^2), computed directly
     normal = torch.distributions.Normal(mean, log_std.exp()).log_prob(u)
-    reference = (normal - torch.log1p(-torch.tanh(u) ** 2)).sum(-1)
+    reference = (normal - torch.log1p(-(torch.tanh(u) ** 2))).sum(-1)
     torch.testing.assert_close(ours, reference, rtol=1e-9, atol=1e-9)
     # and numerically: integrate the density of a = tanh(u) over a fine 1-D grid -> 1
     m, s = torch.tensor([[0.3]], dtype=torch.float64), torch.tensor([[-0.4]], dtype=torch.float64)
@@ -269,6 +304,7 @@ def test_policy_actions_are_bounded_and_log_std_clamped():
 
 # ---------------------------------------------------------------------------- update steps
 
+
 def params(module) -> list[torch.Tensor]:
     return [p.detach().clone() for p in module.parameters()]
 
@@ -284,9 +320,15 @@ def test_policy_step_leaves_critics_and_their_gradients_alone_and_critic_step_le
     agent.parts.policy_step(agent, batch.obs)
     assert unchanged(critics, agent.critic_ensemble)
     assert not unchanged(policy, agent.policy)
-    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in agent.critic_ensemble.parameters())
+    assert all(
+        p.grad is None or p.grad.abs().sum() == 0 for p in agent.critic_ensemble.parameters()
+    )
 
-    critics, policy, targets = params(agent.critic_ensemble), params(agent.policy), params(agent.target_ensemble)
+    critics, policy, targets = (
+        params(agent.critic_ensemble),
+        params(agent.policy),
+        params(agent.target_ensemble),
+    )
     agent.parts.critic_step(agent, batch, next_actions_of(agent, [batch])[0], None)
     assert unchanged(policy, agent.policy)
     assert not unchanged(critics, agent.critic_ensemble)
@@ -324,7 +366,10 @@ def test_alpha_auto_moves_towards_target_entropy():
 
 def test_joint_policy_and_alpha_backward_equals_two_separate_steps():
     """The policy step and alpha's step against the two written out here."""
-    agent, reference = make_agent(n_critics=3, m_subset=2, utd=1), make_agent(n_critics=3, m_subset=2, utd=1)
+    agent, reference = (
+        make_agent(n_critics=3, m_subset=2, utd=1),
+        make_agent(n_critics=3, m_subset=2, utd=1),
+    )
     obs = make_batch().obs
     torch.manual_seed(5)
     agent.parts.policy_step(agent, obs)
@@ -345,7 +390,9 @@ def test_joint_policy_and_alpha_backward_equals_two_separate_steps():
     torch.testing.assert_close(agent.log_alpha, reference.log_alpha, rtol=0, atol=1e-7)
     for p, q in zip(agent.policy.parameters(), reference.policy.parameters()):
         torch.testing.assert_close(p, q, rtol=0, atol=1e-7)
-    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in agent.critic_ensemble.parameters())
+    assert all(
+        p.grad is None or p.grad.abs().sum() == 0 for p in agent.critic_ensemble.parameters()
+    )
 
 
 def test_fixed_alpha_never_changes():
@@ -360,7 +407,9 @@ def test_update_runs_g_critic_steps_then_one_policy_step():
     agent = make_agent(n_critics=3, m_subset=2, utd=4)
     calls = []
     redq.update(agent, [make_batch(s) for s in range(4)], spied_parts(agent, calls))
-    assert ["policy" if call == "policy" else "critic" for call in calls] == ["critic"] * 4 + ["policy"]
+    assert ["policy" if call == "policy" else "critic" for call in calls] == ["critic"] * 4 + [
+        "policy"
+    ]
 
 
 def test_droq_preset_has_dropout_and_layer_norm():

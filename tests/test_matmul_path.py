@@ -19,14 +19,22 @@ import json
 import pytest
 import torch
 import torch.nn.functional as F
-
 from conftest import only_run, redq
 from helpers import assert_same_history, small_config, updated_agent
+
 from redq_cli.algo.config import PRESETS, ConfigError
 from redq_cli.algo.kernels import matmul_path, resolve_kernels
-from redq_cli.algo.kernels.matmul_path import (BATCHED, LINEAR, MATMUL_PATHS_FILE, FastestProducts,
-                                               Shape, choose, measure_paths, read_choices,
-                                               write_choices)
+from redq_cli.algo.kernels.matmul_path import (
+    BATCHED,
+    LINEAR,
+    MATMUL_PATHS_FILE,
+    FastestProducts,
+    Shape,
+    choose,
+    measure_paths,
+    read_choices,
+    write_choices,
+)
 from redq_cli.algo.nets import TORCH_PRODUCTS
 from redq_cli.cpu_kind import cpu_kind
 
@@ -69,7 +77,8 @@ def test_both_paths_compute_the_linear_product_and_its_gradients(weight_grad, in
 @pytest.mark.parametrize("broadcast", [False, True])
 @pytest.mark.parametrize("weight_grad,input_grad", GRADS)
 def test_both_paths_compute_the_ensembles_batched_product_and_its_gradients(
-        weight_grad, input_grad, broadcast):
+    weight_grad, input_grad, broadcast
+):
     """[K, B, in] @ [K, in, out] + [K, 1, out]; broadcast: one [B, in] input for all K critics."""
     leaf = torch.randn(29, 11) if broadcast else torch.randn(3, 29, 11)
     leaf.requires_grad_(input_grad)
@@ -86,10 +95,12 @@ def test_both_paths_compute_the_ensembles_batched_product_and_its_gradients(
 def test_the_update_on_either_path_equals_the_autograd_implementation(preset, path, monkeypatch):
     monkeypatch.setattr(matmul_path, "measure_paths", forced(path))
     gradients = preset != "crossq"  # CrossQ's policy has no gradient before its delayed first step
-    ours, history = updated_agent(small_config(preset, kernels="fastest-matmul"), UPDATES,
-                                  gradients=gradients)
-    _, reference = updated_agent(small_config(preset, kernels="autograd"), UPDATES,
-                                 gradients=gradients)
+    ours, history = updated_agent(
+        small_config(preset, kernels="fastest-matmul"), UPDATES, gradients=gradients
+    )
+    _, reference = updated_agent(
+        small_config(preset, kernels="autograd"), UPDATES, gradients=gradients
+    )
     products = ours.critic_ensemble.products
     first_linear = next(m for m in ours.policy.trunk if hasattr(type(m), "products"))
     assert isinstance(products, FastestProducts) and first_linear.products is products
@@ -104,8 +115,12 @@ def test_the_update_on_either_path_equals_the_autograd_implementation(preset, pa
 
 def test_the_reference_networks_keep_torchs_own_products():
     agent, _ = updated_agent(small_config("sac", kernels="autograd"), 1)
-    hooks = [m for net in (agent.policy, agent.critic_ensemble, agent.target_ensemble)
-             for m in net.modules() if hasattr(type(m), "products")]
+    hooks = [
+        m
+        for net in (agent.policy, agent.critic_ensemble, agent.target_ensemble)
+        for m in net.modules()
+        if hasattr(type(m), "products")
+    ]
     assert len(hooks) >= 5 and all(m.products is TORCH_PRODUCTS for m in hooks)
 
 
@@ -181,9 +196,28 @@ def test_the_name_is_refused_where_it_cannot_run_and_kept_by_a_plain_resume(tmp_
         small_config("sac", kernels="fastest-matmul", precision="bf16")
     assert resolve_kernels(small_config("sac"), recorded="fastest-matmul").ran == "fastest-matmul"
     monkeypatch.setattr(matmul_path, "measure_paths", forced("onednn"))
-    run_flags = ["Pendulum-v1", "--steps", "230", "--start-steps", "200", "--batch-size", "32",
-                 "--hidden", "16,16", "--eval-every", "0", "--save-every", "0", "--threads", "1",
-                 "--quiet", "--runs-dir", tmp_path / "runs", "--algo", "sac"]
+    run_flags = [
+        "Pendulum-v1",
+        "--steps",
+        "230",
+        "--start-steps",
+        "200",
+        "--batch-size",
+        "32",
+        "--hidden",
+        "16,16",
+        "--eval-every",
+        "0",
+        "--save-every",
+        "0",
+        "--threads",
+        "1",
+        "--quiet",
+        "--runs-dir",
+        tmp_path / "runs",
+        "--algo",
+        "sac",
+    ]
     redq("train", *run_flags, "--kernels", "fastest-matmul", check=True)
     run = only_run(tmp_path / "runs")
     config = json.loads((run / "config.json").read_text())

@@ -4,19 +4,22 @@ import subprocess
 import sys
 
 import pytest
+from conftest import redq
 
 from redq_cli.algo.config import ConfigError
 from redq_cli.algo.envs import resolve_env
-from conftest import redq
 
 
-@pytest.mark.parametrize("old, env_id, kwargs", [
-    ("LunarLander-v2", "LunarLander-v3", {"continuous": True}),
-    ("LunarLanderContinuous-v2", "LunarLander-v3", {"continuous": True}),
-    ("lunarlander-v2", "LunarLander-v3", {"continuous": True}),
-    ("BipedalWalker-v2", "BipedalWalker-v3", {}),
-    ("BipedalWalkerHardcore-v2", "BipedalWalkerHardcore-v3", {}),
-])
+@pytest.mark.parametrize(
+    "old, env_id, kwargs",
+    [
+        ("LunarLander-v2", "LunarLander-v3", {"continuous": True}),
+        ("LunarLanderContinuous-v2", "LunarLander-v3", {"continuous": True}),
+        ("lunarlander-v2", "LunarLander-v3", {"continuous": True}),
+        ("BipedalWalker-v2", "BipedalWalker-v3", {}),
+        ("BipedalWalkerHardcore-v2", "BipedalWalkerHardcore-v3", {}),
+    ],
+)
 def test_retired_ids_map_to_the_current_name_with_one_note(old, env_id, kwargs):
     notes = []
     spec = resolve_env(old, note=notes.append)
@@ -26,29 +29,39 @@ def test_retired_ids_map_to_the_current_name_with_one_note(old, env_id, kwargs):
 
 def test_registered_ids_and_aliases_give_no_note():
     notes = []
-    assert resolve_env("LunarLanderContinuous-v3", note=notes.append).env_id == "LunarLanderContinuous-v3"
+    assert (
+        resolve_env("LunarLanderContinuous-v3", note=notes.append).env_id
+        == "LunarLanderContinuous-v3"
+    )
     assert resolve_env("lunar", note=notes.append).env_id == "LunarLander-v3"
     assert notes == []
 
 
-@pytest.mark.parametrize("typo, suggested", [
-    ("lunr", "'lunar'"),
-    ("bipedl", "'bipedal'"),
-    ("Pendulm-v1", "'Pendulum-v1'"),
-    ("LunarLander-v1", "'lunar'"),  # close to the retired id, which suggests what it maps to
-    ("BipedalWalker-v4", "'BipedalWalker-v3'"),
-])
+@pytest.mark.parametrize(
+    "typo, suggested",
+    [
+        ("lunr", "'lunar'"),
+        ("bipedl", "'bipedal'"),
+        ("Pendulm-v1", "'Pendulum-v1'"),
+        ("LunarLander-v1", "'lunar'"),  # close to the retired id, which suggests what it maps to
+        ("BipedalWalker-v4", "'BipedalWalker-v3'"),
+    ],
+)
 def test_unknown_names_suggest_the_nearest_aliases_and_ids(typo, suggested):
     with pytest.raises(ConfigError) as info:
         resolve_env(typo)
     message = str(info.value)
-    assert "did you mean" in message and suggested in message.split("did you mean", 1)[1].split("(")[0]
+    assert (
+        "did you mean" in message and suggested in message.split("did you mean", 1)[1].split("(")[0]
+    )
 
 
 def test_nothing_close_gives_no_suggestion():
     with pytest.raises(ConfigError) as info:
         resolve_env("qqqqqqqqqq")
-    assert "did you mean" not in str(info.value) and "unknown environment 'qqqqqqqqqq'" in str(info.value)
+    assert "did you mean" not in str(info.value) and "unknown environment 'qqqqqqqqqq'" in str(
+        info.value
+    )
 
 
 def test_typo_on_the_command_line_is_one_line_exit_2(tmp_path):
@@ -61,8 +74,10 @@ def test_typo_on_the_command_line_is_one_line_exit_2(tmp_path):
 def test_version_prints_the_metadata_version_without_importing_torch():
     from importlib.metadata import version
 
-    code = ("import sys; from redq_cli.cli import main; rc = main(['--version']); "
-            "print('torch' in sys.modules); sys.exit(rc)")
+    code = (
+        "import sys; from redq_cli.cli import main; rc = main(['--version']); "
+        "print('torch' in sys.modules); sys.exit(rc)"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.splitlines() == [f"redq-cli {version('redq-cli')}", "False"]

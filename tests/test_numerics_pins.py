@@ -48,10 +48,10 @@ from __future__ import annotations
 import sys
 
 import pytest
-
 from conftest import ROOT
-from redq_cli.cli import main
+
 from redq_cli.algo.config import PRESETS
+from redq_cli.cli import main
 
 sys.path.insert(0, str(ROOT / "bench"))
 from numerics_guard import pin_run_args, pin_statistics  # noqa: E402
@@ -72,57 +72,97 @@ CROSS_CPU_RTOL = {"crossq": 5e-3}
 UNSTABLE_ACROSS_CPUS = {"crossq": ("policy_first_layer", "critic_first_layer")}
 
 PINS = {
-    'sac': {
-        'episode_returns': [-1084.5750200171558, -1271.81695790853, -1185.0887798922167],
-        'eval_returns': [-1347.704884540538, -1070.8800259045818],
-        'log_alpha': -0.12177687883377075,
-        'policy_sum': -4.85538796603214,
-        'policy_sum_sq': 12.931363981145742,
-        'critic_ensemble_sum': 42.41501410130877,
-        'critic_ensemble_sum_sq': 40.62645773650289,
-        'target_ensemble_sum': 23.622578884940594,
-        'target_ensemble_sum_sq': 31.509466536770745,
-        'policy_first_layer': [0.03278660029172897, 0.1537211835384369, 0.35015958547592163, 0.025712966918945312],
-        'critic_first_layer': [-0.4840207099914551, 0.24926096200942993, 0.5964027643203735, -0.61496502161026],
+    "sac": {
+        "episode_returns": [-1084.5750200171558, -1271.81695790853, -1185.0887798922167],
+        "eval_returns": [-1347.704884540538, -1070.8800259045818],
+        "log_alpha": -0.12177687883377075,
+        "policy_sum": -4.85538796603214,
+        "policy_sum_sq": 12.931363981145742,
+        "critic_ensemble_sum": 42.41501410130877,
+        "critic_ensemble_sum_sq": 40.62645773650289,
+        "target_ensemble_sum": 23.622578884940594,
+        "target_ensemble_sum_sq": 31.509466536770745,
+        "policy_first_layer": [
+            0.03278660029172897,
+            0.1537211835384369,
+            0.35015958547592163,
+            0.025712966918945312,
+        ],
+        "critic_first_layer": [
+            -0.4840207099914551,
+            0.24926096200942993,
+            0.5964027643203735,
+            -0.61496502161026,
+        ],
     },
-    'redq': {
-        'episode_returns': [-1084.5750200171558, -1165.1838621036416, -1718.2452939160269],
-        'eval_returns': [-1320.7222408614327, -1012.5396169982376],
-        'log_alpha': -0.12173478305339813,
-        'policy_sum': -4.816267980728298,
-        'policy_sum_sq': 12.955123840097661,
-        'critic_ensemble_sum': 96.9267124615726,
-        'critic_ensemble_sum_sq': 92.66282361229031,
-        'target_ensemble_sum': 76.87423443849548,
-        'target_ensemble_sum_sq': 74.69463433628222,
-        'policy_first_layer': [0.02880827523767948, 0.15793117880821228, 0.34757760167121887, 0.027718257158994675],
-        'critic_first_layer': [-0.6631821990013123, 0.10985692590475082, 0.5756659507751465, -0.8402166366577148],
+    "redq": {
+        "episode_returns": [-1084.5750200171558, -1165.1838621036416, -1718.2452939160269],
+        "eval_returns": [-1320.7222408614327, -1012.5396169982376],
+        "log_alpha": -0.12173478305339813,
+        "policy_sum": -4.816267980728298,
+        "policy_sum_sq": 12.955123840097661,
+        "critic_ensemble_sum": 96.9267124615726,
+        "critic_ensemble_sum_sq": 92.66282361229031,
+        "target_ensemble_sum": 76.87423443849548,
+        "target_ensemble_sum_sq": 74.69463433628222,
+        "policy_first_layer": [
+            0.02880827523767948,
+            0.15793117880821228,
+            0.34757760167121887,
+            0.027718257158994675,
+        ],
+        "critic_first_layer": [
+            -0.6631821990013123,
+            0.10985692590475082,
+            0.5756659507751465,
+            -0.8402166366577148,
+        ],
     },
-    'droq': {
-        'episode_returns': [-1084.5750200171558, -1226.3901830759837, -1622.8296342352014],
-        'eval_returns': [-1320.8149662621984, -1172.0540069855952],
-        'log_alpha': -0.12198448926210403,
-        'policy_sum': -4.817642857320607,
-        'policy_sum_sq': 12.96414407347345,
-        'critic_ensemble_sum': 68.94303783518262,
-        'critic_ensemble_sum_sq': 100.40593625414388,
-        'target_ensemble_sum': 68.88487237211666,
-        'target_ensemble_sum_sq': 96.42084786559836,
-        'policy_first_layer': [0.027009744197130203, 0.1502840220928192, 0.3549135625362396, 0.034405581653118134],
-        'critic_first_layer': [-0.23985177278518677, 0.5674542188644409, 0.48482877016067505, -0.4384453296661377],
+    "droq": {
+        "episode_returns": [-1084.5750200171558, -1226.3901830759837, -1622.8296342352014],
+        "eval_returns": [-1320.8149662621984, -1172.0540069855952],
+        "log_alpha": -0.12198448926210403,
+        "policy_sum": -4.817642857320607,
+        "policy_sum_sq": 12.96414407347345,
+        "critic_ensemble_sum": 68.94303783518262,
+        "critic_ensemble_sum_sq": 100.40593625414388,
+        "target_ensemble_sum": 68.88487237211666,
+        "target_ensemble_sum_sq": 96.42084786559836,
+        "policy_first_layer": [
+            0.027009744197130203,
+            0.1502840220928192,
+            0.3549135625362396,
+            0.034405581653118134,
+        ],
+        "critic_first_layer": [
+            -0.23985177278518677,
+            0.5674542188644409,
+            0.48482877016067505,
+            -0.4384453296661377,
+        ],
     },
-    'crossq': {
-        'episode_returns': [-1084.5750200171558, -1329.745415871527, -1165.7326224671247],
-        'eval_returns': [-1336.9325570798446, -1151.828964748432],
-        'log_alpha': -0.13772864639759064,
-        'policy_sum': 457.28499165779795,
-        'policy_sum_sq': 53231.83732189572,
-        'critic_ensemble_sum': 1359.008030614903,
-        'critic_ensemble_sum_sq': 482944.34687083197,
-        'target_ensemble_sum': 0,
-        'target_ensemble_sum_sq': 0,
-        'policy_first_layer': [0.013197707943618298, 0.17561091482639313, 0.31028035283088684, -0.001864903373643756],
-        'critic_first_layer': [-0.18226245045661926, 0.36321336030960083, 0.3306772708892822, -0.44965240359306335],
+    "crossq": {
+        "episode_returns": [-1084.5750200171558, -1329.745415871527, -1165.7326224671247],
+        "eval_returns": [-1336.9325570798446, -1151.828964748432],
+        "log_alpha": -0.13772864639759064,
+        "policy_sum": 457.28499165779795,
+        "policy_sum_sq": 53231.83732189572,
+        "critic_ensemble_sum": 1359.008030614903,
+        "critic_ensemble_sum_sq": 482944.34687083197,
+        "target_ensemble_sum": 0,
+        "target_ensemble_sum_sq": 0,
+        "policy_first_layer": [
+            0.013197707943618298,
+            0.17561091482639313,
+            0.31028035283088684,
+            -0.001864903373643756,
+        ],
+        "critic_first_layer": [
+            -0.18226245045661926,
+            0.36321336030960083,
+            0.3306772708892822,
+            -0.44965240359306335,
+        ],
     },
 }
 
@@ -130,45 +170,71 @@ PINS = {
 def deviations(pinned: dict, got: dict, preset: str = "") -> list[str]:
     """Every statistic outside its tolerance, as 'name: pinned vs got (relative deviation)'."""
     out = []
-    assert got.keys() == pinned.keys(), f"statistics {sorted(got)} vs pinned {sorted(pinned)}: renew the pins"
+    assert got.keys() == pinned.keys(), (
+        f"statistics {sorted(got)} vs pinned {sorted(pinned)}: renew the pins"
+    )
     for name, expected in pinned.items():
         if name in UNSTABLE_ACROSS_CPUS.get(preset, ()):
             continue
-        rtol = CROSS_CPU_RTOL.get(preset, RETURNS_RTOL if name.endswith("returns") else WEIGHTS_RTOL)
-        values, wanted = (got[name], expected) if isinstance(expected, list) else ([got[name]], [expected])
+        rtol = CROSS_CPU_RTOL.get(
+            preset, RETURNS_RTOL if name.endswith("returns") else WEIGHTS_RTOL
+        )
+        values, wanted = (
+            (got[name], expected) if isinstance(expected, list) else ([got[name]], [expected])
+        )
         if len(values) != len(wanted):
             out.append(f"{name}: {len(wanted)} values pinned, {len(values)} now")
             continue
         for index, (value, want) in enumerate(zip(values, wanted)):
             if value != pytest.approx(want, rel=rtol, abs=ATOL):
-                out.append(f"{name}[{index}]: pinned {want!r}, now {value!r} "
-                           f"(relative {abs(value - want) / max(abs(want), 1e-30):.2g}, tolerance {rtol:g})")
+                out.append(
+                    f"{name}[{index}]: pinned {want!r}, now {value!r} "
+                    f"(relative {abs(value - want) / max(abs(want), 1e-30):.2g}, tolerance {rtol:g})"
+                )
     return out
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))
 def test_short_run_matches_its_pins(preset, tmp_path):
-    assert preset in PINS, f"preset {preset} has no pins: run `python bench/numerics_guard.py --print-pins`"
+    assert preset in PINS, (
+        f"preset {preset} has no pins: run `python bench/numerics_guard.py --print-pins`"
+    )
     shape = (PRESETS[preset].n_critics, PRESETS[preset].m_subset, PRESETS[preset].utd)
     assert main(pin_run_args(preset, shape, tmp_path)) == 0
     problems = deviations(PINS[preset], pin_statistics(tmp_path / preset), preset)
-    assert not problems, f"{preset}: {len(problems)} pinned statistics moved:\n" + "\n".join(problems)
+    assert not problems, f"{preset}: {len(problems)} pinned statistics moved:\n" + "\n".join(
+        problems
+    )
 
 
 def test_pins_flag_a_moved_statistic():
     """The comparison itself: the pins pass against themselves and a move just past the tolerance fails."""
     pinned = PINS["sac"]
     assert deviations(pinned, pinned) == []
-    moved = {**pinned, "policy_sum": pinned["policy_sum"] * (1 + 2 * WEIGHTS_RTOL),
-             "eval_returns": [pinned["eval_returns"][0] * (1 + 2 * RETURNS_RTOL), pinned["eval_returns"][1]]}
-    assert [p.split(":")[0] for p in deviations(pinned, moved)] == ["eval_returns[0]", "policy_sum[0]"]
+    moved = {
+        **pinned,
+        "policy_sum": pinned["policy_sum"] * (1 + 2 * WEIGHTS_RTOL),
+        "eval_returns": [
+            pinned["eval_returns"][0] * (1 + 2 * RETURNS_RTOL),
+            pinned["eval_returns"][1],
+        ],
+    }
+    assert [p.split(":")[0] for p in deviations(pinned, moved)] == [
+        "eval_returns[0]",
+        "policy_sum[0]",
+    ]
 
 
 def test_crossq_is_held_to_its_cross_cpu_tolerance():
     """crossq: a sum moved past 5e-3 fails, one moved within it passes, its single weights are not compared."""
     pinned, rtol = PINS["crossq"], CROSS_CPU_RTOL["crossq"]
-    within = {**pinned, "critic_ensemble_sum": pinned["critic_ensemble_sum"] * (1 + rtol / 2),
-              "policy_first_layer": [w + 0.01 for w in pinned["policy_first_layer"]]}
+    within = {
+        **pinned,
+        "critic_ensemble_sum": pinned["critic_ensemble_sum"] * (1 + rtol / 2),
+        "policy_first_layer": [w + 0.01 for w in pinned["policy_first_layer"]],
+    }
     assert deviations(pinned, within, "crossq") == []
     past = {**pinned, "critic_ensemble_sum": pinned["critic_ensemble_sum"] * (1 + 2 * rtol)}
-    assert [p.split(":")[0] for p in deviations(pinned, past, "crossq")] == ["critic_ensemble_sum[0]"]
+    assert [p.split(":")[0] for p in deviations(pinned, past, "crossq")] == [
+        "critic_ensemble_sum[0]"
+    ]

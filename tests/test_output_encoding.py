@@ -10,7 +10,6 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import ROOT, copy_run
 
 # Two ways a terminal is not UTF-8: Python told so, and the C locale with UTF-8 mode and locale
@@ -19,24 +18,38 @@ NOT_UNICODE = {
     "PYTHONIOENCODING=ascii": {"PYTHONIOENCODING": "ascii"},
     "LC_ALL=C": {"LC_ALL": "C", "LANG": "C", "PYTHONUTF8": "0", "PYTHONCOERCECLOCALE": "0"},
 }
-LOCALE_VARIABLES = ("PYTHONIOENCODING", "PYTHONUTF8", "PYTHONCOERCECLOCALE", "LC_ALL", "LC_CTYPE",
-                    "LANG")
+LOCALE_VARIABLES = (
+    "PYTHONIOENCODING",
+    "PYTHONUTF8",
+    "PYTHONCOERCECLOCALE",
+    "LC_ALL",
+    "LC_CTYPE",
+    "LANG",
+)
 
 
 def redq_process(*args, terminal: dict, cwd) -> subprocess.CompletedProcess:
     """`python -m redq_cli ARGS` with the terminal's locale settings; output kept as bytes."""
     env = {k: v for k, v in os.environ.items() if k not in LOCALE_VARIABLES}
-    env.update(terminal, PYTHONPATH=os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]),
-               COLUMNS="100")
-    return subprocess.run([sys.executable, "-m", "redq_cli", *map(str, args)], env=env, cwd=cwd,
-                          capture_output=True, timeout=300)
+    env.update(
+        terminal, PYTHONPATH=os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]), COLUMNS="100"
+    )
+    return subprocess.run(
+        [sys.executable, "-m", "redq_cli", *map(str, args)],
+        env=env,
+        cwd=cwd,
+        capture_output=True,
+        timeout=300,
+    )
 
 
 def as_ascii(data: bytes, what: str) -> str:
     try:
         return data.decode("ascii")
     except UnicodeDecodeError as exc:
-        raise AssertionError(f"{what} is not ASCII: {data[max(0, exc.start - 40):exc.end + 20]!r}")
+        raise AssertionError(
+            f"{what} is not ASCII: {data[max(0, exc.start - 40) : exc.end + 20]!r}"
+        )
 
 
 @pytest.mark.parametrize("terminal", NOT_UNICODE.values(), ids=NOT_UNICODE.keys())

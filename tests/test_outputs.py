@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import ROOT, redq
-from testkit.hostile import lab, snapshot
 from helpers import one_line_error
+
+from testkit.hostile import lab, snapshot
 
 EVAL = ["--episodes", "1", "--max-steps", "5"]
 
@@ -31,6 +31,7 @@ def room(small_run, tmp_path):
 
 
 # ---------------------------------------------------------------------------- containment: open_inside
+
 
 def test_open_inside_refuses_fifos_devices_and_links_outside_without_blocking(tmp_path):
     from redq_cli.errors import NotRegularFile, UnsafePath
@@ -55,7 +56,11 @@ def test_open_inside_refuses_fifos_devices_and_links_outside_without_blocking(tm
     with pytest.raises(UnsafePath, match="leads outside the run folder"):
         open_inside(run, "away/x.log", "ab")
     assert not (tmp_path / "x.log").exists()
-    assert create_new(run / "claimed") and not create_new(run / "claimed") and not create_new(run / "notes.txt")
+    assert (
+        create_new(run / "claimed")
+        and not create_new(run / "claimed")
+        and not create_new(run / "notes.txt")
+    )
 
 
 @pytest.mark.parametrize("thing", ["file", "fifo", "file as parent"])
@@ -75,6 +80,7 @@ def test_a_folder_of_ours_with_something_else_in_its_place_is_refused_in_one_lin
 
 # ---------------------------------------------------------------------------- eval_results.jsonl
 
+
 def _append_many(run: str, worker: int) -> None:
     from redq_cli.analysis.evaluation import append_result
 
@@ -86,7 +92,9 @@ def test_concurrent_evals_each_keep_their_line(room):
     """Four processes appending at once: every line is there, whole (the old read-modify-write lost most)."""
     run, _, _ = room
     (run / "eval_results.jsonl").write_text('{"cut": "off mid-l')  # a writer killed mid-line before
-    workers = [mp.get_context("fork").Process(target=_append_many, args=(str(run), w)) for w in range(4)]
+    workers = [
+        mp.get_context("fork").Process(target=_append_many, args=(str(run), w)) for w in range(4)
+    ]
     for w in workers:
         w.start()
     for w in workers:
@@ -94,7 +102,9 @@ def test_concurrent_evals_each_keep_their_line(room):
     lines = (run / "eval_results.jsonl").read_text().splitlines()
     assert lines[0] == '{"cut": "off mid-l' and len(lines) == 1 + 4 * 60
     records = [json.loads(line) for line in lines[1:]]
-    assert sorted((r["worker"], r["k"]) for r in records) == [(w, k) for w in range(4) for k in range(60)]
+    assert sorted((r["worker"], r["k"]) for r in records) == [
+        (w, k) for w in range(4) for k in range(60)
+    ]
 
 
 def test_eval_shows_the_scores_before_it_fails_to_record_them(room):
@@ -116,6 +126,7 @@ def test_a_fifo_as_eval_results_is_refused_not_waited_on(room):
 
 
 # ---------------------------------------------------------------------------- publish: names claimed atomically
+
 
 def test_outputs_finishing_at_once_get_distinct_names_and_none_is_replaced(tmp_path):
     from redq_cli.errors import RunError
@@ -158,8 +169,13 @@ else:
 
 
 def test_a_video_the_disk_cannot_hold_is_an_error_and_leaves_no_file(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", FULL_DISK, str(tmp_path / "v.mp4")], capture_output=True, text=True,
-                          cwd=ROOT, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", FULL_DISK, str(tmp_path / "v.mp4")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
     assert proc.stdout.startswith("refused:") and "frames" in proc.stdout, proc.stdout + proc.stderr
     assert list(tmp_path.iterdir()) == []
 
@@ -177,7 +193,19 @@ def test_a_complete_video_is_published_and_checked(tmp_path):
 
 # ---------------------------------------------------------------------------- sweeps: one at a time, contained
 
-SWEEP = ["sweep", "--algo", "sac", "--env", "Pendulum-v1", "--seeds", "3", "--steps", "300", "--name", "sw"]
+SWEEP = [
+    "sweep",
+    "--algo",
+    "sac",
+    "--env",
+    "Pendulum-v1",
+    "--seeds",
+    "3",
+    "--steps",
+    "300",
+    "--name",
+    "sw",
+]
 
 
 def test_a_second_sweep_on_the_same_folder_is_refused(tmp_path):
@@ -186,7 +214,9 @@ def test_a_second_sweep_on_the_same_folder_is_refused(tmp_path):
     (sweep / ".lock").write_text(f"{socket.gethostname()} {os.getpid()}")  # a live process holds it
     code, _, err = redq(*SWEEP, "--runs-dir", tmp_path)
     one_line_error(code, err)
-    assert "is being run as a sweep by process" in err and sorted(p.name for p in sweep.iterdir()) == [".lock"]
+    assert "is being run as a sweep by process" in err and sorted(
+        p.name for p in sweep.iterdir()
+    ) == [".lock"]
 
 
 @pytest.mark.parametrize("manifest", ["[1, 2", "[]", '{"runs": 5}', '{"runs": [{"status": "x"}]}'])
@@ -214,11 +244,16 @@ def test_a_sweep_log_is_never_written_through_a_link(tmp_path):
             (sweep / "logs").mkdir()
             (sweep / "logs" / "run.log").symlink_to(outside / "notes.txt")
         told = queue.Queue()
-        result = execute_job({"name": "run", "sweep_dir": str(sweep), "config": {}, "action": "start"}, told)
+        result = execute_job(
+            {"name": "run", "sweep_dir": str(sweep), "config": {}, "action": "start"}, told
+        )
         assert result["status"] == "failed" and "cannot write its log" in result["error"]
         # the sweep is told, or it waits for this run forever (a local sweep hands out work on "done")
         assert told.get_nowait() == ("done", "run", result)
-    assert sorted(p.name for p in outside.iterdir()) == ["notes.txt"] and (outside / "notes.txt").read_text() == "mine"
+    assert (
+        sorted(p.name for p in outside.iterdir()) == ["notes.txt"]
+        and (outside / "notes.txt").read_text() == "mine"
+    )
 
 
 @pytest.mark.parametrize("how", ["folder", "file", "fifo"])
@@ -237,8 +272,13 @@ def test_a_sweep_with_a_linked_or_odd_log_is_refused_before_any_run_starts(tmp_p
     code, _, err = redq(*SWEEP, "--runs-dir", tmp_path)
     one_line_error(code, err)  # exit 2 from the sweep itself, not exit 1 with a failed run per log
     assert "leads outside" in err or "not a regular file" in err, err
-    assert sorted(p.name for p in sweep.iterdir() if p.name != ".lock") == ["logs"]  # no run folder, no manifest
-    assert sorted(p.name for p in outside.iterdir()) == ["notes.txt"] and (outside / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in sweep.iterdir() if p.name != ".lock") == [
+        "logs"
+    ]  # no run folder, no manifest
+    assert (
+        sorted(p.name for p in outside.iterdir()) == ["notes.txt"]
+        and (outside / "notes.txt").read_text() == "mine"
+    )
 
 
 def test_a_sweep_refuses_a_linked_tensorboard_folder_of_a_run_it_would_resume(tmp_path):
@@ -249,7 +289,9 @@ def test_a_sweep_refuses_a_linked_tensorboard_folder_of_a_run_it_would_resume(tm
     run = tmp_path / "sw" / "run"
     run.mkdir(parents=True)
     (run / "tensorboard").symlink_to(tmp_path / "outside")
-    check_output_paths(tmp_path / "sw", ["run"], tensorboard=False)  # not opened without --tensorboard
+    check_output_paths(
+        tmp_path / "sw", ["run"], tensorboard=False
+    )  # not opened without --tensorboard
     with pytest.raises(UnsafePath, match="leads outside"):
         check_output_paths(tmp_path / "sw", ["run"], tensorboard=True)
     assert not any((tmp_path / "outside").iterdir())

@@ -12,10 +12,10 @@ from types import SimpleNamespace
 import pytest
 
 from redq_cli.algo.config import resolve_config
+from redq_cli.runs.store import CheckpointStore
 from redq_cli.train.events import TrainEvents
 from redq_cli.train.progress import PlainProgress, RateMeter
 from redq_cli.train.session import resume_run, start_run
-from redq_cli.runs.store import CheckpointStore
 from redq_cli.train.trainer import Trainer
 
 
@@ -29,16 +29,21 @@ class FakeClock:
 
 # ---------------------------------------------------------------------------- rate and ETA
 
+
 def test_warm_up_steps_never_enter_the_rate():
     meter = RateMeter(start_step=1000, window_s=120, min_span_s=10)
     for t in range(0, 11):  # warm-up: 100 steps/s, step 1000 reached at t=10
         meter.add(float(t), 100 * t)
-        assert meter.rate() is None and meter.rate_text(100 * t) == ("warm-up" if t < 10 else "measuring")
+        assert meter.rate() is None and meter.rate_text(100 * t) == (
+            "warm-up" if t < 10 else "measuring"
+        )
     for t in range(11, 20):  # updates at 2 steps/s: still measuring (span < 10 s)
         meter.add(float(t), 1000 + 2 * (t - 10))
         assert meter.rate() is None and meter.eta(1000, 5000) is None
     meter.add(20.0, 1020)
-    assert meter.rate() == pytest.approx(20 / 10)  # (1020 - 1000) / (20 - 10): no warm-up step in it
+    assert meter.rate() == pytest.approx(
+        20 / 10
+    )  # (1020 - 1000) / (20 - 10): no warm-up step in it
     assert meter.eta(1020, 5000) == pytest.approx((5000 - 1020) / 2.0)
     assert meter.rate_text(1020) == "2.0 steps/s"
 
@@ -52,7 +57,9 @@ def test_rate_is_over_the_last_window_and_follows_a_change_of_speed():
         meter.add(float(t), step_at(t))
     # samples every second: the oldest kept one is exactly window_s old
     assert meter.samples[0][0] == 260 - 120
-    assert meter.rate() == pytest.approx((step_at(260) - step_at(140)) / 120)  # 60 s at 10, 60 s at 30 -> 20
+    assert meter.rate() == pytest.approx(
+        (step_at(260) - step_at(140)) / 120
+    )  # 60 s at 10, 60 s at 30 -> 20
     assert meter.rate() == pytest.approx(20.0)
     for t in range(261, 400):
         meter.add(float(t), step_at(t))
@@ -70,7 +77,9 @@ def test_plain_line_says_warm_up_then_measuring_then_rate_and_eta():
     clock = FakeClock()
     out = io.StringIO()
     display = PlainProgress(total=3000, stream=out, every_s=5.0, clock=clock)
-    cfg = SimpleNamespace(experiment_id="SAC_alpha0.2", env_id="Pendulum-v1", seed=0, steps=3000, start_steps=1000)
+    cfg = SimpleNamespace(
+        experiment_id="SAC_alpha0.2", env_id="Pendulum-v1", seed=0, steps=3000, start_steps=1000
+    )
     display.run_started(None, cfg, 0)
     lines = []
     step = 0
@@ -78,9 +87,13 @@ def test_plain_line_says_warm_up_then_measuring_then_rate_and_eta():
         clock.t = float(tick)
         step = min(step + 200, 1000) if step < 1000 else step + 20
         display.progress(step)
-        lines.extend(out.getvalue().splitlines()[len(lines) + 1:])
-    assert lines[0].startswith("step 1000/3000 (33.3%) | measuring | eta - |")  # t=5: first update at t=5
-    assert lines[1].startswith("step 1100/3000 (36.7%) | measuring | eta - |")  # t=10: span 5 s < 10 s
+        lines.extend(out.getvalue().splitlines()[len(lines) + 1 :])
+    assert lines[0].startswith(
+        "step 1000/3000 (33.3%) | measuring | eta - |"
+    )  # t=5: first update at t=5
+    assert lines[1].startswith(
+        "step 1100/3000 (36.7%) | measuring | eta - |"
+    )  # t=10: span 5 s < 10 s
     # t=15: 200 steps in the 10 s since the first update -> 20.0 steps/s, (3000 - 1200) / 20 = 90 s
     assert lines[2].startswith("step 1200/3000 (40.0%) | 20.0 steps/s | eta 0:01:30 |")
     assert lines[-1].startswith("step 2100/3000 (70.0%) | 20.0 steps/s | eta 0:00:45 |")
@@ -88,8 +101,18 @@ def test_plain_line_says_warm_up_then_measuring_then_rate_and_eta():
 
 # ---------------------------------------------------------------------------- the trainer's side
 
-PENDULUM = dict(env="Pendulum-v1", env_id="Pendulum-v1", steps=600, start_steps=256, batch_size=64, hidden=(32, 32),
-                threads=1, eval_every=200, eval_episodes=1, save_every=0)
+PENDULUM = dict(
+    env="Pendulum-v1",
+    env_id="Pendulum-v1",
+    steps=600,
+    start_steps=256,
+    batch_size=64,
+    hidden=(32, 32),
+    threads=1,
+    eval_every=200,
+    eval_episodes=1,
+    save_every=0,
+)
 
 
 class LiveScalarsRecorder(TrainEvents):
@@ -151,12 +174,21 @@ def test_a_checkpoint_without_saved_scalars_still_resumes_and_shows_the_rest(tmp
     run = start_run(cfg, tmp_path, "run", quiet=True, out=lambda *_: None).run_dir
     meta_path = CheckpointStore(run).resolve("latest") / "meta.json"
     meta = json.loads(meta_path.read_text())
-    del meta["latest_scalars"]  # as an earlier version wrote it (meta.json is not among the checksummed files)
+    del meta[
+        "latest_scalars"
+    ]  # as an earlier version wrote it (meta.json is not among the checksummed files)
     meta_path.write_text(json.dumps(meta))
     out = io.StringIO()
-    result = resume_run(run, {"steps": 700}, quiet=True, extra_events=PlainProgress(700, stream=out, every_s=1e9),
-                        out=lambda *_: None)
-    line = next(line for line in out.getvalue().splitlines() if line.startswith("resumed at step 600"))
+    result = resume_run(
+        run,
+        {"steps": 700},
+        quiet=True,
+        extra_events=PlainProgress(700, stream=out, every_s=1e9),
+        out=lambda *_: None,
+    )
+    line = next(
+        line for line in out.getvalue().splitlines() if line.startswith("resumed at step 600")
+    )
     assert result.step == 700 and "alpha - | q_loss - | Q -" in line
     assert f"last100 {sum(meta['recent_returns']) / len(meta['recent_returns']):.1f}" in line
 
@@ -166,12 +198,22 @@ def test_a_resumed_sweep_run_reports_last100_over_the_checkpoints_episodes_too()
 
     sent = []
     events = QueueEvents(SimpleNamespace(put=sent.append), "run")
-    events.restored({"step": 600, "episode": 3, "recent_returns": [-300.0, -200.0, -100.0], "last_eval": None,
-                     "best_eval": None, "scalars": {}})
+    events.restored(
+        {
+            "step": 600,
+            "episode": 3,
+            "recent_returns": [-300.0, -200.0, -100.0],
+            "last_eval": None,
+            "best_eval": None,
+            "scalars": {},
+        }
+    )
     events.episode_finished({"return": -50.0})
     events.progress(800)
     kind, name, step, last100, _ = sent[-1]
-    assert (kind, name, step) == ("progress", "run", 800) and last100 == pytest.approx((-300 - 200 - 100 - 50) / 4)
+    assert (kind, name, step) == ("progress", "run", 800) and last100 == pytest.approx(
+        (-300 - 200 - 100 - 50) / 4
+    )
 
 
 # ------------------------------------------------------------------------ the rich display's width
@@ -179,8 +221,9 @@ def test_a_resumed_sweep_run_reports_last100_over_the_checkpoints_episodes_too()
 LONG_ID = "REDQ_alpha0.05_N10_G20_M2-BipedalWalker-s0"
 
 
-def _rich_screen(width: int, total: int = 200_000, step: int = 5162,
-                 measured: bool = True) -> list[str]:
+def _rich_screen(
+    width: int, total: int = 200_000, step: int = 5162, measured: bool = True
+) -> list[str]:
     """What the live display shows for a run in progress on a terminal `width` columns wide: its
     header, the bar line and the status numbers, rendered as rich renders them."""
     from rich.console import Console
@@ -192,16 +235,25 @@ def _rich_screen(width: int, total: int = 200_000, step: int = 5162,
     clock = FakeClock(100.0)
     display = RichProgress(total, console=console)
     display.clock = clock
-    cfg = SimpleNamespace(experiment_id=LONG_ID, env_id="BipedalWalker-v3", seed=0, steps=total,
-                          start_steps=5000)
+    cfg = SimpleNamespace(
+        experiment_id=LONG_ID, env_id="BipedalWalker-v3", seed=0, steps=total, start_steps=5000
+    )
     display.run_started(None, cfg, 0)
     if measured:  # 20 s of updates at 8.1 steps/s: a rate and an ETA of hours
         for t in range(0, 41):
             clock.t = 100.0 + t / 2
             display.meter.add(clock.t, 5000 + int(8.1 * t / 2))
     scalars = {"alpha": 0.05, "critic_loss": 1234.567, "mean_q": -45.6}
-    display.restored({"step": step, "episode": 12, "recent_returns": [-123.456] * 12,
-                      "last_eval": -98.7, "best_eval": -50.1, "scalars": scalars})
+    display.restored(
+        {
+            "step": step,
+            "episode": 12,
+            "recent_returns": [-123.456] * 12,
+            "last_eval": -98.7,
+            "best_eval": -50.1,
+            "scalars": scalars,
+        }
+    )
     display.evaluated({"step": step, "mean_return": -98.7, "std_return": 12.3, "episodes": 5})
     console.print(display.live.renderable)
     return screen.getvalue().splitlines()
@@ -217,12 +269,18 @@ def test_the_live_display_fits_the_terminal_and_shows_the_step_total_whole(width
         assert "8.1 steps/s" in bar and re.search(r"eta \d+:\d\d:\d\d", bar), bar
     else:
         assert "measuring" in bar, bar
-    status = " | ".join(line.strip() for line in lines[lines.index(bar) + 1:])
-    for number in ("ret -123.5", "last100 -123.5", "eval -98.7 (best -50.1)", "alpha 0.050",
-                   "q_loss 1234.57", "Q -45.6"):
+    status = " | ".join(line.strip() for line in lines[lines.index(bar) + 1 :])
+    for number in (
+        "ret -123.5",
+        "last100 -123.5",
+        "eval -98.7 (best -50.1)",
+        "alpha 0.050",
+        "q_loss 1234.57",
+        "Q -45.6",
+    ):
         assert number in status, status  # every number whole: lines break only between them
     assert any(line.startswith("eval at step 5162: -98.7 ± 12.3") for line in lines)
-    header = " ".join(line for line in lines[:lines.index(bar)] if not line.startswith("eval at"))
+    header = " ".join(line for line in lines[: lines.index(bar)] if not line.startswith("eval at"))
     assert header == f"training {LONG_ID} on BipedalWalker-v3 (seed 0) from step 0 to 200000"
 
 

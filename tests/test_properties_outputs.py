@@ -21,12 +21,12 @@ from pathlib import Path
 import pytest
 
 hypothesis = pytest.importorskip("hypothesis", reason="hypothesis is in the [test] extra")
+from conftest import redq  # noqa: E402
 from hypothesis import assume, given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
-
-from conftest import redq  # noqa: E402
-from testkit.hostile import lab, snapshot, watching  # noqa: E402
 from strategies import JSON, SCALARS, fast, tiers  # noqa: E402
+
+from testkit.hostile import lab, snapshot, watching  # noqa: E402
 
 # How a path the tool writes is replaced: (name, function(path, outside)).
 DAMAGE = {
@@ -85,7 +85,9 @@ RUN_OUTPUTS = {
 
 
 @tiers(many=40, few=4)
-def test_damaged_output_paths_of_a_run_are_refused_or_used_and_never_lead_outside(small_run, examples):
+def test_damaged_output_paths_of_a_run_are_refused_or_used_and_never_lead_outside(
+    small_run, examples
+):
     @fast(examples)
     @given(target=st.sampled_from(sorted(RUN_OUTPUTS)), how=st.sampled_from(sorted(DAMAGE)))
     def prop(target, how):
@@ -102,7 +104,9 @@ def test_damaged_output_paths_of_a_run_are_refused_or_used_and_never_lead_outsid
             assert not touches, f"{context}\nreached outside: {touches}"
             assert snapshot(outside) == before, context
             if how.startswith(("link", "dangling")):
-                assert (run / target).is_symlink() and os.readlink(run / target) != "", context  # left as it was
+                assert (run / target).is_symlink() and os.readlink(run / target) != "", (
+                    context
+                )  # left as it was
 
     prop()
 
@@ -115,8 +119,11 @@ def test_a_sweeps_folders_are_inside_it_or_refused(tmp_path, examples):
     from redq_cli.runs.paths import RunPaths, open_inside
 
     @fast(examples)
-    @given(name=st.sampled_from(["logs", ".discarded", "videos", "tensorboard"]), how=st.sampled_from(sorted(DAMAGE)),
-           deeper=st.booleans())
+    @given(
+        name=st.sampled_from(["logs", ".discarded", "videos", "tensorboard"]),
+        how=st.sampled_from(sorted(DAMAGE)),
+        deeper=st.booleans(),
+    )
     def prop(name, how, deeper):
         with tempfile.TemporaryDirectory() as tmp:
             sweep, outside = Path(tmp) / "sweep", Path(tmp) / "outside"
@@ -144,7 +151,14 @@ def test_a_sweeps_folders_are_inside_it_or_refused(tmp_path, examples):
     prop()
 
 
-RECORD_FILES = ["config.json", "episodes.csv", "evals.csv", "status.json", "policy.json", "policy.pt"]
+RECORD_FILES = [
+    "config.json",
+    "episodes.csv",
+    "evals.csv",
+    "status.json",
+    "policy.json",
+    "policy.pt",
+]
 
 
 @tiers(many=30, few=4)
@@ -155,14 +169,23 @@ def test_a_damaged_record_restores_whole_or_not_at_all(small_run, examples):
 
     with tempfile.TemporaryDirectory() as tmp:
         kept = Path(tmp) / "kept"
-        assert redq("records", "save", a_sweep(small_run, Path(tmp), unfinished=False), "--to", kept).returncode == 0
+        assert (
+            redq(
+                "records", "save", a_sweep(small_run, Path(tmp), unfinished=False), "--to", kept
+            ).returncode
+            == 0
+        )
         name = sweep_name(small_run)
 
         @fast(examples)
         @given(target=st.sampled_from(["", *RECORD_FILES]), how=st.sampled_from(sorted(DAMAGE)))
         def prop(target, how):
             with tempfile.TemporaryDirectory() as tmp:
-                records, outside, fresh = Path(tmp) / "kept", Path(tmp) / "outside", Path(tmp) / "fresh"
+                records, outside, fresh = (
+                    Path(tmp) / "kept",
+                    Path(tmp) / "outside",
+                    Path(tmp) / "fresh",
+                )
                 shutil.copytree(kept, records, symlinks=True)
                 outside.mkdir()
                 (outside / "notes.txt").write_text("mine\n")
@@ -184,29 +207,41 @@ def test_a_damaged_record_restores_whole_or_not_at_all(small_run, examples):
 
 
 @tiers(many=60, few=8)
-def test_the_api_on_a_real_run_answers_any_argument_with_a_result_or_a_config_or_run_error(small_run, examples):
+def test_the_api_on_a_real_run_answers_any_argument_with_a_result_or_a_config_or_run_error(
+    small_run, examples
+):
     from redq_cli import api
 
     cheap = {"episodes": 1, "max_steps": 1}
     calls = {
         "evaluate": lambda run, arg, value: api.evaluate(run, **{**cheap, arg: value}),
         "load_policy": lambda run, arg, value: api.load_policy(run, **{arg: value}),
-        "load_runs": lambda run, arg, value: api.load_runs(value if arg == "paths" else run, **(
-            {} if arg == "paths" else {arg: value})),
+        "load_runs": lambda run, arg, value: api.load_runs(
+            value if arg == "paths" else run, **({} if arg == "paths" else {arg: value})
+        ),
         "load_curves": lambda run, arg, value: api.load_curves(run, **{arg: value}),
     }
-    arguments = {"evaluate": ["checkpoint", "episodes", "seed", "stochastic", "bias", "max_steps", "record"],
-                 "load_policy": ["checkpoint", "device"], "load_runs": ["paths", "keep_damaged"],
-                 "load_curves": ["metric", "x_axis", "smooth"]}
+    arguments = {
+        "evaluate": ["checkpoint", "episodes", "seed", "stochastic", "bias", "max_steps", "record"],
+        "load_policy": ["checkpoint", "device"],
+        "load_runs": ["paths", "keep_damaged"],
+        "load_curves": ["metric", "x_axis", "smooth"],
+    }
 
     @fast(examples)
     @given(call=st.sampled_from(sorted(calls)), data=st.data())
     def prop(call, data):
         arg = data.draw(st.sampled_from(arguments[call]))
-        value = data.draw(JSON | SCALARS | st.sampled_from(["latest", "best", "100", "²", "cuda", "../x"]))
-        assume(not (arg in ("episodes", "max_steps") and isinstance(value, int) and value > 3))  # valid, but slow
+        value = data.draw(
+            JSON | SCALARS | st.sampled_from(["latest", "best", "100", "²", "cuda", "../x"])
+        )
+        assume(
+            not (arg in ("episodes", "max_steps") and isinstance(value, int) and value > 3)
+        )  # valid, but slow
         texts = [value] if isinstance(value, str) else value if isinstance(value, list) else []
-        assume(not any(isinstance(t, str) and t.startswith(("/", "~")) for t in texts))  # no search of this machine
+        assume(
+            not any(isinstance(t, str) and t.startswith(("/", "~")) for t in texts)
+        )  # no search of this machine
         with tempfile.TemporaryDirectory() as tmp:
             run, _ = lab(small_run, Path(tmp))
             here = os.getcwd()

@@ -20,8 +20,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT, copy_run, redq
+
 from redq_cli.runs.published import POLICY_META
 from redq_cli.runs.read_only import POLICY_MARKER, is_published_record, read_only_reason
 
@@ -35,14 +35,18 @@ CHEAP = ["--episodes", "1", "--max-steps", "5"]
 def git_status(*paths: Path) -> str:
     """`git status --porcelain --ignored` of `paths`: changed, new and ignored files alike."""
     command = ["git", "status", "--porcelain", "--ignored", "--untracked-files=all", "--", *paths]
-    return subprocess.run(list(map(str, command)), cwd=ROOT, check=True, capture_output=True,
-                          text=True).stdout
+    return subprocess.run(
+        list(map(str, command)), cwd=ROOT, check=True, capture_output=True, text=True
+    ).stdout
 
 
 def contents(folder: Path) -> dict[str, str]:
     """Every file under `folder` by its relative path, as its sha256."""
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def home(cwd: Path, run: Path) -> Path:
@@ -62,8 +66,9 @@ def committed_records():
 
 
 @pytest.mark.slow  # plays, renders and plots ten committed records (LunarLander and BipedalWalker)
-def test_every_command_on_committed_records_leaves_git_status_clean(committed_records, tmp_path,
-                                                                   monkeypatch):
+def test_every_command_on_committed_records_leaves_git_status_clean(
+    committed_records, tmp_path, monkeypatch
+):
     monkeypatch.chdir(tmp_path)
     first, second = WITH_POLICY
     code, out, err = redq("eval", first, *CHEAP)
@@ -94,7 +99,10 @@ def test_every_command_on_committed_records_leaves_git_status_clean(committed_re
         assert code == 0, err
         assert f"its outputs go to redq-output/{folder.name}/" in err
         assert {p.name for p in home(tmp_path, folder).iterdir()} == {
-            "curves.png", "curves-hours.png", "curves-time.png"}
+            "curves.png",
+            "curves-hours.png",
+            "curves-time.png",
+        }
     assert git_status(*committed_records) == ""
 
 
@@ -124,8 +132,10 @@ def read_only_mount(small_run, tmp_path):
     run = copy_run(small_run, tmp_path / "copy")
     seen = tmp_path / "mounted" / run.name
     seen.mkdir(parents=True)
-    if shutil.which("mount") is None or subprocess.run(["mount", "--bind", run, seen],
-                                                       capture_output=True).returncode:
+    if (
+        shutil.which("mount") is None
+        or subprocess.run(["mount", "--bind", run, seen], capture_output=True).returncode
+    ):
         pytest.skip("this machine does not let the test bind-mount a folder")
     try:
         if subprocess.run(["mount", "-o", "remount,bind,ro", seen], capture_output=True).returncode:
@@ -135,8 +145,9 @@ def read_only_mount(small_run, tmp_path):
         subprocess.run(["umount", seen], check=True)
 
 
-def test_a_run_on_a_read_only_mount_sends_its_outputs_elsewhere(read_only_mount, tmp_path,
-                                                                monkeypatch):
+def test_a_run_on_a_read_only_mount_sends_its_outputs_elsewhere(
+    read_only_mount, tmp_path, monkeypatch
+):
     run, seen = read_only_mount
     before = contents(run)
     assert stat.S_IMODE(seen.stat().st_mode) & 0o200  # the bits allow writing, the mount does not
@@ -145,15 +156,18 @@ def test_a_run_on_a_read_only_mount_sends_its_outputs_elsewhere(read_only_mount,
     monkeypatch.chdir(tmp_path)
     code, out, err = redq("eval", seen, "--episodes", "1", "--max-steps", "3", "--json")
     assert code == 0 and "not writable, which redq only reads" in err, err
-    assert json.loads((home(tmp_path, seen) / "eval_results.jsonl").read_text())["returns"] == \
-        json.loads(out)["returns"]
+    assert (
+        json.loads((home(tmp_path, seen) / "eval_results.jsonl").read_text())["returns"]
+        == json.loads(out)["returns"]
+    )
     code, out, err = redq("render", seen, "--max-steps", "3")
     assert code == 0 and list((home(tmp_path, seen) / "videos").glob("*.mp4")), err
     assert contents(run) == before
 
 
-def test_a_record_is_known_by_its_policy_or_as_a_finished_run_without_checkpoints(small_run,
-                                                                                  tmp_path):
+def test_a_record_is_known_by_its_policy_or_as_a_finished_run_without_checkpoints(
+    small_run, tmp_path
+):
     run = copy_run(small_run, tmp_path / "copy")
     assert POLICY_MARKER == POLICY_META
     assert not is_published_record(run) and read_only_reason(run) is None  # a run trained here

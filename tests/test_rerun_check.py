@@ -23,8 +23,12 @@ def run_folder(root: Path, returns: list[float], clock: float) -> Path:
 
 
 def check(a: Path, b: Path, out: Path) -> tuple[int, str, dict]:
-    made = subprocess.run([sys.executable, str(SCRIPT), str(a), str(b), "--json", str(out)],
-                          capture_output=True, text=True, timeout=60)
+    made = subprocess.run(
+        [sys.executable, str(SCRIPT), str(a), str(b), "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     return made.returncode, made.stdout, json.loads(out.read_text())
 
 
@@ -36,9 +40,15 @@ def test_only_the_wall_clock_may_differ(tmp_path):
     assert code == 0 and found["episodes.csv"]["identical"] and found["evals.csv"]["identical"]
     assert "episodes.csv: identical in every column but the wall clock (4 rows)" in out
 
-    parted = run_folder(tmp_path / "c", [-100.5, 20.25, 0.30000000000000004 + 1e-16, 250.0], clock=1.0)
+    parted = run_folder(
+        tmp_path / "c", [-100.5, 20.25, 0.30000000000000004 + 1e-16, 250.0], clock=1.0
+    )
     code, out, found = check(original, parted, tmp_path / "parted.json")
-    assert code == 1 and found["episodes.csv"]["step"] == 300 and found["episodes.csv"]["columns"] == ["return"]
+    assert (
+        code == 1
+        and found["episodes.csv"]["step"] == 300
+        and found["episodes.csv"]["columns"] == ["return"]
+    )
     assert found["evals.csv"]["step"] == 200  # its second row holds the third episode's return
 
 
@@ -46,5 +56,9 @@ def test_a_shorter_rerun_is_equal_as_far_as_it_goes_but_not_identical(tmp_path):
     original = run_folder(tmp_path / "a", [1.0, 2.0, 3.0, 4.0], clock=1.0)
     shorter = run_folder(tmp_path / "b", [1.0, 2.0], clock=1.0)
     code, out, found = check(original, shorter, tmp_path / "short.json")
-    assert code == 1 and found["episodes.csv"]["rows"] == [4, 2] and found["episodes.csv"]["first_row"] == 2
+    assert (
+        code == 1
+        and found["episodes.csv"]["rows"] == [4, 2]
+        and found["episodes.csv"]["first_row"] == 2
+    )
     assert "equal as far as both go, 4 against 2 rows" in out

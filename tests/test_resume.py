@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import ROOT, TINY, assert_same_run, copy_run, read_rows, redq
+
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.runs.store import CheckpointStore, CheckpointWriteError
 
@@ -25,13 +25,41 @@ ALGOS = {
     "sac": ["--algo", "sac", "--alpha", "auto"],
     "redq": ["--algo", "redq", "-N", "3", "-M", "2", "-G", "2", "--alpha", "auto"],
     # warm-up 200: the critics' batch renorm leaves it at step 455 and the policy's at step 855 (of 1000)
-    "crossq": ["--algo", "crossq", "--alpha", "auto", "--critic-hidden", "48,48", "--renorm-warmup", "200"],
+    "crossq": [
+        "--algo",
+        "crossq",
+        "--alpha",
+        "auto",
+        "--critic-hidden",
+        "48,48",
+        "--renorm-warmup",
+        "200",
+    ],
 }
 
 
 def train_args(env: str, algo: str, steps: int, runs_dir: Path, *extra: str) -> list[str]:
-    return ["train", env, *ALGOS[algo], "--steps", str(steps), "--eval-every", "300", "--eval-episodes", "1",
-            "--save-every", "250", "--seed", "1", "--name", "run", "--runs-dir", str(runs_dir), *TINY, *extra]
+    return [
+        "train",
+        env,
+        *ALGOS[algo],
+        "--steps",
+        str(steps),
+        "--eval-every",
+        "300",
+        "--eval-episodes",
+        "1",
+        "--save-every",
+        "250",
+        "--seed",
+        "1",
+        "--name",
+        "run",
+        "--runs-dir",
+        str(runs_dir),
+        *TINY,
+        *extra,
+    ]
 
 
 class OneGoRuns(dict):
@@ -63,22 +91,38 @@ def test_stop_and_resume_equals_training_in_one_go(tmp_path, one_go_runs, algo, 
     status = json.loads((tmp_path / "run" / "status.json").read_text())
     assert [s["start_step"] for s in status["sessions"]] == [0, stop_at]
     # each session records where it ran, so `redq plot` can say which hours compare (TINY: one thread)
-    assert [(s["machine"]["host"], s["machine"]["threads"]) for s in status["sessions"]] == \
-        [(socket.gethostname(), 1)] * 2
-    assert status["state"] == "finished" and status["step"] == 1000 and status["stopped_time_s"] >= 0
+    assert [(s["machine"]["host"], s["machine"]["threads"]) for s in status["sessions"]] == [
+        (socket.gethostname(), 1)
+    ] * 2
+    assert (
+        status["state"] == "finished" and status["step"] == 1000 and status["stopped_time_s"] >= 0
+    )
 
 
 @pytest.mark.slow
 def test_crossq_resume_crosses_the_renorm_warm_up(tmp_path, one_go_runs):
-    status = json.loads((one_go_runs["crossq"] / "status.json").read_text())["agent"]["batch_renorm"]
+    status = json.loads((one_go_runs["crossq"] / "status.json").read_text())["agent"][
+        "batch_renorm"
+    ]
     assert status["critics"]["calls"] == status["policy"]["calls"] * 3 + 1 == 745
     assert status["critics"]["phase"] == status["policy"]["phase"] == "renorm"
 
 
 def _write_old_format(config: dict) -> dict:
     """A config as redq-cli wrote it before CrossQ: one `hidden` list, none of the CrossQ fields."""
-    old = {k: v for k, v in config.items() if k not in ("policy_hidden", "critic_hidden", "adam_betas",
-                                                        "policy_delay", "batch_renorm", "renorm_warmup")}
+    old = {
+        k: v
+        for k, v in config.items()
+        if k
+        not in (
+            "policy_hidden",
+            "critic_hidden",
+            "adam_betas",
+            "policy_delay",
+            "batch_renorm",
+            "renorm_warmup",
+        )
+    }
     old["hidden"] = config["critic_hidden"]
     return old
 
@@ -119,8 +163,23 @@ def test_resume_from_an_earlier_checkpoint_equals_training_in_one_go(small_run, 
 @pytest.mark.slow  # 1400 LunarLander steps
 def test_box2d_mid_episode_replay_is_exact(tmp_path):
     """LunarLander cannot be pickled: the partial episode is replayed from its seed, bit for bit."""
-    args = lambda steps, d: ["train", "lunar", "--algo", "sac", "--steps", str(steps), "--eval-every", "0",  # noqa: E731
-                             "--save-every", "0", "--name", "run", "--runs-dir", str(d), *TINY]
+    args = lambda steps, d: [
+        "train",
+        "lunar",
+        "--algo",
+        "sac",
+        "--steps",
+        str(steps),
+        "--eval-every",
+        "0",  # noqa: E731
+        "--save-every",
+        "0",
+        "--name",
+        "run",
+        "--runs-dir",
+        str(d),
+        *TINY,
+    ]
     redq(*args(700, tmp_path / "a"), check=True)
     redq(*args(333, tmp_path / "b"), check=True)
     proc = redq("resume", tmp_path / "b" / "run", "--steps", "700", check=True)
@@ -129,8 +188,14 @@ def test_box2d_mid_episode_replay_is_exact(tmp_path):
 
 
 def _start_background(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "redq_cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    return subprocess.Popen(
+        [sys.executable, "-m", "redq_cli", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
 
 
 def _wait_for(predicate, timeout=120.0):
@@ -143,7 +208,9 @@ def _wait_for(predicate, timeout=120.0):
 
 
 @pytest.mark.slow  # 1000 training steps in a fresh process, twice
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL], ids=["term", "int", "kill"])
+@pytest.mark.parametrize(
+    "sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL], ids=["term", "int", "kill"]
+)
 def test_signal_then_resume_is_still_exact(tmp_path, one_go_runs, sig):
     proc = _start_background(train_args("Pendulum-v1", "sac", 1000, tmp_path))
     latest = tmp_path / "run" / "checkpoints" / "latest"
@@ -169,8 +236,14 @@ def test_garbled_latest_checkpoint_falls_back_to_previous(tmp_path, one_go_runs)
     state = latest / "state.pt"
     state.write_bytes(state.read_bytes()[: state.stat().st_size // 2])  # a write cut off half-way
     proc = redq("resume", run, "--steps", "1000", check=True)
-    assert "state.pt" in proc.stdout and "falling back" not in proc.stdout and "fell back" in proc.stdout
-    assert any(p.name.startswith("corrupt-step-0000000600") for p in (run / "checkpoints").iterdir())
+    assert (
+        "state.pt" in proc.stdout
+        and "falling back" not in proc.stdout
+        and "fell back" in proc.stdout
+    )
+    assert any(
+        p.name.startswith("corrupt-step-0000000600") for p in (run / "checkpoints").iterdir()
+    )
     assert_same_run(one_go_runs["sac"], run)  # the earlier checkpoint still continues exactly
 
 
@@ -190,7 +263,9 @@ def test_disk_full_during_save_keeps_the_previous_checkpoint(tmp_path, monkeypat
 
     monkeypatch.setattr(store_module, "write_bytes_durable", no_space)
     buf.add(np.zeros(3), [0.1], 0.0, np.zeros(3), True)
-    with pytest.raises(CheckpointWriteError, match="No space left on device.*previous checkpoint is intact"):
+    with pytest.raises(
+        CheckpointWriteError, match="No space left on device.*previous checkpoint is intact"
+    ):
         store.save(11, {}, {"w": torch.zeros(4)}, episode, buf)
     monkeypatch.undo()
     assert store.resolve("latest") == first
@@ -210,7 +285,13 @@ def test_buffer_segments_are_incremental_and_survive_wraparound(tmp_path):
     written = []
     for k in range(1, 8):  # 7 saves of 17 transitions: the 50-slot ring wraps twice
         for _ in range(17):
-            buf.add(rng.normal(size=2), rng.normal(size=1), rng.normal(), rng.normal(size=2), rng.random() < 0.1)
+            buf.add(
+                rng.normal(size=2),
+                rng.normal(size=1),
+                rng.normal(),
+                rng.normal(size=2),
+                rng.random() < 0.1,
+            )
         path = store.save(17 * k, {}, {}, episode, buf)
         meta = json.loads((path / "meta.json").read_text())
         new = set(meta["buffer_segments"]) - set(written)
@@ -232,9 +313,28 @@ def test_buffer_segments_are_incremental_and_survive_wraparound(tmp_path):
 
 @pytest.mark.slow  # 900 training steps
 def test_rotation_never_removes_best_or_latest(tmp_path):
-    redq("train", "Pendulum-v1", "--algo", "sac", "--steps", "900", "--save-every", "100", "--keep", "2",
-         "--eval-every", "300", "--eval-episodes", "1", "--name", "run", "--runs-dir", tmp_path, *TINY,
-         check=True)
+    redq(
+        "train",
+        "Pendulum-v1",
+        "--algo",
+        "sac",
+        "--steps",
+        "900",
+        "--save-every",
+        "100",
+        "--keep",
+        "2",
+        "--eval-every",
+        "300",
+        "--eval-episodes",
+        "1",
+        "--name",
+        "run",
+        "--runs-dir",
+        tmp_path,
+        *TINY,
+        check=True,
+    )
     store = CheckpointStore(tmp_path / "run")
     names = [p.name for p in store.checkpoints()]
     best, latest = store.resolve("best").name, store.resolve("latest").name
@@ -260,7 +360,9 @@ def test_loading_never_unpickles(small_run, tmp_path):
     meta = json.loads((path / "meta.json").read_text())
     import hashlib
 
-    meta["sha256"]["state.pt"] = hashlib.sha256(buf.getvalue()).hexdigest()  # even with a matching checksum
+    meta["sha256"]["state.pt"] = hashlib.sha256(
+        buf.getvalue()
+    ).hexdigest()  # even with a matching checksum
     (path / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(Exception):
         store.load(path)
@@ -275,7 +377,9 @@ def test_resume_bad_folders_exit_2(small_run, tmp_path):
     for ckpt in (run / "checkpoints").glob("step-*"):
         shutil.rmtree(ckpt)
     proc = redq("resume", run, "--steps", "600")
-    assert proc.returncode == 2 and "no checkpoint" in proc.stderr and "Traceback" not in proc.stderr
+    assert (
+        proc.returncode == 2 and "no checkpoint" in proc.stderr and "Traceback" not in proc.stderr
+    )
 
 
 def test_resume_of_finished_run_says_so_and_extends_with_steps(small_run, tmp_path):
@@ -291,7 +395,9 @@ def test_resume_of_finished_run_says_so_and_extends_with_steps(small_run, tmp_pa
 def test_lock_blocks_a_second_trainer_and_stale_lock_is_taken_over(small_run, tmp_path):
     run = copy_run(small_run, tmp_path)
     lock = run / ".lock"
-    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])  # another live process
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import time; time.sleep(120)"]
+    )  # another live process
     try:
         lock.write_text(f"{socket.gethostname()} {holder.pid}")
         proc = redq("resume", run, "--steps", "400")

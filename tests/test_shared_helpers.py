@@ -9,15 +9,25 @@ import numpy as np
 import pytest
 
 from redq_cli.analysis.curves import trailing_mean
-from redq_cli.returns import RETURN_WINDOW, recent_mean
 from redq_cli.formatting import format_optional, hms, now_iso, parse_iso
+from redq_cli.returns import RETURN_WINDOW, recent_mean
 from redq_cli.runs.durable import numbered_path
 from redq_cli.runs.folders import unique_run_dir
 from redq_cli.sweep.view import OverviewRow
 
 
-@pytest.mark.parametrize("seconds, text", [(0, "0:00:00"), (3.2, "0:00:03"), (59.6, "0:01:00"), (3599, "0:59:59"),
-                                           (3661, "1:01:01"), (90_000, "25:00:00"), (None, "-")])
+@pytest.mark.parametrize(
+    "seconds, text",
+    [
+        (0, "0:00:00"),
+        (3.2, "0:00:03"),
+        (59.6, "0:01:00"),
+        (3599, "0:59:59"),
+        (3661, "1:01:01"),
+        (90_000, "25:00:00"),
+        (None, "-"),
+    ],
+)
 def test_hms_reads_like_the_report_captions(seconds, text):
     assert hms(seconds) == text
 
@@ -32,10 +42,14 @@ def test_recent_mean_is_the_mean_of_the_last_window_returns():
     returns = rng.normal(size=250).tolist()
     assert RETURN_WINDOW == 100
     assert recent_mean(returns) == pytest.approx(sum(returns[-100:]) / 100, abs=1e-12)
-    assert recent_mean(returns[:7]) == pytest.approx(sum(returns[:7]) / 7, abs=1e-12)  # fewer than 100: all of them
+    assert recent_mean(returns[:7]) == pytest.approx(
+        sum(returns[:7]) / 7, abs=1e-12
+    )  # fewer than 100: all of them
     assert recent_mean([]) is None
     # the newest point of the smoothed curve `redq plot` draws
-    assert recent_mean(returns) == pytest.approx(trailing_mean(returns, RETURN_WINDOW)[-1], abs=1e-9)
+    assert recent_mean(returns) == pytest.approx(
+        trailing_mean(returns, RETURN_WINDOW)[-1], abs=1e-9
+    )
 
 
 def test_numbered_path_never_names_what_exists(tmp_path):
@@ -67,9 +81,11 @@ def test_timestamps_are_utc_iso_8601_with_z_and_the_older_forms_still_read():
     assert stamp.endswith("Z") and parse_iso(stamp).utcoffset() == dt.timedelta(0)
     assert abs((parse_iso(stamp) - dt.datetime.now(dt.timezone.utc)).total_seconds()) < 5
     same_instant = dt.datetime(2026, 12, 15, 21, 30, tzinfo=dt.timezone.utc)
-    for old in ("2026-12-15T21:30:00+00:00",  # run files before the Z
-                "2026-12-15T22:30:00+0100",  # a sweep's manifest.json (local time, strftime %z)
-                "2026-12-15T21:30:00Z"):
+    for old in (
+        "2026-12-15T21:30:00+00:00",  # run files before the Z
+        "2026-12-15T22:30:00+0100",  # a sweep's manifest.json (local time, strftime %z)
+        "2026-12-15T21:30:00Z",
+    ):
         assert parse_iso(old) == same_instant, old
     with pytest.raises(ValueError):
         parse_iso("yesterday")

@@ -34,20 +34,33 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
-
 from conftest import ROOT, redq
-from helpers import ACT, OBS, assert_same_history, filled_buffer, separate_critics, small_config, updated_agent
+from helpers import (
+    ACT,
+    OBS,
+    assert_same_history,
+    filled_buffer,
+    separate_critics,
+    small_config,
+    updated_agent,
+)
+
 from redq_cli.algo.agent import Agent
-from redq_cli.algo.make_agent import make_agent
-from redq_cli.train.bench import flops_per_update
 from redq_cli.algo.config import resolve_config
 from redq_cli.algo.kernels.ensemble_mlp import relu_by_sign_bit_, relu_mask_backward
 from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble, distribution_without_autograd
-from redq_cli.algo.nets import LOG_STD_MAX, LOG_STD_MIN, CriticEnsemble, TanhGaussianPolicy, squashed_gaussian_log_prob
 from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
 from redq_cli.algo.kernels.speed import compiler_missing_reason, keep_freed_memory
+from redq_cli.algo.make_agent import make_agent
+from redq_cli.algo.nets import (
+    LOG_STD_MAX,
+    LOG_STD_MIN,
+    CriticEnsemble,
+    TanhGaussianPolicy,
+    squashed_gaussian_log_prob,
+)
 from redq_cli.algo.updates import redq as redq_update
-
+from redq_cli.train.bench import flops_per_update
 from testkit.reference_redq import ReferenceREDQ
 
 
@@ -56,8 +69,12 @@ def small_cfg(**kw):
 
 
 def all_params(agent: Agent) -> list[torch.Tensor]:
-    return [*agent.policy.parameters(), *agent.critic_ensemble.parameters(),
-            *agent.target_ensemble.parameters(), agent.log_alpha]
+    return [
+        *agent.policy.parameters(),
+        *agent.critic_ensemble.parameters(),
+        *agent.target_ensemble.parameters(),
+        agent.log_alpha,
+    ]
 
 
 def max_diff(a: list[torch.Tensor], b: list[torch.Tensor]) -> float:
@@ -66,14 +83,25 @@ def max_diff(a: list[torch.Tensor], b: list[torch.Tensor]) -> float:
 
 # ---------------------------------------------------------------------------- fp32: ours vs the plain reference
 
+
 def copy_into_reference(agent: Agent, ref: ReferenceREDQ) -> None:
     with torch.no_grad():
-        ref.policy.load_state_dict({
-            "trunk.0.weight": agent.policy.trunk[0].weight, "trunk.0.bias": agent.policy.trunk[0].bias,
-            "trunk.2.weight": agent.policy.trunk[2].weight, "trunk.2.bias": agent.policy.trunk[2].bias,
-            "mean_head.weight": agent.policy.mean.weight, "mean_head.bias": agent.policy.mean.bias,
-            "log_std_head.weight": agent.policy.log_std.weight, "log_std_head.bias": agent.policy.log_std.bias})
-        for ens, plain in ((agent.critic_ensemble, ref.critics), (agent.target_ensemble, ref.targets)):
+        ref.policy.load_state_dict(
+            {
+                "trunk.0.weight": agent.policy.trunk[0].weight,
+                "trunk.0.bias": agent.policy.trunk[0].bias,
+                "trunk.2.weight": agent.policy.trunk[2].weight,
+                "trunk.2.bias": agent.policy.trunk[2].bias,
+                "mean_head.weight": agent.policy.mean.weight,
+                "mean_head.bias": agent.policy.mean.bias,
+                "log_std_head.weight": agent.policy.log_std.weight,
+                "log_std_head.bias": agent.policy.log_std.bias,
+            }
+        )
+        for ens, plain in (
+            (agent.critic_ensemble, ref.critics),
+            (agent.target_ensemble, ref.targets),
+        ):
             for i, critic in enumerate(plain):
                 linears = [m for m in critic if isinstance(m, torch.nn.Linear)]
                 for layer, lin in enumerate(linears):
@@ -84,11 +112,15 @@ def copy_into_reference(agent: Agent, ref: ReferenceREDQ) -> None:
 @pytest.mark.parametrize("kernels", ["fused", "autograd"])
 def test_fp32_update_matches_the_plain_per_critic_reference(kernels, monkeypatch):
     """Batched ensemble, one fused Adam, foreach polyak, detached critics in the policy step == the plain code."""
-    cfg = small_cfg(m_subset=3, kernels=kernels)  # M = N: the target subset is all critics: no subset draws
+    cfg = small_cfg(
+        m_subset=3, kernels=kernels
+    )  # M = N: the target subset is all critics: no subset draws
     torch.manual_seed(0)
     agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
     assert agent.kernel_choice.ran == kernels
-    ref = ReferenceREDQ(OBS, ACT, cfg.n_critics, cfg.m_subset, cfg.critic_hidden, cfg.lr, cfg.gamma, cfg.tau, None)
+    ref = ReferenceREDQ(
+        OBS, ACT, cfg.n_critics, cfg.m_subset, cfg.critic_hidden, cfg.lr, cfg.gamma, cfg.tau, None
+    )
     copy_into_reference(agent, ref)
     # The subset draws (line 7) consume no torch RNG, like the reference's (numpy) ones: all critics.
     monkeypatch.setattr(torch, "randperm", lambda n, device=None: torch.arange(n, device=device))
@@ -103,9 +135,16 @@ def test_fp32_update_matches_the_plain_per_critic_reference(kernels, monkeypatch
         for i, critic in enumerate(plain):
             linears = [m for m in critic if isinstance(m, torch.nn.Linear)]
             for layer, lin in enumerate(linears):
-                assert max_diff([ens.weights[layer][i].T, ens.biases[layer][i, 0]], [lin.weight, lin.bias]) < 1e-5
-    assert max_diff(list(agent.policy.parameters()),
-                    [p for name, p in ref.policy.named_parameters()]) < 1e-5
+                assert (
+                    max_diff(
+                        [ens.weights[layer][i].T, ens.biases[layer][i, 0]], [lin.weight, lin.bias]
+                    )
+                    < 1e-5
+                )
+    assert (
+        max_diff(list(agent.policy.parameters()), [p for name, p in ref.policy.named_parameters()])
+        < 1e-5
+    )
     assert abs(float(agent.alpha) - ref.alpha) < 1e-6
     assert float(agent.alpha) != 1.0  # alpha really was updated (3 steps)
 
@@ -114,8 +153,12 @@ def test_speed_levers_are_active():
     agent, _ = updated_agent(small_cfg(), 0)
     major, minor = (int(x) for x in torch.__version__.split(".")[:2])
     if (major, minor) >= (2, 4):  # fused Adam on CPU
-        assert all(opt.param_groups[0]["fused"] for opt in (agent.critic_optimizer, agent.policy_optimizer))
-    assert len(agent.critic_optimizer.param_groups[0]["params"]) == 6  # stacked: 3 weights + 3 biases for all N
+        assert all(
+            opt.param_groups[0]["fused"] for opt in (agent.critic_optimizer, agent.policy_optimizer)
+        )
+    assert (
+        len(agent.critic_optimizer.param_groups[0]["params"]) == 6
+    )  # stacked: 3 weights + 3 biases for all N
     if sys.platform.startswith("linux"):
         assert keep_freed_memory() is True
 
@@ -130,7 +173,9 @@ def policy_loss_in_float64(policy, critic_ensemble, obs, alpha, noise):
     pre_tanh = mean + log_std.exp() * noise.double()
     action = torch.tanh(pre_tanh)
     log_prob = squashed_gaussian_log_prob(mean, log_std, pre_tanh)
-    q_mean = torch.stack([critic(torch.cat([obs, action], dim=-1)).squeeze(-1) for critic in critics]).mean(dim=0)
+    q_mean = torch.stack(
+        [critic(torch.cat([obs, action], dim=-1)).squeeze(-1) for critic in critics]
+    ).mean(dim=0)
     loss = (float(alpha) * log_prob - q_mean).mean()
     loss.backward()
     return loss.detach(), [p.grad for p in policy.parameters()]
@@ -152,24 +197,35 @@ def test_policy_gradient_by_hand_equals_the_float64_gradient(alpha, clamped):
     torch.manual_seed(7)
     noise = torch.randn(cfg.batch_size, ACT)  # what the hand-written path draws after the same seed
     expected_loss, expected_grads = policy_loss_in_float64(
-        agent.policy, agent.critic_ensemble, obs, agent.alpha, noise)
+        agent.policy, agent.critic_ensemble, obs, agent.alpha, noise
+    )
 
     torch.manual_seed(7)
-    autograd_loss, autograd_log_prob = redq_update.policy_loss(agent, obs)  # the same float32 formulas, for the values
+    autograd_loss, autograd_log_prob = redq_update.policy_loss(
+        agent, obs
+    )  # the same float32 formulas, for the values
     critic_grads = [p.grad.clone() for p in agent.critic_ensemble.parameters()]
     torch.manual_seed(7)
-    loss, log_prob = policy_loss_with_gradient(agent.policy, agent.critic_ensemble, obs, agent.alpha)
+    loss, log_prob = policy_loss_with_gradient(
+        agent.policy, agent.critic_ensemble, obs, agent.alpha
+    )
 
     torch.testing.assert_close(loss, autograd_loss.detach(), rtol=1e-6, atol=1e-6)
     torch.testing.assert_close(log_prob, autograd_log_prob, rtol=1e-6, atol=1e-6)
-    if not clamped:  # (at log std -20, float32 log pi itself loses digits: u - mu is below mu's resolution)
+    if (
+        not clamped
+    ):  # (at log std -20, float32 log pi itself loses digits: u - mu is below mu's resolution)
         torch.testing.assert_close(loss.double(), expected_loss, rtol=1e-5, atol=1e-5)
     for (name, p), grad in zip(agent.policy.named_parameters(), expected_grads):
         assert grad.abs().max() > 0 or (clamped and name == "log_std.bias"), name
         torch.testing.assert_close(p.grad.double(), grad, rtol=1e-4, atol=1e-6, msg=name)
     if clamped:
-        assert agent.policy.log_std.bias.grad[1] == 0.0  # below the clamp for every state: no gradient
-    assert all(torch.equal(p.grad, g) for p, g in zip(agent.critic_ensemble.parameters(), critic_grads))
+        assert (
+            agent.policy.log_std.bias.grad[1] == 0.0
+        )  # below the clamp for every state: no gradient
+    assert all(
+        torch.equal(p.grad, g) for p, g in zip(agent.critic_ensemble.parameters(), critic_grads)
+    )
 
 
 def test_detached_parameters_keep_values_and_input_gradients():
@@ -226,7 +282,11 @@ def test_policy_trunk_without_autograd_equals_the_module_path(precision):
     torch.manual_seed(0)
     policy = TanhGaussianPolicy(OBS, ACT, (64, 64))
     obs = torch.randn(32, OBS)
-    ctx = torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else contextlib.nullcontext()
+    ctx = (
+        torch.autocast("cpu", dtype=torch.bfloat16)
+        if precision == "bf16"
+        else contextlib.nullcontext()
+    )
     with ctx:
         with torch.no_grad():
             fast = distribution_without_autograd(policy, obs)
@@ -240,23 +300,48 @@ def test_policy_trunk_without_autograd_equals_the_module_path(precision):
 
 @pytest.mark.slow  # builds BipedalWalker's buffer and agent in a child process
 def test_phases_script_books_the_operations_of_a_training_step_to_its_phases():
-    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "phases.py"), "--algo", "sac", "--count-ops",
-                           "--threads", "1"], capture_output=True, text=True, timeout=900)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "bench" / "phases.py"),
+            "--algo",
+            "sac",
+            "--count-ops",
+            "--threads",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
     total = int(lines[0].split(": ")[1].split()[0])
     by_phase = {line[:26].strip(): int(line[26:]) for line in lines[1:]}
-    assert set(by_phase) == {"act", "env step, store, sample", "next actions", "target + critic forward",
-                             "critic backward", "adam", "polyak", "policy + alpha"}
-    assert all(count > 0 for phase, count in by_phase.items() if phase != "env step, store, sample"), by_phase
+    assert set(by_phase) == {
+        "act",
+        "env step, store, sample",
+        "next actions",
+        "target + critic forward",
+        "critic backward",
+        "adam",
+        "polyak",
+        "policy + alpha",
+    }
+    assert all(
+        count > 0 for phase, count in by_phase.items() if phase != "env step, store, sample"
+    ), by_phase
     assert sum(by_phase.values()) <= total
 
 
 # ---------------------------------------------------------------------------- repeat and resume
 
+
 @pytest.mark.parametrize("precision,algo", [("fp32", "redq"), ("bf16", "redq"), ("bf16", "droq")])
 def test_same_results_on_repeat(precision, algo):
-    cfg = resolve_config(algo, utd=2, hidden=(32, 32), batch_size=64, start_steps=64, precision=precision)
+    cfg = resolve_config(
+        algo, utd=2, hidden=(32, 32), batch_size=64, start_steps=64, precision=precision
+    )
     assert_same_history(updated_agent(cfg, 2)[1], updated_agent(cfg, 2)[1])
 
 
@@ -265,10 +350,14 @@ def test_state_dict_round_trip_continues_bit_identically():
     agent, _ = updated_agent(cfg, 1)
     twin = make_agent(cfg, OBS, ACT, torch.device("cpu"))
     saved = io.BytesIO()
-    torch.save(agent.state_dict(), saved)  # as a checkpoint would (state_dict() holds live optimizer tensors)
+    torch.save(
+        agent.state_dict(), saved
+    )  # as a checkpoint would (state_dict() holds live optimizer tensors)
     saved.seek(0)
     twin.load_state_dict(torch.load(saved, weights_only=True))
-    batches = filled_buffer(seed=3).sample(np.random.default_rng(3), cfg.utd, cfg.batch_size, torch.device("cpu"))
+    batches = filled_buffer(seed=3).sample(
+        np.random.default_rng(3), cfg.utd, cfg.batch_size, torch.device("cpu")
+    )
     state = torch.get_rng_state()
     agent.update(batches)
     torch.set_rng_state(state)
@@ -277,6 +366,7 @@ def test_state_dict_round_trip_continues_bit_identically():
 
 
 # ---------------------------------------------------------------------------- bf16
+
 
 def cosine(a: torch.Tensor, b: torch.Tensor) -> float:
     return float(F.cosine_similarity(a.flatten(), b.flatten(), dim=0))
@@ -308,16 +398,25 @@ def test_bf16_update_keeps_fp32_weights_optimizer_state_and_losses():
     cfg = small_cfg(precision="bf16")
     agent, history = updated_agent(cfg, 2)
     _, history32 = updated_agent(small_cfg(), 2)
-    out, out32 = history[-1], history32[-1]  # losses, weights and Adam state after the second update
+    out, out32 = (
+        history[-1],
+        history32[-1],
+    )  # losses, weights and Adam state after the second update
     assert all(p.dtype == torch.float32 for p in all_params(agent))
     for opt in (agent.critic_optimizer, agent.policy_optimizer):
-        assert all(v.dtype == torch.float32 for s in opt.state.values() for v in s.values() if v.dim() > 0)
+        assert all(
+            v.dtype == torch.float32 for s in opt.state.values() for v in s.values() if v.dim() > 0
+        )
     assert all(out[k].dtype == torch.float32 for k in ("critic_loss", "mean_q", "policy_loss"))
     # same random stream as fp32, so after two updates the losses are close, not just finite
-    assert abs(float(out["critic_loss"]) - float(out32["critic_loss"])) < 0.05 * abs(float(out32["critic_loss"])) + 1e-3
+    assert (
+        abs(float(out["critic_loss"]) - float(out32["critic_loss"]))
+        < 0.05 * abs(float(out32["critic_loss"])) + 1e-3
+    )
 
 
 # ---------------------------------------------------------------------------- torch.compile
+
 
 @pytest.mark.slow  # torch.compile
 def test_compiled_update_matches_eager():
@@ -329,11 +428,15 @@ def test_compiled_update_matches_eager():
     assert compiled.kernel_choice.ran == "autograd" and "compile" in compiled.kernel_choice.why
     parts = compiled.parts  # really the compiled path: the two differentiable functions wrapped
     assert parts.critic_step.keywords["critic_loss"] is not redq_update.critic_loss
-    assert parts.policy_step.keywords["policy_gradient"].keywords["policy_loss"] is not redq_update.policy_loss
+    assert (
+        parts.policy_step.keywords["policy_gradient"].keywords["policy_loss"]
+        is not redq_update.policy_loss
+    )
     assert_same_history(compiled_history, eager, rtol=1e-4, atol=1e-5)
 
 
 # ---------------------------------------------------------------------------- bench
+
 
 def test_flops_estimate_matches_the_issue_figure():
     cfg = resolve_config("redq")  # N=10, M=2, G=20, hidden 256x256, batch 256
@@ -346,8 +449,23 @@ def test_flops_estimate_matches_the_issue_figure():
 
 @pytest.mark.slow  # measures a 1M-transition buffer in a fresh process
 def test_bench_json_end_to_end():
-    proc = redq("bench", "Pendulum-v1", "--algo", "sac", "--steps", "3", "--warmup", "1", "--hidden", "16,16",
-                "--batch-size", "32", "--threads", "1", "--json")
+    proc = redq(
+        "bench",
+        "Pendulum-v1",
+        "--algo",
+        "sac",
+        "--steps",
+        "3",
+        "--warmup",
+        "1",
+        "--hidden",
+        "16,16",
+        "--batch-size",
+        "32",
+        "--threads",
+        "1",
+        "--json",
+    )
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout)  # stdout is exactly one JSON document
     for key in ("env_steps_per_s", "updates_per_s", "ms_per_update", "gflops_per_s", "peak_rss_mb"):
@@ -355,8 +473,14 @@ def test_bench_json_end_to_end():
     assert result["updates_per_s"] == pytest.approx(result["env_steps_per_s"])  # G = 1
     assert result["ms_per_update"] == pytest.approx(1000 / result["updates_per_s"])
     s = result["settings"]
-    assert (s["algo"], s["n_critics"], s["m_subset"], s["utd"], s["precision"], s["threads"]) == \
-        ("sac", 2, 2, 1, "fp32", 1)
+    assert (s["algo"], s["n_critics"], s["m_subset"], s["utd"], s["precision"], s["threads"]) == (
+        "sac",
+        2,
+        2,
+        1,
+        "fp32",
+        1,
+    )
     # a 1M Pendulum buffer is (3+1+1+3+1) float32 x 1M = 36 MB; its process holds at least that
     assert result["buffer_1m_mb"] == pytest.approx(9 * 4 * 1e6 / 2**20)
     assert result["peak_rss_1m_buffer_mb"] > result["buffer_1m_mb"]

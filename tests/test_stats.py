@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
+from helpers import make_run
 
 from redq_cli.analysis import stats
-from helpers import make_run
 
 # ---------------------------------------------------------------------------- pure statistics
 
@@ -54,7 +54,9 @@ def test_stratified_bootstrap_resamples_each_env_on_its_own():
     assert unstratified.lo < 50.0
     # An env with one run is held fixed: its value is in every resample.
     fixed = stats.iqm_estimate([np.array([7.0]), np.array([1.0, 3.0])])
-    assert fixed.value == pytest.approx((7 + 1 + 3) / 3) and fixed.lo == pytest.approx((7 + 1 + 1) / 3)
+    assert fixed.value == pytest.approx((7 + 1 + 3) / 3) and fixed.lo == pytest.approx(
+        (7 + 1 + 1) / 3
+    )
 
 
 def test_probability_of_improvement_known_cases():
@@ -66,8 +68,9 @@ def test_probability_of_improvement_known_cases():
     separated = stats.improvement_estimate([(np.array([5.0, 6.0]), np.array([1.0, 2.0, 3.0]))])
     assert (separated.value, separated.lo, separated.hi, separated.n) == (1.0, 1.0, 1.0, 2)
     # averaged over envs: better everywhere in one env, worse everywhere in the other
-    mixed = stats.improvement_estimate([(np.array([5.0, 6.0]), np.array([1.0, 2.0])),
-                                        (np.array([0.0, 1.0]), np.array([3.0, 4.0]))])
+    mixed = stats.improvement_estimate(
+        [(np.array([5.0, 6.0]), np.array([1.0, 2.0])), (np.array([0.0, 1.0]), np.array([3.0, 4.0]))]
+    )
     assert (mixed.value, mixed.lo, mixed.hi) == (0.5, 0.5, 0.5)
     single = stats.improvement_estimate([(np.array([2.0]), np.array([1.0]))])
     assert (single.value, single.lo, single.hi) == (1.0, None, None)
@@ -90,6 +93,7 @@ def test_reach_counts_runs_that_never_got_there():
 
 # ---------------------------------------------------------------------------- redq plot --json
 
+
 def two_phase_run(root, name, high, **kw):
     """100 episodes of return 100, then 100 of `high`: the trailing-100 return at the end is `high`."""
     return make_run(root, name, [100.0] * 100 + [float(high)] * 100, ep_len=10, **kw)
@@ -109,13 +113,27 @@ def test_plot_json_gives_iqm_improvement_and_steps_to_threshold(tmp_path, capsys
     for seed, high in enumerate((150, 250, 300, 350)):
         two_phase_run(study, f"sac{seed}", high, alpha=0.2, seed=seed, hours=2.0)
     for seed, high in enumerate((400, 500)):
-        two_phase_run(study, f"redq{seed}", high, algo="redq", alpha=0.2, exp_id="REDQ_alpha0.2_N5_G5_M2",
-                      seed=seed, hours=4.0)
-    droq = two_phase_run(study, "droq0", 180, algo="droq", alpha=None, exp_id="DROQ_alphaauto", hours=3.0)
+        two_phase_run(
+            study,
+            f"redq{seed}",
+            high,
+            algo="redq",
+            alpha=0.2,
+            exp_id="REDQ_alpha0.2_N5_G5_M2",
+            seed=seed,
+            hours=4.0,
+        )
+    droq = two_phase_run(
+        study, "droq0", 180, algo="droq", alpha=None, exp_id="DROQ_alphaauto", hours=3.0
+    )
     status = json.loads((droq / "status.json").read_text())
-    status["sessions"] = [{"start_step": 0, "machine": {"host": "box", "cpu": "X", "cores": 2, "threads": 1}}]
+    status["sessions"] = [
+        {"start_step": 0, "machine": {"host": "box", "cpu": "X", "cores": 2, "threads": 1}}
+    ]
     (droq / "status.json").write_text(json.dumps(status))
-    for run in study.iterdir():  # training runs, not published records (runs/read_only.py): plot writes here
+    for run in (
+        study.iterdir()
+    ):  # training runs, not published records (runs/read_only.py): plot writes here
         if run.is_dir():
             (run / "checkpoints").mkdir(exist_ok=True)
 
@@ -123,7 +141,11 @@ def test_plot_json_gives_iqm_improvement_and_steps_to_threshold(tmp_path, capsys
     assert doc["baseline"] == "SAC_alpha0.2" and doc["metric"] == "train" and doc["smooth"] == 100
     assert (study / "curves-hours.png").read_bytes()[:4] == b"\x89PNG"
     rows = {r["experiment_id"]: r for r in doc["configurations"]}
-    sac, redq, droq_row = rows["SAC_alpha0.2"], rows["REDQ_alpha0.2_N5_G5_M2"], rows["DROQ_alphaauto"]
+    sac, redq, droq_row = (
+        rows["SAC_alpha0.2"],
+        rows["REDQ_alpha0.2_N5_G5_M2"],
+        rows["DROQ_alphaauto"],
+    )
     assert sac["final_returns"] == [150.0, 250.0, 300.0, 350.0]
     assert sac["iqm"]["value"] == pytest.approx(275.0)  # mean of the middle two
     assert sac["is_baseline"] and sac["improvement"] is None
@@ -136,7 +158,13 @@ def test_plot_json_gives_iqm_improvement_and_steps_to_threshold(tmp_path, capsys
     reach = sac["thresholds"][0]
     assert reach["threshold"] == 200.0
     assert [p["step"] for p in reach["per_run"]] == [None, 1670.0, 1500.0, 1400.0]
-    assert reach["steps"] == {"runs": 4, "reached": 3, "median": 1585.0, "first": 1400.0, "last": 1670.0}
+    assert reach["steps"] == {
+        "runs": 4,
+        "reached": 3,
+        "median": 1585.0,
+        "first": 1400.0,
+        "last": 1670.0,
+    }
     assert reach["hours"]["median"] == pytest.approx(2.0 * 158.5 / 200)  # 2 h for 200 episodes
     assert droq_row["thresholds"][0]["steps"]["reached"] == 0
     assert droq_row["setups"] == [{"host": "box", "cpu": "X", "cores": 2, "threads": 1}]
@@ -144,12 +172,31 @@ def test_plot_json_gives_iqm_improvement_and_steps_to_threshold(tmp_path, capsys
 
 
 def test_plot_eval_metric_several_thresholds_and_another_baseline(tmp_path, capsys):
-    for seed, evals in enumerate(([(100, 20.0), (200, 60.0), (300, 110.0)], [(100, 70.0), (200, 40.0)])):
+    for seed, evals in enumerate(
+        ([(100, 20.0), (200, 60.0), (300, 110.0)], [(100, 70.0), (200, 40.0)])
+    ):
         make_run(tmp_path, f"sac{seed}", [0.0] * 3, alpha=0.2, seed=seed, evals=evals)
-    make_run(tmp_path, "redq0", [0.0] * 3, algo="redq", alpha=0.2, exp_id="REDQ_alpha0.2_N5_G5_M2",
-             evals=[(100, 10.0), (200, 30.0), (300, 45.0)])
-    doc = plot_json(capsys, tmp_path, "--metric", "eval", "--threshold", "50", "--threshold", "100",
-                    "--baseline", "REDQ_alpha0.2_N5_G5_M2")
+    make_run(
+        tmp_path,
+        "redq0",
+        [0.0] * 3,
+        algo="redq",
+        alpha=0.2,
+        exp_id="REDQ_alpha0.2_N5_G5_M2",
+        evals=[(100, 10.0), (200, 30.0), (300, 45.0)],
+    )
+    doc = plot_json(
+        capsys,
+        tmp_path,
+        "--metric",
+        "eval",
+        "--threshold",
+        "50",
+        "--threshold",
+        "100",
+        "--baseline",
+        "REDQ_alpha0.2_N5_G5_M2",
+    )
     rows = {r["experiment_id"]: r for r in doc["configurations"]}
     sac = rows["SAC_alpha0.2"]
     assert sac["final_returns"] == [110.0, 40.0]  # the last evaluation mean of each run
@@ -171,9 +218,13 @@ def test_pooled_rows_normalise_each_env_and_stratify(tmp_path, capsys):
         make_run(tmp_path, f"b{seed}", [final], env_id="BipedalWalker-v3", alpha=0.2, seed=seed)
     doc = plot_json(capsys, tmp_path, "--smooth", "1")
     (row,) = doc["pooled"]
-    lunar, walker = RANDOM_POLICY_RETURNS["LunarLander-v3"], RANDOM_POLICY_RETURNS["BipedalWalker-v3"]
-    expected = [(v - lunar) / (200 - lunar) for v in (0.0, 100.0)] + [(v - walker) / (300 - walker)
-                                                                       for v in (0.0, 100.0)]
+    lunar, walker = (
+        RANDOM_POLICY_RETURNS["LunarLander-v3"],
+        RANDOM_POLICY_RETURNS["BipedalWalker-v3"],
+    )
+    expected = [(v - lunar) / (200 - lunar) for v in (0.0, 100.0)] + [
+        (v - walker) / (300 - walker) for v in (0.0, 100.0)
+    ]
     assert row["envs"] == ["BipedalWalker-v3", "LunarLander-v3"] and row["n"] == 4
     assert sorted(row["final_returns"]) == pytest.approx(sorted(expected))
     middle = sorted(expected)[1:3]
@@ -181,11 +232,14 @@ def test_pooled_rows_normalise_each_env_and_stratify(tmp_path, capsys):
     assert doc["normalisation"]["LunarLander-v3"] == {"random_policy": lunar, "solved": 200}
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["--baseline", "SAC_alpha9"], "--baseline 'SAC_alpha9' is not among"),
-    (["--threshold", "nan"], "--threshold must be a finite"),
-    (["--json", "--markdown"], "pick one"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--baseline", "SAC_alpha9"], "--baseline 'SAC_alpha9' is not among"),
+        (["--threshold", "nan"], "--threshold must be a finite"),
+        (["--json", "--markdown"], "pick one"),
+    ],
+)
 def test_plot_statistics_bad_input_is_one_line_exit_2(tmp_path, capsys, args, fragment):
     from redq_cli.cli import main
 

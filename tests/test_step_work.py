@@ -12,8 +12,8 @@ import json
 
 import pytest
 import torch
-
 from conftest import redq
+
 from redq_cli.algo.config import PRESETS, resolve_config
 from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.step_work import parameter_counts, step_work, total_flops
@@ -31,8 +31,11 @@ def test_sac_work_by_hand():
     # rows each: 2*2*2 (4*4 + 4*1) + 2*2 (4 + 1) = 180. Backward: dW 160, db 20, dx of the second
     # layer only (the first's input is data) 2*2*2*1*4 = 32. Adam 13 and polyak 3 per critic
     # parameter, 2 x 25.
-    assert work["critic steps"] == {"forward": 92 + 180 + 180, "backward": 160 + 20 + 32,
-                                    "optimizer": 13 * 50 + 3 * 50}
+    assert work["critic steps"] == {
+        "forward": 92 + 180 + 180,
+        "backward": 160 + 20 + 32,
+        "optimizer": 13 * 50 + 3 * 50,
+    }
     # policy, 2 rows: forward 92; backward dW 80, db 12, dx of the heads 2*2*2*4 = 32. Critics,
     # weights detached: forward 180, dx of both layers 2*2*2 (4*4 + 1*4) = 160, no dW, no db.
     # Adam: 16 + 10.
@@ -44,8 +47,9 @@ def test_crossq_work_by_hand():
     # obs 1, act 1, batch 1, N = 2, G = 1, policy delay 2; policy 1 -> 2 -> heads 2, critics
     # 2 -> 2 -> 1; batch renorm on every layer's input (its weight and bias are parameters, so every
     # dx is computed).
-    cfg = resolve_config("crossq", hidden=(2,), critic_hidden=(2,), batch_size=1, start_steps=1,
-                         policy_delay=2)
+    cfg = resolve_config(
+        "crossq", hidden=(2,), critic_hidden=(2,), batch_size=1, start_steps=1, policy_delay=2
+    )
     work = step_work(cfg, 1, 1)
     # acting: 2 (1*2 + 2*2) + (2 + 2) = 16
     assert work["acting"] == {"forward": 16, "backward": 0, "optimizer": 0}
@@ -55,16 +59,21 @@ def test_crossq_work_by_hand():
     assert work["critic steps"] == {"forward": 16 + 60, "backward": 108, "optimizer": 13 * 34}
     # every second env step: policy forward 16, backward dW 12 + db 4 + dx 12; critics forward
     # 2*2*1*6 + 2*3 = 30, dx 24; Adam over 4 + 6 + renorm 2 (1 + 2)
-    assert work["policy step"] == {"forward": (16 + 30) / 2, "backward": (28 + 24) / 2,
-                                   "optimizer": 13 * 16 / 2}
+    assert work["policy step"] == {
+        "forward": (16 + 30) / 2,
+        "backward": (28 + 24) / 2,
+        "optimizer": 13 * 16 / 2,
+    }
 
 
 @pytest.mark.parametrize("preset", PRESETS)
 def test_parameter_counts_are_the_built_networks(preset):
     cfg = resolve_config(preset, hidden=(32, 16), batch_size=8, start_steps=8)
     agent = make_agent(cfg, 5, 2, torch.device("cpu"))
-    built = (sum(p.numel() for p in agent.policy.parameters()),
-             sum(p.numel() for p in agent.critic_ensemble.parameters()))
+    built = (
+        sum(p.numel() for p in agent.policy.parameters()),
+        sum(p.numel() for p in agent.critic_ensemble.parameters()),
+    )
     assert parameter_counts(cfg, 5, 2) == built
 
 
@@ -72,8 +81,13 @@ def test_the_floor_at_one_rate_everywhere_is_the_work_over_that_rate(monkeypatch
     """With every product shape timed at one rate R (seconds per critic's product), the floor is the
     whole work at R, and the measured time a percentage of it."""
     rate = 1e10
-    monkeypatch.setattr(product_floor, "shape_rates", lambda shapes, paths, say: {
-        (members, m, k, n): {"one path": 2.0 * m * k * n / rate} for members, m, k, n in shapes})
+    monkeypatch.setattr(
+        product_floor,
+        "shape_rates",
+        lambda shapes, paths, say: {
+            (members, m, k, n): {"one path": 2.0 * m * k * n / rate} for members, m, k, n in shapes
+        },
+    )
     cfg = resolve_config("redq", n_critics=3, utd=2, hidden=(16, 16), batch_size=8, start_steps=8)
     work = total_flops(step_work(cfg, 4, 2))
     floor = floor_report(cfg, 4, 2, measured_s=2 * work / rate)
@@ -81,14 +95,28 @@ def test_the_floor_at_one_rate_everywhere_is_the_work_over_that_rate(monkeypatch
     assert floor["measured_percent_of_floor"] == pytest.approx(200.0)
     assert floor["peak_gflops_per_s"] == pytest.approx(rate / 1e9)
     assert sum(row["gflop_per_env_step"] for row in floor["shapes"]) == pytest.approx(
-        floor["product_share"] * floor["gflop_total"])
+        floor["product_share"] * floor["gflop_total"]
+    )
     text = "\n".join(format_floor(floor))
     assert "200% of the floor" in text and "inductor" in text
 
 
 def test_redq_bench_reports_the_floor():
-    small = ["Pendulum-v1", "--algo", "sac", "--steps", "2", "--hidden", "16,16", "--batch-size",
-             "32", "--threads", "1", "--no-rss-1m", "--json"]
+    small = [
+        "Pendulum-v1",
+        "--algo",
+        "sac",
+        "--steps",
+        "2",
+        "--hidden",
+        "16,16",
+        "--batch-size",
+        "32",
+        "--threads",
+        "1",
+        "--no-rss-1m",
+        "--json",
+    ]
     ran = redq("bench", *small, "--warmup", "1", check=True)
     floor = json.loads(ran.stdout)["floor"]
     assert set(floor["gflop_per_env_step"]) == {"critic steps", "policy step", "acting"}

@@ -12,7 +12,6 @@ import shutil
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT
 
 RESULTS = ROOT / "docs" / "results"
@@ -33,7 +32,9 @@ def rows_of(markdown: str) -> list[list[str]]:
 
 
 def block(page: str, name: str) -> str:
-    return page.split(f"<!-- make-study: {name} -->\n", 1)[1].split(f"\n<!-- /make-study: {name} -->", 1)[0]
+    return page.split(f"<!-- make-study: {name} -->\n", 1)[1].split(
+        f"\n<!-- /make-study: {name} -->", 1
+    )[0]
 
 
 def copy_of_results(tmp_path: Path, env: str = "lunar") -> Path:
@@ -41,7 +42,11 @@ def copy_of_results(tmp_path: Path, env: str = "lunar") -> Path:
     for name in ("chapters.md", "summary.md", "summary.json", "summary-eval.md"):
         shutil.copy(RESULTS / env / name, tmp_path / env / name)
     page = (RESULTS / f"{env}.md").read_text()
-    for name in ("chapters", "summary", "hours-check"):  # empty the blocks: the script must refill them
+    for name in (
+        "chapters",
+        "summary",
+        "hours-check",
+    ):  # empty the blocks: the script must refill them
         page = page.replace(block(page, name), "stale")
     (tmp_path / f"{env}.md").write_text(page)
     return tmp_path
@@ -52,16 +57,23 @@ def test_the_page_gets_every_cell_from_the_two_summaries(tmp_path):
     page_tables().main("lunar", results)
     page = (results / "lunar.md").read_text()
     train = rows_of((results / "lunar" / "summary.md").read_text())
-    evaluation = {row[1]: row for row in rows_of((results / "lunar" / "summary-eval.md").read_text())}
+    evaluation = {
+        row[1]: row for row in rows_of((results / "lunar" / "summary-eval.md").read_text())
+    }
     written = rows_of(block(page, "summary"))
     assert len(written) == len(train) > 0
     for got, row in zip(written, train):
         # summary.md: env, configuration, runs, mean, IQM, P, steps to 200, hours to 200, steps to 100, hours to 100
         assert got[1] == row[2] and got[2] == row[4] and got[3] == evaluation[row[1]][4]
-        assert got[4] == ("baseline" if row[5] == "baseline" else f"{row[5]} / {evaluation[row[1]][5]}")
+        assert got[4] == (
+            "baseline" if row[5] == "baseline" else f"{row[5]} / {evaluation[row[1]][5]}"
+        )
         assert (got[5], got[6], got[7]) == (row[6], evaluation[row[1]][6], row[9])
     assert block(page, "chapters") == (results / "lunar" / "chapters.md").read_text().strip()
-    assert block(page, "hours-check") == (results / "lunar" / "summary.md").read_text().split("\n\n", 1)[1].strip()
+    assert (
+        block(page, "hours-check")
+        == (results / "lunar" / "summary.md").read_text().split("\n\n", 1)[1].strip()
+    )
     again = page
     page_tables().main("lunar", results)
     assert (results / "lunar.md").read_text() == again  # remaking changes nothing

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from conftest import assert_same_run, copy_run, redq
 from helpers import a_sweep, rolled_back, run_config, sweep_name
+
 from redq_cli.sweep.planning import plan_sweep
 
 RECORDS = ["config.json", "episodes.csv", "evals.csv", "status.json"]
@@ -33,7 +34,9 @@ def save(sweep: Path, kept: Path, *extra: str):
     return redq("records", "save", sweep, "--to", kept, *extra)
 
 
-def test_save_records_finished_runs_with_their_policy_and_carries_the_unfinished(small_run, tmp_path):
+def test_save_records_finished_runs_with_their_policy_and_carries_the_unfinished(
+    small_run, tmp_path
+):
     sweep, kept = a_sweep(small_run, tmp_path), tmp_path / "kept"
     saved = save(sweep, kept)
     assert saved.returncode == 0, saved.stderr
@@ -42,13 +45,16 @@ def test_save_records_finished_runs_with_their_policy_and_carries_the_unfinished
     for name in RECORDS:
         assert (finished / name).read_bytes() == (small_run / name).read_bytes()
     carried = kept / "unfinished"
-    assert sorted(p.name for p in carried.iterdir()) == sorted(RECORDS + MANIFEST + ["checkpoints"])  # its policy: in there
+    assert sorted(p.name for p in carried.iterdir()) == sorted(
+        RECORDS + MANIFEST + ["checkpoints"]
+    )  # its policy: in there
     assert (carried / "checkpoints" / "step-0000000100" / "state.pt").is_file()
     assert (carried / "checkpoints" / "latest").read_text().strip() == "step-0000000100"
     meta = json.loads((carried / "checkpoints" / "step-0000000100" / "meta.json").read_text())
     # each segment the checkpoint names, as its actions and episode seeds (sweep/replay_carry.py)
-    assert sorted(p.name for p in (carried / "checkpoints" / "buffer").iterdir()) == \
-        sorted(s.replace("seg-", "replay-", 1) for s in meta["buffer_segments"])
+    assert sorted(p.name for p in (carried / "checkpoints" / "buffer").iterdir()) == sorted(
+        s.replace("seg-", "replay-", 1) for s in meta["buffer_segments"]
+    )
     ledger = json.loads((tmp_path / "carry-ledger.json").read_text())
     assert [c["run"] for c in ledger["carries"]] == ["unfinished"] and ledger["total_bytes"] > 0
     assert "carried at step 100" in saved.stdout
@@ -63,9 +69,15 @@ def test_a_record_plays_and_renders_like_its_run(small_run, tmp_path, monkeypatc
     assert save(a_sweep(small_run, tmp_path, unfinished=False), kept).returncode == 0
     record = kept / sweep_name(small_run)
     from_record = json.loads(redq("eval", record, "--episodes", "2", "--json", check=True).stdout)
-    from_run = json.loads(redq("eval", copy_run(small_run, tmp_path / "copy"), "--episodes", "2", "--json",
-                               check=True).stdout)
-    assert from_record["returns"] == from_run["returns"] and from_record["step"] == from_run["step"] == 300
+    from_run = json.loads(
+        redq(
+            "eval", copy_run(small_run, tmp_path / "copy"), "--episodes", "2", "--json", check=True
+        ).stdout
+    )
+    assert (
+        from_record["returns"] == from_run["returns"]
+        and from_record["step"] == from_run["step"] == 300
+    )
     rendered = redq("render", record, "--frames", "--episodes", "1", check=True)
     assert list((tmp_path / "redq-output" / record.name / "frames").glob("*.png")), rendered.stdout
     assert not (record / "frames").exists() and not (record / "eval_results.jsonl").exists()
@@ -90,7 +102,9 @@ def test_a_carried_run_resumes_exactly_after_restore(small_run, tmp_path):
     # The run finished: saving again turns its carry into a finished record and removes the state.
     again = save(fresh, kept)
     assert again.returncode == 0, again.stderr
-    assert sorted(p.name for p in (kept / run.name).iterdir()) == sorted(RECORDS + PUBLISHED + MANIFEST)
+    assert sorted(p.name for p in (kept / run.name).iterdir()) == sorted(
+        RECORDS + PUBLISHED + MANIFEST
+    )
 
 
 def test_a_second_carry_adds_only_new_segments(small_run, tmp_path):
@@ -101,7 +115,9 @@ def test_a_second_carry_adds_only_new_segments(small_run, tmp_path):
     first = files_of(kept / run.name)
     redq("resume", run, "--steps", "300", "--quiet", check=True)
     status = json.loads((run / "status.json").read_text())
-    (run / "status.json").write_text(json.dumps({**status, "state": "interrupted"}))  # as if stopped at 300
+    (run / "status.json").write_text(
+        json.dumps({**status, "state": "interrupted"})
+    )  # as if stopped at 300
     assert save(sweep, kept).returncode == 0
     second = files_of(kept / run.name)
     segments = lambda files: {k: v for k, v in files.items() if "/buffer/" in k}  # noqa: E731
@@ -109,7 +125,9 @@ def test_a_second_carry_adds_only_new_segments(small_run, tmp_path):
     assert all(second[name] == data for name, data in segments(first).items())
     ledger = json.loads((tmp_path / "carry-ledger.json").read_text())["carries"]
     # what git would add: the files that are new or changed since the first carry, compressed
-    changed = sum(len(zlib.compress(data, 6)) for rel, data in second.items() if first.get(rel) != data)
+    changed = sum(
+        len(zlib.compress(data, 6)) for rel, data in second.items() if first.get(rel) != data
+    )
     assert len(ledger) == 2 and ledger[1]["bytes"] == changed
     assert changed < sum(len(zlib.compress(data, 6)) for data in second.values())
 
@@ -118,7 +136,9 @@ def test_the_cap_keeps_the_record_and_policy_only(small_run, tmp_path):
     kept = tmp_path / "kept"
     saved = save(a_sweep(small_run, tmp_path), kept, "--cap-mb", "0.001")
     assert saved.returncode == 0 and "over the cap" in saved.stdout
-    assert sorted(p.name for p in (kept / "unfinished").iterdir()) == sorted(RECORDS + PUBLISHED + MANIFEST)
+    assert sorted(p.name for p in (kept / "unfinished").iterdir()) == sorted(
+        RECORDS + PUBLISHED + MANIFEST
+    )
     assert not (tmp_path / "carry-ledger.json").exists()  # nothing was carried
 
 
@@ -131,14 +151,19 @@ def test_a_restored_run_is_skipped_by_the_sweep_and_reads_the_same(small_run, tm
 
     def listed(folder: Path) -> dict:
         row = json.loads(redq("ls", folder, "--json", check=True).stdout)[0]
-        return {k: row[k] for k in ("experiment_id", "seed", "step", "last100", "best_eval", "train_hours")}
+        return {
+            k: row[k]
+            for k in ("experiment_id", "seed", "step", "last100", "best_eval", "train_hours")
+        }
 
     assert listed(fresh) == listed(small_run.parent)
     again = redq("records", "restore", kept, "--to", fresh)
     assert again.returncode == 0 and "kept" in again.stdout
 
 
-def test_nothing_finished_is_overwritten_and_a_half_folder_is_not_taken_as_restored(small_run, tmp_path):
+def test_nothing_finished_is_overwritten_and_a_half_folder_is_not_taken_as_restored(
+    small_run, tmp_path
+):
     sweep, kept = a_sweep(small_run, tmp_path, unfinished=False), tmp_path / "kept"
     assert save(sweep, kept).returncode == 0
     saved_csv = kept / sweep_name(small_run) / "episodes.csv"

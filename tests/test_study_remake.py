@@ -15,18 +15,31 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs/results"
-MEDIA = {"figure-strip.png", "grid-video.mp4", "media.txt"}  # re-rendered: compared by their episodes' returns
+MEDIA = {
+    "figure-strip.png",
+    "grid-video.mp4",
+    "media.txt",
+}  # re-rendered: compared by their episodes' returns
 EPISODE = re.compile(r"return (-?\d+\.\d+), length (\d+)")
 
 
 def files_under(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
 
 
 def make_study(results: Path, env: str, *options: str) -> subprocess.CompletedProcess:
-    path = os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])  # redq, python3
-    return subprocess.run(["bash", str(results / "make-study.sh"), env, *options], capture_output=True, text=True,
-                          env={**os.environ, "PATH": path}, timeout=1800)
+    path = os.pathsep.join(
+        [str(Path(sys.executable).parent), os.environ.get("PATH", "")]
+    )  # redq, python3
+    return subprocess.run(
+        ["bash", str(results / "make-study.sh"), env, *options],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PATH": path},
+        timeout=1800,
+    )
 
 
 @pytest.mark.slow  # a few minutes: every plot of both pages, and Figures 5 and 6 and both grid videos rendered
@@ -39,7 +52,9 @@ def test_a_clone_remakes_the_page_byte_for_byte(env, tmp_path):
     assert made.returncode == 0, made.stderr[-2000:]
     after = files_under(copy)
     assert sorted(after) == sorted(before)  # nothing left out, nothing new
-    changed = [name for name in before if before[name] != after[name] and Path(name).name not in MEDIA]
+    changed = [
+        name for name in before if before[name] != after[name] and Path(name).name not in MEDIA
+    ]
     assert changed == []
     if media:
         committed = EPISODE.findall(before[f"{env}/media.txt"].decode())
@@ -47,8 +62,9 @@ def test_a_clone_remakes_the_page_byte_for_byte(env, tmp_path):
         assert committed and len(remade) == len(committed)
         for (r0, n0), (r1, n1) in zip(committed, remade):
             assert abs(float(r0) - float(r1)) <= 0.1 and n0 == n1
-        assert media_commands((copy / env / "media.txt").read_text()) == \
-            media_commands(before[f"{env}/media.txt"].decode())
+        assert media_commands((copy / env / "media.txt").read_text()) == media_commands(
+            before[f"{env}/media.txt"].decode()
+        )
 
 
 def media_commands(media_txt: str) -> list[str]:
@@ -68,7 +84,9 @@ def test_every_media_caption_gives_the_command_that_made_it_seed_included(env):
     both the command and what it printed); the remake above runs it."""
     commands = media_commands((RESULTS / env / "media.txt").read_text())
     assert len(commands) == 2 and "--frames" in commands[0] and "--grid" in commands[1]
-    assert all(" --seed 0 " in command and f"docs/results/{env}/runs/" in command for command in commands)
+    assert all(
+        " --seed 0 " in command and f"docs/results/{env}/runs/" in command for command in commands
+    )
     assert page_commands(RESULTS / f"{env}.md") == commands
 
 
@@ -79,7 +97,9 @@ def test_a_remake_without_media_stops_when_the_media_would_show_other_records(tm
     every committed file as it was (the CI failure of 2026-12-24: a stale grid video's returns)."""
     copy = shutil.copytree(RESULTS, tmp_path / "results")
     media = copy / "lunar" / "media.txt"
-    stale = media.read_text().replace("LunarLander-s", "LunarLander-stale-s")  # names no record chosen now
+    stale = media.read_text().replace(
+        "LunarLander-s", "LunarLander-stale-s"
+    )  # names no record chosen now
     media.write_text(stale)
     before = files_under(copy)
     made = make_study(copy, "lunar")

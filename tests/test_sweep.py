@@ -15,21 +15,37 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT, redq
+
 from redq_cli.algo.config import ConfigError, resolve_config
 from redq_cli.runs.folders import default_run_name
-from redq_cli.train.session import start_run
+from redq_cli.sweep.backends import split_cores
 from redq_cli.sweep.command import default_sweep_name, preset_configs
 from redq_cli.sweep.grid import parse_seeds
-from redq_cli.sweep.backends import split_cores
+from redq_cli.train.session import start_run
 
 # Two configurations x two seeds of Pendulum-v1, a few hundred steps each.
-FAST = ["--env", "Pendulum-v1", "--steps", "300", "--start-steps", "256", "--batch-size", "64",
-        "--eval-every", "0", "--hidden", "32,32"]
+FAST = [
+    "--env",
+    "Pendulum-v1",
+    "--steps",
+    "300",
+    "--start-steps",
+    "256",
+    "--batch-size",
+    "64",
+    "--eval-every",
+    "0",
+    "--hidden",
+    "32,32",
+]
 GRID = ["--algo", "sac", "--alpha", "0.05,0.2", "--seeds", "0-1", *FAST]
-NAMES = ["SAC_alpha0.05-Pendulum-s0", "SAC_alpha0.05-Pendulum-s1", "SAC_alpha0.2-Pendulum-s0",
-         "SAC_alpha0.2-Pendulum-s1"]
+NAMES = [
+    "SAC_alpha0.05-Pendulum-s0",
+    "SAC_alpha0.05-Pendulum-s1",
+    "SAC_alpha0.2-Pendulum-s0",
+    "SAC_alpha0.2-Pendulum-s1",
+]
 
 
 def manifest(sweep: Path) -> dict:
@@ -41,6 +57,7 @@ def sessions(run: Path) -> list[dict]:
 
 
 # ---------------------------------------------------------------------------- grid parsing
+
 
 def test_seed_lists_and_ranges():
     assert parse_seeds("0-3") == [0, 1, 2, 3]
@@ -58,8 +75,13 @@ def test_table1_has_the_reports_configurations_and_run_counts():
     counts: dict[str, int] = {}
     for c in lunar:
         counts[c.experiment_id] = counts.get(c.experiment_id, 0) + 1
-    assert counts == {"SAC_alpha0.05": 4, "SAC_alpha0.2": 4, "REDQ_alpha0.05_N5_G5_M2": 2,
-                      "REDQ_alpha0.2_N5_G5_M2": 2, "REDQ_alpha0.05_N10_G20_M2": 1}
+    assert counts == {
+        "SAC_alpha0.05": 4,
+        "SAC_alpha0.2": 4,
+        "REDQ_alpha0.05_N5_G5_M2": 2,
+        "REDQ_alpha0.2_N5_G5_M2": 2,
+        "REDQ_alpha0.05_N10_G20_M2": 1,
+    }
     assert {c.steps for c in lunar} == {200_000}
     assert {c.steps for c in configs if c.env_id == "BipedalWalker-v3"} == {500_000}
     assert default_sweep_name("table1", configs) == "table1-LunarLander+BipedalWalker"
@@ -73,10 +95,15 @@ def test_study_gives_each_configuration_its_seeds_and_budget():
     plan = {}
     for c in configs:
         plan.setdefault(c.experiment_id, set()).add((c.seed, c.steps))
-    expected = {"SAC_alpha0.05": (10, 100_000), "SAC_alpha0.2": (10, 100_000),  # ten-sac adds s4-s9
-                "REDQ_alpha0.05_N5_G5_M2": (10, 100_000), "REDQ_alpha0.2_N5_G5_M2": (10, 100_000),  # ten-redq
-                "REDQ_alpha0.05_N10_G20_M2": (1, 60_000), "DROQ_alphaauto": (2, 60_000),
-                "REDQ_alphaauto_N5_G5_M2": (3, 100_000)}
+    expected = {
+        "SAC_alpha0.05": (10, 100_000),
+        "SAC_alpha0.2": (10, 100_000),  # ten-sac adds s4-s9
+        "REDQ_alpha0.05_N5_G5_M2": (10, 100_000),
+        "REDQ_alpha0.2_N5_G5_M2": (10, 100_000),  # ten-redq
+        "REDQ_alpha0.05_N10_G20_M2": (1, 60_000),
+        "DROQ_alphaauto": (2, 60_000),
+        "REDQ_alphaauto_N5_G5_M2": (3, 100_000),
+    }
     for exp_id, (seeds, steps) in expected.items():
         assert plan.pop(exp_id) == {(s, steps) for s in range(seeds)}, exp_id
     assert {c.alpha for c in configs if c.algo == "droq"} == {None}  # learned
@@ -87,11 +114,16 @@ def test_study_gives_each_configuration_its_seeds_and_budget():
         assert plan == {}
         pytest.skip("crossq is not an algorithm of this version: its study entries are not checked")
     crossq = [c for c in configs if c.algo == "crossq"]
-    assert {c.critic_hidden for c in crossq} == {(1024, 1024), (256, 256)}  # the preset's, and 256-wide
+    assert {c.critic_hidden for c in crossq} == {
+        (1024, 1024),
+        (256, 256),
+    }  # the preset's, and 256-wide
     assert plan.pop("CROSSQ_alphaauto") == {(0, 60_000), (1, 60_000)}
     # 256-wide: s0 and s1 at 60k, then ten-crossq256's s2-s11 at 100k
-    assert plan == {"CROSSQ_alphaauto_critic256x256": {(0, 60_000), (1, 60_000)}
-                    | {(s, 100_000) for s in range(2, 12)}}
+    assert plan == {
+        "CROSSQ_alphaauto_critic256x256": {(0, 60_000), (1, 60_000)}
+        | {(s, 100_000) for s in range(2, 12)}
+    }
     assert {c.alpha for c in crossq} == {None}
 
 
@@ -110,25 +142,42 @@ def test_dry_run_lists_runs_and_creates_nothing(tmp_path):
     assert code == 0, err
     assert all(f"start    {n}" in out for n in NAMES)
     assert not any(tmp_path.iterdir())
-    code, out, err = redq("sweep", "table1", "--env", "lunar,bipedal", "--runs-dir", tmp_path,
-                          "--dry-run", "--no-estimate")
-    assert code == 0 and "26 runs (26 start)" in out and "REDQ_alpha0.05_N10_G20_M2-BipedalWalker-s0" in out
-    code, out, err = redq("sweep", "study", "--env", "lunar", "--runs-dir", tmp_path, "--dry-run", "--no-estimate")
+    code, out, err = redq(
+        "sweep",
+        "table1",
+        "--env",
+        "lunar,bipedal",
+        "--runs-dir",
+        tmp_path,
+        "--dry-run",
+        "--no-estimate",
+    )
+    assert (
+        code == 0
+        and "26 runs (26 start)" in out
+        and "REDQ_alpha0.05_N10_G20_M2-BipedalWalker-s0" in out
+    )
+    code, out, err = redq(
+        "sweep", "study", "--env", "lunar", "--runs-dir", tmp_path, "--dry-run", "--no-estimate"
+    )
     assert code == 0 and "sweep " + str(tmp_path / "study-LunarLander") in out
     assert "start    REDQ_alpha0.05_N10_G20_M2-LunarLander-s0  (LunarLander-v3, 60000 steps)" in out
     assert "start    REDQ_alphaauto_N5_G5_M2-LunarLander-s2  (LunarLander-v3, 100000 steps)" in out
     assert not any(tmp_path.iterdir())
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["--algo", "redq", "-N", "2,5", "-M", "3", *FAST], "cannot exceed -N"),
-    (["--seed", "3", *FAST], "--seed (use --seeds) cannot pass through"),
-    (["--no-such-flag", *FAST], "No such option"),
-    (["table1", "--algo", "sac"], "table1 fixes"),
-    (["table9"], "unknown sweep preset"),
-    (["--backend", "slurm", *FAST], "--backend must be local or ray"),
-    (["--algo", "sac", "--env", "LunarLander-v3"], "Discrete action space"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--algo", "redq", "-N", "2,5", "-M", "3", *FAST], "cannot exceed -N"),
+        (["--seed", "3", *FAST], "--seed (use --seeds) cannot pass through"),
+        (["--no-such-flag", *FAST], "No such option"),
+        (["table1", "--algo", "sac"], "table1 fixes"),
+        (["table9"], "unknown sweep preset"),
+        (["--backend", "slurm", *FAST], "--backend must be local or ray"),
+        (["--algo", "sac", "--env", "LunarLander-v3"], "Discrete action space"),
+    ],
+)
 def test_invalid_sweeps_are_refused_before_anything_starts(tmp_path, args, fragment):
     code, _, err = redq("sweep", *args, "--runs-dir", tmp_path)
     assert code == 2, err
@@ -138,15 +187,29 @@ def test_invalid_sweeps_are_refused_before_anything_starts(tmp_path, args, fragm
 
 # ---------------------------------------------------------------------------- local backend
 
+
 @pytest.mark.slow  # a sweep of 4 runs, twice
 def test_local_sweep_resumes_unfinished_skips_finished_and_survives_a_crash(tmp_path):
     sweep = tmp_path / "tiny"
     # An unfinished run of the grid from before: 200 of its 300 steps, with a checkpoint.
-    cfg = resolve_config("sac", env="Pendulum-v1", env_id="Pendulum-v1", alpha=0.05, seed=0, steps=200,
-                         start_steps=256, batch_size=64, eval_every=0, hidden=(32, 32), threads=1)
+    cfg = resolve_config(
+        "sac",
+        env="Pendulum-v1",
+        env_id="Pendulum-v1",
+        alpha=0.05,
+        seed=0,
+        steps=200,
+        start_steps=256,
+        batch_size=64,
+        eval_every=0,
+        hidden=(32, 32),
+        threads=1,
+    )
     start_run(cfg, sweep, NAMES[0], quiet=True, out=lambda *_: None)
 
-    first = redq("sweep", *GRID, "--workers", "2", "--name", "tiny", "--runs-dir", tmp_path, check=True)
+    first = redq(
+        "sweep", *GRID, "--workers", "2", "--name", "tiny", "--runs-dir", tmp_path, check=True
+    )
     assert "4 finished" in first.stdout
     runs = manifest(sweep)["runs"]
     assert [r["name"] for r in runs] == NAMES
@@ -157,13 +220,20 @@ def test_local_sweep_resumes_unfinished_skips_finished_and_survives_a_crash(tmp_
     for name in NAMES:
         assert json.loads((sweep / name / "status.json").read_text())["state"] == "finished"
         assert (sweep / "logs" / f"{name}.log").exists()
-        assert json.loads((sweep / name / "config.json").read_text())["threads"] == 1  # 2 workers x 1 thread
+        assert (
+            json.loads((sweep / name / "config.json").read_text())["threads"] == 1
+        )  # 2 workers x 1 thread
 
     # A run left unfinished with a broken checkpoint: resuming it fails, the rest are skipped.
     broken = sweep / NAMES[3]
     status = json.loads((broken / "status.json").read_text())
     (broken / "status.json").write_text(json.dumps({**status, "state": "interrupted"}))
-    latest = broken / "checkpoints" / (broken / "checkpoints" / "latest").read_text().strip() / "state.pt"
+    latest = (
+        broken
+        / "checkpoints"
+        / (broken / "checkpoints" / "latest").read_text().strip()
+        / "state.pt"
+    )
     latest.write_bytes(latest.read_bytes()[:100])
     before = {n: (sweep / n / "status.json").read_text() for n in NAMES[:3]}
 
@@ -178,6 +248,7 @@ def test_local_sweep_resumes_unfinished_skips_finished_and_survives_a_crash(tmp_
 
 
 # ---------------------------------------------------------------------------- Ray backend
+
 
 def _free_port() -> int:
     with socket.socket() as s:
@@ -194,11 +265,16 @@ def loopback_namespace():
     root (or CAP_SYS_ADMIN) and iproute2; skipped with the reason otherwise.
     """
     name = f"redq-test-{os.getpid()}-{secrets.token_hex(2)}"
-    made = subprocess.run(["ip", "netns", "add", name], capture_output=True, text=True) \
-        if shutil.which("ip") else None
+    made = (
+        subprocess.run(["ip", "netns", "add", name], capture_output=True, text=True)
+        if shutil.which("ip")
+        else None
+    )
     if made is None or made.returncode != 0:
-        pytest.skip("cannot make a network namespace here (needs root and iproute2's `ip netns`): "
-                    + (made.stderr.strip() if made is not None else "no `ip` command"))
+        pytest.skip(
+            "cannot make a network namespace here (needs root and iproute2's `ip netns`): "
+            + (made.stderr.strip() if made is not None else "no `ip` command")
+        )
     try:
         subprocess.run(["ip", "-n", name, "link", "set", "lo", "up"], check=True)
         yield ["ip", "netns", "exec", name]
@@ -206,19 +282,39 @@ def loopback_namespace():
         subprocess.run(["ip", "netns", "delete", name], capture_output=True)
 
 
-def _start_ray_head(prefix: list[str], env: dict, log_path: Path) -> tuple[subprocess.Popen, int, Path] | None:
+def _start_ray_head(
+    prefix: list[str], env: dict, log_path: Path
+) -> tuple[subprocess.Popen, int, Path] | None:
     """`ray start --head --block` on free ports; (process, port, temp dir) once it says it started, None
     if it gave up on its own start (Ray allows its node 30 s to register, which a loaded machine can pass)."""
     port = _free_port()
-    temp_dir = Path(f"/tmp/redq-ray-{os.getpid()}-{secrets.token_hex(2)}")  # short: Ray's socket paths
+    temp_dir = Path(
+        f"/tmp/redq-ray-{os.getpid()}-{secrets.token_hex(2)}"
+    )  # short: Ray's socket paths
     ray_cli = Path(sys.executable).with_name("ray")
-    cmd = [*prefix, str(ray_cli), "start", "--head", "--block", f"--port={port}",
-           "--node-ip-address=127.0.0.1", "--num-cpus=2", "--num-gpus=0", "--include-dashboard=false",
-           "--disable-usage-stats", f"--temp-dir={temp_dir}", f"--dashboard-agent-listen-port={_free_port()}",
-           f"--dashboard-agent-grpc-port={_free_port()}", f"--runtime-env-agent-port={_free_port()}",
-           f"--metrics-export-port={_free_port()}", f"--ray-client-server-port={_free_port()}"]
+    cmd = [
+        *prefix,
+        str(ray_cli),
+        "start",
+        "--head",
+        "--block",
+        f"--port={port}",
+        "--node-ip-address=127.0.0.1",
+        "--num-cpus=2",
+        "--num-gpus=0",
+        "--include-dashboard=false",
+        "--disable-usage-stats",
+        f"--temp-dir={temp_dir}",
+        f"--dashboard-agent-listen-port={_free_port()}",
+        f"--dashboard-agent-grpc-port={_free_port()}",
+        f"--runtime-env-agent-port={_free_port()}",
+        f"--metrics-export-port={_free_port()}",
+        f"--ray-client-server-port={_free_port()}",
+    ]
     with open(log_path, "w") as log:
-        head = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        head = subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
+        )
     deadline = time.monotonic() + 90
     while "Ray runtime started" not in log_path.read_text():
         if head.poll() is not None or time.monotonic() > deadline:
@@ -265,8 +361,14 @@ def ray_cluster(tmp_path, loopback_namespace):
 
 
 def _in_namespace(prefix: list[str], args: list, env: dict) -> subprocess.CompletedProcess:
-    return subprocess.run([*prefix, sys.executable, "-m", "redq_cli", *map(str, args)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=240, env={**env, "PYTHONUNBUFFERED": "1"})
+    return subprocess.run(
+        [*prefix, sys.executable, "-m", "redq_cli", *map(str, args)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env={**env, "PYTHONUNBUFFERED": "1"},
+    )
 
 
 CLUSTER_ADDRESSES = """
@@ -284,8 +386,24 @@ def test_ray_backend_runs_a_sweep_on_a_local_cluster(tmp_path, ray_cluster):
     import ipaddress
 
     address, env, namespace = ray_cluster
-    args = ["sweep", "--algo", "sac", "--seeds", "0,1", *FAST, "--backend", "ray", "--address", address,
-            "--cpus-per-run", "1", "--name", "rayt", "--runs-dir", tmp_path]
+    args = [
+        "sweep",
+        "--algo",
+        "sac",
+        "--seeds",
+        "0,1",
+        *FAST,
+        "--backend",
+        "ray",
+        "--address",
+        address,
+        "--cpus-per-run",
+        "1",
+        "--name",
+        "rayt",
+        "--runs-dir",
+        tmp_path,
+    ]
     proc = _in_namespace(namespace, args, env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     sweep = tmp_path / "rayt"
@@ -298,8 +416,13 @@ def test_ray_backend_runs_a_sweep_on_a_local_cluster(tmp_path, ray_cluster):
     again = _in_namespace(namespace, args, env)
     assert again.returncode == 0 and "2 skipped" in again.stdout
     # Every address the cluster reports is a loopback one: no traffic can leave this machine.
-    probe = subprocess.run([*namespace, sys.executable, "-c", CLUSTER_ADDRESSES, address], capture_output=True,
-                           text=True, timeout=120, env=env)
+    probe = subprocess.run(
+        [*namespace, sys.executable, "-c", CLUSTER_ADDRESSES, address],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
     assert probe.returncode == 0, probe.stderr
     reported = json.loads(probe.stdout.strip().splitlines()[-1])
     assert reported["nodes"] >= 1
@@ -312,7 +435,9 @@ def test_overview_table_stays_readable_with_26_runs():
     from redq_cli.sweep.view import OverviewRow, SweepOverview
 
     configs = preset_configs("table1", ["lunar", "bipedal"], None, {})
-    overview = SweepOverview("sweep table1", [OverviewRow(default_run_name(c), c.steps) for c in configs])
+    overview = SweepOverview(
+        "sweep table1", [OverviewRow(default_run_name(c), c.steps) for c in configs]
+    )
     first, second = default_run_name(configs[0]), default_run_name(configs[1])
     overview.event("started", first, 0, 1000.0)
     overview.event("progress", first, 6000, -120.0, 1060.0)
@@ -326,7 +451,9 @@ def test_overview_table_stays_readable_with_26_runs():
         return overview.console.export_text().splitlines()
 
     tall = render(40)  # every run on its own unwrapped line, plus title, header and the failure
-    assert len(tall) <= 40 and all(any(line.startswith(default_run_name(c)) for line in tall) for c in configs)
+    assert len(tall) <= 40 and all(
+        any(line.startswith(default_run_name(c)) for line in tall) for c in configs
+    )
     assert any("RuntimeError: boom" in line for line in tall)
     short = render(15)  # finished and pending runs fold into one line; running and failed stay
     assert len(short) <= 15 and any(line.startswith(first) for line in short)

@@ -6,8 +6,8 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from conftest import TINY, assert_same_weights, final_tensors, only_run, read_rows, redq
+
 from redq_cli.train import thread_governor
 from redq_cli.train.thread_governor import ThreadGovernor, faster_thread_count
 
@@ -59,8 +59,13 @@ def test_equal_counts_keep_one_thread():
 
 def test_load_that_comes_later_sends_the_run_back_to_one_thread_within_the_longest_interval():
     busy_from = 2000.0
-    machine = Machine(lambda threads, now: (0.010 if threads == 2 else 0.014) if now < busy_from
-                      else (0.1 if threads == 2 else 0.02))
+    machine = Machine(
+        lambda threads, now: (
+            (0.010 if threads == 2 else 0.014)
+            if now < busy_from
+            else (0.1 if threads == 2 else 0.02)
+        )
+    )
     governor = ThreadGovernor(2, 0, machine.set_threads, machine.clock)
     while machine.now < busy_from:
         machine.train(governor, 1000, start=int(machine.now * 1000))
@@ -85,6 +90,7 @@ def test_an_evaluation_inside_a_window_does_not_decide():
     def step_s(threads, now):
         step_s.n += 1
         return 1.0 if threads == 1 and step_s.n % 50 == 0 else (0.010 if threads == 1 else 0.014)
+
     step_s.n = 0
     machine = Machine(step_s)
     governor = ThreadGovernor(2, 0, machine.set_threads, machine.clock)
@@ -98,7 +104,12 @@ def test_faster_thread_count_for_timing_loops():
     assert calls[-1] == 2
     assert faster_thread_count(lambda n: 0.05 if n == 2 else 0.02, calls.append, cores=2) == 1
     assert calls[-1] == 1
-    assert faster_thread_count(lambda n: pytest.fail("a single core is not timed"), calls.append, cores=1) == 1
+    assert (
+        faster_thread_count(
+            lambda n: pytest.fail("a single core is not timed"), calls.append, cores=1
+        )
+        == 1
+    )
 
 
 @pytest.mark.slow  # two runs of 500 steps
@@ -109,9 +120,24 @@ def test_a_governed_run_learns_exactly_what_a_one_thread_run_learns(tmp_path, mo
     monkeypatch.setattr(thread_governor, "FIRST_CHECK_S", 0.0)
     monkeypatch.setattr(thread_governor, "LAST_CHECK_S", 0.0)
     monkeypatch.setattr(thread_governor, "usable_cores", lambda: 2)
-    monkeypatch.setattr(thread_governor, "SWITCH_MARGIN", 0.0)  # always take the other count: many switches
-    args = ("train", "Pendulum-v1", "--algo", "sac", "--steps", "500", "--eval-every", "250",
-            "--eval-episodes", "1", "--seed", "4", "--runs-dir")
+    monkeypatch.setattr(
+        thread_governor, "SWITCH_MARGIN", 0.0
+    )  # always take the other count: many switches
+    args = (
+        "train",
+        "Pendulum-v1",
+        "--algo",
+        "sac",
+        "--steps",
+        "500",
+        "--eval-every",
+        "250",
+        "--eval-episodes",
+        "1",
+        "--seed",
+        "4",
+        "--runs-dir",
+    )
     tiny_auto = [a if a != "1" or TINY[i - 1] != "--threads" else "0" for i, a in enumerate(TINY)]
     redq(*args, tmp_path / "one", *TINY, check=True)
     redq(*args, tmp_path / "auto", *tiny_auto, check=True)

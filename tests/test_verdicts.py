@@ -20,8 +20,14 @@ CLAIM = verdicts.Claim("X learns faster than Y", "X_alpha0.2", "Y_alpha0.2", "au
 RATES = {"seconds_per_step": {"X_alpha0.05": 0.1, "Y_alpha0.05": 0.01}}
 
 
-def record(root: Path, experiment: str, seed: int, level: float, budget: int = 100_000,
-           state: str = "finished") -> Path:
+def record(
+    root: Path,
+    experiment: str,
+    seed: int,
+    level: float,
+    budget: int = 100_000,
+    state: str = "finished",
+) -> Path:
     """A record whose every 500-step episode returns `level`."""
     run = root / "runs" / f"{experiment}-LunarLander-s{seed}"
     run.mkdir(parents=True)
@@ -39,7 +45,9 @@ def runs_of(root: Path) -> list:
 
 def test_the_trailing_return_is_the_mean_of_the_last_100_episodes_by_that_step(tmp_path):
     run = record(tmp_path, "X_alpha0.2", 0, 0.0)
-    rows = ["step,episode,return,length,time_s"] + [f"{10 * i},{i},{i},10,{i}" for i in range(1, 301)]
+    rows = ["step,episode,return,length,time_s"] + [
+        f"{10 * i},{i},{i},10,{i}" for i in range(1, 301)
+    ]
     (run / "episodes.csv").write_text("\n".join(rows) + "\n")
     (read,) = runs_of(tmp_path)
     assert verdicts.trailing_return(read, 2000) == pytest.approx(np.mean(np.arange(101, 201)))
@@ -47,8 +55,9 @@ def test_the_trailing_return_is_the_mean_of_the_last_100_episodes_by_that_step(t
     assert verdicts.trailing_return(read, 500) == pytest.approx(np.mean(np.arange(1, 51)))
 
 
-@pytest.mark.parametrize("x_level, y_level, expected", [(100.0, 0.0, "reproduced"),
-                                                        (0.0, 100.0, "contradicted")])
+@pytest.mark.parametrize(
+    "x_level, y_level, expected", [(100.0, 0.0, "reproduced"), (0.0, 100.0, "contradicted")]
+)
 def test_separated_configurations_of_enough_runs_decide(tmp_path, x_level, y_level, expected):
     for seed in range(6):
         record(tmp_path, "X_alpha0.2", seed, x_level + seed)
@@ -68,7 +77,9 @@ def test_two_runs_that_beat_every_other_run_still_decide_nothing(tmp_path):
     assert verdict["verdict"] == "inconclusive"
     # at least 10 runs each: 8 more of X at 0.1 s a step, 2 more of Y at 0.01 s, 100k steps each
     assert verdict["to_decide"]["new_runs"] == {"X_alpha0.2": 8, "Y_alpha0.2": 2}
-    assert verdict["to_decide"]["core_hours"] == pytest.approx(round((8 * 0.1 + 2 * 0.01) * 1e5 / 3600, 1))
+    assert verdict["to_decide"]["core_hours"] == pytest.approx(
+        round((8 * 0.1 + 2 * 0.01) * 1e5 / 3600, 1)
+    )
 
 
 def test_runs_of_another_budget_and_carried_runs_are_left_out(tmp_path):

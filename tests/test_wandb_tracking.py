@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from conftest import TINY, redq
 from helpers import one_line_error
 
@@ -26,11 +25,20 @@ TRAIN = ["train", "Pendulum-v1", "--algo", "sac", "--seed", "2", "--eval-episode
 
 def wandb_env(tmp_path: Path, **extra) -> dict:
     home = tmp_path / "wandb-home"
-    return {"WANDB_MODE": "offline", "WANDB_CONFIG_DIR": str(home / "config"),
-            "WANDB_CACHE_DIR": str(home / "cache"), "WANDB_DATA_DIR": str(home / "data"),
-            "WANDB_ERROR_REPORTING": "false", "WANDB_DIR": None, "WANDB_API_KEY": None,
-            "WANDB_PROJECT": None, "WANDB_ENTITY": None, "WANDB_RESUME": None, "WANDB_RUN_ID": None,
-            **extra}
+    return {
+        "WANDB_MODE": "offline",
+        "WANDB_CONFIG_DIR": str(home / "config"),
+        "WANDB_CACHE_DIR": str(home / "cache"),
+        "WANDB_DATA_DIR": str(home / "data"),
+        "WANDB_ERROR_REPORTING": "false",
+        "WANDB_DIR": None,
+        "WANDB_API_KEY": None,
+        "WANDB_PROJECT": None,
+        "WANDB_ENTITY": None,
+        "WANDB_RESUME": None,
+        "WANDB_RUN_ID": None,
+        **extra,
+    }
 
 
 def wandb_records(path: Path) -> list:
@@ -44,8 +52,8 @@ def wandb_records(path: Path) -> list:
         if BLOCK - pos % BLOCK < 7:  # the tail of a block too short for a header is padding
             pos += BLOCK - pos % BLOCK
             continue
-        _, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
-        pending += data[pos + 7:pos + 7 + length]
+        _, length, kind = struct.unpack("<IHB", data[pos : pos + 7])
+        pending += data[pos + 7 : pos + 7 + length]
         pos += 7 + length
         if kind in (FULL, LAST):
             record = wandb_internal_pb2.Record()
@@ -64,12 +72,17 @@ def offline_run(folder: Path) -> dict:
     for record in wandb_records(log):
         kind = record.WhichOneof("record_type")
         if kind == "run":
-            found.update(id=record.run.run_id, project=record.run.project,
-                         name=record.run.display_name,
-                         config={u.key: json.loads(u.value_json) for u in record.run.config.update})
+            found.update(
+                id=record.run.run_id,
+                project=record.run.project,
+                name=record.run.display_name,
+                config={u.key: json.loads(u.value_json) for u in record.run.config.update},
+            )
         elif kind == "history":
-            row = {"/".join(item.nested_key) or item.key: json.loads(item.value_json)
-                   for item in record.history.item}
+            row = {
+                "/".join(item.nested_key) or item.key: json.loads(item.value_json)
+                for item in record.history.item
+            }
             found["history"].append({k: v for k, v in row.items() if not k.startswith("_")})
     return found
 
@@ -89,18 +102,39 @@ def test_track_logs_tensorboards_scalars_the_config_and_the_video_and_resume_con
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     runs, env = tmp_path / "runs", wandb_env(tmp_path)
-    redq(*TRAIN, "--steps", "1000", "--eval-every", "1000", "--video-every", "1000",
-         "--runs-dir", runs, "--track", "--wandb-project-name", "redq-test", "--tensorboard",
-         check=True, env=env)
+    redq(
+        *TRAIN,
+        "--steps",
+        "1000",
+        "--eval-every",
+        "1000",
+        "--video-every",
+        "1000",
+        "--runs-dir",
+        runs,
+        "--track",
+        "--wandb-project-name",
+        "redq-test",
+        "--tensorboard",
+        check=True,
+        env=env,
+    )
     run = runs / "SAC_alphaauto-Pendulum-s2"
     record = json.loads((run / "wandb.json").read_text())
     (first,) = offline_runs(run / "wandb")  # by default inside the run folder
     tracked = offline_run(first)
-    assert (tracked["id"], tracked["project"], tracked["name"]) == \
-        (record["id"], "redq-test", run.name)
+    assert (tracked["id"], tracked["project"], tracked["name"]) == (
+        record["id"],
+        "redq-test",
+        run.name,
+    )
     config = json.loads((run / "config.json").read_text())
-    assert {k: tracked["config"][k] for k in ("algo", "seed", "steps", "critic_hidden")} == \
-        {"algo": "sac", "seed": 2, "steps": 1000, "critic_hidden": [32, 32]}
+    assert {k: tracked["config"][k] for k in ("algo", "seed", "steps", "critic_hidden")} == {
+        "algo": "sac",
+        "seed": 2,
+        "steps": 1000,
+        "critic_hidden": [32, 32],
+    }
     assert tracked["config"]["experiment_id"] == config["experiment_id"]
 
     board = EventAccumulator(str(run / "tensorboard"))
@@ -125,8 +159,9 @@ def test_track_logs_tensorboards_scalars_the_config_and_the_video_and_resume_con
     assert resumed["config"]["steps"] == 1200
     with open(run / "episodes.csv") as fh:
         last = list(csv.DictReader(fh))[-1]
-    assert logged(resumed["history"], "train/episode_return") == \
-        [(1200, pytest.approx(float(last["return"]), rel=1e-9))]
+    assert logged(resumed["history"], "train/episode_return") == [
+        (1200, pytest.approx(float(last["return"]), rel=1e-9))
+    ]
 
     # --no-track: this session logs nowhere (the run is at its --steps: nothing to train).
     redq("resume", run, "--no-track", "--quiet", check=True, env=env)
@@ -137,9 +172,20 @@ def test_without_the_package_track_warns_once_and_the_run_trains(tmp_path, monke
     monkeypatch.setitem(sys.modules, "wandb", None)  # `import wandb` fails as when not installed
     options = tmp_path / "options.toml"
     options.write_text('track = true\nwandb-project-name = "p"\n')  # --config knows the new keys
-    code, out, err = redq(*TRAIN, "--steps", "50", "--eval-every", "0", "--save-every", "0",
-                          "--config", options, "--runs-dir", tmp_path / "runs",
-                          env=wandb_env(tmp_path))
+    code, out, err = redq(
+        *TRAIN,
+        "--steps",
+        "50",
+        "--eval-every",
+        "0",
+        "--save-every",
+        "0",
+        "--config",
+        options,
+        "--runs-dir",
+        tmp_path / "runs",
+        env=wandb_env(tmp_path),
+    )
     assert code == 0, err
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1, err
@@ -155,10 +201,26 @@ def test_a_failing_service_is_one_warning_and_the_run_trains(tmp_path):
     with socket.socket() as probe:  # a port nothing listens on
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    env = wandb_env(tmp_path, WANDB_MODE="online", WANDB_BASE_URL=f"http://127.0.0.1:{port}",
-                    WANDB_API_KEY="0" * 40, WANDB_INIT_TIMEOUT="5")
-    code, out, err = redq(*TRAIN, "--steps", "250", "--eval-every", "0", "--save-every", "0",
-                          "--track", "--runs-dir", tmp_path / "runs", env=env)
+    env = wandb_env(
+        tmp_path,
+        WANDB_MODE="online",
+        WANDB_BASE_URL=f"http://127.0.0.1:{port}",
+        WANDB_API_KEY="0" * 40,
+        WANDB_INIT_TIMEOUT="5",
+    )
+    code, out, err = redq(
+        *TRAIN,
+        "--steps",
+        "250",
+        "--eval-every",
+        "0",
+        "--save-every",
+        "0",
+        "--track",
+        "--runs-dir",
+        tmp_path / "runs",
+        env=env,
+    )
     assert code == 0, err
     warnings = [line for line in err.splitlines() if line.startswith("warning:")]
     assert len(warnings) == 1, err
@@ -171,13 +233,18 @@ def test_a_failing_service_is_one_warning_and_the_run_trains(tmp_path):
     assert not (run / "wandb.json").exists()  # no W&B run to continue
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--wandb-project-name", "p"], "--wandb-project-name applies with --track only"),
-    (["--track", "--wandb-project-name", "a/b"], "--wandb-project-name 'a/b': give a non-empty"),
-    (["--track", "--wandb-entity", " "], "--wandb-entity ' ': give a non-empty name"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--wandb-project-name", "p"], "--wandb-project-name applies with --track only"),
+        (
+            ["--track", "--wandb-project-name", "a/b"],
+            "--wandb-project-name 'a/b': give a non-empty",
+        ),
+        (["--track", "--wandb-entity", " "], "--wandb-entity ' ': give a non-empty name"),
+    ],
+)
 def test_bad_wandb_names_are_one_line_errors(tmp_path, args, message):
     code, out, err = redq(*TRAIN, *args, "--runs-dir", tmp_path / "runs")
     one_line_error(code, err)
     assert message in err and not (tmp_path / "runs").exists()
-

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from conftest import copy_run, redq
+
 from redq_cli.analysis.watch import display_available
 
 DISPLAY_VARS = ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")
@@ -34,19 +34,25 @@ def test_with_a_display_it_plays_the_episodes_eval_scores(run):
     # SDL's dummy driver stands in for a display: the env draws in "human" mode into an invisible window
     proc = watch(str(run), "--episodes", "2", "--max-steps", "15", SDL_VIDEODRIVER="dummy")
     assert proc.returncode == 0, proc.stderr
-    played = [float(line.split("return ")[1].split(",")[0]) for line in proc.stdout.splitlines()
-              if line.startswith("episode ")]
+    played = [
+        float(line.split("return ")[1].split(",")[0])
+        for line in proc.stdout.splitlines()
+        if line.startswith("episode ")
+    ]
     code, out, _ = redq("eval", run, "--episodes", "2", "--max-steps", "15", "--json")
     assert code == 0
     assert played == pytest.approx(json.loads(out)["returns"], abs=0.005)  # printed with 2 decimals
 
 
-@pytest.mark.parametrize("environ, platform, expected", [
-    ({"DISPLAY": ":0"}, "linux", True),
-    ({"WAYLAND_DISPLAY": "wayland-0"}, "linux", True),
-    ({}, "linux", False),  # SDL would fall back to its invisible off-screen driver
-    ({"DISPLAY": ""}, "linux", False),
-])
+@pytest.mark.parametrize(
+    "environ, platform, expected",
+    [
+        ({"DISPLAY": ":0"}, "linux", True),
+        ({"WAYLAND_DISPLAY": "wayland-0"}, "linux", True),
+        ({}, "linux", False),  # SDL would fall back to its invisible off-screen driver
+        ({"DISPLAY": ""}, "linux", False),
+    ],
+)
 def test_display_check(environ, platform, expected):
     assert display_available(environ, platform) is expected
 

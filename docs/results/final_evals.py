@@ -55,20 +55,34 @@ def identical_reruns(env_dir: Path) -> dict[str, Path]:
 def score(run: Path, episodes: int) -> dict:
     """`redq eval` over `episodes` deterministic episodes; its eval_results.jsonl goes to a temp folder."""
     with tempfile.TemporaryDirectory() as out:
-        made = subprocess.run(["redq", "eval", str(run), "--episodes", str(episodes), "--json",
-                               "--out", out], capture_output=True, text=True)
+        made = subprocess.run(
+            ["redq", "eval", str(run), "--episodes", str(episodes), "--json", "--out", out],
+            capture_output=True,
+            text=True,
+        )
     if made.returncode != 0:
         raise SystemExit(f"error: redq eval {run.name} failed: {made.stderr.strip()[-500:]}")
     result = json.loads(made.stdout)
-    return {key: result[key] for key in ("episodes", "seed", "returns", "lengths", "mean_return",
-                                         "std_return", "solved_share")}
+    return {
+        key: result[key]
+        for key in (
+            "episodes",
+            "seed",
+            "returns",
+            "lengths",
+            "mean_return",
+            "std_return",
+            "solved_share",
+        )
+    }
 
 
 def machine() -> dict:
     from redq_cli.cpu_kind import cpu_kind  # the label status.json records
 
-    commit = subprocess.run(["git", "-C", str(HERE), "rev-parse", "--short", "HEAD"],
-                            capture_output=True, text=True).stdout.strip()
+    commit = subprocess.run(
+        ["git", "-C", str(HERE), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
     return {"cpu_kind": cpu_kind()["label"], "commit": commit or None}
 
 
@@ -76,7 +90,9 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("env", choices=["lunar", "bipedal"])
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--check", action="store_true", help="score nothing; name the records without one")
+    parser.add_argument(
+        "--check", action="store_true", help="score nothing; name the records without one"
+    )
     args = parser.parse_args(argv)
     if not 1 <= args.episodes <= 1000:
         raise SystemExit("error: --episodes must be in [1, 1000]")
@@ -84,21 +100,35 @@ def main(argv: list[str]) -> int:
     kept = json.loads(target.read_text()) if target.is_file() else {}
     runs = sorted(p for p in (HERE / args.env / "runs").iterdir() if not p.name.startswith("."))
     scored_from = {run.name: run for run in runs} | identical_reruns(HERE / args.env)
-    wanted = {name: policy for name, run in scored_from.items() if (policy := published_policy(run))}
-    stale = [name for name, policy in wanted.items()
-             if kept.get(name, {}).get("policy") != policy or kept[name].get("episodes") != args.episodes]
+    wanted = {
+        name: policy for name, run in scored_from.items() if (policy := published_policy(run))
+    }
+    stale = [
+        name
+        for name, policy in wanted.items()
+        if kept.get(name, {}).get("policy") != policy or kept[name].get("episodes") != args.episodes
+    ]
     if args.check:
         for name in stale:
-            print(f"error: {name} has no current {args.episodes}-episode evaluation", file=sys.stderr)
+            print(
+                f"error: {name} has no current {args.episodes}-episode evaluation", file=sys.stderr
+            )
         return 1 if stale else 0
     where = machine()
     for i, name in enumerate(stale, 1):
         run = scored_from[name]
-        entry = {"policy": wanted[name], "record": f"{run.parent.name}/{run.name}",
-                 **score(run, args.episodes), **where}
+        entry = {
+            "policy": wanted[name],
+            "record": f"{run.parent.name}/{run.name}",
+            **score(run, args.episodes),
+            **where,
+        }
         kept[name] = entry
-        print(f"[{i}/{len(stale)}] {name}: {entry['mean_return']:.1f} ± {entry['std_return']:.1f} "
-              f"over {args.episodes} episodes", flush=True)
+        print(
+            f"[{i}/{len(stale)}] {name}: {entry['mean_return']:.1f} ± {entry['std_return']:.1f} "
+            f"over {args.episodes} episodes",
+            flush=True,
+        )
         # written after every record, so an interrupted pass keeps what it scored
         made = target.with_name(f".{target.name}.tmp")
         made.write_text(json.dumps(dict(sorted(kept.items())), indent=1, allow_nan=False) + "\n")

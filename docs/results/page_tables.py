@@ -36,7 +36,11 @@ def tables(markdown: str) -> list[list[dict[str, str]]]:
     found, lines = [], markdown.splitlines()
     i = 0
     while i < len(lines):
-        if lines[i].startswith("|") and i + 1 < len(lines) and re.match(r"^\|[ :\-|]+\|$", lines[i + 1]):
+        if (
+            lines[i].startswith("|")
+            and i + 1 < len(lines)
+            and re.match(r"^\|[ :\-|]+\|$", lines[i + 1])
+        ):
             header = cells(lines[i])
             rows, i = [], i + 2
             while i < len(lines) and lines[i].startswith("|"):
@@ -58,12 +62,12 @@ def configuration_name(experiment_id: str) -> str:
     shape, alpha, rest = [], [], []
     for part in parts:
         if part.startswith("alpha"):
-            value = part[len("alpha"):]
+            value = part[len("alpha") :]
             alpha.append("α learned" if value == "auto" else f"α={value}")
         elif re.fullmatch(r"[NGM]\d+", part):
             shape += [] if part == "M2" else [part]
         elif part.startswith("critic"):
-            rest.append(f"critics {part[len('critic'):].replace('x', '×')}")
+            rest.append(f"critics {part[len('critic') :].replace('x', '×')}")
         else:
             rest.append(part)
     return " ".join([ALGORITHMS.get(algo, algo), *shape, *alpha]) + "".join(f", {r}" for r in rest)
@@ -78,20 +82,39 @@ def summary_block(train_md: str, eval_md: str, settings: dict) -> str:
     train_rows, eval_tables = tables(train_md)[0], tables(eval_md)
     by_eval = {row["configuration"]: row for row in eval_tables[0]} if eval_tables else {}
     first, second = (f"{t:g}" for t in settings["thresholds"][:2])
-    baseline = configuration_name(settings["baseline"]) if settings.get("baseline") else "the baseline"
-    header = ["configuration", "runs", "final training return, IQM [95% CI]", "final evaluation, IQM [95% CI]",
-              f"P(better than {baseline}), training / evaluation", f"steps to {first} by training return (reached)",
-              f"steps to {first} by evaluation (reached)", f"hours to {second} by training return, rate clock"]
+    baseline = (
+        configuration_name(settings["baseline"]) if settings.get("baseline") else "the baseline"
+    )
+    header = [
+        "configuration",
+        "runs",
+        "final training return, IQM [95% CI]",
+        "final evaluation, IQM [95% CI]",
+        f"P(better than {baseline}), training / evaluation",
+        f"steps to {first} by training return (reached)",
+        f"steps to {first} by evaluation (reached)",
+        f"hours to {second} by training return, rate clock",
+    ]
     lines = ["| " + " | ".join(header) + " |", "| --- | ---: | --- | --- | --- | --- | --- | --- |"]
     for row in train_rows:
         evaluation = by_eval.get(row["configuration"], {})
         p_train, p_eval = column(row, "P(better"), column(evaluation, "P(better")
-        lines.append("| " + " | ".join([
-            configuration_name(row["configuration"]), row["runs"], column(row, "IQM"), column(evaluation, "IQM"),
-            p_train if p_train == "baseline" else f"{p_train} / {p_eval}",
-            column(row, f"steps to {first}:"), column(evaluation, f"steps to {first}:"),
-            column(row, f"hours to {second} "),
-        ]) + " |")
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    configuration_name(row["configuration"]),
+                    row["runs"],
+                    column(row, "IQM"),
+                    column(evaluation, "IQM"),
+                    p_train if p_train == "baseline" else f"{p_train} / {p_eval}",
+                    column(row, f"steps to {first}:"),
+                    column(evaluation, f"steps to {first}:"),
+                    column(row, f"hours to {second} "),
+                ]
+            )
+            + " |"
+        )
     return "\n".join(lines)
 
 
@@ -101,8 +124,9 @@ def splice(page: str, name: str, block: str) -> str:
     return pattern.sub(lambda _: f"{begin}\n{block.strip()}\n{end}", page)
 
 
-def main(env: str, results: Path = HERE, tables_from: Path | None = None,
-         page_to: Path | None = None) -> None:
+def main(
+    env: str, results: Path = HERE, tables_from: Path | None = None, page_to: Path | None = None
+) -> None:
     """Splice the tables of `tables_from` (default results/<env>/) into results/<env>.md, written
     to `page_to` (default the page itself) through a temporary file renamed into place: a failure
     replaces nothing."""
@@ -112,8 +136,14 @@ def main(env: str, results: Path = HERE, tables_from: Path | None = None,
         page = splice(page, "chapters", (out / "chapters.md").read_text())
     if (out / "summary.md").is_file() and (out / "summary.json").is_file():
         train_md = (out / "summary.md").read_text()
-        eval_md = (out / "summary-eval.md").read_text() if (out / "summary-eval.md").is_file() else ""
-        page = splice(page, "summary", summary_block(train_md, eval_md, json.loads((out / "summary.json").read_text())))
+        eval_md = (
+            (out / "summary-eval.md").read_text() if (out / "summary-eval.md").is_file() else ""
+        )
+        page = splice(
+            page,
+            "summary",
+            summary_block(train_md, eval_md, json.loads((out / "summary.json").read_text())),
+        )
         checks = train_md.split("\n\n", 1)
         if len(checks) == 2 and tables(checks[1]):
             page = splice(page, "hours-check", checks[1])
@@ -132,8 +162,15 @@ USAGE = "usage: page_tables.py lunar|bipedal [--from TABLES_DIR --to PAGE_FILE]"
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    if not args or args[0] not in ("lunar", "bipedal") or len(args) not in (1, 5) or (
-            len(args) == 5 and (args[1], args[3]) != ("--from", "--to")):
+    if (
+        not args
+        or args[0] not in ("lunar", "bipedal")
+        or len(args) not in (1, 5)
+        or (len(args) == 5 and (args[1], args[3]) != ("--from", "--to"))
+    ):
         sys.exit(USAGE)
-    main(args[0], tables_from=Path(args[2]) if len(args) == 5 else None,
-         page_to=Path(args[4]) if len(args) == 5 else None)
+    main(
+        args[0],
+        tables_from=Path(args[2]) if len(args) == 5 else None,
+        page_to=Path(args[4]) if len(args) == 5 else None,
+    )

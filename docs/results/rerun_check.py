@@ -32,12 +32,21 @@ def compare(original: list[dict], rerun: list[dict]) -> dict:
     for i, (a, b) in enumerate(zip(original, rerun)):
         differ = sorted(k for k in (a.keys() | b.keys()) - WALL_CLOCK if a.get(k) != b.get(k))
         if differ:
-            return {"identical": False, "first_row": i, "step": int(a["step"]), "columns": differ,
-                    "original": {k: a.get(k) for k in differ}, "rerun": {k: b.get(k) for k in differ},
-                    "rows": [len(original), len(rerun)]}
+            return {
+                "identical": False,
+                "first_row": i,
+                "step": int(a["step"]),
+                "columns": differ,
+                "original": {k: a.get(k) for k in differ},
+                "rerun": {k: b.get(k) for k in differ},
+                "rows": [len(original), len(rerun)],
+            }
     same_length = len(original) == len(rerun)
-    return {"identical": same_length, "first_row": None if same_length else min(len(original), len(rerun)),
-            "rows": [len(original), len(rerun)]}
+    return {
+        "identical": same_length,
+        "first_row": None if same_length else min(len(original), len(rerun)),
+        "rows": [len(original), len(rerun)],
+    }
 
 
 def last100(rows: list[dict]) -> float | None:
@@ -54,16 +63,23 @@ def main(argv: list[str]) -> int:
     result = {"original": str(args.original), "rerun": str(args.rerun)}
     episodes = [read_rows(run / "episodes.csv") for run in (args.original, args.rerun)]
     for name in ("episodes.csv", "evals.csv"):
-        rows = episodes if name == "episodes.csv" else [read_rows(r / name) for r in (args.original,
-                                                                                     args.rerun)]
+        rows = (
+            episodes
+            if name == "episodes.csv"
+            else [read_rows(r / name) for r in (args.original, args.rerun)]
+        )
         found = result[name] = compare(*rows)
         if found["identical"]:
             print(f"{name}: identical in every column but the wall clock ({found['rows'][0]} rows)")
         elif "step" in found:
-            print(f"{name}: they part at row {found['first_row']} (step {found['step']}): "
-                  f"{', '.join(found['columns'])} {found['original']} against {found['rerun']}")
+            print(
+                f"{name}: they part at row {found['first_row']} (step {found['step']}): "
+                f"{', '.join(found['columns'])} {found['original']} against {found['rerun']}"
+            )
         else:
-            print(f"{name}: equal as far as both go, {found['rows'][0]} against {found['rows'][1]} rows")
+            print(
+                f"{name}: equal as far as both go, {found['rows'][0]} against {found['rows'][1]} rows"
+            )
     ends = result["last100"] = [last100(rows) for rows in episodes]
     if None not in ends:
         print(f"last 100 episodes' mean return: {ends[0]:.2f} against {ends[1]:.2f}")

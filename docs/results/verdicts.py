@@ -53,14 +53,30 @@ class Claim:
 
 CLAIMS = {
     "lunar": (
-        Claim("REDQ learns faster than SAC (α=0.05)", "REDQ_alpha0.05_N5_G5_M2", "SAC_alpha0.05", "auc"),
-        Claim("REDQ learns faster than SAC (α=0.2)", "REDQ_alpha0.2_N5_G5_M2", "SAC_alpha0.2", "auc"),
+        Claim(
+            "REDQ learns faster than SAC (α=0.05)",
+            "REDQ_alpha0.05_N5_G5_M2",
+            "SAC_alpha0.05",
+            "auc",
+        ),
+        Claim(
+            "REDQ learns faster than SAC (α=0.2)", "REDQ_alpha0.2_N5_G5_M2", "SAC_alpha0.2", "auc"
+        ),
         Claim("α=0.2 helps SAC learn LunarLander", "SAC_alpha0.2", "SAC_alpha0.05", "auc"),
-        Claim("α=0.2 helps REDQ learn LunarLander", "REDQ_alpha0.2_N5_G5_M2", "REDQ_alpha0.05_N5_G5_M2",
-              "auc"),
+        Claim(
+            "α=0.2 helps REDQ learn LunarLander",
+            "REDQ_alpha0.2_N5_G5_M2",
+            "REDQ_alpha0.05_N5_G5_M2",
+            "auc",
+        ),
     ),
     "bipedal": (
-        Claim("REDQ learns faster than SAC (α=0.05)", "REDQ_alpha0.05_N5_G5_M2", "SAC_alpha0.05", "auc"),
+        Claim(
+            "REDQ learns faster than SAC (α=0.05)",
+            "REDQ_alpha0.05_N5_G5_M2",
+            "SAC_alpha0.05",
+            "auc",
+        ),
         Claim("α=0.2 hurts SAC on BipedalWalker", "SAC_alpha0.05", "SAC_alpha0.2", "auc"),
     ),
 }
@@ -83,14 +99,20 @@ def read_run(folder: Path) -> Run | None:
         return None
     config = json.loads((folder / "config.json").read_text())
     rows = read_csv_rows(folder / "episodes.csv")  # the tool's reader: bad rows warned of, skipped
-    return Run(folder.name, config["experiment_id"], int(config["seed"]), int(status["steps"]),
-               np.array([int(r["step"]) for r in rows]), np.array([float(r["return"]) for r in rows]))
+    return Run(
+        folder.name,
+        config["experiment_id"],
+        int(config["seed"]),
+        int(status["steps"]),
+        np.array([int(r["step"]) for r in rows]),
+        np.array([float(r["return"]) for r in rows]),
+    )
 
 
 def trailing_return(run: Run, step: int) -> float:
     """Mean return of the last WINDOW episodes that ended by `step` (fewer early on)."""
     done = int(np.searchsorted(run.steps, step, side="right"))
-    return float(np.mean(run.returns[max(0, done - WINDOW):done])) if done else math.nan
+    return float(np.mean(run.returns[max(0, done - WINDOW) : done])) if done else math.nan
 
 
 def area_under_curve(run: Run, budget: int) -> float:
@@ -99,7 +121,11 @@ def area_under_curve(run: Run, budget: int) -> float:
 
 
 def measures(run: Run, env: str, final_evals: dict) -> dict[str, float]:
-    found = {f"return at {s // 1000}k": trailing_return(run, s) for s in FIXED_STEPS[env] if s <= run.budget}
+    found = {
+        f"return at {s // 1000}k": trailing_return(run, s)
+        for s in FIXED_STEPS[env]
+        if s <= run.budget
+    }
     found["auc"] = area_under_curve(run, run.budget)
     if run.name in final_evals:
         found["final eval"] = float(final_evals[run.name]["mean_return"])
@@ -132,7 +158,13 @@ def decide(claim: Claim, runs: list[Run], env: str, final_evals: dict, rates: di
         y = [m[name] for m in y_m if name in m and not math.isnan(m[name])]
         if x and y:
             est = improvement_estimate([(np.array(x), np.array(y))])
-            tests[name] = {"p": est.value, "lo": est.lo, "hi": est.hi, "x_runs": len(x), "y_runs": len(y)}
+            tests[name] = {
+                "p": est.value,
+                "lo": est.lo,
+                "hi": est.hi,
+                "x_runs": len(x),
+                "y_runs": len(y),
+            }
     test = tests.get(claim.primary)
     verdict, needed = "inconclusive", None
     enough = test is not None and min(test["x_runs"], test["y_runs"]) >= MIN_RUNS
@@ -142,12 +174,24 @@ def decide(claim: Claim, runs: list[Run], env: str, final_evals: dict, rates: di
         verdict = "contradicted"
     else:
         needed = seeds_to_decide(claim, test, len(xs), len(ys), budget, rates)
-    return {"claim": claim.claim, "x": claim.x, "y": claim.y, "budget": budget, "primary": claim.primary,
-            "verdict": verdict, "tests": tests, "x_runs": [r.name for r in xs],
-            "y_runs": [r.name for r in ys], "left_out_other_budget": other, "to_decide": needed}
+    return {
+        "claim": claim.claim,
+        "x": claim.x,
+        "y": claim.y,
+        "budget": budget,
+        "primary": claim.primary,
+        "verdict": verdict,
+        "tests": tests,
+        "x_runs": [r.name for r in xs],
+        "y_runs": [r.name for r in ys],
+        "left_out_other_budget": other,
+        "to_decide": needed,
+    }
 
 
-def seeds_to_decide(claim: Claim, test: dict | None, nx: int, ny: int, budget: int, rates: dict) -> dict:
+def seeds_to_decide(
+    claim: Claim, test: dict | None, nx: int, ny: int, budget: int, rates: dict
+) -> dict:
     runs = max(nx, ny, 1)
     if test and test["lo"] is not None and abs(test["p"] - 0.5) > 1e-9:
         half_width = (test["hi"] - test["lo"]) / 2
@@ -161,9 +205,13 @@ def seeds_to_decide(claim: Claim, test: dict | None, nx: int, ny: int, budget: i
             unknown.append(exp)
         else:
             hours += max(0, each - have) * budget * seconds[key] / 3600
-    return {"runs_each": each, "more_than_max": each > MAX_SEEDS,
-            "new_runs": {claim.x: max(0, each - nx), claim.y: max(0, each - ny)},
-            "core_hours": round(hours, 1), "no_rate_for": unknown}
+    return {
+        "runs_each": each,
+        "more_than_max": each > MAX_SEEDS,
+        "new_runs": {claim.x: max(0, each - nx), claim.y: max(0, each - ny)},
+        "core_hours": round(hours, 1),
+        "no_rate_for": unknown,
+    }
 
 
 def line(v: dict) -> str:
@@ -173,8 +221,10 @@ def line(v: dict) -> str:
         evidence = f"no runs of both at {v['budget'] // 1000}k"
     else:
         interval = f"[{t['lo']:.2f}, {t['hi']:.2f}]" if t["lo"] is not None else "(no interval)"
-        evidence = (f"P(better) by {v['primary']} {t['p']:.2f} {interval}, "
-                    f"{t['x_runs']} against {t['y_runs']} runs at {v['budget'] // 1000}k")
+        evidence = (
+            f"P(better) by {v['primary']} {t['p']:.2f} {interval}, "
+            f"{t['x_runs']} against {t['y_runs']} runs at {v['budget'] // 1000}k"
+        )
         others = [f"{k} {s['p']:.2f}" for k, s in v["tests"].items() if k != v["primary"]]
         evidence += "; " + ", ".join(others) if others else ""
     if v["left_out_other_budget"]:
@@ -197,14 +247,26 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--markdown", type=Path, default=None)
     args = parser.parse_args(argv)
     source = args.source or HERE / args.env
-    runs = [r for p in sorted((source / "runs").iterdir()) if not p.name.startswith(".")
-            if (r := read_run(p)) is not None]
+    runs = [
+        r
+        for p in sorted((source / "runs").iterdir())
+        if not p.name.startswith(".")
+        if (r := read_run(p)) is not None
+    ]
     evals_file, rates_file = source / "final-evals.json", source / "rates-amd-epyc.json"
     final_evals = json.loads(evals_file.read_text()) if evals_file.is_file() else {}
     rates = json.loads(rates_file.read_text()) if rates_file.is_file() else {}
     verdicts = [decide(c, runs, args.env, final_evals, rates) for c in CLAIMS[args.env]]
-    table = "\n".join(["| the report's claim | verdict | evidence |", "| --- | --- | --- |",
-                       *(line(v) for v in verdicts)]) + "\n"
+    table = (
+        "\n".join(
+            [
+                "| the report's claim | verdict | evidence |",
+                "| --- | --- | --- |",
+                *(line(v) for v in verdicts),
+            ]
+        )
+        + "\n"
+    )
     if args.json:
         args.json.write_text(json.dumps(verdicts, indent=1, allow_nan=False) + "\n")
     if args.markdown:

@@ -23,8 +23,9 @@ from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy, sample_squash
 from redq_cli.algo.updates.parts import Implementation
 
 
-def load_policy_and_critics(policy: TanhGaussianPolicy, critics: CriticEnsemble,
-                            state: dict) -> torch.Tensor:
+def load_policy_and_critics(
+    policy: TanhGaussianPolicy, critics: CriticEnsemble, state: dict
+) -> torch.Tensor:
     """Fill `policy` and the online `critics` from an `Agent.state_dict()` (a checkpoint's agent
     state); its log alpha.
 
@@ -40,16 +41,24 @@ def load_policy_and_critics(policy: TanhGaussianPolicy, critics: CriticEnsemble,
 class Agent:
     """Policy, critic ensemble, target critics, temperature, optimizers, and the update."""
 
-    def __init__(self, cfg: RunConfig, algorithm: ModuleType, policy: TanhGaussianPolicy,
-                 critics: CriticEnsemble, implementation: Implementation,
-                 kernel_choice: KernelChoice, device: torch.device) -> None:
+    def __init__(
+        self,
+        cfg: RunConfig,
+        algorithm: ModuleType,
+        policy: TanhGaussianPolicy,
+        critics: CriticEnsemble,
+        implementation: Implementation,
+        kernel_choice: KernelChoice,
+        device: torch.device,
+    ) -> None:
         """`algorithm`: updates/redq.py or crossq.py; `implementation`: what --kernels chose."""
         self.cfg, self.algorithm, self.device = cfg, algorithm, device
         self.policy, self.critic_ensemble = policy.to(device), critics.to(device)
         crossq = cfg.algo == "crossq"
         # phi_targ,i <- phi_i (Algorithm 1, line 1). CrossQ has none: its joint pass bootstraps.
-        self.target_ensemble = (None if crossq
-                                else copy.deepcopy(self.critic_ensemble).requires_grad_(False))
+        self.target_ensemble = (
+            None if crossq else copy.deepcopy(self.critic_ensemble).requires_grad_(False)
+        )
         self.critic_params = list(self.critic_ensemble.parameters())
         self.target_params = [] if crossq else list(self.target_ensemble.parameters())
         self.log_alpha = torch.zeros((), device=device, requires_grad=cfg.alpha_auto)
@@ -60,7 +69,9 @@ class Agent:
         # alpha's Adam keeps torch's default betas (CrossQ's authors set beta1 = 0.5 for the nets).
         self.alpha_optimizer = (
             torch.optim.Adam([self.log_alpha], lr=cfg.lr, **adam_options(device))
-            if cfg.alpha_auto else None)
+            if cfg.alpha_auto
+            else None
+        )
         if cfg.alpha is not None:
             with torch.no_grad():
                 self.log_alpha.fill_(float(torch.log(torch.tensor(cfg.alpha))))
@@ -109,11 +120,15 @@ class Agent:
         """What a run records of its agent beyond config.json: the implementation that ran, why."""
         summary = {"update_path": self.update_path, "kernels": self.kernel_choice.record()}
         if self.policy_delayed:
-            summary.update(critic_steps=self.critic_steps,
-                           policy_steps=self.critic_steps // self.cfg.policy_delay)
+            summary.update(
+                critic_steps=self.critic_steps,
+                policy_steps=self.critic_steps // self.cfg.policy_delay,
+            )
         if self.critic_ensemble.batch_renorm:
-            summary["batch_renorm"] = {"critics": renorm_phase(self.critic_ensemble),
-                                       "policy": renorm_phase(self.policy)}
+            summary["batch_renorm"] = {
+                "critics": renorm_phase(self.critic_ensemble),
+                "policy": renorm_phase(self.policy),
+            }
         return summary
 
     # ------------------------------------------------------------------ state
@@ -131,8 +146,10 @@ class Agent:
         if self.alpha_optimizer is not None:
             state["alpha_optimizer"] = self.alpha_optimizer.state_dict()
         if self.policy_delayed:
-            state.update(critic_steps=torch.tensor(self.critic_steps),
-                         last_policy_loss=self.last_policy_loss.detach().clone())
+            state.update(
+                critic_steps=torch.tensor(self.critic_steps),
+                last_policy_loss=self.last_policy_loss.detach().clone(),
+            )
         return state
 
     def load_state_dict(self, state: dict) -> None:

@@ -60,8 +60,12 @@ class RenormSettings:
 class BatchRenorm(nn.Module):
     """Normalises the last axis of x[*lead, B, F] over its batch axis, with statistics per leading index."""
 
-    def __init__(self, width: int, lead_shape: tuple[int, ...] = (),
-                 settings: RenormSettings = RenormSettings()) -> None:
+    def __init__(
+        self,
+        width: int,
+        lead_shape: tuple[int, ...] = (),
+        settings: RenormSettings = RenormSettings(),
+    ) -> None:
         super().__init__()
         self.settings = settings
         shape = (*lead_shape, 1, width)
@@ -69,13 +73,19 @@ class BatchRenorm(nn.Module):
         self.bias = nn.Parameter(torch.zeros(shape))
         self.register_buffer("running_mean", torch.zeros(shape))
         self.register_buffer("running_var", torch.ones(shape))
-        self.register_buffer("calls", torch.zeros((), dtype=torch.long))  # training-mode calls so far
+        self.register_buffer(
+            "calls", torch.zeros((), dtype=torch.long)
+        )  # training-mode calls so far
 
     def forward(self, x: torch.Tensor, detach_params: bool = False) -> torch.Tensor:
         """`detach_params`: gradients reach x only (the policy objective through eval-mode critics)."""
         s = self.settings
         x = x.float()
-        weight, bias = (self.weight.detach(), self.bias.detach()) if detach_params else (self.weight, self.bias)
+        weight, bias = (
+            (self.weight.detach(), self.bias.detach())
+            if detach_params
+            else (self.weight, self.bias)
+        )
         if not self.training:
             return _normalize(x, self.running_mean, self.running_var, weight, bias, s.eps)
         batch_var, batch_mean = torch.var_mean(x, dim=-2, correction=0, keepdim=True)
@@ -90,7 +100,9 @@ class BatchRenorm(nn.Module):
         var = warmed_up * renorm_var + (1.0 - warmed_up) * batch_var
         y = _normalize(x, mean, var, weight, bias, s.eps)
         with torch.no_grad():
-            self.running_mean.copy_(s.momentum * self.running_mean + (1.0 - s.momentum) * batch_mean)
+            self.running_mean.copy_(
+                s.momentum * self.running_mean + (1.0 - s.momentum) * batch_mean
+            )
             self.running_var.copy_(s.momentum * self.running_var + (1.0 - s.momentum) * batch_var)
             self.calls.add_(1)
         return y

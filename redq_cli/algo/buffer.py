@@ -42,8 +42,10 @@ class ReplayBuffer:
     def __init__(self, capacity: int, obs_dim: int, act_dim: int) -> None:
         need, have = self.nbytes(capacity, obs_dim, act_dim), physical_memory_bytes()
         if have and need > have:  # np.zeros would succeed lazily and the run die hours later
-            raise ConfigError(f"--buffer-size {capacity} needs {need / 2**30:.1f} GiB for the replay buffer, "
-                              f"more than this machine's {have / 2**30:.1f} GiB of memory")
+            raise ConfigError(
+                f"--buffer-size {capacity} needs {need / 2**30:.1f} GiB for the replay buffer, "
+                f"more than this machine's {have / 2**30:.1f} GiB of memory"
+            )
         self.capacity = int(capacity)
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.data = {
@@ -76,11 +78,14 @@ class ReplayBuffer:
         self.data["terminated"][slot] = float(terminated)
         self.added += 1
 
-    def sample(self, rng: np.random.Generator, n_batches: int, batch_size: int,
-               device: torch.device) -> list[Batch]:
+    def sample(
+        self, rng: np.random.Generator, n_batches: int, batch_size: int, device: torch.device
+    ) -> list[Batch]:
         """`n_batches` independent uniform minibatches, drawn with one index call and one copy."""
         idx = rng.integers(0, self.size, size=n_batches * batch_size)
-        tensors = {k: torch.from_numpy(v[idx]).to(device, non_blocking=True) for k, v in self.data.items()}
+        tensors = {
+            k: torch.from_numpy(v[idx]).to(device, non_blocking=True) for k, v in self.data.items()
+        }
         shaped = {k: t.view(n_batches, batch_size, *t.shape[1:]) for k, t in tensors.items()}
         return [Batch(**{k: shaped[k][g] for k in TRANSITION_FIELDS}) for g in range(n_batches)]
 

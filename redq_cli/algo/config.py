@@ -18,17 +18,39 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Optional
 
-from redq_cli.algo.declarations import AtResume, InSweep, format_alpha, parse_alpha, parse_env_kwargs, parse_widths
-from redq_cli.algo.declarations import HIDDEN_SETS, setting, spec_of
+from redq_cli import __version__
+from redq_cli.algo.declarations import (
+    HIDDEN_SETS,
+    AtResume,
+    InSweep,
+    format_alpha,
+    parse_alpha,
+    parse_env_kwargs,
+    parse_widths,
+    setting,
+    spec_of,
+)
 from redq_cli.algo.presets import DEFAULT_RENORM_WARMUP, ID_LABELS, PRESETS, Preset, experiment_id
 from redq_cli.algo.validation import validate
 from redq_cli.checks import need_type
-from redq_cli import __version__
 from redq_cli.errors import ConfigError, NewerFormat
 
-__all__ = ["ConfigError", "DEFAULT_RENORM_WARMUP", "ID_LABELS", "PRESETS", "Preset",
-           "RunConfig", "experiment_id", "format_alpha", "migrate_config_json",
-           "parse_alpha", "parse_env_kwargs", "parse_widths", "resolve_config", "validate"]
+__all__ = [
+    "ConfigError",
+    "DEFAULT_RENORM_WARMUP",
+    "ID_LABELS",
+    "PRESETS",
+    "Preset",
+    "RunConfig",
+    "experiment_id",
+    "format_alpha",
+    "migrate_config_json",
+    "parse_alpha",
+    "parse_env_kwargs",
+    "parse_widths",
+    "resolve_config",
+    "validate",
+]
 
 FIXED, SAFE, LABEL = AtResume.FIXED, AtResume.SAFE, AtResume.LABEL
 AXIS, OWN, PASS, NONE = InSweep.AXIS, InSweep.OWN, InSweep.PASS, InSweep.NONE
@@ -48,111 +70,315 @@ class RunConfig:
     """
 
     # --- environment ---
-    env: str = setting("lunar", resume=LABEL, sweep=AXIS, positional=True, panel="Environment",
-                       help="Env alias (lunar, bipedal, walker) or a Gymnasium id with Box actions.",
-                       axis_flag="--env", axis_help="Comma list of envs, e.g. lunar,bipedal.")
+    env: str = setting(
+        "lunar",
+        resume=LABEL,
+        sweep=AXIS,
+        positional=True,
+        panel="Environment",
+        help="Env alias (lunar, bipedal, walker) or a Gymnasium id with Box actions.",
+        axis_flag="--env",
+        axis_help="Comma list of envs, e.g. lunar,bipedal.",
+    )
     env_id: str = setting("LunarLander-v3", resume=FIXED, sweep=NONE)  # resolved from env
     env_kwargs: dict[str, Any] = setting(
-        default_factory=dict, resume=FIXED, sweep=PASS, flags=("--env-kwarg",), multiple=True,
-        parse=parse_env_kwargs, panel="Environment", default_text="none",
-        help="Extra env constructor argument key=value (repeatable).")
+        default_factory=dict,
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--env-kwarg",),
+        multiple=True,
+        parse=parse_env_kwargs,
+        panel="Environment",
+        default_text="none",
+        help="Extra env constructor argument key=value (repeatable).",
+    )
     # --- algorithm ---
-    algo: str = setting("redq", resume=FIXED, sweep=AXIS, flags=("--algo",), panel="Algorithm", bench=True,
-                        help="Preset: sac (N=M=2,G=1), redq (N=10,M=2,G=20), droq (N=M=2,G=20, dropout+LayerNorm), "
-                             "crossq (N=M=2,G=1, batch renorm, no target networks, policy delay 3).",
-                        axis_help="Comma list of presets (sac, redq, droq, crossq).")
-    n_critics: int = setting(10, resume=FIXED, sweep=AXIS, flags=("-N", "--n-critics"), panel="Algorithm",
-                             bench=True, default_text=FROM_ALGO, help="Number of critics N.",
-                             axis_help="Comma list of N.")
-    m_subset: int = setting(2, resume=FIXED, sweep=AXIS, flags=("-M", "--m-subset"), panel="Algorithm",
-                            bench=True, default_text=FROM_ALGO, help="Target-subset size M (M <= N).",
-                            axis_help="Comma list of M (a point with M > N refuses the sweep).")
-    utd: int = setting(20, resume=FIXED, sweep=AXIS, flags=("-G", "--utd"), panel="Algorithm", bench=True,
-                       default_text=FROM_ALGO, help="Critic updates per env step G.", axis_help="Comma list of G.")
+    algo: str = setting(
+        "redq",
+        resume=FIXED,
+        sweep=AXIS,
+        flags=("--algo",),
+        panel="Algorithm",
+        bench=True,
+        help="Preset: sac (N=M=2,G=1), redq (N=10,M=2,G=20), droq (N=M=2,G=20, dropout+LayerNorm), "
+        "crossq (N=M=2,G=1, batch renorm, no target networks, policy delay 3).",
+        axis_help="Comma list of presets (sac, redq, droq, crossq).",
+    )
+    n_critics: int = setting(
+        10,
+        resume=FIXED,
+        sweep=AXIS,
+        flags=("-N", "--n-critics"),
+        panel="Algorithm",
+        bench=True,
+        default_text=FROM_ALGO,
+        help="Number of critics N.",
+        axis_help="Comma list of N.",
+    )
+    m_subset: int = setting(
+        2,
+        resume=FIXED,
+        sweep=AXIS,
+        flags=("-M", "--m-subset"),
+        panel="Algorithm",
+        bench=True,
+        default_text=FROM_ALGO,
+        help="Target-subset size M (M <= N).",
+        axis_help="Comma list of M (a point with M > N refuses the sweep).",
+    )
+    utd: int = setting(
+        20,
+        resume=FIXED,
+        sweep=AXIS,
+        flags=("-G", "--utd"),
+        panel="Algorithm",
+        bench=True,
+        default_text=FROM_ALGO,
+        help="Critic updates per env step G.",
+        axis_help="Comma list of G.",
+    )
     # None: learned (auto) towards target entropy -|A|
     alpha: Optional[float] = setting(
-        None, resume=FIXED, sweep=AXIS, flags=("--alpha",), parse=parse_alpha, show=format_alpha,
-        none_means="auto", panel="Algorithm", default_text="auto",
+        None,
+        resume=FIXED,
+        sweep=AXIS,
+        flags=("--alpha",),
+        parse=parse_alpha,
+        show=format_alpha,
+        none_means="auto",
+        panel="Algorithm",
+        default_text="auto",
         help="Entropy temperature: a positive number (fixed, as in the report) or 'auto' (learned, target "
-             "entropy -|A|).",
-        axis_help="Comma list of alphas, numbers or auto.")
+        "entropy -|A|).",
+        axis_help="Comma list of alphas, numbers or auto.",
+    )
     dropout: float = setting(0.0, resume=FIXED, sweep=NONE)  # droq's, from the preset
     layer_norm: bool = setting(False, resume=FIXED, sweep=NONE)  # droq's, from the preset
     # config.json before CrossQ had one `hidden` for both
     policy_hidden: tuple[int, ...] = setting(
-        (256, 256), resume=FIXED, sweep=PASS, flags=("--policy-hidden",), parse=parse_widths, panel="Networks",
-        bench=True, default_text="256,256", help="Policy hidden widths (overrides --hidden for the policy).")
+        (256, 256),
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--policy-hidden",),
+        parse=parse_widths,
+        panel="Networks",
+        bench=True,
+        default_text="256,256",
+        help="Policy hidden widths (overrides --hidden for the policy).",
+    )
     critic_hidden: tuple[int, ...] = setting(
-        (256, 256), resume=FIXED, sweep=PASS, flags=("--critic-hidden",), parse=parse_widths, panel="Networks",
-        bench=True, default_text="256,256; crossq 1024,1024 (the paper: 2048,2048)",
-        help="Critic hidden widths (overrides --hidden for the critics).")
-    lr: float = setting(3e-4, resume=FIXED, sweep=PASS, flags=("--lr",), panel="Algorithm",
-                        default_text="3e-4; crossq 1e-3", help="Adam learning rate for policy, critics and alpha.")
-    adam_betas: tuple[float, float] = setting((0.9, 0.999), resume=FIXED, sweep=NONE)  # from the preset
+        (256, 256),
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--critic-hidden",),
+        parse=parse_widths,
+        panel="Networks",
+        bench=True,
+        default_text="256,256; crossq 1024,1024 (the paper: 2048,2048)",
+        help="Critic hidden widths (overrides --hidden for the critics).",
+    )
+    lr: float = setting(
+        3e-4,
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--lr",),
+        panel="Algorithm",
+        default_text="3e-4; crossq 1e-3",
+        help="Adam learning rate for policy, critics and alpha.",
+    )
+    adam_betas: tuple[float, float] = setting(
+        (0.9, 0.999), resume=FIXED, sweep=NONE
+    )  # from the preset
     # crossq only: critic steps per policy step (the others: one per env step)
-    policy_delay: int = setting(1, resume=FIXED, sweep=PASS, flags=("--policy-delay",), panel="Algorithm",
-                                only_for=("crossq",), default_text="3",
-                                help="crossq: critic steps per policy and alpha step.")
+    policy_delay: int = setting(
+        1,
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--policy-delay",),
+        panel="Algorithm",
+        only_for=("crossq",),
+        default_text="3",
+        help="crossq: critic steps per policy and alpha step.",
+    )
     batch_renorm: bool = setting(False, resume=FIXED, sweep=NONE)  # crossq only, from the preset
     renorm_warmup: int = setting(
-        DEFAULT_RENORM_WARMUP, resume=FIXED, sweep=PASS, flags=("--renorm-warmup",), panel="Algorithm",
+        DEFAULT_RENORM_WARMUP,
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--renorm-warmup",),
+        panel="Algorithm",
         only_for=("crossq",),
         default_text=str(DEFAULT_RENORM_WARMUP),
         help="crossq: training-mode calls of each batch-renorm layer with plain batch statistics before "
-             "renormalizing.")
-    batch_size: int = setting(256, resume=FIXED, sweep=PASS, flags=("--batch-size",), panel="Training", bench=True,
-                              help="Minibatch size.")
-    buffer_size: int = setting(1_000_000, resume=FIXED, sweep=PASS, flags=("--buffer-size",), panel="Training",
-                               help="Replay buffer capacity (transitions).")
-    gamma: float = setting(0.99, resume=FIXED, sweep=PASS, flags=("--gamma",), panel="Algorithm",
-                           help="Discount factor.")
+        "renormalizing.",
+    )
+    batch_size: int = setting(
+        256,
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--batch-size",),
+        panel="Training",
+        bench=True,
+        help="Minibatch size.",
+    )
+    buffer_size: int = setting(
+        1_000_000,
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--buffer-size",),
+        panel="Training",
+        help="Replay buffer capacity (transitions).",
+    )
+    gamma: float = setting(
+        0.99,
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--gamma",),
+        panel="Algorithm",
+        help="Discount factor.",
+    )
     # polyak: target <- (1 - tau) * target + tau * online (rho = 0.995)
-    tau: float = setting(0.005, resume=FIXED, sweep=PASS, flags=("--tau",), panel="Algorithm",
-                         help="Polyak rate: target <- (1-tau) target + tau online (rho = 1 - tau).")
-    start_steps: int = setting(5000, resume=FIXED, sweep=PASS, flags=("--start-steps",), panel="Training",
-                               help="Uniform random actions before the first update.")
+    tau: float = setting(
+        0.005,
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--tau",),
+        panel="Algorithm",
+        help="Polyak rate: target <- (1-tau) target + tau online (rho = 1 - tau).",
+    )
+    start_steps: int = setting(
+        5000,
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--start-steps",),
+        panel="Training",
+        help="Uniform random actions before the first update.",
+    )
     # --- schedule ---
-    steps: int = setting(200_000, resume=SAFE, sweep=OWN, flags=("--steps",), panel="Training",
-                         default_text="200000 lunar, 500000 bipedal, 100000 other",
-                         help="Total environment steps.")
-    seed: int = setting(0, resume=FIXED, sweep=AXIS, flags=("--seed",), panel="Training", axis_flag="--seeds",
-                        help="Seeds torch, numpy, env resets and random actions.",
-                        axis_help="Seeds: a range 0-3, a list 0,5,9 or both 0-2,7.")
-    eval_every: int = setting(5000, resume=SAFE, sweep=PASS, flags=("--eval-every",),
-                              panel="Evaluation and checkpoints", help="Deterministic evaluation every K steps (0: never).")
-    eval_episodes: int = setting(5, resume=FIXED, sweep=PASS, flags=("--eval-episodes",),
-                                 panel="Evaluation and checkpoints", help="Episodes per evaluation.")
-    save_every: int = setting(10_000, resume=SAFE, sweep=PASS, flags=("--save-every",),
-                              panel="Evaluation and checkpoints", help="Checkpoint every K steps (0: only at the end).")
-    keep: int = setting(3, resume=SAFE, sweep=PASS, flags=("--keep",), panel="Evaluation and checkpoints",
-                        help="Checkpoints kept (latest and best are never removed).")
+    steps: int = setting(
+        200_000,
+        resume=SAFE,
+        sweep=OWN,
+        flags=("--steps",),
+        panel="Training",
+        default_text="200000 lunar, 500000 bipedal, 100000 other",
+        help="Total environment steps.",
+    )
+    seed: int = setting(
+        0,
+        resume=FIXED,
+        sweep=AXIS,
+        flags=("--seed",),
+        panel="Training",
+        axis_flag="--seeds",
+        help="Seeds torch, numpy, env resets and random actions.",
+        axis_help="Seeds: a range 0-3, a list 0,5,9 or both 0-2,7.",
+    )
+    eval_every: int = setting(
+        5000,
+        resume=SAFE,
+        sweep=PASS,
+        flags=("--eval-every",),
+        panel="Evaluation and checkpoints",
+        help="Deterministic evaluation every K steps (0: never).",
+    )
+    eval_episodes: int = setting(
+        5,
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--eval-episodes",),
+        panel="Evaluation and checkpoints",
+        help="Episodes per evaluation.",
+    )
+    save_every: int = setting(
+        10_000,
+        resume=SAFE,
+        sweep=PASS,
+        flags=("--save-every",),
+        panel="Evaluation and checkpoints",
+        help="Checkpoint every K steps (0: only at the end).",
+    )
+    keep: int = setting(
+        3,
+        resume=SAFE,
+        sweep=PASS,
+        flags=("--keep",),
+        panel="Evaluation and checkpoints",
+        help="Checkpoints kept (latest and best are never removed).",
+    )
     # checkpoints at multiples of this are never rotated away (0: none)
     milestone_every: int = setting(
-        0, resume=SAFE, sweep=PASS, flags=("--milestone-every",), panel="Evaluation and checkpoints",
+        0,
+        resume=SAFE,
+        sweep=PASS,
+        flags=("--milestone-every",),
+        panel="Evaluation and checkpoints",
         help="Also checkpoint at every multiple of K steps and keep those for good, beyond --keep "
-             "(for `render --checkpoints`; 0: none).")
-    video_every: int = setting(0, resume=SAFE, sweep=PASS, flags=("--video-every",), panel="Evaluation and checkpoints",
-                               help="Record an evaluation episode mp4 every K steps (0: never).")
-    log_every: int = setting(1000, resume=SAFE, sweep=NONE)  # env steps between scalar read-outs (host syncs)
+        "(for `render --checkpoints`; 0: none).",
+    )
+    video_every: int = setting(
+        0,
+        resume=SAFE,
+        sweep=PASS,
+        flags=("--video-every",),
+        panel="Evaluation and checkpoints",
+        help="Record an evaluation episode mp4 every K steps (0: never).",
+    )
+    log_every: int = setting(
+        1000, resume=SAFE, sweep=NONE
+    )  # env steps between scalar read-outs (host syncs)
     # --- execution ---
-    device: str = setting("auto", resume=SAFE, sweep=PASS, flags=("--device",), panel="Execution", bench=True,
-                          help="auto (CUDA if present), cpu or cuda.")
-    threads: int = setting(0, resume=SAFE, sweep=OWN, flags=("--threads",), panel="Execution", bench=True,
-                           help="torch CPU threads (0: automatic: one thread or all cores, whichever "
-                                "trains faster on this machine now, measured as it trains).")
+    device: str = setting(
+        "auto",
+        resume=SAFE,
+        sweep=PASS,
+        flags=("--device",),
+        panel="Execution",
+        bench=True,
+        help="auto (CUDA if present), cpu or cuda.",
+    )
+    threads: int = setting(
+        0,
+        resume=SAFE,
+        sweep=OWN,
+        flags=("--threads",),
+        panel="Execution",
+        bench=True,
+        help="torch CPU threads (0: automatic: one thread or all cores, whichever "
+        "trains faster on this machine now, measured as it trains).",
+    )
     precision: str = setting(
-        "fp32", resume=FIXED, sweep=PASS, flags=("--precision",), panel="Execution", bench=True,
-        help="fp32 or bf16 (hidden-layer matmuls in bf16; fp32 weights, output layers, targets and losses).")
-    compile: bool = setting(False, resume=SAFE, sweep=PASS, flags=("--compile/--no-compile",), panel="Execution",
-                            bench=True, help="torch.compile the update.")
+        "fp32",
+        resume=FIXED,
+        sweep=PASS,
+        flags=("--precision",),
+        panel="Execution",
+        bench=True,
+        help="fp32 or bf16 (hidden-layer matmuls in bf16; fp32 weights, output layers, targets and losses).",
+    )
+    compile: bool = setting(
+        False,
+        resume=SAFE,
+        sweep=PASS,
+        flags=("--compile/--no-compile",),
+        panel="Execution",
+        bench=True,
+        help="torch.compile the update.",
+    )
     # Which implementation of the same update runs (algo/kernels/); the one that ran is recorded in status.json.
     kernels: str = setting(
-        "auto", resume=SAFE, sweep=PASS, flags=("--kernels",), panel="Execution", bench=True,
+        "auto",
+        resume=SAFE,
+        sweep=PASS,
+        flags=("--kernels",),
+        panel="Execution",
+        bench=True,
         help="The update's implementation: fused (hand-written kernels, tested equal to autograd), autograd "
-             "(plain autograd), compiled (the whole update torch.compile'd, crossq included; fp32), sparse-dropout (droq: "
-             "dropout masks drawn as dropped positions), fastest-matmul (each product on oneDNN or MKL, "
-             "as measured fastest on this CPU; fp32) or auto (fused where it supports the run: not droq, "
-             "crossq or --compile).")
+        "(plain autograd), compiled (the whole update torch.compile'd, crossq included; fp32), sparse-dropout (droq: "
+        "dropout masks drawn as dropped positions), fastest-matmul (each product on oneDNN or MKL, "
+        "as measured fastest on this CPU; fp32) or auto (fused where it supports the run: not droq, "
+        "crossq or --compile).",
+    )
 
     @property
     def alpha_auto(self) -> bool:
@@ -163,8 +389,10 @@ class RunConfig:
         return experiment_id(self)
 
     def to_json(self) -> dict[str, Any]:
-        data = {name: list(value) if isinstance(value, tuple) else value  # JSON has lists, not tuples
-                for name, value in dataclasses.asdict(self).items()}
+        data = {
+            name: list(value) if isinstance(value, tuple) else value  # JSON has lists, not tuples
+            for name, value in dataclasses.asdict(self).items()
+        }
         data["experiment_id"] = self.experiment_id
         return data
 
@@ -188,18 +416,26 @@ class RunConfig:
         if not isinstance(data, dict):
             raise ConfigError(f"expected a JSON object, got {type(data).__name__}")
         if "hidden" in data and {"policy_hidden", "critic_hidden"} & set(data):
-            raise ConfigError("both the old key hidden and its successors policy_hidden/critic_hidden")
+            raise ConfigError(
+                "both the old key hidden and its successors policy_hidden/critic_hidden"
+            )
         data = migrate_config_json(data)
         fields = {f.name: f for f in dataclasses.fields(cls)}
         unknown = set(data) - set(fields) - RECORD_KEYS
         if unknown:
             written_by = newer_writer(data)
             if written_by:
-                raise NewerFormat(f"it was written by redq-cli {written_by}, newer than this {__version__} "
-                                  f"(unknown key(s) {', '.join(sorted(unknown))}); upgrade redq-cli to use this run")
+                raise NewerFormat(
+                    f"it was written by redq-cli {written_by}, newer than this {__version__} "
+                    f"(unknown key(s) {', '.join(sorted(unknown))}); upgrade redq-cli to use this run"
+                )
             raise ConfigError(f"unknown key(s) {', '.join(sorted(unknown))}")
         hints = typing.get_type_hints(cls)
-        kwargs = {name: need_type(data[name], hints[name], name, ConfigError) for name in fields if name in data}
+        kwargs = {
+            name: need_type(data[name], hints[name], name, ConfigError)
+            for name in fields
+            if name in data
+        }
         cfg = cls(**kwargs)
         if cfg.algo not in PRESETS:
             raise ConfigError(f"unknown algo {cfg.algo!r}")
@@ -209,11 +445,17 @@ class RunConfig:
 
 def newer_writer(data: dict[str, Any]) -> Optional[str]:
     """The redq-cli version recorded in a config.json (`versions`) when it is newer than this one, else None."""
-    recorded = data.get("versions", {}).get("redq-cli") if isinstance(data.get("versions"), dict) else None
+    recorded = (
+        data.get("versions", {}).get("redq-cli") if isinstance(data.get("versions"), dict) else None
+    )
 
     def parts(text: Any) -> Optional[tuple[int, ...]]:
         numbers = str(text).split("+")[0].split(".")
-        return tuple(int(n) for n in numbers) if all(n.isascii() and n.isdigit() for n in numbers) else None
+        return (
+            tuple(int(n) for n in numbers)
+            if all(n.isascii() and n.isdigit() for n in numbers)
+            else None
+        )
 
     mine, theirs = parts(__version__), parts(recorded)
     return str(recorded) if mine and theirs and theirs > mine else None
@@ -221,8 +463,6 @@ def newer_writer(data: dict[str, Any]) -> Optional[str]:
 
 # Keys config.json holds beside the fields: derived or provenance, never read back into a RunConfig.
 RECORD_KEYS = {"experiment_id", "command", "versions", "created_at", "resume_overrides"}
-
-
 
 
 def migrate_config_json(data: dict[str, Any]) -> dict[str, Any]:
@@ -242,12 +482,18 @@ def require_specs(config_class: type) -> None:
     """A field declared without setting(...) would have no flag, help or role: say so at import, by name."""
     bare = [f.name for f in dataclasses.fields(config_class) if spec_of(f) is None]
     if bare:
-        raise TypeError(f"RunConfig field(s) {', '.join(bare)} declared without setting(...): give each its "
-                        "roles at resume and in a sweep (and its flag and help), see algo/declarations.py")
+        raise TypeError(
+            f"RunConfig field(s) {', '.join(bare)} declared without setting(...): give each its "
+            "roles at resume and in a sweep (and its flag and help), see algo/declarations.py"
+        )
 
 
 require_specs(RunConfig)
-FIELD_SPECS = {f.name: spec_of(f) for f in dataclasses.fields(RunConfig)}  # field name -> its declaration
+FIELD_SPECS = {
+    f.name: spec_of(f) for f in dataclasses.fields(RunConfig)
+}  # field name -> its declaration
+
+
 def resolve_config(algo: str = "redq", **overrides: Any) -> RunConfig:
     """Apply the preset of `algo`, then the user's overrides, then validate.
 

@@ -22,6 +22,12 @@ COST_FIELDS = ("dropout", "layer_norm", "batch_renorm", "policy_delay")
 def rate_key(cfg: RunConfig, threads: int) -> str:
     """The env, the update-shaping settings, whether alpha has its own step, and the threads per run."""
     data = cfg.to_json()
-    shape = {name: data[name] for name in (*BENCH_SETTINGS, *COST_FIELDS) if name in data and name != "threads"}
-    return json.dumps({"env_id": cfg.env_id, **shape, "alpha_learned": cfg.alpha is None, "threads": threads},
-                      sort_keys=True)
+    shape = {
+        name: data[name]
+        for name in (*BENCH_SETTINGS, *COST_FIELDS)
+        if name in data and name != "threads"
+    }
+    return json.dumps(
+        {"env_id": cfg.env_id, **shape, "alpha_learned": cfg.alpha is None, "threads": threads},
+        sort_keys=True,
+    )

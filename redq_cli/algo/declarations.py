@@ -31,8 +31,10 @@ class AtResume(enum.Enum):
     """What `redq resume` may do with a field."""
 
     FIXED = "fixed: it changes what is learned; resume refuses it and a sweep compares it"
-    SAFE = ("safe to override at resume: it changes when things happen, or how the same update is computed "
-            "(device, threads, compile, kernels: other rounding), never what is learned")
+    SAFE = (
+        "safe to override at resume: it changes when things happen, or how the same update is computed "
+        "(device, threads, compile, kernels: other rounding), never what is learned"
+    )
     LABEL = "fixed, but only how the user named another field (env as typed: env_id and env_kwargs are compared)"
 
 
@@ -52,21 +54,29 @@ class OptionSpec:
     resume: AtResume
     sweep: InSweep
     help: str = ""
-    flags: tuple[str, ...] = ()  # click declarations, e.g. ("-N", "--n-critics") or ("--compile/--no-compile",)
+    flags: tuple[
+        str, ...
+    ] = ()  # click declarations, e.g. ("-N", "--n-critics") or ("--compile/--no-compile",)
     panel: str = ""  # the --help section the option is listed in
     # What --help shows as the default where the flag's own default is None ("not given": the value then
     # comes from the preset or the env). None: the field's default is the flag's default, shown as it is.
     default_text: Optional[str] = None
-    parse: Optional[Callable[[Any, str], Any]] = None  # (text or value, flag) -> field value; the flag takes text
+    parse: Optional[Callable[[Any, str], Any]] = (
+        None  # (text or value, flag) -> field value; the flag takes text
+    )
     multiple: bool = False  # a repeatable flag collecting a list (--env-kwarg)
     positional: bool = False  # a positional argument of `redq train` (ENV)
     bench: bool = False  # also an option of `redq bench` (what shapes the timed update)
     axis_help: str = ""  # InSweep.AXIS: help of the sweep's comma-list option
-    axis_flag: str = ""  # InSweep.AXIS: the sweep's flag where it differs from the field's (--seeds, --env)
+    axis_flag: str = (
+        ""  # InSweep.AXIS: the sweep's flag where it differs from the field's (--seeds, --env)
+    )
     # None is a value of this field, not "not given": what it stands for as the flag writes it (alpha: "auto",
     # learned). "": None means "not given" (the preset's or the field's own value).
     none_means: str = ""
-    show: Optional[Callable[[Any], str]] = None  # value -> the flag's text (parse's inverse), where str() is not it
+    show: Optional[Callable[[Any], str]] = (
+        None  # value -> the flag's text (parse's inverse), where str() is not it
+    )
     # The algorithms the field applies to (empty: all): --print-config leaves it out for the others, and
     # validation.py may refuse a value there (--policy-delay) or, for old records' sake, let it be (ignored).
     only_for: tuple[str, ...] = ()
@@ -103,6 +113,7 @@ def spec_of(dataclass_field) -> Optional[OptionSpec]:
 
 # ---------------------------------------------------------------------------- parsers (text -> value)
 
+
 def parse_widths(text: Any, flag: str = "--hidden") -> Optional[tuple[int, ...]]:
     """'256,256', '256x256', [256, 256] or (256, 256) -> (256, 256); None stays None (not given)."""
     if text is None:
@@ -112,7 +123,9 @@ def parse_widths(text: Any, flag: str = "--hidden") -> Optional[tuple[int, ...]]
     try:
         return tuple(int(x) for x in str(text).replace("x", ",").split(",") if x.strip())
     except ValueError:
-        raise ConfigError(f"{flag} expects comma-separated widths like 256,256, got {text!r}") from None
+        raise ConfigError(
+            f"{flag} expects comma-separated widths like 256,256, got {text!r}"
+        ) from None
 
 
 def parse_alpha(text: Any, flag: str = "--alpha") -> Optional[float]:
@@ -154,8 +167,18 @@ def format_alpha(alpha: Optional[float]) -> str:
 # ---------------------------------------------------------------------------- options that are not fields
 
 # --hidden sets the widths of policy and critics alike; it is a shorthand, not a field of its own.
-HIDDEN = OptionSpec(AtResume.FIXED, InSweep.PASS, flags=("--hidden",), panel="Networks", parse=parse_widths,
-                    bench=True, default_text="256,256; crossq: see --policy-hidden, --critic-hidden",
-                    help="Hidden layer widths of policy and critics alike, e.g. 256,256.")
-HIDDEN_SETS = ("policy_hidden", "critic_hidden")  # where a --hidden value goes unless they are given
+HIDDEN = OptionSpec(
+    AtResume.FIXED,
+    InSweep.PASS,
+    flags=("--hidden",),
+    panel="Networks",
+    parse=parse_widths,
+    bench=True,
+    default_text="256,256; crossq: see --policy-hidden, --critic-hidden",
+    help="Hidden layer widths of policy and critics alike, e.g. 256,256.",
+)
+HIDDEN_SETS = (
+    "policy_hidden",
+    "critic_hidden",
+)  # where a --hidden value goes unless they are given
 SHORTHANDS = {"hidden": HIDDEN}

@@ -55,8 +55,9 @@ class EnvSpec:
     name: str = ""  # the alias or id it was resolved from (a retired id's replacement)
 
 
-def resolve_env(name: str, extra_kwargs: Optional[dict[str, Any]] = None,
-                note: Warn = warn_stderr) -> EnvSpec:
+def resolve_env(
+    name: str, extra_kwargs: Optional[dict[str, Any]] = None, note: Warn = warn_stderr
+) -> EnvSpec:
     """Alias or Gymnasium id -> EnvSpec. A retired id of our envs is mapped to its current name with a
     one-line `note`; an unknown name raises ConfigError with the nearest aliases and ids."""
     import gymnasium as gym
@@ -83,10 +84,14 @@ def unknown_env_message(name: str, registered) -> str:
     candidates.update({env_id.lower(): env_id for env_id in registered})
     candidates.update({old: old for old in RETIRED_IDS})
     nearest = difflib.get_close_matches(name.strip().lower(), list(candidates), n=3, cutoff=0.6)
-    suggestions = list(dict.fromkeys(candidates[n] if n not in RETIRED_IDS else RETIRED_IDS[n] for n in nearest))
+    suggestions = list(
+        dict.fromkeys(candidates[n] if n not in RETIRED_IDS else RETIRED_IDS[n] for n in nearest)
+    )
     hint = f"; did you mean {' or '.join(repr(s) for s in suggestions)}?" if suggestions else ""
-    return (f"unknown environment {name!r}{hint} (use an alias: {', '.join(ENV_ALIASES)}, "
-            "or a registered Gymnasium id with continuous actions, e.g. Pendulum-v1)")
+    return (
+        f"unknown environment {name!r}{hint} (use an alias: {', '.join(ENV_ALIASES)}, "
+        "or a registered Gymnasium id with continuous actions, e.g. Pendulum-v1)"
+    )
 
 
 def short_name(env_id: str) -> str:
@@ -94,7 +99,9 @@ def short_name(env_id: str) -> str:
     return SHORT_NAMES.get(env_id, env_id.split("/")[-1].rsplit("-v", 1)[0])
 
 
-def make_env(env_id: str, kwargs: Optional[dict[str, Any]] = None, render_mode: Optional[str] = None):
+def make_env(
+    env_id: str, kwargs: Optional[dict[str, Any]] = None, render_mode: Optional[str] = None
+):
     """Build the env and check it has a Box action space with finite bounds."""
     import gymnasium as gym
 
@@ -108,15 +115,25 @@ def make_env(env_id: str, kwargs: Optional[dict[str, Any]] = None, render_mode: 
         env.close()
         raise ConfigError(
             f"{env_id} has a {type(env.action_space).__name__} action space; "
-            "REDQ/SAC need continuous (Box) actions (for LunarLander use the 'lunar' alias)")
-    if not (np.all(np.isfinite(env.action_space.low)) and np.all(np.isfinite(env.action_space.high))):
+            "REDQ/SAC need continuous (Box) actions (for LunarLander use the 'lunar' alias)"
+        )
+    if not (
+        np.all(np.isfinite(env.action_space.low)) and np.all(np.isfinite(env.action_space.high))
+    ):
         env.close()
         raise ConfigError(f"{env_id} has unbounded actions; a tanh policy needs finite bounds")
     if len(env.observation_space.shape or ()) != 1:
         env.close()
-        raise ConfigError(f"{env_id} observations must be flat vectors, got shape {env.observation_space.shape}")
-    if type(env.unwrapped).__module__ == "gymnasium.envs.box2d.bipedal_walker":  # normal and hardcore
-        from redq_cli.algo.box2d_world import FreshWorldPerEpisode  # imports Box2D: only for this env
+        raise ConfigError(
+            f"{env_id} observations must be flat vectors, got shape {env.observation_space.shape}"
+        )
+    if (
+        type(env.unwrapped).__module__ == "gymnasium.envs.box2d.bipedal_walker"
+    ):  # normal and hardcore
+        from redq_cli.algo.box2d_world import (
+            FreshWorldPerEpisode,  # imports Box2D: only for this env
+        )
+
         env = FreshWorldPerEpisode(env)
     return env
 
@@ -126,24 +143,37 @@ def check_env_runs(env_id: str, kwargs: Optional[dict[str, Any]] = None) -> None
     env = make_env(env_id, kwargs)
     try:
         env.reset(seed=0)
-        env.step(((env.action_space.low + env.action_space.high) / 2).astype(env.action_space.dtype))
+        env.step(
+            ((env.action_space.low + env.action_space.high) / 2).astype(env.action_space.dtype)
+        )
     except Exception as exc:  # noqa: BLE001 - any failure here is the user's env settings
-        raise ConfigError(f"{env_id} with {kwargs or {}} fails on its first step: {describe(exc)}") from None
+        raise ConfigError(
+            f"{env_id} with {kwargs or {}} fails on its first step: {describe(exc)}"
+        ) from None
     finally:
         env.close()
 
 
-def make_env_with_render_mode(env_id: str, kwargs: Optional[dict[str, Any]], mode: str, purpose: str,
-                              max_steps: Optional[int] = None):
+def make_env_with_render_mode(
+    env_id: str,
+    kwargs: Optional[dict[str, Any]],
+    mode: str,
+    purpose: str,
+    max_steps: Optional[int] = None,
+):
     """make_env in render mode `mode` ("rgb_array", "human"); ConfigError naming `purpose` if the env lacks
     the mode. `max_steps` cuts episodes short."""
-    with warnings.catch_warnings():  # gymnasium's own warning about the mode; the check below says it plainly
+    with (
+        warnings.catch_warnings()
+    ):  # gymnasium's own warning about the mode; the check below says it plainly
         warnings.filterwarnings("ignore", message=".*render_mode.*")
         env = make_env(env_id, kwargs, render_mode=mode)
     if mode not in (env.metadata.get("render_modes") or []):
         env.close()
-        raise ConfigError(f"{env_id} cannot {purpose} (its render modes are "
-                          f"{env.metadata.get('render_modes') or 'none'}; {mode} is needed)")
+        raise ConfigError(
+            f"{env_id} cannot {purpose} (its render modes are "
+            f"{env.metadata.get('render_modes') or 'none'}; {mode} is needed)"
+        )
     return cut_episodes(env, max_steps)
 
 

@@ -16,10 +16,16 @@ from redq_cli.algo.validation import validate
 from redq_cli.errors import ConfigError
 
 
-def fields_where(resume: Optional[AtResume] = None, sweep: Optional[InSweep] = None) -> tuple[str, ...]:
+def fields_where(
+    resume: Optional[AtResume] = None, sweep: Optional[InSweep] = None
+) -> tuple[str, ...]:
     """RunConfig field names with that role at resume and/or in a sweep, in declaration order."""
-    return tuple(f.name for f in dataclasses.fields(RunConfig)
-                 if (resume is None or spec_of(f).resume is resume) and (sweep is None or spec_of(f).sweep is sweep))
+    return tuple(
+        f.name
+        for f in dataclasses.fields(RunConfig)
+        if (resume is None or spec_of(f).resume is resume)
+        and (sweep is None or spec_of(f).sweep is sweep)
+    )
 
 
 # Fields that change what is learned; `resume` refuses to change them and a sweep compares them.
@@ -44,8 +50,10 @@ def resume_config(saved: RunConfig, overrides: dict[str, Any]) -> RunConfig:
     """Apply the safe overrides of `redq resume`; refuse anything that changes the algorithm."""
     refused = [k for k, v in overrides.items() if v is not None and k not in RESUME_SAFE_FIELDS]
     if refused:
-        raise ConfigError(f"resume cannot change {', '.join(refused)}: it would change the algorithm "
-                          f"(allowed: {', '.join(RESUME_SAFE_FIELDS)})")
+        raise ConfigError(
+            f"resume cannot change {', '.join(refused)}: it would change the algorithm "
+            f"(allowed: {', '.join(RESUME_SAFE_FIELDS)})"
+        )
     cfg = dataclasses.replace(saved, **{k: v for k, v in overrides.items() if v is not None})
     check_field_types(cfg)
     validate(cfg)

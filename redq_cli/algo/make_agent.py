@@ -45,9 +45,11 @@ def autograd_parts(agent: Agent, algorithm: ModuleType) -> Parts:
     critic_loss = compiled(algorithm.critic_loss, agent.device)
     policy_loss = compiled(algorithm.policy_loss, agent.device)
     policy_gradient = partial(algorithm.policy_gradient, policy_loss=policy_loss)
-    return Parts(TanhGaussianPolicy.distribution,
-                 partial(algorithm.critic_step, critic_loss=critic_loss),
-                 partial(algorithm.policy_step, policy_gradient=policy_gradient))
+    return Parts(
+        TanhGaussianPolicy.distribution,
+        partial(algorithm.critic_step, critic_loss=critic_loss),
+        partial(algorithm.policy_step, policy_gradient=policy_gradient),
+    )
 
 
 def describe_autograd(cfg: RunConfig, choice: KernelChoice) -> str:
@@ -57,21 +59,35 @@ def describe_autograd(cfg: RunConfig, choice: KernelChoice) -> str:
 AUTOGRAD = Implementation("autograd", CriticEnsemble, autograd_parts, describe_autograd)
 # What `--kernels` resolves to (KernelChoice.ran) -> how the update runs.
 UPDATE_IMPLEMENTATIONS: dict[str, Implementation] = {
-    impl.name: impl for impl in (AUTOGRAD, FUSED, COMPILED, SPARSE_DROPOUT, FASTEST_MATMUL)}
+    impl.name: impl for impl in (AUTOGRAD, FUSED, COMPILED, SPARSE_DROPOUT, FASTEST_MATMUL)
+}
 
 
-def build_networks(cfg: RunConfig, obs_dim: int, act_dim: int, critic_class: type = CriticEnsemble
-                   ) -> tuple[TanhGaussianPolicy, CriticEnsemble]:
+def build_networks(
+    cfg: RunConfig, obs_dim: int, act_dim: int, critic_class: type = CriticEnsemble
+) -> tuple[TanhGaussianPolicy, CriticEnsemble]:
     """The policy and the critic ensemble a run's config describes (training and `redq eval`)."""
     renorm = RenormSettings(warmup=cfg.renorm_warmup) if cfg.batch_renorm else None
     policy = TanhGaussianPolicy(obs_dim, act_dim, cfg.policy_hidden, renorm=renorm)
-    critics = critic_class(cfg.n_critics, obs_dim, act_dim, cfg.critic_hidden, dropout=cfg.dropout,
-                           layer_norm=cfg.layer_norm, renorm=renorm)
+    critics = critic_class(
+        cfg.n_critics,
+        obs_dim,
+        act_dim,
+        cfg.critic_hidden,
+        dropout=cfg.dropout,
+        layer_norm=cfg.layer_norm,
+        renorm=renorm,
+    )
     return policy, critics
 
 
-def make_agent(cfg: RunConfig, obs_dim: int, act_dim: int, device: torch.device,
-               recorded_kernels: Optional[str] = None) -> Agent:
+def make_agent(
+    cfg: RunConfig,
+    obs_dim: int,
+    act_dim: int,
+    device: torch.device,
+    recorded_kernels: Optional[str] = None,
+) -> Agent:
     """The agent `cfg` describes, its update on the implementation `cfg.kernels` resolves to (or,
     given by a plain resume, `recorded_kernels`: the one status.json says it ran on, if it can)."""
     if cfg.algo == "crossq" and not cfg.batch_renorm:

@@ -62,8 +62,16 @@ class CriticEnsemble(nn.Module):
 
     products = TORCH_PRODUCTS
 
-    def __init__(self, n_critics: int, obs_dim: int, act_dim: int, hidden: Sequence[int],
-                 dropout: float = 0.0, layer_norm: bool = False, renorm: Optional[RenormSettings] = None) -> None:
+    def __init__(
+        self,
+        n_critics: int,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int],
+        dropout: float = 0.0,
+        layer_norm: bool = False,
+        renorm: Optional[RenormSettings] = None,
+    ) -> None:
         super().__init__()
         self.n_critics = n_critics
         self.dropout = dropout
@@ -73,8 +81,12 @@ class CriticEnsemble(nn.Module):
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
             # nn.Linear's default init (kaiming_uniform with a=sqrt(5) == U(-1/sqrt(fan_in), 1/sqrt(fan_in)))
             bound = 1.0 / math.sqrt(fan_in)
-            self.weights.append(nn.Parameter(torch.empty(n_critics, fan_in, fan_out).uniform_(-bound, bound)))
-            self.biases.append(nn.Parameter(torch.empty(n_critics, 1, fan_out).uniform_(-bound, bound)))
+            self.weights.append(
+                nn.Parameter(torch.empty(n_critics, fan_in, fan_out).uniform_(-bound, bound))
+            )
+            self.biases.append(
+                nn.Parameter(torch.empty(n_critics, 1, fan_out).uniform_(-bound, bound))
+            )
         # DroQ's LayerNorm: one affine pair per critic and hidden layer.
         self.norm_weights = nn.ParameterList()
         self.norm_biases = nn.ParameterList()
@@ -91,8 +103,13 @@ class CriticEnsemble(nn.Module):
     def layer_norm(self) -> bool:
         return len(self.norm_weights) > 0
 
-    def forward(self, obs: torch.Tensor, act: torch.Tensor,
-                members: Optional[torch.Tensor] = None, detach_params: bool = False) -> torch.Tensor:
+    def forward(
+        self,
+        obs: torch.Tensor,
+        act: torch.Tensor,
+        members: Optional[torch.Tensor] = None,
+        detach_params: bool = False,
+    ) -> torch.Tensor:
         """Q values, shape [K, B] with K = N (all critics) or len(members).
 
         obs/act are [B, dim] (the same batch for every critic) or [K, B, dim].
@@ -110,12 +127,18 @@ class CriticEnsemble(nn.Module):
             if self.dropout > 0:
                 x = self.drop(x)
             if self.layer_norm:
-                g, beta = self.pick(self.norm_weights[layer], self.norm_biases[layer], members, detach_params)
+                g, beta = self.pick(
+                    self.norm_weights[layer], self.norm_biases[layer], members, detach_params
+                )
                 x = F.layer_norm(x, x.shape[-1:]) * g + beta
-            x = torch.relu_(x)  # in place: x is a fresh intermediate; saves one [K, B, width] buffer
+            x = torch.relu_(
+                x
+            )  # in place: x is a fresh intermediate; saves one [K, B, width] buffer
             if self.batch_renorm:
                 x = self.renorms[layer + 1](x, detach_params)
-        w, b = self.pick(self.weights[output_layer], self.biases[output_layer], members, detach_params)
+        w, b = self.pick(
+            self.weights[output_layer], self.biases[output_layer], members, detach_params
+        )
         with full_precision(x):
             q = self.products.batched(b, x.float(), w)
         return q.squeeze(-1)
@@ -124,12 +147,16 @@ class CriticEnsemble(nn.Module):
         """DroQ's dropout of one hidden layer's pre-activations (kernels/sparse_dropout.py draws it otherwise)."""
         return F.dropout(x, p=self.dropout, training=self.training)
 
-    def joint_input(self, obs: torch.Tensor, act: torch.Tensor, members: Optional[torch.Tensor]) -> torch.Tensor:
+    def joint_input(
+        self, obs: torch.Tensor, act: torch.Tensor, members: Optional[torch.Tensor]
+    ) -> torch.Tensor:
         """[s; a] for each evaluated critic: [K, B, obs + act] (a broadcast view when obs/act are [B, dim])."""
         x = torch.cat([obs, act], dim=-1)
         k = self.n_critics if members is None else members.shape[0]
         if self.batch_renorm and members is not None:
-            raise ValueError("batch-renormalized critics keep statistics per critic: evaluate all of them")
+            raise ValueError(
+                "batch-renormalized critics keep statistics per critic: evaluate all of them"
+            )
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(k, *x.shape)
         return x
@@ -139,9 +166,13 @@ class CriticEnsemble(nn.Module):
         return len(self.renorms) > 0
 
     @staticmethod
-    def pick(first: torch.Tensor, second: torch.Tensor, members: Optional[torch.Tensor], detach: bool):
+    def pick(
+        first: torch.Tensor, second: torch.Tensor, members: Optional[torch.Tensor], detach: bool
+    ):
         """A layer's two stacked tensors for the critics in `members` (all when None), detached if asked."""
-        if members is not None:  # index_select copies whole rows, faster than first[members] (docs/performance.md)
+        if (
+            members is not None
+        ):  # index_select copies whole rows, faster than first[members] (docs/performance.md)
             first, second = first.index_select(0, members), second.index_select(0, members)
         if detach:
             first, second = first.detach(), second.detach()
@@ -178,7 +209,9 @@ def standard_noise(mean: torch.Tensor, generator: Optional[torch.Generator] = No
     """
     if generator is None:
         return torch.randn_like(mean)
-    return torch.randn(mean.shape, generator=generator, device=generator.device, dtype=mean.dtype).to(mean.device)
+    return torch.randn(
+        mean.shape, generator=generator, device=generator.device, dtype=mean.dtype
+    ).to(mean.device)
 
 
 def squash(mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor) -> SquashedSample:
@@ -187,19 +220,24 @@ def squash(mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor) -> Sq
     return SquashedSample(torch.tanh(pre_tanh), squashed_gaussian_log_prob(mean, log_std, pre_tanh))
 
 
-def sample_squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor,
-                             generator: Optional[torch.Generator] = None) -> SquashedSample:
+def sample_squashed_gaussian(
+    mean: torch.Tensor, log_std: torch.Tensor, generator: Optional[torch.Generator] = None
+) -> SquashedSample:
     """A reparameterised draw of pi(.|s) from its mean and log std (noise from `standard_noise`)."""
     return squash(mean, log_std, standard_noise(mean, generator))
 
 
-def squashed_gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, pre_tanh: torch.Tensor) -> torch.Tensor:
+def squashed_gaussian_log_prob(
+    mean: torch.Tensor, log_std: torch.Tensor, pre_tanh: torch.Tensor
+) -> torch.Tensor:
     """log pi(tanh(u)) for u ~ N(mean, std), summed over action dims.
 
     The change of variables subtracts log(1 - tanh(u)^2), written in the
     numerically stable form 2 (log 2 - u - softplus(-2u)).
     """
-    gaussian = (-0.5 * ((pre_tanh - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+    gaussian = (
+        -0.5 * ((pre_tanh - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+    ).sum(-1)
     log_det = (2.0 * (math.log(2.0) - pre_tanh - F.softplus(-2.0 * pre_tanh))).sum(-1)
     return gaussian - log_det
 
@@ -209,8 +247,13 @@ class TanhGaussianPolicy(nn.Module):
 
     products = TORCH_PRODUCTS  # the heads' product; the trunk's Linear layers have their own
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int],
-                 renorm: Optional[RenormSettings] = None) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int],
+        renorm: Optional[RenormSettings] = None,
+    ) -> None:
         super().__init__()
         if renorm is None:
             self.trunk = mlp([obs_dim, *hidden])
@@ -218,7 +261,9 @@ class TanhGaussianPolicy(nn.Module):
         else:  # CrossQ: Batch Renormalization on the input and after every hidden ReLU
             self.trunk = nn.Sequential(BatchRenorm(obs_dim, settings=renorm))
             for fan_in, fan_out in zip([obs_dim, *hidden[:-1]], hidden):
-                self.trunk.extend([Linear(fan_in, fan_out), nn.ReLU(), BatchRenorm(fan_out, settings=renorm)])
+                self.trunk.extend(
+                    [Linear(fan_in, fan_out), nn.ReLU(), BatchRenorm(fan_out, settings=renorm)]
+                )
         self.mean = Linear(hidden[-1], act_dim)
         self.log_std = Linear(hidden[-1], act_dim)
 
@@ -234,10 +279,14 @@ class TanhGaussianPolicy(nn.Module):
 
     def joint_heads(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Both heads as one [2A, hidden] layer (weight, bias): one pass over h instead of two."""
-        return (torch.cat([self.mean.weight, self.log_std.weight]), torch.cat([self.mean.bias, self.log_std.bias]))
+        return (
+            torch.cat([self.mean.weight, self.log_std.weight]),
+            torch.cat([self.mean.bias, self.log_std.bias]),
+        )
 
-    def sample(self, obs: torch.Tensor,
-               generator: Optional[torch.Generator] = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(
+        self, obs: torch.Tensor, generator: Optional[torch.Generator] = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised action and its log-probability; noise from `generator` if given, else the global stream."""
         draw = sample_squashed_gaussian(*self.distribution(obs), generator=generator)
         return draw.action, draw.log_prob

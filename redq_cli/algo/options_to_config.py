@@ -28,7 +28,11 @@ def parse_options(options: dict[str, Any]) -> dict[str, Any]:
     out = {}
     for name, value in options.items():
         spec = OPTION_SPECS.get(name)
-        out[name] = spec.parse(value, spec.long_flag) if spec and spec.parse and value is not None else value
+        out[name] = (
+            spec.parse(value, spec.long_flag)
+            if spec and spec.parse and value is not None
+            else value
+        )
     return out
 
 
@@ -42,5 +46,11 @@ def config_from_options(env: str = "lunar", algo: str = "redq", **options: Any) 
     values = parse_options(options)
     spec = resolve_env(env, values.pop("env_kwargs", None))
     steps = values.pop("steps", None)
-    return resolve_config(algo, env=spec.name, env_id=spec.env_id, env_kwargs=spec.kwargs,
-                          steps=steps if steps is not None else spec.default_steps, **values)
+    return resolve_config(
+        algo,
+        env=spec.name,
+        env_id=spec.env_id,
+        env_kwargs=spec.kwargs,
+        steps=steps if steps is not None else spec.default_steps,
+        **values,
+    )

@@ -21,16 +21,23 @@ class Preset:
     policy_hidden: tuple[int, ...] = (256, 256)
     critic_hidden: tuple[int, ...] = (256, 256)
     lr: float = 3e-4
-    adam_betas: tuple[float, float] = (0.9, 0.999)  # policy and critic optimizers (alpha's keeps torch's default)
+    adam_betas: tuple[float, float] = (
+        0.9,
+        0.999,
+    )  # policy and critic optimizers (alpha's keeps torch's default)
     policy_delay: int = 1  # CrossQ: critic steps per policy (and alpha) step
-    batch_renorm: bool = False  # CrossQ: Batch Renormalization in policy and critics, no target networks
+    batch_renorm: bool = (
+        False  # CrossQ: Batch Renormalization in policy and critics, no target networks
+    )
     # RunConfig fields whose value, where it differs from this preset's, the experiment id names.
     # Empty for sac/redq/droq: their ids are the report's Table 1 names and never named widths or rates.
     id_fields: tuple[str, ...] = ()
 
     def settings(self) -> dict[str, Any]:
         """The RunConfig fields this preset sets, by name."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "id_fields"}
+        return {
+            f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "id_fields"
+        }
 
 
 PRESETS: dict[str, Preset] = {
@@ -42,14 +49,29 @@ PRESETS: dict[str, Preset] = {
     "droq": Preset(n_critics=2, m_subset=2, utd=20, dropout=0.01, layer_norm=True),
     # CrossQ (Bhatt et al. 2024), as the authors' code sets it up (updates/crossq.py), except the critic width:
     # 1024 (as the SBX port), not the paper's 2048, which costs as much as REDQ N10 G20 here (docs/performance.md).
-    "crossq": Preset(n_critics=2, m_subset=2, utd=1, critic_hidden=(1024, 1024), lr=1e-3, adam_betas=(0.5, 0.999),
-                     policy_delay=3, batch_renorm=True,
-                     id_fields=("critic_hidden", "policy_hidden", "lr", "policy_delay", "renorm_warmup")),
+    "crossq": Preset(
+        n_critics=2,
+        m_subset=2,
+        utd=1,
+        critic_hidden=(1024, 1024),
+        lr=1e-3,
+        adam_betas=(0.5, 0.999),
+        policy_delay=3,
+        batch_renorm=True,
+        id_fields=("critic_hidden", "policy_hidden", "lr", "policy_delay", "renorm_warmup"),
+    ),
 }
 # How the experiment id names a field that differs from the preset, e.g. CROSSQ_alphaauto_critic2048x2048.
-ID_LABELS = {"critic_hidden": "critic", "policy_hidden": "policy", "lr": "lr", "policy_delay": "delay",
-             "renorm_warmup": "warmup"}
-DEFAULT_RENORM_WARMUP = 100_000  # CrossQ: training-mode calls of a layer with plain batch statistics
+ID_LABELS = {
+    "critic_hidden": "critic",
+    "policy_hidden": "policy",
+    "lr": "lr",
+    "policy_delay": "delay",
+    "renorm_warmup": "warmup",
+}
+DEFAULT_RENORM_WARMUP = (
+    100_000  # CrossQ: training-mode calls of a layer with plain batch statistics
+)
 
 
 def experiment_id(cfg: Any) -> str:
@@ -63,7 +85,11 @@ def experiment_id(cfg: Any) -> str:
     """
     name = f"{cfg.algo.upper()}_alpha{format_alpha(cfg.alpha)}"
     preset = PRESETS[cfg.algo]
-    shape_changed = (cfg.n_critics, cfg.utd, cfg.m_subset) != (preset.n_critics, preset.utd, preset.m_subset)
+    shape_changed = (cfg.n_critics, cfg.utd, cfg.m_subset) != (
+        preset.n_critics,
+        preset.utd,
+        preset.m_subset,
+    )
     if cfg.algo == "redq" or shape_changed:
         name += f"_N{cfg.n_critics}_G{cfg.utd}_M{cfg.m_subset}"
     for field_name in preset.id_fields:

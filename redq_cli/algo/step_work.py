@@ -27,7 +27,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-ADAM_FLOPS = 13  # lerp of m (3), v = b2 v + (1 - b2) g^2 (4), sqrt(v) / c + eps (3), p -= s m / d (3)
+ADAM_FLOPS = (
+    13  # lerp of m (3), v = b2 v + (1 - b2) g^2 (4), sqrt(v) / c + eps (3), p -= s m / d (3)
+)
 POLYAK_FLOPS = 3  # one lerp
 PARTS = ("critic steps", "policy step", "acting")
 PHASES = ("forward", "backward", "optimizer")
@@ -85,8 +87,19 @@ def layer_uses(cfg: Any, obs_dim: int, act_dim: int) -> list[LayerUse]:
 
     def run(part, network, layers, members, rows, weight_grad, first_input_grad, times):
         for i, (fan_in, fan_out) in enumerate(layers):
-            uses.append(LayerUse(part, network, members, rows, fan_in, fan_out, weight_grad,
-                                 first_input_grad or i > 0 and weight_grad, times))
+            uses.append(
+                LayerUse(
+                    part,
+                    network,
+                    members,
+                    rows,
+                    fan_in,
+                    fan_out,
+                    weight_grad,
+                    first_input_grad or i > 0 and weight_grad,
+                    times,
+                )
+            )
 
     # A batch renorm (CrossQ) before the first layer has parameters: its output, the first layer's
     # input, needs a gradient too.
@@ -105,7 +118,9 @@ def layer_uses(cfg: Any, obs_dim: int, act_dim: int) -> list[LayerUse]:
     # The critics' weights are detached in the policy objective: only their input (the action) is
     # differentiated, through every layer.
     for fan_in, fan_out in critic_layers:
-        uses.append(LayerUse("policy step", "critics", n, b, fan_in, fan_out, False, True, policy_steps))
+        uses.append(
+            LayerUse("policy step", "critics", n, b, fan_in, fan_out, False, True, policy_steps)
+        )
     return uses
 
 
@@ -113,13 +128,17 @@ def products_of(uses: list[LayerUse]) -> list[Product]:
     """The matrix products the uses run: each forward, and dW and dx where they are needed."""
     products = []
     for u in uses:
-        products.append(Product(u.part, "forward", u.members, u.rows, u.fan_in, u.fan_out, u.per_env_step))
+        products.append(
+            Product(u.part, "forward", u.members, u.rows, u.fan_in, u.fan_out, u.per_env_step)
+        )
         if u.weight_grad:
-            products.append(Product(u.part, "backward", u.members, u.fan_in, u.rows, u.fan_out,
-                                    u.per_env_step))
+            products.append(
+                Product(u.part, "backward", u.members, u.fan_in, u.rows, u.fan_out, u.per_env_step)
+            )
         if u.input_grad:
-            products.append(Product(u.part, "backward", u.members, u.rows, u.fan_out, u.fan_in,
-                                    u.per_env_step))
+            products.append(
+                Product(u.part, "backward", u.members, u.rows, u.fan_out, u.fan_in, u.per_env_step)
+            )
     return products
 
 
@@ -130,7 +149,9 @@ def parameter_counts(cfg: Any, obs_dim: int, act_dim: int) -> tuple[int, int]:
     critic = sum(i * o + o for i, o in critic_layers)
     if cfg.layer_norm:  # DroQ: a LayerNorm's weight and bias after each hidden layer
         critic += sum(2 * width for width in cfg.critic_hidden)
-    if cfg.batch_renorm:  # CrossQ: a renorm's weight and bias on the input and after each hidden layer
+    if (
+        cfg.batch_renorm
+    ):  # CrossQ: a renorm's weight and bias on the input and after each hidden layer
         policy += sum(2 * width for width in (obs_dim, *cfg.policy_hidden))
         critic += sum(2 * width for width in (obs_dim + act_dim, *cfg.critic_hidden))
     return policy, cfg.n_critics * critic

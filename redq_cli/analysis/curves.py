@@ -20,6 +20,7 @@ from redq_cli.analysis.listing import RunRecord
 from redq_cli.analysis.stats import LEVEL, percentile_bootstrap
 from redq_cli.returns import RETURN_WINDOW
 
+
 def trailing_mean(values: np.ndarray, window: int) -> np.ndarray:
     """out[i] = mean(values[max(0, i-window+1) : i+1]): the mean of the last `window` episodes so far."""
     values = np.asarray(values, dtype=np.float64)
@@ -101,12 +102,20 @@ class Curve:
     count: np.ndarray  # runs with data at each grid point
 
 
-def aggregate(series: list[tuple[np.ndarray, np.ndarray]], points: int = 200, band: str = "ci",
-              grid: Optional[np.ndarray] = None) -> Curve:
+def aggregate(
+    series: list[tuple[np.ndarray, np.ndarray]],
+    points: int = 200,
+    band: str = "ci",
+    grid: Optional[np.ndarray] = None,
+) -> Curve:
     """Mean over runs of (x, y) series on a common grid, with a bootstrap-CI or ±std band."""
     if grid is None:
         grid = common_grid([x for x, _ in series], points)
-    matrix = np.vstack([hold_on_grid(x, y, grid) for x, y in series]) if series else np.zeros((0, len(grid)))
+    matrix = (
+        np.vstack([hold_on_grid(x, y, grid) for x, y in series])
+        if series
+        else np.zeros((0, len(grid)))
+    )
     lo, hi = band_of(matrix, band)
     return Curve(grid, _nanmean(matrix), lo, hi, np.sum(~np.isnan(matrix), axis=0))
 
@@ -125,7 +134,9 @@ def first_crossing(x: np.ndarray, y: np.ndarray, threshold: float) -> Optional[f
     return None if len(hits) == 0 else float(np.asarray(x)[hits[0]])
 
 
-def extend_to_end(x: np.ndarray, y: np.ndarray, end: Optional[float]) -> tuple[np.ndarray, np.ndarray]:
+def extend_to_end(
+    x: np.ndarray, y: np.ndarray, end: Optional[float]
+) -> tuple[np.ndarray, np.ndarray]:
     """Hold the last value from the last point out to `end` (the step, or hour, the run reached).
 
     A run's CSV ends at its last finished episode (or evaluation), but training went on to the step its
@@ -139,8 +150,12 @@ def extend_to_end(x: np.ndarray, y: np.ndarray, end: Optional[float]) -> tuple[n
     return np.append(x, float(end)), np.append(y, y[-1])
 
 
-BAND_WORDS = {("ci", "shaded"): f"{LEVEL:.0%} bootstrap CI of the mean", ("std", "shaded"): "±1 std",
-              ("ci", "error bars"): f"{LEVEL:.0%} bootstrap CI", ("std", "error bars"): "±1 std"}
+BAND_WORDS = {
+    ("ci", "shaded"): f"{LEVEL:.0%} bootstrap CI of the mean",
+    ("std", "shaded"): "±1 std",
+    ("ci", "error bars"): f"{LEVEL:.0%} bootstrap CI",
+    ("std", "error bars"): "±1 std",
+}
 
 
 def band_caption(band: str, seed_counts: Sequence[int], kind: str = "shaded") -> str:
@@ -156,14 +171,19 @@ def band_caption(band: str, seed_counts: Sequence[int], kind: str = "shaded") ->
         return "one run per configuration, no band" if len(counts) > 1 else "one run, no band"
     seeds = f"{banded[0]} seeds" if banded[0] == banded[-1] else f"{banded[0]}-{banded[-1]} seeds"
     line = f"mean over seeds; {kind}: {BAND_WORDS[band, kind]} over {seeds}"
-    if band == "ci" and banded[0] == 2:  # a percentile bootstrap of two values spans exactly the two
+    if (
+        band == "ci" and banded[0] == 2
+    ):  # a percentile bootstrap of two values spans exactly the two
         line += " (for 2 seeds: their range)"
     return line + ("; none for one-seed configurations" if len(banded) < len(counts) else "")
 
 
 # ---------------------------------------------------------------------------- a run -> its curve
 
-def run_series(run: RunRecord, metric: str, x_axis: str, smooth: int) -> tuple[np.ndarray, np.ndarray]:
+
+def run_series(
+    run: RunRecord, metric: str, x_axis: str, smooth: int
+) -> tuple[np.ndarray, np.ndarray]:
     """(x, y) of one run: smoothed training return (or eval mean) against steps or training hours."""
     table = run.episodes if metric == "train" else run.evals
     column = "return" if metric == "train" else "mean_return"

@@ -25,13 +25,14 @@ from redq_cli.algo.envs import cut_episodes, make_env, reward_threshold
 from redq_cli.analysis.policy import check_counts, choose_run, episode_seeds, load_policy, play
 from redq_cli.analysis.q_bias import BiasStats, ensemble_q, q_bias
 from redq_cli.errors import NotFinite, RunError
+from redq_cli.formatting import now_iso
 from redq_cli.runs.durable import append_line, json_text
 from redq_cli.runs.read_only import outputs_home, writable_dir
-from redq_cli.formatting import now_iso
 
 RESULTS_FILE = "eval_results.jsonl"
 
 # ---------------------------------------------------------------------------- evaluation
+
 
 @dataclass
 class EvalReport:
@@ -53,9 +54,15 @@ class EvalReport:
     def summary(self) -> dict[str, Any]:
         r = np.asarray(self.returns, dtype=np.float64)
         solved = None if self.solve_threshold is None else float(np.mean(r >= self.solve_threshold))
-        return {"episodes": len(r), "mean_return": float(r.mean()), "std_return": float(r.std()),
-                "min_return": float(r.min()), "max_return": float(r.max()),
-                "mean_length": float(np.mean(self.lengths)), "solved_share": solved}
+        return {
+            "episodes": len(r),
+            "mean_return": float(r.mean()),
+            "std_return": float(r.std()),
+            "min_return": float(r.min()),
+            "max_return": float(r.max()),
+            "mean_length": float(np.mean(self.lengths)),
+            "solved_share": solved,
+        }
 
     def to_json(self) -> dict[str, Any]:
         data = {k: v for k, v in asdict(self).items() if k != "bias"}
@@ -64,13 +71,22 @@ class EvalReport:
         return data
 
 
-def evaluate_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 20, seed: Optional[int] = None,
-                 stochastic: bool = False, bias: bool = False, max_steps: Optional[int] = None) -> EvalReport:
+def evaluate_run(
+    run_dir: Path,
+    checkpoint: str = "latest",
+    episodes: int = 20,
+    seed: Optional[int] = None,
+    stochastic: bool = False,
+    bias: bool = False,
+    max_steps: Optional[int] = None,
+) -> EvalReport:
     """Play `episodes` seeded episodes of one checkpoint of a run (see policy.py) and summarise them."""
     check_counts(episodes, max_steps)
     policy = load_policy(run_dir, checkpoint)
     if bias and policy.critics is None:
-        raise RunError(f"{run_dir} keeps only its published policy, without critics: --bias needs a checkpoint")
+        raise RunError(
+            f"{run_dir} keeps only its published policy, without critics: --bias needs a checkpoint"
+        )
     env = cut_episodes(make_env(policy.config.env_id, policy.config.env_kwargs), max_steps)
     seeds = episode_seeds(policy, seed, episodes)
     try:
@@ -79,17 +95,33 @@ def evaluate_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 20, 
     finally:
         env.close()
     if not all(np.isfinite(e.ret) for e in played):  # a NaN score is no score: say so, keep nothing
-        raise NotFinite(f"{policy.checkpoint} played episodes whose return is not a number "
-                        f"({', '.join(f'{e.ret:g}' for e in played[:5])}); nothing was recorded")
+        raise NotFinite(
+            f"{policy.checkpoint} played episodes whose return is not a number "
+            f"({', '.join(f'{e.ret:g}' for e in played[:5])}); nothing was recorded"
+        )
     report = EvalReport(
-        run=str(policy.run_dir), checkpoint=policy.checkpoint.name, step=policy.step, episode=policy.episode,
-        env_id=policy.config.env_id, experiment_id=policy.config.experiment_id,
-        seed=policy.config.seed if seed is None else seed, stochastic=stochastic, max_steps=max_steps,
-        returns=[e.ret for e in played], lengths=[e.length for e in played],
-        solve_threshold=None if threshold is None else float(threshold), seeds=seeds)
+        run=str(policy.run_dir),
+        checkpoint=policy.checkpoint.name,
+        step=policy.step,
+        episode=policy.episode,
+        env_id=policy.config.env_id,
+        experiment_id=policy.config.experiment_id,
+        seed=policy.config.seed if seed is None else seed,
+        stochastic=stochastic,
+        max_steps=max_steps,
+        returns=[e.ret for e in played],
+        lengths=[e.length for e in played],
+        solve_threshold=None if threshold is None else float(threshold),
+        seeds=seeds,
+    )
     if bias:
-        report.bias = q_bias(played, ensemble_q(policy.critics, policy.device), policy.config.gamma,
-                             policy.alpha, entropy_bonus=stochastic)
+        report.bias = q_bias(
+            played,
+            ensemble_q(policy.critics, policy.device),
+            policy.config.gamma,
+            policy.alpha,
+            entropy_bonus=stochastic,
+        )
     return report
 
 
@@ -98,8 +130,9 @@ def results_line(report: EvalReport) -> dict[str, Any]:
     return {"evaluated_at": now_iso(), **report.to_json()}
 
 
-def results_file(run_dir: Path, out: Optional[Path] = None,
-                 note: Callable[[str], None] = print) -> tuple[Path, str]:
+def results_file(
+    run_dir: Path, out: Optional[Path] = None, note: Callable[[str], None] = print
+) -> tuple[Path, str]:
     """(folder, file name) that an evaluation's line is appended to: `--out` (a folder, or a .jsonl
     file), else the run's eval_results.jsonl, or redq-output/<run name>/eval_results.jsonl for a run
     the tool only reads (runs/read_only.py; `note` says so). The folder is created, and checked."""
@@ -119,10 +152,21 @@ def append_result(folder: Path, record: dict[str, Any], name: str = RESULTS_FILE
 
 # ---------------------------------------------------------------------------- the command
 
-def evaluate_command(run: Optional[Path], runs_dir: Path, checkpoint: str, episodes: int, seed: Optional[int],
-                     stochastic: bool, bias: bool, max_steps: Optional[int], json_out: bool,
-                     out: Optional[Path] = None) -> dict[str, Any]:
+
+def evaluate_command(
+    run: Optional[Path],
+    runs_dir: Path,
+    checkpoint: str,
+    episodes: int,
+    seed: Optional[int],
+    stochastic: bool,
+    bias: bool,
+    max_steps: Optional[int],
+    json_out: bool,
+    out: Optional[Path] = None,
+) -> dict[str, Any]:
     """`redq eval`: evaluate, append to eval_results.jsonl, print a table (or one JSON document)."""
+
     def note(text: str) -> None:
         print(text, file=sys.stderr if json_out else sys.stdout, flush=True)
 
@@ -155,13 +199,22 @@ def print_table(report: EvalReport) -> None:
     if report.solve_threshold is None:
         table.add_row("solved", "- (env has no reward threshold)")
     else:
-        table.add_row(f"solved (return ≥ {report.solve_threshold:g})", f"{100 * s['solved_share']:.0f}%")
+        table.add_row(
+            f"solved (return ≥ {report.solve_threshold:g})", f"{100 * s['solved_share']:.0f}%"
+        )
     b = report.bias
     if b is not None:
         if b.mean_normalised_bias is None:
             table.add_row("normalised Q bias", "-")
         else:
-            table.add_row("normalised Q bias mean ± std", f"{b.mean_normalised_bias:+.3f} ± {b.std_normalised_bias:.3f}")
-            table.add_row("mean Q / mean return-to-go", f"{b.mean_q:.2f} / {b.mean_return_to_go:.2f}")
-        table.add_row("bias pairs (entropy bonus)", f"{b.pairs} ({'yes' if b.entropy_bonus else 'no'})")
+            table.add_row(
+                "normalised Q bias mean ± std",
+                f"{b.mean_normalised_bias:+.3f} ± {b.std_normalised_bias:.3f}",
+            )
+            table.add_row(
+                "mean Q / mean return-to-go", f"{b.mean_q:.2f} / {b.mean_return_to_go:.2f}"
+            )
+        table.add_row(
+            "bias pairs (entropy bonus)", f"{b.pairs} ({'yes' if b.entropy_bonus else 'no'})"
+        )
     Console().print(table)

@@ -15,21 +15,20 @@ from typing import Any, Iterable, Optional
 
 import numpy as np
 
-from redq_cli.returns import recent_mean
+from redq_cli.algo.envs import short_name
 from redq_cli.errors import RunError, Warn, bad_runs_exit, warn_stderr
 from redq_cli.formatting import format_optional, parse_iso
-from redq_cli.runs.records import RunStatus, backwards_sessions, session_spans
+from redq_cli.returns import recent_mean
 from redq_cli.runs.csv_logs import read_csv_rows
 from redq_cli.runs.durable import json_text
 from redq_cli.runs.folders import find_run_dirs
-from redq_cli.runs.reading import run_config_record
 from redq_cli.runs.lock import lock_holder
 from redq_cli.runs.paths import RunPaths
-from redq_cli.algo.envs import short_name
-
-
+from redq_cli.runs.reading import run_config_record
+from redq_cli.runs.records import RunStatus, backwards_sessions, session_spans
 
 # ---------------------------------------------------------------------------- one run
+
 
 @dataclass
 class RunRecord:
@@ -39,7 +38,9 @@ class RunRecord:
     status: dict[str, Any]
     episodes: dict[str, np.ndarray] = field(default_factory=dict)  # step, return, time_s
     evals: dict[str, np.ndarray] = field(default_factory=dict)  # step, mean_return, time_s
-    damage: Optional[str] = None  # why the run's records cannot be trusted (listed by `redq ls`, skipped elsewhere)
+    damage: Optional[str] = (
+        None  # why the run's records cannot be trusted (listed by `redq ls`, skipped elsewhere)
+    )
     # Set by analysis/rate_clock.py (`redq plot --rates`): the run's hours on a rate file's clock, which the
     # figures then use (its CSVs' time_s are on that clock too); train_hours always stays what it measured.
     predicted_hours: Optional[float] = None
@@ -96,7 +97,9 @@ class RunRecord:
         """Training time (excluding time the run was stopped): status.json, else the last CSV time_s."""
         seconds = self.status.get("train_time_s")
         if seconds is None:
-            times = [t["time_s"][-1] for t in (self.episodes, self.evals) if len(t.get("time_s", ()))]
+            times = [
+                t["time_s"][-1] for t in (self.episodes, self.evals) if len(t.get("time_s", ()))
+            ]
             seconds = max(times) if times else None
         return None if seconds is None else float(seconds) / 3600.0
 
@@ -123,7 +126,11 @@ class RunRecord:
         now = dt.datetime.now(dt.timezone.utc)
         spans = filter(None, session_spans(sessions, now))
         total = sum(max((end - start).total_seconds(), 0.0) for start, end in spans)
-        if self.status.get("state") == "running" and self.status.get("updated_at") and lock_holder(self.path) is not None:
+        if (
+            self.status.get("state") == "running"
+            and self.status.get("updated_at")
+            and lock_holder(self.path) is not None
+        ):
             try:
                 total += max((now - parse_iso(self.status["updated_at"])).total_seconds(), 0.0)
             except ValueError:
@@ -166,18 +173,29 @@ def load_run(path: Path, root: Optional[Path] = None, warn: Warn = warn_stderr) 
     backwards = backwards_sessions(status.get("sessions") or [], dt.datetime.now(dt.timezone.utc))
     if backwards:
         numbers = ", ".join(map(str, backwards))
-        warn(f"warning: {paths.status}: session(s) {numbers} end before they start "
-             "(the clock was set back?); their wall-clock hours are not counted")
+        warn(
+            f"warning: {paths.status}: session(s) {numbers} end before they start "
+            "(the clock was set back?); their wall-clock hours are not counted"
+        )
     try:
         episodes = _read_table(paths.episodes_csv, ("step", "return", "time_s"), warn)
         evals = _read_table(paths.evals_csv, ("step", "mean_return", "time_s"), warn)
     except (RunError, OSError, UnicodeDecodeError) as exc:
-        return RunRecord(path=path, name=name, config=config, status=status,
-                         damage=f"{path}: a training log cannot be read ({exc})")
-    return RunRecord(path=path, name=name, config=config, status=status, episodes=episodes, evals=evals)
+        return RunRecord(
+            path=path,
+            name=name,
+            config=config,
+            status=status,
+            damage=f"{path}: a training log cannot be read ({exc})",
+        )
+    return RunRecord(
+        path=path, name=name, config=config, status=status, episodes=episodes, evals=evals
+    )
 
 
-def load_runs(paths: Iterable[Path], warn: Warn = warn_stderr, keep_damaged: bool = False) -> list[RunRecord]:
+def load_runs(
+    paths: Iterable[Path], warn: Warn = warn_stderr, keep_damaged: bool = False
+) -> list[RunRecord]:
     """Every run under each path, each folder once, in a stable order.
 
     A damaged run is named in a warning with the reason and left out, or kept
@@ -201,8 +219,9 @@ def load_runs(paths: Iterable[Path], warn: Warn = warn_stderr, keep_damaged: boo
     return records
 
 
-def without_damaged(records: list[RunRecord],
-                    warn: Warn = warn_stderr) -> tuple[list[RunRecord], list[str]]:
+def without_damaged(
+    records: list[RunRecord], warn: Warn = warn_stderr
+) -> tuple[list[RunRecord], list[str]]:
     """The healthy records, and the paths of the damaged ones, each named in one warning line."""
     damaged = [r for r in records if r.damage]
     for r in damaged:
@@ -212,25 +231,46 @@ def without_damaged(records: list[RunRecord],
 
 # ---------------------------------------------------------------------------- redq ls
 
+
 def ls_rows(records: list[RunRecord]) -> list[dict[str, Any]]:
-    return [{
-        "name": r.name, "path": str(r.path), "env": short_name(r.env_id), "env_id": r.env_id,
-        "experiment_id": r.experiment_id, "seed": r.seed, "step": r.step_done, "steps": r.steps_total,
-        "last100": _round(r.last100), "best_eval": _round(r.best_eval), "status": r.state,
-        "wall_hours": _round(r.wall_hours, 4), "train_hours": _round(r.train_hours, 4),
-        "error": r.damage or r.status.get("error"),
-    } for r in records]
+    return [
+        {
+            "name": r.name,
+            "path": str(r.path),
+            "env": short_name(r.env_id),
+            "env_id": r.env_id,
+            "experiment_id": r.experiment_id,
+            "seed": r.seed,
+            "step": r.step_done,
+            "steps": r.steps_total,
+            "last100": _round(r.last100),
+            "best_eval": _round(r.best_eval),
+            "status": r.state,
+            "wall_hours": _round(r.wall_hours, 4),
+            "train_hours": _round(r.train_hours, 4),
+            "error": r.damage or r.status.get("error"),
+        }
+        for r in records
+    ]
 
 
 def _round(value: Optional[float], digits: int = 2) -> Optional[float]:
     return None if value is None else round(float(value), digits)
 
 
-STATUS_STYLE = {"finished": "green", "running": "cyan", "interrupted": "yellow", "failed": "red", "damaged": "red"}
+STATUS_STYLE = {
+    "finished": "green",
+    "running": "cyan",
+    "interrupted": "yellow",
+    "failed": "red",
+    "damaged": "red",
+}
 
 
 def render_ls(rows: list[dict[str, Any]], console) -> None:
-    from rich.table import Table  # rich: for the table only, not for `import redq_cli.api` or `redq --help`
+    from rich.table import (
+        Table,  # rich: for the table only, not for `import redq_cli.api` or `redq --help`
+    )
 
     table = Table(show_edge=False, pad_edge=False, header_style="bold")
     table.add_column("run", overflow="fold", min_width=16)
@@ -242,9 +282,17 @@ def render_ls(rows: list[dict[str, Any]], console) -> None:
     table.add_column("wall h", justify="right", no_wrap=True)
     for r in rows:
         style = STATUS_STYLE.get(r["status"], "")
-        table.add_row(r["name"], r["env"], r["experiment_id"], format_optional(r["seed"]),
-                      f"{r['step']}/{format_optional(r['steps'])}", format_optional(r["last100"]), format_optional(r["best_eval"]),
-                      f"[{style}]{r['status']}[/]" if style else r["status"], format_optional(r["wall_hours"], 2))
+        table.add_row(
+            r["name"],
+            r["env"],
+            r["experiment_id"],
+            format_optional(r["seed"]),
+            f"{r['step']}/{format_optional(r['steps'])}",
+            format_optional(r["last100"]),
+            format_optional(r["best_eval"]),
+            f"[{style}]{r['status']}[/]" if style else r["status"],
+            format_optional(r["wall_hours"], 2),
+        )
     console.print(table)
 
 

@@ -34,17 +34,31 @@ import numpy as np
 from PIL import Image
 
 from redq_cli.algo.config import ConfigError
-from redq_cli.checks import is_step_text
 from redq_cli.algo.envs import short_name
-from redq_cli.analysis.policy import Policy, choose_run, episode_seeds, load_policy, play, play_steps
+from redq_cli.analysis.policy import (
+    Policy,
+    choose_run,
+    episode_seeds,
+    load_policy,
+    play,
+    play_steps,
+)
 from redq_cli.analysis.render import RenderOptions, check_options
-from redq_cli.analysis.strip import STRIP_BACKGROUND, caption_font_size, caption_height, draw_caption
+from redq_cli.analysis.strip import (
+    STRIP_BACKGROUND,
+    caption_font_size,
+    caption_height,
+    draw_caption,
+)
+from redq_cli.checks import is_step_text
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.read_only import outputs_home, writable_dir
 from redq_cli.train.rollout import evaluation_seeds
 from redq_cli.train.video import Mp4Writer, env_fps, make_render_env
 
-GRID_MAX_ONE_ROW = 3  # up to this many tiles side by side in one row; more go into a near-square grid
+GRID_MAX_ONE_ROW = (
+    3  # up to this many tiles side by side in one row; more go into a near-square grid
+)
 
 
 @dataclass
@@ -60,8 +74,10 @@ def parse_checkpoint_list(text: str) -> list[str]:
     items = [item.strip() for item in text.split(",") if item.strip()]
     bad = [item for item in items if not (is_step_text(item) or item in ("best", "latest"))]
     if not items or bad:
-        raise ConfigError(f"--checkpoints takes steps, best or latest separated by commas (e.g. 20000,60000,best), "
-                          f"got {text!r}")
+        raise ConfigError(
+            f"--checkpoints takes steps, best or latest separated by commas (e.g. 20000,60000,best), "
+            f"got {text!r}"
+        )
     return items
 
 
@@ -79,7 +95,9 @@ class EpisodeTile:
 
     def __init__(self, env, agent: Policy, seed: int, stochastic: bool, scale: float) -> None:
         self.env, self.agent, self.seed, self.stochastic = env, agent, seed, stochastic
-        probe = play(env, agent, seed, stochastic)  # no frames: only the length and the final return
+        probe = play(
+            env, agent, seed, stochastic
+        )  # no frames: only the length and the final return
         self.length, self.ret = probe.length, probe.ret
         self.label = f"{agent.config.experiment_id} s{agent.config.seed} | step {agent.step}"
         self._steps = None  # the episode's step iterator; _episode is where it stands, _index its frame number
@@ -111,18 +129,27 @@ class EpisodeTile:
 
     def _raw_frame(self, index: int) -> np.ndarray:
         if index < self._index or self._steps is None:
-            self._steps, self._index = play_steps(self.env, self.agent, self.seed, self.stochastic), -1
+            self._steps, self._index = (
+                play_steps(self.env, self.agent, self.seed, self.stochastic),
+                -1,
+            )
         while self._index < index:
             try:
                 self._episode = next(self._steps)
             except StopIteration:
                 self._episode = None
             self._index += 1
-            if self._episode is None or (self._index == self.length and self._episode.ret != self.ret):
-                raise RuntimeError(f"episode seed {self.seed} did not replay identically (length {self.length})")
+            if self._episode is None or (
+                self._index == self.length and self._episode.ret != self.ret
+            ):
+                raise RuntimeError(
+                    f"episode seed {self.seed} did not replay identically (length {self.length})"
+                )
         frame = self.env.render()
         if not (isinstance(frame, np.ndarray) and frame.ndim == 3 and frame.shape[2] == 3):
-            raise ConfigError(f"{self.agent.config.env_id} does not render RGB frames in rgb_array mode")
+            raise ConfigError(
+                f"{self.agent.config.env_id} does not render RGB frames in rgb_array mode"
+            )
         return frame
 
     def _captioned(self, raw: np.ndarray, running_return: float) -> np.ndarray:
@@ -136,6 +163,7 @@ class EpisodeTile:
 
 
 # ---------------------------------------------------------------------------- composition (moviepy)
+
 
 def tile_clip(tile: EpisodeTile, frames: int, fps: float):
     """A moviepy clip of `frames` frames of the tile (holding its last frame past the episode's end)."""
@@ -157,9 +185,13 @@ def compose_grid(tiles: list[EpisodeTile], fps: float):
     frames = max(t.n_frames for t in tiles)
     clips = [tile_clip(t, frames, fps) for t in tiles]
     rows, cols = grid_shape(len(tiles))
-    clips += [ColorClip(tiles[0].size, color=STRIP_BACKGROUND, duration=frames / fps)
-              for _ in range(rows * cols - len(tiles))]
-    return clips_array([clips[r * cols:(r + 1) * cols] for r in range(rows)], bg_color=STRIP_BACKGROUND), frames
+    clips += [
+        ColorClip(tiles[0].size, color=STRIP_BACKGROUND, duration=frames / fps)
+        for _ in range(rows * cols - len(tiles))
+    ]
+    return clips_array(
+        [clips[r * cols : (r + 1) * cols] for r in range(rows)], bg_color=STRIP_BACKGROUND
+    ), frames
 
 
 def compose_reel(tiles: list[EpisodeTile], fps: float):
@@ -184,9 +216,12 @@ def write_clip(clip, frames: int, fps: float, path: Path, publish_as: str = "num
 
 # ---------------------------------------------------------------------------- the commands
 
+
 def check_montage_options(opts: RenderOptions) -> None:
     if opts.strip:
-        raise ConfigError("--grid and --checkpoints write one mp4; --frames strips are for a single checkpoint")
+        raise ConfigError(
+            "--grid and --checkpoints write one mp4; --frames strips are for a single checkpoint"
+        )
     check_options(opts)
 
 
@@ -197,34 +232,53 @@ def montage_path(opts: RenderOptions, default_dir: Path, name: str) -> tuple[Pat
     return (opts.out if opts.out is not None else default_dir) / name, "numbered"
 
 
-def render_montage(agents: list[Policy], seeds: list[int], opts: RenderOptions, compose, name: Callable[[int], str],
-                   note: Callable[[str], None]) -> list[Montage]:
+def render_montage(
+    agents: list[Policy],
+    seeds: list[int],
+    opts: RenderOptions,
+    compose,
+    name: Callable[[int], str],
+    note: Callable[[str], None],
+) -> list[Montage]:
     """One video per seed, each of one tile per agent, composed by `compose` (compose_grid or compose_reel)."""
     envs = []
     try:
-        for agent in agents:  # every env first: one that cannot render fails before any episode is played
-            envs.append(make_render_env(agent.config.env_id, agent.config.env_kwargs, opts.max_steps))
+        for (
+            agent
+        ) in agents:  # every env first: one that cannot render fails before any episode is played
+            envs.append(
+                make_render_env(agent.config.env_id, agent.config.env_kwargs, opts.max_steps)
+            )
         # the first RUN's videos/, or where runs/read_only.py sends those of a run only read
         home = agents[0].run_dir if opts.out is not None else outputs_home(agents[0].run_dir, note)
         folder = RunPaths(home).file("videos")
-        writable_dir(montage_path(opts, folder, "probe.mp4")[0].parent)  # an unwritable output fails before playing
+        writable_dir(
+            montage_path(opts, folder, "probe.mp4")[0].parent
+        )  # an unwritable output fails before playing
         results = []
         for index, seed in enumerate(seeds):
-            tiles = [EpisodeTile(env, agent, seed, opts.stochastic, opts.tile_scale) for env, agent in zip(envs, agents)]
+            tiles = [
+                EpisodeTile(env, agent, seed, opts.stochastic, opts.tile_scale)
+                for env, agent in zip(envs, agents)
+            ]
             fps = opts.fps or env_fps(envs[0])
             clip, frames = compose(tiles, fps)
             path = write_clip(clip, frames, fps, *montage_path(opts, folder, name(index)))
             results.append(Montage(path, seed, frames, tiles))
             note(f"episode {index} (seed {seed}) -> {path}")
             for tile in tiles:
-                note(f"  {tile.agent.run_dir} step {tile.agent.step}: return {tile.ret:.2f}, length {tile.length}")
+                note(
+                    f"  {tile.agent.run_dir} step {tile.agent.step}: return {tile.ret:.2f}, length {tile.length}"
+                )
         return results
     finally:
         for env in envs:
             env.close()
 
 
-def render_grid(runs: list[Path], opts: RenderOptions, note: Callable[[str], None] = print) -> list[Montage]:
+def render_grid(
+    runs: list[Path], opts: RenderOptions, note: Callable[[str], None] = print
+) -> list[Montage]:
     """`redq render RUN RUN ... --grid`."""
     check_montage_options(opts)
     if len(runs) < 2:
@@ -232,36 +286,58 @@ def render_grid(runs: list[Path], opts: RenderOptions, note: Callable[[str], Non
     agents = [load_policy(choose_run(run), opts.checkpoint) for run in runs]
     env_ids = sorted({a.config.env_id for a in agents})
     if len(env_ids) > 1:
-        raise ConfigError(f"--grid compares runs of one env (same seed, same terrain); got {', '.join(env_ids)}")
-    seeds = evaluation_seeds(agents[0].config.seed if opts.seed is None else opts.seed, opts.episodes)
+        raise ConfigError(
+            f"--grid compares runs of one env (same seed, same terrain); got {', '.join(env_ids)}"
+        )
+    seeds = evaluation_seeds(
+        agents[0].config.seed if opts.seed is None else opts.seed, opts.episodes
+    )
     env = short_name(env_ids[0])
-    return render_montage(agents, seeds, opts, compose_grid, lambda i: f"grid-{env}-{len(runs)}runs-ep{i}.mp4",
-                          note)
+    return render_montage(
+        agents, seeds, opts, compose_grid, lambda i: f"grid-{env}-{len(runs)}runs-ep{i}.mp4", note
+    )
 
 
-def render_reel(run: Optional[Path], runs_dir: Path, checkpoints: list[str], opts: RenderOptions,
-                note: Callable[[str], None] = print) -> list[Montage]:
+def render_reel(
+    run: Optional[Path],
+    runs_dir: Path,
+    checkpoints: list[str],
+    opts: RenderOptions,
+    note: Callable[[str], None] = print,
+) -> list[Montage]:
     """`redq render RUN --checkpoints 20000,60000,best`: every checkpoint is found before anything is played."""
     check_montage_options(opts)
     run_dir = choose_run(run, runs_dir)
     agents = [load_policy(run_dir, which) for which in checkpoints]
     first = agents[0]
     steps = f"step{agents[0].step}-{agents[-1].step}" if len(agents) > 1 else f"step{first.step}"
-    name = f"{first.config.experiment_id}-{short_name(first.config.env_id)}-reel{len(agents)}-{steps}"
-    return render_montage(agents, episode_seeds(first, opts.seed, opts.episodes), opts, compose_reel,
-                          lambda i: f"{name}-ep{i}.mp4", note)
+    name = (
+        f"{first.config.experiment_id}-{short_name(first.config.env_id)}-reel{len(agents)}-{steps}"
+    )
+    return render_montage(
+        agents,
+        episode_seeds(first, opts.seed, opts.episodes),
+        opts,
+        compose_reel,
+        lambda i: f"{name}-ep{i}.mp4",
+        note,
+    )
 
 
-
-def render_montage_command(runs: list[Path], runs_dir: Path, grid: bool, checkpoints: Optional[str],
-                           opts: RenderOptions) -> list[Montage]:
+def render_montage_command(
+    runs: list[Path], runs_dir: Path, grid: bool, checkpoints: Optional[str], opts: RenderOptions
+) -> list[Montage]:
     """`redq render` with --grid, --checkpoints or several RUNs."""
     if grid and checkpoints is not None:
-        raise ConfigError("choose one of --grid (several runs) and --checkpoints (one run's progress)")
+        raise ConfigError(
+            "choose one of --grid (several runs) and --checkpoints (one run's progress)"
+        )
     if grid:
         return render_grid(runs, opts)
     if checkpoints is None:
         raise ConfigError("several RUNs need --grid (one video of them side by side)")
     if len(runs) > 1:
         raise ConfigError("--checkpoints makes a reel of one run; give one RUN")
-    return render_reel(runs[0] if runs else None, runs_dir, parse_checkpoint_list(checkpoints), opts)
+    return render_reel(
+        runs[0] if runs else None, runs_dir, parse_checkpoint_list(checkpoints), opts
+    )

@@ -15,15 +15,15 @@ from redq_cli.algo.envs import resolve_env
 from redq_cli.analysis import summary, summary_table
 from redq_cli.analysis.curves import band_of, curve_smoothing
 from redq_cli.analysis.listing import RunRecord, load_runs, without_damaged
-from redq_cli.analysis.rate_clock import RateClock
-from redq_cli.errors import Warn, bad_runs_exit, warn_stderr
 from redq_cli.analysis.plots import FORMATS, group_runs, plot_curves, plot_hours
-from redq_cli.errors import RunError
+from redq_cli.analysis.rate_clock import RateClock
+from redq_cli.errors import RunError, Warn, bad_runs_exit, warn_stderr
 from redq_cli.runs.read_only import outputs_home
 
 
-def default_outputs(paths: list[Path], out: Optional[Path],
-                    note: Warn = warn_stderr) -> tuple[Path, Path, Path]:
+def default_outputs(
+    paths: list[Path], out: Optional[Path], note: Warn = warn_stderr
+) -> tuple[Path, Path, Path]:
     """Figure 3, Figure 4 (<name>-time) and the return against training hours (<name>-hours).
 
     By default into the first folder, unless it is (or holds) a published record or is not writable:
@@ -33,10 +33,16 @@ def default_outputs(paths: list[Path], out: Optional[Path],
         base = outputs_home(first, note) if first.is_dir() else Path(".")
         out = base / "curves.png"
     out = Path(out)
-    return out, out.with_name(f"{out.stem}-time{out.suffix}"), out.with_name(f"{out.stem}-hours{out.suffix}")
+    return (
+        out,
+        out.with_name(f"{out.stem}-time{out.suffix}"),
+        out.with_name(f"{out.stem}-hours{out.suffix}"),
+    )
 
 
-def select_runs(runs: list[RunRecord], env: Optional[str], metric: str, warn: Warn) -> list[RunRecord]:
+def select_runs(
+    runs: list[RunRecord], env: Optional[str], metric: str, warn: Warn
+) -> list[RunRecord]:
     if env:
         env_id = resolve_env(env).env_id
         found = sorted({r.env_id for r in runs})
@@ -52,16 +58,33 @@ def select_runs(runs: list[RunRecord], env: Optional[str], metric: str, warn: Wa
             continue
         kept.append(run)
     if not kept:
-        raise RunError("nothing to plot: no run has " +
-                       ("finished episodes" if metric == "train" else "evaluations (train with --eval-every > 0)"))
+        raise RunError(
+            "nothing to plot: no run has "
+            + (
+                "finished episodes"
+                if metric == "train"
+                else "evaluations (train with --eval-every > 0)"
+            )
+        )
     return kept
 
 
-def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", x_axis: str = "steps",
-                 band: str = "ci", smooth: Optional[int] = None, markdown: bool = False,
-                 env: Optional[str] = None, points: int = 200, warn: Warn = warn_stderr,
-                 baseline: Optional[str] = None, thresholds: Optional[list[float]] = None,
-                 json_out: bool = False, rates: Optional[Path] = None) -> int:
+def plot_command(
+    paths: list[Path],
+    out: Optional[Path],
+    metric: str = "train",
+    x_axis: str = "steps",
+    band: str = "ci",
+    smooth: Optional[int] = None,
+    markdown: bool = False,
+    env: Optional[str] = None,
+    points: int = 200,
+    warn: Warn = warn_stderr,
+    baseline: Optional[str] = None,
+    thresholds: Optional[list[float]] = None,
+    json_out: bool = False,
+    rates: Optional[Path] = None,
+) -> int:
     smooth = curve_smoothing(metric, x_axis, smooth)
     band_of(np.zeros((1, 1)), band)  # validates --band before any work
     if points < 2:
@@ -76,9 +99,12 @@ def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", 
     found = load_runs(paths, warn, keep_damaged=True)
     runs, damaged = without_damaged(found, warn)  # plotted without them, named, exit 1 at the end
     if not runs:
-        raise RunError(f"no run folders under {', '.join(map(str, paths))}" if not found else
-                       f"nothing to plot under {', '.join(map(str, paths))}: every run found is "
-                       "damaged (named above)")
+        raise RunError(
+            f"no run folders under {', '.join(map(str, paths))}"
+            if not found
+            else f"nothing to plot under {', '.join(map(str, paths))}: every run found is "
+            "damaged (named above)"
+        )
     if clock:
         runs = [clock.retime(r) for r in runs]
     label = clock.label if clock else ""
@@ -87,13 +113,22 @@ def plot_command(paths: list[Path], out: Optional[Path], metric: str = "train", 
     plot_curves(groups, curves_path, metric, x_axis, smooth, band, points, label)
     warn(f"wrote {curves_path}")
     figures = {"curves": str(curves_path)}
-    if x_axis == "steps":  # the same curves against training hours, for the steps-or-hours trade-off
+    if (
+        x_axis == "steps"
+    ):  # the same curves against training hours, for the steps-or-hours trade-off
         plot_curves(groups, hours_curves_path, metric, "time", smooth, band, points, label)
         warn(f"wrote {hours_curves_path}")
         figures["curves_hours"] = str(hours_curves_path)
-    plot_hours(group_runs(runs if not env else [r for r in runs if r.env_id in groups]), hours_path, band, label)
+    plot_hours(
+        group_runs(runs if not env else [r for r in runs if r.env_id in groups]),
+        hours_path,
+        band,
+        label,
+    )
     warn(f"wrote {hours_path}")
     figures["train_hours"] = str(hours_path)
     output = "json" if json_out else "markdown" if markdown else "rich"
-    summary_table.print_summary(groups, metric, smooth, band, baseline, thresholds, output, figures, warn, clock)
+    summary_table.print_summary(
+        groups, metric, smooth, band, baseline, thresholds, output, figures, warn, clock
+    )
     return bad_runs_exit(damaged, len(found), "damaged, not plotted", warn)

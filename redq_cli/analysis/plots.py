@@ -18,17 +18,20 @@ from typing import Optional
 import numpy as np
 
 from redq_cli.algo.config import ConfigError
-from redq_cli.analysis.curves import Curve, aggregate, band_caption, band_of, run_series
 from redq_cli.algo.envs import reward_threshold
+from redq_cli.analysis.curves import Curve, aggregate, band_caption, band_of, run_series
 from redq_cli.analysis.listing import RunRecord
 from redq_cli.formatting import hours_label
+
 
 def group_runs(runs: list[RunRecord]) -> dict[str, dict[str, list[RunRecord]]]:
     """env id -> experiment id -> runs (envs are never mixed in one panel)."""
     groups: dict[str, dict[str, list[RunRecord]]] = {}
     for run in runs:
         groups.setdefault(run.env_id, {}).setdefault(run.experiment_id, []).append(run)
-    return {env: dict(sorted(cfgs.items(), key=_config_order)) for env, cfgs in sorted(groups.items())}
+    return {
+        env: dict(sorted(cfgs.items(), key=_config_order)) for env, cfgs in sorted(groups.items())
+    }
 
 
 def _config_order(item: tuple[str, list[RunRecord]]):
@@ -36,13 +39,21 @@ def _config_order(item: tuple[str, list[RunRecord]]):
     exp_id, runs = item
     c = runs[0].config
     alpha = c.get("alpha")
-    return ({"sac": 0, "redq": 1, "droq": 2}.get(c.get("algo"), 3), float("inf") if alpha is None else alpha,
-            c.get("n_critics") or 0, c.get("utd") or 0, c.get("m_subset") or 0, exp_id)
+    return (
+        {"sac": 0, "redq": 1, "droq": 2}.get(c.get("algo"), 3),
+        float("inf") if alpha is None else alpha,
+        c.get("n_critics") or 0,
+        c.get("utd") or 0,
+        c.get("m_subset") or 0,
+        exp_id,
+    )
 
 
 def sac_reference(configs: dict[str, list[RunRecord]], runs: list[RunRecord]) -> Optional[float]:
     """Hours of the SAC configuration a config is compared with: same alpha if present, else all SAC runs."""
-    sac = [r for rs in configs.values() for r in rs if r.algo == "sac" and r.figure_hours is not None]
+    sac = [
+        r for rs in configs.values() for r in rs if r.algo == "sac" and r.figure_hours is not None
+    ]
     same_alpha = [r for r in sac if r.alpha == runs[0].alpha]
     chosen = same_alpha or sac
     return float(np.mean([r.figure_hours for r in chosen])) if chosen else None
@@ -74,8 +85,16 @@ def _colors(groups) -> dict[str, tuple]:
     return {exp: cmap(i % cmap.N) for i, exp in enumerate(ids)}
 
 
-def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band: str, points: int,
-                clock: str = "") -> dict:
+def plot_curves(
+    groups,
+    path: Path,
+    metric: str,
+    x_axis: str,
+    smooth: int,
+    band: str,
+    points: int,
+    clock: str = "",
+) -> dict:
     """Figure 3: one panel per env, one line per configuration, band across seeds. Returns the curves.
 
     clock: how the hours were found, for the time axis' label ("" for the hours the runs measured).
@@ -84,7 +103,9 @@ def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band:
     from matplotlib.ticker import FuncFormatter
 
     colors = _colors(groups)
-    fig = Figure(figsize=(8.4 * len(groups), 4.6), layout="constrained")  # room for the legend beside
+    fig = Figure(
+        figsize=(8.4 * len(groups), 4.6), layout="constrained"
+    )  # room for the legend beside
     axes = np.atleast_1d(fig.subplots(1, len(groups), squeeze=False)[0])
     curves: dict[str, dict[str, Curve]] = {}
     seed_counts = []
@@ -97,14 +118,31 @@ def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band:
             curves.setdefault(env_id, {})[exp_id] = curve
             full = curve.count == len(series)
             partial = ~full & (curve.count > 0)
-            joined = partial | np.r_[partial[1:], False] | np.r_[False, partial[:-1]]  # no gap at the seam
-            ax.plot(curve.grid, np.where(full, curve.mean, np.nan), color=colors[exp_id], lw=1.6,
-                    label=f"{exp_id} (n={len(series)})")
+            joined = (
+                partial | np.r_[partial[1:], False] | np.r_[False, partial[:-1]]
+            )  # no gap at the seam
+            ax.plot(
+                curve.grid,
+                np.where(full, curve.mean, np.nan),
+                color=colors[exp_id],
+                lw=1.6,
+                label=f"{exp_id} (n={len(series)})",
+            )
             if partial.any():
-                ax.plot(curve.grid, np.where(joined, curve.mean, np.nan), color=colors[exp_id], lw=1.2, ls=":")
+                ax.plot(
+                    curve.grid,
+                    np.where(joined, curve.mean, np.nan),
+                    color=colors[exp_id],
+                    lw=1.2,
+                    ls=":",
+                )
             seed_counts.append(len(series))
-            if len(series) >= 2:  # one seed has no spread: draw nothing rather than a zero-width band
-                ax.fill_between(curve.grid, curve.lo, curve.hi, color=colors[exp_id], alpha=0.2, lw=0)
+            if (
+                len(series) >= 2
+            ):  # one seed has no spread: draw nothing rather than a zero-width band
+                ax.fill_between(
+                    curve.grid, curve.lo, curve.hi, color=colors[exp_id], alpha=0.2, lw=0
+                )
         threshold = reward_threshold(env_id)
         title = env_id
         if threshold is not None and threshold_fits(ax, threshold):
@@ -115,13 +153,21 @@ def plot_curves(groups, path: Path, metric: str, x_axis: str, smooth: int, band:
         ax.set_xlabel("environment steps" if x_axis == "steps" else hours_axis(clock))
         if x_axis == "steps":  # 50k, not 50000: six-digit ticks run into each other
             ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
-        ax.set_ylabel("training episode return" if metric == "train" else "evaluation return (deterministic)")
+        ax.set_ylabel(
+            "training episode return" if metric == "train" else "evaluation return (deterministic)"
+        )
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the data
-    what = (f"training return smoothed over the last {smooth} episodes" if metric == "train"
-            else "mean evaluation return" + (f", smoothed over {smooth} evaluations" if smooth > 1 else ""))
+    what = (
+        f"training return smoothed over the last {smooth} episodes"
+        if metric == "train"
+        else "mean evaluation return"
+        + (f", smoothed over {smooth} evaluations" if smooth > 1 else "")
+    )
     # Two short lines: one long line is clipped by a single-panel figure.
-    fig.suptitle(f"{what[0].upper()}{what[1:]}\n{band_caption(band, seed_counts)}", fontsize="medium")
+    fig.suptitle(
+        f"{what[0].upper()}{what[1:]}\n{band_caption(band, seed_counts)}", fontsize="medium"
+    )
     _save(fig, path)
     return curves
 
@@ -135,10 +181,14 @@ def threshold_fits(ax, threshold: float) -> bool:
 
 
 def hours_axis(clock: str) -> str:
-    return "training time (hours)" if not clock else f"training hours {clock}".replace(" (", "\n(", 1)
+    return (
+        "training time (hours)" if not clock else f"training hours {clock}".replace(" (", "\n(", 1)
+    )
 
 
-def plot_hours(groups, path: Path, band: str, clock: str = "") -> dict[str, dict[str, tuple[float, Optional[float]]]]:
+def plot_hours(
+    groups, path: Path, band: str, clock: str = ""
+) -> dict[str, dict[str, tuple[float, Optional[float]]]]:
     """Figure 4: training hours per configuration (mean over seeds, error bars), ratio to SAC on each bar."""
     from matplotlib.figure import Figure
 
@@ -169,8 +219,13 @@ def plot_hours(groups, path: Path, band: str, clock: str = "") -> dict[str, dict
             same_hours += len(hours) >= 2 and not spread
             bars.setdefault(env_id, {})[exp_id] = (mean, ratio)
         pos = np.arange(len(names))
-        ax.bar(pos, means, yerr=np.array(errs).T if errs else None, capsize=4,
-               color=[colors[n] for n in names])
+        ax.bar(
+            pos,
+            means,
+            yerr=np.array(errs).T if errs else None,
+            capsize=4,
+            color=[colors[n] for n in names],
+        )
         for p, m, e, ratio in zip(pos, means, errs, ratios):
             label = hours_label(m) + (f"\n{ratio:.1f}× SAC" if ratio is not None else "")
             ax.text(p, m + np.nan_to_num(e[1]), label, ha="center", va="bottom", fontsize="small")
@@ -180,9 +235,13 @@ def plot_hours(groups, path: Path, band: str, clock: str = "") -> dict[str, dict
         ax.margins(y=0.2)
         ax.grid(axis="y", alpha=0.3)
     bars_drawn = band_caption(band, seed_counts, "error bars")
-    if same_hours and not any(n >= 2 for n in seed_counts):  # the rate clock: one budget, one number
+    if same_hours and not any(
+        n >= 2 for n in seed_counts
+    ):  # the rate clock: one budget, one number
         bars_drawn = "no error bars: the runs of each configuration have the same hours"
-    fig.suptitle(f"Training time per configuration\n{bars_drawn}; ratio to SAC with the same alpha",
-                 fontsize="medium")
+    fig.suptitle(
+        f"Training time per configuration\n{bars_drawn}; ratio to SAC with the same alpha",
+        fontsize="medium",
+    )
     _save(fig, path)
     return bars

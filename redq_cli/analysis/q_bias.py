@@ -49,8 +49,9 @@ class BiasStats:
     note: str = ""
 
 
-def soft_returns_to_go(rewards: np.ndarray, log_probs: Optional[np.ndarray], gamma: float,
-                       alpha: float) -> np.ndarray:
+def soft_returns_to_go(
+    rewards: np.ndarray, log_probs: Optional[np.ndarray], gamma: float, alpha: float
+) -> np.ndarray:
     """G_t = r_t + gamma (G_{t+1} - alpha log pi_{t+1}), G_{T-1} = r_{T-1}; no entropy term if log_probs is None."""
     rewards = np.asarray(rewards, dtype=np.float64)
     out = np.zeros_like(rewards)
@@ -62,7 +63,9 @@ def soft_returns_to_go(rewards: np.ndarray, log_probs: Optional[np.ndarray], gam
     return out
 
 
-def usable_steps(length: int, terminated: bool, gamma: float, tail: float = BIAS_TAIL) -> np.ndarray:
+def usable_steps(
+    length: int, terminated: bool, gamma: float, tail: float = BIAS_TAIL
+) -> np.ndarray:
     """Boolean mask over t = 0..T-1 of the pairs the bias uses (see the module docstring)."""
     t = np.arange(length)
     if terminated:
@@ -70,8 +73,14 @@ def usable_steps(length: int, terminated: bool, gamma: float, tail: float = BIAS
     return gamma ** (length - t).astype(np.float64) <= tail
 
 
-def q_bias(episodes: list[Episode], q_fn: Callable[[np.ndarray, np.ndarray], np.ndarray], gamma: float,
-           alpha: float, entropy_bonus: bool, tail: float = BIAS_TAIL) -> BiasStats:
+def q_bias(
+    episodes: list[Episode],
+    q_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    gamma: float,
+    alpha: float,
+    entropy_bonus: bool,
+    tail: float = BIAS_TAIL,
+) -> BiasStats:
     """Normalised Q bias over the usable (s_t, a_t) of recorded episodes; q_fn(obs[B, d], act[B, a]) -> Q[B]."""
     q_all, g_all = [], []
     for ep in episodes:
@@ -85,8 +94,10 @@ def q_bias(episodes: list[Episode], q_fn: Callable[[np.ndarray, np.ndarray], np.
     stats = BiasStats(0, None, None, None, None, entropy_bonus, alpha, gamma)
     if not g_all:
         h = "never" if gamma >= 1 else f"{math.ceil(math.log(tail) / math.log(gamma))} steps"
-        stats.note = (f"no (state, action) pair qualifies: no episode terminated and a truncated episode's "
-                      f"step must be at least {h} before its cut-off (gamma^(T-t) <= {tail})")
+        stats.note = (
+            f"no (state, action) pair qualifies: no episode terminated and a truncated episode's "
+            f"step must be at least {h} before its cut-off (gamma^(T-t) <= {tail})"
+        )
         return stats
     q, g = np.concatenate(q_all), np.concatenate(g_all)
     stats.pairs, stats.mean_q, stats.mean_return_to_go = len(g), float(q.mean()), float(g.mean())
@@ -94,18 +105,24 @@ def q_bias(episodes: list[Episode], q_fn: Callable[[np.ndarray, np.ndarray], np.
         stats.note = "the mean return-to-go is 0: the normalised bias is undefined"
         return stats
     normalised = (q - g) / abs(g.mean())
-    stats.mean_normalised_bias, stats.std_normalised_bias = float(normalised.mean()), float(normalised.std())
+    stats.mean_normalised_bias, stats.std_normalised_bias = (
+        float(normalised.mean()),
+        float(normalised.std()),
+    )
     return stats
 
 
-def ensemble_q(critics: CriticEnsemble, device: torch.device) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+def ensemble_q(
+    critics: CriticEnsemble, device: torch.device
+) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """Mean over the N critics of Q_i(s, a), evaluated in batches."""
+
     def q_fn(obs: np.ndarray, act: np.ndarray) -> np.ndarray:
         values = []
         with torch.no_grad():
             for start in range(0, len(obs), 4096):
-                o = torch.as_tensor(obs[start:start + 4096], dtype=torch.float32, device=device)
-                a = torch.as_tensor(act[start:start + 4096], dtype=torch.float32, device=device)
+                o = torch.as_tensor(obs[start : start + 4096], dtype=torch.float32, device=device)
+                a = torch.as_tensor(act[start : start + 4096], dtype=torch.float32, device=device)
                 values.append(critics(o, a).mean(dim=0).cpu().numpy())
         return np.concatenate(values) if values else np.zeros(0)
 

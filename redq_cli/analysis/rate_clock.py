@@ -56,15 +56,23 @@ class RateClock:
             settings = need_dict(data.get("settings"), "settings")
             machine = need_dict(data.get("machine"), "machine")
             per_step = need_dict(data.get("seconds_per_step"), "seconds_per_step")
-            keys = need_dict(data.get("rate_keys"), "rate_keys (written by bench/study_rates.py since 0.3)")
+            keys = need_dict(
+                data.get("rate_keys"), "rate_keys (written by bench/study_rates.py since 0.3)"
+            )
             seconds, names = {}, {}
             for exp_id, key in keys.items():
                 seconds[need_str(key, f"rate_keys.{exp_id}")] = need_float(
-                    per_step.get(exp_id), f"seconds_per_step.{exp_id}", minimum=1e-9)
+                    per_step.get(exp_id), f"seconds_per_step.{exp_id}", minimum=1e-9
+                )
                 names[key] = exp_id
-            return cls(source, need_str(settings.get("cpu"), "settings.cpu"),
-                       need_int(settings.get("threads"), "settings.threads", minimum=1),
-                       need_str(machine.get("measured_at"), "machine.measured_at"), seconds, names)
+            return cls(
+                source,
+                need_str(settings.get("cpu"), "settings.cpu"),
+                need_int(settings.get("threads"), "settings.threads", minimum=1),
+                need_str(machine.get("measured_at"), "machine.measured_at"),
+                seconds,
+                names,
+            )
         except ValueError as exc:
             raise ConfigError(f"--rates {where or source}: {exc}") from None
 
@@ -76,8 +84,10 @@ class RateClock:
         """The seconds per env step of `cfg`'s configuration; `what` names the run in the error."""
         key = rate_key(cfg, self.threads)
         if key not in self.seconds_per_step:
-            raise ConfigError(f"--rates {self.source} has no rate for {what}; it has "
-                              f"{', '.join(sorted(self.names.values()))}")
+            raise ConfigError(
+                f"--rates {self.source} has no rate for {what}; it has "
+                f"{', '.join(sorted(self.names.values()))}"
+            )
         return self.seconds_per_step[key]
 
     def seconds_of(self, run: RunRecord) -> float:
@@ -87,7 +97,11 @@ class RateClock:
     def hours_at(self, run: RunRecord, steps) -> np.ndarray:
         """Predicted training hours when the run had done `steps` env steps."""
         warm_up = int(run.config.get("start_steps") or 0)
-        return np.maximum(np.asarray(steps, dtype=np.float64) - warm_up, 0.0) * self.seconds_of(run) / 3600.0
+        return (
+            np.maximum(np.asarray(steps, dtype=np.float64) - warm_up, 0.0)
+            * self.seconds_of(run)
+            / 3600.0
+        )
 
     def retime(self, run: RunRecord) -> RunRecord:
         """The run with its CSVs' time_s and its figure hours on this clock (train_hours stays measured)."""
@@ -111,17 +125,28 @@ def hours_check(runs: list[RunRecord], clock: RateClock) -> list[dict[str, Any]]
         error: Optional[float] = None
         if same_cpu and measured and predicted is not None:
             error = predicted / measured - 1.0
-        rows.append({"run": run.name, "cpus": cpus, "measured_hours": measured, "predicted_hours": predicted,
-                     "error": error})
+        rows.append(
+            {
+                "run": run.name,
+                "cpus": cpus,
+                "measured_hours": measured,
+                "predicted_hours": predicted,
+                "error": error,
+            }
+        )
     return rows
 
 
 def hours_check_markdown(rows: list[dict[str, Any]], clock: RateClock) -> str:
-    lines = [f"| run | trained on | train hours (measured) | hours {clock.label} | error |",
-             "| --- | --- | ---: | ---: | ---: |"]
+    lines = [
+        f"| run | trained on | train hours (measured) | hours {clock.label} | error |",
+        "| --- | --- | ---: | ---: | ---: |",
+    ]
     for r in rows:
         measured = "-" if r["measured_hours"] is None else f"{r['measured_hours']:.2f}"
         error = f"{r['error']:+.0%}" if r["error"] is not None else "other CPU"
-        lines.append(f"| {r['run']} | {', '.join(r['cpus']) or '?'} | {measured} | {r['predicted_hours']:.2f} | "
-                     f"{error} |")
+        lines.append(
+            f"| {r['run']} | {', '.join(r['cpus']) or '?'} | {measured} | {r['predicted_hours']:.2f} | "
+            f"{error} |"
+        )
     return "\n".join(lines)

@@ -43,6 +43,7 @@ class Estimate:
 
 # ---------------------------------------------------------------------------- statistics of arrays
 
+
 def iqm(values, axis: int = -1):
     """Interquartile mean: trim_mean cutting 25% at each end (floor(n/4) runs each side)."""
     return scipy_stats.trim_mean(np.asarray(values, dtype=np.float64), IQM_CUT, axis=axis)
@@ -61,8 +62,9 @@ def normalise(values, random_return: float, threshold: float) -> np.ndarray:
     return (np.asarray(values, dtype=np.float64) - random_return) / (threshold - random_return)
 
 
-def percentile_bootstrap(samples: Sequence[np.ndarray], statistic: Callable[..., np.ndarray]
-                         ) -> tuple[np.ndarray, np.ndarray]:
+def percentile_bootstrap(
+    samples: Sequence[np.ndarray], statistic: Callable[..., np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
     """The LEVEL percentile-bootstrap interval (low, high) of statistic(*samples): the one bootstrap here.
 
     Each sample's last axis holds the runs and is resampled on its own; leading axes are batches
@@ -70,13 +72,21 @@ def percentile_bootstrap(samples: Sequence[np.ndarray], statistic: Callable[...,
     from BOOTSTRAP_SEED.
     """
     result = scipy_stats.bootstrap(
-        tuple(samples), statistic, n_resamples=BOOTSTRAP_SAMPLES, vectorized=True, axis=-1,
-        method="percentile", confidence_level=LEVEL, rng=np.random.default_rng(BOOTSTRAP_SEED))
+        tuple(samples),
+        statistic,
+        n_resamples=BOOTSTRAP_SAMPLES,
+        vectorized=True,
+        axis=-1,
+        method="percentile",
+        confidence_level=LEVEL,
+        rng=np.random.default_rng(BOOTSTRAP_SEED),
+    )
     return result.confidence_interval.low, result.confidence_interval.high
 
 
-def stratified_interval(samples: Sequence[np.ndarray], statistic: Callable[..., np.ndarray]
-                        ) -> Optional[tuple[float, float]]:
+def stratified_interval(
+    samples: Sequence[np.ndarray], statistic: Callable[..., np.ndarray]
+) -> Optional[tuple[float, float]]:
     """95% percentile-bootstrap interval of statistic(*samples), each sample resampled on its own.
 
     `statistic` takes the samples as arrays whose last axis holds the runs
@@ -133,10 +143,13 @@ def improvement_estimate(strata: Sequence[tuple[np.ndarray, np.ndarray]]) -> Est
         raise ValueError("no env with runs of both configurations")
     flat = [a for pair in pairs for a in pair]
     interval = stratified_interval(flat, _mean_improvement)
-    return Estimate(float(_mean_improvement(*flat)), *(interval or (None, None)), sum(len(x) for x, _ in pairs))
+    return Estimate(
+        float(_mean_improvement(*flat)), *(interval or (None, None)), sum(len(x) for x, _ in pairs)
+    )
 
 
 # ---------------------------------------------------------------------------- reaching a threshold
+
 
 @dataclass(frozen=True)
 class Reach:
@@ -158,5 +171,10 @@ def summarise_reach(values: Sequence[Optional[float]]) -> Reach:
     reached = [float(v) for v in values if v is not None]
     censored = np.array([np.inf if v is None else float(v) for v in values])
     median = float(np.median(censored)) if len(censored) else np.inf
-    return Reach(len(values), len(reached), median if np.isfinite(median) else None,
-                 min(reached) if reached else None, max(reached) if reached else None)
+    return Reach(
+        len(values),
+        len(reached),
+        median if np.isfinite(median) else None,
+        min(reached) if reached else None,
+        max(reached) if reached else None,
+    )

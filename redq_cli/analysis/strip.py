@@ -23,12 +23,15 @@ STRIP_BACKGROUND = (225, 225, 225)  # light grey, so white-background frames kee
 CAPTION_COLOUR = (0, 0, 0)
 
 
-def strip_caption(env_id: str, episode_number: int, experiment_id: str, length: int, fps: float) -> str:
+def strip_caption(
+    env_id: str, episode_number: int, experiment_id: str, length: int, fps: float
+) -> str:
     """`LunarLander-v3 EP880 REDQ_alpha0.05_N5_G5_M2 (0:00:03)`: duration = episode length / env fps."""
     return f"{env_id} EP{episode_number} {experiment_id} ({hms(length / fps)})"
 
 
 # ---------------------------------------------------------------------------- PNG strip
+
 
 def strip_indices(n_frames: int, k: int) -> list[int]:
     """k frame indices evenly spaced over 0..n_frames-1, first and last included (fewer if n_frames < k)."""
@@ -61,8 +64,13 @@ def draw_caption(image, text: str, band: int, font_size: int) -> None:
     while font_size > 6 and font.getlength(text) > room:
         font_size -= 1
         font = _caption_font(font_size)
-    ImageDraw.Draw(image).text((STRIP_PAD + 2, band // 2 + STRIP_PAD // 2), text, fill=CAPTION_COLOUR, font=font,
-                               anchor="lm")
+    ImageDraw.Draw(image).text(
+        (STRIP_PAD + 2, band // 2 + STRIP_PAD // 2),
+        text,
+        fill=CAPTION_COLOUR,
+        font=font,
+        anchor="lm",
+    )
 
 
 @functools.lru_cache(maxsize=32)
@@ -76,8 +84,13 @@ def frame_label(step: int, fps: float) -> str:
     return f"t {step}  {step / fps:.1f} s"
 
 
-def frame_strip(frames: Sequence[np.ndarray], caption: str, cols: int = 0, scale: float = 0.5,
-                labels: Sequence[str] = ()):
+def frame_strip(
+    frames: Sequence[np.ndarray],
+    caption: str,
+    cols: int = 0,
+    scale: float = 0.5,
+    labels: Sequence[str] = (),
+):
     """A PIL image: a caption band on top, then the frames (scaled) in a grid of `cols` columns (0: one row),
     each with its label (if given) in its top-left corner, so a reader sees when in the episode it was.
 
@@ -94,7 +107,9 @@ def frame_strip(frames: Sequence[np.ndarray], caption: str, cols: int = 0, scale
     band = caption_height(width, h)
     image = Image.new("RGB", (width, band + rows * h + (rows + 1) * STRIP_PAD), STRIP_BACKGROUND)
     for i, frame in enumerate(frames):
-        thumb = Image.fromarray(np.asarray(frame, dtype=np.uint8)).resize((w, h), Image.Resampling.LANCZOS)
+        thumb = Image.fromarray(np.asarray(frame, dtype=np.uint8)).resize(
+            (w, h), Image.Resampling.LANCZOS
+        )
         r, c = divmod(i, cols)
         x, y = STRIP_PAD + c * (w + STRIP_PAD), band + STRIP_PAD + r * (h + STRIP_PAD)
         image.paste(thumb, (x, y))

@@ -17,7 +17,9 @@ from redq_cli.algo.envs import make_env_with_render_mode
 from redq_cli.analysis.policy import check_counts, choose_run, episode_seeds, load_policy, play
 
 
-def display_available(environ: Optional[Mapping[str, str]] = None, platform: str = sys.platform) -> bool:
+def display_available(
+    environ: Optional[Mapping[str, str]] = None, platform: str = sys.platform
+) -> bool:
     """True when a window can open: X11 or Wayland is named; on macOS and Windows, or when the user chose
     an SDL video driver (SDL_VIDEODRIVER=dummy gives an invisible window, for tests), when pygame starts one.
     Elsewhere SDL's own fallback is an invisible off-screen driver, which is no display."""
@@ -63,35 +65,56 @@ def named_display_opens() -> bool:
     return driver is not None and driver not in ("offscreen", "dummy")
 
 
-def watch_run(run_dir: Path, checkpoint: str = "latest", episodes: int = 1, seed: Optional[int] = None,
-              stochastic: bool = False, max_steps: Optional[int] = None,
-              note: Callable[[str], None] = print) -> list[float]:
+def watch_run(
+    run_dir: Path,
+    checkpoint: str = "latest",
+    episodes: int = 1,
+    seed: Optional[int] = None,
+    stochastic: bool = False,
+    max_steps: Optional[int] = None,
+    note: Callable[[str], None] = print,
+) -> list[float]:
     """Play `episodes` episodes in a window; returns their returns."""
     check_counts(episodes, max_steps)
     if not display_available():
         raise ConfigError(no_display_message(run_dir))
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     import pygame
+
     if not named_display_opens():
         raise ConfigError(no_display_message(run_dir))
     policy = load_policy(run_dir, checkpoint)
-    env = make_env_with_render_mode(policy.config.env_id, policy.config.env_kwargs, "human", "draw in a window",
-                                    max_steps)
-    note(f"watching {policy.config.experiment_id} on {policy.config.env_id}, checkpoint step {policy.step} "
-         f"(close with Ctrl-C)")
+    env = make_env_with_render_mode(
+        policy.config.env_id, policy.config.env_kwargs, "human", "draw in a window", max_steps
+    )
+    note(
+        f"watching {policy.config.experiment_id} on {policy.config.env_id}, checkpoint step {policy.step} "
+        f"(close with Ctrl-C)"
+    )
     returns = []
     try:
         for index, episode_seed in enumerate(episode_seeds(policy, seed, episodes)):
             episode = play(env, policy, episode_seed, stochastic)
             returns.append(episode.ret)
-            note(f"episode {index} (seed {episode_seed}): return {episode.ret:.2f}, length {episode.length}")
+            note(
+                f"episode {index} (seed {episode_seed}): return {episode.ret:.2f}, length {episode.length}"
+            )
     except pygame.error as exc:  # e.g. DISPLAY names a server that is not there
-        raise ConfigError(f"cannot draw in a window ({exc}); write an mp4 instead: redq render {run_dir}") from None
+        raise ConfigError(
+            f"cannot draw in a window ({exc}); write an mp4 instead: redq render {run_dir}"
+        ) from None
     finally:
         env.close()
     return returns
 
 
-def watch_command(run: Optional[Path], runs_dir: Path, checkpoint: str, episodes: int, seed: Optional[int],
-                  stochastic: bool, max_steps: Optional[int]) -> list[float]:
+def watch_command(
+    run: Optional[Path],
+    runs_dir: Path,
+    checkpoint: str,
+    episodes: int,
+    seed: Optional[int],
+    stochastic: bool,
+    max_steps: Optional[int],
+) -> list[float]:
     return watch_run(choose_run(run, runs_dir), checkpoint, episodes, seed, stochastic, max_steps)

@@ -12,14 +12,16 @@ from __future__ import annotations
 
 import sys
 
-from redq_cli.cli.app import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, app, main
 # Each registers its commands; `redq --help` lists them in this order.
-from redq_cli.cli import train  # noqa: F401,E402  train, resume
-from redq_cli.cli import policy  # noqa: F401,E402  eval, render, watch
-from redq_cli.cli import sweep  # noqa: F401,E402
-from redq_cli.cli import runs  # noqa: F401,E402  plot, ls
-from redq_cli.cli import bench  # noqa: F401,E402
-from redq_cli.cli import records  # noqa: F401,E402  records save, records restore
+from redq_cli.cli import (
+    bench,  # noqa: F401,E402
+    policy,  # noqa: F401,E402  eval, render, watch
+    records,  # noqa: F401,E402  records save, records restore
+    runs,  # noqa: F401,E402  plot, ls
+    sweep,  # noqa: F401,E402
+    train,  # noqa: F401,E402  train, resume
+)
+from redq_cli.cli.app import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, app, main
 
 __all__ = ["EXIT_FAILURE", "EXIT_INTERRUPTED", "EXIT_USAGE", "app", "main"]
 

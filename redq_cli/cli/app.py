@@ -20,15 +20,19 @@ try:  # typer >= 0.20 vendors click (its Exit and Abort live in typer.exceptions
 except ImportError:  # older typer depends on click
     from click import exceptions as click_exceptions
 
+from redq_cli import __version__
 from redq_cli.cli.help_style import style_every_command
 from redq_cli.cli.output_encoding import make_output_safe
 from redq_cli.errors import ConfigError, NotFinite, OutputWriteError, RunError, first_line
 from redq_cli.number_limits import numbers_checked
-from redq_cli import __version__
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
-                  pretty_exceptions_enable=False,
-                  help="Train, resume, evaluate and render REDQ / SAC / DroQ / CrossQ agents on Gymnasium Box2D tasks.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    rich_markup_mode=None,
+    pretty_exceptions_enable=False,
+    help="Train, resume, evaluate and render REDQ / SAC / DroQ / CrossQ agents on Gymnasium Box2D tasks.",
+)
 
 EXIT_USAGE, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 1, 130
 STATE = {"debug": False}
@@ -38,7 +42,10 @@ T = TypeVar("T")
 def _print_version(value: bool) -> None:
     """--version: the installed package's version, read from its metadata (no torch import)."""
     if value:
-        from importlib.metadata import PackageNotFoundError, version  # costs import time (docs/performance.md): only --version reads it
+        from importlib.metadata import (  # costs import time (docs/performance.md): only --version reads it
+            PackageNotFoundError,
+            version,
+        )
 
         try:
             typer.echo(f"redq-cli {version('redq-cli')}")
@@ -48,9 +55,18 @@ def _print_version(value: bool) -> None:
 
 
 @app.callback()
-def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for run-time failures. [default: off]"),
-          version: bool = typer.Option(False, "--version", is_eager=True, callback=_print_version,
-                                       help="Print the package version and exit. [default: off]")):
+def _root(
+    debug: bool = typer.Option(
+        False, "--debug", help="Show tracebacks for run-time failures. [default: off]"
+    ),
+    version: bool = typer.Option(
+        False,
+        "--version",
+        is_eager=True,
+        callback=_print_version,
+        help="Print the package version and exit. [default: off]",
+    ),
+):
     STATE["debug"] = debug
 
 
@@ -72,8 +88,10 @@ def guard(fn: Callable[[], T]) -> T:
     except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
         if STATE["debug"]:
             raise
-        typer.echo(f"error: {type(exc).__name__}: {first_line(exc)} (rerun with --debug for the traceback)",
-                   err=True)
+        typer.echo(
+            f"error: {type(exc).__name__}: {first_line(exc)} (rerun with --debug for the traceback)",
+            err=True,
+        )
         raise typer.Exit(EXIT_FAILURE)
 
 
@@ -122,6 +140,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     except Exception as exc:  # noqa: BLE001 - nothing escapes as a traceback without --debug
         if STATE["debug"]:
             raise
-        typer.echo(f"error: {type(exc).__name__}: {first_line(exc)} (rerun with --debug for the traceback)",
-                   err=True)
+        typer.echo(
+            f"error: {type(exc).__name__}: {first_line(exc)} (rerun with --debug for the traceback)",
+            err=True,
+        )
         return EXIT_FAILURE

@@ -46,7 +46,9 @@ def style_every_command(app: typer.Typer) -> None:
             info.cls = StyledCommand
         elif not issubclass(info.cls, StyledCommand):
             name = info.name or info.callback.__name__
-            raise TypeError(f"command {name}: its class {info.cls.__name__} must derive from "
-                            "StyledCommand (cli/help_style.py)")
+            raise TypeError(
+                f"command {name}: its class {info.cls.__name__} must derive from "
+                "StyledCommand (cli/help_style.py)"
+            )
     for group in app.registered_groups:
         style_every_command(group.typer_instance)

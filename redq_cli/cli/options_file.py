@@ -34,17 +34,24 @@ else:  # Python 3.10: the same parser as a package
 MAX_OPTIONS_BYTES = 2**20
 PIPE_WAIT_S = 10.0  # a process substitution's writer has long finished by then
 # The declared type of each RunConfig field an option sets (Optional[X] as X), and the session's switches.
-FIELD_TYPES = {name: next((a for a in typing.get_args(hint) if a is not type(None)), hint)
-               for name, hint in typing.get_type_hints(RunConfig).items()}
+FIELD_TYPES = {
+    name: next((a for a in typing.get_args(hint) if a is not type(None)), hint)
+    for name, hint in typing.get_type_hints(RunConfig).items()
+}
 SWITCHES = ("quiet", "tensorboard", "track")
 # Options that make no sense inside the file they would name.
 NOT_IN_FILES = ("config", "print_config")
 # RunConfig fields `--print-config` writes, each under its long flag name: every field with a flag except
 # ENV (written first) and --env-kwarg (written as typed: the alias's own kwargs are implied by ENV).
-PRINTED_FIELDS = tuple(name for name, spec in OPTION_SPECS.items()
-                       if spec.flags and not spec.multiple and hasattr(RunConfig, name))
+PRINTED_FIELDS = tuple(
+    name
+    for name, spec in OPTION_SPECS.items()
+    if spec.flags and not spec.multiple and hasattr(RunConfig, name)
+)
 # Keys whose flag takes one text its parser splits (hidden = [256, 256] is the flag's 256,256).
-JOINED_KEYS = tuple(spec.long_flag[2:] for spec in OPTION_SPECS.values() if spec.takes_text and not spec.multiple)
+JOINED_KEYS = tuple(
+    spec.long_flag[2:] for spec in OPTION_SPECS.values() if spec.takes_text and not spec.multiple
+)
 
 
 def long_flag_names(command) -> dict[str, str]:
@@ -70,7 +77,10 @@ def read_options(path: Path, command) -> dict[str, Any]:
         raise ConfigError(f"cannot read config file {path}: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path} is not valid TOML: {exc}") from None
-    except (RecursionError, ValueError) as exc:  # nested too deep; an integer of more than 4300 digits
+    except (
+        RecursionError,
+        ValueError,
+    ) as exc:  # nested too deep; an integer of more than 4300 digits
         raise ConfigError(f"{path} is not a usable TOML file ({first_line(exc, 120)})") from None
     keys = long_flag_names(command)
     options: dict[str, Any] = {}
@@ -78,8 +88,10 @@ def read_options(path: Path, command) -> dict[str, Any]:
         if key not in keys:
             near = difflib.get_close_matches(key, list(keys), n=1)
             hint = f" (did you mean {near[0]!r}?)" if near else ""
-            raise ConfigError(f"{path}: unknown key {key!r}{hint}; keys are the long option names of "
-                              f"`redq {command.name}`, e.g. n-critics, start-steps")
+            raise ConfigError(
+                f"{path}: unknown key {key!r}{hint}; keys are the long option names of "
+                f"`redq {command.name}`, e.g. n-critics, start-steps"
+            )
         options[keys[key]] = _flag_value(path, key, _checked_type(path, key, keys[key], value))
     return options
 
@@ -90,8 +102,11 @@ def _checked_type(path: Path, key: str, name: str, value: Any) -> Any:
     take them as 1 and 300. Text and lists (a sweep's axis, n-critics = [2, 3]) go to the option's own
     parser, as typed on the command line."""
     hint = FIELD_TYPES.get(name, bool if name in SWITCHES else None)
-    if isinstance(value, (str, list)) or hint not in (int, float, bool) or (name in FIELD_TYPES
-                                                                   and OPTION_SPECS[name].takes_text):
+    if (
+        isinstance(value, (str, list))
+        or hint not in (int, float, bool)
+        or (name in FIELD_TYPES and OPTION_SPECS[name].takes_text)
+    ):
         return value
     return need_type(value, hint, f"{path}: {key!r} (--{key})", ConfigError)
 
@@ -108,7 +123,9 @@ def read_small_file(path: Path) -> bytes:
     with fh:
         data = fh.read(MAX_OPTIONS_BYTES + 1)
     if len(data) > MAX_OPTIONS_BYTES:
-        raise ConfigError(f"config file {path} is larger than {MAX_OPTIONS_BYTES} bytes; an options file is a few lines")
+        raise ConfigError(
+            f"config file {path} is larger than {MAX_OPTIONS_BYTES} bytes; an options file is a few lines"
+        )
     return data
 
 
@@ -132,8 +149,9 @@ def read_pipe(path: Path, wait_s: float = PIPE_WAIT_S) -> bytes:
             except BlockingIOError:  # a writer that has not written yet
                 left = deadline - time.monotonic()
                 if left <= 0 or not select.select([fd], [], [], left)[0]:
-                    raise ConfigError(f"config file {path} is a pipe that did not end within "
-                                      f"{wait_s:g} s")
+                    raise ConfigError(
+                        f"config file {path} is a pipe that did not end within {wait_s:g} s"
+                    )
                 continue
             if not chunk:
                 break
@@ -142,11 +160,14 @@ def read_pipe(path: Path, wait_s: float = PIPE_WAIT_S) -> bytes:
     finally:
         os.close(fd)
     if size > MAX_OPTIONS_BYTES:
-        raise ConfigError(f"config file {path} is larger than {MAX_OPTIONS_BYTES} bytes; "
-                          "an options file is a few lines")
+        raise ConfigError(
+            f"config file {path} is larger than {MAX_OPTIONS_BYTES} bytes; "
+            "an options file is a few lines"
+        )
     if not size:
-        raise ConfigError(f"config file {path} is a pipe that gave nothing "
-                          "(a FIFO no program writes to?)")
+        raise ConfigError(
+            f"config file {path} is a pipe that gave nothing (a FIFO no program writes to?)"
+        )
     return b"".join(chunks)
 
 
@@ -173,5 +194,7 @@ def dump_train_options(cfg: RunConfig, env_kwarg: list[str]) -> str:
             value = list(value)
         options[name.replace("_", "-")] = value
     options["env-kwarg"] = list(env_kwarg)  # as typed: the alias's own kwargs are implied by `env`
-    header = "# redq train options under their long flag names; use with: redq train --config FILE\n"
+    header = (
+        "# redq train options under their long flag names; use with: redq train --config FILE\n"
+    )
     return header + tomli_w.dumps(options)

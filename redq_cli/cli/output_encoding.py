@@ -23,10 +23,35 @@ ASCII_CODEC = "redq_ascii"
 # The characters the tool prints, as ASCII readers write them; others fall back to their
 # decomposition (NFKD: "é" -> "e", "µ" -> "u"), else "?".
 ASCII_SPELLINGS = {
-    "±": "+/-", "…": "...", "×": "x", "−": "-", "–": "-", "—": "--", "≥": ">=", "≤": "<=",
-    "→": "->", "←": "<-", "α": "alpha", "β": "beta", "γ": "gamma", "τ": "tau", "σ": "sigma",
-    "·": ".", "•": "*", "°": " deg", "‘": "'", "’": "'", "“": '"', "”": '"', "━": "-", "─": "-",
-    "│": "|", "╸": "-", "╺": "-", "✓": "ok", "✗": "x",
+    "±": "+/-",
+    "…": "...",
+    "×": "x",
+    "−": "-",
+    "–": "-",
+    "—": "--",
+    "≥": ">=",
+    "≤": "<=",
+    "→": "->",
+    "←": "<-",
+    "α": "alpha",
+    "β": "beta",
+    "γ": "gamma",
+    "τ": "tau",
+    "σ": "sigma",
+    "·": ".",
+    "•": "*",
+    "°": " deg",
+    "‘": "'",
+    "’": "'",
+    "“": '"',
+    "”": '"',
+    "━": "-",
+    "─": "-",
+    "│": "|",
+    "╸": "-",
+    "╺": "-",
+    "✓": "ok",
+    "✗": "x",
 }
 
 
@@ -39,7 +64,7 @@ def ascii_spelling(char: str) -> str:
 def _spell_in_ascii(error: UnicodeError) -> tuple[str, int]:
     if not isinstance(error, UnicodeEncodeError):
         raise error
-    return "".join(map(ascii_spelling, error.object[error.start:error.end])), error.end
+    return "".join(map(ascii_spelling, error.object[error.start : error.end])), error.end
 
 
 class _AsciiEncoder(codecs.IncrementalEncoder):
@@ -52,10 +77,12 @@ def _find_ascii_codec(name: str):
         return None
     ascii_codec = codecs.lookup("ascii")
     return codecs.CodecInfo(
-        name=ASCII_CODEC, encode=lambda text, errors="strict": (text.encode("ascii", ERROR_HANDLER),
-                                                                  len(text)),
-        decode=ascii_codec.decode, incrementalencoder=_AsciiEncoder,
-        incrementaldecoder=ascii_codec.incrementaldecoder)
+        name=ASCII_CODEC,
+        encode=lambda text, errors="strict": (text.encode("ascii", ERROR_HANDLER), len(text)),
+        decode=ascii_codec.decode,
+        incrementalencoder=_AsciiEncoder,
+        incrementaldecoder=ascii_codec.incrementaldecoder,
+    )
 
 
 def _register() -> None:

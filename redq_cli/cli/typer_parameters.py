@@ -24,7 +24,15 @@ from redq_cli.cli.help_style import StyledCommand
 RUNCONFIG_FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
 HINTS = typing.get_type_hints(RunConfig)
 # The order of the help groups in `--help`; options without a group come last, under "Options".
-PANELS = ("Environment", "Algorithm", "Networks", "Training", "Evaluation and checkpoints", "Execution", "Output")
+PANELS = (
+    "Environment",
+    "Algorithm",
+    "Networks",
+    "Training",
+    "Evaluation and checkpoints",
+    "Execution",
+    "Output",
+)
 
 
 def shown(value: Any) -> str:
@@ -57,7 +65,9 @@ def _flag_type(name: str, spec: OptionSpec) -> Any:
 
 
 def _parameter(name: str, annotation: Any, info: Any) -> inspect.Parameter:
-    return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=info, annotation=annotation)
+    return inspect.Parameter(
+        name, inspect.Parameter.KEYWORD_ONLY, default=info, annotation=annotation
+    )
 
 
 def _spec(name: str) -> OptionSpec:
@@ -78,8 +88,12 @@ def train_parameter(name: str, default: Any = dataclasses.MISSING) -> inspect.Pa
     kind = _flag_type(name, spec)
     annotation = Optional[kind] if default is None else kind
     if spec.positional:
-        return _parameter(name, annotation, typer.Argument(default, help=text, rich_help_panel=spec.panel))
-    return _parameter(name, annotation, typer.Option(default, *spec.flags, help=text, rich_help_panel=spec.panel))
+        return _parameter(
+            name, annotation, typer.Argument(default, help=text, rich_help_panel=spec.panel)
+        )
+    return _parameter(
+        name, annotation, typer.Option(default, *spec.flags, help=text, rich_help_panel=spec.panel)
+    )
 
 
 def _in_help_order(names: list[str]) -> list[str]:
@@ -99,8 +113,18 @@ def resume_parameters() -> list[inspect.Parameter]:
     for name, f in RUNCONFIG_FIELDS.items():
         spec = spec_of(f)
         if spec.resume is AtResume.SAFE and spec.flags:
-            out.append(_parameter(name, Optional[_flag_type(name, spec)], typer.Option(
-                None, *spec.flags, help=with_default(spec.help, "as saved"), rich_help_panel=spec.panel)))
+            out.append(
+                _parameter(
+                    name,
+                    Optional[_flag_type(name, spec)],
+                    typer.Option(
+                        None,
+                        *spec.flags,
+                        help=with_default(spec.help, "as saved"),
+                        rich_help_panel=spec.panel,
+                    ),
+                )
+            )
     return out
 
 
@@ -124,8 +148,18 @@ def sweep_axis_parameters() -> list[inspect.Parameter]:
         if spec.sweep is InSweep.AXIS:
             flags = (spec.axis_flag,) if spec.axis_flag else spec.flags
             default = spec.default_text or shown(_field_default(name))
-            out.append(_parameter(axis_option_name(name), Optional[str], typer.Option(
-                None, *flags, help=with_default(spec.axis_help, default), rich_help_panel="Grid")))
+            out.append(
+                _parameter(
+                    axis_option_name(name),
+                    Optional[str],
+                    typer.Option(
+                        None,
+                        *flags,
+                        help=with_default(spec.axis_help, default),
+                        rich_help_panel="Grid",
+                    ),
+                )
+            )
     return out
 
 
@@ -136,13 +170,17 @@ def passthrough_names() -> tuple[str, ...]:
 
 def with_options(parameters: list[inspect.Parameter]) -> Callable:
     """Give a command function these keyword parameters (received by its **settings) after its own."""
+
     def decorate(fn: Callable) -> Callable:
         signature = inspect.signature(fn)
-        own = [p for p in signature.parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD]
+        own = [
+            p for p in signature.parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD
+        ]
         positional = [p for p in own if p.kind is not inspect.Parameter.KEYWORD_ONLY]
         keyword = [p for p in own if p.kind is inspect.Parameter.KEYWORD_ONLY]
         fn.__signature__ = signature.replace(parameters=[*positional, *parameters, *keyword])
         return fn
+
     return decorate
 
 
@@ -158,7 +196,9 @@ class PanelledCommand(StyledCommand):
             if param.param_type_name == "argument":
                 args.append(record)
             else:
-                groups.setdefault(getattr(param, "rich_help_panel", None) or "Options", []).append(record)
+                groups.setdefault(getattr(param, "rich_help_panel", None) or "Options", []).append(
+                    record
+                )
         if args:
             with formatter.section("Arguments"):
                 formatter.write_dl(args)

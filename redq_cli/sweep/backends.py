@@ -22,15 +22,15 @@ from pathlib import Path
 from typing import Any, Optional
 
 from redq_cli.algo.config import ConfigError, RunConfig
-from redq_cli.train.events import MultiEvents, TrainEvents
-from redq_cli.train.progress import StatusLine
 from redq_cli.errors import RunError
 from redq_cli.runs.paths import RunPaths, open_inside
 from redq_cli.sweep.parent_lifeline import die_with_parent, orphaned, stop_if_orphaned
+from redq_cli.train.events import MultiEvents, TrainEvents
+from redq_cli.train.progress import StatusLine
 from redq_cli.train.tracking import TensorBoardEvents
 
-
 # ---------------------------------------------------------------------------- one run, in a worker
+
 
 class QueueEvents(TrainEvents):
     """Sends a worker's progress to the sweep's overview, at most once a second."""
@@ -66,17 +66,24 @@ class QueueEvents(TrainEvents):
 
 def execute_job(job: dict[str, Any], queue=None) -> dict[str, Any]:
     """Train or resume one run; never raises: a failure comes back as a result with its error."""
-    from redq_cli.train.session import resume_run, start_run  # torch: in the worker, not while a sweep is planned
+    from redq_cli.train.session import (  # torch: in the worker, not while a sweep is planned
+        resume_run,
+        start_run,
+    )
 
     sweep_dir, name = Path(job["sweep_dir"]), job["name"]
     result: dict[str, Any] = {"name": name, "status": "failed", "error": None}
     try:  # logs/ and the log file inside the sweep folder only, never through a link or into a FIFO
         RunPaths(sweep_dir).folder("logs")
-        log = io.TextIOWrapper(open_inside(sweep_dir, f"logs/{name}.log", "ab"), encoding="utf-8", line_buffering=True)
+        log = io.TextIOWrapper(
+            open_inside(sweep_dir, f"logs/{name}.log", "ab"), encoding="utf-8", line_buffering=True
+        )
     except (RunError, OSError) as exc:
         return _reported({**result, "error": f"cannot write its log: {exc}"}, queue)
     with log, redirect_stdout(log), redirect_stderr(log):
-        print(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} {job['action']} {name} (pid {os.getpid()})")
+        print(
+            f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} {job['action']} {name} (pid {os.getpid()})"
+        )
         try:
             listeners = [QueueEvents(queue, name) if queue is not None else None]
             if job.get("tensorboard"):
@@ -84,13 +91,22 @@ def execute_job(job: dict[str, Any], queue=None) -> dict[str, Any]:
             events = MultiEvents(*listeners)
             cfg = RunConfig.from_json(job["config"])
             if job["action"] == "resume":
-                res = resume_run(sweep_dir / name, {"steps": cfg.steps, "threads": job["threads"]}, quiet=True,
-                                 extra_events=events)
+                res = resume_run(
+                    sweep_dir / name,
+                    {"steps": cfg.steps, "threads": job["threads"]},
+                    quiet=True,
+                    extra_events=events,
+                )
             else:
                 cfg.threads = job["threads"]
                 res = start_run(cfg, sweep_dir, name, quiet=True, extra_events=events)
-            result.update(status="interrupted" if res.interrupted else "finished", step=res.step,
-                          last100=res.last100, best_eval=res.best_eval, train_time_s=res.train_time_s)
+            result.update(
+                status="interrupted" if res.interrupted else "finished",
+                step=res.step,
+                last100=res.last100,
+                best_eval=res.best_eval,
+                train_time_s=res.train_time_s,
+            )
         except KeyboardInterrupt:
             result.update(status="interrupted", error="interrupted")
         except BaseException as exc:  # noqa: BLE001 - recorded in the manifest; the sweep goes on
@@ -112,6 +128,7 @@ def _reported(result: dict[str, Any], queue) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------- backends
 
+
 def available_cores() -> int:
     try:
         return len(os.sched_getaffinity(0))
@@ -126,7 +143,9 @@ def split_cores(workers: int, threads: int, runs: int, cores: int, warn) -> tupl
     workers = workers or max(1, min(cores, runs))
     threads = threads or max(1, cores // workers)
     if workers * threads > cores:
-        warn(f"warning: {workers} workers x {threads} threads exceeds the {cores} cores here; runs will compete")
+        warn(
+            f"warning: {workers} workers x {threads} threads exceeds the {cores} cores here; runs will compete"
+        )
     return workers, threads
 
 
@@ -164,8 +183,9 @@ def run_local(jobs: list[dict[str, Any]], workers: int, handle) -> None:
 
     def spawn() -> None:
         inbox = ctx.Queue()
-        proc = ctx.Process(target=_worker_main, args=(inbox, outbox, os.getpid()),
-                           name=f"redq-worker-{len(pool)}")
+        proc = ctx.Process(
+            target=_worker_main, args=(inbox, outbox, os.getpid()), name=f"redq-worker-{len(pool)}"
+        )
         proc.start()
         pool.append({"proc": proc, "inbox": inbox, "job": None})
 
@@ -186,7 +206,9 @@ def run_local(jobs: list[dict[str, Any]], workers: int, handle) -> None:
             except queue_mod.Empty:
                 return
 
-    def on_sigterm(signum, frame):  # a scheduler's SIGTERM: pass it on so every run saves a checkpoint
+    def on_sigterm(
+        signum, frame
+    ):  # a scheduler's SIGTERM: pass it on so every run saves a checkpoint
         for w in pool:
             if w["proc"].is_alive() and w["job"]:
                 os.kill(w["proc"].pid, signal.SIGTERM)
@@ -210,8 +232,15 @@ def run_local(jobs: list[dict[str, Any]], workers: int, handle) -> None:
                 drain(0.2)  # its last messages
                 if w["job"] and w["job"] not in reported:
                     reported.add(w["job"])
-                    handle("done", w["job"], {"name": w["job"], "status": "failed",
-                                              "error": f"worker process died with exit code {w['proc'].exitcode}"})
+                    handle(
+                        "done",
+                        w["job"],
+                        {
+                            "name": w["job"],
+                            "status": "failed",
+                            "error": f"worker process died with exit code {w['proc'].exitcode}",
+                        },
+                    )
                 pool.remove(w)
                 if pending:
                     spawn()
@@ -226,7 +255,11 @@ def run_local(jobs: list[dict[str, Any]], workers: int, handle) -> None:
         drain(0.5)
         for w in pool:
             if w["job"] and w["job"] not in reported:
-                handle("done", w["job"], {"name": w["job"], "status": "interrupted", "error": "interrupted"})
+                handle(
+                    "done",
+                    w["job"],
+                    {"name": w["job"], "status": "interrupted", "error": "interrupted"},
+                )
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -247,7 +280,9 @@ def ray_module():
     return ray
 
 
-def run_ray(jobs: list[dict[str, Any]], address: Optional[str], cpus: float, gpus: float, handle) -> None:
+def run_ray(
+    jobs: list[dict[str, Any]], address: Optional[str], cpus: float, gpus: float, handle
+) -> None:
     """One Ray task per run; the run folders live under a path every node can reach."""
     ray = ray_module()
     from ray.util.queue import Empty, Queue
@@ -257,8 +292,10 @@ def run_ray(jobs: list[dict[str, Any]], address: Optional[str], cpus: float, gpu
         # local instance); an explicit address must answer.
         ray.init(address=address, log_to_driver=False, ignore_reinit_error=True)
     except Exception as exc:  # noqa: BLE001 - connection problems are the user's to fix
-        raise RunError(f"cannot connect to the Ray cluster at {address or 'the default address'}: "
-                       f"{type(exc).__name__}: {exc}") from None
+        raise RunError(
+            f"cannot connect to the Ray cluster at {address or 'the default address'}: "
+            f"{type(exc).__name__}: {exc}"
+        ) from None
     try:
         progress = Queue(actor_options={"num_cpus": 0})
         task = ray.remote(execute_job).options(num_cpus=cpus, num_gpus=gpus, max_retries=0)
@@ -289,7 +326,11 @@ def run_ray(jobs: list[dict[str, Any]], address: Optional[str], cpus: float, gpu
                     try:
                         result = ray.get(ref)
                     except Exception as exc:  # noqa: BLE001 - the task's process died
-                        result = {"name": name, "status": "failed", "error": f"Ray task failed: {exc}"}
+                        result = {
+                            "name": name,
+                            "status": "failed",
+                            "error": f"Ray task failed: {exc}",
+                        }
                     if name not in done:
                         done.add(name)
                         handle("done", name, result)

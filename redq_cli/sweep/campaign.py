@@ -11,18 +11,18 @@ from pathlib import Path
 from typing import Optional
 
 from redq_cli.algo.config import RunConfig
+from redq_cli.algo.envs import resolve_env, short_name
 from redq_cli.analysis.rate_clock import RateClock
-from redq_cli.runs.folders import default_run_name
 from redq_cli.checks import is_integer
 from redq_cli.errors import ConfigError
 from redq_cli.runs.durable import json_text
+from redq_cli.runs.folders import default_run_name
 from redq_cli.runs.lock import folders_locked
 from redq_cli.runs.reading import read_json
 from redq_cli.sweep.grid import preset_configs
-from redq_cli.train.rate_cache import training_steps_left
 from redq_cli.sweep.presets import study_chapters
-from redq_cli.algo.envs import resolve_env, short_name
 from redq_cli.sweep.record_folder import record_entries, record_problem, recover
+from redq_cli.train.rate_cache import training_steps_left
 
 
 @dataclass
@@ -34,9 +34,15 @@ class ChapterState:
     carried: dict[str, int] = field(default_factory=dict)  # run -> step it was carried at
     cpus: set[str] = field(default_factory=set)
     commits: set[str] = field(default_factory=set)
-    other_cpu_resumes: list[str] = field(default_factory=list)  # runs resumed on another CPU than they began on
-    left_core_hours: Optional[float] = None  # training left in its unfinished runs, on a rate file's clock
-    refused: dict[str, str] = field(default_factory=dict)  # run -> why its record is incomplete or unreadable
+    other_cpu_resumes: list[str] = field(
+        default_factory=list
+    )  # runs resumed on another CPU than they began on
+    left_core_hours: Optional[float] = (
+        None  # training left in its unfinished runs, on a rate file's clock
+    )
+    refused: dict[str, str] = field(
+        default_factory=dict
+    )  # run -> why its record is incomplete or unreadable
 
     @property
     def done(self) -> bool:
@@ -50,7 +56,9 @@ def core_hours_left(cfg: RunConfig, done_step: int, clock: RateClock) -> float:
     return training_steps_left(cfg, done_step) * seconds * clock.threads / 3600.0
 
 
-def chapter_states(records_dir: Path, env: str, clock: Optional[RateClock] = None) -> list[ChapterState]:
+def chapter_states(
+    records_dir: Path, env: str, clock: Optional[RateClock] = None
+) -> list[ChapterState]:
     """Each chapter of the study on `env`, with what its runs' records say (and with `clock`, what is left)."""
     states = []
     chapters = study_chapters(short_name(resolve_env(env).env_id))
@@ -67,14 +75,20 @@ def chapter_states(records_dir: Path, env: str, clock: Optional[RateClock] = Non
             problem = record_problem(record)
             if problem is None and (record / "status.json").is_symlink():
                 problem = "its status.json is a symbolic link; records copy plain files only"
-            if problem is not None:  # the same records `records restore` refuses: never read through
+            if (
+                problem is not None
+            ):  # the same records `records restore` refuses: never read through
                 state.refused[name] = problem
                 continue
             status = read_json(record / "status.json")
             listed = status.get("sessions")
-            sessions = [s for s in listed if isinstance(s, dict)] if isinstance(listed, list) else []
-            cpus = [str(s["machine"].get("cpu") if isinstance(s.get("machine"), dict) else None)
-                    for s in sessions]
+            sessions = (
+                [s for s in listed if isinstance(s, dict)] if isinstance(listed, list) else []
+            )
+            cpus = [
+                str(s["machine"].get("cpu") if isinstance(s.get("machine"), dict) else None)
+                for s in sessions
+            ]
             state.cpus.update(cpus)
             state.commits.update(str(s.get("commit"))[:7] for s in sessions if s.get("commit"))
             if len(set(cpus)) > 1:
@@ -85,38 +99,58 @@ def chapter_states(records_dir: Path, env: str, clock: Optional[RateClock] = Non
                 step = status.get("step")
                 state.carried[name] = int(step) if is_integer(step) else 0
         if clock is not None:
-            state.left_core_hours = sum(core_hours_left(cfg, state.carried.get(name, 0), clock)
-                                        for cfg, name in zip(configs, names) if name not in state.finished)
+            state.left_core_hours = sum(
+                core_hours_left(cfg, state.carried.get(name, 0), clock)
+                for cfg, name in zip(configs, names)
+                if name not in state.finished
+            )
         states.append(state)
     return states
 
 
 def chapters_markdown(states: list[ChapterState], clock: Optional[RateClock] = None) -> str:
     left_head = " core-hours left |" if clock else ""
-    lines = [f"| chapter | what it decides | runs finished | carried (step) | CPUs | commits |{left_head}",
-             "| --- | --- | ---: | --- | --- | --- |" + (" ---: |" if clock else "")]
+    lines = [
+        f"| chapter | what it decides | runs finished | carried (step) | CPUs | commits |{left_head}",
+        "| --- | --- | ---: | --- | --- | --- |" + (" ---: |" if clock else ""),
+    ]
     for s in states:
         carried = ", ".join(f"{n} ({k:,})" for n, k in s.carried.items()) or "-"
         left = f" {s.left_core_hours:.1f} |" if clock else ""
-        lines.append(f"| {s.name}{' (done)' if s.done else ''} | {s.decides} | {len(s.finished)}/{len(s.runs)} | "
-                     f"{carried} | {', '.join(sorted(s.cpus)) or '-'} | {', '.join(sorted(s.commits)) or '-'} |{left}")
+        lines.append(
+            f"| {s.name}{' (done)' if s.done else ''} | {s.decides} | {len(s.finished)}/{len(s.runs)} | "
+            f"{carried} | {', '.join(sorted(s.cpus)) or '-'} | {', '.join(sorted(s.commits)) or '-'} |{left}"
+        )
     finished = sum(len(s.finished) for s in states)
     carried_runs = sum(len(s.carried) for s in states)
-    total = f"{finished} of {sum(len(s.runs) for s in states)} runs finished, {carried_runs} carried"
+    total = (
+        f"{finished} of {sum(len(s.runs) for s in states)} runs finished, {carried_runs} carried"
+    )
     if clock:
-        total += (f"; {sum(s.left_core_hours or 0.0 for s in states):.1f} core-hours left {clock.label}, "
-                  "one thread per run, from each carried run's step")
+        total += (
+            f"; {sum(s.left_core_hours or 0.0 for s in states):.1f} core-hours left {clock.label}, "
+            "one thread per run, from each carried run's step"
+        )
     lines += ["", f"In all: {total}."]
     resumed = [n for s in states for n in s.other_cpu_resumes]
     if resumed:
         lines.append("")
-        lines.append("Resumed on another CPU than they began on (a legitimate continuation, not a bit-exact one): "
-                     + ", ".join(resumed) + ".")
+        lines.append(
+            "Resumed on another CPU than they began on (a legitimate continuation, not a bit-exact one): "
+            + ", ".join(resumed)
+            + "."
+        )
     return "\n".join(lines)
 
 
-def chapters_command(records_dir: Path, env: str, markdown: bool, rates: Optional[Path] = None,
-                     say=print, complain=lambda text: print(f"error: {text}", file=sys.stderr)) -> int:
+def chapters_command(
+    records_dir: Path,
+    env: str,
+    markdown: bool,
+    rates: Optional[Path] = None,
+    say=print,
+    complain=lambda text: print(f"error: {text}", file=sys.stderr),
+) -> int:
     """Print where the study stands; exit 1 (after the table, the records named) when a record of a
     chapter's run is incomplete or unreadable."""
     record_entries(records_dir)  # a real folder, else one line (exit 2)
@@ -127,15 +161,32 @@ def chapters_command(records_dir: Path, env: str, markdown: bool, rates: Optiona
     if markdown:
         say(chapters_markdown(states, clock))
     else:
-        say(json_text([{"chapter": s.name, "decides": s.decides, "runs": s.runs,
-                        "finished": s.finished, "carried": s.carried, "cpus": sorted(s.cpus),
-                        "commits": sorted(s.commits), "done": s.done,
-                        "left_core_hours": s.left_core_hours, "refused": s.refused}
-                       for s in states], "the chapters' JSON document"))
+        say(
+            json_text(
+                [
+                    {
+                        "chapter": s.name,
+                        "decides": s.decides,
+                        "runs": s.runs,
+                        "finished": s.finished,
+                        "carried": s.carried,
+                        "cpus": sorted(s.cpus),
+                        "commits": sorted(s.commits),
+                        "done": s.done,
+                        "left_core_hours": s.left_core_hours,
+                        "refused": s.refused,
+                    }
+                    for s in states
+                ],
+                "the chapters' JSON document",
+            )
+        )
     refused = {name: why for s in states for name, why in s.refused.items()}
     for name, why in refused.items():
         print(f"refused {records_dir / name}: {why}; counted as not begun", file=sys.stderr)
     if refused:
-        complain(f"{len(refused)} records in {records_dir} are incomplete or unreadable: "
-                 + ", ".join(refused))
+        complain(
+            f"{len(refused)} records in {records_dir} are incomplete or unreadable: "
+            + ", ".join(refused)
+        )
     return 1 if refused else 0

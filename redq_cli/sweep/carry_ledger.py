@@ -51,8 +51,10 @@ class Ledger:
         data = read_json(path) if path.exists() else {"carries": []}
         entries = data.get("carries") if isinstance(data, dict) else None
         if not isinstance(entries, list) or not all(map(_is_entry, entries)):
-            raise RunError(f"{path} is not a carry ledger (a JSON object with a list of carries, "
-                           "each with a whole number of bytes, zero or more)")
+            raise RunError(
+                f"{path} is not a carry ledger (a JSON object with a list of carries, "
+                "each with a whole number of bytes, zero or more)"
+            )
         return cls(path, cap, entries)
 
     @property
@@ -66,8 +68,10 @@ class Ledger:
         """Append one carry and write the ledger (atomically)."""
         if not self.has(entry):
             self.entries.append(entry)
-        write_json_atomic(self.path, {"cap_bytes": self.cap_bytes, "total_bytes": self.total,
-                                      "carries": self.entries})
+        write_json_atomic(
+            self.path,
+            {"cap_bytes": self.cap_bytes, "total_bytes": self.total, "carries": self.entries},
+        )
 
     def reconcile(self, manifests: list[tuple[str, dict]], say: Say) -> None:
         """Add the carries published records hold that the ledger lacks (a save killed between
@@ -76,8 +80,10 @@ class Ledger:
             entry = manifest.get("carry")
             if _is_entry(entry) and entry.get("id") is not None and not self.has(entry):
                 self.add(entry)
-                say(f"recovered {name}: the ledger lacked its carry at step {entry.get('step')} "
-                    f"(an interrupted save); added to {self.path}")
+                say(
+                    f"recovered {name}: the ledger lacked its carry at step {entry.get('step')} "
+                    f"(an interrupted save); added to {self.path}"
+                )
 
 
 __all__ = ["DEFAULT_CAP_MB", "Ledger", "cap_bytes"]

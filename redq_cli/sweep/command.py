@@ -25,30 +25,58 @@ from typing import Any, Optional
 
 from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.validation import MAX_THREADS
+from redq_cli.errors import NotRegularFile, bad_runs_exit, warn_stderr
 from redq_cli.formatting import now_iso
 from redq_cli.runs.folders import check_folder_name
-from redq_cli.sweep.grid import (AXES, GridSpec, axis_flag, axis_values, build_grid, chapter_of, check_envs,
-                                 default_sweep_name, grid_configs, preset_configs, preset_runs)
-from redq_cli.sweep.planning import (PLANNED_STATUS, RUNNABLE, PlannedRun, manifest_rows, plan_sweep, read_manifest,
-                                     set_aside, write_manifest)
-from redq_cli.sweep.estimate import Estimate, estimate_lines, estimate_sweep
-from redq_cli.sweep.presets import SWEEP_PRESET_NAMES, PresetRun, available_runs
-from redq_cli.errors import bad_runs_exit, warn_stderr
-from redq_cli.sweep.view import OverviewRow, SweepOverview
-from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
 from redq_cli.runs.lock import run_lock
-from redq_cli.errors import NotRegularFile
 from redq_cli.runs.paths import RunPaths, check_regular_file
+from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
+from redq_cli.sweep.estimate import Estimate, estimate_lines, estimate_sweep
+from redq_cli.sweep.grid import (
+    AXES,
+    GridSpec,
+    axis_flag,
+    axis_values,
+    build_grid,
+    chapter_of,
+    check_envs,
+    default_sweep_name,
+    grid_configs,
+    preset_configs,
+    preset_runs,
+)
+from redq_cli.sweep.planning import (
+    PLANNED_STATUS,
+    RUNNABLE,
+    PlannedRun,
+    manifest_rows,
+    plan_sweep,
+    read_manifest,
+    set_aside,
+    write_manifest,
+)
+from redq_cli.sweep.presets import SWEEP_PRESET_NAMES, PresetRun, available_runs
+from redq_cli.sweep.view import OverviewRow, SweepOverview
 from redq_cli.train.tracking import require_tensorboard
 
-__all__ = ["SweepRequest", "check_backend", "default_sweep_name", "plan_sweep", "preset_configs", "print_plan",
-           "resolve_request", "sweep_command"]
+__all__ = [
+    "SweepRequest",
+    "check_backend",
+    "default_sweep_name",
+    "plan_sweep",
+    "preset_configs",
+    "print_plan",
+    "resolve_request",
+    "sweep_command",
+]
 
 
 @dataclass
 class SweepRequest:
     preset: Optional[str] = None
-    axes: dict[str, Optional[str]] = field(default_factory=dict)  # grid axis (field name) -> its comma text
+    axes: dict[str, Optional[str]] = field(
+        default_factory=dict
+    )  # grid axis (field name) -> its comma text
     steps: Optional[int] = None
     name: Optional[str] = None
     runs_dir: Path = Path("runs")
@@ -76,30 +104,62 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
         return "grid", grid.to_json(), grid_configs(grid, req.steps, req.overrides)
     preset = req.preset.lower()
     if preset not in SWEEP_PRESET_NAMES:
-        raise ConfigError(f"unknown sweep preset {req.preset!r} (available: {', '.join(SWEEP_PRESET_NAMES)}); "
-                          f"omit it to sweep a grid given by {'/'.join(axis_flag(name) for name in AXES)}")
+        raise ConfigError(
+            f"unknown sweep preset {req.preset!r} (available: {', '.join(SWEEP_PRESET_NAMES)}); "
+            f"omit it to sweep a grid given by {'/'.join(axis_flag(name) for name in AXES)}"
+        )
     fixed = [axis_flag(name) for name in PresetRun.fixes() if req.axes.get(name) is not None]
     if fixed:
-        raise ConfigError(f"{preset} fixes its configurations and seeds; drop {', '.join(fixed)} "
-                          "(or sweep a grid without the preset)")
-    envs = [env if env is not None else RunConfig.env for env in axis_values("env", req.axes.get("env"))]
-    free_axes = GridSpec({name: axis_values(name, req.axes.get(name)) for name in AXES
-                          if name not in PresetRun.fixes() and name != "env"})
+        raise ConfigError(
+            f"{preset} fixes its configurations and seeds; drop {', '.join(fixed)} "
+            "(or sweep a grid without the preset)"
+        )
+    envs = [
+        env if env is not None else RunConfig.env for env in axis_values("env", req.axes.get("env"))
+    ]
+    free_axes = GridSpec(
+        {
+            name: axis_values(name, req.axes.get(name))
+            for name in AXES
+            if name not in PresetRun.fixes() and name != "env"
+        }
+    )
     _, missing = available_runs(preset)
     if missing:
-        warn_stderr(f"warning: {preset} leaves out {', '.join(sorted({e.algo for e in missing}))}: "
-                    "not an algorithm of this version")
+        warn_stderr(
+            f"warning: {preset} leaves out {', '.join(sorted({e.algo for e in missing}))}: "
+            "not an algorithm of this version"
+        )
     seeds: dict[tuple, list[int]] = {}
     for env, e, seed in preset_runs(preset, envs, req.chapter):
         seeds.setdefault((env, e), []).append(seed)
-    table = [{"env": env, "algo": e.algo, "alpha": e.alpha, "N": e.n, "G": e.g, "M": e.m, "seeds": chosen,
-              **({"steps": e.steps} if e.steps is not None else {}),
-              **({"critic_hidden": list(e.critic_hidden)} if e.critic_hidden is not None else {}),
-              **({"kernels": e.kernels} if e.kernels is not None else {})}
-             for (env, e), chosen in seeds.items()]
-    description = {"preset": preset, "envs": envs, "table": table, **free_axes.to_json(),
-                   **({"chapter": req.chapter} if req.chapter else {})}
-    return preset, description, preset_configs(preset, envs, req.steps, req.overrides, free_axes, req.chapter)
+    table = [
+        {
+            "env": env,
+            "algo": e.algo,
+            "alpha": e.alpha,
+            "N": e.n,
+            "G": e.g,
+            "M": e.m,
+            "seeds": chosen,
+            **({"steps": e.steps} if e.steps is not None else {}),
+            **({"critic_hidden": list(e.critic_hidden)} if e.critic_hidden is not None else {}),
+            **({"kernels": e.kernels} if e.kernels is not None else {}),
+        }
+        for (env, e), chosen in seeds.items()
+    ]
+    description = {
+        "preset": preset,
+        "envs": envs,
+        "table": table,
+        **free_axes.to_json(),
+        **({"chapter": req.chapter} if req.chapter else {}),
+    }
+    return (
+        preset,
+        description,
+        preset_configs(preset, envs, req.steps, req.overrides, free_axes, req.chapter),
+    )
 
 
 def check_backend(req: SweepRequest) -> None:
@@ -108,7 +168,9 @@ def check_backend(req: SweepRequest) -> None:
     if req.backend == "local" and req.address:
         raise ConfigError("--address is for --backend ray")
     if req.threads > MAX_THREADS:  # torch.set_num_threads would kill each worker
-        raise ConfigError(f"--threads must be in 0..{MAX_THREADS} (0: automatic), got {req.threads}")
+        raise ConfigError(
+            f"--threads must be in 0..{MAX_THREADS} (0: automatic), got {req.threads}"
+        )
     if req.cpus_per_run <= 0 or req.gpus_per_run < 0:
         raise ConfigError("--cpus-per-run must be > 0 and --gpus-per-run >= 0 (fractions allowed)")
     if req.backend == "ray":
@@ -117,19 +179,26 @@ def check_backend(req: SweepRequest) -> None:
         require_tensorboard()
 
 
-def print_plan(sweep_dir: Path, plan: list[PlannedRun], estimate: Optional[Estimate] = None) -> None:
+def print_plan(
+    sweep_dir: Path, plan: list[PlannedRun], estimate: Optional[Estimate] = None
+) -> None:
     counts: dict[str, int] = {}
     for p in plan:
         counts[p.action] = counts.get(p.action, 0) + 1
-    print(f"sweep {sweep_dir}: {len(plan)} runs ({', '.join(f'{n} {a}' for a, n in counts.items())})")
+    print(
+        f"sweep {sweep_dir}: {len(plan)} runs ({', '.join(f'{n} {a}' for a, n in counts.items())})"
+    )
     for p in plan:
         c = p.config
         chapter = chapter_of(c)
         expected = estimate.runs.get(p.name) if estimate is not None else None
-        print(f"  {p.action:<8} {p.name}  ({c.env_id}, {c.steps} steps"
-              + (f", from step {p.done_step}" if p.action == "resume" else "") + ")"
-              + (f"  chapter {chapter}" if chapter else "")
-              + (f"  ~{expected.hours:.2f} h at {expected.rate:.1f} steps/s" if expected else ""))
+        print(
+            f"  {p.action:<8} {p.name}  ({c.env_id}, {c.steps} steps"
+            + (f", from step {p.done_step}" if p.action == "resume" else "")
+            + ")"
+            + (f"  chapter {chapter}" if chapter else "")
+            + (f"  ~{expected.hours:.2f} h at {expected.rate:.1f} steps/s" if expected else "")
+        )
     if estimate is not None:
         print("\n".join(estimate_lines(estimate)))
 
@@ -145,12 +214,18 @@ def sweep_command(req: SweepRequest) -> int:
     if req.dry_run:
         plan = plan_sweep(sweep_dir, configs, warn_stderr)
         workers, threads = worker_split(req, plan)  # a dry run validates what the real one does
-        estimate = (estimate_sweep(sweep_dir, plan, workers or 1, threads or 1, available_cores(), say=warn_stderr)
-                    if req.estimate and any(p.action in RUNNABLE for p in plan) else None)
+        estimate = (
+            estimate_sweep(
+                sweep_dir, plan, workers or 1, threads or 1, available_cores(), say=warn_stderr
+            )
+            if req.estimate and any(p.action in RUNNABLE for p in plan)
+            else None
+        )
         print_plan(sweep_dir, plan, estimate)
         # The real sweep would leave each damaged run alone and exit 1: so does its dry run.
-        return bad_runs_exit([p.name for p in plan if p.action == "damaged"], len(plan),
-                             "damaged, left alone")
+        return bad_runs_exit(
+            [p.name for p in plan if p.action == "damaged"], len(plan), "damaged, left alone"
+        )
     sweep_dir.mkdir(parents=True, exist_ok=True)
     # One sweep per folder at a time: a second identical sweep would plan the same runs and start them
     # twice (duplicate folders `plot` would count as seeds); it is refused with the holder's pid.
@@ -174,37 +249,78 @@ def check_output_paths(sweep_dir: Path, names: list[str], tensorboard: bool) -> 
 def worker_split(req: SweepRequest, plan: list[PlannedRun]) -> tuple[int, int]:
     """(workers, threads per run) of the backend for this plan."""
     if req.backend == "local":
-        return split_cores(req.workers, req.threads, sum(p.action in RUNNABLE for p in plan), available_cores(),
-                           warn_stderr)
+        return split_cores(
+            req.workers,
+            req.threads,
+            sum(p.action in RUNNABLE for p in plan),
+            available_cores(),
+            warn_stderr,
+        )
     return 0, req.threads or max(1, int(req.cpus_per_run))
 
 
-def _run_sweep(req: SweepRequest, name: str, kind: str, grid: dict[str, Any], sweep_dir: Path,
-               configs: list[RunConfig]) -> int:
+def _run_sweep(
+    req: SweepRequest,
+    name: str,
+    kind: str,
+    grid: dict[str, Any],
+    sweep_dir: Path,
+    configs: list[RunConfig],
+) -> int:
     """Plan and run the sweep (the caller holds the sweep folder's lock)."""
     plan = plan_sweep(sweep_dir, configs, warn_stderr)
     workers, threads = worker_split(req, plan)
     check_output_paths(sweep_dir, [p.name for p in plan if p.action in RUNNABLE], req.tensorboard)
     previous = read_manifest(sweep_dir)
-    header = {"format": 1, "name": name, "kind": kind, "grid": grid,
-              "overrides": json.loads(json.dumps(req.overrides, default=list)),
-              "backend": {"kind": req.backend, "workers": workers, "threads_per_run": threads,
-                          "address": req.address, "cpus_per_run": req.cpus_per_run,
-                          "gpus_per_run": req.gpus_per_run},
-              "created_at": (previous or {}).get("created_at") or now_iso()}
+    header = {
+        "format": 1,
+        "name": name,
+        "kind": kind,
+        "grid": grid,
+        "overrides": json.loads(json.dumps(req.overrides, default=list)),
+        "backend": {
+            "kind": req.backend,
+            "workers": workers,
+            "threads_per_run": threads,
+            "address": req.address,
+            "cpus_per_run": req.cpus_per_run,
+            "gpus_per_run": req.gpus_per_run,
+        },
+        "created_at": (previous or {}).get("created_at") or now_iso(),
+    }
     rows = manifest_rows(plan, previous)
     for p in plan:
         if p.action == "restart":
             moved = set_aside(sweep_dir / p.name)
-            warn_stderr(f"{p.name} had no checkpoint to resume; moved it to {moved} and starting it again")
+            warn_stderr(
+                f"{p.name} had no checkpoint to resume; moved it to {moved} and starting it again"
+            )
     write_manifest(sweep_dir, header, rows)
 
-    jobs = [{"name": p.name, "sweep_dir": str(sweep_dir), "config": p.config.to_json(),
-             "action": "resume" if p.action == "resume" else "start", "threads": threads,
-             "tensorboard": req.tensorboard} for p in plan if p.action in RUNNABLE]
-    overview = SweepOverview(f"sweep {name}", [
-        OverviewRow(p.name, p.config.steps, status=PLANNED_STATUS.get(p.action, "pending"),
-                    step=p.done_step) for p in plan])
+    jobs = [
+        {
+            "name": p.name,
+            "sweep_dir": str(sweep_dir),
+            "config": p.config.to_json(),
+            "action": "resume" if p.action == "resume" else "start",
+            "threads": threads,
+            "tensorboard": req.tensorboard,
+        }
+        for p in plan
+        if p.action in RUNNABLE
+    ]
+    overview = SweepOverview(
+        f"sweep {name}",
+        [
+            OverviewRow(
+                p.name,
+                p.config.steps,
+                status=PLANNED_STATUS.get(p.action, "pending"),
+                step=p.done_step,
+            )
+            for p in plan
+        ],
+    )
 
     def handle(kind: str, run: str, *args) -> None:
         overview.event(kind, run, *args)
@@ -213,9 +329,13 @@ def _run_sweep(req: SweepRequest, name: str, kind: str, grid: dict[str, Any], sw
             row.update(status="running", started_at=now_iso())
         elif kind == "done":
             result = args[0]
-            row.update(status=result["status"], error=result.get("error"),
-                       step=result.get("step", row["step"]), last100=result.get("last100"),
-                       ended_at=now_iso())
+            row.update(
+                status=result["status"],
+                error=result.get("error"),
+                step=result.get("step", row["step"]),
+                last100=result.get("last100"),
+                ended_at=now_iso(),
+            )
         else:
             return
         write_manifest(sweep_dir, header, rows)
@@ -240,9 +360,13 @@ def _run_sweep(req: SweepRequest, name: str, kind: str, grid: dict[str, Any], sw
     print(f"sweep {sweep_dir}: {overview.summary()}; manifest {sweep_dir / 'manifest.json'}")
     for r in failed:
         if r["status"] == "damaged":
-            print(f"  damaged, left alone: {r['name']} (see the warning above; `redq ls {sweep_dir}` names the reason)")
+            print(
+                f"  damaged, left alone: {r['name']} (see the warning above; `redq ls {sweep_dir}` names the reason)"
+            )
         else:
-            print(f"  failed: {r['name']}: {r['error']} (log: {sweep_dir / 'logs' / (r['name'] + '.log')})")
+            print(
+                f"  failed: {r['name']}: {r['error']} (log: {sweep_dir / 'logs' / (r['name'] + '.log')})"
+            )
     if interrupted or any(r["status"] in ("interrupted", "pending") for r in current):
         print("interrupted; run the same command again to resume")
         return 130

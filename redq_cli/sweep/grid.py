@@ -11,21 +11,25 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.field_roles import ALGORITHM_FIELDS, algorithm_differences, fields_where
-from redq_cli.algo.envs import check_env_runs, resolve_env, short_name
 from redq_cli.algo.declarations import InSweep, spec_of
-from redq_cli.algo.presets import PRESETS
+from redq_cli.algo.envs import check_env_runs, resolve_env, short_name
+from redq_cli.algo.field_roles import ALGORITHM_FIELDS, algorithm_differences, fields_where
 from redq_cli.algo.options_to_config import config_from_options
+from redq_cli.algo.presets import PRESETS
 from redq_cli.errors import ConfigError
 from redq_cli.runs.folders import default_run_name
 from redq_cli.sweep.presets import SWEEP_PRESETS, PresetRun, available_runs, study_chapters
 
-MAX_RUNS = 10_000  # a sweep plans at most this many runs: more is a typo, and planning it would hang
+MAX_RUNS = (
+    10_000  # a sweep plans at most this many runs: more is a typo, and planning it would hang
+)
 
 
 def refuse_too_many(count: int, what: str) -> None:
     if count > MAX_RUNS:
-        raise ConfigError(f"{what} gives {count} runs; a sweep plans at most {MAX_RUNS} (split it into several)")
+        raise ConfigError(
+            f"{what} gives {count} runs; a sweep plans at most {MAX_RUNS} (split it into several)"
+        )
 
 
 def parse_seeds(text: Optional[str]) -> list[int]:
@@ -38,7 +42,9 @@ def parse_seeds(text: Optional[str]) -> list[int]:
         try:
             a, b = (int(v) for v in part.split("-", 1)) if "-" in part else (int(part), int(part))
         except ValueError:
-            raise ConfigError(f"--seeds expects ranges or lists like 0-3 or 0,5,9, got {text!r}") from None
+            raise ConfigError(
+                f"--seeds expects ranges or lists like 0-3 or 0,5,9, got {text!r}"
+            ) from None
         if b < a:
             raise ConfigError(f"--seeds range {part} ends before it starts")
         refuse_too_many(len(seeds) + b - a + 1, f"--seeds {text}")  # counted before expanding
@@ -63,7 +69,9 @@ def parse_list(text: Optional[str], flag: str, kind=int) -> list:
 
 # The grid's axes: the RunConfig fields declared with sweep=AXIS (algo/config.py), in declaration order.
 AXES = fields_where(sweep=InSweep.AXIS)
-_AXIS_SPECS = {f.name: (spec_of(f), f.type) for f in dataclasses.fields(RunConfig) if f.name in AXES}
+_AXIS_SPECS = {
+    f.name: (spec_of(f), f.type) for f in dataclasses.fields(RunConfig) if f.name in AXES
+}
 # How the sweep's text becomes an axis's values where a comma list of the field's type is not it.
 AXIS_PARSERS = {"seed": parse_seeds}
 
@@ -78,13 +86,17 @@ def axis_values(name: str, text: Optional[str]) -> list:
     if name in AXIS_PARSERS:
         return AXIS_PARSERS[name](text) if text is not None and str(text).strip() else [None]
     spec, hint = _AXIS_SPECS[name]
-    kind = (lambda part: spec.parse(part, axis_flag(name))) if spec.parse else {"int": int, "float": float}.get(
-        str(hint), str)
+    kind = (
+        (lambda part: spec.parse(part, axis_flag(name)))
+        if spec.parse
+        else {"int": int, "float": float}.get(str(hint), str)
+    )
     return parse_list(text, axis_flag(name), kind)
 
 
 def point_label(point: dict[str, Any]) -> str:
     """'env=lunar algo=redq N=- M=- G=- alpha=auto seed=0': a grid point as the sweep's flags name it."""
+
     def label(name: str) -> str:
         short = [flag[1:] for flag in _AXIS_SPECS[name][0].flags if len(flag) == 2]
         return short[0] if short else name
@@ -108,7 +120,10 @@ class GridSpec:
         return [dict(zip(names, values)) for values in itertools.product(*self.axes.values())]
 
     def to_json(self) -> dict[str, Any]:
-        return {name: [_AXIS_SPECS[name][0].text(v) for v in values] for name, values in self.axes.items()}
+        return {
+            name: [_AXIS_SPECS[name][0].text(v) for v in values]
+            for name, values in self.axes.items()
+        }
 
 
 def build_grid(axes: dict[str, Optional[str]]) -> GridSpec:
@@ -125,26 +140,45 @@ def _config(point: dict[str, Any], steps: Optional[int], overrides: dict[str, An
     try:  # a train option passed through replaces what a preset configuration fixes beside its axes (widths, kernels)
         return config_from_options(**{**given, **overrides}, steps=steps)
     except ConfigError as exc:
-        raise ConfigError(f"the grid point {point_label(point)} is invalid, nothing was started: {exc}") from None
+        raise ConfigError(
+            f"the grid point {point_label(point)} is invalid, nothing was started: {exc}"
+        ) from None
 
 
-def grid_configs(grid: GridSpec, steps: Optional[int], overrides: dict[str, Any]) -> list[RunConfig]:
+def grid_configs(
+    grid: GridSpec, steps: Optional[int], overrides: dict[str, Any]
+) -> list[RunConfig]:
     """Every combination, validated up front (an M > N point refuses the whole sweep)."""
     refuse_too_many(math.prod(len(values) for values in grid.axes.values()), "this grid")
     return _unique([_config(point, steps, overrides) for point in grid.points()])
 
 
-def preset_configs(preset: str, envs: list[str], steps: Optional[int], overrides: dict[str, Any],
-                   free_axes: Optional[GridSpec] = None, chapter: Optional[str] = None) -> list[RunConfig]:
+def preset_configs(
+    preset: str,
+    envs: list[str],
+    steps: Optional[int],
+    overrides: dict[str, Any],
+    free_axes: Optional[GridSpec] = None,
+    chapter: Optional[str] = None,
+) -> list[RunConfig]:
     """Every run of a preset on every env (the study: each env's chapters, or the one named `chapter`),
     crossed with `free_axes` (the axes other than env it does not fix, when given); --steps (steps)
     replaces each configuration's own budget."""
     points = free_axes.points() if free_axes is not None else [{}]
-    return _unique([entry_config(entry, env, seed, steps if steps is not None else entry.steps, overrides, point)
-                    for env, entry, seed in preset_runs(preset, envs, chapter) for point in points])
+    return _unique(
+        [
+            entry_config(
+                entry, env, seed, steps if steps is not None else entry.steps, overrides, point
+            )
+            for env, entry, seed in preset_runs(preset, envs, chapter)
+            for point in points
+        ]
+    )
 
 
-def preset_runs(preset: str, envs: list[str], chapter: Optional[str] = None) -> list[tuple[str, PresetRun, int]]:
+def preset_runs(
+    preset: str, envs: list[str], chapter: Optional[str] = None
+) -> list[tuple[str, PresetRun, int]]:
     """(env, configuration, seed) of every run of a preset, in its order; a chapter only with the study."""
     if preset != "study":
         if chapter is not None:
@@ -158,9 +192,17 @@ def preset_runs(preset: str, envs: list[str], chapter: Optional[str] = None) -> 
             raise ConfigError(f"the study has no chapters for {env} (it has lunar and bipedal)")
         names = [c.name for c in chapters]
         if chapter is not None and chapter not in names:
-            raise ConfigError(f"the study on {env} has no chapter {chapter!r} (chapters: {', '.join(names)})")
-        runs += [(env, entry, seed) for c in chapters if chapter in (None, c.name)
-                 for entry, seeds in c.runs if entry.algo in PRESETS for seed in seeds]
+            raise ConfigError(
+                f"the study on {env} has no chapter {chapter!r} (chapters: {', '.join(names)})"
+            )
+        runs += [
+            (env, entry, seed)
+            for c in chapters
+            if chapter in (None, c.name)
+            for entry, seeds in c.runs
+            if entry.algo in PRESETS
+            for seed in seeds
+        ]
     return runs
 
 
@@ -175,10 +217,18 @@ def chapter_of(cfg: RunConfig) -> Optional[str]:
     return None
 
 
-def entry_config(entry: PresetRun, env: str, seed: int, steps: Optional[int], overrides: dict[str, Any],
-                 point: Optional[dict[str, Any]] = None) -> RunConfig:
+def entry_config(
+    entry: PresetRun,
+    env: str,
+    seed: int,
+    steps: Optional[int],
+    overrides: dict[str, Any],
+    point: Optional[dict[str, Any]] = None,
+) -> RunConfig:
     """The RunConfig of one preset configuration's seed (crossed with a point of the free axes, if any)."""
-    return _config({"env": env, **(point or {}), **entry.settings(), "seed": seed}, steps, overrides)
+    return _config(
+        {"env": env, **(point or {}), **entry.settings(), "seed": seed}, steps, overrides
+    )
 
 
 def _unique(configs: list[RunConfig]) -> list[RunConfig]:
@@ -186,8 +236,10 @@ def _unique(configs: list[RunConfig]) -> list[RunConfig]:
     for cfg in configs:
         name = default_run_name(cfg)
         if name in seen and seen[name].to_json() != cfg.to_json():
-            raise ConfigError(f"two different grid points would share the run folder {name} "
-                              f"(e.g. the same env id with different env kwargs); split the sweep")
+            raise ConfigError(
+                f"two different grid points would share the run folder {name} "
+                f"(e.g. the same env id with different env kwargs); split the sweep"
+            )
         seen.setdefault(name, cfg)  # e.g. `--algo sac -N 2` names the preset twice
     return list(seen.values())
 
@@ -212,6 +264,9 @@ def default_sweep_name(kind: str, configs: list[RunConfig]) -> str:
         return f"{kind}-{envs}"
     algos = "+".join(dict.fromkeys(c.algo for c in configs))
     records = (c.to_json() for c in configs)  # once per run: a 10,000-run grid is named in a moment
-    digest = hashlib.sha1(json.dumps([{k: r[k] for k in ALGORITHM_FIELDS} for r in records],
-                                     sort_keys=True, default=str).encode()).hexdigest()[:6]
+    digest = hashlib.sha1(
+        json.dumps(
+            [{k: r[k] for k in ALGORITHM_FIELDS} for r in records], sort_keys=True, default=str
+        ).encode()
+    ).hexdigest()[:6]
     return f"sweep-{algos}-{envs}-{digest}"

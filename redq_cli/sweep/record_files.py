@@ -72,8 +72,11 @@ def published_policy(staging: Path, run: Path) -> Optional[PolicyPick]:
     if not store.checkpoints():
         return None
     passed_over: list[str] = []
-    loaded = store.load_first(store.candidates("latest", lambda text: None), with_buffer=False,
-                              warn=lambda text: passed_over.append(text.removeprefix("warning: ")))
+    loaded = store.load_first(
+        store.candidates("latest", lambda text: None),
+        with_buffer=False,
+        warn=lambda text: passed_over.append(text.removeprefix("warning: ")),
+    )
     meta = loaded.record()
     folder = staging / ".policy"
     folder.mkdir()
@@ -83,16 +86,25 @@ def published_policy(staging: Path, run: Path) -> Optional[PolicyPick]:
     return PolicyPick(files, meta.step, loaded.path, [p.split("; ")[0] for p in passed_over])
 
 
-def carry_files(run: Path, checkpoint: Path, previous: Optional[Path], by_replay: bool = True,
-                notes: Optional[list[str]] = None) -> dict[str, bytes]:
+def carry_files(
+    run: Path,
+    checkpoint: Path,
+    previous: Optional[Path],
+    by_replay: bool = True,
+    notes: Optional[list[str]] = None,
+) -> dict[str, bytes]:
     """The files of `run`'s checkpoint and its segments, by relative path. A segment the previous
     carry of the run holds, in either form, is reused from it (a segment's name fixes its content);
     a new one becomes a replay file (sweep/replay_carry.py: its actions and episode seeds, a
     fraction of the bytes) where `by_replay` and it replays to its stored rows, else it is copied
     as stored, and `notes` gets why."""
     paths = RunPaths(run)
-    files = {f"checkpoints/{checkpoint.name}/{name}":
-             regular_bytes(paths.checkpoint_file(checkpoint, name)) for name in CHECKPOINT_FILES}
+    files = {
+        f"checkpoints/{checkpoint.name}/{name}": regular_bytes(
+            paths.checkpoint_file(checkpoint, name)
+        )
+        for name in CHECKPOINT_FILES
+    }
     files["checkpoints/latest"] = (checkpoint.name + "\n").encode()
     segments = read_json(paths.checkpoint_file(checkpoint, "meta.json")).get("buffer_segments", [])
     kept = previous / "checkpoints" / "buffer" if previous is not None else None
@@ -100,8 +112,9 @@ def carry_files(run: Path, checkpoint: Path, previous: Optional[Path], by_replay
     for seg in segments:
         if not isinstance(seg, str) or not is_segment_name(seg):
             raise RunError(f"{checkpoint}/meta.json names {seg!r}, not a buffer segment")
-        reused = [name for name in (replay_name(seg), seg)
-                  if kept is not None and (kept / name).is_file()][:1]
+        reused = [
+            name for name in (replay_name(seg), seg) if kept is not None and (kept / name).is_file()
+        ][:1]
         for name in reused:
             files[f"checkpoints/buffer/{name}"] = regular_bytes(kept / name)
         if not reused:

@@ -49,14 +49,19 @@ def refuse_overlap(source: Path, destination: Path, command: str) -> None:
         how = "contains"
     else:
         return
-    raise ConfigError(f"{command}: the destination {destination} {how} the source {source}; "
-                      "a command never writes where it reads; nothing written")
+    raise ConfigError(
+        f"{command}: the destination {destination} {how} the source {source}; "
+        "a command never writes where it reads; nothing written"
+    )
 
 
 def name_problem(name: str) -> Optional[str]:
     size = len(os.fsencode(name))
-    return (f"its name is {size} bytes, more than a record's {MAX_NAME_BYTES}"
-            if size > MAX_NAME_BYTES else None)
+    return (
+        f"its name is {size} bytes, more than a record's {MAX_NAME_BYTES}"
+        if size > MAX_NAME_BYTES
+        else None
+    )
 
 
 def stage_path(folder: Path, name: str, tag: str) -> Path:
@@ -102,15 +107,19 @@ def recover(folder: Path, say: Say) -> None:
                 os.rename(stage, target)
             if not os.path.lexists(target):  # no new record to finish: the old one goes back
                 os.rename(path, target)
-                say(f"recovered {name}: an interrupted save left it set aside as {path.name}; "
-                    "put back")
+                say(
+                    f"recovered {name}: an interrupted save left it set aside as {path.name}; "
+                    "put back"
+                )
                 continue
             _finish_aside(path, target)
             say(f"recovered {name}: finished the save an interruption left ({path.name})")
         elif (name, tag) not in asides and path.exists():
             shutil.rmtree(path)
-            say(f"recovered {name}: removed {path.name}, the unpublished stage of an "
-                "interrupted save")
+            say(
+                f"recovered {name}: removed {path.name}, the unpublished stage of an "
+                "interrupted save"
+            )
 
 
 def record_problem(record: Path) -> Optional[str]:
@@ -176,6 +185,17 @@ def record_entries(folder: Path) -> list[Path]:
     return [p for p in sorted(folder.iterdir()) if not p.name.startswith(".")]
 
 
-__all__ = ["MANIFEST", "RECORD_FILES", "SAVE_WRITES", "name_problem", "publish_record",
-           "record_entries", "record_problem", "recover", "refuse_overlap", "run_step", "same_run",
-           "stage_path"]
+__all__ = [
+    "MANIFEST",
+    "RECORD_FILES",
+    "SAVE_WRITES",
+    "name_problem",
+    "publish_record",
+    "record_entries",
+    "record_problem",
+    "recover",
+    "refuse_overlap",
+    "run_step",
+    "same_run",
+    "stage_path",
+]

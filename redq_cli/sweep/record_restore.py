@@ -26,8 +26,16 @@ from redq_cli.runs.paths import is_checkpoint_name
 from redq_cli.runs.published import POLICY_META
 from redq_cli.runs.reading import read_json
 from redq_cli.sweep.record_files import regular_bytes, write_tree
-from redq_cli.sweep.record_folder import (MANIFEST, name_problem, record_entries, record_problem,
-                                          recover, refuse_overlap, run_step, same_run)
+from redq_cli.sweep.record_folder import (
+    MANIFEST,
+    name_problem,
+    record_entries,
+    record_problem,
+    recover,
+    refuse_overlap,
+    run_step,
+    same_run,
+)
 from redq_cli.sweep.replay_rebuild import NotRebuilt, rebuilt_buffer
 
 Say = Callable[[str], None]
@@ -37,8 +45,9 @@ def _complain(text: str) -> None:
     print(f"error: {text}", file=sys.stderr)
 
 
-def restore_records(records_dir: Path, sweep_dir: Path, say: Say = print,
-                    complain: Say = _complain) -> int:
+def restore_records(
+    records_dir: Path, sweep_dir: Path, say: Say = print, complain: Say = _complain
+) -> int:
     """Copy every record into `sweep_dir` (a carried one with its checkpoint); the exit code."""
     record_entries(records_dir)
     refuse_overlap(records_dir, sweep_dir, "records restore")
@@ -53,8 +62,9 @@ def restore_records(records_dir: Path, sweep_dir: Path, say: Say = print,
             if not _restore_one(record, sweep_dir, say):
                 failed.append(record.name)
     if failed:
-        complain(f"{len(failed)} of {len(records)} records not restored ({', '.join(failed)}): "
-                 "see above")
+        complain(
+            f"{len(failed)} of {len(records)} records not restored ({', '.join(failed)}): see above"
+        )
     return 1 if failed else 0
 
 
@@ -66,14 +76,25 @@ def _restore_one(record: Path, sweep_dir: Path, say: Say) -> bool:
         return False
     target = sweep_dir / record.name
     if target.exists() or target.is_symlink():
-        usable = (target.is_dir() and not target.is_symlink() and (target / "config.json").is_file()
-                  and same_run(target, record) and run_step(target) >= run_step(record))
-        say(f"kept {target} (already there, at step {run_step(target)})" if usable else
-            f"left {target} alone: it is not this record's run at or past step "
-            f"{run_step(record)}")
+        usable = (
+            target.is_dir()
+            and not target.is_symlink()
+            and (target / "config.json").is_file()
+            and same_run(target, record)
+            and run_step(target) >= run_step(record)
+        )
+        say(
+            f"kept {target} (already there, at step {run_step(target)})"
+            if usable
+            else f"left {target} alone: it is not this record's run at or past step "
+            f"{run_step(record)}"
+        )
         return usable
-    files = {str(p.relative_to(record)): regular_bytes(p) for p in sorted(record.rglob("*"))
-             if (not p.is_dir() or p.is_symlink()) and str(p.relative_to(record)) != MANIFEST}
+    files = {
+        str(p.relative_to(record)): regular_bytes(p)
+        for p in sorted(record.rglob("*"))
+        if (not p.is_dir() or p.is_symlink()) and str(p.relative_to(record)) != MANIFEST
+    }
     checkpoints = [rel.split("/")[1] for rel in files if rel.startswith("checkpoints/step-")]
     if any(not is_checkpoint_name(name) for name in checkpoints):
         raise RunError(f"{record}/checkpoints holds a folder that is not a checkpoint")

@@ -52,8 +52,15 @@ from redq_cli.train.transition_replay import replay_rows, rows_digest, same_rows
 VERSION = 1
 REPLAY_RE = re.compile(r"replay-(\d{12})-(\d{12})-([0-9a-f]{6})\.npz")
 HEAD_FIELDS = ("obs", "rew", "next_obs", "terminated")  # the head's actions are in `act`
-KEYS = {"version", "act", "seeds", "lengths", "lead_actions", "digests",
-        *(f"head_{f}" for f in HEAD_FIELDS)}
+KEYS = {
+    "version",
+    "act",
+    "seeds",
+    "lengths",
+    "lead_actions",
+    "digests",
+    *(f"head_{f}" for f in HEAD_FIELDS),
+}
 
 
 class NotRebuilt(RunError):
@@ -70,8 +77,9 @@ def segment_of(replay: str) -> str:
     """replay-<start>-<stop>-<hex>.npz -> the segment it rebuilds; NotRebuilt for another name."""
     match = REPLAY_RE.fullmatch(replay)
     if match is None:
-        raise NotRebuilt(f"{replay!r} is not a replay file name (replay-<12 digits>-<12 digits>-"
-                         "<hex>.npz)")
+        raise NotRebuilt(
+            f"{replay!r} is not a replay file name (replay-<12 digits>-<12 digits>-<hex>.npz)"
+        )
     return f"seg-{match[1]}-{match[2]}-{match[3]}.npz"
 
 
@@ -103,10 +111,13 @@ def _run_episodes(run: Path, cfg, meta, act_dim: int) -> _Episodes:
         raise SeedsNotRecovered("episodes.csv has a step that is not a whole number") from None
     ends = [end for end in ends if end <= meta.step]
     if len(ends) != meta.episode:
-        raise SeedsNotRecovered(f"episodes.csv holds {len(ends)} episodes up to step {meta.step}, "
-                                f"the checkpoint {meta.episode}")
-    seeds = recover_episode_seeds(cfg, act_dim, meta.step, ends, meta.numpy_rng,
-                                  meta.partial_episode.get("seed"))
+        raise SeedsNotRecovered(
+            f"episodes.csv holds {len(ends)} episodes up to step {meta.step}, "
+            f"the checkpoint {meta.episode}"
+        )
+    seeds = recover_episode_seeds(
+        cfg, act_dim, meta.step, ends, meta.numpy_rng, meta.partial_episode.get("seed")
+    )
     return _Episodes([0] + ends, seeds, meta.step)
 
 
@@ -122,8 +133,16 @@ class _NotReplayable(Exception):
     """A segment whose rows replaying does not give back: copied as stored."""
 
 
-def _as_replay(rows, start: int, stop: int, episodes: _Episodes, actions: np.ndarray,
-               first: int, env, scaler: ActionScaler) -> bytes:
+def _as_replay(
+    rows,
+    start: int,
+    stop: int,
+    episodes: _Episodes,
+    actions: np.ndarray,
+    first: int,
+    env,
+    scaler: ActionScaler,
+) -> bytes:
     """The replay file of the segment holding `rows` (transitions start..stop-1); `actions` are
     every kept transition's, from transition `first` on."""
     pieces = episodes.overlapping(start, stop)
@@ -133,35 +152,43 @@ def _as_replay(rows, start: int, stop: int, episodes: _Episodes, actions: np.nda
             head = min(pieces[0][2], stop) - start
             pieces = pieces[1:]
         else:
-            lead = actions[pieces[0][1] - first: start - first]
+            lead = actions[pieces[0][1] - first : start - first]
     lengths, digests = [], []
     for seed, begin, end in pieces:
         lo, hi = max(begin, start), min(end, stop)
-        stored = {f: rows[f][lo - start: hi - start] for f in TRANSITION_FIELDS}
+        stored = {f: rows[f][lo - start : hi - start] for f in TRANSITION_FIELDS}
         before = lead if begin < start else actions[:0]
         try:
-            replayed = replay_rows(env, scaler, seed, np.concatenate([before, stored["act"]]),
-                                   skip=len(before))
+            replayed = replay_rows(
+                env, scaler, seed, np.concatenate([before, stored["act"]]), skip=len(before)
+            )
         except Exception as exc:  # noqa: BLE001 - whatever stops a replay, the rows go as stored
-            raise _NotReplayable(f"the episode at transitions {begin}.. "
-                                 f"({describe(exc)})") from None
+            raise _NotReplayable(
+                f"the episode at transitions {begin}.. ({describe(exc)})"
+            ) from None
         if not same_rows(replayed, stored):
-            raise _NotReplayable(f"the episode at transitions {begin}..{end - 1} does not "
-                                 "replay to its stored rows")
+            raise _NotReplayable(
+                f"the episode at transitions {begin}..{end - 1} does not replay to its stored rows"
+            )
         lengths.append(hi - lo)
         digests.append(np.frombuffer(rows_digest(stored), np.uint8))
-    arrays = {"version": np.int64(VERSION), "act": rows["act"],
-              "seeds": np.array([p[0] for p in pieces], np.int64),
-              "lengths": np.array(lengths, np.int64), "lead_actions": lead,
-              "digests": np.array(digests, np.uint8).reshape(len(pieces), 32),
-              **{f"head_{f}": rows[f][:head] for f in HEAD_FIELDS}}
+    arrays = {
+        "version": np.int64(VERSION),
+        "act": rows["act"],
+        "seeds": np.array([p[0] for p in pieces], np.int64),
+        "lengths": np.array(lengths, np.int64),
+        "lead_actions": lead,
+        "digests": np.array(digests, np.uint8).reshape(len(pieces), 32),
+        **{f"head_{f}": rows[f][:head] for f in HEAD_FIELDS},
+    }
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     return buf.getvalue()
 
 
-def replay_files(run: Path, checkpoint: Path,
-                 wanted: list[str]) -> tuple[dict[str, bytes], list[str]]:
+def replay_files(
+    run: Path, checkpoint: Path, wanted: list[str]
+) -> tuple[dict[str, bytes], list[str]]:
     """The replay file of each of `wanted` (segments `checkpoint` names) that replays to its
     stored rows, by segment name; and a note for each kept as stored, saying why."""
     if not wanted:
@@ -191,5 +218,13 @@ def replay_files(run: Path, checkpoint: Path,
         env.close()
 
 
-__all__ = ["HEAD_FIELDS", "KEYS", "NotRebuilt", "REPLAY_RE", "VERSION", "replay_files",
-           "replay_name", "segment_of"]
+__all__ = [
+    "HEAD_FIELDS",
+    "KEYS",
+    "NotRebuilt",
+    "REPLAY_RE",
+    "VERSION",
+    "replay_files",
+    "replay_name",
+    "segment_of",
+]

@@ -42,17 +42,25 @@ def _problem(a: dict[str, np.ndarray], count: int, obs_dim: int, act_dim: int) -
         return f"its arrays are {sorted(a)}"
     if a["version"].shape != () or a["version"].dtype != np.int64 or a["version"] != VERSION:
         return f"version {a['version']!r}, where this redq-cli reads {VERSION}"
-    m, head, lead = (a[k].shape[0] if a[k].ndim else -1 for k in ("seeds", "head_rew",
-                                                                  "lead_actions"))
-    shapes = {"act": ((count, act_dim), np.float32), "seeds": ((m,), np.int64),
-              "lengths": ((m,), np.int64), "lead_actions": ((lead, act_dim), np.float32),
-              "digests": ((m, 32), np.uint8), "head_obs": ((head, obs_dim), np.float32),
-              "head_rew": ((head,), np.float32), "head_next_obs": ((head, obs_dim), np.float32),
-              "head_terminated": ((head,), np.float32)}
+    m, head, lead = (
+        a[k].shape[0] if a[k].ndim else -1 for k in ("seeds", "head_rew", "lead_actions")
+    )
+    shapes = {
+        "act": ((count, act_dim), np.float32),
+        "seeds": ((m,), np.int64),
+        "lengths": ((m,), np.int64),
+        "lead_actions": ((lead, act_dim), np.float32),
+        "digests": ((m, 32), np.uint8),
+        "head_obs": ((head, obs_dim), np.float32),
+        "head_rew": ((head,), np.float32),
+        "head_next_obs": ((head, obs_dim), np.float32),
+        "head_terminated": ((head,), np.float32),
+    }
     for key, (shape, dtype) in shapes.items():
         if a[key].shape != shape or a[key].dtype != dtype:
-            return (f"{key} is {a[key].dtype}{list(a[key].shape)}, "
-                    f"not {np.dtype(dtype)}{list(shape)}")
+            return (
+                f"{key} is {a[key].dtype}{list(a[key].shape)}, not {np.dtype(dtype)}{list(shape)}"
+            )
     if m and (a["lengths"].min() < 1 or a["seeds"].min() < 0 or a["seeds"].max() >= SEED_BOUND):
         return "an episode has no rows or a seed out of range"
     if head + int(a["lengths"].sum()) != count:
@@ -71,31 +79,40 @@ def _rebuild(data: bytes, segment: str, where: str, env, scaler: ActionScaler) -
     a = _arrays(data, where)
     problem = _problem(a, stop - start, env.observation_space.shape[0], env.action_space.shape[0])
     if problem:
-        raise NotRebuilt(f"{where} is not a replay file of transitions {start}..{stop - 1} "
-                         f"({problem})")
+        raise NotRebuilt(
+            f"{where} is not a replay file of transitions {start}..{stop - 1} ({problem})"
+        )
     head = len(a["head_rew"])
-    rows = {"act": a["act"], **{f: np.zeros((stop - start, *a[f"head_{f}"].shape[1:]), np.float32)
-                                for f in HEAD_FIELDS}}
+    rows = {
+        "act": a["act"],
+        **{f: np.zeros((stop - start, *a[f"head_{f}"].shape[1:]), np.float32) for f in HEAD_FIELDS},
+    }
     for f in HEAD_FIELDS:
         rows[f][:head] = a[f"head_{f}"]
     at = head
     for i, (seed, length) in enumerate(zip(a["seeds"].tolist(), a["lengths"].tolist())):
         before = a["lead_actions"] if i == 0 else a["act"][:0]
         try:
-            replayed = replay_rows(env, scaler, seed,
-                                   np.concatenate([before, a["act"][at: at + length]]), len(before))
-            why = None if rows_digest(replayed) == a["digests"][i].tobytes() else \
-                "its rows differ from their sha256"
+            replayed = replay_rows(
+                env, scaler, seed, np.concatenate([before, a["act"][at : at + length]]), len(before)
+            )
+            why = (
+                None
+                if rows_digest(replayed) == a["digests"][i].tobytes()
+                else "its rows differ from their sha256"
+            )
         except EpisodeEndedEarly as exc:
             why = str(exc)
         except Exception as exc:  # noqa: BLE001 - an env that fails on these actions: no rebuild
             why = f"the env failed ({describe(exc)})"
         if why is not None:
-            raise NotRebuilt(f"replaying the episode of seed {seed} at transitions "
-                             f"{start + at}..{start + at + length - 1} ({where}) does not give "
-                             f"the carried buffer: {why}; a resume would train on another buffer")
+            raise NotRebuilt(
+                f"replaying the episode of seed {seed} at transitions "
+                f"{start + at}..{start + at + length - 1} ({where}) does not give "
+                f"the carried buffer: {why}; a resume would train on another buffer"
+            )
         for f in HEAD_FIELDS:
-            rows[f][at: at + length] = replayed[f]
+            rows[f][at : at + length] = replayed[f]
         at += length
     return npz_bytes({f: rows[f] for f in TRANSITION_FIELDS})
 
@@ -109,16 +126,18 @@ def rebuilt_buffer(files: dict[str, bytes], record: Path, say: Say) -> dict[str,
     cfg = run_config_record(record)[1]
     segments = {rel: segment_of(rel.rsplit("/", 1)[1]) for rel in replays}
     count = sum(stop - start for start, stop in map(segment_range, segments.values()))
-    say(f"rebuilding {record.name}'s replay buffer: replaying {count:,} transitions "
-        f"of {cfg.env_id}")
+    say(
+        f"rebuilding {record.name}'s replay buffer: replaying {count:,} transitions of {cfg.env_id}"
+    )
     env = make_env(cfg.env_id, cfg.env_kwargs)
     try:
         scaler = ActionScaler(env.action_space)
         rebuilt = {rel: data for rel, data in files.items() if rel not in replays}
         for rel, segment in segments.items():
             where = f"{record.name}/{rel}"
-            rebuilt[f"checkpoints/buffer/{segment}"] = _rebuild(files[rel], segment, where, env,
-                                                                 scaler)
+            rebuilt[f"checkpoints/buffer/{segment}"] = _rebuild(
+                files[rel], segment, where, env, scaler
+            )
         return rebuilt
     finally:
         env.close()

@@ -30,7 +30,9 @@ class OverviewRow:
     error: Optional[str] = None
     # Rate over the last minute, so the fast random warm-up does not skew the ETA for long; workers report
     # about once a second, so a second of samples is enough to measure.
-    meter: RateMeter = field(default_factory=lambda: RateMeter(window_s=60.0, min_span_s=1.0, resolution_s=0.0))
+    meter: RateMeter = field(
+        default_factory=lambda: RateMeter(window_s=60.0, min_span_s=1.0, resolution_s=0.0)
+    )
 
     def update(self, step: int, last100: Optional[float], at: float) -> None:
         self.meter.add(at, step)
@@ -54,7 +56,9 @@ class SweepOverview:
     terminal finished and pending runs fold into one summary line.
     """
 
-    def __init__(self, title: str, rows: list[OverviewRow], stream=None, heartbeat_s: float = 60.0) -> None:
+    def __init__(
+        self, title: str, rows: list[OverviewRow], stream=None, heartbeat_s: float = 60.0
+    ) -> None:
         self.title = title
         self.rows = {r.name: r for r in rows}
         self.stream = stream or sys.stdout
@@ -67,7 +71,9 @@ class SweepOverview:
     def __enter__(self) -> "SweepOverview":
         if self.stream.isatty():
             self.console = Console(file=self.stream)
-            self.live = Live(self.table(), console=self.console, refresh_per_second=2, transient=False)
+            self.live = Live(
+                self.table(), console=self.console, refresh_per_second=2, transient=False
+            )
             self.live.start()
         else:
             self._line(f"{self.title}: {len(self.rows)} runs")
@@ -88,7 +94,9 @@ class SweepOverview:
             start_step, at = args
             row.status, row.step = "running", max(row.step, int(start_step))
             row.update(int(start_step), None, at)
-            self._line(f"{name}: {'resumed at step ' + str(start_step) if start_step else 'started'}")
+            self._line(
+                f"{name}: {'resumed at step ' + str(start_step) if start_step else 'started'}"
+            )
         elif kind == "progress":
             step, last100, at = args
             row.update(int(step), last100, at)
@@ -98,14 +106,20 @@ class SweepOverview:
             row.step = int(result.get("step") or row.step)
             row.last100 = result.get("last100", row.last100)
             row.error = result.get("error")
-            detail = f"FAILED: {row.error}" if row.status == "failed" else (
-                f"{row.status} at step {row.step}, last100 {format_optional(row.last100)}")
+            detail = (
+                f"FAILED: {row.error}"
+                if row.status == "failed"
+                else (f"{row.status} at step {row.step}, last100 {format_optional(row.last100)}")
+            )
             self._line(f"[{self.finished_count}/{len(self.rows)}] {name}: {detail}")
         self.refresh()
 
     @property
     def finished_count(self) -> int:
-        return sum(r.status in ("finished", "skipped", "failed", "interrupted", "damaged") for r in self.rows.values())
+        return sum(
+            r.status in ("finished", "skipped", "failed", "interrupted", "damaged")
+            for r in self.rows.values()
+        )
 
     def refresh(self) -> None:
         if self.live is not None:
@@ -117,8 +131,10 @@ class SweepOverview:
             for r in self.rows.values():
                 if r.status == "running":
                     rate = "-" if r.rate is None else f"{r.rate:.1f}"
-                    self._line(f"  {r.name}: step {r.step}/{r.steps}, {rate} steps/s, last100 {format_optional(r.last100)}, "
-                               f"eta {hms(r.eta_s)}")
+                    self._line(
+                        f"  {r.name}: step {r.step}/{r.steps}, {rate} steps/s, last100 {format_optional(r.last100)}, "
+                        f"eta {hms(r.eta_s)}"
+                    )
 
     def _line(self, text: str) -> None:
         if self.live is None:
@@ -139,17 +155,28 @@ class SweepOverview:
             shown = [r for r in rows if r.status not in ("finished", "skipped", "pending")]
             hidden = [r for r in rows if r not in shown]
             rows = shown
-        table = Table(title=f"{self.title}  ({self.summary()})", title_justify="left", show_edge=False,
-                      pad_edge=False, header_style="bold", expand=False)
+        table = Table(
+            title=f"{self.title}  ({self.summary()})",
+            title_justify="left",
+            show_edge=False,
+            pad_edge=False,
+            header_style="bold",
+            expand=False,
+        )
         table.add_column("run", no_wrap=True, overflow="ellipsis", max_width=48)
         table.add_column("status", no_wrap=True)
         for col in ("step", "steps/s", "last100", "eta"):
             table.add_column(col, justify="right", no_wrap=True)
         for r in rows:
             style = STATUS_STYLE.get(r.status, "")
-            table.add_row(r.name, f"[{style}]{r.status}[/]" if style else r.status, f"{r.step}/{r.steps}",
-                          "-" if r.rate is None else f"{r.rate:.1f}", format_optional(r.last100),
-                          hms(r.eta_s) if r.status == "running" else "-")
+            table.add_row(
+                r.name,
+                f"[{style}]{r.status}[/]" if style else r.status,
+                f"{r.step}/{r.steps}",
+                "-" if r.rate is None else f"{r.rate:.1f}",
+                format_optional(r.last100),
+                hms(r.eta_s) if r.status == "running" else "-",
+            )
         notes = [f"{r.name}: {r.error}" for r in self.rows.values() if r.status == "failed"][:3]
         if hidden:
             notes.append(f"{len(hidden)} finished or pending runs not shown (terminal too small)")

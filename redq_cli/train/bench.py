@@ -37,20 +37,27 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import RunConfig
+from redq_cli.algo.devices import pick_device
 from redq_cli.algo.envs import make_env
-from redq_cli.train.bench_options import BenchOptions, bench_config
+from redq_cli.algo.make_agent import make_agent
 from redq_cli.runs.durable import json_text
+from redq_cli.train.bench_options import BenchOptions, bench_config
 from redq_cli.train.machine import apply_runtime_settings
 from redq_cli.train.product_floor import floor_report, format_floor
 from redq_cli.train.thread_governor import faster_thread_count
-from redq_cli.algo.devices import pick_device
 from redq_cli.train.trainer import Trainer
 
-__all__ = ["BenchLoop", "BenchOptions", "bench_command", "bench_config", "flops_per_update",
-           "run_bench", "time_steps"]
+__all__ = [
+    "BenchLoop",
+    "BenchOptions",
+    "bench_command",
+    "bench_config",
+    "flops_per_update",
+    "run_bench",
+    "time_steps",
+]
 
 
 class Learner(Protocol):
@@ -69,7 +76,9 @@ class BenchLoop:
         self.obs_dim = self.trainer.env.observation_space.shape[0]
         self.act_dim = self.trainer.env.action_space.shape[0]
         self.trainer.begin_episode()
-        while self.trainer.step < cfg.start_steps - 1:  # random actions and no update: no learner is asked
+        while (
+            self.trainer.step < cfg.start_steps - 1
+        ):  # random actions and no update: no learner is asked
             self.training_step(self.agent)
 
     def training_step(self, learner: Learner) -> Any:
@@ -139,15 +148,25 @@ def rss_probe(capacity: int, cfg_json: str) -> None:
         array.fill(1.0)  # np.zeros pages are lazy; a full buffer has written all of them
     apply_runtime_settings(cfg.threads)  # as a training process would
     make_agent(cfg, obs_dim, act_dim, torch.device("cpu"))
-    print(json.dumps({"peak_rss_mb": peak_rss_mb(),
-                      "buffer_mb": sum(a.nbytes for a in buffer.data.values()) / 2**20}))
+    print(
+        json.dumps(
+            {
+                "peak_rss_mb": peak_rss_mb(),
+                "buffer_mb": sum(a.nbytes for a in buffer.data.values()) / 2**20,
+            }
+        )
+    )
 
 
 def one_million_buffer_rss(cfg: RunConfig) -> dict[str, float]:
     code = "import sys; from redq_cli.train.bench import rss_probe; rss_probe(int(sys.argv[1]), sys.argv[2])"
     probe_cfg = json.dumps({**cfg.to_json(), "device": "cpu", "compile": False})
-    proc = subprocess.run([sys.executable, "-c", code, "1000000", probe_cfg],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", code, "1000000", probe_cfg],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     if proc.returncode != 0:
         raise RuntimeError(f"1M-buffer memory probe failed: {proc.stderr.strip()[-300:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -166,16 +185,24 @@ def training_rate(full: RunConfig, threads: int, seconds: float) -> tuple[float,
     the run's governor would settle on now (thread_governor.py). `train` calls it in its own process
     before the run's trainer is built, which seeds every random stream afresh."""
     prefill = max(full.batch_size, 2000)
-    cfg = RunConfig.from_json({**full.to_json(), "start_steps": prefill, "buffer_size": prefill + 100_000,
-                               "steps": prefill + 100_000, "threads": threads})
+    cfg = RunConfig.from_json(
+        {
+            **full.to_json(),
+            "start_steps": prefill,
+            "buffer_size": prefill + 100_000,
+            "steps": prefill + 100_000,
+            "threads": threads,
+        }
+    )
     apply_runtime_settings(threads)
     device = pick_device(cfg.device)
     loop = BenchLoop(cfg, device)
     agent = loop.agent
     time_steps(agent, loop, 2)
     if threads == 0 and device.type == "cpu":
-        faster_thread_count(lambda _: window_seconds_per_step(agent, loop, seconds / 4),
-                            torch.set_num_threads)
+        faster_thread_count(
+            lambda _: window_seconds_per_step(agent, loop, seconds / 4), torch.set_num_threads
+        )
     per_step = time_steps(agent, loop, 1)
     steps = int(min(5000, max(3, seconds / max(per_step, 1e-6))))
     return steps / time_steps(agent, loop, steps), torch.get_num_threads()
@@ -195,10 +222,17 @@ def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
     say(f"pre-filling the buffer with {cfg.start_steps} random transitions")
     loop = BenchLoop(cfg, device)
     agent = loop.agent
-    say(f"warm-up: {opts.warmup} training steps" + (" (includes torch.compile)" if cfg.compile else ""))
+    say(
+        f"warm-up: {opts.warmup} training steps"
+        + (" (includes torch.compile)" if cfg.compile else "")
+    )
     warmup_s = time_steps(agent, loop, opts.warmup) if opts.warmup else 0.0
-    if cfg.threads == 0 and device.type == "cpu":  # as a run on --threads 0 would: the faster count now
-        threads = faster_thread_count(lambda _: window_seconds_per_step(agent, loop), torch.set_num_threads)
+    if (
+        cfg.threads == 0 and device.type == "cpu"
+    ):  # as a run on --threads 0 would: the faster count now
+        threads = faster_thread_count(
+            lambda _: window_seconds_per_step(agent, loop), torch.set_num_threads
+        )
         say(f"--threads 0: {threads} thread(s), the faster here now")
     say(f"timing {opts.steps} training steps ({opts.steps * cfg.utd} critic updates)")
     loop_s = time_steps(agent, loop, opts.steps)
@@ -214,18 +248,31 @@ def run_bench(opts: BenchOptions, say=lambda text: None) -> dict[str, Any]:
         "warmup_s": warmup_s,
         "timed_s": loop_s,
         "settings": {
-            "env_id": cfg.env_id, "algo": cfg.algo, "n_critics": cfg.n_critics, "m_subset": cfg.m_subset,
-            "utd": cfg.utd, "batch_size": cfg.batch_size,
-            "policy_hidden": list(cfg.policy_hidden), "critic_hidden": list(cfg.critic_hidden),
-            "precision": cfg.precision, "compile": cfg.compile, "kernels": agent.kernel_choice.ran, "device": str(device),
-            "threads": torch.get_num_threads(), "steps": opts.steps, "warmup": opts.warmup,
-            "prefill": cfg.start_steps, "torch": torch.__version__, "machine": platform.processor() or platform.machine(),
+            "env_id": cfg.env_id,
+            "algo": cfg.algo,
+            "n_critics": cfg.n_critics,
+            "m_subset": cfg.m_subset,
+            "utd": cfg.utd,
+            "batch_size": cfg.batch_size,
+            "policy_hidden": list(cfg.policy_hidden),
+            "critic_hidden": list(cfg.critic_hidden),
+            "precision": cfg.precision,
+            "compile": cfg.compile,
+            "kernels": agent.kernel_choice.ran,
+            "device": str(device),
+            "threads": torch.get_num_threads(),
+            "steps": opts.steps,
+            "warmup": opts.warmup,
+            "prefill": cfg.start_steps,
+            "torch": torch.__version__,
+            "machine": platform.processor() or platform.machine(),
         },
     }
     if opts.floor and device.type == "cpu":
         say("timing the step's matrix products on each path torch offers (the floor)")
-        result["floor"] = floor_report(cfg, loop.obs_dim, loop.act_dim, loop_s / opts.steps,
-                                       say=say)
+        result["floor"] = floor_report(
+            cfg, loop.obs_dim, loop.act_dim, loop_s / opts.steps, say=say
+        )
     if opts.rss_1m:
         say("measuring the peak RSS of a 1M-transition buffer in a child process")
         probe = one_million_buffer_rss(cfg)
@@ -250,8 +297,10 @@ def format_bench(result: dict[str, Any]) -> str:
         f"  warm-up          {result['warmup_s']:10.2f} s   ({s['warmup']} steps; torch.compile's cost lands here)",
     ]
     if "peak_rss_1m_buffer_mb" in result:
-        lines.append(f"  1M buffer run    {result['peak_rss_1m_buffer_mb']:10.0f} MB peak RSS "
-                     f"(buffer itself {result['buffer_1m_mb']:.0f} MB)")
+        lines.append(
+            f"  1M buffer run    {result['peak_rss_1m_buffer_mb']:10.0f} MB peak RSS "
+            f"(buffer itself {result['buffer_1m_mb']:.0f} MB)"
+        )
     if "floor" in result:
         lines += format_floor(result["floor"])
     return "\n".join(lines)
@@ -259,8 +308,9 @@ def format_bench(result: dict[str, Any]) -> str:
 
 def bench_command(opts: BenchOptions, json_out: bool) -> int:
     """`redq bench`: progress to stderr, the report (or one JSON object) to stdout."""
-    say = (lambda text: print(text, file=sys.stderr, flush=True))
+    say = lambda text: print(text, file=sys.stderr, flush=True)
     result = run_bench(opts, say=say)
-    print(json_text(result, "the --json document") if json_out else format_bench(result),
-          flush=True)
+    print(
+        json_text(result, "the --json document") if json_out else format_bench(result), flush=True
+    )
     return 0

@@ -20,19 +20,39 @@ BENCH_DEFAULTS = {"device": "cpu"}  # where bench's default differs from `redq t
 class BenchOptions:
     """What `redq bench` times: its own options plus RunConfig settings (None or absent: the preset's)."""
 
-    def __init__(self, env: str = "bipedal", steps: int = 20, warmup: int = 3, prefill: int = 2000, seed: int = 0,
-                 rss_1m: bool = True, floor: bool = True, **settings: Any) -> None:
+    def __init__(
+        self,
+        env: str = "bipedal",
+        steps: int = 20,
+        warmup: int = 3,
+        prefill: int = 2000,
+        seed: int = 0,
+        rss_1m: bool = True,
+        floor: bool = True,
+        **settings: Any,
+    ) -> None:
         unknown = sorted(set(settings) - set(BENCH_SETTINGS))
         if unknown:
-            raise TypeError(f"BenchOptions takes {', '.join(BENCH_SETTINGS)} as settings, not {', '.join(unknown)}")
+            raise TypeError(
+                f"BenchOptions takes {', '.join(BENCH_SETTINGS)} as settings, not {', '.join(unknown)}"
+            )
         self.env, self.steps, self.warmup, self.prefill = env, steps, warmup, prefill
         self.seed, self.rss_1m, self.floor = seed, rss_1m, floor
         self.settings = {**BENCH_DEFAULTS, **{k: v for k, v in settings.items() if v is not None}}
 
     def __repr__(self) -> str:
-        own = dict(env=self.env, steps=self.steps, warmup=self.warmup, prefill=self.prefill, seed=self.seed,
-                   rss_1m=self.rss_1m, floor=self.floor)
-        return f"BenchOptions({', '.join(f'{k}={v!r}' for k, v in {**own, **self.settings}.items())})"
+        own = dict(
+            env=self.env,
+            steps=self.steps,
+            warmup=self.warmup,
+            prefill=self.prefill,
+            seed=self.seed,
+            rss_1m=self.rss_1m,
+            floor=self.floor,
+        )
+        return (
+            f"BenchOptions({', '.join(f'{k}={v!r}' for k, v in {**own, **self.settings}.items())})"
+        )
 
 
 def bench_config(opts: BenchOptions) -> RunConfig:
@@ -43,6 +63,11 @@ def bench_config(opts: BenchOptions) -> RunConfig:
         raise ConfigError(f"--warmup must be >= 0, got {opts.warmup}")
     batch_size = opts.settings.get("batch_size") or RunConfig.batch_size
     prefill = max(opts.prefill, batch_size)
-    return config_from_options(opts.env, **parse_options(opts.settings), start_steps=prefill, seed=opts.seed,
-                               buffer_size=prefill + opts.warmup + opts.steps + 1,
-                               steps=prefill + opts.warmup + opts.steps)
+    return config_from_options(
+        opts.env,
+        **parse_options(opts.settings),
+        start_steps=prefill,
+        seed=opts.seed,
+        buffer_size=prefill + opts.warmup + opts.steps + 1,
+        steps=prefill + opts.warmup + opts.steps,
+    )

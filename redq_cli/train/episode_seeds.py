@@ -31,15 +31,17 @@ class SeedsNotRecovered(Exception):
     """The draws made again do not end where the checkpoint says the trainer's ended."""
 
 
-def recover_episode_seeds(cfg: Any, act_dim: int, step: int, episode_ends: list[int],
-                          saved_state: dict, partial_seed: int) -> list[int]:
+def recover_episode_seeds(
+    cfg: Any, act_dim: int, step: int, episode_ends: list[int], saved_state: dict, partial_seed: int
+) -> list[int]:
     """The reset seed of every episode up to `step`, the unfinished one last.
 
     `cfg` is the run's RunConfig (seed, start_steps, utd, batch_size, buffer_size);
     `episode_ends` the steps at which its episodes ended (increasing, none past `step`);
     `saved_state` and `partial_seed` what the checkpoint at `step` saved."""
-    if any(b <= a for a, b in zip(episode_ends, episode_ends[1:])) or \
-            (episode_ends and not 0 < episode_ends[0] <= episode_ends[-1] <= step):
+    if any(b <= a for a, b in zip(episode_ends, episode_ends[1:])) or (
+        episode_ends and not 0 < episode_ends[0] <= episode_ends[-1] <= step
+    ):
         raise SeedsNotRecovered("episodes.csv's steps are not increasing up to the checkpoint")
     rng = np.random.default_rng(cfg.seed)
     seeds = [int(rng.integers(0, SEED_BOUND))]
@@ -53,8 +55,10 @@ def recover_episode_seeds(cfg: Any, act_dim: int, step: int, episode_ends: list[
         if t + 1 in ends:
             seeds.append(int(rng.integers(0, SEED_BOUND)))
     if rng.bit_generator.state != saved_state or seeds[-1] != partial_seed:
-        raise SeedsNotRecovered("drawing the trainer's random numbers again does not end in the "
-                                "state its checkpoint saved")
+        raise SeedsNotRecovered(
+            "drawing the trainer's random numbers again does not end in the "
+            "state its checkpoint saved"
+        )
     return seeds
 
 

@@ -34,10 +34,18 @@ def session_machine() -> dict[str, Any]:
     """Host, CPU model and kind (family and the matrix-product flags: cpu_kind.py), core count and
     torch's thread count (after the trainer has set it)."""
     kind = cpu_kind()
-    return {"host": socket.gethostname(), "cpu": cpu_model(), "cores": os.cpu_count(),
-            "threads": torch.get_num_threads(),
-            "cpu_kind": {"label": kind["label"], "vendor": kind["vendor"], "family": kind["family"],
-                         "flags": kind["flags"]}}
+    return {
+        "host": socket.gethostname(),
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "threads": torch.get_num_threads(),
+        "cpu_kind": {
+            "label": kind["label"],
+            "vendor": kind["vendor"],
+            "family": kind["family"],
+            "flags": kind["flags"],
+        },
+    }
 
 
 def apply_runtime_settings(threads: int) -> None:

@@ -27,9 +27,11 @@ import torch
 from redq_cli.algo.kernels.matmul_path import fastest
 from redq_cli.algo.step_work import PARTS, PHASES, layer_uses, products_of, step_work, total_flops
 
-INDUCTOR_NOTE = ("inductor's C++ GEMM template: not timed (it compiles each shape for minutes "
-                 "and\n      needs constant weights; `python bench/floor.py --presets "
-                 "--inductor 3` times it)")
+INDUCTOR_NOTE = (
+    "inductor's C++ GEMM template: not timed (it compiles each shape for minutes "
+    "and\n      needs constant weights; `python bench/floor.py --presets "
+    "--inductor 3` times it)"
+)
 # A path timer: (members, m, k, n) -> a function doing one product of that shape (members at once
 # for a batched path), or None where the path has no such product.
 PathTimer = Callable[[int, int, int, int], Optional[Callable[[], object]]]
@@ -65,14 +67,18 @@ def onednn_linear(members, m, k, n):
     return lambda: torch._C._nn.mkldnn_linear(a_onednn, weight, None)
 
 
-PRODUCT_PATHS: dict[str, PathTimer] = {"MKL mm": mkl_mm, "MKL bmm": mkl_bmm,
-                                       "oneDNN pointwise": onednn_pointwise,
-                                       "oneDNN linear": onednn_linear}
+PRODUCT_PATHS: dict[str, PathTimer] = {
+    "MKL mm": mkl_mm,
+    "MKL bmm": mkl_bmm,
+    "oneDNN pointwise": onednn_pointwise,
+    "oneDNN linear": onednn_linear,
+}
 BATCHED_PATHS = {"MKL bmm"}  # their timer does all the members at once
 
 
-def shape_rates(shapes: list[tuple[int, int, int, int]], paths: dict[str, PathTimer],
-                say=lambda text: None) -> dict[tuple, dict[str, float]]:
+def shape_rates(
+    shapes: list[tuple[int, int, int, int]], paths: dict[str, PathTimer], say=lambda text: None
+) -> dict[tuple, dict[str, float]]:
     """Seconds per single product [m, k] @ [k, n] on each path, per (members, m, k, n)."""
     seconds = {}
     with torch.no_grad(), torch.autocast("cpu", enabled=False):
@@ -80,16 +86,23 @@ def shape_rates(shapes: list[tuple[int, int, int, int]], paths: dict[str, PathTi
             calls = {name: fn for name, timer in paths.items() if (fn := timer(*shape)) is not None}
             per_call = fastest(calls, rounds=3)
             members = shape[0]
-            seconds[shape] = {name: t / members if name in BATCHED_PATHS else t
-                              for name, t in per_call.items()}
+            seconds[shape] = {
+                name: t / members if name in BATCHED_PATHS else t for name, t in per_call.items()
+            }
             if (i + 1) % 10 == 0:
                 say(f"floor: timed {i + 1} of {len(shapes)} product shapes")
     return seconds
 
 
-def floor_report(cfg: Any, obs_dim: int, act_dim: int, measured_s: float,
-                 extra_paths: Optional[dict[str, PathTimer]] = None,
-                 not_timed: Optional[str] = INDUCTOR_NOTE, say=lambda text: None) -> dict:
+def floor_report(
+    cfg: Any,
+    obs_dim: int,
+    act_dim: int,
+    measured_s: float,
+    extra_paths: Optional[dict[str, PathTimer]] = None,
+    not_timed: Optional[str] = INDUCTOR_NOTE,
+    say=lambda text: None,
+) -> dict:
     """The floor of one env step against `measured_s`, the measured seconds per env step;
     `extra_paths` are timed beside PRODUCT_PATHS, `not_timed` says what was left out."""
     work = step_work(cfg, obs_dim, act_dim)
@@ -108,36 +121,55 @@ def floor_report(cfg: Any, obs_dim: int, act_dim: int, measured_s: float,
         members, m, k, n = shape
         flops = sum(p.flops for p in products if (p.members, p.m, p.k, p.n) == shape)
         rates = {name: 2.0 * m * k * n / t / 1e9 for name, t in seconds[shape].items()}
-        rows.append({"shape": f"{members}x[{m},{k}]@[{k},{n}]", "gflop_per_env_step": flops / 1e9,
-                     "best_path": max(rates, key=rates.get), "gflops_per_s": rates})
+        rows.append(
+            {
+                "shape": f"{members}x[{m},{k}]@[{k},{n}]",
+                "gflop_per_env_step": flops / 1e9,
+                "best_path": max(rates, key=rates.get),
+                "gflops_per_s": rates,
+            }
+        )
     rows.sort(key=lambda row: -row["gflop_per_env_step"])
-    return {"gflop_per_env_step": {part: {phase: work[part][phase] / 1e9 for phase in PHASES}
-                                   for part in PARTS},
-            "gflop_total": total_flops(work) / 1e9,
-            "product_share": product_flops / total_flops(work), "peak_gflops_per_s": peak / 1e9,
-            "floor_ms": 1e3 * floor_s, "measured_ms": 1e3 * measured_s,
-            "measured_percent_of_floor": 100.0 * measured_s / floor_s, "paths": list(paths),
-            "shapes": rows, "not_timed": not_timed,
-            "threads": torch.get_num_threads()}
+    return {
+        "gflop_per_env_step": {
+            part: {phase: work[part][phase] / 1e9 for phase in PHASES} for part in PARTS
+        },
+        "gflop_total": total_flops(work) / 1e9,
+        "product_share": product_flops / total_flops(work),
+        "peak_gflops_per_s": peak / 1e9,
+        "floor_ms": 1e3 * floor_s,
+        "measured_ms": 1e3 * measured_s,
+        "measured_percent_of_floor": 100.0 * measured_s / floor_s,
+        "paths": list(paths),
+        "shapes": rows,
+        "not_timed": not_timed,
+        "threads": torch.get_num_threads(),
+    }
 
 
 def format_floor(floor: dict, top: int = 4) -> list[str]:
     """The floor section of `redq bench`'s report."""
-    lines = [f"  floor (fp32, {floor['threads']} threads; paths {', '.join(floor['paths'])})",
-             "    GFLOP per env step" + "".join(f"{name:>10}" for name in (*PHASES, "total"))]
+    lines = [
+        f"  floor (fp32, {floor['threads']} threads; paths {', '.join(floor['paths'])})",
+        "    GFLOP per env step" + "".join(f"{name:>10}" for name in (*PHASES, "total")),
+    ]
     for part, phases in floor["gflop_per_env_step"].items():
         cells = "".join(f"{phases[phase]:>10.4f}" for phase in PHASES)
         lines.append(f"    {part:<19}{cells}{sum(phases.values()):>10.4f}")
-    lines.append(f"    {'all':<49}{floor['gflop_total']:>10.4f}"
-                 f"   ({100 * floor['product_share']:.0f}% in matrix products)")
+    lines.append(
+        f"    {'all':<49}{floor['gflop_total']:>10.4f}"
+        f"   ({100 * floor['product_share']:.0f}% in matrix products)"
+    )
     lines.append(f"    the {top} shapes with the most work, GFLOP/s on each path:")
     for row in floor["shapes"][:top]:
         rates = ", ".join(f"{name} {rate:.0f}" for name, rate in row["gflops_per_s"].items())
         lines.append(f"    {row['shape']:<24}{row['gflop_per_env_step']:8.4f} GFLOP  {rates}")
-    lines += [f"    floor            {floor['floor_ms']:10.3f} ms per env step (each shape on its "
-              f"best path, the rest at the best rate, {floor['peak_gflops_per_s']:.0f} GFLOP/s)",
-              f"    measured         {floor['measured_ms']:10.3f} ms per env step = "
-              f"{floor['measured_percent_of_floor']:.0f}% of the floor"]
+    lines += [
+        f"    floor            {floor['floor_ms']:10.3f} ms per env step (each shape on its "
+        f"best path, the rest at the best rate, {floor['peak_gflops_per_s']:.0f} GFLOP/s)",
+        f"    measured         {floor['measured_ms']:10.3f} ms per env step = "
+        f"{floor['measured_percent_of_floor']:.0f}% of the floor",
+    ]
     if floor["not_timed"]:
         lines.append(f"    {floor['not_timed']}")
     return lines

@@ -19,8 +19,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColum
 from rich.table import Column
 from rich.text import Text
 
-from redq_cli.returns import RETURN_WINDOW, recent_mean
 from redq_cli.formatting import format_optional, hms, pack_fields, shorten_middle
+from redq_cli.returns import RETURN_WINDOW, recent_mean
 from redq_cli.train.events import TrainEvents
 
 
@@ -35,14 +35,25 @@ class RateMeter:
     previous one are skipped, which keeps the window small when called every step.
     """
 
-    def __init__(self, start_step: int = 0, window_s: float = 120.0, min_span_s: float = 10.0,
-                 resolution_s: float = 0.5) -> None:
-        self.start_step, self.window_s, self.min_span_s, self.resolution_s = \
-            start_step, window_s, min_span_s, resolution_s
+    def __init__(
+        self,
+        start_step: int = 0,
+        window_s: float = 120.0,
+        min_span_s: float = 10.0,
+        resolution_s: float = 0.5,
+    ) -> None:
+        self.start_step, self.window_s, self.min_span_s, self.resolution_s = (
+            start_step,
+            window_s,
+            min_span_s,
+            resolution_s,
+        )
         self.samples: deque[tuple[float, int]] = deque()
 
     def add(self, now: float, step: int) -> None:
-        if step < self.start_step or (self.samples and now - self.samples[-1][0] < self.resolution_s):
+        if step < self.start_step or (
+            self.samples and now - self.samples[-1][0] < self.resolution_s
+        ):
             return
         self.samples.append((now, step))
         while len(self.samples) > 2 and now - self.samples[1][0] >= self.window_s:
@@ -99,10 +110,14 @@ class StatusLine:
     def fields(self) -> list[str]:
         s = self.scalars
         f = format_optional
-        return [f"ret {f(self.last_return)}", f"last100 {f(self.mean100)}",
-                f"eval {f(self.last_eval)} (best {f(self.best_eval)})",
-                f"alpha {f(s.get('alpha'), 3)}", f"q_loss {f(s.get('critic_loss'), 2)}",
-                f"Q {f(s.get('mean_q'), 1)}"]
+        return [
+            f"ret {f(self.last_return)}",
+            f"last100 {f(self.mean100)}",
+            f"eval {f(self.last_eval)} (best {f(self.best_eval)})",
+            f"alpha {f(s.get('alpha'), 3)}",
+            f"q_loss {f(s.get('critic_loss'), 2)}",
+            f"Q {f(s.get('mean_q'), 1)}",
+        ]
 
     def text(self) -> str:
         return " | ".join(self.fields())
@@ -110,16 +125,30 @@ class StatusLine:
 
 def header_fields(cfg, start_step: int) -> list[str]:
     """The line a run starts with, in parts a narrow terminal may put on lines of their own."""
-    return [f"training {cfg.experiment_id}", f"on {cfg.env_id} (seed {cfg.seed})",
-            f"from step {start_step} to {cfg.steps}"]
+    return [
+        f"training {cfg.experiment_id}",
+        f"on {cfg.env_id} (seed {cfg.seed})",
+        f"from step {start_step} to {cfg.steps}",
+    ]
 
 
 class PlainProgress(TrainEvents):
     """No control characters: a line every `every_s` seconds and on each evaluation."""
 
-    def __init__(self, total: int, stream=None, every_s: float = 10.0, quiet: bool = False,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self.total, self.stream, self.every_s, self.quiet = total, stream or sys.stdout, every_s, quiet
+    def __init__(
+        self,
+        total: int,
+        stream=None,
+        every_s: float = 10.0,
+        quiet: bool = False,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.total, self.stream, self.every_s, self.quiet = (
+            total,
+            stream or sys.stdout,
+            every_s,
+            quiet,
+        )
         self.clock = clock
         # How often the trainer sends fresh training scalars (`live_scalars`); None: never (--quiet).
         self.refresh_s: Optional[float] = None if quiet else 1.0
@@ -142,13 +171,17 @@ class PlainProgress(TrainEvents):
     def restored(self, state: dict[str, Any]) -> None:
         self.status.restore(state)
         if not self.quiet:
-            self._print(f"resumed at step {state['step']} ({state['episode']} episodes) | {self.status.text()}")
+            self._print(
+                f"resumed at step {state['step']} ({state['episode']} episodes) | {self.status.text()}"
+            )
 
     def line(self, step: int) -> str:
         """The progress line: step, update-phase rate and ETA (or what is missing), and the status numbers."""
         eta = self.meter.eta(step, self.total)
-        return (f"step {step}/{self.total} ({100 * step / self.total:.1f}%) | {self.meter.rate_text(step)} | "
-                f"eta {hms(eta)} | {self.status.text()}")
+        return (
+            f"step {step}/{self.total} ({100 * step / self.total:.1f}%) | {self.meter.rate_text(step)} | "
+            f"eta {hms(eta)} | {self.status.text()}"
+        )
 
     def progress(self, step: int) -> None:
         now = self.clock()
@@ -164,8 +197,10 @@ class PlainProgress(TrainEvents):
     def evaluated(self, row: dict[str, Any]) -> None:
         self.status.evaluation(float(row["mean_return"]))
         if not self.quiet:
-            self._print(f"eval at step {row['step']}: {row['mean_return']:.1f} ± {row['std_return']:.1f} "
-                        f"over {row['episodes']} episodes")
+            self._print(
+                f"eval at step {row['step']}: {row['mean_return']:.1f} ± {row['std_return']:.1f} "
+                f"over {row['episodes']} episodes"
+            )
 
     def scalars(self, step: int, values: dict[str, float]) -> None:
         self.status.scalars = values
@@ -203,19 +238,27 @@ class RichProgress(PlainProgress):
         self.bar_column = BarColumn(bar_width=MAX_BAR)
         # rate and ETA come from our RateMeter (update phase only), not from rich's own estimate over all steps
         self.bar = Progress(
-            TextColumn("{task.description}", style="bold", markup=False,
-                       table_column=Column(no_wrap=True)),
-            self.bar_column, MofNCompleteColumn(table_column=Column(no_wrap=True)),
-            TextColumn("{task.fields[rate]}",
-                       table_column=Column(min_width=RATE_WIDTH, no_wrap=True)),
-            ElapsedColumn(table_column=Column(min_width=ELAPSED_WIDTH, justify="right",
-                                              no_wrap=True)),
-            TextColumn("eta {task.fields[eta]}",
-                       table_column=Column(min_width=ETA_WIDTH, no_wrap=True)),
-            console=self.console)
+            TextColumn(
+                "{task.description}", style="bold", markup=False, table_column=Column(no_wrap=True)
+            ),
+            self.bar_column,
+            MofNCompleteColumn(table_column=Column(no_wrap=True)),
+            TextColumn(
+                "{task.fields[rate]}", table_column=Column(min_width=RATE_WIDTH, no_wrap=True)
+            ),
+            ElapsedColumn(
+                table_column=Column(min_width=ELAPSED_WIDTH, justify="right", no_wrap=True)
+            ),
+            TextColumn(
+                "eta {task.fields[eta]}", table_column=Column(min_width=ETA_WIDTH, no_wrap=True)
+            ),
+            console=self.console,
+        )
         self.task = self.bar.add_task("train", total=total, rate="warm-up", eta="-")
         self.status_text = Text("")
-        self.live = Live(Group(self.bar, self.status_text), console=self.console, refresh_per_second=4)
+        self.live = Live(
+            Group(self.bar, self.status_text), console=self.console, refresh_per_second=4
+        )
         self._last_update = 0.0
 
     def __enter__(self) -> "RichProgress":
@@ -240,8 +283,13 @@ class RichProgress(PlainProgress):
     def _id_and_bar_widths(self, rate: str, eta: str) -> tuple[int, int]:
         """What the numbers leave of the terminal's width, for the experiment id and the bar."""
         elapsed = hms(self.bar.tasks[0].elapsed)
-        numbers = (2 * len(str(self.total)) + 1 + max(RATE_WIDTH, len(rate))
-                   + max(ELAPSED_WIDTH, len(elapsed)) + max(ETA_WIDTH, len("eta " + eta)))
+        numbers = (
+            2 * len(str(self.total))
+            + 1
+            + max(RATE_WIDTH, len(rate))
+            + max(ELAPSED_WIDTH, len(elapsed))
+            + max(ETA_WIDTH, len("eta " + eta))
+        )
         rest = self.console.width - numbers - 5  # one space between each two of the six columns
         id_width = min(len(self.experiment_id), max(MIN_ID, rest - MIN_BAR))
         return id_width, max(1, min(MAX_BAR, rest - id_width))
@@ -249,10 +297,16 @@ class RichProgress(PlainProgress):
     def _refresh(self, step: int) -> None:
         rate, eta = self.meter.rate_text(step), hms(self.meter.eta(step, self.total))
         id_width, self.bar_column.bar_width = self._id_and_bar_widths(rate, eta)
-        self.bar.update(self.task, completed=step, rate=rate, eta=eta,
-                        description=shorten_middle(self.experiment_id, id_width))
+        self.bar.update(
+            self.task,
+            completed=step,
+            rate=rate,
+            eta=eta,
+            description=shorten_middle(self.experiment_id, id_width),
+        )
         self.status_text.plain = "\n".join(
-            pack_fields(self.status.fields(), self.console.width, " | ", indent="  "))
+            pack_fields(self.status.fields(), self.console.width, " | ", indent="  ")
+        )
 
     def restored(self, state: dict[str, Any]) -> None:
         self.status.restore(state)
@@ -261,14 +315,18 @@ class RichProgress(PlainProgress):
     def progress(self, step: int) -> None:
         now = self.clock()
         self.meter.add(now, step)
-        if now - self._last_update < 0.2:  # the display redraws 4x/s; updating more often only costs time
+        if (
+            now - self._last_update < 0.2
+        ):  # the display redraws 4x/s; updating more often only costs time
             return
         self._last_update = now
         self._refresh(step)
 
     def evaluated(self, row: dict[str, Any]) -> None:
         self.status.evaluation(float(row["mean_return"]))
-        self._print(f"eval at step {row['step']}: {row['mean_return']:.1f} ± {row['std_return']:.1f}")
+        self._print(
+            f"eval at step {row['step']}: {row['mean_return']:.1f} ± {row['std_return']:.1f}"
+        )
 
     def run_finished(self, summary: dict[str, Any]) -> None:
         self._refresh(summary["step"])

@@ -44,8 +44,9 @@ def check_tensor_states(tensors: dict[str, Any], source: str) -> None:
         raise CheckpointCorrupt(f"{source} has no torch_rng")
 
 
-def restore_streams(rng: np.random.Generator, numpy_rng: dict[str, Any], python_rng: list,
-                    tensors: dict[str, Any]) -> None:
+def restore_streams(
+    rng: np.random.Generator, numpy_rng: dict[str, Any], python_rng: list, tensors: dict[str, Any]
+) -> None:
     """Put every stream back as `json_states` and `tensor_states` recorded it (CUDA only where there is one)."""
     torch.set_rng_state(tensors["torch_rng"].cpu())
     if "cuda_rng" in tensors and torch.cuda.is_available():

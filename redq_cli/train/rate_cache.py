@@ -26,8 +26,12 @@ MIN_RATE, MAX_RATE = 1e-3, 1e7
 
 def is_rate(value: Any) -> bool:
     """A measured rate: a finite number in range, never a bool (JSON `true` is not 1 step/s)."""
-    return (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-            and MIN_RATE <= value <= MAX_RATE)
+    return (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and MIN_RATE <= value <= MAX_RATE
+    )
 
 
 def read_rates(file: Path, cpu: str) -> dict[str, dict]:
@@ -39,10 +43,17 @@ def read_rates(file: Path, cpu: str) -> dict[str, dict]:
         data = read_json(file)
     except RunError:
         return {}
-    if not isinstance(data, dict) or data.get("cpu") != cpu or not isinstance(data.get("rates"), dict):
+    if (
+        not isinstance(data, dict)
+        or data.get("cpu") != cpu
+        or not isinstance(data.get("rates"), dict)
+    ):
         return {}
-    return {key: entry for key, entry in data["rates"].items()
-            if isinstance(entry, dict) and is_rate(entry.get("env_steps_per_s"))}
+    return {
+        key: entry
+        for key, entry in data["rates"].items()
+        if isinstance(entry, dict) and is_rate(entry.get("env_steps_per_s"))
+    }
 
 
 def write_rates(file: Path, cpu: str, rates: dict[str, dict]) -> None:

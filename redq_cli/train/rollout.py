@@ -31,8 +31,13 @@ class Episode:
     terminated: bool = False
 
 
-def policy_actions(policy, obs: np.ndarray, device: torch.device, deterministic: bool,
-                   generator: Optional[torch.Generator] = None) -> tuple[np.ndarray, np.ndarray]:
+def policy_actions(
+    policy,
+    obs: np.ndarray,
+    device: torch.device,
+    deterministic: bool,
+    generator: Optional[torch.Generator] = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Actions in [-1, 1] for one observation [d] or a batch [B, d], and their log-probs (nan if deterministic).
 
     Deterministic: tanh of the mean. Stochastic: `policy.sample`, its noise from `generator` when given.
@@ -52,9 +57,17 @@ def policy_actions(policy, obs: np.ndarray, device: torch.device, deterministic:
         return action.cpu().numpy(), log_prob.cpu().numpy()
 
 
-def run_episode(env, policy, seed: int, device: torch.device, deterministic: bool = True,
-                generator: Optional[torch.Generator] = None, record: bool = False,
-                render: bool = False, on_frame: Optional[Callable[[np.ndarray], None]] = None) -> Episode:
+def run_episode(
+    env,
+    policy,
+    seed: int,
+    device: torch.device,
+    deterministic: bool = True,
+    generator: Optional[torch.Generator] = None,
+    record: bool = False,
+    render: bool = False,
+    on_frame: Optional[Callable[[np.ndarray], None]] = None,
+) -> Episode:
     """Play one episode from env.reset(seed=seed) until termination or truncation."""
     for episode in iter_episode(env, policy, seed, device, deterministic, generator, record):
         if render:
@@ -62,8 +75,15 @@ def run_episode(env, policy, seed: int, device: torch.device, deterministic: boo
     return episode
 
 
-def iter_episode(env, policy, seed: int, device: torch.device, deterministic: bool = True,
-                 generator: Optional[torch.Generator] = None, record: bool = False) -> Iterator[Episode]:
+def iter_episode(
+    env,
+    policy,
+    seed: int,
+    device: torch.device,
+    deterministic: bool = True,
+    generator: Optional[torch.Generator] = None,
+    record: bool = False,
+) -> Iterator[Episode]:
     """The episode so far, yielded after the reset and after every step (the env then shows that state).
 
     Pull-style, so a caller can step several episodes side by side (`redq render --grid`).

@@ -25,18 +25,23 @@ import torch
 from redq_cli.algo.config import RunConfig, migrate_config_json
 from redq_cli.algo.field_roles import RESUME_SAFE_FIELDS, algorithm_differences, resume_config
 from redq_cli.algo.kernels import IMPLEMENTATIONS
+from redq_cli.errors import OutputWriteError, RunError
+from redq_cli.formatting import format_optional, now_iso
+from redq_cli.runs.durable import write_json_atomic
+from redq_cli.runs.folders import (
+    check_run_target,
+    default_run_name,
+    require_run_dir,
+    unique_run_dir,
+)
+from redq_cli.runs.lock import run_lock
+from redq_cli.runs.paths import POINTERS, RunPaths, checkpoint_step, is_checkpoint_name
+from redq_cli.runs.published import has_published_policy
+from redq_cli.runs.reading import read_json, read_run_config, run_config_record
+from redq_cli.runs.records import RunStatus, session_spans
 from redq_cli.train.events import MultiEvents, TrainEvents
 from redq_cli.train.machine import apply_runtime_settings, session_machine
 from redq_cli.train.progress import make_progress
-from redq_cli.errors import OutputWriteError, RunError
-from redq_cli.formatting import format_optional, now_iso
-from redq_cli.runs.records import RunStatus, session_spans
-from redq_cli.runs.durable import write_json_atomic
-from redq_cli.runs.folders import check_run_target, default_run_name, require_run_dir, unique_run_dir
-from redq_cli.runs.reading import read_json, read_run_config, run_config_record
-from redq_cli.runs.lock import run_lock
-from redq_cli.runs.published import has_published_policy
-from redq_cli.runs.paths import POINTERS, RunPaths, checkpoint_step, is_checkpoint_name
 from redq_cli.train.run_estimate import run_estimate_lines
 from redq_cli.train.stopping import StopFlag, stop_on_signals
 from redq_cli.train.thread_governor import ThreadGovernor, usable_cores
@@ -63,18 +68,27 @@ def source_commit() -> Optional[str]:
     """
     here = Path(__file__).resolve().parent
     try:
-        sha = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
-                             timeout=10)
+        sha = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         if sha.returncode != 0:
             return None
-        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no", "--", "."],
-                               capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no", "--", "."],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
     except (OSError, subprocess.TimeoutExpired):
         return None
     return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
 
 
 # ---------------------------------------------------------------------------- status.json
+
 
 def read_status(run_dir: Path, warn=print) -> dict[str, Any]:
     """status.json as a dict; a damaged one (only the lock holder calls this) is set aside with a warning."""
@@ -106,14 +120,24 @@ def update_status(run_dir: Path, **fields: Any) -> dict[str, Any]:
     return status
 
 
-def _record_session(run_dir: Path, session: dict[str, Any], outcome: str, result: Optional[TrainResult],
-                    error: str = "") -> None:
+def _record_session(
+    run_dir: Path,
+    session: dict[str, Any],
+    outcome: str,
+    result: Optional[TrainResult],
+    error: str = "",
+) -> None:
     status = read_status(run_dir)
     session = dict(session, ended_at=now_iso(), outcome=outcome)
     if result is not None:
         session["end_step"] = result.step
-        status.update(step=result.step, train_time_s=round(result.train_time_s, 3),
-                      last100=result.last100, best_eval=result.best_eval, agent=result.agent)
+        status.update(
+            step=result.step,
+            train_time_s=round(result.train_time_s, 3),
+            last100=result.last100,
+            best_eval=result.best_eval,
+            agent=result.agent,
+        )
     status["sessions"] = [*status.get("sessions", []), session]
     status["stopped_time_s"] = round(_stopped_seconds(status["sessions"]), 3)
     status.update(state=outcome, error=error or None, updated_at=now_iso())
@@ -123,14 +147,24 @@ def _record_session(run_dir: Path, session: dict[str, Any], outcome: str, result
 def _stopped_seconds(sessions: list[dict[str, Any]]) -> float:
     """Wall-clock time between one session's end and the next one's start."""
     spans = session_spans(sessions, dt.datetime.now(dt.timezone.utc))
-    return sum(max((after[0] - before[1]).total_seconds(), 0.0)
-               for before, after in zip(spans, spans[1:]) if before and after)
+    return sum(
+        max((after[0] - before[1]).total_seconds(), 0.0)
+        for before, after in zip(spans, spans[1:])
+        if before and after
+    )
 
 
 # ---------------------------------------------------------------------------- entry points
 
-def start_run(cfg: RunConfig, runs_dir: Path, name: Optional[str], quiet: bool = False,
-              extra_events: Optional[TrainEvents] = None, out=print) -> TrainResult:
+
+def start_run(
+    cfg: RunConfig,
+    runs_dir: Path,
+    name: Optional[str],
+    quiet: bool = False,
+    extra_events: Optional[TrainEvents] = None,
+    out=print,
+) -> TrainResult:
     """Build everything that can fail (name, --runs-dir, env, agent, buffer), then create the folder and train.
 
     The signals are taken over before the folder is created: a SIGTERM or Ctrl-C in the moment between
@@ -147,25 +181,41 @@ def start_run(cfg: RunConfig, runs_dir: Path, name: Optional[str], quiet: bool =
     stop = StopFlag()
     with stop_on_signals(stop):
         run_dir = unique_run_dir(runs_dir, name)
-        write_json_atomic(RunPaths(run_dir).config, {**cfg.to_json(), "command": sys.argv,
-                                                     "versions": package_versions(), "created_at": now_iso()})
+        write_json_atomic(
+            RunPaths(run_dir).config,
+            {
+                **cfg.to_json(),
+                "command": sys.argv,
+                "versions": package_versions(),
+                "created_at": now_iso(),
+            },
+        )
         for sub in ("checkpoints", "videos", "frames"):
             (run_dir / sub).mkdir(exist_ok=True)
         out(f"run folder: {run_dir}")
         with run_lock(run_dir, warn=out):
             trainer.attach(run_dir)
-            return run_session(cfg, trainer, quiet=quiet, extra_events=extra_events, out=out, stop=stop)
+            return run_session(
+                cfg, trainer, quiet=quiet, extra_events=extra_events, out=out, stop=stop
+            )
 
 
-def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
-               extra_events: Optional[TrainEvents] = None, out=print) -> TrainResult:
+def resume_run(
+    run_dir: Path,
+    overrides: dict[str, Any],
+    quiet: bool = False,
+    extra_events: Optional[TrainEvents] = None,
+    out=print,
+) -> TrainResult:
     """Continue a run in place: validate, take the lock, build and restore everything, and only then record
     the overrides in config.json (check, then change: a resume refused for its options, such as a device
     that is not there, leaves config.json as it was)."""
     run_dir = require_run_dir(run_dir)
     saved = read_run_config(run_dir)
     cfg = resume_config(saved, overrides)
-    changed = {k: getattr(cfg, k) for k in RESUME_SAFE_FIELDS if getattr(cfg, k) != getattr(saved, k)}
+    changed = {
+        k: getattr(cfg, k) for k in RESUME_SAFE_FIELDS if getattr(cfg, k) != getattr(saved, k)
+    }
     with run_lock(run_dir, warn=out):
         paths = RunPaths(run_dir)
         paths.buffer  # refuse a linked checkpoints/ or buffer folder before anything is written
@@ -176,29 +226,41 @@ def resume_run(run_dir: Path, overrides: dict[str, Any], quiet: bool = False,
                 out(line)
         apply_runtime_settings(cfg.threads)
         # A plain resume runs on the implementation the run ran on; an explicit --kernels chooses again.
-        recorded = recorded_kernels(read_status(run_dir, warn=out)) if overrides.get("kernels") is None else None
+        recorded = (
+            recorded_kernels(read_status(run_dir, warn=out))
+            if overrides.get("kernels") is None
+            else None
+        )
         trainer = Trainer(cfg, run_dir, recorded_kernels=recorded)
 
         def restore(loaded) -> None:
             _check_compatible(cfg, loaded.record().config, loaded.path)
             trainer.restore(loaded, warn=out)
 
-        if never_trained(run_dir):  # stopped before its first save: its config is all there is to go on
-            out(f"{run_dir} has no checkpoint yet (it stopped before its first save); "
-                "training it from step 0 with its recorded configuration")
+        if never_trained(
+            run_dir
+        ):  # stopped before its first save: its config is all there is to go on
+            out(
+                f"{run_dir} has no checkpoint yet (it stopped before its first save); "
+                "training it from step 0 with its recorded configuration"
+            )
             trainer.episodes_csv.truncate_after(0)
             trainer.evals_csv.truncate_after(0)
         else:
             trainer.store.load_with_fallback(device=trainer.device, warn=out, apply=restore)
         if changed:
-            config = migrate_config_json(run_config_record(run_dir)[0])  # rewritten in today's field names
+            config = migrate_config_json(
+                run_config_record(run_dir)[0]
+            )  # rewritten in today's field names
             history = config.setdefault("resume_overrides", [])
             history.append({"at": now_iso(), "changed": changed})
             config.update(cfg.to_json())
             write_json_atomic(paths.config, config)
         if trainer.step >= cfg.steps:
-            out(f"{run_dir} already has {trainer.step} steps (>= --steps {cfg.steps}); "
-                "pass a larger --steps to extend it")
+            out(
+                f"{run_dir} already has {trainer.step} steps (>= --steps {cfg.steps}); "
+                "pass a larger --steps to extend it"
+            )
         return run_session(cfg, trainer, quiet=quiet, extra_events=extra_events, out=out)
 
 
@@ -207,13 +269,21 @@ def never_trained(run_dir: Path) -> bool:
     even a damaged or set-aside one), no step recorded in status.json and no published policy. A record
     of a finished run (`redq records`: its CSVs, status and final policy, no checkpoint) is not one."""
     paths = RunPaths(run_dir)
-    saved = any(is_checkpoint_name(p.name) or p.name in POINTERS or p.name.startswith("corrupt-")
-                for p in paths.entries(paths.checkpoints))  # a damaged or set-aside checkpoint counts too
+    saved = any(
+        is_checkpoint_name(p.name) or p.name in POINTERS or p.name.startswith("corrupt-")
+        for p in paths.entries(paths.checkpoints)
+    )  # a damaged or set-aside checkpoint counts too
     return not saved and not read_status(run_dir).get("step") and not has_published_policy(run_dir)
 
 
-def run_session(cfg: RunConfig, trainer: Trainer, quiet: bool, extra_events: Optional[TrainEvents] = None,
-                out=print, stop: Optional[StopFlag] = None) -> TrainResult:
+def run_session(
+    cfg: RunConfig,
+    trainer: Trainer,
+    quiet: bool,
+    extra_events: Optional[TrainEvents] = None,
+    out=print,
+    stop: Optional[StopFlag] = None,
+) -> TrainResult:
     """Train `trainer` (attached to its run folder, whose lock the caller holds) and record the session.
 
     `stop`: the flag of signals the caller took over already (a request made before the loop is kept)."""
@@ -221,23 +291,39 @@ def run_session(cfg: RunConfig, trainer: Trainer, quiet: bool, extra_events: Opt
     progress = make_progress(cfg.steps, quiet=quiet)
     stop = stop if stop is not None else StopFlag()
     governor = thread_governor(cfg, trainer)
-    session = {"started_at": now_iso(), "start_step": trainer.step, "pid": os.getpid(),
-               "machine": session_machine(), "commit": source_commit()}
+    session = {
+        "started_at": now_iso(),
+        "start_step": trainer.step,
+        "pid": os.getpid(),
+        "machine": session_machine(),
+        "commit": source_commit(),
+    }
     update_status(run_dir, state="running", steps=cfg.steps, updated_at=now_iso())
     result: Optional[TrainResult] = None
     try:
         with stop_on_signals(stop), _live(progress):
-            result = trainer.run(MultiEvents(progress, governor, extra_events), stop, progress.refresh_s)
+            result = trainer.run(
+                MultiEvents(progress, governor, extra_events), stop, progress.refresh_s
+            )
     except BaseException as exc:
         if governor is not None:
             session["threads_auto"] = governor.summary()
-        _record_session(run_dir, session, "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
-                        None, error=f"{type(exc).__name__}: {exc}")
-        if isinstance(exc, KeyboardInterrupt):  # given up before a checkpoint of this step was saved
+        _record_session(
+            run_dir,
+            session,
+            "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
+            None,
+            error=f"{type(exc).__name__}: {exc}",
+        )
+        if isinstance(
+            exc, KeyboardInterrupt
+        ):  # given up before a checkpoint of this step was saved
             complete = trainer.store.checkpoints()
             last = f"step {checkpoint_step(complete[-1].name)}" if complete else "none"
-            raise OutputWriteError(f"interrupted again: no checkpoint saved; the last complete one is {last} "
-                                   f"(resume with: redq resume {run_dir})") from None
+            raise OutputWriteError(
+                f"interrupted again: no checkpoint saved; the last complete one is {last} "
+                f"(resume with: redq resume {run_dir})"
+            ) from None
         raise
     if governor is not None:
         session["threads_auto"] = governor.summary()
@@ -266,19 +352,28 @@ def _live(progress):
 def _check_compatible(cfg: RunConfig, saved: dict[str, Any], path: Path) -> None:
     diffs = algorithm_differences(saved, cfg)
     if diffs:
-        raise RunError(f"{path} was written with a different configuration ({', '.join(diffs)}); "
-                       "it cannot be resumed with this config.json")
+        raise RunError(
+            f"{path} was written with a different configuration ({', '.join(diffs)}); "
+            "it cannot be resumed with this config.json"
+        )
 
 
 def _print_summary(result: TrainResult, cfg: RunConfig, out) -> None:
     verb = "stopped" if result.interrupted else "finished"
-    out(f"{verb} at step {result.step}/{cfg.steps}: {result.episodes} episodes, last-100 return "
+    out(
+        f"{verb} at step {result.step}/{cfg.steps}: {result.episodes} episodes, last-100 return "
         f"{format_optional(result.last100)}, best eval {format_optional(result.best_eval)}, "
-        f"{result.train_time_s / 3600:.2f} h training")
+        f"{result.train_time_s / 3600:.2f} h training"
+    )
     renorm = result.agent.get("batch_renorm")
     if renorm:
-        out("batch renorm phase: " + ", ".join(f"{net} {s['phase']} after {s['calls']} training calls "
-                                               f"(warm-up {s['warmup']})" for net, s in renorm.items()))
+        out(
+            "batch renorm phase: "
+            + ", ".join(
+                f"{net} {s['phase']} after {s['calls']} training calls (warm-up {s['warmup']})"
+                for net, s in renorm.items()
+            )
+        )
     out(f"run folder: {result.run_dir}")
     if result.interrupted:
         out(f"resume with: redq resume {result.run_dir}")

@@ -35,14 +35,20 @@ def signal_handler(stop: StopFlag):
     """The handler of Ctrl-C, SIGTERM and SIGHUP: the first asks the loop to stop after the current step
     and save; another one gives up at once, except while a checkpoint is being written, which it lets
     finish (the loop then stops, exit 130 with the checkpoint saved)."""
+
     def handler(signum, _frame):
         if stop.in_save:
-            print("saving the checkpoint; training stops once it is written", file=sys.stderr, flush=True)
+            print(
+                "saving the checkpoint; training stops once it is written",
+                file=sys.stderr,
+                flush=True,
+            )
             stop.request(signal.Signals(signum).name)
             return
         if stop.requested:  # second Ctrl-C outside a save: give up immediately
             raise KeyboardInterrupt
         stop.request(signal.Signals(signum).name)
+
     return handler
 
 
@@ -50,7 +56,9 @@ def signal_handler(stop: StopFlag):
 def stop_on_signals(stop: StopFlag):
     """Ctrl-C, SIGTERM and SIGHUP (terminal closed) ask the loop to stop after the current step and save."""
     handler = signal_handler(stop)
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    previous = {
+        s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    }
     try:
         yield
     finally:

@@ -21,7 +21,9 @@ from redq_cli.train.events import TrainEvents
 
 WINDOW_S = 2.0  # each candidate's timing window (and at least MIN_STEPS steps)
 MIN_STEPS = 10
-FIRST_CHECK_S = 30.0  # time on the chosen count before the next check; doubles while the choice holds
+FIRST_CHECK_S = (
+    30.0  # time on the chosen count before the next check; doubles while the choice holds
+)
 LAST_CHECK_S = 480.0
 SWITCH_MARGIN = 1.05  # the other count must be this much faster to take over
 
@@ -37,8 +39,13 @@ def usable_cores() -> int:
 class ThreadGovernor(TrainEvents):
     """Chooses between one thread and `cores` threads by timing both (module docstring)."""
 
-    def __init__(self, cores: int, start_steps: int, set_threads: Callable[[int], None],
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        cores: int,
+        start_steps: int,
+        set_threads: Callable[[int], None],
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.candidates = (1, cores)
         self.start_steps = start_steps
         self.set_threads, self.clock = set_threads, clock
@@ -59,7 +66,9 @@ class ThreadGovernor(TrainEvents):
     def progress(self, step: int) -> None:
         now = self.clock()
         last, self.last_tick = self.last_tick, now
-        if last is None or step <= self.start_steps:  # the warm-up has no updates: threads do not matter
+        if (
+            last is None or step <= self.start_steps
+        ):  # the warm-up has no updates: threads do not matter
             return
         self.seconds_at[self.threads] += now - last
         if self.trial:
@@ -103,13 +112,20 @@ class ThreadGovernor(TrainEvents):
 
     def summary(self) -> dict[str, Any]:
         """What status.json records of the session: the seconds trained at each count, checks and switches."""
-        return {"chosen_by": "measurement (--threads 0)", "now": self.threads, "checks": self.checks,
-                "switches": self.switches,
-                "seconds_at": {str(k): round(v, 1) for k, v in self.seconds_at.items()}}
+        return {
+            "chosen_by": "measurement (--threads 0)",
+            "now": self.threads,
+            "checks": self.checks,
+            "switches": self.switches,
+            "seconds_at": {str(k): round(v, 1) for k, v in self.seconds_at.items()},
+        }
 
 
-def faster_thread_count(seconds_per_step_at: Callable[[int], float], set_threads: Callable[[int], None],
-                        cores: Optional[int] = None) -> int:
+def faster_thread_count(
+    seconds_per_step_at: Callable[[int], float],
+    set_threads: Callable[[int], None],
+    cores: Optional[int] = None,
+) -> int:
     """One check of the governor's, for a timing loop (`redq bench`, the estimate's probe) rather than a
     run: time one thread, then all cores, set and return the faster (one thread on a single core)."""
     cores = usable_cores() if cores is None else cores

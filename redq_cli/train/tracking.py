@@ -37,7 +37,9 @@ def require_tensorboard() -> None:
         import tensorboard  # noqa: F401
         from torch.utils.tensorboard import SummaryWriter  # noqa: F401
     except ImportError:
-        raise ConfigError("--tensorboard needs the tensorboard package: pip install -e '.[tensorboard]'") from None
+        raise ConfigError(
+            "--tensorboard needs the tensorboard package: pip install -e '.[tensorboard]'"
+        ) from None
 
 
 class TensorBoardEvents(TrainEvents):
@@ -52,11 +54,17 @@ class TensorBoardEvents(TrainEvents):
 
         # purge_step drops events a killed session wrote after the checkpoint we resume from,
         # so a resumed curve has no doubled segment.
-        self.writer = SummaryWriter(log_dir=str(RunPaths(run_dir).folder(TB_SUBDIR)), flush_secs=self.flush_secs,
-                                    purge_step=start_step if start_step > 0 else None)
+        self.writer = SummaryWriter(
+            log_dir=str(RunPaths(run_dir).folder(TB_SUBDIR)),
+            flush_secs=self.flush_secs,
+            purge_step=start_step if start_step > 0 else None,
+        )
         atexit.register(self.close)  # a failed run never reaches run_finished
-        self.writer.add_text("config/experiment_id", f"{cfg.experiment_id} on {cfg.env_id}, seed {cfg.seed}",
-                             start_step)
+        self.writer.add_text(
+            "config/experiment_id",
+            f"{cfg.experiment_id} on {cfg.env_id}, seed {cfg.seed}",
+            start_step,
+        )
 
     def _scalars(self, tagged: dict[str, Optional[float]], step: int) -> None:
         for tag, value in tagged.items():

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import csv
 import time
-from contextlib import nullcontext
 from collections import deque
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -19,21 +19,21 @@ from typing import Any, Callable, Optional
 import numpy as np
 import torch
 
-from redq_cli.algo.make_agent import make_agent
 from redq_cli.algo.buffer import ReplayBuffer
 from redq_cli.algo.config import RunConfig
-from redq_cli.errors import CheckpointCorrupt, RunError, describe, refuse_if_out_of_memory
 from redq_cli.algo.devices import pick_device
 from redq_cli.algo.envs import ActionScaler, make_env
-from redq_cli.train import random_streams
-from redq_cli.train.events import TrainEvents
-from redq_cli.train.stopping import StopFlag
-from redq_cli.train.rollout import evaluate, evaluation_seeds
-from redq_cli.train.video import record_training_video
+from redq_cli.algo.make_agent import make_agent
+from redq_cli.errors import CheckpointCorrupt, RunError, describe, refuse_if_out_of_memory
 from redq_cli.returns import RETURN_WINDOW, recent_mean
 from redq_cli.runs.csv_logs import CsvLog, read_csv_rows
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.store import CheckpointStore, LoadedCheckpoint
+from redq_cli.train import random_streams
+from redq_cli.train.events import TrainEvents
+from redq_cli.train.rollout import evaluate, evaluation_seeds
+from redq_cli.train.stopping import StopFlag
+from redq_cli.train.video import record_training_video
 
 EPISODE_COLUMNS = ("step", "episode", "return", "length", "time_s")
 EVAL_COLUMNS = ("step", "mean_return", "std_return", "episodes", "time_s")
@@ -54,19 +54,27 @@ class TrainResult:
 class Trainer:
     """One run's env, agent, buffer and counters; `run` gets its session's listeners and stop flag."""
 
-    def __init__(self, cfg: RunConfig, run_dir: Optional[Path] = None, recorded_kernels: Optional[str] = None) -> None:
+    def __init__(
+        self, cfg: RunConfig, run_dir: Optional[Path] = None, recorded_kernels: Optional[str] = None
+    ) -> None:
         """Build env, agent and buffer (a plain resume's `recorded_kernels`: make_agent); with `run_dir`, attach it."""
         self.cfg = cfg
         self.device = pick_device(cfg.device)
         self.env = make_env(cfg.env_id, cfg.env_kwargs)
-        self.eval_env = make_env(cfg.env_id, cfg.env_kwargs)  # separate: never disturbs training episodes
+        self.eval_env = make_env(
+            cfg.env_id, cfg.env_kwargs
+        )  # separate: never disturbs training episodes
         self.scaler = ActionScaler(self.env.action_space)
         obs_dim = self.env.observation_space.shape[0]
         act_dim = self.env.action_space.shape[0]
         # Seed before building networks so initial weights depend on --seed only.
-        self.rng = random_streams.seed_streams(cfg.seed)  # random actions, minibatches, episode seeds
+        self.rng = random_streams.seed_streams(
+            cfg.seed
+        )  # random actions, minibatches, episode seeds
         # (in an order train/episode_seeds.py repeats to recover the seeds: change both together)
-        with refuse_if_out_of_memory(f"the networks of --critic-hidden {','.join(map(str, cfg.critic_hidden))} -N {cfg.n_critics}"):
+        with refuse_if_out_of_memory(
+            f"the networks of --critic-hidden {','.join(map(str, cfg.critic_hidden))} -N {cfg.n_critics}"
+        ):
             self.agent = make_agent(cfg, obs_dim, act_dim, self.device, recorded_kernels)
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
         # counters and statistics (all saved in checkpoints)
@@ -80,7 +88,9 @@ class Trainer:
         self.latest_scalars: dict[str, float] = {}
         self._pending: dict[str, torch.Tensor] = {}  # last update's scalars, still on the device
         self._first_step = 0  # step this session started at (for steps/s)
-        self._last_live_read = float("-inf")  # monotonic time of the last live read-out (the first is at once)
+        self._last_live_read = float(
+            "-inf"
+        )  # monotonic time of the last live read-out (the first is at once)
         self._resumed = False  # restore() ran: the display is told the restored numbers
         self._saved_step: Optional[int] = None  # step of the newest checkpoint on disk
         self.obs: Optional[np.ndarray] = None  # None until the first episode begins
@@ -96,18 +106,28 @@ class Trainer:
         """
         self.run_dir = Path(run_dir)
         paths = RunPaths(self.run_dir)
-        self.store = CheckpointStore(self.run_dir, keep=self.cfg.keep, milestone_every=self.cfg.milestone_every)
+        self.store = CheckpointStore(
+            self.run_dir, keep=self.cfg.keep, milestone_every=self.cfg.milestone_every
+        )
         self.episodes_csv = CsvLog(paths.episodes_csv, EPISODE_COLUMNS)
         self.evals_csv = CsvLog(paths.evals_csv, EVAL_COLUMNS)
 
     # ------------------------------------------------------------------ the loop (Algorithm 1)
-    def run(self, events: Optional[TrainEvents] = None, stop: Optional[StopFlag] = None,
-            live_refresh_s: Optional[float] = None) -> TrainResult:
+    def run(
+        self,
+        events: Optional[TrainEvents] = None,
+        stop: Optional[StopFlag] = None,
+        live_refresh_s: Optional[float] = None,
+    ) -> TrainResult:
         """Train to cfg.steps, reporting to `events`, until done or `stop` is requested (then save and return).
 
         `live_refresh_s`: how often a live display wants fresh training scalars (None: only every log_every).
         """
-        self.events, self.stop, self.live_refresh_s = events or TrainEvents(), stop or StopFlag(), live_refresh_s
+        self.events, self.stop, self.live_refresh_s = (
+            events or TrainEvents(),
+            stop or StopFlag(),
+            live_refresh_s,
+        )
         cfg, agent = self.cfg, self.agent
         if self.obs is None:
             self.begin_episode()
@@ -167,8 +187,13 @@ class Trainer:
     def end_episode(self) -> None:
         self.episode += 1
         self.recent_returns.append(self.episode_return)
-        row = {"step": self.step, "episode": self.episode, "return": self.episode_return,
-               "length": len(self.episode_actions), "time_s": round(self.train_time(), 3)}
+        row = {
+            "step": self.step,
+            "episode": self.episode,
+            "return": self.episode_return,
+            "length": len(self.episode_actions),
+            "time_s": round(self.train_time(), 3),
+        }
         self.episodes_csv.append(row)
         self.events.episode_finished(row)
         self.begin_episode()
@@ -177,7 +202,9 @@ class Trainer:
     def after_step(self) -> None:
         cfg = self.cfg
         self.events.progress(self.step)
-        if self._pending and self.step % cfg.log_every == 0:  # one host sync every log_every steps, not per update
+        if (
+            self._pending and self.step % cfg.log_every == 0
+        ):  # one host sync every log_every steps, not per update
             self.events.scalars(self.step, self.collect_scalars())
         elif self._pending and self.live_refresh_s is not None:
             now = time.monotonic()
@@ -188,11 +215,18 @@ class Trainer:
         if cfg.eval_every and self.step % cfg.eval_every == 0:
             is_best = self.evaluate()
         milestone = cfg.milestone_every and self.step % cfg.milestone_every == 0
-        if is_best or milestone or (cfg.save_every and self.step % cfg.save_every == 0 and self.step < cfg.steps):
+        if (
+            is_best
+            or milestone
+            or (cfg.save_every and self.step % cfg.save_every == 0 and self.step < cfg.steps)
+        ):
             self.save_checkpoint(is_best=is_best)
-        if cfg.video_every and self.step % cfg.video_every == 0:  # own env and seed: no training RNG is touched
-            video = record_training_video(self.run_dir, cfg, self.agent.policy, self.step,
-                                          self.device, self.events.message)
+        if (
+            cfg.video_every and self.step % cfg.video_every == 0
+        ):  # own env and seed: no training RNG is touched
+            video = record_training_video(
+                self.run_dir, cfg, self.agent.policy, self.step, self.device, self.events.message
+            )
             if video is not None:
                 self.events.video_saved(self.step, video)
 
@@ -207,11 +241,20 @@ class Trainer:
 
     def evaluate(self) -> bool:
         """Deterministic episodes on the separate eval env; True if this is the best mean so far."""
-        episodes = evaluate(self.eval_env, self.agent.policy, evaluation_seeds(self.cfg.seed, self.cfg.eval_episodes),
-                            self.device)
+        episodes = evaluate(
+            self.eval_env,
+            self.agent.policy,
+            evaluation_seeds(self.cfg.seed, self.cfg.eval_episodes),
+            self.device,
+        )
         returns = np.array([e.ret for e in episodes])
-        row = {"step": self.step, "mean_return": float(returns.mean()), "std_return": float(returns.std()),
-               "episodes": len(returns), "time_s": round(self.train_time(), 3)}
+        row = {
+            "step": self.step,
+            "mean_return": float(returns.mean()),
+            "std_return": float(returns.std()),
+            "episodes": len(returns),
+            "time_s": round(self.train_time(), 3),
+        }
         self.evals_csv.append(row)
         self.events.evaluated(row)
         improved = self.best_eval is None or row["mean_return"] > self.best_eval
@@ -223,19 +266,31 @@ class Trainer:
         return self.train_time_before + (time.monotonic() - self.session_start)
 
     def result(self, interrupted: bool) -> TrainResult:
-        summary = TrainResult(self.run_dir, self.step, self.episode, interrupted, recent_mean(self.recent_returns),
-                              self.best_eval, self.train_time(), self.agent.summary())
+        summary = TrainResult(
+            self.run_dir,
+            self.step,
+            self.episode,
+            interrupted,
+            recent_mean(self.recent_returns),
+            self.best_eval,
+            self.train_time(),
+            self.agent.summary(),
+        )
         self.events.run_finished(summary.__dict__)
         return summary
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, is_best: bool = False) -> Path:
-        if self._pending:  # the checkpoint keeps this step's scalars, so a resumed display starts from them
+        if (
+            self._pending
+        ):  # the checkpoint keeps this step's scalars, so a resumed display starts from them
             self.collect_scalars()
         meta = {
             "config": self.cfg.to_json(),
-            "episode": self.episode, "updates": self.updates,
-            "train_time_s": self.train_time(), "best_eval": self.best_eval,
+            "episode": self.episode,
+            "updates": self.updates,
+            "train_time_s": self.train_time(),
+            "best_eval": self.best_eval,
             "recent_returns": list(self.recent_returns),
             **random_streams.json_states(self.rng),
             "partial_episode": {"seed": self.episode_seed, "return": self.episode_return},
@@ -243,9 +298,13 @@ class Trainer:
             "agent": self.agent.summary(),
         }
         tensors = {"agent": self.agent.state_dict(), **random_streams.tensor_states()}
-        actions = np.array(self.episode_actions, dtype=np.float32).reshape(-1, self.scaler.low.shape[0])
+        actions = np.array(self.episode_actions, dtype=np.float32).reshape(
+            -1, self.scaler.low.shape[0]
+        )
         episode = {"actions": actions, "obs": np.asarray(self.obs, dtype=np.float32)}
-        stop = getattr(self, "stop", None)  # set by run(); a save outside it has no signals to defer
+        stop = getattr(
+            self, "stop", None
+        )  # set by run(); a save outside it has no signals to defer
         with stop.saving() if stop is not None else nullcontext():
             path = self.store.save(self.step, meta, tensors, episode, self.buffer, is_best=is_best)
         self._saved_step = self.step
@@ -259,7 +318,9 @@ class Trainer:
             raise CheckpointCorrupt(f"{loaded.path / 'state.pt'} has no agent")
         random_streams.check_tensor_states(loaded.tensors, str(loaded.path / "state.pt"))
         if set(loaded.episode) != {"actions", "obs"}:
-            raise CheckpointCorrupt(f"{loaded.path / 'episode.npz'} does not hold the partial episode")
+            raise CheckpointCorrupt(
+                f"{loaded.path / 'episode.npz'} does not hold the partial episode"
+            )
         self.agent.load_state_dict(loaded.tensors["agent"])
         random_streams.restore_streams(self.rng, meta.numpy_rng, meta.python_rng, loaded.tensors)
         self.store.restore_buffer(loaded, self.buffer)
@@ -281,18 +342,26 @@ class Trainer:
             try:
                 log.truncate_after(self.step)
             except (OSError, ValueError, KeyError, csv.Error) as exc:
-                raise RunError(f"{log.path} cannot be cut back to step {self.step} ({describe(exc)}); "
-                               "the checkpoints are left as they are") from None
+                raise RunError(
+                    f"{log.path} cannot be cut back to step {self.step} ({describe(exc)}); "
+                    "the checkpoints are left as they are"
+                ) from None
 
     def restored_numbers(self) -> dict[str, Any]:
         """What a live display shows for a resumed run before its first new episode or evaluation."""
         evals = read_csv_rows(self.evals_csv.path)  # already cut back to the checkpoint's step
-        return {"step": self.step, "episode": self.episode, "recent_returns": list(self.recent_returns),
-                "last_eval": float(evals[-1]["mean_return"]) if evals else None, "best_eval": self.best_eval,
-                "scalars": dict(self.latest_scalars)}
+        return {
+            "step": self.step,
+            "episode": self.episode,
+            "recent_returns": list(self.recent_returns),
+            "last_eval": float(evals[-1]["mean_return"]) if evals else None,
+            "best_eval": self.best_eval,
+            "scalars": dict(self.latest_scalars),
+        }
 
-    def replay_partial_episode(self, partial: dict[str, Any], saved: dict[str, np.ndarray],
-                               warn: Callable[[str], None]) -> None:
+    def replay_partial_episode(
+        self, partial: dict[str, Any], saved: dict[str, np.ndarray], warn: Callable[[str], None]
+    ) -> None:
         """Box2D cannot be pickled: reset with the episode's seed and replay its actions."""
         self.episode_seed = int(partial["seed"])
         self.obs, _ = self.env.reset(seed=self.episode_seed)
@@ -302,6 +371,8 @@ class Trainer:
             self.episode_actions.append(action)
         self.episode_return = float(partial["return"])
         if not np.array_equal(np.asarray(self.obs, dtype=np.float32), saved["obs"]):
-            warn("warning: replaying the interrupted episode did not reproduce its state; "
-                 "starting a fresh episode (the run is no longer bit-exact)")
+            warn(
+                "warning: replaying the interrupted episode did not reproduce its state; "
+                "starting a fresh episode (the run is no longer bit-exact)"
+            )
             self.begin_episode()

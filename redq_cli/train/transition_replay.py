@@ -27,17 +27,21 @@ class EpisodeEndedEarly(Exception):
     """The env ended the episode while actions were left: these are not its actions."""
 
 
-def replay_rows(env, scaler: ActionScaler, seed: int, actions: np.ndarray,
-                skip: int = 0) -> dict[str, np.ndarray]:
+def replay_rows(
+    env, scaler: ActionScaler, seed: int, actions: np.ndarray, skip: int = 0
+) -> dict[str, np.ndarray]:
     """The buffer rows of actions[skip:] of the episode reset with `seed`; the first `skip`
     actions (the episode's part before the rows wanted) are stepped through and not kept."""
     obs, _ = env.reset(seed=int(seed))
     count = len(actions) - skip
     dim = env.observation_space.shape[0]
-    rows = {"obs": np.zeros((count, dim), np.float32),
-            "act": np.zeros((count, actions.shape[1]), np.float32),
-            "rew": np.zeros(count, np.float32), "next_obs": np.zeros((count, dim), np.float32),
-            "terminated": np.zeros(count, np.float32)}
+    rows = {
+        "obs": np.zeros((count, dim), np.float32),
+        "act": np.zeros((count, actions.shape[1]), np.float32),
+        "rew": np.zeros(count, np.float32),
+        "next_obs": np.zeros((count, dim), np.float32),
+        "terminated": np.zeros(count, np.float32),
+    }
     for i, action in enumerate(actions):
         next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
         if i >= skip:
@@ -60,8 +64,11 @@ def rows_digest(rows: dict[str, np.ndarray]) -> bytes:
 
 def same_rows(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
     """Equal bytes in every field (so -0.0 and 0.0 differ, and a NaN equals the same NaN)."""
-    return all(np.ascontiguousarray(a[f], dtype=np.float32).tobytes() ==
-               np.ascontiguousarray(b[f], dtype=np.float32).tobytes() for f in TRANSITION_FIELDS)
+    return all(
+        np.ascontiguousarray(a[f], dtype=np.float32).tobytes()
+        == np.ascontiguousarray(b[f], dtype=np.float32).tobytes()
+        for f in TRANSITION_FIELDS
+    )
 
 
 __all__ = ["EpisodeEndedEarly", "replay_rows", "rows_digest", "same_rows"]

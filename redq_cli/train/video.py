@@ -35,10 +35,17 @@ DEFAULT_FPS = 30  # for envs whose metadata names no render_fps
 
 # ---------------------------------------------------------------------------- envs and names
 
-def make_render_env(env_id: str, env_kwargs: Optional[dict] = None, max_steps: Optional[int] = None):
+
+def make_render_env(
+    env_id: str, env_kwargs: Optional[dict] = None, max_steps: Optional[int] = None
+):
     """An env that renders RGB arrays off-screen; ConfigError if it cannot."""
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # pygame-based renderers: no window, no display
-    return make_env_with_render_mode(env_id, env_kwargs, "rgb_array", "render off-screen", max_steps)
+    os.environ.setdefault(
+        "SDL_VIDEODRIVER", "dummy"
+    )  # pygame-based renderers: no window, no display
+    return make_env_with_render_mode(
+        env_id, env_kwargs, "rgb_array", "render off-screen", max_steps
+    )
 
 
 def env_fps(env) -> int:
@@ -52,6 +59,7 @@ def output_name(experiment_id: str, env_id: str, step: int, episode_index: int, 
 
 
 # ---------------------------------------------------------------------------- mp4
+
 
 def even_frame(frame: np.ndarray) -> np.ndarray:
     """yuv420p needs even width and height: repeat the last row/column when one is odd."""
@@ -90,9 +98,16 @@ class Mp4Writer:
         try:
             # macro_block_size=1: imageio would otherwise rescale 600x400 to a multiple of 16 (608x400);
             # even_frame() already gives the codec the even sizes yuv420p needs.
-            self._writer = iio.get_writer(self._tmp, format="FFMPEG", fps=self.fps, codec="libx264",
-                                          pixelformat="yuv420p", macro_block_size=1, ffmpeg_log_level="error",
-                                          output_params=["-movflags", "+faststart"])  # playable while loading
+            self._writer = iio.get_writer(
+                self._tmp,
+                format="FFMPEG",
+                fps=self.fps,
+                codec="libx264",
+                pixelformat="yuv420p",
+                macro_block_size=1,
+                ffmpeg_log_level="error",
+                output_params=["-movflags", "+faststart"],
+            )  # playable while loading
         except OSError as exc:
             self._tmp.unlink(missing_ok=True)
             raise RunError(f"cannot write {self.path}: {exc}") from None
@@ -103,7 +118,9 @@ class Mp4Writer:
         if self.size is None:
             self.size = (frame.shape[1], frame.shape[0])
         elif (frame.shape[1], frame.shape[0]) != self.size:
-            raise RunError(f"frame size changed mid-episode from {self.size} to {frame.shape[1::-1]}")
+            raise RunError(
+                f"frame size changed mid-episode from {self.size} to {frame.shape[1::-1]}"
+            )
         self._writer.append_data(frame)
         self.frames += 1
 
@@ -113,8 +130,10 @@ class Mp4Writer:
         except Exception as close_error:  # noqa: BLE001 - a failed encode must still remove the temporary file
             self._tmp.unlink(missing_ok=True)
             if exc_type is None:
-                raise OutputWriteError(f"cannot write {self.path}: the encoder failed ({first_line(close_error)}); "
-                                       "no file was left") from None
+                raise OutputWriteError(
+                    f"cannot write {self.path}: the encoder failed ({first_line(close_error)}); "
+                    "no file was left"
+                ) from None
             return
         if exc_type is not None or self.frames == 0:
             self._tmp.unlink(missing_ok=True)
@@ -124,8 +143,10 @@ class Mp4Writer:
         found = frames_in(self._tmp)
         if found != self.frames:
             self._tmp.unlink(missing_ok=True)
-            raise OutputWriteError(f"cannot write {self.path}: the finished file holds {found} of {self.frames} "
-                                   "frames (disk full?); no file was left")
+            raise OutputWriteError(
+                f"cannot write {self.path}: the finished file holds {found} of {self.frames} "
+                "frames (disk full?); no file was left"
+            )
         if self.publish_as == "replace":
             os.replace(self._tmp, self.path)
         else:
@@ -144,8 +165,10 @@ def frames_in(path: Path) -> int:
 
 # ---------------------------------------------------------------------------- training hook
 
-def record_training_video(run_dir: Path, cfg: RunConfig, policy, step: int, device,
-                          warn: Callable[[str], None] = print) -> Optional[Path]:
+
+def record_training_video(
+    run_dir: Path, cfg: RunConfig, policy, step: int, device, warn: Callable[[str], None] = print
+) -> Optional[Path]:
     """`train --video-every`: one deterministic episode to runs/x/videos/<expid>-<Env>-step<k>-ep0.mp4.
 
     The env is fresh and reset with the first training-evaluation seed; deterministic actions draw
@@ -154,12 +177,21 @@ def record_training_video(run_dir: Path, cfg: RunConfig, policy, step: int, devi
     warning, not the end of a long training run.
     """
     try:
-        path = RunPaths(run_dir).folder("videos") / output_name(cfg.experiment_id, cfg.env_id, step, 0, "mp4")
+        path = RunPaths(run_dir).folder("videos") / output_name(
+            cfg.experiment_id, cfg.env_id, step, 0, "mp4"
+        )
         env = make_render_env(cfg.env_id, cfg.env_kwargs)
         try:
             with Mp4Writer(path, env_fps(env), publish_as="replace") as writer:
-                run_episode(env, policy, evaluation_seeds(cfg.seed, 1)[0], device, deterministic=True,
-                            render=True, on_frame=writer.append)
+                run_episode(
+                    env,
+                    policy,
+                    evaluation_seeds(cfg.seed, 1)[0],
+                    device,
+                    deterministic=True,
+                    render=True,
+                    on_frame=writer.append,
+                )
         finally:
             env.close()
     except (ConfigError, RunError, OSError, OutputWriteError) as exc:

@@ -47,14 +47,20 @@ def tracked_before(run_dir: Path) -> bool:
     return RunPaths(run_dir).file(WANDB_RECORD).is_file()
 
 
-def tracking_listener(project: Optional[str] = None, entity: Optional[str] = None,
-                      quiet: bool = False, warn: Warn = warn_stderr) -> Optional["WandbEvents"]:
+def tracking_listener(
+    project: Optional[str] = None,
+    entity: Optional[str] = None,
+    quiet: bool = False,
+    warn: Warn = warn_stderr,
+) -> Optional["WandbEvents"]:
     """The W&B listener of a session with --track, or None, after one warning, without wandb."""
     try:
         import wandb  # noqa: F401 - only with --track: it takes seconds to import
     except Exception as exc:  # noqa: BLE001 - missing or broken: never the end of a run
-        warn(f"warning: W&B tracking (--track) needs the wandb package ({INSTALL_HINT}; "
-             f"{describe(exc)}); training goes on without it")
+        warn(
+            f"warning: W&B tracking (--track) needs the wandb package ({INSTALL_HINT}; "
+            f"{describe(exc)}); training goes on without it"
+        )
         return None
     return WandbEvents(project, entity, quiet, warn)
 
@@ -77,8 +83,13 @@ def read_record(run_dir: Path, warn: Warn) -> dict[str, Any]:
 class WandbEvents(TrainEvents):
     """Logs each event to one W&B run; the first failure ends the tracking, with one warning."""
 
-    def __init__(self, project: Optional[str] = None, entity: Optional[str] = None,
-                 quiet: bool = False, warn: Warn = warn_stderr) -> None:
+    def __init__(
+        self,
+        project: Optional[str] = None,
+        entity: Optional[str] = None,
+        quiet: bool = False,
+        warn: Warn = warn_stderr,
+    ) -> None:
         self.project, self.entity, self.quiet, self.warn = project, entity, quiet, warn
         self.run = None
 
@@ -105,8 +116,12 @@ class WandbEvents(TrainEvents):
         record = read_record(run_dir, self.warn)
         run_id = record.get("id") or "".join(secrets.choice(ID_ALPHABET) for _ in range(8))
         # A resumed run stays in its project; a new one takes the flag, WANDB_PROJECT, or ours.
-        project = (record.get("project") or self.project or os.environ.get("WANDB_PROJECT")
-                   or DEFAULT_PROJECT)
+        project = (
+            record.get("project")
+            or self.project
+            or os.environ.get("WANDB_PROJECT")
+            or DEFAULT_PROJECT
+        )
         entity = record.get("entity") or self.entity  # None: wandb's (WANDB_ENTITY, the login's)
         # wandb writes into <dir>/wandb/: the run folder's own wandb/, checked not to lead outside.
         own = None if os.environ.get("WANDB_DIR") else RunPaths(run_dir).folder(WANDB_SUBDIR)
@@ -116,16 +131,26 @@ class WandbEvents(TrainEvents):
         # allow_val_change: a resume may change --steps and the other resume-safe settings.
         settings = wandb.Settings(console="off", quiet=True, silent=self.quiet)
         try:
-            self.run = wandb.init(project=project, entity=entity, id=run_id, resume="allow",
-                                  name=run_dir.name, group=group, config=cfg.to_json(),
-                                  allow_val_change=True, settings=settings,
-                                  dir=None if own is None else str(own.parent))
+            self.run = wandb.init(
+                project=project,
+                entity=entity,
+                id=run_id,
+                resume="allow",
+                name=run_dir.name,
+                group=group,
+                config=cfg.to_json(),
+                allow_val_change=True,
+                settings=settings,
+                dir=None if own is None else str(own.parent),
+            )
         except BaseException:
             wandb.teardown()  # no service left behind with this session's settings
             raise
         atexit.register(self.close)  # a failed run never reaches run_finished
-        write_json_atomic(RunPaths(run_dir).file(WANDB_RECORD),
-                          {"id": run_id, "project": project, "entity": entity})
+        write_json_atomic(
+            RunPaths(run_dir).file(WANDB_RECORD),
+            {"id": run_id, "project": project, "entity": entity},
+        )
         # Every value is plotted against the env step, so a resumed session's rows join the curves.
         self.run.define_metric(STEP_METRIC)
         self.run.define_metric("*", step_metric=STEP_METRIC)
@@ -143,14 +168,22 @@ class WandbEvents(TrainEvents):
         if self.run is not None:
             import wandb
 
-            self._guarded("video", lambda: self.run.log(
-                {"eval/video": wandb.Video(str(path), format="mp4"), STEP_METRIC: int(step)}))
+            self._guarded(
+                "video",
+                lambda: self.run.log(
+                    {"eval/video": wandb.Video(str(path), format="mp4"), STEP_METRIC: int(step)}
+                ),
+            )
 
     def run_finished(self, summary: dict[str, Any]) -> None:
         if self.run is not None:
             final = {"last100": summary.get("last100"), "best_eval": summary.get("best_eval")}
-            self._guarded("summary", lambda: self.run.summary.update(
-                {key: value for key, value in final.items() if value is not None}))
+            self._guarded(
+                "summary",
+                lambda: self.run.summary.update(
+                    {key: value for key, value in final.items() if value is not None}
+                ),
+            )
         self.close()
 
     def close(self) -> None:

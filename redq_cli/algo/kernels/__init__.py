@@ -72,33 +72,49 @@ def fused_unsupported_reason(cfg: Any) -> Optional[str]:
     """Why the fused implementation cannot run this config (a RunConfig), or None where it can."""
     return _reasons(
         (cfg.batch_renorm, "batch renormalization (CrossQ) has no hand-written backward"),
-        (cfg.dropout > 0 or cfg.layer_norm, "critics with dropout or LayerNorm (DroQ) have no hand-written backward"),
-        (cfg.compile, "--compile runs the plain autograd ops, which torch.compile fuses itself"))
+        (
+            cfg.dropout > 0 or cfg.layer_norm,
+            "critics with dropout or LayerNorm (DroQ) have no hand-written backward",
+        ),
+        (cfg.compile, "--compile runs the plain autograd ops, which torch.compile fuses itself"),
+    )
 
 
 def compiled_unsupported_reason(cfg: Any) -> Optional[str]:
     return _reasons(
         (cfg.precision != "fp32", "it is tested in fp32 only"),
-        (cfg.compile, "it compiles the whole update itself; --compile is for the autograd implementation"))
+        (
+            cfg.compile,
+            "it compiles the whole update itself; --compile is for the autograd implementation",
+        ),
+    )
 
 
 def sparse_dropout_unsupported_reason(cfg: Any) -> Optional[str]:
     return _reasons(
-        (not cfg.dropout > 0, "the critics have no dropout (it changes only how DroQ's dropout masks are drawn)"),
-        (cfg.compile, "--compile is for the autograd implementation"))
+        (
+            not cfg.dropout > 0,
+            "the critics have no dropout (it changes only how DroQ's dropout masks are drawn)",
+        ),
+        (cfg.compile, "--compile is for the autograd implementation"),
+    )
 
 
 def fastest_matmul_unsupported_reason(cfg: Any) -> Optional[str]:
     return _reasons(
         (cfg.precision != "fp32", "it chooses between the fp32 paths of MKL and oneDNN"),
-        (cfg.compile, "--compile is for the autograd implementation"))
+        (cfg.compile, "--compile is for the autograd implementation"),
+    )
 
 
 def unsupported_reason(name: str, cfg: Any) -> Optional[str]:
     """Why the implementation `name` cannot run this config (a RunConfig), or None where it can."""
-    reason = {"fused": fused_unsupported_reason, "compiled": compiled_unsupported_reason,
-              "sparse-dropout": sparse_dropout_unsupported_reason,
-              "fastest-matmul": fastest_matmul_unsupported_reason}.get(name)
+    reason = {
+        "fused": fused_unsupported_reason,
+        "compiled": compiled_unsupported_reason,
+        "sparse-dropout": sparse_dropout_unsupported_reason,
+        "fastest-matmul": fastest_matmul_unsupported_reason,
+    }.get(name)
     return reason(cfg) if reason is not None else None
 
 
@@ -108,7 +124,9 @@ class KernelChoice:
 
     asked: str  # cfg.kernels: auto or an implementation's name
     ran: str  # one of IMPLEMENTATIONS
-    why: Optional[str]  # why this one ran where auto picked it, or it was asked for or kept at resume
+    why: Optional[
+        str
+    ]  # why this one ran where auto picked it, or it was asked for or kept at resume
 
     @property
     def fused(self) -> bool:
@@ -134,7 +152,9 @@ def resolve_kernels(cfg: Any, recorded: Optional[str] = None) -> KernelChoice:
     if cfg.kernels not in ("auto", "fused"):
         unsupported = unsupported_reason(cfg.kernels, cfg)
         if unsupported is not None:
-            raise ValueError(f"--kernels {cfg.kernels} cannot run this configuration: {unsupported}")
+            raise ValueError(
+                f"--kernels {cfg.kernels} cannot run this configuration: {unsupported}"
+            )
         return KernelChoice(cfg.kernels, cfg.kernels, f"asked for with --kernels {cfg.kernels}")
     unsupported = fused_unsupported_reason(cfg)
     if unsupported is None:

@@ -51,7 +51,9 @@ def relu_mask_backward(grad: torch.Tensor, relu_out: torch.Tensor) -> torch.Tens
     if grad.device.type != "cpu":
         return torch.ops.aten.threshold_backward(grad, relu_out, 0)
     ints = _SIGNED_VIEW[grad.dtype]
-    return torch.ops.aten.threshold_backward(grad.view(ints), relu_out.view(ints), 0).view(grad.dtype)
+    return torch.ops.aten.threshold_backward(grad.view(ints), relu_out.view(ints), 0).view(
+        grad.dtype
+    )
 
 
 def _forward(x: torch.Tensor, params: tuple[torch.Tensor, ...], dtype: torch.dtype):
@@ -79,14 +81,24 @@ class EnsembleReluMLP(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_q: torch.Tensor):
         n, saved = ctx.n_activations, ctx.saved_tensors
-        activations, last, hidden_weights, w_out = saved[:n], saved[n], saved[n + 1:-1], saved[-1]
+        activations, last, hidden_weights, w_out = saved[:n], saved[n], saved[n + 1 : -1], saved[-1]
         with full_precision(grad_q):
-            grad_x, grads = _backward(grad_q.contiguous(), activations, last, hidden_weights, w_out, ctx.dtype,
-                                      needs_x=ctx.needs_input_grad[0], needs_params=any(ctx.needs_input_grad[2:]))
+            grad_x, grads = _backward(
+                grad_q.contiguous(),
+                activations,
+                last,
+                hidden_weights,
+                w_out,
+                ctx.dtype,
+                needs_x=ctx.needs_input_grad[0],
+                needs_params=any(ctx.needs_input_grad[2:]),
+            )
         return (grad_x, None, *grads)
 
 
-def _backward(grad_q, activations, last, hidden_weights, w_out, dtype, needs_x: bool, needs_params: bool):
+def _backward(
+    grad_q, activations, last, hidden_weights, w_out, dtype, needs_x: bool, needs_params: bool
+):
     """The gradients of x and of [W_1, b_1, ..., W_out, b_out] (None where not needed) from dL/dq."""
     n = len(activations)
     grads: list = [None] * (2 * n)
@@ -109,17 +121,28 @@ def _backward(grad_q, activations, last, hidden_weights, w_out, dtype, needs_x: 
     return grad_x, grads
 
 
-def q_and_input_gradient(x: torch.Tensor, params: list[torch.Tensor], dtype: torch.dtype,
-                         grad_q: float) -> tuple[torch.Tensor, torch.Tensor]:
+def q_and_input_gradient(
+    x: torch.Tensor, params: list[torch.Tensor], dtype: torch.dtype, grad_q: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """q[K, B] and d(sum(grad_q * q))/dx[K, B, in] for a constant grad_q, without autograd (no weight gradients)."""
     with full_precision(x):
         q, hidden_params, activations, last = _forward(x, tuple(params), dtype)
-        grad_x, _ = _backward(torch.full_like(q, grad_q), activations, last, hidden_params[0::2], params[-2], dtype,
-                              needs_x=True, needs_params=False)
+        grad_x, _ = _backward(
+            torch.full_like(q, grad_q),
+            activations,
+            last,
+            hidden_params[0::2],
+            params[-2],
+            dtype,
+            needs_x=True,
+            needs_params=False,
+        )
     return q.squeeze(-1), grad_x
 
 
-def ensemble_relu_mlp(x: torch.Tensor, params: list[torch.Tensor], dtype: torch.dtype) -> torch.Tensor:
+def ensemble_relu_mlp(
+    x: torch.Tensor, params: list[torch.Tensor], dtype: torch.dtype
+) -> torch.Tensor:
     """q[K, B] for x[K, B, in]; params = [W_1, b_1, ..., W_out, b_out] as [K, in, out] / [K, 1, out]."""
     if torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in params)):
         return EnsembleReluMLP.apply(x, dtype, *params).squeeze(-1)

@@ -24,9 +24,11 @@ def fastest_matmul_parts(agent, algorithm: ModuleType) -> Parts:
 
 
 def describe(cfg, choice: KernelChoice) -> str:
-    return ("fastest-matmul: autograd, each matrix-product shape on oneDNN or MKL, whichever a "
-            f"short measurement found faster on this CPU kind (kernels/matmul_path.py; the choices "
-            f"are in the user cache folder's {MATMUL_PATHS_FILE}); {choice.why}")
+    return (
+        "fastest-matmul: autograd, each matrix-product shape on oneDNN or MKL, whichever a "
+        f"short measurement found faster on this CPU kind (kernels/matmul_path.py; the choices "
+        f"are in the user cache folder's {MATMUL_PATHS_FILE}); {choice.why}"
+    )
 
 
 FASTEST_MATMUL = Implementation("fastest-matmul", CriticEnsemble, fastest_matmul_parts, describe)

@@ -34,8 +34,9 @@ def compute_dtype(x: torch.Tensor) -> torch.dtype:
     return torch.float32
 
 
-def stacked_params(ensemble: CriticEnsemble, members: Optional[torch.Tensor] = None,
-                   detach: bool = False) -> list[torch.Tensor]:
+def stacked_params(
+    ensemble: CriticEnsemble, members: Optional[torch.Tensor] = None, detach: bool = False
+) -> list[torch.Tensor]:
     """[W_1, b_1, ..., W_out, b_out] of the critics in `members` (all when None), in layer order."""
     params = []
     for w, b in zip(ensemble.weights, ensemble.biases):
@@ -46,19 +47,36 @@ def stacked_params(ensemble: CriticEnsemble, members: Optional[torch.Tensor] = N
 class FusedReluEnsemble(CriticEnsemble):
     """N plain ReLU critics evaluated by ensemble_mlp.py (fused forward, hand-written backward)."""
 
-    def __init__(self, n_critics: int, obs_dim: int, act_dim: int, hidden, dropout: float = 0.0,
-                 layer_norm: bool = False, renorm=None) -> None:
+    def __init__(
+        self,
+        n_critics: int,
+        obs_dim: int,
+        act_dim: int,
+        hidden,
+        dropout: float = 0.0,
+        layer_norm: bool = False,
+        renorm=None,
+    ) -> None:
         if dropout > 0 or layer_norm or renorm is not None:
-            raise ValueError("the fused ensemble kernels handle plain ReLU critics only (no dropout, LayerNorm, renorm)")
+            raise ValueError(
+                "the fused ensemble kernels handle plain ReLU critics only (no dropout, LayerNorm, renorm)"
+            )
         super().__init__(n_critics, obs_dim, act_dim, hidden)
 
-    def forward(self, obs: torch.Tensor, act: torch.Tensor,
-                members: Optional[torch.Tensor] = None, detach_params: bool = False) -> torch.Tensor:
+    def forward(
+        self,
+        obs: torch.Tensor,
+        act: torch.Tensor,
+        members: Optional[torch.Tensor] = None,
+        detach_params: bool = False,
+    ) -> torch.Tensor:
         x = self.joint_input(obs, act, members)
         return ensemble_relu_mlp(x, stacked_params(self, members, detach_params), compute_dtype(x))
 
 
-def trunk_outputs_without_autograd(policy: TanhGaussianPolicy, obs: torch.Tensor) -> list[torch.Tensor]:
+def trunk_outputs_without_autograd(
+    policy: TanhGaussianPolicy, obs: torch.Tensor
+) -> list[torch.Tensor]:
     """Every trunk layer's output (after its ReLU), first to last: explicit casts, sign-bit ReLU."""
     dtype = compute_dtype(obs)
     outputs = []
@@ -71,10 +89,14 @@ def trunk_outputs_without_autograd(policy: TanhGaussianPolicy, obs: torch.Tensor
                 h = relu_by_sign_bit_(h)
                 outputs.append(h)
             else:
-                raise ValueError("the explicit trunk handles Linear and ReLU layers only (not batch renorm)")
+                raise ValueError(
+                    "the explicit trunk handles Linear and ReLU layers only (not batch renorm)"
+                )
     return outputs
 
 
-def distribution_without_autograd(policy: TanhGaussianPolicy, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def distribution_without_autograd(
+    policy: TanhGaussianPolicy, obs: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """`policy.distribution(obs)` for no-gradient use, through the explicit trunk."""
     return policy.heads(trunk_outputs_without_autograd(policy, obs)[-1])

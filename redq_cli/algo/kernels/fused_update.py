@@ -37,10 +37,15 @@ def fused_parts(agent, algorithm: ModuleType) -> Parts:
 
 
 def describe(cfg, choice: KernelChoice) -> str:
-    policy = ("written-out gradient (policy_gradient.py)" if cfg.precision == "fp32"
-              else "autograd (the written-out gradient is fp32 only)")
-    return (f"fused: critics through the fused ensemble backward (ensemble_mlp.py); policy step: "
-            f"{policy}; acting and next actions: explicit trunk (fused_nets.py)")
+    policy = (
+        "written-out gradient (policy_gradient.py)"
+        if cfg.precision == "fp32"
+        else "autograd (the written-out gradient is fp32 only)"
+    )
+    return (
+        f"fused: critics through the fused ensemble backward (ensemble_mlp.py); policy step: "
+        f"{policy}; acting and next actions: explicit trunk (fused_nets.py)"
+    )
 
 
 FUSED = Implementation("fused", FusedReluEnsemble, fused_parts, describe)

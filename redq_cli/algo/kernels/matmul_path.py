@@ -47,8 +47,9 @@ TIE_MARGIN = 0.05
 ROUNDS, MIN_ROUND_S = 5, 0.002
 
 
-def linear_onednn(x: torch.Tensor, weight: torch.Tensor,
-                  bias: Optional[torch.Tensor]) -> torch.Tensor:
+def linear_onednn(
+    x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor]
+) -> torch.Tensor:
     """F.linear(x, weight, bias) on oneDNN, differentiable by torch's own derivatives."""
     return torch._C._nn.mkldnn_linear(x.contiguous().to_mkldnn(), weight, bias).to_dense()
 
@@ -80,14 +81,22 @@ class Shape:
 
     def key(self, threads: int) -> str:
         """e.g. 'batched 5x256: 256->256, grads of weight+input, 1 thread(s)'."""
-        grads = "+".join(name for name, wanted in (("weight", self.weight_grad),
-                                                   ("input", self.input_grad)) if wanted)
-        return (f"{self.kind} {self.members}x{self.rows}: {self.fan_in}->{self.fan_out}, "
-                f"grads of {grads or 'none'}, {threads} thread(s)")
+        grads = "+".join(
+            name
+            for name, wanted in (("weight", self.weight_grad), ("input", self.input_grad))
+            if wanted
+        )
+        return (
+            f"{self.kind} {self.members}x{self.rows}: {self.fan_in}->{self.fan_out}, "
+            f"grads of {grads or 'none'}, {threads} thread(s)"
+        )
 
 
-def fastest(candidates: dict[str, Callable[[], object]], rounds: int = ROUNDS,
-            min_round_s: float = MIN_ROUND_S) -> dict[str, float]:
+def fastest(
+    candidates: dict[str, Callable[[], object]],
+    rounds: int = ROUNDS,
+    min_round_s: float = MIN_ROUND_S,
+) -> dict[str, float]:
     """Seconds per call of each candidate: the best of `rounds` rounds in a rotating order (a busy
     core only adds time), each round long enough to read a clock over."""
     repeats = {}
@@ -99,7 +108,7 @@ def fastest(candidates: dict[str, Callable[[], object]], rounds: int = ROUNDS,
     best = dict.fromkeys(candidates, math.inf)
     names = list(candidates)
     for r in range(rounds):
-        for name in names[r % len(names):] + names[:r % len(names)]:
+        for name in names[r % len(names) :] + names[: r % len(names)]:
             start = time.perf_counter()
             for _ in range(repeats[name]):
                 candidates[name]()
@@ -126,6 +135,7 @@ def measure_paths(shape: Shape) -> dict[str, float]:
         def call():
             y = BATCHED[path](b, x, w) if shape.kind == "batched" else LINEAR[path](x, w, b)
             return torch.autograd.grad(y, wanted, torch.ones_like(y)) if wanted else y
+
         return call
 
     with torch.autocast("cpu", enabled=False), torch.set_grad_enabled(bool(wanted)):
@@ -139,8 +149,12 @@ def choose(seconds: dict[str, float]) -> str:
 class FastestProducts:
     """A network's `products` (nets.py): each product shape on the path measured fastest."""
 
-    def __init__(self, cache_file: Optional[Path], cpu: str,
-                 measure: Optional[Callable[[Shape], dict[str, float]]] = None) -> None:
+    def __init__(
+        self,
+        cache_file: Optional[Path],
+        cpu: str,
+        measure: Optional[Callable[[Shape], dict[str, float]]] = None,
+    ) -> None:
         self.cache_file, self.cpu = cache_file, cpu
         self.measure = measure or measure_paths
         self.choices: dict[str, dict] = read_choices(cache_file, cpu) if cache_file else {}
@@ -148,19 +162,34 @@ class FastestProducts:
         # on every product, where building the cache's string key would cost a few microseconds.
         self.met: dict[tuple, str] = {}
 
-    def linear(self, x: torch.Tensor, weight: torch.Tensor,
-               bias: Optional[torch.Tensor] = None) -> torch.Tensor:
+    def linear(
+        self, x: torch.Tensor, weight: torch.Tensor, bias: Optional[torch.Tensor] = None
+    ) -> torch.Tensor:
         if not _measurable(x, weight):
             return F.linear(x, weight, bias)
-        key = ("linear", 1, x.numel() // x.shape[-1], weight.shape[1], weight.shape[0],
-               *_grads(x, weight), torch.get_num_threads())
+        key = (
+            "linear",
+            1,
+            x.numel() // x.shape[-1],
+            weight.shape[1],
+            weight.shape[0],
+            *_grads(x, weight),
+            torch.get_num_threads(),
+        )
         return LINEAR[self.met.get(key) or self.path(key)](x, weight, bias)
 
     def batched(self, bias: torch.Tensor, x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         if not _measurable(x, w) or x.dim() != 3 or bias.dim() != 3 or bias.shape[1] != 1:
             return torch.baddbmm(bias, x, w)  # the per-critic linear takes one bias row per critic
-        key = ("batched", x.shape[0], x.shape[1], w.shape[1], w.shape[2], *_grads(x, w),
-               torch.get_num_threads())
+        key = (
+            "batched",
+            x.shape[0],
+            x.shape[1],
+            w.shape[1],
+            w.shape[2],
+            *_grads(x, w),
+            torch.get_num_threads(),
+        )
         return BATCHED[self.met.get(key) or self.path(key)](bias, x, w)
 
     def path(self, key: tuple) -> str:
@@ -184,8 +213,11 @@ class FastestProducts:
 
 def _measurable(x: torch.Tensor, w: torch.Tensor) -> bool:
     """fp32 on a CPU, outside autocast: where the two paths compute the same thing."""
-    return (x.device.type == "cpu" and x.dtype == w.dtype == torch.float32
-            and not torch.is_autocast_enabled("cpu"))
+    return (
+        x.device.type == "cpu"
+        and x.dtype == w.dtype == torch.float32
+        and not torch.is_autocast_enabled("cpu")
+    )
 
 
 def _grads(x: torch.Tensor, w: torch.Tensor) -> tuple[bool, bool]:
@@ -209,8 +241,11 @@ def read_choices(file: Path, cpu: str) -> dict[str, dict]:
     choices = data.get("choices")
     if not isinstance(choices, dict):
         return {}
-    return {key: entry for key, entry in choices.items()
-            if isinstance(entry, dict) and entry.get("path") in PATHS}
+    return {
+        key: entry
+        for key, entry in choices.items()
+        if isinstance(entry, dict) and entry.get("path") in PATHS
+    }
 
 
 def write_choices(file: Path, cpu: str, choices: dict[str, dict]) -> None:
@@ -237,4 +272,3 @@ def use_products(products, *networks) -> None:
 def default_products() -> FastestProducts:
     """The products of a run: choices cached per CPU kind in the user's cache folder."""
     return FastestProducts(user_cache_dir() / MATMUL_PATHS_FILE, cpu_kind()["label"])
-

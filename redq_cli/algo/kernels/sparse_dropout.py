@@ -32,8 +32,13 @@ from redq_cli.algo.nets import CriticEnsemble
 from redq_cli.algo.updates.parts import Implementation, plain_parts
 
 
-def dropped_positions(numel: int, p: float, generator: Optional[torch.Generator] = None,
-                      device: Optional[torch.device] = None, chunk: Optional[int] = None) -> torch.Tensor:
+def dropped_positions(
+    numel: int,
+    p: float,
+    generator: Optional[torch.Generator] = None,
+    device: Optional[torch.device] = None,
+    chunk: Optional[int] = None,
+) -> torch.Tensor:
     """Flat indices in [0, numel) of a Bernoulli(p) mask's successes, ascending (int64).
 
     Gaps are drawn `chunk` at a time (by default enough for the whole mask but about once in 10^9) until
@@ -90,8 +95,10 @@ class SparseDropoutEnsemble(CriticEnsemble):
 
 
 def describe(cfg, choice: KernelChoice) -> str:
-    return (f"sparse-dropout: autograd with dropout masks drawn as dropped positions "
-            f"(kernels/sparse_dropout.py); {choice.why}")
+    return (
+        f"sparse-dropout: autograd with dropout masks drawn as dropped positions "
+        f"(kernels/sparse_dropout.py); {choice.why}"
+    )
 
 
 # The plain update (updates/redq.py) on SparseDropoutEnsemble critics: only the masks' draws differ.

@@ -91,6 +91,8 @@ def compiled(fn: Callable, device: torch.device) -> Callable:
 
     def replay(*args):
         torch.compiler.cudagraph_mark_step_begin()  # earlier outputs of the graph tree may be overwritten now
-        return tuple(out.clone() for out in graphed(*args))  # so keep copies (clone passes gradients on)
+        return tuple(
+            out.clone() for out in graphed(*args)
+        )  # so keep copies (clone passes gradients on)
 
     return replay

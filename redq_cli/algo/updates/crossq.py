@@ -33,16 +33,19 @@ def update(agent: Agent, batches: list[Batch], parts: Parts) -> dict[str, torch.
     return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": agent.last_policy_loss}
 
 
-def critic_loss(agent: Agent, batch: Batch,
-                next_action: NextActions) -> tuple[torch.Tensor, torch.Tensor]:
+def critic_loss(
+    agent: Agent, batch: Batch, next_action: NextActions
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The target and the loss from one joint critic pass (what --compile compiles); mean Q."""
     # The joint pass: cat(s, s') and cat(a, a~') through the critics in training mode, so that batch
     # renormalization sees one batch of 2B, both halves normalised alike (the point of CrossQ: two
     # passes would normalise s and s' with different statistics). The second half, detached, is the
     # bootstrap: no target networks. All N critics together (renorm keeps statistics per critic).
     with agent.autocast():
-        q = agent.critic_ensemble(torch.cat([batch.obs, batch.next_obs]),
-                                  torch.cat([batch.act, next_action.action.to(batch.act.dtype)]))
+        q = agent.critic_ensemble(
+            torch.cat([batch.obs, batch.next_obs]),
+            torch.cat([batch.act, next_action.action.to(batch.act.dtype)]),
+        )
     q, next_q = q.float().split(batch.obs.shape[0], dim=1)
     next_q = next_q.detach()
     # y = r + gamma (1 - d) (min_i Q_i(s', a~') - alpha log pi(a~'|s')), one y for both critics.
@@ -53,8 +56,9 @@ def critic_loss(agent: Agent, batch: Batch,
     return loss, q.detach().mean()
 
 
-def critic_step(agent: Agent, batch: Batch, next_action: NextActions,
-                critic_loss=critic_loss) -> tuple[torch.Tensor, torch.Tensor]:
+def critic_step(
+    agent: Agent, batch: Batch, next_action: NextActions, critic_loss=critic_loss
+) -> tuple[torch.Tensor, torch.Tensor]:
     """One gradient step on both critics (`critic_loss`: above, or --compile's); no polyak."""
     loss, mean_q = critic_loss(agent, batch, next_action)
     agent.critic_optimizer.zero_grad(set_to_none=True)
@@ -74,8 +78,9 @@ def policy_loss(agent: Agent, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Te
     return (agent.alpha * log_prob - q).mean(), log_prob.detach()
 
 
-def policy_gradient(agent: Agent, obs: torch.Tensor,
-                    policy_loss=policy_loss) -> tuple[torch.Tensor, torch.Tensor]:
+def policy_gradient(
+    agent: Agent, obs: torch.Tensor, policy_loss=policy_loss
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The policy loss and log pi, with the loss's gradient in the policy's .grad."""
     loss, log_prob = policy_loss(agent, obs)
     loss.backward()

@@ -54,8 +54,9 @@ class Implementation:
 
 
 @torch.no_grad()
-def sample_next_actions(agent: Any, batches: list[Batch],
-                        distribution: Callable) -> list[NextActions]:
+def sample_next_actions(
+    agent: Any, batches: list[Batch], distribution: Callable
+) -> list[NextActions]:
     """a~' ~ pi(.|s') and log pi(a~'|s') for every minibatch given, in one policy pass."""
     next_obs = torch.cat([batch.next_obs for batch in batches])
     with agent.autocast():

@@ -29,16 +29,18 @@ def update(agent: Agent, batches: list[Batch], parts: Parts) -> dict[str, torch.
         # ignores their order, so all critics are used as they are (the indices are still drawn).
         subset = torch.randperm(n, device=agent.device)[:m]
         every_critic = subset.shape[0] == n
-        critic_loss, mean_q = parts.critic_step(agent, batch, next_action,
-                                                None if every_critic else subset)  # lines 8-11
+        critic_loss, mean_q = parts.critic_step(
+            agent, batch, next_action, None if every_critic else subset
+        )  # lines 8-11
         agent.critic_steps += 1
     # Line 12, once, after the G critic steps (the paper's order), on the last minibatch; alpha.
     policy_loss = parts.policy_step(agent, batches[-1].obs)
     return {"critic_loss": critic_loss, "mean_q": mean_q, "policy_loss": policy_loss}
 
 
-def critic_loss(agent: Agent, batch: Batch, next_action: NextActions,
-                subset: Optional[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+def critic_loss(
+    agent: Agent, batch: Batch, next_action: NextActions, subset: Optional[torch.Tensor]
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Lines 8-10 as one differentiable function (what --compile compiles): the loss and mean Q."""
     with torch.no_grad(), agent.autocast():
         # Q_targ,i(s', a~') for i in M only (all N when subset is None). First: DroQ draws its
@@ -55,9 +57,13 @@ def critic_loss(agent: Agent, batch: Batch, next_action: NextActions,
     return loss, q.detach().mean()
 
 
-def critic_step(agent: Agent, batch: Batch, next_action: NextActions,
-                subset: Optional[torch.Tensor],
-                critic_loss=critic_loss) -> tuple[torch.Tensor, torch.Tensor]:
+def critic_step(
+    agent: Agent,
+    batch: Batch,
+    next_action: NextActions,
+    subset: Optional[torch.Tensor],
+    critic_loss=critic_loss,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Lines 8-11 for one minibatch (`critic_loss`: the one above, or --compile's compiled one)."""
     loss, mean_q = critic_loss(agent, batch, next_action, subset)
     agent.critic_optimizer.zero_grad(set_to_none=True)
@@ -84,8 +90,9 @@ def policy_loss(agent: Agent, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Te
     return (agent.alpha * log_prob - q).mean(), log_prob.detach()
 
 
-def policy_gradient(agent: Agent, obs: torch.Tensor,
-                    policy_loss=policy_loss) -> tuple[torch.Tensor, torch.Tensor]:
+def policy_gradient(
+    agent: Agent, obs: torch.Tensor, policy_loss=policy_loss
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The policy loss and log pi, the loss's gradient in the policy's .grad (autograd here;
     `--kernels fused` writes it out)."""
     loss, log_prob = policy_loss(agent, obs)
