@@ -116,7 +116,8 @@ class RunRecord:
         if state is None:
             return "interrupted" if self.step_done else "new"
         if state == "running" and lock_holder(self.path) is None:
-            return "interrupted"  # the training process died without recording its end (kill -9, power cut)
+            # the training process died without recording its end (kill -9, power cut)
+            return "interrupted"
         return str(state)
 
     @property

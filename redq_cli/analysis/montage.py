@@ -100,7 +100,8 @@ class EpisodeTile:
         )  # no frames: only the length and the final return
         self.length, self.ret = probe.length, probe.ret
         self.label = f"{agent.config.experiment_id} s{agent.config.seed} | step {agent.step}"
-        self._steps = None  # the episode's step iterator; _episode is where it stands, _index its frame number
+        # the episode's step iterator; _episode is where it stands, _index its frame number
+        self._steps = None
         self._episode = None
         self._index = -1
         raw = self._raw_frame(0)

@@ -93,9 +93,11 @@ def read_csv_rows(path: Path, warn: Warn = warn_stderr) -> list[dict[str, str]]:
     if not_finite:
         extra = len(not_finite) - _NAMED_LINES
         more = f" and {extra} more" if extra > 0 else ""
-        warn(f"warning: {path}: rows with a number that is not finite, or a time that goes back, "
-             "skipped "
-             f"({'; '.join(not_finite[:_NAMED_LINES])}{more})")
+        warn(
+            f"warning: {path}: rows with a number that is not finite, or a time that goes back, "
+            "skipped "
+            f"({'; '.join(not_finite[:_NAMED_LINES])}{more})"
+        )
     return rows
 
 

@@ -75,14 +75,18 @@ def publish(tmp: Path, target: Path, numbered: bool = True) -> Path:
             os.link(tmp, path)
         except FileExistsError:
             if not numbered:
-                raise RunError(f"{path} exists; choose another --out (files are never overwritten)") from None
+                raise RunError(
+                    f"{path} exists; choose another --out (files are never overwritten)"
+                ) from None
             return False
         except OSError as exc:
             if exc.errno not in (errno.EPERM, errno.ENOTSUP, errno.EXDEV, errno.EMLINK):
                 raise
             if not create_new(path):
                 if not numbered:
-                    raise RunError(f"{path} exists; choose another --out (files are never overwritten)") from None
+                    raise RunError(
+                        f"{path} exists; choose another --out (files are never overwritten)"
+                    ) from None
                 return False
             os.replace(tmp, path)
         return True
@@ -104,7 +108,9 @@ def write_new(path: Path, data: bytes, numbered: bool = True) -> Path:
         write_bytes_durable(tmp, data)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise OutputWriteError(f"cannot write {path}: {exc.strerror or exc}; nothing was left behind") from None
+        raise OutputWriteError(
+            f"cannot write {path}: {exc.strerror or exc}; nothing was left behind"
+        ) from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -146,8 +152,10 @@ def json_text(obj: Any, where: Path | str, indent: int | None = 2, refuse: bool 
     except ValueError as exc:
         if "JSON compliant" not in str(exc):
             raise
-        raise NotFinite(f"not writing {where}: it would hold a number that is NaN or infinite, "
-                        f"which JSON cannot say ({_non_finite_key(obj)})") from None
+        raise NotFinite(
+            f"not writing {where}: it would hold a number that is NaN or infinite, "
+            f"which JSON cannot say ({_non_finite_key(obj)})"
+        ) from None
 
 
 def _finite_or_null(obj: Any) -> Any:
@@ -164,8 +172,13 @@ def _non_finite_key(obj: Any, at: str = "") -> str:
     """The first place in `obj` holding NaN or infinity, as a dotted key, for the error message."""
     if isinstance(obj, float) and not math.isfinite(obj):
         return f"{at or 'the value'} = {obj}"
-    items = (obj.items() if isinstance(obj, dict) else
-             enumerate(obj) if isinstance(obj, (list, tuple)) else ())
+    items = (
+        obj.items()
+        if isinstance(obj, dict)
+        else enumerate(obj)
+        if isinstance(obj, (list, tuple))
+        else ()
+    )
     for key, value in items:
         found = _non_finite_key(value, f"{at}.{key}" if at else str(key))
         if found:
@@ -179,8 +192,12 @@ def write_json_atomic(path: Path, obj: Any) -> None:
     write_atomic(path, (json_text(obj, path, refuse=False) + "\n").encode())
 
 
-def numbered_path(folder: Path, stem: str, suffix: str = "",
-                  claim: Callable[[Path], bool] = lambda path: not path.exists()) -> Path:
+def numbered_path(
+    folder: Path,
+    stem: str,
+    suffix: str = "",
+    claim: Callable[[Path], bool] = lambda path: not path.exists(),
+) -> Path:
     """folder/<stem><suffix>, else <stem>-1<suffix>, <stem>-2<suffix>, ...: the first one `claim` takes.
 
     The never-overwrite naming of run folders, set-aside folders and rendered files. `claim(path)` is

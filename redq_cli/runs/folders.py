@@ -113,7 +113,12 @@ def find_latest_run(runs_dir: Path) -> Path:
         raise RunError(f"no runs found under {runs_dir}/ (train one with `redq train lunar`)")
 
     def updated(run: Path) -> float:
-        files = [run / "episodes.csv", run / "evals.csv", run / "config.json", run / "checkpoints" / "latest"]
+        files = [
+            run / "episodes.csv",
+            run / "evals.csv",
+            run / "config.json",
+            run / "checkpoints" / "latest",
+        ]
         return max((f.lstat().st_mtime for f in files if f.exists()), default=0.0)
 
     return max(runs, key=updated)

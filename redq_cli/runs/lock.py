@@ -18,8 +18,8 @@ from typing import Optional
 
 from redq_cli.checks import is_step_text
 from redq_cli.errors import RunError
-from redq_cli.runs.reading import regular_file
 from redq_cli.runs.paths import RunPaths, check_regular_file
+from redq_cli.runs.reading import regular_file
 
 
 @contextmanager
@@ -34,7 +34,8 @@ def run_lock(run_dir: Path, warn=print, doing: str = "trained"):
                 fh.write(f"{socket.gethostname()} {os.getpid()}")
             break
         except FileExistsError:
-            check_regular_file(lock)  # a folder or FIFO named .lock: refused (exit 2), never removed
+            # a folder or FIFO named .lock: refused (exit 2), never removed
+            check_regular_file(lock)
             holder = lock_holder(run_dir)
             if holder is None:
                 warn(f"warning: taking over the stale lock {lock} (its process is gone)")
@@ -68,12 +69,15 @@ def folders_locked(*folders: Path):
 def lock_holder(run_dir: Path) -> Optional[tuple[str, str]]:
     """(host, pid) of the live process that holds the run's lock, else None (no lock, or a dead process's)."""
     try:
-        host, _, pid = regular_file(RunPaths(run_dir).lock, limit=4096).read_text().strip().partition(" ")
+        host, _, pid = (
+            regular_file(RunPaths(run_dir).lock, limit=4096).read_text().strip().partition(" ")
+        )
     except (OSError, UnicodeDecodeError, RunError):
         return None
     if host != socket.gethostname():
         return host, pid  # held on another machine: trust it
-    if not is_step_text(pid) or int(pid) > 2**31:  # damaged (not a pid of ours): no live process holds it
+    # damaged (not a pid of ours): no live process holds it
+    if not is_step_text(pid) or int(pid) > 2**31:
         return None
     return (host, pid) if _alive(int(pid)) else None
 

@@ -60,8 +60,10 @@ def folder_name_problem(name: str) -> str | None:
     """
     if FOLDER_NAME_RE.fullmatch(name) and len(os.fsencode(name)) <= MAX_NAME_BYTES:
         return None
-    return (f"must be a single folder name (no '/', not starting with '.', at most 200 characters and "
-            f"{MAX_NAME_BYTES} bytes), got {name!r}")
+    return (
+        f"must be a single folder name (no '/', not starting with '.', at most 200 characters and "
+        f"{MAX_NAME_BYTES} bytes), got {name!r}"
+    )
 
 
 def checkpoint_name(step: int) -> str:
@@ -87,7 +89,9 @@ def segment_range(name: str) -> tuple[int, int]:
     """Transitions [start, stop) held by a segment, from its name."""
     match = SEGMENT_RE.fullmatch(name)
     if match is None:
-        raise UnsafePath(f"{name!r} is not a replay-buffer segment name (seg-<12 digits>-<12 digits>-<hex>.npz)")
+        raise UnsafePath(
+            f"{name!r} is not a replay-buffer segment name (seg-<12 digits>-<12 digits>-<hex>.npz)"
+        )
     return int(match.group(1)), int(match.group(2))
 
 
@@ -95,8 +99,12 @@ def is_temporary_name(name: str) -> bool:
     return TEMPORARY_RE.fullmatch(name) is not None
 
 
-_MODES = {"rb": os.O_RDONLY, "ab": os.O_RDWR | os.O_APPEND | os.O_CREAT,  # read too: the last byte is checked
-          "xb": os.O_WRONLY | os.O_CREAT | os.O_EXCL, "r+b": os.O_RDWR}
+_MODES = {
+    "rb": os.O_RDONLY,
+    "ab": os.O_RDWR | os.O_APPEND | os.O_CREAT,  # read too: the last byte is checked
+    "xb": os.O_WRONLY | os.O_CREAT | os.O_EXCL,
+    "r+b": os.O_RDWR,
+}
 
 
 def open_regular(path: Path, mode: str = "rb", follow: bool = True) -> IO[bytes]:
@@ -151,7 +159,9 @@ def create_new(path: Path) -> bool:
     once get two names; the claimed empty file is then replaced by the finished one.
     """
     try:
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666)
+        fd = os.open(
+            path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666
+        )
     except FileExistsError:
         return False
     os.close(fd)
@@ -170,7 +180,9 @@ class RunPaths:
         real_root = self.root.resolve()
         real = Path(path).resolve()
         if real != real_root and not real.is_relative_to(real_root):
-            raise UnsafePath(f"{path} leads outside the run folder {self.root} (to {real}); refusing to follow it")
+            raise UnsafePath(
+                f"{path} leads outside the run folder {self.root} (to {real}); refusing to follow it"
+            )
         return Path(path)
 
     def file(self, *parts: str) -> Path:
@@ -187,7 +199,8 @@ class RunPaths:
         path = self.file(*parts)
         try:
             path.mkdir(parents=True, exist_ok=True)
-        except (FileExistsError, NotADirectoryError):  # a file, FIFO or device in its place (or a parent's)
+        # a file, FIFO or device in its place (or a parent's)
+        except (FileExistsError, NotADirectoryError):
             pass
         if not self.inside(path).is_dir():
             raise NotRegularFile(f"{path} is not a folder")
@@ -196,7 +209,9 @@ class RunPaths:
     @staticmethod
     def not_a_link(path: Path) -> Path:
         if path.is_symlink():
-            raise UnsafePath(f"{path} is a symbolic link; the checkpoint store never makes one, so it is not followed")
+            raise UnsafePath(
+                f"{path} is a symbolic link; the checkpoint store never makes one, so it is not followed"
+            )
         return path
 
     # ------------------------------------------------------------ fixed files
@@ -264,9 +279,15 @@ class RunPaths:
 
     def complete_checkpoints(self) -> list[Path]:
         """Complete checkpoints (real folders of the store's naming with a plain meta.json), oldest first."""
-        found = [p for p in self.entries(self.checkpoints)
-                 if is_checkpoint_name(p.name) and not p.is_symlink() and p.is_dir()
-                 and (p / "meta.json").is_file() and not (p / "meta.json").is_symlink()]
+        found = [
+            p
+            for p in self.entries(self.checkpoints)
+            if is_checkpoint_name(p.name)
+            and not p.is_symlink()
+            and p.is_dir()
+            and (p / "meta.json").is_file()
+            and not (p / "meta.json").is_symlink()
+        ]
         return sorted(found, key=lambda p: checkpoint_step(p.name))
 
     def entries(self, folder: Path) -> list[Path]:

@@ -29,8 +29,8 @@ import torch
 from redq_cli.checks import is_integer
 from redq_cli.errors import CheckpointCorrupt, RunError
 from redq_cli.runs.durable import write_atomic, write_json_atomic
-from redq_cli.runs.reading import read_json, regular_file
 from redq_cli.runs.paths import RunPaths
+from redq_cli.runs.reading import read_json, regular_file
 
 PUBLISHED_FORMAT = 1
 POLICY_FILE, POLICY_META = "policy.pt", "policy.json"
@@ -52,17 +52,30 @@ def has_published_policy(run_dir: Path) -> bool:
     return RunPaths(run_dir).file(POLICY_META).is_file()
 
 
-def publish_policy(run_dir: Path, agent_state: dict[str, Any], step: int, episode: int, checkpoint: str) -> Path:
+def publish_policy(
+    run_dir: Path, agent_state: dict[str, Any], step: int, episode: int, checkpoint: str
+) -> Path:
     """Write policy.pt and policy.json into `run_dir` from a checkpoint's agent state; the path of policy.pt."""
     paths = RunPaths(run_dir)
     buf = io.BytesIO()
-    torch.save({"policy": agent_state["policy"], "log_alpha": torch.as_tensor(agent_state["log_alpha"])}, buf)
+    torch.save(
+        {"policy": agent_state["policy"], "log_alpha": torch.as_tensor(agent_state["log_alpha"])},
+        buf,
+    )
     data = buf.getvalue()
     target = paths.not_a_link(paths.file(POLICY_FILE))
     write_atomic(target, data)
-    write_json_atomic(paths.not_a_link(paths.file(POLICY_META)), {
-        "format": PUBLISHED_FORMAT, "step": int(step), "episode": int(episode), "checkpoint": checkpoint,
-        "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)})
+    write_json_atomic(
+        paths.not_a_link(paths.file(POLICY_META)),
+        {
+            "format": PUBLISHED_FORMAT,
+            "step": int(step),
+            "episode": int(episode),
+            "checkpoint": checkpoint,
+            "sha256": hashlib.sha256(data).hexdigest(),
+            "bytes": len(data),
+        },
+    )
     return target
 
 
@@ -75,15 +88,28 @@ def read_published_meta(run_dir: Path) -> PublishedPolicy:
         raise CheckpointCorrupt(f"{meta_file} is not a JSON object")
     version = meta.get("format")
     if is_integer(version) and version > PUBLISHED_FORMAT:
-        raise RunError(f"{meta_file} is format {version}, newer than this version of redq-cli reads "
-                       f"({PUBLISHED_FORMAT}); upgrade redq-cli")
+        raise RunError(
+            f"{meta_file} is format {version}, newer than this version of redq-cli reads "
+            f"({PUBLISHED_FORMAT}); upgrade redq-cli"
+        )
     ints = [meta.get(k) for k in ("step", "episode")]
-    if (version != PUBLISHED_FORMAT or not all(is_integer(v) and v >= 0 for v in ints)
-            or not isinstance(meta.get("sha256"), str) or not isinstance(meta.get("checkpoint"), str)):
-        raise CheckpointCorrupt(f"{meta_file} is not a published-policy record (format, step, episode, "
-                                "checkpoint, sha256)")
-    return PublishedPolicy(ints[0], ints[1], meta["checkpoint"], meta["sha256"],
-                           paths.not_a_link(paths.file(POLICY_FILE)))
+    if (
+        version != PUBLISHED_FORMAT
+        or not all(is_integer(v) and v >= 0 for v in ints)
+        or not isinstance(meta.get("sha256"), str)
+        or not isinstance(meta.get("checkpoint"), str)
+    ):
+        raise CheckpointCorrupt(
+            f"{meta_file} is not a published-policy record (format, step, episode, "
+            "checkpoint, sha256)"
+        )
+    return PublishedPolicy(
+        ints[0],
+        ints[1],
+        meta["checkpoint"],
+        meta["sha256"],
+        paths.not_a_link(paths.file(POLICY_FILE)),
+    )
 
 
 def load_published_state(run_dir: Path) -> tuple[PublishedPolicy, dict[str, Any]]:
@@ -99,6 +125,10 @@ def load_published_state(run_dir: Path) -> tuple[PublishedPolicy, dict[str, Any]
         state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any failure to unpack is damage
         raise CheckpointCorrupt(f"{meta.path} is unreadable ({type(exc).__name__})") from None
-    if not isinstance(state, dict) or not isinstance(state.get("policy"), dict) or "log_alpha" not in state:
+    if (
+        not isinstance(state, dict)
+        or not isinstance(state.get("policy"), dict)
+        or "log_alpha" not in state
+    ):
         raise CheckpointCorrupt(f"{meta.path} holds no policy state")
     return meta, state

@@ -78,8 +78,10 @@ def outputs_home(folder: Path, note: Callable[[str], None] = print) -> Path:
     if reason is None:
         return folder
     home = OUTPUT_ROOT / folder.resolve().name
-    note(f"note: {folder} is {reason}, which redq only reads; "
-         f"its outputs go to {home}/ (or give --out)")
+    note(
+        f"note: {folder} is {reason}, which redq only reads; "
+        f"its outputs go to {home}/ (or give --out)"
+    )
     return home
 
 

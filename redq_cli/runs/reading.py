@@ -16,8 +16,8 @@ from redq_cli.algo.config import RunConfig
 from redq_cli.errors import CheckpointCorrupt, ConfigError, RunError
 from redq_cli.runs.paths import RunPaths
 
-
-MAX_RECORD_BYTES = 16 * 2**20  # config/meta/status records are kilobytes; a bigger one is damage, not data
+# config/meta/status records are kilobytes; a bigger one is damage, not data
+MAX_RECORD_BYTES = 16 * 2**20
 
 
 def regular_file(path: Path, limit: Optional[int] = None) -> Path:
@@ -32,7 +32,9 @@ def regular_file(path: Path, limit: Optional[int] = None) -> Path:
     if not stat.S_ISREG(info.st_mode):
         raise CheckpointCorrupt(f"{path} is not a regular file")
     if limit is not None and info.st_size > limit:
-        raise CheckpointCorrupt(f"{path} is {info.st_size} bytes, more than a record of a run can be ({limit})")
+        raise CheckpointCorrupt(
+            f"{path} is {info.st_size} bytes, more than a record of a run can be ({limit})"
+        )
     return path
 
 
@@ -42,7 +44,8 @@ def read_json(path: Path) -> Any:
         return json.loads(regular_file(path, MAX_RECORD_BYTES).read_bytes())
     except FileNotFoundError:
         raise RunError(f"{path} does not exist") from None
-    except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+    # JSONDecodeError and UnicodeDecodeError are ValueErrors
+    except (ValueError, RecursionError) as exc:
         raise CheckpointCorrupt(f"{path} is not valid JSON ({str(exc)[:200]})") from None
     except OSError as exc:
         raise RunError(f"{path} cannot be read ({exc.strerror or exc})") from None

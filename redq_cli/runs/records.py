@@ -18,11 +18,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from redq_cli.checks import (is_integer, need_dict, need_float, need_int, need_keys, need_list, need_optional_float,
-                             need_str)
-from redq_cli.returns import RETURN_WINDOW
+from redq_cli.checks import (
+    is_integer,
+    need_dict,
+    need_float,
+    need_int,
+    need_keys,
+    need_list,
+    need_optional_float,
+    need_str,
+)
 from redq_cli.errors import CheckpointCorrupt, NewerFormat
 from redq_cli.formatting import parse_iso
+from redq_cli.returns import RETURN_WINDOW
 from redq_cli.runs.paths import checkpoint_step, segment_range
 from redq_cli.runs.reading import read_json
 
@@ -43,7 +51,9 @@ class RecordDamaged(CheckpointCorrupt):
 STORE_KEYS = {"format_version", "step", "buffer_added", "buffer_segments", "sha256"}
 
 
-def parse_store_meta(data: Any, path: Path, checkpoint_dir: Optional[Path] = None) -> dict[str, Any]:
+def parse_store_meta(
+    data: Any, path: Path, checkpoint_dir: Optional[Path] = None
+) -> dict[str, Any]:
     """Check the keys the checkpoint store writes into every meta.json; the rest belongs to the trainer.
 
     The store checks these itself before it opens anything a meta.json names;
@@ -55,12 +65,17 @@ def parse_store_meta(data: Any, path: Path, checkpoint_dir: Optional[Path] = Non
         if missing:
             raise ValueError(f"missing key(s) {', '.join(sorted(missing))}")
         version = need_int(data["format_version"], "format_version")
-        if version > CHECKPOINT_FORMAT:  # not damage: a newer redq-cli wrote it, and it must stay as it is
-            raise NewerFormat(f"{path} was written by a newer redq-cli (checkpoint format_version {version}; this "
-                              f"version reads format {CHECKPOINT_FORMAT}); upgrade redq-cli to use it. Nothing "
-                              "was changed")
+        # not damage: a newer redq-cli wrote it, and it must stay as it is
+        if version > CHECKPOINT_FORMAT:
+            raise NewerFormat(
+                f"{path} was written by a newer redq-cli (checkpoint format_version {version}; this "
+                f"version reads format {CHECKPOINT_FORMAT}); upgrade redq-cli to use it. Nothing "
+                "was changed"
+            )
         if version != CHECKPOINT_FORMAT:
-            raise ValueError(f"checkpoint format {version}, this redq-cli reads format {CHECKPOINT_FORMAT}")
+            raise ValueError(
+                f"checkpoint format {version}, this redq-cli reads format {CHECKPOINT_FORMAT}"
+            )
         step = need_int(data["step"], "step")
         if checkpoint_dir is not None and checkpoint_step(checkpoint_dir.name) != step:
             raise ValueError(f"step {step} does not match the folder name {checkpoint_dir.name}")
@@ -82,7 +97,9 @@ def _segments(value: Any, added: int) -> list[tuple[int, int]]:
         try:
             ranges.append(segment_range(name))
         except CheckpointCorrupt:
-            raise ValueError(f"buffer segment {name!r} is not a segment name of the store") from None
+            raise ValueError(
+                f"buffer segment {name!r} is not a segment name of the store"
+            ) from None
     if not ranges:
         if added:
             raise ValueError(f"{added} transitions but no buffer segment")
@@ -116,14 +133,26 @@ class CheckpointMeta:
     buffer_segments: list[str]
     sha256: dict[str, str]
     latest_scalars: dict[str, float] = field(default_factory=dict)
-    agent: dict[str, Any] = field(default_factory=dict)  # Agent.summary(): update path, CrossQ's renorm phase
+    # Agent.summary(): update path, CrossQ's renorm phase
+    agent: dict[str, Any] = field(default_factory=dict)
 
-    REQUIRED = STORE_KEYS | {"episode", "updates", "train_time_s", "best_eval", "recent_returns", "numpy_rng",
-                             "python_rng", "partial_episode", "config"}
+    REQUIRED = STORE_KEYS | {
+        "episode",
+        "updates",
+        "train_time_s",
+        "best_eval",
+        "recent_returns",
+        "numpy_rng",
+        "python_rng",
+        "partial_episode",
+        "config",
+    }
     OPTIONAL = {"latest_scalars", "agent"}
 
     @classmethod
-    def parse(cls, data: Any, path: Path, checkpoint_dir: Optional[Path] = None) -> "CheckpointMeta":
+    def parse(
+        cls, data: Any, path: Path, checkpoint_dir: Optional[Path] = None
+    ) -> "CheckpointMeta":
         """Check every key and the counters against each other. Raises RecordDamaged."""
         data = parse_store_meta(data, path, checkpoint_dir)
         try:
@@ -139,35 +168,62 @@ class CheckpointMeta:
         if episode > step:
             raise ValueError(f"episode ({episode}) cannot exceed step ({step})")
         if added != step:
-            raise ValueError(f"buffer_added ({added}) must equal step ({step}): one transition per step")
-        returns = [need_float(r, "recent_returns[]") for r in need_list(data["recent_returns"], "recent_returns")]
+            raise ValueError(
+                f"buffer_added ({added}) must equal step ({step}): one transition per step"
+            )
+        returns = [
+            need_float(r, "recent_returns[]")
+            for r in need_list(data["recent_returns"], "recent_returns")
+        ]
         if len(returns) > min(RETURN_WINDOW, episode):
-            raise ValueError(f"{len(returns)} recent returns but {episode} episodes (at most {RETURN_WINDOW} kept)")
+            raise ValueError(
+                f"{len(returns)} recent returns but {episode} episodes (at most {RETURN_WINDOW} kept)"
+            )
         config = need_dict(data["config"], "config")
         capacity = config.get("buffer_size")
         ranges = _segments(data["buffer_segments"], added)
         if ranges and is_integer(capacity) and ranges[0][0] > max(0, added - capacity):
-            raise ValueError(f"buffer segments start at {ranges[0][0]}; the resident transitions start at "
-                             f"{max(0, added - capacity)}")
+            raise ValueError(
+                f"buffer segments start at {ranges[0][0]}; the resident transitions start at "
+                f"{max(0, added - capacity)}"
+            )
         partial = need_keys(data["partial_episode"], {"seed", "return"}, set(), "partial_episode")
         need_int(partial["seed"], "partial_episode.seed")
         need_float(partial["return"], "partial_episode.return")
-        rng = need_keys(data["numpy_rng"], {"bit_generator", "state", "has_uint32", "uinteger"}, set(), "numpy_rng")
+        rng = need_keys(
+            data["numpy_rng"],
+            {"bit_generator", "state", "has_uint32", "uinteger"},
+            set(),
+            "numpy_rng",
+        )
         need_str(rng["bit_generator"], "numpy_rng.bit_generator")
         python_rng = need_list(data["python_rng"], "python_rng")
         if len(python_rng) != 3 or not isinstance(python_rng[1], list):
             raise ValueError("python_rng must be [version, [state...], gauss]")
         scalars = need_dict(data.get("latest_scalars", {}), "latest_scalars")
         # A scalar that was NaN or infinite is written as null (JSON has no NaN): read as NaN again.
-        scalars = {k: math.nan if v is None else need_float(v, f"latest_scalars.{k}", finite=False)
-                   for k, v in scalars.items()}
-        return cls(format_version=data["format_version"], step=step, episode=episode,
-                   updates=need_int(data["updates"], "updates"),
-                   train_time_s=need_float(data["train_time_s"], "train_time_s", minimum=0.0),
-                   best_eval=need_optional_float(data["best_eval"], "best_eval"), recent_returns=returns,
-                   numpy_rng=rng, python_rng=python_rng, partial_episode=partial, config=config,
-                   buffer_added=added, buffer_segments=list(data["buffer_segments"]), sha256=dict(data["sha256"]),
-                   latest_scalars=scalars, agent=need_dict(data.get("agent", {}), "agent"))
+        scalars = {
+            k: math.nan if v is None else need_float(v, f"latest_scalars.{k}", finite=False)
+            for k, v in scalars.items()
+        }
+        return cls(
+            format_version=data["format_version"],
+            step=step,
+            episode=episode,
+            updates=need_int(data["updates"], "updates"),
+            train_time_s=need_float(data["train_time_s"], "train_time_s", minimum=0.0),
+            best_eval=need_optional_float(data["best_eval"], "best_eval"),
+            recent_returns=returns,
+            numpy_rng=rng,
+            python_rng=python_rng,
+            partial_episode=partial,
+            config=config,
+            buffer_added=added,
+            buffer_segments=list(data["buffer_segments"]),
+            sha256=dict(data["sha256"]),
+            latest_scalars=scalars,
+            agent=need_dict(data.get("agent", {}), "agent"),
+        )
 
 
 # ---------------------------------------------------------------------------- status.json
@@ -181,8 +237,19 @@ class RunStatus:
 
     data: dict[str, Any]
 
-    OPTIONAL = {"sessions", "state", "steps", "step", "train_time_s", "last100", "best_eval", "stopped_time_s",
-                "error", "updated_at", "agent"}
+    OPTIONAL = {
+        "sessions",
+        "state",
+        "steps",
+        "step",
+        "train_time_s",
+        "last100",
+        "best_eval",
+        "stopped_time_s",
+        "error",
+        "updated_at",
+        "agent",
+    }
 
     @classmethod
     def parse(cls, data: Any, path: Path) -> "RunStatus":
@@ -227,11 +294,16 @@ class RunStatus:
 def backwards_sessions(sessions: list[Any], now: dt.datetime) -> list[int]:
     """The 1-based numbers of the sessions that end before they start (the clock was set back while
     one trained): their wall-clock hours are unknown, counted as none, and the readers say so."""
-    return [number for number, span in enumerate(session_spans(sessions, now), 1)
-            if span is not None and span[1] < span[0]]
+    return [
+        number
+        for number, span in enumerate(session_spans(sessions, now), 1)
+        if span is not None and span[1] < span[0]
+    ]
 
 
-def session_spans(sessions: list[Any], now: dt.datetime) -> list[Optional[tuple[dt.datetime, dt.datetime]]]:
+def session_spans(
+    sessions: list[Any], now: dt.datetime
+) -> list[Optional[tuple[dt.datetime, dt.datetime]]]:
     """(start, end) of each status.json session, in order; a session without an end (one being recorded)
     ends `now`, and one whose times cannot be read is None. The one walk over the sessions: a run's
     wall-clock hours add the spans up (`redq ls`), its stopped time the gaps between them (status.json)."""
@@ -245,4 +317,3 @@ def session_spans(sessions: list[Any], now: dt.datetime) -> list[Optional[tuple[
             continue
         spans.append((start, end))
     return spans
-

@@ -19,8 +19,8 @@ import numpy as np
 
 from redq_cli.errors import CheckpointCorrupt
 from redq_cli.runs.durable import write_atomic
-from redq_cli.runs.reading import regular_file
 from redq_cli.runs.paths import RunPaths, is_segment_name, segment_range
+from redq_cli.runs.reading import regular_file
 
 
 class BufferSegments:
@@ -46,7 +46,9 @@ class BufferSegments:
 
     def missing(self, names: list[str]) -> Optional[str]:
         """The first of `names` that is not on disk (a checkpoint that needs it cannot be restored), else None."""
-        return next((str(self.paths.segment(s)) for s in names if not self.paths.segment(s).is_file()), None)
+        return next(
+            (str(self.paths.segment(s)) for s in names if not self.paths.segment(s).is_file()), None
+        )
 
     def restore(self, meta: dict[str, Any], buffer) -> None:
         """Fill `buffer` with the transitions a checkpoint's meta (buffer_added, buffer_segments) names."""
@@ -63,7 +65,7 @@ class BufferSegments:
             stop = min(stop, added)
             lo = max(start, first_resident)
             if lo < stop:
-                buffer.put_rows(lo, {k: v[lo - start: stop - start] for k, v in rows.items()})
+                buffer.put_rows(lo, {k: v[lo - start : stop - start] for k, v in rows.items()})
         buffer.added = added
         self.live = list(meta["buffer_segments"])
         self.saved_upto = added

@@ -41,12 +41,19 @@ import numpy as np
 import torch
 
 from redq_cli.checks import is_integer, is_step_text
-from redq_cli.errors import (CheckpointCorrupt, Warn, CheckpointWriteError, NewerFormat, RunError, UnsafePath,
-                             describe)
-from redq_cli.runs.records import CHECKPOINT_FORMAT, CheckpointMeta, parse_store_meta
+from redq_cli.errors import (
+    CheckpointCorrupt,
+    CheckpointWriteError,
+    NewerFormat,
+    RunError,
+    UnsafePath,
+    Warn,
+    describe,
+)
 from redq_cli.runs.durable import fsync_dir, json_text, write_atomic, write_bytes_durable
-from redq_cli.runs.reading import read_json, regular_file
 from redq_cli.runs.paths import RunPaths, checkpoint_name, checkpoint_step, is_temporary_name
+from redq_cli.runs.reading import read_json, regular_file
+from redq_cli.runs.records import CHECKPOINT_FORMAT, CheckpointMeta, parse_store_meta
 from redq_cli.runs.segments import BufferSegments, npz_bytes
 
 FORMAT_VERSION = CHECKPOINT_FORMAT
@@ -111,8 +118,12 @@ class CheckpointStore:
             step = int(which)
             path = self.paths.checkpoint(checkpoint_name(step)) if step < 10**10 else None
             if path is None or path not in self.checkpoints():
-                steps = ", ".join(str(checkpoint_step(p.name)) for p in self.checkpoints()) or "none"
-                raise RunError(f"no checkpoint at step {which} in {self.paths.checkpoints} (available: {steps})")
+                steps = (
+                    ", ".join(str(checkpoint_step(p.name)) for p in self.checkpoints()) or "none"
+                )
+                raise RunError(
+                    f"no checkpoint at step {which} in {self.paths.checkpoints} (available: {steps})"
+                )
             return [path]
         if which not in ("latest", "best"):
             raise RunError(f"--checkpoint must be latest, best or a step number, got {which!r}")
@@ -139,15 +150,23 @@ class CheckpointStore:
         return self.milestone_every > 0 and checkpoint_step(path.name) % self.milestone_every == 0
 
     # -------------------------------------------------------------- saving
-    def save(self, step: int, meta: dict[str, Any], tensors: dict[str, Any],
-             episode: dict[str, np.ndarray], buffer, is_best: bool = False) -> Path:
+    def save(
+        self,
+        step: int,
+        meta: dict[str, Any],
+        tensors: dict[str, Any],
+        episode: dict[str, np.ndarray],
+        buffer,
+        is_best: bool = False,
+    ) -> Path:
         """Write one complete checkpoint; on any failure the previous one stays intact."""
         try:
             return self._save(step, meta, tensors, episode, buffer, is_best)
         except OSError as exc:
             raise CheckpointWriteError(
                 f"could not write the checkpoint for step {step} in {self.paths.root}: {exc.strerror or exc}; "
-                "the previous checkpoint is intact") from exc
+                "the previous checkpoint is intact"
+            ) from exc
 
     def _save(self, step, meta, tensors, episode, buffer, is_best) -> Path:
         folder = self.paths.checkpoints
@@ -156,9 +175,14 @@ class CheckpointStore:
         segments = self.segments.save(buffer)
         state_bytes = _torch_bytes(tensors)
         episode_bytes = npz_bytes(episode)
-        meta = dict(meta, format_version=FORMAT_VERSION, step=step, buffer_added=buffer.added,
-                    buffer_segments=segments,
-                    sha256={"state.pt": sha256(state_bytes), "episode.npz": sha256(episode_bytes)})
+        meta = dict(
+            meta,
+            format_version=FORMAT_VERSION,
+            step=step,
+            buffer_added=buffer.added,
+            buffer_segments=segments,
+            sha256={"state.pt": sha256(state_bytes), "episode.npz": sha256(episode_bytes)},
+        )
         final = self.paths.checkpoint(checkpoint_name(step))
         tmp = folder / f".tmp-{final.name}-{secrets.token_hex(4)}"
         tmp.mkdir()
@@ -191,8 +215,11 @@ class CheckpointStore:
         Only names of the store's own patterns are ever deleted, and never through a link.
         """
         complete = self.checkpoints()
-        protected = {self._pointer_or_warn("latest", lambda _: None), self._pointer_or_warn("best", lambda _: None)}
-        for old in complete[:-self.keep]:
+        protected = {
+            self._pointer_or_warn("latest", lambda _: None),
+            self._pointer_or_warn("best", lambda _: None),
+        }
+        for old in complete[: -self.keep]:
             if old not in protected and not self.is_milestone(old):
                 shutil.rmtree(old, ignore_errors=True)
         for stale in self.paths.entries(self.paths.checkpoints):
@@ -213,7 +240,9 @@ class CheckpointStore:
         meta_file = self.paths.checkpoint_file(path, "meta.json")
         return parse_store_meta(read_json(meta_file), meta_file, checkpoint_dir=path)
 
-    def load(self, path: Path, device: str | torch.device = "cpu", with_buffer: bool = True) -> LoadedCheckpoint:
+    def load(
+        self, path: Path, device: str | torch.device = "cpu", with_buffer: bool = True
+    ) -> LoadedCheckpoint:
         """Read and verify one checkpoint; any problem raises CheckpointCorrupt (the checkpoint is damaged)."""
         try:
             return self._load(Path(path), device, with_buffer)
@@ -235,16 +264,22 @@ class CheckpointStore:
             if sha256(blobs[name]) != meta["sha256"][name]:
                 raise CheckpointCorrupt(f"{file} is truncated or garbled (checksum mismatch)")
         try:
-            tensors = torch.load(io.BytesIO(blobs["state.pt"]), map_location=device, weights_only=True)
+            tensors = torch.load(
+                io.BytesIO(blobs["state.pt"]), map_location=device, weights_only=True
+            )
         except Exception as exc:  # noqa: BLE001 - UnpicklingError, RuntimeError, ...: all mean damaged
-            raise CheckpointCorrupt(f"{path / 'state.pt'} is not a tensors-only file ({describe(exc)})") from None
+            raise CheckpointCorrupt(
+                f"{path / 'state.pt'} is not a tensors-only file ({describe(exc)})"
+            ) from None
         if not isinstance(tensors, dict):
             raise CheckpointCorrupt(f"{path / 'state.pt'} does not hold a dict of tensors")
         try:
             with np.load(io.BytesIO(blobs["episode.npz"]), allow_pickle=False) as npz:
                 episode = {k: npz[k] for k in npz.files}
         except Exception as exc:  # noqa: BLE001
-            raise CheckpointCorrupt(f"{path / 'episode.npz'} is not a plain npz ({describe(exc)})") from None
+            raise CheckpointCorrupt(
+                f"{path / 'episode.npz'} is not a plain npz ({describe(exc)})"
+            ) from None
         missing = self.segments.missing(meta["buffer_segments"]) if with_buffer else None
         if missing is not None:
             raise CheckpointCorrupt(f"{missing} (replay buffer segment) is missing")
@@ -254,9 +289,15 @@ class CheckpointStore:
         """The replay buffer as it was at `loaded`; later saves append segments after it."""
         self.segments.restore(loaded.meta, buffer)
 
-    def load_first(self, candidates: list[Path], device: str | torch.device = "cpu", with_buffer: bool = True,
-                   warn: Warn = print, apply: Optional[Callable[[LoadedCheckpoint], Any]] = None,
-                   set_aside: bool = False) -> LoadedCheckpoint:
+    def load_first(
+        self,
+        candidates: list[Path],
+        device: str | torch.device = "cpu",
+        with_buffer: bool = True,
+        warn: Warn = print,
+        apply: Optional[Callable[[LoadedCheckpoint], Any]] = None,
+        set_aside: bool = False,
+    ) -> LoadedCheckpoint:
         """The first candidate that loads (and that `apply` accepts); each damaged one is reported.
 
         With `set_aside` (resume, which holds the run's lock) a damaged checkpoint
@@ -271,11 +312,16 @@ class CheckpointStore:
                 return loaded
             except RunError as exc:
                 if not isinstance(exc, CheckpointCorrupt):
-                    raise  # a refusal about the run (e.g. another configuration), not damage to this checkpoint
+                    # a refusal about the run (e.g. another configuration), not damage to this checkpoint
+                    raise
                 problem = str(exc)
             except Exception as exc:  # noqa: BLE001 - every failure to load or restore means damaged
                 problem = f"{path} could not be restored ({describe(exc)})"
-            then = "fell back to the previous checkpoint" if i + 1 < len(candidates) else "no older checkpoint is left"
+            then = (
+                "fell back to the previous checkpoint"
+                if i + 1 < len(candidates)
+                else "no older checkpoint is left"
+            )
             if set_aside and not path.is_symlink():
                 aside = self.paths.checkpoints / f"corrupt-{path.name}-{secrets.token_hex(2)}"
                 os.rename(path, aside)
@@ -284,13 +330,18 @@ class CheckpointStore:
                 warn(f"warning: {problem}; skipped it and {then}")
         raise RunError(f"no readable checkpoint in {self.paths.checkpoints}")
 
-    def load_with_fallback(self, device: str | torch.device = "cpu", warn: Warn = print,
-                           apply: Optional[Callable[[LoadedCheckpoint], Any]] = None) -> LoadedCheckpoint:
+    def load_with_fallback(
+        self,
+        device: str | torch.device = "cpu",
+        warn: Warn = print,
+        apply: Optional[Callable[[LoadedCheckpoint], Any]] = None,
+    ) -> LoadedCheckpoint:
         """For resume: the latest complete checkpoint that loads; damaged ones are set aside."""
         if not self.checkpoints():
             raise RunError(f"{self.paths.root} has no checkpoint to resume from")
-        return self.load_first(self.candidates("latest", warn), device=device, warn=warn, apply=apply,
-                               set_aside=True)
+        return self.load_first(
+            self.candidates("latest", warn), device=device, warn=warn, apply=apply, set_aside=True
+        )
 
 
 def _torch_bytes(obj: Any) -> bytes:

@@ -93,7 +93,8 @@ class Mp4Writer:
         self._writer = None
 
     def __enter__(self) -> "Mp4Writer":
-        import imageio.v2 as iio  # the trainer imports this module; imageio loads only when a video is made
+        # the trainer imports this module; imageio loads only when a video is made
+        import imageio.v2 as iio
 
         try:
             # macro_block_size=1: imageio would otherwise rescale 600x400 to a multiple of 16 (608x400);
