@@ -1,7 +1,8 @@
-"""What the second pass's attacks (bench/attack_classes.py) set up in a run folder and check afterwards.
+"""What the second pass's attacks (bench/attack_classes.py) set up in a run folder and check
+afterwards.
 
-A setup is `function(run, outside)`; a check is `function(run, outside, results) -> problems`, added to
-the common checks of bench/attacks.py (exit code, no traceback, no hang, `outside/` untouched).
+A setup is `function(run, outside)`; a check is `function(run, outside, results) -> problems`, added
+to the common checks of bench/attacks.py (exit code, no traceback, no hang, `outside/` untouched).
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ def files_in(folder: Path, suffix: str) -> list[Path]:
 
 
 def playable_or_absent(sub: str, suffix: str):
-    """Every output under run/<sub> decodes completely; after a failure nothing (no partial) is there."""
+    """Every output under run/<sub> decodes completely; after a failure nothing (no partial) is
+    there."""
 
     def check(run: Path, outside: Path, results: list) -> list[str]:
         problems = []
@@ -167,7 +169,8 @@ def make_sweep_folder(run: Path, outside: Path, link_logs: str = "") -> None:
 
 
 def checkpointless_run_in_sweep(run: Path, outside: Path) -> None:
-    """A sweep's run folder with no checkpoint (set aside to .discarded/), and .discarded linked outside."""
+    """A sweep's run folder with no checkpoint (set aside to .discarded/), and .discarded linked
+    outside."""
     import shutil
 
     sweep = run.parent / "sw"
@@ -176,13 +179,15 @@ def checkpointless_run_in_sweep(run: Path, outside: Path) -> None:
     shutil.copytree(run, target)
     shutil.rmtree(target / "checkpoints")
     (target / "checkpoints").mkdir()
-    # not finished (a finished run is skipped): stopped before its first checkpoint, so the sweep sets it aside
+    # not finished (a finished run is skipped): stopped before its first checkpoint, so the sweep
+    # sets it aside
     edit_json(target / "status.json", state="interrupted", step=0)
     (sweep / ".discarded").symlink_to(outside)
 
 
 def sweep_run_tensorboard_linked(run: Path, outside: Path) -> None:
-    """The run as a sweep's (finished at 300 steps, so a sweep to 400 resumes it), its tensorboard/ linked outside."""
+    """The run as a sweep's (finished at 300 steps, so a sweep to 400 resumes it), its tensorboard/
+    linked outside."""
     import shutil
 
     target = run.parent / "sw" / "SAC_alphaauto-Pendulum-s3"

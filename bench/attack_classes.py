@@ -1,4 +1,5 @@
-"""The second pass's attack classes (docs/reliability.md), run by bench/attacks.py beside the first pass's.
+"""The second pass's attack classes (docs/reliability.md), run by bench/attacks.py beside the first
+pass's.
 
 Each `Attack` damages a fresh copy of the small run (or builds what it needs beside it), runs one or
 more commands, and adds its own check to the common ones (exit code, no traceback, no hang, the
@@ -128,7 +129,8 @@ def api_call(code: str) -> list[str]:
 
 ATTACKS = [
     # a result reported that is not there
-    # (a video that fits in the limit is a success; the check is that no unreadable file is announced)
+    # (a video that fits in the limit is a success; the check is that no unreadable file is
+    # announced)
     Attack(
         "render mp4 on a full disk",
         "result reported",
@@ -237,7 +239,8 @@ ATTACKS = [
         "check then change",
         nothing,
         api_call(
-            "api.train('Pendulum-v1', 'sac', steps=300.5, runs_dir=run + '/../new'); print('trained')"
+            "api.train('Pendulum-v1', 'sac', steps=300.5, runs_dir=run + '/../new'); "
+            "print('trained')"
         ),
         ok=(2,),
     ),
@@ -362,7 +365,8 @@ ATTACKS = [
         [*TRAIN, "--seed", "٣"],
         ok=(2,),
     ),
-    # a lock whose pid is not a number names no live process: stale, taken over (docs/reliability.md)
+    # a lock whose pid is not a number names no live process: stale, taken over
+    # (docs/reliability.md)
     Attack(
         ".lock with pid ²",
         "exit codes",
@@ -502,7 +506,8 @@ ATTACKS = [
         "python api",
         nothing,
         api_call(
-            "a = api.load_policy(run)(np.full(3, np.nan)); assert np.isfinite(a).all(), a; print('finite')"
+            "a = api.load_policy(run)(np.full(3, np.nan)); assert np.isfinite(a).all(), a; "
+            "print('finite')"
         ),
         ok=(2,),
     ),

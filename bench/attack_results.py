@@ -1,4 +1,5 @@
-"""bench/results/attacks.json: each pass of bench/attacks.py (before and after a fix), and both side by side."""
+"""bench/results/attacks.json: each pass of bench/attacks.py (before and after a fix), and both side
+by side."""
 
 from __future__ import annotations
 
@@ -10,8 +11,9 @@ from pathlib import Path
 def record(
     path: Path, label: str, results: list[dict], commit: str = "", merge: bool = False
 ) -> None:
-    """Put `results` under passes[label] of the JSON file (and at its top level for 'after'); with `merge`,
-    they replace only the attacks of the same names there (a rerun of some attacks keeps the others)."""
+    """Put `results` under passes[label] of the JSON file (and at its top level for 'after'); with
+    `merge`, they replace only the attacks of the same names there (a rerun of some attacks keeps
+    the others)."""
     doc = json.loads(path.read_text()) if path.exists() else {}
     if merge and label in doc.get("passes", {}):
         names = {r["attack"] for r in results}
@@ -37,8 +39,9 @@ def record(
 
 
 def side_by_side(passes: dict) -> dict:
-    """Every attack once, with what it did under 'before' (the unfixed code) and 'after', and the counts
-    of held and broke per class under each: the comparison docs/reliability.md's table is made from."""
+    """Every attack once, with what it did under 'before' (the unfixed code) and 'after', and the
+    counts of held and broke per class under each: the comparison docs/reliability.md's table is
+    made from."""
     labels = [label for label in ("before", "after") if label in passes]
     attacks: dict[str, dict] = {}
     for label in labels:
@@ -66,7 +69,8 @@ def side_by_side(passes: dict) -> dict:
 
 
 def markdown_table(doc: dict) -> str:
-    """docs/reliability.md's table of the second pass: per class held/broke before and after, then each attack."""
+    """docs/reliability.md's table of the second pass: per class held/broke before and after, then
+    each attack."""
 
     def outcome(side: dict | None) -> str:
         if side is None:

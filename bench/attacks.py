@@ -1,4 +1,5 @@
-"""Attack classes tried on a run folder beyond the test suite; prints held/broke per class (docs/reliability.md).
+"""Attack classes tried on a run folder beyond the test suite; prints held/broke per class
+(docs/reliability.md).
 
 Each attack damages a fresh copy of one small real run, runs one `redq`
 command in a subprocess with a time limit, and counts as *held* when the
@@ -21,20 +22,20 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-# One thread per attacked process: the attacks test behaviour, not speed, and on a small shared machine
-# torch's default of one thread per core only makes the processes of one attack fight each other. Set
-# before torch is imported, so that the forked children (bench/forked.py) inherit it too.
+# One thread per attacked process: the attacks test behaviour, not speed, and on a small shared
+# machine torch's default of one thread per core only makes the processes of one attack fight each
+# other. Set before torch is imported, so that the forked children (bench/forked.py) inherit it too.
 ONE_THREAD = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 os.environ.update(ONE_THREAD)
 sys.path.insert(0, str(ROOT))  # testkit/, shared with the tests
 
 from testkit.hostile import edit_json, lab, latest_checkpoint, make_small_run, snapshot  # noqa: E402
 
-sys.path.insert(0, str(ROOT / "bench"))
+sys.path.insert(0, str(ROOT / "bench"))  # the sibling modules below, imported after it (E402)
 from attack_checks import fifo  # noqa: E402
-from attack_checks import relink as link
+from attack_checks import relink as link  # noqa: E402
 from attack_classes import ATTACKS as SECOND_PASS  # noqa: E402
-from attack_classes import Attack, write_template_config
+from attack_classes import Attack, write_template_config  # noqa: E402
 from attack_results import record  # noqa: E402
 from attack_third_numbers import ATTACKS as THIRD_NUMBERS  # noqa: E402  issue 41 items 5 and 7
 from attack_third_records import ATTACKS as THIRD_RECORDS  # noqa: E402  issue 41 items 1-4
@@ -169,7 +170,8 @@ ATTACKS = [
 
 
 def widest_key(run: Path) -> str:
-    """The key of the critics' layer widths in this config.json (`hidden` before it was split in two)."""
+    """The key of the critics' layer widths in this config.json (`hidden` before it was split in
+    two)."""
     return (
         "critic_hidden"
         if "critic_hidden" in json.loads((run / "config.json").read_text())
@@ -178,7 +180,8 @@ def widest_key(run: Path) -> str:
 
 
 def object_npz(run: Path, outside: Path) -> None:
-    """episode.npz replaced by one holding an object array (needs pickle to load), checksum updated."""
+    """episode.npz replaced by one holding an object array (needs pickle to load), checksum
+    updated."""
     import hashlib
     import io
 
@@ -194,8 +197,9 @@ def object_npz(run: Path, outside: Path) -> None:
 
 
 def _limits(limits: dict):
-    """preexec_fn: resource limits for the attacked process (and ffmpeg under it); SIGXFSZ ignored so a
-    write past RLIMIT_FSIZE fails with EFBIG as on a full disk instead of killing the process."""
+    """preexec_fn: resource limits for the attacked process (and ffmpeg under it); SIGXFSZ ignored
+    so a write past RLIMIT_FSIZE fails with EFBIG as on a full disk instead of killing the
+    process."""
     if not limits:
         return None
 
@@ -235,8 +239,8 @@ def _start(argv: list[str], cwd: Path, spec: Attack):
         full = [sys.executable, "-c", AT_CLI_IMPORT, str(int(spec.signal_after[1])), *argv]
     else:
         full = [sys.executable, "-m", "redq_cli", *argv]
-    # A session of its own, so that a hang is ended with everything it started (a sweep's workers hold
-    # the output pipe too: killing the sweep alone would leave communicate() waiting for them).
+    # A session of its own, so that a hang is ended with everything it started (a sweep's workers
+    # hold the output pipe too: killing the sweep alone would leave communicate() waiting for them).
     return subprocess.Popen(
         full,
         cwd=cwd,
@@ -341,7 +345,8 @@ def run_attack(template: Path, spec: Attack, timeout: float) -> dict:
 
 
 def does(spec: Attack) -> str:
-    """What the attack runs, in words a reader can repeat: the command line (the API's code for the API)."""
+    """What the attack runs, in words a reader can repeat: the command line (the API's code for the
+    API)."""
     if spec.command[0] == "python":
         code = [line.strip() for line in spec.command[1].splitlines() if line.strip()]
         body = code[code.index("try:") + 1] if "try:" in code else code[-1]
@@ -360,7 +365,7 @@ def does(spec: Attack) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n", 1)[0].split()))
     parser.add_argument("--json", type=Path, help="also write the results here")
     parser.add_argument(
         "--label",

@@ -1,4 +1,5 @@
-"""Does bf16 learn like fp32? Trains seeds x {fp32, bf16} with `redq sweep` and compares final returns.
+"""Does bf16 learn like fp32? Trains seeds x {fp32, bf16} with `redq sweep` and compares final
+returns.
 
 The full check from issue 5 (hours on the 2-core development machine; days
 for REDQ N=10 G=20):
@@ -204,7 +205,8 @@ def main(argv=None) -> int:
     for precision, r in summary["runs"].items():
         per_seed = ", ".join(f"s{s}: {v:.1f}" for s, v in r["final_by_seed"].items())
         print(
-            f"{precision:>5}: mean {r['mean']:.1f} +- {r['std']:.1f} (range {r['min']:.1f}..{r['max']:.1f}); {per_seed}"
+            f"{precision:>5}: mean {r['mean']:.1f} +- {r['std']:.1f} "
+            f"(range {r['min']:.1f}..{r['max']:.1f}); {per_seed}"
         )
     if "match" in summary:
         print(
@@ -217,7 +219,8 @@ def main(argv=None) -> int:
 
 
 def plot_curves(args, precisions, seeds) -> Path:
-    """Trailing mean (--last episodes) of training returns per precision: mean over seeds, band min..max.
+    """Trailing mean (--last episodes) of training returns per precision: mean over seeds, band
+    min..max.
 
     Each seed's curve is held on a common grid as `redq plot` holds it (its
     latest value), from the earliest first episode to the last.
@@ -254,7 +257,8 @@ def plot_curves(args, precisions, seeds) -> Path:
     ax.set_xlabel("environment steps")
     ax.set_ylabel(f"training return, trailing mean of {args.last} episodes")
     ax.set_title(
-        f"{args.algo.upper()} N={args.N} M={args.M} G={args.G} on {args.env}: band = min..max over seeds"
+        f"{args.algo.upper()} N={args.N} M={args.M} G={args.G} on {args.env}: "
+        "band = min..max over seeds"
     )
     ax.legend()
     ax.grid(alpha=0.3)

@@ -36,8 +36,14 @@ STEPS_HELP = "timed env steps per learner per round [default: about 200 critic u
 
 
 def make_parser(doc: str) -> argparse.ArgumentParser:
-    """A parser whose description is the first line of the script's docstring."""
-    return argparse.ArgumentParser(description=doc.splitlines()[0])
+    """A parser whose description is the first paragraph of the script's docstring, its lines
+    joined (a summary wrapped at 100 columns reads as one line)."""
+    return argparse.ArgumentParser(description=first_paragraph(doc))
+
+
+def first_paragraph(doc: str) -> str:
+    """The lines of `doc` up to its first blank line, joined by single spaces."""
+    return " ".join(doc.strip().split("\n\n", 1)[0].split())
 
 
 def add_learner_args(
@@ -89,8 +95,9 @@ def add_timing_args(
 
 
 def name_and_settings(name: str, bases, settings: dict[str, dict]) -> tuple[str, dict]:
-    """A learner named `base+extra+...` (compare.py's `bf16+compile`, whole_update.py's `autograd+compile`)
-    -> (base, every extra's run settings merged); ValueError for a base or an extra not listed."""
+    """A learner named `base+extra+...` (compare.py's `bf16+compile`, whole_update.py's
+    `autograd+compile`) -> (base, every extra's run settings merged); ValueError for a base or an
+    extra not listed."""
     base, *extras = name.strip().split("+")
     if base not in bases or any(extra not in settings for extra in extras):
         raise ValueError(name)
@@ -108,7 +115,8 @@ def ring_buffer_size(cfg) -> int:
 
 
 def log(text: str) -> None:
-    """Progress for the person waiting, on stderr, so that stdout stays one table or one JSON document."""
+    """Progress for the person waiting, on stderr, so that stdout stays one table or one JSON
+    document."""
     print(text, file=sys.stderr, flush=True)
 
 
@@ -128,7 +136,8 @@ def in_rotating_rounds(
     rounds: int,
     after_round: Callable[[int, dict[str, list[float]]], None],
 ) -> dict[str, list[float]]:
-    """Each job's result per round; the order rotates so that a disturbance of the machine hits every job alike."""
+    """Each job's result per round; the order rotates so that a disturbance of the machine hits
+    every job alike."""
     results: dict[str, list[float]] = {name: [] for name in jobs}
     names = list(jobs)
     for r in range(rounds):
@@ -171,7 +180,8 @@ def _commit() -> Optional[str]:
 
 
 def machine_info() -> dict[str, Any]:
-    """Where and when a result was measured: CPU, cores, load, torch build and threads, GPU, commit."""
+    """Where and when a result was measured: CPU, cores, load, torch build and threads, GPU,
+    commit."""
     import torch
 
     from redq_cli.cpu_kind import cpu_kind

@@ -3,7 +3,8 @@
     python bench/compare.py                                # REDQ N=10 M=2 G=20 on BipedalWalker
     python bench/compare.py --algo sac                     # SAC (N=M=2, G=1)
     python bench/compare.py --variants fp32,bf16,bf16+compile --rounds 7 --json
-    git worktree add /tmp/redq-old <rev> && python bench/compare.py --algo sac --baseline-src /tmp/redq-old
+    git worktree add /tmp/redq-old <rev>
+    python bench/compare.py --algo sac --baseline-src /tmp/redq-old
 
 `--baseline-src` adds, for every variant, the Agent of another checkout of
 this project (learner "<variant>@base"), so a change is measured against the
@@ -67,7 +68,10 @@ def parse_args(argv=None):
         "--baseline-src",
         type=Path,
         default=None,
-        help="another checkout of this project whose Agent also runs, as <variant>@base [default: none]",
+        help=(
+            "another checkout of this project whose Agent also runs, as <variant>@base "
+            "[default: none]"
+        ),
     )
     return p.parse_args(argv)
 
@@ -120,7 +124,8 @@ def build_learners(args, base, loop, device):
 
 
 def load_baseline_agent(src: Path):
-    """The agent builder of another checkout of this project (make_agent, or its Agent class), beside ours.
+    """The agent builder of another checkout of this project (make_agent, or its Agent class),
+    beside ours.
 
     A checkout from before the layer folders (redq_cli/agent.py, relative
     imports) is imported under its own package name, redq_cli_base. A later one
@@ -251,18 +256,21 @@ def main(argv=None) -> int:
         f"{flops / 1e9:.2f} GFLOP/update"
     )
     print(
-        f"{'learner':<14}{'ms/update':>10}{'(best)':>8}{'env steps/s':>13}{'GFLOP/s':>9}{'speedup':>9}{'warm-up s':>11}"
+        f"{'learner':<14}{'ms/update':>10}{'(best)':>8}{'env steps/s':>13}{'GFLOP/s':>9}"
+        f"{'speedup':>9}{'warm-up s':>11}"
     )
     for row in rows:
         print(
             f"{row['learner']:<14}{row['ms_per_update']:>10.2f}{row['best_ms_per_update']:>8.2f}"
-            f"{row['env_steps_per_s']:>13.2f}{row['gflops_per_s']:>9.1f}{row['speedup_vs_reference']:>8.2f}x"
+            f"{row['env_steps_per_s']:>13.2f}{row['gflops_per_s']:>9.1f}"
+            f"{row['speedup_vs_reference']:>8.2f}x"
             f"{row['warmup_s']:>11.1f}"
         )
     for row in rows:
         if "speedup_vs_base" in row:
             print(
-                f"{row['learner']} vs {row['learner']}@base (same rounds): {row['speedup_vs_base']:.3f}x"
+                f"{row['learner']} vs {row['learner']}@base (same rounds): "
+                f"{row['speedup_vs_base']:.3f}x"
             )
     return 0
 

@@ -171,8 +171,10 @@ def format_table(settings: dict, rows: list[dict]) -> str:
         ]
         shown = [f"{r:.2f}x" if r is not None else "-" for r in ratios]
         lines.append(
-            f"{row['learner']:<20}{row['ms_per_env_step']:>12.1f}{row['env_steps_per_s']:>9.1f}{shown[0]:>10}"
-            f"{row['best_ms_per_env_step']:>12.1f}{1000 / row['best_ms_per_env_step']:>9.1f}{shown[1]:>10}"
+            f"{row['learner']:<20}{row['ms_per_env_step']:>12.1f}{row['env_steps_per_s']:>9.1f}"
+            f"{shown[0]:>10}"
+            f"{row['best_ms_per_env_step']:>12.1f}{1000 / row['best_ms_per_env_step']:>9.1f}"
+            f"{shown[1]:>10}"
             f"{row['gflop_per_env_step']:>12.2f}"
         )
     return "\n".join(lines)

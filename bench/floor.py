@@ -1,4 +1,5 @@
-"""How fast a training step could get: its matrix products alone, against the whole step, ours and the reference.
+"""How fast a training step could get: its matrix products alone, against the whole step, ours and
+the reference.
 
     python bench/floor.py                          # REDQ N=10 M=2 G=20 on BipedalWalker, fp32
     python bench/floor.py --algo sac
@@ -79,7 +80,8 @@ class TensorLayout:
         return cls(tuple(t.shape), tuple(t.stride()), t.dtype)
 
     def fresh(self, device: torch.device) -> torch.Tensor:
-        """A random tensor with exactly this layout (stride-0, i.e. broadcast, dimensions included)."""
+        """A random tensor with exactly this layout (stride-0, i.e. broadcast, dimensions
+        included)."""
         extent = 1 + sum(
             (size - 1) * step for size, step in zip(self.shape, self.stride) if size > 0
         )
@@ -102,7 +104,8 @@ class Product:
 
 
 class ProductRecorder(TorchDispatchMode):
-    """Notes every matrix product dispatched while active, and its wall time (the ops run as usual)."""
+    """Notes every matrix product dispatched while active, and its wall time (the ops run as
+    usual)."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -131,7 +134,8 @@ def record_products(fn) -> list[Product]:
 
 
 def replayer(products: list[Product], device: torch.device):
-    """A function that runs the recorded products, in order, on fresh tensors of the recorded layouts."""
+    """A function that runs the recorded products, in order, on fresh tensors of the recorded
+    layouts."""
     operands: dict[
         TensorLayout, torch.Tensor
     ] = {}  # one tensor per layout: few, small, so they stay in cache
@@ -226,11 +230,13 @@ def ceiling_report(args, cfg, loop, learners, steps) -> dict:
 
 def print_ceiling(report: dict) -> None:
     print(
-        f"{'learner':<12}{'step':>8}{'products alone':>16}{'share':>7}{'products':>10}{'GFLOP':>7}{'GFLOP/s':>9}"
+        f"{'learner':<12}{'step':>8}{'products alone':>16}{'share':>7}{'products':>10}"
+        f"{'GFLOP':>7}{'GFLOP/s':>9}"
     )
     for row in report["results"]:
         print(
-            f"{row['learner']:<12}{row['step_ms_per_update']:>8.2f}{row['products_ms_per_update']:>16.2f}"
+            f"{row['learner']:<12}{row['step_ms_per_update']:>8.2f}"
+            f"{row['products_ms_per_update']:>16.2f}"
             f"{100 * row['products_share']:>6.0f}%{row['products_per_env_step']:>10d}"
             f"{row['gflop_per_update']:>7.2f}{row['products_gflops_per_s']:>9.0f}"
         )
@@ -241,7 +247,8 @@ def print_ceiling(report: dict) -> None:
 
 
 def by_product_report(args, cfg, loop, agent, steps) -> dict:
-    """Per distinct product of our step: its mean time inside the step (timed as it ran) and alone."""
+    """Per distinct product of our step: its mean time inside the step (timed as it ran) and
+    alone."""
     inside: dict[Product, list[float]] = {}
     alone: dict[Product, list[float]] = {}
     calls_per_round: dict[
@@ -305,7 +312,8 @@ def print_by_product(report: dict) -> None:
     for row in report["results"]:
         print(
             f"{row['product']:<44}{row['per_update']:>11.2f}{row['inside_us_per_update']:>11.0f}"
-            f"{row['alone_us_per_update']:>10.0f}{row['inside_us_per_update'] / row['alone_us_per_update']:>6.2f}x"
+            f"{row['alone_us_per_update']:>10.0f}"
+            f"{row['inside_us_per_update'] / row['alone_us_per_update']:>6.2f}x"
         )
     print(
         f"all products: {report['inside_ms_per_update']:.2f} ms per update inside the step, "
@@ -374,8 +382,10 @@ def main(argv=None) -> int:
         print(json.dumps(results_document(settings, **report), indent=2))
         return 0
     print(
-        f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {args.precision} on {cfg.env_id}, "
-        f"{settings['threads']} threads, {args.rounds} rounds x {steps} env steps (times per critic update)"
+        f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {args.precision} "
+        f"on {cfg.env_id}, "
+        f"{settings['threads']} threads, {args.rounds} rounds x {steps} env steps "
+        "(times per critic update)"
     )
     (print_by_product if args.by_product else print_ceiling)(report)
     return 0

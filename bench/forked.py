@@ -28,8 +28,9 @@ def warm() -> None:
 
 
 class Forked:
-    """A forked child with the interface bench/attacks.py uses of subprocess.Popen (poll, send_signal,
-    communicate with a timeout, kill, returncode); stdout and stderr together, as text."""
+    """A forked child with the interface bench/attacks.py uses of subprocess.Popen (poll,
+    send_signal, communicate with a timeout, kill, returncode); stdout and stderr together, as
+    text."""
 
     def __init__(self, argv: list[str], cwd: str, env: dict, preexec: Optional[Callable[[], None]]):
         sys.stdout.flush()
@@ -58,13 +59,15 @@ class Forked:
     def kill(self) -> None:
         import signal
 
-        try:  # the whole group, even when the child itself is gone: what it started may hold the pipe
+        # the whole group, even when the child itself is gone: what it started may hold the pipe
+        try:
             os.killpg(self.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
 
     def communicate(self, timeout: Optional[float] = None) -> tuple[str, None]:
-        """Read everything the child prints, then wait for it; subprocess.TimeoutExpired past `timeout`."""
+        """Read everything the child prints, then wait for it; subprocess.TimeoutExpired past
+        `timeout`."""
         import selectors
         import subprocess
         import time
@@ -96,8 +99,8 @@ def _child(argv: list[str], cwd: str, env: dict, preexec, write: int) -> None:
         os.dup2(write, 1)
         os.dup2(write, 2)
         os.close(write)
-        # Streams on the new descriptors, as a fresh interpreter's on a pipe (the runner's own may be
-        # replaced, e.g. by pytest's capture, and would not reach the pipe).
+        # Streams on the new descriptors, as a fresh interpreter's on a pipe (the runner's own may
+        # be replaced, e.g. by pytest's capture, and would not reach the pipe).
         sys.stdout = open(1, "w", closefd=False)
         sys.stderr = open(2, "w", closefd=False, errors="backslashreplace", buffering=1)
         os.chdir(cwd)

@@ -1,9 +1,13 @@
-"""Numerics guard: the same fixed-seed short runs from an older checkout and from this tree, compared bit for bit.
+"""Numerics guard: the same fixed-seed short runs from an older checkout and from this tree,
+compared bit for bit.
 
-    python bench/numerics_guard.py --baseline ea8cad6            # `git archive` of that commit in a temp dir, removed after
-    python bench/numerics_guard.py --baseline-src /tmp/redq-old  # an existing checkout of an older commit
+    python bench/numerics_guard.py --baseline ea8cad6            # `git archive` of that commit in
+                                                                 # a temp dir, removed after
+    python bench/numerics_guard.py --baseline-src /tmp/redq-old  # an existing checkout of an
+                                                                 # older commit
     python bench/numerics_guard.py --baseline HEAD~1 --json      # one JSON document
-    python bench/numerics_guard.py --print-pins                  # this tree only: the pins of tests/test_numerics_pins.py
+    python bench/numerics_guard.py --print-pins                  # this tree only: the pins of
+                                                                 # tests/test_numerics_pins.py
 
 Every preset of either tree's `PRESETS` (so a preset added later is covered
 without editing this file) trains once per tree under each implementation and
@@ -47,7 +51,8 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# The short run: past the 200 random warm-up steps, so 400 env steps with updates and three whole episodes.
+# The short run: past the 200 random warm-up steps, so 400 env steps with updates and three whole
+# episodes.
 ENV_ID = "Pendulum-v1"
 RUN_FLAGS = [
     "--seed",
@@ -74,7 +79,8 @@ RUN_FLAGS = [
     "1",
     "--quiet",
 ]
-# Ensemble shape capped so every preset stays a few seconds long; M stays the preset's own (capped at N).
+# Ensemble shape capped so every preset stays a few seconds long; M stays the preset's own (capped
+# at N).
 MAX_CRITICS, MAX_UTD = 3, 2
 # Each preset runs under every implementation and precision, named explicitly (never `auto`).
 DEFAULT_KERNELS = ("autograd", "fused")
@@ -122,11 +128,12 @@ else:
 """
 
 
-# ---------------------------------------------------------------------------- running one tree
+# -------------------------------------------------------------------------- running one tree
 
 
 def child_env(tree: Path) -> dict[str, str]:
-    """The environment of a run from `tree`: its sources first on the path, one thread everywhere."""
+    """The environment of a run from `tree`: its sources first on the path, one thread
+    everywhere."""
     return {
         **os.environ,
         "PYTHONPATH": str(tree),
@@ -161,8 +168,8 @@ def train_args(
     name: str,
     implementation: Optional[tuple[str, str]] = None,
 ) -> list[str]:
-    """`redq train` arguments of a preset's short run (without the program name); `implementation` is
-    (kernels, precision), else the tree's defaults (the pins' runs)."""
+    """`redq train` arguments of a preset's short run (without the program name); `implementation`
+    is (kernels, precision), else the tree's defaults (the pins' runs)."""
     n_critics, m_subset, utd = shape
     n_small = min(n_critics, MAX_CRITICS)
     chosen = (
@@ -199,7 +206,7 @@ def run_in_tree(tree: Path, args: list[str], workdir: Path) -> subprocess.Comple
     )
 
 
-# ---------------------------------------------------------------------------- reading a run folder
+# -------------------------------------------------------------------------- reading a run folder
 
 
 def read_csv_without_wall_clock(path: Path) -> list[dict[str, str]]:
@@ -211,7 +218,8 @@ def read_csv_without_wall_clock(path: Path) -> list[dict[str, str]]:
 
 
 def final_checkpoint_dir(run_dir: Path) -> Path:
-    """checkpoints/<name in the `latest` file>, else the step folder with the highest step (any digit padding)."""
+    """checkpoints/<name in the `latest` file>, else the step folder with the highest step (any
+    digit padding)."""
     root = run_dir / "checkpoints"
     pointer = root / "latest"
     if pointer.is_file():
@@ -241,13 +249,14 @@ def flatten(value: Any, prefix: str = "") -> dict[str, Any]:
 
 
 def final_state(run_dir: Path) -> dict[str, Any]:
-    """Agent state and torch RNG of the final checkpoint, flattened (tensors and the optimizers' plain numbers)."""
+    """Agent state and torch RNG of the final checkpoint, flattened (tensors and the optimizers'
+    plain numbers)."""
     data = (final_checkpoint_dir(run_dir) / "state.pt").read_bytes()
     state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     return flatten({k: v for k, v in state.items() if k in ("agent", "torch_rng")})
 
 
-# ---------------------------------------------------------------------------- comparing two runs
+# -------------------------------------------------------------------------- comparing two runs
 
 
 def first_csv_difference(base_dir: Path, ours_dir: Path) -> Optional[str]:
@@ -265,7 +274,8 @@ def first_csv_difference(base_dir: Path, ours_dir: Path) -> Optional[str]:
                 if row_base[column] != row_ours[column]:
                     gap = abs(float(row_base[column]) - float(row_ours[column]))
                     return (
-                        f"{name} row {index + 1} {column}: {row_base[column]} vs {row_ours[column]} "
+                        f"{name} row {index + 1} {column}: "
+                        f"{row_base[column]} vs {row_ours[column]} "
                         f"(|diff| {gap:.3g})"
                     )
     return None
@@ -279,7 +289,8 @@ def tensor_gap(base: torch.Tensor, ours: torch.Tensor) -> str:
     gap = (base.double() - ours.double()).abs()
     scale = base.double().abs().max().clamp_min(1e-30)
     return (
-        f"{int((gap > 0).sum())} of {base.numel()} elements differ, max |diff| {gap.max().item():.3g} "
+        f"{int((gap > 0).sum())} of {base.numel()} elements differ, "
+        f"max |diff| {gap.max().item():.3g} "
         f"(relative to max |value| {gap.max().item() / scale.item():.3g})"
     )
 
@@ -309,8 +320,8 @@ def compare_preset(
     workdir: Path,
     run_name: Optional[str] = None,
 ) -> dict:
-    """Train `args` in both trees and compare; `run_name` is the run folder's name (--name), the preset's
-    by default."""
+    """Train `args` in both trees and compare; `run_name` is the run folder's name (--name), the
+    preset's by default."""
     record = {"preset": run_name or preset, "args": args}
     run_dirs, refusals = {}, {}
     for side, tree in (("baseline", base_tree), ("working tree", ours_tree)):
@@ -352,11 +363,12 @@ def compare_preset(
     return {**record, "status": "differs", "detail": difference}
 
 
-# ---------------------------------------------------------------------------- pins for the test suite
+# -------------------------------------------------------------------------- pins for the test suite
 
 
 def pin_statistics(run_dir: Path) -> dict[str, Any]:
-    """The numbers tests/test_numerics_pins.py pins: returns and a few statistics of the final weights."""
+    """The numbers tests/test_numerics_pins.py pins: returns and a few statistics of the final
+    weights."""
     state = final_state(run_dir)
     episodes = read_csv_without_wall_clock(run_dir / "episodes.csv")
     evals = read_csv_without_wall_clock(run_dir / "evals.csv")
@@ -387,9 +399,11 @@ def pin_statistics(run_dir: Path) -> dict[str, Any]:
 
 
 def first_matrix(state: dict[str, torch.Tensor], prefix: str) -> torch.Tensor:
-    """The first weight matrix of a network, in state-dict order (trunk.0 before trunk.2, weights.0 before weights.1).
+    """The first weight matrix of a network, in state-dict order (trunk.0 before trunk.2, weights.0
+    before weights.1).
 
-    A batch-renorm layer before it (CrossQ) has a weight of shape [1, width] (or [N, 1, width]): not a matrix.
+    A batch-renorm layer before it (CrossQ) has a weight of shape [1, width] (or [N, 1, width]): not
+    a matrix.
     """
     return next(
         v
@@ -429,11 +443,11 @@ def print_pins() -> int:
     return 0
 
 
-# ---------------------------------------------------------------------------- main
+# -------------------------------------------------------------------------- main
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n", 1)[0].split()))
     which = p.add_mutually_exclusive_group()
     which.add_argument(
         "--baseline",
@@ -445,7 +459,10 @@ def parse_args(argv=None):
         "--baseline-src",
         type=Path,
         metavar="PATH",
-        help="an existing checkout of the older version (its root, holding redq_cli/). [default: none]",
+        help=(
+            "an existing checkout of the older version (its root, holding redq_cli/). "
+            "[default: none]"
+        ),
     )
     p.add_argument(
         "--presets",
@@ -466,13 +483,18 @@ def parse_args(argv=None):
     p.add_argument(
         "--print-pins",
         action="store_true",
-        help="run this tree only and print the pins tests/test_numerics_pins.py uses. [default: off]",
+        help=(
+            "run this tree only and print the pins tests/test_numerics_pins.py uses. [default: off]"
+        ),
     )
     p.add_argument(
         "--keep-runs",
         type=Path,
         default=None,
-        help="write the run folders here and keep them (must not exist). [default: a temp dir, removed]",
+        help=(
+            "write the run folders here and keep them (must not exist). "
+            "[default: a temp dir, removed]"
+        ),
     )
     args = p.parse_args(argv)
     if not args.print_pins and args.baseline is None and args.baseline_src is None:
@@ -494,7 +516,8 @@ def usage_error(message: str) -> None:
 
 
 def export_revision(rev: str, parent: Path) -> Path:
-    """The tracked files of `rev`, written under `parent` by `git archive` (the repository is only read)."""
+    """The tracked files of `rev`, written under `parent` by `git archive` (the repository is only
+    read)."""
     path = parent / "baseline-src"
     path.mkdir()
     archive = subprocess.run(
@@ -502,7 +525,8 @@ def export_revision(rev: str, parent: Path) -> Path:
     )
     if archive.returncode != 0:
         usage_error(
-            f"git archive {rev}: {' '.join(archive.stderr.decode(errors='replace').strip().splitlines()[-1:])}"
+            f"git archive {rev}: "
+            f"{' '.join(archive.stderr.decode(errors='replace').strip().splitlines()[-1:])}"
         )
     subprocess.run(["tar", "-x", "-C", str(path)], input=archive.stdout, check=True)
     return path

@@ -1,23 +1,24 @@
-"""Where a training step's time goes, by class of operation, against its matrix products (the floor).
+"""Where a training step's time goes, by class of operation, against its matrix products (the
+floor).
 
     python bench/op_classes.py --algo sac --steps 50 --threads 1
     python bench/op_classes.py --algo droq --steps 4 --threads 1
 
 One learner (`--kernels`, by default `auto`) runs --steps training steps of LunarLander through
-redq_cli.train.bench.BenchLoop under torch.profiler (CPU, no stacks). Every aten operation's self time
-is put in one class:
+redq_cli.train.bench.BenchLoop under torch.profiler (CPU, no stacks). Every aten operation's self
+time is put in one class:
 
 - products: mm, bmm, addmm, baddbmm (the floor: a step cannot be cheaper than its products);
 - optimizer: Adam's kernels and the polyak lerp (_fused_adam, _foreach_*);
 - random: randperm, normal, bernoulli, uniform (the draws);
-- elementwise and other aten: everything else that runs a kernel (activations, their backward, losses,
-  reductions, copies, cat, index_select, layer_norm, dropout's mask arithmetic);
+- elementwise and other aten: everything else that runs a kernel (activations, their backward,
+  losses, reductions, copies, cat, index_select, layer_norm, dropout's mask arithmetic);
 - outside aten: the step's wall time minus all aten self time: Python, the autograd engine's
   bookkeeping, dispatch, the env step and the buffer's sampling.
 
-The profiler adds its own cost to every op, so the outside-aten share is an upper bound; products and
-kernels are timed as they ran. Printed: ms per env step per class and its share of the step, and the
-step's time as a multiple of its products' time.
+The profiler adds its own cost to every op, so the outside-aten share is an upper bound; products
+and kernels are timed as they ran. Printed: ms per env step per class and its share of the step, and
+the step's time as a multiple of its products' time.
 """
 
 from __future__ import annotations
@@ -129,7 +130,8 @@ def main(argv=None) -> int:
         )
         return 0
     print(
-        f"{args.algo} on {cfg.env_id}, {torch.get_num_threads()} thread(s), {agent.kernel_choice.ran}: "
+        f"{args.algo} on {cfg.env_id}, {torch.get_num_threads()} thread(s), "
+        f"{agent.kernel_choice.ran}: "
         f"{summary['unprofiled_ms_per_env_step']} ms per env step unprofiled, "
         f"{summary['profiled_ms_per_env_step']} profiled"
     )

@@ -1,4 +1,5 @@
-"""Single-op timings behind the ensemble's speed choices, each op in isolation on a [10, 256, 256] tensor.
+"""Single-op timings behind the ensemble's speed choices, each op in isolation on a [10, 256, 256]
+tensor.
 
     python bench/ops.py             # 2 threads
     python bench/ops.py --threads 1
@@ -42,7 +43,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     keep_freed_memory()
-    time_it = lambda fn: microseconds(fn, args.calls, args.repeats)
+
+    def time_it(fn):
+        return microseconds(fn, args.calls, args.repeats)
+
     flop = 2.0 * SHAPE[0] * SHAPE[1] * SHAPE[2] * SHAPE[2]
     print(f"{torch.__version__}, {torch.get_num_threads()} threads, tensors {list(SHAPE)}")
     for dtype, ints in ((torch.float32, torch.int32), (torch.bfloat16, torch.int16)):
@@ -52,18 +56,21 @@ def main(argv=None) -> int:
         print(f"{name:>9} bmm                       {us:8.0f} us  {flop / us / 1e3:6.0f} GFLOP/s")
         print(f"{name:>9} relu_                     {time_it(lambda: a.relu_()):8.0f} us")
         print(
-            f"{name:>9} clamp_min_ on int view    {time_it(lambda: a.view(ints).clamp_min_(0)):8.0f} us"
+            f"{name:>9} clamp_min_ on int view    "
+            f"{time_it(lambda: a.view(ints).clamp_min_(0)):8.0f} us"
         )
         grad, out = torch.randn(SHAPE).to(dtype), torch.randn(SHAPE).to(dtype).relu_()
         us = time_it(lambda: torch.ops.aten.threshold_backward(grad, out, 0))
         print(f"{name:>9} threshold_backward        {us:8.0f} us")
         print(
-            f"{name:>9} ... on the int views      {time_it(lambda: relu_mask_backward(grad, out)):8.0f} us"
+            f"{name:>9} ... on the int views      "
+            f"{time_it(lambda: relu_mask_backward(grad, out)):8.0f} us"
         )
     weights, members = torch.randn(SHAPE), torch.tensor([3, 7])
     print(f"  float32 weights[members]          {time_it(lambda: weights[members]):8.0f} us")
     print(
-        f"  float32 index_select              {time_it(lambda: weights.index_select(0, members)):8.0f} us"
+        f"  float32 index_select              "
+        f"{time_it(lambda: weights.index_select(0, members)):8.0f} us"
     )
     return 0
 

@@ -1,8 +1,10 @@
 """redq-cli against the peers a user would pick instead (SB3, SBX), side by side, one core each.
 
-    python bench/peers.py                                 # 5 rounds, all four learners, about 12 min
+    python bench/peers.py                                 # 5 rounds, all four learners, about
+                                                          # 12 min
     python bench/peers.py --rounds 1 --seconds 2 --learners sac,droq          # a smoke run
-    python bench/peers.py --kernels sac=fused --also-auto  # another implementation, and the default beside it
+    python bench/peers.py --kernels sac=fused --also-auto  # another implementation, and the
+                                                           # default beside it
     python bench/peers.py --setup-only                    # only create bench/.peers-venv
 
 redq-cli runs each learner on its fastest implementation (BEST below: a `--kernels` name, what was
@@ -10,19 +12,20 @@ measured fastest side by side on a loaded machine, docs/performance.md); --kerne
 --also-auto adds a redq-cli worker on the default (`auto`) beside it, for the gain over the default.
 
 The peers run in their own virtual environment, bench/.peers-venv (git-ignored), which this script
-creates on first use with `pip install` of stable-baselines3 and sbx-rl (and so jax, jaxlib, optax and
-flax) by name; the project's own dependencies are never touched. redq-cli runs in the interpreter that
-runs this script.
+creates on first use with `pip install` of stable-baselines3 and sbx-rl (and so jax, jaxlib, optax
+and flax) by name; the project's own dependencies are never touched. redq-cli runs in the
+interpreter that runs this script.
 
-Every (framework, learner) pair is one long-lived worker process (bench/peers_worker.py) pinned to one
-core with taskset and one compute thread. Each worker builds its learner on continuous LunarLander
-(batch 256, 256 x 256 networks; SBX's CrossQ defaults of 256 policy / 1024 critics; SBX's DroQ recipe
-G=20, dropout 0.01, LayerNorm), fills its buffer with 1000 random transitions and warms up (the peers'
-JIT compilation lands there). Then, in each round, the workers take turns in a rotating order, one at a
-time, each training for about --seconds of the training phase (a step count fixed per worker from its
-warm-up rate). Reported: env steps/s per round and, per learner, the median over rounds of
-redq-cli / peer taken within one round. The machine's load (uptime) is recorded before and after each
-round: a busy machine slows whole rounds, which the within-round ratio absorbs only in part.
+Every (framework, learner) pair is one long-lived worker process (bench/peers_worker.py) pinned to
+one core with taskset and one compute thread. Each worker builds its learner on continuous
+LunarLander (batch 256, 256 x 256 networks; SBX's CrossQ defaults of 256 policy / 1024 critics;
+SBX's DroQ recipe G=20, dropout 0.01, LayerNorm), fills its buffer with 1000 random transitions and
+warms up (the peers' JIT compilation lands there). Then, in each round, the workers take turns in a
+rotating order, one at a time, each training for about --seconds of the training phase (a step count
+fixed per worker from its warm-up rate). Reported: env steps/s per round and, per learner, the
+median over rounds of redq-cli / peer taken within one round. The machine's load (uptime) is
+recorded before and after each round: a busy machine slows whole rounds, which the within-round
+ratio absorbs only in part.
 
 Writes bench/results/peers-<cpu>.json (or --out).
 """
@@ -52,8 +55,9 @@ FRAMEWORKS = {
     "redq-n5-g5": ["redq-cli", "sbx"],
 }
 PEERS = ("sb3", "sbx")
-# redq-cli's fastest implementation per learner (`--kernels` names), as measured side by side on a loaded
-# machine (docs/performance.md): compiled on every learner, DroQ's ahead of sparse-dropout's 1.08x.
+# redq-cli's fastest implementation per learner (`--kernels` names), as measured side by side on a
+# loaded machine (docs/performance.md): compiled on every learner, DroQ's ahead of sparse-dropout's
+# 1.08x.
 BEST = {"sac": "compiled", "droq": "compiled", "crossq": "compiled", "redq-n5-g5": "compiled"}
 
 
@@ -106,14 +110,16 @@ def parse_args(argv=None):
         learner, _, name = item.partition("=")
         if learner not in FRAMEWORKS or not name:
             p.error(
-                f"--kernels takes LEARNER=NAME with a learner of {', '.join(FRAMEWORKS)}, got {item!r}"
+                f"--kernels takes LEARNER=NAME with a learner of {', '.join(FRAMEWORKS)}, "
+                f"got {item!r}"
             )
         args.implementations[learner] = name
     return args
 
 
 def peers_python() -> Path:
-    """bench/.peers-venv's interpreter, creating the environment (and installing the peers) when missing."""
+    """bench/.peers-venv's interpreter, creating the environment (and installing the peers) when
+    missing."""
     python = PEERS_VENV / "bin" / "python"
     ready = PEERS_VENV / ".installed"
     if ready.is_file() and ready.read_text().split("\n") == PEER_PACKAGES:
@@ -307,7 +313,8 @@ def main(argv=None) -> int:
     slug = re.sub(r"[^a-z0-9]+", "-", cpu.lower()).strip("-") or "cpu"
     path = write_json(args.out or HERE / "results" / f"peers-{slug}.json", document)
     print(
-        f"{cpu}; load average before the first round {loads[0]['before']['loadavg'] if loads else '?'}"
+        f"{cpu}; load average before the first round "
+        f"{loads[0]['before']['loadavg'] if loads else '?'}"
     )
     for key, value in summary.items():
         print(f"{key:44s} median {value['median']:.2f}  per round {value['per_round']}")

@@ -1,17 +1,20 @@
-"""One learner of bench/peers.py, kept alive across rounds: warm up once, then time what the driver asks.
+"""One learner of bench/peers.py, kept alive across rounds: warm up once, then time what the driver
+asks.
 
-    python bench/peers_worker.py --framework redq-cli --learner sac      # this project's interpreter
+    python bench/peers_worker.py --framework redq-cli --learner sac  # this project's interpreter
     bench/.peers-venv/bin/python bench/peers_worker.py --framework sbx --learner droq
 
-The driver (bench/peers.py) starts one worker per (framework, learner), pinned to one core with taskset.
-A worker builds its learner on continuous LunarLander (batch 256, 256 x 256 networks unless the learner's
-recipe says otherwise), fills the replay buffer with random transitions, trains through a warm-up (the
-peers' one-off JIT compilation lands there), prints one JSON line {"ready": ..., "steps_per_s": ...}
-and then answers each line "run STEPS" on stdin with {"steps": STEPS, "seconds": S}: STEPS env steps of
-the training phase (act, env step, store, the learner's gradient steps), timed on the wall clock.
+The driver (bench/peers.py) starts one worker per (framework, learner), pinned to one core with
+taskset. A worker builds its learner on continuous LunarLander (batch 256, 256 x 256 networks unless
+the learner's recipe says otherwise), fills the replay buffer with random transitions, trains
+through a warm-up (the peers' one-off JIT compilation lands there), prints one JSON line {"ready":
+..., "steps_per_s": ...} and then answers each line "run STEPS" on stdin with {"steps": STEPS,
+"seconds": S}: STEPS env steps of the training phase (act, env step, store, the learner's gradient
+steps), timed on the wall clock.
 
 This file imports neither redq_cli nor bench/common.py at the top: the peers run in their own
-virtual environment (bench/.peers-venv), which holds stable-baselines3 and sbx-rl but not this project.
+virtual environment (bench/.peers-venv), which holds stable-baselines3 and sbx-rl but not this
+project.
 """
 
 from __future__ import annotations
@@ -26,9 +29,10 @@ ENV_ID, ENV_KWARGS = "LunarLander-v3", {"continuous": True}
 PREFILL = 1000  # random transitions before the first gradient step, for every framework
 NET = [256, 256]
 
-# What each learner is, per framework. redq-cli: its preset (and -N/-G); SB3 and SBX: their SAC (or CrossQ)
-# with the settings of the recipe. REDQ N5 G5's nearest peer is SAC with 5 critics, 5 gradient steps per
-# env step and one policy step per 5 (its target takes the min over all 5 critics, REDQ's over 2 of 5).
+# What each learner is, per framework. redq-cli: its preset (and -N/-G); SB3 and SBX: their SAC (or
+# CrossQ) with the settings of the recipe. REDQ N5 G5's nearest peer is SAC with 5 critics, 5
+# gradient steps per env step and one policy step per 5 (its target takes the min over all 5
+# critics, REDQ's over 2 of 5).
 LEARNERS = {
     "sac": {
         "redq-cli": dict(algo="sac"),
@@ -61,7 +65,8 @@ LEARNERS = {
 
 
 def one_thread() -> None:
-    """One compute thread for torch and XLA (taskset pins the process; this stops them oversubscribing it)."""
+    """One compute thread for torch and XLA (taskset pins the process; this stops them
+    oversubscribing it)."""
     os.environ.setdefault(
         "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
     )
@@ -112,7 +117,8 @@ class RedqCli:
 
 
 class StableBaselines:
-    """SB3's or SBX's `learn`, continued across calls (reset_num_timesteps=False keeps env and buffer)."""
+    """SB3's or SBX's `learn`, continued across calls (reset_num_timesteps=False keeps env and
+    buffer)."""
 
     def __init__(self, framework: str, settings: dict, seed: int, device: str) -> None:
         import gymnasium as gym
@@ -154,7 +160,7 @@ class StableBaselines:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n", 1)[0].split()))
     p.add_argument("--framework", required=True, choices=["redq-cli", "sb3", "sbx"])
     p.add_argument("--learner", required=True, choices=sorted(LEARNERS))
     p.add_argument(

@@ -1,9 +1,9 @@
 """Where an update's time goes: the training step cut into its phases, each timed with a wall clock.
 
-    python bench/phases.py                                  # REDQ N=10 M=2 G=20, BipedalWalker, fp32
+    python bench/phases.py                           # REDQ N=10 M=2 G=20, BipedalWalker, fp32
     python bench/phases.py --precision bf16
     python bench/phases.py --algo sac --steps 200
-    python bench/phases.py --algo sac --count-ops            # aten operations per phase instead of times
+    python bench/phases.py --algo sac --count-ops    # aten operations per phase instead of times
 
 Each timed step is the trainer's own (`Trainer.training_step` through
 `redq bench`'s BenchLoop) with a learner that reads a clock as the agent acts
@@ -134,7 +134,8 @@ def timed_parts(agent, clock: PhaseClock) -> tuple[Parts, list]:
 
 
 class TimedLearner:
-    """The agent as the trainer's step sees it (act, update), reading `clock` between the step's phases."""
+    """The agent as the trainer's step sees it (act, update), reading `clock` between the step's
+    phases."""
 
     def __init__(self, agent, clock: PhaseClock) -> None:
         self.agent, self.clock = agent, clock
@@ -170,7 +171,10 @@ def parse_args(argv=None):
     p.add_argument(
         "--count-ops",
         action="store_true",
-        help="instead of timing, count the aten operations of one training step, per phase [default: off]",
+        help=(
+            "instead of timing, count the aten operations of one training step, per phase "
+            "[default: off]"
+        ),
     )
     return p.parse_args(argv)
 
@@ -210,7 +214,8 @@ def main(argv=None) -> int:
     if args.count_ops:
         counter = count_ops(agent, loop)
         print(
-            f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {cfg.precision} on {cfg.env_id}: "
+            f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {cfg.precision} "
+            f"on {cfg.env_id}: "
             f"{counter.total} aten operations per environment step (views included)"
         )
         for phase in PHASES:
@@ -223,7 +228,8 @@ def main(argv=None) -> int:
     total = time.perf_counter() - start
     updates = steps * cfg.utd
     print(
-        f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {cfg.precision} on {cfg.env_id}, "
+        f"{args.algo} N={cfg.n_critics} M={cfg.m_subset} G={cfg.utd} {cfg.precision} "
+        f"on {cfg.env_id}, "
         f"{torch.get_num_threads()} threads: {1000 * total / updates:.2f} ms per critic update"
     )
     for phase in PHASES:

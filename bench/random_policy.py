@@ -1,4 +1,5 @@
-"""Mean return of a uniform random policy per env: the lower end of the normalised score in `redq plot`.
+"""Mean return of a uniform random policy per env: the lower end of the normalised score in
+`redq plot`.
 
     python bench/random_policy.py                       # lunar and bipedal, 1000 episodes each
     python bench/random_policy.py --env lunar --episodes 500

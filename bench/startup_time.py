@@ -1,11 +1,13 @@
-"""Start-up time of `redq` from an older checkout and from this tree, side by side, and whether torch was imported.
+"""Start-up time of `redq` from an older checkout and from this tree, side by side, and whether
+torch was imported.
 
     git archive b057e68 | tar -x -C /tmp/redq-old     # any older checkout
     python bench/startup_time.py --baseline-src /tmp/redq-old --rounds 5
 
-Each command runs as `python -m redq_cli ...` with PYTHONPATH at one tree, the two trees interleaved,
-`--rounds` times; the table gives the best wall time of each (start, imports, parsing, the error or the
-help text, exit). A second run of each command through `main(argv)` says whether it imported torch.
+Each command runs as `python -m redq_cli ...` with PYTHONPATH at one tree, the two trees
+interleaved, `--rounds` times; the table gives the best wall time of each (start, imports, parsing,
+the error or the help text, exit). A second run of each command through `main(argv)` says whether it
+imported torch.
 """
 
 from __future__ import annotations
@@ -19,7 +21,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PROBE = "import sys; from redq_cli.cli import main; main(sys.argv[1:]); print('torch' in sys.modules, file=sys.stderr)"
+PROBE = (
+    "import sys; from redq_cli.cli import main; main(sys.argv[1:]); "
+    "print('torch' in sys.modules, file=sys.stderr)"
+)
 
 
 def commands(empty: Path) -> list[list[str]]:
@@ -61,7 +66,7 @@ def imports_torch(tree: Path, argv: list[str], cwd: Path) -> bool:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n", 1)[0].split()))
     p.add_argument(
         "--baseline-src",
         type=Path,

@@ -1,17 +1,20 @@
-"""The update implementations (`--kernels` names) side by side on one learner, alternating rounds.
+r"""The update implementations (`--kernels` names) side by side on one learner, alternating rounds.
 
     python bench/whole_update.py --algo sac --steps 100 --threads 1 --learners auto,compiled
-    python bench/whole_update.py --algo droq --steps 5 --threads 1 --rounds 5 --learners auto,sparse-dropout,compiled
-    python bench/whole_update.py --algo crossq --steps 6 --threads 1 --learners auto,compiled,autograd+compile
+    python bench/whole_update.py --algo droq --steps 5 --threads 1 --rounds 5 \
+        --learners auto,sparse-dropout,compiled
+    python bench/whole_update.py --algo crossq --steps 6 --threads 1 \
+        --learners auto,compiled,autograd+compile
 
 Learners, each through redq_cli.train.bench.BenchLoop (act, env step, store, sample G minibatches,
-update) on LunarLander, one agent each built by make_agent: any `--kernels` value (`auto`, the default:
-fused for SAC/REDQ, autograd for DroQ; `autograd`, the reference; `fused`; `compiled`, the whole update
-through torch.compile, whose compile lands in the untimed warm-up; `sparse-dropout`, DroQ only) and
-`compiled-eager` (the compiled implementation's two functions run eagerly: written-out Adam, autograd.grad).
-A name may carry run settings after a `+`: `+compile` (`--compile`, torch.compile of the autograd
-implementation's two differentiable functions) and `+bf16` (`--precision bf16`), e.g. `autograd+compile`.
-Printed: env steps/s per learner (median over rounds) and the median of per-round ratios to the first.
+update) on LunarLander, one agent each built by make_agent: any `--kernels` value (`auto`, the
+default: fused for SAC/REDQ, autograd for DroQ; `autograd`, the reference; `fused`; `compiled`, the
+whole update through torch.compile, whose compile lands in the untimed warm-up; `sparse-dropout`,
+DroQ only) and `compiled-eager` (the compiled implementation's two functions run eagerly:
+written-out Adam, autograd.grad). A name may carry run settings after a `+`: `+compile`
+(`--compile`, torch.compile of the autograd implementation's two differentiable functions) and
+`+bf16` (`--precision bf16`), e.g. `autograd+compile`. Printed: env steps/s per learner (median over
+rounds) and the median of per-round ratios to the first.
 """
 
 from __future__ import annotations
@@ -53,7 +56,8 @@ def learner_parts(name: str) -> tuple[str, dict]:
 
 
 class Eager:
-    """An agent whose `update` is the compiled implementation run eagerly, for BenchLoop (act and update)."""
+    """An agent whose `update` is the compiled implementation run eagerly, for BenchLoop (act and
+    update)."""
 
     def __init__(self, agent) -> None:
         parts = whole_step_parts(agent, agent.algorithm, compile=False)
@@ -157,7 +161,8 @@ def main(argv=None) -> int:
     else:
         for name, row in rows.items():
             print(
-                f"{name:16s} {row['env_steps_per_s']:8.2f} env steps/s   x{row['vs_first']} vs {first} (same rounds)"
+                f"{name:16s} {row['env_steps_per_s']:8.2f} env steps/s   "
+                f"x{row['vs_first']} vs {first} (same rounds)"
             )
     return 0
 
