@@ -7,10 +7,10 @@ asks.
 The driver (bench/peers.py) starts one worker per (framework, learner), pinned to one core with
 taskset. A worker builds its learner on continuous LunarLander (batch 256, 256 x 256 networks unless
 the learner's recipe says otherwise), fills the replay buffer with random transitions, trains
-through a warm-up (the peers' one-off JIT compilation lands there), prints one JSON line {"ready":
-..., "steps_per_s": ...} and then answers each line "run STEPS" on stdin with {"steps": STEPS,
-"seconds": S}: STEPS env steps of the training phase (act, env step, store, the learner's gradient
-steps), timed on the wall clock.
+through a warm-up (the peers' one-off JIT compilation lands there), prints one JSON line
+{"ready": ..., "steps_per_s": ...} and then answers each line "run STEPS" on stdin with
+{"steps": STEPS, "seconds": S}: STEPS env steps of the training phase (act, env step, store, the
+learner's gradient steps), timed on the wall clock.
 
 This file imports neither redq_cli nor bench/common.py at the top: the peers run in their own
 virtual environment (bench/.peers-venv), which holds stable-baselines3 and sbx-rl but not this
