@@ -1,4 +1,5 @@
-"""redq-cli: REDQ, SAC, DroQ and CrossQ for Gymnasium Box2D tasks, with exact resume and paper-ready outputs.
+"""redq-cli: REDQ, SAC, DroQ and CrossQ for Gymnasium Box2D tasks, with exact resume and paper-ready
+outputs.
 
 The folders are layers; a module imports only its own layer or a lower one (tests/test_layers.py):
 

@@ -1,4 +1,5 @@
-"""`python -m redq_cli` and the `redq` console script: start the CLI, Ctrl-C during start-up included.
+"""`python -m redq_cli` and the `redq` console script: start the CLI, Ctrl-C during start-up
+included.
 
 Importing the CLI (typer, rich, the command modules) takes a noticeable moment; a Ctrl-C in it
 ends as every other interruption does (one line, exit 130), not as a KeyboardInterrupt traceback.

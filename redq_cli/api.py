@@ -1,4 +1,5 @@
-"""The Python API: train a run, load its policy, evaluate it, and read runs' curves, from a script or a notebook.
+"""The Python API: train a run, load its policy, evaluate it, and read runs' curves, from a script
+or a notebook.
 
     from redq_cli import api
 
@@ -64,7 +65,8 @@ __all__ = [
 
 @dataclass(frozen=True)
 class TrainedRun:
-    """What `train` returns: the run folder and how the session ended (as `redq train`'s last lines say)."""
+    """What `train` returns: the run folder and how the session ended (as `redq train`'s last lines
+    say)."""
 
     run_dir: Path
     config: RunConfig
@@ -85,7 +87,8 @@ RunLike = Union[str, "os.PathLike[str]", TrainedRun]
 
 @dataclass(frozen=True)
 class RunCurve:
-    """One run's learning curve as `redq plot` draws it: x (steps or training hours) against a trailing mean."""
+    """One run's learning curve as `redq plot` draws it: x (steps or training hours) against a
+    trailing mean."""
 
     run: RunRecord
     metric: str  # "train" (episodes.csv returns) or "eval" (evals.csv means)
@@ -96,10 +99,11 @@ class RunCurve:
 
 
 def checked_arguments(fn):
-    """Check each argument of an API call against the function's annotations before anything runs, by the
-    rules of redq_cli/checks.py (a bool is not an int, 300.5 is not an int): a wrong type is a ConfigError
-    naming the argument, never a TypeError or AttributeError from deep inside. `**options` are checked by
-    the config they build (RunConfig's field types), `checkpoint` by `_checkpoint` (the command's message)."""
+    """Check each argument of an API call against the function's annotations before anything runs,
+    by the rules of redq_cli/checks.py (a bool is not an int, 300.5 is not an int): a wrong type is
+    a ConfigError naming the argument, never a TypeError or AttributeError from deep inside.
+    `**options` are checked by the config they build (RunConfig's field types), `checkpoint` by
+    `_checkpoint` (the command's message)."""
     signature = inspect.signature(fn)
     hints: dict[str, Any] = {}
 
@@ -137,14 +141,15 @@ def train_config(
     env_kwargs: Optional[Union[dict[str, Any], list[str]]] = None,
     **options: Any,
 ) -> RunConfig:
-    """The validated RunConfig `redq train ENV --algo ALGO` builds from the same options; nothing is trained.
+    """The validated RunConfig `redq train ENV --algo ALGO` builds from the same options; nothing is
+    trained.
 
-    `options` are RunConfig fields under their own names (steps, seed, n_critics, utd, alpha, lr, ...;
-    `hidden` sets policy and critic widths together); a field left out takes the algorithm preset's
-    value or `redq train`'s default, `steps` the env's default. `alpha` may be a number or "auto";
-    widths a tuple of ints or text like "256,256". Raises ConfigError on a bad value or unknown name;
-    builds the env and takes one step, as `redq train` does (through this function) before it creates
-    anything.
+    `options` are RunConfig fields under their own names (steps, seed, n_critics, utd, alpha, lr,
+    ...; `hidden` sets policy and critic widths together); a field left out takes the algorithm
+    preset's value or `redq train`'s default, `steps` the env's default. `alpha` may be a number or
+    "auto"; widths a tuple of ints or text like "256,256". Raises ConfigError on a bad value or
+    unknown name; builds the env and takes one step, as `redq train` does (through this function)
+    before it creates anything.
     """
     if "env_id" in options:
         raise ConfigError("env_id follows from the first argument of train (env), not an option")
@@ -166,7 +171,8 @@ def train(
     env_kwargs: Optional[Union[dict[str, Any], list[str]]] = None,
     **options: Any,
 ) -> TrainedRun:
-    """Train a new run, as `redq train` does, into runs_dir/<name> (default `<expid>-<Env>-s<seed>`).
+    """Train a new run, as `redq train` does, into runs_dir/<name> (default
+    `<expid>-<Env>-s<seed>`).
 
     Options are those of `train_config`. An existing folder is never reused: a -1, -2, ... suffix is
     added. `quiet=False` shows the command's progress display and lines. Ctrl-C stops after the
@@ -196,13 +202,13 @@ def load_policy(
 ) -> "Policy":
     """A run's saved policy, as `redq eval`, `render` and `watch` load it (analysis/policy.py).
 
-    checkpoint: "latest" (falls back, with a warning on stderr, to the previous complete checkpoint when
-    the newest is damaged), "best" (the best periodic evaluation's), or a step number (exactly that one;
-    RunError listing the available steps when there is none). Only config.json, meta.json and state.pt
-    inside the run folder are read, tensors only. The result is callable:
-    `policy(obs, deterministic=True) -> action` in the env's bounds, for one observation or a batch; it
-    has `.config` (RunConfig), `.step`, `.episode`, `.checkpoint`, `.observation_space`, `.action_space`,
-    `.network` (the torch module, actions in [-1, 1]) and `.critics`.
+    checkpoint: "latest" (falls back, with a warning on stderr, to the previous complete checkpoint
+    when the newest is damaged), "best" (the best periodic evaluation's), or a step number (exactly
+    that one; RunError listing the available steps when there is none). Only config.json, meta.json
+    and state.pt inside the run folder are read, tensors only. The result is callable:
+    `policy(obs, deterministic=True) -> action` in the env's bounds, for one observation or a batch;
+    it has `.config` (RunConfig), `.step`, `.episode`, `.checkpoint`, `.observation_space`,
+    `.action_space`, `.network` (the torch module, actions in [-1, 1]) and `.critics`.
     """
     from redq_cli.analysis.policy import load_policy as load
 
@@ -248,12 +254,13 @@ def load_runs(
     *,
     keep_damaged: bool = False,
 ) -> list[RunRecord]:
-    """Every run under one folder or several (run folders or folders of runs, sweeps included), as records.
+    """Every run under one folder or several (run folders or folders of runs, sweeps included), as
+    records.
 
     The reader `redq ls` and `redq plot` use: each RunRecord has `.config` and `.status` (dicts),
-    `.episodes` / `.evals` (numpy columns of episodes.csv / evals.csv), and `.last100`, `.best_eval`,
-    `.step_done`, `.train_hours`, `.state`, ... A damaged run is left out with a warning on stderr,
-    or kept with `.damage` set when keep_damaged (as `redq ls` lists it).
+    `.episodes` / `.evals` (numpy columns of episodes.csv / evals.csv), and `.last100`,
+    `.best_eval`, `.step_done`, `.train_hours`, `.state`, ... A damaged run is left out with a
+    warning on stderr, or kept with `.damage` set when keep_damaged (as `redq ls` lists it).
     """
     return read_runs(_paths(paths), keep_damaged=keep_damaged)
 
@@ -267,9 +274,9 @@ def load_curves(
 ) -> list[RunCurve]:
     """Each run's learning curve as `redq plot` draws it (before averaging over seeds).
 
-    metric "train" (training episode returns, trailing mean over `smooth` episodes, default 100) or "eval"
-    (evaluation means, default no smoothing); x_axis "steps" or "time" (training hours). A curve is held
-    at its last value out to the step (or hour) the run reached. Average seeds with
+    metric "train" (training episode returns, trailing mean over `smooth` episodes, default 100) or
+    "eval" (evaluation means, default no smoothing); x_axis "steps" or "time" (training hours). A
+    curve is held at its last value out to the step (or hour) the run reached. Average seeds with
     `redq_cli.analysis.curves.aggregate([(c.x, c.y) for c in curves])`.
     """
     window = curve_smoothing(metric, x_axis, smooth)
@@ -281,8 +288,8 @@ def load_curves(
 
 
 def __getattr__(name: str) -> Any:
-    """`api.Policy` and `api.EvalReport`, the classes `load_policy` and `evaluate` return, imported (with torch)
-    only when asked for, so that importing this module stays light."""
+    """`api.Policy` and `api.EvalReport`, the classes `load_policy` and `evaluate` return, imported
+    (with torch) only when asked for, so that importing this module stays light."""
     if name == "Policy":
         from redq_cli.analysis.policy import Policy
 

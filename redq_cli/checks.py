@@ -1,4 +1,5 @@
-"""The one vocabulary of value checks: what counts as an integer, a number, a step, for every reader.
+"""The one vocabulary of value checks: what counts as an integer, a number, a step, for every
+reader.
 
 Command-line options, TOML option files, config.json, meta.json, status.json and the Python API all
 check their values with these, so one rule holds everywhere:
@@ -9,8 +10,8 @@ check their values with these, so one rule holds everywhere:
 - a float that is meant as an integer (300.5 steps) is refused, not truncated.
 
 `need_*` raise ValueError with the reason (the record parsers turn it into a damaged record; config
-readers pass ConfigError as the `error`); the `is_*` predicates and `of_type` answer without raising.
-Nothing here imports anything of the project.
+readers pass ConfigError as the `error`); the `is_*` predicates and `of_type` answer without
+raising. Nothing here imports anything of the project.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ import typing
 from collections.abc import Iterable as IterableABC
 from typing import Any, Callable, Optional, Union
 
-# Digits of an integer written as text: ASCII only, at most 30 of them (no counter of ours needs more).
+# Digits of an integer written as text: ASCII only, at most 30 of them (no counter of ours needs
+# more).
 INT_TEXT_RE = re.compile(r"[+-]?[0-9]{1,30}")
 FLOAT_TEXT_RE = re.compile(
     r"[+-]?(?:(?:[0-9]{1,40}\.?[0-9]{0,40}|\.[0-9]{1,40})(?:[eE][+-]?[0-9]{1,4})?|inf|infinity|nan)",
@@ -59,7 +61,8 @@ def float_from_text(text: str) -> Optional[float]:
 
 
 def need(condition: bool, message: str, error: type[Exception] = ValueError) -> None:
-    """`error(message)` unless `condition`: the step every `need_*` check and the config rules are made of."""
+    """`error(message)` unless `condition`: the step every `need_*` check and the config rules are
+    made of."""
     if not condition:
         raise error(message)
 
@@ -113,7 +116,8 @@ def need_keys(data: Any, required: set[str], optional: set[str], what: str) -> d
 
 
 def need_count(value: Any, name: str, minimum: int = 1) -> int:
-    """An integer argument of a command or API call (episodes, max steps, ...), for a one-line message."""
+    """An integer argument of a command or API call (episodes, max steps, ...), for a one-line
+    message."""
     need(is_integer(value), f"{name} must be an integer, got {value!r}")
     need(value >= minimum, f"{name} must be at least {minimum}, got {value}")
     return value
@@ -129,12 +133,13 @@ SCALARS: dict[Any, tuple[Callable[[Any], bool], str]] = {
 
 
 def of_type(value: Any, hint: Any) -> tuple[bool, Any]:
-    """Whether `value` is of the annotated type `hint`, by the rules above, and the value as that type
-    holds it (an int as a float for `float`, a JSON list as a tuple for `tuple[...]`).
+    """Whether `value` is of the annotated type `hint`, by the rules above, and the value as that
+    type holds it (an int as a float for `float`, a JSON list as a tuple for `tuple[...]`).
 
     `hint` may be Any, Optional/Union, None, bool, int, float, str, tuple[X, ...] or tuple[X, Y],
-    dict (string keys), os.PathLike, Iterable (of paths: not a string) or a class. config.json, option
-    files, RunConfig fields set from the Python API and the API's own arguments are all checked by it.
+    dict (string keys), os.PathLike, Iterable (of paths: not a string) or a class. config.json,
+    option files, RunConfig fields set from the Python API and the API's own arguments are all
+    checked by it.
     """
     origin, args = typing.get_origin(hint), typing.get_args(hint)
     if hint is Any:
@@ -177,12 +182,14 @@ def of_type(value: Any, hint: Any) -> tuple[bool, Any]:
 
 
 def conforms(value: Any, hint: Any) -> bool:
-    """`value` is of the annotated type `hint` (`of_type`): the Python API checks its arguments with this."""
+    """`value` is of the annotated type `hint` (`of_type`): the Python API checks its arguments with
+    this."""
     return of_type(value, hint)[0]
 
 
 def need_type(value: Any, hint: Any, name: str, error: type[Exception] = ValueError) -> Any:
-    """`value` as the type `hint` holds it (`of_type`), else `error`: "<name> must be <type>, got <value>"."""
+    """`value` as the type `hint` holds it (`of_type`), else `error`: "<name> must be <type>, got
+    <value>"."""
     ok, held = of_type(value, hint)
     if not ok:  # the message only when it is needed: a 10,000-run sweep checks 360,000 fields
         need(ok, f"{name} must be {type_name(hint)}, got {value!r}", error)
@@ -190,7 +197,8 @@ def need_type(value: Any, hint: Any, name: str, error: type[Exception] = ValueEr
 
 
 def type_name(hint: Any) -> str:
-    """The words a message names a record's type by (config.json, option files: JSON and TOML spelling)."""
+    """The words a message names a record's type by (config.json, option files: JSON and TOML
+    spelling)."""
     origin, args = typing.get_origin(hint), typing.get_args(hint)
     if origin is Union:
         return " or ".join(type_name(a) for a in args if a is not type(None))
@@ -204,7 +212,8 @@ def type_name(hint: Any) -> str:
 
 
 def described(hint: Any) -> str:
-    """The words an API message names an argument's type by (Python spelling: True or False, None, a path)."""
+    """The words an API message names an argument's type by (Python spelling: True or False, None, a
+    path)."""
     if typing.get_origin(hint) is Union:
         return " or ".join(described(a) for a in typing.get_args(hint))
     if hint is bool:

@@ -11,7 +11,8 @@ from __future__ import annotations
 import platform
 from typing import Any
 
-# The flags that decide which matrix-product code a CPU runs (MKL, oneDNN, bf16), in /proc/cpuinfo's names.
+# The flags that decide which matrix-product code a CPU runs (MKL, oneDNN, bf16), in /proc/cpuinfo's
+# names.
 KIND_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16")
 
 
@@ -50,7 +51,8 @@ def cpu_kind() -> dict[str, Any]:
 
 
 def kind_label(kind: dict[str, Any]) -> str:
-    """'AMD EPYC (family 25; avx2)': the model name a person knows, with what tells the kinds apart."""
+    """'AMD EPYC (family 25; avx2)': the model name a person knows, with what tells the kinds
+    apart."""
     flags = "+".join(kind["flags"]) or "no avx2"
     family = f"family {kind['family']}; " if kind["family"] else ""
     return f"{kind['model_name'] or kind['vendor'] or 'unknown CPU'} ({family}{flags})"

@@ -1,5 +1,5 @@
-"""The errors the command line turns into exit codes, and where warnings go, in a module that imports
-nothing heavy.
+"""The errors the command line turns into exit codes, and where warnings go, in a module that
+imports nothing heavy.
 
 `redq --help` and every error in the options themselves must not import torch,
 so the CLI catches these classes from here, not from the modules that do the work.
@@ -38,23 +38,28 @@ class RunError(Exception):
 
 
 class CheckpointCorrupt(RunError):
-    """A checkpoint is damaged: a file missing, truncated, not matching its checksum, or not a valid record."""
+    """A checkpoint is damaged: a file missing, truncated, not matching its checksum, or not a valid
+    record."""
 
 
 class UnsafePath(CheckpointCorrupt):
-    """A name read from a run folder's own files would lead outside the folder, or through a symlink."""
+    """A name read from a run folder's own files would lead outside the folder, or through a
+    symlink."""
 
 
 class NotRegularFile(CheckpointCorrupt):
-    """A FIFO, device, socket or folder where a file of ours should be: reading it could block forever."""
+    """A FIFO, device, socket or folder where a file of ours should be: reading it could block
+    forever."""
 
 
 class NewerFormat(RunError):
-    """A checkpoint or run folder written by a newer version of redq-cli: refused as it is, never damage."""
+    """A checkpoint or run folder written by a newer version of redq-cli: refused as it is, never
+    damage."""
 
 
 class OutputWriteError(RuntimeError):
-    """An output (video, strip, result line) could not be written completely: exit 1, and no partial file."""
+    """An output (video, strip, result line) could not be written completely: exit 1, and no partial
+    file."""
 
 
 class NotFinite(RuntimeError):
@@ -68,7 +73,8 @@ class CheckpointWriteError(RuntimeError):
 
 
 def first_line(exc: BaseException, limit: int = 160) -> str:
-    """The first line of an exception's message (at most `limit` characters), or its type when it has none."""
+    """The first line of an exception's message (at most `limit` characters), or its type when it
+    has none."""
     lines = str(exc).strip().splitlines()
     return lines[0][:limit] if lines else type(exc).__name__
 
@@ -80,7 +86,8 @@ def describe(exc: BaseException) -> str:
 
 @contextmanager
 def refuse_if_out_of_memory(what: str):
-    """Turn a failed allocation (torch raises RuntimeError, numpy MemoryError) into a one-line RunError."""
+    """Turn a failed allocation (torch raises RuntimeError, numpy MemoryError) into a one-line
+    RunError."""
     try:
         yield
     except (MemoryError, RuntimeError) as exc:

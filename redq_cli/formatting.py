@@ -1,4 +1,5 @@
-"""How durations, optional numbers and timestamps are written, in one module that imports nothing heavy.
+"""How durations, optional numbers and timestamps are written, in one module that imports nothing
+heavy.
 
 The training display, the sweep overview, `redq ls`, the end-of-training
 summary and the frame-strip captions all print through these, so a number
@@ -24,8 +25,8 @@ def now_iso() -> str:
 
 
 def parse_iso(text: str) -> dt.datetime:
-    """A timestamp `now_iso` wrote, or an earlier version's ('+00:00', or a sweep's local %z '+0100'),
-    as an aware datetime. ValueError (TypeError for a non-string) when it is neither."""
+    """A timestamp `now_iso` wrote, or an earlier version's ('+00:00', or a sweep's local %z
+    '+0100'), as an aware datetime. ValueError (TypeError for a non-string) when it is neither."""
     text = text.strip()
     if text.endswith("Z"):
         text = text[:-1] + "+00:00"
@@ -33,7 +34,8 @@ def parse_iso(text: str) -> dt.datetime:
 
 
 def hms(seconds: Optional[float]) -> str:
-    """Whole seconds as H:MM:SS, like the report's captions (3.2 -> '0:00:03', 90000 -> '25:00:00'); '-' for None."""
+    """Whole seconds as H:MM:SS, like the report's captions (3.2 -> '0:00:03', 90000 -> '25:00:00');
+    '-' for None."""
     if seconds is None:
         return "-"
     whole = int(round(seconds))

@@ -14,10 +14,11 @@ RETURN_WINDOW = 100  # episodes: the report's "last-100" return and its curves' 
 
 
 def recent_mean(returns: Sequence[float]) -> Optional[float]:
-    """Mean of the last RETURN_WINDOW episode returns (of all, when fewer); None before the first episode.
+    """Mean of the last RETURN_WINDOW episode returns (of all, when fewer); None before the first
+    episode.
 
-    The newest point of `trailing_mean(returns, RETURN_WINDOW)`, taken directly: the trainer, the live
-    displays and `redq ls` all report this number as "last100".
+    The newest point of `trailing_mean(returns, RETURN_WINDOW)`, taken directly: the trainer, the
+    live displays and `redq ls` all report this number as "last100".
     """
     tail = np.asarray(returns, dtype=np.float64)[-RETURN_WINDOW:]
     return float(np.mean(tail)) if len(tail) else None

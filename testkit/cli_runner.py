@@ -1,5 +1,6 @@
-"""`redq ARGS` run through the CLI's real entry point in this process, with what a command may change
-process-wide put back; the tests' (through conftest.py) and bench/attacks.py's way to run a command."""
+"""`redq ARGS` run through the CLI's real entry point in this process, with what a command may
+change process-wide put back; the tests' (through conftest.py) and bench/attacks.py's way to run a
+command."""
 
 from __future__ import annotations
 
@@ -34,7 +35,8 @@ _HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 class Ran(NamedTuple):
-    """What one `redq` command did (named like subprocess.CompletedProcess; unpacks as code, out, err)."""
+    """What one `redq` command did (named like subprocess.CompletedProcess; unpacks as code, out,
+    err)."""
 
     returncode: int
     stdout: str
@@ -43,9 +45,10 @@ class Ran(NamedTuple):
 
 @contextlib.contextmanager
 def _process_state_kept(argv: list[str], env: dict | None):
-    """Run a command as if it had the process to itself, then put back what it may change process-wide:
-    sys.argv (config.json records it), the environment, the working directory, signal handlers, torch's
-    thread count, the global random streams (python, numpy, torch) and warning filters."""
+    """Run a command as if it had the process to itself, then put back what it may change
+    process-wide: sys.argv (config.json records it), the environment, the working directory, signal
+    handlers, torch's thread count, the global random streams (python, numpy, torch) and warning
+    filters."""
     import torch
 
     saved_argv, saved_env, saved_cwd = sys.argv, dict(os.environ), os.getcwd()
@@ -102,7 +105,8 @@ def redq(*args, check: bool = False, env: dict | None = None) -> Ran:
 
 
 def copy_run(template: Path, where: Path) -> Path:
-    """A copy of a run folder (links kept as links) at `where`/runs/<its name>, for a test to change."""
+    """A copy of a run folder (links kept as links) at `where`/runs/<its name>, for a test to
+    change."""
     run = Path(where) / "runs" / Path(template).name
     shutil.copytree(template, run, symlinks=True)
     return run

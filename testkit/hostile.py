@@ -12,8 +12,8 @@ from pathlib import Path
 
 from testkit.cli_runner import TINY, copy_run, redq
 
-# A 300-step SAC run on Pendulum: checkpoints at 100, 200 and 300, and at 150 where its first eval was the
-# best so far (evals at 150 and 300; updates start at 256; one 200-step episode finished).
+# A 300-step SAC run on Pendulum: checkpoints at 100, 200 and 300, and at 150 where its first eval
+# was the best so far (evals at 150 and 300; updates start at 256; one 200-step episode finished).
 RUN_ARGS = [
     "train",
     "Pendulum-v1",
@@ -43,7 +43,8 @@ def make_small_run(base: Path) -> Path:
 
 
 def lab(template: Path, where: Path) -> tuple[Path, Path]:
-    """A fresh copy of the template run and, beside it, an `outside/` folder an attack would aim at."""
+    """A fresh copy of the template run and, beside it, an `outside/` folder an attack would aim
+    at."""
     run = copy_run(template, where)
     outside = where / "outside"
     (outside / "ckpt" / "step-0000000100").mkdir(parents=True)
@@ -59,7 +60,8 @@ def lab(template: Path, where: Path) -> tuple[Path, Path]:
 
 
 def snapshot(folder: Path) -> dict[str, str]:
-    """Every entry below `folder` (links not followed) with its content hash: equal snapshots = untouched."""
+    """Every entry below `folder` (links not followed) with its content hash: equal snapshots =
+    untouched."""
     out = {}
     for dirpath, dirnames, filenames in os.walk(folder):
         for name in dirnames + filenames:
@@ -95,8 +97,9 @@ _PATH_EVENTS = {
 def _audit(event: str, args: tuple) -> None:
     if not _WATCHED or event not in _PATH_EVENTS or not args:
         return
-    # An open with O_NOFOLLOW (open_regular(follow=False)) does not follow a link in the last component:
-    # only the folders above it are resolved, or refusing a link would count as reaching its target.
+    # An open with O_NOFOLLOW (open_regular(follow=False)) does not follow a link in the last
+    # component: only the folders above it are resolved, or refusing a link would count as reaching
+    # its target.
     nofollow = (
         event == "open"
         and len(args) > 2
@@ -124,7 +127,8 @@ sys.addaudithook(_audit)  # audit hooks cannot be removed; this one is idle outs
 
 @contextlib.contextmanager
 def watching(folder: Path):
-    """Record every open, listing, rename or delete this process makes inside `folder` (Python audit events)."""
+    """Record every open, listing, rename or delete this process makes inside `folder` (Python audit
+    events)."""
     touches: list[str] = []
     entry = (os.path.realpath(folder), touches)
     _WATCHED.append(entry)

@@ -1,4 +1,5 @@
-"""The REDQ update written the plain, per-critic way: the test oracle, and the speed baseline of bench/.
+"""The REDQ update written the plain, per-critic way: the test oracle, and the speed baseline of
+bench/.
 
 tests/test_speed_paths.py checks that `Agent.update` computes what this does;
 bench/compare.py and bench/floor.py time it beside the agent.

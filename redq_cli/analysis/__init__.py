@@ -1,1 +1,2 @@
-"""Reading finished or running runs: evaluation and Q-bias, rollouts, render, videos, curves, plots, listing."""
+"""Reading finished or running runs: evaluation and Q-bias, rollouts, render, videos, curves, plots,
+listing."""

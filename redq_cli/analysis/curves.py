@@ -22,7 +22,8 @@ from redq_cli.returns import RETURN_WINDOW
 
 
 def trailing_mean(values: np.ndarray, window: int) -> np.ndarray:
-    """out[i] = mean(values[max(0, i-window+1) : i+1]): the mean of the last `window` episodes so far."""
+    """out[i] = mean(values[max(0, i-window+1) : i+1]): the mean of the last `window` episodes so
+    far."""
     values = np.asarray(values, dtype=np.float64)
     if window < 1:
         raise ConfigError(f"--smooth must be at least 1, got {window}")
@@ -54,10 +55,12 @@ def hold_on_grid(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
 
 
 def bootstrap_mean_ci(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Percentile bootstrap interval of the mean over rows, per column, ignoring NaNs (stats.py's bootstrap).
+    """Percentile bootstrap interval of the mean over rows, per column, ignoring NaNs (stats.py's
+    bootstrap).
 
-    samples: [runs, points]. The columns with the same runs present (a run has data from its first to
-    its last point) are bootstrapped together, one batch each; one valid value gives a zero-width band.
+    samples: [runs, points]. The columns with the same runs present (a run has data from its first
+    to its last point) are bootstrapped together, one batch each; one valid value gives a zero-width
+    band.
     """
     samples = np.atleast_2d(np.asarray(samples, dtype=np.float64))
     lo = np.full(samples.shape[1], np.nan)
@@ -139,10 +142,10 @@ def extend_to_end(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Hold the last value from the last point out to `end` (the step, or hour, the run reached).
 
-    A run's CSV ends at its last finished episode (or evaluation), but training went on to the step its
-    status or last checkpoint records; without this its curve would stop short of where the run got and,
-    on the common grid, drop out of the mean early. The held value is the one the grid holds between
-    points anyway: the latest known.
+    A run's CSV ends at its last finished episode (or evaluation), but training went on to the step
+    its status or last checkpoint records; without this its curve would stop short of where the run
+    got and, on the common grid, drop out of the mean early. The held value is the one the grid
+    holds between points anyway: the latest known.
     """
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
     if end is None or not len(x) or end <= x[-1]:
@@ -159,9 +162,11 @@ BAND_WORDS = {
 
 
 def band_caption(band: str, seed_counts: Sequence[int], kind: str = "shaded") -> str:
-    """The subtitle line for the band actually drawn: one is drawn only for configurations with >= 2 seeds.
+    """The subtitle line for the band actually drawn: one is drawn only for configurations with >= 2
+    seeds.
 
-    seed_counts: the number of runs of each configuration in the figure; kind: "shaded" or "error bars".
+    seed_counts: the number of runs of each configuration in the figure; kind: "shaded" or "error
+    bars".
     """
     counts = [int(n) for n in seed_counts if n > 0]
     banded = sorted(n for n in counts if n >= 2)
@@ -184,7 +189,8 @@ def band_caption(band: str, seed_counts: Sequence[int], kind: str = "shaded") ->
 def run_series(
     run: RunRecord, metric: str, x_axis: str, smooth: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(x, y) of one run: smoothed training return (or eval mean) against steps or training hours."""
+    """(x, y) of one run: smoothed training return (or eval mean) against steps or training
+    hours."""
     table = run.episodes if metric == "train" else run.evals
     column = "return" if metric == "train" else "mean_return"
     if not len(table.get("step", ())):
@@ -195,7 +201,8 @@ def run_series(
 
 
 def curve_smoothing(metric: str, x_axis: str, smooth: Optional[int]) -> int:
-    """Check --metric and --x; the trailing-mean window: `smooth`, by default 100 episodes (train) or 1 (eval)."""
+    """Check --metric and --x; the trailing-mean window: `smooth`, by default 100 episodes (train)
+    or 1 (eval)."""
     if metric not in ("train", "eval"):
         raise ConfigError(f"--metric must be train or eval, got {metric!r}")
     if x_axis not in ("steps", "time"):
@@ -206,5 +213,6 @@ def curve_smoothing(metric: str, x_axis: str, smooth: Optional[int]) -> int:
 
 
 def run_end(run: RunRecord, x_axis: str) -> Optional[float]:
-    """How far the run got: its last step, or its training hours (on the rate clock with `plot --rates`)."""
+    """How far the run got: its last step, or its training hours (on the rate clock with
+    `plot --rates`)."""
     return float(run.step_done) if x_axis == "steps" else run.figure_hours

@@ -80,7 +80,8 @@ def evaluate_run(
     bias: bool = False,
     max_steps: Optional[int] = None,
 ) -> EvalReport:
-    """Play `episodes` seeded episodes of one checkpoint of a run (see policy.py) and summarise them."""
+    """Play `episodes` seeded episodes of one checkpoint of a run (see policy.py) and summarise
+    them."""
     check_counts(episodes, max_steps)
     policy = load_policy(run_dir, checkpoint)
     if bias and policy.critics is None:
@@ -126,7 +127,8 @@ def evaluate_run(
 
 
 def results_line(report: EvalReport) -> dict[str, Any]:
-    """The eval_results.jsonl line of a report: when it was made, then `redq eval --json`'s document."""
+    """The eval_results.jsonl line of a report: when it was made, then `redq eval --json`'s
+    document."""
     return {"evaluated_at": now_iso(), **report.to_json()}
 
 

@@ -41,8 +41,9 @@ class RunRecord:
     damage: Optional[str] = (
         None  # why the run's records cannot be trusted (listed by `redq ls`, skipped elsewhere)
     )
-    # Set by analysis/rate_clock.py (`redq plot --rates`): the run's hours on a rate file's clock, which the
-    # figures then use (its CSVs' time_s are on that clock too); train_hours always stays what it measured.
+    # Set by analysis/rate_clock.py (`redq plot --rates`): the run's hours on a rate file's clock,
+    # which the figures then use (its CSVs' time_s are on that clock too); train_hours always stays
+    # what it measured.
     predicted_hours: Optional[float] = None
 
     @property
@@ -94,7 +95,8 @@ class RunRecord:
 
     @property
     def train_hours(self) -> Optional[float]:
-        """Training time (excluding time the run was stopped): status.json, else the last CSV time_s."""
+        """Training time (excluding time the run was stopped): status.json, else the last CSV
+        time_s."""
         seconds = self.status.get("train_time_s")
         if seconds is None:
             times = [
@@ -105,7 +107,8 @@ class RunRecord:
 
     @property
     def figure_hours(self) -> Optional[float]:
-        """The hours the wall-clock figures use: the rate clock's when there is one, else the measured ones."""
+        """The hours the wall-clock figures use: the rate clock's when there is one, else the
+        measured ones."""
         return self.predicted_hours if self.predicted_hours is not None else self.train_hours
 
     @property
@@ -162,7 +165,8 @@ def _read_table(path: Path, columns: tuple[str, ...], warn: Warn) -> dict[str, n
 
 
 def load_run(path: Path, root: Optional[Path] = None, warn: Warn = warn_stderr) -> RunRecord:
-    """One run folder as a record; a damaged config.json gives a record with `damage` set, not an error."""
+    """One run folder as a record; a damaged config.json gives a record with `damage` set, not an
+    error."""
     path = Path(path)
     name = str(path.relative_to(root)) if root is not None and path != Path(root) else path.name
     paths = RunPaths(path)

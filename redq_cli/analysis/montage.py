@@ -1,4 +1,5 @@
-"""`redq render --grid` and `redq render --checkpoints`: videos composed of several episodes with moviepy.
+"""`redq render --grid` and `redq render --checkpoints`: videos composed of several episodes with
+moviepy.
 
 Grid: one tile per run, side by side (one row up to three runs, else a near-square
 grid), every tile reset with the same episode seed (that of the first run, or
@@ -70,13 +71,14 @@ class Montage:
 
 
 def parse_checkpoint_list(text: str) -> list[str]:
-    """'20000,60000,best' -> ['20000', '60000', 'best']; ConfigError on anything but steps, best, latest."""
+    """'20000,60000,best' -> ['20000', '60000', 'best']; ConfigError on anything but steps, best,
+    latest."""
     items = [item.strip() for item in text.split(",") if item.strip()]
     bad = [item for item in items if not (is_step_text(item) or item in ("best", "latest"))]
     if not items or bad:
         raise ConfigError(
-            f"--checkpoints takes steps, best or latest separated by commas (e.g. 20000,60000,best), "
-            f"got {text!r}"
+            "--checkpoints takes steps, best or latest separated by commas (e.g. "
+            f"20000,60000,best), got {text!r}"
         )
     return items
 
@@ -167,7 +169,8 @@ class EpisodeTile:
 
 
 def tile_clip(tile: EpisodeTile, frames: int, fps: float):
-    """A moviepy clip of `frames` frames of the tile (holding its last frame past the episode's end)."""
+    """A moviepy clip of `frames` frames of the tile (holding its last frame past the episode's
+    end)."""
     from moviepy import VideoClip
 
     return VideoClip(frame_function=lambda t: tile.frame(int(t * fps)), duration=frames / fps)
@@ -180,7 +183,8 @@ def grid_shape(n: int) -> tuple[int, int]:
 
 
 def compose_grid(tiles: list[EpisodeTile], fps: float):
-    """All tiles playing at once, as long as the longest episode; empty cells are the caption grey."""
+    """All tiles playing at once, as long as the longest episode; empty cells are the caption
+    grey."""
     from moviepy import ColorClip, clips_array
 
     frames = max(t.n_frames for t in tiles)
@@ -227,7 +231,8 @@ def check_montage_options(opts: RenderOptions) -> None:
 
 
 def montage_path(opts: RenderOptions, default_dir: Path, name: str) -> tuple[Path, str]:
-    """(the name the video asks for, how it is published: exactly an --out file, else the next free name)."""
+    """(the name the video asks for, how it is published: exactly an --out file, else the next free
+    name)."""
     if opts.out is not None and opts.out.suffix.lower() == ".mp4":
         return opts.out, "exclusive"
     return (opts.out if opts.out is not None else default_dir) / name, "numbered"
@@ -241,7 +246,8 @@ def render_montage(
     name: Callable[[int], str],
     note: Callable[[str], None],
 ) -> list[Montage]:
-    """One video per seed, each of one tile per agent, composed by `compose` (compose_grid or compose_reel)."""
+    """One video per seed, each of one tile per agent, composed by `compose` (compose_grid or
+    compose_reel)."""
     envs = []
     try:
         for (
@@ -269,7 +275,8 @@ def render_montage(
             note(f"episode {index} (seed {seed}) -> {path}")
             for tile in tiles:
                 note(
-                    f"  {tile.agent.run_dir} step {tile.agent.step}: return {tile.ret:.2f}, length {tile.length}"
+                    f"  {tile.agent.run_dir} step {tile.agent.step}: return {tile.ret:.2f}, length "
+                    f"{tile.length}"
                 )
         return results
     finally:
@@ -306,7 +313,8 @@ def render_reel(
     opts: RenderOptions,
     note: Callable[[str], None] = print,
 ) -> list[Montage]:
-    """`redq render RUN --checkpoints 20000,60000,best`: every checkpoint is found before anything is played."""
+    """`redq render RUN --checkpoints 20000,60000,best`: every checkpoint is found before anything
+    is played."""
     check_montage_options(opts)
     run_dir = choose_run(run, runs_dir)
     agents = [load_policy(run_dir, which) for which in checkpoints]

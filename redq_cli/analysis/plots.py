@@ -1,4 +1,5 @@
-"""Figure 3 (learning curves with a band across seeds), the same against training hours, Figure 4 (training hours).
+"""Figure 3 (learning curves with a band across seeds), the same against training hours, Figure 4
+(training hours).
 
 The maths lives in small pure functions in curves.py (smoothing, the common
 grid, the band, and the rule for averaging runs of unequal length); the
@@ -50,7 +51,8 @@ def _config_order(item: tuple[str, list[RunRecord]]):
 
 
 def sac_reference(configs: dict[str, list[RunRecord]], runs: list[RunRecord]) -> Optional[float]:
-    """Hours of the SAC configuration a config is compared with: same alpha if present, else all SAC runs."""
+    """Hours of the SAC configuration a config is compared with: same alpha if present, else all SAC
+    runs."""
     sac = [
         r for rs in configs.values() for r in rs if r.algo == "sac" and r.figure_hours is not None
     ]
@@ -95,7 +97,8 @@ def plot_curves(
     points: int,
     clock: str = "",
 ) -> dict:
-    """Figure 3: one panel per env, one line per configuration, band across seeds. Returns the curves.
+    """Figure 3: one panel per env, one line per configuration, band across seeds. Returns the
+    curves.
 
     clock: how the hours were found, for the time axis' label ("" for the hours the runs measured).
     """
@@ -189,7 +192,8 @@ def hours_axis(clock: str) -> str:
 def plot_hours(
     groups, path: Path, band: str, clock: str = ""
 ) -> dict[str, dict[str, tuple[float, Optional[float]]]]:
-    """Figure 4: training hours per configuration (mean over seeds, error bars), ratio to SAC on each bar."""
+    """Figure 4: training hours per configuration (mean over seeds, error bars), ratio to SAC on
+    each bar."""
     from matplotlib.figure import Figure
 
     colors = _colors(groups)

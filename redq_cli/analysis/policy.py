@@ -94,7 +94,8 @@ class Policy:
         deterministic: bool = True,
         generator: Optional[torch.Generator] = None,
     ) -> np.ndarray:
-        """Action for one observation [obs_dim], or actions for a batch [B, obs_dim], in the env's bounds.
+        """Action for one observation [obs_dim], or actions for a batch [B, obs_dim], in the env's
+        bounds.
 
         Deterministic: tanh of the Gaussian mean. Otherwise a sample, its noise drawn
         from `generator` when given (else from torch's global random stream).
@@ -110,7 +111,8 @@ class Policy:
             ) from None
         if obs.shape[-1:] != expected or obs.ndim not in (1, 2):
             raise ConfigError(
-                f"observations must have shape {expected} or (batch, {expected[0]}), got {obs.shape}"
+                f"observations must have shape {expected} or (batch, {expected[0]}), got "
+                f"{obs.shape}"
             )
         if not np.isfinite(obs).all():  # the network would answer NaN, outside every action bound
             raise ConfigError("observations must be finite numbers (got NaN or infinity)")
@@ -139,7 +141,8 @@ def load_policy(
     device: str = "cpu",
     warn: Callable[[str], None] = warn_stderr,
 ) -> Policy:
-    """The policy and critics of a run's checkpoint ('latest', 'best' or a step), read-only (module docstring)."""
+    """The policy and critics of a run's checkpoint ('latest', 'best' or a step), read-only (module
+    docstring)."""
     run_dir = require_run_dir(run_dir)
     device = str(
         pick_device(device)
@@ -254,7 +257,8 @@ def refuse_non_finite(network: torch.nn.Module, source: Path) -> None:
 
 
 def episode_seeds(policy: Policy, seed: Optional[int], episodes: int) -> list[int]:
-    """The seeds of `episodes` episodes: the run's evaluation seeds, or those of `seed` when given."""
+    """The seeds of `episodes` episodes: the run's evaluation seeds, or those of `seed` when
+    given."""
     return evaluation_seeds(policy.config.seed if seed is None else seed, episodes)
 
 
@@ -282,7 +286,8 @@ def play(
 
 
 def play_steps(env, policy: Policy, seed: int, stochastic: bool) -> Iterator[Episode]:
-    """The episode `play` plays, yielded after the reset and after each step (rollout.iter_episode)."""
+    """The episode `play` plays, yielded after the reset and after each step
+    (rollout.iter_episode)."""
     return iter_episode(
         env,
         policy.network,
@@ -298,7 +303,8 @@ def _episode_generator(seed: int, stochastic: bool) -> Optional[torch.Generator]
 
 
 def check_counts(episodes: int, max_steps: Optional[int]) -> None:
-    """ConfigError unless at least one episode is asked for and a --max-steps cut, if any, is positive."""
+    """ConfigError unless at least one episode is asked for and a --max-steps cut, if any, is
+    positive."""
     if episodes < 1:
         raise ConfigError(f"--episodes must be at least 1, got {episodes}")
     if max_steps is not None and max_steps < 1:

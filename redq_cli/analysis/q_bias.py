@@ -52,7 +52,8 @@ class BiasStats:
 def soft_returns_to_go(
     rewards: np.ndarray, log_probs: Optional[np.ndarray], gamma: float, alpha: float
 ) -> np.ndarray:
-    """G_t = r_t + gamma (G_{t+1} - alpha log pi_{t+1}), G_{T-1} = r_{T-1}; no entropy term if log_probs is None."""
+    """G_t = r_t + gamma (G_{t+1} - alpha log pi_{t+1}), G_{T-1} = r_{T-1}; no entropy term if
+    log_probs is None."""
     rewards = np.asarray(rewards, dtype=np.float64)
     out = np.zeros_like(rewards)
     following = 0.0  # G_{t+1} - alpha log pi_{t+1}
@@ -81,7 +82,8 @@ def q_bias(
     entropy_bonus: bool,
     tail: float = BIAS_TAIL,
 ) -> BiasStats:
-    """Normalised Q bias over the usable (s_t, a_t) of recorded episodes; q_fn(obs[B, d], act[B, a]) -> Q[B]."""
+    """Normalised Q bias over the usable (s_t, a_t) of recorded episodes; q_fn(obs[B, d], act[B, a])
+    -> Q[B]."""
     q_all, g_all = [], []
     for ep in episodes:
         mask = usable_steps(ep.length, ep.terminated, gamma, tail)

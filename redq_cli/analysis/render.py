@@ -144,7 +144,8 @@ def render_run(
             results.append(result)
             written = ", ".join(str(p) for p in (result.video, result.strip) if p is not None)
             note(
-                f"episode {index} (seed {seed}): return {result.ret:.2f}, length {result.length} -> {written}"
+                f"episode {index} (seed {seed}): return {result.ret:.2f}, length {result.length} "
+                f"-> {written}"
             )
         return results
     finally:

@@ -33,7 +33,8 @@ IQM_CUT = 0.25  # cut at each end: the interquartile mean
 
 @dataclass(frozen=True)
 class Estimate:
-    """A point estimate with its 95% interval (None when no sample has two runs) and the runs behind it."""
+    """A point estimate with its 95% interval (None when no sample has two runs) and the runs behind
+    it."""
 
     value: float
     lo: Optional[float]
@@ -50,7 +51,8 @@ def iqm(values, axis: int = -1):
 
 
 def probability_of_improvement(x, y):
-    """P(X > Y) + 0.5 P(X = Y) over all pairs of x's and y's last axes (leading axes are batches)."""
+    """P(X > Y) + 0.5 P(X = Y) over all pairs of x's and y's last axes (leading axes are
+    batches)."""
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
     greater = x[..., :, None] > y[..., None, :]
     equal = x[..., :, None] == y[..., None, :]
@@ -65,11 +67,12 @@ def normalise(values, random_return: float, threshold: float) -> np.ndarray:
 def percentile_bootstrap(
     samples: Sequence[np.ndarray], statistic: Callable[..., np.ndarray]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The LEVEL percentile-bootstrap interval (low, high) of statistic(*samples): the one bootstrap here.
+    """The LEVEL percentile-bootstrap interval (low, high) of statistic(*samples): the one bootstrap
+    here.
 
     Each sample's last axis holds the runs and is resampled on its own; leading axes are batches
-    (each gets its interval). `statistic` is vectorized (takes `axis=-1`). BOOTSTRAP_SAMPLES resamples
-    from BOOTSTRAP_SEED.
+    (each gets its interval). `statistic` is vectorized (takes `axis=-1`). BOOTSTRAP_SAMPLES
+    resamples from BOOTSTRAP_SEED.
     """
     result = scipy_stats.bootstrap(
         tuple(samples),
@@ -163,7 +166,8 @@ class Reach:
 
 
 def summarise_reach(values: Sequence[Optional[float]]) -> Reach:
-    """Median and range of the first crossings; a run that never reached counts as beyond its budget.
+    """Median and range of the first crossings; a run that never reached counts as beyond its
+    budget.
 
     So the median is a number only while at least half the runs (the
     upper-middle run for an even count) got there.

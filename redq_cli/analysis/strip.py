@@ -1,4 +1,5 @@
-"""Frames -> a captioned PNG strip (the report's Figures 5 and 6), and the caption drawing video tiles share.
+"""Frames -> a captioned PNG strip (the report's Figures 5 and 6), and the caption drawing video
+tiles share.
 
 The mp4 writing and the off-screen render env are train/video.py (the trainer records videos too).
 A PNG is written under a temporary name and renamed into place only when complete.
@@ -26,7 +27,8 @@ CAPTION_COLOUR = (0, 0, 0)
 def strip_caption(
     env_id: str, episode_number: int, experiment_id: str, length: int, fps: float
 ) -> str:
-    """`LunarLander-v3 EP880 REDQ_alpha0.05_N5_G5_M2 (0:00:03)`: duration = episode length / env fps."""
+    """`LunarLander-v3 EP880 REDQ_alpha0.05_N5_G5_M2 (0:00:03)`: duration = episode length / env
+    fps."""
     return f"{env_id} EP{episode_number} {experiment_id} ({hms(length / fps)})"
 
 
@@ -34,14 +36,16 @@ def strip_caption(
 
 
 def strip_indices(n_frames: int, k: int) -> list[int]:
-    """k frame indices evenly spaced over 0..n_frames-1, first and last included (fewer if n_frames < k)."""
+    """k frame indices evenly spaced over 0..n_frames-1, first and last included (fewer if n_frames
+    < k)."""
     if n_frames <= 0:
         return []
     return sorted({int(i) for i in np.linspace(0, n_frames - 1, num=min(k, n_frames)).round()})
 
 
-# Caption text scales with the width it spans (a full-width strip of 8 frames gets large type), capped at
-# a fifth of the frame height so the band never dwarfs the pictures, and never below a legible minimum.
+# Caption text scales with the width it spans (a full-width strip of 8 frames gets large type),
+# capped at a fifth of the frame height so the band never dwarfs the pictures, and never below a
+# legible minimum.
 CAPTION_WIDTH_PER_POINT = 35  # pixels of caption width per point of font size
 CAPTION_MAX_SHARE = 0.2  # font size at most this share of the frame height
 CAPTION_MIN_FONT = 12
@@ -53,12 +57,14 @@ def caption_font_size(width: int, frame_height: int) -> int:
 
 
 def caption_height(width: int, frame_height: int) -> int:
-    """Height of the caption band over `width` pixels of frames `frame_height` tall: 1.5x the font, even."""
+    """Height of the caption band over `width` pixels of frames `frame_height` tall: 1.5x the font,
+    even."""
     return 2 * -(-3 * caption_font_size(width, frame_height) // 4)
 
 
 def draw_caption(image, text: str, band: int, font_size: int) -> None:
-    """Dark `text` left-aligned in the top `band` rows of a PIL image, shrunk if needed to fit its width."""
+    """Dark `text` left-aligned in the top `band` rows of a PIL image, shrunk if needed to fit its
+    width."""
     room = image.width - 2 * (STRIP_PAD + 2)
     font = _caption_font(font_size)
     while font_size > 6 and font.getlength(text) > room:
@@ -80,7 +86,8 @@ def _caption_font(size: int):
 
 
 def frame_label(step: int, fps: float) -> str:
-    """What a strip's frame says of itself: its step in the episode and the time it shows ('t 120  2.4 s')."""
+    """What a strip's frame says of itself: its step in the episode and the time it shows
+    ('t 120  2.4 s')."""
     return f"t {step}  {step / fps:.1f} s"
 
 
@@ -91,11 +98,12 @@ def frame_strip(
     scale: float = 0.5,
     labels: Sequence[str] = (),
 ):
-    """A PIL image: a caption band on top, then the frames (scaled) in a grid of `cols` columns (0: one row),
-    each with its label (if given) in its top-left corner, so a reader sees when in the episode it was.
+    """A PIL image: a caption band on top, then the frames (scaled) in a grid of `cols` columns (0:
+    one row), each with its label (if given) in its top-left corner, so a reader sees when in the
+    episode it was.
 
-    Size: width W = cols * w + (cols + 1) * STRIP_PAD and height = caption_height(W, h) + rows * h + (rows + 1) *
-    STRIP_PAD, where w, h are the scaled frame width and height.
+    Size: width W = cols * w + (cols + 1) * STRIP_PAD and height = caption_height(W, h) + rows * h +
+    (rows + 1) * STRIP_PAD, where w, h are the scaled frame width and height.
     """
     if not frames:
         raise RunError("no frames for the strip")

@@ -1,4 +1,5 @@
-"""`redq plot`'s summary table: one row per env and configuration, rich, Markdown or one JSON document.
+"""`redq plot`'s summary table: one row per env and configuration, rich, Markdown or one JSON
+document.
 
 Per row: the final return of each run (its last smoothed training return,
 or its last evaluation mean with --metric eval), their mean with the
@@ -72,7 +73,8 @@ class SummaryRow:
 
 
 def final_return(run: RunRecord, metric: str, smooth: int) -> float:
-    """The last point of the run's plotted curve (trailing-`smooth` training return, or eval mean)."""
+    """The last point of the run's plotted curve (trailing-`smooth` training return, or eval
+    mean)."""
     _, y = run_series(run, metric, "steps", smooth)
     return float(y[-1])
 
@@ -80,8 +82,9 @@ def final_return(run: RunRecord, metric: str, smooth: int) -> float:
 def first_reach(
     run: RunRecord, metric: str, smooth: int, threshold: float
 ) -> dict[str, Optional[float]]:
-    """Where the run's curve first reaches the threshold (step, training hours) and the lowest it fell from
-    there on (lowest_after: the report's "later less stable" as one number); all None if never reached."""
+    """Where the run's curve first reaches the threshold (step, training hours) and the lowest it
+    fell from there on (lowest_after: the report's "later less stable" as one number); all None if
+    never reached."""
     steps, y = run_series(run, metric, "steps", smooth)
     hours, _ = run_series(run, metric, "time", smooth)
     step = first_crossing(steps, y, threshold)
@@ -90,7 +93,8 @@ def first_reach(
 
 
 def run_setups(run: RunRecord) -> list[dict[str, Any]]:
-    """Threads and machine of each training session (status.json); older runs recorded only the thread setting."""
+    """Threads and machine of each training session (status.json); older runs recorded only the
+    thread setting."""
     sessions = run.status.get("sessions")
     found = [
         s["machine"]
@@ -192,7 +196,8 @@ def threshold_reach(
 
 
 def pooled_rows(rows: list[SummaryRow], baseline: Optional[str], warn: Warn) -> list[SummaryRow]:
-    """Per configuration run in two or more envs: normalised scores pooled, intervals stratified by env."""
+    """Per configuration run in two or more envs: normalised scores pooled, intervals stratified by
+    env."""
     envs = list(dict.fromkeys(r.env_id for r in rows))
     if len(envs) < 2:
         return []
@@ -200,7 +205,8 @@ def pooled_rows(rows: list[SummaryRow], baseline: Optional[str], warn: Warn) -> 
     left_out = [e for e in envs if e not in usable]
     if left_out:
         warn(
-            f"note: {', '.join(left_out)} left out of the pooled rows (no random-policy return or solve "
+            f"note: {', '.join(left_out)} left out of the pooled rows (no random-policy return or "
+            "solve "
             "threshold recorded for it)"
         )
     scores: dict[str, dict[str, np.ndarray]] = {}

@@ -1,4 +1,5 @@
-"""`redq plot`'s summary as text: the table's cells, Markdown or rich, and the one JSON document of --json.
+"""`redq plot`'s summary as text: the table's cells, Markdown or rich, and the one JSON document of
+--json.
 
 The rows and their statistics come from summary.py.
 """
@@ -24,7 +25,8 @@ from redq_cli.runs.durable import json_text
 
 
 def setup_label(setup: dict[str, Any]) -> str:
-    """Threads @ host (CPU): hours depend on the CPU, and machines are often all called something like `vm`."""
+    """Threads @ host (CPU): hours depend on the CPU, and machines are often all called something
+    like `vm`."""
     threads, cpu = setup.get("threads"), setup.get("cpu")
     return f"{threads if threads else '?'} @ {setup.get('host') or '?'}" + (
         f" ({cpu})" if cpu else ""
@@ -47,7 +49,8 @@ def _steps(v: float) -> str:
 
 
 def reach_cell(reach: Reach, fmt) -> str:
-    """'52,000 (41,000–60,000) 3/4': median (range of those that got there), runs that got there of all."""
+    """'52,000 (41,000–60,000) 3/4': median (range of those that got there), runs that got there of
+    all."""
     if reach.reached == 0:
         return f"not reached (0/{reach.runs})"
     median = "> budget" if reach.median is None else fmt(reach.median)

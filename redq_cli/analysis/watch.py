@@ -1,8 +1,10 @@
-"""`redq watch`: play a run's saved policy in a window (render_mode="human"), like the RL Zoo's `enjoy`.
+"""`redq watch`: play a run's saved policy in a window (render_mode="human"), like the RL Zoo's
+`enjoy`.
 
-The policy is loaded and played exactly as `redq eval` plays it (same loader, seeds and actions); the env
-draws each step itself at its own frame rate. Without a display there is no window to open, so the
-command refuses with a pointer to `redq render`, which writes the same episodes to an mp4 off-screen.
+The policy is loaded and played exactly as `redq eval` plays it (same loader, seeds and actions);
+the env draws each step itself at its own frame rate. Without a display there is no window to open,
+so the command refuses with a pointer to `redq render`, which writes the same episodes to an mp4
+off-screen.
 """
 
 from __future__ import annotations
@@ -20,9 +22,10 @@ from redq_cli.analysis.policy import check_counts, choose_run, episode_seeds, lo
 def display_available(
     environ: Optional[Mapping[str, str]] = None, platform: str = sys.platform
 ) -> bool:
-    """True when a window can open: X11 or Wayland is named; on macOS and Windows, or when the user chose
-    an SDL video driver (SDL_VIDEODRIVER=dummy gives an invisible window, for tests), when pygame starts one.
-    Elsewhere SDL's own fallback is an invisible off-screen driver, which is no display."""
+    """True when a window can open: X11 or Wayland is named; on macOS and Windows, or when the user
+    chose an SDL video driver (SDL_VIDEODRIVER=dummy gives an invisible window, for tests), when
+    pygame starts one. Elsewhere SDL's own fallback is an invisible off-screen driver, which is no
+    display."""
     environ = os.environ if environ is None else environ
     if environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"):
         return True
@@ -38,7 +41,8 @@ def display_available(
 
 
 def sdl_driver() -> Optional[str]:
-    """The video driver SDL starts with (pygame's display, opened and closed again), None when it cannot."""
+    """The video driver SDL starts with (pygame's display, opened and closed again), None when it
+    cannot."""
     import pygame
 
     try:
@@ -53,12 +57,16 @@ def sdl_driver() -> Optional[str]:
 def no_display_message(run_dir: Path) -> str:
     named = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
     why = f"{named} cannot be opened" if named else "DISPLAY and WAYLAND_DISPLAY are unset"
-    return f"no display to open a window on ({why}); write the episodes to an mp4 instead: redq render {run_dir}"
+    return (
+        f"no display to open a window on ({why}); write the episodes to an mp4 instead: redq "
+        f"render {run_dir}"
+    )
 
 
 def named_display_opens() -> bool:
-    """False when DISPLAY (or WAYLAND_DISPLAY) names a server SDL cannot open: SDL then falls back to its
-    off-screen driver and the episodes would play in no window. A driver the user chose is trusted."""
+    """False when DISPLAY (or WAYLAND_DISPLAY) names a server SDL cannot open: SDL then falls back
+    to its off-screen driver and the episodes would play in no window. A driver the user chose is
+    trusted."""
     if os.environ.get("SDL_VIDEODRIVER"):
         return True
     driver = sdl_driver()
@@ -88,8 +96,8 @@ def watch_run(
         policy.config.env_id, policy.config.env_kwargs, "human", "draw in a window", max_steps
     )
     note(
-        f"watching {policy.config.experiment_id} on {policy.config.env_id}, checkpoint step {policy.step} "
-        f"(close with Ctrl-C)"
+        f"watching {policy.config.experiment_id} on {policy.config.env_id}, checkpoint step "
+        f"{policy.step} (close with Ctrl-C)"
     )
     returns = []
     try:
@@ -97,7 +105,8 @@ def watch_run(
             episode = play(env, policy, episode_seed, stochastic)
             returns.append(episode.ret)
             note(
-                f"episode {index} (seed {episode_seed}): return {episode.ret:.2f}, length {episode.length}"
+                f"episode {index} (seed {episode_seed}): return {episode.ret:.2f}, length "
+                f"{episode.length}"
             )
     except pygame.error as exc:  # e.g. DISPLAY names a server that is not there
         raise ConfigError(

@@ -1,1 +1,2 @@
-"""The run folder: paths and containment, typed records, checkpoint store, durable files and locks."""
+"""The run folder: paths and containment, typed records, checkpoint store, durable files and
+locks."""

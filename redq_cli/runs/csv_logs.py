@@ -1,4 +1,5 @@
-"""A run's CSV logs (episodes.csv, evals.csv): appended a row at a time, cut back on resume, read leniently."""
+"""A run's CSV logs (episodes.csv, evals.csv): appended a row at a time, cut back on resume, read
+leniently."""
 
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ class CsvLog:
             csv.writer(fh).writerow([_fmt(row[c]) for c in self.columns])
 
     def truncate_after(self, step: int) -> None:
-        """Drop rows with step > `step` (and a cut-off last line) so a resume re-creates them once."""
+        """Drop rows with step > `step` (and a cut-off last line) so a resume re-creates them
+        once."""
         rows = read_csv_rows(self.path)
         kept = [r for r in rows if float(r["step"]) <= step]
         buf = io.StringIO()

@@ -1,4 +1,5 @@
-"""Durable writes of a run folder's files, and write-then-publish for the outputs a command announces.
+"""Durable writes of a run folder's files, and write-then-publish for the outputs a command
+announces.
 
 A record (config.json, status.json, a pointer) is replaced atomically (`write_atomic`); a new output
 (a video, a strip, a record) is written under a hidden temporary name and published under a final
@@ -65,8 +66,8 @@ def publish(tmp: Path, target: Path, numbered: bool = True) -> Path:
 
     The name is claimed atomically with a hard link (it fails when the name exists), so two commands
     finishing at once never publish the same name: with `numbered` the next free name is taken
-    (<stem>-1<suffix>, ...), else an existing target is a RunError. On a file system without hard links
-    the name is claimed by exclusive create and the file renamed over the empty claim.
+    (<stem>-1<suffix>, ...), else an existing target is a RunError. On a file system without hard
+    links the name is claimed by exclusive create and the file renamed over the empty claim.
     """
     target = Path(target)
 
@@ -122,7 +123,8 @@ def append_line(root: Path, relpath: str, line: str) -> Path:
 
     The file is opened inside the run (`open_inside`: no link outside, no FIFO), with O_APPEND, and
     the line written in one call under an exclusive lock of the file (flock), so concurrent commands
-    each add their line and lose none; a cut-off last line (a writer killed mid-line) is ended first.
+    each add their line and lose none; a cut-off last line (a writer killed mid-line) is ended
+    first.
     """
     path = RunPaths(root).file(*Path(relpath).parts)
     data = (line.rstrip("\n") + "\n").encode()
@@ -198,10 +200,11 @@ def numbered_path(
     suffix: str = "",
     claim: Callable[[Path], bool] = lambda path: not path.exists(),
 ) -> Path:
-    """folder/<stem><suffix>, else <stem>-1<suffix>, <stem>-2<suffix>, ...: the first one `claim` takes.
+    """folder/<stem><suffix>, else <stem>-1<suffix>, <stem>-2<suffix>, ...: the first one `claim`
+    takes.
 
-    The never-overwrite naming of run folders, set-aside folders and rendered files. `claim(path)` is
-    True when the path is now the caller's; by default when nothing is there yet.
+    The never-overwrite naming of run folders, set-aside folders and rendered files. `claim(path)`
+    is True when the path is now the caller's; by default when nothing is there yet.
     """
     candidate, k = Path(folder) / f"{stem}{suffix}", 0
     while not claim(candidate):

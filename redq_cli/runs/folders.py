@@ -1,4 +1,5 @@
-"""Run folders: their names, creating one that is never an existing folder, and finding runs under a folder."""
+"""Run folders: their names, creating one that is never an existing folder, and finding runs under a
+folder."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from redq_cli.runs.paths import folder_name_problem
 
 
 def runs_dir_problem(runs_dir: Path) -> str | None:
-    """Why run folders cannot be created under `runs_dir`, or None (checked before anything is built)."""
+    """Why run folders cannot be created under `runs_dir`, or None (checked before anything is
+    built)."""
     runs_dir = Path(runs_dir)
     existing = runs_dir
     while not existing.exists() and existing != existing.parent:
@@ -42,7 +44,8 @@ def _made_folder(path: Path) -> bool:
 
 
 def default_run_name(cfg) -> str:
-    """A run's folder name unless --name gives one: `<expid>-<Env>-s<seed>`, e.g. SAC_alpha0.2-LunarLander-s0."""
+    """A run's folder name unless --name gives one: `<expid>-<Env>-s<seed>`, e.g.
+    SAC_alpha0.2-LunarLander-s0."""
     return f"{cfg.experiment_id}-{short_name(cfg.env_id)}-s{cfg.seed}"
 
 
@@ -106,7 +109,8 @@ def find_run_dirs(root: Path) -> list[Path]:
 
 
 def find_latest_run(runs_dir: Path) -> Path:
-    """The run folder under runs_dir (searched like `find_run_dirs`, e.g. inside sweeps) updated last."""
+    """The run folder under runs_dir (searched like `find_run_dirs`, e.g. inside sweeps) updated
+    last."""
     runs_dir = Path(runs_dir)
     runs = find_run_dirs(runs_dir) if runs_dir.is_dir() else []
     if not runs:

@@ -24,8 +24,8 @@ from redq_cli.runs.reading import regular_file
 
 @contextmanager
 def run_lock(run_dir: Path, warn=print, doing: str = "trained"):
-    """One training process per run folder (or sweep process per sweep folder: `doing`="run as a sweep");
-    a lock left by a dead process is taken over."""
+    """One training process per run folder (or sweep process per sweep folder: `doing`="run as a
+    sweep"); a lock left by a dead process is taken over."""
     lock = RunPaths(run_dir).lock
     for _ in range(2):
         try:
@@ -67,7 +67,8 @@ def folders_locked(*folders: Path):
 
 
 def lock_holder(run_dir: Path) -> Optional[tuple[str, str]]:
-    """(host, pid) of the live process that holds the run's lock, else None (no lock, or a dead process's)."""
+    """(host, pid) of the live process that holds the run's lock, else None (no lock, or a dead
+    process's)."""
     try:
         host, _, pid = (
             regular_file(RunPaths(run_dir).lock, limit=4096).read_text().strip().partition(" ")

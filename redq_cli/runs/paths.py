@@ -42,12 +42,14 @@ SEGMENT_RE = re.compile(r"seg-(\d{12})-(\d{12})-[0-9a-f]{6}\.npz")
 TEMPORARY_RE = re.compile(r"\.tmp-[A-Za-z0-9.-]+")
 POINTERS = ("latest", "best")
 
-# A user-chosen folder name (`--name` of train and sweep): one component, not hidden, no control characters.
+# A user-chosen folder name (`--name` of train and sweep): one component, not hidden, no control
+# characters.
 FOLDER_NAME_RE = re.compile(r"[^/\\\x00-\x1f.][^/\\\x00-\x1f]{0,199}")
 
 
 # File systems limit one name to 255 bytes; a run folder's own names (checkpoints-..., corrupt-...,
-# status.json.damaged-...) stay short, but `<name>-<k>` and .discarded/<name>-<date> add up to 24 bytes.
+# status.json.damaged-...) stay short, but `<name>-<k>` and .discarded/<name>-<date> add up to 24
+# bytes.
 MAX_NAME_BYTES = 255 - 24
 
 
@@ -108,11 +110,12 @@ _MODES = {
 
 
 def open_regular(path: Path, mode: str = "rb", follow: bool = True) -> IO[bytes]:
-    """`path` opened in binary `mode` ("rb", "ab": append, "xb": exclusive create, "r+b") if it is a regular file.
+    """`path` opened in binary `mode` ("rb", "ab": append, "xb": exclusive create, "r+b") if it is a
+    regular file.
 
-    The open itself never blocks (O_NONBLOCK, cleared once the file is known to be regular), so a FIFO
-    or a device is refused with NotRegularFile instead of hanging; `follow=False` refuses a symbolic
-    link as the last component (O_NOFOLLOW).
+    The open itself never blocks (O_NONBLOCK, cleared once the file is known to be regular), so a
+    FIFO or a device is refused with NotRegularFile instead of hanging; `follow=False` refuses a
+    symbolic link as the last component (O_NOFOLLOW).
     """
     flags = _MODES[mode] | os.O_NONBLOCK | os.O_CLOEXEC | (0 if follow else os.O_NOFOLLOW)
     try:
@@ -133,7 +136,8 @@ def open_regular(path: Path, mode: str = "rb", follow: bool = True) -> IO[bytes]
 
 
 def check_regular_file(path: Path) -> Path:
-    """`path` when it is absent or a regular file, else NotRegularFile (never opens it, so never blocks)."""
+    """`path` when it is absent or a regular file, else NotRegularFile (never opens it, so never
+    blocks)."""
     try:
         info = os.stat(path)
     except FileNotFoundError:
@@ -153,7 +157,8 @@ def open_inside(root: Path, relpath: str | Path, mode: str = "rb") -> IO:
 
 
 def create_new(path: Path) -> bool:
-    """Claim `path` by creating it empty, exclusively (never through a link): True when it is now ours.
+    """Claim `path` by creating it empty, exclusively (never through a link): True when it is now
+    ours.
 
     Used as `numbered_path(..., claim=create_new)`: two commands writing outputs of the same name at
     once get two names; the claimed empty file is then replaced by the finished one.
@@ -181,7 +186,8 @@ class RunPaths:
         real = Path(path).resolve()
         if real != real_root and not real.is_relative_to(real_root):
             raise UnsafePath(
-                f"{path} leads outside the run folder {self.root} (to {real}); refusing to follow it"
+                f"{path} leads outside the run folder {self.root} (to {real}); refusing to follow "
+                "it"
             )
         return Path(path)
 
@@ -194,8 +200,9 @@ class RunPaths:
         return open_inside(self.root, relpath, mode)
 
     def folder(self, *parts: str) -> Path:
-        """A folder of ours (videos/, frames/, tensorboard/, logs/, .discarded/) inside the run or sweep
-        folder, created if missing; a link leading outside, or a file in its place, is refused."""
+        """A folder of ours (videos/, frames/, tensorboard/, logs/, .discarded/) inside the run or
+        sweep folder, created if missing; a link leading outside, or a file in its place, is
+        refused."""
         path = self.file(*parts)
         try:
             path.mkdir(parents=True, exist_ok=True)
@@ -210,7 +217,8 @@ class RunPaths:
     def not_a_link(path: Path) -> Path:
         if path.is_symlink():
             raise UnsafePath(
-                f"{path} is a symbolic link; the checkpoint store never makes one, so it is not followed"
+                f"{path} is a symbolic link; the checkpoint store never makes one, so it is not "
+                "followed"
             )
         return path
 
@@ -257,7 +265,8 @@ class RunPaths:
         return self.inside(self.not_a_link(self.checkpoints / "buffer"))
 
     def checkpoint(self, name: str) -> Path:
-        """checkpoints/<name> for a name of the store's pattern (it may come from a pointer file)."""
+        """checkpoints/<name> for a name of the store's pattern (it may come from a pointer
+        file)."""
         if not is_checkpoint_name(name):
             raise UnsafePath(f"{name!r} is not a checkpoint name (step-<10 digits>)")
         return self.inside(self.not_a_link(self.checkpoints / name))
@@ -273,12 +282,14 @@ class RunPaths:
         return self.inside(self.not_a_link(self.checkpoints / which))
 
     def segment(self, name: str) -> Path:
-        """checkpoints/buffer/<name> for a name of the store's segment pattern (names come from meta.json)."""
+        """checkpoints/buffer/<name> for a name of the store's segment pattern (names come from
+        meta.json)."""
         segment_range(name)
         return self.inside(self.not_a_link(self.buffer / name))
 
     def complete_checkpoints(self) -> list[Path]:
-        """Complete checkpoints (real folders of the store's naming with a plain meta.json), oldest first."""
+        """Complete checkpoints (real folders of the store's naming with a plain meta.json), oldest
+        first."""
         found = [
             p
             for p in self.entries(self.checkpoints)

@@ -7,8 +7,8 @@ needs:
 
   policy.pt    {"policy": the policy network's state dict, "log_alpha": tensor}, tensors only
                (read with torch.load(weights_only=True))
-  policy.json  {"format", "step", "episode", "checkpoint", "sha256", "bytes"}: where it came from and
-               the checksum policy.pt must match
+  policy.json  {"format", "step", "episode", "checkpoint", "sha256", "bytes"}: where it came from
+               and the checksum policy.pt must match
 
 So `redq eval`, `render`, `watch` and `api.load_policy` work on a committed
 record (analysis/policy.py reads it when a run has no checkpoint). Both
@@ -39,7 +39,8 @@ MAX_POLICY_BYTES = 256 * 2**20  # a policy network is hundreds of KB; more is no
 
 @dataclass(frozen=True)
 class PublishedPolicy:
-    """policy.json of a record, checked: the weights' step and episode, and the checksum of policy.pt."""
+    """policy.json of a record, checked: the weights' step and episode, and the checksum of
+    policy.pt."""
 
     step: int
     episode: int
@@ -55,7 +56,8 @@ def has_published_policy(run_dir: Path) -> bool:
 def publish_policy(
     run_dir: Path, agent_state: dict[str, Any], step: int, episode: int, checkpoint: str
 ) -> Path:
-    """Write policy.pt and policy.json into `run_dir` from a checkpoint's agent state; the path of policy.pt."""
+    """Write policy.pt and policy.json into `run_dir` from a checkpoint's agent state; the path of
+    policy.pt."""
     paths = RunPaths(run_dir)
     buf = io.BytesIO()
     torch.save(
@@ -80,7 +82,8 @@ def publish_policy(
 
 
 def read_published_meta(run_dir: Path) -> PublishedPolicy:
-    """policy.json, checked; CheckpointCorrupt when damaged, RunError when absent or from a newer version."""
+    """policy.json, checked; CheckpointCorrupt when damaged, RunError when absent or from a newer
+    version."""
     paths = RunPaths(run_dir)
     meta_file = paths.not_a_link(paths.file(POLICY_META))
     meta = read_json(meta_file)
@@ -113,7 +116,8 @@ def read_published_meta(run_dir: Path) -> PublishedPolicy:
 
 
 def load_published_state(run_dir: Path) -> tuple[PublishedPolicy, dict[str, Any]]:
-    """(policy.json, {"policy": state dict, "log_alpha": tensor}) after checking policy.pt's checksum."""
+    """(policy.json, {"policy": state dict, "log_alpha": tensor}) after checking policy.pt's
+    checksum."""
     meta = read_published_meta(run_dir)
     try:
         data = regular_file(meta.path, MAX_POLICY_BYTES).read_bytes()

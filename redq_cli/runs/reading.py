@@ -1,4 +1,5 @@
-"""Reading a run folder's records: regular files of a bounded size, JSON, and the one config.json reader.
+"""Reading a run folder's records: regular files of a bounded size, JSON, and the one config.json
+reader.
 
 A FIFO or a device where a record should be would block a read or never end, and a record of many
 megabytes is damage, not data: both are refused before anything is read. Nothing here imports torch,
@@ -21,7 +22,8 @@ MAX_RECORD_BYTES = 16 * 2**20
 
 
 def regular_file(path: Path, limit: Optional[int] = None) -> Path:
-    """`path` if it is absent or a regular file (of at most `limit` bytes); a FIFO or device would block a read."""
+    """`path` if it is absent or a regular file (of at most `limit` bytes); a FIFO or device would
+    block a read."""
     path = Path(path)
     try:
         info = path.stat()
@@ -54,8 +56,8 @@ def read_json(path: Path) -> Any:
 def run_config_record(run_dir: Path) -> tuple[dict[str, Any], RunConfig]:
     """The one reader of a run's config.json: (the record as stored, the validated RunConfig).
 
-    Missing or unreadable: RunError; damaged (wrong types, ranges, unknown keys): a one-line RunError
-    naming the file (exit 2 in every command); written by a newer redq-cli: NewerFormat.
+    Missing or unreadable: RunError; damaged (wrong types, ranges, unknown keys): a one-line
+    RunError naming the file (exit 2 in every command); written by a newer redq-cli: NewerFormat.
     """
     path = RunPaths(run_dir).config
     record = read_json(path)

@@ -54,7 +54,8 @@ STORE_KEYS = {"format_version", "step", "buffer_added", "buffer_segments", "sha2
 def parse_store_meta(
     data: Any, path: Path, checkpoint_dir: Optional[Path] = None
 ) -> dict[str, Any]:
-    """Check the keys the checkpoint store writes into every meta.json; the rest belongs to the trainer.
+    """Check the keys the checkpoint store writes into every meta.json; the rest belongs to the
+    trainer.
 
     The store checks these itself before it opens anything a meta.json names;
     `CheckpointMeta.parse` checks the whole record. Raises RecordDamaged.
@@ -68,7 +69,8 @@ def parse_store_meta(
         # not damage: a newer redq-cli wrote it, and it must stay as it is
         if version > CHECKPOINT_FORMAT:
             raise NewerFormat(
-                f"{path} was written by a newer redq-cli (checkpoint format_version {version}; this "
+                f"{path} was written by a newer redq-cli (checkpoint format_version {version}; "
+                "this "
                 f"version reads format {CHECKPOINT_FORMAT}); upgrade redq-cli to use it. Nothing "
                 "was changed"
             )
@@ -116,7 +118,8 @@ def _segments(value: Any, added: int) -> list[tuple[int, int]]:
 
 @dataclass(frozen=True)
 class CheckpointMeta:
-    """meta.json of a training checkpoint: counters, RNG states, statistics, buffer segments, checksums."""
+    """meta.json of a training checkpoint: counters, RNG states, statistics, buffer segments,
+    checksums."""
 
     format_version: int
     step: int
@@ -177,7 +180,8 @@ class CheckpointMeta:
         ]
         if len(returns) > min(RETURN_WINDOW, episode):
             raise ValueError(
-                f"{len(returns)} recent returns but {episode} episodes (at most {RETURN_WINDOW} kept)"
+                f"{len(returns)} recent returns but {episode} episodes (at most {RETURN_WINDOW} "
+                "kept)"
             )
         config = need_dict(data["config"], "config")
         capacity = config.get("buffer_size")
@@ -283,7 +287,8 @@ class RunStatus:
 
     @classmethod
     def read_or_empty(cls, path: Path, warn, then: str) -> dict[str, Any]:
-        """status.json's data for a reader that can do without it: {} when absent; damaged: warn `then`, {}."""
+        """status.json's data for a reader that can do without it: {} when absent; damaged: warn
+        `then`, {}."""
         try:
             return cls.parse(read_json(path), path).data if path.exists() else {}
         except CheckpointCorrupt as exc:
@@ -304,9 +309,10 @@ def backwards_sessions(sessions: list[Any], now: dt.datetime) -> list[int]:
 def session_spans(
     sessions: list[Any], now: dt.datetime
 ) -> list[Optional[tuple[dt.datetime, dt.datetime]]]:
-    """(start, end) of each status.json session, in order; a session without an end (one being recorded)
-    ends `now`, and one whose times cannot be read is None. The one walk over the sessions: a run's
-    wall-clock hours add the spans up (`redq ls`), its stopped time the gaps between them (status.json)."""
+    """(start, end) of each status.json session, in order; a session without an end (one being
+    recorded) ends `now`, and one whose times cannot be read is None. The one walk over the
+    sessions: a run's wall-clock hours add the spans up (`redq ls`), its stopped time the gaps
+    between them (status.json)."""
     spans: list[Optional[tuple[dt.datetime, dt.datetime]]] = []
     for session in sessions:
         try:

@@ -24,7 +24,8 @@ from redq_cli.runs.reading import regular_file
 
 
 class BufferSegments:
-    """The segments of one run: write the new transitions, restore a buffer, delete what no checkpoint needs."""
+    """The segments of one run: write the new transitions, restore a buffer, delete what no
+    checkpoint needs."""
 
     def __init__(self, paths: RunPaths) -> None:
         self.paths = paths
@@ -45,13 +46,15 @@ class BufferSegments:
         return list(self.live)
 
     def missing(self, names: list[str]) -> Optional[str]:
-        """The first of `names` that is not on disk (a checkpoint that needs it cannot be restored), else None."""
+        """The first of `names` that is not on disk (a checkpoint that needs it cannot be restored),
+        else None."""
         return next(
             (str(self.paths.segment(s)) for s in names if not self.paths.segment(s).is_file()), None
         )
 
     def restore(self, meta: dict[str, Any], buffer) -> None:
-        """Fill `buffer` with the transitions a checkpoint's meta (buffer_added, buffer_segments) names."""
+        """Fill `buffer` with the transitions a checkpoint's meta (buffer_added, buffer_segments)
+        names."""
         added = meta["buffer_added"]
         first_resident = max(0, added - buffer.capacity)
         for seg in meta["buffer_segments"]:
@@ -71,7 +74,8 @@ class BufferSegments:
         self.saved_upto = added
 
     def prune(self, needed_by_checkpoints: set[str]) -> None:
-        """Delete every segment that neither a checkpoint nor the next save needs (never through a link)."""
+        """Delete every segment that neither a checkpoint nor the next save needs (never through a
+        link)."""
         needed = needed_by_checkpoints | set(self.live)
         for seg in self.paths.entries(self.paths.buffer):
             if is_segment_name(seg.name) and seg.name not in needed and not seg.is_symlink():

@@ -90,7 +90,8 @@ class CheckpointStore:
         return self.paths.complete_checkpoints()
 
     def pointer(self, name: str) -> Optional[Path]:
-        """The checkpoint a pointer names; None when absent; UnsafePath when its content is not a checkpoint name."""
+        """The checkpoint a pointer names; None when absent; UnsafePath when its content is not a
+        checkpoint name."""
         file = self.paths.pointer(name)
         if not file.exists():
             return None
@@ -109,7 +110,8 @@ class CheckpointStore:
             return None
 
     def candidates(self, which: str | int = "latest", warn: Warn = print) -> list[Path]:
-        """Checkpoints to try for 'latest', 'best' or a step, best first; older ones follow as fallbacks.
+        """Checkpoints to try for 'latest', 'best' or a step, best first; older ones follow as
+        fallbacks.
 
         A step number names exactly one checkpoint (no fallback: the user asked for it).
         'best' falls back to the latest chain when its checkpoint is damaged or gone.
@@ -122,7 +124,8 @@ class CheckpointStore:
                     ", ".join(str(checkpoint_step(p.name)) for p in self.checkpoints()) or "none"
                 )
                 raise RunError(
-                    f"no checkpoint at step {which} in {self.paths.checkpoints} (available: {steps})"
+                    f"no checkpoint at step {which} in {self.paths.checkpoints} (available: "
+                    f"{steps})"
                 )
             return [path]
         if which not in ("latest", "best"):
@@ -164,8 +167,8 @@ class CheckpointStore:
             return self._save(step, meta, tensors, episode, buffer, is_best)
         except OSError as exc:
             raise CheckpointWriteError(
-                f"could not write the checkpoint for step {step} in {self.paths.root}: {exc.strerror or exc}; "
-                "the previous checkpoint is intact"
+                f"could not write the checkpoint for step {step} in {self.paths.root}: "
+                f"{exc.strerror or exc}; the previous checkpoint is intact"
             ) from exc
 
     def _save(self, step, meta, tensors, episode, buffer, is_best) -> Path:
@@ -210,7 +213,8 @@ class CheckpointStore:
         return final
 
     def rotate(self) -> None:
-        """Keep the newest `keep` checkpoints plus latest, best and milestones; drop unreferenced buffer segments.
+        """Keep the newest `keep` checkpoints plus latest, best and milestones; drop unreferenced
+        buffer segments.
 
         Only names of the store's own patterns are ever deleted, and never through a link.
         """
@@ -243,7 +247,8 @@ class CheckpointStore:
     def load(
         self, path: Path, device: str | torch.device = "cpu", with_buffer: bool = True
     ) -> LoadedCheckpoint:
-        """Read and verify one checkpoint; any problem raises CheckpointCorrupt (the checkpoint is damaged)."""
+        """Read and verify one checkpoint; any problem raises CheckpointCorrupt (the checkpoint is
+        damaged)."""
         try:
             return self._load(Path(path), device, with_buffer)
         except (CheckpointCorrupt, NewerFormat):
@@ -312,7 +317,8 @@ class CheckpointStore:
                 return loaded
             except RunError as exc:
                 if not isinstance(exc, CheckpointCorrupt):
-                    # a refusal about the run (e.g. another configuration), not damage to this checkpoint
+                    # a refusal about the run (e.g. another configuration), not damage to this
+                    # checkpoint
                     raise
                 problem = str(exc)
             except Exception as exc:  # noqa: BLE001 - every failure to load or restore means damaged

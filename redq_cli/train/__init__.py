@@ -1,1 +1,2 @@
-"""The training process: the loop, the session owning the process, progress display, events, bench."""
+"""The training process: the loop, the session owning the process, progress display, events,
+bench."""

@@ -66,8 +66,9 @@ class Learner(Protocol):
 
 
 class BenchLoop:
-    """A trainer without a run folder, past its random warm-up: `training_step` is the trainer's own step
-    (Trainer.training_step: act, env step, store, sample G minibatches, update) for any learner."""
+    """A trainer without a run folder, past its random warm-up: `training_step` is the trainer's own
+    step (Trainer.training_step: act, env step, store, sample G minibatches, update) for any
+    learner."""
 
     def __init__(self, cfg: RunConfig, device: torch.device) -> None:
         self.cfg, self.device = cfg, device
@@ -82,7 +83,8 @@ class BenchLoop:
             self.training_step(self.agent)
 
     def training_step(self, learner: Learner) -> Any:
-        """One step with updates (the first is the warm-up's last random action); the update's result."""
+        """One step with updates (the first is the warm-up's last random action); the update's
+        result."""
         if self.trainer.training_step(learner):
             self.trainer.begin_episode()
         return self.trainer.pending_scalars
@@ -139,7 +141,8 @@ def peak_rss_mb() -> float:
 
 
 def rss_probe(capacity: int, cfg_json: str) -> None:
-    """Child-process body: allocate and touch a buffer of `capacity`, build the agent, print peak RSS."""
+    """Child-process body: allocate and touch a buffer of `capacity`, build the agent, print peak
+    RSS."""
     cfg = RunConfig.from_json(json.loads(cfg_json))
     env = make_env(cfg.env_id, cfg.env_kwargs)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
@@ -159,7 +162,10 @@ def rss_probe(capacity: int, cfg_json: str) -> None:
 
 
 def one_million_buffer_rss(cfg: RunConfig) -> dict[str, float]:
-    code = "import sys; from redq_cli.train.bench import rss_probe; rss_probe(int(sys.argv[1]), sys.argv[2])"
+    code = (
+        "import sys; from redq_cli.train.bench import rss_probe; rss_probe(int(sys.argv[1]), "
+        "sys.argv[2])"
+    )
     probe_cfg = json.dumps({**cfg.to_json(), "device": "cpu", "compile": False})
     proc = subprocess.run(
         [sys.executable, "-c", code, "1000000", probe_cfg],
@@ -173,17 +179,18 @@ def one_million_buffer_rss(cfg: RunConfig) -> dict[str, float]:
 
 
 def rate_probe(cfg_json: str, threads: int, seconds: float) -> None:
-    """Child-process body of the sweep's estimate (sweep/estimate.py): print training_rate's result."""
+    """Child-process body of the sweep's estimate (sweep/estimate.py): print training_rate's
+    result."""
     rate, used = training_rate(RunConfig.from_json(json.loads(cfg_json)), threads, seconds)
     print(json.dumps({"env_steps_per_s": rate, "threads": used}))
 
 
 def training_rate(full: RunConfig, threads: int, seconds: float) -> tuple[float, int]:
-    """(env steps per second of a run's training phase at `threads`, the thread count it ran), timed for
-    about `seconds` after two warm-up steps and one that sizes the timing (the warm-up holds
-    torch.compile's first calls, far slower than a step of `--kernels compiled`). Threads 0: the count
-    the run's governor would settle on now (thread_governor.py). `train` calls it in its own process
-    before the run's trainer is built, which seeds every random stream afresh."""
+    """(env steps per second of a run's training phase at `threads`, the thread count it ran), timed
+    for about `seconds` after two warm-up steps and one that sizes the timing (the warm-up holds
+    torch.compile's first calls, far slower than a step of `--kernels compiled`). Threads 0: the
+    count the run's governor would settle on now (thread_governor.py). `train` calls it in its own
+    process before the run's trainer is built, which seeds every random stream afresh."""
     prefill = max(full.batch_size, 2000)
     cfg = RunConfig.from_json(
         {
@@ -286,15 +293,18 @@ def format_bench(result: dict[str, Any]) -> str:
     lines = [
         f"{s['algo']} N={s['n_critics']} M={s['m_subset']} G={s['utd']} critics "
         f"{'x'.join(map(str, s['critic_hidden']))} on {s['env_id']}  "
-        f"({s['precision']}, compile {'on' if s['compile'] else 'off'}, {s['kernels']} kernels, {s['device']}, "
-        f"{s['threads']} threads)",
+        f"({s['precision']}, compile {'on' if s['compile'] else 'off'}, {s['kernels']} kernels, "
+        f"{s['device']}, {s['threads']} threads)",
         f"  env steps/s      {result['env_steps_per_s']:10.2f}",
         f"  updates/s        {result['updates_per_s']:10.1f}",
         f"  ms per update    {result['ms_per_update']:10.3f}",
         f"  GFLOP per update {result['flops_per_update'] / 1e9:10.3f}   (matrix products only)",
         f"  GFLOP/s          {result['gflops_per_s']:10.1f}",
         f"  peak RSS         {result['peak_rss_mb']:10.0f} MB",
-        f"  warm-up          {result['warmup_s']:10.2f} s   ({s['warmup']} steps; torch.compile's cost lands here)",
+        (
+            f"  warm-up          {result['warmup_s']:10.2f} s   ({s['warmup']} steps; "
+            "torch.compile's cost lands here)"
+        ),
     ]
     if "peak_rss_1m_buffer_mb" in result:
         lines.append(
@@ -308,7 +318,10 @@ def format_bench(result: dict[str, Any]) -> str:
 
 def bench_command(opts: BenchOptions, json_out: bool) -> int:
     """`redq bench`: progress to stderr, the report (or one JSON object) to stdout."""
-    say = lambda text: print(text, file=sys.stderr, flush=True)
+
+    def say(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
     result = run_bench(opts, say=say)
     print(
         json_text(result, "the --json document") if json_out else format_bench(result), flush=True

@@ -1,4 +1,5 @@
-"""`redq bench`'s options and the RunConfig they time; torch-free, so bad options fail before torch loads.
+"""`redq bench`'s options and the RunConfig they time; torch-free, so bad options fail before torch
+loads.
 
 The settings that shape the timed update (algo, -N/-M/-G, widths, precision,
 compile, device, threads, batch size) are RunConfig options whose spec says
@@ -18,7 +19,8 @@ BENCH_DEFAULTS = {"device": "cpu"}  # where bench's default differs from `redq t
 
 
 class BenchOptions:
-    """What `redq bench` times: its own options plus RunConfig settings (None or absent: the preset's)."""
+    """What `redq bench` times: its own options plus RunConfig settings (None or absent: the
+    preset's)."""
 
     def __init__(
         self,
@@ -34,7 +36,8 @@ class BenchOptions:
         unknown = sorted(set(settings) - set(BENCH_SETTINGS))
         if unknown:
             raise TypeError(
-                f"BenchOptions takes {', '.join(BENCH_SETTINGS)} as settings, not {', '.join(unknown)}"
+                f"BenchOptions takes {', '.join(BENCH_SETTINGS)} as settings, not "
+                f"{', '.join(unknown)}"
             )
         self.env, self.steps, self.warmup, self.prefill = env, steps, warmup, prefill
         self.seed, self.rss_1m, self.floor = seed, rss_1m, floor
@@ -56,7 +59,8 @@ class BenchOptions:
 
 
 def bench_config(opts: BenchOptions) -> RunConfig:
-    """The RunConfig of the timed run: a buffer pre-filled with `prefill` random transitions, then the steps."""
+    """The RunConfig of the timed run: a buffer pre-filled with `prefill` random transitions, then
+    the steps."""
     if opts.steps < 1:
         raise ConfigError(f"--steps must be at least 1, got {opts.steps}")
     if opts.warmup < 0:

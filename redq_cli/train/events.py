@@ -22,12 +22,14 @@ class TrainEvents:
     def evaluated(self, row: dict[str, Any]) -> None: ...
 
     def restored(self, state: dict[str, Any]) -> None:
-        """A resumed run's numbers at its checkpoint: step, episode, recent_returns, last_eval, best_eval, scalars."""
+        """A resumed run's numbers at its checkpoint: step, episode, recent_returns, last_eval,
+        best_eval, scalars."""
 
     def scalars(self, step: int, values: dict[str, float]) -> None: ...
 
     def live_scalars(self, step: int, values: dict[str, float]) -> None:
-        """The latest training scalars at the display's refresh rate (for the live line; not for logging)."""
+        """The latest training scalars at the display's refresh rate (for the live line; not for
+        logging)."""
 
     def checkpoint_saved(self, step: int, path: Path) -> None: ...
 

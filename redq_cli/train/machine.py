@@ -1,5 +1,5 @@
-"""The machine and thread count a training session ran on, recorded with each session in status.json,
-and the process-wide settings a training process applies first.
+"""The machine and thread count a training session ran on, recorded with each session in
+status.json, and the process-wide settings a training process applies first.
 
 Training hours mean something only between runs trained alike; `redq plot`
 shows these beside its hours.
@@ -49,10 +49,11 @@ def session_machine() -> dict[str, Any]:
 
 
 def apply_runtime_settings(threads: int) -> None:
-    """Settings of the whole process a run trains in: torch's CPU threads (--threads; 0 leaves them to
-    the run's thread governor, train/thread_governor.py) and glibc keeping freed tensor memory for reuse (kernels/speed.py). Applied by whoever owns
-    the process (a training session, `redq bench`, the bench/ scripts), before the trainer or agent is
-    built; the thread count is recorded with each session (status.json's `machine`)."""
+    """Settings of the whole process a run trains in: torch's CPU threads (--threads; 0 leaves them
+    to the run's thread governor, train/thread_governor.py) and glibc keeping freed tensor memory
+    for reuse (kernels/speed.py). Applied by whoever owns the process (a training session,
+    `redq bench`, the bench/ scripts), before the trainer or agent is built; the thread count is
+    recorded with each session (status.json's `machine`)."""
     if threads:
         torch.set_num_threads(threads)
     keep_freed_memory()

@@ -28,11 +28,12 @@ class RateMeter:
     """Steps/s of the update phase over a sliding time window, from (time, step) samples.
 
     Samples before `start_step` (the random warm-up, far faster than updating) are ignored, so
-    after the first update no warm-up step feeds the rate. There is no rate until the kept samples span
-    `min_span_s`; then it is measured over the last `window_s` seconds or more (the oldest sample is
-    dropped only while the next one is still at least `window_s` old), evaluation and checkpoint pauses
-    included, since the remaining steps will pay for them too. Samples closer than `resolution_s` to the
-    previous one are skipped, which keeps the window small when called every step.
+    after the first update no warm-up step feeds the rate. There is no rate until the kept samples
+    span `min_span_s`; then it is measured over the last `window_s` seconds or more (the oldest
+    sample is dropped only while the next one is still at least `window_s` old), evaluation and
+    checkpoint pauses included, since the remaining steps will pay for them too. Samples closer than
+    `resolution_s` to the previous one are skipped, which keeps the window small when called every
+    step.
     """
 
     def __init__(
@@ -150,7 +151,8 @@ class PlainProgress(TrainEvents):
             quiet,
         )
         self.clock = clock
-        # How often the trainer sends fresh training scalars (`live_scalars`); None: never (--quiet).
+        # How often the trainer sends fresh training scalars (`live_scalars`); None: never
+        # (--quiet).
         self.refresh_s: Optional[float] = None if quiet else 1.0
         self.status = StatusLine()
         self.meter = RateMeter()
@@ -172,14 +174,17 @@ class PlainProgress(TrainEvents):
         self.status.restore(state)
         if not self.quiet:
             self._print(
-                f"resumed at step {state['step']} ({state['episode']} episodes) | {self.status.text()}"
+                f"resumed at step {state['step']} ({state['episode']} episodes) | "
+                f"{self.status.text()}"
             )
 
     def line(self, step: int) -> str:
-        """The progress line: step, update-phase rate and ETA (or what is missing), and the status numbers."""
+        """The progress line: step, update-phase rate and ETA (or what is missing), and the status
+        numbers."""
         eta = self.meter.eta(step, self.total)
         return (
-            f"step {step}/{self.total} ({100 * step / self.total:.1f}%) | {self.meter.rate_text(step)} | "
+            f"step {step}/{self.total} ({100 * step / self.total:.1f}%) | "
+            f"{self.meter.rate_text(step)} | "
             f"eta {hms(eta)} | {self.status.text()}"
         )
 
@@ -236,7 +241,8 @@ class RichProgress(PlainProgress):
         self.console = console or Console()
         self.experiment_id = "train"
         self.bar_column = BarColumn(bar_width=MAX_BAR)
-        # rate and ETA come from our RateMeter (update phase only), not from rich's own estimate over all steps
+        # rate and ETA come from our RateMeter (update phase only), not from rich's own estimate
+        # over all steps
         self.bar = Progress(
             TextColumn(
                 "{task.description}", style="bold", markup=False, table_column=Column(no_wrap=True)

@@ -19,7 +19,8 @@ from redq_cli.errors import CheckpointCorrupt
 
 
 def seed_streams(seed: int) -> np.random.Generator:
-    """Seed python's and torch's global generators; the trainer's own numpy Generator, seeded the same."""
+    """Seed python's and torch's global generators; the trainer's own numpy Generator, seeded the
+    same."""
     random.seed(seed)
     torch.manual_seed(seed)
     return np.random.default_rng(seed)
@@ -47,7 +48,8 @@ def check_tensor_states(tensors: dict[str, Any], source: str) -> None:
 def restore_streams(
     rng: np.random.Generator, numpy_rng: dict[str, Any], python_rng: list, tensors: dict[str, Any]
 ) -> None:
-    """Put every stream back as `json_states` and `tensor_states` recorded it (CUDA only where there is one)."""
+    """Put every stream back as `json_states` and `tensor_states` recorded it (CUDA only where there
+    is one)."""
     torch.set_rng_state(tensors["torch_rng"].cpu())
     if "cuda_rng" in tensors and torch.cuda.is_available():
         torch.cuda.set_rng_state_all([s.cpu() for s in tensors["cuda_rng"]])

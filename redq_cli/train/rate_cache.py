@@ -35,8 +35,8 @@ def is_rate(value: Any) -> bool:
 
 
 def read_rates(file: Path, cpu: str) -> dict[str, dict]:
-    """The file's rates when they were measured on this CPU kind, else none; a damaged entry is left out
-    (it is measured again), a damaged file is no cache at all."""
+    """The file's rates when they were measured on this CPU kind, else none; a damaged entry is left
+    out (it is measured again), a damaged file is no cache at all."""
     if not file.is_file() or file.is_symlink():
         return {}
     try:

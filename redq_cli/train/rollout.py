@@ -1,6 +1,8 @@
-"""One episode with a policy: shared by training evaluations, `eval`, `render`, `watch` and the Python API.
+"""One episode with a policy: shared by training evaluations, `eval`, `render`, `watch` and the
+Python API.
 
-In train/ because the trainer's periodic evaluations play these episodes; analysis/ uses it from here.
+In train/ because the trainer's periodic evaluations play these episodes; analysis/ uses it from
+here.
 
 Rollouts never touch the training RNG streams: episodes are reset with explicit
 seeds, deterministic actions use no randomness, and stochastic actions draw
@@ -38,9 +40,11 @@ def policy_actions(
     deterministic: bool,
     generator: Optional[torch.Generator] = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Actions in [-1, 1] for one observation [d] or a batch [B, d], and their log-probs (nan if deterministic).
+    """Actions in [-1, 1] for one observation [d] or a batch [B, d], and their log-probs (nan if
+    deterministic).
 
-    Deterministic: tanh of the mean. Stochastic: `policy.sample`, its noise from `generator` when given.
+    Deterministic: tanh of the mean. Stochastic: `policy.sample`, its noise from `generator` when
+    given.
     """
     with torch.no_grad():
         obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device)
@@ -84,7 +88,8 @@ def iter_episode(
     generator: Optional[torch.Generator] = None,
     record: bool = False,
 ) -> Iterator[Episode]:
-    """The episode so far, yielded after the reset and after every step (the env then shows that state).
+    """The episode so far, yielded after the reset and after every step (the env then shows that
+    state).
 
     Pull-style, so a caller can step several episodes side by side (`redq render --grid`).
     """

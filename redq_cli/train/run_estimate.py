@@ -1,10 +1,10 @@
 """The cost of a run, printed by `train` and `resume` before the first step.
 
-The same estimate as `sweep --dry-run`: the training steps left over the configuration's rate on this
-CPU kind, from the user's rate cache (rate_cache.py), or timed now for a couple of seconds in this
-process and cached. The probe runs before the run's trainer is built, and building the trainer seeds
-every random stream, so a run trains the same with or without it. A long run's line says how to pick
-a cheaper one.
+The same estimate as `sweep --dry-run`: the training steps left over the configuration's rate on
+this CPU kind, from the user's rate cache (rate_cache.py), or timed now for a couple of seconds in
+this process and cached. The probe runs before the run's trainer is built, and building the trainer
+seeds every random stream, so a run trains the same with or without it. A long run's line says how
+to pick a cheaper one.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ LONG_RUN_HOURS = 1.0  # past this the line says how to pick a cheaper run
 
 
 def run_estimate_lines(cfg: RunConfig, done_step: int, warn: Callable[[str], None]) -> list[str]:
-    """The lines `train`/`resume` print: the expected hours, and for a long run the cheaper choices."""
+    """The lines `train`/`resume` print: the expected hours, and for a long run the cheaper
+    choices."""
     steps_left = training_steps_left(cfg, done_step)
     if steps_left == 0:
         return []

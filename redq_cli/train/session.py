@@ -62,9 +62,11 @@ def package_versions() -> dict[str, str]:
 
 
 def source_commit() -> Optional[str]:
-    """The git commit the running redq_cli comes from ('<sha>-dirty' with uncommitted changes), else None.
+    """The git commit the running redq_cli comes from ('<sha>-dirty' with uncommitted changes), else
+    None.
 
-    Recorded with every run and session, so a study run from a pinned checkout says which code trained it.
+    Recorded with every run and session, so a study run from a pinned checkout says which code
+    trained it.
     """
     here = Path(__file__).resolve().parent
     try:
@@ -91,7 +93,8 @@ def source_commit() -> Optional[str]:
 
 
 def read_status(run_dir: Path, warn=print) -> dict[str, Any]:
-    """status.json as a dict; a damaged one (only the lock holder calls this) is set aside with a warning."""
+    """status.json as a dict; a damaged one (only the lock holder calls this) is set aside with a
+    warning."""
     path = RunPaths(run_dir).status
     if not path.exists():
         return {"sessions": []}
@@ -105,8 +108,9 @@ def read_status(run_dir: Path, warn=print) -> dict[str, Any]:
 
 
 def recorded_kernels(status: dict[str, Any]) -> Optional[str]:
-    """The implementation status.json says the run's update last ran on (agent.kernels.ran), or None for a
-    run folder from before that record or one whose record names no implementation of today's."""
+    """The implementation status.json says the run's update last ran on (agent.kernels.ran), or None
+    for a run folder from before that record or one whose record names no implementation of
+    today's."""
     agent = status.get("agent")
     kernels = agent.get("kernels") if isinstance(agent, dict) else None
     ran = kernels.get("ran") if isinstance(kernels, dict) else None
@@ -165,11 +169,12 @@ def start_run(
     extra_events: Optional[TrainEvents] = None,
     out=print,
 ) -> TrainResult:
-    """Build everything that can fail (name, --runs-dir, env, agent, buffer), then create the folder and train.
+    """Build everything that can fail (name, --runs-dir, env, agent, buffer), then create the folder
+    and train.
 
-    The signals are taken over before the folder is created: a SIGTERM or Ctrl-C in the moment between
-    the folder appearing and the first step asks the loop to stop, as it does at any later moment, so
-    the run still ends with a checkpoint and `redq resume` continues it.
+    The signals are taken over before the folder is created: a SIGTERM or Ctrl-C in the moment
+    between the folder appearing and the first step asks the loop to stop, as it does at any later
+    moment, so the run still ends with a checkpoint and `redq resume` continues it.
     """
     check_run_target(runs_dir, name)
     name = name if name is not None else default_run_name(cfg)
@@ -207,9 +212,9 @@ def resume_run(
     extra_events: Optional[TrainEvents] = None,
     out=print,
 ) -> TrainResult:
-    """Continue a run in place: validate, take the lock, build and restore everything, and only then record
-    the overrides in config.json (check, then change: a resume refused for its options, such as a device
-    that is not there, leaves config.json as it was)."""
+    """Continue a run in place: validate, take the lock, build and restore everything, and only then
+    record the overrides in config.json (check, then change: a resume refused for its options, such
+    as a device that is not there, leaves config.json as it was)."""
     run_dir = require_run_dir(run_dir)
     saved = read_run_config(run_dir)
     cfg = resume_config(saved, overrides)
@@ -225,7 +230,8 @@ def resume_run(
             for line in run_estimate_lines(cfg, done if isinstance(done, int) else 0, warn=out):
                 out(line)
         apply_runtime_settings(cfg.threads)
-        # A plain resume runs on the implementation the run ran on; an explicit --kernels chooses again.
+        # A plain resume runs on the implementation the run ran on; an explicit --kernels chooses
+        # again.
         recorded = (
             recorded_kernels(read_status(run_dir, warn=out))
             if overrides.get("kernels") is None
@@ -265,9 +271,10 @@ def resume_run(
 
 
 def never_trained(run_dir: Path) -> bool:
-    """A run folder that holds no trained state at all, so resuming it is starting it: no checkpoint (not
-    even a damaged or set-aside one), no step recorded in status.json and no published policy. A record
-    of a finished run (`redq records`: its CSVs, status and final policy, no checkpoint) is not one."""
+    """A run folder that holds no trained state at all, so resuming it is starting it: no checkpoint
+    (not even a damaged or set-aside one), no step recorded in status.json and no published policy.
+    A record of a finished run (`redq records`: its CSVs, status and final policy, no checkpoint) is
+    not one."""
     paths = RunPaths(run_dir)
     saved = any(
         is_checkpoint_name(p.name) or p.name in POINTERS or p.name.startswith("corrupt-")
@@ -284,9 +291,11 @@ def run_session(
     out=print,
     stop: Optional[StopFlag] = None,
 ) -> TrainResult:
-    """Train `trainer` (attached to its run folder, whose lock the caller holds) and record the session.
+    """Train `trainer` (attached to its run folder, whose lock the caller holds) and record the
+    session.
 
-    `stop`: the flag of signals the caller took over already (a request made before the loop is kept)."""
+    `stop`: the flag of signals the caller took over already (a request made before the loop is
+    kept)."""
     run_dir = trainer.run_dir
     progress = make_progress(cfg.steps, quiet=quiet)
     stop = stop if stop is not None else StopFlag()

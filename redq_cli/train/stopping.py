@@ -32,9 +32,9 @@ class StopFlag:
 
 
 def signal_handler(stop: StopFlag):
-    """The handler of Ctrl-C, SIGTERM and SIGHUP: the first asks the loop to stop after the current step
-    and save; another one gives up at once, except while a checkpoint is being written, which it lets
-    finish (the loop then stops, exit 130 with the checkpoint saved)."""
+    """The handler of Ctrl-C, SIGTERM and SIGHUP: the first asks the loop to stop after the current
+    step and save; another one gives up at once, except while a checkpoint is being written, which
+    it lets finish (the loop then stops, exit 130 with the checkpoint saved)."""
 
     def handler(signum, _frame):
         if stop.in_save:
@@ -54,7 +54,8 @@ def signal_handler(stop: StopFlag):
 
 @contextmanager
 def stop_on_signals(stop: StopFlag):
-    """Ctrl-C, SIGTERM and SIGHUP (terminal closed) ask the loop to stop after the current step and save."""
+    """Ctrl-C, SIGTERM and SIGHUP (terminal closed) ask the loop to stop after the current step and
+    save."""
     handler = signal_handler(stop)
     previous = {
         s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)

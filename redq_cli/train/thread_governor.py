@@ -1,13 +1,15 @@
-"""`--threads 0`: train on one thread or on all cores, whichever this machine gives more steps on now.
+"""`--threads 0`: train on one thread or on all cores, whichever this machine gives more steps on
+now.
 
-torch's default of one thread per core is the fast choice on a quiet machine and the slow one on a busy
-one: its threads wait for each other at every parallel product while other processes hold the cores, and
-a second training run beside it made SAC 5 to 10 times slower than on one thread (docs/performance.md).
-No fixed count is right in both cases, so the governor measures: after the warm-up it times a short
-window on each candidate, keeps the faster, and checks again at growing intervals (the load may come or
-go), always timing the pair back to back so a change of load between them cannot decide. It is a listener
-of the trainer's events and never touches what is learned: the products give the same bits on one thread
-as on two (tests/test_thread_governor.py checks it for the run's updates).
+torch's default of one thread per core is the fast choice on a quiet machine and the slow one on a
+busy one: its threads wait for each other at every parallel product while other processes hold the
+cores, and a second training run beside it made SAC 5 to 10 times slower than on one thread
+(docs/performance.md). No fixed count is right in both cases, so the governor measures: after the
+warm-up it times a short window on each candidate, keeps the faster, and checks again at growing
+intervals (the load may come or go), always timing the pair back to back so a change of load between
+them cannot decide. It is a listener of the trainer's events and never touches what is learned: the
+products give the same bits on one thread as on two (tests/test_thread_governor.py checks it for the
+run's updates).
 """
 
 from __future__ import annotations
@@ -111,7 +113,8 @@ class ThreadGovernor(TrainEvents):
             self.threads = threads
 
     def summary(self) -> dict[str, Any]:
-        """What status.json records of the session: the seconds trained at each count, checks and switches."""
+        """What status.json records of the session: the seconds trained at each count, checks and
+        switches."""
         return {
             "chosen_by": "measurement (--threads 0)",
             "now": self.threads,
@@ -126,8 +129,9 @@ def faster_thread_count(
     set_threads: Callable[[int], None],
     cores: Optional[int] = None,
 ) -> int:
-    """One check of the governor's, for a timing loop (`redq bench`, the estimate's probe) rather than a
-    run: time one thread, then all cores, set and return the faster (one thread on a single core)."""
+    """One check of the governor's, for a timing loop (`redq bench`, the estimate's probe) rather
+    than a run: time one thread, then all cores, set and return the faster (one thread on a single
+    core)."""
     cores = usable_cores() if cores is None else cores
     if cores < 2:
         set_threads(1)

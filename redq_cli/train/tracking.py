@@ -1,4 +1,5 @@
-"""TensorBoard scalars as one more listener of the trainer's events (optional extra `[tensorboard]`).
+"""TensorBoard scalars as one more listener of the trainer's events (optional extra
+`[tensorboard]`).
 
 The CSV files stay the source of truth for plots and resume; these event
 files are for watching runs live with `tensorboard --logdir runs/`.
@@ -43,7 +44,8 @@ def require_tensorboard() -> None:
 
 
 class TensorBoardEvents(TrainEvents):
-    """Writes episode returns, evaluations, losses, alpha, mean Q and steps/s under <run>/tensorboard/."""
+    """Writes episode returns, evaluations, losses, alpha, mean Q and steps/s under
+    <run>/tensorboard/."""
 
     def __init__(self, flush_secs: int = 10) -> None:
         self.flush_secs = flush_secs

@@ -52,12 +52,14 @@ class TrainResult:
 
 
 class Trainer:
-    """One run's env, agent, buffer and counters; `run` gets its session's listeners and stop flag."""
+    """One run's env, agent, buffer and counters; `run` gets its session's listeners and stop
+    flag."""
 
     def __init__(
         self, cfg: RunConfig, run_dir: Optional[Path] = None, recorded_kernels: Optional[str] = None
     ) -> None:
-        """Build env, agent and buffer (a plain resume's `recorded_kernels`: make_agent); with `run_dir`, attach it."""
+        """Build env, agent and buffer (a plain resume's `recorded_kernels`: make_agent); with
+        `run_dir`, attach it."""
         self.cfg = cfg
         self.device = pick_device(cfg.device)
         self.env = make_env(cfg.env_id, cfg.env_kwargs)
@@ -73,7 +75,8 @@ class Trainer:
         )  # random actions, minibatches, episode seeds
         # (in an order train/episode_seeds.py repeats to recover the seeds: change both together)
         with refuse_if_out_of_memory(
-            f"the networks of --critic-hidden {','.join(map(str, cfg.critic_hidden))} -N {cfg.n_critics}"
+            f"the networks of --critic-hidden {','.join(map(str, cfg.critic_hidden))} -N "
+            f"{cfg.n_critics}"
         ):
             self.agent = make_agent(cfg, obs_dim, act_dim, self.device, recorded_kernels)
         self.buffer = ReplayBuffer(cfg.buffer_size, obs_dim, act_dim)
@@ -99,7 +102,8 @@ class Trainer:
             self.attach(run_dir)
 
     def attach(self, run_dir: Path) -> None:
-        """Write into `run_dir` from now on: the checkpoint store and the CSV logs (creates the CSVs).
+        """Write into `run_dir` from now on: the checkpoint store and the CSV logs (creates the
+        CSVs).
 
         Separate from building so that `redq train` builds everything that can
         fail before it creates the run folder.
@@ -119,9 +123,11 @@ class Trainer:
         stop: Optional[StopFlag] = None,
         live_refresh_s: Optional[float] = None,
     ) -> TrainResult:
-        """Train to cfg.steps, reporting to `events`, until done or `stop` is requested (then save and return).
+        """Train to cfg.steps, reporting to `events`, until done or `stop` is requested (then save
+        and return).
 
-        `live_refresh_s`: how often a live display wants fresh training scalars (None: only every log_every).
+        `live_refresh_s`: how often a live display wants fresh training scalars (None: only every
+        log_every).
         """
         self.events, self.stop, self.live_refresh_s = (
             events or TrainEvents(),
@@ -148,8 +154,9 @@ class Trainer:
         return self.result(interrupted=False)
 
     def training_step(self, learner: Any) -> bool:
-        """One environment step of Algorithm 1 with `learner` (the run's agent; `redq bench` and bench/
-        time others through this same step): act, step the env, store, update. True when the episode ended.
+        """One environment step of Algorithm 1 with `learner` (the run's agent; `redq bench` and
+        bench/ time others through this same step): act, step the env, store, update. True when the
+        episode ended.
         """
         cfg = self.cfg
         # Line 3: one action a_t ~ pi(.|s_t) (uniform during the warm-up); observe r_t, s_{t+1}.
@@ -231,7 +238,8 @@ class Trainer:
                 self.events.video_saved(self.step, video)
 
     def collect_scalars(self) -> dict[str, float]:
-        """The last update's scalars as floats (one host sync); kept as `latest_scalars` for checkpoints."""
+        """The last update's scalars as floats (one host sync); kept as `latest_scalars` for
+        checkpoints."""
         values = {k: float(v) for k, v in self._pending.items()}
         values["alpha"] = float(self.agent.alpha)
         elapsed = max(time.monotonic() - self.session_start, 1e-9)
@@ -312,7 +320,8 @@ class Trainer:
         return path
 
     def restore(self, loaded: LoadedCheckpoint, warn: Callable[[str], None] = print) -> None:
-        """Continue exactly where `loaded` was taken: weights, optimizers, RNGs, buffer, env state."""
+        """Continue exactly where `loaded` was taken: weights, optimizers, RNGs, buffer, env
+        state."""
         meta = loaded.record()
         if not isinstance(loaded.tensors.get("agent"), dict):
             raise CheckpointCorrupt(f"{loaded.path / 'state.pt'} has no agent")
@@ -335,9 +344,10 @@ class Trainer:
         self._resumed = True
 
     def _cut_logs_back(self) -> None:
-        """The CSV logs cut back to the restored step. They are judged apart from the checkpoint: a log
-        that cannot be cut back is the run's problem (a RunError), never a reason to set the checkpoint
-        aside as damaged (CheckpointStore.load_first sets aside only on CheckpointCorrupt)."""
+        """The CSV logs cut back to the restored step. They are judged apart from the checkpoint: a
+        log that cannot be cut back is the run's problem (a RunError), never a reason to set the
+        checkpoint aside as damaged (CheckpointStore.load_first sets aside only on
+        CheckpointCorrupt)."""
         for log in (self.episodes_csv, self.evals_csv):
             try:
                 log.truncate_after(self.step)
@@ -348,7 +358,8 @@ class Trainer:
                 ) from None
 
     def restored_numbers(self) -> dict[str, Any]:
-        """What a live display shows for a resumed run before its first new episode or evaluation."""
+        """What a live display shows for a resumed run before its first new episode or
+        evaluation."""
         evals = read_csv_rows(self.evals_csv.path)  # already cut back to the checkpoint's step
         return {
             "step": self.step,

@@ -54,7 +54,8 @@ def env_fps(env) -> int:
 
 
 def output_name(experiment_id: str, env_id: str, step: int, episode_index: int, suffix: str) -> str:
-    """`<expid>-<Env>-step<k>-ep<i>.<suffix>`, e.g. REDQ_alpha0.2_N5_G5_M2-LunarLander-step20000-ep0.mp4."""
+    """`<expid>-<Env>-step<k>-ep<i>.<suffix>`, e.g.
+    REDQ_alpha0.2_N5_G5_M2-LunarLander-step20000-ep0.mp4."""
     return f"{experiment_id}-{short_name(env_id)}-step{step}-ep{episode_index}.{suffix}"
 
 
@@ -73,14 +74,15 @@ def even_frame(frame: np.ndarray) -> np.ndarray:
 
 
 class Mp4Writer:
-    """Stream frames into an H.264/yuv420p mp4 at `fps`; the file appears only on a clean exit, complete.
+    """Stream frames into an H.264/yuv420p mp4 at `fps`; the file appears only on a clean exit,
+    complete.
 
-    Use as a context manager: `with Mp4Writer(path, fps) as w: w.append(frame)`; `w.path` is then the
-    name the video was published under. The encoder writes a temporary file; on exit it is decoded
-    again and must hold every frame appended (the video library does not report a failed close, e.g.
-    on a full disk) before it gets its name: `publish` ("numbered": the next free name, "exclusive":
-    exactly `path` or a RunError, "replace": over `path`, for the training video of a step). A video
-    that cannot be completed is an OutputWriteError (exit 1) and leaves no file.
+    Use as a context manager: `with Mp4Writer(path, fps) as w: w.append(frame)`; `w.path` is then
+    the name the video was published under. The encoder writes a temporary file; on exit it is
+    decoded again and must hold every frame appended (the video library does not report a failed
+    close, e.g. on a full disk) before it gets its name: `publish` ("numbered": the next free name,
+    "exclusive": exactly `path` or a RunError, "replace": over `path`, for the training video of a
+    step). A video that cannot be completed is an OutputWriteError (exit 1) and leaves no file.
     """
 
     def __init__(self, path: Path, fps: float, publish_as: str = "numbered") -> None:
@@ -97,8 +99,8 @@ class Mp4Writer:
         import imageio.v2 as iio
 
         try:
-            # macro_block_size=1: imageio would otherwise rescale 600x400 to a multiple of 16 (608x400);
-            # even_frame() already gives the codec the even sizes yuv420p needs.
+            # macro_block_size=1: imageio would otherwise rescale 600x400 to a multiple of 16
+            # (608x400); even_frame() already gives the codec the even sizes yuv420p needs.
             self._writer = iio.get_writer(
                 self._tmp,
                 format="FFMPEG",
@@ -170,7 +172,8 @@ def frames_in(path: Path) -> int:
 def record_training_video(
     run_dir: Path, cfg: RunConfig, policy, step: int, device, warn: Callable[[str], None] = print
 ) -> Optional[Path]:
-    """`train --video-every`: one deterministic episode to runs/x/videos/<expid>-<Env>-step<k>-ep0.mp4.
+    """`train --video-every`: one deterministic episode to
+    runs/x/videos/<expid>-<Env>-step<k>-ep0.mp4.
 
     The env is fresh and reset with the first training-evaluation seed; deterministic actions draw
     no random numbers, so the training run (and its exact resume) is unchanged. A step recorded
