@@ -23,7 +23,10 @@ from testkit.cli_runner import redq
 KLASS = "records (third pass): "
 SAVE = ["records", "save", "{runs}", "--to", "{runs}/../kept"]
 RESTORE = ["records", "restore", "{runs}/../kept", "--to", "{runs}/../fresh"]
-CHAPTERS = ["records", "chapters", "{runs}/../kept", "--env", "lunar"]
+# `records progress` of the study's LunarLander plan (it names STUDY_RUN), as `records chapters
+# --env lunar` read the study's chapters before they became a plan file
+PLAN = str(Path(__file__).resolve().parents[1] / "study" / "plans" / "lunar.toml")
+CHAPTERS = ["records", "progress", "{runs}/../kept", "--plan", PLAN]
 STUDY_RUN = "SAC_alpha0.05-LunarLander-s0"
 USER_FILES = ("videos/episode-0.mp4", "frames/0000.png", "eval_results.jsonl", "notes.txt")
 
@@ -394,10 +397,10 @@ ATTACKS = [
         ok=(2,),
     ),
     Attack(
-        "records chapters of an env without a study",
+        "records progress of a plan file that does not exist",
         S,
         lambda r, o: _saved(r),
-        ["records", "chapters", "{runs}/../kept", "--env", "Pendulum-v1"],
+        ["records", "progress", "{runs}/../kept", "--plan", "{runs}/../no-plan.toml"],
         ok=(2,),
     ),
     Attack(

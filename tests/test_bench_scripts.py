@@ -1,7 +1,6 @@
 """The bench scripts' own logic that the package does not test: bf16_learning's verdict and its sweeps,
 bench/common.py's same-round timing, floor.py's product recorder (and the work algo/step_work.py
-counts, against it), study_rates, the peers comparison and
-whole_update's learner names.
+counts, against it), the peers comparison and whole_update's learner names.
 The one test module besides test_numerics_pins.py that imports bench/ (tests/test_layers.py holds the
 list); what tests and bench share otherwise is in testkit/."""
 
@@ -121,53 +120,6 @@ def test_rotating_rounds_change_the_order_and_speedups_pair_runs_of_one_round():
     assert order == list("abcbcacab") and results == {n: [1.0] * 3 for n in "abc"}
     # same-round ratios 2, 2, 3: median 2; the ratio of the medians (6 / 2) would say 3
     assert common.same_round_speedup([2.0, 6.0, 6.0], [1.0, 3.0, 2.0]) == 2.0
-
-
-def test_study_rates_predicts_each_records_hours_and_its_error_on_the_same_cpu(tmp_path):
-    """bench/study_rates.py: predicted hours = steps after the warm-up / rate; the error only on one CPU."""
-    import shutil
-
-    import study_rates
-
-    from redq_cli.algo.cost import rate_key
-    from redq_cli.analysis.rate_clock import RateClock
-
-    configs = study_rates.distinct_configs("lunar", 1)
-    assert (
-        "SAC_alpha0.05" in configs and "SAC_alpha0.2" not in configs
-    )  # alpha's value does not change the cost
-    records = tmp_path / "runs"
-    for seed, cpu in (
-        (0, "AMD EPYC"),
-        (1, "CPU B"),
-    ):  # two committed records, the second said to be elsewhere
-        run = shutil.copytree(
-            ROOT / "docs/results/lunar/runs" / f"SAC_alpha0.2-LunarLander-s{seed}",
-            records / f"SAC_alpha0.2-LunarLander-s{seed}",
-        )
-        status = json.loads((run / "status.json").read_text())
-        for session in status["sessions"]:
-            session["machine"]["cpu"] = cpu
-        status["train_time_s"] = 2000.0
-        (run / "status.json").write_text(json.dumps(status))
-    rate_file = tmp_path / "rates.json"
-    rate_file.write_text(
-        json.dumps(
-            {
-                "machine": {"measured_at": "2026-12-17T00:00:00Z"},
-                "settings": {"cpu": "AMD EPYC", "threads": 1},
-                "seconds_per_step": {"SAC_alpha0.05": 1 / 95},
-                "rate_keys": {"SAC_alpha0.05": rate_key(configs["SAC_alpha0.05"], 1)},
-            }
-        )
-    )
-    rows = study_rates.predictions(
-        records, RateClock.load(rate_file)
-    )  # (100000 - 5000) / 95 = 1000 s predicted, 2000 s measured
-    assert [(r["run"], round(r["predicted_hours"] * 3600, 6), r["error"]) for r in rows] == [
-        ("SAC_alpha0.2-LunarLander-s0", 1000.0, -0.5),
-        ("SAC_alpha0.2-LunarLander-s1", 1000.0, None),
-    ]
 
 
 def test_peers_ratios_are_taken_within_each_round_and_every_listed_learner_has_a_recipe():

@@ -547,7 +547,7 @@ def test_make_study_replaces_nothing_when_anything_fails(tmp_path, damage):
     before = _files_under(copy)
     path = os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])
     made = subprocess.run(
-        ["bash", str(copy / "make-study.sh"), "lunar"],
+        ["bash", str(ROOT / "study" / "make-study.sh"), "lunar", "--results", str(copy)],
         capture_output=True,
         text=True,
         env={**os.environ, "PATH": path},

@@ -247,8 +247,16 @@ def a_study_record(small_run: Path, tmp_path: Path) -> Path:
     return kept
 
 
+# A plan with STUDY_RUN in its one part, for `records progress` (sweep/plan_progress.py).
+PLAN = (
+    "parts = [{ name = 'p', runs = [{ algo = 'sac', alpha = 0.05, steps = 100_000, seeds = '0' }] "
+    "}]"
+)
+
+
 def chapters(records: Path, *extra):
-    return redq("records", "chapters", records, "--env", "lunar", *extra)
+    (records.parent / "plan.toml").write_text(PLAN + "\n")
+    return redq("records", "progress", records, "--plan", records.parent / "plan.toml", *extra)
 
 
 def finished_in_chapters(ran) -> list[str]:
@@ -376,7 +384,7 @@ def test_chapters_refuses_what_is_no_study_record_folder_and_never_reads_through
         ran = chapters(where)
         assert ran.returncode == 2 and one_error_line(ran) and ran.stdout == "", (where, ran)
     kept = a_study_record(small_run, tmp_path)
-    without = redq("records", "chapters", kept, "--env", "Pendulum-v1")
+    without = redq("records", "progress", kept, "--plan", tmp_path / "none.toml")
     assert without.returncode == 2 and one_error_line(without) and without.stdout == "", without
     linked = tmp_path / "linked"
     linked.mkdir()

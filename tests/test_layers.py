@@ -301,7 +301,6 @@ TESTS_OF_BENCH_SCRIPTS = {
         "peers",
         "peers_worker",
         "phases",
-        "study_rates",
         "whole_update",
     },
     "test_numerics_pins.py": {"numerics_guard"},

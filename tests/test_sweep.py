@@ -88,45 +88,6 @@ def test_table1_has_the_reports_configurations_and_run_counts():
     assert len({default_run_name(c) for c in configs}) == 26
 
 
-def test_study_gives_each_configuration_its_seeds_and_budget():
-    from redq_cli.algo.config import PRESETS as ALGORITHMS
-
-    configs = preset_configs("study", ["lunar"], None, {})
-    plan = {}
-    for c in configs:
-        plan.setdefault(c.experiment_id, set()).add((c.seed, c.steps))
-    expected = {
-        "SAC_alpha0.05": (10, 100_000),
-        "SAC_alpha0.2": (10, 100_000),  # ten-sac adds s4-s9
-        "REDQ_alpha0.05_N5_G5_M2": (10, 100_000),
-        "REDQ_alpha0.2_N5_G5_M2": (10, 100_000),  # ten-redq
-        "REDQ_alpha0.05_N10_G20_M2": (1, 60_000),
-        "DROQ_alphaauto": (2, 60_000),
-        "REDQ_alphaauto_N5_G5_M2": (3, 100_000),
-    }
-    for exp_id, (seeds, steps) in expected.items():
-        assert plan.pop(exp_id) == {(s, steps) for s in range(seeds)}, exp_id
-    assert {c.alpha for c in configs if c.algo == "droq"} == {None}  # learned
-    assert default_sweep_name("study", configs) == "study-LunarLander"
-    # --steps replaces every budget (a quick trial of the whole study)
-    assert {c.steps for c in preset_configs("study", ["lunar"], 2000, {})} == {2000}
-    if "crossq" not in ALGORITHMS:
-        assert plan == {}
-        pytest.skip("crossq is not an algorithm of this version: its study entries are not checked")
-    crossq = [c for c in configs if c.algo == "crossq"]
-    assert {c.critic_hidden for c in crossq} == {
-        (1024, 1024),
-        (256, 256),
-    }  # the preset's, and 256-wide
-    assert plan.pop("CROSSQ_alphaauto") == {(0, 60_000), (1, 60_000)}
-    # 256-wide: s0 and s1 at 60k, then ten-crossq256's s2-s11 at 100k
-    assert plan == {
-        "CROSSQ_alphaauto_critic256x256": {(0, 60_000), (1, 60_000)}
-        | {(s, 100_000) for s in range(2, 12)}
-    }
-    assert {c.alpha for c in crossq} == {None}
-
-
 def test_workers_times_threads_fit_the_cores():
     warnings = []
     assert split_cores(0, 0, runs=26, cores=16, warn=warnings.append) == (16, 1)
@@ -157,12 +118,6 @@ def test_dry_run_lists_runs_and_creates_nothing(tmp_path):
         and "26 runs (26 start)" in out
         and "REDQ_alpha0.05_N10_G20_M2-BipedalWalker-s0" in out
     )
-    code, out, err = redq(
-        "sweep", "study", "--env", "lunar", "--runs-dir", tmp_path, "--dry-run", "--no-estimate"
-    )
-    assert code == 0 and "sweep " + str(tmp_path / "study-LunarLander") in out
-    assert "start    REDQ_alpha0.05_N10_G20_M2-LunarLander-s0  (LunarLander-v3, 60000 steps)" in out
-    assert "start    REDQ_alphaauto_N5_G5_M2-LunarLander-s2  (LunarLander-v3, 100000 steps)" in out
     assert not any(tmp_path.iterdir())
 
 

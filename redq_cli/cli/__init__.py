@@ -16,7 +16,7 @@ import sys
 from redq_cli.cli import (
     bench,  # noqa: F401,E402
     policy,  # noqa: F401,E402  eval, render, watch
-    records,  # noqa: F401,E402  records save, records restore
+    records_commands,  # noqa: F401,E402  records save, restore, progress
     runs,  # noqa: F401,E402  plot, ls
     sweep,  # noqa: F401,E402
     train,  # noqa: F401,E402  train, resume

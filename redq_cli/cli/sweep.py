@@ -49,18 +49,27 @@ def sweep(
     ctx: typer.Context,
     preset: Optional[str] = typer.Argument(
         None,
-        help="'table1': the report's Table 1 (5 configurations, 13 runs per env); 'study': the report's study per env as session-sized chapters (lunar: Table 1 plus DroQ, CrossQ and REDQ with learned alpha, then ten seeds each, 60 runs; bipedal: SAC and REDQ, 6 runs; see docs/sweeps-and-plots.md). Omit to sweep the grid of the options below. [default: none]",
+        help=(
+            "'table1': the report's Table 1 (5 configurations, 13 runs per env). Omit to sweep the "
+            "grid of the options below, or a --plan file's runs. [default: none]"
+        ),
     ),
     *,
     steps: Optional[int] = typer.Option(
         None,
         "--steps",
-        help="Total steps of every run, replacing a preset's own budgets (a larger value extends a finished sweep). [default: the study's budgets; else 200000 lunar, 500000 bipedal]",
+        help=(
+            "Total steps of every run, replacing a plan's own budgets (a larger value extends a "
+            "finished sweep). [default: a plan's budgets; else 200000 lunar, 500000 bipedal]"
+        ),
     ),
     name: Optional[str] = typer.Option(
         None,
         "--name",
-        help="Sweep folder name under --runs-dir. [default: <preset>-<envs> or sweep-<algos>-<envs>-<hash of the grid>]",
+        help=(
+            "Sweep folder name under --runs-dir. [default: <preset>-<envs>, a plan's name, or "
+            "sweep-<algos>-<envs>-<hash of the grid>]"
+        ),
     ),
     runs_dir: Path = typer.Option(
         Path("runs"),
@@ -85,7 +94,10 @@ def sweep(
     address: Optional[str] = typer.Option(
         None,
         "--address",
-        help="Ray cluster address host:port or auto. [default: Ray's lookup: RAY_ADDRESS, a local cluster, else a new local instance]",
+        help=(
+            "Ray cluster address host:port or auto. [default: Ray's lookup: RAY_ADDRESS, a local "
+            "cluster, else a new local instance]"
+        ),
     ),
     cpus_per_run: float = typer.Option(
         1.0, "--cpus-per-run", help="Ray: CPUs reserved per run (fractions allowed). [default: 1]"
@@ -101,26 +113,47 @@ def sweep(
     dry_run: bool = typer.Option(
         False,
         "--dry-run",
-        help="Print the runs it would start, resume or skip, each with its expected hours here, and the totals (core-hours, wall-clock), and stop. [default: off]",
+        help=(
+            "Print the runs it would start, resume or skip, each with its expected hours here, and "
+            "the totals (core-hours, wall-clock), and stop. [default: off]"
+        ),
     ),
     estimate: bool = typer.Option(
         True,
         "--estimate/--no-estimate",
-        help="With --dry-run: time each distinct configuration for a few seconds (cached in the sweep folder's rates.json with the CPU's name) to print the expected hours. [default: on]",
+        help=(
+            "With --dry-run: time each distinct configuration for a few seconds (cached in the "
+            "sweep folder's rates.json with the CPU's name) to print the expected hours. "
+            "[default: on]"
+        ),
     ),
-    chapter: Optional[str] = typer.Option(
+    plan: Optional[Path] = typer.Option(
         None,
-        "--chapter",
-        help="With the study preset: run only this chapter (a session-sized part; --dry-run lists each run's chapter). [default: every chapter]",
+        "--plan",
+        help=(
+            "A plan file: named parts, each configurations with their seeds and budgets, run into "
+            "one sweep folder (TOML; docs/sweeps-and-plots.md#sweep-plans). [default: none]"
+        ),
+    ),
+    part: Optional[str] = typer.Option(
+        None,
+        "--part",
+        help=(
+            "With --plan: run only this part (--dry-run lists each run's part). "
+            "[default: every part]"
+        ),
     ),
     config: Optional[Path] = typer.Option(
         None,
         "--config",
-        help="TOML file of `redq train` options (as for `redq train --config`) fixed for every run; options on the command line win. [default: none]",
+        help=(
+            "TOML file of `redq train` options (as for `redq train --config`) fixed for every "
+            "run; options on the command line win. [default: none]"
+        ),
     ),
     **axes: Any,
 ):
-    """Train a grid of configurations x seeds, or a preset.
+    """Train a grid of configurations x seeds, a preset, or a plan file's parts.
 
     The runs go into runs/<sweep>/; finished runs are skipped and unfinished ones resumed. Any other
     `redq train` option (e.g. --start-steps, --hidden, --eval-every) passes through to every run."""
@@ -154,7 +187,8 @@ def sweep(
         cpus_per_run=cpus_per_run,
         gpus_per_run=gpus_per_run,
         dry_run=dry_run,
-        chapter=chapter,
+        plan=plan,
+        part=part,
         estimate=estimate,
         overrides=overrides,
     )

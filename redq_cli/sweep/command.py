@@ -1,4 +1,5 @@
-"""Sweeps: grids of configurations x seeds (or a preset: the report's Table 1, the study), run locally or on Ray.
+"""Sweeps: grids of configurations x seeds, a preset (the report's Table 1) or a plan file's parts,
+run locally or on Ray.
 
 A sweep folder `runs/<sweep>/` holds `manifest.json` (the grid, every run
 and its status), the run folders (named like `redq train` names them, so
@@ -12,7 +13,7 @@ with its error and the other runs go on. Ray is imported only for
 `--backend ray`.
 
 This module is the command: a `SweepRequest` resolved into configs
-(sweep/grid.py, sweep/presets.py), planned (sweep/planning.py), then run by a
+(sweep/grid.py, sweep/preset_runs.py, sweep/plan.py), planned (sweep/planning.py), then run by a
 backend (sweep/backends.py) under the live overview (sweep/view.py).
 """
 
@@ -27,7 +28,7 @@ from redq_cli.algo.config import ConfigError, RunConfig
 from redq_cli.algo.validation import MAX_THREADS
 from redq_cli.errors import NotRegularFile, bad_runs_exit, warn_stderr
 from redq_cli.formatting import now_iso
-from redq_cli.runs.folders import check_folder_name
+from redq_cli.runs.folders import check_folder_name, default_run_name
 from redq_cli.runs.lock import run_lock
 from redq_cli.runs.paths import RunPaths, check_regular_file
 from redq_cli.sweep.backends import available_cores, ray_module, run_local, run_ray, split_cores
@@ -38,13 +39,13 @@ from redq_cli.sweep.grid import (
     axis_flag,
     axis_values,
     build_grid,
-    chapter_of,
     check_envs,
     default_sweep_name,
     grid_configs,
     preset_configs,
     preset_runs,
 )
+from redq_cli.sweep.plan import load_plan, part_configs, plan_configs, plan_sweep_name, plan_table
 from redq_cli.sweep.planning import (
     PLANNED_STATUS,
     RUNNABLE,
@@ -55,7 +56,7 @@ from redq_cli.sweep.planning import (
     set_aside,
     write_manifest,
 )
-from redq_cli.sweep.presets import SWEEP_PRESET_NAMES, PresetRun, available_runs
+from redq_cli.sweep.preset_runs import SWEEP_PRESET_NAMES, PresetRun, available_runs
 from redq_cli.sweep.view import OverviewRow, SweepOverview
 from redq_cli.train.tracking import require_tensorboard
 
@@ -88,7 +89,8 @@ class SweepRequest:
     gpus_per_run: float = 0.0
     tensorboard: bool = False
     dry_run: bool = False
-    chapter: Optional[str] = None  # the study only: run this chapter alone
+    plan: Optional[Path] = None  # a plan file (sweep/plan.py) instead of a preset or a grid
+    part: Optional[str] = None  # with a plan: run this part alone
     estimate: bool = True  # --dry-run: measure (or reuse) rates and print the expected hours
     overrides: dict[str, Any] = field(default_factory=dict)  # train options passed through
 
@@ -97,9 +99,11 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
     """(kind, grid description, configs), every config validated before anything starts."""
     if req.steps is not None and req.steps <= 0:
         raise ConfigError(f"--steps must be positive, got {req.steps}")
+    if req.part is not None and req.plan is None:
+        raise ConfigError("--part is for a plan file (redq sweep --plan FILE --part NAME)")
+    if req.plan is not None:
+        return resolve_plan(req)
     if req.preset is None:
-        if req.chapter is not None:
-            raise ConfigError("--chapter is for the study preset (redq sweep study --chapter NAME)")
         grid = build_grid(req.axes)
         return "grid", grid.to_json(), grid_configs(grid, req.steps, req.overrides)
     preset = req.preset.lower()
@@ -131,7 +135,7 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
             "not an algorithm of this version"
         )
     seeds: dict[tuple, list[int]] = {}
-    for env, e, seed in preset_runs(preset, envs, req.chapter):
+    for env, e, seed in preset_runs(preset, envs):
         seeds.setdefault((env, e), []).append(seed)
     table = [
         {
@@ -153,13 +157,46 @@ def resolve_request(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunCon
         "envs": envs,
         "table": table,
         **free_axes.to_json(),
-        **({"chapter": req.chapter} if req.chapter else {}),
     }
-    return (
-        preset,
-        description,
-        preset_configs(preset, envs, req.steps, req.overrides, free_axes, req.chapter),
-    )
+    return preset, description, preset_configs(preset, envs, req.steps, req.overrides, free_axes)
+
+
+def resolve_plan(req: SweepRequest) -> tuple[str, dict[str, Any], list[RunConfig]]:
+    """A plan file's runs (or one part's): the plan fixes every run, so no preset or grid axis."""
+    if req.preset is not None:
+        raise ConfigError(f"--plan gives the runs; drop the preset {req.preset!r}")
+    given = [axis_flag(name) for name in AXES if req.axes.get(name) is not None]
+    if given:
+        raise ConfigError(
+            f"--plan fixes every run's configuration and seeds; drop {', '.join(given)} "
+            "(or give the runs in the plan)"
+        )
+    plan = load_plan(req.plan)
+    description = {
+        "plan": str(req.plan),
+        **({"part": req.part} if req.part else {}),
+        "table": plan_table(plan, req.part),
+    }
+    return "plan", description, plan_configs(plan, req.steps, req.overrides, req.part)
+
+
+def part_labels(req: SweepRequest) -> dict[str, str]:
+    """Run name -> the part of the request's plan it is first in ({} without a plan)."""
+    if req.plan is None:
+        return {}
+    labels: dict[str, str] = {}
+    for part, cfg in part_configs(load_plan(req.plan), req.steps, req.overrides):
+        labels.setdefault(default_run_name(cfg), part)
+    return labels
+
+
+def sweep_name(req: SweepRequest, kind: str, configs: list[RunConfig]) -> str:
+    """--name, else the plan's name, else the preset's or the grid's default name."""
+    if req.name:
+        return req.name
+    if req.plan is not None:
+        return plan_sweep_name(load_plan(req.plan), configs)
+    return default_sweep_name(kind, configs)
 
 
 def check_backend(req: SweepRequest) -> None:
@@ -180,7 +217,10 @@ def check_backend(req: SweepRequest) -> None:
 
 
 def print_plan(
-    sweep_dir: Path, plan: list[PlannedRun], estimate: Optional[Estimate] = None
+    sweep_dir: Path,
+    plan: list[PlannedRun],
+    estimate: Optional[Estimate] = None,
+    parts: Optional[dict[str, str]] = None,
 ) -> None:
     counts: dict[str, int] = {}
     for p in plan:
@@ -190,13 +230,13 @@ def print_plan(
     )
     for p in plan:
         c = p.config
-        chapter = chapter_of(c)
+        part = (parts or {}).get(p.name)
         expected = estimate.runs.get(p.name) if estimate is not None else None
         print(
             f"  {p.action:<8} {p.name}  ({c.env_id}, {c.steps} steps"
             + (f", from step {p.done_step}" if p.action == "resume" else "")
             + ")"
-            + (f"  chapter {chapter}" if chapter else "")
+            + (f"  part {part}" if part else "")
             + (f"  ~{expected.hours:.2f} h at {expected.rate:.1f} steps/s" if expected else "")
         )
     if estimate is not None:
@@ -208,7 +248,7 @@ def sweep_command(req: SweepRequest) -> int:
     kind, grid, configs = resolve_request(req)
     check_envs(configs)
     check_backend(req)
-    name = check_folder_name(req.name or default_sweep_name(kind, configs))
+    name = check_folder_name(sweep_name(req, kind, configs))
     # Absolute: Ray workers on other nodes must find the same (shared) storage path.
     sweep_dir = (Path(req.runs_dir) / name).absolute()
     if req.dry_run:
@@ -221,7 +261,7 @@ def sweep_command(req: SweepRequest) -> int:
             if req.estimate and any(p.action in RUNNABLE for p in plan)
             else None
         )
-        print_plan(sweep_dir, plan, estimate)
+        print_plan(sweep_dir, plan, estimate, part_labels(req))
         # The real sweep would leave each damaged run alone and exit 1: so does its dry run.
         return bad_runs_exit(
             [p.name for p in plan if p.action == "damaged"], len(plan), "damaged, left alone"

@@ -12,13 +12,12 @@ from typing import Any, Optional
 
 from redq_cli.algo.config import RunConfig
 from redq_cli.algo.declarations import InSweep, spec_of
-from redq_cli.algo.envs import check_env_runs, resolve_env, short_name
-from redq_cli.algo.field_roles import ALGORITHM_FIELDS, algorithm_differences, fields_where
+from redq_cli.algo.envs import check_env_runs, short_name
+from redq_cli.algo.field_roles import ALGORITHM_FIELDS, fields_where
 from redq_cli.algo.options_to_config import config_from_options
-from redq_cli.algo.presets import PRESETS
 from redq_cli.errors import ConfigError
 from redq_cli.runs.folders import default_run_name
-from redq_cli.sweep.presets import SWEEP_PRESETS, PresetRun, available_runs, study_chapters
+from redq_cli.sweep.preset_runs import SWEEP_PRESETS, PresetRun, available_runs
 
 MAX_RUNS = (
     10_000  # a sweep plans at most this many runs: more is a typo, and planning it would hang
@@ -150,7 +149,7 @@ def grid_configs(
 ) -> list[RunConfig]:
     """Every combination, validated up front (an M > N point refuses the whole sweep)."""
     refuse_too_many(math.prod(len(values) for values in grid.axes.values()), "this grid")
-    return _unique([_config(point, steps, overrides) for point in grid.points()])
+    return unique_configs([_config(point, steps, overrides) for point in grid.points()])
 
 
 def preset_configs(
@@ -159,62 +158,25 @@ def preset_configs(
     steps: Optional[int],
     overrides: dict[str, Any],
     free_axes: Optional[GridSpec] = None,
-    chapter: Optional[str] = None,
 ) -> list[RunConfig]:
-    """Every run of a preset on every env (the study: each env's chapters, or the one named `chapter`),
-    crossed with `free_axes` (the axes other than env it does not fix, when given); --steps (steps)
-    replaces each configuration's own budget."""
+    """Every run of a preset on every env, crossed with `free_axes` (the axes other than env it does
+    not fix, when given); --steps (steps) replaces each configuration's own budget."""
     points = free_axes.points() if free_axes is not None else [{}]
-    return _unique(
+    return unique_configs(
         [
             entry_config(
                 entry, env, seed, steps if steps is not None else entry.steps, overrides, point
             )
-            for env, entry, seed in preset_runs(preset, envs, chapter)
+            for env, entry, seed in preset_runs(preset, envs)
             for point in points
         ]
     )
 
 
-def preset_runs(
-    preset: str, envs: list[str], chapter: Optional[str] = None
-) -> list[tuple[str, PresetRun, int]]:
-    """(env, configuration, seed) of every run of a preset, in its order; a chapter only with the study."""
-    if preset != "study":
-        if chapter is not None:
-            raise ConfigError(f"--chapter is for the study preset, not {preset}")
-        entries, _ = available_runs(preset)
-        return [(env, e, seed) for env in envs for e in entries for seed in range(e.seeds)]
-    runs = []
-    for env in envs:
-        chapters = study_chapters(short_name(resolve_env(env).env_id))
-        if not chapters:
-            raise ConfigError(f"the study has no chapters for {env} (it has lunar and bipedal)")
-        names = [c.name for c in chapters]
-        if chapter is not None and chapter not in names:
-            raise ConfigError(
-                f"the study on {env} has no chapter {chapter!r} (chapters: {', '.join(names)})"
-            )
-        runs += [
-            (env, entry, seed)
-            for c in chapters
-            if chapter in (None, c.name)
-            for entry, seeds in c.runs
-            if entry.algo in PRESETS
-            for seed in seeds
-        ]
-    return runs
-
-
-def chapter_of(cfg: RunConfig) -> Optional[str]:
-    """The study chapter a run belongs to (by env, algorithm fields and seed), None outside the study."""
-    for chapter in study_chapters(short_name(cfg.env_id)):
-        for entry, seeds in chapter.runs:
-            if cfg.seed in seeds and entry.algo in PRESETS:
-                probe = entry_config(entry, cfg.env, cfg.seed, entry.steps, {}).to_json()
-                if not algorithm_differences(probe, cfg):
-                    return chapter.name
-    return None
+def preset_runs(preset: str, envs: list[str]) -> list[tuple[str, PresetRun, int]]:
+    """(env, configuration, seed) of every run of a preset, in its order."""
+    entries, _ = available_runs(preset)
+    return [(env, e, seed) for env in envs for e in entries for seed in range(e.seeds)]
 
 
 def entry_config(
@@ -231,7 +193,7 @@ def entry_config(
     )
 
 
-def _unique(configs: list[RunConfig]) -> list[RunConfig]:
+def unique_configs(configs: list[RunConfig]) -> list[RunConfig]:
     seen: dict[str, RunConfig] = {}
     for cfg in configs:
         name = default_run_name(cfg)

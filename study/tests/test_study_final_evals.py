@@ -1,4 +1,4 @@
-"""docs/results/final_evals.py: the records' final evaluations are committed data, scored once per policy."""
+"""study/final_evals.py: the records' final evaluations are committed data, scored once per policy."""
 
 from __future__ import annotations
 
@@ -9,16 +9,15 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 RECORD = ROOT / "docs/results/lunar/runs/SAC_alpha0.2-LunarLander-s0"
-SCRIPT = ROOT / "docs/results/final_evals.py"
+SCRIPT = ROOT / "study/final_evals.py"
 
 
 def final_evals(results: Path, *args: str) -> subprocess.CompletedProcess:
     path = os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])  # redq
-    script = results / SCRIPT.name  # the copy beside the copied records
-    return subprocess.run(
-        [sys.executable, str(script), "lunar", *args],
+    return subprocess.run(  # on a results folder of copied records
+        [sys.executable, str(SCRIPT), "lunar", "--results", str(results), *args],
         capture_output=True,
         text=True,
         env={**os.environ, "PATH": path},
@@ -29,7 +28,6 @@ def final_evals(results: Path, *args: str) -> subprocess.CompletedProcess:
 def test_a_record_is_scored_once_per_policy_and_the_record_is_only_read(tmp_path):
     results = tmp_path / "results"
     (results / "lunar" / "runs").mkdir(parents=True)
-    shutil.copy(SCRIPT, results)
     record = shutil.copytree(RECORD, results / "lunar" / "runs" / RECORD.name)
     before = sorted(p.name for p in record.iterdir())
 

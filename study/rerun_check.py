@@ -1,6 +1,6 @@
 """Does a rerun repeat its original? Compares two runs' episodes.csv and evals.csv, wall-clock aside.
 
-    python3 docs/results/rerun_check.py ORIGINAL RERUN [--json FILE]
+    python3 study/rerun_check.py ORIGINAL RERUN [--json FILE]
 
 Every column but the wall-clock one (time_s) must be equal as text, row by row: the CSVs hold each
 float as Python writes it (repr), so equal text is the same float. Prints one line per CSV: "identical"

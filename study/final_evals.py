@@ -1,6 +1,6 @@
 """The 100-episode final evaluations of the study's records, kept as committed data beside them.
 
-    python3 docs/results/final_evals.py lunar|bipedal [--episodes 100] [--check]
+    python3 study/final_evals.py lunar|bipedal [--episodes 100] [--check] [--results DIR]
 
 Each finished record with a published policy is scored by `redq eval RUN --episodes 100 --json`
 (deterministic actions, episode i reset with seed 10000000 + 1000*seed + i, so its first 5 episodes are the
@@ -24,7 +24,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 
 
 def published_policy(run: Path) -> dict | None:
@@ -81,7 +81,9 @@ def machine() -> dict:
     from redq_cli.cpu_kind import cpu_kind  # the label status.json records
 
     commit = subprocess.run(
-        ["git", "-C", str(HERE), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+        ["git", "-C", str(Path(__file__).resolve().parent), "rev-parse", "--short", "HEAD"],
+        capture_output=True,
+        text=True,
     ).stdout.strip()
     return {"cpu_kind": cpu_kind()["label"], "commit": commit or None}
 
@@ -93,13 +95,16 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--check", action="store_true", help="score nothing; name the records without one"
     )
+    parser.add_argument("--results", type=Path, default=RESULTS, help="[default: docs/results]")
     args = parser.parse_args(argv)
     if not 1 <= args.episodes <= 1000:
         raise SystemExit("error: --episodes must be in [1, 1000]")
-    target = HERE / args.env / "final-evals.json"
+    target = args.results / args.env / "final-evals.json"
     kept = json.loads(target.read_text()) if target.is_file() else {}
-    runs = sorted(p for p in (HERE / args.env / "runs").iterdir() if not p.name.startswith("."))
-    scored_from = {run.name: run for run in runs} | identical_reruns(HERE / args.env)
+    runs = sorted(
+        p for p in (args.results / args.env / "runs").iterdir() if not p.name.startswith(".")
+    )
+    scored_from = {run.name: run for run in runs} | identical_reruns(args.results / args.env)
     wanted = {
         name: policy for name, run in scored_from.items() if (policy := published_policy(run))
     }

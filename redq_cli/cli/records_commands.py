@@ -1,4 +1,5 @@
-"""`redq records save|restore`: a study's runs kept in a repository across machines (sweep/records.py)."""
+"""`redq records save|restore|progress`: a sweep's runs kept in a repository across machines
+(sweep/record_keeping.py), and where a plan of them stands (sweep/plan_progress.py)."""
 
 from __future__ import annotations
 
@@ -29,27 +30,44 @@ def save(
     ledger: Path = typer.Option(
         None,
         "--ledger",
-        help="Carry ledger that caps the bytes all carries add. [default: <records folder>/../carry-ledger.json]",
+        help=(
+            "Carry ledger that caps the bytes all carries add. "
+            "[default: <records folder>/../carry-ledger.json]"
+        ),
     ),
     cap_mb: float = typer.Option(
         200.0,
         "--cap-mb",
-        help="Most megabytes (as git stores them) that all carries in the ledger may add. [default: 200]",
+        help=(
+            "Most megabytes (as git stores them) that all carries in the ledger may add. "
+            "[default: 200]"
+        ),
     ),
     finished_only: bool = typer.Option(
         False,
         "--finished-only",
-        help="Record the finished runs only, carrying none (while the sweep still trains). [default: off]",
+        help=(
+            "Record the finished runs only, carrying none (while the sweep still trains). "
+            "[default: off]"
+        ),
     ),
     fall_back: bool = typer.Option(
         False,
         "--fall-back",
-        help="Publish a finished run whose final checkpoint is damaged with the policy of its latest checkpoint that loads, said in the output and in record.json. [default: refuse it]",
+        help=(
+            "Publish a finished run whose final checkpoint is damaged with the policy of its "
+            "latest checkpoint that loads, said in the output and in record.json. "
+            "[default: refuse it]"
+        ),
     ),
     full_buffer: bool = typer.Option(
         False,
         "--full-buffer",
-        help="Carry new replay-buffer segments as stored (216 bytes a BipedalWalker transition) instead of as their actions and episode seeds, which `records restore` replays and checks. [default: by replay where it replays exactly]",
+        help=(
+            "Carry new replay-buffer segments as stored (216 bytes a BipedalWalker transition) "
+            "instead of as their actions and episode seeds, which `records restore` replays and "
+            "checks. [default: by replay where it replays exactly]"
+        ),
     ),
 ):
     """Save a sweep's runs into a records folder.
@@ -58,7 +76,7 @@ def save(
     checkpoint and replay-buffer segments (within the ledger's cap), each kept as its actions and
     episode seeds where replaying them gives its rows back. Nothing finished is ever
     overwritten."""
-    from redq_cli.sweep.records import save_records
+    from redq_cli.sweep.record_keeping import save_records
 
     raise typer.Exit(
         guard(
@@ -81,25 +99,28 @@ def restore(
     to: Path = typer.Option(
         ...,
         "--to",
-        help="Sweep folder to restore into; the same `redq sweep` then skips the finished runs and resumes the carried ones.",
+        help=(
+            "Sweep folder to restore into; the same `redq sweep` then skips the finished runs and "
+            "resumes the carried ones."
+        ),
     ),
 ):
     """Restore records into a sweep folder.
 
     Records -> a sweep folder (carried runs with their checkpoint, the replay buffer rebuilt by
     replay and checked against its checksums); a run already there is kept."""
-    from redq_cli.sweep.records import restore_records
+    from redq_cli.sweep.record_keeping import restore_records
 
     raise typer.Exit(guard(lambda: restore_records(records_dir, to)))
 
 
-@records_app.command("chapters")
-def chapters(
+@records_app.command("progress")
+def progress(
     records_dir: Path = typer.Argument(
-        ..., help="Records folder of a study, e.g. docs/results/lunar/runs."
+        ..., help="Records folder written by `redq records save`, e.g. docs/results/lunar/runs."
     ),
-    env: str = typer.Option(
-        "lunar", "--env", help="The study's env: lunar or bipedal. [default: lunar]"
+    plan: Path = typer.Option(
+        ..., "--plan", help="The plan file its sweeps ran (`redq sweep --plan FILE`)."
     ),
     markdown: bool = typer.Option(
         False, "--markdown", help="A Markdown table instead of JSON. [default: JSON]"
@@ -107,13 +128,16 @@ def chapters(
     rates: Path = typer.Option(
         None,
         "--rates",
-        help="Rate file (bench/study_rates.py) to add each chapter's core-hours left, from its carried steps. [default: none]",
+        help=(
+            "Rate file (as for `redq plot --rates`) to add each part's core-hours left, from its "
+            "carried steps. [default: none]"
+        ),
     ),
 ):
-    """Show where a study stands, chapter by chapter.
+    """Show where a plan stands, part by part.
 
-    Each chapter's runs finished or carried, the CPUs and commits they ran on, and with --rates the
+    Each part's runs finished or carried, the CPUs and commits they ran on, and with --rates the
     core-hours left."""
-    from redq_cli.sweep.campaign import chapters_command
+    from redq_cli.sweep.plan_progress import progress_command
 
-    raise typer.Exit(guard(lambda: chapters_command(records_dir, env, markdown, rates)))
+    raise typer.Exit(guard(lambda: progress_command(records_dir, plan, markdown, rates)))

@@ -1,6 +1,7 @@
-"""Where a study stands, from its records: each chapter's runs finished, carried or not begun, the
+"""Where a sweep plan stands, from its records: each part's runs finished, carried or not begun, the
 CPUs and commits they trained on, and with a rate file what is left of it in core-hours
-(`redq records chapters RECORDS --env lunar [--rates FILE]`)."""
+(`redq records progress RECORDS --plan FILE [--rates FILE]`). Read-only but for recovering what a
+killed `records save` left (sweep/record_folder.py)."""
 
 from __future__ import annotations
 
@@ -11,24 +12,21 @@ from pathlib import Path
 from typing import Optional
 
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.envs import resolve_env, short_name
 from redq_cli.analysis.rate_clock import RateClock
 from redq_cli.checks import is_integer
-from redq_cli.errors import ConfigError
 from redq_cli.runs.durable import json_text
 from redq_cli.runs.folders import default_run_name
 from redq_cli.runs.lock import folders_locked
 from redq_cli.runs.reading import read_json
-from redq_cli.sweep.grid import preset_configs
-from redq_cli.sweep.presets import study_chapters
+from redq_cli.sweep.plan import SweepPlan, load_plan, plan_configs
 from redq_cli.sweep.record_folder import record_entries, record_problem, recover
 from redq_cli.train.rate_cache import training_steps_left
 
 
 @dataclass
-class ChapterState:
+class PartState:
     name: str
-    decides: str
+    about: str
     runs: list[str]
     finished: list[str] = field(default_factory=list)
     carried: dict[str, int] = field(default_factory=dict)  # run -> step it was carried at
@@ -56,18 +54,15 @@ def core_hours_left(cfg: RunConfig, done_step: int, clock: RateClock) -> float:
     return training_steps_left(cfg, done_step) * seconds * clock.threads / 3600.0
 
 
-def chapter_states(
-    records_dir: Path, env: str, clock: Optional[RateClock] = None
-) -> list[ChapterState]:
-    """Each chapter of the study on `env`, with what its runs' records say (and with `clock`, what is left)."""
+def part_states(
+    records_dir: Path, plan: SweepPlan, clock: Optional[RateClock] = None
+) -> list[PartState]:
+    """Each part of the plan, with what its runs' records say (and with `clock`, what is left)."""
     states = []
-    chapters = study_chapters(short_name(resolve_env(env).env_id))
-    if not chapters:
-        raise ConfigError(f"--env {env}: no study has chapters on it (the studies: lunar, bipedal)")
-    for chapter in chapters:
-        configs = preset_configs("study", [env], None, {}, chapter=chapter.name)
+    for part in plan.parts:
+        configs = plan_configs(plan, None, {}, part=part.name)
         names = [default_run_name(c) for c in configs]
-        state = ChapterState(chapter.name, chapter.decides, names)
+        state = PartState(part.name, part.about, names)
         for name in names:
             record = records_dir / name
             if not os.path.lexists(record):
@@ -108,18 +103,26 @@ def chapter_states(
     return states
 
 
-def chapters_markdown(states: list[ChapterState], clock: Optional[RateClock] = None) -> str:
+HEADINGS = ("part", "about")  # the first two columns' headings: what a plan calls them
+
+
+def progress_markdown(
+    states: list[PartState], clock: Optional[RateClock] = None, headings=HEADINGS
+) -> str:
+    """The parts as a Markdown table, then the totals; `headings` names the first two columns."""
     left_head = " core-hours left |" if clock else ""
+    part, about = headings
     lines = [
-        f"| chapter | what it decides | runs finished | carried (step) | CPUs | commits |{left_head}",
+        f"| {part} | {about} | runs finished | carried (step) | CPUs | commits |{left_head}",
         "| --- | --- | ---: | --- | --- | --- |" + (" ---: |" if clock else ""),
     ]
     for s in states:
         carried = ", ".join(f"{n} ({k:,})" for n, k in s.carried.items()) or "-"
         left = f" {s.left_core_hours:.1f} |" if clock else ""
         lines.append(
-            f"| {s.name}{' (done)' if s.done else ''} | {s.decides} | {len(s.finished)}/{len(s.runs)} | "
-            f"{carried} | {', '.join(sorted(s.cpus)) or '-'} | {', '.join(sorted(s.commits)) or '-'} |{left}"
+            f"| {s.name}{' (done)' if s.done else ''} | {s.about} | "
+            f"{len(s.finished)}/{len(s.runs)} | {carried} | {', '.join(sorted(s.cpus)) or '-'} | "
+            f"{', '.join(sorted(s.commits)) or '-'} |{left}"
         )
     finished = sum(len(s.finished) for s in states)
     carried_runs = sum(len(s.carried) for s in states)
@@ -136,37 +139,38 @@ def chapters_markdown(states: list[ChapterState], clock: Optional[RateClock] = N
     if resumed:
         lines.append("")
         lines.append(
-            "Resumed on another CPU than they began on (a legitimate continuation, not a bit-exact one): "
-            + ", ".join(resumed)
-            + "."
+            "Resumed on another CPU than they began on (a legitimate continuation, not a "
+            "bit-exact one): " + ", ".join(resumed) + "."
         )
     return "\n".join(lines)
 
 
-def chapters_command(
+def progress_command(
     records_dir: Path,
-    env: str,
+    plan_file: Path,
     markdown: bool,
     rates: Optional[Path] = None,
     say=print,
     complain=lambda text: print(f"error: {text}", file=sys.stderr),
+    headings=HEADINGS,
 ) -> int:
-    """Print where the study stands; exit 1 (after the table, the records named) when a record of a
-    chapter's run is incomplete or unreadable."""
+    """Print where the plan stands; exit 1 (after the table, the records named) when a record of a
+    part's run is incomplete or unreadable."""
     record_entries(records_dir)  # a real folder, else one line (exit 2)
+    plan = load_plan(plan_file)
     clock = RateClock.load(rates) if rates is not None else None
     with folders_locked(records_dir):
         recover(records_dir, lambda text: print(text, file=sys.stderr))
-        states = chapter_states(records_dir, env, clock)
+        states = part_states(records_dir, plan, clock)
     if markdown:
-        say(chapters_markdown(states, clock))
+        say(progress_markdown(states, clock, headings))
     else:
         say(
             json_text(
                 [
                     {
-                        "chapter": s.name,
-                        "decides": s.decides,
+                        "part": s.name,
+                        "about": s.about,
                         "runs": s.runs,
                         "finished": s.finished,
                         "carried": s.carried,
@@ -178,7 +182,7 @@ def chapters_command(
                     }
                     for s in states
                 ],
-                "the chapters' JSON document",
+                "the parts' JSON document",
             )
         )
     refused = {name: why for s in states for name, why in s.refused.items()}

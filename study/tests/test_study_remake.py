@@ -1,4 +1,4 @@
-"""A clone remakes the results pages from the committed records: `bash docs/results/make-study.sh ENV --media`
+"""A clone remakes the results pages from the committed records: `bash study/make-study.sh ENV --media`
 on a copy of docs/results writes every table, JSON and PNG byte for byte as committed, and renders the media
 with the episode returns of the committed media.txt to 0.1 (an mp4's bytes depend on the encoder)."""
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "docs/results"
 MEDIA = {
     "figure-strip.png",
@@ -34,7 +34,7 @@ def make_study(results: Path, env: str, *options: str) -> subprocess.CompletedPr
         [str(Path(sys.executable).parent), os.environ.get("PATH", "")]
     )  # redq, python3
     return subprocess.run(
-        ["bash", str(results / "make-study.sh"), env, *options],
+        ["bash", str(ROOT / "study" / "make-study.sh"), env, "--results", str(results), *options],
         capture_output=True,
         text=True,
         env={**os.environ, "PATH": path},

@@ -1,6 +1,6 @@
 """Three-way verdicts on the report's claims, each with the test behind it and what would decide it.
 
-    python3 docs/results/verdicts.py lunar|bipedal [--from DIR] [--json FILE] [--markdown FILE]
+    python3 study/verdicts.py lunar|bipedal [--from DIR] [--json FILE] [--markdown FILE]
 
 Reads the finished records in <DIR>/runs (default docs/results/<env>), the rate file beside them and
 final-evals.json (the committed 100-episode evaluations, final_evals.py). A claim says a configuration X
@@ -32,7 +32,7 @@ import numpy as np
 from redq_cli.analysis.stats import improvement_estimate
 from redq_cli.runs.csv_logs import read_csv_rows
 
-HERE = Path(__file__).resolve().parent
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 FIXED_STEPS = {"lunar": (25_000, 50_000, 100_000), "bipedal": (100_000, 300_000, 500_000)}
 BUDGET = {"lunar": 100_000, "bipedal": 500_000}
 WINDOW = 100  # episodes of the trailing return, as the report's curves
@@ -246,7 +246,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--markdown", type=Path, default=None)
     args = parser.parse_args(argv)
-    source = args.source or HERE / args.env
+    source = args.source or RESULTS / args.env
     runs = [
         r
         for p in sorted((source / "runs").iterdir())

@@ -1,10 +1,10 @@
-"""Put the tables make-study.sh wrote into the results page, so the page's tables are made, never copied.
+"""Put the tables make-study.sh wrote into the results page: the page's tables are made, never copied.
 
-    python3 docs/results/page_tables.py lunar|bipedal
+    python3 study/page_tables.py lunar|bipedal [--results DIR] [--from TABLES_DIR --to PAGE_FILE]
 
-Reads docs/results/<env>/chapters.md, summary.md and summary-eval.md (the outputs of `redq records
-chapters` and `redq plot --markdown`) and replaces, in docs/results/<env>.md, the text between each pair of
-markers
+Reads docs/results/<env>/chapters.md, summary.md and summary-eval.md (the outputs of
+study/chapters.py and `redq plot --markdown`) and replaces, in docs/results/<env>.md, the text
+between each pair of markers
 
     <!-- make-study: chapters -->      ... <!-- /make-study: chapters -->
     <!-- make-study: summary -->       ... <!-- /make-study: summary -->
@@ -12,11 +12,12 @@ markers
     <!-- make-study: verdicts -->      ... <!-- /make-study: verdicts -->
 
 with, in turn: the chapters table; one row per configuration with the training return's and the
-evaluation's columns side by side (final IQM, P(better than the baseline), steps to the first threshold)
-and the hours to the second threshold on the rate clock; each run's measured hours against its
-predicted ones; and verdicts.md (verdicts.py), the three-way verdicts. Only cells the two summaries hold are used, so the page says what the committed tables
-say. A page without a marker pair keeps that part as it is; a summary not written yet (no finished
-record) leaves its blocks alone.
+evaluation's columns side by side (final IQM, P(better than the baseline), steps to the first
+threshold) and the hours to the second threshold on the rate clock; each run's measured hours
+against its predicted ones; and verdicts.md (verdicts.py), the three-way verdicts. Only cells the
+two summaries hold are used, so the page says what the committed tables say. A page without a
+marker pair keeps that part as it is; a summary not written yet (no finished record) leaves its
+blocks alone. --results names the results folder (a copy of docs/results in the tests).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import re
 import sys
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 ALGORITHMS = {"SAC": "SAC", "REDQ": "REDQ", "DROQ": "DroQ", "CROSSQ": "CrossQ"}
 
 
@@ -125,7 +126,7 @@ def splice(page: str, name: str, block: str) -> str:
 
 
 def main(
-    env: str, results: Path = HERE, tables_from: Path | None = None, page_to: Path | None = None
+    env: str, results: Path = RESULTS, tables_from: Path | None = None, page_to: Path | None = None
 ) -> None:
     """Splice the tables of `tables_from` (default results/<env>/) into results/<env>.md, written
     to `page_to` (default the page itself) through a temporary file renamed into place: a failure
@@ -158,10 +159,13 @@ def main(
         tmp.unlink(missing_ok=True)
 
 
-USAGE = "usage: page_tables.py lunar|bipedal [--from TABLES_DIR --to PAGE_FILE]"
+USAGE = "usage: page_tables.py lunar|bipedal [--results DIR] [--from TABLES_DIR --to PAGE_FILE]"
 
 if __name__ == "__main__":
     args = sys.argv[1:]
+    results = RESULTS
+    if args[1:3] and args[1] == "--results":
+        results, args = Path(args[2]), args[:1] + args[3:]
     if (
         not args
         or args[0] not in ("lunar", "bipedal")
@@ -171,6 +175,7 @@ if __name__ == "__main__":
         sys.exit(USAGE)
     main(
         args[0],
+        results,
         tables_from=Path(args[2]) if len(args) == 5 else None,
         page_to=Path(args[4]) if len(args) == 5 else None,
     )

@@ -1,9 +1,9 @@
-"""Seconds per step of every configuration of a study, measured side by side on one machine in one go.
+"""The study's rate files: seconds per step of each of its configurations, measured side by side.
 
 The study's wall-clock findings compare configurations whose runs trained on
 different machines and days; this script gives them one clock: each distinct
-configuration of the study on --env is timed with the probe `redq sweep
---dry-run` uses (sweep/estimate.py: the trainer's per-step work on a
+configuration of the study's plan on --env (study/plans/<env>.toml) is timed
+with the probe `redq sweep --dry-run` uses (sweep/estimate.py: the trainer's per-step work on a
 pre-filled buffer, in a child process), --side-by-side copies at once (what
 a sweep's workers do to each other), in rotating rounds so a disturbance of
 the machine hits each alike. The median rate per configuration is written
@@ -12,8 +12,10 @@ after, the threads and the commit, and beside it each finished record's
 predicted training hours (its steps after the random warm-up over the rate)
 against the hours it measured, with the error on records of the same CPU.
 
-    python bench/study_rates.py --env lunar --rounds 3 --side-by-side 2
-Stop a running study first (SIGTERM to its sweep; the same command resumes it).
+    python study/rates.py --env lunar --rounds 3 --side-by-side 2
+Stop a running study first (SIGTERM to its sweep; the same command resumes it). `redq plot --rates
+FILE` and `redq records progress --rates FILE` read what it writes (redq_cli/analysis/rate_clock.py).
+It shares bench/common.py's timing helpers (rotating rounds, the results document).
 """
 
 from __future__ import annotations
@@ -21,22 +23,25 @@ from __future__ import annotations
 import os
 import re
 import statistics
+import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-
-import common
 
 from redq_cli.algo.cost import rate_key
 from redq_cli.analysis.listing import load_runs
 from redq_cli.analysis.rate_clock import RateClock, hours_check
 from redq_cli.sweep.estimate import cpu_name, measure_rate
-from redq_cli.sweep.grid import preset_configs
+from redq_cli.sweep.plan import load_plan, plan_configs
+
+STUDY = Path(__file__).resolve().parent
+sys.path.insert(0, str(STUDY.parent / "bench"))
+import common  # noqa: E402  (bench/common.py)
 
 
 def distinct_configs(env: str, threads: int) -> dict[str, object]:
     """One RunConfig per distinct cost (algo/cost.rate_key), named by its first run's experiment id."""
     found: dict[str, object] = {}
-    for cfg in preset_configs("study", [env], None, {}):
+    for cfg in plan_configs(load_plan(STUDY / "plans" / f"{env}.toml"), None, {}):
         found.setdefault(rate_key(cfg, threads), cfg)
     return {cfg.experiment_id: cfg for cfg in found.values()}
 

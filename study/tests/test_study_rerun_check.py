@@ -1,4 +1,4 @@
-"""docs/results/rerun_check.py: a rerun is identical to its original in every column but the wall clock."""
+"""study/rerun_check.py: a rerun is identical to its original in every column but the wall clock."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "docs/results/rerun_check.py"
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "study/rerun_check.py"
 
 
 def run_folder(root: Path, returns: list[float], clock: float) -> Path:

@@ -1,4 +1,4 @@
-"""docs/results/page_tables.py: the results pages' tables are the committed summaries' cells, put in place.
+"""study/page_tables.py: the results pages' tables are the committed summaries' cells, put in place.
 
 The tests run the script on a copy of the committed outputs (LunarLander's; BipedalWalker's for the whole
 page) and read every cell it wrote back against summary.md and summary-eval.md, parsed here by splitting
@@ -12,10 +12,10 @@ import shutil
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
 
+ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "docs" / "results"
-SCRIPT = ROOT / "docs/results/page_tables.py"
+SCRIPT = ROOT / "study/page_tables.py"
 
 
 def page_tables():

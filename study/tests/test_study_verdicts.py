@@ -1,4 +1,4 @@
-"""docs/results/verdicts.py: the three-way verdicts' rule, on synthetic records whose answer is known."""
+"""study/verdicts.py: the three-way verdicts' rule, on synthetic records whose answer is known."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("study_verdicts", ROOT / "docs/results/verdicts.py")
+ROOT = Path(__file__).resolve().parents[2]
+spec = importlib.util.spec_from_file_location("study_verdicts", ROOT / "study/verdicts.py")
 verdicts = importlib.util.module_from_spec(spec)
 sys.modules[spec.name] = verdicts  # dataclasses look their module up
 spec.loader.exec_module(verdicts)
