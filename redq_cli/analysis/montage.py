@@ -1,27 +1,8 @@
-"""`redq render --grid` and `redq render --checkpoints`: videos composed of several episodes with
-moviepy.
+"""`redq render --grid` and `redq render --checkpoints`: videos composed of several episodes.
 
-Grid: one tile per run, side by side (one row up to three runs, else a near-square
-grid), every tile reset with the same episode seed (that of the first run, or
---seed) so they face the same terrain. The video lasts as long as the longest
-episode; a tile whose episode has ended holds its last frame.
-
-Reel: one episode per listed checkpoint of one run (steps, `best`, `latest`),
-all with the same seed, played one after the other.
-
-Each tile carries a caption band above its frame: `<expid> s<seed> | step <k> |
-return <R>`, R being the return so far in the episode (0 on the reset frame,
-then the sum of the rewards up to that frame).
-
-Frames are rendered on demand, so a tile holds one frame in memory, never its
-whole episode: a first pass without rendering gives each episode's length (the
-episodes are seeded and replay exactly, as in `redq render --frames`), moviepy
-composes the tiles (clips_array / concatenate_videoclips of VideoClips whose
-frame function steps the episode), and the frames are pulled from the composed
-clip at the middle of each frame interval into the project's Mp4Writer. Why not
-moviepy's write_videofile: it counts int(duration * fps) frames in floating
-point (29 frames at 25 fps come out as 28) and asks libx264 for yuva420p;
-Mp4Writer writes exact counts, H.264 yuv420p, atomically.
+A grid plays one tile per run side by side, a reel one episode per checkpoint of one run, all from
+the same episode seed. Frames are rendered on demand (one frame per tile in memory), composed with
+moviepy and written by the project's Mp4Writer; docs/videos.md has the layout, captions and why.
 """
 
 from __future__ import annotations
