@@ -1,7 +1,7 @@
 """What a run's training cost per env step depends on: the key its measured rate is kept under.
 
 `redq sweep --dry-run` caches its probes under this key (sweep/estimate.py),
-bench/study_rates.py writes it beside each rate it measures, and `redq plot
+study/rates.py writes it beside each rate it measures, and `redq plot
 --rates` finds a run's rate by it (analysis/rate_clock.py), so a rate
 measured for one configuration serves every run that costs the same
 (alpha's value, the seed and the step budget change nothing; a learned alpha does).

@@ -1,9 +1,11 @@
 """`redq plot --rates FILE`: every wall-clock figure on one clock, a rate file's seconds per step.
 
 A study's runs train on different machines and days, often two at a time,
-so their measured training hours do not compare. A rate file (written by
-bench/study_rates.py) holds the seconds per env step of every configuration,
-measured side by side on one machine in one go. With it, a run's time axis
+so their measured training hours do not compare. A rate file holds the
+seconds per env step of every configuration, measured side by side on one
+machine in one go (the JSON document from_document reads: settings.cpu and
+threads, machine.measured_at, seconds_per_step and rate_keys by experiment
+id; this repository's study writes its own with study/rates.py). With it, a run's time axis
 becomes its steps after the random warm-up (which costs almost nothing)
 times its configuration's rate; Figure 4, the hours to a threshold and the
 return against hours all use that clock. The hours each run measured stay
@@ -49,15 +51,15 @@ class RateClock:
 
     @classmethod
     def from_document(cls, data: Any, source: str, where: Optional[str] = None) -> "RateClock":
-        """A rate file's document (as bench/study_rates.py writes it), checked; `source` names it in labels,
-        `where` (default: `source`) in errors."""
+        """A rate file's document (as study/rates.py writes it), checked; `source` names it in
+        labels, `where` (default: `source`) in errors."""
         try:
             data = need_dict(data, "the file")
             settings = need_dict(data.get("settings"), "settings")
             machine = need_dict(data.get("machine"), "machine")
             per_step = need_dict(data.get("seconds_per_step"), "seconds_per_step")
             keys = need_dict(
-                data.get("rate_keys"), "rate_keys (written by bench/study_rates.py since 0.3)"
+                data.get("rate_keys"), "rate_keys (written by study/rates.py, and by bench/study_rates.py since 0.3)"
             )
             seconds, names = {}, {}
             for exp_id, key in keys.items():

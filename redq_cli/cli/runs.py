@@ -69,7 +69,7 @@ def plot(
     rates: Optional[Path] = typer.Option(
         None,
         "--rates",
-        help="A rate file (bench/study_rates.py): every wall-clock figure and the hours to a threshold use its seconds per step, measured side by side on one machine, instead of the hours each run measured (which the table keeps beside them). [default: the measured hours]",
+        help="A rate file (as study/rates.py writes it): every wall-clock figure and the hours to a threshold use its seconds per step, measured side by side on one machine, instead of the hours each run measured (which the table keeps beside them). [default: the measured hours]",
     ),
 ):
     """Plot learning curves and training hours; print a summary table.
