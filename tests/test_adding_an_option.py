@@ -1,9 +1,9 @@
-"""Adding an option is one declaration: a real RunConfig field, added to a copy of the package, reaches
-`redq train --help`, `--config`, a sweep axis and `api.train` with nothing else edited.
+"""Adding an option is one field: a real RunConfig field and its `:param:` line, added to a copy of
+the package, reach `redq train --help`, `--config`, `redq sweep` (passed through to each run) and
+`api.train` with nothing else edited.
 
-The steps this test follows are those of docs/training.md's "Adding an option" (and algo/declarations.py's
-docstring). The copy runs in a child process (PYTHONPATH at the copy), so this process's modules and
-registries are never patched.
+The steps this test follows are those of docs/training.md's "Adding an option". The copy runs in a
+child process (PYTHONPATH at the copy), so this process's modules and registries are never patched.
 """
 
 from __future__ import annotations
@@ -18,12 +18,10 @@ import textwrap
 import pytest
 from conftest import ROOT
 
-ANCHOR = "    start_steps: int = setting(5000,"
-DECLARATION = """\
-    knob_for_test: float = setting(0.5, resume=FIXED, sweep=AXIS, flags=("--knob-for-test",), panel="Algorithm",
-                                   help="A setting added by tests/test_adding_an_option.py.",
-                                   axis_help="Comma list of knobs.")
-"""
+ANCHOR = "    start_steps: int = 5000\n"
+DECLARATION = "    knob_for_test: float = 0.5\n"
+DOC_ANCHOR = "    :param start_steps:"
+DOC = "    :param knob_for_test: A setting added by tests/test_adding_an_option.py.\n"
 TINY_RUN = [
     "--steps",
     "30",
@@ -65,6 +63,7 @@ CHILD = textwrap.dedent("""
     report = {}
     code, out = redq("train", "--help")
     report["help"] = code == 0 and "--knob-for-test" in out and "[default: 0.5]" in out
+    report["help"] = report["help"] and "added by tests/test_adding_an_option.py" in out
     (work / "options.toml").write_text("knob-for-test = 0.25\\n")
     code, out = redq("train", "Pendulum-v1", "--config", work / "options.toml", "--print-config")
     report["config"] = code == 0 and "knob-for-test = 0.25" in out
@@ -81,7 +80,7 @@ CHILD = textwrap.dedent("""
 
 
 @pytest.mark.slow  # copies the package and trains three tiny runs in a child process
-def test_one_declaration_gives_the_flag_the_config_file_key_the_sweep_axis_and_the_api_keyword(
+def test_one_field_gives_the_flag_the_config_file_key_the_sweep_option_and_the_api_keyword(
     tmp_path,
 ):
     copy = tmp_path / "tree"
@@ -90,8 +89,9 @@ def test_one_declaration_gives_the_flag_the_config_file_key_the_sweep_axis_and_t
     )
     config_py = copy / "redq_cli" / "algo" / "config.py"
     source = config_py.read_text()
-    assert source.count(ANCHOR) == 1
-    config_py.write_text(source.replace(ANCHOR, DECLARATION + ANCHOR))
+    assert source.count(ANCHOR) == 1 and source.count(DOC_ANCHOR) == 1
+    source = source.replace(ANCHOR, DECLARATION + ANCHOR).replace(DOC_ANCHOR, DOC + DOC_ANCHOR)
+    config_py.write_text(source)
     work = tmp_path / "work"
     work.mkdir()
     env = {**os.environ, "PYTHONPATH": str(copy), "OMP_NUM_THREADS": "1"}

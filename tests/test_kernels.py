@@ -33,6 +33,7 @@ from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
 from redq_cli.algo.kernels.sparse_dropout import SPARSE_DROPOUT
 from redq_cli.algo.make_agent import AUTOGRAD, UPDATE_IMPLEMENTATIONS, make_agent
 from redq_cli.algo.nets import CriticEnsemble
+from redq_cli.runs.config_format import config_from_record
 from redq_cli.algo.updates import redq as redq_update
 from redq_cli.train.machine import apply_runtime_settings
 
@@ -182,7 +183,7 @@ def test_train_records_what_ran_and_an_old_config_resumes_as_auto(tmp_path):
 
     del config["kernels"]  # config.json as written before the setting existed
     (run / "config.json").write_text(json.dumps(config))
-    assert RunConfig.from_json(config).kernels == "auto"
+    assert config_from_record(config).kernels == "auto"
     code, _, err = redq("resume", run, "--steps", "280", "--quiet")
     assert code == 0, err
     status = json.loads((run / "status.json").read_text())

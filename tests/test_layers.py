@@ -7,6 +7,8 @@ The second check keeps the cheap layers cheap: algo/ and runs/ load no rendering
 video or cluster library at import time, and the modules the torch-free start goes through
 (`redq --help`, `redq ls`, option errors, `import redq_cli.api`) import no torch at top level.
 The third finds no import circle among the modules, lazy imports inside functions included.
+Inside algo/ the modules are layers too (ALGO_RANK): the settings, the networks, the update's parts,
+the agent, the updates, the faster implementations, make_agent.
 """
 
 from __future__ import annotations
@@ -241,6 +243,42 @@ def test_no_import_circle_even_through_imports_inside_functions():
     assert cycle is None, "an import circle: " + " -> ".join(cycle or [])
 
 
+# Rank of each module inside algo/, lowest first; an algo module imports only algo modules of equal
+# or lower rank. The torch-free settings (config, presets, checks, the --kernels choice) lie lowest.
+ALGO_RANK = {
+    "networks": ("batch_renorm", "nets", "buffer"),
+    "parts": ("updates.parts",),
+    "agent": ("agent",),
+    "updates": ("updates", "updates.redq", "updates.crossq"),
+    "implementations": ("kernels",),
+    "make_agent": ("make_agent",),
+}
+
+
+def algo_rank(module: str) -> int:
+    """0 for the settings; else the rank of the ALGO_RANK row naming the module or its package."""
+    inside = module.removeprefix("redq_cli.algo").lstrip(".")
+    for rank, names in enumerate(ALGO_RANK.values(), 1):
+        if any(inside == name or inside.startswith(name + ".") for name in names):
+            return rank
+    return 0
+
+
+def test_no_algo_module_imports_an_upper_one_or_closes_a_circle():
+    paths = sorted((PACKAGE / "algo").rglob("*.py"))
+    breaks = [
+        f"{path.relative_to(PACKAGE.parent)}:{line} imports {target}"
+        for path in paths
+        for line, target in imports_of(path)
+        if target.startswith("redq_cli.algo") and algo_rank(target) > algo_rank(module_name(path))
+    ]
+    assert not breaks, "upward imports inside algo/:\n" + "\n".join(breaks)
+    cycle = import_cycle(import_graph(paths))
+    assert cycle is None, "an import circle inside algo/: " + " -> ".join(cycle or [])
+    assert algo_rank("redq_cli.algo.kernels.speed") > algo_rank("redq_cli.algo.agent") > 0
+    assert algo_rank("redq_cli.algo.kernel_choice") == algo_rank("redq_cli.algo.config") == 0
+
+
 def test_the_readable_updates_know_no_faster_implementation():
     """algo/updates/ (one file per algorithm) imports nothing of algo/kernels/: the implementations
     wrap its parts from outside (make_agent.py), never the other way round; and agent.py imports only
@@ -259,17 +297,7 @@ def test_the_readable_updates_know_no_faster_implementation():
         for _, target in imports_of(PACKAGE / "algo" / "agent.py")
         if target.startswith("redq_cli.algo.kernels")
     ]
-    assert kernels_of_agent  # the check below means something
-    for target in kernels_of_agent:
-        path = PACKAGE.parent.joinpath(*target.split(".")).with_suffix(".py")
-        path = path if path.exists() else path.with_suffix("") / "__init__.py"
-        assert not [
-            t
-            for _, t in imports_of(path)
-            if t.startswith(
-                ("redq_cli.algo.agent", "redq_cli.algo.updates", "redq_cli.algo.make_agent")
-            )
-        ], target
+    assert kernels_of_agent == []  # the choice it records is algo/kernel_choice.py's
 
 
 def test_the_circle_check_finds_a_lazy_import_circle():

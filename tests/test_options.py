@@ -1,5 +1,6 @@
-"""One definition per option: every RunConfig field declares its role, every command option shows help and a
-default, the generated option lists match the roles, and the command line starts without importing torch."""
+"""One definition per option: every RunConfig field is documented and has its flag (or is listed as
+having none), every command option shows help and a default, the generated option lists match the
+roles, and the command line starts without importing torch."""
 
 from __future__ import annotations
 
@@ -12,12 +13,12 @@ import sys
 import pytest
 from conftest import ROOT, redq
 
-from redq_cli.algo.config import ConfigError, RunConfig, require_specs, resolve_config
-from redq_cli.algo.declarations import AtResume, InSweep, spec_of
+from redq_cli.algo.config import ConfigError, RunConfig, field_default, resolve_config
 from redq_cli.algo.field_roles import ALGORITHM_FIELDS, RESUME_SAFE_FIELDS, resume_config
-from redq_cli.algo.options_to_config import BENCH_SETTINGS, OPTION_SPECS, config_from_options
+from redq_cli.algo.options_to_config import BENCH_SETTINGS, OPTION_NAMES, config_from_options
 from redq_cli.cli.app import build_command
-from redq_cli.cli.typer_parameters import _field_default, shown
+from redq_cli.cli.flags import NO_FLAG, OPTIONS, SWEEP_OWN, param_docs, passthrough_names, shown
+from redq_cli.sweep.axes import AXES, AXIS_SPECS
 
 DECLARED_FIELDS = dataclasses.fields(RunConfig)
 
@@ -27,33 +28,38 @@ def click_params(command_name: str) -> dict[str, object]:
     return {param.name: param for param in command.params}
 
 
-def test_every_field_declares_its_role_at_resume_and_in_a_sweep():
-    missing = [f.name for f in DECLARED_FIELDS if spec_of(f) is None]
-    assert not missing, f"RunConfig fields without setting(...): {missing}"
+def test_every_field_is_documented_and_has_a_flag_or_is_listed_without_one():
+    docs = param_docs()
+    assert set(docs) == {f.name for f in DECLARED_FIELDS}, "each field needs its :param: line"
     for f in DECLARED_FIELDS:
-        spec = spec_of(f)
-        assert isinstance(spec.resume, AtResume) and isinstance(spec.sweep, InSweep), f.name
-        if spec.flags or spec.positional:
-            assert spec.help and spec.panel, f"{f.name}: a flag needs its help and its help group"
-        else:
-            assert spec.sweep is InSweep.NONE, (
-                f"{f.name}: a setting without a flag cannot pass through a sweep"
-            )
-            assert spec.resume is not AtResume.SAFE or f.name == "log_every", (
+        spec = OPTIONS[f.name]
+        if f.name in NO_FLAG:
+            assert not spec.flags and f.name not in passthrough_names()
+            assert f.name not in RESUME_SAFE_FIELDS or f.name == "log_every", (
                 f"{f.name}: nothing could override it"
             )
-        if spec.sweep is InSweep.AXIS:
-            assert spec.axis_help, f"{f.name}: a sweep axis needs the help of its comma-list option"
+        else:
+            assert spec.help == docs[f.name] and spec.panel, f.name
+    for name in AXES:
+        assert AXIS_SPECS[name][0].help, f"{name}: a sweep axis needs its comma-list option's help"
+    assert set(SWEEP_OWN) <= set(OPTIONS) and set(AXES) <= set(OPTIONS)
 
 
-def test_a_field_declared_without_its_roles_is_refused_by_name():
+def test_a_new_field_gets_its_flag_from_its_name_type_and_docs():
     @dataclasses.dataclass
-    class WithABareField(RunConfig):
-        kernels: str = "auto"
+    class WithANewField(RunConfig):
+        """:param knob_value: A knob.
+            on two lines.
+        :param fast: A switch.
+        """
 
-    with pytest.raises(TypeError, match="kernels declared without setting"):
-        require_specs(WithABareField)
-    require_specs(RunConfig)
+        knob_value: int = 3
+        fast: bool = False
+
+    assert param_docs(WithANewField) == {"knob_value": "A knob. on two lines.", "fast": "A switch."}
+    assert OPTIONS["buffer_size"].flags == ("--buffer-size",)
+    assert OPTIONS["compile"].flags == ("--compile/--no-compile",)
+    assert OPTIONS["buffer_size"].panel == "Training" and OPTIONS["gamma"].panel == "Algorithm"
 
 
 @pytest.mark.parametrize(
@@ -70,7 +76,7 @@ def test_every_option_has_help_and_shows_its_default(name):
 def test_train_has_a_flag_for_every_field_that_declares_one_and_keeps_the_flag_names():
     params = click_params("train")
     for f in DECLARED_FIELDS:
-        spec = spec_of(f)
+        spec = OPTIONS[f.name]
         if spec.flags:
             assert f.name in params and set(params[f.name].opts) >= {
                 s for flag in spec.flags for s in flag.split("/") if not s.startswith("--no-")
@@ -83,11 +89,7 @@ def test_train_has_a_flag_for_every_field_that_declares_one_and_keeps_the_flag_n
 
 def test_resume_offers_exactly_the_safe_fields_and_refuses_every_fixed_one():
     params = click_params("resume")
-    safe_with_flags = {
-        name
-        for name in RESUME_SAFE_FIELDS
-        if spec_of(next(f for f in DECLARED_FIELDS if f.name == name)).flags
-    }
+    safe_with_flags = {name for name in RESUME_SAFE_FIELDS if OPTIONS[name].flags}
     assert set(params) - {"run", "quiet", "track", "help"} == safe_with_flags  # the session's own
     assert {"steps", "keep", "device", "compile"} <= safe_with_flags and "lr" not in params
     saved = resolve_config("sac", steps=1000, start_steps=256, batch_size=64)
@@ -102,8 +104,7 @@ def test_resume_offers_exactly_the_safe_fields_and_refuses_every_fixed_one():
 
 def test_sweep_axes_and_pass_through_follow_the_roles(tmp_path):
     params = click_params("sweep")
-    axes = [f.name for f in DECLARED_FIELDS if spec_of(f).sweep is InSweep.AXIS]
-    assert {"seeds" if a == "seed" else a for a in axes} <= set(params)
+    assert {"seeds" if a == "seed" else a for a in AXES} <= set(params)
     # a pass-through option reaches every run; an axis given as a train option is refused with the sweep's flag
     code, out, err = redq(
         "sweep",
@@ -173,7 +174,7 @@ def test_config_from_options_takes_flag_text_or_values_alike():
     )  # the preset's, not the field's
     with pytest.raises(ConfigError, match="--hidden expects comma-separated widths"):
         config_from_options("Pendulum-v1", hidden="wide")
-    assert set(OPTION_SPECS) == {f.name for f in DECLARED_FIELDS} | {"hidden"}
+    assert set(OPTION_NAMES) == set(OPTIONS) == {f.name for f in DECLARED_FIELDS} | {"hidden"}
 
 
 # ---------------------------------------------------------------------------- a torch-free start
@@ -286,7 +287,7 @@ def leading_value(text: str) -> str:
 def test_the_training_docs_table_lists_every_option_with_its_declared_default():
     documented = documented_defaults()
     fields = {f.name for f in dataclasses.fields(RunConfig)}
-    for name, spec in OPTION_SPECS.items():
+    for name, spec in OPTIONS.items():
         if not spec.flags or spec.positional:
             continue  # config.json only, or the ENV argument
         short = [flag for flag in spec.flags if len(flag) == 2]
@@ -297,7 +298,7 @@ def test_the_training_docs_table_lists_every_option_with_its_declared_default():
         declared = (
             spec.default_text
             if spec.default_text is not None or name not in fields
-            else shown(_field_default(name))
+            else shown(field_default(name))
         )
         assert leading_value(cell) == leading_value(declared), (spec.long_flag, cell, declared)
 

@@ -17,8 +17,7 @@ import torch
 from redq_cli.algo.batch_renorm import renorm_phase
 from redq_cli.algo.buffer import Batch
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.kernels import KernelChoice
-from redq_cli.algo.kernels.speed import adam_options
+from redq_cli.algo.kernel_choice import KernelChoice
 from redq_cli.algo.nets import CriticEnsemble, TanhGaussianPolicy, sample_squashed_gaussian
 from redq_cli.algo.updates.parts import Implementation
 
@@ -36,6 +35,15 @@ def load_policy_and_critics(
     policy.load_state_dict(state["policy"])
     critics.load_state_dict(state["critic_ensemble"])
     return torch.as_tensor(state["log_alpha"])
+
+
+def adam_options(device: torch.device) -> dict:
+    """Keyword arguments for torch.optim.Adam: fused Adam (one kernel per stacked parameter
+    tensor) where this torch has it (CPU needs torch >= 2.4), else the multi-tensor `foreach` one."""
+    major, minor = (int(part) for part in torch.__version__.split(".")[:2])
+    if device.type == "cuda" or (device.type == "cpu" and (major, minor) >= (2, 4)):
+        return {"fused": True}
+    return {"foreach": True}
 
 
 class Agent:

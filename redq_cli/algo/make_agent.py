@@ -25,7 +25,7 @@ import torch
 from redq_cli.algo.agent import Agent
 from redq_cli.algo.batch_renorm import RenormSettings
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.kernels import KernelChoice, resolve_kernels
+from redq_cli.algo.kernel_choice import KernelChoice, resolve_kernels
 from redq_cli.algo.kernels.compiled_update import COMPILED
 from redq_cli.algo.kernels.fastest_matmul import FASTEST_MATMUL
 from redq_cli.algo.kernels.fused_update import FUSED

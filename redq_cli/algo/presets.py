@@ -6,7 +6,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from redq_cli.algo.declarations import format_alpha
+from redq_cli.algo.option_values import format_alpha
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ from functools import partial
 from typing import Any
 
 from redq_cli import checks
-from redq_cli.algo.kernels import KERNELS, unsupported_reason
+from redq_cli.algo.kernel_choice import KERNELS, unsupported_reason
 from redq_cli.errors import ConfigError
 
 # More threads than any machine has cores; torch.set_num_threads crashes the process on huge counts, so

@@ -28,6 +28,7 @@ from redq_cli.analysis.listing import RunRecord
 from redq_cli.analysis.summary import run_setups
 from redq_cli.checks import need_dict, need_float, need_int, need_str
 from redq_cli.errors import RunError
+from redq_cli.runs.config_format import config_from_record
 from redq_cli.runs.reading import read_json
 
 
@@ -93,7 +94,7 @@ class RateClock:
         return self.seconds_per_step[key]
 
     def seconds_of(self, run: RunRecord) -> float:
-        cfg = RunConfig.from_json(run.config, source=str(run.path))
+        cfg = config_from_record(run.config, source=str(run.path))
         return self.seconds_per_step_of(cfg, f"{run.name} ({run.experiment_id} on {run.env_id})")
 
     def hours_at(self, run: RunRecord, steps) -> np.ndarray:

@@ -21,8 +21,8 @@ from typing import Any
 import tomli_w
 
 from redq_cli.algo.config import ConfigError, RunConfig
-from redq_cli.algo.options_to_config import OPTION_SPECS
 from redq_cli.checks import need_type
+from redq_cli.cli.flags import OPTIONS as OPTION_SPECS
 from redq_cli.errors import NotRegularFile, first_line
 from redq_cli.runs.paths import open_regular
 

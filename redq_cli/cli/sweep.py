@@ -8,12 +8,11 @@ from typing import Any, Optional
 
 import typer
 
-from redq_cli.algo.declarations import InSweep, spec_of
 from redq_cli.algo.options_to_config import parse_options
 from redq_cli.cli.app import app, guard
+from redq_cli.cli.flags import AXIS_FIELDS, AXIS_HINTS, SWEEP_OWN_FIELDS
 from redq_cli.cli.options_file import read_options
 from redq_cli.cli.typer_parameters import (
-    RUNCONFIG_FIELDS,
     PanelledCommand,
     axis_option_name,
     passthrough_names,
@@ -27,17 +26,10 @@ PASSTHROUGH = passthrough_names()
 # The grid axes by RunConfig field name (each the sweep option axis_option_name(name)), and the
 # `redq train` options that a --config file gives a sweep as the sweep's own option (grid axes become a
 # one-value axis, a file's `seed` fixes --seeds); every other key passes through to each run.
-AXIS_FIELDS = tuple(
-    name for name, f in RUNCONFIG_FIELDS.items() if spec_of(f).sweep is InSweep.AXIS
-)
 FILE_KEYS_FOR_SWEEP = {
     **{name: axis_option_name(name) for name in AXIS_FIELDS},
-    **{name: name for name, f in RUNCONFIG_FIELDS.items() if spec_of(f).sweep is InSweep.OWN},
+    **{name: name for name in SWEEP_OWN_FIELDS},
     "tensorboard": "tensorboard",
-}
-# A train option given to a sweep where the sweep has an axis of another name: the flag to use instead.
-AXIS_HINTS = {
-    name: spec_of(f).axis_flag for name, f in RUNCONFIG_FIELDS.items() if spec_of(f).axis_flag
 }
 
 

@@ -1,10 +1,9 @@
-"""Typer options made from the RunConfig field specs (algo/declarations.py), so each option is defined once.
+"""Typer parameters made from the flag table (cli/flags.py), so each option is declared once.
 
-`with_options(parameters)` puts generated parameters into a command
-function's signature (its `**settings` receives them); the functions below
-make the parameters of `redq train`, `redq resume`'s overrides, `redq sweep`'s
-axes and `redq bench`. Every option's help ends in `[default: ...]`.
-`PanelledCommand` lists options under their help group.
+`with_options(parameters)` puts generated parameters into a command function's signature (its
+`**settings` receives them); the functions below make the parameters of `redq train`, `redq
+resume`'s overrides, `redq sweep`'s axes and `redq bench`. Every option's help ends in
+`[default: ...]`. `PanelledCommand` lists options under their help group.
 """
 
 from __future__ import annotations
@@ -16,45 +15,33 @@ from typing import Any, Callable, List, Optional
 
 import typer
 
-from redq_cli.algo.config import RunConfig
-from redq_cli.algo.declarations import SHORTHANDS, AtResume, InSweep, OptionSpec, spec_of
-from redq_cli.algo.options_to_config import OPTION_SPECS
-from redq_cli.cli.help_style import StyledCommand
-
-RUNCONFIG_FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
-HINTS = typing.get_type_hints(RunConfig)
-# The order of the help groups in `--help`; options without a group come last, under "Options".
-PANELS = (
-    "Environment",
-    "Algorithm",
-    "Networks",
-    "Training",
-    "Evaluation and checkpoints",
-    "Execution",
-    "Output",
+from redq_cli.algo.config import field_default
+from redq_cli.algo.field_roles import RESUME_SAFE_FIELDS
+from redq_cli.algo.option_values import SHORTHANDS
+from redq_cli.cli.flags import (
+    AXIS_FIELDS,
+    HINTS,
+    OPTIONS,
+    PANELS,
+    Flag,
+    is_flag,
+    passthrough_names,
+    shown,
+    shown_default,
 )
+from redq_cli.cli.help_style import StyledCommand
+from redq_cli.sweep.axes import AXIS_SPECS
 
-
-def shown(value: Any) -> str:
-    """A default as --help shows it: on/off for switches, none for nothing."""
-    if isinstance(value, bool):
-        return "on" if value else "off"
-    if value is None or value == [] or value == {}:
-        return "none"
-    return str(value)
+__all__ = ["passthrough_names", "shown"]
 
 
 def with_default(text: str, default: str) -> str:
     return f"{text} [default: {default}]"
 
 
-def _field_default(name: str) -> Any:
-    f = RUNCONFIG_FIELDS[name]
-    return f.default_factory() if f.default is dataclasses.MISSING else f.default
-
-
-def _flag_type(name: str, spec: OptionSpec) -> Any:
-    """The type click parses the flag as: text where the field has its own parser, else the field's type."""
+def _flag_type(name: str, spec: Flag) -> Any:
+    """The type click parses the flag as: text where the field has its own parser, else the
+    field's type."""
     if spec.multiple:
         return List[str]
     if spec.takes_text:
@@ -70,8 +57,8 @@ def _parameter(name: str, annotation: Any, info: Any) -> inspect.Parameter:
     )
 
 
-def _spec(name: str) -> OptionSpec:
-    return OPTION_SPECS[name]
+def _spec(name: str) -> Flag:
+    return OPTIONS[name]
 
 
 def train_parameter(name: str, default: Any = dataclasses.MISSING) -> inspect.Parameter:
@@ -83,8 +70,8 @@ def train_parameter(name: str, default: Any = dataclasses.MISSING) -> inspect.Pa
         elif spec.default_text is not None or name in SHORTHANDS:
             default = None  # not given: the preset's or the env's value
         else:
-            default = _field_default(name)
-    text = with_default(spec.help, spec.default_text or shown(default))
+            default = field_default(name)
+    text = with_default(spec.help, shown_default(name, default))
     kind = _flag_type(name, spec)
     annotation = Optional[kind] if default is None else kind
     if spec.positional:
@@ -103,69 +90,57 @@ def _in_help_order(names: list[str]) -> list[str]:
 
 def train_parameters() -> list[inspect.Parameter]:
     """Every field with a flag, and the shorthands."""
-    names = [name for name, spec in OPTION_SPECS.items() if spec.flags or spec.positional]
+    names = [name for name in OPTIONS if is_flag(name)]
     return [train_parameter(name) for name in _in_help_order(names)]
 
 
 def resume_parameters() -> list[inspect.Parameter]:
-    """The fields `redq resume` may change (AtResume.SAFE with a flag), each defaulting to the saved value."""
+    """The fields `redq resume` may change (RESUME_SAFE_FIELDS with a flag), each defaulting to the
+    saved value."""
     out = []
-    for name, f in RUNCONFIG_FIELDS.items():
-        spec = spec_of(f)
-        if spec.resume is AtResume.SAFE and spec.flags:
-            out.append(
-                _parameter(
-                    name,
-                    Optional[_flag_type(name, spec)],
-                    typer.Option(
-                        None,
-                        *spec.flags,
-                        help=with_default(spec.help, "as saved"),
-                        rich_help_panel=spec.panel,
-                    ),
-                )
+    for name in RESUME_SAFE_FIELDS:
+        spec = _spec(name)
+        if spec.flags:
+            option = typer.Option(
+                None,
+                *spec.flags,
+                help=with_default(spec.help, "as saved"),
+                rich_help_panel=spec.panel,
             )
+            out.append(_parameter(name, Optional[_flag_type(name, spec)], option))
     return out
 
 
 def bench_parameters(**defaults: Any) -> list[inspect.Parameter]:
-    """The options that shape `redq bench`'s timed update (`bench=True`), with bench's own defaults."""
-    names = _in_help_order([name for name, spec in OPTION_SPECS.items() if spec.bench])
+    """The options that shape `redq bench`'s timed update (BENCH_SETTINGS), with bench's own
+    defaults."""
+    from redq_cli.algo.options_to_config import BENCH_SETTINGS
+
+    names = _in_help_order([name for name in OPTIONS if name in BENCH_SETTINGS])
     return [train_parameter(name, defaults.get(name, dataclasses.MISSING)) for name in names]
 
 
 def axis_option_name(name: str) -> str:
-    """The sweep's parameter name for a grid axis: seed -> seeds (its flag --seeds), the others unchanged."""
-    spec = _spec(name)
-    return spec.axis_flag[2:].replace("-", "_") if spec.axis_flag else name
+    """The sweep's parameter name for a grid axis: seed -> seeds (its flag --seeds), the others
+    unchanged."""
+    flag = AXIS_SPECS[name][0].long_flag
+    same = flag == _spec(name).long_flag or _spec(name).positional
+    return name if same else flag[2:].replace("-", "_")
 
 
 def sweep_axis_parameters() -> list[inspect.Parameter]:
-    """One comma-list option per grid axis (InSweep.AXIS), e.g. -N 5,10 or --seeds 0-3."""
+    """One comma-list option per grid axis (sweep/axes.py), e.g. -N 5,10 or --seeds 0-3."""
     out = []
-    for name, f in RUNCONFIG_FIELDS.items():
-        spec = spec_of(f)
-        if spec.sweep is InSweep.AXIS:
-            flags = (spec.axis_flag,) if spec.axis_flag else spec.flags
-            default = spec.default_text or shown(_field_default(name))
-            out.append(
-                _parameter(
-                    axis_option_name(name),
-                    Optional[str],
-                    typer.Option(
-                        None,
-                        *flags,
-                        help=with_default(spec.axis_help, default),
-                        rich_help_panel="Grid",
-                    ),
-                )
-            )
+    for name in AXIS_FIELDS:
+        axis = AXIS_SPECS[name][0]
+        option = typer.Option(
+            None,
+            *axis.flags,
+            help=with_default(axis.help, shown_default(name, field_default(name))),
+            rich_help_panel="Grid",
+        )
+        out.append(_parameter(axis_option_name(name), Optional[str], option))
     return out
-
-
-def passthrough_names() -> tuple[str, ...]:
-    """`redq train` options a sweep passes on to every run (InSweep.PASS), by parameter name."""
-    return tuple(name for name, spec in OPTION_SPECS.items() if spec.sweep is InSweep.PASS)
 
 
 def with_options(parameters: list[inspect.Parameter]) -> Callable:

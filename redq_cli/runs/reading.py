@@ -15,6 +15,7 @@ from typing import Any, Optional
 
 from redq_cli.algo.config import RunConfig
 from redq_cli.errors import CheckpointCorrupt, ConfigError, RunError
+from redq_cli.runs.config_format import config_from_record
 from redq_cli.runs.paths import RunPaths
 
 # config/meta/status records are kilobytes; a bigger one is damage, not data
@@ -62,7 +63,7 @@ def run_config_record(run_dir: Path) -> tuple[dict[str, Any], RunConfig]:
     path = RunPaths(run_dir).config
     record = read_json(path)
     try:
-        return record, RunConfig.from_json(record, source=str(path))
+        return record, config_from_record(record, source=str(path))
     except ConfigError as exc:
         raise RunError(str(exc)) from None
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import itertools
 import json
@@ -11,12 +10,13 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from redq_cli.algo.config import RunConfig
-from redq_cli.algo.declarations import InSweep, spec_of
 from redq_cli.algo.envs import check_env_runs, short_name
-from redq_cli.algo.field_roles import ALGORITHM_FIELDS, fields_where
+from redq_cli.algo.field_roles import ALGORITHM_FIELDS
 from redq_cli.algo.options_to_config import config_from_options
 from redq_cli.errors import ConfigError
 from redq_cli.runs.folders import default_run_name
+from redq_cli.sweep.axes import AXES
+from redq_cli.sweep.axes import AXIS_SPECS as _AXIS_SPECS
 from redq_cli.sweep.preset_runs import SWEEP_PRESETS, PresetRun, available_runs
 
 MAX_RUNS = (
@@ -66,11 +66,7 @@ def parse_list(text: Optional[str], flag: str, kind=int) -> list:
     return out
 
 
-# The grid's axes: the RunConfig fields declared with sweep=AXIS (algo/config.py), in declaration order.
-AXES = fields_where(sweep=InSweep.AXIS)
-_AXIS_SPECS = {
-    f.name: (spec_of(f), f.type) for f in dataclasses.fields(RunConfig) if f.name in AXES
-}
+# The grid's axes are sweep/axes.py's AXES.
 # How the sweep's text becomes an axis's values where a comma list of the field's type is not it.
 AXIS_PARSERS = {"seed": parse_seeds}
 

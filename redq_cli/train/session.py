@@ -22,11 +22,12 @@ from typing import Any, Optional
 
 import torch
 
-from redq_cli.algo.config import RunConfig, migrate_config_json
+from redq_cli.algo.config import RunConfig
 from redq_cli.algo.field_roles import RESUME_SAFE_FIELDS, algorithm_differences, resume_config
 from redq_cli.algo.kernels import IMPLEMENTATIONS
 from redq_cli.errors import OutputWriteError, RunError
 from redq_cli.formatting import format_optional, now_iso
+from redq_cli.runs.config_format import migrate_config_json
 from redq_cli.runs.durable import write_json_atomic
 from redq_cli.runs.folders import (
     check_run_target,

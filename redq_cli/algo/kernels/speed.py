@@ -1,7 +1,5 @@
 """Plumbing for the update's speed levers, kept out of algo/updates/ so that it reads like Algorithm 1.
 
-- `adam_options`: fused Adam (one kernel per stacked parameter tensor) where
-  this torch supports it, else the multi-tensor `foreach` Adam.
 - `compiled`: `torch.compile` of one of the update's differentiable
   functions (`--compile`; make_agent.py wraps the algorithm's critic
   loss and policy loss with it). Random numbers inside compiled code are drawn by eager torch
@@ -53,14 +51,6 @@ def keep_freed_memory() -> bool:
     ok = mallopt(_M_TRIM_THRESHOLD, 1024 * 1024 * 1024) == 1 and ok
     _MALLOC_TUNED = ok
     return ok
-
-
-def adam_options(device: torch.device) -> dict:
-    """Keyword arguments for torch.optim.Adam: fused where available (CPU needs torch >= 2.4)."""
-    major, minor = (int(part) for part in torch.__version__.split(".")[:2])
-    if device.type == "cuda" or (device.type == "cpu" and (major, minor) >= (2, 4)):
-        return {"fused": True}
-    return {"foreach": True}
 
 
 def cuda_graphs_requested(device: torch.device) -> bool:
