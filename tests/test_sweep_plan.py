@@ -171,7 +171,7 @@ def test_dry_run_prints_each_runs_hours_and_the_totals_from_cached_rates(plan_fi
 
 
 def test_estimate_measures_each_distinct_configuration_once_and_caches_it(plan_file, tmp_path):
-    # CrossQ with 1024- and 256-wide critics, two seeds each: two costs; REDQ at two alphas: one cost
+    # CrossQ with 1024- and 256-wide critics, two seeds each: two costs; REDQ at two alphas: one
     configs = plan_configs(load_plan(plan_file), None, {}, "crossq")
     plan = [PlannedRun(default_run_name(c), c, "start") for c in configs]
     timed = []
@@ -192,7 +192,7 @@ def test_estimate_measures_each_distinct_configuration_once_and_caches_it(plan_f
         tmp_path, plan, workers=2, threads=1, cores=2, measure=measure, say=say, cpu="Test CPU"
     )
     assert len(timed) == 2 and again.measured == 0
-    # list scheduling: the two slow runs first, one on each worker, then the two fast ones after them
+    # list scheduling: the two slow runs first, one on each worker, then the two fast ones
     assert again.wall_hours == pytest.approx(train / 10 / 3600 + train / 20 / 3600)
     assert (
         estimate_sweep(tmp_path, plan, 1, 1, 2, measure, say, "Another CPU").measured == 2

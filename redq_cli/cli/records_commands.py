@@ -13,9 +13,9 @@ records_app = typer.Typer(
     no_args_is_help=True,
     rich_markup_mode=None,
     help=(
-        "Keep a sweep's runs in a repository, across machines. It keeps records of finished runs "
-        "(with their final policy) and the carried state of unfinished ones, in a folder a repository "
-        "can hold."
+        "Keep a sweep's runs in a repository, across machines. It keeps records of finished "
+        "runs (with their final policy) and the carried state of unfinished ones, in a folder a "
+        "repository can hold."
     ),
 )
 app.add_typer(records_app, name="records")

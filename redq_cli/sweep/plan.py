@@ -40,7 +40,8 @@ RUN_OPTIONS = frozenset(
 
 @dataclass(frozen=True)
 class PlanRun:
-    """One configuration of a part and its seeds; `options` are `redq train` options by field name."""
+    """One configuration of a part and its seeds; `options` are `redq train` options by field
+    name."""
 
     options: tuple[tuple[str, Any], ...]
     seeds: tuple[int, ...]

@@ -48,8 +48,8 @@ class PartState:
 
 
 def core_hours_left(cfg: RunConfig, done_step: int, clock: RateClock) -> float:
-    """A run's training left from `done_step` at the clock's seconds per step and threads (the steps as the
-    sweep's estimate counts them)."""
+    """A run's training left from `done_step` at the clock's seconds per step and threads (the
+    steps as the sweep's estimate counts them)."""
     seconds = clock.seconds_per_step_of(cfg, default_run_name(cfg))
     return training_steps_left(cfg, done_step) * seconds * clock.threads / 3600.0
 

@@ -35,8 +35,8 @@ class PresetRun:
     kernels: Optional[str] = None
 
     def settings(self) -> dict[str, Any]:
-        """The RunConfig fields this configuration fixes (None: the algorithm's preset); all but the critic
-        widths and the kernels are grid axes."""
+        """The RunConfig fields this configuration fixes (None: the algorithm's preset); all but
+        the critic widths and the kernels are grid axes."""
         return {
             "algo": self.algo,
             "alpha": self.alpha,

@@ -1,6 +1,6 @@
-"""The study's chapters (study/plans/*.toml): the runs each chapter holds, the study as a whole, and a
-sweep folder that `redq sweep study --env lunar --chapter NAME` made before the plans, resumed by
-`redq sweep --plan`."""
+"""The study's chapters (study/plans/*.toml): the runs each chapter holds, the study as a whole,
+and a sweep folder that `redq sweep study --env lunar --chapter NAME` made before the plans,
+resumed by `redq sweep --plan`."""
 
 from __future__ import annotations
 
