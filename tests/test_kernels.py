@@ -24,7 +24,7 @@ import torch
 from conftest import only_run, redq
 from helpers import ACT, OBS, assert_same_history, small_config, updated_agent
 
-from redq_cli.algo.config import PRESETS, ConfigError, RunConfig
+from redq_cli.algo.config import PRESETS, ConfigError
 from redq_cli.algo.kernels import IMPLEMENTATIONS, fused_unsupported_reason, resolve_kernels, speed
 from redq_cli.algo.kernels.compiled_update import COMPILED
 from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble
@@ -33,8 +33,8 @@ from redq_cli.algo.kernels.policy_gradient import policy_loss_with_gradient
 from redq_cli.algo.kernels.sparse_dropout import SPARSE_DROPOUT
 from redq_cli.algo.make_agent import AUTOGRAD, UPDATE_IMPLEMENTATIONS, make_agent
 from redq_cli.algo.nets import CriticEnsemble
-from redq_cli.runs.config_format import config_from_record
 from redq_cli.algo.updates import redq as redq_update
+from redq_cli.runs.config_format import config_from_record
 from redq_cli.train.machine import apply_runtime_settings
 
 UPDATES = 4
