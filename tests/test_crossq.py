@@ -18,6 +18,7 @@ from redq_cli.algo.make_agent import AUTOGRAD, make_agent
 from redq_cli.algo.nets import CriticEnsemble
 from redq_cli.algo.updates import crossq
 from redq_cli.algo.updates.parts import sample_next_actions, training_mode
+from redq_cli.runs.config_format import config_from_record
 
 OBS, ACT, B = 5, 2, 16
 
@@ -158,7 +159,7 @@ def test_old_config_json_with_one_hidden_list_migrates():
         )
     }
     old["hidden"] = [64, 32]
-    cfg = RunConfig.from_json(old)
+    cfg = config_from_record(old)
     assert cfg.policy_hidden == cfg.critic_hidden == (64, 32) and cfg.adam_betas == (0.9, 0.999)
     assert cfg.experiment_id == "SAC_alphaauto"
 
