@@ -1,12 +1,6 @@
-"""The `redq` command line: parse, validate, call one function per command. No maths here, no torch at import.
-
-cli/app.py holds the Typer app, the root options, the error guard and
-`main(argv)` (which the console script, redq_cli/__main__.py, calls); each command group has
-its module, imported here so that its commands are registered on `app`:
-train.py (train, resume), policy.py (eval, render, watch), runs.py (ls, plot),
-sweep.py and bench.py. The RunConfig options of train, resume, sweep and
-bench are generated from the field declarations by typer_parameters.py.
-"""
+"""The `redq` command line: parse, validate, call one function per command. No maths, no torch at
+import. app.py holds the app, the error guard and `main(argv)`; each command module imported here
+registers its commands; the hyperparameters' flags are cli/flags.py's."""
 
 from __future__ import annotations
 
@@ -14,8 +8,8 @@ import sys
 
 # Each registers its commands; `redq --help` lists them in this order.
 from redq_cli.cli import (
-    bench,  # noqa: F401,E402
-    policy,  # noqa: F401,E402  eval, render, watch
+    bench_command,  # noqa: F401,E402
+    policy_commands,  # noqa: F401,E402  eval, render, watch
     records_commands,  # noqa: F401,E402  records save, restore, progress
     runs,  # noqa: F401,E402  plot, ls
     sweep,  # noqa: F401,E402
