@@ -1,4 +1,5 @@
-"""Shared helpers: run the real `redq` entry point in this process, share one small real run, read run folders.
+"""Shared helpers: run the real `redq` entry point in this process, share one small real run, read
+run folders.
 
 Two tiers (docs/testing.md): `pytest -m "not slow"` is the fast tier, `pytest`
 runs everything. CLI tests call `redq(...)`, which runs `redq_cli.cli.main`
@@ -15,9 +16,10 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+# the tests import these from here
+from testkit.cli_runner import TINY, Ran, copy_run, redq  # noqa: F401
 
-from testkit.cli_runner import TINY, Ran, copy_run, redq  # noqa: F401 (the tests import them from here)
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def read_rows(path: Path, drop=("time_s",)) -> list[dict[str, str]]:
@@ -61,7 +63,8 @@ def assert_same_weights(a: dict, b: dict) -> None:
 
 
 def assert_same_run(one_go: Path, resumed: Path) -> None:
-    """Same CSV rows (wall-clock columns aside), weights and optimiser state: a resume that really continues."""
+    """Same CSV rows (wall-clock columns aside), weights and optimiser state: a resume that really
+    continues."""
     assert read_rows(one_go / "episodes.csv") == read_rows(resumed / "episodes.csv")
     assert read_rows(one_go / "evals.csv") == read_rows(resumed / "evals.csv")
     assert_same_weights(final_tensors(one_go), final_tensors(resumed))
@@ -77,7 +80,9 @@ def _one_thread(monkeypatch):
 
 @pytest.fixture(scope="session")
 def small_run(tmp_path_factory):
-    """One small real run (testkit/hostile.py's RUN_ARGS: 300 SAC steps on Pendulum), trained once per session. Tests only read it or change copies of it (`copy_run`, testkit/hostile.py's `lab`)."""
+    """One small real run (testkit/hostile.py's RUN_ARGS: 300 SAC steps on Pendulum), trained once
+    per session. Tests only read it or change copies of it
+    (`copy_run`, testkit/hostile.py's `lab`)."""
     from testkit.hostile import make_small_run, snapshot
 
     run = make_small_run(tmp_path_factory.mktemp("small_run"))

@@ -1,7 +1,8 @@
 """Helpers more than one test module uses (conftest.py holds the `redq` runner and the shared run).
 
 Test modules import these from here, never from one another: the ensemble's reference MLPs, a filled
-replay buffer of the update tests' shapes, the test-size agents whose whole updates the implementation tests compare, synthetic run folders for the plot and summary tests, and the
+replay buffer of the update tests' shapes, the test-size agents whose whole updates the
+implementation tests compare, synthetic run folders for the plot and summary tests, and the
 one-line-error and torch-free checks of the CLI tests.
 """
 
@@ -78,7 +79,8 @@ def make_run(
     evals=None,
     status=True,
 ) -> Path:
-    """A run folder with known curves: episode i (1-based) ends at step i*ep_len with returns[i-1]."""
+    """A run folder with known curves: episode i (1-based) ends at step i*ep_len with
+    returns[i-1]."""
     run = root / name
     run.mkdir(parents=True)
     n = len(returns)
@@ -134,11 +136,12 @@ print(json.dumps({"code": code, "torch": "torch" in sys.modules, "err": err.getv
 """
 
 
-# ---------------------------------------------------------------------------- whole updates compared
+# --------------------------------------------------------------------------- whole updates compared
 
 
 def small_config(preset: str, **overrides) -> RunConfig:
-    """A preset at test size: at most 3 critics and 2 critic steps per update, its own M (capped at N)."""
+    """A preset at test size: at most 3 critics and 2 critic steps per update, its own M
+    (capped at N)."""
     shape = PRESETS[preset]
     n = min(shape.n_critics, 3)
     base = dict(
@@ -155,10 +158,12 @@ def small_config(preset: str, **overrides) -> RunConfig:
 def updated_agent(
     cfg: RunConfig, updates: int, update=None, gradients: bool = False, seed: int = 0
 ):
-    """The agent `cfg` builds from `seed`, after `updates` updates on the minibatches every caller draws alike,
-    and after each update: its losses and `snapshot` (and, with `gradients`, every parameter's .grad).
+    """The agent `cfg` builds from `seed`, after `updates` updates on the minibatches every caller
+    draws alike, and after each update: its losses and `snapshot`
+    (and, with `gradients`, every parameter's .grad).
 
-    `update(agent)` gives the function to drive (default: `agent.update`, the implementation make_agent chose).
+    `update(agent)` gives the function to drive
+    (default: `agent.update`, the implementation make_agent chose).
     """
     torch.manual_seed(seed)
     agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
@@ -186,9 +191,9 @@ def updated_agent(
 
 
 def assert_same_history(got: list[dict], expected: list[dict], **tol) -> None:
-    """Two `updated_agent` histories agree key by key after every update (`tol`: assert_close's; none: equal,
-    bit for bit), and the expected one learned (its policy moved). A NaN matches a NaN: CrossQ reports no
-    policy loss before its first (delayed) policy step."""
+    """Two `updated_agent` histories agree key by key after every update (`tol`: assert_close's;
+    none: equal, bit for bit), and the expected one learned (its policy moved). A NaN matches a NaN:
+    CrossQ reports no policy loss before its first (delayed) policy step."""
     assert len(got) == len(expected) > 0
     tol = tol or dict(rtol=0.0, atol=0.0)
     for step, (g, e) in enumerate(zip(got, expected)):
@@ -202,7 +207,8 @@ def assert_same_history(got: list[dict], expected: list[dict], **tol) -> None:
 
 
 def snapshot(agent) -> dict[str, torch.Tensor]:
-    """Every number an update changes: weights (policy, critics, targets), batch-renorm buffers, Adam state, log alpha."""
+    """Every number an update changes: weights (policy, critics, targets), batch-renorm buffers,
+    Adam state, log alpha."""
     state = {f"policy.{k}": v.clone() for k, v in agent.policy.state_dict().items()}
     state.update({f"critics.{k}": v.clone() for k, v in agent.critic_ensemble.state_dict().items()})
     if agent.target_ensemble is not None:  # CrossQ has none
@@ -224,7 +230,7 @@ def snapshot(agent) -> dict[str, torch.Tensor]:
     }
 
 
-# ---------------------------------------------------------------------------- study records
+# --------------------------------------------------------------------------- study records
 
 
 def run_config(run: Path) -> RunConfig:
@@ -237,7 +243,8 @@ def sweep_name(run: Path) -> str:
 
 
 def rolled_back(run: Path, step: int = 100) -> Path:
-    """`run` rolled back to its checkpoint at `step` as an interrupted run (what a SIGTERM leaves)."""
+    """`run` rolled back to its checkpoint at `step` as an interrupted run
+    (what a SIGTERM leaves)."""
     keep = f"step-{step:010d}"
     for later in (run / "checkpoints").glob("step-*"):
         if later.name != keep:
@@ -250,7 +257,8 @@ def rolled_back(run: Path, step: int = 100) -> Path:
 
 
 def a_sweep(small_run: Path, where: Path, unfinished: bool = True) -> Path:
-    """A sweep folder with the finished small run (named as a sweep names it) and an interrupted copy."""
+    """A sweep folder with the finished small run (named as a sweep names it) and an interrupted
+    copy."""
     sweep = where / "runs"
     shutil.copytree(small_run, sweep / sweep_name(small_run), symlinks=True)
     if unfinished:

@@ -1,4 +1,5 @@
-"""Hypothesis settings and value strategies the property modules share (imported, never collected)."""
+"""Hypothesis settings and value strategies the property modules share
+(imported, never collected)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,8 @@ def fast(examples: int):
 
 
 def tiers(many: int, few: int = 4):
-    """Run a property twice: `few` examples in the fast tier, `many` in the full run (marked slow)."""
+    """Run a property twice: `few` examples in the fast tier, `many` in the full run
+    (marked slow)."""
     return pytest.mark.parametrize(
         "examples",
         [

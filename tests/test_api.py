@@ -1,7 +1,9 @@
-"""The Python API (redq_cli/api.py): the same runs, policies, evaluations and records as the commands.
+"""The Python API (redq_cli/api.py): the same runs, policies, evaluations and records as the
+commands.
 
 Every comparison is against the command's own output (in-process through `redq_cli.cli.main`) or an
-independent recomputation (the env stepped here, the checkpoint's tensors read here, the CSVs parsed here).
+independent recomputation
+(the env stepped here, the checkpoint's tensors read here, the CSVs parsed here).
 """
 
 from __future__ import annotations
@@ -21,8 +23,8 @@ from conftest import ROOT, read_rows, redq
 
 from redq_cli import api
 
-# The same tiny SAC run as testkit/hostile.py's: Pendulum, 300 steps, checkpoints at 100, 150 (the evaluation
-# there), 200 and 300, one-episode evaluations at 150 and 300.
+# The same tiny SAC run as testkit/hostile.py's: Pendulum, 300 steps, checkpoints at 100, 150 (the
+# evaluation there), 200 and 300, one-episode evaluations at 150 and 300.
 OPTIONS = dict(
     steps=300,
     seed=3,
@@ -84,7 +86,8 @@ def csv_columns(path: Path) -> dict[str, list[float]]:
 
 
 def files_of(run_dir: Path) -> set[str]:
-    """Relative paths of the run folder, checkpoint files and pointers included (buffer segments have random names)."""
+    """Relative paths of the run folder, checkpoint files and pointers included
+    (buffer segments have random names)."""
     return {
         str(p.relative_to(run_dir))
         for p in run_dir.rglob("*")
@@ -166,7 +169,10 @@ def test_train_config_takes_the_presets_and_the_commands_defaults():
 
 
 def test_importing_the_api_loads_neither_torch_nor_gymnasium():
-    code = "import sys, redq_cli.api; print(sorted(m for m in ('torch', 'gymnasium') if m in sys.modules))"
+    code = (
+        "import sys, redq_cli.api; "
+        "print(sorted(m for m in ('torch', 'gymnasium') if m in sys.modules))"
+    )
     out = subprocess.run(
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
     )
@@ -203,7 +209,8 @@ def test_policy_actions_replay_redq_evals_episodes(trained):
 
 
 def test_stochastic_actions_replay_redq_eval_stochastic(trained):
-    """A generator seeded with the episode seed, one draw per step: `redq eval --stochastic`'s episode."""
+    """A generator seeded with the episode seed, one draw per step: `redq eval --stochastic`'s
+    episode."""
     code, out, err = redq("eval", trained.run_dir, "--episodes", "1", "--stochastic", "--json")
     assert code == 0, err
     policy = api.load_policy(trained.run_dir)
@@ -221,7 +228,8 @@ def test_stochastic_actions_replay_redq_eval_stochastic(trained):
 
 
 def test_policy_is_the_checkpoints_tanh_gaussian(trained):
-    """Weights as state.pt holds them; actions = bounds-scaled tanh(mean [+ std * noise]), one or a batch."""
+    """Weights as state.pt holds them; actions = bounds-scaled tanh(mean [+ std * noise]), one or a
+    batch."""
     policy = api.load_policy(trained, 200)
     state = torch.load(
         trained.run_dir / "checkpoints" / "step-0000000200" / "state.pt", weights_only=True

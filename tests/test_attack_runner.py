@@ -1,8 +1,9 @@
-"""bench/attacks.py's machinery: the forked runner (bench/forked.py) and the before/after record (bench/attack_results.py).
+"""bench/attacks.py's machinery: the forked runner (bench/forked.py) and the before/after record
+(bench/attack_results.py).
 
-The attack counts in bench/results/attacks.json are only as good as the runner: a child's exit code and
-output must come back as a fresh interpreter's would, a hang must be ended with everything it started
-(a sweep's workers hold the output pipe too), and the side-by-side counts must add up.
+The attack counts in bench/results/attacks.json are only as good as the runner: a child's exit code
+and output must come back as a fresh interpreter's would, a hang must be ended with everything it
+started (a sweep's workers hold the output pipe too), and the side-by-side counts must add up.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ def test_a_forked_command_returns_its_exit_code_and_output_and_runs_no_atexit_of
 
 def test_a_hang_is_ended_with_what_it_started(tmp_path):
     code = (
-        "import subprocess, time; subprocess.Popen(['sleep', '300']); print('started', flush=True); "
+        "import subprocess, time; subprocess.Popen(['sleep', '300']); "
+        "print('started', flush=True); "
         "time.sleep(300)"
     )
     proc = Forked(["python", code], str(tmp_path), dict(os.environ), None)

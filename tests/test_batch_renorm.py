@@ -12,7 +12,8 @@ K, B, W = 3, 32, 5  # critics, batch, features
 
 
 def reference(x, running_mean, running_var, weight, bias, warmed_up: bool, s: RenormSettings):
-    """One critic's training-mode output and new running statistics, float64, written from the formulas.
+    """One critic's training-mode output and new running statistics, float64, written from the
+    formulas.
 
     x [B, W]; statistics [W]. r and d are constants (no gradient) as in the authors' code.
     """

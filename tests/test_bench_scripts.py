@@ -1,8 +1,8 @@
-"""The bench scripts' own logic that the package does not test: bf16_learning's verdict and its sweeps,
-bench/common.py's same-round timing, floor.py's product recorder (and the work algo/step_work.py
-counts, against it), the peers comparison and whole_update's learner names.
-The one test module besides test_numerics_pins.py that imports bench/ (tests/test_layers.py holds the
-list); what tests and bench share otherwise is in testkit/."""
+"""The bench scripts' own logic that the package does not test: bf16_learning's verdict and its
+sweeps, bench/common.py's same-round timing, floor.py's product recorder (and the work
+algo/step_work.py counts, against it), the peers comparison and whole_update's learner names.
+The one test module besides test_numerics_pins.py that imports bench/ (tests/test_layers.py holds
+the list); what tests and bench share otherwise is in testkit/."""
 
 from __future__ import annotations
 
@@ -24,7 +24,8 @@ import common  # noqa: E402
 
 
 def _fake_run(args, precision, seed, returns):
-    """A run folder as `redq sweep` names it, with a real config.json and the given episode returns."""
+    """A run folder as `redq sweep` names it, with a real config.json and the given episode
+    returns."""
     cfg = resolve_config(
         "redq",
         env="Pendulum-v1",
@@ -44,7 +45,8 @@ def _fake_run(args, precision, seed, returns):
 
 
 def test_bf16_check_verdict_follows_the_seed_range_rule(tmp_path):
-    """match <=> each precision's mean final return lies inside the other's seed range (min..max)."""
+    """match <=> each precision's mean final return lies inside the other's seed range
+    (min..max)."""
     args = bf16_learning.parse_args(["--seeds", "0,1", "--last", "2", "--out", str(tmp_path)])
     finals = {
         ("fp32", 0): [0, 10, 20],
@@ -62,7 +64,8 @@ def test_bf16_check_verdict_follows_the_seed_range_rule(tmp_path):
     _fake_run(args, "bf16", 2, [60, 60, 60])
     _fake_run(args, "fp32", 2, [20, 20, 20])
     summary = bf16_learning.summarise(args, ["fp32", "bf16"], [0, 1, 2])
-    # bf16 mean (25+35+60)/3 = 40 is inside fp32's 15..40, fp32's (15+40+20)/3 = 25 is inside bf16's 25..60
+    # bf16 mean (25+35+60)/3 = 40 is inside fp32's 15..40, fp32's (15+40+20)/3 = 25 is inside bf16's
+    # 25..60
     assert summary["match"]
     _fake_run(args, "bf16", 3, [90, 90, 90])
     _fake_run(args, "fp32", 3, [20, 20, 20])
@@ -192,7 +195,8 @@ def test_whole_update_learner_names_carry_run_settings_after_a_plus():
 
 def test_an_update_timed_from_outside_changes_the_agent_exactly_as_update_does():
     """bench/phases.py wraps the update's parts (and hooks the critic optimizer) from outside: the
-    update's numbers are unchanged, and the clock is read at each part of Algorithm 1, in its order."""
+    update's numbers are unchanged, and the clock is read at each part of Algorithm 1, in its
+    order."""
     import phases
     from helpers import assert_same_history, small_config, updated_agent
 
@@ -238,14 +242,15 @@ def test_compare_variant_names_are_parsed_by_the_same_rule():
 
 def test_product_recorder_notes_every_matrix_product_and_replay_repeats_them_exactly():
     """bench/floor.py: the products of a forward+backward are recorded with their layouts and FLOPs,
-    and the replay dispatches the same products on operands of the same shapes, strides and dtypes."""
+    and the replay dispatches the same products on operands of the same shapes, strides and
+    dtypes."""
     from floor import ProductRecorder, record_products, replayer
 
     from redq_cli.algo.kernels.fused_nets import FusedReluEnsemble
 
     batch, width = 32, 16
-    # as the agent runs it under --kernels fused (the default where it applies); its input is broadcast to the
-    # 3 critics (stride 0)
+    # as the agent runs it under --kernels fused (the default where it applies); its input is
+    # broadcast to the 3 critics (stride 0)
     ensemble = FusedReluEnsemble(3, OBS, ACT, (width,))
     obs, act = torch.randn(batch, OBS), torch.randn(batch, ACT)
 
@@ -254,7 +259,8 @@ def test_product_recorder_notes_every_matrix_product_and_replay_repeats_them_exa
 
     products = record_products(forward_backward)
     names = sorted(str(p.func) for p in products)
-    # forward: two baddbmm; backward: dW_out, delta (outer product), dW_1; no input gradient was asked for
+    # forward: two baddbmm; backward: dW_out, delta (outer product), dW_1; no input gradient was
+    # asked for
     assert names == ["aten.baddbmm.default"] * 2 + ["aten.bmm.default"] * 3
     x_layout = next(p.args[1] for p in products if p.args[1].shape == (3, batch, OBS + ACT))
     assert x_layout.stride[0] == 0

@@ -28,7 +28,8 @@ NOT_FILES = {
 
 
 def citing_files() -> list[Path]:
-    """The package, tests, the test kit, bench scripts and docs (not docs/results/, the lead's; not this file's own examples)."""
+    """The package, tests, the test kit, bench scripts and docs (not docs/results/, the lead's; not
+    this file's own examples)."""
     files = (
         sorted(PACKAGE.rglob("*.py"))
         + sorted((ROOT / "tests").glob("*.py"))
@@ -42,7 +43,8 @@ def citing_files() -> list[Path]:
 
 
 def search_folders() -> list[Path]:
-    """The repository, the package and its layer folders, and the test, test-kit and bench folders."""
+    """The repository, the package and its layer folders, and the test, test-kit and bench
+    folders."""
     return (
         [ROOT, PACKAGE]
         + sorted(p for p in PACKAGE.rglob("*") if p.is_dir() and p.name != "__pycache__")

@@ -1,24 +1,27 @@
-"""`--kernels compiled` (algo/kernels/compiled_update.py's whole-step parts) against the autograd reference.
+"""`--kernels compiled` (algo/kernels/compiled_update.py's whole-step parts) against the autograd
+reference.
 
-From the same seed, the reference agent (`--kernels autograd`, `Agent.update`) and a second agent whose
-update runs on `whole_step_parts` run UPDATES updates on the same minibatches; after every update their losses and all
-weights (policy, critics, target critics, log alpha), every optimizer's Adam state and the critic-step
-count are compared (helpers.updated_agent and assert_same_history, as for the fused implementation):
+From the same seed, the reference agent (`--kernels autograd`, `Agent.update`) and a second agent
+whose update runs on `whole_step_parts` run UPDATES updates on the same minibatches; after every
+update their losses and all weights (policy, critics, target critics, log alpha), every optimizer's
+Adam state and the critic-step count are compared (helpers.updated_agent and assert_same_history, as
+for the fused implementation):
 
-- eager (`compile=False`: the written-out Adam and torch.autograd.grad): 1e-5 relative, 1e-6 absolute
-  (the written-out Adam rounds differently from torch's fused CPU kernel);
+- eager (`compile=False`: the written-out Adam and torch.autograd.grad): 1e-5 relative, 1e-6
+  absolute (the written-out Adam rounds differently from torch's fused CPU kernel);
 - compiled (`torch.compile`, inductor's own fused loops): 1e-4 relative, 1e-5 absolute;
 - the written-out Adam alone against torch.optim.Adam (fused) on random gradients: 1e-6.
 
 DroQ's dropout draws come from the global stream in the reference's order, so DroQ matching at all
-tolerances shows the random stream is consumed alike. CrossQ's snapshot holds the batch-renorm buffers
-(running means and variances, call counters) of critics and policy, and its config is chosen to reach
-every branch: G=2 with policy delay 3 puts policy steps both between two critic steps of one env step and
-after the last, and a renorm warm-up of 3 calls has the later updates renormalize (r and d in play).
-Then the choice itself: `--kernels compiled` builds it (CrossQ included, while `auto` still picks
-autograd for CrossQ), refuses bf16 and --compile with one line (exit 2), is recorded in status.json, and a plain
-`redq resume` keeps the implementation status.json records while an explicit --kernels overrides it (an
-old run folder without the record resumes on what config.json asks, as before).
+tolerances shows the random stream is consumed alike. CrossQ's snapshot holds the batch-renorm
+buffers (running means and variances, call counters) of critics and policy, and its config is chosen
+to reach every branch: G=2 with policy delay 3 puts policy steps both between two critic steps of
+one env step and after the last, and a renorm warm-up of 3 calls has the later updates renormalize
+(r and d in play). Then the choice itself: `--kernels compiled` builds it (CrossQ included, while
+`auto` still picks autograd for CrossQ), refuses bf16 and --compile with one line (exit 2), is
+recorded in status.json, and a plain `redq resume` keeps the implementation status.json records
+while an explicit --kernels overrides it (an old run folder without the record resumes on what
+config.json asks, as before).
 """
 
 from __future__ import annotations
@@ -65,7 +68,8 @@ def whole_step_update(agent, compile: bool):
 
 
 def run(preset: str, whole: bool, compile: bool = False) -> list[dict[str, torch.Tensor]]:
-    """helpers.updated_agent's history of `preset` on the reference update or on the whole-step parts."""
+    """helpers.updated_agent's history of `preset` on the reference update or on the whole-step
+    parts."""
     updates = UPDATES_CROSSQ if preset == "crossq" else UPDATES
     agent, history = updated_agent(
         small_cfg(preset),
@@ -84,8 +88,8 @@ def test_the_eager_whole_update_computes_the_reference_update(preset):
 
 
 def test_the_crossq_comparison_reaches_renormalization_and_both_policy_step_places():
-    """The CrossQ case above is not vacuous: its buffers move, the renorm phase is reached, and the policy
-    (and alpha) stepped in the middle of an env step's update as well as at its end."""
+    """The CrossQ case above is not vacuous: its buffers move, the renorm phase is reached, and the
+    policy (and alpha) stepped in the middle of an env step's update as well as at its end."""
     history = run("crossq", whole=False)
     calls = [h["critics.renorms.1.calls"] for h in history]
     assert [int(c) for c in calls] == [2, 4, 6, 8] and int(calls[-1]) > CROSSQ_SETTINGS[
@@ -106,8 +110,8 @@ def test_the_crossq_comparison_reaches_renormalization_and_both_policy_step_plac
 @pytest.mark.slow  # compiling costs a minute or more per preset on two cores
 @pytest.mark.parametrize("preset", ["sac", "redq", "droq", "crossq"])
 def test_the_compiled_whole_update_computes_the_reference_update(preset):
-    """DroQ: dropout draws inside the compiled programs; REDQ: the subset draws between them; CrossQ: the
-    renorm buffers written inside the programs, the modes switched between them."""
+    """DroQ: dropout draws inside the compiled programs; REDQ: the subset draws between them;
+    CrossQ: the renorm buffers written inside the programs, the modes switched between them."""
     assert_same_history(
         run(preset, whole=True, compile=True), run(preset, whole=False), **COMPILED_TOL
     )

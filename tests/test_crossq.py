@@ -1,4 +1,5 @@
-"""CrossQ: the joint pass, no target networks, policy delay, modes, config and ids, a learning check."""
+"""CrossQ: the joint pass, no target networks, policy delay, modes, config and ids, a learning
+check."""
 
 from __future__ import annotations
 
@@ -188,9 +189,11 @@ def test_joint_pass_equals_two_passes_in_eval_mode_only():
         for layer, saved in zip(renorm_layers(ens), before[0::3]):
             layer.running_mean.copy_(saved)
         separate = torch.cat([ens(batch.obs, batch.act), ens(batch.next_obs, next_act)], dim=1)
-    # in training mode each half is normalised with the statistics of the batch it is in: they differ
+    # in training mode each half is normalised with the statistics of the batch it is in: they
+    # differ
     assert not torch.allclose(joint, separate, atol=1e-3)
-    # and the joint pass's statistics are those of the concatenated batch (first layer: the raw inputs)
+    # and the joint pass's statistics are those of the concatenated batch
+    # (first layer: the raw inputs)
     x = torch.cat(
         [torch.cat([batch.obs, batch.next_obs]), torch.cat([batch.act, next_act])], dim=-1
     )
@@ -198,8 +201,8 @@ def test_joint_pass_equals_two_passes_in_eval_mode_only():
 
 
 def test_a_dead_relu_unit_gives_finite_gradients():
-    """A unit dead for the whole batch has batch variance 0, where sqrt's gradient is infinite: the ReLU's
-    backward must mask the NaN it makes, in the warm-up (r = 1, d = 0) and after it."""
+    """A unit dead for the whole batch has batch variance 0, where sqrt's gradient is infinite: the
+    ReLU's backward must mask the NaN it makes, in the warm-up (r = 1, d = 0) and after it."""
     from redq_cli.algo.batch_renorm import RenormSettings
 
     for warmup in (10, 0):
@@ -351,7 +354,8 @@ def test_train_records_widths_phase_and_path_and_eval_loads_it(tmp_path):
         status["agent"]["kernels"]["ran"] == "autograd"
         and "batch renormalization" in status["agent"]["kernels"]["why"]
     )
-    # redq eval rebuilds the batch-renorm policy, in eval mode: it reproduces the training evaluation exactly
+    # redq eval rebuilds the batch-renorm policy, in eval mode: it reproduces the training
+    # evaluation exactly
     proc = redq("eval", run, "--episodes", "1", "--json", check=True)
     assert json.loads(proc.stdout)["mean_return"] == float(
         read_rows(run / "evals.csv")[-1]["mean_return"]
@@ -386,7 +390,8 @@ def test_bench_takes_algo_and_critic_width():
 
 @pytest.mark.slow
 def test_crossq_learns_pendulum(tmp_path):
-    """The learning check, as SAC's: CrossQ on Pendulum-v1 from about -1400 to above -400 within 5k steps."""
+    """The learning check, as SAC's: CrossQ on Pendulum-v1 from about -1400 to above -400 within 5k
+    steps."""
     redq(
         "train",
         "Pendulum-v1",

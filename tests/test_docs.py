@@ -1,5 +1,5 @@
-"""The documents stay true to the tree: every relative link resolves (file and #anchor), the README keeps
-its size budget, and its test command is the one CI runs. Fast: reads text files only."""
+"""The documents stay true to the tree: every relative link resolves (file and #anchor), the README
+keeps its size budget, and its test command is the one CI runs. Fast: reads text files only."""
 
 from __future__ import annotations
 
@@ -24,7 +24,8 @@ FENCE = re.compile(r"^(```|~~~)")
 
 
 def prose_lines(text: str) -> list[str]:
-    """The lines outside fenced code blocks, with inline code removed (a link there is not a link)."""
+    """The lines outside fenced code blocks, with inline code removed
+    (a link there is not a link)."""
     lines, fenced = [], False
     for line in text.splitlines():
         if FENCE.match(line.strip()):
@@ -75,7 +76,10 @@ def test_every_relative_link_points_to_an_existing_file_and_heading(doc):
 
 
 def test_the_link_checker_sees_links_and_anchors_as_github_does():
-    text = "# A `redq plot`: options\n## CrossQ speed\n## CrossQ speed\n```\n[x](gone.md)\n```\n[y](here.md#a) `[z](no.md)`\n"
+    text = (
+        "# A `redq plot`: options\n## CrossQ speed\n## CrossQ speed\n"
+        "```\n[x](gone.md)\n```\n[y](here.md#a) `[z](no.md)`\n"
+    )
     assert heading_anchors(text) == {"a-redq-plot-options", "crossq-speed", "crossq-speed-1"}
     assert [t for line in prose_lines(text) for t in LINK.findall(line)] == ["here.md#a"]
 
@@ -89,7 +93,10 @@ def test_readme_set_up_commands_are_the_ones_ci_runs():
     """The README's second set-up line installs and tests exactly as .ci/run does."""
     readme = (ROOT / "README.md").read_text()
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
-    test_line = 'python3 -m venv .venv && . .venv/bin/activate && pip install torch==2.13.0 -e ".[test]" && python -m pytest'
+    test_line = (
+        "python3 -m venv .venv && . .venv/bin/activate && "
+        'pip install torch==2.13.0 -e ".[test]" && python -m pytest'
+    )
     assert test_line in readme
     assert 'pip install torch==2.13.0 -e ".[test]"' in ci and "python -m pytest" in ci
     assert (

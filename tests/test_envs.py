@@ -1,4 +1,5 @@
-"""Box2D envs whose episodes depend only on their seed and actions (the resume's replay relies on it)."""
+"""Box2D envs whose episodes depend only on their seed and actions
+(the resume's replay relies on it)."""
 
 from __future__ import annotations
 
@@ -36,8 +37,8 @@ def replay(env, seed: int, actions: list) -> list:
 @pytest.mark.parametrize("env_id", list(ENVS))
 @pytest.mark.parametrize("earlier", [2, 3, 5])
 def test_an_episode_replays_the_same_in_a_new_env_after_other_episodes(env_id, earlier):
-    # Without a new Box2D world per episode, BipedalWalker fails this for each of these counts of earlier
-    # episodes (its observations come apart by up to ~3), though not for every count.
+    # Without a new Box2D world per episode, BipedalWalker fails this for each of these counts of
+    # earlier episodes (its observations come apart by up to ~3), though not for every count.
     rng = np.random.default_rng(0)
     used = make_env(env_id, ENVS[env_id])
     for seed in range(100, 100 + earlier):

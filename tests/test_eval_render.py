@@ -1,4 +1,5 @@
-"""`redq eval`, `redq render` and `train --video-every`: outputs, reproducibility, Q bias, bad input."""
+"""`redq eval`, `redq render` and `train --video-every`: outputs, reproducibility, Q bias, bad
+input."""
 
 from __future__ import annotations
 
@@ -69,7 +70,7 @@ def decode(path: Path) -> tuple[list[np.ndarray], dict]:
         reader.close()
 
 
-# ---------------------------------------------------------------------------- eval
+# --------------------------------------------------------------- eval
 
 
 def test_eval_json_has_the_documented_fields_and_is_reproducible(pendulum_run):
@@ -121,7 +122,8 @@ def test_eval_json_has_the_documented_fields_and_is_reproducible(pendulum_run):
 
 
 def test_eval_reproduces_the_training_evaluation(pendulum_run):
-    """Default seeds are the training evaluations' seeds: the evals.csv row at step 400 comes back."""
+    """Default seeds are the training evaluations' seeds: the evals.csv row at step 400 comes
+    back."""
     row = read_rows(pendulum_run / "evals.csv")[-1]
     data = json.loads(
         redq("eval", pendulum_run, "--episodes", "2", "--checkpoint", "400", "--json")[1]
@@ -139,7 +141,8 @@ def test_eval_table_and_bias_through_the_console_script(pendulum_run):
     data = json.loads(proc.stdout)
     assert "most recently updated run" in proc.stderr and str(pendulum_run) in proc.stderr
     assert data["lengths"] == [50, 50] and data["max_steps"] == 50
-    # Pendulum never terminates and 50 steps leave no pair with gamma^(T-t) <= 0.01: nothing to measure.
+    # Pendulum never terminates and 50 steps leave no pair with gamma^(T-t) <= 0.01: nothing to
+    # measure.
     assert data["bias"]["pairs"] == 0 and data["bias"]["mean_normalised_bias"] is None
     assert data["bias"]["entropy_bonus"] is False and data["bias"]["gamma"] == 0.99
     table = redq("eval", pendulum_run, "--episodes", "2", "--max-steps", "20")
@@ -147,7 +150,7 @@ def test_eval_table_and_bias_through_the_console_script(pendulum_run):
     assert "return mean ± std" in table.stdout and "step-0000000400" in table.stdout
 
 
-# ---------------------------------------------------------------------------- Q bias, by hand
+# --------------------------------------------------------------- Q bias, by hand
 
 
 def episode(rewards, log_probs, terminated, obs_ids=None) -> Episode:
@@ -204,14 +207,16 @@ def test_q_bias_on_a_hand_made_episode():
 
 
 def test_q_bias_uses_only_the_early_steps_of_a_truncated_episode():
-    # gamma 0.5: gamma^(T - t) <= 0.01 needs T - t >= 7 (0.5^7 = 0.0078, 0.5^6 = 0.0156); T = 10 -> t = 0..3
+    # gamma 0.5: gamma^(T - t) <= 0.01 needs T - t >= 7 (0.5^7 = 0.0078, 0.5^6 = 0.0156); T = 10 ->
+    # t = 0..3
     assert usable_steps(10, terminated=False, gamma=0.5).tolist() == [True] * 4 + [False] * 6
     assert usable_steps(3, terminated=True, gamma=0.5).all()
     truncated = episode([1.0] * 10, [0.0] * 10, terminated=False, obs_ids=range(10, 20))
     done = episode([2.0], [0.0], terminated=True, obs_ids=[30])
     q = {float(i): 1.0 for i in range(10, 20)} | {30.0: 3.0}
     stats = q_bias([truncated, done], stub_q(q), gamma=0.5, alpha=0.2, entropy_bonus=False)
-    # truncated G_t (t = 0..3) = sum_{k<10-t} 0.5^k = 2 - 0.5^(9-t): 1.998047, 1.996094, 1.992188, 1.984375
+    # truncated G_t (t = 0..3) = sum_{k<10-t} 0.5^k = 2 - 0.5^(9-t):
+    # 1.998047, 1.996094, 1.992188, 1.984375
     # the terminated one-step episode: G = 2, Q = 3. Q - G over the 5 pairs, divided by |mean G|:
     g = np.array([1.998047, 1.996094, 1.992188, 1.984375, 2.0])
     bias = np.array([1.0, 1.0, 1.0, 1.0, 3.0]) - g
@@ -223,7 +228,7 @@ def test_q_bias_uses_only_the_early_steps_of_a_truncated_episode():
     assert empty.pairs == 0 and empty.mean_normalised_bias is None and "459" in empty.note
 
 
-# ---------------------------------------------------------------------------- render
+# --------------------------------------------------------------- render
 
 
 def test_render_mp4_decodes_to_the_episode(pendulum_run):
@@ -365,7 +370,7 @@ def test_lunar_lander_renders_600x400_without_a_display(tmp_path):
     )
 
 
-# ---------------------------------------------------------------------------- bad input: exit 2, no partial file
+# --------------------------------------------------------------- bad input: exit 2, no partial file
 
 
 def test_bad_input_exits_2_and_leaves_no_file(pendulum_run, tmp_path):
@@ -437,7 +442,7 @@ def test_odd_frame_sizes_are_padded_to_even(tmp_path):
     assert len(frames) == 3 and frames[0].shape == (42, 64, 3)
 
 
-# ---------------------------------------------------------------------------- train --video-every
+# --------------------------------------------------------------- train --video-every
 
 
 @pytest.mark.slow  # encodes a 201-frame video

@@ -64,13 +64,14 @@ def test_an_options_file_that_is_not_a_regular_file_is_refused_without_reading(t
         path = special  # reading it would never end
     code, _, err = redq("train", "Pendulum-v1", "--config", path, "--print-config")
     one_line_error(code, err)
-    # a FIFO is read as a pipe (`--config <(printf ...)`), and one no program writes to is refused at once
+    # a FIFO is read as a pipe (`--config <(printf ...)`), and one no program writes to is refused
+    # at once
     assert ("is a pipe" if special == "fifo" else "not a regular file") in err  # long paths are cut
 
 
 def test_an_exception_outside_the_guard_is_one_line_exit_1(monkeypatch, tmp_path):
-    """Anything escaping an option callback ends in main's last clause (the old one named an attribute the
-    vendored click lacks, so every such error was an AttributeError traceback)."""
+    """Anything escaping an option callback ends in main's last clause (the old one named an
+    attribute the vendored click lacks, so every such error was an AttributeError traceback)."""
     from redq_cli.cli import train
 
     def boom(path, command):
@@ -119,7 +120,8 @@ def test_the_console_script_is_the_guarded_start():
     ],
 )
 def test_huge_threads_and_long_names_are_refused_before_torch(args, fragment):
-    """torch.set_num_threads(10**9) kills the process; a 400-byte name fails only when the folder is made."""
+    """torch.set_num_threads(10**9) kills the process; a 400-byte name fails only when the folder is
+    made."""
     proc = subprocess.run(
         [sys.executable, "-c", TORCH_FREE, *args],
         capture_output=True,
@@ -249,7 +251,8 @@ def test_a_checkpoint_of_a_newer_format_is_refused_and_nothing_is_renamed(run, c
 
 
 def test_a_newest_checkpoint_of_a_newer_format_is_not_skipped_for_an_older_one(run):
-    """A downgrade must not resume from an older checkpoint and overwrite what the newer version did."""
+    """A downgrade must not resume from an older checkpoint and overwrite what the newer version
+    did."""
     edit_json(latest_checkpoint(run) / "meta.json", format_version=7)
     before = snapshot(run)
     code, _, err = redq("resume", run, "--steps", "400", "--quiet")

@@ -1,4 +1,5 @@
-"""A run folder is a sandbox: named regression tests for each hardening mechanism (docs/reliability.md).
+"""A run folder is a sandbox: named regression tests for each hardening mechanism
+(docs/reliability.md).
 
 Every test damages a copy of one small real run and checks the promise: exit 0
 with the documented fallback or exit 2 with one line, no traceback, and an
@@ -34,7 +35,7 @@ def room(template, tmp_path):
     return run, outside, snapshot(outside)
 
 
-# ---------------------------------------------------------------------------- pointers and segment names
+# -------------------------------------------------------------------- pointers and segment names
 
 
 @pytest.mark.parametrize(
@@ -66,7 +67,8 @@ def test_a_pointer_that_is_a_symlink_is_not_followed(room):
 
 
 def test_segment_names_from_meta_cannot_leave_the_run(room, template):
-    """A foreign .npz named in meta.json is never loaded: the checkpoint is damaged and resume falls back."""
+    """A foreign .npz named in meta.json is never loaded: the checkpoint is damaged and resume falls
+    back."""
     run, outside, before = room
     meta_file = latest_checkpoint(run) / "meta.json"
     meta = json.loads(meta_file.read_text())
@@ -111,11 +113,12 @@ def test_rotation_deletes_only_the_stores_own_names(room):
     assert snapshot(outside) == before
 
 
-# ---------------------------------------------------------------------------- damaged records fall back
+# -------------------------------------------------------------------- damaged records fall back
 
 
 def pickled_state(checkpoint):
-    """state.pt replaced by a pickle that would run code, with meta.json's checksum updated to match."""
+    """state.pt replaced by a pickle that would run code, with meta.json's checksum updated to
+    match."""
 
     class Boom:
         def __reduce__(self):
@@ -214,11 +217,12 @@ def test_a_config_json_with_wrong_types_is_one_line_exit_2(room, command):
         assert "config.json is damaged: n_critics must be an integer" in err
 
 
-# ---------------------------------------------------------------------------- check everything, then write
+# -------------------------------------------------------------------- check everything, then write
 
 
 def test_refused_resume_writes_nothing(room):
-    """Another live process holds the lock: resume refuses before rewriting config.json or anything else."""
+    """Another live process holds the lock: resume refuses before rewriting config.json or anything
+    else."""
     run, _, _ = room
     (run / ".lock").write_text(f"{socket.gethostname()} {os.getpid()}")
     run_before = snapshot(run)
@@ -259,7 +263,7 @@ def test_a_runs_dir_that_is_a_file_is_refused(tmp_path):
     assert "is a file, not a folder" in err
 
 
-# ---------------------------------------------------------------------------- many runs degrade per run
+# -------------------------------------------------------------------- many runs degrade per run
 
 
 def test_ls_and_plot_name_the_damaged_run_and_keep_the_others(room, template):
@@ -322,7 +326,7 @@ def test_sweep_leaves_a_damaged_run_alone_and_plans_the_others(tmp_path, templat
     )
 
 
-# ---------------------------------------------------------------------------- bounded work
+# -------------------------------------------------------------------- bounded work
 
 
 def test_a_huge_seed_range_is_refused_at_once():
@@ -346,7 +350,7 @@ def test_dry_run_validates_workers_like_the_real_run(tmp_path):
     assert "--workers and --threads must be >= 0" in err
 
 
-# ---------------------------------------------------------------------------- option errors stay torch-free
+# -------------------------------------------------------------------- option errors stay torch-free
 
 
 @pytest.mark.parametrize(

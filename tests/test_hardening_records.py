@@ -1,4 +1,5 @@
-"""Records, third pass (issue 41, items 1-4): publishing and carrying records, read by the real entry point.
+"""Records, third pass (issue 41, items 1-4): publishing and carrying records, read by the real
+entry point.
 
 Each test is one attack class: a save that destroys what it saves (same or swapped folders, a kill
 between the renames that replace a record or before the ledger is written, two saves sharing a
@@ -48,7 +49,8 @@ def user_files(run: Path) -> None:
 
 
 def an_interrupted_run_with_its_checkpoints(small_run: Path, run: Path) -> Path:
-    """A copy of the small run stopped at step 200 with its checkpoints at 100, 150 and 200 (a live run)."""
+    """A copy of the small run stopped at step 200 with its checkpoints at 100, 150 and 200
+    (a live run)."""
     shutil.copytree(small_run, run, symlinks=True)
     shutil.rmtree(run / "checkpoints" / "step-0000000300")
     (run / "checkpoints" / "latest").write_text("step-0000000200")
@@ -57,7 +59,7 @@ def an_interrupted_run_with_its_checkpoints(small_run: Path, run: Path) -> Path:
     return run
 
 
-# ------------------------------------------------------------------ a save that destroys what it saves
+# --------------------------------------------------------------- a save that destroys what it saves
 
 
 def test_a_save_or_restore_never_writes_where_it_reads(small_run, tmp_path):
@@ -111,7 +113,8 @@ def test_a_swapped_save_replaces_no_run_and_deletes_nothing_a_user_made(small_ru
 
 
 def carried_then_finished(small_run: Path, tmp_path: Path) -> tuple[Path, Path]:
-    """A sweep whose `unfinished` run was carried into kept/ and has finished since (a save replaces it)."""
+    """A sweep whose `unfinished` run was carried into kept/ and has finished since
+    (a save replaces it)."""
     sweep, kept = a_sweep(small_run, tmp_path), tmp_path / "kept"
     assert save(sweep, kept, "--ledger", tmp_path / "ledger.json").returncode == 0
     user_files(kept / "unfinished")
@@ -183,7 +186,8 @@ def test_a_kill_before_the_ledger_is_written_is_counted_by_the_next_save(small_r
     carries = json.loads(ledger.read_text())["carries"]
     assert sum(c["bytes"] for c in carries) >= counted, (again, carries)  # the carry is counted
     assert again.returncode == 0 and "recovered unfinished" in again.stdout, again
-    # the carry that landed is counted once, as it was published, then the rerun's own (its manifest only)
+    # the carry that landed is counted once, as it was published, then the rerun's own
+    # (its manifest only)
     assert [c["run"] for c in carries] == ["unfinished", "unfinished"] and carries[0] == landed
     assert abs(landed["bytes"] - counted) < counted // 50 and carries[1]["bytes"] < counted // 20
 
@@ -207,7 +211,7 @@ def test_two_saves_sharing_a_ledger_lose_no_entry(small_run, tmp_path):
     assert runs == ["earlier", "run-a", "run-b"], results
 
 
-# ------------------------------------------------------------------ a result that is not what it says
+# --------------------------------------------------------------- a result that is not what it says
 
 
 def test_a_damaged_final_checkpoint_is_named_and_published_only_when_asked(small_run, tmp_path):
@@ -303,7 +307,7 @@ def test_a_damaged_config_json_is_not_published_and_the_others_are(small_run, tm
     )
 
 
-# ------------------------------------------------------------------ a damaged neighbour condemns none
+# --------------------------------------------------------------- a damaged neighbour condemns none
 
 
 def damage_csv(path: Path) -> int:
@@ -360,7 +364,7 @@ def test_records_save_goes_on_past_a_bad_run_and_names_it(small_run, tmp_path):
     assert sorted(p.name for p in kept.iterdir()) == sorted([sweep_name(small_run), "unfinished"])
 
 
-# ------------------------------------------------------------------ silence and tracebacks
+# --------------------------------------------------------------- silence and tracebacks
 
 
 def test_restore_names_every_record_it_cannot_read(small_run, tmp_path):

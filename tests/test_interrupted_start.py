@@ -1,10 +1,11 @@
-"""A run stopped in the moment after its folder appears, before any checkpoint (docs/reliability.md, second pass).
+"""A run stopped in the moment after its folder appears, before any checkpoint
+(docs/reliability.md, second pass).
 
 Two mechanisms, each with a test that fails without it: `redq train` takes the signals over before
 it creates the folder (train/session.py `start_run`), so a SIGTERM right after the folder appears
 ends as any interruption does, with a checkpoint and exit 130; and a run folder that never saved a
-checkpoint (killed outright) resumes from step 0 with its recorded config (train/session.py `never_trained`)
-instead of being a folder nothing can resume.
+checkpoint (killed outright) resumes from step 0 with its recorded config (train/session.py
+`never_trained`) instead of being a folder nothing can resume.
 """
 
 from __future__ import annotations
@@ -21,9 +22,9 @@ from redq_cli.runs.csv_logs import read_csv_rows
 
 STEPS = 300
 
-# The real entry point (`redq`'s console script is redq_cli.__main__:run) with an audit hook that sends
-# this process SIGTERM at the first thing it opens inside the new run folder: right after the folder
-# appears, before its config.json is written and long before the first checkpoint.
+# The real entry point (`redq`'s console script is redq_cli.__main__:run) with an audit hook that
+# sends this process SIGTERM at the first thing it opens inside the new run folder: right after the
+# folder appears, before its config.json is written and long before the first checkpoint.
 SIGTERM_AT_THE_NEW_FOLDER = """
 import os, signal, sys
 runs = os.path.realpath(sys.argv[1])
@@ -124,8 +125,8 @@ def test_a_run_whose_checkpoints_were_set_aside_is_not_restarted_from_step_0(sma
 
 
 def test_a_record_of_a_finished_run_is_not_restarted_from_step_0(small_run, tmp_path):
-    """No checkpoint, but status.json records its steps (what `redq records restore` gives): resume refuses
-    it instead of training it again from step 0 over its logs."""
+    """No checkpoint, but status.json records its steps (what `redq records restore` gives): resume
+    refuses it instead of training it again from step 0 over its logs."""
     run = without_checkpoints(copy_run(small_run, tmp_path))
     logs = (run / "episodes.csv").read_bytes()
     code, out, err = redq("resume", run, "--steps", "400", "--quiet")

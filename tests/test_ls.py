@@ -57,7 +57,8 @@ def test_ls_json_lists_real_and_broken_runs(trained, tmp_path):
     runs, run = trained
     root = tmp_path / "runs"
     shutil.copytree(runs, root)
-    # A run whose process died without recording its end: status says running, the lock's pid is gone.
+    # A run whose process died without recording its end: status says running, the lock's pid is
+    # gone.
     dead = root / "dead"
     shutil.copytree(run, dead)
     status = json.loads((dead / "status.json").read_text())

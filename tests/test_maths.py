@@ -1,4 +1,5 @@
-"""The REDQ maths against independent computations, on both implementations of the update (--kernels)."""
+"""The REDQ maths against independent computations, on both implementations of the update
+(--kernels)."""
 
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ KERNELS = {"kernels": "auto"}  # set per test by `implementation`
 
 @pytest.fixture(autouse=True, params=["fused", "autograd"])
 def implementation(request, monkeypatch):
-    """Every test here runs on both implementations (DroQ's critics: autograd only, so `auto` there)."""
+    """Every test here runs on both implementations
+    (DroQ's critics: autograd only, so `auto` there)."""
     monkeypatch.setitem(KERNELS, "kernels", request.param)
 
 
@@ -39,7 +41,8 @@ def make_agent(algo="redq", **kw) -> Agent:
 
 
 def make_ensemble(n_critics: int, hidden, layer_norm: bool = False) -> CriticEnsemble:
-    """A critic ensemble of this test's implementation (the fused one runs plain ReLU critics only)."""
+    """A critic ensemble of this test's implementation
+    (the fused one runs plain ReLU critics only)."""
     fused = KERNELS["kernels"] == "fused" and not layer_norm
     return (FusedReluEnsemble if fused else CriticEnsemble)(
         n_critics, OBS, ACT, hidden, layer_norm=layer_norm
@@ -63,7 +66,8 @@ def next_actions_of(agent: Agent, batches: list[Batch]):
 
 
 def spied_parts(agent: Agent, calls: list, critic_step=None) -> Parts:
-    """Parts whose steps only record their calls (the subset a critic step is given, or "policy")."""
+    """Parts whose steps only record their calls
+    (the subset a critic step is given, or "policy")."""
 
     def record_critic_step(agent, batch, next_action, subset):
         calls.append(subset)
@@ -279,7 +283,8 @@ def test_squashed_gaussian_log_prob_matches_change_of_variables():
     log_std = torch.randn(64, 3, dtype=torch.float64) * 0.5
     u = mean + log_std.exp() * torch.randn(64, 3, dtype=torch.float64)
     ours = squashed_gaussian_log_prob(mean, log_std, u)
-    # independent reference: Normal density minus log|d tanh(u)/du| = log(1 - tanh(u)^2), computed directly
+    # independent reference: Normal density minus log|d tanh(u)/du| = log(1 - tanh(u)^2), computed
+    # directly
     normal = torch.distributions.Normal(mean, log_std.exp()).log_prob(u)
     reference = (normal - torch.log1p(-(torch.tanh(u) ** 2))).sum(-1)
     torch.testing.assert_close(ours, reference, rtol=1e-9, atol=1e-9)
@@ -313,7 +318,7 @@ def unchanged(before, module) -> bool:
     return all(torch.equal(a, b) for a, b in zip(before, module.parameters()))
 
 
-def test_policy_step_leaves_critics_and_their_gradients_alone_and_critic_step_leaves_policy_unchanged():
+def test_policy_step_leaves_critics_and_their_grads_alone_and_critic_step_leaves_policy_unchanged():
     agent = make_agent(n_critics=3, m_subset=2, utd=1)
     batch = make_batch()
     critics, policy = params(agent.critic_ensemble), params(agent.policy)
@@ -334,7 +339,8 @@ def test_policy_step_leaves_critics_and_their_gradients_alone_and_critic_step_le
     assert not unchanged(critics, agent.critic_ensemble)
     assert not unchanged(targets, agent.target_ensemble)
 
-    # After a critic step the critics hold gradients: a policy step leaves them, and requires_grad, as they are.
+    # After a critic step the critics hold gradients: a policy step leaves them, and requires_grad,
+    # as they are.
     grads = [p.grad.clone() for p in agent.critic_ensemble.parameters()]
     agent.parts.policy_step(agent, batch.obs)
     assert all(torch.equal(g, p.grad) for g, p in zip(grads, agent.critic_ensemble.parameters()))
@@ -342,7 +348,8 @@ def test_policy_step_leaves_critics_and_their_gradients_alone_and_critic_step_le
 
 
 def test_polyak_moves_targets_by_tau():
-    """All target critics in one lerp (line 11, redq.polyak) equal the per-parameter rule, to 1e-6."""
+    """All target critics in one lerp (line 11, redq.polyak) equal the per-parameter rule, to
+    1e-6."""
     agent = make_agent(n_critics=3, m_subset=2, utd=1, tau=0.1)
     with torch.no_grad():
         for p in agent.critic_ensemble.parameters():

@@ -1,4 +1,5 @@
-"""`redq render --grid`, `redq render --checkpoints` and `train --milestone-every`: decoded videos, kept steps."""
+"""`redq render --grid`, `redq render --checkpoints` and `train --milestone-every`: decoded videos,
+kept steps."""
 
 from __future__ import annotations
 
@@ -91,7 +92,8 @@ def decode(path: Path) -> tuple[np.ndarray, dict]:
 
 
 def stream_info(path: Path) -> str:
-    """ffmpeg's own description of the file's streams (ffprobe may be absent; imageio-ffmpeg ships ffmpeg)."""
+    """ffmpeg's own description of the file's streams
+    (ffprobe may be absent; imageio-ffmpeg ships ffmpeg)."""
     import imageio_ffmpeg
 
     proc = subprocess.run(
@@ -154,7 +156,8 @@ def test_grid_tiles_side_by_side_captioned_and_seeded_alike(two_runs):
     info = stream_info(path)
     assert "Video: h264" in info and "yuv420p" in info and "500x" in info
     left, right = frames[:, :, :250], frames[:, :, 250:]
-    # Captions: the experiment ids differ between the tiles, and the running return changes a caption over time.
+    # Captions: the experiment ids differ between the tiles, and the running return changes a
+    # caption over time.
     assert np.abs(left[0, :band] - right[0, :band]).mean() > 2
     assert np.abs(left[0, :band] - left[-1, :band]).mean() > 0.5
     # The same episode seed: both pendulums start from the same state, so the reset pictures agree.
@@ -166,7 +169,8 @@ def test_grid_tiles_side_by_side_captioned_and_seeded_alike(two_runs):
 
 
 class ColourTile:
-    """A stand-in for EpisodeTile: frame i is uniformly grey level `base + 4 i`, held after the last."""
+    """A stand-in for EpisodeTile: frame i is uniformly grey level `base + 4 i`, held after the
+    last."""
 
     def __init__(self, length: int, base: int, size=(32, 24)) -> None:
         self.length, self.base, self.size = length, base, size
@@ -250,7 +254,8 @@ def test_checkpoint_reel_plays_each_checkpoint_with_its_step_in_the_caption(two_
     frames, meta = decode(path)
     band = caption_height(250, 250)
     assert frames.shape == (22, band + 250, 250, 3) and meta["codec"] == "h264"
-    # Frames 0 and 11 are both reset frames (same seed, return 0.0): the picture agrees, the step caption does not.
+    # Frames 0 and 11 are both reset frames (same seed, return 0.0): the picture agrees, the step
+    # caption does not.
     assert np.abs(frames[0, band:] - frames[11, band:]).mean() < 1.0
     assert np.abs(frames[0, :band] - frames[11, :band]).mean() > 0.3
 

@@ -1,4 +1,5 @@
-"""Env names: retired ids of our envs map to the current name with a note; unknown names get suggestions."""
+"""Env names: retired ids of our envs map to the current name with a note; unknown names get
+suggestions."""
 
 import subprocess
 import sys

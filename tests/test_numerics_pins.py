@@ -29,8 +29,8 @@ deviation from these pins, worst over presets and statistics):
   returns 6e-9.
 - so: weight statistics rel 5e-5 (about 100x the worst noise), returns
   rel 1e-5 (over 500x), both with abs 1e-7.
-- broken updates (each made temporarily in the update, now redq_cli/algo/updates/redq.py, then this file
-  run): all fail, with 11-19 of the 20 statistics of a preset outside
+- broken updates (each made temporarily in the update, now redq_cli/algo/updates/redq.py, then this
+  file run): all fail, with 11-19 of the 20 statistics of a preset outside
   their tolerance: one polyak step more (sac, redq, droq fail), the last M
   of the permutation as the target subset instead of the first (redq fails;
   sac and droq have M = N, where the subset is every critic), the policy
@@ -66,8 +66,8 @@ ATOL = 1e-7
 # single first-layer weights up to 0.006 absolute (0.24 relative for one near 0). CrossQ's batch
 # renormalisation over the joint batch carries each rounding on into the next update. sac, redq and
 # droq stayed inside the tolerances above. So crossq is held to 5e-3 relative (over 6x what that CPU
-# showed) on its returns, log alpha and sums, and its single weights are not compared. Whether a broken
-# crossq update still fails at 5e-3 was not measured again.
+# showed) on its returns, log alpha and sums, and its single weights are not compared. Whether a
+# broken crossq update still fails at 5e-3 was not measured again.
 CROSS_CPU_RTOL = {"crossq": 5e-3}
 UNSTABLE_ACROSS_CPUS = {"crossq": ("policy_first_layer", "critic_first_layer")}
 
@@ -189,7 +189,8 @@ def deviations(pinned: dict, got: dict, preset: str = "") -> list[str]:
             if value != pytest.approx(want, rel=rtol, abs=ATOL):
                 out.append(
                     f"{name}[{index}]: pinned {want!r}, now {value!r} "
-                    f"(relative {abs(value - want) / max(abs(want), 1e-30):.2g}, tolerance {rtol:g})"
+                    f"(relative {abs(value - want) / max(abs(want), 1e-30):.2g}, "
+                    f"tolerance {rtol:g})"
                 )
     return out
 
@@ -208,7 +209,8 @@ def test_short_run_matches_its_pins(preset, tmp_path):
 
 
 def test_pins_flag_a_moved_statistic():
-    """The comparison itself: the pins pass against themselves and a move just past the tolerance fails."""
+    """The comparison itself: the pins pass against themselves and a move just past the tolerance
+    fails."""
     pinned = PINS["sac"]
     assert deviations(pinned, pinned) == []
     moved = {
@@ -226,7 +228,8 @@ def test_pins_flag_a_moved_statistic():
 
 
 def test_crossq_is_held_to_its_cross_cpu_tolerance():
-    """crossq: a sum moved past 5e-3 fails, one moved within it passes, its single weights are not compared."""
+    """crossq: a sum moved past 5e-3 fails, one moved within it passes, its single weights are not
+    compared."""
     pinned, rtol = PINS["crossq"], CROSS_CPU_RTOL["crossq"]
     within = {
         **pinned,

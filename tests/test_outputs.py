@@ -30,7 +30,7 @@ def room(small_run, tmp_path):
     return run, outside, snapshot(outside)
 
 
-# ---------------------------------------------------------------------------- containment: open_inside
+# ---------------------------------------------------------------- containment: open_inside
 
 
 def test_open_inside_refuses_fifos_devices_and_links_outside_without_blocking(tmp_path):
@@ -78,7 +78,7 @@ def test_a_folder_of_ours_with_something_else_in_its_place_is_refused_in_one_lin
     assert thing == "fifo" or (tmp_path / "logs").read_text() == "a file of the user's\n"
 
 
-# ---------------------------------------------------------------------------- eval_results.jsonl
+# ---------------------------------------------------------------- eval_results.jsonl
 
 
 def _append_many(run: str, worker: int) -> None:
@@ -89,7 +89,8 @@ def _append_many(run: str, worker: int) -> None:
 
 
 def test_concurrent_evals_each_keep_their_line(room):
-    """Four processes appending at once: every line is there, whole (the old read-modify-write lost most)."""
+    """Four processes appending at once: every line is there, whole
+    (the old read-modify-write lost most)."""
     run, _, _ = room
     (run / "eval_results.jsonl").write_text('{"cut": "off mid-l')  # a writer killed mid-line before
     workers = [
@@ -125,7 +126,7 @@ def test_a_fifo_as_eval_results_is_refused_not_waited_on(room):
     assert "is not a regular file" in err
 
 
-# ---------------------------------------------------------------------------- publish: names claimed atomically
+# ---------------------------------------------------------------- publish: names claimed atomically
 
 
 def test_outputs_finishing_at_once_get_distinct_names_and_none_is_replaced(tmp_path):
@@ -154,7 +155,8 @@ FULL_DISK = """
 import resource, signal, sys
 import numpy as np
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-resource.setrlimit(resource.RLIMIT_FSIZE, (8192, 8192))  # every file stops at 8 KiB, as on a full disk
+# every file stops at 8 KiB, as on a full disk
+resource.setrlimit(resource.RLIMIT_FSIZE, (8192, 8192))
 from redq_cli.errors import OutputWriteError
 from redq_cli.train.video import Mp4Writer
 try:
@@ -191,7 +193,7 @@ def test_a_complete_video_is_published_and_checked(tmp_path):
     assert (tmp_path / "v.mp4").read_bytes() == b"the user's"
 
 
-# ---------------------------------------------------------------------------- sweeps: one at a time, contained
+# ---------------------------------------------------------------- sweeps: one at a time, contained
 
 SWEEP = [
     "sweep",
@@ -248,7 +250,8 @@ def test_a_sweep_log_is_never_written_through_a_link(tmp_path):
             {"name": "run", "sweep_dir": str(sweep), "config": {}, "action": "start"}, told
         )
         assert result["status"] == "failed" and "cannot write its log" in result["error"]
-        # the sweep is told, or it waits for this run forever (a local sweep hands out work on "done")
+        # the sweep is told, or it waits for this run forever
+        # (a local sweep hands out work on "done")
         assert told.get_nowait() == ("done", "run", result)
     assert (
         sorted(p.name for p in outside.iterdir()) == ["notes.txt"]

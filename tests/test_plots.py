@@ -12,7 +12,7 @@ from helpers import make_run
 from redq_cli.analysis import curves, plots
 from redq_cli.analysis.listing import load_runs
 
-# ---------------------------------------------------------------------------- pure maths
+# ------------------------------------------------------------------ pure maths
 
 
 def test_trailing_mean_matches_hand_computation():
@@ -47,7 +47,8 @@ def test_unequal_runs_average_only_where_they_have_data():
 def test_bootstrap_band_of_two_values_is_their_range_and_reproducible():
     samples = np.array([[1.0, 5.0, 7.0], [3.0, 5.0, np.nan]])
     lo, hi = curves.bootstrap_mean_ci(samples)
-    # Resampled means of {1, 3} are 1, 2 or 3; with 2000 draws both extremes occur beyond the 2.5% tails.
+    # Resampled means of {1, 3} are 1, 2 or 3; with 2000 draws both extremes occur beyond the 2.5%
+    # tails.
     assert (lo[0], hi[0]) == (1.0, 3.0)
     assert (lo[1], hi[1]) == (5.0, 5.0)  # identical seeds: no width
     assert (lo[2], hi[2]) == (7.0, 7.0)  # a single seed: its value
@@ -68,7 +69,7 @@ def test_first_crossing():
     assert curves.first_crossing([100, 200], [1, 2], 200) is None
 
 
-# ---------------------------------------------------------------------------- synthetic run folders
+# ------------------------------------------------------------------ synthetic run folders
 
 
 def test_plotted_mean_equals_hand_computation(tmp_path):
@@ -80,7 +81,8 @@ def test_plotted_mean_equals_hand_computation(tmp_path):
         groups, tmp_path / "c.png", "train", "steps", smooth=2, band="ci", points=10
     )
     curve = curves["LunarLander-v3"]["SAC_alpha0.05"]
-    # window 2: run0 -> 1, 1.5, 2.5, ...; run1 -> 3, 4.5, 7.5, ...; grid = the episode ends 100..1000
+    # window 2: run0 -> 1, 1.5, 2.5, ...; run1 -> 3, 4.5, 7.5, ...; grid = the episode ends
+    # 100..1000
     smoothed0 = np.r_[1.0, (i[1:] + i[:-1]) / 2]
     expected = (smoothed0 + 3 * smoothed0) / 2
     assert np.allclose(curve.grid, i * 100)
@@ -141,9 +143,10 @@ def test_plot_cli_summary_table_and_cut_off_line(tmp_path):
     lines = [line for line in proc.stdout.splitlines() if "LunarLander-v3" in line]
     assert len(lines) == 1, proc.stdout
     cells = [c.strip() for c in lines[0].strip("|").split("|")]
-    # final return: mean(300, 400); 95% bootstrap CI of two seeds = their range (and so is the IQM's); solved
-    # (>= 200) at step 700 (seed 0: 210) and 500 (seed 1: 200) -> median 600, after 0.7 h (7 of 10 episodes
-    # of 1 h) and 1.5 h (5 of 10 of 3 h); hours mean 2 ± std sqrt(2); no machine recorded in these folders
+    # final return: mean(300, 400); 95% bootstrap CI of two seeds = their range (and so is the
+    # IQM's); solved (>= 200) at step 700 (seed 0: 210) and 500 (seed 1: 200) -> median 600, after
+    # 0.7 h (7 of 10 episodes of 1 h) and 1.5 h (5 of 10 of 3 h); hours mean 2 ± std sqrt(2); no
+    # machine recorded in these folders
     assert cells[1:] == [
         "SAC_alpha0.05",
         "2",
@@ -189,7 +192,7 @@ def test_plot_bad_input_is_one_line_exit_2(tmp_path, capsys, args, fragment):
     assert fragment in err and "Traceback" not in err
 
 
-# ---------------------------------------------------------------------------- the band drawn, the curve's end
+# ------------------------------------------------------------------ the band drawn, the curve's end
 
 
 def test_band_caption_describes_only_the_band_drawn():
@@ -279,8 +282,9 @@ def test_curves_reach_the_step_the_run_got_to(tmp_path):
 def test_equal_hours_draw_no_zero_width_error_bar_and_a_far_solved_line_moves_to_the_title(
     tmp_path, monkeypatch
 ):
-    """On the rate clock every run of one budget has the same hours: Figure 4 draws no error bar of width
-    zero and says why. A solved line far above every curve would crush them: the title names it."""
+    """On the rate clock every run of one budget has the same hours: Figure 4 draws no error bar of
+    width zero and says why. A solved line far above every curve would crush them: the title names
+    it."""
     saved = _figures(monkeypatch)
     make_run(tmp_path, "s0", np.arange(1.0, 11.0), seed=0, hours=1.0)
     make_run(tmp_path, "s1", np.arange(2.0, 12.0), seed=1, hours=1.0)

@@ -1,4 +1,5 @@
-"""The live display: update-phase rate and ETA (fake clock), time-based scalars, numbers restored on resume."""
+"""The live display: update-phase rate and ETA (fake clock), time-based scalars, numbers restored on
+resume."""
 
 from __future__ import annotations
 

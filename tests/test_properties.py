@@ -291,7 +291,8 @@ def test_generated_train_command_lines_exit_0_or_2_and_stay_in_runs_dir(examples
 
 
 def check_train_command_line(flags: dict) -> None:
-    """One command line: exit 0 or 2 without a traceback, nothing outside its runs folder touched."""
+    """One command line: exit 0 or 2 without a traceback, nothing outside its runs folder
+    touched."""
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "outside").mkdir()
@@ -353,9 +354,9 @@ API_FIELDS = st.sampled_from(
 
 @tiers(many=60, few=6)
 def test_the_api_answers_any_argument_with_a_config_or_a_config_error(examples):
-    """Generated values (any JSON-like type, bools, huge integers, NaN, text) for train_config's options and
-    load_curves' arguments: a valid RunConfig whose fields have their declared types, or ConfigError /
-    RunError; never another exception."""
+    """Generated values (any JSON-like type, bools, huge integers, NaN, text) for train_config's
+    options and load_curves' arguments: a valid RunConfig whose fields have their declared types, or
+    ConfigError / RunError; never another exception."""
     import dataclasses
     import typing
 

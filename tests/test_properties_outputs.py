@@ -1,4 +1,5 @@
-"""Property-based attacks on the folders and files the second pass contains (hypothesis; docs/reliability.md, second pass).
+"""Property-based attacks on the folders and files the second pass contains (hypothesis;
+docs/reliability.md, second pass).
 
 The first suite (tests/test_properties.py) damages a run's checkpoints and records; this one damages
 what commands write beside them: `videos/`, `frames/`, `tensorboard/` and `eval_results.jsonl` of a
@@ -6,9 +7,10 @@ run, a sweep's `logs/` and `.discarded/`, and the records `redq records save` wr
 (to a folder or file outside, dangling, to /dev/null), FIFOs and a file where a folder should be or
 the other way round. Each example runs the command that writes there through the CLI's real entry
 point and asserts the promise of docs/reliability.md: exit 0, 1 (an output that cannot be written)
-or 2, at most one `error:` line, no traceback, and an `outside/` folder beside the run byte-identical
-with not one file in it opened, listed, renamed or deleted. A last property gives the Python API
-generated arguments on a real run: a result, or ConfigError / RunError, never another exception.
+or 2, at most one `error:` line, no traceback, and an `outside/` folder beside the run
+byte-identical with not one file in it opened, listed, renamed or deleted. A last property gives the
+Python API generated arguments on a real run: a result, or ConfigError / RunError, never another
+exception.
 """
 
 from __future__ import annotations
@@ -56,9 +58,10 @@ def one_answer(code: int, out: str, err: str, context: str) -> None:
 
 
 def tensorboard_session(run: Path) -> tuple[int, str, str]:
-    """What a training session with TensorBoard does first (train/tracking.py, run_started: open <run>/tensorboard/),
-    answered as the CLI answers: exit 0, or 2 with the one-line refusal. (`resume` has no --tensorboard, and a
-    sweep resuming the run costs a worker process per example.)"""
+    """What a training session with TensorBoard does first (train/tracking.py, run_started: open
+    <run>/tensorboard/), answered as the CLI answers: exit 0, or 2 with the one-line refusal.
+    (`resume` has no --tensorboard, and a sweep resuming the run costs a worker process per
+    example.)"""
     from redq_cli.algo.config import RunConfig
     from redq_cli.errors import RunError
     from redq_cli.runs.reading import read_run_config
@@ -113,8 +116,9 @@ def test_damaged_output_paths_of_a_run_are_refused_or_used_and_never_lead_outsid
 
 @tiers(many=60, few=8)
 def test_a_sweeps_folders_are_inside_it_or_refused(tmp_path, examples):
-    """`RunPaths(sweep).folder(...)`, the one rule a sweep's logs/ and .discarded/ (and a run's videos/,
-    frames/, tensorboard/) are made by: under any damage, a real folder inside, or a one-line refusal."""
+    """`RunPaths(sweep).folder(...)`, the one rule a sweep's logs/ and .discarded/ (and a run's
+    videos/, frames/, tensorboard/) are made by: under any damage, a real folder inside, or a
+    one-line refusal."""
     from redq_cli.errors import CheckpointCorrupt, RunError
     from redq_cli.runs.paths import RunPaths, open_inside
 
@@ -163,8 +167,9 @@ RECORD_FILES = [
 
 @tiers(many=30, few=4)
 def test_a_damaged_record_restores_whole_or_not_at_all(small_run, examples):
-    """`redq records restore` of a record with one file or the record itself damaged: exit 0 with every
-    file a plain copy, or a one-line refusal that leaves no half-restored run folder behind."""
+    """`redq records restore` of a record with one file or the record itself damaged: exit 0 with
+    every file a plain copy, or a one-line refusal that leaves no half-restored run folder
+    behind."""
     from helpers import a_sweep, sweep_name
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -24,7 +24,8 @@ from redq_cli.runs.store import CheckpointStore, CheckpointWriteError
 ALGOS = {
     "sac": ["--algo", "sac", "--alpha", "auto"],
     "redq": ["--algo", "redq", "-N", "3", "-M", "2", "-G", "2", "--alpha", "auto"],
-    # warm-up 200: the critics' batch renorm leaves it at step 455 and the policy's at step 855 (of 1000)
+    # warm-up 200: the critics' batch renorm leaves it at step 455 and the policy's at step 855
+    # (of 1000)
     "crossq": [
         "--algo",
         "crossq",
@@ -63,7 +64,8 @@ def train_args(env: str, algo: str, steps: int, runs_dir: Path, *extra: str) -> 
 
 
 class OneGoRuns(dict):
-    """Reference runs trained to 2T = 1000 steps without stopping (Pendulum), each trained when first asked for."""
+    """Reference runs trained to 2T = 1000 steps without stopping (Pendulum), each trained when
+    first asked for."""
 
     def __init__(self, base: Path) -> None:
         super().__init__()
@@ -90,7 +92,8 @@ def test_stop_and_resume_equals_training_in_one_go(tmp_path, one_go_runs, algo, 
     assert_same_run(one_go_runs[algo], tmp_path / "run")
     status = json.loads((tmp_path / "run" / "status.json").read_text())
     assert [s["start_step"] for s in status["sessions"]] == [0, stop_at]
-    # each session records where it ran, so `redq plot` can say which hours compare (TINY: one thread)
+    # each session records where it ran, so `redq plot` can say which hours compare
+    # (TINY: one thread)
     assert [(s["machine"]["host"], s["machine"]["threads"]) for s in status["sessions"]] == [
         (socket.gethostname(), 1)
     ] * 2
@@ -146,8 +149,9 @@ def test_run_folder_of_the_previous_format_resumes_exactly(tmp_path, one_go_runs
 
 
 def test_resume_from_an_earlier_checkpoint_equals_training_in_one_go(small_run, tmp_path):
-    """The fast tier's exactness check: the shared 300-step run, rolled back to its step-100 checkpoint
-    (mid-episode, before updates start at 256), resumes to the same CSVs, weights and optimiser state."""
+    """The fast tier's exactness check: the shared 300-step run, rolled back to its step-100
+    checkpoint (mid-episode, before updates start at 256), resumes to the same CSVs, weights and
+    optimiser state."""
     run = copy_run(small_run, tmp_path)
     for later in ("step-0000000150", "step-0000000200", "step-0000000300"):
         shutil.rmtree(run / "checkpoints" / later)
@@ -163,23 +167,26 @@ def test_resume_from_an_earlier_checkpoint_equals_training_in_one_go(small_run, 
 @pytest.mark.slow  # 1400 LunarLander steps
 def test_box2d_mid_episode_replay_is_exact(tmp_path):
     """LunarLander cannot be pickled: the partial episode is replayed from its seed, bit for bit."""
-    args = lambda steps, d: [
-        "train",
-        "lunar",
-        "--algo",
-        "sac",
-        "--steps",
-        str(steps),
-        "--eval-every",
-        "0",  # noqa: E731
-        "--save-every",
-        "0",
-        "--name",
-        "run",
-        "--runs-dir",
-        str(d),
-        *TINY,
-    ]
+
+    def args(steps, d):
+        return [
+            "train",
+            "lunar",
+            "--algo",
+            "sac",
+            "--steps",
+            str(steps),
+            "--eval-every",
+            "0",
+            "--save-every",
+            "0",
+            "--name",
+            "run",
+            "--runs-dir",
+            str(d),
+            *TINY,
+        ]
+
     redq(*args(700, tmp_path / "a"), check=True)
     redq(*args(333, tmp_path / "b"), check=True)
     proc = redq("resume", tmp_path / "b" / "run", "--steps", "700", check=True)

@@ -1,6 +1,7 @@
-"""The cost before a run (train/run_estimate.py): `train` and `resume` print the expected duration at
-this CPU kind's cached rate, time and cache it when there is none, say how to pick a cheaper run when
-it is long, keep quiet with --quiet, and train exactly what they would have trained without it."""
+"""The cost before a run (train/run_estimate.py): `train` and `resume` print the expected duration
+at this CPU kind's cached rate, time and cache it when there is none, say how to pick a cheaper run
+when it is long, keep quiet with --quiet, and train exactly what they would have trained without
+it."""
 
 from __future__ import annotations
 
@@ -162,7 +163,10 @@ def test_a_long_run_says_how_to_pick_a_cheaper_one_and_resume_counts_what_is_lef
 
 
 def test_the_cpu_kind_tells_apart_what_the_model_name_does_not():
-    block = "vendor_id\t: AuthenticAMD\ncpu family\t: {family}\nmodel name\t: AMD EPYC\nflags\t\t: {flags}\n\n"
+    block = (
+        "vendor_id\t: AuthenticAMD\ncpu family\t: {family}\n"
+        "model name\t: AMD EPYC\nflags\t\t: {flags}\n\n"
+    )
     zen3 = read_cpuinfo(block.format(family=25, flags="fpu sse avx2 fma"))
     zen5 = read_cpuinfo(block.format(family=26, flags="avx2 avx512f avx512_bf16 fma"))
     assert zen3["model_name"] == zen5["model_name"] == "AMD EPYC"

@@ -1,5 +1,6 @@
-"""The helpers that replaced logic written in several places: H:MM:SS, the last-100 mean, never-overwrite names,
-the sweep overview's rate. Each is checked against a hand computation; the callers' own tests cover the rest."""
+"""The helpers that replaced logic written in several places: H:MM:SS, the last-100 mean,
+never-overwrite names, the sweep overview's rate. Each is checked against a hand computation; the
+callers' own tests cover the rest."""
 
 from __future__ import annotations
 

@@ -1,11 +1,12 @@
-"""`--kernels sparse-dropout` (algo/kernels/sparse_dropout.py): DroQ's masks drawn as dropped positions.
+"""`--kernels sparse-dropout` (algo/kernels/sparse_dropout.py): DroQ's masks drawn as dropped
+positions.
 
-- the positions' law: each unit dropped with probability p, independently (binomial tests on the count,
-  on pairs of neighbours and on the two halves of a mask);
+- the positions' law: each unit dropped with probability p, independently (binomial tests on the
+  count, on pairs of neighbours and on the two halves of a mask);
 - the layer given its mask is F.dropout's arithmetic, forward and backward, exactly;
 - a DroQ agent on it computes, update for update, what the autograd reference computes when the
-  reference's dropout is handed the same masks (the draws come from a generator of the test's own, so
-  both agents consume the global stream alike for everything else).
+  reference's dropout is handed the same masks (the draws come from a generator of the test's own,
+  so both agents consume the global stream alike for everything else).
 """
 
 from __future__ import annotations

@@ -5,7 +5,8 @@ Tolerances (all on CPU):
   implementation (--kernels fused and autograd), vs the plain per-critic
   reference (testkit/reference_redq.py), whole updates: 1e-5 absolute on
   weights (the two Adams order their float operations differently);
-- torch.compile vs eager, whole updates: 1e-4 relative / 1e-5 absolute on losses, weights and Adam state;
+- torch.compile vs eager, whole updates: 1e-4 relative / 1e-5 absolute on losses, weights and Adam
+  state;
 - bf16 autocast vs fp32 forward: 3e-2 of the output scale (bf16 keeps 8 bits
   of mantissa); gradients: cosine similarity above 0.99;
 - repeats: bit-identical (fp32 and bf16);
@@ -81,7 +82,7 @@ def max_diff(a: list[torch.Tensor], b: list[torch.Tensor]) -> float:
     return max(float((x.detach() - y.detach()).abs().max()) for x, y in zip(a, b))
 
 
-# ---------------------------------------------------------------------------- fp32: ours vs the plain reference
+# ---------------------------------------------------------------- fp32: ours vs the plain reference
 
 
 def copy_into_reference(agent: Agent, ref: ReferenceREDQ) -> None:
@@ -111,7 +112,8 @@ def copy_into_reference(agent: Agent, ref: ReferenceREDQ) -> None:
 
 @pytest.mark.parametrize("kernels", ["fused", "autograd"])
 def test_fp32_update_matches_the_plain_per_critic_reference(kernels, monkeypatch):
-    """Batched ensemble, one fused Adam, foreach polyak, detached critics in the policy step == the plain code."""
+    """Batched ensemble, one fused Adam, foreach polyak, detached critics in the policy step == the
+    plain code."""
     cfg = small_cfg(
         m_subset=3, kernels=kernels
     )  # M = N: the target subset is all critics: no subset draws
@@ -122,7 +124,8 @@ def test_fp32_update_matches_the_plain_per_critic_reference(kernels, monkeypatch
         OBS, ACT, cfg.n_critics, cfg.m_subset, cfg.critic_hidden, cfg.lr, cfg.gamma, cfg.tau, None
     )
     copy_into_reference(agent, ref)
-    # The subset draws (line 7) consume no torch RNG, like the reference's (numpy) ones: all critics.
+    # The subset draws (line 7) consume no torch RNG, like the reference's (numpy) ones: all
+    # critics.
     monkeypatch.setattr(torch, "randperm", lambda n, device=None: torch.arange(n, device=device))
     buf, rng = filled_buffer(), np.random.default_rng(1)
     for _ in range(3):
@@ -164,7 +167,8 @@ def test_speed_levers_are_active():
 
 
 def policy_loss_in_float64(policy, critic_ensemble, obs, alpha, noise):
-    """The policy objective built from plain modules in float64, differentiated by autograd: (loss, grads)."""
+    """The policy objective built from plain modules in float64, differentiated by autograd:
+    (loss, grads)."""
     policy = copy.deepcopy(policy).double()
     critics = [critic.double() for critic in separate_critics(critic_ensemble)]
     obs = obs.double()
@@ -255,7 +259,8 @@ def test_sign_bit_relu_and_mask_equal_torch_relu_and_its_backward(dtype):
 
 
 def test_fused_ensemble_input_gradients_match_separate_mlps():
-    """The policy objective's path: gradients reach the action through the hand-written backward only."""
+    """The policy objective's path: gradients reach the action through the hand-written backward
+    only."""
     torch.manual_seed(0)
     ens = FusedReluEnsemble(3, OBS, ACT, (16, 16))
     obs = torch.randn(8, OBS)
@@ -334,7 +339,7 @@ def test_phases_script_books_the_operations_of_a_training_step_to_its_phases():
     assert sum(by_phase.values()) <= total
 
 
-# ---------------------------------------------------------------------------- repeat and resume
+# ---------------------------------------------------------------- repeat and resume
 
 
 @pytest.mark.parametrize("precision,algo", [("fp32", "redq"), ("bf16", "redq"), ("bf16", "droq")])
@@ -365,7 +370,7 @@ def test_state_dict_round_trip_continues_bit_identically():
     assert all(torch.equal(x, y) for x, y in zip(all_params(agent), all_params(twin)))
 
 
-# ---------------------------------------------------------------------------- bf16
+# ---------------------------------------------------------------- bf16
 
 
 def cosine(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -415,7 +420,7 @@ def test_bf16_update_keeps_fp32_weights_optimizer_state_and_losses():
     )
 
 
-# ---------------------------------------------------------------------------- torch.compile
+# ---------------------------------------------------------------- torch.compile
 
 
 @pytest.mark.slow  # torch.compile
@@ -435,7 +440,7 @@ def test_compiled_update_matches_eager():
     assert_same_history(compiled_history, eager, rtol=1e-4, atol=1e-5)
 
 
-# ---------------------------------------------------------------------------- bench
+# ---------------------------------------------------------------- bench
 
 
 def test_flops_estimate_matches_the_issue_figure():
@@ -443,7 +448,8 @@ def test_flops_estimate_matches_the_issue_figure():
     per_update = flops_per_update(cfg, 24, 4)  # BipedalWalker
     assert 1.1e9 < per_update < 1.35e9
     tiny = resolve_config("sac", hidden=(2,), batch_size=1, start_steps=1)
-    # obs 1, act 1: critic 2*(2*2+2*1)=12, policy 2*(1*2+2*2)=12; critic step 12+2*12+6*12, policy 36+4*12
+    # obs 1, act 1: critic 2*(2*2+2*1)=12, policy 2*(1*2+2*2)=12; critic step 12+2*12+6*12, policy
+    # 36+4*12
     assert flops_per_update(tiny, 1, 1) == 12 + 2 * 12 + 6 * 12 + 36 + 4 * 12
 
 

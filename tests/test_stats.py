@@ -1,4 +1,5 @@
-"""Few-seed statistics (analysis/stats.py) on hand-made numbers, and `redq plot --json` on hand-written run folders."""
+"""Few-seed statistics (analysis/stats.py) on hand-made numbers, and `redq plot --json` on
+hand-written run folders."""
 
 from __future__ import annotations
 
@@ -44,9 +45,10 @@ def test_interval_contains_the_estimate_shrinks_with_more_runs_and_is_reproducib
 
 def test_stratified_bootstrap_resamples_each_env_on_its_own():
     low, high = np.array([0.0, 10.0]), np.array([100.0, 200.0])
-    # Every stratified resample holds two values of each env, so the pooled IQM (the middle two of four) is
-    # (max of the low pair + min of the high pair) / 2: 50 (p 3/16), 55 (9/16), 100 (1/16) or 105 (3/16).
-    # Both extremes have probability above 2.5%, so the interval is exactly [50, 105].
+    # Every stratified resample holds two values of each env, so the pooled IQM (the middle two of
+    # four) is (max of the low pair + min of the high pair) / 2: 50 (p 3/16), 55 (9/16), 100 (1/16)
+    # or 105 (3/16). Both extremes have probability above 2.5%, so the interval is exactly
+    # [50, 105].
     e = stats.iqm_estimate([low, high])
     assert (e.value, e.lo, e.hi, e.n) == (55.0, 50.0, 105.0, 4)
     # Pooling the four runs into one sample instead mixes the envs (e.g. four draws of 0 or 10).
@@ -95,7 +97,8 @@ def test_reach_counts_runs_that_never_got_there():
 
 
 def two_phase_run(root, name, high, **kw):
-    """100 episodes of return 100, then 100 of `high`: the trailing-100 return at the end is `high`."""
+    """100 episodes of return 100, then 100 of `high`: the trailing-100 return at the end is
+    `high`."""
     return make_run(root, name, [100.0] * 100 + [float(high)] * 100, ep_len=10, **kw)
 
 
@@ -153,8 +156,9 @@ def test_plot_json_gives_iqm_improvement_and_steps_to_threshold(tmp_path, capsys
     assert redq["improvement"] == {"value": 1.0, "lo": 1.0, "hi": 1.0, "n": 2}  # fully separated
     assert droq_row["iqm"] == {"value": 180.0, "lo": None, "hi": None, "n": 1}
     assert droq_row["improvement"]["value"] == 0.25  # beats one of the four SAC runs
-    # Trailing-100 return after episode k > 100 is 100 + (high - 100) (k - 100) / 100; it first reaches the
-    # solve threshold 200 at k = 167 (high 250), 150 (300), 140 (350), never for 150: steps = 10 k.
+    # Trailing-100 return after episode k > 100 is 100 + (high - 100) (k - 100) / 100; it first
+    # reaches the solve threshold 200 at k = 167 (high 250), 150 (300), 140 (350), never for 150:
+    # steps = 10 k.
     reach = sac["thresholds"][0]
     assert reach["threshold"] == 200.0
     assert [p["step"] for p in reach["per_run"]] == [None, 1670.0, 1500.0, 1400.0]
@@ -204,7 +208,8 @@ def test_plot_eval_metric_several_thresholds_and_another_baseline(tmp_path, caps
     at50, at100 = sac["thresholds"]
     assert [p["step"] for p in at50["per_run"]] == [200.0, 100.0]
     assert [p["step"] for p in at100["per_run"]] == [300.0, None]
-    # From its first reach on, the lowest the curve fell: sac1 reached 50 with 70 and then fell to 40.
+    # From its first reach on, the lowest the curve fell: sac1 reached 50 with 70 and then fell to
+    # 40.
     assert [p["lowest_after"] for p in at50["per_run"]] == [60.0, 40.0]
     assert [p["lowest_after"] for p in at100["per_run"]] == [110.0, None]
     assert at100["steps"]["median"] is None and at100["steps"]["reached"] == 1

@@ -1,5 +1,6 @@
-"""`--threads 0` (train/thread_governor.py): the governor keeps the faster thread count on a simulated
-quiet machine and on a busy one, follows a change of load, and never changes what a run learns."""
+"""`--threads 0` (train/thread_governor.py): the governor keeps the faster thread count on a
+simulated quiet machine and on a busy one, follows a change of load, and never changes what a run
+learns."""
 
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ class Machine:
 
 
 def test_a_busy_machine_trains_on_one_thread_and_checks_ever_less_often():
-    # two threads wait on each other while other work holds the cores: 10x slower (measured: 0.9 vs 10.6)
+    # two threads wait on each other while other work holds the cores: 10x slower
+    # (measured: 0.9 vs 10.6)
     machine = Machine(lambda threads, now: 1.0 if threads == 2 else 0.1)
     governor = ThreadGovernor(2, 0, machine.set_threads, machine.clock)
     machine.train(governor, 40_000)  # 4,000 s at one thread
@@ -86,7 +88,8 @@ def test_the_warm_up_is_not_timed_and_one_thread_is_where_it_starts():
 
 
 def test_an_evaluation_inside_a_window_does_not_decide():
-    # every 50th step of the one-thread window takes a second (an evaluation); the median step decides
+    # every 50th step of the one-thread window takes a second (an evaluation); the median step
+    # decides
     def step_s(threads, now):
         step_s.n += 1
         return 1.0 if threads == 1 and step_s.n % 50 == 0 else (0.010 if threads == 1 else 0.014)
@@ -114,7 +117,8 @@ def test_faster_thread_count_for_timing_loops():
 
 @pytest.mark.slow  # two runs of 500 steps
 def test_a_governed_run_learns_exactly_what_a_one_thread_run_learns(tmp_path, monkeypatch):
-    """Checks every few steps, so the run switches counts many times; the numbers are those of one thread."""
+    """Checks every few steps, so the run switches counts many times; the numbers are those of one
+    thread."""
     monkeypatch.setattr(thread_governor, "WINDOW_S", 0.0)
     monkeypatch.setattr(thread_governor, "MIN_STEPS", 3)
     monkeypatch.setattr(thread_governor, "FIRST_CHECK_S", 0.0)

@@ -203,7 +203,8 @@ def test_help_lists_every_option_with_its_default():
 
 @pytest.mark.slow
 def test_sac_learns_pendulum(tmp_path):
-    """The learning check: SAC on Pendulum-v1 goes from about -1400 to above -400 within 5k steps."""
+    """The learning check: SAC on Pendulum-v1 goes from about -1400 to above -400 within 5k
+    steps."""
     redq(
         "train",
         "Pendulum-v1",
@@ -235,7 +236,8 @@ def test_sac_learns_pendulum(tmp_path):
 
 
 def test_every_run_and_session_records_the_commit_it_was_trained_from(tmp_path):
-    """A study run from a pinned checkout must say which code trained it (config.json and each session)."""
+    """A study run from a pinned checkout must say which code trained it
+    (config.json and each session)."""
     import shutil
     import subprocess
 

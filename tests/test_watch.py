@@ -1,4 +1,5 @@
-"""`redq watch`: refuses without a display (pointing to `redq render`), plays eval's episodes in a window."""
+"""`redq watch`: refuses without a display (pointing to `redq render`), plays eval's episodes in a
+window."""
 
 from __future__ import annotations
 
@@ -31,7 +32,8 @@ def test_without_a_display_it_exits_2_with_one_line_pointing_to_render(run):
 
 
 def test_with_a_display_it_plays_the_episodes_eval_scores(run):
-    # SDL's dummy driver stands in for a display: the env draws in "human" mode into an invisible window
+    # SDL's dummy driver stands in for a display: the env draws in "human" mode into an invisible
+    # window
     proc = watch(str(run), "--episodes", "2", "--max-steps", "15", SDL_VIDEODRIVER="dummy")
     assert proc.returncode == 0, proc.stderr
     played = [
@@ -63,7 +65,8 @@ def test_bad_counts_are_exit_2(run):
 
 
 def test_a_display_that_cannot_be_opened_is_exit_2_not_a_silent_success(run):
-    """DISPLAY names no server: SDL would fall back to its off-screen driver and play in no window."""
+    """DISPLAY names no server: SDL would fall back to its off-screen driver and play in no
+    window."""
     proc = watch(str(run), "--episodes", "1", DISPLAY=":97")
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
