@@ -145,7 +145,7 @@ def sweep(
     ),
     **axes: Any,
 ):
-    """Train a grid of configurations x seeds, a preset, or a plan file's parts.
+    """Train a grid of configurations x seeds, a preset, or plan parts.
 
     The runs go into runs/<sweep>/; finished runs are skipped and unfinished ones resumed. Any other
     `redq train` option (e.g. --start-steps, --hidden, --eval-every) passes through to every run."""
