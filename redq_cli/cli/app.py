@@ -1,12 +1,7 @@
-"""The Typer app of `redq`: the root options, the error guard every command runs its work in, and `main(argv)`.
-
-Exit codes: 0 done; 2 bad usage or input (one line, no traceback); 1 failure at
-run time (readable message, traceback with --debug); 130 interrupted (after
-saving a checkpoint where a run was training). `main` is the one exit path:
-whatever escapes a command, its option callbacks or click itself ends there
-as one of these codes and at most one line, on the installed Typer (which
-vendors its own click, with `Exit` and `Abort` in typer.exceptions). The command modules (cli/train.py, ...) register their
-commands on `app`; cli/__init__.py imports them all.
+"""The Typer app of `redq`: the root options, the error guard every command runs its work in, and
+`main(argv)`, the one exit path: 0 done, 2 bad usage or input, 1 failure at run time, 130
+interrupted (docs/reliability.md). The command modules (cli/train.py, ...) register their commands
+on `app`; cli/__init__.py imports them all.
 """
 
 from __future__ import annotations
@@ -15,10 +10,8 @@ from typing import Callable, Optional, TypeVar
 
 import typer
 
-try:  # typer >= 0.20 vendors click (its Exit and Abort live in typer.exceptions, as typer.Exit, typer.Abort)
-    from typer._click import exceptions as click_exceptions
-except ImportError:  # older typer depends on click
-    from click import exceptions as click_exceptions
+# typer vendors click from 0.26 (pyproject.toml pins that range): its exceptions are typer's own.
+from typer._click import exceptions as click_exceptions
 
 from redq_cli import __version__
 from redq_cli.cli.help_style import style_every_command
@@ -31,7 +24,10 @@ app = typer.Typer(
     no_args_is_help=True,
     rich_markup_mode=None,
     pretty_exceptions_enable=False,
-    help="Train, resume, evaluate and render REDQ / SAC / DroQ / CrossQ agents on Gymnasium Box2D tasks.",
+    help=(
+        "Train, resume, evaluate and render REDQ / SAC / DroQ / CrossQ agents on Gymnasium Box2D"
+        " tasks."
+    ),
 )
 
 EXIT_USAGE, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 1, 130
@@ -42,10 +38,8 @@ T = TypeVar("T")
 def _print_version(value: bool) -> None:
     """--version: the installed package's version, read from its metadata (no torch import)."""
     if value:
-        from importlib.metadata import (  # costs import time (docs/performance.md): only --version reads it
-            PackageNotFoundError,
-            version,
-        )
+        # costs import time (docs/performance.md): only --version reads it
+        from importlib.metadata import PackageNotFoundError, version
 
         try:
             typer.echo(f"redq-cli {version('redq-cli')}")
@@ -89,14 +83,16 @@ def guard(fn: Callable[[], T]) -> T:
         if STATE["debug"]:
             raise
         typer.echo(
-            f"error: {type(exc).__name__}: {first_line(exc)} (rerun with --debug for the traceback)",
+            f"error: {type(exc).__name__}: {first_line(exc)}"
+            " (rerun with --debug for the traceback)",
             err=True,
         )
         raise typer.Exit(EXIT_FAILURE)
 
 
 def build_command():
-    """The click command tree, with typer's own default display turned off where the help already says it.
+    """The click command tree, with typer's own default display turned off where the help already
+    says it.
 
     Every command's usage line is in one style (cli/help_style.py)."""
     style_every_command(app)
@@ -117,7 +113,8 @@ def build_command():
 
 
 def main(argv: Optional[list[str]] = None) -> int:
-    """Console-script entry point: every way out of a command becomes its exit code and at most one line."""
+    """Console-script entry point: every way out of a command becomes its exit code and at most one
+    line."""
     make_output_safe()  # an ASCII or other non-UTF terminal gets ASCII, never a UnicodeEncodeError
     try:
         rv = build_command()(args=argv, standalone_mode=False, prog_name="redq")
@@ -141,7 +138,8 @@ def main(argv: Optional[list[str]] = None) -> int:
         if STATE["debug"]:
             raise
         typer.echo(
-            f"error: {type(exc).__name__}: {first_line(exc)} (rerun with --debug for the traceback)",
+            f"error: {type(exc).__name__}: {first_line(exc)}"
+            " (rerun with --debug for the traceback)",
             err=True,
         )
         return EXIT_FAILURE
