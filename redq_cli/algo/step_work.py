@@ -1,25 +1,6 @@
-"""The floating-point work of one environment step, counted from the layer shapes (torch-free maths).
-
-One env step of training, as `redq bench` times it, is the action, G critic steps and the policy
-step(s). Each is a list of layer uses: a policy layer (one `nn.Linear` on `rows` rows) or a critic
-layer (the ensemble's `members` critics at once), and which gradients its backward computes:
-
-    forward    2 rows in out per member, and rows out for the bias
-    backward   dW = x^T dy: 2 in rows out, and db: rows out      (when the weights need a gradient)
-               dx = dy W^T: 2 rows out in       (when the input needs one: not a first layer's
-                                                 input of data, unless a batch renorm precedes it)
-    optimizer  Adam: ADAM_FLOPS per parameter stepped; polyak: POLYAK_FLOPS per target parameter
-
-Counted: the matrix products, their bias terms, Adam and polyak. Not counted: activations, dropout,
-LayerNorm, batch renormalization, the squashed Gaussian, the losses and alpha's one-parameter step
-(elementwise work on [rows, width] tensors, a few per cent of the products at width 256).
-
-Algorithm 1 (SAC, REDQ, DroQ) per env step: the next actions of all G minibatches in one policy
-pass of G x B rows; G times M target critics forward and N online critics forward and backward on
-B rows, Adam and polyak; one policy step (policy forward and backward, the N critics forward and
-backward to their input only, Adam). CrossQ per env step: G critic steps, each a policy pass for
-its next actions (B rows) and one joint pass of the N critics over 2B rows, forward and backward,
-and Adam (no targets, no polyak); a policy step every policy_delay-th critic step.
+"""The floating-point work of one environment step, counted from the layer shapes (torch-free):
+the matrix products, their bias terms, Adam and polyak, by part and phase, for `redq bench`'s floor
+(what is counted and what is left out: docs/performance.md, "The floor").
 """
 
 from __future__ import annotations
@@ -36,17 +17,24 @@ PHASES = ("forward", "backward", "optimizer")
 
 
 @dataclass(frozen=True)
-class LayerUse:
-    """One layer run on `rows` rows for each of `members` networks, `per_env_step` times."""
+class LayerShape:
+    """One layer's matrix product on `rows` rows for each of `members` networks, and which gradients
+    its backward computes (kernels/matmul_path.py chooses a path per shape)."""
 
-    part: str  # one of PARTS
-    network: str  # "policy" (nn.Linear) or "critics" (the ensemble's batched layer)
+    kind: str  # "linear" (a policy layer, nn.Linear) or "batched" (the critics' stacked layer)
     members: int
     rows: int
     fan_in: int
     fan_out: int
     weight_grad: bool
     input_grad: bool
+
+
+@dataclass(frozen=True)
+class LayerUse(LayerShape):
+    """A layer shape run in one part of the env step, `per_env_step` times."""
+
+    part: str  # one of PARTS
     per_env_step: float
 
 
@@ -71,8 +59,8 @@ Layers = list[tuple[int, int]]  # (fan_in, fan_out) of each layer, first to last
 
 
 def layer_sizes(cfg: Any, obs_dim: int, act_dim: int) -> tuple[Layers, Layers]:
-    """(fan_in, fan_out) of the policy's layers (its trunk, then both heads as one layer, as they run)
-    and of one critic's layers."""
+    """(fan_in, fan_out) of the policy's layers (its trunk, then both heads as one layer, as they
+    run) and of one critic's layers."""
     policy = [obs_dim, *cfg.policy_hidden]
     critic = [obs_dim + act_dim, *cfg.critic_hidden, 1]
     policy_layers = list(zip(policy[:-1], policy[1:])) + [(policy[-1], 2 * act_dim)]
@@ -80,46 +68,62 @@ def layer_sizes(cfg: Any, obs_dim: int, act_dim: int) -> tuple[Layers, Layers]:
 
 
 def layer_uses(cfg: Any, obs_dim: int, act_dim: int) -> list[LayerUse]:
-    """Every layer use of one env step (the module docstring), in the order the step runs them."""
+    """Every layer use of one env step, in the order the step runs them.
+
+    Algorithm 1 (SAC, REDQ, DroQ): the next actions of all G minibatches in one policy pass of G x B
+    rows; G times M target critics forward and N online critics forward and backward on B rows; one
+    policy step (the policy forward and backward, the N critics to their input only). CrossQ: G
+    critic steps, each a policy pass for its next actions (B rows) and one joint pass of the N
+    critics over 2B rows; a policy step every policy_delay-th critic step."""
     policy_layers, critic_layers = layer_sizes(cfg, obs_dim, act_dim)
     b, g, n = cfg.batch_size, cfg.utd, cfg.n_critics
     uses: list[LayerUse] = []
 
-    def run(part, network, layers, members, rows, weight_grad, first_input_grad, times):
+    def run(part, kind, layers, members, rows, weight_grad, first_input_grad, times):
         for i, (fan_in, fan_out) in enumerate(layers):
             uses.append(
                 LayerUse(
-                    part,
-                    network,
+                    kind,
                     members,
                     rows,
                     fan_in,
                     fan_out,
                     weight_grad,
                     first_input_grad or i > 0 and weight_grad,
-                    times,
+                    part=part,
+                    per_env_step=times,
                 )
             )
 
     # A batch renorm (CrossQ) before the first layer has parameters: its output, the first layer's
     # input, needs a gradient too.
     renormed = bool(cfg.batch_renorm)
-    run("acting", "policy", policy_layers, 1, 1, False, False, 1)
+    run("acting", "linear", policy_layers, 1, 1, False, False, 1)
     if cfg.algo == "crossq":
-        run("critic steps", "policy", policy_layers, 1, b, False, False, g)
-        run("critic steps", "critics", critic_layers, n, 2 * b, True, renormed, g)
+        run("critic steps", "linear", policy_layers, 1, b, False, False, g)
+        run("critic steps", "batched", critic_layers, n, 2 * b, True, renormed, g)
         policy_steps = g / cfg.policy_delay
     else:
-        run("critic steps", "policy", policy_layers, 1, g * b, False, False, 1)
-        run("critic steps", "critics", critic_layers, cfg.m_subset, b, False, False, g)
-        run("critic steps", "critics", critic_layers, n, b, True, renormed, g)
+        run("critic steps", "linear", policy_layers, 1, g * b, False, False, 1)
+        run("critic steps", "batched", critic_layers, cfg.m_subset, b, False, False, g)
+        run("critic steps", "batched", critic_layers, n, b, True, renormed, g)
         policy_steps = 1
-    run("policy step", "policy", policy_layers, 1, b, True, renormed, policy_steps)
+    run("policy step", "linear", policy_layers, 1, b, True, renormed, policy_steps)
     # The critics' weights are detached in the policy objective: only their input (the action) is
     # differentiated, through every layer.
     for fan_in, fan_out in critic_layers:
         uses.append(
-            LayerUse("policy step", "critics", n, b, fan_in, fan_out, False, True, policy_steps)
+            LayerUse(
+                "batched",
+                n,
+                b,
+                fan_in,
+                fan_out,
+                False,
+                True,
+                part="policy step",
+                per_env_step=policy_steps,
+            )
         )
     return uses
 
@@ -149,9 +153,8 @@ def parameter_counts(cfg: Any, obs_dim: int, act_dim: int) -> tuple[int, int]:
     critic = sum(i * o + o for i, o in critic_layers)
     if cfg.layer_norm:  # DroQ: a LayerNorm's weight and bias after each hidden layer
         critic += sum(2 * width for width in cfg.critic_hidden)
-    if (
-        cfg.batch_renorm
-    ):  # CrossQ: a renorm's weight and bias on the input and after each hidden layer
+    # CrossQ: a renorm's weight and bias on the input and after each hidden layer
+    if cfg.batch_renorm:
         policy += sum(2 * width for width in (obs_dim, *cfg.policy_hidden))
         critic += sum(2 * width for width in (obs_dim + act_dim, *cfg.critic_hidden))
     return policy, cfg.n_critics * critic

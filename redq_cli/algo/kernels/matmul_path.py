@@ -36,6 +36,7 @@ from typing import Callable, Optional
 import torch
 import torch.nn.functional as F
 
+from redq_cli.algo.step_work import LayerShape
 from redq_cli.cpu_kind import cpu_kind
 from redq_cli.user_cache import user_cache_dir
 
@@ -68,16 +69,8 @@ BATCHED: dict[str, Callable] = {"mkl": torch.baddbmm, "onednn": batched_onednn}
 
 
 @dataclass(frozen=True)
-class Shape:
-    """One product as the path choice sees it."""
-
-    kind: str  # "linear" (a policy layer) or "batched" (the critics' stacked layer)
-    members: int
-    rows: int
-    fan_in: int
-    fan_out: int
-    weight_grad: bool
-    input_grad: bool
+class Shape(LayerShape):
+    """One product as the path choice sees it: a layer's shape (algo/step_work.py's fields)."""
 
     def key(self, threads: int) -> str:
         """e.g. 'batched 5x256: 256->256, grads of weight+input, 1 thread(s)'."""
