@@ -1,41 +1,6 @@
-"""Batch Renormalization (Ioffe 2017) as CrossQ's authors use it, for the critic ensemble and the policy.
-
-torch has no BatchRenorm layer. This one is written once and is shape-generic:
-its statistics live in tensors of shape [*lead, 1, F] and the input is
-[*lead, B, F], reduced over the batch axis (-2). The critic ensemble uses
-lead = (N,), so every critic keeps its own statistics; the policy uses
-lead = (), a single network.
-
-Training mode, on a batch with per-feature mean mu_B and biased variance
-var_B (the authors' Flax code computes E[x^2] - E[x]^2, i.e. divides by B):
-
-    r = clip(sqrt(var_B + eps) / sqrt(var_run + eps), 1 / r_max, r_max)     (no gradient)
-    d = clip((mu_B - mu_run) / sqrt(var_run + eps), -d_max, d_max)          (no gradient)
-    after the warm-up:  mean = mu_B - d sqrt(var_B) / r,   var = var_B / r^2
-    during the warm-up: mean = mu_B,                       var = var_B      (plain batch norm)
-    y = (x - mean) / sqrt(var + eps) * weight + bias
-
-then the running statistics move towards the batch's (Flax's momentum
-convention: momentum 0.99 here is PyTorch's 0.01):
-
-    mu_run  <- momentum mu_run  + (1 - momentum) mu_B
-    var_run <- momentum var_run + (1 - momentum) var_B      (the biased var_B, as the authors' code;
-                                                             PyTorch's BatchNorm would use the unbiased one)
-
-and the call counter grows by one. The warm-up lasts `warmup` training-mode
-calls of the layer (CrossQ: 100,000). mean and var keep their gradient through
-mu_B and var_B; r and d do not. Eval mode normalises with the running
-statistics alone and changes nothing. The warm-up switch is a 0/1 factor, not
-a Python branch, so no value is read back to the host.
-
-A feature constant over the batch (a ReLU unit dead for the whole batch) has
-var_B = 0, where sqrt's gradient is infinite: the gradient reaching that
-feature of x is NaN, as in the authors' code, and the ReLU in front of every
-hidden layer masks it (its backward selects 0 where its output was 0); the
-input layer's x is data, whose gradient is never asked for in training mode.
-
-Statistics and the normalisation run in fp32 whatever the input's dtype
-(under --precision bf16 the matrix products around the layer are bf16).
+"""Batch Renormalization (Ioffe 2017) as CrossQ's authors use it, for the critic ensemble and the
+policy: one shape-generic layer, statistics per leading index, in fp32. The formulas, the warm-up
+and why a dead ReLU unit's NaN gradient is harmless: docs/crossq.md, "The layer".
 """
 
 from __future__ import annotations

@@ -1,18 +1,8 @@
-"""`make_agent`: where an agent is built from its config, and the one place its update is chosen.
-
-    algorithm       ALGORITHMS[cfg.algo]: updates/redq.py (SAC, REDQ, DroQ) or updates/crossq.py,
-                    the update a reader reads
-    implementation  UPDATE_IMPLEMENTATIONS[name], the name `--kernels` resolves to
-                    (kernels/__init__.py: `auto` is fused wherever it supports the run; a plain
-                    resume keeps the one the run's status.json records): the critics' class, and
-                    the parts of the update (updates/parts.py) it wraps or replaces, by name
-    networks        build_networks, with the implementation's critic class
-
-The implementations: autograd (below: the algorithm's own functions; with --compile its two
-differentiable functions through torch.compile), kernels/fused_update.py, compiled_update.py and
-sparse_dropout.py. A new one is an `Implementation` in UPDATE_IMPLEMENTATIONS (and its name in
-kernels/__init__.py's IMPLEMENTATIONS); it must leave the agent's state (networks, optimizers,
-log_alpha, critic_steps) as the plain update would, so checkpoints stay exchangeable."""
+"""`make_agent`: where an agent is built from its config, and the one place its update is chosen:
+the algorithm (ALGORITHMS[cfg.algo], the update a reader reads), the implementation `--kernels`
+resolves to (UPDATE_IMPLEMENTATIONS: the critics' class and the update parts it wraps or replaces)
+and the networks. Adding an implementation: docs/performance.md, "Kernels".
+"""
 
 from __future__ import annotations
 

@@ -1,25 +1,8 @@
-"""The batched critic ensemble and the tanh-Gaussian policy.
-
-`CriticEnsemble` stores the N critics' weights stacked as [N, in, out] tensors,
-so one `baddbmm` per layer evaluates every critic at once. Each critic is still
-an independent MLP: its slice is initialised like `nn.Linear` on its own, and no
-parameter is shared. `forward(..., members=idx)` evaluates only the critics in
-`idx` (REDQ's target needs M of N).
-
-Under bf16 autocast (`--precision bf16`) the wide hidden matrix products run
-in bf16, but the layers whose outputs are read as numbers stay in fp32: the
-critics' 256 -> 1 output layer (a Q value of 200 in bf16 would be off by up to
-0.5) and the policy's mean / log-std heads (the log-probabilities). They are a
-tiny share of the work. Weights are always fp32 (autocast casts copies).
-
-This is the reference implementation: plain autograd ops, whatever the
-grad mode or the compiler. Every matrix product goes through the network's
-`products` (`TorchProducts`: torch's own ops), the one hook by which `--kernels
-fastest-matmul` (kernels/matmul_path.py) runs the same products on another
-path. The fused implementation (algo/kernels/, chosen
-once per run by `--kernels` where the agent is built) subclasses
-`CriticEnsemble` and builds that subclass from the start; nothing here
-branches on it.
+"""The batched critic ensemble and the tanh-Gaussian policy: the reference implementation, plain
+autograd. `CriticEnsemble` stacks the N independent critics as [N, in, out] tensors (one `baddbmm`
+per layer; `members=` evaluates a subset). Under bf16 the output layers stay fp32
+(docs/performance.md, bf16). Every product goes through the network's `products`, the hook of
+`--kernels fastest-matmul`; the fused critics subclass `CriticEnsemble`, nothing here branches on it.
 """
 
 from __future__ import annotations

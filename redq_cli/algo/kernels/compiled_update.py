@@ -1,24 +1,7 @@
-"""`--kernels compiled`: an algorithm's critic step and policy step as one compiled program each.
-
-For every agent (SAC, REDQ, DroQ, CrossQ) the update is the algorithm's own (updates/redq.py,
-updates/crossq.py: the loop, the subset draws, the next actions, the modes CrossQ switches), with
-its two steps replaced by programs that trace its `critic_loss`, `policy_loss` and `alpha_loss`:
-
-    critic step   the loss, its gradient by torch.autograd.grad, Adam on every critic, polyak
-    policy step   the policy loss and gradient, alpha's loss and gradient, both Adam steps
-
-They read and write only the agent's own state (networks, CrossQ's renorm buffers, and the
-optimizers' `state[p]` in torch.optim.Adam's layout), so checkpoints are the autograd ones and a run
-may switch between the two at resume. What differs is how the numbers are computed: gradients from
-`torch.autograd.grad` traced into the program (Dynamo cannot trace `.backward()`), Adam as
-`adam_step_` below (torch's fused CPU kernel cannot be traced), and inductor's own fused loops.
-`.grad` fields are left untouched. `compile=False` runs the same functions eagerly.
-
-The programs go through kernels/speed.py's `compiled`, whose random numbers are drawn by eager
-torch (inductor's `fallback_random`) in program order, so a run consumes the random stream as the
-reference does; tests/test_compiled_update.py compares it with the reference update by update.
-On CUDA with REDQ_CUDA_GRAPHS=1 `compiled` replays each program as a CUDA graph (not yet run on
-a GPU here).
+"""`--kernels compiled`: an algorithm's critic step and policy step as one compiled program each,
+around the algorithm's own update loop and on the agent's own state (so checkpoints are the
+autograd ones), with Adam written out because torch's fused CPU kernel cannot be traced. How and
+why: docs/performance.md, "How each implementation computes".
 """
 
 from __future__ import annotations

@@ -1,32 +1,7 @@
-"""The critic ensemble's ReLU MLP with a hand-written backward (`fused_nets.FusedReluEnsemble` runs it).
-
-For a plain ReLU MLP the backward is three lines per layer, so writing it out
-lets each step be one pass over memory, with no autocast casts in between:
-
-    forward   h_l = relu(h_{l-1} @ W_l + b_l)                    (compute dtype)
-              q   = h_L @ W_out + b_out                           (always fp32)
-    backward  dW_l = h_{l-1}^T @ d_l,  db_l = sum over rows of d_l
-              d_{l-1} = (d_l @ W_l^T) * [h_{l-1} > 0]
-
-The compute dtype is fp32, or bf16 under `--precision bf16`: then the hidden
-matrix products, the saved activations and the d_l are bf16 (oneDNN
-accumulates them in fp32), while the master weights, their gradients and the
-256 -> 1 output layer stay fp32 (a Q value of 200 in bf16 would be off by up to
-0.5). Gradients are computed only for the inputs that need them
-(`ctx.needs_input_grad`): the policy objective asks for the action's gradient
-and none of the weights'.
-
-ReLU and its mask run on the activations' bits viewed as signed integers: a
-float is negative exactly when its sign bit is set, so clamping the integer view
-at 0 is ReLU (it also maps -0.0 and negative NaNs to +0.0). On this project's
-development CPU, bf16 `relu_` costs 4-12x an int16 `clamp_min_` of the same
-tensor and the bf16 mask about twice the int16 one (`python bench/ops.py`;
-fp32 gains nothing either way); the result is bit-identical to `torch.relu`
-on all non-NaN inputs, except that -0.0 becomes +0.0.
-GPUs run the native ops, which are fast there.
-
-Dropout and LayerNorm (DroQ) have no hand-written backward here: those runs
-use the autograd implementation (algo/nets.py).
+"""The critic ensemble's ReLU MLP with a hand-written backward (`fused_nets.FusedReluEnsemble`
+runs it): one pass over memory per step, bf16 hidden products under `--precision bf16`, ReLU on
+the sign bits. Dropout and LayerNorm (DroQ) have none here. The formulas and the measurements:
+docs/performance.md, "How each implementation computes".
 """
 
 from __future__ import annotations

@@ -1,18 +1,7 @@
-"""The fused implementation's networks: the same modules and parameters as algo/nets.py, other arithmetic.
-
-- `FusedReluEnsemble`: a plain ReLU `CriticEnsemble` (no dropout, LayerNorm
-  or batch renorm) whose forward runs ensemble_mlp.py's fused forward and
-  hand-written backward. The fused implementation names it as its critic
-  class, so make_agent.py builds it from the start: same constructor, same
-  initialisation draws, same parameters and state_dict keys.
-- `stacked_params` and `compute_dtype`: the ensemble's weights as the flat
-  list the kernels take, and the dtype they compute in.
-- `distribution_without_autograd`: pi(.|s) for acting and for the targets'
-  next actions (no gradient), with the trunk's casts written out and the
-  sign-bit ReLU. Same numbers as `policy.distribution` (bit for bit in fp32),
-  at about a fifth of the cost in bf16 on the development CPU, where
-  autocast's per-layer casts and bf16 `relu` dominate a policy pass.
-  policy_gradient.py keeps the trunk's earlier outputs for its backward.
+"""The fused implementation's networks: the same modules and parameters as algo/nets.py, other
+arithmetic. `FusedReluEnsemble` (a plain ReLU `CriticEnsemble` on ensemble_mlp.py's kernels),
+`stacked_params` and `compute_dtype` (what the kernels take), and `distribution_without_autograd`
+(pi(.|s) for acting and the targets, same numbers as `policy.distribution`); docs/performance.md.
 """
 
 from __future__ import annotations

@@ -1,26 +1,12 @@
 """Every matrix product on the path a short measurement finds fastest on this CPU: oneDNN or MKL.
 
-torch runs fp32 products through MKL, whose AVX2 code is all it runs on AMD CPUs; its oneDNN
-reached about twice MKL's rate on an AVX-512 Zen 5 core and about the same on an AVX2 Zen 3 one
-(issue 40; docs/performance.md). So the path is measured, not assumed: `FastestProducts` is a
-network's `products` (algo/nets.py's hook) that, for each product shape the run meets, times both
-paths once (forward, and backward where gradients are asked for, on random operands of that shape)
-and keeps the faster, with ties to MKL.
+`FastestProducts` is a network's `products` (algo/nets.py's hook): for each product shape the run
+meets it times both paths once and keeps the faster, ties to MKL; the choices are cached per CPU
+kind and torch version (docs/performance.md, `fastest-matmul`).
 
     mkl     F.linear and torch.baddbmm, as the reference (bit for bit the autograd implementation)
     onednn  torch's mkldnn_linear on an input in oneDNN's layout (x.to_mkldnn(), .to_dense() after);
             the ensemble's batched product as one of those per critic, stacked
-
-The backward is autograd's own: mkldnn_linear's derivative (MkldnnLinearBackward0, oneDNN's
-backward-data and backward-weights primitives) and the layout conversions' are defined by torch.
-(torch.ops.mkldnn._linear_pointwise, the other oneDNN linear, has none.) The conversions cost a
-pass over the input and the output; the measurement includes them.
-
-A shape is its kind (linear or batched), critics, rows, fan-in and fan-out, which gradients the
-backward computes, and the thread count. Choices are kept in the user's cache folder
-(user_cache.py, MATMUL_PATHS_FILE) per CPU kind (cpu_kind.py: family and flags, since the model
-name does not tell an AVX2 EPYC from an AVX-512 one) and torch version, so each machine kind
-measures once. The measurement draws from its own generator: a run's random stream is untouched.
 """
 
 from __future__ import annotations

@@ -1,27 +1,7 @@
-"""The policy objective's gradient written out: the fused implementation's policy gradient (fp32).
-
-The objective (Algorithm 1, line 12) over B observations and the N critics:
-
-    L = 1/B sum_b [ alpha log pi(a_b|s_b) - 1/N sum_i Q_i(s_b, a_b) ]
-    a = tanh(u),   u = mu(s) + sigma(s) eps,   eps ~ N(0, I),   sigma = exp(log_sigma)
-    log pi(a|s) = sum_j [ -eps_j^2 / 2 - log sigma_j - log(2 pi) / 2 - log(1 - a_j^2) ]
-
-By the chain rule, with g_a = dL/da = -1/(B N) sum_i dQ_i/da (the critics'
-input gradient, ensemble_mlp.q_and_input_gradient), d log(1 - tanh(u)^2)/du
-= -2 tanh(u), and u - mu = sigma eps (so the Gaussian's own terms cancel in
-the mean's gradient):
-
-    dL/dmu        = c,   c = g_a (1 - a^2) + (2 alpha / B) a
-    dL/dlog_sigma = (c sigma eps - alpha / B), where log_sigma is inside its clamp, else 0
-
-and from the two heads back through the ReLU trunk like any MLP. This is
-the same gradient that autograd computes for the policy loss in updates/redq.py (a test
-checks it to 1e-6), from one pass each way and no autograd graph: the
-policy step is about 40% of a SAC environment step on the development CPU,
-and autograd's ~200 operations for it are mostly small ones.
-
-It is the fused implementation's policy step in fp32 (kernels/fused_update.py);
-under bf16 the fused implementation keeps the policy step on autograd.
+"""The policy objective's gradient written out: the fused implementation's policy step in fp32
+(kernels/fused_update.py; under bf16 it stays on autograd). The same gradient as autograd's for
+updates/redq.py's policy loss, from one pass each way and no graph; the derivation:
+docs/performance.md, "How each implementation computes".
 """
 
 from __future__ import annotations

@@ -1,23 +1,7 @@
-"""`--kernels sparse-dropout`: DroQ's dropout masks drawn as the positions of the dropped units.
-
-DroQ drops each hidden unit of each critic with probability p = 0.01. The reference (nets.py, through
-F.dropout) draws one Bernoulli number per unit: 2 critics x 256 samples x 256 units x 2 layers per pass,
-five passes per critic step (target, online, and the policy step's), about 10 million draws per env step
-at G = 20, and on a CPU a draw costs as much as tens of multiply-adds (docs/performance.md has the
-profile). This implementation draws only where the units are dropped: in a row of independent
-Bernoulli(p) trials the gaps between successes are independent Geometric(p) numbers, so
-
-    gap = floor(log(1 - u) / log(1 - p)) + 1,   u ~ U[0, 1) in float64,
-    dropped positions = cumulative sums of the gaps - 1, those below the mask's size,
-
-is a mask with the same law as the reference's (each unit dropped with probability p, independently)
-from about p as many random numbers (tests/test_sparse_dropout.py checks the rate and the gaps'
-law). The layer then scales by 1 / (1 - p) and zeroes those positions, forward and backward, which is
-F.dropout's arithmetic (the same float32 scale) given the same mask.
-
-Random numbers come from torch's global generator (saved in checkpoints, so a resume continues the
-stream) unless a test sets `SparseDropoutEnsemble.generator`. The stream is consumed differently from
-the reference, so runs differ from autograd's draw for draw; the tests compare the two given the same masks.
+"""`--kernels sparse-dropout`: DroQ's dropout masks drawn as the positions of the dropped units
+(geometric gaps), the same law as F.dropout's masks from about p as many random numbers, and
+F.dropout's arithmetic given the mask. Runs differ from autograd's draw for draw. The maths:
+docs/performance.md, "How each implementation computes".
 """
 
 from __future__ import annotations

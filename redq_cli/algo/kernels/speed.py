@@ -1,21 +1,7 @@
-"""Plumbing for the update's speed levers, kept out of algo/updates/ so that it reads like Algorithm 1.
-
-- `compiled`: `torch.compile` of one of the update's differentiable
-  functions (`--compile`; make_agent.py wraps the algorithm's critic
-  loss and policy loss with it). Random numbers inside compiled code are drawn by eager torch
-  (`fallback_random`), so a compiled run consumes the same random stream as
-  an eager one and agrees with it to float tolerance.
-- CUDA graphs: only on CUDA with `--compile` and REDQ_CUDA_GRAPHS=1 in the
-  environment (compile mode "reduce-overhead"). The wrapper marks each call
-  as a new graph-tree iteration and copies the outputs out of graph memory,
-  which the next replay overwrites. Experimental: it has not been run on a
-  GPU by this project yet.
-- `keep_freed_memory`: glibc returns large freed blocks to the OS at once,
-  so every [N, B, 256] activation of every update is a fresh mmap whose
-  pages fault in again (measured: 15-25% of an eager update on the
-  development VM). Raising the mmap and trim thresholds keeps those blocks in
-  the heap for reuse; peak memory is unchanged. A process-wide setting: the
-  training session (train/session.py) and `redq bench` apply it, not the agent.
+"""Plumbing for the update's speed levers, kept out of algo/updates/ so that it reads like
+Algorithm 1: `compiled` (torch.compile, and CUDA graphs with REDQ_CUDA_GRAPHS=1) and
+`keep_freed_memory` (glibc keeps freed tensor memory mapped). docs/performance.md says what each
+does and what it gained.
 """
 
 from __future__ import annotations
