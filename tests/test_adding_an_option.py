@@ -43,7 +43,8 @@ CHILD = textwrap.dedent("""
     import contextlib, io, json, sys
     from pathlib import Path
     import redq_cli
-    assert redq_cli.__file__.startswith(sys.argv[1]), redq_cli.__file__  # the copy, not this checkout
+    # the copy, not this checkout
+    assert redq_cli.__file__.startswith(sys.argv[1]), redq_cli.__file__
     from redq_cli import api
     from redq_cli.cli import main
     work, tiny = Path(sys.argv[2]), json.loads(sys.argv[3])
@@ -67,11 +68,12 @@ CHILD = textwrap.dedent("""
     (work / "options.toml").write_text("knob-for-test = 0.25\\n")
     code, out = redq("train", "Pendulum-v1", "--config", work / "options.toml", "--print-config")
     report["config"] = code == 0 and "knob-for-test = 0.25" in out
-    code, out = redq("sweep", "--algo", "sac", "--env", "Pendulum-v1", "--knob-for-test", "0.75", *tiny,
-                     "--workers", "1", "--runs-dir", work / "sweeps", "--name", "s")
+    code, out = redq("sweep", "--algo", "sac", "--env", "Pendulum-v1", "--knob-for-test", "0.75",
+                     *tiny, "--workers", "1", "--runs-dir", work / "sweeps", "--name", "s")
     runs = [p for p in (work / "sweeps" / "s").iterdir() if (p / "config.json").is_file()]
     report["sweep"] = (code, [knob(p) for p in runs])
-    trained = api.train("Pendulum-v1", "sac", runs_dir=work / "api", name="run", knob_for_test=0.125,
+    trained = api.train("Pendulum-v1", "sac", runs_dir=work / "api", name="run",
+                        knob_for_test=0.125,
                         **{k.lstrip("-").replace("-", "_"): (int(v) if v.isdigit() else v)
                            for k, v in zip(tiny[::2], tiny[1::2])})
     report["api"] = [trained.config.knob_for_test, knob(trained.run_dir)]

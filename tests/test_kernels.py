@@ -124,7 +124,8 @@ def test_compile_runs_on_autograd_and_says_why():
 
 
 def test_the_written_out_policy_gradient_draws_the_noise_policy_sample_draws():
-    """One draw function for both: same actions' log pi, and the global random stream left in the same state."""
+    """One draw function for both: same actions' log pi, and the global random stream left in the
+    same state."""
     cfg = small_config("sac")
     agent = make_agent(cfg, OBS, ACT, torch.device("cpu"))
     obs = torch.randn(cfg.batch_size, OBS)
@@ -148,7 +149,7 @@ def test_runtime_settings_belong_to_the_process_not_the_agent(monkeypatch):
     assert speed._MALLOC_TUNED is (speed.sys.platform.startswith("linux"))
 
 
-# ---------------------------------------------------------------------------- the CLI and the run folder
+# ----------------------------------------------------------------------- the CLI and the run folder
 
 RUN = [
     "Pendulum-v1",

@@ -70,11 +70,12 @@ def imports_of(path: Path, top_level_only: bool = False) -> list[tuple[int, str]
 def imports_in(
     source: str, package: list[str], top_level_only: bool = False, filename: str = "<source>"
 ) -> list[tuple[int, str]]:
-    """(line, imported module) for the imports of `source`, a module of the dotted package `package`."""
+    """(line, imported module) for the imports of `source`, a module of the dotted package
+    `package`."""
     tree = ast.parse(source, filename=filename)
     if top_level_only:
-        # Everything outside function and class bodies runs at import time (try / if blocks included),
-        # except the body of `if TYPE_CHECKING:`.
+        # Everything outside function and class bodies runs at import time (try / if blocks
+        # included), except the body of `if TYPE_CHECKING:`.
         nodes = [
             n
             for top in tree.body
@@ -221,7 +222,8 @@ def test_the_scanner_sees_in_function_relative_and_top_level_imports():
 
 
 def import_graph(paths) -> dict[str, set[str]]:
-    """redq_cli module -> the redq_cli modules it imports anywhere (in functions and TYPE_CHECKING blocks too)."""
+    """redq_cli module -> the redq_cli modules it imports anywhere (in functions and TYPE_CHECKING
+    blocks too)."""
     modules = {module_name(path): path for path in paths}
     return {
         name: {target for _, target in imports_of(path) if target in modules and target != name}
@@ -281,8 +283,8 @@ def test_no_algo_module_imports_an_upper_one_or_closes_a_circle():
 
 def test_the_readable_updates_know_no_faster_implementation():
     """algo/updates/ (one file per algorithm) imports nothing of algo/kernels/: the implementations
-    wrap its parts from outside (make_agent.py), never the other way round; and agent.py imports only
-    kernels modules that import no agent, update or implementation back."""
+    wrap its parts from outside (make_agent.py), never the other way round; and agent.py imports
+    only kernels modules that import no agent, update or implementation back."""
     updates = sorted((PACKAGE / "algo" / "updates").glob("*.py"))
     assert {path.name for path in updates} >= {"redq.py", "crossq.py"}
     found = [
@@ -320,7 +322,8 @@ def test_the_circle_check_finds_a_lazy_import_circle():
 # ---------------------------------------------------------------------------- tests/ and bench/
 
 REPO = PACKAGE.parent
-# Test modules that test a bench script's own functions in-process (the only imports across the two).
+# Test modules that test a bench script's own functions in-process (the only imports across the
+# two).
 TESTS_OF_BENCH_SCRIPTS = {
     "test_bench_scripts.py": {
         "bf16_learning",
@@ -337,8 +340,9 @@ TESTS_OF_BENCH_SCRIPTS = {
 
 
 def cross_imports(folder: Path, other: Path) -> list[str]:
-    """'file:line: module' for each import in `folder`'s modules of a module of `other` (top-level names
-    of its .py files), and each line putting `other` on sys.path; testkit/ is what both may share."""
+    """'file:line: module' for each import in `folder`'s modules of a module of `other` (top-level
+    names of its .py files), and each line putting `other` on sys.path; testkit/ is what both may
+    share."""
     mine, theirs = {p.stem for p in folder.glob("*.py")}, {p.stem for p in other.glob("*.py")}
     found = []
     for path in sorted(p for p in folder.glob("*.py") if p != Path(__file__).resolve()):
@@ -355,7 +359,8 @@ def cross_imports(folder: Path, other: Path) -> list[str]:
 
 
 def test_tests_and_bench_do_not_import_each_other():
-    """What both need (the reference implementation, the redq runner, the hostile-run toolkit) is in testkit/."""
+    """What both need (the reference implementation, the redq runner, the hostile-run toolkit) is in
+    testkit/."""
     assert cross_imports(REPO / "bench", REPO / "tests") == []
     assert cross_imports(REPO / "tests", REPO / "bench") == []
 
@@ -374,7 +379,8 @@ def test_the_cross_import_check_sees_an_import_and_a_path(tmp_path):
 
 
 def test_no_test_module_imports_another():
-    """Helpers two test modules share live in tests/helpers.py (or conftest.py), never in a test module."""
+    """Helpers two test modules share live in tests/helpers.py (or conftest.py), never in a test
+    module."""
     found = [
         f"{path.name}:{line}: {name}"
         for path in sorted((REPO / "tests").glob("*.py"))

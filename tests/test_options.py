@@ -105,7 +105,8 @@ def test_resume_offers_exactly_the_safe_fields_and_refuses_every_fixed_one():
 def test_sweep_axes_and_pass_through_follow_the_roles(tmp_path):
     params = click_params("sweep")
     assert {"seeds" if a == "seed" else a for a in AXES} <= set(params)
-    # a pass-through option reaches every run; an axis given as a train option is refused with the sweep's flag
+    # a pass-through option reaches every run; an axis given as a train option is refused with the
+    # sweep's flag
     code, out, err = redq(
         "sweep",
         "--env",
@@ -179,16 +180,18 @@ def test_config_from_options_takes_flag_text_or_values_alike():
 
 # ---------------------------------------------------------------------------- a torch-free start
 
-# Runs each command line through main() in one fresh interpreter; after each, says whether torch was imported.
+# Runs each command line through main() in one fresh interpreter; after each, says whether torch was
+# imported.
 _CHILD = """
 import contextlib, io, json, sys
 from redq_cli.cli import main
 report = []
 for argv in json.loads(sys.argv[1]):
-    with contextlib.redirect_stdout(io.StringIO()) as out, contextlib.redirect_stderr(io.StringIO()) as err:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main(argv)
-    report.append({"argv": argv, "code": code, "torch": "torch" in sys.modules, "out": out.getvalue(),
-                   "err": err.getvalue()})
+    report.append({"argv": argv, "code": code, "torch": "torch" in sys.modules,
+                   "out": out.getvalue(), "err": err.getvalue()})
     if "torch" in sys.modules:
         break
 print(json.dumps(report))
@@ -262,11 +265,12 @@ def test_ls_and_resume_option_errors_on_a_real_run_import_no_torch(small_run):
     ]
 
 
-# ---------------------------------------------------------------------------- docs/training.md's table
+# ------------------------------------------------------------------------- docs/training.md's table
 
 
 def documented_defaults() -> dict[str, str]:
-    """flag -> the default cell of docs/training.md's options table ('a / b' cells split between 'x / y' flags)."""
+    """flag -> the default cell of docs/training.md's options table ('a / b' cells split between 'x
+    / y' flags)."""
     rows = {}
     for line in (ROOT / "docs" / "training.md").read_text().splitlines():
         if line.startswith("| `-"):
@@ -280,7 +284,8 @@ def documented_defaults() -> dict[str, str]:
 
 
 def leading_value(text: str) -> str:
-    """'`256,256` (crossq: ...)' -> '256,256'; '3e-4; crossq 1e-3' -> '3e-4': the default before any note."""
+    """'`256,256` (crossq: ...)' -> '256,256'; '3e-4; crossq 1e-3' -> '3e-4': the default before any
+    note."""
     return re.split(r" \(|;", text.replace("`", ""), maxsplit=1)[0].strip()
 
 

@@ -1,4 +1,5 @@
-"""Hyperparameter files: --print-config -> file -> --config round trip, precedence, unknown keys, sweeps."""
+"""Hyperparameter files: --print-config -> file -> --config round trip, precedence, unknown keys,
+sweeps."""
 
 from __future__ import annotations
 

@@ -1,1 +1,2 @@
-"""What is learned: presets and RunConfig, the agent (Algorithm 1), networks, replay buffer, environments."""
+"""What is learned: presets and RunConfig, the agent (Algorithm 1), networks, replay buffer,
+environments."""

@@ -39,7 +39,8 @@ def load_policy_and_critics(
 
 def adam_options(device: torch.device) -> dict:
     """Keyword arguments for torch.optim.Adam: fused Adam (one kernel per stacked parameter
-    tensor) where this torch has it (CPU needs torch >= 2.4), else the multi-tensor `foreach` one."""
+    tensor) where this torch has it (CPU needs torch >= 2.4), else the multi-tensor `foreach`
+    one."""
     major, minor = (int(part) for part in torch.__version__.split(".")[:2])
     if device.type == "cuda" or (device.type == "cpu" and (major, minor) >= (2, 4)):
         return {"fused": True}

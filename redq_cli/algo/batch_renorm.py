@@ -13,7 +13,8 @@ from torch import nn
 
 @dataclass(frozen=True)
 class RenormSettings:
-    """The layer's constants; CrossQ's values are the defaults, only the warm-up is a run setting."""
+    """The layer's constants; CrossQ's values are the defaults, only the warm-up is a run
+    setting."""
 
     warmup: int = 100_000  # training-mode calls with plain batch statistics (r = 1, d = 0)
     momentum: float = 0.99  # Flax convention: running = momentum * running + (1 - momentum) * batch
@@ -23,7 +24,8 @@ class RenormSettings:
 
 
 class BatchRenorm(nn.Module):
-    """Normalises the last axis of x[*lead, B, F] over its batch axis, with statistics per leading index."""
+    """Normalises the last axis of x[*lead, B, F] over its batch axis, with statistics per leading
+    index."""
 
     def __init__(
         self,
@@ -43,7 +45,8 @@ class BatchRenorm(nn.Module):
         )  # training-mode calls so far
 
     def forward(self, x: torch.Tensor, detach_params: bool = False) -> torch.Tensor:
-        """`detach_params`: gradients reach x only (the policy objective through eval-mode critics)."""
+        """`detach_params`: gradients reach x only (the policy objective through eval-mode
+        critics)."""
         s = self.settings
         x = x.float()
         weight, bias = (
@@ -77,7 +80,8 @@ class BatchRenorm(nn.Module):
 
 
 def _normalize(x, mean, var, weight, bias, eps: float) -> torch.Tensor:
-    """(x - mean) / sqrt(var + eps) * weight + bias, as one multiply-add over x (scale and shift are [.., 1, F])."""
+    """(x - mean) / sqrt(var + eps) * weight + bias, as one multiply-add over x (scale and shift are
+    [.., 1, F])."""
     scale = weight * torch.rsqrt(var + eps)
     return torch.addcmul(bias - mean * scale, x, scale)
 
@@ -87,7 +91,8 @@ def renorm_layers(module: nn.Module) -> list[BatchRenorm]:
 
 
 def renorm_phase(module: nn.Module) -> dict:
-    """Where a network's batch renormalization stands: training-mode calls of its layers and the phase."""
+    """Where a network's batch renormalization stands: training-mode calls of its layers and the
+    phase."""
     layers = renorm_layers(module)
     if not layers:
         return {}

@@ -14,13 +14,14 @@ import json
 from redq_cli.algo.config import RunConfig
 from redq_cli.algo.options_to_config import BENCH_SETTINGS
 
-# Settings that change the update's cost beside bench's (algorithm, sizes, precision, ...): DroQ's critic
-# layers, CrossQ's batch renormalization and policy delay.
+# Settings that change the update's cost beside bench's (algorithm, sizes, precision, ...): DroQ's
+# critic layers, CrossQ's batch renormalization and policy delay.
 COST_FIELDS = ("dropout", "layer_norm", "batch_renorm", "policy_delay")
 
 
 def rate_key(cfg: RunConfig, threads: int) -> str:
-    """The env, the update-shaping settings, whether alpha has its own step, and the threads per run."""
+    """The env, the update-shaping settings, whether alpha has its own step, and the threads per
+    run."""
     data = cfg.to_json()
     shape = {
         name: data[name]

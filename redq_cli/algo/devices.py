@@ -8,7 +8,8 @@ from redq_cli.errors import ConfigError, first_line
 
 
 def pick_device(name: str) -> torch.device:
-    """'auto' -> CUDA when present, else CPU; asking for CUDA without one is a usage error (exit 2)."""
+    """'auto' -> CUDA when present, else CPU; asking for CUDA without one is a usage error (exit
+    2)."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():

@@ -32,8 +32,9 @@ ENV_ALIASES: dict[str, tuple[str, dict[str, Any], int]] = {
 }
 DEFAULT_STEPS = 100_000  # any other Gymnasium id
 SHORT_NAMES = {"LunarLander-v3": "LunarLander", "BipedalWalker-v3": "BipedalWalker"}
-# Ids of our envs that older gym/Gymnasium releases registered (the report says "LunarLander-v2"; the
-# continuous lander was a separate id then) -> the name to use now. Registered ids are never rewritten.
+# Ids of our envs that older gym/Gymnasium releases registered (the report says "LunarLander-v2";
+# the continuous lander was a separate id then) -> the name to use now. Registered ids are never
+# rewritten.
 RETIRED_IDS: dict[str, str] = {
     "lunarlander-v2": "lunar",
     "lunarlandercontinuous-v2": "lunar",
@@ -42,8 +43,9 @@ RETIRED_IDS: dict[str, str] = {
 }
 
 
-# Mean return of a uniform random policy, the 0 of `redq plot`'s normalised scores (1 is the solve threshold).
-# Measured with `python bench/random_policy.py` (1000 episodes per env, seeds 0-999; standard errors 4.0 and 0.4).
+# Mean return of a uniform random policy, the 0 of `redq plot`'s normalised scores (1 is the solve
+# threshold). Measured with `python bench/random_policy.py` (1000 episodes per env, seeds 0-999;
+# standard errors 4.0 and 0.4).
 RANDOM_POLICY_RETURNS = {"LunarLander-v3": -209.67, "BipedalWalker-v3": -98.78}
 
 
@@ -58,8 +60,8 @@ class EnvSpec:
 def resolve_env(
     name: str, extra_kwargs: Optional[dict[str, Any]] = None, note: Warn = warn_stderr
 ) -> EnvSpec:
-    """Alias or Gymnasium id -> EnvSpec. A retired id of our envs is mapped to its current name with a
-    one-line `note`; an unknown name raises ConfigError with the nearest aliases and ids."""
+    """Alias or Gymnasium id -> EnvSpec. A retired id of our envs is mapped to its current name with
+    a one-line `note`; an unknown name raises ConfigError with the nearest aliases and ids."""
     import gymnasium as gym
 
     key = name.strip()
@@ -79,7 +81,8 @@ def resolve_env(
 
 
 def unknown_env_message(name: str, registered) -> str:
-    """One line: the name, then the closest aliases and registered ids (difflib), then what is accepted."""
+    """One line: the name, then the closest aliases and registered ids (difflib), then what is
+    accepted."""
     candidates = {alias: alias for alias in ENV_ALIASES}
     candidates.update({env_id.lower(): env_id for env_id in registered})
     candidates.update({old: old for old in RETIRED_IDS})
@@ -139,7 +142,8 @@ def make_env(
 
 
 def check_env_runs(env_id: str, kwargs: Optional[dict[str, Any]] = None) -> None:
-    """Build the env, reset it and take one step: some bad kwargs only fail there (Pendulum's g=\"x\")."""
+    """Build the env, reset it and take one step: some bad kwargs only fail there (Pendulum's
+    g=\"x\")."""
     env = make_env(env_id, kwargs)
     try:
         env.reset(seed=0)
@@ -161,8 +165,8 @@ def make_env_with_render_mode(
     purpose: str,
     max_steps: Optional[int] = None,
 ):
-    """make_env in render mode `mode` ("rgb_array", "human"); ConfigError naming `purpose` if the env lacks
-    the mode. `max_steps` cuts episodes short."""
+    """make_env in render mode `mode` ("rgb_array", "human"); ConfigError naming `purpose` if the
+    env lacks the mode. `max_steps` cuts episodes short."""
     with (
         warnings.catch_warnings()
     ):  # gymnasium's own warning about the mode; the check below says it plainly
@@ -178,7 +182,8 @@ def make_env_with_render_mode(
 
 
 def cut_episodes(env, max_steps: Optional[int]):
-    """`env` with episodes cut after `max_steps` steps (`--max-steps` of eval and render); unchanged if None."""
+    """`env` with episodes cut after `max_steps` steps (`--max-steps` of eval and render); unchanged
+    if None."""
     if max_steps is None:
         return env
     from gymnasium.wrappers import TimeLimit
@@ -187,7 +192,8 @@ def cut_episodes(env, max_steps: Optional[int]):
 
 
 def reward_threshold(env_id: str) -> Optional[float]:
-    """The registered spec's solve threshold (LunarLander 200, BipedalWalker 300); None if it has none."""
+    """The registered spec's solve threshold (LunarLander 200, BipedalWalker 300); None if it has
+    none."""
     import gymnasium as gym
 
     try:

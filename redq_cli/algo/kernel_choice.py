@@ -69,7 +69,8 @@ def unsupported_reason(name: str, cfg: Any) -> Optional[str]:
 
 @dataclass(frozen=True)
 class KernelChoice:
-    """The implementation a run's update runs on: what was asked, what ran, and why (None when fused ran)."""
+    """The implementation a run's update runs on: what was asked, what ran, and why (None when fused
+    ran)."""
 
     asked: str  # cfg.kernels: auto or an implementation's name
     ran: str  # one of IMPLEMENTATIONS
@@ -86,12 +87,13 @@ class KernelChoice:
 
 
 def resolve_kernels(cfg: Any, recorded: Optional[str] = None) -> KernelChoice:
-    """What runs: the implementation `cfg.kernels` names, or for `auto` fused wherever it supports the
-    config, else autograd; an unsupported name is refused by config.validate before any agent is built
-    (here it raises ValueError).
+    """What runs: the implementation `cfg.kernels` names, or for `auto` fused wherever it supports
+    the config, else autograd; an unsupported name is refused by config.validate before any agent is
+    built (here it raises ValueError).
 
-    `recorded` is what the run ran on before (status.json's agent.kernels.ran), given by a plain resume
-    (no --kernels): it is kept wherever it supports the config, whatever config.json's `kernels` says.
+    `recorded` is what the run ran on before (status.json's agent.kernels.ran), given by a plain
+    resume (no --kernels): it is kept wherever it supports the config, whatever config.json's
+    `kernels` says.
     """
     if recorded in IMPLEMENTATIONS and unsupported_reason(recorded, cfg) is None:
         fresh = resolve_kernels(cfg)

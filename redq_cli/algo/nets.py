@@ -2,7 +2,8 @@
 autograd. `CriticEnsemble` stacks the N independent critics as [N, in, out] tensors (one `baddbmm`
 per layer; `members=` evaluates a subset). Under bf16 the output layers stay fp32
 (docs/performance.md, bf16). Every product goes through the network's `products`, the hook of
-`--kernels fastest-matmul`; the fused critics subclass `CriticEnsemble`, nothing here branches on it.
+`--kernels fastest-matmul`; the fused critics subclass `CriticEnsemble`, nothing here branches on
+it.
 """
 
 from __future__ import annotations
@@ -62,7 +63,8 @@ class CriticEnsemble(nn.Module):
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
-            # nn.Linear's default init (kaiming_uniform with a=sqrt(5) == U(-1/sqrt(fan_in), 1/sqrt(fan_in)))
+            # nn.Linear's default init (kaiming_uniform with a=sqrt(5) == U(-1/sqrt(fan_in),
+            # 1/sqrt(fan_in)))
             bound = 1.0 / math.sqrt(fan_in)
             self.weights.append(
                 nn.Parameter(torch.empty(n_critics, fan_in, fan_out).uniform_(-bound, bound))
@@ -77,7 +79,8 @@ class CriticEnsemble(nn.Module):
             for width in hidden:
                 self.norm_weights.append(nn.Parameter(torch.ones(n_critics, 1, width)))
                 self.norm_biases.append(nn.Parameter(torch.zeros(n_critics, 1, width)))
-        # CrossQ's Batch Renormalization: on the input and after every hidden ReLU, statistics per critic.
+        # CrossQ's Batch Renormalization: on the input and after every hidden ReLU, statistics per
+        # critic.
         self.renorms = nn.ModuleList()
         if renorm is not None:
             self.renorms.extend(BatchRenorm(width, (n_critics,), renorm) for width in sizes[:-1])
@@ -127,13 +130,15 @@ class CriticEnsemble(nn.Module):
         return q.squeeze(-1)
 
     def drop(self, x: torch.Tensor) -> torch.Tensor:
-        """DroQ's dropout of one hidden layer's pre-activations (kernels/sparse_dropout.py draws it otherwise)."""
+        """DroQ's dropout of one hidden layer's pre-activations (kernels/sparse_dropout.py draws it
+        otherwise)."""
         return F.dropout(x, p=self.dropout, training=self.training)
 
     def joint_input(
         self, obs: torch.Tensor, act: torch.Tensor, members: Optional[torch.Tensor]
     ) -> torch.Tensor:
-        """[s; a] for each evaluated critic: [K, B, obs + act] (a broadcast view when obs/act are [B, dim])."""
+        """[s; a] for each evaluated critic: [K, B, obs + act] (a broadcast view when obs/act are
+        [B, dim])."""
         x = torch.cat([obs, act], dim=-1)
         k = self.n_critics if members is None else members.shape[0]
         if self.batch_renorm and members is not None:
@@ -152,7 +157,8 @@ class CriticEnsemble(nn.Module):
     def pick(
         first: torch.Tensor, second: torch.Tensor, members: Optional[torch.Tensor], detach: bool
     ):
-        """A layer's two stacked tensors for the critics in `members` (all when None), detached if asked."""
+        """A layer's two stacked tensors for the critics in `members` (all when None), detached if
+        asked."""
         if (
             members is not None
         ):  # index_select copies whole rows, faster than first[members] (docs/performance.md)
@@ -184,11 +190,12 @@ class SquashedSample(NamedTuple):
 
 
 def standard_noise(mean: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
-    """noise ~ N(0, I) shaped like `mean`: from torch's global generator, or from `generator` (the seeded
-    stochastic episodes of `redq eval`/`render`).
+    """noise ~ N(0, I) shaped like `mean`: from torch's global generator, or from `generator` (the
+    seeded stochastic episodes of `redq eval`/`render`).
 
-    The one place the policy's action noise is drawn (`TanhGaussianPolicy.sample`, the agent's acting and
-    next actions, the written-out policy gradient): every implementation consumes the same random stream.
+    The one place the policy's action noise is drawn (`TanhGaussianPolicy.sample`, the agent's
+    acting and next actions, the written-out policy gradient): every implementation consumes the
+    same random stream.
     """
     if generator is None:
         return torch.randn_like(mean)
@@ -198,7 +205,8 @@ def standard_noise(mean: torch.Tensor, generator: Optional[torch.Generator] = No
 
 
 def squash(mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor) -> SquashedSample:
-    """The reparameterised draw of pi(.|s) for given standard noise: a = tanh(mean + std * noise), log pi(a)."""
+    """The reparameterised draw of pi(.|s) for given standard noise: a = tanh(mean + std * noise),
+    log pi(a)."""
     pre_tanh = mean + log_std.exp() * noise
     return SquashedSample(torch.tanh(pre_tanh), squashed_gaussian_log_prob(mean, log_std, pre_tanh))
 
@@ -255,7 +263,8 @@ class TanhGaussianPolicy(nn.Module):
         return self.heads(self.trunk(obs))
 
     def heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """mean and clamped log std from the trunk's output h, in fp32 (they give the log-probabilities)."""
+        """mean and clamped log std from the trunk's output h, in fp32 (they give the
+        log-probabilities)."""
         with full_precision(h):
             mean, log_std = self.products.linear(h.float(), *self.joint_heads()).chunk(2, dim=-1)
             return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
@@ -270,7 +279,8 @@ class TanhGaussianPolicy(nn.Module):
     def sample(
         self, obs: torch.Tensor, generator: Optional[torch.Generator] = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reparameterised action and its log-probability; noise from `generator` if given, else the global stream."""
+        """Reparameterised action and its log-probability; noise from `generator` if given, else the
+        global stream."""
         draw = sample_squashed_gaussian(*self.distribution(obs), generator=generator)
         return draw.action, draw.log_prob
 

@@ -1,4 +1,5 @@
-"""The named algorithms (sac, redq, droq, crossq) and how an experiment id names a run's settings."""
+"""The named algorithms (sac, redq, droq, crossq) and how an experiment id names a run's
+settings."""
 
 from __future__ import annotations
 
@@ -30,7 +31,8 @@ class Preset:
         False  # CrossQ: Batch Renormalization in policy and critics, no target networks
     )
     # RunConfig fields whose value, where it differs from this preset's, the experiment id names.
-    # Empty for sac/redq/droq: their ids are the report's Table 1 names and never named widths or rates.
+    # Empty for sac/redq/droq: their ids are the report's Table 1 names and never named widths or
+    # rates.
     id_fields: tuple[str, ...] = ()
 
     def settings(self) -> dict[str, Any]:
@@ -47,8 +49,9 @@ PRESETS: dict[str, Preset] = {
     "redq": Preset(n_critics=10, m_subset=2, utd=20),
     # Dropout Q-functions (Hiraoka et al. 2022).
     "droq": Preset(n_critics=2, m_subset=2, utd=20, dropout=0.01, layer_norm=True),
-    # CrossQ (Bhatt et al. 2024), as the authors' code sets it up (updates/crossq.py), except the critic width:
-    # 1024 (as the SBX port), not the paper's 2048, which costs as much as REDQ N10 G20 here (docs/performance.md).
+    # CrossQ (Bhatt et al. 2024), as the authors' code sets it up (updates/crossq.py), except the
+    # critic width: 1024 (as the SBX port), not the paper's 2048, which costs as much as REDQ N10
+    # G20 here (docs/performance.md).
     "crossq": Preset(
         n_critics=2,
         m_subset=2,
@@ -61,7 +64,8 @@ PRESETS: dict[str, Preset] = {
         id_fields=("critic_hidden", "policy_hidden", "lr", "policy_delay", "renorm_warmup"),
     ),
 }
-# How the experiment id names a field that differs from the preset, e.g. CROSSQ_alphaauto_critic2048x2048.
+# How the experiment id names a field that differs from the preset, e.g.
+# CROSSQ_alphaauto_critic2048x2048.
 ID_LABELS = {
     "critic_hidden": "critic",
     "policy_hidden": "policy",
@@ -75,7 +79,8 @@ DEFAULT_RENORM_WARMUP = (
 
 
 def experiment_id(cfg: Any) -> str:
-    """Table 1 naming of a RunConfig: SAC_alpha0.05, REDQ_alpha0.05_N5_G5_M2, DROQ_alphaauto, CROSSQ_alphaauto.
+    """Table 1 naming of a RunConfig: SAC_alpha0.05, REDQ_alpha0.05_N5_G5_M2, DROQ_alphaauto,
+    CROSSQ_alphaauto.
 
     A preset run with its own N, G, M keeps the short name; any override adds
     the _N_G_M suffix so two different configurations never share an id.
@@ -101,7 +106,8 @@ def experiment_id(cfg: Any) -> str:
 
 
 def _preset_value(preset: Preset, config_class: type, field_name: str) -> Any:
-    """The preset's value of a RunConfig field; the RunConfig default where the preset does not set it."""
+    """The preset's value of a RunConfig field; the RunConfig default where the preset does not set
+    it."""
     if hasattr(preset, field_name):
         return getattr(preset, field_name)
     return next(f.default for f in dataclasses.fields(config_class) if f.name == field_name)

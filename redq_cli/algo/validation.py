@@ -1,4 +1,5 @@
-"""The rules a resolved RunConfig must meet; each broken rule is one ConfigError naming the flag to change."""
+"""The rules a resolved RunConfig must meet; each broken rule is one ConfigError naming the flag to
+change."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ from redq_cli import checks
 from redq_cli.algo.kernel_choice import KERNELS, unsupported_reason
 from redq_cli.errors import ConfigError
 
-# More threads than any machine has cores; torch.set_num_threads crashes the process on huge counts, so
-# the count is refused before torch sees it.
+# More threads than any machine has cores; torch.set_num_threads crashes the process on huge counts,
+# so the count is refused before torch sees it.
 MAX_THREADS = 1024
 
 
@@ -30,7 +31,8 @@ def validate(cfg: Any) -> None:
     ):
         need(math.isfinite(value), f"{flag} must be a finite number, got {value}")
     need(0 <= cfg.seed < 2**31, f"--seed must be in 0..{2**31 - 1}, got {cfg.seed}")
-    # gymnasium imports the module named before a ':' in an id; a config.json from elsewhere must not pick one.
+    # gymnasium imports the module named before a ':' in an id; a config.json from elsewhere must
+    # not pick one.
     need(
         ":" not in cfg.env_id,
         f"env id {cfg.env_id!r} names a module to import; use a registered Gymnasium id",
@@ -39,7 +41,8 @@ def validate(cfg: Any) -> None:
     need(cfg.m_subset >= 1, f"-M (target subset size) must be at least 1, got {cfg.m_subset}")
     need(
         cfg.m_subset <= cfg.n_critics,
-        f"-M ({cfg.m_subset}) cannot exceed -N ({cfg.n_critics}): the target takes M distinct critics out of N",
+        f"-M ({cfg.m_subset}) cannot exceed -N ({cfg.n_critics}): the target takes M distinct "
+        "critics out of N",
     )
     need(cfg.utd >= 1, f"-G (updates per step) must be at least 1, got {cfg.utd}")
     need(cfg.steps > 0, f"--steps must be positive, got {cfg.steps}")
@@ -52,7 +55,8 @@ def validate(cfg: Any) -> None:
     )
     need(
         cfg.buffer_size >= cfg.start_steps,
-        f"--buffer-size ({cfg.buffer_size}) must hold at least --start-steps ({cfg.start_steps}) transitions",
+        f"--buffer-size ({cfg.buffer_size}) must hold at least --start-steps ({cfg.start_steps}) "
+        "transitions",
     )
     need(0.0 < cfg.gamma <= 1.0, f"--gamma must be in (0, 1], got {cfg.gamma}")
     need(0.0 < cfg.tau <= 1.0, f"--tau must be in (0, 1], got {cfg.tau}")
@@ -73,7 +77,8 @@ def validate(cfg: Any) -> None:
     need(cfg.policy_delay >= 1, f"--policy-delay must be at least 1, got {cfg.policy_delay}")
     need(
         crossq or cfg.policy_delay == 1,
-        f"--policy-delay applies to --algo crossq only ({cfg.algo} takes one policy step per environment step)",
+        f"--policy-delay applies to --algo crossq only ({cfg.algo} takes one policy step per "
+        "environment step)",
     )
     need(cfg.renorm_warmup >= 0, f"--renorm-warmup must be >= 0, got {cfg.renorm_warmup}")
     need(
@@ -82,7 +87,8 @@ def validate(cfg: Any) -> None:
     )
     need(
         not crossq or cfg.m_subset == cfg.n_critics,
-        f"CrossQ's target takes the min over all N critics: -M ({cfg.m_subset}) must equal -N ({cfg.n_critics})",
+        f"CrossQ's target takes the min over all N critics: -M ({cfg.m_subset}) must equal -N "
+        f"({cfg.n_critics})",
     )
     need(0.0 <= cfg.dropout < 1.0, f"dropout must be in [0, 1), got {cfg.dropout}")
     need(cfg.eval_every >= 0, f"--eval-every must be >= 0 (0 disables), got {cfg.eval_every}")
@@ -117,5 +123,6 @@ def validate(cfg: Any) -> None:
     unsupported = unsupported_reason(cfg.kernels, cfg)
     need(
         unsupported is None,
-        f"--kernels {cfg.kernels} cannot run this configuration: {unsupported} (use auto or autograd)",
+        f"--kernels {cfg.kernels} cannot run this configuration: {unsupported} (use auto or "
+        "autograd)",
     )

@@ -1,4 +1,5 @@
-"""`redq bench`: the RunConfig options that shape the timed update (generated) and bench's own. No maths here."""
+"""`redq bench`: the RunConfig options that shape the timed update (generated) and bench's own. No
+maths here."""
 
 from __future__ import annotations
 

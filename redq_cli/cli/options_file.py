@@ -1,9 +1,9 @@
-"""Hyperparameter files: `redq train --config FILE.toml`, `--print-config`, and `redq sweep --config`.
+"""Hyperparameter files: `redq train --config FILE.toml`, `--print-config`, `redq sweep --config`.
 
-A file holds `redq train` options under their long flag names (`n-critics = 5`, `start-steps = 2000`,
-`hidden = [256, 256]`, `env-kwarg = ["enable_wind=true"]`). The CLI hands them to click as the command's
-default map, so a flag given on the command line always wins and every value goes through the same type
-checks as the flag itself.
+A file holds `redq train` options under their long flag names (`n-critics = 5`,
+`start-steps = 2000`, `hidden = [256, 256]`, `env-kwarg = ["enable_wind=true"]`). The CLI hands
+them to click as the command's default map, so a flag given on the command line always wins and
+every value goes through the same type checks as the flag itself.
 """
 
 from __future__ import annotations
@@ -33,7 +33,8 @@ else:  # Python 3.10: the same parser as a package
 
 MAX_OPTIONS_BYTES = 2**20
 PIPE_WAIT_S = 10.0  # a process substitution's writer has long finished by then
-# The declared type of each RunConfig field an option sets (Optional[X] as X), and the session's switches.
+# The declared type of each RunConfig field an option sets (Optional[X] as X), and the session's
+# switches.
 FIELD_TYPES = {
     name: next((a for a in typing.get_args(hint) if a is not type(None)), hint)
     for name, hint in typing.get_type_hints(RunConfig).items()
@@ -41,8 +42,9 @@ FIELD_TYPES = {
 SWITCHES = ("quiet", "tensorboard", "track")
 # Options that make no sense inside the file they would name.
 NOT_IN_FILES = ("config", "print_config")
-# RunConfig fields `--print-config` writes, each under its long flag name: every field with a flag except
-# ENV (written first) and --env-kwarg (written as typed: the alias's own kwargs are implied by ENV).
+# RunConfig fields `--print-config` writes, each under its long flag name: every field with a flag
+# except ENV (written first) and --env-kwarg (written as typed: the alias's own kwargs are implied
+# by ENV).
 PRINTED_FIELDS = tuple(
     name
     for name, spec in OPTION_SPECS.items()
@@ -67,7 +69,8 @@ def long_flag_names(command) -> dict[str, str]:
 
 
 def read_options(path: Path, command) -> dict[str, Any]:
-    """The file's options as {parameter name: value}; a key `command` has no long flag for is an error."""
+    """The file's options as {parameter name: value}; a key `command` has no long flag for is an
+    error."""
     path = Path(path)
     try:
         data = tomllib.loads(read_small_file(path).decode("utf-8"))
@@ -98,9 +101,9 @@ def read_options(path: Path, command) -> dict[str, Any]:
 
 def _checked_type(path: Path, key: str, name: str, value: Any) -> Any:
     """A TOML number or switch of the kind its option takes, by the rule config.json is read by
-    (redq_cli/checks.py): `seed = true` or `steps = 300.5` is refused here, where the option parser would
-    take them as 1 and 300. Text and lists (a sweep's axis, n-critics = [2, 3]) go to the option's own
-    parser, as typed on the command line."""
+    (redq_cli/checks.py): `seed = true` or `steps = 300.5` is refused here, where the option parser
+    would take them as 1 and 300. Text and lists (a sweep's axis, n-critics = [2, 3]) go to the
+    option's own parser, as typed on the command line."""
     hint = FIELD_TYPES.get(name, bool if name in SWITCHES else None)
     if (
         isinstance(value, (str, list))
@@ -112,8 +115,8 @@ def _checked_type(path: Path, key: str, name: str, value: Any) -> Any:
 
 
 def read_small_file(path: Path) -> bytes:
-    """The bytes of a regular file of at most MAX_OPTIONS_BYTES; a FIFO or a device (/dev/zero) is refused
-    before it is read, since reading it would block or never end."""
+    """The bytes of a regular file of at most MAX_OPTIONS_BYTES; a FIFO or a device (/dev/zero) is
+    refused before it is read, since reading it would block or never end."""
     try:
         fh = open_regular(path, "rb")
     except NotRegularFile:
@@ -124,7 +127,8 @@ def read_small_file(path: Path) -> bytes:
         data = fh.read(MAX_OPTIONS_BYTES + 1)
     if len(data) > MAX_OPTIONS_BYTES:
         raise ConfigError(
-            f"config file {path} is larger than {MAX_OPTIONS_BYTES} bytes; an options file is a few lines"
+            f"config file {path} is larger than {MAX_OPTIONS_BYTES} bytes; an options file is a "
+            "few lines"
         )
     return data
 
@@ -172,7 +176,8 @@ def read_pipe(path: Path, wait_s: float = PIPE_WAIT_S) -> bytes:
 
 
 def _flag_value(path: Path, key: str, value: Any) -> Any:
-    """TOML value -> what the flag takes: `hidden = [256, 256]` becomes '256,256'; tables are refused."""
+    """TOML value -> what the flag takes: `hidden = [256, 256]` becomes '256,256'; tables are
+    refused."""
     if isinstance(value, dict):
         raise ConfigError(f"{path}: {key!r} must be a single value, not a table")
     if key in JOINED_KEYS and isinstance(value, list):
@@ -181,7 +186,8 @@ def _flag_value(path: Path, key: str, value: Any) -> Any:
 
 
 def dump_train_options(cfg: RunConfig, env_kwarg: list[str]) -> str:
-    """A TOML file of the resolved `redq train` options that `--config` reads back to the same config."""
+    """A TOML file of the resolved `redq train` options that `--config` reads back to the same
+    config."""
     options: dict[str, Any] = {"env": cfg.env}
     for name in PRINTED_FIELDS:
         spec = OPTION_SPECS[name]

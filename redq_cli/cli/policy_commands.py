@@ -1,4 +1,5 @@
-"""The commands that play a saved policy: `redq eval`, `redq render` and `redq watch`. No maths here."""
+"""The commands that play a saved policy: `redq eval`, `redq render` and `redq watch`. No maths
+here."""
 
 from __future__ import annotations
 
@@ -63,14 +64,20 @@ def eval_command(
     bias: bool = typer.Option(
         False,
         "--bias",
-        help="Also report the critics' normalised Q bias against soft Monte Carlo returns (see docs). [default: off]",
+        help=(
+            "Also report the critics' normalised Q bias against soft Monte Carlo returns (see "
+            "docs). [default: off]"
+        ),
     ),
     max_steps: MaxStepsOption = None,
     runs_dir: LatestRunsDirOption = Path("runs"),
     json_out: bool = typer.Option(
         False,
         "--json",
-        help="Print one JSON document (per-episode returns, lengths, summary) on stdout. [default: off]",
+        help=(
+            "Print one JSON document (per-episode returns, lengths, summary) on stdout. [default: "
+            "off]"
+        ),
     ),
     out: Optional[Path] = typer.Option(
         None,
@@ -96,22 +103,35 @@ def render(
     runs: Optional[List[Path]] = typer.Argument(
         None,
         metavar="RUN",
-        help="Run folder (several with --grid). [default: the most recently updated run under --runs-dir]",
+        help=(
+            "Run folder (several with --grid). [default: the most recently updated run under "
+            "--runs-dir]"
+        ),
     ),
     grid: bool = typer.Option(
         False,
         "--grid",
-        help="One mp4 of the RUNs side by side (to the first RUN's videos/), every tile captioned with experiment id, step and return so far, all reset with the same episode seed; a tile whose episode has ended holds its last frame. [default: off]",
+        help=(
+            "One mp4 of the RUNs side by side (to the first RUN's videos/), every tile captioned "
+            "with experiment id, step and return so far, all reset with the same episode seed; a "
+            "tile whose episode has ended holds its last frame. [default: off]"
+        ),
     ),
     checkpoints: Optional[str] = typer.Option(
         None,
         "--checkpoints",
-        help="Learning-progress reel of one RUN: comma list of checkpoint steps, best, latest (e.g. 20000,60000,best), one episode each with the same seed, played in that order. [default: none]",
+        help=(
+            "Learning-progress reel of one RUN: comma list of checkpoint steps, best, latest (e.g. "
+            "20000,60000,best), one episode each with the same seed, played in that order. "
+            "[default: none]"
+        ),
     ),
     frames: bool = typer.Option(
         False,
         "--frames",
-        help="Write a captioned PNG frame strip (to RUN/frames/) instead of the mp4. [default: off]",
+        help=(
+            "Write a captioned PNG frame strip (to RUN/frames/) instead of the mp4. [default: off]"
+        ),
     ),
     video: Optional[bool] = typer.Option(
         None,
@@ -129,7 +149,10 @@ def render(
     frame_scale: Optional[float] = typer.Option(
         None,
         "--frame-scale",
-        help="Scale of each frame in the strip, or of each tile with --grid/--checkpoints. [default: 0.5 in strips, 1 in tiles]",
+        help=(
+            "Scale of each frame in the strip, or of each tile with --grid/--checkpoints."
+            " [default: 0.5 in strips, 1 in tiles]"
+        ),
     ),
     out: Optional[Path] = typer.Option(
         None,

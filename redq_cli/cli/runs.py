@@ -21,8 +21,8 @@ def plot(
         None,
         "--out",
         help="Learning-curve figure (.png, .svg or .pdf); beside it go "
-        "<name>-hours<ext> (the curves against training hours, with --x steps) and <name>-time<ext> "
-        "(training time per configuration). [default: <first folder>/curves.png; "
+        "<name>-hours<ext> (the curves against training hours, with --x steps) and "
+        "<name>-time<ext> (training time per configuration). [default: <first folder>/curves.png; "
         "redq-output/<its name>/curves.png when it is or holds a published record, or is not "
         "writable]",
     ),
@@ -54,12 +54,18 @@ def plot(
     baseline: Optional[str] = typer.Option(
         None,
         "--baseline",
-        help="Configuration (experiment id) the probability of improvement compares with. [default: SAC_alpha0.2 when plotted, else none]",
+        help=(
+            "Configuration (experiment id) the probability of improvement compares with. [default: "
+            "SAC_alpha0.2 when plotted, else none]"
+        ),
     ),
     threshold: List[float] = typer.Option(
         [],
         "--threshold",
-        help="Return whose first crossing (steps and hours) the table shows; repeatable. [default: the env's solve threshold, 200 lunar, 300 bipedal]",
+        help=(
+            "Return whose first crossing (steps and hours) the table shows; repeatable. [default: "
+            "the env's solve threshold, 200 lunar, 300 bipedal]"
+        ),
     ),
     json_out: bool = typer.Option(
         False,
@@ -69,7 +75,12 @@ def plot(
     rates: Optional[Path] = typer.Option(
         None,
         "--rates",
-        help="A rate file (as study/rates.py writes it): every wall-clock figure and the hours to a threshold use its seconds per step, measured side by side on one machine, instead of the hours each run measured (which the table keeps beside them). [default: the measured hours]",
+        help=(
+            "A rate file (as study/rates.py writes it): every wall-clock figure and the hours to a "
+            "threshold use its seconds per step, measured side by side on one machine, instead of "
+            "the hours each run measured (which the table keeps beside them). [default: the "
+            "measured hours]"
+        ),
     ),
 ):
     """Plot learning curves and training hours; print a summary table.

@@ -43,7 +43,8 @@ RESUME_TRACK_HELP = (
 def _load_config_file(
     ctx: typer.Context, param: typer.CallbackParam, value: Optional[Path]
 ) -> Optional[Path]:
-    """--config (eager): the file's options become the command's defaults, so flags on the command line win."""
+    """--config (eager): the file's options become the command's defaults, so flags on the command
+    line win."""
     if value is not None:
         try:
             options = read_options(value, ctx.command)
@@ -117,9 +118,9 @@ def train(
     def build():
         check_run_target(runs_dir, name)
         check_wandb_names(track, wandb_project_name, wandb_entity)
-        # The API's path: options to a config, then the env built and stepped once (bad env kwargs and
-        # action spaces fail here); the device, networks and buffer are built by start_run before it
-        # creates the run folder.
+        # The API's path: options to a config, then the env built and stepped once (bad env kwargs
+        # and action spaces fail here); the device, networks and buffer are built by start_run
+        # before it creates the run folder.
         return train_config(**settings)
 
     cfg = guard(build)
@@ -164,5 +165,6 @@ def resume(
 
 
 def _check_resume(run: Path, overrides: dict[str, Any]) -> None:
-    """The checks of resume's options that need no torch: the folder, its config.json, the overrides."""
+    """The checks of resume's options that need no torch: the folder, its config.json, the
+    overrides."""
     resume_config(read_run_config(require_run_dir(run)), overrides)

@@ -62,7 +62,8 @@ def _spec(name: str) -> Flag:
 
 
 def train_parameter(name: str, default: Any = dataclasses.MISSING) -> inspect.Parameter:
-    """The `redq train` option (or argument) of a field or shorthand; `default` replaces train's own."""
+    """The `redq train` option (or argument) of a field or shorthand; `default` replaces train's
+    own."""
     spec = _spec(name)
     if default is dataclasses.MISSING:
         if spec.multiple:
@@ -84,7 +85,8 @@ def train_parameter(name: str, default: Any = dataclasses.MISSING) -> inspect.Pa
 
 
 def _in_help_order(names: list[str]) -> list[str]:
-    """ENV first (the positional argument), then the shorthands (--hidden), then the fields in order."""
+    """ENV first (the positional argument), then the shorthands (--hidden), then the fields in
+    order."""
     return sorted(names, key=lambda name: (not _spec(name).positional, name not in SHORTHANDS))
 
 
@@ -144,7 +146,8 @@ def sweep_axis_parameters() -> list[inspect.Parameter]:
 
 
 def with_options(parameters: list[inspect.Parameter]) -> Callable:
-    """Give a command function these keyword parameters (received by its **settings) after its own."""
+    """Give a command function these keyword parameters (received by its **settings) after its
+    own."""
 
     def decorate(fn: Callable) -> Callable:
         signature = inspect.signature(fn)
@@ -160,7 +163,8 @@ def with_options(parameters: list[inspect.Parameter]) -> Callable:
 
 
 class PanelledCommand(StyledCommand):
-    """Plain-text --help with the options listed under their group (`rich_help_panel`) in PANELS order."""
+    """Plain-text --help with the options listed under their group (`rich_help_panel`) in PANELS
+    order."""
 
     def format_options(self, ctx, formatter) -> None:
         args, groups = [], {}

@@ -22,7 +22,8 @@ Tensors = list[torch.Tensor]
 def adam_state(
     optimizer: torch.optim.Optimizer, params: Tensors
 ) -> tuple[Tensors, Tensors, Tensors]:
-    """(steps, exp_avgs, exp_avg_sqs) of `params` in `optimizer.state`, created as torch's Adam creates them.
+    """(steps, exp_avgs, exp_avg_sqs) of `params` in `optimizer.state`, created as torch's Adam
+    creates them.
 
     Read at every call, not once: `load_state_dict` (a resume) replaces these tensors.
     """
@@ -50,7 +51,8 @@ def adam_hyperparameters(optimizer: torch.optim.Optimizer) -> tuple[float, float
         or len(optimizer.param_groups) != 1
     ):
         raise ValueError(
-            "the written-out Adam covers one parameter group without weight decay, amsgrad or maximize"
+            "the written-out Adam covers one parameter group without weight decay, amsgrad or "
+            "maximize"
         )
     return group["lr"], group["betas"][0], group["betas"][1], group["eps"]
 

@@ -22,7 +22,8 @@ def relu_by_sign_bit_(h: torch.Tensor) -> torch.Tensor:
 
 
 def relu_mask_backward(grad: torch.Tensor, relu_out: torch.Tensor) -> torch.Tensor:
-    """grad where the ReLU's output is > 0, else 0 (one fused pass; on CPU over the integer views)."""
+    """grad where the ReLU's output is > 0, else 0 (one fused pass; on CPU over the integer
+    views)."""
     if grad.device.type != "cpu":
         return torch.ops.aten.threshold_backward(grad, relu_out, 0)
     ints = _SIGNED_VIEW[grad.dtype]
@@ -32,7 +33,8 @@ def relu_mask_backward(grad: torch.Tensor, relu_out: torch.Tensor) -> torch.Tens
 
 
 def _forward(x: torch.Tensor, params: tuple[torch.Tensor, ...], dtype: torch.dtype):
-    """q and what backward needs: the hidden weights cast once, the input of every layer, h_L in fp32."""
+    """q and what backward needs: the hidden weights cast once, the input of every layer, h_L in
+    fp32."""
     hidden_params = [p.to(dtype) for p in params[:-2]]  # one cast per update, reused by backward
     activations = [x.to(dtype)]  # [input, h_1, ..., h_L]
     for w, b in zip(hidden_params[0::2], hidden_params[1::2]):
@@ -74,11 +76,13 @@ class EnsembleReluMLP(torch.autograd.Function):
 def _backward(
     grad_q, activations, last, hidden_weights, w_out, dtype, needs_x: bool, needs_params: bool
 ):
-    """The gradients of x and of [W_1, b_1, ..., W_out, b_out] (None where not needed) from dL/dq."""
+    """The gradients of x and of [W_1, b_1, ..., W_out, b_out] (None where not needed) from
+    dL/dq."""
     n = len(activations)
     grads: list = [None] * (2 * n)
     if needs_params:
-        # (grad_q^T @ last)^T, not last^T @ grad_q: the same numbers, but a row-major pass over `last` (6x faster)
+        # (grad_q^T @ last)^T, not last^T @ grad_q: the same numbers, but a row-major pass over
+        # `last` (6x faster)
         grads[-2] = torch.bmm(grad_q.transpose(1, 2), last).transpose(1, 2)
         grads[-1] = grad_q.sum(dim=1, keepdim=True)
     delta = torch.bmm(grad_q.to(dtype), w_out.to(dtype).transpose(1, 2))
@@ -99,7 +103,8 @@ def _backward(
 def q_and_input_gradient(
     x: torch.Tensor, params: list[torch.Tensor], dtype: torch.dtype, grad_q: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """q[K, B] and d(sum(grad_q * q))/dx[K, B, in] for a constant grad_q, without autograd (no weight gradients)."""
+    """q[K, B] and d(sum(grad_q * q))/dx[K, B, in] for a constant grad_q, without autograd (no
+    weight gradients)."""
     with full_precision(x):
         q, hidden_params, activations, last = _forward(x, tuple(params), dtype)
         grad_x, _ = _backward(
@@ -118,7 +123,8 @@ def q_and_input_gradient(
 def ensemble_relu_mlp(
     x: torch.Tensor, params: list[torch.Tensor], dtype: torch.dtype
 ) -> torch.Tensor:
-    """q[K, B] for x[K, B, in]; params = [W_1, b_1, ..., W_out, b_out] as [K, in, out] / [K, 1, out]."""
+    """q[K, B] for x[K, B, in]; params = [W_1, b_1, ..., W_out, b_out] as [K, in, out] / [K, 1,
+    out]."""
     if torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in params)):
         return EnsembleReluMLP.apply(x, dtype, *params).squeeze(-1)
     with full_precision(x):

@@ -48,7 +48,8 @@ class FusedReluEnsemble(CriticEnsemble):
     ) -> None:
         if dropout > 0 or layer_norm or renorm is not None:
             raise ValueError(
-                "the fused ensemble kernels handle plain ReLU critics only (no dropout, LayerNorm, renorm)"
+                "the fused ensemble kernels handle plain ReLU critics only (no dropout, LayerNorm, "
+                "renorm)"
             )
         super().__init__(n_critics, obs_dim, act_dim, hidden)
 

@@ -28,8 +28,8 @@ def policy_loss_with_gradient(
     obs: torch.Tensor,
     alpha: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """L and log pi(a~|s), as the autograd policy loss returns them, with every policy parameter's .grad set
-    to dL/dtheta.
+    """L and log pi(a~|s), as the autograd policy loss returns them, with every policy parameter's
+    .grad set to dL/dtheta.
 
     The action noise comes from `nets.standard_noise` and the action from `nets.squash`, as in
     `policy.sample`, so the random stream is the autograd path's. The critics get no gradient.

@@ -25,8 +25,8 @@ def dropped_positions(
 ) -> torch.Tensor:
     """Flat indices in [0, numel) of a Bernoulli(p) mask's successes, ascending (int64).
 
-    Gaps are drawn `chunk` at a time (by default enough for the whole mask but about once in 10^9) until
-    their sum passes the mask's end.
+    Gaps are drawn `chunk` at a time (by default enough for the whole mask but about once in 10^9)
+    until their sum passes the mask's end.
     """
     log_keep = math.log1p(-p)
     expected = numel * p
@@ -45,7 +45,8 @@ def dropped_positions(
 
 
 class ZeroAtPositions(torch.autograd.Function):
-    """y = x * scale with y's flat `positions` set to 0; the same for the gradient (dropout given its mask)."""
+    """y = x * scale with y's flat `positions` set to 0; the same for the gradient (dropout given
+    its mask)."""
 
     @staticmethod
     def forward(ctx, x: torch.Tensor, positions: torch.Tensor, scale: float) -> torch.Tensor:
@@ -62,7 +63,8 @@ class ZeroAtPositions(torch.autograd.Function):
 
 
 def keep_scale(p: float) -> float:
-    """1 / (1 - p) rounded as F.dropout rounds it (1.0 / (1 - p) in float32), so kept units match it exactly."""
+    """1 / (1 - p) rounded as F.dropout rounds it (1.0 / (1 - p) in float32), so kept units match it
+    exactly."""
     return float(torch.ones((), dtype=torch.float32).div_(1.0 - p))
 
 

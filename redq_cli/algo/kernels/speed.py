@@ -23,7 +23,8 @@ _MALLOC_TUNED = False
 
 
 def keep_freed_memory() -> bool:
-    """Let glibc reuse freed tensor memory instead of unmapping it (Linux/glibc only; idempotent)."""
+    """Let glibc reuse freed tensor memory instead of unmapping it (Linux/glibc only;
+    idempotent)."""
     global _MALLOC_TUNED
     if _MALLOC_TUNED or not sys.platform.startswith("linux"):
         return _MALLOC_TUNED
@@ -44,17 +45,22 @@ def cuda_graphs_requested(device: torch.device) -> bool:
 
 
 def compiler_missing_reason(device: torch.device) -> str | None:
-    """Why torch.compile cannot work here, or None. On CPU inductor builds C++ with the system compiler."""
+    """Why torch.compile cannot work here, or None. On CPU inductor builds C++ with the system
+    compiler."""
     if device.type != "cpu":
         return None
     candidates = [os.environ.get("CXX", ""), "g++", "clang++", "c++"]
     if not any(name and shutil.which(name) for name in candidates):
-        return "--compile on CPU needs a C++ compiler (g++ or clang++) on PATH; install one or drop --compile"
+        return (
+            "--compile on CPU needs a C++ compiler (g++ or clang++) on PATH; install one or drop"
+            " --compile"
+        )
     return None
 
 
 def compiled(fn: Callable, device: torch.device) -> Callable:
-    """`fn` through torch.compile (and CUDA graphs where asked for); fn returns a tuple of tensors."""
+    """`fn` through torch.compile (and CUDA graphs where asked for); fn returns a tuple of
+    tensors."""
     reason = compiler_missing_reason(device)
     if reason:
         raise ConfigError(reason)
@@ -66,7 +72,8 @@ def compiled(fn: Callable, device: torch.device) -> Callable:
     graphed = torch.compile(fn, mode="reduce-overhead", dynamic=False)
 
     def replay(*args):
-        torch.compiler.cudagraph_mark_step_begin()  # earlier outputs of the graph tree may be overwritten now
+        # earlier outputs of the graph tree may be overwritten now
+        torch.compiler.cudagraph_mark_step_begin()
         return tuple(
             out.clone() for out in graphed(*args)
         )  # so keep copies (clone passes gradients on)
