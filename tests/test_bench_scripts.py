@@ -107,7 +107,7 @@ def test_bf16_check_is_one_redq_sweep_per_precision_that_checkpoints(tmp_path, c
     assert (
         cmd[cmd.index("--save-every") + 1] == "2500" and cmd[cmd.index("--precision") + 1] == "bf16"
     )
-    assert redq_main([*cmd[3:], "--dry-run"]) == 0
+    assert redq_main([*cmd[3:], "--dry-run", "--no-estimate"]) == 0  # the plan, untimed
     out = capsys.readouterr().out
     assert f"sweep {tmp_path / 'bf16'}: 2 runs (2 start)" in out
     assert (

@@ -315,6 +315,7 @@ def test_sweep_leaves_a_damaged_run_alone_and_plans_the_others(tmp_path, templat
         "--hidden",
         "32,32",
         "--dry-run",
+        "--no-estimate",  # the plan, untimed
     )
     assert code == 1, err  # the whole plan, then exit 1 as the sweep itself would
     assert "leaving damaged run" in err and "critic_hidden must be a list of integers" in err
