@@ -205,5 +205,8 @@ def test_kernels_option_is_in_train_help_with_its_default():
     assert code == 0
     words = " ".join(out.split())  # the help column wraps
     entry = words[words.index("--kernels") :]
-    entry = entry[: entry.index("[default:") + len("[default: auto]")]
-    assert entry.endswith("[default: auto]") and "fused" in entry and "autograd" in entry, entry
+    default = entry[entry.index("[default:") : entry.index("]", entry.index("[default:")) + 1]
+    # the default names what auto runs for each preset, as make_agent chooses it
+    assert default.startswith("[default: auto (fused for sac and redq;"), default
+    assert "autograd for droq, crossq" in default.replace("- ", "-"), default
+    assert "status.json says which ran" in default, default
