@@ -111,7 +111,7 @@ def test_a_damaged_cached_rate_is_timed_again(tmp_path, damage):
 def test_a_long_run_says_how_to_pick_a_cheaper_one_and_resume_counts_what_is_left(tmp_path):
     write_cache(
         tmp_path,
-        0.02,
+        0.001,
         {
             "env": "Pendulum-v1",
             "algo": "redq",
@@ -129,7 +129,7 @@ def test_a_long_run_says_how_to_pick_a_cheaper_one_and_resume_counts_what_is_lef
         "--algo",
         "redq",
         "--steps",
-        "400",
+        "260",  # 4 steps past the 256-step warm-up: the line comes before the first step
         "--eval-every",
         "0",
         "--runs-dir",
@@ -139,17 +139,17 @@ def test_a_long_run_says_how_to_pick_a_cheaper_one_and_resume_counts_what_is_lef
         check=True,
     )
     line = next(x for x in fresh.stdout.splitlines() if x.startswith("expected:"))
-    assert "about 2 h 00 min of training for 144 steps at 0.02 env steps/s" in line  # 144 / 0.02 s
+    assert "about 1 h 07 min of training for 4 steps at 0.001 env steps/s" in line  # 4 / 0.001 s
     hint = fresh.stdout.splitlines()[fresh.stdout.splitlines().index(line) + 1]
     assert "that is a long run" in hint and "`--algo sac`" in hint and "`-N 5 -G 5`" in hint
-    assert "--steps" not in hint  # a quarter of 400 steps is inside the 256-step warm-up
+    assert "--steps" not in hint  # a quarter of 260 steps is inside the 256-step warm-up
     redq(
         "train",
         "Pendulum-v1",
         "--algo",
         "redq",
         "--steps",
-        "300",
+        "260",
         "--eval-every",
         "0",
         "--runs-dir",
@@ -157,9 +157,9 @@ def test_a_long_run_says_how_to_pick_a_cheaper_one_and_resume_counts_what_is_lef
         *TINY,
         check=True,
     )
-    resumed = redq("resume", only_run(tmp_path / "runs"), "--steps", "400", env=env, check=True)
+    resumed = redq("resume", only_run(tmp_path / "runs"), "--steps", "270", env=env, check=True)
     line = next(x for x in resumed.stdout.splitlines() if x.startswith("expected:"))
-    assert "about 1 h 23 min of training for 100 steps" in line and "; cached," in line
+    assert "about 2 h 47 min of training for 10 steps" in line and "; cached," in line
 
 
 def test_the_cpu_kind_tells_apart_what_the_model_name_does_not():
