@@ -351,6 +351,7 @@ def _is_worker(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow  # a `python -m redq_cli sweep` process and its two workers, kill -9
 @pytest.mark.skipif(
     not Path("/proc/self/task").exists(), reason="finds the workers through /proc (Linux)"
 )

@@ -192,6 +192,7 @@ def test_a_kill_before_the_ledger_is_written_is_counted_by_the_next_save(small_r
     assert abs(landed["bytes"] - counted) < counted // 50 and carries[1]["bytes"] < counted // 20
 
 
+@pytest.mark.slow  # two `records save` processes at once, each importing torch
 def test_two_saves_sharing_a_ledger_lose_no_entry(small_run, tmp_path):
     ledger = tmp_path / "ledger.json"
     ledger.write_text(json.dumps({"carries": [{"run": "earlier", "bytes": 10}]}))

@@ -16,6 +16,7 @@ import shutil
 import subprocess
 import sys
 
+import pytest
 from conftest import ROOT, TINY, copy_run, redq
 
 from redq_cli.runs.csv_logs import read_csv_rows
@@ -42,6 +43,7 @@ run()
 """
 
 
+@pytest.mark.slow  # a SIGTERM to a `python -m redq_cli train` process, then a resume
 def test_sigterm_right_after_the_folder_appears_ends_with_a_checkpoint_that_resume_continues(
     tmp_path,
 ):

@@ -102,6 +102,7 @@ def test_resume_offers_exactly_the_safe_fields_and_refuses_every_fixed_one():
     assert not set(ALGORITHM_FIELDS) & set(RESUME_SAFE_FIELDS) and "env" not in ALGORITHM_FIELDS
 
 
+@pytest.mark.slow  # its first --dry-run times the configuration (--no-estimate would not)
 def test_sweep_axes_and_pass_through_follow_the_roles(tmp_path):
     params = click_params("sweep")
     assert {"seeds" if a == "seed" else a for a in AXES} <= set(params)
