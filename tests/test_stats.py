@@ -175,7 +175,9 @@ def test_plot_json_gives_iqm_improvement_and_steps_to_threshold(tmp_path, capsys
     assert doc["pooled"] == []  # one env
 
 
-def test_plot_eval_metric_several_thresholds_and_another_baseline(tmp_path, capsys):
+def test_plot_eval_metric_several_thresholds_and_another_baseline(tmp_path, capsys, monkeypatch):
+    # runs without checkpoints/ are records: plot writes to ./redq-output/, here under tmp_path
+    monkeypatch.chdir(tmp_path)
     for seed, evals in enumerate(
         ([(100, 20.0), (200, 60.0), (300, 110.0)], [(100, 70.0), (200, 40.0)])
     ):
@@ -215,7 +217,9 @@ def test_plot_eval_metric_several_thresholds_and_another_baseline(tmp_path, caps
     assert at100["steps"]["median"] is None and at100["steps"]["reached"] == 1
 
 
-def test_pooled_rows_normalise_each_env_and_stratify(tmp_path, capsys):
+def test_pooled_rows_normalise_each_env_and_stratify(tmp_path, capsys, monkeypatch):
+    # runs without checkpoints/ are records: plot writes to ./redq-output/, here under tmp_path
+    monkeypatch.chdir(tmp_path)
     from redq_cli.algo.envs import RANDOM_POLICY_RETURNS
 
     for seed, final in enumerate((0.0, 100.0)):
