@@ -3,15 +3,15 @@
     python3 study/final_evals.py lunar|bipedal [--episodes 100] [--check] [--results DIR]
 
 Each finished record with a published policy is scored by `redq eval RUN --episodes 100 --json`
-(deterministic actions, episode i reset with seed 10000000 + 1000*seed + i, so its first 5 episodes are the
-run's last training evaluation): the protocol rl-baselines3-zoo's table reports. An episode's return
-depends on the CPU kind it ran on, so the results are data, not something a remake recomputes:
-docs/results/<env>/final-evals.json keeps, per record, the policy it scored (step and sha256, from
-policy.json), the CPU kind and commit it ran on, and every episode's return and length. A record already
-there with the same policy is left alone; a new or changed policy is scored and written (made, then
-renamed into place). A record that kept no policy is scored with its rerun's (reruns/, when reruns.json
-found the two runs identical). --check scores nothing and exits 1 naming each record without a current
-entry.
+(deterministic actions, episode i reset with seed 10000000 + 1000*seed + i, so its first 5 episodes
+are the run's last training evaluation): the protocol rl-baselines3-zoo's table reports. An
+episode's return depends on the CPU kind it ran on, so the results are data, not something a remake
+recomputes: docs/results/<env>/final-evals.json keeps, per record, the policy it scored (step and
+sha256, from policy.json), the CPU kind and commit it ran on, and every episode's return and length.
+A record already there with the same policy is left alone; a new or changed policy is scored and
+written (made, then renamed into place). A record that kept no policy is scored with its rerun's
+(reruns/, when reruns.json found the two runs identical). --check scores nothing and exits 1 naming
+each record without a current entry.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 
 
 def published_policy(run: Path) -> dict | None:
-    """The published policy's step and sha256 when the record is finished and keeps one, else None."""
+    """The published policy's step and sha256 when the record is finished and keeps one, else
+    None."""
     try:
         status = json.loads((run / "status.json").read_text())
         policy = json.loads((run / "policy.json").read_text())
@@ -40,8 +41,9 @@ def published_policy(run: Path) -> dict | None:
 
 
 def identical_reruns(env_dir: Path) -> dict[str, Path]:
-    """Records that kept no policy, by name -> their rerun in reruns/ where reruns.json found the two
-    identical in every column but the wall clock (rerun_check.py): the rerun's policy is theirs."""
+    """Records that kept no policy, by name -> their rerun in reruns/ where reruns.json found the
+    two identical in every column but the wall clock (rerun_check.py): the rerun's policy is
+    theirs."""
     checks = env_dir / "reruns.json"
     found = {}
     for check in json.loads(checks.read_text()) if checks.is_file() else []:
@@ -53,7 +55,8 @@ def identical_reruns(env_dir: Path) -> dict[str, Path]:
 
 
 def score(run: Path, episodes: int) -> dict:
-    """`redq eval` over `episodes` deterministic episodes; its eval_results.jsonl goes to a temp folder."""
+    """`redq eval` over `episodes` deterministic episodes; its eval_results.jsonl goes to a temp
+    folder."""
     with tempfile.TemporaryDirectory() as out:
         made = subprocess.run(
             ["redq", "eval", str(run), "--episodes", str(episodes), "--json", "--out", out],

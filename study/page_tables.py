@@ -1,4 +1,5 @@
-"""Put the tables make-study.sh wrote into the results page: the page's tables are made, never copied.
+"""Put the tables make-study.sh wrote into the results page: the page's tables are made, never
+copied.
 
     python3 study/page_tables.py lunar|bipedal [--results DIR] [--from TABLES_DIR --to PAGE_FILE]
 
@@ -58,7 +59,8 @@ def cells(line: str) -> list[str]:
 
 
 def configuration_name(experiment_id: str) -> str:
-    """SAC_alpha0.05 -> 'SAC α=0.05'; REDQ_alphaauto_N5_G5_M2 -> 'REDQ N5 G5 α learned' (M=2 unsaid)."""
+    """SAC_alpha0.05 -> 'SAC α=0.05'; REDQ_alphaauto_N5_G5_M2 -> 'REDQ N5 G5 α learned' (M=2
+    unsaid)."""
     algo, *parts = experiment_id.split("_")
     shape, alpha, rest = [], [], []
     for part in parts:
@@ -75,7 +77,8 @@ def configuration_name(experiment_id: str) -> str:
 
 
 def column(row: dict[str, str], prefix: str) -> str:
-    """The cell of the first column whose header starts with `prefix` ('-' where the table has none)."""
+    """The cell of the first column whose header starts with `prefix` ('-' where the table has
+    none)."""
     return next((value for key, value in row.items() if key.startswith(prefix)), "-")
 
 

@@ -14,8 +14,9 @@ against the hours it measured, with the error on records of the same CPU.
 
     python study/rates.py --env lunar --rounds 3 --side-by-side 2
 Stop a running study first (SIGTERM to its sweep; the same command resumes it). `redq plot --rates
-FILE` and `redq records progress --rates FILE` read what it writes (redq_cli/analysis/rate_clock.py).
-It shares bench/common.py's timing helpers (rotating rounds, the results document).
+FILE` and `redq records progress --rates FILE` read what it writes
+(redq_cli/analysis/rate_clock.py). It shares bench/common.py's timing helpers (rotating rounds, the
+results document).
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ import common  # noqa: E402  (bench/common.py)
 
 
 def distinct_configs(env: str, threads: int) -> dict[str, object]:
-    """One RunConfig per distinct cost (algo/cost.rate_key), named by its first run's experiment id."""
+    """One RunConfig per distinct cost (algo/cost.rate_key), named by its first run's experiment
+    id."""
     found: dict[str, object] = {}
     for cfg in plan_configs(load_plan(STUDY / "plans" / f"{env}.toml"), None, {}):
         found.setdefault(rate_key(cfg, threads), cfg)
@@ -54,8 +56,9 @@ def side_by_side(cfg, threads: int, copies: int) -> float:
 
 
 def predictions(records: Path, clock: RateClock) -> list[dict]:
-    """Each finished record's hours on `clock` beside the hours it measured, with the error where it trained
-    on the clock's CPU alone: rate_clock.hours_check, the table `redq plot --rates` prints."""
+    """Each finished record's hours on `clock` beside the hours it measured, with the error where it
+    trained on the clock's CPU alone: rate_clock.hours_check, the table `redq plot --rates`
+    prints."""
     finished = (
         [run for run in load_runs([records]) if run.state == "finished"] if records.is_dir() else []
     )

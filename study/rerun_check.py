@@ -1,12 +1,13 @@
-"""Does a rerun repeat its original? Compares two runs' episodes.csv and evals.csv, wall-clock aside.
+"""Does a rerun repeat its original? Compares two runs' episodes.csv and evals.csv, wall-clock
+aside.
 
     python3 study/rerun_check.py ORIGINAL RERUN [--json FILE]
 
 Every column but the wall-clock one (time_s) must be equal as text, row by row: the CSVs hold each
-float as Python writes it (repr), so equal text is the same float. Prints one line per CSV: "identical"
-with the row count, or the first row where they part (its step and the columns that differ), and how
-far apart the two runs end (the last 100 episodes' mean return of each). Exit 0 when both CSVs are
-identical, 1 when either differs (a result, not an error), 2 on bad input.
+float as Python writes it (repr), so equal text is the same float. Prints one line per CSV:
+"identical" with the row count, or the first row where they part (its step and the columns that
+differ), and how far apart the two runs end (the last 100 episodes' mean return of each). Exit 0
+when both CSVs are identical, 1 when either differs (a result, not an error), 2 on bad input.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ def read_rows(path: Path) -> list[dict[str, str]]:
 
 
 def compare(original: list[dict], rerun: list[dict]) -> dict:
-    """The first row (0-based) where the two part, the columns that differ there, and the row counts."""
+    """The first row (0-based) where the two part, the columns that differ there, and the row
+    counts."""
     for i, (a, b) in enumerate(zip(original, rerun)):
         differ = sorted(k for k in (a.keys() | b.keys()) - WALL_CLOCK if a.get(k) != b.get(k))
         if differ:
@@ -55,7 +57,7 @@ def last100(rows: list[dict]) -> float | None:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("original", type=Path)
     parser.add_argument("rerun", type=Path)
     parser.add_argument("--json", type=Path, default=None)
@@ -78,7 +80,8 @@ def main(argv: list[str]) -> int:
             )
         else:
             print(
-                f"{name}: equal as far as both go, {found['rows'][0]} against {found['rows'][1]} rows"
+                f"{name}: equal as far as both go, "
+                f"{found['rows'][0]} against {found['rows'][1]} rows"
             )
     ends = result["last100"] = [last100(rows) for rows in episodes]
     if None not in ends:

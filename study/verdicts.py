@@ -3,19 +3,20 @@
     python3 study/verdicts.py lunar|bipedal [--from DIR] [--json FILE] [--markdown FILE]
 
 Reads the finished records in <DIR>/runs (default docs/results/<env>), the rate file beside them and
-final-evals.json (the committed 100-episode evaluations, final_evals.py). A claim says a configuration X
-does better than Y. Its test is the probability of improvement P(X > Y) (Agarwal et al. 2021: every
-pair of an X run and a Y run, ties half) with its 95% percentile-bootstrap interval, on one primary
-measure; the others are shown beside it. The measures, all at equal budgets (runs of another budget
-are left out and counted):
+final-evals.json (the committed 100-episode evaluations, final_evals.py). A claim says a
+configuration X does better than Y. Its test is the probability of improvement P(X > Y) (Agarwal et
+al. 2021: every pair of an X run and a Y run, ties half) with its 95% percentile-bootstrap interval,
+on one primary measure; the others are shown beside it. The measures, all at equal budgets (runs of
+another budget are left out and counted):
 - the trailing-100 training return at fixed steps (LunarLander 25k, 50k, 100k; BipedalWalker 100k,
   300k, 500k), a run's last complete 100 episodes before the step;
 - the area under that curve to the budget, as its mean over a 1,000-step grid ("learns faster");
 - the final policy's mean return over 100 deterministic episodes.
 The verdict is *reproduced* when the interval lies above 0.5, *contradicted* when it lies below, and
-*inconclusive* otherwise, or with fewer than 5 runs of either (MIN_RUNS). An inconclusive verdict names the seeds
-that would make its interval's half-width smaller than its distance from 0.5 at the effect measured
-(the half-width shrinks as 1/sqrt(runs); at least 10 runs each), and their core-hours on the rate clock.
+*inconclusive* otherwise, or with fewer than 5 runs of either (MIN_RUNS). An inconclusive verdict
+names the seeds that would make its interval's half-width smaller than its distance from 0.5 at the
+effect measured (the half-width shrinks as 1/sqrt(runs); at least 10 runs each), and their
+core-hours on the rate clock.
 """
 
 from __future__ import annotations
@@ -38,8 +39,8 @@ BUDGET = {"lunar": 100_000, "bipedal": 500_000}
 WINDOW = 100  # episodes of the trailing return, as the report's curves
 GRID = 1_000  # steps between the points whose mean is the area under the curve
 MAX_SEEDS = 40  # beyond this, "more than 40 seeds each": the effect is too close to none to chase
-# Fewer runs than this on either side decide nothing: a percentile bootstrap of 2 runs has a handful of
-# distinct resamples, and 2 runs that both beat every run of the other give the interval [1, 1].
+# Fewer runs than this on either side decide nothing: a percentile bootstrap of 2 runs has a handful
+# of distinct resamples, and 2 runs that both beat every run of the other give the interval [1, 1].
 MIN_RUNS = 5
 
 
@@ -133,7 +134,8 @@ def measures(run: Run, env: str, final_evals: dict) -> dict[str, float]:
 
 
 def rate_key(experiment_id: str, seconds_per_step: dict) -> str | None:
-    """The rate file's entry for a configuration: alpha's value does not change the cost of a step."""
+    """The rate file's entry for a configuration: alpha's value does not change the cost of a
+    step."""
     if experiment_id in seconds_per_step:
         return experiment_id
     algo, _, rest = experiment_id.partition("_alpha")
@@ -235,7 +237,10 @@ def line(v: dict) -> str:
             evidence += f"; to decide: more than {MAX_SEEDS} runs each (an effect this small)"
         else:
             new = " and ".join(f"{n} of {exp}" for exp, n in d["new_runs"].items() if n)
-            evidence += f"; to decide: {d['runs_each']} runs each ({new} more, {d['core_hours']} core-hours)"
+            evidence += (
+                f"; to decide: {d['runs_each']} runs each "
+                f"({new} more, {d['core_hours']} core-hours)"
+            )
     return f"| {v['claim']} | **{v['verdict']}** | {evidence} |"
 
 

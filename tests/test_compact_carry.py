@@ -1,4 +1,5 @@
-"""A carry's replay buffer kept as actions and episode seeds, rebuilt by replay (sweep/replay_carry.py).
+"""A carry's replay buffer kept as actions and episode seeds, rebuilt by replay
+(sweep/replay_carry.py).
 
 The promises: the seeds recovered from a run's records are the ones its trainer drew; a run carried
 this way, restored and resumed equals the run trained in one go (same CPU), a ring buffer that
@@ -42,14 +43,15 @@ LUNAR = [
     "run",
     *TINY,
 ]
-# A carry of the full format, saved by d4caf92 (the commit before compact carries) from an interrupted
-# 32-wide SAC run: `redq train lunar --algo sac --alpha 0.2 --seed 8 --hidden 32,32 --start-steps 500
-# --save-every 1000`, Ctrl-C at step 8,193, then `redq records save`.
+# A carry of the full format, saved by d4caf92 (the commit before compact carries) from an
+# interrupted 32-wide SAC run: `redq train lunar --algo sac --alpha 0.2 --seed 8 --hidden 32,32
+# --start-steps 500 --save-every 1000`, Ctrl-C at step 8,193, then `redq records save`.
 COMMITTED = ROOT / "tests/fixtures/carry-d4caf92/SAC_alpha0.2-LunarLander-s8"
 
 
 def interrupted(run: Path) -> Path:
-    """`run`, finished at its last checkpoint, made an interrupted run there (what SIGTERM leaves)."""
+    """`run`, finished at its last checkpoint, made an interrupted run there (what SIGTERM
+    leaves)."""
     status = json.loads((run / "status.json").read_text())
     (run / "status.json").write_text(json.dumps({**status, "state": "interrupted"}))
     return run

@@ -1,4 +1,5 @@
-"""`redq plot --rates`: the wall-clock findings on one machine's side-by-side rates, measured hours kept beside."""
+"""`redq plot --rates`: the wall-clock findings on one machine's side-by-side rates, measured hours
+kept beside."""
 
 from __future__ import annotations
 

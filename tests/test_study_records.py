@@ -1,11 +1,11 @@
 """`redq records save|restore`: a study's runs carried across machines through a repository.
 
-The study outlives a working session's machine. What it keeps of a finished run is its record (config,
-status, CSVs and its published final policy); an unfinished run is carried with its latest checkpoint
-and buffer segments. These tests check the promises: a restored finished run is skipped by `redq sweep`
-and reads the same numbers; a record plays and renders like the run; a carried run resumes to exactly
-what training in one go gives (same CPU); a later carry adds only new segments; the cap refuses state;
-nothing finished is overwritten; links and non-regular files are refused.
+The study outlives a working session's machine. What it keeps of a finished run is its record
+(config, status, CSVs and its published final policy); an unfinished run is carried with its latest
+checkpoint and buffer segments. These tests check the promises: a restored finished run is skipped
+by `redq sweep` and reads the same numbers; a record plays and renders like the run; a carried run
+resumes to exactly what training in one go gives (same CPU); a later carry adds only new segments;
+the cap refuses state; nothing finished is overwritten; links and non-regular files are refused.
 """
 
 from __future__ import annotations
@@ -87,7 +87,8 @@ def test_a_record_plays_and_renders_like_its_run(small_run, tmp_path, monkeypatc
 
 
 def test_a_carried_run_resumes_exactly_after_restore(small_run, tmp_path):
-    """Carried at step 100, restored into a fresh sweep folder, resumed: equal to training in one go."""
+    """Carried at step 100, restored into a fresh sweep folder, resumed: equal to training in one
+    go."""
     sweep = tmp_path / "runs"
     rolled_back(shutil.copytree(small_run, sweep / sweep_name(small_run), symlinks=True))
     kept, fresh = tmp_path / "kept", tmp_path / "fresh"

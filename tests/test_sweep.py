@@ -240,8 +240,9 @@ def loopback_namespace():
 def _start_ray_head(
     prefix: list[str], env: dict, log_path: Path
 ) -> tuple[subprocess.Popen, int, Path] | None:
-    """`ray start --head --block` on free ports; (process, port, temp dir) once it says it started, None
-    if it gave up on its own start (Ray allows its node 30 s to register, which a loaded machine can pass)."""
+    """`ray start --head --block` on free ports; (process, port, temp dir) once it says it started,
+    None if it gave up on its own start (Ray allows its node 30 s to register, which a loaded
+    machine can pass)."""
     port = _free_port()
     temp_dir = Path(
         f"/tmp/redq-ray-{os.getpid()}-{secrets.token_hex(2)}"
@@ -282,7 +283,8 @@ def _start_ray_head(
 
 
 def _stop_ray_head(head: subprocess.Popen, temp_dir: Path) -> None:
-    """Stop a head (a no-op on one that has exited) and every process it started, and remove its files."""
+    """Stop a head (a no-op on one that has exited) and every process it started, and remove its
+    files."""
     head.send_signal(signal.SIGTERM)  # --block: stops every process this head started
     try:
         head.wait(timeout=60)
@@ -294,7 +296,8 @@ def _stop_ray_head(head: subprocess.Popen, temp_dir: Path) -> None:
 
 @pytest.fixture
 def ray_cluster(tmp_path, loopback_namespace):
-    """A real single-node Ray cluster inside the loopback-only namespace, started with `ray start --block`.
+    """A real single-node Ray cluster inside the loopback-only namespace, started with `ray start
+    --block`.
 
     Every port is picked free so parallel test runs never meet. Ray 2.5x
     enables token authentication: the test makes a token. A head that gives
@@ -331,7 +334,8 @@ import ipaddress, json, sys
 import ray
 ray.init(address=sys.argv[1], logging_level="ERROR")
 nodes = ray.nodes()
-addresses = [n["NodeManagerAddress"] for n in nodes] + [ray.get_runtime_context().gcs_address.rsplit(":", 1)[0]]
+gcs_host = ray.get_runtime_context().gcs_address.rsplit(":", 1)[0]
+addresses = [n["NodeManagerAddress"] for n in nodes] + [gcs_host]
 print(json.dumps({"addresses": addresses, "nodes": len(nodes)}))
 """
 

@@ -43,7 +43,8 @@ class RateClock:
 
     @classmethod
     def load(cls, path: Path) -> "RateClock":
-        """Read and check a rate file; a damaged or old one (without rate keys) is a one-line ConfigError."""
+        """Read and check a rate file; a damaged or old one (without rate keys) is a one-line
+        ConfigError."""
         try:
             data = read_json(Path(path))
         except RunError as exc:
@@ -60,7 +61,8 @@ class RateClock:
             machine = need_dict(data.get("machine"), "machine")
             per_step = need_dict(data.get("seconds_per_step"), "seconds_per_step")
             keys = need_dict(
-                data.get("rate_keys"), "rate_keys (written by study/rates.py, and by bench/study_rates.py since 0.3)"
+                data.get("rate_keys"),
+                "rate_keys (written by study/rates.py, and by bench/study_rates.py since 0.3)",
             )
             seconds, names = {}, {}
             for exp_id, key in keys.items():
@@ -81,7 +83,10 @@ class RateClock:
 
     @property
     def label(self) -> str:
-        return f"at the {self.cpu} rates of {self.source} (measured side by side, {self.measured_at[:10]})"
+        return (
+            f"at the {self.cpu} rates of {self.source} "
+            f"(measured side by side, {self.measured_at[:10]})"
+        )
 
     def seconds_per_step_of(self, cfg: RunConfig, what: str) -> float:
         """The seconds per env step of `cfg`'s configuration; `what` names the run in the error."""
@@ -107,7 +112,8 @@ class RateClock:
         )
 
     def retime(self, run: RunRecord) -> RunRecord:
-        """The run with its CSVs' time_s and its figure hours on this clock (train_hours stays measured)."""
+        """The run with its CSVs' time_s and its figure hours on this clock (train_hours stays
+        measured)."""
         tables = {}
         for name in ("episodes", "evals"):
             table = dict(getattr(run, name))
@@ -119,7 +125,8 @@ class RateClock:
 
 
 def hours_check(runs: list[RunRecord], clock: RateClock) -> list[dict[str, Any]]:
-    """Per run: the hours it measured, the hours the clock predicts, and the error on the clock's CPU only."""
+    """Per run: the hours it measured, the hours the clock predicts, and the error on the clock's
+    CPU only."""
     rows = []
     for run in runs:
         measured, predicted = run.train_hours, run.predicted_hours
@@ -149,7 +156,7 @@ def hours_check_markdown(rows: list[dict[str, Any]], clock: RateClock) -> str:
         measured = "-" if r["measured_hours"] is None else f"{r['measured_hours']:.2f}"
         error = f"{r['error']:+.0%}" if r["error"] is not None else "other CPU"
         lines.append(
-            f"| {r['run']} | {', '.join(r['cpus']) or '?'} | {measured} | {r['predicted_hours']:.2f} | "
-            f"{error} |"
+            f"| {r['run']} | {', '.join(r['cpus']) or '?'} | {measured} | "
+            f"{r['predicted_hours']:.2f} | {error} |"
         )
     return "\n".join(lines)

@@ -1,5 +1,6 @@
-"""`redq sweep`: its grid axes (made from the RunConfig field specs), its own options, and the `redq train`
-options it passes through to every run. Planning and running live in sweep/. No maths here."""
+"""`redq sweep`: its grid axes (made from the RunConfig field specs), its own options, and the `redq
+train` options it passes through to every run. Planning and running live in sweep/. No maths
+here."""
 
 from __future__ import annotations
 
@@ -21,11 +22,13 @@ from redq_cli.cli.typer_parameters import (
 )
 from redq_cli.errors import ConfigError
 
-# `redq train` options a sweep passes through to every run (grid axes and sweep options are not among them).
+# `redq train` options a sweep passes through to every run (grid axes and sweep options are not
+# among them).
 PASSTHROUGH = passthrough_names()
 # The grid axes by RunConfig field name (each the sweep option axis_option_name(name)), and the
-# `redq train` options that a --config file gives a sweep as the sweep's own option (grid axes become a
-# one-value axis, a file's `seed` fixes --seeds); every other key passes through to each run.
+# `redq train` options that a --config file gives a sweep as the sweep's own option (grid axes
+# become a one-value axis, a file's `seed` fixes --seeds); every other key passes through to each
+# run.
 FILE_KEYS_FOR_SWEEP = {
     **{name: axis_option_name(name) for name in AXIS_FIELDS},
     **{name: name for name in SWEEP_OWN_FIELDS},
@@ -71,17 +74,25 @@ def sweep(
     backend: str = typer.Option(
         "local",
         "--backend",
-        help="local (process pool on this machine) or ray (tasks on a Ray cluster). [default: local]",
+        help=(
+            "local (process pool on this machine) or ray (tasks on a Ray cluster). [default: local]"
+        ),
     ),
     workers: int = typer.Option(
         0,
         "--workers",
-        help="Local backend: runs at once (0: one per core, at most the number of runs). [default: 0]",
+        help=(
+            "Local backend: runs at once (0: one per core, at most the number of runs). "
+            "[default: 0]"
+        ),
     ),
     threads: int = typer.Option(
         0,
         "--threads",
-        help="torch threads per run (0: cores // workers locally, cpus-per-run with Ray). [default: 0]",
+        help=(
+            "torch threads per run (0: cores // workers locally, cpus-per-run with Ray). "
+            "[default: 0]"
+        ),
     ),
     address: Optional[str] = typer.Option(
         None,
@@ -149,9 +160,9 @@ def sweep(
 
     The runs go into runs/<sweep>/; finished runs are skipped and unfinished ones resumed. Any other
     `redq train` option (e.g. --start-steps, --hidden, --eval-every) passes through to every run."""
-    # The sweep machinery (grid, planning, backends, the live view; its import time: docs/performance.md)
-    # loads when a sweep starts, not at every `redq` start; sweep_command is looked up now because tests
-    # replace it.
+    # The sweep machinery (grid, planning, backends, the live view; its import time:
+    # docs/performance.md) loads when a sweep starts, not at every `redq` start; sweep_command is
+    # looked up now because tests replace it.
     from redq_cli.sweep import command as sweep_command
 
     train_command = ctx.parent.command.get_command(ctx.parent, "train")
@@ -190,10 +201,11 @@ def sweep(
 def apply_config_file(
     ctx, path, train_command, options: dict[str, Any]
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """A --config file's train options -> (the sweep's options, pass-through defaults for every run).
+    """A --config file's train options -> (the sweep's options, pass-through defaults for every
+    run).
 
-    `options` holds the sweep's own option values; a file value replaces one only where the command line
-    did not give it, so flags on the command line win here as they do in `redq train --config`.
+    `options` holds the sweep's own option values; a file value replaces one only where the command
+    line did not give it, so flags on the command line win here as they do in `redq train --config`.
     """
     sweep_params = {param.name: param for param in ctx.command.params}
     options, run_defaults = dict(options), {}

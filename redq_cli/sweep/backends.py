@@ -116,8 +116,9 @@ def execute_job(job: dict[str, Any], queue=None) -> dict[str, Any]:
 
 
 def _reported(result: dict[str, Any], queue) -> dict[str, Any]:
-    """`result`, after telling the sweep (its queue) that this run is done: every way out of `execute_job`
-    passes here, since a local sweep waits for that message before it hands the worker its next run."""
+    """`result`, after telling the sweep (its queue) that this run is done: every way out of
+    `execute_job` passes here, since a local sweep waits for that message before it hands the worker
+    its next run."""
     if queue is not None:
         try:
             queue.put(("done", result["name"], result))
@@ -144,7 +145,8 @@ def split_cores(workers: int, threads: int, runs: int, cores: int, warn) -> tupl
     threads = threads or max(1, cores // workers)
     if workers * threads > cores:
         warn(
-            f"warning: {workers} workers x {threads} threads exceeds the {cores} cores here; runs will compete"
+            f"warning: {workers} workers x {threads} threads exceeds the {cores} cores here; "
+            "runs will compete"
         )
     return workers, threads
 
@@ -170,7 +172,8 @@ def _worker_main(inbox, outbox, parent_pid: int = 0) -> None:
 
 
 def run_local(jobs: list[dict[str, Any]], workers: int, handle) -> None:
-    """`workers` spawned processes, each handed one run at a time; one that dies takes only its run down.
+    """`workers` spawned processes, each handed one run at a time; one that dies takes only its run
+    down.
 
     Workers live for the whole sweep so Python, torch and gymnasium are imported
     once per worker, not once per run; a dead worker is replaced.
@@ -288,8 +291,8 @@ def run_ray(
     from ray.util.queue import Empty, Queue
 
     try:
-        # address None: Ray's own lookup (RAY_ADDRESS, then a cluster started on this machine, else a new
-        # local instance); an explicit address must answer.
+        # address None: Ray's own lookup (RAY_ADDRESS, then a cluster started on this machine, else
+        # a new local instance); an explicit address must answer.
         ray.init(address=address, log_to_driver=False, ignore_reinit_error=True)
     except Exception as exc:  # noqa: BLE001 - connection problems are the user's to fix
         raise RunError(

@@ -244,7 +244,8 @@ def print_plan(
 
 
 def sweep_command(req: SweepRequest) -> int:
-    """Plan, then run what is not finished; exit code 0 all finished, 1 some failed, 130 interrupted."""
+    """Plan, then run what is not finished; exit code 0 all finished, 1 some failed, 130
+    interrupted."""
     kind, grid, configs = resolve_request(req)
     check_envs(configs)
     check_backend(req)
@@ -267,17 +268,19 @@ def sweep_command(req: SweepRequest) -> int:
             [p.name for p in plan if p.action == "damaged"], len(plan), "damaged, left alone"
         )
     sweep_dir.mkdir(parents=True, exist_ok=True)
-    # One sweep per folder at a time: a second identical sweep would plan the same runs and start them
-    # twice (duplicate folders `plot` would count as seeds); it is refused with the holder's pid.
+    # One sweep per folder at a time: a second identical sweep would plan the same runs and start
+    # them twice (duplicate folders `plot` would count as seeds); it is refused with the holder's
+    # pid.
     with run_lock(sweep_dir, warn=warn_stderr, doing="run as a sweep"):
         return _run_sweep(req, name, kind, grid, sweep_dir, configs)
 
 
 def check_output_paths(sweep_dir: Path, names: list[str], tensorboard: bool) -> None:
-    """Check, then change: logs/ and the log file of every run about to start (and, with --tensorboard, the
-    tensorboard/ folder of each run resumed) are inside their folder and of their kind or absent, else one
-    RunError (exit 2) before anything is moved, written or started. The workers open them through the
-    same rule again (backends.py, train/tracking.py), where a change since is refused."""
+    """Check, then change: logs/ and the log file of every run about to start (and, with
+    --tensorboard, the tensorboard/ folder of each run resumed) are inside their folder and of their
+    kind or absent, else one RunError (exit 2) before anything is moved, written or started. The
+    workers open them through the same rule again (backends.py, train/tracking.py), where a change
+    since is refused."""
     RunPaths(sweep_dir).folder("logs")
     for name in names:
         check_regular_file(RunPaths(sweep_dir).file("logs", f"{name}.log"))
@@ -401,11 +404,13 @@ def _run_sweep(
     for r in failed:
         if r["status"] == "damaged":
             print(
-                f"  damaged, left alone: {r['name']} (see the warning above; `redq ls {sweep_dir}` names the reason)"
+                f"  damaged, left alone: {r['name']} "
+                f"(see the warning above; `redq ls {sweep_dir}` names the reason)"
             )
         else:
             print(
-                f"  failed: {r['name']}: {r['error']} (log: {sweep_dir / 'logs' / (r['name'] + '.log')})"
+                f"  failed: {r['name']}: {r['error']} "
+                f"(log: {sweep_dir / 'logs' / (r['name'] + '.log')})"
             )
     if interrupted or any(r["status"] in ("interrupted", "pending") for r in current):
         print("interrupted; run the same command again to resume")

@@ -34,7 +34,8 @@ Measure = Callable[[RunConfig, int], float]
 
 
 def cpu_name() -> str:
-    """The CPU kind rates are cached under (cpu_kind.py: the model name alone does not tell kinds apart)."""
+    """The CPU kind rates are cached under (cpu_kind.py: the model name alone does not tell kinds
+    apart)."""
     return cpu_kind()["label"]
 
 
@@ -77,7 +78,8 @@ class Estimate:
 
 
 def cached_rates(sweep_dir: Path, cpu: str) -> dict[str, dict]:
-    """rates.json's rates when they were measured on this CPU kind, else none (train/rate_cache.py)."""
+    """rates.json's rates when they were measured on this CPU kind, else none
+    (train/rate_cache.py)."""
     return read_rates(sweep_dir / RATES_FILE, cpu)
 
 
@@ -100,7 +102,8 @@ def estimate_sweep(
         key = rate_key(p.config, threads)
         if key not in rates:
             say(
-                f"timing {p.config.experiment_id} on {p.config.env_id} for the estimate ({threads} thread(s))"
+                f"timing {p.config.experiment_id} on {p.config.env_id} for the estimate "
+                f"({threads} thread(s))"
             )
             rates[key] = {
                 "env_steps_per_s": measure(p.config, threads),
@@ -142,6 +145,7 @@ def estimate_sweep(
 def estimate_lines(est: Estimate) -> list[str]:
     return [
         f"estimate on {est.cpu}, {est.workers} worker(s) x {est.threads} thread(s): "
-        f"{est.core_hours:.1f} core-hours, {est.wall_hours:.1f} h wall-clock for {len(est.runs)} run(s) "
+        f"{est.core_hours:.1f} core-hours, {est.wall_hours:.1f} h wall-clock "
+        f"for {len(est.runs)} run(s) "
         f"({RATES_FILE} in the sweep folder; {est.measured} rate(s) timed now)"
     ]

@@ -1,4 +1,5 @@
-"""A sweep's grid: seed ranges and comma-list axes, the grid's size limit, and grid points -> RunConfigs."""
+"""A sweep's grid: seed ranges and comma-list axes, the grid's size limit, and grid points ->
+RunConfigs."""
 
 from __future__ import annotations
 
@@ -77,7 +78,8 @@ def axis_flag(name: str) -> str:
 
 
 def axis_values(name: str, text: Optional[str]) -> list:
-    """One axis's values from its text on the sweep's command line; [None] ("not given") without one."""
+    """One axis's values from its text on the sweep's command line; [None] ("not given") without
+    one."""
     if name in AXIS_PARSERS:
         return AXIS_PARSERS[name](text) if text is not None and str(text).strip() else [None]
     spec, hint = _AXIS_SPECS[name]
@@ -90,7 +92,8 @@ def axis_values(name: str, text: Optional[str]) -> list:
 
 
 def point_label(point: dict[str, Any]) -> str:
-    """'env=lunar algo=redq N=- M=- G=- alpha=auto seed=0': a grid point as the sweep's flags name it."""
+    """'env=lunar algo=redq N=- M=- G=- alpha=auto seed=0': a grid point as the sweep's flags name
+    it."""
 
     def label(name: str) -> str:
         short = [flag[1:] for flag in _AXIS_SPECS[name][0].flags if len(flag) == 2]
@@ -105,8 +108,8 @@ def point_label(point: dict[str, Any]) -> str:
 
 @dataclass
 class GridSpec:
-    """The axes of a general sweep, field name -> values; None on an axis means "not given" there (the
-    preset's or the field's own value)."""
+    """The axes of a general sweep, field name -> values; None on an axis means "not given" there
+    (the preset's or the field's own value)."""
 
     axes: dict[str, list] = field(default_factory=lambda: {name: [None] for name in AXES})
 
@@ -130,9 +133,12 @@ def build_grid(axes: dict[str, Optional[str]]) -> GridSpec:
 
 
 def _config(point: dict[str, Any], steps: Optional[int], overrides: dict[str, Any]) -> RunConfig:
-    """One grid point's RunConfig, made the way `redq train` makes it; an invalid point names itself."""
+    """One grid point's RunConfig, made the way `redq train` makes it; an invalid point names
+    itself."""
     given = {name: value for name, value in point.items() if value is not None}
-    try:  # a train option passed through replaces what a preset configuration fixes beside its axes (widths, kernels)
+    # a train option passed through replaces what a preset configuration fixes beside its axes
+    # (widths, kernels)
+    try:
         return config_from_options(**{**given, **overrides}, steps=steps)
     except ConfigError as exc:
         raise ConfigError(
@@ -183,7 +189,8 @@ def entry_config(
     overrides: dict[str, Any],
     point: Optional[dict[str, Any]] = None,
 ) -> RunConfig:
-    """The RunConfig of one preset configuration's seed (crossed with a point of the free axes, if any)."""
+    """The RunConfig of one preset configuration's seed (crossed with a point of the free axes, if
+    any)."""
     return _config(
         {"env": env, **(point or {}), **entry.settings(), "seed": seed}, steps, overrides
     )
@@ -203,7 +210,8 @@ def unique_configs(configs: list[RunConfig]) -> list[RunConfig]:
 
 
 def check_envs(configs: list[RunConfig]) -> None:
-    """Build and step each env once, as `redq train` does, so bad env settings fail before any run starts."""
+    """Build and step each env once, as `redq train` does, so bad env settings fail before any run
+    starts."""
     done = set()
     for cfg in configs:
         key = (cfg.env_id, json.dumps(cfg.env_kwargs, sort_keys=True, default=str))

@@ -1,4 +1,5 @@
-"""A sweep's plan (start, resume, skip or restart each run, from its folder) and its manifest.json."""
+"""A sweep's plan (start, resume, skip or restart each run, from its folder) and its
+manifest.json."""
 
 from __future__ import annotations
 
@@ -29,7 +30,8 @@ class PlannedRun:
 
 
 def plan_sweep(sweep_dir: Path, configs: list[RunConfig], warn=print) -> list[PlannedRun]:
-    """Decide per run: skip (finished), resume (checkpoint), start (no folder) or restart (no checkpoint).
+    """Decide per run: skip (finished), resume (checkpoint), start (no folder) or restart (no
+    checkpoint).
 
     A run folder whose records are damaged is planned as "damaged": named with
     the reason, left untouched, and the other runs go ahead.
@@ -85,7 +87,8 @@ PLANNED_STATUS = {
 
 
 def set_aside(run_dir: Path) -> Path:
-    """Move a run folder that has no checkpoint (nothing to resume) to .discarded/, never deleting it."""
+    """Move a run folder that has no checkpoint (nothing to resume) to .discarded/, never deleting
+    it."""
     target_root = RunPaths(run_dir.parent).folder(
         ".discarded"
     )  # inside the sweep folder, never through a link
@@ -98,10 +101,11 @@ def set_aside(run_dir: Path) -> Path:
 
 
 def read_manifest(sweep_dir: Path) -> Optional[dict[str, Any]]:
-    """The sweep's manifest.json from an earlier invocation, checked before anything uses it, or None.
+    """The sweep's manifest.json from an earlier invocation, checked before anything uses it, or
+    None.
 
-    A damaged one (not JSON, not an object, runs that are not records with a name) is refused with one
-    line (exit 2), left as it is for the user to look at.
+    A damaged one (not JSON, not an object, runs that are not records with a name) is refused with
+    one line (exit 2), left as it is for the user to look at.
     """
     path = RunPaths(sweep_dir).file("manifest.json")
     if not path.exists():

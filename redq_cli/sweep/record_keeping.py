@@ -1,4 +1,5 @@
-"""A study's runs kept in a repository across machines: records of finished runs, carried state of the others.
+"""A study's runs kept in a repository across machines: records of finished runs, carried state of
+the others.
 
 A study takes longer than the life of the machine that trains it, so what
 must outlive it goes into the repository as *records*, one folder per run
@@ -83,7 +84,8 @@ def _complain(text: str) -> None:
 
 
 def run_folders(sweep_dir: Path) -> list[Path]:
-    """The run folders directly in a sweep (or records) folder: real folders with a config.json, by name."""
+    """The run folders directly in a sweep (or records) folder: real folders with a config.json, by
+    name."""
     if not sweep_dir.is_dir() or sweep_dir.is_symlink():
         raise ConfigError(f"{sweep_dir} is not a folder")
     return [

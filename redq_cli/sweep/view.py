@@ -28,8 +28,8 @@ class OverviewRow:
     step: int = 0
     last100: Optional[float] = None
     error: Optional[str] = None
-    # Rate over the last minute, so the fast random warm-up does not skew the ETA for long; workers report
-    # about once a second, so a second of samples is enough to measure.
+    # Rate over the last minute, so the fast random warm-up does not skew the ETA for long; workers
+    # report about once a second, so a second of samples is enough to measure.
     meter: RateMeter = field(
         default_factory=lambda: RateMeter(window_s=60.0, min_span_s=1.0, resolution_s=0.0)
     )
@@ -132,8 +132,8 @@ class SweepOverview:
                 if r.status == "running":
                     rate = "-" if r.rate is None else f"{r.rate:.1f}"
                     self._line(
-                        f"  {r.name}: step {r.step}/{r.steps}, {rate} steps/s, last100 {format_optional(r.last100)}, "
-                        f"eta {hms(r.eta_s)}"
+                        f"  {r.name}: step {r.step}/{r.steps}, {rate} steps/s, "
+                        f"last100 {format_optional(r.last100)}, eta {hms(r.eta_s)}"
                     )
 
     def _line(self, text: str) -> None:

@@ -1,4 +1,5 @@
-"""study/final_evals.py: the records' final evaluations are committed data, scored once per policy."""
+"""study/final_evals.py: the records' final evaluations are committed data, scored once per
+policy."""
 
 from __future__ import annotations
 

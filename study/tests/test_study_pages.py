@@ -1,8 +1,8 @@
 """study/page_tables.py: the results pages' tables are the committed summaries' cells, put in place.
 
-The tests run the script on a copy of the committed outputs (LunarLander's; BipedalWalker's for the whole
-page) and read every cell it wrote back against summary.md and summary-eval.md, parsed here by splitting
-the lines (not with the script's parser).
+The tests run the script on a copy of the committed outputs (LunarLander's; BipedalWalker's for the
+whole page) and read every cell it wrote back against summary.md and summary-eval.md, parsed here by
+splitting the lines (not with the script's parser).
 """
 
 from __future__ import annotations
@@ -63,7 +63,8 @@ def test_the_page_gets_every_cell_from_the_two_summaries(tmp_path):
     written = rows_of(block(page, "summary"))
     assert len(written) == len(train) > 0
     for got, row in zip(written, train):
-        # summary.md: env, configuration, runs, mean, IQM, P, steps to 200, hours to 200, steps to 100, hours to 100
+        # summary.md: env, configuration, runs, mean, IQM, P, steps to 200, hours to 200,
+        # steps to 100, hours to 100
         assert got[1] == row[2] and got[2] == row[4] and got[3] == evaluation[row[1]][4]
         assert got[4] == (
             "baseline" if row[5] == "baseline" else f"{row[5]} / {evaluation[row[1]][5]}"

@@ -1,6 +1,7 @@
-"""A clone remakes the results pages from the committed records: `bash study/make-study.sh ENV --media`
-on a copy of docs/results writes every table, JSON and PNG byte for byte as committed, and renders the media
-with the episode returns of the committed media.txt to 0.1 (an mp4's bytes depend on the encoder)."""
+"""A clone remakes the results pages from the committed records: `bash study/make-study.sh ENV
+--media` on a copy of docs/results writes every table, JSON and PNG byte for byte as committed, and
+renders the media with the episode returns of the committed media.txt to 0.1 (an mp4's bytes depend
+on the encoder)."""
 
 from __future__ import annotations
 
@@ -42,7 +43,8 @@ def make_study(results: Path, env: str, *options: str) -> subprocess.CompletedPr
     )
 
 
-@pytest.mark.slow  # a few minutes: every plot of both pages, and Figures 5 and 6 and both grid videos rendered
+# a few minutes: every plot of both pages, and Figures 5 and 6 and both grid videos rendered
+@pytest.mark.slow
 @pytest.mark.parametrize("env", ["lunar", "bipedal"])
 def test_a_clone_remakes_the_page_byte_for_byte(env, tmp_path):
     copy = shutil.copytree(RESULTS, tmp_path / "results")
@@ -80,8 +82,8 @@ def page_commands(page: Path) -> list[str]:
 
 @pytest.mark.parametrize("env", ["lunar", "bipedal"])
 def test_every_media_caption_gives_the_command_that_made_it_seed_included(env):
-    """The page shows each strip's and video's command as media.txt has it (make-study.sh --media writes
-    both the command and what it printed); the remake above runs it."""
+    """The page shows each strip's and video's command as media.txt has it (make-study.sh --media
+    writes both the command and what it printed); the remake above runs it."""
     commands = media_commands((RESULTS / env / "media.txt").read_text())
     assert len(commands) == 2 and "--frames" in commands[0] and "--grid" in commands[1]
     assert all(
@@ -92,9 +94,10 @@ def test_every_media_caption_gives_the_command_that_made_it_seed_included(env):
 
 @pytest.mark.slow  # a minute: the records are listed before the check
 def test_a_remake_without_media_stops_when_the_media_would_show_other_records(tmp_path):
-    """A new record can become the best of its configuration, and the committed media then show another
-    record than the page's tables choose: make-study.sh without --media says to remake them and leaves
-    every committed file as it was (the CI failure of 2026-12-24: a stale grid video's returns)."""
+    """A new record can become the best of its configuration, and the committed media then show
+    another record than the page's tables choose: make-study.sh without --media says to remake them
+    and leaves every committed file as it was (the CI failure of 2026-12-24: a stale grid video's
+    returns)."""
     copy = shutil.copytree(RESULTS, tmp_path / "results")
     media = copy / "lunar" / "media.txt"
     stale = media.read_text().replace(
