@@ -19,6 +19,7 @@ from pathlib import Path
 from conftest import assert_same_run, copy_run, redq
 from helpers import a_sweep, rolled_back, run_config, sweep_name
 
+from redq_cli.runs.carry_ledger import Ledger
 from redq_cli.sweep.planning import plan_sweep
 
 RECORDS = ["config.json", "episodes.csv", "evals.csv", "status.json"]
@@ -217,3 +218,16 @@ def test_an_unfinished_run_without_a_checkpoint_is_left_out(small_run, tmp_path)
     saved = save(sweep, tmp_path / "kept")
     assert saved.returncode == 0 and "left out early" in saved.stdout
     assert not (tmp_path / "kept" / "early").exists()
+
+
+def test_the_committed_ledgers_load_with_their_totals():
+    """docs/results' carry ledgers, written before the ledger moved to runs/, read as they are."""
+    ledgers = sorted(
+        (Path(__file__).resolve().parents[1] / "docs/results").glob("carry-ledger*.json")
+    )
+    assert ledgers
+    for path in ledgers:
+        data = json.loads(path.read_text())
+        ledger = Ledger.read(path, data["cap_bytes"] / 1e6)
+        assert ledger.entries == data["carries"] and ledger.total == data["total_bytes"] > 0
+        assert ledger.cap_bytes == data["cap_bytes"]

@@ -31,7 +31,7 @@ keeps only the record and policy: the run restarts later.
 Every file copied is a regular file read without following links. A record
 is published whole (sweep/record_folder.py: staged, one rename, a replaced
 record set aside and recovered by the next command after a kill), the ledger
-is updated under a lock in the same step (sweep/carry_ledger.py), and a save
+is updated under a lock in the same step (runs/carry_ledger.py), and a save
 never writes where it reads. A command over many runs goes on past a bad one,
 names it, and exits 1 at the end.
 """
@@ -48,11 +48,11 @@ from typing import Callable, Optional
 from redq_cli.checks import is_integer
 from redq_cli.errors import ConfigError, RunError
 from redq_cli.formatting import now_iso
+from redq_cli.runs.carry_ledger import DEFAULT_CAP_MB, Ledger, cap_bytes
 from redq_cli.runs.lock import folders_locked
 from redq_cli.runs.paths import RunPaths
 from redq_cli.runs.reading import read_json, run_config_record
 from redq_cli.runs.records import RunStatus
-from redq_cli.sweep.carry_ledger import DEFAULT_CAP_MB, Ledger, cap_bytes
 from redq_cli.sweep.record_files import (
     PolicyPick,
     carry_files,
