@@ -17,10 +17,8 @@ CITED_PATH = re.compile(r"(?<![\w/.-])((?:[\w.-]+/)*[\w-]+\.py)\b")
 
 # (citing file, cited path): mentions of files that do not exist on purpose.
 NOT_FILES = {
-    (
-        "bench/HISTORY.md",
-        "bench/reference_redq.py",
-    ),  # where the oracle was when measured; the text says where it is now
+    # where rate files were written before study/rates.py (the message names both)
+    ("redq_cli/analysis/rate_clock.py", "bench/study_rates.py"),
     ("bench/attacks.py", "evilmod.py"),  # the file the attack plants in a run folder
     ("bench/compare.py", "redq_cli/agent.py"),  # a baseline checkout from before the layer folders
     ("tests/test_layers.py", "tool.py"),  # the made-up bench script of the import check's self-test
