@@ -234,7 +234,10 @@ def snapshot(agent) -> dict[str, torch.Tensor]:
 
 
 def run_config(run: Path) -> RunConfig:
-    return RunConfig.from_json(json.loads((run / "config.json").read_text()))
+    """The run's config.json as the tool reads a record (its record-only keys and migrations)."""
+    from redq_cli.runs.config_format import config_from_record
+
+    return config_from_record(json.loads((run / "config.json").read_text()))
 
 
 def sweep_name(run: Path) -> str:

@@ -1,11 +1,10 @@
 """`redq bench`'s options and the RunConfig they time; torch-free, so bad options fail before torch
 loads.
 
-The settings that shape the timed update (algo, -N/-M/-G, widths, precision,
-compile, device, threads, batch size) are RunConfig options whose spec says
-`bench=True` (algo/declarations.py); `BenchOptions` takes them by those names, as
-`redq train` does, and adds bench's own: how long to time and warm up, the
-pre-filled buffer, the seed, the 1M-buffer memory probe and the floor.
+The settings that shape the timed update (algo, -N/-M/-G, widths, precision, compile, device,
+threads, batch size) are the RunConfig fields listed in BENCH_SETTINGS (algo/options_to_config.py);
+`BenchOptions` takes them by those names, as `redq train` does, and adds bench's own: how long to
+time and warm up, the pre-filled buffer, the seed, the 1M-buffer memory probe and the floor.
 """
 
 from __future__ import annotations
